@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# ude2 set-up: installs every Debian 12 package the project needs (idempotent; prints what it installs),
+# then configures and builds into build/ (Release). Run as root, or as a user with sudo.
+#   bash scripts/setup.sh              packages + build/
+#   bash scripts/setup.sh --no-build   packages only
+#   bash scripts/setup.sh --sanitize   packages + build-asan/ (AddressSanitizer + UBSan)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+build=1
+build_dir=build
+cmake_extra=()
+for arg in "$@"; do
+  case "$arg" in
+    --no-build) build=0 ;;
+    --sanitize) build_dir=build-asan; cmake_extra+=(-DUDE2_SANITIZE=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo) ;;
+    *) echo "error: setup.sh: unknown option '$arg' (expected --no-build or --sanitize)" >&2; exit 2 ;;
+  esac
+done
+
+packages=(
+  # tool chain
+  build-essential cmake pkg-config git ca-certificates
+  # LibTorch 1.13 and a fast BLAS (the reference BLAS is ~10x slower)
+  libtorch-dev libopenblas0-pthread
+  # config, logging, command lines, tests
+  nlohmann-json3-dev libspdlog-dev libfmt-dev libcli11-dev catch2
+  # audio decode and resampling, beats/onsets, npz, figures
+  libsndfile1-dev libsamplerate0-dev libaubio-dev libzip-dev libcairo2-dev
+  # the synthetic world's audio: General MIDI synthesis and speech synthesis
+  fluidsynth fluid-soundfont-gm flite flite1-dev
+)
+
+missing=()
+for p in "${packages[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then missing+=("$p"); fi
+done
+
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "[setup] all ${#packages[@]} Debian packages are installed"
+else
+  echo "[setup] installing ${#missing[@]} Debian packages: ${missing[*]}"
+  if [ "$(id -u)" -eq 0 ]; then
+    SUDO=()
+  elif command -v sudo > /dev/null; then
+    SUDO=(sudo)
+  else
+    echo "error: setup.sh: packages missing (${missing[*]}) and not root; run as root or install sudo" >&2
+    exit 2
+  fi
+  export DEBIAN_FRONTEND=noninteractive
+  "${SUDO[@]}" apt-get update -q
+  "${SUDO[@]}" apt-get install -y -q --no-install-recommends "${missing[@]}"
+  echo "[setup] installed: ${missing[*]}"
+fi
+
+blas=$(readlink -f /usr/lib/x86_64-linux-gnu/libblas.so.3 2>/dev/null || true)
+echo "[setup] BLAS in use: ${blas:-unknown}"
+case "$blas" in
+  *openblas*) ;;
+  *) echo "[setup] warning: libblas.so.3 is not OpenBLAS; LibTorch will be ~10x slower" \
+          "(fix: update-alternatives --config libblas.so.3-x86_64-linux-gnu)" ;;
+esac
+
+[ "$build" -eq 1 ] || exit 0
+jobs=$(nproc 2> /dev/null || echo 2)
+if [ ! -f "$build_dir/CMakeCache.txt" ]; then
+  echo "[setup] configuring $build_dir/"
+  cmake -S . -B "$build_dir" -DCMAKE_BUILD_TYPE=Release "${cmake_extra[@]}" > /dev/null
+fi
+echo "[setup] building $build_dir/ with $jobs jobs"
+start=$(date +%s)
+cmake --build "$build_dir" -j "$jobs" -- --no-print-directory 2>&1 | grep -vE '^\[ *[0-9]+%\] (Building|Linking)|^Consolidate' || true
+if [ "${PIPESTATUS[0]}" -ne 0 ]; then echo "error: setup.sh: build failed" >&2; exit 1; fi
+echo "[setup] build done in $(( $(date +%s) - start )) s: $build_dir/bin/"

@@ -1,0 +1,91 @@
+#include "cli/common.h"
+
+#include <torch/torch.h>
+
+#include <csignal>
+#include <iostream>
+
+#include "core/fs.h"
+#include "core/log.h"
+#include "core/runtime.h"
+
+namespace ude2::cli {
+
+namespace {
+std::string first_line(const std::string& s) {
+  const size_t nl = s.find('\n');
+  return nl == std::string::npos ? s : s.substr(0, nl);
+}
+}  // namespace
+
+int run_main(CLI::App& app, int argc, char** argv, const std::function<int()>& body) {
+  try {
+    try {
+      app.parse(argc, argv);
+    } catch (const CLI::CallForHelp& e) {
+      return app.exit(e);
+    } catch (const CLI::CallForAllHelp& e) {
+      return app.exit(e);
+    } catch (const CLI::ParseError& e) {
+      std::cerr << "error: " << first_line(e.what()) << " (see " << app.get_name() << " --help)\n";
+      return kExitUser;
+    }
+    return body();
+  } catch (const UserError& e) {
+    std::cerr << "error: " << first_line(e.what()) << "\n";
+    return kExitUser;
+  } catch (const DivergedError& e) {
+    std::cerr << "error: " << first_line(e.what()) << "\n";
+    return kExitDiverged;
+  } catch (const InterruptedError& e) {
+    std::cerr << e.what() << "\n";
+    return 128 + e.signal;
+  } catch (const c10::Error& e) {
+    std::cerr << "internal error: " << first_line(e.what_without_backtrace()) << "\n";
+    return kExitInternal;
+  } catch (const std::exception& e) {
+    std::cerr << "internal error: " << first_line(e.what()) << "\n";
+    return kExitInternal;
+  }
+}
+
+void add_config_options(CLI::App& app, ConfigArgs& args, bool config_required) {
+  auto* opt = app.add_option("--config,-c", args.config, "experiment config (JSON; may \"extends\" another)");
+  if (config_required) opt->required();
+  app.add_option("--set", args.sets, "override a config key: --set train.max_steps=100 (value parsed as JSON)")
+      ->take_all()
+      ->allow_extra_args(false);
+  app.add_flag("--print-config", args.print_config, "print the resolved config (defaults included) and exit");
+  app.add_option("--log-level", args.log_level, "trace, debug, info, warn, error (default: run.log_level)");
+}
+
+namespace {
+Experiment finish_experiment(config::Document doc, const std::vector<std::string>& sets) {
+  for (const auto& s : sets) config::apply_override(doc, s);
+  Experiment e;
+  e.cfg = config::parse<ExperimentConfig>(doc);
+  e.plan = plan_task(e.cfg, doc);
+  e.resolved = resolved_config(e.cfg, e.plan);
+  e.doc = std::move(doc);
+  return e;
+}
+}  // namespace
+
+Experiment load_experiment(const ConfigArgs& args) {
+  if (args.config.empty()) throw UserError("--config: required (a JSON experiment config)");
+  return finish_experiment(config::load(args.config), args.sets);
+}
+
+Experiment load_checkpoint_experiment(const std::string& checkpoint_dir, const std::vector<std::string>& sets) {
+  const std::string path = fs::join(checkpoint_dir, "config.json");
+  return finish_experiment(config::from_string(fs::read_file(path), path), sets);
+}
+
+void apply_runtime(const ExperimentConfig& cfg, const std::string& log_level_override) {
+  log::init(log_level_override.empty() ? cfg.run.log_level : log_level_override);
+  const int threads = runtime::set_threads(cfg.run.threads);
+  runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
+  log::info("runtime", "threads: {} intra-op (run.threads = {}), seed {}", threads, cfg.run.threads, cfg.run.seed);
+}
+
+}  // namespace ude2::cli

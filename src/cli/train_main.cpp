@@ -1,0 +1,32 @@
+// ude2-train: train any model kind through the one Trainer.
+#include <iostream>
+
+#include "cli/common.h"
+#include "core/log.h"
+#include "train/trainer.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"ude2-train: train a model (tokenizer, evaluator, generator, ...) from a JSON config.\n"
+               "Re-running the same command in the same run directory resumes from the last checkpoint.\n"
+               "Exit status: 0 done, 1 internal error, 2 user error, 3 non-finite loss, 130/143 interrupted."};
+  app.set_help_all_flag("--help-all");
+  ude2::cli::ConfigArgs args;
+  ude2::cli::add_config_options(app, args);
+  return ude2::cli::run_main(app, argc, argv, [&] {
+    auto e = ude2::cli::load_experiment(args);
+    if (args.print_config) {
+      std::cout << e.resolved.dump(2) << "\n";
+      return 0;
+    }
+    ude2::cli::apply_runtime(e.cfg, args.log_level);
+    auto task = e.plan.build();
+    ude2::Trainer trainer(e.cfg, e.resolved, *task);
+    const auto r = trainer.run();
+    std::string val;
+    for (const auto& [k, v] : r.last_validation) val += " " + k + "=" + fmt::format("{:.5g}", v);
+    std::cout << "trained " << r.steps << " steps (" << r.steps_this_run << " this run); loss "
+              << fmt::format("{:.5g} -> {:.5g}", r.first_loss, r.last_loss) << ";" << val << "\ncheckpoint "
+              << r.last_checkpoint << "\n";
+    return 0;
+  });
+}

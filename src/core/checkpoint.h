@@ -1,0 +1,69 @@
+// Checkpoints: one directory each, <run>/checkpoints/step-00001234/, holding model.pt, optimizer.pt,
+// state.json (format version, step, epoch, stage, RNG state, best metric) and config.json, plus any files
+// a task adds. A checkpoint is written under a temporary name and renamed into place, so a crash
+// mid-write leaves the previous checkpoint as the latest loadable one.
+#pragma once
+
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+
+namespace ude2 {
+
+constexpr int kCheckpointFormat = 1;
+
+struct CheckpointState {
+  int format_version = kCheckpointFormat;  // layout version of this directory
+  int64_t step = 0;                        // optimizer steps taken
+  int64_t epoch = 0;                       // epoch the next step belongs to
+  int64_t step_in_epoch = 0;               // steps already taken within that epoch
+  std::string stage;                       // curriculum stage ("" when not staged)
+  std::string kind;                        // model kind (task) that wrote it
+  std::string rng;                         // base64 of torch's CPU generator state
+  std::string best_metric;                 // metric tracked for the best checkpoint ("" for none)
+  double best_value = 0.0;                 // its best value so far (valid when best_step >= 0)
+  int64_t best_step = -1;                  // step of the best checkpoint (-1: none yet)
+  std::string reason;                      // why it was written: periodic, final, SIGINT, ...
+  Json task = Json::object();              // task-specific state
+};
+
+Json to_json(const CheckpointState& s);
+CheckpointState state_from_json(const Json& j, const std::string& where);
+
+class CheckpointStore {
+ public:
+  explicit CheckpointStore(std::string run_dir);
+
+  // Write a checkpoint for `state.step`: `write_files(dir)` fills the temporary directory (model.pt,
+  // optimizer.pt, ...); state.json and config.json are written last; then the directory is renamed
+  // into place. Returns the final path. On an exception nothing is left behind.
+  std::string save(const CheckpointState& state, const Json& config,
+                   const std::function<void(const std::string& dir)>& write_files);
+
+  // Complete checkpoints, oldest first.
+  std::vector<std::string> list() const;
+  std::optional<std::string> latest() const;
+  // Delete all but the newest `keep_last` and the one at `best_step`.
+  void prune(int64_t keep_last, int64_t best_step);
+  // Remove temporary directories left by a crash.
+  void clean_temporaries();
+
+  std::string dir() const { return dir_; }
+  static std::string name_for(int64_t step);
+
+ private:
+  std::string dir_;
+};
+
+// Read state.json of a checkpoint directory, refusing newer format versions.
+CheckpointState read_checkpoint_state(const std::string& checkpoint_dir);
+Json read_checkpoint_config(const std::string& checkpoint_dir);
+
+// A checkpoint directory from a path that is either a checkpoint or a run directory
+// (`which`: "latest" or "best"). UserError when there is none.
+std::string resolve_checkpoint(const std::string& path, const std::string& which = "latest");
+
+}  // namespace ude2

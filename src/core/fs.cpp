@@ -1,0 +1,81 @@
+#include "core/fs.h"
+
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "core/error.h"
+
+namespace ude2::fs {
+
+namespace stdfs = std::filesystem;
+
+std::string read_file(const std::string& path) {
+  std::error_code ec;
+  if (!stdfs::exists(path, ec)) throw UserError(file_error(path, "no such file"));
+  if (stdfs::is_directory(path, ec)) throw UserError(file_error(path, "is a directory, expected a file"));
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw UserError(file_error(path, std::string("cannot open: ") + std::strerror(errno)));
+  std::ostringstream ss;
+  ss << in.rdbuf();
+  if (in.bad()) throw UserError(file_error(path, "read failed"));
+  return ss.str();
+}
+
+void write_file_atomic(const std::string& path, const std::string& bytes) {
+  const std::string tmp = path + ".tmp-" + std::to_string(::getpid());
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) throw UserError(file_error(path, std::string("cannot write: ") + std::strerror(errno)));
+    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+    out.flush();
+    if (!out) {
+      std::error_code ec;
+      stdfs::remove(tmp, ec);
+      throw UserError(file_error(path, "write failed (disk full?)"));
+    }
+  }
+  std::error_code ec;
+  stdfs::rename(tmp, path, ec);
+  if (ec) {
+    stdfs::remove(tmp, ec);
+    throw UserError(file_error(path, "cannot rename temporary file into place: " + ec.message()));
+  }
+}
+
+void append_line(const std::string& path, const std::string& line) {
+  std::ofstream out(path, std::ios::binary | std::ios::app);
+  if (!out) throw UserError(file_error(path, std::string("cannot append: ") + std::strerror(errno)));
+  out << line << '\n';
+  out.flush();
+}
+
+bool exists(const std::string& path) {
+  std::error_code ec;
+  return stdfs::exists(path, ec);
+}
+
+bool is_directory(const std::string& path) {
+  std::error_code ec;
+  return stdfs::is_directory(path, ec);
+}
+
+void make_directories(const std::string& path) {
+  if (path.empty()) return;
+  std::error_code ec;
+  stdfs::create_directories(path, ec);
+  if (ec && !stdfs::is_directory(path)) throw UserError(file_error(path, "cannot create directory: " + ec.message()));
+}
+
+std::string parent_dir(const std::string& path) { return stdfs::path(path).parent_path().string(); }
+
+std::string join(const std::string& a, const std::string& b) {
+  if (a.empty()) return b;
+  return (stdfs::path(a) / b).string();
+}
+
+}  // namespace ude2::fs

@@ -1,0 +1,25 @@
+// File helpers: reading with user-facing errors, and atomic writes (temporary name + rename).
+#pragma once
+
+#include <string>
+
+namespace ude2::fs {
+
+// Whole file as bytes; UserError naming the path if it is missing or unreadable.
+std::string read_file(const std::string& path);
+
+// Write `bytes` to `path` atomically: to "<path>.tmp-<pid>" first, then rename over `path`.
+void write_file_atomic(const std::string& path, const std::string& bytes);
+
+// Append one line (a '\n' is added) and flush.
+void append_line(const std::string& path, const std::string& line);
+
+bool exists(const std::string& path);
+bool is_directory(const std::string& path);
+void make_directories(const std::string& path);
+
+// Directory part of a path ("" for a bare file name) and path joining.
+std::string parent_dir(const std::string& path);
+std::string join(const std::string& a, const std::string& b);
+
+}  // namespace ude2::fs

@@ -1,0 +1,33 @@
+// Process-wide runtime settings: threads (set once, in main), seeds, and the stop signal flag.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include <torch/types.h>
+
+namespace ude2::runtime {
+
+// Intra-op threads for LibTorch: `requested` > 0, or all cores when 0. Inter-op is set to 1 the first
+// time only (LibTorch refuses a second call). Returns the intra-op count now in effect.
+int set_threads(int64_t requested);
+
+// Seed torch's default CPU generator.
+void seed_everything(uint64_t seed);
+
+// Torch's default CPU generator state, as bytes, and back.
+std::string rng_state();
+void set_rng_state(const std::string& bytes);
+
+// SIGINT/SIGTERM set a flag instead of killing the process; a second signal kills as usual.
+void install_stop_handlers();
+void uninstall_stop_handlers();
+// 0 when no stop was asked for, else the signal number.
+int stop_requested();
+void clear_stop();
+
+// base64 for binary blobs stored in JSON.
+std::string base64_encode(const std::string& bytes);
+std::string base64_decode(const std::string& text);
+
+}  // namespace ude2::runtime

@@ -1,0 +1,330 @@
+#include "train/trainer.h"
+
+#include <torch/torch.h>
+
+#include <cmath>
+#include <csignal>
+#include <cstring>
+
+#include "core/fs.h"
+#include "core/log.h"
+#include "core/progress.h"
+#include "core/runtime.h"
+#include "train/schedule.h"
+
+namespace ude2 {
+
+void save_module(torch::nn::Module& m, const std::string& path) {
+  torch::serialize::OutputArchive archive;
+  m.save(archive);
+  archive.save_to(path);
+}
+
+void load_module(torch::nn::Module& m, const std::string& path) {
+  if (!fs::exists(path)) throw UserError(path + ": no such file (expected the model parameters of a checkpoint)");
+  torch::serialize::InputArchive archive;
+  try {
+    archive.load_from(path);
+    m.load(archive);
+  } catch (const c10::Error& e) {
+    throw UserError(path + ": cannot load model parameters (corrupt file or a different model): " +
+                    e.what_without_backtrace());
+  }
+}
+
+namespace {
+
+void diff_into(const Json& a, const Json& b, const std::string& path, std::vector<std::string>& out, size_t limit) {
+  if (out.size() >= limit) return;
+  if (a.is_object() && b.is_object()) {
+    for (auto it = a.begin(); it != a.end(); ++it) {
+      const std::string p = path.empty() ? it.key() : path + "." + it.key();
+      if (!b.contains(it.key()))
+        out.push_back(p + ": removed");
+      else
+        diff_into(it.value(), b[it.key()], p, out, limit);
+      if (out.size() >= limit) return;
+    }
+    for (auto it = b.begin(); it != b.end(); ++it)
+      if (!a.contains(it.key())) out.push_back((path.empty() ? it.key() : path + "." + it.key()) + ": added");
+    return;
+  }
+  if (a != b) out.push_back(path + ": " + a.dump() + " -> " + b.dump());
+}
+
+std::string signal_name(int sig) { return sig == SIGINT ? "SIGINT" : sig == SIGTERM ? "SIGTERM" : "signal " + std::to_string(sig); }
+
+std::string format_losses(const std::map<std::string, double>& sums, int64_t count) {
+  std::string out;
+  for (const auto& [name, sum] : sums) out += fmt::format(" : {} {:.4g}", name, sum / std::max<int64_t>(1, count));
+  return out;
+}
+
+}  // namespace
+
+std::vector<std::string> json_differences(const Json& a, const Json& b, size_t limit) {
+  std::vector<std::string> out;
+  diff_into(a, b, "", out, limit);
+  return out;
+}
+
+Trainer::Trainer(ExperimentConfig cfg, Json resolved, Task& task)
+    : cfg_(std::move(cfg)), resolved_(std::move(resolved)), task_(task), store_(cfg_.run.out_dir) {
+  fs::make_directories(cfg_.run.out_dir);
+  metrics_ = MetricsLog(fs::join(cfg_.run.out_dir, "metrics.jsonl"));
+  log::add_file(fs::join(cfg_.run.out_dir, "train.log"));
+  build_optimizer();
+}
+
+Trainer::~Trainer() { log::remove_files(); }
+
+void Trainer::build_optimizer() {
+  const auto& o = cfg_.train.optimizer;
+  auto params = task_.trainable_parameters();
+  if (params.empty()) throw std::logic_error("model kind '" + task_.kind() + "' has no trainable parameters");
+  if (o.kind == "adam") {
+    optimizer_ = std::make_unique<torch::optim::Adam>(
+        params, torch::optim::AdamOptions(o.lr).betas({o.beta1, o.beta2}).eps(o.eps).weight_decay(o.weight_decay));
+  } else {
+    optimizer_ = std::make_unique<torch::optim::AdamW>(
+        params, torch::optim::AdamWOptions(o.lr).betas({o.beta1, o.beta2}).eps(o.eps).weight_decay(o.weight_decay));
+  }
+}
+
+void Trainer::set_lr(double lr) {
+  for (auto& group : optimizer_->param_groups()) group.options().set_lr(lr);
+}
+
+void Trainer::resume(const std::string& checkpoint) {
+  state_ = read_checkpoint_state(checkpoint);
+  if (!state_.kind.empty() && state_.kind != task_.kind())
+    throw UserError(checkpoint + ": checkpoint of model kind '" + state_.kind + "' cannot resume a run of kind '" +
+                    task_.kind() + "' (use another run.out_dir)");
+  load_module(task_.module(), fs::join(checkpoint, "model.pt"));
+  const std::string opt_path = fs::join(checkpoint, "optimizer.pt");
+  if (!fs::exists(opt_path)) throw UserError(opt_path + ": no such file (checkpoint is incomplete)");
+  try {
+    torch::serialize::InputArchive archive;
+    archive.load_from(opt_path);
+    optimizer_->load(archive);
+  } catch (const c10::Error& e) {
+    throw UserError(opt_path + ": cannot load optimizer state: " + e.what_without_backtrace());
+  }
+  task_.load_files(checkpoint);
+  task_.load_state(state_.task);
+  runtime::set_rng_state(runtime::base64_decode(state_.rng));
+  const Json saved = read_checkpoint_config(checkpoint);
+  for (const auto& d : json_differences(saved, resolved_)) log::warn("train", "config differs from checkpoint: {}", d);
+  metrics_.truncate_after(state_.step);
+  last_saved_step_ = state_.step;
+  log::info("train", "resumed from {} (step {}, epoch {})", checkpoint, state_.step, state_.epoch);
+}
+
+std::string Trainer::save(const std::string& reason) {
+  state_.kind = task_.kind();
+  state_.stage = cfg_.train.stage;
+  state_.rng = runtime::base64_encode(runtime::rng_state());
+  state_.reason = reason;
+  state_.task = task_.state();
+  const std::string path = store_.save(state_, resolved_, [&](const std::string& dir) {
+    save_module(task_.module(), fs::join(dir, "model.pt"));
+    torch::serialize::OutputArchive archive;
+    optimizer_->save(archive);
+    archive.save_to(fs::join(dir, "optimizer.pt"));
+    task_.save_files(dir);
+  });
+  store_.prune(cfg_.train.keep_last, state_.best_step);
+  last_saved_step_ = state_.step;
+  log::info("ckpt", "saved {} ({})", path, reason);
+  return path;
+}
+
+Metrics Trainer::validate() {
+  // Validation draws from its own seeded stream and gives the training stream back untouched, so
+  // results do not depend on how often one validates.
+  const std::string saved_rng = runtime::rng_state();
+  runtime::seed_everything(static_cast<uint64_t>(cfg_.run.seed) * 7919u + 17u);
+  Metrics m;
+  {
+    torch::NoGradGuard no_grad;
+    task_.module().eval();
+    m = task_.validate();
+    task_.module().train();
+  }
+  runtime::set_rng_state(saved_rng);
+  std::string line;
+  for (const auto& [name, value] : m) {
+    line += fmt::format(" : {} {:.5g}", name, value);
+    metrics_.write(state_.step, state_.epoch, cfg_.train.stage, "val/" + name, value);
+  }
+  const auto& best = cfg_.train.best_metric;
+  bool new_best = false;
+  if (!best.empty()) {
+    auto it = m.find(best);
+    if (it == m.end()) {
+      std::string names;
+      for (const auto& kv : m) names += (names.empty() ? "" : ", ") + kv.first;
+      throw UserError("train.best_metric = '" + best + "': validation of model kind '" + task_.kind() +
+                      "' reports: " + names);
+    }
+    const bool better = state_.best_step < 0 ||
+                        (cfg_.train.best_mode == "min" ? it->second < state_.best_value : it->second > state_.best_value);
+    if (better && std::isfinite(it->second)) {
+      state_.best_metric = best;
+      state_.best_value = it->second;
+      state_.best_step = state_.step;
+      new_best = true;
+    }
+  }
+  log::info("valid", "Ep. {} : Up. {}{}{}", state_.epoch, state_.step, line, new_best ? " : new best" : "");
+  TrainEvent ev{state_.step, state_.epoch, 0.0, &m};
+  for (auto& f : on_validation) f(ev);
+  if (new_best) save("best " + best);
+  return m;
+}
+
+TrainResult Trainer::run() {
+  const auto& t = cfg_.train;
+  TrainResult result;
+  store_.clean_temporaries();
+  fs::write_file_atomic(fs::join(cfg_.run.out_dir, "config.json"), resolved_.dump(2) + "\n");
+  if (auto latest = store_.latest()) {
+    resume(*latest);
+    result.resumed_from = state_.step;
+  } else {
+    state_ = CheckpointState{};
+    if (fs::exists(metrics_.path())) metrics_.truncate_after(-1);
+    // The training stream (dropout, sampling) is a function of the seed alone, whatever ran before.
+    runtime::seed_everything(static_cast<uint64_t>(cfg_.run.seed) + 1);
+  }
+  const int64_t per_epoch = task_.steps_per_epoch();
+  if (per_epoch <= 0) throw UserError("model kind '" + task_.kind() + "': the training split yields no batches");
+  const uint64_t seed = static_cast<uint64_t>(cfg_.run.seed);
+  log::info("train", "{}: model kind {}, {} parameters, {} steps/epoch, steps {} -> {}", cfg_.run.name, task_.kind(),
+            [&] {
+              int64_t n = 0;
+              for (const auto& p : task_.trainable_parameters()) n += p.numel();
+              return n;
+            }(),
+            per_epoch, state_.step, t.max_steps);
+
+  runtime::install_stop_handlers();
+  struct Restore {
+    ~Restore() { runtime::uninstall_stop_handlers(); }
+  } restore;
+
+  task_.module().train();
+  task_.start_epoch(state_.epoch, seed);
+  // The bar is for people watching: shown at log level info and below.
+  Progress progress("train", t.max_steps, "step", log::get().should_log(spdlog::level::info) ? -1 : 2);
+  std::map<std::string, double> sums;
+  int64_t interval_count = 0;
+  bool first_interval = true;
+  bool validated_now = false;
+  const auto interval_start = std::chrono::steady_clock::now();
+  auto last_log = interval_start;
+
+  auto epochs_done = [&] { return t.max_epochs > 0 && state_.epoch >= t.max_epochs; };
+  while (state_.step < t.max_steps && !epochs_done()) {
+    if (state_.step_in_epoch >= per_epoch) {
+      TrainEvent ev{state_.step, state_.epoch, 0.0, nullptr};
+      for (auto& f : on_epoch) f(ev);
+      ++state_.epoch;
+      state_.step_in_epoch = 0;
+      if (epochs_done()) break;
+      task_.start_epoch(state_.epoch, seed);
+    }
+    const double lr = t.optimizer.lr * lr_factor(t.schedule, state_.step, t.max_steps);
+    set_lr(lr);
+    optimizer_->zero_grad();
+    Losses losses = task_.step(state_.step_in_epoch);
+    const double loss = losses.total.item<double>();
+    if (!std::isfinite(loss)) {
+      const auto latest = store_.latest();
+      throw DivergedError(fmt::format("non-finite loss ({}) at step {} (epoch {}); the step was not applied; last "
+                                      "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
+                                      loss, state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
+    }
+    losses.total.backward();
+    double grad_norm = 0.0;
+    {
+      auto params = task_.trainable_parameters();
+      if (t.grad_clip > 0) {
+        grad_norm = torch::nn::utils::clip_grad_norm_(params, t.grad_clip);
+      } else {
+        grad_norm = torch::nn::utils::clip_grad_norm_(params, std::numeric_limits<double>::infinity());
+      }
+    }
+    if (!std::isfinite(grad_norm)) {
+      const auto latest = store_.latest();
+      throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}); the step was not applied; last "
+                                      "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
+                                      state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
+    }
+    optimizer_->step();
+    ++state_.step;
+    ++state_.step_in_epoch;
+    ++result.steps_this_run;
+    validated_now = false;
+
+    sums["loss"] += loss;
+    for (const auto& [name, value] : losses.parts) sums[name] += value.item<double>();
+    ++interval_count;
+    for (const auto& [name, value] : task_.after_step(state_.step)) {
+      metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, value);
+      log::debug("train", "step {} : {} {}", state_.step, name, value);
+    }
+    progress.update(state_.step, fmt::format("loss {:.4g}", loss));
+
+    TrainEvent ev{state_.step, state_.epoch, loss, nullptr};
+    for (auto& f : on_step) f(ev);
+
+    if (state_.step % t.log_every == 0 || state_.step == t.max_steps) {
+      const auto now = std::chrono::steady_clock::now();
+      const double secs = std::chrono::duration<double>(now - last_log).count();
+      last_log = now;
+      const double mean_loss = sums["loss"] / interval_count;
+      if (first_interval) result.first_loss = mean_loss;
+      first_interval = false;
+      result.last_loss = mean_loss;
+      for (const auto& [name, sum] : sums) metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, sum / interval_count);
+      metrics_.write(state_.step, state_.epoch, t.stage, "train/lr", lr);
+      metrics_.write(state_.step, state_.epoch, t.stage, "train/grad_norm", grad_norm);
+      log::info("train", "Ep. {} : Up. {}{} : lr {:.3g} : {:.1f} steps/s", state_.epoch, state_.step,
+                format_losses(sums, interval_count), lr, interval_count / std::max(1e-9, secs));
+      sums.clear();
+      interval_count = 0;
+    }
+    if (t.validate_every > 0 && state_.step % t.validate_every == 0) {
+      result.last_validation = validate();
+      validated_now = true;
+    }
+    if (t.checkpoint_every > 0 && state_.step % t.checkpoint_every == 0 && last_saved_step_ != state_.step)
+      result.last_checkpoint = save("periodic");
+    if (const int sig = runtime::stop_requested()) {
+      progress.finish();
+      const std::string path = last_saved_step_ == state_.step ? store_.latest().value_or("") : save(signal_name(sig));
+      runtime::clear_stop();
+      throw InterruptedError(fmt::format("interrupted by {} at step {}; checkpoint {}; run the same command again "
+                                         "to resume",
+                                         signal_name(sig), state_.step, path),
+                             sig);
+    }
+  }
+  progress.finish(fmt::format("loss {:.4g}", result.last_loss));
+  if (interval_count > 0) {
+    const double mean_loss = sums["loss"] / interval_count;
+    if (first_interval) result.first_loss = mean_loss;
+    result.last_loss = mean_loss;
+  }
+  if (!validated_now) result.last_validation = validate();
+  if (last_saved_step_ != state_.step || !store_.latest())
+    result.last_checkpoint = save("final");
+  else
+    result.last_checkpoint = store_.latest().value_or("");
+  result.steps = state_.step;
+  log::info("train", "done: {} steps, checkpoint {}", state_.step, result.last_checkpoint);
+  return result;
+}
+
+}  // namespace ude2

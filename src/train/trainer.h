@@ -1,0 +1,75 @@
+// The one training loop: optimizer, LR schedule, gradient clipping, validation, checkpoints, exact
+// resume, best-checkpoint tracking, progress, metrics.jsonl, NaN stop and SIGINT/SIGTERM checkpoints.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <torch/optim/optimizer.h>
+
+#include "core/checkpoint.h"
+#include "core/metrics.h"
+#include "train/options.h"
+#include "train/task.h"
+
+namespace ude2 {
+
+struct TrainResult {
+  int64_t steps = 0;              // optimizer steps done in total (including before a resume)
+  int64_t steps_this_run = 0;     // steps done by this call
+  int64_t resumed_from = -1;      // step of the checkpoint resumed from (-1: fresh start)
+  double first_loss = 0.0;        // mean loss over the first logging interval of this call
+  double last_loss = 0.0;         // mean loss over the last logging interval
+  Metrics last_validation;        // metrics of the final validation
+  std::string last_checkpoint;    // path of the final checkpoint
+};
+
+struct TrainEvent {
+  int64_t step = 0;
+  int64_t epoch = 0;
+  double loss = 0.0;
+  const Metrics* metrics = nullptr;  // validation metrics (on_validation only)
+};
+
+class Trainer {
+ public:
+  // `resolved` is the full resolved config (saved to config.json); `task` is built from it.
+  Trainer(ExperimentConfig cfg, Json resolved, Task& task);
+  ~Trainer();
+
+  TrainResult run();
+
+  // Observers, called in order of registration.
+  std::vector<std::function<void(const TrainEvent&)>> on_step;
+  std::vector<std::function<void(const TrainEvent&)>> on_epoch;
+  std::vector<std::function<void(const TrainEvent&)>> on_validation;
+
+  const std::string& run_dir() const { return cfg_.run.out_dir; }
+
+ private:
+  void build_optimizer();
+  void resume(const std::string& checkpoint);
+  std::string save(const std::string& reason);
+  Metrics validate();
+  void set_lr(double lr);
+
+  ExperimentConfig cfg_;
+  Json resolved_;
+  Task& task_;
+  std::unique_ptr<torch::optim::Optimizer> optimizer_;
+  CheckpointStore store_;
+  MetricsLog metrics_;
+  CheckpointState state_;
+  int64_t last_saved_step_ = -1;
+};
+
+// Write the model parameters and buffers of `m` to `path` / read them back.
+void save_module(torch::nn::Module& m, const std::string& path);
+void load_module(torch::nn::Module& m, const std::string& path);
+
+// Differences between two JSON documents as dotted paths ("train.max_steps: 100 -> 200"), at most `limit`.
+std::vector<std::string> json_differences(const Json& a, const Json& b, size_t limit = 10);
+
+}  // namespace ude2

@@ -1,0 +1,34 @@
+// Test helpers: scratch directories and running the programs as a user would.
+#pragma once
+
+#include <string>
+
+namespace ude2::test {
+
+// A fresh empty directory under build/test-tmp, removed at destruction.
+class TempDir {
+ public:
+  explicit TempDir(const std::string& name);
+  ~TempDir();
+  const std::string& path() const { return path_; }
+  std::string file(const std::string& name) const { return path_ + "/" + name; }
+  // Write `text` to `name` inside the directory; returns the full path.
+  std::string write(const std::string& name, const std::string& text) const;
+
+ private:
+  std::string path_;
+};
+
+struct CommandResult {
+  int status = -1;     // exit status, or 128+signal when killed
+  std::string output;  // stdout and stderr together
+};
+
+// Run `command` with /bin/sh from the source directory.
+CommandResult run_command(const std::string& command);
+// Path of a built program ("ude2-train").
+std::string program(const std::string& name);
+// ../shared/data, or "" when absent.
+std::string shared_data();
+
+}  // namespace ude2::test

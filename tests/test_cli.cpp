@@ -1,0 +1,135 @@
+#include <catch2/catch.hpp>
+
+#include <filesystem>
+
+#include "core/checkpoint.h"
+#include "core/fs.h"
+#include "helpers.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+using Catch::Matchers::StartsWith;
+
+namespace {
+test::CommandResult train(const std::string& args) { return test::run_command(test::program("ude2-train") + " " + args); }
+
+// The one-line contract of a user error.
+void check_user_error(const test::CommandResult& r, const std::string& must_contain) {
+  INFO(r.output);
+  CHECK(r.status == 2);
+  CHECK_THAT(r.output, StartsWith("error: "));
+  CHECK(std::count(r.output.begin(), r.output.end(), '\n') == 1);
+  CHECK_THAT(r.output, Contains(must_contain));
+}
+}  // namespace
+
+TEST_CASE("every program answers --help with its options", "[cli]") {
+  for (const auto& [prog, option] : std::vector<std::pair<std::string, std::string>>{
+           {"ude2-train", "--config"}, {"ude2-eval", "validate"}, {"ude2-generate", "--checkpoint"}, {"ude2-data", "env"}}) {
+    const auto r = test::run_command(test::program(prog) + " --help");
+    INFO(prog << ": " << r.output);
+    CHECK(r.status == 0);
+    CHECK_THAT(r.output, Contains(option));
+  }
+  const auto r = train("--help");
+  CHECK_THAT(r.output, Contains("--set") && Contains("--print-config") && Contains("--log-level"));
+}
+
+TEST_CASE("config mistakes exit 2 with one line naming file and key", "[cli][errors]") {
+  test::TempDir dir("cli-errors");
+  const std::string model = R"("model": {"kind": "mlp_regression"})";
+  const auto misspelt = dir.write("misspelt.json", "{\"train\": {\"max_setps\": 5}, " + model + "}");
+  check_user_error(train("--config " + misspelt), misspelt + ": train.max_setps: unknown key");
+  check_user_error(train("--config " + misspelt), "did you mean \"max_steps\"?");
+
+  const auto wrong_type = dir.write("type.json", "{\"run\": {\"seed\": \"one\"}, " + model + "}");
+  check_user_error(train("--config " + wrong_type), wrong_type + ": run.seed = \"one\": expected an integer");
+
+  const auto range = dir.write("range.json", "{\"train\": {\"optimizer\": {\"beta2\": 1.5}}, " + model + "}");
+  check_user_error(train("--config " + range), range + ": train.optimizer.beta2 = 1.5: must be in [0, 0.999999]");
+
+  const auto missing = dir.write("missing.json", R"({"extends": "base/none.json"})");
+  check_user_error(train("--config " + missing), missing + ": extends: file");
+  check_user_error(train("--config " + missing), "does not exist");
+
+  const auto a = dir.write("cyc_a.json", R"({"extends": "cyc_b.json"})");
+  dir.write("cyc_b.json", R"({"extends": "cyc_a.json"})");
+  check_user_error(train("--config " + a), "extends cycle");
+
+  check_user_error(train("--config " + dir.file("absent.json")), dir.file("absent.json") + ": no such file");
+  check_user_error(train("--config " + misspelt + " --bogus"), "--bogus");
+  check_user_error(train(""), "--config");
+  check_user_error(train("--config " + a + " --log-level loud"), "");
+
+  const auto ok = dir.write("ok.json", "{" + model + "}");
+  check_user_error(train("--config " + ok + " --set train.max_steps=lots"),
+                   "--set: train.max_steps = \"lots\": expected an integer");
+  check_user_error(train("--config " + ok + " --set model.hidden=0"), "model.hidden = 0: must be in [1, 65536]");
+}
+
+TEST_CASE("--print-config prints the resolved config with --set applied", "[cli]") {
+  const auto r = train("--config configs/examples/regression.json --set train.max_steps=77 --set run.name=x "
+                       "--print-config");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  const auto j = Json::parse(r.output);
+  CHECK(j["train"]["max_steps"] == 77);
+  CHECK(j["run"]["name"] == "x");
+  CHECK(j["train"]["optimizer"]["beta1"] == Approx(0.9));  // defaults are printed too
+  CHECK(j["model"]["kind"] == "mlp_regression");
+}
+
+TEST_CASE("ude2-train trains, resumes, and ude2-eval reads the checkpoint", "[cli]") {
+  test::TempDir dir("cli-train");
+  const std::string common = "--config configs/examples/regression.json --set run.out_dir=" + dir.file("run") +
+                             " --set run.threads=1 --set train.validate_every=0 --set train.checkpoint_every=0";
+  const auto r1 = train(common + " --set train.max_steps=60");
+  INFO(r1.output);
+  REQUIRE(r1.status == 0);
+  CHECK_THAT(r1.output, Contains("trained 60 steps (60 this run)"));
+  CHECK_THAT(r1.output, Contains("[runtime] threads: 1 intra-op"));
+  CHECK(fs::exists(dir.file("run/train.log")));
+  CHECK(fs::exists(dir.file("run/metrics.jsonl")));
+  CHECK(fs::exists(dir.file("run/config.json")));
+
+  const auto r2 = train(common + " --set train.max_steps=90");
+  INFO(r2.output);
+  REQUIRE(r2.status == 0);
+  CHECK_THAT(r2.output, Contains("resumed from") && Contains("trained 90 steps (30 this run)"));
+  CHECK_THAT(r2.output, Contains("config differs from checkpoint: train.max_steps: 60 -> 90"));
+
+  const auto e = test::run_command(test::program("ude2-eval") + " validate --checkpoint " + dir.file("run") +
+                                   " --out " + dir.file("eval.json"));
+  INFO(e.output);
+  REQUIRE(e.status == 0);
+  CHECK_THAT(e.output, Contains("| checkpoint | step | val_mae | val_mse | val_r2 |"));
+  const auto j = Json::parse(fs::read_file(dir.file("eval.json")));
+  CHECK(j["step"] == 90);
+  CHECK(j["metrics"]["val_mse"].get<double>() > 0.0);
+
+  const auto g = test::run_command(test::program("ude2-generate") + " --checkpoint " + dir.file("run") +
+                                   " --text 'a person walks'");
+  check_user_error(g, "model kind 'mlp_regression' cannot generate motion");
+}
+
+TEST_CASE("SIGINT to ude2-train saves a checkpoint and exits 130; the same command resumes", "[cli]") {
+  test::TempDir dir("cli-sigint");
+  const std::string cmd = test::program("ude2-train") +
+                          " --config configs/examples/regression.json --set run.threads=1 --set run.out_dir=" +
+                          dir.file("run") + " --set train.max_steps=200000 --set train.checkpoint_every=0";
+  const auto r = test::run_command(cmd + " > " + dir.file("out.txt") + " 2>&1 & pid=$!; " +
+                                   "for i in $(seq 1 300); do grep -q 'Up. 200' " + dir.file("run/train.log") +
+                                   " 2>/dev/null && break; sleep 0.1; done; kill -INT $pid; wait $pid; echo status=$?");
+  INFO(r.output << fs::read_file(dir.file("out.txt")));
+  CHECK_THAT(r.output, Contains("status=130"));
+  CHECK_THAT(fs::read_file(dir.file("out.txt")), Contains("interrupted by SIGINT at step"));
+  CheckpointStore store(dir.file("run"));
+  REQUIRE(store.latest());
+  const auto state = read_checkpoint_state(*store.latest());
+  CHECK(state.reason == "SIGINT");
+  CHECK(state.step >= 200);
+  const auto again = test::run_command(cmd + " --set train.max_steps=" + std::to_string(state.step + 10));
+  INFO(again.output);
+  CHECK(again.status == 0);
+  CHECK_THAT(again.output, Contains("resumed from") && Contains("(10 this run)"));
+}

@@ -1,0 +1,170 @@
+#include <catch2/catch.hpp>
+
+#include <csignal>
+#include <filesystem>
+#include <fstream>
+
+#include "core/fs.h"
+#include "helpers.h"
+#include "trainer_fixture.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+namespace stdfs = std::filesystem;
+
+TEST_CASE("a small real model's loss falls and validation beats the mean predictor", "[trainer]") {
+  test::TempDir dir("trainer-learn");
+  auto run = test::make_run(dir.file("run"), R"({"train": {"max_steps": 300, "log_every": 20}})");
+  const auto r = test::train(run);
+  CHECK(r.steps == 300);
+  CHECK(r.last_loss < 0.5 * r.first_loss);
+  CHECK(r.last_validation.at("val_r2") > 0.5);
+  CHECK(fs::exists(dir.file("run/config.json")));
+  CHECK(fs::exists(dir.file("run/train.log")));
+  CHECK(fs::exists(r.last_checkpoint + "/model.pt"));
+  CHECK(fs::exists(r.last_checkpoint + "/optimizer.pt"));
+  CHECK(fs::exists(r.last_checkpoint + "/config.json"));
+  const auto state = read_checkpoint_state(r.last_checkpoint);
+  CHECK(state.step == 300);
+  CHECK(state.kind == "mlp_regression");
+  CHECK(state.reason == "final");
+  CHECK(read_checkpoint_config(r.last_checkpoint) == run.resolved);
+
+  // metrics.jsonl: one JSON object per line with the documented fields.
+  std::ifstream in(dir.file("run/metrics.jsonl"));
+  int lines = 0, val_lines = 0;
+  for (std::string line; std::getline(in, line); ++lines) {
+    const auto j = Json::parse(line);
+    for (const char* key : {"step", "epoch", "stage", "name", "value", "wall_time"}) REQUIRE(j.contains(key));
+    if (j["name"] == "val/val_mse") ++val_lines;
+  }
+  CHECK(lines > 30);
+  CHECK(val_lines == 1);
+}
+
+TEST_CASE("N steps + resume + N steps equals 2N uninterrupted steps", "[trainer]") {
+  test::TempDir dir("trainer-resume");
+  // 40 steps = 5 epochs of 8 batches; the cut at 20 falls mid-epoch.
+  auto whole = test::make_run(dir.file("whole"), R"({"train": {"max_steps": 40}})");
+  test::train(whole);
+
+  auto first = test::make_run(dir.file("split"), R"({"train": {"max_steps": 20}})");
+  const auto r1 = test::train(first);
+  CHECK(r1.steps == 20);
+  auto second = test::make_run(dir.file("split"), R"({"train": {"max_steps": 40}})");
+  const auto r2 = test::train(second);
+  CHECK(r2.resumed_from == 20);
+  CHECK(r2.steps_this_run == 20);
+  CHECK(torch::equal(test::flat_parameters(*whole.task), test::flat_parameters(*second.task)));
+  // And a run with a different seed really is different (the comparison can fail).
+  auto other = test::make_run(dir.file("other"), R"({"run": {"seed": 4}, "train": {"max_steps": 40}})");
+  test::train(other);
+  CHECK_FALSE(torch::equal(test::flat_parameters(*whole.task), test::flat_parameters(*other.task)));
+}
+
+TEST_CASE("SIGTERM saves a checkpoint, and resuming it gives the uninterrupted result", "[trainer]") {
+  test::TempDir dir("trainer-signal");
+  const std::string extra = R"({"train": {"max_steps": 30, "schedule": {"kind": "cosine", "warmup_steps": 5}}})";
+  auto whole = test::make_run(dir.file("whole"), extra);
+  test::train(whole);
+
+  auto cut = test::make_run(dir.file("cut"), extra);
+  {
+    Trainer trainer(cut.cfg, cut.resolved, *cut.task);
+    trainer.on_step.push_back([](const TrainEvent& ev) {
+      if (ev.step == 13) std::raise(SIGTERM);  // a real signal, delivered to our handler
+    });
+    try {
+      trainer.run();
+      FAIL("training was not interrupted");
+    } catch (const InterruptedError& e) {
+      CHECK(e.signal == SIGTERM);
+      CHECK_THAT(e.what(), Contains("interrupted by SIGTERM at step 13") && Contains("step-00000013"));
+    }
+  }
+  const auto state = read_checkpoint_state(dir.file("cut/checkpoints/step-00000013"));
+  CHECK(state.step == 13);
+  CHECK(state.reason == "SIGTERM");
+  auto resumed = test::make_run(dir.file("cut"), extra);
+  const auto r = test::train(resumed);
+  CHECK(r.resumed_from == 13);
+  CHECK(torch::equal(test::flat_parameters(*whole.task), test::flat_parameters(*resumed.task)));
+}
+
+namespace {
+// A task whose loss turns NaN at a chosen step: the NaN stop must name it and keep the last checkpoint.
+class NanAtStep : public Task {
+ public:
+  explicit NanAtStep(int64_t bad) : bad_(bad), lin_(torch::nn::Linear(2, 1)) {}
+  std::string kind() const override { return "nan_test"; }
+  torch::nn::Module& module() override { return *lin_; }
+  int64_t steps_per_epoch() const override { return 4; }
+  void start_epoch(int64_t, uint64_t) override {}
+  Losses step(int64_t) override {
+    ++calls_;
+    auto y = lin_->forward(torch::ones({3, 2})).pow(2).mean();
+    if (calls_ == bad_) y = y * std::numeric_limits<float>::quiet_NaN();
+    return {y, {}};
+  }
+  Metrics validate() override { return {{"zero", 0.0}}; }
+
+ private:
+  int64_t bad_;
+  int64_t calls_ = 0;
+  torch::nn::Linear lin_;
+};
+}  // namespace
+
+TEST_CASE("a non-finite loss stops training, naming the step, keeping the last good checkpoint", "[trainer]") {
+  test::TempDir dir("trainer-nan");
+  auto setup = test::make_run(dir.file("run"), R"({"train": {"max_steps": 20, "checkpoint_every": 5}})");
+  NanAtStep task(8);
+  Trainer trainer(setup.cfg, setup.resolved, task);
+  try {
+    trainer.run();
+    FAIL("no divergence reported");
+  } catch (const DivergedError& e) {
+    CHECK_THAT(e.what(), Contains("non-finite loss (nan) at step 8") && Contains("step-00000005"));
+  }
+  CheckpointStore store(dir.file("run"));
+  REQUIRE(store.latest());
+  CHECK(*store.latest() == dir.file("run/checkpoints/step-00000005"));
+  CHECK(read_checkpoint_state(*store.latest()).step == 5);
+  CHECK(store.list().size() == 1);
+}
+
+TEST_CASE("the same seed reproduces a run exactly", "[trainer]") {
+  test::TempDir dir("trainer-seed");
+  auto a = test::make_run(dir.file("a"));
+  auto b = test::make_run(dir.file("b"));
+  const auto ra = test::train(a);
+  const auto rb = test::train(b);
+  CHECK(torch::equal(test::flat_parameters(*a.task), test::flat_parameters(*b.task)));
+  CHECK(ra.last_loss == rb.last_loss);
+  CHECK(ra.last_validation == rb.last_validation);
+}
+
+TEST_CASE("keep_last prunes old checkpoints but keeps the best", "[trainer]") {
+  test::TempDir dir("trainer-prune");
+  auto run = test::make_run(dir.file("run"), R"({"train": {"max_steps": 60, "checkpoint_every": 10,
+      "validate_every": 10, "keep_last": 2, "best_metric": "val_mse", "optimizer": {"lr": 0.003}}})");
+  const auto r = test::train(run);
+  CheckpointStore store(dir.file("run"));
+  const auto all = store.list();
+  const auto last = read_checkpoint_state(all.back());
+  REQUIRE(last.best_step >= 0);
+  CHECK(last.best_metric == "val_mse");
+  const std::string best_dir = dir.file("run/checkpoints/" + CheckpointStore::name_for(last.best_step));
+  CHECK(fs::exists(best_dir + "/state.json"));
+  CHECK(all.size() <= 3);
+  CHECK(all.back() == dir.file("run/checkpoints/step-00000060"));
+  CHECK(resolve_checkpoint(dir.file("run"), "best") == best_dir);
+  CHECK(resolve_checkpoint(dir.file("run"), "latest") == all.back());
+  CHECK(r.last_validation.count("val_mse") == 1);
+}
+
+TEST_CASE("best_metric must be a metric the validation reports", "[trainer]") {
+  test::TempDir dir("trainer-best-missing");
+  auto run = test::make_run(dir.file("run"), R"({"train": {"max_steps": 5, "best_metric": "val_fid"}})");
+  CHECK_THROWS_WITH(test::train(run), Contains("train.best_metric = 'val_fid'") && Contains("val_mse"));
+}
