@@ -1,0 +1,37 @@
+// MotionClip: the one in-memory motion every loader produces and every model consumes.
+#pragma once
+
+#include <string>
+
+#include <torch/types.h>
+
+#include "motion/skeleton.h"
+
+namespace ude2 {
+
+struct MotionClip {
+  Skeleton skeleton;
+  double fps = 30.0;                 // frames per second
+  torch::Tensor root_translation;    // [T, 3] float32, root (joint 0) position, in skeleton units
+  torch::Tensor rotations;           // [T, J, 3] float32, local joint rotations, axis-angle (radians)
+
+  int64_t num_frames() const { return root_translation.defined() ? root_translation.size(0) : 0; }
+  double duration() const { return fps > 0 ? num_frames() / fps : 0.0; }
+  // Throws UserError (naming `where`) when shapes disagree with the skeleton or values are not finite.
+  void validate(const std::string& where) const;
+};
+
+// Frames [begin, end) of a clip.
+MotionClip slice(const MotionClip& clip, int64_t begin, int64_t end);
+
+// Resample to `fps`: slerp between neighbouring frames for rotations, linear for translation.
+// Exact integer down-sampling ratios (120 -> 30) pick every n-th frame.
+MotionClip resample(const MotionClip& clip, double fps);
+
+// Left/right mirror through the x = 0 plane (the skeleton's lateral axis is x), swapping paired joints.
+MotionClip mirror(const MotionClip& clip);
+
+// Global joint positions [T, J, 3] in skeleton units (forward kinematics of the clip).
+torch::Tensor joint_positions(const MotionClip& clip);
+
+}  // namespace ude2
