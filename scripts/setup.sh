@@ -28,7 +28,9 @@ packages=(
   # audio decode and resampling, beats/onsets, npz, figures
   libsndfile1-dev libsamplerate0-dev libaubio-dev libzip-dev libcairo2-dev
   # the synthetic world's audio: General MIDI synthesis and speech synthesis
-  fluidsynth fluid-soundfont-gm flite flite1-dev
+  fluidsynth libfluidsynth-dev fluid-soundfont-gm flite flite1-dev
+  # benchmarks: assimp's BVH importer is the comparison point for BVH loading
+  libassimp-dev
 )
 
 missing=()

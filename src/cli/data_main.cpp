@@ -1,23 +1,63 @@
-// ude2-data: data tools (environment report now; synth, stats, tokenize as the data issues land).
+// ude2-data: inspect, convert and summarise data (synth arrives with the synthetic-world issue).
 #include <iostream>
+#include <map>
 
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include "cli/common.h"
+#include "core/fs.h"
+#include "core/log.h"
 #include "core/runtime.h"
+#include "data/dataset.h"
+#include "data/inspect.h"
 
 int main(int argc, char** argv) {
-  CLI::App app{"ude2-data: build, inspect and convert data sets."};
+  CLI::App app{"ude2-data: inspect, convert and summarise motion, audio and dataset files."};
   app.require_subcommand(1);
+
   auto* env = app.add_subcommand("env", "print the LibTorch build, BLAS and thread settings this binary runs with");
   int64_t threads = 0;
   env->add_option("--threads", threads, "intra-op threads to set (0: all cores)");
+
+  auto* info = app.add_subcommand("info", "summarise motion (bvh, npz, npy, pkl), audio or TextGrid files");
+  std::vector<std::string> info_files;
+  info->add_option("files", info_files, "files to describe")->required();
+
+  auto* convert = app.add_subcommand("convert", "convert motion between BVH and npz");
+  std::string in, out, skeleton;
+  bool joints = false;
+  double fps = 0;
+  convert->add_option("input", in, "input motion (.bvh, or .npz written by ude2 / AMASS-like)")->required();
+  convert->add_option("output", out, "output motion (.bvh or .npz)")->required();
+  convert->add_flag("--joints", joints, "npz output: also store FK joint positions [T, J, 3] as 'joints'");
+  convert->add_option("--skeleton", skeleton, "skeleton preset for AMASS-like npz input without one (smpl24, smplx55)");
+  convert->add_option("--fps", fps, "resample to this frame rate");
+
+  auto* stats = app.add_subcommand("stats", "print clip counts, durations and label balance of a config's datasets");
+  ude2::cli::ConfigArgs stats_args;
+  ude2::cli::add_config_options(*stats, stats_args);
+
+  std::string log_level = "warn";
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
+
   return ude2::cli::run_main(app, argc, argv, [&] {
+    ude2::log::init(log_level);
     if (*env) {
       const int n = ude2::runtime::set_threads(threads);
       std::cout << "ude2 " << UDE2_VERSION << "\nintra-op threads: " << n << "\n" << at::get_parallel_info() << "\n"
                 << at::show_config() << "\n";
+    } else if (*info) {
+      ude2::runtime::set_threads(1);
+      for (const auto& f : info_files) std::cout << ude2::describe_file(f) << "\n";
+    } else if (*convert) {
+      ude2::runtime::set_threads(1);
+      std::cout << ude2::convert_motion(in, out, joints, skeleton, fps) << "\n";
+    } else if (*stats) {
+      auto doc = ude2::config::load(stats_args.config);
+      for (const auto& s : stats_args.sets) ude2::config::apply_override(doc, s);
+      ude2::runtime::set_threads(0);
+      std::cout << ude2::dataset_stats(doc);
     }
     return 0;
   });

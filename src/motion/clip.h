@@ -14,6 +14,8 @@ struct MotionClip {
   double fps = 30.0;                 // frames per second
   torch::Tensor root_translation;    // [T, 3] float32, root (joint 0) position, in skeleton units
   torch::Tensor rotations;           // [T, J, 3] float32, local joint rotations, axis-angle (radians)
+  torch::Tensor joint_offsets;       // [T, J, 3] float32 per-frame local offsets (BVH position channels on
+                                     // non-root joints); undefined when skeleton.offsets hold for every frame
 
   int64_t num_frames() const { return root_translation.defined() ? root_translation.size(0) : 0; }
   double duration() const { return fps > 0 ? num_frames() / fps : 0.0; }
@@ -21,14 +23,18 @@ struct MotionClip {
   void validate(const std::string& where) const;
 };
 
-// Frames [begin, end) of a clip.
+// Frames [begin, end) of a clip; UserError unless 0 <= begin <= end <= T.
 MotionClip slice(const MotionClip& clip, int64_t begin, int64_t end);
 
 // Resample to `fps`: slerp between neighbouring frames for rotations, linear for translation.
-// Exact integer down-sampling ratios (120 -> 30) pick every n-th frame.
+// Exact integer down-sampling ratios (120 -> 30) pick every n-th frame. Output frames:
+// floor((T - 1) * fps / clip.fps) + 1, frame k at source time k / fps.
 MotionClip resample(const MotionClip& clip, double fps);
 
-// Left/right mirror through the x = 0 plane (the skeleton's lateral axis is x), swapping paired joints.
+// Left/right mirror through the x = 0 plane (the skeleton's lateral axis is x), swapping paired joints
+// (mirror_pairs): axis-angle (x, y, z) -> (x, -y, -z), translation and per-frame offsets x -> -x. The skeleton
+// is kept as it is, so the result is an exact reflection only for a left/right symmetric rest skeleton
+// (SMPL's offsets are nearly, not exactly, symmetric). mirror(mirror(c)) == c.
 MotionClip mirror(const MotionClip& clip);
 
 // Global joint positions [T, J, 3] in skeleton units (forward kinematics of the clip).

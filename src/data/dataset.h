@@ -1,0 +1,146 @@
+// Datasets: every loader turns its files into Samples {clip, domain, condition, name, split}.
+// A dataset is first an index of cheap SampleRefs (paths, crops, labels), so a config is checked and
+// split before anything heavy is parsed; Dataset::load turns one ref into a Sample and is thread-safe,
+// so batches can be prepared in the background.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <torch/types.h>
+
+#include "core/config.h"
+#include "motion/clip.h"
+
+namespace ude2 {
+
+enum class Domain { text, music, speech };
+std::string domain_name(Domain d);
+// UserError naming `where` for anything but text, music, speech.
+Domain parse_domain(const std::string& name, const std::string& where);
+
+struct Caption {
+  std::string text;      // the caption
+  std::string tokens;    // HumanML3D's "word/POS" tokens ("" when absent)
+  double start = 0.0;    // seconds into the clip this caption covers
+  double end = 0.0;      // end in seconds (0: to the end of the clip)
+};
+
+struct Word {
+  std::string text;
+  double start = 0.0;  // seconds
+  double end = 0.0;
+};
+
+struct Condition {
+  Domain domain = Domain::text;
+  std::vector<Caption> captions;  // text: several paraphrases
+  std::string audio_path;         // music / speech: the audio file
+  torch::Tensor waveform;         // [N] float32 mono at 16 kHz (filled when audio is loaded)
+  int64_t speaker = -1;           // speech: speaker id
+  std::vector<Word> words;        // speech: word timings
+  std::string genre;              // music: genre label
+  std::string content;            // Bandai-Namco: content label (walk, wave-left-hand, ...)
+  std::string style;              // style label (active, elderly, ...)
+};
+
+struct Sample {
+  std::string name;
+  std::string split;      // train, val, test
+  MotionClip clip;        // rotations + root translation (empty for HumanML3D's vector route)
+  Condition condition;
+  torch::Tensor features; // the source's own feature vectors when it has them (HumanML3D 263-D) [T, D]
+  torch::Tensor joints;   // joint positions [T, J, 3] when the source gives them (HumanML3D)
+};
+
+struct SampleRef {
+  std::string name;             // unique within the dataset (mirrored copies get an "M" prefix)
+  std::string split;            // train, val, test
+  Domain domain = Domain::text;
+  std::string motion_path;      // motion file
+  std::string audio_path;       // audio file ("" for text)
+  std::string text_path;        // captions file
+  std::string align_path;       // word alignment (TextGrid)
+  std::string label_path;       // label file (Bandai-Namco json)
+  int64_t begin = 0;            // crop of the source motion, in target-fps frames
+  int64_t end = -1;             // -1: to the end
+  bool mirror = false;          // load mirrored (left <-> right)
+  int64_t speaker = -1;
+  std::string genre, content, style;
+};
+
+struct SplitOptions {
+  double val_fraction = 0.1;   // for datasets without split lists: share of clips held out for validation
+  double test_fraction = 0.1;  // ... and for testing
+  int64_t seed = 1;            // the hold-out draw
+};
+
+struct DatasetOptions {
+  std::string kind;                   // humanml3d, amass, aistpp, beat, bandai
+  std::string root;                   // dataset folder
+  std::vector<std::string> domains;   // synth: which domains to read (text, music, speech)
+  double fps = 0.0;                   // target frame rate (0: the kind's default)
+  int64_t max_clips = 0;              // read at most this many clips per split (0: all)
+  bool load_audio = true;             // decode audio into Condition::waveform
+  bool mirror = true;                 // humanml3d/amass: include the mirrored "M" copies listed in index.csv
+  std::string skeleton;               // amass/aistpp/beat npz: skeleton preset (default per kind)
+  std::string index;                  // amass: HumanML3D's index.csv (crops and names; "" = every npz whole)
+  std::string texts;                  // amass: HumanML3D's texts/ folder of captions
+  std::string splits;                 // amass: folder with HumanML3D's train/val/test.txt
+  SplitOptions split;
+};
+
+template <class V>
+void describe(V& v, SplitOptions& o) {
+  v.field("val_fraction", o.val_fraction, config::in_range(0, 0.9));
+  v.field("test_fraction", o.test_fraction, config::in_range(0, 0.9));
+  v.field("seed", o.seed, config::at_least(0));
+}
+
+template <class V>
+void describe(V& v, DatasetOptions& o) {
+  v.field("kind", o.kind, config::one_of({"humanml3d", "amass", "aistpp", "beat", "bandai"}));
+  v.field("root", o.root);
+  v.field("domains", o.domains, config::one_of({"text", "music", "speech"}));
+  v.field("fps", o.fps, config::in_range(0, 1000));
+  v.field("max_clips", o.max_clips, config::at_least(0));
+  v.field("load_audio", o.load_audio);
+  v.field("mirror", o.mirror);
+  v.field("skeleton", o.skeleton, config::one_of({"", "smpl24", "smplx55"}));
+  v.field("index", o.index);
+  v.field("texts", o.texts);
+  v.field("splits", o.splits);
+  v.section("split", o.split);
+}
+
+class Dataset {
+ public:
+  virtual ~Dataset() = default;
+  virtual std::string kind() const = 0;
+  // Every clip of every split.
+  const std::vector<SampleRef>& index() const { return index_; }
+  // The refs of one split ("train", "val", "test").
+  std::vector<SampleRef> split(const std::string& name) const;
+  // Parse one clip; thread-safe; UserError naming the file on bad input.
+  virtual Sample load(const SampleRef& ref) const = 0;
+  double fps() const { return fps_; }
+
+ protected:
+  std::vector<SampleRef> index_;
+  double fps_ = 30.0;
+};
+
+// Check the options (root exists, kind known) and build the index. `where` names the config key for errors.
+std::unique_ptr<Dataset> open_dataset(const DatasetOptions& options, const std::string& where);
+
+// Deterministic split of names by hash of (name, seed): the same clip always lands in the same split.
+std::string assign_split(const std::string& name, const SplitOptions& o);
+
+// Captions from a HumanML3D texts file: one "caption#tokens#start#end" per line (start/end in seconds, 0 = whole).
+std::vector<Caption> read_captions(const std::string& path);
+
+// Natural-language captions for a Bandai-Namco content/style pair, several paraphrases.
+std::vector<Caption> bandai_captions(const std::string& content, const std::string& style);
+
+}  // namespace ude2

@@ -1,0 +1,609 @@
+#include "io/bvh.h"
+
+#include <algorithm>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <map>
+#include <string_view>
+
+#include "core/error.h"
+#include "core/fs.h"
+#include "motion/fk.h"
+#include "motion/rotations.h"
+
+namespace ude2::io {
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+bool is_space(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n' || c == '\f' || c == '\v'; }
+
+// A BVH text cursor that knows its line number, for "PATH:LINE: ..." errors.
+class Parser {
+ public:
+  Parser(const std::string& text, const std::string& path) : text_(text), path_(path) {}
+
+  [[noreturn]] void fail(int64_t line, const std::string& what) const {
+    throw UserError(path_ + ":" + std::to_string(line) + ": " + what);
+  }
+  [[noreturn]] void fail(const std::string& what) const { fail(line_, what); }
+
+  bool at_end() {
+    skip_space();
+    return pos_ >= text_.size();
+  }
+  int64_t line() const { return line_; }
+
+  // Next whitespace-separated word ("" at the end of the text); its line is token_line().
+  std::string_view token() {
+    skip_space();
+    token_line_ = line_;
+    const size_t start = pos_;
+    while (pos_ < text_.size() && !is_space(text_[pos_])) ++pos_;
+    return std::string_view(text_).substr(start, pos_ - start);
+  }
+  int64_t token_line() const { return token_line_; }
+
+  // The rest of the current line, trimmed (joint names may contain spaces).
+  std::string rest_of_line() {
+    while (pos_ < text_.size() && (text_[pos_] == ' ' || text_[pos_] == '\t')) ++pos_;
+    const size_t start = pos_;
+    while (pos_ < text_.size() && text_[pos_] != '\n') ++pos_;
+    size_t end = pos_;
+    while (end > start && is_space(text_[end - 1])) --end;
+    return text_.substr(start, end - start);
+  }
+
+  void expect(std::string_view word, const std::string& context) {
+    const auto t = token();
+    if (t != word) fail(token_line_, found(t) + " " + context + ", expected " + quote(std::string(word)));
+  }
+
+  double number(const std::string& what) {
+    const auto t = token();
+    double v = 0;
+    if (!parse_double(t, v)) fail(token_line_, what + " is " + found_word(t) + ", expected a number");
+    return v;
+  }
+
+  static std::string found(std::string_view t) {
+    return t.empty() ? std::string("end of file") : "found " + quote(std::string(t));
+  }
+  static std::string found_word(std::string_view t) {
+    return t.empty() ? std::string("missing (end of file)") : quote(std::string(t));
+  }
+
+  static bool parse_double(std::string_view t, double& v) {
+    const char* b = t.data();
+    const char* e = b + t.size();
+    if (b != e && *b == '+') ++b;  // from_chars does not take a leading '+'
+    if (b == e) return false;
+    const auto r = std::from_chars(b, e, v);
+    return r.ec == std::errc() && r.ptr == e;
+  }
+
+  // Frame rows: parse the values of the next non-blank line into `out`; false at the end of the text.
+  // Sets `line_of_row`; counts values; a non-number throws.
+  bool row(std::vector<double>& out, int64_t frame, int64_t& count, int64_t& line_of_row) {
+    // Skip blank lines.
+    while (true) {
+      size_t p = pos_;
+      while (p < text_.size() && (text_[p] == ' ' || text_[p] == '\t' || text_[p] == '\r')) ++p;
+      if (p >= text_.size()) {
+        pos_ = p;
+        return false;
+      }
+      if (text_[p] == '\n') {
+        pos_ = p + 1;
+        ++line_;
+        continue;
+      }
+      pos_ = p;
+      break;
+    }
+    line_of_row = line_;
+    count = 0;
+    const char* s = text_.data();
+    const size_t n = text_.size();
+    while (true) {
+      while (pos_ < n && (s[pos_] == ' ' || s[pos_] == '\t' || s[pos_] == '\r')) ++pos_;
+      if (pos_ >= n) break;
+      if (s[pos_] == '\n') {
+        ++pos_;
+        ++line_;
+        break;
+      }
+      const char* b = s + pos_;
+      const char* e = b;
+      while (e < s + n && !is_space(*e)) ++e;
+      const char* vb = (*b == '+') ? b + 1 : b;
+      double v = 0;
+      const auto r = std::from_chars(vb, e, v);
+      if (r.ec != std::errc() || r.ptr != e || vb == e)
+        fail(line_, "frame " + std::to_string(frame) + " value " + std::to_string(count + 1) + " " +
+                        quote(std::string(b, e)) + " is not a number, expected numbers only");
+      out.push_back(v);
+      ++count;
+      pos_ = static_cast<size_t>(e - s);
+    }
+    return true;
+  }
+
+  // Consume the remainder of the current line (after "Frame Time: t").
+  void end_line() {
+    while (pos_ < text_.size() && text_[pos_] != '\n') {
+      if (!is_space(text_[pos_])) fail("unexpected " + quote(rest_of_line()) + " after Frame Time, expected a new line");
+      ++pos_;
+    }
+    if (pos_ < text_.size()) {
+      ++pos_;
+      ++line_;
+    }
+  }
+
+ private:
+  void skip_space() {
+    while (pos_ < text_.size() && is_space(text_[pos_])) {
+      if (text_[pos_] == '\n') ++line_;
+      ++pos_;
+    }
+  }
+
+  const std::string& text_;
+  const std::string& path_;
+  size_t pos_ = 0;
+  int64_t line_ = 1;
+  int64_t token_line_ = 1;
+};
+
+bool channel_of(std::string_view name, BvhChannel& c) {
+  static const std::pair<const char*, BvhChannel> table[] = {
+      {"Xposition", BvhChannel::x_position}, {"Yposition", BvhChannel::y_position},
+      {"Zposition", BvhChannel::z_position}, {"Xrotation", BvhChannel::x_rotation},
+      {"Yrotation", BvhChannel::y_rotation}, {"Zrotation", BvhChannel::z_rotation}};
+  for (const auto& [n, ch] : table) {
+    if (name == n) {
+      c = ch;
+      return true;
+    }
+  }
+  return false;
+}
+
+bool is_rotation(BvhChannel c) { return static_cast<int>(c) >= 3; }
+int axis_of(BvhChannel c) { return static_cast<int>(c) % 3; }
+
+// One "{ ... }" joint block; the opening brace is already consumed.
+void parse_block(Parser& p, BvhData& data, int64_t self) {
+  bool have_offset = false;
+  const auto name = [&] { return quote(data.joints[self].name); };
+  while (true) {
+    const auto t = p.token();
+    const int64_t line = p.token_line();
+    if (t.empty()) p.fail(line, "unexpected end of file inside joint " + name() + ", expected '}'");
+    if (t == "}") break;
+    if (t == "OFFSET") {
+      for (int k = 0; k < 3; ++k) data.joints[self].offset[k] = p.number("OFFSET of joint " + name());
+      have_offset = true;
+    } else if (t == "CHANNELS") {
+      if (data.joints[self].end_site) p.fail(line, "CHANNELS in End Site of " + name() + ", expected OFFSET only");
+      const double n = p.number("CHANNELS count of joint " + name());
+      if (n < 0 || n > 6 || n != std::floor(n))
+        p.fail(line, "CHANNELS count " + std::to_string(n) + " of joint " + name() + ", expected 0 to 6");
+      for (int k = 0; k < static_cast<int>(n); ++k) {
+        const auto c = p.token();
+        BvhChannel ch{};
+        if (!channel_of(c, ch))
+          p.fail(p.token_line(), "unknown channel " + Parser::found_word(c) + " in joint " + name() +
+                                     ", expected one of Xposition Yposition Zposition Xrotation Yrotation Zrotation");
+        auto& chans = data.joints[self].channels;
+        if (std::find(chans.begin(), chans.end(), ch) != chans.end())
+          p.fail(p.token_line(), "channel " + quote(std::string(c)) + " twice in joint " + name() +
+                                     ", expected each channel at most once");
+        chans.push_back(ch);
+      }
+    } else if (t == "JOINT" || t == "End") {
+      if (data.joints[self].end_site) p.fail(line, quote(std::string(t)) + " inside an End Site, expected '}'");
+      BvhJoint child;
+      child.parent = self;
+      if (t == "JOINT") {
+        child.name = p.rest_of_line();
+        if (child.name.empty()) p.fail(line, "JOINT without a name, expected 'JOINT name'");
+      } else {
+        p.expect("Site", "after 'End'");
+        p.rest_of_line();  // some exporters put a name after "End Site"
+        child.name = data.joints[self].name + "_end";
+        child.end_site = true;
+      }
+      data.joints.push_back(std::move(child));
+      const auto child_index = static_cast<int64_t>(data.joints.size()) - 1;
+      p.expect("{", "after " + std::string(t == "JOINT" ? "JOINT " : "End Site of ") +
+                        quote(data.joints[t == "JOINT" ? child_index : self].name));
+      parse_block(p, data, child_index);
+    } else {
+      p.fail(line, "unexpected " + quote(std::string(t)) + " in joint " + name() +
+                       ", expected OFFSET, CHANNELS, JOINT, End Site or '}'");
+    }
+  }
+  if (!have_offset) p.fail(p.token_line(), "joint " + name() + " has no OFFSET, expected 'OFFSET x y z'");
+}
+
+}  // namespace
+
+const char* channel_name(BvhChannel c) {
+  static const char* names[] = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"};
+  return names[static_cast<int>(c)];
+}
+
+int64_t BvhData::num_channels() const {
+  int64_t n = 0;
+  for (const auto& j : joints) n += static_cast<int64_t>(j.channels.size());
+  return n;
+}
+
+std::vector<int64_t> BvhData::channel_starts() const {
+  std::vector<int64_t> starts(joints.size());
+  int64_t n = 0;
+  for (size_t j = 0; j < joints.size(); ++j) {
+    starts[j] = n;
+    n += static_cast<int64_t>(joints[j].channels.size());
+  }
+  return starts;
+}
+
+std::string rotation_order(const BvhJoint& joint) {
+  std::string order;
+  for (auto c : joint.channels) {
+    if (is_rotation(c)) order.push_back("XYZ"[axis_of(c)]);
+  }
+  if (order.empty()) return order;
+  for (char a : std::string("XYZ")) {
+    if (order.find(a) == std::string::npos) order.push_back(a);
+  }
+  return order;
+}
+
+BvhData parse_bvh(const std::string& text, const std::string& path) {
+  Parser p(text, path);
+  BvhData data;
+  p.expect("HIERARCHY", "at the start of the file");
+  p.expect("ROOT", "after HIERARCHY");
+  BvhJoint root;
+  root.name = p.rest_of_line();
+  if (root.name.empty()) p.fail("ROOT without a name, expected 'ROOT name'");
+  data.joints.push_back(root);
+  p.expect("{", "after ROOT " + quote(root.name));
+  parse_block(p, data, 0);
+
+  auto t = p.token();
+  if (t == "ROOT") p.fail(p.token_line(), "a second ROOT, expected one skeleton per file and then MOTION");
+  if (t != "MOTION")
+    p.fail(p.token_line(), (t.empty() ? std::string("truncated file: end of file") : Parser::found(t)) +
+                               " after the hierarchy, expected 'MOTION'");
+  p.expect("Frames:", "in the MOTION header");
+  const double frames = p.number("Frames");
+  if (frames < 0 || frames != std::floor(frames))
+    p.fail(p.token_line(), "Frames: " + std::to_string(frames) + ", expected a whole number >= 0");
+  p.expect("Frame", "after Frames");
+  p.expect("Time:", "after 'Frame'");
+  data.frame_time = p.number("Frame Time");
+  if (!(data.frame_time > 0) || !std::isfinite(data.frame_time))
+    p.fail(p.token_line(), "Frame Time " + std::to_string(data.frame_time) + ", expected seconds > 0");
+  p.end_line();
+
+  data.num_frames = static_cast<int64_t>(frames);
+  const int64_t channels = data.num_channels();
+  data.frames.reserve(static_cast<size_t>(data.num_frames * channels));
+  for (int64_t k = 1; k <= data.num_frames; ++k) {
+    int64_t count = 0, line = 0;
+    if (!p.row(data.frames, k, count, line))
+      p.fail("truncated file: " + std::to_string(k - 1) + " frames, expected " + std::to_string(data.num_frames) +
+             " (Frames:)");
+    if (count != channels)
+      p.fail(line, "frame " + std::to_string(k) + " has " + std::to_string(count) + " values, expected " +
+                       std::to_string(channels));
+  }
+  if (!p.at_end())
+    p.fail("more frames than the " + std::to_string(data.num_frames) + " declared by Frames:, expected the end of file");
+  return data;
+}
+
+BvhData read_bvh_data(const std::string& path) { return parse_bvh(fs::read_file(path), path); }
+
+namespace {
+
+void append_number(std::string& out, double v, int precision) {
+  char buf[64];
+  auto r = std::to_chars(buf, buf + sizeof(buf), v, std::chars_format::fixed, precision);
+  if (r.ec != std::errc()) r = std::to_chars(buf, buf + sizeof(buf), v);  // huge values
+  out.append(buf, r.ptr);
+}
+
+void format_joint(const BvhData& data, const std::vector<std::vector<int64_t>>& children, int64_t j, int depth,
+                  int precision, std::string& out) {
+  const auto& joint = data.joints[j];
+  const std::string indent(depth, '\t');
+  if (joint.end_site) out += indent + "End Site\n";
+  else out += indent + (joint.parent < 0 ? "ROOT " : "JOINT ") + joint.name + "\n";
+  out += indent + "{\n" + indent + "\tOFFSET";
+  for (double v : joint.offset) {
+    out += ' ';
+    append_number(out, v, precision);
+  }
+  out += '\n';
+  if (!joint.end_site) {
+    out += indent + "\tCHANNELS " + std::to_string(joint.channels.size());
+    for (auto c : joint.channels) out += std::string(" ") + channel_name(c);
+    out += '\n';
+  }
+  for (auto c : children[j]) format_joint(data, children, c, depth + 1, precision, out);
+  out += indent + "}\n";
+}
+
+}  // namespace
+
+std::string format_bvh(const BvhData& data, int precision) {
+  if (data.joints.empty()) throw UserError("format_bvh: no joints, expected a skeleton");
+  std::vector<std::vector<int64_t>> children(data.joints.size());
+  for (size_t j = 1; j < data.joints.size(); ++j) children[data.joints[j].parent].push_back(j);
+  std::string out = "HIERARCHY\n";
+  format_joint(data, children, 0, 0, precision, out);
+  char ft[64];
+  auto r = std::to_chars(ft, ft + sizeof(ft), data.frame_time, std::chars_format::general, 10);
+  out += "MOTION\nFrames: " + std::to_string(data.num_frames) + "\nFrame Time: " + std::string(ft, r.ptr) + "\n";
+  const int64_t c = data.num_channels();
+  out.reserve(out.size() + data.frames.size() * (precision + 6));
+  for (int64_t t = 0; t < data.num_frames; ++t) {
+    for (int64_t k = 0; k < c; ++k) {
+      if (k) out += ' ';
+      append_number(out, data.frames[t * c + k], precision);
+    }
+    out += '\n';
+  }
+  return out;
+}
+
+void write_bvh_data(const std::string& path, const BvhData& data, int precision) {
+  fs::write_file_atomic(path, format_bvh(data, precision));
+}
+
+double guess_metres_per_unit(double height) {
+  if (!(height > 0) || !std::isfinite(height)) return 1.0;
+  const double units[] = {1.0, 0.01, 0.001, 0.0254, 0.0254 / 0.45};
+  double best = 1.0, best_err = 1e300;
+  for (double u : units) {
+    const double err = std::abs(std::log(height * u / 1.7));
+    if (err < best_err) {
+      best_err = err;
+      best = u;
+    }
+  }
+  return best;
+}
+
+MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhReadOptions& options) {
+  if (data.joints.empty()) throw UserError("bvh " + quote(name) + ": no joints, expected a skeleton");
+  const auto all_starts = data.channel_starts();
+  const int64_t channels = data.num_channels();
+  const int64_t t = data.num_frames;
+  if (static_cast<int64_t>(data.frames.size()) != t * channels)
+    throw UserError("bvh " + quote(name) + ": " + std::to_string(data.frames.size()) + " frame values, expected " +
+                    std::to_string(t * channels));
+
+  // The joints the clip keeps (End Sites are leaves without channels, so dropping them changes no column).
+  std::vector<int64_t> keep, new_index(data.joints.size(), -1);
+  for (size_t j = 0; j < data.joints.size(); ++j) {
+    if (data.joints[j].end_site && !options.keep_end_sites) continue;
+    new_index[j] = static_cast<int64_t>(keep.size());
+    keep.push_back(j);
+  }
+  const auto nj = static_cast<int64_t>(keep.size());
+
+  Skeleton skel;
+  skel.name = name;
+  std::vector<double> offsets_flat;
+  bool any_end = false;
+  for (auto j : keep) {
+    const auto& bj = data.joints[j];
+    skel.joints.push_back(bj.name);
+    skel.parents.push_back(bj.parent < 0 ? -1 : new_index[bj.parent]);
+    skel.end_sites.push_back(bj.end_site);
+    any_end = any_end || bj.end_site;
+    offsets_flat.insert(offsets_flat.end(), bj.offset.begin(), bj.offset.end());
+  }
+  if (!any_end) skel.end_sites.clear();
+  auto offsets64 = torch::tensor(offsets_flat, torch::kDouble).view({nj, 3});
+  skel.offsets = offsets64.to(torch::kFloat32);
+
+  // Column gathers: one index_select builds all angles, one all positions; column `channels` is a zero column
+  // standing in for an absent channel.
+  const int64_t zero_col = channels;
+  std::vector<int64_t> rot_cols, pos_cols;
+  std::vector<std::string> orders(nj);
+  bool non_root_positions = false;
+  rot_cols.reserve(nj * 3);
+  pos_cols.reserve(nj * 3);
+  for (int64_t k = 0; k < nj; ++k) {
+    const auto& bj = data.joints[keep[k]];
+    std::string order = rotation_order(bj);
+    if (order.empty()) order = "XYZ";  // no rotation channels: all three angles read the zero column
+    orders[k] = order;
+    std::array<int64_t, 3> rc{zero_col, zero_col, zero_col}, pc{-1, -1, -1};
+    for (size_t c = 0; c < bj.channels.size(); ++c) {
+      const auto ch = bj.channels[c];
+      const int64_t col = all_starts[keep[k]] + static_cast<int64_t>(c);
+      if (is_rotation(ch)) rc[order.find("XYZ"[axis_of(ch)])] = col;
+      else pc[axis_of(ch)] = col;
+    }
+    for (int a = 0; a < 3; ++a) {
+      rot_cols.push_back(rc[a]);
+      pos_cols.push_back(pc[a] < 0 ? zero_col : pc[a]);
+      if (k > 0 && pc[a] >= 0) non_root_positions = true;
+    }
+  }
+  auto frames = torch::from_blob(const_cast<double*>(data.frames.data()), {t, channels}, torch::kDouble);
+  auto ext = torch::cat({frames, torch::zeros({t, 1}, torch::kDouble)}, 1);  // a copy: data.frames stays as is
+  auto angles = ext.index_select(1, torch::tensor(rot_cols, torch::kLong)).view({t, nj, 3}) * (kPi / 180.0);
+
+  // Local rotations, one euler_to_matrix per distinct order.
+  std::map<std::string, std::vector<int64_t>> by_order;
+  for (int64_t k = 0; k < nj; ++k) by_order[orders[k]].push_back(k);
+  torch::Tensor rotmats;
+  if (by_order.size() == 1) {
+    rotmats = euler_to_matrix(angles, by_order.begin()->first);
+  } else {
+    rotmats = torch::empty({t, nj, 3, 3}, torch::kDouble);
+    for (const auto& [order, js] : by_order) {
+      auto idx = torch::tensor(js, torch::kLong);
+      rotmats.index_copy_(1, idx, euler_to_matrix(angles.index_select(1, idx), order));
+    }
+  }
+
+  // Position channels: the root's add to its OFFSET; others replace the OFFSET component they name.
+  auto pos = ext.index_select(1, torch::tensor(pos_cols, torch::kLong)).view({t, nj, 3});
+  auto root_translation = pos.select(1, 0) + offsets64[0];
+  torch::Tensor local_offsets;  // [T, J, 3] or undefined
+  if (non_root_positions) {
+    std::vector<uint8_t> has(nj * 3);
+    for (int64_t i = 0; i < nj * 3; ++i) has[i] = (i >= 3 && pos_cols[i] != zero_col) ? 1 : 0;
+    auto mask = torch::tensor(std::vector<int64_t>(has.begin(), has.end()), torch::kLong).to(torch::kBool).view({nj, 3});
+    local_offsets = torch::where(mask, pos, offsets64.expand({t, nj, 3}));
+  }
+
+  // Body size for the unit guess and the tolerance: FK of up to 16 evenly spaced frames (rest pose without frames).
+  torch::Tensor sample_r, sample_root, sample_off;
+  if (t > 0) {
+    auto idx = torch::linspace(0, static_cast<double>(t - 1), std::min<int64_t>(t, 16), torch::kDouble)
+                   .round()
+                   .to(torch::kLong);
+    sample_r = rotmats.index_select(0, idx);
+    sample_root = root_translation.index_select(0, idx);
+    if (local_offsets.defined()) sample_off = local_offsets.index_select(0, idx);
+  } else {
+    sample_r = torch::eye(3, torch::kDouble).expand({1, nj, 3, 3});
+    sample_root = offsets64[0].unsqueeze(0);
+  }
+  Skeleton skel64 = skel;
+  skel64.offsets = offsets64;
+  skel.validate();
+  auto sample_pos = forward_kinematics(skel64, sample_r, sample_root, sample_off).positions;  // [S, J, 3]
+  // The root is left out of the body size: some files (Bandai-Namco) keep a static root on the floor at the origin
+  // while the hips walk away from it, which would make the "body" as large as the walk.
+  if (nj > 2) sample_pos = sample_pos.narrow(1, 1, nj - 1);
+  const double height =
+      (std::get<0>(sample_pos.max(1)) - std::get<0>(sample_pos.min(1))).max().item<double>();
+  skel.metres_per_unit = options.metres_per_unit > 0 ? options.metres_per_unit : guess_metres_per_unit(height);
+
+  if (local_offsets.defined()) {
+    const double moved = (local_offsets - offsets64).abs().max().item<double>();
+    if (moved <= options.offset_tolerance * height) local_offsets = torch::Tensor();
+  }
+
+  MotionClip clip;
+  clip.skeleton = std::move(skel);
+  double fps = 1.0 / data.frame_time;
+  if (std::abs(fps - std::round(fps)) <= 1e-4 * fps) fps = std::round(fps);
+  clip.fps = fps;
+  clip.root_translation = root_translation.to(torch::kFloat32).contiguous();
+  clip.rotations = matrix_to_axis_angle(rotmats).to(torch::kFloat32).contiguous();
+  if (local_offsets.defined()) clip.joint_offsets = local_offsets.to(torch::kFloat32).contiguous();
+  return clip;
+}
+
+MotionClip read_bvh(const std::string& path, const BvhReadOptions& options) {
+  auto data = read_bvh_data(path);
+  auto stem = path.substr(path.find_last_of('/') == std::string::npos ? 0 : path.find_last_of('/') + 1);
+  const auto dot = stem.find_last_of('.');
+  if (dot != std::string::npos && dot > 0) stem = stem.substr(0, dot);
+  try {
+    return bvh_to_clip(data, stem, options);
+  } catch (const UserError& e) {
+    throw UserError(path + ": " + e.what());
+  }
+}
+
+BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options) {
+  clip.validate("clip_to_bvh");
+  const auto& skel = clip.skeleton;
+  const int64_t nj = skel.num_joints();
+  const int64_t t = clip.num_frames();
+  std::string order = options.rotation_order;
+  {
+    // Validates the order (UserError naming it).
+    euler_to_matrix(torch::zeros({3}, torch::kDouble), order);
+    for (auto& ch : order) ch = static_cast<char>(std::toupper(ch));
+  }
+  const auto children = skel.children();
+  for (int64_t j = 0; j < nj; ++j) {
+    if (skel.is_end_site(j) && !children[j].empty())
+      throw UserError("clip_to_bvh: End Site joint " + quote(skel.joints[j]) + " has children, expected a leaf");
+    if (j == 0 && skel.is_end_site(0)) throw UserError("clip_to_bvh: the root cannot be an End Site");
+  }
+  auto offsets64 = skel.offsets.to(torch::kDouble).contiguous();
+
+  // Joints whose per-frame offsets differ from the rest offset get position channels.
+  std::vector<bool> moving(nj, false);
+  if (clip.joint_offsets.defined() && t > 0) {
+    auto jo = clip.joint_offsets.to(torch::kDouble);
+    const double scale = std::max(1e-12, offsets64.abs().max().item<double>());
+    auto diff = std::get<0>((jo - offsets64).abs().view({t, nj * 3}).max(0)).view({nj, 3}).amax(1).contiguous();
+    const double* d = diff.data_ptr<double>();
+    for (int64_t j = 1; j < nj; ++j) moving[j] = d[j] > 1e-6 * scale;
+  }
+
+  // Depth-first order: BVH nests children in their parent's block, so rows follow this order.
+  std::vector<int64_t> dfs, stack{0};
+  while (!stack.empty()) {
+    const auto j = stack.back();
+    stack.pop_back();
+    dfs.push_back(j);
+    for (auto it = children[j].rbegin(); it != children[j].rend(); ++it) stack.push_back(*it);
+  }
+  std::vector<int64_t> slot(nj);
+  for (size_t k = 0; k < dfs.size(); ++k) slot[dfs[k]] = static_cast<int64_t>(k);
+
+  BvhData data;
+  data.frame_time = 1.0 / clip.fps;
+  data.num_frames = t;
+  std::vector<BvhChannel> rot_channels;
+  for (char a : order) rot_channels.push_back(static_cast<BvhChannel>(3 + (a - 'X')));
+  const std::vector<BvhChannel> pos_channels{BvhChannel::x_position, BvhChannel::y_position, BvhChannel::z_position};
+  // Column sources in src = [positions (J*3) | angles (J*3)].
+  std::vector<int64_t> cols;
+  const double* off = offsets64.data_ptr<double>();
+  for (auto j : dfs) {
+    BvhJoint bj;
+    bj.name = skel.joints[j];
+    bj.parent = skel.parents[j] < 0 ? -1 : slot[skel.parents[j]];
+    bj.offset = {off[j * 3], off[j * 3 + 1], off[j * 3 + 2]};
+    bj.end_site = skel.is_end_site(j);
+    if (!bj.end_site) {
+      if (j == 0 || moving[j]) {
+        bj.channels = pos_channels;
+        for (int a = 0; a < 3; ++a) cols.push_back(j * 3 + a);
+      }
+      bj.channels.insert(bj.channels.end(), rot_channels.begin(), rot_channels.end());
+      for (int a = 0; a < 3; ++a) cols.push_back(nj * 3 + j * 3 + a);
+    }
+    data.joints.push_back(std::move(bj));
+  }
+
+  if (t > 0) {
+    auto euler = matrix_to_euler(axis_angle_to_matrix(clip.rotations.to(torch::kDouble)), order) * (180.0 / kPi);
+    auto positions = clip.joint_offsets.defined() ? clip.joint_offsets.to(torch::kDouble).clone()
+                                                  : offsets64.expand({t, nj, 3}).clone();
+    positions.select(1, 0).copy_(clip.root_translation.to(torch::kDouble) - offsets64[0]);
+    auto src = torch::cat({positions.reshape({t, nj * 3}), euler.reshape({t, nj * 3})}, 1);
+    auto rows = src.index_select(1, torch::tensor(cols, torch::kLong)).contiguous();
+    data.frames.assign(rows.data_ptr<double>(), rows.data_ptr<double>() + rows.numel());
+  }
+  return data;
+}
+
+void write_bvh(const std::string& path, const MotionClip& clip, const BvhWriteOptions& options) {
+  write_bvh_data(path, clip_to_bvh(clip, options), options.precision);
+}
+
+}  // namespace ude2::io

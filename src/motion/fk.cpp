@@ -1,0 +1,88 @@
+#include "motion/fk.h"
+
+#include <algorithm>
+
+#include "core/error.h"
+#include "motion/clip.h"
+#include "motion/rotations.h"
+
+namespace ude2 {
+
+namespace {
+
+torch::Tensor index_tensor(const std::vector<int64_t>& v) {
+  return torch::tensor(v, torch::kLong);
+}
+
+}  // namespace
+
+FkResult forward_kinematics(const Skeleton& skeleton, const torch::Tensor& local_rotmats,
+                            const torch::Tensor& root_translation, const torch::Tensor& joint_offsets) {
+  const int64_t n = skeleton.num_joints();
+  TORCH_CHECK(local_rotmats.dim() >= 3 && local_rotmats.size(-3) == n && local_rotmats.size(-2) == 3 &&
+                  local_rotmats.size(-1) == 3,
+              "forward_kinematics: local_rotmats must be [..., ", n, ", 3, 3], got ", local_rotmats.sizes());
+  TORCH_CHECK(root_translation.size(-1) == 3, "forward_kinematics: root_translation must be [..., 3], got ",
+              root_translation.sizes());
+  const auto dtype = local_rotmats.scalar_type();
+  const int64_t joint_dim = local_rotmats.dim() - 3;  // index of J in [..., J, 3, 3]
+  auto lead = local_rotmats.sizes().slice(0, joint_dim).vec();
+
+  // Local offsets broadcast to [..., J, 3].
+  torch::Tensor offsets;
+  if (joint_offsets.defined()) {
+    TORCH_CHECK(joint_offsets.size(-2) == n && joint_offsets.size(-1) == 3,
+                "forward_kinematics: joint_offsets must be [..., ", n, ", 3], got ", joint_offsets.sizes());
+    offsets = joint_offsets.to(dtype);
+  } else {
+    offsets = skeleton.offsets.to(local_rotmats.device(), dtype);
+  }
+  auto pos_sizes = lead;
+  pos_sizes.push_back(n);
+  pos_sizes.push_back(3);
+  offsets = offsets.expand(pos_sizes);
+
+  // Joints grouped by depth; parents come before children, so one pass assigns depths.
+  std::vector<int64_t> depth(n, 0);
+  int64_t max_depth = 0;
+  for (int64_t j = 1; j < n; ++j) {
+    depth[j] = depth[skeleton.parents[j]] + 1;
+    max_depth = std::max(max_depth, depth[j]);
+  }
+  std::vector<std::vector<int64_t>> level_joints(max_depth + 1), level_parents(max_depth + 1);
+  for (int64_t j = 1; j < n; ++j) {
+    level_joints[depth[j]].push_back(j);
+    level_parents[depth[j]].push_back(skeleton.parents[j]);
+  }
+
+  auto rot_sizes = lead;
+  rot_sizes.push_back(n);
+  rot_sizes.push_back(3);
+  rot_sizes.push_back(3);
+  auto global_rot = torch::empty(rot_sizes, local_rotmats.options());
+  auto global_pos = torch::empty(pos_sizes, local_rotmats.options());
+  global_rot.select(joint_dim, 0).copy_(local_rotmats.select(joint_dim, 0));
+  auto trans_sizes = lead;
+  trans_sizes.push_back(3);
+  global_pos.select(joint_dim, 0).copy_(root_translation.to(dtype).expand(trans_sizes));
+  for (int64_t d = 1; d <= max_depth; ++d) {
+    const auto& js = level_joints[d];
+    if (js.empty()) continue;
+    auto idx = index_tensor(js).to(local_rotmats.device());
+    auto pidx = index_tensor(level_parents[d]).to(local_rotmats.device());
+    auto parent_rot = global_rot.index_select(joint_dim, pidx);             // [..., k, 3, 3]
+    auto parent_pos = global_pos.index_select(joint_dim, pidx);             // [..., k, 3]
+    auto local = local_rotmats.index_select(joint_dim, idx);                // [..., k, 3, 3]
+    auto off = offsets.index_select(joint_dim, idx);                        // [..., k, 3]
+    global_rot.index_copy_(joint_dim, idx, matmul3(parent_rot, local));
+    global_pos.index_copy_(joint_dim, idx, parent_pos + matvec3(parent_rot, off));
+  }
+  return {global_pos, global_rot};
+}
+
+torch::Tensor joint_positions(const MotionClip& clip) {
+  auto rotmats = axis_angle_to_matrix(clip.rotations);
+  return forward_kinematics(clip.skeleton, rotmats, clip.root_translation, clip.joint_offsets).positions;
+}
+
+}  // namespace ude2

@@ -1,0 +1,175 @@
+#include "motion/parts.h"
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+#include "core/fs.h"
+
+namespace ude2 {
+
+namespace {
+std::vector<int64_t> joint_indices(const Skeleton& s, const PartSpec& spec) {
+  std::vector<int64_t> idx;
+  for (const auto& j : spec.joints) {
+    const int64_t i = s.index_of(j);
+    if (i < 0) throw UserError("part " + quote(spec.name) + ": joint " + quote(j) + " is not in skeleton " + quote(s.name));
+    idx.push_back(i);
+  }
+  return idx;
+}
+
+std::vector<std::string> names_of(const Skeleton& s, int64_t begin, int64_t end) {
+  return std::vector<std::string>(s.joints.begin() + begin, s.joints.begin() + end);
+}
+
+// Small positive floor on std: constant dimensions (a never-moving joint) would divide by zero.
+constexpr double kMinStd = 1e-4;
+}  // namespace
+
+std::vector<PartSpec> default_parts(const Skeleton& skeleton) {
+  if (skeleton.name == "smplx55") {
+    return {PartSpec{"torso", names_of(skeleton, 0, 22), true, 0},
+            PartSpec{"left_hand", names_of(skeleton, 25, 40), false, 12},
+            PartSpec{"right_hand", names_of(skeleton, 40, 55), false, 12}};
+  }
+  if (skeleton.name == "smpl24") return {PartSpec{"torso", names_of(skeleton, 0, 24), true, 0}};
+  throw UserError("skeleton " + quote(skeleton.name) +
+                  " has no default body parts; list them in the config (parts: [{name, joints, root}])");
+}
+
+int64_t part_feature_dim(const PartSpec& spec) {
+  return (spec.root ? 3 : 0) + 3 * static_cast<int64_t>(spec.joints.size());
+}
+
+torch::Tensor translation_to_offsets(const torch::Tensor& translation) {
+  auto off = torch::zeros_like(translation);
+  if (translation.size(0) > 1) off.slice(0, 1) = translation.slice(0, 1) - translation.slice(0, 0, -1);
+  return off;
+}
+
+torch::Tensor offsets_to_translation(const torch::Tensor& offsets, const torch::Tensor& anchor) {
+  return torch::cumsum(offsets, 0) + anchor.reshape({1, 3}).to(offsets.dtype());
+}
+
+torch::Tensor part_features(const MotionClip& clip, const PartSpec& spec, RootMode mode) {
+  const auto idx = torch::tensor(joint_indices(clip.skeleton, spec), torch::kLong);
+  const int64_t t = clip.num_frames();
+  auto rot = clip.rotations.index_select(1, idx).reshape({t, -1}).to(torch::kFloat);
+  if (!spec.root) return rot;
+  const auto trans = clip.root_translation.to(torch::kFloat);
+  return torch::cat({mode == RootMode::offsets ? translation_to_offsets(trans) : trans, rot}, 1);
+}
+
+void apply_part_features(MotionClip& clip, const PartSpec& spec, const torch::Tensor& features, RootMode mode,
+                         const torch::Tensor& anchor) {
+  const int64_t t = clip.num_frames();
+  if (features.dim() != 2 || features.size(0) != t || features.size(1) != part_feature_dim(spec))
+    throw UserError("part " + quote(spec.name) + ": features of shape " + c10::str(features.sizes()) + ", expected [" +
+                    std::to_string(t) + ", " + std::to_string(part_feature_dim(spec)) + "]");
+  const auto idx = torch::tensor(joint_indices(clip.skeleton, spec), torch::kLong);
+  auto f = features.to(clip.rotations.dtype());
+  int64_t col = 0;
+  if (spec.root) {
+    auto root = f.slice(1, 0, 3);
+    clip.root_translation = mode == RootMode::offsets ? offsets_to_translation(root, anchor) : root.clone();
+    col = 3;
+  }
+  clip.rotations = clip.rotations.clone();
+  clip.rotations.index_copy_(1, idx, f.slice(1, col).reshape({t, -1, 3}));
+}
+
+void PartNormalizer::fit(const std::vector<torch::Tensor>& features) {
+  if (features.empty()) throw UserError("part " + quote(spec_.name) + ": no training frames to fit the normaliser on");
+  auto all = torch::cat(features, 0).to(torch::kDouble);
+  const int64_t root_cols = spec_.root ? 3 : 0;
+  if (spec_.pca_components > 0) {
+    auto rot = all.slice(1, root_cols);
+    const int64_t r = rot.size(1);
+    if (spec_.pca_components > r)
+      throw UserError("part " + quote(spec_.name) + ": pca_components = " + std::to_string(spec_.pca_components) +
+                      " exceeds the " + std::to_string(r) + " rotation values");
+    pca_mean_ = rot.mean(0);
+    auto centred = rot - pca_mean_;
+    // Right singular vectors of the centred data are the principal axes.
+    auto svd = torch::linalg::svd(centred, /*full_matrices=*/false, c10::nullopt);
+    auto s = std::get<1>(svd);
+    auto vh = std::get<2>(svd);
+    pca_basis_ = vh.slice(0, 0, spec_.pca_components).t().contiguous();  // [R, K]
+    const auto var = s.pow(2);
+    explained_ = (var.slice(0, 0, spec_.pca_components).sum() / var.sum().clamp_min(1e-30)).item<double>();
+    all = torch::cat({all.slice(1, 0, root_cols), centred.matmul(pca_basis_)}, 1);
+  }
+  mean_ = all.mean(0);
+  std_ = all.std(0).clamp_min(kMinStd);
+  mean_ = mean_.to(torch::kFloat);
+  std_ = std_.to(torch::kFloat);
+  if (pca_mean_.defined()) {
+    pca_mean_ = pca_mean_.to(torch::kFloat);
+    pca_basis_ = pca_basis_.to(torch::kFloat);
+  }
+}
+
+int64_t PartNormalizer::dim() const {
+  return spec_.pca_components > 0 ? (spec_.root ? 3 : 0) + spec_.pca_components : part_feature_dim(spec_);
+}
+
+torch::Tensor PartNormalizer::normalize(const torch::Tensor& raw) const {
+  if (!fitted()) throw std::logic_error("PartNormalizer::normalize before fit/load");
+  auto x = raw.to(torch::kFloat);
+  if (pca_basis_.defined()) {
+    const int64_t root_cols = spec_.root ? 3 : 0;
+    x = torch::cat({x.narrow(-1, 0, root_cols), (x.narrow(-1, root_cols, x.size(-1) - root_cols) - pca_mean_).matmul(pca_basis_)}, -1);
+  }
+  return (x - mean_) / std_;
+}
+
+torch::Tensor PartNormalizer::denormalize(const torch::Tensor& normalized) const {
+  if (!fitted()) throw std::logic_error("PartNormalizer::denormalize before fit/load");
+  auto x = normalized.to(torch::kFloat) * std_ + mean_;
+  if (pca_basis_.defined()) {
+    const int64_t root_cols = spec_.root ? 3 : 0;
+    x = torch::cat({x.narrow(-1, 0, root_cols), x.narrow(-1, root_cols, x.size(-1) - root_cols).matmul(pca_basis_.t()) + pca_mean_}, -1);
+  }
+  return x;
+}
+
+void PartNormalizer::save(const std::string& path) const {
+  torch::serialize::OutputArchive ar;
+  ar.write("mean", mean_);
+  ar.write("std", std_);
+  ar.write("root_mode", torch::tensor(mode_ == RootMode::offsets ? 0 : 1));
+  ar.write("explained", torch::tensor(explained_, torch::kDouble));
+  if (pca_basis_.defined()) {
+    ar.write("pca_mean", pca_mean_);
+    ar.write("pca_basis", pca_basis_);
+  }
+  const std::string tmp = path + ".tmp";
+  ar.save_to(tmp);
+  std::rename(tmp.c_str(), path.c_str());
+}
+
+void PartNormalizer::load(const std::string& path) {
+  if (!fs::exists(path)) throw UserError(path + ": no such file (expected the normalisation stats of part " + quote(spec_.name) + ")");
+  torch::serialize::InputArchive ar;
+  try {
+    ar.load_from(path);
+    ar.read("mean", mean_);
+    ar.read("std", std_);
+    torch::Tensor mode, explained;
+    ar.read("root_mode", mode);
+    ar.read("explained", explained);
+    mode_ = mode.item<int64_t>() == 0 ? RootMode::offsets : RootMode::global;
+    explained_ = explained.item<double>();
+    if (spec_.pca_components > 0) {
+      ar.read("pca_mean", pca_mean_);
+      ar.read("pca_basis", pca_basis_);
+    }
+  } catch (const c10::Error& e) {
+    throw UserError(path + ": cannot read normalisation stats: " + e.what_without_backtrace());
+  }
+  if (mean_.size(0) != dim())
+    throw UserError(path + ": stats have " + std::to_string(mean_.size(0)) + " dimensions, part " + quote(spec_.name) +
+                    " expects " + std::to_string(dim()));
+}
+
+}  // namespace ude2

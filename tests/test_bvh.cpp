@@ -1,0 +1,354 @@
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+
+#include "core/error.h"
+#include "helpers.h"
+#include "io/bvh.h"
+#include "motion/fk.h"
+#include "motion/rotations.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+namespace stdfs = std::filesystem;
+
+namespace {
+
+double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
+  return (a.to(torch::kDouble) - b.to(torch::kDouble)).abs().max().item<double>();
+}
+
+// Lines of a small BVH: a root with 6 channels (ZXY), one joint with 3 (XYZ), one End Site.
+std::vector<std::string> small_lines() {
+  return {"HIERARCHY",
+          "ROOT Hips",
+          "{",
+          "\tOFFSET 1 2 3",
+          "\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+          "\tJOINT Chest",
+          "\t{",
+          "\t\tOFFSET 0 10 0",
+          "\t\tCHANNELS 3 Xrotation Yrotation Zrotation",
+          "\t\tEnd Site",
+          "\t\t{",
+          "\t\t\tOFFSET 0 5 0",
+          "\t\t}",
+          "\t}",
+          "}",
+          "MOTION",
+          "Frames: 2",
+          "Frame Time: 0.5",
+          "0 0 0 0 0 0 0 0 0",
+          "10 0 0 90 0 0 90 0 0"};  // line 20
+}
+
+std::string join(const std::vector<std::string>& lines, const char* eol = "\n") {
+  std::string s;
+  for (const auto& l : lines) s += l + eol;
+  return s;
+}
+
+// Positions of joints `names` of clip `c` (FK), [T, names, 3].
+torch::Tensor positions_by_name(const MotionClip& c, const std::vector<std::string>& names) {
+  std::vector<int64_t> idx;
+  for (const auto& n : names) idx.push_back(c.skeleton.require(n));
+  return joint_positions(c).index_select(1, torch::tensor(idx, torch::kLong));
+}
+
+// Largest FK position difference between two clips relative to the first clip's body size.
+double relative_fk_error(const MotionClip& a, const MotionClip& b) {
+  auto pa = joint_positions(a);
+  auto pb = positions_by_name(b, a.skeleton.joints);
+  const double size = (std::get<0>(pa.amax(1, false).max(0)) - std::get<0>(pa.amin(1, false).min(0))).max().item<double>();
+  return max_abs(pa, pb) / std::max(size, 1e-12);
+}
+
+std::vector<std::string> bandai_files(const std::string& root) {
+  std::vector<std::string> files;
+  for (const auto& e : stdfs::directory_iterator(root + "/bandai-namco-2/data")) {
+    if (e.path().extension() == ".bvh") files.push_back(e.path().string());
+  }
+  std::sort(files.begin(), files.end());
+  return files;
+}
+
+}  // namespace
+
+TEST_CASE("a small hand-written BVH (tabs, CRLF) parses and its FK equals hand-computed positions", "[bvh]") {
+  test::TempDir dir("bvh-small");
+  for (const char* eol : {"\n", "\r\n"}) {
+    const auto path = dir.write("small.bvh", join(small_lines(), eol));
+    const auto raw = io::read_bvh_data(path);
+    REQUIRE(raw.joints.size() == 3);
+    CHECK(raw.joints[1].name == "Chest");
+    CHECK(raw.joints[2].name == "Chest_end");
+    CHECK(raw.joints[2].end_site);
+    CHECK(raw.joints[2].parent == 1);
+    CHECK(raw.num_channels() == 9);
+    CHECK(raw.num_frames == 2);
+    CHECK(raw.frame_time == 0.5);
+    CHECK(io::rotation_order(raw.joints[0]) == "ZXY");
+    CHECK(io::rotation_order(raw.joints[1]) == "XYZ");
+
+    io::BvhReadOptions opt;
+    opt.metres_per_unit = 0.01;
+    const auto clip = io::read_bvh(path, opt);
+    CHECK(clip.skeleton.name == "small");
+    CHECK(clip.fps == 2.0);
+    CHECK(clip.skeleton.metres_per_unit == 0.01);
+    CHECK(clip.skeleton.is_end_site(2));
+    CHECK(!clip.joint_offsets.defined());
+    CHECK_NOTHROW(clip.validate("small"));
+    // Frame 0: root = OFFSET + channels = (1, 2, 3); Chest 10 up, its End Site 5 more.
+    // Frame 1: root (11, 2, 3) turned 90 deg about z: Chest = root + Rz (0, 10, 0) = (1, 2, 3);
+    // Chest turned 90 deg about x: End Site = Chest + Rz Rx (0, 5, 0) = Chest + (0, 0, 5).
+    auto p = joint_positions(clip);
+    auto expected = torch::tensor({1.0, 2.0, 3.0, 1.0, 12.0, 3.0, 1.0, 17.0, 3.0,  //
+                                   11.0, 2.0, 3.0, 1.0, 2.0, 3.0, 1.0, 2.0, 8.0},
+                                  torch::kDouble)
+                        .view({2, 3, 3});
+    CHECK(max_abs(p, expected) < 1e-5);
+    CHECK(max_abs(clip.root_translation[1], torch::tensor({11.0, 2.0, 3.0})) < 1e-6);
+  }
+  // Without End Sites.
+  const auto path = dir.write("small2.bvh", join(small_lines()));
+  io::BvhReadOptions no_end;
+  no_end.keep_end_sites = false;
+  const auto clip = io::read_bvh(path, no_end);
+  CHECK(clip.skeleton.num_joints() == 2);
+  CHECK(clip.skeleton.end_sites.empty());
+}
+
+TEST_CASE("rotation channels compose in the listed order for every order", "[bvh]") {
+  test::TempDir dir("bvh-orders");
+  const double a = 30, b = -50, c = 70;
+  const double d2r = 3.14159265358979323846 / 180;
+  for (std::string order : {"XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}) {
+    INFO(order);
+    auto lines = small_lines();
+    lines[8] = std::string("\t\tCHANNELS 3 ") + order[0] + "rotation " + order[1] + "rotation " + order[2] + "rotation";
+    lines[18] = "0 0 0 0 0 0 " + std::to_string(a) + " " + std::to_string(b) + " " + std::to_string(c);
+    lines[19] = lines[18];
+    const auto clip = io::read_bvh(dir.write("o.bvh", join(lines)));
+    auto r = axis_angle_to_matrix(clip.rotations[0][1].to(torch::kDouble));
+    auto expected = euler_to_matrix(torch::tensor({a * d2r, b * d2r, c * d2r}, torch::kDouble), order);
+    CHECK(max_abs(r, expected) < 1e-6);
+  }
+}
+
+TEST_CASE("non-root position channels: equal to OFFSET are constant, others per-frame offsets used by FK", "[bvh]") {
+  test::TempDir dir("bvh-positions");
+  auto lines = small_lines();
+  lines[8] = "\t\tCHANNELS 6 Xposition Yposition Zposition Xrotation Yrotation Zrotation";
+  lines[18] = "0 0 0 0 0 0 0 10 0 0 0 0";
+  lines[19] = "0 0 0 0 0 0 0.000001 10 0 0 0 0";
+  auto still = io::read_bvh(dir.write("still.bvh", join(lines)));
+  CHECK(!still.joint_offsets.defined());
+  lines[19] = "0 0 0 0 0 0 0 20 0 0 0 0";  // the Chest bone stretches to 20 in frame 2
+  auto moving = io::read_bvh(dir.write("moving.bvh", join(lines)));
+  REQUIRE(moving.joint_offsets.defined());
+  CHECK(moving.joint_offsets.sizes() == torch::IntArrayRef({2, 3, 3}));
+  auto p = joint_positions(moving);
+  CHECK(max_abs(p[1][1], torch::tensor({1.0, 22.0, 3.0})) < 1e-5);
+  CHECK(max_abs(p[1][2], torch::tensor({1.0, 27.0, 3.0})) < 1e-5);
+  CHECK(max_abs(p[0][2], torch::tensor({1.0, 17.0, 3.0})) < 1e-5);
+
+  // Written back with 6 channels on Chest, and FK survives the round trip.
+  const auto out = dir.file("moving_out.bvh");
+  io::write_bvh(out, moving);
+  const auto raw = io::read_bvh_data(out);
+  CHECK(raw.joints[1].channels.size() == 6);
+  CHECK(relative_fk_error(moving, io::read_bvh(out)) < 1e-6);
+}
+
+TEST_CASE("write then read preserves FK; the writer is atomic and uses the requested order", "[bvh]") {
+  test::TempDir dir("bvh-roundtrip");
+  const auto clip = io::read_bvh(dir.write("small.bvh", join(small_lines())));
+  for (const char* order : {"ZXY", "XYZ", "YZX"}) {
+    io::BvhWriteOptions w;
+    w.rotation_order = order;
+    const auto out = dir.file(std::string("rt_") + order + ".bvh");
+    io::write_bvh(out, clip, w);
+    const auto raw = io::read_bvh_data(out);
+    CHECK(io::rotation_order(raw.joints[1]) == order);
+    CHECK(raw.joints[2].end_site);
+    CHECK(raw.joints[0].offset == std::array<double, 3>{1, 2, 3});
+    const auto back = io::read_bvh(out);
+    CHECK(back.fps == 2.0);
+    CHECK(relative_fk_error(clip, back) < 1e-6);
+  }
+  // An SMPL clip (joints not in depth-first order, leaves without End Sites) round trips by joint name.
+  torch::manual_seed(9);
+  MotionClip smpl;
+  smpl.skeleton = smpl24();
+  smpl.fps = 20;
+  smpl.root_translation = torch::randn({5, 3});
+  smpl.rotations = torch::randn({5, 24, 3});
+  smpl.rotations[0][3] = torch::tensor({0.0f, 3.14159265f, 0.0f});  // a half turn
+  smpl.rotations[1][5] = torch::tensor({0.0f, 0.0f, 1.5707963f});  // 90 degrees
+  const auto out = dir.file("smpl.bvh");
+  io::write_bvh(out, smpl);
+  io::BvhReadOptions units;
+  units.metres_per_unit = 1.0;
+  const auto back = io::read_bvh(out, units);
+  CHECK(back.skeleton.num_joints() == 24);
+  CHECK(back.fps == 20);
+  CHECK(relative_fk_error(smpl, back) < 1e-4);
+  for (const auto& e : stdfs::directory_iterator(dir.path())) {
+    CHECK(e.path().filename().string().find(".tmp-") == std::string::npos);
+  }
+  CHECK_THROWS_AS(io::write_bvh(dir.file("missing/dir/x.bvh"), smpl), UserError);
+  io::BvhWriteOptions bad;
+  bad.rotation_order = "XXY";
+  CHECK_THROWS_WITH(io::write_bvh(dir.file("bad.bvh"), smpl, bad), Contains("'XXY'"));
+}
+
+TEST_CASE("BVH errors are user errors naming file and line", "[bvh]") {
+  test::TempDir dir("bvh-errors");
+  auto lines = small_lines();
+
+  auto wrong_count = lines;
+  wrong_count[19] = "10 0 0 90 0 0 90 0";
+  auto p = dir.write("count.bvh", join(wrong_count));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":20: frame 2 has 8 values, expected 9"));
+
+  auto truncated = lines;
+  truncated.pop_back();
+  p = dir.write("trunc.bvh", join(truncated));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":") && Contains("truncated file: 1 frames, expected 2"));
+
+  p = dir.write("trunc_hier.bvh", join(std::vector<std::string>(lines.begin(), lines.begin() + 9)));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":") && Contains("end of file inside joint 'Chest'"));
+
+  p = dir.write("trunc_motion.bvh", join(std::vector<std::string>(lines.begin(), lines.begin() + 15)));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains("truncated file") && Contains("expected 'MOTION'"));
+
+  auto no_brace = lines;
+  no_brace[2] = "";
+  p = dir.write("brace.bvh", join(no_brace));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":4: found 'OFFSET' after ROOT 'Hips', expected '{'"));
+
+  auto bad_keyword = lines;
+  bad_keyword[7] = "\t\tOFFSETS 0 10 0";
+  p = dir.write("keyword.bvh", join(bad_keyword));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":8: unexpected 'OFFSETS' in joint 'Chest'"));
+
+  auto channel = lines;
+  channel[4] = "\tCHANNELS 6 Xposition Yposition Zposition Wrotation Xrotation Yrotation";
+  p = dir.write("channel.bvh", join(channel));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":5: unknown channel 'Wrotation' in joint 'Hips'") &&
+                                         Contains("expected one of Xposition"));
+
+  auto nan_value = lines;
+  nan_value[18] = "0 0 abc 0 0 0 0 0 0";
+  p = dir.write("nonnum.bvh", join(nan_value));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":19: frame 1 value 3 'abc' is not a number"));
+
+  auto bad_offset = lines;
+  bad_offset[7] = "\t\tOFFSET 0 ten 0";
+  p = dir.write("offset.bvh", join(bad_offset));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":8: OFFSET of joint 'Chest' is 'ten', expected a number"));
+
+  auto extra = lines;
+  extra.push_back("1 2 3 4 5 6 7 8 9");
+  p = dir.write("extra.bvh", join(extra));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":21: more frames than the 2 declared"));
+
+  auto bad_time = lines;
+  bad_time[17] = "Frame Time: 0";
+  p = dir.write("time.bvh", join(bad_time));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":18: Frame Time") && Contains("expected seconds > 0"));
+
+  CHECK_THROWS_AS(io::read_bvh(dir.file("absent.bvh")), UserError);
+  p = dir.write("empty.bvh", "");
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":1: end of file at the start of the file, expected 'HIERARCHY'"));
+}
+
+TEST_CASE("units are guessed from the body size", "[bvh]") {
+  CHECK(io::guess_metres_per_unit(1.7) == 1.0);
+  CHECK(io::guess_metres_per_unit(165) == 0.01);
+  CHECK(io::guess_metres_per_unit(1750) == 0.001);
+  CHECK(io::guess_metres_per_unit(68) == 0.0254);
+  CHECK(io::guess_metres_per_unit(30) == Approx(0.056444).epsilon(1e-4));
+  CHECK(io::guess_metres_per_unit(0) == 1.0);
+}
+
+TEST_CASE("CMU 01_01.bvh loads, guesses CMU units and round trips", "[bvh]") {
+  const auto data = test::shared_data();
+  if (data.empty()) {
+    WARN("CMU BVH test skipped: ../shared/data absent");
+    return;
+  }
+  const auto path = data + "/bvh/01_01.bvh";
+  const auto clip = io::read_bvh(path);
+  CHECK_NOTHROW(clip.validate(path));
+  int64_t real = 0;
+  for (int64_t j = 0; j < clip.skeleton.num_joints(); ++j) real += clip.skeleton.is_end_site(j) ? 0 : 1;
+  CHECK(real == 31);
+  CHECK(clip.fps == 120);
+  CHECK(clip.num_frames() == 2752);
+  CHECK(clip.skeleton.joints[0] == "Hips");
+  CHECK(clip.skeleton.metres_per_unit == Approx(0.0254 / 0.45));
+  CHECK(!clip.joint_offsets.defined());
+  test::TempDir dir("bvh-cmu");
+  const auto out = dir.file("01_01.bvh");
+  io::write_bvh(out, clip);
+  CHECK(relative_fk_error(clip, io::read_bvh(out)) < 1e-4);
+  // The mirror pairs of a CMU skeleton come from its names.
+  const auto pairs = mirror_pairs(clip.skeleton);
+  CHECK(pairs[clip.skeleton.require("LeftHand")] == clip.skeleton.require("RightHand"));
+  CHECK(pairs[clip.skeleton.require("LHipJoint")] == clip.skeleton.require("RHipJoint"));
+}
+
+TEST_CASE("Bandai-Namco: 20 clips load (6 channels per joint) and one round trips", "[bvh]") {
+  const auto data = test::shared_data();
+  if (data.empty()) {
+    WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
+    return;
+  }
+  const auto files = bandai_files(data);
+  REQUIRE(files.size() == 1050);
+  for (size_t i = 0; i < 20; ++i) {
+    const auto& f = files[i * 50];
+    INFO(f);
+    const auto clip = io::read_bvh(f);
+    CHECK_NOTHROW(clip.validate(f));
+    CHECK(clip.fps == 30);
+    CHECK(clip.num_frames() > 0);
+    CHECK(clip.skeleton.metres_per_unit == 0.01);
+    CHECK(clip.skeleton.num_joints() == 27);  // 22 joints + 5 End Sites
+    CHECK(clip.skeleton.joints[1] == "Hips");
+    // The Hips' position channels move (the root joint_Root stays at the origin).
+    CHECK(clip.joint_offsets.defined());
+  }
+  test::TempDir dir("bvh-bandai");
+  const auto clip = io::read_bvh(files[0]);
+  const auto out = dir.file("bandai.bvh");
+  io::write_bvh(out, clip);
+  const auto back = io::read_bvh(out);
+  CHECK(relative_fk_error(clip, back) < 1e-4);
+  CHECK(back.joint_offsets.defined());
+}
+
+TEST_CASE("Bandai-Namco: all 1050 clips load", "[bvh]") {
+  const auto data = test::shared_data();
+  if (data.empty()) {
+    WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
+    return;
+  }
+  const auto start = std::chrono::steady_clock::now();
+  int64_t frames = 0, loaded = 0;
+  for (const auto& f : bandai_files(data)) {
+    const auto clip = io::read_bvh(f);
+    frames += clip.num_frames();
+    loaded += clip.fps == 30 && clip.skeleton.num_joints() == 27 ? 1 : 0;
+  }
+  CHECK(loaded == 1050);
+  CHECK(frames > 0);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  INFO("1050 clips in " << secs << " s");
+  CHECK(secs < 60);
+}

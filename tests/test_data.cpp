@@ -1,0 +1,222 @@
+#include <catch2/catch.hpp>
+
+#include <torch/torch.h>
+
+#include <cmath>
+
+#include "core/fs.h"
+#include "data/dataset.h"
+#include "data/humanml3d.h"
+#include "data/inspect.h"
+#include "helpers.h"
+#include "io/audio.h"
+#include "io/bvh.h"
+#include "io/npy.h"
+#include "io/pickle.h"
+#include "io/textgrid.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+
+namespace {
+std::string data_dir(const std::string& sub) { return test::shared_data() + "/" + sub; }
+
+DatasetOptions options(const std::string& kind, const std::string& root) {
+  DatasetOptions o;
+  o.kind = kind;
+  o.root = root;
+  return o;
+}
+}  // namespace
+
+TEST_CASE("HumanML3D: joints recovered from the 263-D vectors match new_joints to 1e-4", "[data]") {
+  if (test::shared_data().empty()) {
+    WARN("HumanML3D recovery skipped: ../shared/data absent");
+    return;
+  }
+  const auto vec = io::read_npy(data_dir("humanml3d/new_joint_vecs/012314.npy"));
+  const auto expected = io::read_npy(data_dir("humanml3d/new_joints/012314.npy")).to(torch::kFloat);
+  REQUIRE(vec.sizes() == torch::IntArrayRef({170, 263}));
+  const auto joints = humanml3d_recover_joints(vec, 22);
+  REQUIRE(joints.sizes() == expected.sizes());
+  const double err = (joints - expected).abs().max().item<double>();
+  INFO("max abs error " << err);
+  CHECK(err < 1e-4);
+
+  auto ds = open_dataset(options("humanml3d", data_dir("humanml3d")), "data.datasets[0]");
+  REQUIRE(ds->index().size() == 1);  // the split lists name thousands of ids; one file is present
+  const auto s = ds->load(ds->index()[0]);
+  CHECK(s.name == "012314");
+  CHECK(s.features.size(1) == 263);
+  CHECK(torch::allclose(s.joints, expected, 1e-4, 1e-4));
+  CHECK_THROWS_WITH(humanml3d_recover_joints(torch::zeros({5, 10})), Contains("expected [T, >= 67]"));
+}
+
+TEST_CASE("AMASS SMPL-H at 120 fps loads to a 20 fps y-up clip with fingers", "[data]") {
+  if (test::shared_data().empty()) {
+    WARN("AMASS skipped: ../shared/data absent");
+    return;
+  }
+  auto ds = open_dataset(options("amass", data_dir("amass")), "data.datasets[0]");
+  REQUIRE(ds->index().size() == 1);
+  const auto s = ds->load(ds->index()[0]);
+  CHECK(s.clip.fps == 20.0);
+  CHECK(s.clip.num_frames() == 84);  // 500 frames at 120 fps, every 6th
+  CHECK(s.clip.skeleton.name == "smplx55");
+  const auto raw = io::read_npz(data_dir("amass/amass_sample.npz"));
+  const auto poses = raw.at("poses").to(torch::kFloat).reshape({500, 52, 3});
+  // Body joints 1..21 and the fingers are copied as they are (every 6th frame); the root is re-oriented.
+  CHECK(torch::allclose(s.clip.rotations[1].slice(0, 1, 22), poses[6].slice(0, 1, 22)));
+  CHECK(torch::allclose(s.clip.rotations[1].slice(0, 25, 55), poses[6].slice(0, 22, 52)));
+  // z-up -> y-up: the AMASS height axis (z) becomes y.
+  const auto trans = raw.at("trans").to(torch::kFloat);
+  CHECK(s.clip.root_translation[0][1].item<float>() == Approx(trans[0][2].item<float>()).margin(1e-5));
+  CHECK(s.clip.root_translation[0][2].item<float>() == Approx(-trans[0][1].item<float>()).margin(1e-5));
+}
+
+TEST_CASE("AIST++ pickle loads with its exact values; npz without a needed key names it", "[data]") {
+  if (test::shared_data().empty()) {
+    WARN("AIST++ skipped: ../shared/data absent");
+    return;
+  }
+  auto o = options("aistpp", data_dir("aistpp"));
+  o.fps = 60;  // keep the source rate to compare values one to one
+  auto ds = open_dataset(o, "data.datasets[0]");
+  REQUIRE(ds->index().size() == 1);
+  const auto s = ds->load(ds->index()[0]);
+  const auto pkl = io::read_pickle(data_dir("aistpp/sample.pkl"));
+  const auto poses = pkl.find("smpl_poses")->as_tensor().to(torch::kFloat);
+  const auto trans = pkl.find("smpl_trans")->as_tensor().to(torch::kFloat);
+  // This sample has no smpl_scaling entry (full AIST++ pickles do): the translation is taken as it is.
+  REQUIRE(pkl.find("smpl_scaling") == nullptr);
+  const double scale = 1.0;
+  CHECK(s.clip.num_frames() == 127);
+  CHECK(torch::equal(s.clip.rotations.reshape({127, 72}), poses));
+  CHECK(torch::allclose(s.clip.root_translation, trans / scale));
+  auto at30 = open_dataset(options("aistpp", data_dir("aistpp")), "data.datasets[0]");
+  CHECK(at30->load(at30->index()[0]).clip.num_frames() == 64);  // 60 -> 30 fps
+
+  test::TempDir dir("data-amass-keys");
+  io::write_npz(dir.file("clip.npz"), {{"trans", torch::zeros({4, 3})}, {"mocap_framerate", torch::tensor(30.0)}});
+  auto bad = open_dataset(options("amass", dir.path()), "data.datasets[0]");
+  CHECK_THROWS_WITH(bad->load(bad->index()[0]), Contains(dir.file("clip.npz")) && Contains("poses"));
+}
+
+TEST_CASE("Bandai-Namco: 1050 clips with labels, paraphrased captions and a held-out split", "[data]") {
+  if (test::shared_data().empty()) {
+    WARN("Bandai-Namco skipped: ../shared/data absent");
+    return;
+  }
+  auto ds = open_dataset(options("bandai", data_dir("bandai-namco-2")), "data.datasets[0]");
+  CHECK(ds->index().size() == 1050);
+  const auto train = ds->split("train").size(), val = ds->split("val").size(), test = ds->split("test").size();
+  CHECK(train + val + test == 1050);
+  CHECK(val > 60);
+  CHECK(test > 60);
+  SampleRef ref;
+  for (const auto& r : ds->index())
+    if (r.name == "dataset-2_wave-left-hand_elderly_003") ref = r;
+  REQUIRE(!ref.name.empty());
+  const auto s = ds->load(ref);
+  CHECK(s.condition.content == "wave-left-hand");
+  CHECK(s.condition.style == "elderly");
+  REQUIRE(s.condition.captions.size() == 3);
+  CHECK(s.condition.captions[0].text == "an elderly person waves the left hand.");
+  CHECK(s.condition.captions[1].text == "an old person waves with the left hand slowly.");
+  CHECK(s.clip.fps == 30.0);
+  CHECK(s.clip.num_frames() > 30);
+}
+
+TEST_CASE("BEAT layout: BVH + wav + TextGrid, speaker from the name, 120 -> 30 fps", "[data]") {
+  test::TempDir dir("data-beat");
+  const int rate = 16000;
+  io::write_wav(dir.file("2_scott_0_1_1.wav"), torch::sin(torch::arange(2 * rate, torch::kFloat) * 0.05) * 0.3, rate);
+  MotionClip clip;
+  clip.skeleton = smpl24();
+  clip.fps = 120;
+  clip.root_translation = torch::zeros({240, 3});
+  clip.rotations = torch::randn({240, 24, 3}) * 0.1;
+  io::write_bvh(dir.file("2_scott_0_1_1.bvh"), clip);
+  io::TextGrid tg;
+  tg.xmax = 2.0;
+  io::TextGridTier words;
+  words.name = "words";
+  words.xmax = 2.0;
+  words.intervals = {{0.0, 0.4, ""}, {0.4, 0.9, "hello"}, {0.9, 2.0, "world"}};
+  tg.tiers.push_back(words);
+  io::write_textgrid(dir.file("2_scott_0_1_1.TextGrid"), tg);
+  io::write_wav(dir.file("3_solomon_0_1_1.wav"), torch::zeros({rate}), rate);  // speech without motion: skipped
+
+  auto ds = open_dataset(options("beat", dir.path()), "data.datasets[0]");
+  REQUIRE(ds->index().size() == 1);
+  const auto s = ds->load(ds->index()[0]);
+  CHECK(s.condition.speaker == 2);
+  CHECK(s.clip.fps == 30.0);
+  CHECK(s.clip.num_frames() == 60);
+  CHECK(s.condition.waveform.size(0) == 2 * rate);
+  REQUIRE(s.condition.words.size() == 2);
+  CHECK(s.condition.words[0].text == "hello");
+  CHECK(s.condition.words[1].start == Approx(0.9));
+}
+
+TEST_CASE("a dataset config pointing at a missing folder is a user error naming the key", "[data]") {
+  CHECK_THROWS_WITH(open_dataset(options("bandai", "/nonexistent/bandai"), "data.datasets[2]"),
+                    "data.datasets[2].root = \"/nonexistent/bandai\": no such folder (expected the Bandai-Namco folder)");
+  CHECK_THROWS_WITH(open_dataset(options("amass", ""), "data.datasets[0]"),
+                    Contains("data.datasets[0].root: missing"));
+  test::TempDir dir("data-missing");
+  const auto cfg = dir.write("c.json", R"({"data": {"datasets": [{"kind": "beat", "root": "/nonexistent/beat"}]}})");
+  const auto r = test::run_command(test::program("ude2-data") + " stats --config " + cfg);
+  INFO(r.output);
+  CHECK(r.status == 2);
+  CHECK(r.output == "error: data.datasets[0].root = \"/nonexistent/beat\": no such folder (expected the BEAT folder)\n");
+  const auto typo = dir.write("t.json", R"({"data": {"datasets": [{"kind": "beat", "rot": "x"}]}})");
+  const auto r2 = test::run_command(test::program("ude2-data") + " stats --config " + typo);
+  CHECK(r2.status == 2);
+  CHECK_THAT(r2.output, Contains("data.datasets[0].rot: unknown key") && Contains("did you mean \"root\"?"));
+}
+
+TEST_CASE("captions files: caption#tokens#start#end, errors with file and line", "[data]") {
+  test::TempDir dir("data-captions");
+  const auto ok = dir.write("a.txt", "a man walks forward.#a/DET man/NOUN walk/VERB#0.0#0.0\r\nhe then turns around#he/PRON#1.5#3.0\n");
+  const auto c = read_captions(ok);
+  REQUIRE(c.size() == 2);
+  CHECK(c[0].text == "a man walks forward.");
+  CHECK(c[0].tokens == "a/DET man/NOUN walk/VERB");
+  CHECK(c[1].start == 1.5);
+  CHECK(c[1].end == 3.0);
+  const auto bad = dir.write("b.txt", "fine#x#0#0\nbroken#x#zero#1\n");
+  CHECK_THROWS_WITH(read_captions(bad), bad + ":2: caption time span is not a number: 'broken#x#zero#1'");
+  const auto backwards = dir.write("c.txt", "x#y#3#1\n");
+  CHECK_THROWS_WITH(read_captions(backwards), Contains(backwards + ":1: caption time span [3"));
+}
+
+TEST_CASE("ude2-data info and convert: BVH -> npz -> BVH keeps FK positions", "[data]") {
+  if (test::shared_data().empty()) {
+    WARN("convert skipped: ../shared/data absent");
+    return;
+  }
+  test::TempDir dir("data-convert");
+  const std::string bvh = data_dir("bandai-namco-2/data/dataset-2_walk_normal_001.bvh");
+  const auto info = test::run_command(test::program("ude2-data") + " info " + bvh + " " + data_dir("aistpp/sample.pkl") +
+                                      " " + data_dir("music/loop_amen_full.flac") + " " + data_dir("amass/amass_sample.npz"));
+  INFO(info.output);
+  CHECK(info.status == 0);
+  CHECK_THAT(info.output, Contains("BVH") && Contains("at 30 fps") && Contains("pickle") && Contains("smpl_poses") &&
+                              Contains("audio") && Contains("npz") && Contains("poses: <f8 [500, 156]"));
+  const auto to_npz = test::run_command(test::program("ude2-data") + " convert " + bvh + " " + dir.file("walk.npz") + " --joints");
+  INFO(to_npz.output);
+  REQUIRE(to_npz.status == 0);
+  const auto back = test::run_command(test::program("ude2-data") + " convert " + dir.file("walk.npz") + " " + dir.file("walk.bvh"));
+  REQUIRE(back.status == 0);
+  const auto original = io::read_bvh(bvh);
+  const auto stored = io::read_npz(dir.file("walk.npz")).at("joints");
+  const auto again = io::read_bvh(dir.file("walk.bvh"));
+  const double height = (joint_positions(original).select(2, 1).max() - joint_positions(original).select(2, 1).min()).item<double>();
+  CHECK((stored - joint_positions(original)).abs().max().item<double>() < 1e-4 * height);
+  CHECK((joint_positions(again) - joint_positions(original)).abs().max().item<double>() < 1e-4 * height);
+  const auto not_audio = dir.write("notes.txt", "just some text, not audio\n");
+  const auto r = test::run_command(test::program("ude2-data") + " info " + not_audio);
+  CHECK(r.status == 2);
+  CHECK_THAT(r.output, Contains("error: " + not_audio));
+}
