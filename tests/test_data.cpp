@@ -14,6 +14,7 @@
 #include "io/npy.h"
 #include "io/pickle.h"
 #include "io/textgrid.h"
+#include "synth/world.h"
 
 using namespace ude2;
 using Catch::Matchers::Contains;
@@ -219,4 +220,31 @@ TEST_CASE("ude2-data info and convert: BVH -> npz -> BVH keeps FK positions", "[
   const auto r = test::run_command(test::program("ude2-data") + " info " + not_audio);
   CHECK(r.status == 2);
   CHECK_THAT(r.output, Contains("error: " + not_audio));
+}
+
+TEST_CASE("the synth kind reads the synthetic world's three folders through the real loaders", "[data]") {
+  test::TempDir dir("data-synth-kind");
+  synth::SynthOptions so;
+  so.out = dir.file("world");
+  so.text_clips = 6;
+  so.music_pieces = 1;
+  so.speech_clips = 1;
+  so.music_seconds = 6;
+  synth::write_synth_world(so);
+  DatasetOptions o = options("synth", so.out);
+  o.load_audio = false;
+  auto ds = open_dataset(o, "data.datasets[0]");
+  int text = 0, music = 0, speech = 0;
+  for (const auto& r : ds->index()) (r.domain == Domain::text ? text : r.domain == Domain::music ? music : speech)++;
+  CHECK(text == 6);
+  CHECK(music == 1);
+  CHECK(speech == 1);
+  for (const auto& r : ds->index()) {
+    const auto s = ds->load(r);
+    CHECK(s.clip.num_frames() > 0);
+    CHECK(s.clip.skeleton.num_joints() >= 55);
+  }
+  DatasetOptions partial = options("synth", so.out);
+  partial.domains = {"music"};
+  CHECK(open_dataset(partial, "d")->index().size() == 1);
 }

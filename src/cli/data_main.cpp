@@ -1,5 +1,6 @@
 // ude2-data: inspect, convert and summarise data (synth arrives with the synthetic-world issue).
 #include <iostream>
+#include <sstream>
 #include <map>
 
 #include <ATen/Parallel.h>
@@ -11,6 +12,8 @@
 #include "core/runtime.h"
 #include "data/dataset.h"
 #include "data/inspect.h"
+#include "core/progress.h"
+#include "synth/world.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"ude2-data: inspect, convert and summarise motion, audio and dataset files."};
@@ -34,6 +37,17 @@ int main(int argc, char** argv) {
   convert->add_option("--skeleton", skeleton, "skeleton preset for AMASS-like npz input without one (smpl24, smplx55)");
   convert->add_option("--fps", fps, "resample to this frame rate");
 
+  auto* synth = app.add_subcommand("synth", "generate the synthetic world: paired text, music and speech motion data");
+  ude2::synth::SynthOptions so;
+  std::string domains = "text,music,speech", preview;
+  int64_t clips = -1;
+  synth->add_option("--out", so.out, "output folder")->required();
+  synth->add_option("--domains", domains, "comma-separated: text, music, speech");
+  synth->add_option("--clips", clips, "text clips (music pieces and speech clips scale with it: /40 and /20)");
+  synth->add_option("--seed", so.seed, "seed: the same seed gives byte-identical files");
+  synth->add_option("--music-seconds", so.music_seconds, "duration of each music piece");
+  synth->add_option("--preview", preview, "also draw a few clips per domain as PNG pose strips into this folder");
+
   auto* stats = app.add_subcommand("stats", "print clip counts, durations and label balance of a config's datasets");
   ude2::cli::ConfigArgs stats_args;
   ude2::cli::add_config_options(*stats, stats_args);
@@ -53,6 +67,31 @@ int main(int argc, char** argv) {
     } else if (*convert) {
       ude2::runtime::set_threads(1);
       std::cout << ude2::convert_motion(in, out, joints, skeleton, fps) << "\n";
+    } else if (*synth) {
+      ude2::runtime::set_threads(1);
+      so.domains.clear();
+      std::stringstream ss(domains);
+      for (std::string d; std::getline(ss, d, ',');) so.domains.push_back(d);
+      if (clips >= 0) {
+        so.text_clips = clips;
+        so.music_pieces = std::max<int64_t>(clips > 0 ? 1 : 0, clips / 40);
+        so.speech_clips = std::max<int64_t>(clips > 0 ? 1 : 0, clips / 20);
+      }
+      std::map<std::string, std::unique_ptr<ude2::Progress>> bars;
+      const auto summary = ude2::synth::write_synth_world(so, [&](const std::string& domain, int64_t done, int64_t total) {
+        auto& bar = bars[domain];
+        if (!bar) bar = std::make_unique<ude2::Progress>("synth " + domain, total, "clip");
+        bar->update(done);
+        if (done == total) bar->finish();
+      });
+      std::cout << "synthetic world in " << so.out << ": " << summary.text_clips << " text clips ("
+                << fmt::format("{:.1f}", summary.text_seconds / 60) << " min), " << summary.music_pieces
+                << " music pieces (" << fmt::format("{:.1f}", summary.music_seconds / 60) << " min), "
+                << summary.speech_clips << " speech clips (" << fmt::format("{:.1f}", summary.speech_seconds / 60)
+                << " min), " << summary.files << " files\n";
+      if (!preview.empty()) {
+        for (const auto& png : ude2::synth::write_previews(so.out, preview, 3)) std::cout << "preview " << png << "\n";
+      }
     } else if (*stats) {
       auto doc = ude2::config::load(stats_args.config);
       for (const auto& s : stats_args.sets) ude2::config::apply_override(doc, s);

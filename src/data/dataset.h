@@ -77,7 +77,7 @@ struct SplitOptions {
 };
 
 struct DatasetOptions {
-  std::string kind;                   // humanml3d, amass, aistpp, beat, bandai
+  std::string kind;                   // humanml3d, amass, aistpp, beat, bandai, synth (generated when missing)
   std::string root;                   // dataset folder
   std::vector<std::string> domains;   // synth: which domains to read (text, music, speech)
   double fps = 0.0;                   // target frame rate (0: the kind's default)
@@ -100,7 +100,7 @@ void describe(V& v, SplitOptions& o) {
 
 template <class V>
 void describe(V& v, DatasetOptions& o) {
-  v.field("kind", o.kind, config::one_of({"humanml3d", "amass", "aistpp", "beat", "bandai"}));
+  v.field("kind", o.kind, config::one_of({"humanml3d", "amass", "aistpp", "beat", "bandai", "synth"}));
   v.field("root", o.root);
   v.field("domains", o.domains, config::one_of({"text", "music", "speech"}));
   v.field("fps", o.fps, config::in_range(0, 1000));

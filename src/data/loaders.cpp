@@ -18,6 +18,7 @@
 #include "io/pickle.h"
 #include "io/textgrid.h"
 #include "motion/rotations.h"
+#include "synth/world.h"
 
 namespace ude2 {
 
@@ -509,6 +510,48 @@ class BandaiDataset : public Dataset {
   DatasetOptions o_;
 };
 
+// ---------------------------------------------------------------- the synthetic world
+
+// The synthetic world's three folders through the real loaders (text: HumanML3D-like, music: AIST++-like,
+// speech: BEAT-like); generated first (default sizes, seed 1) when the folder is missing.
+class SynthDataset : public Dataset {
+ public:
+  SynthDataset(const DatasetOptions& o, const std::string& where) {
+    if (o.root.empty()) throw UserError(where + ".root: missing; expected the synthetic world's folder");
+    std::vector<std::string> domains = o.domains.empty() ? std::vector<std::string>{"text", "music", "speech"} : o.domains;
+    if (!fs::is_directory(o.root)) {
+      log::info("data", "synth: {} is missing; generating the synthetic world there (default sizes, seed 1)", o.root);
+      synth::SynthOptions so;
+      so.out = o.root;
+      so.domains = domains;
+      synth::write_synth_world(so);
+    }
+    for (const auto& d : domains) {
+      DatasetOptions sub = o;
+      sub.root = fs::join(o.root, d);
+      sub.kind = d == "text" ? "humanml3d" : d == "music" ? "aistpp" : "beat";
+      if (!fs::is_directory(sub.root))
+        throw UserError(where + ".root = \"" + o.root + "\": has no " + d + "/ folder (regenerate it with ude2-data synth)");
+      parts_.push_back(open_dataset(sub, where));
+      for (const auto& r : parts_.back()->index()) {
+        index_.push_back(r);
+        owner_.push_back(parts_.size() - 1);
+      }
+    }
+    fps_ = parts_.empty() ? 30.0 : parts_[0]->fps();
+  }
+  std::string kind() const override { return "synth"; }
+  Sample load(const SampleRef& r) const override {
+    for (size_t i = 0; i < index_.size(); ++i)
+      if (index_[i].name == r.name && index_[i].domain == r.domain) return parts_[owner_[i]]->load(r);
+    throw UserError("synth: no clip named " + quote(r.name));
+  }
+
+ private:
+  std::vector<std::unique_ptr<Dataset>> parts_;
+  std::vector<size_t> owner_;
+};
+
 }  // namespace
 
 std::unique_ptr<Dataset> open_dataset(const DatasetOptions& o, const std::string& where) {
@@ -517,7 +560,8 @@ std::unique_ptr<Dataset> open_dataset(const DatasetOptions& o, const std::string
   if (o.kind == "aistpp") return std::make_unique<AistDataset>(o, where);
   if (o.kind == "beat") return std::make_unique<BeatDataset>(o, where);
   if (o.kind == "bandai") return std::make_unique<BandaiDataset>(o, where);
-  throw UserError(where + ".kind = \"" + o.kind + "\": expected humanml3d, amass, aistpp, beat or bandai");
+  if (o.kind == "synth") return std::make_unique<SynthDataset>(o, where);
+  throw UserError(where + ".kind = \"" + o.kind + "\": expected humanml3d, amass, aistpp, beat, bandai or synth");
 }
 
 }  // namespace ude2

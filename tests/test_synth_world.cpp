@@ -1,0 +1,161 @@
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <filesystem>
+#include <map>
+#include <torch/torch.h>
+
+#include "core/error.h"
+#include "core/fs.h"
+#include "data/dataset.h"
+#include "helpers.h"
+#include "synth/world.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+
+namespace {
+
+// Every file under `root`: relative path -> bytes.
+std::map<std::string, std::string> tree(const std::string& root) {
+  std::map<std::string, std::string> out;
+  for (const auto& e : std::filesystem::recursive_directory_iterator(root))
+    if (e.is_regular_file()) out[std::filesystem::relative(e.path(), root).string()] = fs::read_file(e.path().string());
+  return out;
+}
+
+synth::SynthOptions tiny(const std::string& out, uint64_t seed) {
+  synth::SynthOptions o;
+  o.out = out;
+  o.text_clips = 20;
+  o.music_pieces = 2;
+  o.music_seconds = 8;
+  o.speech_clips = 3;
+  o.speech_sentences = 1;
+  o.seed = seed;
+  return o;
+}
+
+std::string error_of(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const UserError& e) {
+    return e.what();
+  }
+  return "(no error)";
+}
+
+}  // namespace
+
+TEST_CASE("synth world: captions are paraphrases with paired modifiers", "[synth]") {
+  std::mt19937_64 rng(3);
+  synth::Primitive walk;
+  walk.action = synth::Action::walk;
+  walk.direction = synth::Direction::backward;
+  walk.speed = synth::Speed::fast;
+  const auto caps = synth::make_captions({walk}, rng);
+  CHECK(caps.size() >= 3);
+  CHECK(caps.size() <= 5);
+  for (const auto& c : caps) {
+    INFO(c);
+    CHECK((c.find("back") != std::string::npos || c.find("reverse") != std::string::npos));
+    CHECK((c.find("quick") != std::string::npos || c.find("fast") != std::string::npos || c.find("rapid") != std::string::npos));
+  }
+  synth::Primitive wave;
+  wave.action = synth::Action::wave;
+  wave.side = synth::Side::left;
+  const auto two = synth::make_captions({walk, wave}, rng);
+  for (const auto& c : two) {
+    INFO(c);
+    CHECK((c.find("then") != std::string::npos || c.find("afterwards") != std::string::npos));
+    CHECK(c.find("left") != std::string::npos);
+  }
+  // Odd clips flip their predecessor's paired modifiers.
+  int flipped = 0;
+  for (int64_t i = 1; i < 40; i += 2) {
+    const auto a = synth::text_clip_primitives(1, i - 1), b = synth::text_clip_primitives(1, i);
+    if (a.size() == b.size() && a[0].action == b[0].action &&
+        (a[0].direction != b[0].direction || a[0].side != b[0].side))
+      ++flipped;
+  }
+  CHECK(flipped >= 12);
+  CHECK_THAT(error_of([] {
+               synth::SynthOptions o;
+               o.out = "x";
+               o.domains = {"dance"};
+               synth::validate(o);
+             }),
+             Contains("synth.domains") && Contains("'dance'"));
+  CHECK_THAT(error_of([] {
+               synth::SynthOptions o;
+               synth::validate(o);
+             }),
+             Contains("synth.out"));
+}
+
+TEST_CASE("synth world: a tiny world is deterministic, loads through the real loaders, and previews render",
+          "[synth][slow]") {
+  test::TempDir dir("synth-world");
+  const std::string a = dir.file("a"), b = dir.file("b"), c = dir.file("c");
+  const auto sum = synth::write_synth_world(tiny(a, 1));
+  CHECK(sum.text_clips == 20);
+  CHECK(sum.music_pieces == 2);
+  CHECK(sum.speech_clips == 3);
+  synth::write_synth_world(tiny(b, 1));
+  synth::write_synth_world(tiny(c, 2));
+  const auto ta = tree(a), tb = tree(b), tc = tree(c);
+  CHECK(ta.size() == tb.size());
+  int64_t differ = 0;
+  for (const auto& [path, bytes] : ta) {
+    INFO(path);
+    REQUIRE(tb.count(path));
+    CHECK(tb.at(path) == bytes);
+    if (!tc.count(path) || tc.at(path) != bytes) ++differ;
+  }
+  CHECK(differ > static_cast<int64_t>(ta.size()) / 2);
+  CHECK(ta.count("README.txt"));
+  CHECK(ta.count("text/labels.jsonl"));
+  CHECK(ta.count("music/labels.jsonl"));
+  CHECK(ta.count("speech/labels.jsonl"));
+  CHECK(ta.count("music/wav/HO00.wav"));
+  CHECK(ta.count("music/motions/ghouse_s01_mHO00_ch01.npz"));
+
+  DatasetOptions text;
+  text.kind = "humanml3d";
+  text.root = fs::join(a, "text");
+  const auto ht = open_dataset(text, "test");
+  CHECK(ht->index().size() == 20);
+  CHECK(ht->split("train").size() == 16);
+  const auto s = ht->load(ht->index().front());
+  CHECK(s.condition.captions.size() >= 3);
+  CHECK(s.clip.skeleton.num_joints() == 55);
+  CHECK(s.clip.fps == 30.0);
+
+  DatasetOptions music;
+  music.kind = "aistpp";
+  music.root = fs::join(a, "music");
+  const auto am = open_dataset(music, "test");
+  REQUIRE(am->index().size() == 2);
+  const auto refs = am->index();
+  const auto house = std::find_if(refs.begin(), refs.end(), [](const SampleRef& r) { return r.name == "ghouse_s01_mHO00_ch01"; });
+  REQUIRE(house != refs.end());
+  const auto m = am->load(*house);
+  CHECK(m.condition.genre == "house");
+  CHECK(m.condition.waveform.size(0) == 8 * 16000);
+  CHECK(m.clip.num_frames() == 240);
+
+  DatasetOptions speech;
+  speech.kind = "beat";
+  speech.root = fs::join(a, "speech");
+  const auto bs = open_dataset(speech, "test");
+  REQUIRE(bs->index().size() == 3);
+  const auto sp = bs->load(bs->index().front());
+  CHECK(sp.condition.speaker == 0);
+  CHECK(!sp.condition.words.empty());
+  CHECK(sp.clip.skeleton.num_joints() == 55);
+  CHECK(sp.clip.num_frames() > 10);
+
+  const auto previews = synth::write_previews(a, dir.file("preview"), 1);
+  CHECK(previews.size() == 3);
+  for (const auto& p : previews) CHECK(fs::read_file(p).substr(1, 3) == "PNG");
+}
