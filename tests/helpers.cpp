@@ -7,6 +7,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include "core/error.h"
+
 namespace ude2::test {
 
 namespace stdfs = std::filesystem;
@@ -47,6 +49,15 @@ CommandResult run_command(const std::string& command) {
 }
 
 std::string program(const std::string& name) { return std::string(UDE2_BIN_DIR) + "/" + name; }
+
+std::string error_of(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const UserError& e) {
+    return e.what();
+  }
+  return "(no error)";
+}
 
 std::string shared_data() {
   const std::string p = std::string(UDE2_SOURCE_DIR) + "/../shared/data";

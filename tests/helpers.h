@@ -1,6 +1,7 @@
 // Test helpers: scratch directories and running the programs as a user would.
 #pragma once
 
+#include <functional>
 #include <string>
 
 namespace ude2::test {
@@ -28,6 +29,8 @@ struct CommandResult {
 CommandResult run_command(const std::string& command);
 // Path of a built program ("ude2-train").
 std::string program(const std::string& name);
+// The message of the UserError `f` throws, or "(no error)".
+std::string error_of(const std::function<void()>& f);
 // ../shared/data, or "" when absent.
 std::string shared_data();
 

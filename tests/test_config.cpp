@@ -6,6 +6,7 @@
 #include "train/task.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
@@ -15,14 +16,6 @@ ExperimentConfig parse_file(const std::string& path, const std::vector<std::stri
   return config::parse<ExperimentConfig>(doc);
 }
 
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 }  // namespace
 
 TEST_CASE("extends deep-merges a chain, the extending file wins", "[config]") {

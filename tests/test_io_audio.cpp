@@ -12,18 +12,10 @@
 #include "io/audio.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
-
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 torch::Tensor sine(double freq, int rate, int64_t n, double amplitude) {
   const auto t = torch::arange(n, torch::kDouble) / rate;

@@ -12,18 +12,10 @@
 #include "io/npy.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
-
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 std::string bytes(std::initializer_list<int> v) {
   std::string s;

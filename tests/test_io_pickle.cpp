@@ -8,18 +8,10 @@
 #include "io/pickle.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
-
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 // Pickle bytes spelled out opcode by opcode (names as in CPython's pickletools).
 std::string op(std::initializer_list<int> v) {

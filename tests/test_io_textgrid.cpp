@@ -7,18 +7,10 @@
 #include "io/textgrid.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
-
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 // A BEAT-like alignment (Montreal Forced Aligner output: a words tier and a phones tier), long format,
 // with a non-ASCII word and an escaped quote.

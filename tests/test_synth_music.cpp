@@ -12,17 +12,10 @@
 #include "synth/music.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 double median(std::vector<double> v) {
   if (v.empty()) return 1e9;

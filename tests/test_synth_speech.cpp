@@ -12,17 +12,10 @@
 #include "synth/speech.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 // Mean squared sample over [a, b) seconds.
 double power(const torch::Tensor& audio, int rate, double a, double b) {

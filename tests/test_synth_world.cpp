@@ -12,6 +12,7 @@
 #include "synth/world.h"
 
 using namespace ude2;
+using ude2::test::error_of;
 using Catch::Matchers::Contains;
 
 namespace {
@@ -36,14 +37,6 @@ synth::SynthOptions tiny(const std::string& out, uint64_t seed) {
   return o;
 }
 
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const UserError& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 }  // namespace
 
