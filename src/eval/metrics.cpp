@@ -1,0 +1,501 @@
+#include "eval/metrics.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <numeric>
+#include <random>
+
+#include "core/error.h"
+
+namespace ude2::eval {
+
+namespace {
+
+std::string shape_of(const torch::Tensor& t) { return t.defined() ? std::string(c10::str(t.sizes())) : "none"; }
+
+torch::Tensor as_double(const torch::Tensor& t) { return t.detach().to(torch::kCPU, torch::kDouble).contiguous(); }
+
+// [N, D] floating features with N >= min_rows.
+torch::Tensor features_arg(const torch::Tensor& t, const char* fn, const char* name, int64_t min_rows = 1) {
+  if (!t.defined() || t.dim() != 2)
+    throw UserError(std::string(fn) + ": " + name + " has shape " + shape_of(t) + ", expected [N, D]");
+  if (t.size(0) < min_rows)
+    throw UserError(std::string(fn) + ": " + name + " has " + std::to_string(t.size(0)) + " rows, needs at least " +
+                    std::to_string(min_rows));
+  if (t.size(1) < 1) throw UserError(std::string(fn) + ": " + name + " has no feature columns (D = 0)");
+  torch::Tensor d = as_double(t);
+  if (!torch::isfinite(d).all().item<bool>())
+    throw UserError(std::string(fn) + ": " + name + " holds non-finite values");
+  return d;
+}
+
+void same_shape(const torch::Tensor& a, const torch::Tensor& b, const char* fn, const char* na, const char* nb) {
+  if (a.sizes() != b.sizes())
+    throw UserError(std::string(fn) + ": " + na + " " + shape_of(a) + " and " + nb + " " + shape_of(b) +
+                    " must have the same shape");
+}
+
+// Integer labels [n] >= 0 as int64.
+torch::Tensor labels_arg(const torch::Tensor& t, int64_t n, const char* fn) {
+  if (!t.defined() || t.dim() != 1 || t.size(0) != n)
+    throw UserError(std::string(fn) + ": labels have shape " + shape_of(t) + ", expected [" + std::to_string(n) + "]");
+  if (t.is_floating_point()) {
+    const auto d = as_double(t);
+    if (!torch::equal(d, d.round())) throw UserError(std::string(fn) + ": labels must be whole numbers");
+  }
+  torch::Tensor l = t.detach().to(torch::kCPU, torch::kLong).contiguous();
+  if (n > 0 && l.min().item<int64_t>() < 0) throw UserError(std::string(fn) + ": labels must be >= 0");
+  return l;
+}
+
+// k distinct indices of [0, n), uniformly (partial Fisher-Yates).
+std::vector<int64_t> sample_distinct(int64_t n, int64_t k, std::mt19937_64& rng) {
+  std::vector<int64_t> idx(static_cast<size_t>(n));
+  std::iota(idx.begin(), idx.end(), 0);
+  for (int64_t i = 0; i < k; ++i) {
+    std::uniform_int_distribution<int64_t> pick(i, n - 1);
+    std::swap(idx[i], idx[pick(rng)]);
+  }
+  idx.resize(static_cast<size_t>(k));
+  return idx;
+}
+
+torch::Tensor index_tensor(const std::vector<int64_t>& v) {
+  return torch::from_blob(const_cast<int64_t*>(v.data()), {static_cast<int64_t>(v.size())}, torch::kLong).clone();
+}
+
+// Pairwise Euclidean distances [.., N, M] from differences, not the |a|^2 + |b|^2 - 2ab expansion, which
+// loses precision for near-equal rows (and would make exact ties inexact).
+torch::Tensor euclidean(const torch::Tensor& a, const torch::Tensor& b) {
+  return torch::cdist(a, b, 2.0, /*compute_mode: donot_use_mm_for_euclid_dist*/ 2);
+}
+
+torch::Tensor symmetric(const torch::Tensor& m) { return (m + m.transpose(0, 1)) * 0.5; }
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------------------
+
+GaussianStats gaussian_stats(const torch::Tensor& features) {
+  const torch::Tensor x = features_arg(features, "gaussian_stats", "features", 2);
+  GaussianStats g;
+  g.mu = x.mean(0);
+  const torch::Tensor c = x - g.mu;
+  g.sigma = symmetric(torch::matmul(c.transpose(0, 1), c) / static_cast<double>(x.size(0) - 1));
+  return g;
+}
+
+torch::Tensor sqrtm_psd(const torch::Tensor& s) {
+  if (!s.defined() || s.dim() != 2 || s.size(0) != s.size(1))
+    throw UserError("sqrtm_psd: expected a square matrix, got " + shape_of(s));
+  auto [w, v] = torch::linalg_eigh(symmetric(as_double(s)), "L");
+  return torch::matmul(v * w.clamp_min(0).sqrt().unsqueeze(0), v.transpose(0, 1));
+}
+
+double frechet_distance(const GaussianStats& a, const GaussianStats& b) {
+  if (!a.mu.defined() || !b.mu.defined() || a.mu.dim() != 1 || a.mu.sizes() != b.mu.sizes() ||
+      a.sigma.dim() != 2 || a.sigma.size(0) != a.mu.size(0) || a.sigma.sizes() != b.sigma.sizes())
+    throw UserError("frechet_distance: mismatched statistics: mu " + shape_of(a.mu) + " / " + shape_of(b.mu) +
+                    ", sigma " + shape_of(a.sigma) + " / " + shape_of(b.sigma));
+  const torch::Tensor mu1 = as_double(a.mu), mu2 = as_double(b.mu);
+  const torch::Tensor s1 = symmetric(as_double(a.sigma)), s2 = symmetric(as_double(b.sigma));
+  const torch::Tensor r1 = sqrtm_psd(s1);
+  const torch::Tensor m = symmetric(torch::matmul(torch::matmul(r1, s2), r1));
+  const torch::Tensor lambda = torch::linalg_eigvalsh(m, "L");
+  const double tr_sqrt = lambda.clamp_min(0).sqrt().sum().item<double>();
+  const double mean_term = (mu1 - mu2).pow(2).sum().item<double>();
+  const double value = mean_term + s1.trace().item<double>() + s2.trace().item<double>() - 2 * tr_sqrt;
+  return std::max(0.0, value);
+}
+
+double fid(const torch::Tensor& a, const torch::Tensor& b) {
+  const torch::Tensor x = features_arg(a, "fid", "a", 2), y = features_arg(b, "fid", "b", 2);
+  if (x.size(1) != y.size(1))
+    throw UserError("fid: a " + shape_of(a) + " and b " + shape_of(b) + " must have the same feature size D");
+  return frechet_distance(gaussian_stats(x), gaussian_stats(y));
+}
+
+double diversity(const torch::Tensor& features, int64_t pairs, uint64_t seed) {
+  if (pairs < 1) throw UserError("diversity: pairs must be >= 1, got " + std::to_string(pairs));
+  const torch::Tensor x = features_arg(features, "diversity", "features", pairs);
+  std::mt19937_64 rng(seed);
+  const auto first = index_tensor(sample_distinct(x.size(0), pairs, rng));
+  const auto second = index_tensor(sample_distinct(x.size(0), pairs, rng));
+  return (x.index_select(0, first) - x.index_select(0, second)).norm(2, 1).mean().item<double>();
+}
+
+double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed) {
+  if (pairs < 1) throw UserError("multimodality: pairs must be >= 1, got " + std::to_string(pairs));
+  if (!features.defined() || features.dim() != 3)
+    throw UserError("multimodality: features have shape " + shape_of(features) +
+                    ", expected [C, G, D] (G generations per condition)");
+  if (features.size(0) < 1 || features.size(1) < pairs)
+    throw UserError("multimodality: features " + shape_of(features) + " need C >= 1 conditions and G >= " +
+                    std::to_string(pairs) + " generations each");
+  const torch::Tensor x = as_double(features);
+  std::mt19937_64 rng(seed);
+  const auto first = index_tensor(sample_distinct(x.size(1), pairs, rng));
+  const auto second = index_tensor(sample_distinct(x.size(1), pairs, rng));
+  return (x.index_select(1, first) - x.index_select(1, second)).norm(2, 2).mean().item<double>();
+}
+
+double multimodality_grouped(const torch::Tensor& features, const torch::Tensor& labels, int64_t pairs,
+                             uint64_t seed) {
+  if (pairs < 1) throw UserError("multimodality: pairs must be >= 1, got " + std::to_string(pairs));
+  const torch::Tensor x = features_arg(features, "multimodality", "features");
+  const torch::Tensor l = labels_arg(labels, x.size(0), "multimodality");
+  std::map<int64_t, std::vector<int64_t>> groups;
+  const int64_t* lp = l.data_ptr<int64_t>();
+  for (int64_t i = 0; i < x.size(0); ++i) groups[lp[i]].push_back(i);
+  std::mt19937_64 rng(seed);
+  std::vector<int64_t> first, second;
+  for (const auto& [label, members] : groups) {
+    const int64_t g = static_cast<int64_t>(members.size());
+    if (g < pairs)
+      throw UserError("multimodality: condition " + std::to_string(label) + " has " + std::to_string(g) +
+                      " samples, needs at least " + std::to_string(pairs));
+    for (int64_t k : sample_distinct(g, pairs, rng)) first.push_back(members[k]);
+    for (int64_t k : sample_distinct(g, pairs, rng)) second.push_back(members[k]);
+  }
+  return (x.index_select(0, index_tensor(first)) - x.index_select(0, index_tensor(second))).norm(2, 1).mean()
+      .item<double>();
+}
+
+// ---------------------------------------------------------------------------------------------------------
+
+RPrecision r_precision(const torch::Tensor& text, const torch::Tensor& motion, int64_t batch, uint64_t seed) {
+  if (batch < 2) throw UserError("r_precision: batch must be >= 2, got " + std::to_string(batch));
+  const torch::Tensor t = features_arg(text, "r_precision", "text", batch);
+  const torch::Tensor m = features_arg(motion, "r_precision", "motion", batch);
+  same_shape(text, motion, "r_precision", "text", "motion");
+  const int64_t n = t.size(0), d = t.size(1), nb = n / batch, used = nb * batch;
+  std::vector<int64_t> order(static_cast<size_t>(n));
+  std::iota(order.begin(), order.end(), 0);
+  if (seed != kNoShuffle) {
+    std::mt19937_64 rng(seed);
+    order = sample_distinct(n, n, rng);
+  }
+  order.resize(static_cast<size_t>(used));
+  const auto idx = index_tensor(order);
+  const torch::Tensor tb = t.index_select(0, idx).view({nb, batch, d});
+  const torch::Tensor mb = m.index_select(0, idx).view({nb, batch, d});
+  const torch::Tensor dist = euclidean(tb, mb);  // [nb, batch, batch]
+  const torch::Tensor true_d = dist.diagonal(0, 1, 2);                                     // [nb, batch]
+  // Rank of the true partner: the others at a distance <= the true one (the diagonal itself excluded).
+  const torch::Tensor rank = (dist <= true_d.unsqueeze(-1)).sum(-1) - 1;  // [nb, batch]
+  RPrecision r;
+  r.samples = used;
+  for (int k = 1; k <= 5; ++k) r.top[k - 1] = (rank < k).to(torch::kDouble).mean().item<double>();
+  r.matching_score = true_d.mean().item<double>();
+  return r;
+}
+
+// ---------------------------------------------------------------------------------------------------------
+
+torch::Tensor mean_joint_speed(const torch::Tensor& joints) {
+  if (!joints.defined() || joints.dim() != 3 || joints.size(2) != 3 || joints.size(0) < 2 || joints.size(1) < 1)
+    throw UserError("mean_joint_speed: joints have shape " + shape_of(joints) + ", expected [T, J, 3] with T >= 2");
+  const torch::Tensor x = as_double(joints);
+  return (x.slice(0, 1) - x.slice(0, 0, -1)).norm(2, 2).mean(1);
+}
+
+torch::Tensor gaussian_smooth(const torch::Tensor& x_in, double sigma) {
+  if (!x_in.defined() || x_in.dim() != 1)
+    throw UserError("gaussian_smooth: expected a 1-D signal, got " + shape_of(x_in));
+  if (!(sigma > 0)) throw UserError("gaussian_smooth: sigma must be > 0");
+  const torch::Tensor x = as_double(x_in);
+  const int64_t n = x.size(0);
+  const int64_t radius = static_cast<int64_t>(4.0 * sigma + 0.5);
+  std::vector<double> w(static_cast<size_t>(2 * radius + 1));
+  double total = 0;
+  for (int64_t k = -radius; k <= radius; ++k) total += (w[k + radius] = std::exp(-0.5 * k * k / (sigma * sigma)));
+  for (double& v : w) v /= total;
+  // 'reflect': index -1 -> 0, -2 -> 1, n -> n-1, ...; periodic with period 2n for any offset.
+  auto reflect = [n](int64_t i) {
+    const int64_t p = 2 * n;
+    int64_t r = ((i % p) + p) % p;
+    return r < n ? r : p - 1 - r;
+  };
+  torch::Tensor y = torch::empty({n}, torch::kDouble);
+  const double* xp = x.data_ptr<double>();
+  double* yp = y.data_ptr<double>();
+  for (int64_t i = 0; i < n; ++i) {
+    double acc = 0;
+    for (int64_t k = -radius; k <= radius; ++k) acc += w[k + radius] * xp[reflect(i + k)];
+    yp[i] = acc;
+  }
+  return y;
+}
+
+std::vector<int64_t> local_minima(const torch::Tensor& x_in) {
+  if (!x_in.defined() || x_in.dim() != 1) throw UserError("local_minima: expected a 1-D signal, got " + shape_of(x_in));
+  const torch::Tensor x = as_double(x_in);
+  const double* p = x.data_ptr<double>();
+  std::vector<int64_t> out;
+  for (int64_t t = 1; t + 1 < x.size(0); ++t)
+    if (p[t] < p[t - 1] && p[t] < p[t + 1]) out.push_back(t);
+  return out;
+}
+
+std::vector<int64_t> motion_beats(const torch::Tensor& joints, double sigma) {
+  return local_minima(gaussian_smooth(mean_joint_speed(joints), sigma));
+}
+
+double beat_align_score(const std::vector<int64_t>& motion, const std::vector<int64_t>& music, double sigma) {
+  if (music.empty()) throw UserError("beat_align_score: no music beats");
+  if (!(sigma > 0)) throw UserError("beat_align_score: sigma must be > 0");
+  if (motion.empty()) return 0;
+  std::vector<int64_t> m = motion;
+  std::sort(m.begin(), m.end());
+  double total = 0;
+  for (int64_t b : music) {
+    // Nearest motion beat by binary search.
+    auto it = std::lower_bound(m.begin(), m.end(), b);
+    double best = 1e300;
+    if (it != m.end()) best = std::min(best, static_cast<double>(*it - b));
+    if (it != m.begin()) best = std::min(best, static_cast<double>(b - *(it - 1)));
+    total += std::exp(-best * best / (2 * sigma * sigma));
+  }
+  return total / static_cast<double>(music.size());
+}
+
+double bas(const torch::Tensor& joints, const std::vector<int64_t>& music_beats) {
+  return beat_align_score(motion_beats(joints), music_beats);
+}
+
+double bas_mean(const std::vector<torch::Tensor>& joints, const std::vector<std::vector<int64_t>>& music_beats) {
+  if (joints.empty() || joints.size() != music_beats.size())
+    throw UserError("bas: " + std::to_string(joints.size()) + " clips and " + std::to_string(music_beats.size()) +
+                    " beat lists: expected the same number, at least one");
+  double total = 0;
+  for (size_t i = 0; i < joints.size(); ++i) {
+    if (music_beats[i].empty()) throw UserError("bas: clip " + std::to_string(i) + " has no music beats");
+    total += bas(joints[i], music_beats[i]);
+  }
+  return total / static_cast<double>(joints.size());
+}
+
+// ---------------------------------------------------------------------------------------------------------
+
+double accuracy(const torch::Tensor& logits, const torch::Tensor& labels) {
+  const torch::Tensor x = features_arg(logits, "accuracy", "logits");
+  const torch::Tensor l = labels_arg(labels, x.size(0), "accuracy");
+  if (l.max().item<int64_t>() >= x.size(1))
+    throw UserError("accuracy: a label is " + std::to_string(l.max().item<int64_t>()) + " but logits have " +
+                    std::to_string(x.size(1)) + " classes");
+  return (x.argmax(1) == l).to(torch::kDouble).mean().item<double>();
+}
+
+double nearest_centre_accuracy(const torch::Tensor& embeddings, const torch::Tensor& centres,
+                               const torch::Tensor& labels) {
+  const torch::Tensor z = features_arg(embeddings, "nearest_centre_accuracy", "embeddings");
+  const torch::Tensor c = features_arg(centres, "nearest_centre_accuracy", "centres");
+  if (z.size(1) != c.size(1))
+    throw UserError("nearest_centre_accuracy: embeddings " + shape_of(embeddings) + " and centres " +
+                    shape_of(centres) + " must have the same D");
+  return accuracy(-euclidean(z, c), labels);
+}
+
+double retrieval_top1(const torch::Tensor& music, const torch::Tensor& dance, Similarity sim) {
+  const torch::Tensor a = features_arg(music, "retrieval_top1", "music", 2);
+  const torch::Tensor b = features_arg(dance, "retrieval_top1", "dance", 2);
+  same_shape(music, dance, "retrieval_top1", "music", "dance");
+  torch::Tensor score;  // higher is closer
+  if (sim == Similarity::cosine) {
+    const auto an = a / a.norm(2, 1, true).clamp_min(1e-12), bn = b / b.norm(2, 1, true).clamp_min(1e-12);
+    score = torch::matmul(an, bn.transpose(0, 1));
+  } else {
+    score = -euclidean(a, b);
+  }
+  const torch::Tensor true_s = score.diagonal().unsqueeze(1);
+  const torch::Tensor beaten = (score >= true_s).sum(1) - 1;  // others at least as close
+  return (beaten == 0).to(torch::kDouble).mean().item<double>();
+}
+
+double i2i(const torch::Tensor& embeddings, const torch::Tensor& labels, const torch::Tensor& centres_in) {
+  const torch::Tensor z = features_arg(embeddings, "i2i", "embeddings");
+  torch::Tensor l = labels_arg(labels, z.size(0), "i2i");
+  torch::Tensor centres;
+  if (centres_in.defined()) {
+    centres = features_arg(centres_in, "i2i", "centres", 2);
+    if (centres.size(1) != z.size(1))
+      throw UserError("i2i: embeddings " + shape_of(embeddings) + " and centres " + shape_of(centres_in) +
+                      " must have the same D");
+    if (l.max().item<int64_t>() >= centres.size(0))
+      throw UserError("i2i: a label is " + std::to_string(l.max().item<int64_t>()) + " but there are " +
+                      std::to_string(centres.size(0)) + " centres");
+  } else {
+    // Centres = class means of the labels present; labels renumbered 0..C-1.
+    const auto [uniq, inverse] = torch::_unique(l, true, true);
+    if (uniq.size(0) < 2) throw UserError("i2i: needs at least 2 distinct labels, got " + std::to_string(uniq.size(0)));
+    l = inverse;
+    const int64_t c = uniq.size(0);
+    centres = torch::zeros({c, z.size(1)}, torch::kDouble).index_add_(0, l, z);
+    const auto count = torch::bincount(l, {}, c).to(torch::kDouble);
+    centres = centres / count.unsqueeze(1);
+  }
+  const int64_t c = centres.size(0);
+  const torch::Tensor dist = euclidean(z, centres);  // [N, C]
+  const torch::Tensor intra = dist.gather(1, l.unsqueeze(1)).squeeze(1);
+  const torch::Tensor inter = (dist.sum(1) - intra) / static_cast<double>(c - 1);
+  const double mean_inter = inter.mean().item<double>();
+  if (!(mean_inter > 0)) throw UserError("i2i: all cluster centres coincide (mean inter-cluster distance is 0)");
+  return intra.mean().item<double>() / mean_inter;
+}
+
+double mean_pair_cosine(const torch::Tensor& a_in, const torch::Tensor& b_in) {
+  const torch::Tensor a = features_arg(a_in, "simi", "a"), b = features_arg(b_in, "simi", "b");
+  same_shape(a_in, b_in, "simi", "a", "b");
+  const torch::Tensor denom = a.norm(2, 1) * b.norm(2, 1);
+  const torch::Tensor cos = torch::where(denom > 0, (a * b).sum(1) / denom.clamp_min(1e-300), torch::zeros_like(denom));
+  return cos.mean().item<double>();
+}
+
+// ---------------------------------------------------------------------------------------------------------
+
+torch::Tensor code_counts(const torch::Tensor& ids, int64_t codebook_size) {
+  if (codebook_size < 1) throw UserError("code_counts: codebook size must be >= 1");
+  if (!ids.defined() || ids.is_floating_point())
+    throw UserError("code_counts: ids must be an integer tensor, got " + (ids.defined() ? std::string(c10::toString(ids.scalar_type())) : "none"));
+  const torch::Tensor flat = ids.detach().to(torch::kCPU, torch::kLong).reshape({-1});
+  if (flat.numel() > 0 && (flat.min().item<int64_t>() < 0 || flat.max().item<int64_t>() >= codebook_size))
+    throw UserError("code_counts: ids must lie in [0, " + std::to_string(codebook_size) + "), found [" +
+                    std::to_string(flat.min().item<int64_t>()) + ", " + std::to_string(flat.max().item<int64_t>()) + "]");
+  return torch::bincount(flat, {}, codebook_size).to(torch::kDouble);
+}
+
+CodeUsage code_usage(const torch::Tensor& counts_in) {
+  if (!counts_in.defined() || counts_in.dim() != 1 || counts_in.size(0) < 1)
+    throw UserError("code_usage: counts have shape " + shape_of(counts_in) + ", expected [K] with K >= 1");
+  const torch::Tensor counts = as_double(counts_in);
+  if (!torch::isfinite(counts).all().item<bool>() || counts.min().item<double>() < 0)
+    throw UserError("code_usage: counts must be finite and >= 0");
+  CodeUsage u;
+  u.active = (counts > 0).sum().item<int64_t>();
+  u.activation_rate = static_cast<double>(u.active) / static_cast<double>(counts.size(0));
+  const double total = counts.sum().item<double>();
+  if (total > 0) {
+    const torch::Tensor p = counts / total;
+    const torch::Tensor plogp = torch::where(p > 0, p * p.clamp_min(1e-300).log(), torch::zeros_like(p));
+    u.perplexity = std::exp(-plogp.sum().item<double>());
+  }
+  return u;
+}
+
+// ---------------------------------------------------------------------------------------------------------
+
+namespace {
+
+struct ErrorSums {
+  std::array<double, 3> sum{};
+  std::array<int64_t, 3> n{};
+};
+
+ErrorSums joint_error_sums(const torch::Tensor& pred_in, const torch::Tensor& gt_in, const torch::Tensor& mask_in) {
+  if (!pred_in.defined() || !gt_in.defined() || (pred_in.dim() != 3 && pred_in.dim() != 4) ||
+      pred_in.size(-1) != 3)
+    throw UserError("joint_errors: pred has shape " + shape_of(pred_in) + ", expected [B, T, J, 3] or [T, J, 3]");
+  same_shape(pred_in, gt_in, "joint_errors", "pred", "gt");
+  const bool single = pred_in.dim() == 3;
+  const torch::Tensor pred = single ? as_double(pred_in).unsqueeze(0) : as_double(pred_in);
+  const torch::Tensor gt = single ? as_double(gt_in).unsqueeze(0) : as_double(gt_in);
+  const int64_t b = pred.size(0), t = pred.size(1), j = pred.size(2);
+  torch::Tensor mask;
+  if (mask_in.defined()) {
+    const std::vector<int64_t> want = single ? std::vector<int64_t>{t} : std::vector<int64_t>{b, t};
+    if (mask_in.sizes() != c10::IntArrayRef(want))
+      throw UserError("joint_errors: mask has shape " + shape_of(mask_in) + ", expected " +
+                      (single ? "[T] = [" + std::to_string(t) + "]"
+                              : "[B, T] = [" + std::to_string(b) + ", " + std::to_string(t) + "]"));
+    mask = mask_in.detach().to(torch::kCPU).to(torch::kBool).reshape({b, t});
+  } else {
+    mask = torch::ones({b, t}, torch::kBool);
+  }
+  ErrorSums s;
+  torch::Tensor diff = pred - gt;  // [B, T, J, 3]
+  torch::Tensor valid = mask;      // [B, T']
+  for (int order = 0; order < 3; ++order) {
+    if (order > 0) {
+      if (diff.size(1) < 2) break;
+      diff = diff.slice(1, 1) - diff.slice(1, 0, -1);
+      valid = valid.slice(1, 1).logical_and(valid.slice(1, 0, -1));
+    }
+    const torch::Tensor norms = diff.norm(2, 3);  // [B, T', J]
+    const torch::Tensor w = valid.to(torch::kDouble).unsqueeze(2);
+    s.sum[order] = (norms * w).sum().item<double>();
+    s.n[order] = valid.sum().item<int64_t>() * j;
+  }
+  return s;
+}
+
+JointErrors means_of(const std::array<double, 3>& sum, const std::array<int64_t, 3>& n) {
+  auto m = [&](int k) { return n[k] > 0 ? sum[k] / static_cast<double>(n[k]) : 0.0; };
+  return JointErrors{m(0), m(1), m(2)};
+}
+
+}  // namespace
+
+JointErrors joint_errors(const torch::Tensor& pred, const torch::Tensor& gt, const torch::Tensor& mask) {
+  const ErrorSums s = joint_error_sums(pred, gt, mask);
+  return means_of(s.sum, s.n);
+}
+
+void JointErrorAccumulator::add(const torch::Tensor& pred, const torch::Tensor& gt, const torch::Tensor& mask) {
+  const ErrorSums s = joint_error_sums(pred, gt, mask);
+  for (int k = 0; k < 3; ++k) {
+    sum_[k] += s.sum[k];
+    n_[k] += s.n[k];
+  }
+}
+
+JointErrors JointErrorAccumulator::mean() const { return means_of(sum_, n_); }
+
+// ---------------------------------------------------------------------------------------------------------
+
+Repeated summarize(const std::vector<double>& values) {
+  if (values.empty()) throw UserError("summarize: no values");
+  Repeated r;
+  r.values = values;
+  const double n = static_cast<double>(values.size());
+  r.mean = std::accumulate(values.begin(), values.end(), 0.0) / n;
+  double var = 0;
+  for (double v : values) var += (v - r.mean) * (v - r.mean);
+  var /= n;
+  r.ci95 = 1.96 * std::sqrt(var) / std::sqrt(n);
+  return r;
+}
+
+Repeated repeat(const std::function<double(uint64_t)>& figure, int repeats, uint64_t seed) {
+  if (repeats < 1) throw UserError("repeat: repeats must be >= 1, got " + std::to_string(repeats));
+  std::vector<double> values;
+  for (int r = 0; r < repeats; ++r) values.push_back(figure(seed + static_cast<uint64_t>(r)));
+  return summarize(values);
+}
+
+std::vector<Repeated> repeat_many(const std::function<std::vector<double>(uint64_t)>& figure, int repeats,
+                                  uint64_t seed) {
+  if (repeats < 1) throw UserError("repeat: repeats must be >= 1, got " + std::to_string(repeats));
+  std::vector<std::vector<double>> columns;
+  for (int r = 0; r < repeats; ++r) {
+    const std::vector<double> v = figure(seed + static_cast<uint64_t>(r));
+    if (r == 0) columns.resize(v.size());
+    if (v.size() != columns.size())
+      throw UserError("repeat: repetition " + std::to_string(r) + " returned " + std::to_string(v.size()) +
+                      " values, the first " + std::to_string(columns.size()));
+    for (size_t k = 0; k < v.size(); ++k) columns[k].push_back(v[k]);
+  }
+  std::vector<Repeated> out;
+  for (const auto& c : columns) out.push_back(summarize(c));
+  return out;
+}
+
+std::string format_ci(const Repeated& r, int decimals, double scale) {
+  char buf[96];
+  std::snprintf(buf, sizeof buf, "%.*f \u00b1 %.*f", decimals, r.mean * scale, decimals, r.ci95 * scale);
+  return buf;
+}
+
+}  // namespace ude2::eval
