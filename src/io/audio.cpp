@@ -36,31 +36,41 @@ struct SndCloser {
   }
 };
 
-// Resample mono `in` by target/source with libsamplerate; the result has exactly
-// round(in.size() * target / source) samples (the converter's flushed tail is padded or trimmed to it).
-std::vector<float> resample(const std::vector<float>& in, int source_rate, int target_rate, const std::string& path) {
-  const double ratio = static_cast<double>(target_rate) / source_rate;
-  const auto expected = static_cast<int64_t>(std::llround(static_cast<double>(in.size()) * ratio));
+}  // namespace
+
+torch::Tensor resample(const torch::Tensor& samples, double from_rate, double to_rate) {
+  if (!(from_rate > 0) || !(to_rate > 0)) {
+    throw UserError("resample: sample rates must be > 0, got " + std::to_string(from_rate) + " -> " +
+                    std::to_string(to_rate) + " Hz");
+  }
+  if (samples.dim() != 1) {
+    throw UserError("resample: expected mono samples [N], got " + std::to_string(samples.dim()) + " dimensions");
+  }
+  const torch::Tensor in = samples.to(torch::kCPU, torch::kFloat).contiguous();
+  if (from_rate == to_rate) return in.clone();
+  const double ratio = to_rate / from_rate;
+  const auto n = in.size(0);
+  const auto expected = static_cast<int64_t>(std::llround(static_cast<double>(n) * ratio));
+  if (n == 0 || expected == 0) return torch::zeros({expected}, torch::kFloat);
   std::vector<float> out(static_cast<size_t>(expected) + 64);
-  if (in.empty()) return {};
   int err = 0;
   SRC_STATE* state = src_new(SRC_SINC_MEDIUM_QUALITY, 1, &err);
-  if (!state) fail(path, std::string("cannot start the resampler: ") + src_strerror(err));
+  if (!state) throw std::runtime_error(std::string("libsamplerate: cannot start the resampler: ") + src_strerror(err));
   SRC_DATA d{};
-  d.data_in = in.data();
-  d.input_frames = static_cast<long>(in.size());
+  d.data_in = in.data_ptr<float>();
+  d.input_frames = static_cast<long>(n);
   d.src_ratio = ratio;
   d.end_of_input = 1;
   int64_t produced = 0;
   // With end_of_input set the converter drains its filter over several calls; stop when it yields nothing.
   while (true) {
     d.data_out = out.data() + produced;
-    d.output_frames = static_cast<long>(out.size() - produced);
+    d.output_frames = static_cast<long>(static_cast<int64_t>(out.size()) - produced);
     if (d.output_frames == 0) break;
     err = src_process(state, &d);
     if (err) {
       src_delete(state);
-      fail(path, std::string("resampling failed: ") + src_strerror(err));
+      throw std::runtime_error(std::string("libsamplerate: resampling failed: ") + src_strerror(err));
     }
     d.data_in += d.input_frames_used;
     d.input_frames -= d.input_frames_used;
@@ -69,10 +79,8 @@ std::vector<float> resample(const std::vector<float>& in, int source_rate, int t
   }
   src_delete(state);
   out.resize(static_cast<size_t>(expected), 0.0f);
-  return out;
+  return torch::from_blob(out.data(), {expected}, torch::kFloat).clone();
 }
-
-}  // namespace
 
 AudioClip decode_audio(const std::string& path, int target_rate) {
   if (target_rate <= 0) fail(path, "target sample rate must be > 0, got " + std::to_string(target_rate));
@@ -108,9 +116,9 @@ AudioClip decode_audio(const std::string& path, int target_rate) {
   }
   if (sf_error(f.get()) != SF_ERR_NO_ERROR) fail(path, std::string("decoding failed: ") + sf_strerror(f.get()));
   clip.original_frames = static_cast<int64_t>(mono.size());
-  if (info.samplerate != target_rate) mono = resample(mono, info.samplerate, target_rate, path);
   clip.rate = target_rate;
   clip.samples = torch::from_blob(mono.data(), {static_cast<int64_t>(mono.size())}, torch::kFloat).clone();
+  if (info.samplerate != target_rate) clip.samples = resample(clip.samples, info.samplerate, target_rate);
   return clip;
 }
 

@@ -27,6 +27,12 @@ struct AudioClip {
 // put almost no weight). UserError "PATH: not a recognised audio file (...)" for anything else.
 AudioClip decode_audio(const std::string& path, int target_rate = 16000);
 
+// Resample mono `samples` ([N], any float type) from `from_rate` to `to_rate` Hz with libsamplerate at the
+// quality decode_audio uses (SRC_SINC_MEDIUM_QUALITY). The result is [round(N * to_rate / from_rate)] float32:
+// the converter's flushed tail is padded with zeros or trimmed to that length. Equal rates return a float32 copy.
+// UserError for a rate <= 0 or input that is not 1-D.
+torch::Tensor resample(const torch::Tensor& samples, double from_rate, double to_rate);
+
 enum class WavEncoding { pcm16, pcm24, pcm32, float32 };
 
 // Write a WAV atomically (temporary name + rename). `samples`: [N] mono or [C, N] channels-first,

@@ -2,7 +2,6 @@
 
 #include <aubio/aubio.h>
 #include <fluidsynth.h>
-#include <samplerate.h>
 
 #include <algorithm>
 #include <cmath>
@@ -13,6 +12,7 @@
 
 #include "core/error.h"
 #include "core/fs.h"
+#include "io/audio.h"
 
 namespace ude2::synth {
 namespace {
@@ -516,20 +516,6 @@ std::vector<float> render(const std::string& soundfont, const GenreSpec& g, cons
   return mono;
 }
 
-std::vector<float> resample(const std::vector<float>& in, double ratio, int64_t out_frames) {
-  std::vector<float> out(static_cast<size_t>(out_frames) + 64, 0.0f);
-  SRC_DATA d{};
-  d.data_in = in.data();
-  d.input_frames = static_cast<long>(in.size());
-  d.data_out = out.data();
-  d.output_frames = static_cast<long>(out.size());
-  d.src_ratio = ratio;
-  const int err = src_simple(&d, SRC_SINC_MEDIUM_QUALITY, 1);
-  if (err != 0) throw std::runtime_error(std::string("libsamplerate: ") + src_strerror(err));
-  out.resize(static_cast<size_t>(out_frames));
-  return out;
-}
-
 // std::hash is implementation-defined; this one is fixed.
 uint64_t fnv1a(const std::string& s) {
   uint64_t h = 1469598103934665603ULL;
@@ -646,7 +632,11 @@ MusicPiece compose_music(const std::string& genre, uint64_t seed, double duratio
 
   const auto rendered = render(soundfont, g, score.sorted(), total_frames);
   const int64_t out_frames = std::llround(duration_seconds * kOutputRate);
-  auto audio = resample(rendered, static_cast<double>(kOutputRate) / kRenderRate, out_frames);
+  const torch::Tensor resampled = io::resample(
+      torch::from_blob(const_cast<float*>(rendered.data()), {static_cast<int64_t>(rendered.size())}, torch::kFloat32),
+      kRenderRate, kOutputRate);
+  std::vector<float> audio(static_cast<size_t>(out_frames), 0.0f);
+  std::copy_n(resampled.data_ptr<float>(), std::min<int64_t>(out_frames, resampled.size(0)), audio.begin());
   // A 20 ms fade-out: notes cut by the end of the piece would otherwise click.
   const int64_t fade = std::min<int64_t>(out_frames, kOutputRate / 50);
   for (int64_t i = 0; i < fade; ++i) audio[static_cast<size_t>(out_frames - 1 - i)] *= static_cast<float>(i) / fade;
@@ -671,8 +661,8 @@ TempoResult run_aubio_tempo(const torch::Tensor& audio, int rate) {
   // aubio's tracker works in frames of its onset function: its preferred beat period and its lag resolution
   // were tuned for hop 512 at 44.1 kHz (86 frames/s). At 16 kHz the same hop gives 31 frames/s, which pulls every
   // estimate to half tempo and quantises it by ~3%, so the audio goes to 44.1 kHz first.
-  std::vector<float> samples(x.data_ptr<float>(), x.data_ptr<float>() + x.size(0));
-  if (rate != kRenderRate) samples = resample(samples, static_cast<double>(kRenderRate) / rate, std::llround(samples.size() * static_cast<double>(kRenderRate) / rate));
+  const torch::Tensor at_render_rate = io::resample(x, rate, kRenderRate);
+  std::vector<float> samples(at_render_rate.data_ptr<float>(), at_render_rate.data_ptr<float>() + at_render_rate.size(0));
   const float* data = samples.data();
   const int64_t n = static_cast<int64_t>(samples.size());
   const uint_t win = 1024, hop = 512;

@@ -1,7 +1,5 @@
 #include "synth/speech.h"
 
-#include <samplerate.h>
-
 #include <algorithm>
 #include <cctype>
 #include <cmath>
@@ -10,6 +8,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "io/audio.h"
 
 // flite is C; its headers define TRUE/FALSE and allocation macros, so they stay in this file.
 extern "C" {
@@ -131,23 +130,6 @@ bool is_function_word(const std::string& w) {
   return false;
 }
 
-std::vector<float> resample(const std::vector<float>& in, int from_rate) {
-  if (from_rate == kRate) return in;
-  const double ratio = static_cast<double>(kRate) / from_rate;
-  const auto out_frames = static_cast<size_t>(std::llround(in.size() * ratio));
-  std::vector<float> out(out_frames + 64, 0.0f);
-  SRC_DATA d{};
-  d.data_in = in.data();
-  d.input_frames = static_cast<long>(in.size());
-  d.data_out = out.data();
-  d.output_frames = static_cast<long>(out.size());
-  d.src_ratio = ratio;
-  const int err = src_simple(&d, SRC_SINC_MEDIUM_QUALITY, 1);
-  if (err != 0) throw std::runtime_error(std::string("libsamplerate: ") + src_strerror(err));
-  out.resize(out_frames);
-  return out;
-}
-
 // Make a marked word audibly stronger: +4 dB with 10 ms ramps (flite itself has no per-word emphasis control).
 void boost(std::vector<float>& audio, double start, double end) {
   const double gain = 1.585;
@@ -240,7 +222,11 @@ SpeechClip synthesize_speech(const std::string& text, int speaker) {
     delete_utterance(utt);
   }
 
-  audio = resample(audio, wave_rate);
+  if (wave_rate != kRate) {
+    const torch::Tensor resampled = io::resample(
+        torch::from_blob(audio.data(), {static_cast<int64_t>(audio.size())}, torch::kFloat32), wave_rate, kRate);
+    audio.assign(resampled.data_ptr<float>(), resampled.data_ptr<float>() + resampled.size(0));
+  }
   clip.duration = static_cast<double>(audio.size()) / kRate;
   double previous_end = 0;
   for (size_t i = 0; i < clip.words.size(); ++i) {
