@@ -1,0 +1,114 @@
+#include "generator/condition_encoder.h"
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+
+namespace ude2::generator {
+
+namespace nn = torch::nn;
+
+namespace {
+
+std::string shape_of(const torch::Tensor& t) {
+  if (!t.defined()) return "none";
+  std::string s = "[";
+  for (int64_t i = 0; i < t.dim(); ++i) s += (i ? ", " : "") + std::to_string(t.size(i));
+  return s + "]";
+}
+
+std::string joined(const std::vector<std::string>& v) {
+  std::string s;
+  for (const auto& x : v) s += (s.empty() ? "" : ", ") + x;
+  return s;
+}
+
+}  // namespace
+
+ConditionEncoderImpl::ConditionEncoderImpl(const TransformerOptions& t, const ConditionEncoderOptions& o)
+    : transformer_(t), options_(o) {
+  const int64_t d = t.d_model;
+  aggregation_ = register_parameter("aggregation", torch::randn({d}) * 0.02);
+  pad_ = register_parameter("pad", torch::randn({d}) * 0.02);
+  positions_ = register_parameter("positions", torch::randn({o.max_length, d}) * 0.02);
+  for (const auto& domain : o.domains)
+    modality_[domain] = register_parameter("modality_" + domain, torch::randn({d}) * 0.02);
+  if (o.num_speakers > 0) speaker_ = register_module("speaker", nn::Embedding(o.num_speakers, d));
+  layers_ = register_module("layers", nn::ModuleList());
+  for (int64_t i = 0; i < o.layers; ++i) layers_->push_back(EncoderLayer(t));
+  if (t.norm_first) final_norm_ = register_module("final_norm", nn::LayerNorm(nn::LayerNormOptions({d})));
+}
+
+EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
+  const int64_t d = transformer_.d_model;
+  if (!in.states.defined() || in.states.dim() != 3 || in.states.size(2) != d)
+    throw UserError("condition.states: expected [B, Tc, " + std::to_string(d) + "] (d_model " + std::to_string(d) +
+                    "), got " + shape_of(in.states));
+  const int64_t b = in.states.size(0), tc = in.states.size(1);
+  const auto dev = in.states.device();
+  auto mask = in.mask.defined() ? in.mask : torch::ones({b, tc}, torch::TensorOptions(torch::kBool).device(dev));
+  if (mask.dim() != 2 || mask.size(0) != b || mask.size(1) != tc || mask.scalar_type() != torch::kBool)
+    throw UserError("condition.mask: expected a bool tensor [" + std::to_string(b) + ", " + std::to_string(tc) +
+                    "] matching the states, got " + shape_of(mask));
+  const auto it = modality_.find(in.domain);
+  if (it == modality_.end())
+    throw UserError("condition.domain: " + quote(in.domain) + " is not a domain of this generator (" +
+                    joined(options_.domains) + ")");
+  const bool has_speaker = in.speaker.defined();
+  if (has_speaker) {
+    if (options_.num_speakers == 0)
+      throw UserError("condition.speaker: given, but generator.encoder.num_speakers is 0 (no speaker embedding)");
+    if (in.speaker.dim() != 1 || in.speaker.size(0) != b)
+      throw UserError("condition.speaker: expected [" + std::to_string(b) + "] speaker ids, got " +
+                      shape_of(in.speaker));
+    const int64_t lo = in.speaker.min().item<int64_t>(), hi = in.speaker.max().item<int64_t>();
+    if (lo < 0 || hi >= options_.num_speakers)
+      throw UserError("condition.speaker: id " + std::to_string(lo < 0 ? lo : hi) + " is outside 0 .. " +
+                      std::to_string(options_.num_speakers - 1) + " (generator.encoder.num_speakers " +
+                      std::to_string(options_.num_speakers) + ")");
+  }
+  const int64_t aux = has_speaker ? 1 : 0;
+  const int64_t used = 1 + tc + aux;
+  if (used > options_.max_length)
+    throw UserError("condition.states: 1 aggregation + " + std::to_string(tc) + " condition + " +
+                    std::to_string(aux) + " auxiliary tokens = " + std::to_string(used) +
+                    " exceed generator.encoder.max_length " + std::to_string(options_.max_length));
+  const int64_t length = options_.fixed_length ? options_.max_length : used;
+
+  const auto states = in.states.to(aggregation_.dtype());
+  std::vector<torch::Tensor> pieces{aggregation_.view({1, 1, d}).expand({b, 1, d}),
+                                    torch::where(mask.unsqueeze(2), states, pad_.view({1, 1, d}))};
+  const auto bool_opts = torch::TensorOptions(torch::kBool).device(dev);
+  std::vector<torch::Tensor> real_pieces{torch::ones({b, 1}, bool_opts), mask};
+  if (has_speaker) {
+    pieces.push_back(speaker_(in.speaker.to(torch::kLong)).unsqueeze(1));
+    real_pieces.push_back(torch::ones({b, 1}, bool_opts));
+  }
+  if (length > used) {
+    pieces.push_back(pad_.view({1, 1, d}).expand({b, length - used, d}));
+    real_pieces.push_back(torch::zeros({b, length - used}, bool_opts));
+  }
+  auto x = torch::cat(pieces, 1) + it->second.view({1, 1, d}) + positions_.narrow(0, 0, length).unsqueeze(0);
+  const auto real = torch::cat(real_pieces, 1);
+  const auto allowed = options_.mask_padding ? real.view({b, 1, 1, length}) : torch::Tensor();
+  for (const auto& layer : *layers_) x = layer->as<EncoderLayer>()->forward(x, allowed);
+  if (!final_norm_.is_empty()) x = final_norm_(x);
+
+  EncoderOutput out;
+  out.memory = x;
+  out.real = real;
+  out.mask = options_.mask_padding ? real : torch::ones_like(real);
+  out.aggregate = x.select(1, 0);
+  const auto w = mask.to(x.dtype()).unsqueeze(2);
+  out.mean = (x.narrow(1, 1, tc) * w).sum(1) / w.sum(1).clamp_min(1.0);
+  return out;
+}
+
+torch::Tensor semantic_loss(const torch::Tensor& e_c, const torch::Tensor& e_m) {
+  if (!e_c.defined() || !e_m.defined() || e_c.dim() != 2 || e_c.sizes() != e_m.sizes())
+    throw UserError("semantic_loss: expected e_c and e_m of the same shape [B, D], got " + shape_of(e_c) + " and " +
+                    shape_of(e_m));
+  return (1.0 - torch::cosine_similarity(e_c, e_m.to(e_c.dtype()), 1, 1e-8)).mean();
+}
+
+}  // namespace ude2::generator

@@ -1,0 +1,131 @@
+#include "generator/decoder.h"
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+
+namespace ude2::generator {
+
+namespace nn = torch::nn;
+
+TokenEmbeddingImpl::TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model)
+    : key_(head.key()), vocabulary_{head.codebook_size} {
+  // Until a tokenizer's codebook is copied in, random codes of unit scale stand in (tests, benchmarks).
+  codebook_ = register_buffer("codebook", torch::randn({head.codebook_size, head.code_dim}));
+  specials_ = register_parameter("specials", torch::randn({3, d_model}) * 0.02);
+  project_ = register_module("project", nn::Linear(head.code_dim, d_model));
+}
+
+torch::Tensor TokenEmbeddingImpl::forward(const torch::Tensor& ids) {
+  const int64_t k = vocabulary_.codebook_size;
+  const auto is_motion = ids < k;
+  const auto motion = project_(codebook_.index_select(0, ids.clamp_max(k - 1).reshape({-1})))
+                          .view({ids.size(0), ids.size(1), -1});
+  const auto special = specials_.index_select(0, (ids - k).clamp_min(0).reshape({-1}))
+                           .view({ids.size(0), ids.size(1), -1});
+  return torch::where(is_motion.unsqueeze(2), motion, special);
+}
+
+void TokenEmbeddingImpl::set_codebook(const torch::Tensor& codes) {
+  if (!codes.defined() || codes.sizes() != codebook_.sizes())
+    throw UserError("generator head " + quote(key_) + ": codebook must be [" + std::to_string(codebook_.size(0)) +
+                    ", " + std::to_string(codebook_.size(1)) + "] (codebook_size, code_dim), got " +
+                    (codes.defined() ? std::to_string(codes.size(0)) + (codes.dim() > 1 ? " x " + std::to_string(codes.size(1)) : "")
+                                     : std::string("none")));
+  torch::NoGradGuard no_grad;
+  codebook_.copy_(codes.detach().to(codebook_.options()));
+}
+
+HeadDecoderImpl::HeadDecoderImpl(const HeadOptions& head, const TransformerOptions& t, const DecoderOptions& o) {
+  embedding = register_module("embedding", TokenEmbedding(head, t.d_model));
+  layers = register_module("layers", nn::ModuleList());
+  const bool cross = o.architecture != "prefix_lm";
+  for (int64_t i = 0; i < o.head_layers; ++i) layers->push_back(DecoderLayer(t, cross));
+  if (t.norm_first) final_norm = register_module("final_norm", nn::LayerNorm(nn::LayerNormOptions({t.d_model})));
+  output = register_module("output", nn::Linear(t.d_model, head.codebook_size + 3));
+}
+
+HierarchicalDecoderImpl::HierarchicalDecoderImpl(const TransformerOptions& t, const DecoderOptions& o,
+                                                 const std::vector<HeadOptions>& heads)
+    : transformer_(t), options_(o) {
+  positions_ = register_parameter("positions", torch::randn({o.max_tokens, t.d_model}) * 0.02);
+  base_ = register_module("base", nn::ModuleList());
+  const bool cross = o.architecture != "prefix_lm";
+  for (int64_t i = 0; i < o.base_layers; ++i) base_->push_back(DecoderLayer(t, cross));
+  for (const auto& h : heads)
+    heads_.emplace(h.key(), register_module("head_" + h.part + "_" + h.domain, HeadDecoder(h, t, o)));
+}
+
+HeadDecoder HierarchicalDecoderImpl::head(const std::string& key) const {
+  const auto it = heads_.find(key);
+  if (it == heads_.end()) {
+    std::string known;
+    for (const auto& [k, _] : heads_) known += (known.empty() ? "" : ", ") + k;
+    throw UserError("generator: no head " + quote(key) + " (heads: " + known + ")");
+  }
+  return it->second;
+}
+
+std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const EncoderOutput& memory,
+                                                                     const std::vector<std::string>& keys,
+                                                                     const std::map<std::string, torch::Tensor>& ids,
+                                                                     int64_t start, DecoderCache* cache) {
+  if (keys.empty()) throw UserError("generator.decode: no head keys given");
+  const int64_t b = memory.memory.size(0), length = memory.memory.size(1);
+  std::vector<HeadDecoder> heads;
+  int64_t t = -1;
+  torch::Tensor x;
+  for (const auto& key : keys) {
+    heads.push_back(head(key));
+    const auto it = ids.find(key);
+    if (it == ids.end()) throw UserError("generator.decode: no token ids for head " + quote(key));
+    const auto& v = it->second;
+    if (v.dim() != 2 || v.size(0) != b || (t >= 0 && v.size(1) != t))
+      throw UserError("generator.decode: ids of " + quote(key) + " must be [" + std::to_string(b) + ", T] with the T of the other parts");
+    t = v.size(1);
+    const int64_t size = heads.back()->embedding->vocabulary().size();
+    if (v.numel() > 0 && (v.min().item<int64_t>() < 0 || v.max().item<int64_t>() >= size))
+      throw UserError("generator.decode: ids of " + quote(key) + " must lie in 0 .. " + std::to_string(size - 1));
+    const auto e = heads.back()->embedding->forward(v.to(torch::kLong));
+    x = x.defined() ? x + e : e;
+  }
+  if (t == 0) throw UserError("generator.decode: no token positions given");
+  if (start < 0 || start + t > options_.max_tokens)
+    throw UserError("generator.decode: positions " + std::to_string(start) + " .. " + std::to_string(start + t - 1) +
+                    " exceed generator.decoder.max_tokens " + std::to_string(options_.max_tokens));
+  x = x + positions_.narrow(0, start, t).unsqueeze(0);
+
+  const bool prefix = prefix_lm();
+  const int64_t p = prefix ? length : 0;
+  const bool fresh = !cache || cache->length == 0;
+  if (fresh ? start != 0 : cache->length != p + start)
+    throw UserError("generator.decode: start " + std::to_string(start) + " does not follow the cached positions");
+  torch::Tensor h = x;
+  int64_t q_start = fresh ? 0 : cache->length;
+  if (prefix && fresh) h = torch::cat({memory.memory.to(x.dtype()), x}, 1);
+  const int64_t k_len = q_start + h.size(1);
+  const auto allowed = attention_mask(q_start, h.size(1), k_len, p, prefix ? memory.mask : torch::Tensor(), x.device());
+  const auto memory_allowed = memory.mask.view({b, 1, 1, length});
+  if (cache && fresh) {
+    cache->base.assign(base_->size(), LayerCache{});
+    for (size_t i = 0; i < keys.size(); ++i) cache->heads[keys[i]].assign(heads[i]->layers->size(), LayerCache{});
+  }
+  for (size_t l = 0; l < base_->size(); ++l)
+    h = base_[l]->as<DecoderLayer>()->forward(h, allowed, cache ? &cache->base[l] : nullptr, memory.memory,
+                                              memory_allowed);
+  std::map<std::string, torch::Tensor> logits;
+  for (size_t i = 0; i < keys.size(); ++i) {
+    auto hk = h;
+    auto& layers = heads[i]->layers;
+    for (size_t l = 0; l < layers->size(); ++l)
+      hk = layers[l]->as<DecoderLayer>()->forward(hk, allowed, cache ? &cache->heads[keys[i]][l] : nullptr,
+                                                  memory.memory, memory_allowed);
+    hk = hk.narrow(1, hk.size(1) - t, t);
+    if (!heads[i]->final_norm.is_empty()) hk = heads[i]->final_norm(hk);
+    logits[keys[i]] = heads[i]->output(hk);
+  }
+  if (cache) cache->length = k_len;
+  return logits;
+}
+
+}  // namespace ude2::generator

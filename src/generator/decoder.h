@@ -1,0 +1,138 @@
+// The hierarchical decoder (paper Eq. 3): a shared base decoder and one head decoder per (part, domain).
+//
+// Inputs. Each head owns its vocabulary's input embedding: the part's frozen codebook [K, c] (a buffer, set from
+// the tokenizer) through a Linear(c, d) for motion ids, and learned vectors for SOS, EOS and PAD (the official
+// code's choice). At step i the base decoder reads
+//     x_i = sum over the domain's parts of embed_part(token_part,i) + position_i.
+// The parts are summed rather than concatenated and projected: every part's tokens cover the same time span (the
+// same 4x downsampling), a sum keeps the base decoder's input width d whatever the number of parts, and adding a
+// part (or a domain with other parts) adds one term instead of changing the shape of a shared projection, so the
+// base decoder of a trained model loads unchanged into a model with more parts (the paper's plug-in claim).
+//
+// Layers. Cross-attention form (paper, the default): the base decoder's N layers run causal self-attention over
+// the tokens and cross-attention to the condition memory; each head continues the residual stream with its own
+// M such layers, a final LayerNorm (pre-norm) and a Linear(d, K + 3) to its vocabulary. Prefix-LM form
+// (architecture "prefix_lm", the official code's GPT): no cross-attention; the memory is prefixed to the
+// token sequence, prefix positions attend to the real prefix, tokens to the real prefix and causally to tokens.
+//
+// Caching. decode() takes the new positions only when given a DecoderCache: self-attention keys/values are
+// appended per layer, cross-attention keys/values of the memory computed once per layer; the prefix (prefix-LM)
+// runs once at the first call.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <torch/nn/module.h>
+#include <torch/nn/modules/container/modulelist.h>
+#include <torch/nn/modules/linear.h>
+#include <torch/nn/modules/normalization.h>
+#include <torch/nn/pimpl.h>
+#include <torch/types.h>
+
+#include "core/config.h"
+#include "generator/condition_encoder.h"
+#include "generator/layers.h"
+#include "generator/vocabulary.h"
+
+namespace ude2::generator {
+
+// One (part, domain) head: its vocabulary and codebook shape.
+struct HeadOptions {
+  std::string part = "torso";   // body part (torso, left_hand, right_hand, ...)
+  std::string domain = "text";  // condition domain (text, music, speech, ...)
+  int64_t codebook_size = 512;  // K of that tokenizer's codebook
+  int64_t code_dim = 128;       // c: width of its code vectors
+  std::string key() const { return head_key(part, domain); }
+};
+
+template <class V>
+void describe(V& v, HeadOptions& o) {
+  v.field("part", o.part);
+  v.field("domain", o.domain);
+  v.field("codebook_size", o.codebook_size, config::in_range(1, 1 << 20));
+  v.field("code_dim", o.code_dim, config::in_range(1, 1 << 16));
+}
+
+struct DecoderOptions {
+  std::string architecture = "cross_attention";  // cross_attention (paper) | prefix_lm (official code)
+  int64_t base_layers = 3;                       // N: shared base decoder layers (paper 6)
+  int64_t head_layers = 1;                       // M: layers of each head decoder (paper 2)
+  int64_t max_tokens = 256;                      // longest token sequence, SOS included (positional table)
+};
+
+template <class V>
+void describe(V& v, DecoderOptions& o) {
+  v.field("architecture", o.architecture, config::one_of({"cross_attention", "prefix_lm"}));
+  v.field("base_layers", o.base_layers, config::in_range(0, 64));
+  v.field("head_layers", o.head_layers, config::in_range(0, 64));
+  v.field("max_tokens", o.max_tokens, config::in_range(2, 1 << 16));
+}
+
+// Motion-token input embedding of one vocabulary.
+class TokenEmbeddingImpl : public torch::nn::Module {
+ public:
+  TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model);
+  // ids [B, T] in [0, K + 3) -> [B, T, d].
+  torch::Tensor forward(const torch::Tensor& ids);
+  // Copy the tokenizer's codebook [K, c] in (UserError naming the head for another shape).
+  void set_codebook(const torch::Tensor& codes);
+  const torch::Tensor& codebook() const { return codebook_; }
+  const Vocabulary& vocabulary() const { return vocabulary_; }
+
+ private:
+  std::string key_;
+  Vocabulary vocabulary_;
+  torch::Tensor codebook_;  // [K, c] buffer: frozen, saved with the model
+  torch::Tensor specials_;  // [3, d] SOS, EOS, PAD
+  torch::nn::Linear project_{nullptr};
+};
+TORCH_MODULE(TokenEmbedding);
+
+// One head decoder: input embedding of its vocabulary, M decoder layers, output projection.
+class HeadDecoderImpl : public torch::nn::Module {
+ public:
+  HeadDecoderImpl(const HeadOptions& head, const TransformerOptions& t, const DecoderOptions& o);
+  TokenEmbedding embedding{nullptr};
+  torch::nn::ModuleList layers{nullptr};
+  torch::nn::LayerNorm final_norm{nullptr};  // pre-norm only
+  torch::nn::Linear output{nullptr};         // d -> K + 3
+};
+TORCH_MODULE(HeadDecoder);
+
+// What decoding keeps between steps (see the file comment).
+struct DecoderCache {
+  int64_t length = 0;                                     // positions already in the cache (prefix included)
+  std::vector<LayerCache> base;                           // one per base layer
+  std::map<std::string, std::vector<LayerCache>> heads;   // head key -> one per head layer
+};
+
+class HierarchicalDecoderImpl : public torch::nn::Module {
+ public:
+  HierarchicalDecoderImpl(const TransformerOptions& t, const DecoderOptions& o, const std::vector<HeadOptions>& heads);
+
+  // Logits per head key [B, T, K + 3] for the token positions start .. start + T - 1, from ids per head key
+  // [B, T] (every key of `keys`, the parts of one domain). cache null: start must be 0 and ids the whole
+  // sequence; otherwise the cache holds positions 0 .. start - 1 (cache->length counts the prefix too) and is
+  // extended. UserError for missing keys, mismatched shapes, ids outside a vocabulary or too many tokens.
+  std::map<std::string, torch::Tensor> decode(const EncoderOutput& memory, const std::vector<std::string>& keys,
+                                              const std::map<std::string, torch::Tensor>& ids, int64_t start,
+                                              DecoderCache* cache);
+
+  HeadDecoder head(const std::string& key) const;  // UserError listing the keys for an unknown one
+  bool has_head(const std::string& key) const { return heads_.count(key) > 0; }
+  const DecoderOptions& options() const { return options_; }
+  bool prefix_lm() const { return options_.architecture == "prefix_lm"; }
+
+ private:
+  TransformerOptions transformer_;
+  DecoderOptions options_;
+  torch::Tensor positions_;  // [max_tokens, d]
+  torch::nn::ModuleList base_{nullptr};
+  std::map<std::string, HeadDecoder> heads_;  // registered as "head_<part>_<domain>"
+};
+TORCH_MODULE(HierarchicalDecoder);
+
+}  // namespace ude2::generator

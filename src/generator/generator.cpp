@@ -1,0 +1,255 @@
+#include "generator/generator.h"
+
+#include <algorithm>
+#include <random>
+#include <set>
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+
+namespace ude2::generator {
+
+std::vector<HeadOptions> synthetic_heads() {
+  return {{"torso", "text", 512, 128},
+          {"torso", "music", 512, 128},
+          {"torso", "speech", 512, 128},
+          {"left_hand", "speech", 256, 128},
+          {"right_hand", "speech", 256, 128}};
+}
+
+GeneratorOptions paper_scale_options() {
+  GeneratorOptions o;
+  o.transformer.d_model = 512;
+  o.transformer.heads = 8;
+  o.transformer.ff_dim = 1024;
+  o.encoder.layers = 8;
+  o.encoder.max_length = 512;
+  o.decoder.base_layers = 6;
+  o.decoder.head_layers = 2;
+  o.decoder.max_tokens = 512;
+  o.heads = {{"torso", "text", 1024, 512},
+             {"torso", "music", 1024, 512},
+             {"torso", "speech", 1024, 512},
+             {"left_hand", "speech", 512, 512},
+             {"right_hand", "speech", 512, 512}};
+  return o;
+}
+
+void validate(const GeneratorOptions& o) {
+  const auto& t = o.transformer;
+  if (t.d_model % t.heads != 0)
+    throw UserError("generator.transformer.heads: " + std::to_string(t.heads) + " must divide d_model " +
+                    std::to_string(t.d_model));
+  if (o.heads.empty()) throw UserError("generator.heads: at least one (part, domain) head is needed");
+  const std::set<std::string> domains(o.encoder.domains.begin(), o.encoder.domains.end());
+  if (domains.size() != o.encoder.domains.size())
+    throw UserError("generator.encoder.domains: a domain is listed twice");
+  std::set<std::string> keys, names;
+  for (size_t i = 0; i < o.heads.size(); ++i) {
+    const auto& h = o.heads[i];
+    const std::string at = "generator.heads[" + std::to_string(i) + "]";
+    if (h.part.empty() || h.domain.empty()) throw UserError(at + ": part and domain must not be empty");
+    for (const auto& s : {h.part, h.domain})
+      if (s.find_first_of("./ ") != std::string::npos)
+        throw UserError(at + ": " + quote(s) + " may not contain '.', '/' or spaces");
+    if (!domains.count(h.domain)) {
+      std::string list;
+      for (const auto& d : o.encoder.domains) list += (list.empty() ? "" : ", ") + d;
+      throw UserError(at + ".domain: " + quote(h.domain) + " is not in generator.encoder.domains (" + list + ")");
+    }
+    if (!keys.insert(h.key()).second) throw UserError(at + ": a second head for " + quote(h.key()));
+    if (!names.insert(h.part + "_" + h.domain).second)
+      throw UserError(at + ": " + quote(h.key()) + " has the parameter name of another head");
+  }
+}
+
+torch::Tensor token_loss(const torch::Tensor& logits, const torch::Tensor& target, int64_t pad) {
+  if (logits.dim() != 3 || target.dim() != 2 || logits.size(0) != target.size(0) || logits.size(1) != target.size(1))
+    throw UserError("token_loss: expected logits [B, T, V] and target [B, T] of the same B and T");
+  const auto flat_target = target.reshape({-1}).to(torch::kLong);
+  if ((flat_target != pad).sum().item<int64_t>() == 0) return logits.sum() * 0.0;
+  return torch::nn::functional::cross_entropy(
+      logits.reshape({-1, logits.size(2)}), flat_target,
+      torch::nn::functional::CrossEntropyFuncOptions().ignore_index(pad));
+}
+
+GeneratorImpl::GeneratorImpl(GeneratorOptions options) : options_(std::move(options)) {
+  validate(options_);
+  encoder = register_module("encoder", ConditionEncoder(options_.transformer, options_.encoder));
+  decoder = register_module("decoder", HierarchicalDecoder(options_.transformer, options_.decoder, options_.heads));
+  const int64_t md = options_.semantic.motion_dim;
+  if (md > 0 && md != options_.transformer.d_model)
+    semantic_projection_ = register_module("semantic_projection", torch::nn::Linear(options_.transformer.d_model, md));
+}
+
+std::vector<std::string> GeneratorImpl::parts(const std::string& domain) const {
+  std::vector<std::string> out;
+  for (const auto& h : options_.heads)
+    if (h.domain == domain) out.push_back(h.part);
+  if (out.empty()) {
+    std::vector<std::string> seen;
+    for (const auto& h : options_.heads)
+      if (std::find(seen.begin(), seen.end(), h.domain) == seen.end()) seen.push_back(h.domain);
+    std::string list;
+    for (const auto& d : seen) list += (list.empty() ? "" : ", ") + d;
+    throw UserError("generator: no heads for domain " + quote(domain) + " (domains with heads: " + list + ")");
+  }
+  return out;
+}
+
+std::vector<std::string> GeneratorImpl::keys(const std::string& domain) const {
+  std::vector<std::string> out;
+  for (const auto& p : parts(domain)) out.push_back(head_key(p, domain));
+  return out;
+}
+
+std::map<std::string, torch::Tensor> GeneratorImpl::by_key(const std::string& domain,
+                                                           const std::map<std::string, torch::Tensor>& by_part,
+                                                           const char* what) const {
+  std::map<std::string, torch::Tensor> out;
+  const auto ps = parts(domain);
+  for (const auto& p : ps) {
+    const auto it = by_part.find(p);
+    if (it == by_part.end()) throw UserError(std::string(what) + ": no ids for part " + quote(p) + " of " + quote(domain));
+    out[head_key(p, domain)] = it->second;
+  }
+  for (const auto& [p, _] : by_part)
+    if (std::find(ps.begin(), ps.end(), p) == ps.end())
+      throw UserError(std::string(what) + ": part " + quote(p) + " has no head for domain " + quote(domain));
+  return out;
+}
+
+Vocabulary GeneratorImpl::vocabulary(const std::string& part, const std::string& domain) const {
+  return decoder->head(head_key(part, domain))->embedding->vocabulary();
+}
+
+void GeneratorImpl::set_codebook(const std::string& part, const std::string& domain, const torch::Tensor& codes) {
+  decoder->head(head_key(part, domain))->embedding->set_codebook(codes);
+}
+
+GeneratorOutput GeneratorImpl::forward(const ConditionInput& condition,
+                                       const std::map<std::string, torch::Tensor>& input) {
+  GeneratorOutput out;
+  out.domain = condition.domain;
+  const auto ids = by_key(condition.domain, input, "generator.forward");  // checks the domain first
+  out.encoder = encoder->forward(condition);
+  const auto ks = keys(condition.domain);
+  const auto logits = decoder->decode(out.encoder, ks, ids, 0, nullptr);
+  for (const auto& p : parts(condition.domain)) out.logits[p] = logits.at(head_key(p, condition.domain));
+  return out;
+}
+
+torch::Tensor GeneratorImpl::condition_embedding(const EncoderOutput& encoded) {
+  auto e = options_.semantic.source == "mean" ? encoded.mean : encoded.aggregate;
+  if (!semantic_projection_.is_empty()) e = semantic_projection_(e);
+  return e;
+}
+
+GeneratorLosses GeneratorImpl::losses(const GeneratorOutput& out, const std::map<std::string, torch::Tensor>& target,
+                                      const torch::Tensor& motion_embedding) {
+  GeneratorLosses l;
+  std::vector<torch::Tensor> terms;
+  for (const auto& [part, logits] : out.logits) {
+    const auto it = target.find(part);
+    if (it == target.end()) throw UserError("generator.losses: no target ids for part " + quote(part));
+    l.per_part[part] = token_loss(logits, it->second, vocabulary(part, out.domain).pad());
+    terms.push_back(l.per_part[part]);
+  }
+  l.token = torch::stack(terms).mean();
+  if (motion_embedding.defined()) {
+    const auto e_c = condition_embedding(out.encoder);
+    if (motion_embedding.dim() != 2 || motion_embedding.sizes() != e_c.sizes())
+      throw UserError("generator.losses: the motion embedding must be [" + std::to_string(e_c.size(0)) + ", " +
+                      std::to_string(e_c.size(1)) + "] (generator.semantic.motion_dim), got " +
+                      std::to_string(motion_embedding.dim()) + "-D");
+    l.semantic = semantic_loss(e_c, motion_embedding);
+  } else {
+    l.semantic = torch::zeros({}, l.token.options());
+  }
+  l.total = l.token + options_.semantic.weight * l.semantic;
+  return l;
+}
+
+GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
+  validate(go.sampling);
+  const int64_t limit = options_.decoder.max_tokens;
+  if (go.length > limit)
+    throw UserError("generate.length: " + std::to_string(go.length) + " tokens exceed generator.decoder.max_tokens " +
+                    std::to_string(limit));
+  const int64_t steps = go.length > 0 ? go.length : (go.max_tokens > 0 ? std::min(go.max_tokens, limit) : limit);
+  const auto ks = keys(condition.domain);
+  const auto ps = parts(condition.domain);
+  std::vector<HeadDecoder> heads;
+  for (const auto& k : ks) heads.push_back(decoder->head(k));
+
+  // Eval mode for the generation, the previous mode restored however it ends.
+  struct ModeGuard {
+    GeneratorImpl* self;
+    bool was_training;
+    ~ModeGuard() { self->train(was_training); }
+  } mode_guard{this, is_training()};
+  eval();
+  torch::NoGradGuard no_grad;
+  const auto encoded = encoder->forward(condition);
+  const int64_t b = encoded.memory.size(0);
+  const auto dev = encoded.memory.device();
+  const auto lopt = torch::TensorOptions(torch::kLong).device(dev);
+
+  std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
+  DecoderCache cache;
+  std::map<std::string, std::vector<torch::Tensor>> history;  // key -> inputs [B, 1] per step (uncached path)
+  std::map<std::string, torch::Tensor> current;               // key -> input of this step [B, 1]
+  std::map<std::string, torch::Tensor> out;                   // key -> [B, steps]
+  for (size_t i = 0; i < ks.size(); ++i) {
+    const auto& v = heads[i]->embedding->vocabulary();
+    current[ks[i]] = torch::full({b, 1}, v.sos(), lopt);
+    out[ks[i]] = torch::full({b, steps}, v.pad(), torch::kLong);
+  }
+  auto finished = torch::zeros({b}, torch::kBool);
+  auto lengths = torch::full({b}, steps, torch::kLong);
+  int64_t produced = 0;
+  for (int64_t s = 0; s < steps; ++s) {
+    std::map<std::string, torch::Tensor> logits;
+    if (go.use_cache) {
+      logits = decoder->decode(encoded, ks, current, s, &cache);
+    } else {
+      std::map<std::string, torch::Tensor> whole;
+      for (const auto& k : ks) {
+        history[k].push_back(current[k]);
+        whole[k] = torch::cat(history[k], 1);
+      }
+      logits = decoder->decode(encoded, ks, whole, 0, nullptr);
+    }
+    std::map<std::string, torch::Tensor> chosen;
+    for (size_t i = 0; i < ks.size(); ++i) {
+      const auto& v = heads[i]->embedding->vocabulary();
+      const auto step_logits = logits[ks[i]].select(1, logits[ks[i]].size(1) - 1);  // [B, V]
+      auto allowed = torch::ones({b, v.size()}, torch::TensorOptions(torch::kBool).device(dev));
+      allowed.narrow(1, v.codebook_size, 3).fill_(false);
+      const bool eos_ok = i == 0 && go.length == 0 && s >= go.min_tokens;
+      if (eos_ok) allowed.select(1, v.eos()).fill_(true);
+      const auto dist = step_distribution(step_logits, allowed, heads[i]->embedding->codebook(), v, go.sampling);
+      chosen[ks[i]] = draw(dist, rng);
+    }
+    const auto lead_vocab = heads[0]->embedding->vocabulary();
+    const auto ends = chosen[ks[0]].eq(lead_vocab.eos()).logical_and(finished.logical_not());
+    lengths.masked_fill_(ends, s);
+    finished = finished.logical_or(ends);
+    for (size_t i = 0; i < ks.size(); ++i) {
+      const auto& v = heads[i]->embedding->vocabulary();
+      const auto ids = chosen[ks[i]].masked_fill(finished, v.pad());
+      out[ks[i]].select(1, s).copy_(ids);
+      current[ks[i]] = ids.to(dev).unsqueeze(1);
+    }
+    produced = s + 1;
+    if (finished.all().item<bool>()) break;
+  }
+  const int64_t longest = lengths.numel() ? lengths.max().item<int64_t>() : 0;
+  GenerateResult result;
+  result.lengths = lengths;
+  for (size_t i = 0; i < ks.size(); ++i) result.ids[ps[i]] = out[ks[i]].narrow(1, 0, std::min(longest, produced)).clone();
+  return result;
+}
+
+}  // namespace ude2::generator

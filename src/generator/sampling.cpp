@@ -1,0 +1,100 @@
+#include "generator/sampling.h"
+
+#include <limits>
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+
+namespace ude2::generator {
+
+void validate(const SamplingOptions& o) {
+  if (o.kind != "greedy" && o.kind != "sample" && o.kind != "semantic_aware")
+    throw UserError("sampling.kind: " + quote(o.kind) + " is not one of greedy, sample, semantic_aware");
+  if (!(o.temperature > 0)) throw UserError("sampling.temperature: must be > 0, got " + std::to_string(o.temperature));
+  if (o.top_k < 0) throw UserError("sampling.top_k: must be >= 0 (0: all), got " + std::to_string(o.top_k));
+  if (!(o.top_p > 0 && o.top_p <= 1))
+    throw UserError("sampling.top_p: must be in (0, 1], got " + std::to_string(o.top_p));
+  if (!(o.sas_temperature > 0))
+    throw UserError("sampling.sas_temperature: must be > 0, got " + std::to_string(o.sas_temperature));
+}
+
+torch::Tensor top_k_keep(const torch::Tensor& logits, int64_t k) {
+  const int64_t v = logits.size(-1);
+  if (k <= 0 || k >= v) return torch::ones_like(logits, torch::kBool);
+  const auto idx = std::get<1>(logits.topk(k, -1, /*largest=*/true, /*sorted=*/true));
+  return torch::zeros_like(logits, torch::kBool).scatter(-1, idx, true);
+}
+
+torch::Tensor top_p_keep(const torch::Tensor& logits, double p) {
+  if (p >= 1.0) return torch::ones_like(logits, torch::kBool);
+  const auto probs = torch::softmax(logits.to(torch::kDouble), -1);
+  const auto sorted = probs.sort(-1, /*descending=*/true);
+  const auto& values = std::get<0>(sorted);
+  const auto& order = std::get<1>(sorted);
+  const auto before = values.cumsum(-1) - values;  // mass of the more likely tokens
+  const auto keep_sorted = before < p;
+  return torch::zeros_like(logits, torch::kBool).scatter(-1, order, keep_sorted);
+}
+
+torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t) {
+  const auto c = codes.to(torch::kDouble);
+  const auto z = c.index_select(0, anchor.to(codes.device(), torch::kLong));  // [B, c]
+  const auto dist = (z.unsqueeze(1) - c.unsqueeze(0)).pow(2).sum(-1).sqrt();  // [B, K]
+  return torch::softmax(-dist / t, -1);
+}
+
+torch::Tensor step_distribution(const torch::Tensor& logits, const torch::Tensor& allowed, const torch::Tensor& codes,
+                                const Vocabulary& vocabulary, const SamplingOptions& o) {
+  const int64_t v = vocabulary.size(), k = vocabulary.codebook_size;
+  if (logits.dim() != 2 || logits.size(1) != v || allowed.sizes() != logits.sizes())
+    throw UserError("sampling: logits and allowed must be [B, " + std::to_string(v) + "] for this vocabulary");
+  const double inf = std::numeric_limits<double>::infinity();
+  auto masked = logits.to(torch::kDouble).masked_fill(allowed.logical_not(), -inf);
+  if (o.kind == "greedy")
+    return torch::zeros_like(masked).scatter(1, masked.argmax(1, true), 1.0);
+  masked = masked / o.temperature;
+  const auto keep = top_k_keep(masked, o.top_k).logical_and(top_p_keep(masked, o.top_p));
+  const auto p = torch::softmax(masked.masked_fill(keep.logical_not(), -inf), 1);
+  if (o.kind == "sample") return p;
+  // semantic_aware (Eq. 5)
+  const auto y = p.argmax(1);                                    // [B]
+  const auto ends = y == vocabulary.eos();
+  const auto anchor = y.clamp_max(k - 1);                        // rows that end use any anchor; replaced below
+  const auto w = semantic_weights(codes, anchor, o.sas_temperature).to(p.device());  // [B, K]
+  auto q = torch::cat({w * p.narrow(1, 0, k), torch::zeros({p.size(0), 3}, p.options())}, 1);
+  q = q / q.sum(1, true);
+  auto eos_hot = torch::zeros_like(q);
+  eos_hot.select(1, vocabulary.eos()).fill_(1.0);
+  return torch::where(ends.unsqueeze(1), eos_hot, q);
+}
+
+torch::Tensor draw(const torch::Tensor& distribution, std::mt19937_64& rng) {
+  const auto d = distribution.detach().to(torch::kCPU, torch::kDouble).contiguous();
+  const int64_t b = d.size(0), v = d.size(1);
+  auto out = torch::empty({b}, torch::kLong);
+  const double* p = d.data_ptr<double>();
+  int64_t* o = out.data_ptr<int64_t>();
+  for (int64_t r = 0; r < b; ++r) {
+    const double u = static_cast<double>(rng() >> 11) * (1.0 / 9007199254740992.0);  // [0, 1), 53 bits
+    const double* row = p + r * v;
+    double total = 0;
+    for (int64_t j = 0; j < v; ++j) total += row[j];
+    const double target = u * total;
+    double cum = 0;
+    int64_t chosen = -1, last_positive = 0;
+    for (int64_t j = 0; j < v; ++j) {
+      if (!(row[j] > 0)) continue;
+      last_positive = j;
+      cum += row[j];
+      if (cum > target) {
+        chosen = j;
+        break;
+      }
+    }
+    o[r] = chosen >= 0 ? chosen : last_positive;  // rounding at the top end
+  }
+  return out;
+}
+
+}  // namespace ude2::generator

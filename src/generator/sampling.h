@@ -1,0 +1,69 @@
+// Choosing the next token of one head from its logits [B, K + 3] (per step, per head).
+//
+// Every kind first masks what may not come next (`allowed`): SOS and PAD never, EOS only where the generation
+// allows a row to end (the lead part, after min_tokens, without a fixed length). Then:
+//   greedy:          the argmax of the allowed logits.
+//   sample:          softmax(logits / temperature) over the allowed tokens, restricted to the top-k and the top-p
+//                    nucleus (both measured on the allowed distribution), renormalised, one draw.
+//   semantic_aware:  paper Eq. 5. p = the `sample` distribution (temperature, top-k, top-p); y = argmax p.
+//                    If y is EOS (only possible where EOS is allowed) the row ends: the distribution is one-hot
+//                    on EOS. Otherwise y is a motion code with vector z_y; over the K codes of this vocabulary
+//                      d_j = ||z_y - z_j||_2,  w_j = softmax_j(-d_j / t)   (t = sas_temperature)
+//                    and the token is drawn from normalize(w_j * p_j) over the K motion codes (specials get 0).
+//                    Forcing a motion token: when the unmasked argmax is a special token that may not come
+//                    next (SOS, PAD, or EOS where not allowed), masking first makes y the argmax over the allowed
+//                    tokens, i.e. the most likely motion code, and Eq. 5 is applied around it.
+// A draw is inverse-CDF sampling with one uniform per row from a std::mt19937_64 (53-bit doubles, so the
+// stream and its results are the same on every platform); greedy rows consume their uniform too, so streams
+// stay aligned whatever the kind.
+#pragma once
+
+#include <cstdint>
+#include <random>
+#include <string>
+
+#include <torch/types.h>
+
+#include "core/config.h"
+#include "generator/vocabulary.h"
+
+namespace ude2::generator {
+
+struct SamplingOptions {
+  std::string kind = "semantic_aware";  // greedy | sample | semantic_aware
+  double temperature = 1.0;             // logits are divided by it (sample, semantic_aware)
+  int64_t top_k = 20;                   // keep the k most likely tokens (0: all); official evaluation 20, demo 10
+  double top_p = 1.0;                   // keep the smallest set of most likely tokens whose mass reaches p (1: all)
+  double sas_temperature = 2.0;         // t of Eq. 5 (official 2.0)
+};
+
+template <class V>
+void describe(V& v, SamplingOptions& o) {
+  v.field("kind", o.kind, config::one_of({"greedy", "sample", "semantic_aware"}));
+  v.field("temperature", o.temperature, config::greater_than(0));
+  v.field("top_k", o.top_k, config::in_range(0, 1 << 20));
+  config::Rule unit_interval = config::in_range(0, 1);
+  unit_interval.min_exclusive = true;  // (0, 1]
+  v.field("top_p", o.top_p, unit_interval);
+  v.field("sas_temperature", o.sas_temperature, config::greater_than(0));
+}
+
+// UserError naming the field for values the config rules would reject (for options built in code).
+void validate(const SamplingOptions& o);
+
+// bool [B, V]: the k largest logits of each row (exactly k; ties by position; k <= 0 or k >= V: all).
+torch::Tensor top_k_keep(const torch::Tensor& logits, int64_t k);
+// bool [B, V]: the nucleus of softmax(logits): tokens in descending order of probability while the mass
+// before them is below p (the most likely token is always kept; p >= 1: all).
+torch::Tensor top_p_keep(const torch::Tensor& logits, double p);
+// Eq. 5 weights [B, K]: w_bj = softmax_j(-||codes[anchor_b] - codes[j]||_2 / t); codes [K, c], anchor [B].
+torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t);
+
+// The distribution [B, V] a step draws from (one-hot for greedy and for an SaS row that ends), from logits
+// [B, V], allowed [B, V] bool (at least one true per row) and the vocabulary's codes [K, c] (semantic_aware).
+torch::Tensor step_distribution(const torch::Tensor& logits, const torch::Tensor& allowed, const torch::Tensor& codes,
+                                const Vocabulary& vocabulary, const SamplingOptions& o);
+// One id per row [B] int64 (CPU) from distributions [B, V] (rows need not be normalised), one uniform each.
+torch::Tensor draw(const torch::Tensor& distribution, std::mt19937_64& rng);
+
+}  // namespace ude2::generator

@@ -1,0 +1,349 @@
+// The generator model: vocabularies, the condition encoder, losses, options, learning a fixed sequence, heads
+// added by options training without touching the others, and the KV cache giving the uncached path's tokens.
+#include <catch2/catch.hpp>
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include <torch/torch.h>
+
+#include "core/config.h"
+#include "generator/generator.h"
+#include "helpers.h"
+
+using namespace ude2;
+using namespace ude2::generator;
+using Catch::Matchers::Contains;
+
+namespace {
+
+GeneratorOptions tiny(std::vector<HeadOptions> heads, const std::string& architecture = "cross_attention") {
+  GeneratorOptions o;
+  o.transformer.d_model = 32;
+  o.transformer.heads = 4;
+  o.transformer.ff_dim = 64;
+  o.transformer.dropout = 0.0;
+  o.encoder.layers = 1;
+  o.encoder.max_length = 16;
+  o.encoder.num_speakers = 3;
+  o.decoder.architecture = architecture;
+  o.decoder.base_layers = 1;
+  o.decoder.head_layers = 1;
+  o.decoder.max_tokens = 32;
+  o.heads = std::move(heads);
+  return o;
+}
+
+// Random adapted states [B, Tc, 32]; row 1 (when there is one) has its last two states masked out.
+ConditionInput condition(int64_t b, int64_t tc, const std::string& domain, uint64_t seed, bool speaker = false) {
+  torch::manual_seed(seed);
+  ConditionInput c;
+  c.states = torch::randn({b, tc, 32});
+  c.mask = torch::ones({b, tc}, torch::kBool);
+  if (b > 1 && tc > 2) c.mask[1].narrow(0, tc - 2, 2).fill_(false);
+  c.domain = domain;
+  if (speaker) c.speaker = torch::arange(b, torch::kLong) % 3;
+  return c;
+}
+
+std::vector<int64_t> as_vector(const torch::Tensor& t) {
+  const auto c = t.to(torch::kLong).contiguous();
+  return std::vector<int64_t>(c.data_ptr<int64_t>(), c.data_ptr<int64_t>() + c.numel());
+}
+
+std::map<std::string, torch::Tensor> snapshot(Generator& g, const std::string& prefix) {
+  std::map<std::string, torch::Tensor> out;
+  for (const auto& p : g->named_parameters())
+    if (p.key().rfind(prefix, 0) == 0) out[p.key()] = p.value().detach().clone();
+  return out;
+}
+
+bool unchanged(Generator& g, const std::map<std::string, torch::Tensor>& before) {
+  const auto now = g->named_parameters();
+  for (const auto& [name, value] : before)
+    if (!torch::equal(now[name], value)) return false;
+  return true;
+}
+
+}  // namespace
+
+TEST_CASE("vocabulary: specials, wrapping, padding, teacher forcing, stripping", "[generator]") {
+  const Vocabulary v{5};
+  CHECK(v.sos() == 5);
+  CHECK(v.eos() == 6);
+  CHECK(v.pad() == 7);
+  CHECK(v.size() == 8);
+  CHECK(head_key("left_hand", "speech") == "left_hand/speech");
+  CHECK(as_vector(v.wrap(torch::tensor({1, 2}, torch::kLong))) == std::vector<int64_t>{5, 1, 2, 6});
+  CHECK(as_vector(v.wrap(torch::tensor({1, 2}, torch::kLong), false)) == std::vector<int64_t>{5, 1, 2});
+  CHECK_THAT(test::error_of([&] { v.wrap(torch::tensor({1, 5}, torch::kLong)); }),
+             Contains("id 5 at position 1 is not a motion code") && Contains("K = 5"));
+  const auto tf = v.teacher_forcing({torch::tensor({1, 2, 3}, torch::kLong), torch::tensor({4}, torch::kLong)});
+  CHECK(as_vector(tf.input) == std::vector<int64_t>{5, 1, 2, 3, 5, 4, 7, 7});
+  CHECK(as_vector(tf.target) == std::vector<int64_t>{1, 2, 3, 6, 4, 6, 7, 7});
+  CHECK(as_vector(v.pad_batch({torch::tensor({1}, torch::kLong)}, 3)) == std::vector<int64_t>{1, 7, 7});
+  CHECK_THAT(test::error_of([&] { v.pad_batch({torch::tensor({1, 2}, torch::kLong)}, 1); }),
+             Contains("more than the padded length 1"));
+  CHECK(as_vector(v.strip(torch::tensor({5, 1, 7, 2, 6, 3}, torch::kLong))) == std::vector<int64_t>{1, 2});
+  CHECK_THAT(test::error_of([&] { v.strip(torch::tensor({9}, torch::kLong)); }), Contains("outside the vocabulary"));
+}
+
+TEST_CASE("the token loss ignores PAD targets; the semantic loss is 1 - cos", "[generator]") {
+  torch::manual_seed(3);
+  auto logits = torch::randn({1, 3, 4}, torch::requires_grad());
+  const auto target = torch::tensor({0, 3, 2}, torch::kLong).view({1, 3});  // PAD = 3 in the middle
+  const auto loss = token_loss(logits, target, 3);
+  const auto ls = torch::log_softmax(logits.detach(), -1);
+  const double want = -(ls[0][0][0].item<double>() + ls[0][2][2].item<double>()) / 2;
+  CHECK(loss.item<double>() == Approx(want).epsilon(1e-6));
+  loss.backward();
+  CHECK(logits.grad()[0][1].abs().sum().item<double>() == 0.0);  // no gradient through the PAD position
+  const auto changed = logits.detach().clone();
+  changed[0][1].fill_(100.0);
+  CHECK(token_loss(changed, target, 3).item<double>() == Approx(want).epsilon(1e-6));
+  const auto all_pad = token_loss(logits, torch::full({1, 3}, 3, torch::kLong), 3);
+  CHECK(all_pad.item<double>() == 0.0);
+
+  const auto e_c = torch::tensor({1.0, 0.0, 1.0, 0.0}).view({2, 2});
+  const auto e_m = torch::tensor({0.0, 2.0, 3.0, 0.0}).view({2, 2});
+  CHECK(semantic_loss(e_c, e_m).item<double>() == Approx(0.5));  // (1 - 0 + 1 - 1) / 2
+  CHECK_THAT(test::error_of([&] { semantic_loss(e_c, torch::zeros({2, 3})); }), Contains("same shape"));
+}
+
+TEST_CASE("condition encoder: layout, masks, pads that change nothing, input errors", "[generator]") {
+  Generator g(tiny({{"torso", "speech", 8, 4}}));
+  g->eval();
+  torch::NoGradGuard no_grad;
+  const auto c = condition(2, 4, "speech", 1, true);
+  const auto out = g->encoder->forward(c);
+  REQUIRE(out.memory.sizes() == torch::IntArrayRef({2, 16, 32}));
+  // [aggregation | 4 states | speaker | pads]; row 1 has states 3 and 4 masked.
+  CHECK(as_vector(out.real[0]) == std::vector<int64_t>{1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0});
+  CHECK(as_vector(out.real[1]) == std::vector<int64_t>{1, 1, 1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0});
+  CHECK(torch::equal(out.mask, out.real));
+  CHECK(torch::allclose(out.aggregate, out.memory.select(1, 0)));
+  CHECK(torch::allclose(out.mean[1], out.memory[1].narrow(0, 1, 2).mean(0), 1e-5, 1e-6));
+  // Masked states are replaced by the pad embedding and masked out: their values change nothing.
+  auto c2 = c;
+  c2.states = c.states.clone();
+  c2.states[1].narrow(0, 2, 2).fill_(50.0);
+  const auto out2 = g->encoder->forward(c2);
+  CHECK(torch::allclose(out2.memory, out.memory, 1e-5, 1e-6));
+  // Another domain's modality embedding changes the memory.
+  GeneratorOptions two = tiny({{"torso", "speech", 8, 4}, {"torso", "music", 8, 4}});
+  Generator g2(two);
+  g2->eval();
+  auto cm = c;
+  cm.domain = "music";
+  CHECK_FALSE(torch::allclose(g2->encoder->forward(cm).memory, g2->encoder->forward(c).memory));
+
+  auto bad = c;
+  bad.states = torch::zeros({2, 4, 31});
+  CHECK_THAT(test::error_of([&] { g->encoder->forward(bad); }), Contains("condition.states: expected [B, Tc, 32]"));
+  bad = c;
+  bad.domain = "dance";
+  CHECK_THAT(test::error_of([&] { g->encoder->forward(bad); }),
+             Contains("'dance' is not a domain") && Contains("text, music, speech"));
+  bad = condition(1, 15, "speech", 2, true);
+  CHECK_THAT(test::error_of([&] { g->encoder->forward(bad); }),
+             Contains("= 17 exceed generator.encoder.max_length 16"));
+  bad = c;
+  bad.speaker = torch::tensor({0, 3}, torch::kLong);
+  CHECK_THAT(test::error_of([&] { g->encoder->forward(bad); }), Contains("condition.speaker: id 3 is outside 0 .. 2"));
+  bad = c;
+  bad.mask = torch::ones({2, 3}, torch::kBool);
+  CHECK_THAT(test::error_of([&] { g->encoder->forward(bad); }), Contains("condition.mask"));
+  CHECK_THAT(test::error_of([&] { g->set_codebook("torso", "speech", torch::zeros({8, 5})); }),
+             Contains("'torso/speech': codebook must be [8, 4]"));
+  CHECK_THAT(test::error_of([&] { g->parts("text"); }), Contains("no heads for domain 'text'"));
+}
+
+TEST_CASE("generator options: describe round trip, paper scale, cross-field rules", "[generator]") {
+  const auto paper = paper_scale_options();
+  CHECK(paper.transformer.d_model == 512);
+  CHECK(paper.encoder.layers + paper.decoder.base_layers + paper.decoder.head_layers == 16);
+  const auto json = config::to_json(paper);
+  const auto back = config::parse<GeneratorOptions>(config::from_string(json.dump(), "generator.json"));
+  CHECK(config::to_json(back) == json);
+  CHECK(back.heads.size() == 5);
+  CHECK(back.heads[3].part == "left_hand");
+  CHECK(back.heads[3].codebook_size == 512);
+  const auto unknown = config::from_string(R"({"decoder": {"layers": 2}})", "generator.json");
+  CHECK_THAT(test::error_of([&] { config::parse<GeneratorOptions>(unknown); }), Contains("layers"));
+
+  auto o = tiny({{"torso", "dance", 8, 4}});
+  CHECK_THAT(test::error_of([&] { validate(o); }),
+             Contains("generator.heads[0].domain: 'dance' is not in generator.encoder.domains (text, music, speech)"));
+  o = tiny({{"torso", "text", 8, 4}, {"torso", "text", 16, 4}});
+  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("generator.heads[1]: a second head for 'torso/text'"));
+  o = tiny({{"torso", "text", 8, 4}});
+  o.transformer.heads = 5;
+  CHECK_THAT(test::error_of([&] { Generator bad(o); }), Contains("generator.transformer.heads: 5 must divide d_model 32"));
+  o = tiny({});
+  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("generator.heads: at least one"));
+}
+
+TEST_CASE("a tiny generator learns fixed token sequences and greedy decoding reproduces them", "[generator][slow]") {
+  for (const std::string arch : {"cross_attention", "prefix_lm"}) {
+    INFO("architecture " << arch);
+    torch::manual_seed(5);
+    Generator g(tiny({{"torso", "text", 8, 4}}, arch));
+    const auto c = condition(2, 4, "text", 11);
+    const std::vector<std::vector<int64_t>> want = {{1, 2, 3, 4, 5, 6}, {7, 0, 7, 0}};
+    const auto v = g->vocabulary("torso", "text");
+    const auto tf = v.teacher_forcing({torch::tensor(want[0], torch::kLong), torch::tensor(want[1], torch::kLong)});
+    torch::optim::Adam opt(g->parameters(), torch::optim::AdamOptions(3e-3));
+    double first = 0, last = 0;
+    for (int step = 0; step < 300; ++step) {
+      opt.zero_grad();
+      const auto out = g->forward(c, {{"torso", tf.input}});
+      const auto l = g->losses(out, {{"torso", tf.target}});
+      l.total.backward();
+      opt.step();
+      if (step == 0) first = l.total.item<double>();
+      last = l.total.item<double>();
+    }
+    CHECK(first > 1.5);  // about ln(11) at the start
+    CHECK(last < 0.05);
+    GenerateOptions go;
+    go.sampling.kind = "greedy";
+    go.max_tokens = 20;
+    const auto r = g->generate(c, go);
+    CHECK(as_vector(r.lengths) == std::vector<int64_t>{6, 4});
+    CHECK(as_vector(v.strip(r.ids.at("torso")[0])) == want[0]);
+    CHECK(as_vector(v.strip(r.ids.at("torso")[1])) == want[1]);
+    CHECK(g->is_training());  // generation restores the mode
+  }
+}
+
+TEST_CASE("a head added by options trains without touching the other domain's head", "[generator]") {
+  torch::manual_seed(7);
+  Generator text_only(tiny({{"torso", "text", 8, 4}}));
+  Generator both(tiny({{"torso", "text", 8, 4}, {"torso", "music", 8, 4}}));
+  {
+    // The text model's parameters and buffers load by name into the model with the added music head.
+    torch::NoGradGuard no_grad;
+    auto params = both->named_parameters();
+    for (const auto& p : text_only->named_parameters()) {
+      INFO(p.key());
+      REQUIRE(params.contains(p.key()));
+      params[p.key()].copy_(p.value());
+    }
+    auto buffers = both->named_buffers();
+    for (const auto& b : text_only->named_buffers()) buffers[b.key()].copy_(b.value());
+  }
+  const auto text_head = snapshot(both, "decoder.head_torso_text.");
+  const auto music_head = snapshot(both, "decoder.head_torso_music.");
+  REQUIRE(text_head.size() > 5);
+  REQUIRE(music_head.size() == text_head.size());
+  const auto text_modality = snapshot(both, "encoder.modality_text");
+  const auto v = both->vocabulary("torso", "music");
+  const auto tf = v.teacher_forcing({torch::tensor({1, 2, 3}, torch::kLong), torch::tensor({4, 4}, torch::kLong)});
+  torch::optim::AdamW opt(both->parameters(), torch::optim::AdamWOptions(1e-3).weight_decay(0.01));
+  for (int step = 0; step < 5; ++step) {
+    both->zero_grad(/*set_to_none=*/true);  // see generator.h: optimizer.zero_grad() keeps zeros Adam moves
+    const auto out = both->forward(condition(2, 4, "music", 20 + step), {{"torso", tf.input}});
+    both->losses(out, {{"torso", tf.target}}).total.backward();
+    opt.step();
+  }
+  CHECK(unchanged(both, text_head));      // bit-identical
+  CHECK(unchanged(both, text_modality));
+  CHECK_FALSE(unchanged(both, music_head));
+  CHECK_FALSE(unchanged(both, snapshot(text_only, "decoder.base.")));  // the shared base decoder did train
+  // And the other way round: text batches leave the music head as it is.
+  const auto music_after = snapshot(both, "decoder.head_torso_music.");
+  for (int step = 0; step < 3; ++step) {
+    both->zero_grad(/*set_to_none=*/true);  // see generator.h: optimizer.zero_grad() keeps zeros Adam moves
+    const auto out = both->forward(condition(2, 4, "text", 40 + step), {{"torso", tf.input}});
+    both->losses(out, {{"torso", tf.target}}).total.backward();
+    opt.step();
+  }
+  CHECK(unchanged(both, music_after));
+  CHECK_FALSE(unchanged(both, text_head));
+}
+
+TEST_CASE("semantic enhancement term: e_c from the aggregation token or the mean, projected to e_m's width",
+          "[generator]") {
+  auto o = tiny({{"torso", "text", 8, 4}});
+  o.semantic.motion_dim = 6;
+  o.semantic.weight = 0.5;
+  Generator g(o);
+  const auto c = condition(2, 4, "text", 3);
+  const auto v = g->vocabulary("torso", "text");
+  const auto tf = v.teacher_forcing({torch::tensor({1, 2}, torch::kLong), torch::tensor({3}, torch::kLong)});
+  const auto out = g->forward(c, {{"torso", tf.input}});
+  const auto e_m = torch::randn({2, 6});
+  const auto l = g->losses(out, {{"torso", tf.target}}, e_m);
+  const auto e_c = g->condition_embedding(out.encoder);
+  REQUIRE(e_c.sizes() == torch::IntArrayRef({2, 6}));
+  CHECK(l.semantic.item<double>() == Approx(semantic_loss(e_c, e_m).item<double>()));
+  CHECK(l.total.item<double>() == Approx(l.token.item<double>() + 0.5 * l.semantic.item<double>()));
+  CHECK_THAT(test::error_of([&] { g->losses(out, {{"torso", tf.target}}, torch::randn({2, 5})); }),
+             Contains("motion embedding must be [2, 6]"));
+  o.semantic.source = "mean";
+  o.semantic.motion_dim = 0;
+  Generator gm(o);
+  const auto outm = gm->forward(c, {{"torso", tf.input}});
+  CHECK(torch::allclose(gm->condition_embedding(outm.encoder), outm.encoder.mean));
+}
+
+TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same seed", "[kvcache]") {
+  for (const std::string arch : {"cross_attention", "prefix_lm"}) {
+    INFO("architecture " << arch);
+    torch::manual_seed(9);
+    Generator g(tiny({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}}, arch));
+    g->eval();
+    const auto c = condition(2, 5, "speech", 4, true);
+    {
+      // Step-by-step cached logits match one full pass.
+      torch::NoGradGuard no_grad;
+      torch::manual_seed(1);
+      std::map<std::string, torch::Tensor> ids = {{"torso/speech", torch::randint(0, 11, {2, 7}, torch::kLong)},
+                                                  {"left_hand/speech", torch::randint(0, 9, {2, 7}, torch::kLong)},
+                                                  {"right_hand/speech", torch::randint(0, 9, {2, 7}, torch::kLong)}};
+      const std::vector<std::string> keys = {"torso/speech", "left_hand/speech", "right_hand/speech"};
+      const auto enc = g->encoder->forward(c);
+      const auto full = g->decoder->decode(enc, keys, ids, 0, nullptr);
+      DecoderCache cache;
+      for (int64_t s = 0; s < 7; ++s) {
+        std::map<std::string, torch::Tensor> step;
+        for (const auto& k : keys) step[k] = ids[k].narrow(1, s, 1);
+        const auto got = g->decoder->decode(enc, keys, step, s, &cache);
+        for (const auto& k : keys) REQUIRE(torch::allclose(got.at(k).select(1, 0), full.at(k).select(1, s), 1e-5, 1e-5));
+      }
+      CHECK_THAT(test::error_of([&] { g->decoder->decode(enc, keys, ids, 3, &cache); }),
+                 Contains("does not follow the cached positions"));
+    }
+    for (const std::string kind : {"greedy", "sample", "semantic_aware"}) {
+      INFO("sampling " << kind);
+      GenerateOptions go;
+      go.sampling.kind = kind;
+      go.sampling.top_k = kind == "sample" ? 5 : 0;
+      go.sampling.top_p = kind == "sample" ? 0.9 : 1.0;
+      go.seed = 7;
+      for (const int64_t length : {12, 0}) {
+        go.length = length;
+        go.max_tokens = 20;
+        go.use_cache = true;
+        const auto cached = g->generate(c, go);
+        go.use_cache = false;
+        const auto uncached = g->generate(c, go);
+        CHECK(torch::equal(cached.lengths, uncached.lengths));
+        for (const auto& part : {"torso", "left_hand", "right_hand"}) {
+          REQUIRE(cached.ids.at(part).sizes() == uncached.ids.at(part).sizes());
+          CHECK(torch::equal(cached.ids.at(part), uncached.ids.at(part)));
+        }
+        if (length > 0) {
+          CHECK(cached.ids.at("torso").size(1) == 12);
+          CHECK(cached.ids.at("left_hand").max().item<int64_t>() < 6);  // fixed length: motion codes only
+        }
+        if (kind != "greedy" && length > 0) {
+          go.seed = 8;
+          CHECK_FALSE(torch::equal(g->generate(c, go).ids.at("torso"), cached.ids.at("torso")));
+          go.seed = 7;
+        }
+      }
+    }
+  }
+}
