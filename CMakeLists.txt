@@ -56,7 +56,9 @@ if(UDE2_ONLY)
   list(FILTER UDE2_SOURCES INCLUDE REGEX "${keep_regex}")
 endif()
 
-add_library(ude2 STATIC ${UDE2_SOURCES})
+# An object library: every program links all objects, so the model kinds that components register during
+# static initialisation (train/task.h) are never dropped by the linker.
+add_library(ude2 OBJECT ${UDE2_SOURCES})
 target_include_directories(ude2 PUBLIC ${CMAKE_SOURCE_DIR}/src)
 target_compile_definitions(ude2 PUBLIC JSON_DIAGNOSTICS=1 UDE2_VERSION="${PROJECT_VERSION}")
 target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog CLI11::CLI11 Threads::Threads

@@ -20,7 +20,7 @@ done
 
 packages=(
   # tool chain
-  build-essential cmake pkg-config git ca-certificates
+  build-essential cmake ninja-build pkg-config git ca-certificates
   # LibTorch 1.13 and a fast BLAS (the reference BLAS is ~10x slower)
   libtorch-dev libopenblas0-pthread
   # config, logging, command lines, tests
@@ -66,12 +66,18 @@ esac
 
 [ "$build" -eq 1 ] || exit 0
 jobs=$(nproc 2> /dev/null || echo 2)
+# Ninja, not Make: CMake's Makefiles list every source's precompiled-header flags in one flags.make that all
+# objects depend on, so adding any .cpp file rebuilt the whole library; Ninja rebuilds only what changed.
+if [ -f "$build_dir/CMakeCache.txt" ] && ! grep -q '^CMAKE_GENERATOR:INTERNAL=Ninja$' "$build_dir/CMakeCache.txt"; then
+  echo "[setup] $build_dir/ was configured with another generator: reconfiguring it for Ninja"
+  rm -rf "$build_dir"
+fi
 if [ ! -f "$build_dir/CMakeCache.txt" ]; then
   echo "[setup] configuring $build_dir/"
-  cmake -S . -B "$build_dir" -DCMAKE_BUILD_TYPE=Release "${cmake_extra[@]}" > /dev/null
+  cmake -S . -B "$build_dir" -G Ninja -DCMAKE_BUILD_TYPE=Release "${cmake_extra[@]}" > /dev/null
 fi
 echo "[setup] building $build_dir/ with $jobs jobs"
 start=$(date +%s)
-cmake --build "$build_dir" -j "$jobs" -- --no-print-directory 2>&1 | grep -vE '^\[ *[0-9]+%\] (Building|Linking)|^Consolidate' || true
+cmake --build "$build_dir" -j "$jobs" 2>&1 | grep -vE '^\[[0-9]+/[0-9]+\] (Building|Linking)' || true
 if [ "${PIPESTATUS[0]}" -ne 0 ]; then echo "error: setup.sh: build failed" >&2; exit 1; fi
 echo "[setup] build done in $(( $(date +%s) - start )) s: $build_dir/bin/"

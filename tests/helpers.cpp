@@ -7,6 +7,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include <torch/torch.h>
+
 #include "core/error.h"
 
 namespace ude2::test {
@@ -57,6 +59,17 @@ std::string error_of(const std::function<void()>& f) {
     return e.what();
   }
   return "(no error)";
+}
+
+MotionClip random_clip(const Skeleton& s, int64_t frames, uint64_t seed, double fps, double rotation_scale,
+                       double step) {
+  torch::manual_seed(seed);
+  MotionClip c;
+  c.skeleton = s;
+  c.fps = fps;
+  c.root_translation = torch::cumsum(torch::randn({frames, 3}) * step, 0);
+  c.rotations = torch::randn({frames, s.num_joints(), 3}) * rotation_scale;
+  return c;
 }
 
 std::string shared_data() {

@@ -1,8 +1,11 @@
 // Test helpers: scratch directories and running the programs as a user would.
 #pragma once
 
+#include <cstdint>
 #include <functional>
 #include <string>
+
+#include "motion/clip.h"
 
 namespace ude2::test {
 
@@ -31,6 +34,10 @@ CommandResult run_command(const std::string& command);
 std::string program(const std::string& name);
 // The message of the UserError `f` throws, or "(no error)".
 std::string error_of(const std::function<void()>& f);
+// A random clip of `s`: root translation a random walk (steps N(0, step^2) per axis), rotations
+// N(0, rotation_scale^2) per axis-angle component; seeded through torch's global generator.
+MotionClip random_clip(const Skeleton& s, int64_t frames, uint64_t seed, double fps = 30.0,
+                       double rotation_scale = 0.3, double step = 0.01);
 // ../shared/data, or "" when absent.
 std::string shared_data();
 

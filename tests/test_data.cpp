@@ -126,6 +126,15 @@ TEST_CASE("Bandai-Namco: 1050 clips with labels, paraphrased captions and a held
   CHECK(s.condition.captions[1].text == "an old person waves with the left hand slowly.");
   CHECK(s.clip.fps == 30.0);
   CHECK(s.clip.num_frames() > 30);
+  // The walk lives in the hips' position channels under a static root; the loader folds it into the root.
+  CHECK_FALSE(s.clip.joint_offsets.defined());
+  SampleRef walk = ref;
+  for (const auto& r : ds->index())
+    if (r.name == "dataset-2_walk_normal_001") walk = r;
+  const auto w = ds->load(walk);
+  const double travelled = (w.clip.root_translation[-1] - w.clip.root_translation[0]).norm().item<double>() *
+                           w.clip.skeleton.metres_per_unit;
+  CHECK(travelled > 1.0);
 }
 
 TEST_CASE("BEAT layout: BVH + wav + TextGrid, speaker from the name, 120 -> 30 fps", "[data]") {

@@ -162,3 +162,29 @@ TEST_CASE("mirror twice is the identity; mirrored FK = reflected and swapped FK 
   CHECK(max_abs(pmo, po.index_select(1, torch::tensor(pairs, torch::kLong)) * torch::tensor({-1.0f, 1.0f, 1.0f})) <
         1e-5);
 }
+
+TEST_CASE("fold_root_motion moves the hips' position channels into the root, keeping every joint", "[clip]") {
+  // root -> hips -> spine; the static root is rotated 90 degrees about y, the hips move in their channels.
+  Skeleton s;
+  s.name = "fold3";
+  s.joints = {"root", "hips", "spine"};
+  s.parents = {-1, 0, 1};
+  s.offsets = torch::tensor({0.0f, 0.0f, 0.0f, 0.0f, 1.0f, 0.0f, 0.0f, 0.5f, 0.0f}).view({3, 3});
+  MotionClip c;
+  c.skeleton = s;
+  c.fps = 30;
+  c.root_translation = torch::zeros({2, 3});
+  c.rotations = torch::zeros({2, 3, 3});
+  c.rotations.select(1, 0).select(1, 1).fill_(static_cast<float>(kPi / 2));
+  c.joint_offsets = s.offsets.unsqueeze(0).repeat({2, 1, 1});
+  c.joint_offsets[1][1] = torch::tensor({2.0f, 1.0f, 0.0f});  // frame 1: the hips 2 units along the root's x
+  const auto folded = fold_root_motion(c);
+  CHECK_FALSE(folded.joint_offsets.defined());
+  // R_y(90) maps x to -z: the root now carries the walk.
+  CHECK(max_abs(folded.root_translation[1], torch::tensor({0.0f, 0.0f, -2.0f})) < 1e-5);
+  const auto before = joint_positions(c), after = joint_positions(folded);
+  CHECK(max_abs(before.narrow(1, 1, 2), after.narrow(1, 1, 2)) < 1e-5);
+  // A clip without per-frame offsets is returned as it is.
+  c.joint_offsets = torch::Tensor();
+  CHECK(torch::equal(fold_root_motion(c).root_translation, c.root_translation));
+}

@@ -8,17 +8,7 @@
 using namespace ude2;
 using Catch::Matchers::Contains;
 
-namespace {
-MotionClip random_clip(const Skeleton& s, int64_t t, uint64_t seed) {
-  torch::manual_seed(seed);
-  MotionClip c;
-  c.skeleton = s;
-  c.fps = 30;
-  c.root_translation = torch::cumsum(torch::randn({t, 3}) * 0.01, 0);
-  c.rotations = torch::randn({t, s.num_joints(), 3}) * 0.3;
-  return c;
-}
-}  // namespace
+using test::random_clip;
 
 TEST_CASE("root offsets (Eq. 1) start at zero and sum back to the translation", "[parts]") {
   const auto trans = torch::tensor({{1.0f, 0.0f, 2.0f}, {1.5f, 0.0f, 2.0f}, {1.5f, 1.0f, 1.0f}});

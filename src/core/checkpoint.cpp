@@ -5,6 +5,9 @@
 #include <algorithm>
 #include <filesystem>
 
+#include <torch/torch.h>
+
+#include "core/error.h"
 #include "core/fs.h"
 
 namespace ude2 {
@@ -173,6 +176,24 @@ std::string resolve_checkpoint(const std::string& path, const std::string& which
     throw UserError("--which " + quote(which) + ": expected latest or best");
   }
   return *latest;
+}
+
+void save_module(torch::nn::Module& m, const std::string& path) {
+  torch::serialize::OutputArchive archive;
+  m.save(archive);
+  archive.save_to(path);
+}
+
+void load_module(torch::nn::Module& m, const std::string& path) {
+  if (!fs::exists(path)) throw UserError(path + ": no such file (expected the model parameters of a checkpoint)");
+  torch::serialize::InputArchive archive;
+  try {
+    archive.load_from(path);
+    m.load(archive);
+  } catch (const c10::Error& e) {
+    throw UserError(path + ": cannot load model parameters (corrupt file or a different model): " +
+                    e.what_without_backtrace());
+  }
 }
 
 }  // namespace ude2

@@ -11,6 +11,10 @@
 
 #include "core/config.h"
 
+namespace torch::nn {
+class Module;
+}
+
 namespace ude2 {
 
 constexpr int kCheckpointFormat = 1;
@@ -65,5 +69,9 @@ Json read_checkpoint_config(const std::string& checkpoint_dir);
 // A checkpoint directory from a path that is either a checkpoint or a run directory
 // (`which`: "latest" or "best"). UserError when there is none.
 std::string resolve_checkpoint(const std::string& path, const std::string& which = "latest");
+
+// A module's parameters and buffers as model.pt (torch archive), and back; UserError naming the file on failure.
+void save_module(torch::nn::Module& m, const std::string& path);
+void load_module(torch::nn::Module& m, const std::string& path);
 
 }  // namespace ude2

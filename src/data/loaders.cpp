@@ -497,7 +497,8 @@ class BandaiDataset : public Dataset {
     Sample s;
     s.name = r.name;
     s.split = r.split;
-    MotionClip clip = io::read_bvh(r.motion_path);
+    // The hips carry the walk in their position channels under a static root: fold it into the root.
+    MotionClip clip = fold_root_motion(io::read_bvh(r.motion_path));
     s.clip = clip.fps != fps_ ? resample(clip, fps_) : clip;
     s.condition.domain = Domain::text;
     s.condition.content = r.content;
@@ -535,21 +536,22 @@ class SynthDataset : public Dataset {
       parts_.push_back(open_dataset(sub, where));
       for (const auto& r : parts_.back()->index()) {
         index_.push_back(r);
-        owner_.push_back(parts_.size() - 1);
+        owner_[r.domain] = parts_.size() - 1;
       }
     }
     fps_ = parts_.empty() ? 30.0 : parts_[0]->fps();
   }
   std::string kind() const override { return "synth"; }
   Sample load(const SampleRef& r) const override {
-    for (size_t i = 0; i < index_.size(); ++i)
-      if (index_[i].name == r.name && index_[i].domain == r.domain) return parts_[owner_[i]]->load(r);
-    throw UserError("synth: no clip named " + quote(r.name));
+    // Each domain has its own folder and loader.
+    const auto it = owner_.find(r.domain);
+    if (it == owner_.end()) throw UserError("synth: no " + domain_name(r.domain) + " clips loaded (clip " + quote(r.name) + ")");
+    return parts_[it->second]->load(r);
   }
 
  private:
   std::vector<std::unique_ptr<Dataset>> parts_;
-  std::vector<size_t> owner_;
+  std::map<Domain, size_t> owner_;  // the loader of each domain
 };
 
 }  // namespace

@@ -530,6 +530,10 @@ void write_npz(const std::string& path, const std::map<std::string, torch::Tenso
     if (zip_set_file_compression(z.get(), idx, ZIP_CM_DEFLATE, 6) != 0) {
       fail(path, "cannot set compression for '" + kv.first + "': " + zip_strerror(z.get()));
     }
+    // A fixed entry time (DOS 1980-01-01 00:00) so the same arrays always give the same bytes.
+    if (zip_file_set_dostime(z.get(), static_cast<zip_uint64_t>(idx), 0, 0x21, 0) != 0) {
+      fail(path, "cannot set the time of '" + kv.first + "': " + zip_strerror(z.get()));
+    }
   }
   if (zip_close(z.get()) != 0) {
     const std::string msg = zip_strerror(z.get());

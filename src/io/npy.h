@@ -75,6 +75,7 @@ std::map<std::string, std::vector<std::string>> read_npz_strings(const std::stri
 std::map<std::string, NpyArray> read_npz_arrays(const std::string& path);
 
 // Write numeric arrays as a deflated .npz, atomically (temporary name + rename). Keys get ".npy" appended.
+// Entries carry a fixed time (1980-01-01), so the same arrays give the same bytes.
 void write_npz(const std::string& path, const std::map<std::string, torch::Tensor>& arrays);
 
 // The entry `key` of an npz read from `path`; UserError naming the file, the key and the keys present.

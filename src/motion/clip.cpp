@@ -90,6 +90,23 @@ MotionClip resample(const MotionClip& clip, double fps) {
   return out;
 }
 
+MotionClip fold_root_motion(const MotionClip& clip, double tolerance) {
+  if (!clip.joint_offsets.defined() || clip.num_frames() == 0) return clip;
+  const auto children = clip.skeleton.children();
+  if (children.empty() || children[0].size() != 1) return clip;
+  const int64_t c = children[0][0];
+  MotionClip out = clip;
+  auto offsets = clip.joint_offsets.clone();
+  const auto rest = clip.skeleton.offsets[c].to(offsets.dtype());
+  const auto delta = offsets.select(1, c) - rest;  // [T, 3]
+  const auto r0 = axis_angle_to_matrix(clip.rotations.select(1, 0));
+  out.root_translation = clip.root_translation + matvec3(r0, delta.to(r0.dtype())).to(clip.root_translation.dtype());
+  offsets.select(1, c).copy_(rest.expand_as(delta));
+  const auto moved = (offsets - clip.skeleton.offsets.to(offsets.dtype()).unsqueeze(0)).abs().max().item<double>();
+  out.joint_offsets = moved <= tolerance ? torch::Tensor() : offsets;
+  return out;
+}
+
 MotionClip mirror(const MotionClip& clip) {
   MotionClip out = clip;
   const auto pairs = mirror_pairs(clip.skeleton);

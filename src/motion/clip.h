@@ -37,6 +37,13 @@ MotionClip resample(const MotionClip& clip, double fps);
 // (SMPL's offsets are nearly, not exactly, symmetric). mirror(mirror(c)) == c.
 MotionClip mirror(const MotionClip& clip);
 
+// Moves the per-frame translation of the root's only child into the root translation, exactly: some BVH files
+// (Bandai-Namco) keep a static root on the floor while the hips carry the walk in their position channels, which
+// would hide the trajectory from every model that reads root_translation. root_translation += R_root(t) *
+// (offset_child(t) - rest_child); the child's offsets become its rest offset; joint_offsets is dropped when no
+// other joint moves by more than `tolerance` (file units). Every joint but the (virtual) root keeps its position.
+MotionClip fold_root_motion(const MotionClip& clip, double tolerance = 1e-4);
+
 // Global joint positions [T, J, 3] in skeleton units (forward kinematics of the clip).
 torch::Tensor joint_positions(const MotionClip& clip);
 

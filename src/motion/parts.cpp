@@ -33,8 +33,10 @@ std::vector<PartSpec> default_parts(const Skeleton& skeleton) {
             PartSpec{"right_hand", names_of(skeleton, 40, 55), false, 12}};
   }
   if (skeleton.name == "smpl24") return {PartSpec{"torso", names_of(skeleton, 0, 24), true, 0}};
-  throw UserError("skeleton " + quote(skeleton.name) +
-                  " has no default body parts; list them in the config (parts: [{name, joints, root}])");
+  PartSpec torso{"torso", {}, true, 0};
+  for (int64_t j = 0; j < skeleton.num_joints(); ++j)
+    if (!skeleton.is_end_site(j)) torso.joints.push_back(skeleton.joints[static_cast<size_t>(j)]);
+  return {torso};
 }
 
 int64_t part_feature_dim(const PartSpec& spec) {

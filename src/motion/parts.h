@@ -35,7 +35,8 @@ void describe(V& v, PartSpec& o) {
 enum class RootMode { offsets, global };
 
 // torso / left_hand / right_hand for smplx55 (hands: 15 finger joints each, 12 PCA components) and
-// smpl24 (torso only: SMPL has no fingers); UserError for other skeletons (give the parts in the config).
+// smpl24 (torso only: SMPL has no fingers); any other skeleton (a BVH file's) is one torso part of all its joints
+// that carry channels (End Sites left out).
 std::vector<PartSpec> default_parts(const Skeleton& skeleton);
 
 // Raw features [T, D]: [root 3 when spec.root] + 3 per joint. UserError when a joint is missing.
@@ -66,6 +67,9 @@ class PartNormalizer {
   int64_t dim() const;
   // Fraction of the rotation variance the PCA keeps (1 without PCA).
   double explained_variance() const { return explained_; }
+  // Per-dimension statistics of the normalised space ([dim()]: root dims first for a root part).
+  const torch::Tensor& mean() const { return mean_; }
+  const torch::Tensor& stddev() const { return std_; }
 
   void save(const std::string& path) const;
   void load(const std::string& path);

@@ -52,38 +52,6 @@ std::string fmt(const char* f, int64_t a) {
 
 double round3(double x) { return std::round(x * 1000.0) / 1000.0; }
 
-// libzip stamps entries with the current time: set every DOS time/date field of the archive to a fixed
-// 1980-01-01 00:00 so the same content gives the same bytes. Rewritten atomically.
-void fix_zip_times(const std::string& path) {
-  std::string b = fs::read_file(path);
-  auto u32 = [&](size_t i) {
-    return static_cast<uint32_t>(static_cast<uint8_t>(b[i])) | static_cast<uint32_t>(static_cast<uint8_t>(b[i + 1])) << 8 |
-           static_cast<uint32_t>(static_cast<uint8_t>(b[i + 2])) << 16 | static_cast<uint32_t>(static_cast<uint8_t>(b[i + 3])) << 24;
-  };
-  auto u16 = [&](size_t i) { return static_cast<uint32_t>(static_cast<uint8_t>(b[i])) | static_cast<uint32_t>(static_cast<uint8_t>(b[i + 1])) << 8; };
-  auto put16 = [&](size_t i, uint32_t v) { b[i] = static_cast<char>(v & 0xff); b[i + 1] = static_cast<char>((v >> 8) & 0xff); };
-  // Local headers: walk from the start; central directory: from its offset in the end record.
-  size_t i = 0;
-  while (i + 30 <= b.size() && u32(i) == 0x04034b50) {
-    put16(i + 10, 0);
-    put16(i + 12, 0x21);
-    const uint32_t flags = u16(i + 6), csize = u32(i + 18), nlen = u16(i + 26), xlen = u16(i + 28);
-    i += 30 + nlen + xlen + csize;
-    if (flags & 8) i += (i + 4 <= b.size() && u32(i) == 0x08074b50) ? 16 : 12;
-  }
-  for (size_t c = i; c + 46 <= b.size() && u32(c) == 0x02014b50;) {
-    put16(c + 12, 0);
-    put16(c + 14, 0x21);
-    c += 46 + u16(c + 28) + u16(c + 30) + u16(c + 32);
-  }
-  fs::write_file_atomic(path, b);
-}
-
-void write_npz_fixed(const std::string& path, const MotionClip& clip) {
-  write_motion_npz(path, clip, false);
-  fix_zip_times(path);
-}
-
 // ---------------------------------------------------------------- captions
 
 const std::vector<std::string>& subjects() {
@@ -265,7 +233,7 @@ void write_text(const SynthOptions& o, SynthSummary& sum, const SynthProgress& p
     const auto captions = make_captions(prims, rng);
     std::string text;
     for (const auto& c : captions) text += c + "#" + tokens_of(c) + "#0.0#0.0\n";
-    write_npz_fixed(fs::join(root, "motions/" + id + ".npz"), gen.clip);
+    write_motion_npz(fs::join(root, "motions/" + id + ".npz"), gen.clip, false);
     fs::write_file_atomic(fs::join(root, "texts/" + id + ".txt"), text);
     const std::string split = split_of(i);
     splits[split].push_back(id);
@@ -305,7 +273,7 @@ void write_music(const SynthOptions& o, SynthSummary& sum, const SynthProgress& 
     const MusicPiece piece = compose_music(genre, mix_seed(o.seed, 21, i), o.music_seconds);
     const Dance dance = make_dance(piece, mix_seed(o.seed, 22, i), o.dance_jitter_ms);
     io::write_wav(fs::join(root, "wav/" + music_id + ".wav"), piece.audio, piece.sample_rate);
-    write_npz_fixed(fs::join(root, "motions/" + name + ".npz"), dance.clip);
+    write_motion_npz(fs::join(root, "motions/" + name + ".npz"), dance.clip, false);
     const std::string split = split_of(i);
     splits[split].push_back(name);
     auto rounded = [](const std::vector<double>& v) {

@@ -64,7 +64,17 @@ TaskPlan plan_task(const ExperimentConfig& cfg, const config::Document& doc);
 // The full resolved config: run/train/needs from `cfg` and the kind's own sections from `plan`.
 Json resolved_config(const ExperimentConfig& cfg, const TaskPlan& plan);
 
-// The model kinds make_task knows.
+// The model kinds plan_task knows.
 std::vector<std::string> task_kinds();
+
+// Model kinds are plug-ins: each component registers its kinds with a planner that parses the model/data
+// sections (the regression kind here, "vqvae" in tokenizers/, ...). Registration happens during static
+// initialisation (the library is linked as objects, so every registration is kept).
+using TaskPlanner = std::function<TaskPlan(const ExperimentConfig& cfg, const config::Document& doc)>;
+void register_task_kind(const std::string& kind, TaskPlanner planner);
+
+struct TaskRegistration {
+  TaskRegistration(const std::string& kind, TaskPlanner planner) { register_task_kind(kind, std::move(planner)); }
+};
 
 }  // namespace ude2

@@ -14,24 +14,6 @@
 
 namespace ude2 {
 
-void save_module(torch::nn::Module& m, const std::string& path) {
-  torch::serialize::OutputArchive archive;
-  m.save(archive);
-  archive.save_to(path);
-}
-
-void load_module(torch::nn::Module& m, const std::string& path) {
-  if (!fs::exists(path)) throw UserError(path + ": no such file (expected the model parameters of a checkpoint)");
-  torch::serialize::InputArchive archive;
-  try {
-    archive.load_from(path);
-    m.load(archive);
-  } catch (const c10::Error& e) {
-    throw UserError(path + ": cannot load model parameters (corrupt file or a different model): " +
-                    e.what_without_backtrace());
-  }
-}
-
 namespace {
 
 void diff_into(const Json& a, const Json& b, const std::string& path, std::vector<std::string>& out, size_t limit) {

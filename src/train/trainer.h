@@ -65,9 +65,6 @@ class Trainer {
   int64_t last_saved_step_ = -1;
 };
 
-// Write the model parameters and buffers of `m` to `path` / read them back.
-void save_module(torch::nn::Module& m, const std::string& path);
-void load_module(torch::nn::Module& m, const std::string& path);
 
 // Differences between two JSON documents as dotted paths ("train.max_steps: 100 -> 200"), at most `limit`.
 std::vector<std::string> json_differences(const Json& a, const Json& b, size_t limit = 10);

@@ -1,0 +1,69 @@
+#include "tokenizers/evaluate.h"
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+#include "data/windows.h"
+
+namespace ude2::tokenizers {
+
+TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<MotionClip>& clips, int64_t window,
+                                   int64_t batch_size) {
+  if (window <= 0) window = 64;
+  TokenizerReport report;
+  report.clips = static_cast<int64_t>(clips.size());
+  report.counts = torch::zeros({tokenizer.codebook_size()}, torch::kDouble);
+  std::vector<Window> tiles;
+  for (size_t i = 0; i < clips.size(); ++i) {
+    const int64_t t = clips[i].num_frames();
+    for (int64_t b = 0; b < t; b += window)
+      tiles.push_back(Window{static_cast<int64_t>(i), b, std::min(window, t - b)});
+  }
+  if (tiles.empty()) throw UserError("tokenizer evaluation: no frames to evaluate");
+
+  std::vector<int64_t> joints;
+  for (const auto& name : tokenizer.part().joints) joints.push_back(tokenizer.skeleton().require(name));
+  const auto joint_idx = torch::tensor(joints, torch::kLong);
+  const double metres = tokenizer.skeleton().metres_per_unit;
+
+  torch::NoGradGuard no_grad;
+  auto& model = tokenizer.model();
+  const bool was_training = model->is_training();
+  model->eval();
+  eval::JointErrorAccumulator errors;
+  double rec_sum = 0;
+  int64_t rec_n = 0;
+  for (size_t start = 0; start < tiles.size(); start += static_cast<size_t>(batch_size)) {
+    const std::vector<Window> chunk(tiles.begin() + static_cast<int64_t>(start),
+                                    tiles.begin() + static_cast<int64_t>(std::min(tiles.size(), start + batch_size)));
+    const ClipBatch batch = make_clip_batch(clips, chunk, window);
+    std::vector<torch::Tensor> raws;
+    for (const auto& c : batch.clips) raws.push_back(tokenizer.raw_input(c));
+    const auto f = tokenizer.features(torch::stack(raws));
+    const auto out = model->forward(f.local, batch.mask);
+    const auto m = batch.mask.to(torch::kFloat);
+    rec_sum += ((out.output - f.global).abs().mean(-1) * m).sum().item<double>();
+    rec_n += batch.mask.sum().item<int64_t>();
+
+    // Token counts of real tokens (a token is real when the first frame of its span is).
+    const auto token_mask = batch.mask.slice(1, 0, window, tokenizer.factor()).narrow(1, 0, out.ids.size(1));
+    report.counts += eval::code_counts(out.ids.masked_select(token_mask), tokenizer.codebook_size());
+
+    std::vector<torch::Tensor> pred, gt;
+    for (size_t r = 0; r < batch.clips.size(); ++r) {
+      MotionClip decoded = batch.clips[r];
+      tokenizer.apply(decoded, out.output[static_cast<int64_t>(r)], f.anchor[static_cast<int64_t>(r)]);
+      pred.push_back(joint_positions(decoded).index_select(1, joint_idx) * metres);
+      gt.push_back(joint_positions(batch.clips[r]).index_select(1, joint_idx) * metres);
+    }
+    errors.add(torch::stack(pred), torch::stack(gt), batch.mask);
+  }
+  if (was_training) model->train();
+  report.errors = errors.mean();
+  report.reconstruction = rec_n > 0 ? rec_sum / static_cast<double>(rec_n) : 0.0;
+  report.usage = eval::code_usage(report.counts);
+  report.frames = rec_n;
+  return report;
+}
+
+}  // namespace ude2::tokenizers

@@ -1,0 +1,31 @@
+// Reconstruction quality of a tokenizer on a set of clips (paper Table 4 and Fig. 12): each clip is cut into
+// consecutive tiles of `window` frames (the last one masked where the clip ends), every tile is encoded and
+// decoded, decoded tiles are re-anchored at the ground truth's first-frame root, and the part's joints are
+// compared after forward kinematics through the skeleton (the other parts keep their ground truth).
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include <torch/types.h>
+
+#include "eval/metrics.h"
+#include "motion/clip.h"
+#include "tokenizers/tokenizer.h"
+
+namespace ude2::tokenizers {
+
+struct TokenizerReport {
+  eval::JointErrors errors;    // metres, metres/frame, metres/frame^2
+  double reconstruction = 0;   // L1 of the normalised global representation (the a3 term of Eq. 2)
+  eval::CodeUsage usage;       // codes used by the set's tokens
+  torch::Tensor counts;        // [K] token counts over the set
+  int64_t clips = 0;
+  int64_t frames = 0;          // valid frames evaluated
+};
+
+// `window` <= 0 uses the tokenizer's training-free default of 64 frames; `batch_size` tiles per forward.
+TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<MotionClip>& clips, int64_t window,
+                                   int64_t batch_size = 32);
+
+}  // namespace ude2::tokenizers

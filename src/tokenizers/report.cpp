@@ -1,0 +1,81 @@
+#include "tokenizers/report.h"
+
+#include <chrono>
+
+#include <torch/torch.h>
+
+#include "core/checkpoint.h"
+#include "core/error.h"
+#include "core/fs.h"
+#include "core/log.h"
+#include "eval/figures.h"
+#include "tokenizers/evaluate.h"
+#include "tokenizers/train_task.h"
+
+namespace ude2::tokenizers {
+
+TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const config::Document& doc,
+                                        const TokenizerEvalRequest& request) {
+  if (request.split != "train" && request.split != "val" && request.split != "test")
+    throw UserError("--split = " + quote(request.split) + ": expected train, val or test");
+  config::Reader root(&doc.json, "", &doc.sources);
+  TokenizerDataOptions data;
+  root.section("data", data);
+  auto tokenizer = Tokenizer::load(checkpoint);
+  const auto state = read_checkpoint_state(checkpoint);
+  const auto clips = load_split_clips(data, request.split, request.max_clips);
+  if (clips.empty()) throw UserError("split " + quote(request.split) + " of data.datasets has no clips of domain " +
+                                     quote(data.domain));
+  const int64_t window = request.window > 0 ? request.window : data.window.length;
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto r = evaluate_tokenizer(*tokenizer, clips, window, data.window.batch_size);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+
+  TokenizerEvalResult out;
+  Json& j = out.report;
+  j["checkpoint"] = checkpoint;
+  j["step"] = state.step;
+  j["part"] = tokenizer->part().name;
+  j["domain"] = tokenizer->domain();
+  j["two_stage"] = tokenizer->options().two_stage;
+  j["reinit"] = tokenizer->options().quantizer.reinit.enabled;
+  j["split"] = request.split;
+  j["clips"] = r.clips;
+  j["frames"] = r.frames;
+  j["window"] = window;
+  j["mpjpe"] = r.errors.mpjpe;
+  j["mpjve"] = r.errors.mpjve;
+  j["mpjae"] = r.errors.mpjae;
+  j["reconstruction_l1"] = r.reconstruction;
+  j["activation_rate"] = r.usage.activation_rate;
+  j["active_codes"] = r.usage.active;
+  j["codebook_size"] = tokenizer->codebook_size();
+  j["perplexity"] = r.usage.perplexity;
+  j["frames_per_second"] = secs > 0 ? static_cast<double>(r.frames) / secs : 0.0;
+  std::vector<double> counts(r.counts.data_ptr<double>(), r.counts.data_ptr<double>() + r.counts.numel());
+  j["code_counts"] = counts;
+
+  out.markdown = "| tokenizer | step | split | clips | frames | MPJPE (m) | MPJVE (m/frame) | MPJAE (m/frame^2) | rec L1 | "
+                 "activation | perplexity |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+  out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.5f} | {:.5f} | {:.4f} | {:.1f}% ({}/{}) | {:.1f} |\n",
+                              tokenizer->part().name, tokenizer->domain(),
+                              tokenizer->options().two_stage ? "two-stage" : "single-stage",
+                              tokenizer->options().quantizer.reinit.enabled ? ", re-init" : "", state.step,
+                              request.split, r.clips, r.frames, r.errors.mpjpe, r.errors.mpjve, r.errors.mpjae,
+                              r.reconstruction, 100.0 * r.usage.activation_rate, r.usage.active,
+                              tokenizer->codebook_size(), r.usage.perplexity);
+  if (!request.out_dir.empty()) {
+    fs::make_directories(request.out_dir);
+    const std::string png = fs::join(request.out_dir, "activation.png");
+    eval::write_activation_histogram(
+        counts, png,
+        fmt::format("{}/{} code activation on {} ({})", tokenizer->part().name, tokenizer->domain(), request.split,
+                    tokenizer->options().quantizer.reinit.enabled ? "re-init" : "no re-init"));
+    j["activation_png"] = png;
+    fs::write_file_atomic(fs::join(request.out_dir, "tokenizer_eval.json"), j.dump(2) + "\n");
+    log::info("eval", "wrote {} and {}", fs::join(request.out_dir, "tokenizer_eval.json"), png);
+  }
+  return out;
+}
+
+}  // namespace ude2::tokenizers

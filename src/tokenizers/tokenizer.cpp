@@ -1,0 +1,338 @@
+#include "tokenizers/tokenizer.h"
+
+#include <filesystem>
+
+#include <torch/torch.h>
+
+#include "core/checkpoint.h"
+#include "core/error.h"
+#include "core/fs.h"
+
+namespace ude2::tokenizers {
+
+namespace {
+constexpr int kTokenizerFormat = 1;
+
+Json tensor_rows(const torch::Tensor& t) {
+  auto c = t.to(torch::kDouble).contiguous();
+  Json rows = Json::array();
+  for (int64_t i = 0; i < c.size(0); ++i) {
+    Json row = Json::array();
+    for (int64_t j = 0; j < c.size(1); ++j) row.push_back(c[i][j].item<double>());
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+Json read_json(const std::string& path) {
+  try {
+    return Json::parse(fs::read_file(path));
+  } catch (const Json::exception& e) {
+    throw UserError(path + ": not valid JSON: " + e.what());
+  }
+}
+
+// Copy the files of a tokenizer directory (not recursive: checkpoints keep only files).
+void copy_tokenizer_files(const std::string& from, const std::string& to) {
+  fs::make_directories(to);
+  for (const auto* name : {"model.pt", "tokenizer.json", "normalizer_local.pt", "normalizer_global.pt"}) {
+    const std::string src = fs::join(from, name);
+    if (!fs::exists(src)) throw UserError(src + ": no such file (expected a tokenizer directory)");
+    fs::write_file_atomic(fs::join(to, name), fs::read_file(src));
+  }
+}
+}  // namespace
+
+Json skeleton_to_json(const Skeleton& s) {
+  Json j;
+  j["name"] = s.name;
+  j["joints"] = s.joints;
+  j["parents"] = s.parents;
+  j["offsets"] = tensor_rows(s.offsets);
+  j["metres_per_unit"] = s.metres_per_unit;
+  std::vector<int> end_sites;
+  for (bool e : s.end_sites) end_sites.push_back(e ? 1 : 0);
+  j["end_sites"] = end_sites;
+  return j;
+}
+
+Skeleton skeleton_from_json(const Json& j, const std::string& where) {
+  Skeleton s;
+  try {
+    s.name = j.at("name").get<std::string>();
+    s.joints = j.at("joints").get<std::vector<std::string>>();
+    s.parents = j.at("parents").get<std::vector<int64_t>>();
+    const auto rows = j.at("offsets").get<std::vector<std::vector<double>>>();
+    std::vector<float> flat;
+    for (const auto& r : rows) {
+      if (r.size() != 3) throw UserError(where + ": skeleton.offsets: rows of 3 values expected");
+      flat.insert(flat.end(), r.begin(), r.end());
+    }
+    s.offsets = torch::tensor(flat, torch::kFloat).view({static_cast<int64_t>(rows.size()), 3});
+    s.metres_per_unit = j.at("metres_per_unit").get<double>();
+    for (int e : j.value("end_sites", std::vector<int>{})) s.end_sites.push_back(e != 0);
+  } catch (const Json::exception& e) {
+    throw UserError(where + ": skeleton: " + e.what());
+  }
+  s.validate();
+  return s;
+}
+
+Tokenizer::Tokenizer(PartSpec part, std::string domain, Skeleton skeleton, double fps, VqVaeOptions options)
+    : part_(std::move(part)), domain_(std::move(domain)), skeleton_(std::move(skeleton)), fps_(fps),
+      options_(std::move(options)) {
+  // Only a part with a root has two representations; the two-stage decoder needs one.
+  if (!part_.root) options_.two_stage = false;
+  local_ = PartNormalizer(part_, options_.two_stage ? RootMode::offsets : RootMode::global);
+  global_ = PartNormalizer(part_, RootMode::global);
+  options_.input_dim = local_.dim();
+  model_ = VqVae(options_);
+}
+
+torch::Tensor Tokenizer::raw_input(const MotionClip& clip) const { return part_features(clip, part_, RootMode::global); }
+
+PartWindow Tokenizer::features(const torch::Tensor& raw) const {
+  const int64_t d = part_feature_dim(part_);
+  if (raw.dim() < 2 || raw.size(-1) != d)
+    throw UserError("tokenizer " + part_.name + "/" + domain_ + ": features of shape " + c10::str(raw.sizes()) +
+                    ", expected [..., frames, " + std::to_string(d) + "]");
+  PartWindow w;
+  const int64_t t = raw.size(-2);
+  auto x = raw.to(torch::kFloat);
+  if (!part_.root || t == 0) {
+    w.local = local_.normalize(x);
+    w.global = w.local;
+    w.anchor = torch::zeros({3});
+    return w;
+  }
+  auto trans = x.narrow(-1, 0, 3);
+  w.anchor = trans.select(-2, 0).clone();
+  auto relative = trans - w.anchor.unsqueeze(-2);
+  auto rot = x.narrow(-1, 3, d - 3);
+  auto global_raw = torch::cat({relative, rot}, -1);
+  w.global = global_.normalize(global_raw);
+  if (local_.mode() == RootMode::offsets) {
+    auto off = torch::zeros_like(trans);
+    if (t > 1) off.narrow(-2, 1, t - 1).copy_(trans.narrow(-2, 1, t - 1) - trans.narrow(-2, 0, t - 1));
+    w.local = local_.normalize(torch::cat({off, rot}, -1));
+  } else {
+    w.local = w.global;
+  }
+  return w;
+}
+
+void Tokenizer::fit_normalizers(const std::vector<torch::Tensor>& raw_windows) {
+  if (raw_windows.empty()) throw UserError("tokenizer " + part_.name + "/" + domain_ + ": no training windows");
+  std::vector<torch::Tensor> local, global;
+  const int64_t d = part_feature_dim(part_);
+  for (const auto& w : raw_windows) {
+    auto x = w.to(torch::kFloat);
+    if (!part_.root) {
+      local.push_back(x);
+      continue;
+    }
+    const int64_t t = x.size(0);
+    auto trans = x.narrow(1, 0, 3);
+    auto rot = x.narrow(1, 3, d - 3);
+    global.push_back(torch::cat({trans - trans[0].unsqueeze(0), rot}, 1));
+    auto off = torch::zeros_like(trans);
+    if (t > 1) off.narrow(0, 1, t - 1).copy_(trans.narrow(0, 1, t - 1) - trans.narrow(0, 0, t - 1));
+    local.push_back(local_.mode() == RootMode::offsets ? torch::cat({off, rot}, 1) : global.back());
+  }
+  local_.fit(local);
+  global_.fit(part_.root ? global : local);
+  if (options_.two_stage) {
+    RootStats rs;
+    rs.offsets_mean = local_.mean().narrow(0, 0, 3);
+    rs.offsets_std = local_.stddev().narrow(0, 0, 3);
+    rs.global_mean = global_.mean().narrow(0, 0, 3);
+    rs.global_std = global_.stddev().narrow(0, 0, 3);
+    model_->set_root_stats(rs);
+  }
+}
+
+torch::Tensor Tokenizer::raw_output(const torch::Tensor& output, const torch::Tensor& anchor) const {
+  auto raw = global_.denormalize(output);
+  if (part_.root) {
+    raw = raw.clone();
+    raw.narrow(-1, 0, 3).add_(anchor.reshape({3}).to(raw.dtype()));
+  }
+  return raw;
+}
+
+void Tokenizer::apply(MotionClip& clip, const torch::Tensor& output, const torch::Tensor& anchor) const {
+  apply_part_features(clip, part_, raw_output(output, anchor), RootMode::global, anchor);
+}
+
+torch::Tensor Tokenizer::encode(const MotionClip& clip) {
+  if (clip.skeleton.num_joints() != skeleton_.num_joints())
+    throw UserError("tokenizer " + part_.name + "/" + domain_ + ": clip has " +
+                    std::to_string(clip.skeleton.num_joints()) + " joints, its skeleton " + quote(skeleton_.name) +
+                    " has " + std::to_string(skeleton_.num_joints()));
+  torch::NoGradGuard no_grad;
+  return model_->encode(features(clip).local.unsqueeze(0)).squeeze(0);
+}
+
+torch::Tensor Tokenizer::decode(const torch::Tensor& ids, int64_t frames) {
+  torch::NoGradGuard no_grad;
+  return model_->decode(ids.reshape({1, -1}), frames).squeeze(0);
+}
+
+void Tokenizer::save_meta(const std::string& dir) const {
+  fs::make_directories(dir);
+  Json j;
+  j["format"] = kTokenizerFormat;
+  j["part"] = config::to_json(part_);
+  j["domain"] = domain_;
+  j["fps"] = fps_;
+  j["skeleton"] = skeleton_to_json(skeleton_);
+  j["model"] = config::to_json(options_);
+  j["model"]["input_dim"] = options_.input_dim;
+  fs::write_file_atomic(fs::join(dir, "tokenizer.json"), j.dump(2) + "\n");
+  local_.save(fs::join(dir, "normalizer_local.pt"));
+  global_.save(fs::join(dir, "normalizer_global.pt"));
+}
+
+void Tokenizer::load_normalizers(const std::string& dir) {
+  local_.load(fs::join(dir, "normalizer_local.pt"));
+  global_.load(fs::join(dir, "normalizer_global.pt"));
+}
+
+void Tokenizer::save(const std::string& dir) const {
+  save_meta(dir);
+  const std::string tmp = fs::join(dir, "model.pt.tmp");
+  save_module(*const_cast<VqVae&>(model_), tmp);
+  std::filesystem::rename(tmp, fs::join(dir, "model.pt"));
+}
+
+std::unique_ptr<Tokenizer> Tokenizer::load(const std::string& dir) {
+  const std::string meta = fs::join(dir, "tokenizer.json");
+  if (!fs::exists(meta)) throw UserError(meta + ": no such file (expected a tokenizer directory or checkpoint)");
+  const Json j = read_json(meta);
+  const int format = j.value("format", 0);
+  if (format > kTokenizerFormat)
+    throw UserError(meta + ": tokenizer format " + std::to_string(format) + " is newer than this build reads (" +
+                    std::to_string(kTokenizerFormat) + ")");
+  PartSpec part;
+  VqVaeOptions options;
+  config::Sources sources;
+  sources.root = meta;
+  if (!j.contains("part") || !j.contains("model") || !j.contains("skeleton"))
+    throw UserError(meta + ": expected the keys part, model and skeleton");
+  Json model = j.at("model");
+  options.input_dim = model.value("input_dim", int64_t{0});
+  model.erase("input_dim");
+  const Json wrapped = Json{{"part", j.at("part")}, {"model", model}};
+  config::Reader root(&wrapped, "", &sources);
+  root.section("part", part);
+  root.section("model", options);
+  auto t = std::make_unique<Tokenizer>(part, j.value("domain", std::string("text")),
+                                       skeleton_from_json(j.at("skeleton"), meta), j.value("fps", 30.0), options);
+  if (t->options_.input_dim != options.input_dim)
+    throw UserError(meta + ": model.input_dim = " + std::to_string(options.input_dim) + " but part " +
+                    quote(part.name) + " gives " + std::to_string(t->options_.input_dim));
+  t->load_normalizers(dir);
+  load_module(*t->model_, fs::join(dir, "model.pt"));
+  t->model_->eval();
+  return t;
+}
+
+// ---------------------------------------------------------------- sets
+
+void TokenizerSet::add(std::unique_ptr<Tokenizer> tokenizer, const std::string& source_dir) {
+  const auto key = std::make_pair(tokenizer->part().name, tokenizer->domain());
+  if (entries_.count(key))
+    throw UserError("tokenizer set: two tokenizers for part " + quote(key.first) + " and domain " + quote(key.second) +
+                    (source_dir.empty() ? "" : " (" + source_dir + ")"));
+  entries_[key] = Entry{std::move(tokenizer), source_dir};
+}
+
+void TokenizerSet::add(const std::string& tokenizer_dir) { add(Tokenizer::load(tokenizer_dir), tokenizer_dir); }
+
+TokenizerSet TokenizerSet::load(const std::string& dir) {
+  TokenizerSet set;
+  const std::string index = fs::join(dir, "tokenizers.json");
+  if (!fs::exists(index)) {
+    set.add(dir);
+    return set;
+  }
+  const Json j = read_json(index);
+  if (j.value("format", 0) > kTokenizerFormat)
+    throw UserError(index + ": format " + std::to_string(j.value("format", 0)) + " is newer than this build reads");
+  if (!j.contains("entries") || !j["entries"].is_array())
+    throw UserError(index + ": entries: missing; expected [{\"part\", \"domain\", \"dir\"}]");
+  for (const auto& e : j["entries"]) set.add(fs::join(dir, e.value("dir", std::string())));
+  return set;
+}
+
+void TokenizerSet::save(const std::string& dir) const {
+  fs::make_directories(dir);
+  Json j;
+  j["format"] = kTokenizerFormat;
+  j["entries"] = Json::array();
+  for (const auto& [key, e] : entries_) {
+    const std::string sub = key.first + "_" + key.second;
+    const std::string to = fs::join(dir, sub);
+    if (!e.source_dir.empty() && std::filesystem::exists(e.source_dir) &&
+        std::filesystem::absolute(e.source_dir) != std::filesystem::absolute(to))
+      copy_tokenizer_files(e.source_dir, to);
+    else if (e.source_dir.empty())
+      e.tokenizer->save(to);
+    j["entries"].push_back({{"part", key.first}, {"domain", key.second}, {"dir", sub}});
+  }
+  fs::write_file_atomic(fs::join(dir, "tokenizers.json"), j.dump(2) + "\n");
+}
+
+Tokenizer& TokenizerSet::at(const std::string& part, const std::string& domain) {
+  auto it = entries_.find({part, domain});
+  if (it == entries_.end()) {
+    std::string have;
+    for (const auto& [key, e] : entries_) have += (have.empty() ? "" : ", ") + key.first + "/" + key.second;
+    throw UserError("tokenizer set: no tokenizer for part " + quote(part) + " and domain " + quote(domain) +
+                    "; it has " + (have.empty() ? "none" : have));
+  }
+  return *it->second.tokenizer;
+}
+
+std::vector<std::pair<std::string, std::string>> TokenizerSet::keys() const {
+  std::vector<std::pair<std::string, std::string>> out;
+  for (const auto& [key, e] : entries_) out.push_back(key);
+  return out;
+}
+
+PartTokens TokenizerSet::encode(const MotionClip& clip, const std::string& domain) {
+  PartTokens out;
+  for (auto& [key, e] : entries_)
+    if (key.second == domain) out[key.first] = e.tokenizer->encode(clip);
+  if (out.empty()) throw UserError("tokenizer set: no tokenizer for domain " + quote(domain));
+  return out;
+}
+
+MotionClip TokenizerSet::decode(const PartTokens& ids, const std::string& domain, int64_t frames,
+                                const torch::Tensor& anchor) {
+  Tokenizer* first = nullptr;
+  for (auto& [part, t] : ids) {
+    Tokenizer& tok = at(part, domain);
+    if (!first) first = &tok;
+    const int64_t n = frames >= 0 ? frames : t.numel() * tok.factor();
+    if (first && n != (frames >= 0 ? frames : t.numel() * first->factor()))
+      throw UserError("tokenizer set: parts decode to different lengths; give the frame count");
+  }
+  if (!first) throw UserError("tokenizer set: no token ids to decode");
+  const int64_t n = frames >= 0 ? frames : ids.begin()->second.numel() * first->factor();
+  MotionClip clip;
+  clip.skeleton = first->skeleton();
+  clip.fps = first->fps();
+  clip.root_translation = torch::zeros({n, 3});
+  clip.rotations = torch::zeros({n, clip.skeleton.num_joints(), 3});
+  for (auto& [part, t] : ids) {
+    Tokenizer& tok = at(part, domain);
+    if (tok.skeleton().num_joints() != clip.skeleton.num_joints())
+      throw UserError("tokenizer set: part " + quote(part) + " has another skeleton than part " +
+                      quote(first->part().name));
+    tok.apply(clip, tok.decode(t, n), anchor.defined() ? anchor : torch::zeros({3}));
+  }
+  return clip;
+}
+
+}  // namespace ude2::tokenizers

@@ -1,0 +1,277 @@
+#include <catch2/catch.hpp>
+
+#include <filesystem>
+
+#include <torch/torch.h>
+
+#include "core/fs.h"
+#include "helpers.h"
+#include "io/bvh.h"
+#include "motion/skeleton.h"
+#include "tokenizers/evaluate.h"
+#include "tokenizers/quantizer.h"
+#include "tokenizers/tokenizer.h"
+#include "tokenizers/vqvae.h"
+
+using namespace ude2;
+using namespace ude2::tokenizers;
+using Catch::Matchers::Contains;
+using test::random_clip;
+
+namespace {
+QuantizerOptions small_quantizer(int64_t k, int64_t d) {
+  QuantizerOptions q;
+  q.codebook_size = k;
+  q.dim = d;
+  q.usage_window = 4;
+  return q;
+}
+
+// Mark the codebook as initialised so the first training batch does not overwrite it.
+void set_codebook(Quantizer& q, const torch::Tensor& codes) {
+  torch::NoGradGuard no_grad;
+  q->codebook().copy_(codes);
+  for (auto& b : q->named_buffers())
+    if (b.key() == "initialised") b.value().fill_(1);
+}
+
+VqVaeOptions tiny_vqvae(int64_t input_dim, bool two_stage) {
+  VqVaeOptions o;
+  o.input_dim = input_dim;
+  o.width = 32;
+  o.res_blocks = 1;
+  o.two_stage = two_stage;
+  o.refiner_channels = {16, 32, 64};
+  o.quantizer = small_quantizer(64, 16);
+  return o;
+}
+}  // namespace
+
+TEST_CASE("nearest code by one matmul equals the brute-force search", "[quantizer]") {
+  torch::manual_seed(3);
+  Quantizer q(small_quantizer(37, 8));
+  set_codebook(q, torch::randn({37, 8}));
+  const auto z = torch::randn({200, 8});
+  const auto ids = q->nearest(z);
+  const auto book = q->codebook();
+  for (int64_t i = 0; i < z.size(0); ++i) {
+    int64_t best = -1;
+    double best_d = 1e30;
+    for (int64_t k = 0; k < 37; ++k) {
+      const double d = (z[i] - book[k]).pow(2).sum().item<double>();
+      if (d < best_d) {
+        best_d = d;
+        best = k;
+      }
+    }
+    REQUIRE(ids[i].item<int64_t>() == best);
+  }
+  // The forward returns the chosen codes themselves.
+  const auto out = q->forward(z.t().unsqueeze(0));
+  CHECK(torch::allclose(out.quantized.squeeze(0).t(), book.index_select(0, ids)));
+}
+
+TEST_CASE("straight-through gradients pass the quantizer unchanged and reach the encoder", "[quantizer]") {
+  torch::manual_seed(4);
+  Quantizer q(small_quantizer(16, 4));
+  set_codebook(q, torch::randn({16, 4}));
+  auto z = torch::randn({2, 4, 5}, torch::requires_grad());
+  const auto g = torch::randn({2, 4, 5});
+  (q->forward(z).quantized * g).sum().backward();
+  CHECK(torch::allclose(z.grad(), g));
+
+  VqVae model(tiny_vqvae(12, false));
+  const auto x = torch::randn({3, 16, 12});
+  const auto out = model->forward(x);
+  model->losses(out, x, x).total.backward();
+  for (const auto& p : model->named_parameters()) {
+    if (p.key().rfind("encoder.0.weight", 0) == 0) {
+      REQUIRE(p.value().grad().defined());
+      CHECK(p.value().grad().abs().sum().item<double>() > 0);
+    }
+  }
+}
+
+TEST_CASE("re-initialisation moves exactly the dead codes, next to well-used ones", "[quantizer]") {
+  torch::manual_seed(5);
+  auto opts = small_quantizer(8, 3);
+  opts.reinit.tau = 0.05;
+  opts.reinit.sigma = 1e-3;
+  const auto book = torch::arange(24, torch::kFloat).view({8, 3}) * 10.0;
+  for (const std::string pairing : {"paper", "official"}) {
+    opts.reinit.pairing = pairing;
+    Quantizer q(opts);
+    q->train();
+    set_codebook(q, book);
+    // Use code 0 six times, code 1 three times, code 2 once: codes 3..7 are dead (rate 0 < tau).
+    auto z = torch::stack({book[0], book[0], book[0], book[0], book[0], book[0], book[1], book[1], book[1], book[2]});
+    q->forward(z.t().unsqueeze(0));
+    std::mt19937_64 rng(1);
+    auto moved = q->reinitialize(rng);
+    std::sort(moved.begin(), moved.end());
+    REQUIRE(moved == std::vector<int64_t>{3, 4, 5, 6, 7});
+    const auto after = q->codebook().detach();
+    for (int64_t k = 0; k < 3; ++k) CHECK(torch::equal(after[k], book[k]));
+    // Least used first: by id among the ties, 7, 6, 5, 4, 3 (reversed stable order).
+    const std::vector<int64_t> least = {7, 6, 5, 4, 3};
+    for (size_t i = 0; i < least.size(); ++i) {
+      // paper: sources cycle over the alive codes 0, 1, 2; official: the i-th most used (0, 1, 2, 3, 4 in order).
+      const int64_t src = pairing == "paper" ? static_cast<int64_t>(i % 3) : static_cast<int64_t>(i);
+      const auto diff = (after[least[i]] - book[src]).abs().max().item<double>();
+      INFO(pairing << " code " << least[i] << " from " << src);
+      CHECK(diff > 0);
+      CHECK(diff < (pairing == "paper" ? 6e-3 : 1.001e-3));
+    }
+  }
+}
+
+TEST_CASE("the EMA codebook update matches a hand computation", "[quantizer]") {
+  auto opts = small_quantizer(2, 1);
+  opts.ema = true;
+  opts.ema_decay = 0.5;
+  opts.ema_epsilon = 1e-5;
+  Quantizer q(opts);
+  q->train();
+  {
+    torch::NoGradGuard no_grad;
+    for (auto& b : q->named_buffers()) {
+      if (b.key() == "codebook") b.value().copy_(torch::tensor({{0.0f}, {10.0f}}));
+      if (b.key() == "ema_sum") b.value().copy_(torch::tensor({{0.0f}, {10.0f}}));
+      if (b.key() == "ema_size") b.value().fill_(1.0);
+      if (b.key() == "initialised") b.value().fill_(1);
+    }
+  }
+  // z = 1, 2 (nearest 0) and 9 (nearest 10).
+  q->forward(torch::tensor({1.0f, 2.0f, 9.0f}).view({1, 1, 3}));
+  // size = 0.5 * 1 + 0.5 * [2, 1] = [1.5, 1.0]; sum = 0.5 * [0, 10] + 0.5 * [3, 9] = [1.5, 9.5];
+  // n = 2.5; smoothed size = (size + eps) / (n + 2 eps) * n; code = sum / smoothed size.
+  const double eps = 1e-5, n = 2.5;
+  const double s0 = (1.5 + eps) / (n + 2 * eps) * n, s1 = (1.0 + eps) / (n + 2 * eps) * n;
+  const auto book = q->codebook();
+  CHECK(book[0][0].item<double>() == Approx(1.5 / s0).epsilon(1e-6));
+  CHECK(book[1][0].item<double>() == Approx(9.5 / s1).epsilon(1e-6));
+}
+
+TEST_CASE("windows of any length decode to their own length", "[vqvae]") {
+  torch::manual_seed(6);
+  for (const bool two_stage : {false, true}) {
+    VqVae model(tiny_vqvae(9, two_stage));
+    model->eval();
+    torch::NoGradGuard no_grad;
+    for (const int64_t t : {1, 3, 5, 63, 64, 65, 130}) {
+      const auto x = torch::randn({2, t, 9});
+      const auto out = model->forward(x);
+      INFO("two_stage " << two_stage << " T " << t);
+      CHECK(out.output.size(1) == t);
+      CHECK(out.ids.size(1) == (t + 3) / 4);
+      const auto ids = model->encode(x);
+      CHECK(torch::equal(ids, out.ids));
+      CHECK(model->decode(ids, t).size(1) == t);
+      CHECK(torch::allclose(model->decode(ids, t), out.output, 1e-5, 1e-5));
+    }
+    const auto ids = model->encode(torch::randn({1, 8, 9}));
+    CHECK_THAT(test::error_of([&] { model->decode(ids, 3); }), Contains("2 tokens decode to 5..8 frames, not 3"));
+  }
+}
+
+TEST_CASE("the reverse R sums decoded offsets into window-relative translation", "[vqvae]") {
+  // With identity statistics, R's root is the cumulative sum of the local root and the rotations pass through.
+  Skeleton s = smpl24();
+  const auto clip = random_clip(s, 12, 7);
+  Tokenizer tok(PartSpec{"torso", s.joints, true, 0}, "text", s, 30.0, tiny_vqvae(75, true));
+  tok.fit_normalizers({tok.raw_input(clip)});
+  const auto f = tok.features(clip);
+  const auto raw = tok.raw_input(clip);
+  // Offsets restart at the window: the local root of frame 0 is 0, the global root of frame 0 is 0.
+  const auto off = tok.local_normalizer().denormalize(f.local);
+  CHECK(off[0].narrow(0, 0, 3).abs().max().item<double>() < 1e-5);
+  CHECK(torch::allclose(off.narrow(1, 0, 3).cumsum(0), raw.narrow(1, 0, 3) - raw[0].narrow(0, 0, 3), 1e-4, 1e-4));
+  // raw_output re-anchors the decoded global representation at the first frame.
+  CHECK(torch::allclose(tok.raw_output(f.global, f.anchor), raw, 1e-4, 1e-4));
+}
+
+TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]") {
+  test::TempDir dir("tokenizer_roundtrip");
+  Skeleton s = smplx55();
+  const auto clip = random_clip(s, 50, 8);
+  auto torso = std::make_unique<Tokenizer>(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0},
+                                           "speech", s, 30.0, tiny_vqvae(0, true));
+  auto hand = std::make_unique<Tokenizer>(
+      PartSpec{"left_hand", std::vector<std::string>(s.joints.begin() + 25, s.joints.begin() + 40), false, 12}, "speech",
+      s, 30.0, tiny_vqvae(0, true));
+  CHECK_FALSE(hand->options().two_stage);  // a part without a root is single-stage
+  CHECK(hand->options().input_dim == 12);  // PCA components
+  torso->fit_normalizers({torso->raw_input(clip)});
+  hand->fit_normalizers({hand->raw_input(clip)});
+  const auto ids = torso->encode(clip);
+  const auto hand_ids = hand->encode(clip);
+  CHECK(ids.size(0) == 13);
+  torso->save(dir.file("torso"));
+
+  auto loaded = Tokenizer::load(dir.file("torso"));
+  CHECK(torch::equal(loaded->encode(clip), ids));
+  CHECK(torch::allclose(loaded->decode(ids, 50), torso->decode(ids, 50)));
+  CHECK(loaded->skeleton().joints == s.joints);
+  CHECK(torch::allclose(loaded->skeleton().offsets, s.offsets));
+
+  TokenizerSet set;
+  set.add(std::move(torso));
+  set.add(std::move(hand));
+  set.save(dir.file("set"));
+  auto again = TokenizerSet::load(dir.file("set"));
+  CHECK(again.keys().size() == 2);
+  const auto tokens = again.encode(clip, "speech");
+  CHECK(torch::equal(tokens.at("torso"), ids));
+  CHECK(torch::equal(tokens.at("left_hand"), hand_ids));
+  const auto decoded = again.decode(tokens, "speech", 50, clip.root_translation[0]);
+  CHECK(decoded.num_frames() == 50);
+  CHECK(decoded.skeleton.num_joints() == 55);
+  CHECK_THAT(test::error_of([&] { again.at("right_hand", "speech"); }),
+             Contains("no tokenizer for part 'right_hand' and domain 'speech'; it has left_hand/speech, torso/speech"));
+}
+
+TEST_CASE("tokenizer loading names the missing or newer file", "[tokenizer]") {
+  test::TempDir dir("tokenizer_errors");
+  CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer.json: no such file"));
+  dir.write("tokenizer.json", R"({"format": 9, "part": {}, "model": {}, "skeleton": {}})");
+  CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer format 9 is newer"));
+  dir.write("tokenizer.json", "{not json");
+  CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer.json: not valid JSON"));
+}
+
+TEST_CASE("the loss of a tokenizer falls on a real batch of mocap", "[tokenizer]") {
+  const std::string data = test::shared_data();
+  if (data.empty()) {
+    WARN("../shared/data is absent: skipping the real-data learning check");
+    return;
+  }
+  torch::manual_seed(9);
+  std::vector<torch::Tensor> raws;
+  std::unique_ptr<Tokenizer> tok;
+  for (const char* name : {"walk_normal_001", "raise-up-both-hands_active_001", "run_youthful_002",
+                           "wave-left-hand_feminine_003"}) {
+    const auto clip = fold_root_motion(io::read_bvh(data + "/bandai-namco-2/data/dataset-2_" + name + ".bvh"));
+    if (!tok) {
+      auto parts = default_parts(clip.skeleton);
+      tok = std::make_unique<Tokenizer>(parts[0], "text", clip.skeleton, clip.fps, tiny_vqvae(0, true));
+    }
+    raws.push_back(tok->raw_input(clip).narrow(0, 0, 32));
+  }
+  tok->fit_normalizers(raws);
+  const auto f = tok->features(torch::stack(raws));
+  auto& model = tok->model();
+  model->train();
+  torch::optim::Adam opt(model->parameters(), torch::optim::AdamOptions(2e-3));
+  double first = 0, last = 0;
+  for (int step = 0; step < 60; ++step) {
+    opt.zero_grad();
+    const auto out = model->forward(f.local);
+    const auto l = model->losses(out, f.local, f.global);
+    l.total.backward();
+    opt.step();
+    if (step == 0) first = l.rec_global.item<double>();
+    last = l.rec_global.item<double>();
+  }
+  INFO("reconstruction L1 " << first << " -> " << last);
+  CHECK(last < 0.6 * first);
+}
