@@ -1,5 +1,6 @@
 // ude2-data: inspect, convert and summarise data (synth arrives with the synthetic-world issue).
 #include <iostream>
+#include <iterator>
 #include <sstream>
 #include <map>
 
@@ -7,11 +8,14 @@
 #include <torch/torch.h>
 
 #include "cli/common.h"
+#include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/runtime.h"
 #include "data/dataset.h"
 #include "data/inspect.h"
+#include "encoders/clip_bpe.h"
+#include "encoders/word_tokenizer.h"
 #include "core/progress.h"
 #include "synth/world.h"
 
@@ -52,6 +56,15 @@ int main(int argc, char** argv) {
   ude2::cli::ConfigArgs stats_args;
   ude2::cli::add_config_options(*stats, stats_args);
 
+  auto* tokenize = app.add_subcommand("tokenize", "print the token ids of texts, one text per line (CLIP: the 77 ids)");
+  std::string tokenizer_kind = "clip", tokenizer_vocab, tokenize_file;
+  std::vector<std::string> tokenize_texts;
+  tokenize->add_option("--tokenizer", tokenizer_kind, "clip (BPE, 77 ids) or words (a word vocabulary; needs --vocab)")
+      ->check(CLI::IsMember({"clip", "words"}));
+  tokenize->add_option("--vocab", tokenizer_vocab, "clip: bpe_simple_vocab_16e6.txt.gz (default: found under data/clip or ../shared/data/clip); words: the vocabulary file");
+  tokenize->add_option("--file", tokenize_file, "read the texts from this file, one per line ('-': standard input)");
+  tokenize->add_option("texts", tokenize_texts, "texts to tokenize");
+
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
 
@@ -91,6 +104,30 @@ int main(int argc, char** argv) {
                 << " min), " << summary.files << " files\n";
       if (!preview.empty()) {
         for (const auto& png : ude2::synth::write_previews(so.out, preview, 3)) std::cout << "preview " << png << "\n";
+      }
+    } else if (*tokenize) {
+      std::vector<std::string> texts = tokenize_texts;
+      if (!tokenize_file.empty()) {
+        std::stringstream lines(tokenize_file == "-" ? std::string(std::istreambuf_iterator<char>(std::cin), {})
+                                                     : ude2::fs::read_file(tokenize_file));
+        for (std::string line; std::getline(lines, line);) {
+          if (!line.empty() && line.back() == '\r') line.pop_back();
+          texts.push_back(line);
+        }
+      }
+      if (texts.empty()) throw ude2::UserError("tokenize: give texts on the command line or --file FILE");
+      auto print = [](const std::vector<int64_t>& ids) {
+        for (size_t i = 0; i < ids.size(); ++i) std::cout << (i ? " " : "") << ids[i];
+        std::cout << "\n";
+      };
+      if (tokenizer_kind == "clip") {
+        const ude2::encoders::ClipTokenizer clip(tokenizer_vocab.empty() ? ude2::encoders::default_clip_vocab()
+                                                                         : tokenizer_vocab);
+        for (const auto& t : texts) print(clip.tokenize(t));
+      } else {
+        if (tokenizer_vocab.empty()) throw ude2::UserError("tokenize --tokenizer words: --vocab FILE is required");
+        const auto words = ude2::encoders::WordTokenizer::load(tokenizer_vocab);
+        for (const auto& t : texts) print(words.encode(t));
       }
     } else if (*stats) {
       auto doc = ude2::config::load(stats_args.config);

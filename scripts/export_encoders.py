@@ -1,0 +1,190 @@
+#!/usr/bin/env python3
+"""Export pre-trained modality encoders to the TorchScript files ude2 loads (src/encoders/encoders.h).
+
+Run it in a Python environment of your own that has torch and the model packages (nothing here is needed
+to build or test ude2, which never downloads anything). Each export traces a thin wrapper with exactly the
+contract below, reloads the file and checks it against the eager model, then prints the config section.
+
+Contract (checked by ude2 when the file is loaded: a wrong signature or shape is a one-line error naming the
+file and the config key):
+
+  text   (encoders.text.kind = "clip_torchscript"):
+      forward(ids: Tensor[B, 77] int64) -> Tensor[B, 77, output_dim] float32
+      ids are CLIP BPE ids exactly as clip.tokenize gives them (ude2's ClipTokenizer, start 49406, end 49407,
+      zero padding); the output is the text transformer's last hidden states after ln_final (ViT-B/32: 512),
+      valid up to and including the end-of-text position (CLIP's causal mask).
+
+  speech (encoders.speech.kind = "torchscript") and music (encoders.music.kind = "torchscript"):
+      forward(waveform: Tensor[B, N] float32, lengths: Tensor[B] int64) -> Tensor[B, T', output_dim] float32
+      waveform is mono 16 kHz in [-1, 1], zero-padded after each clip's `lengths[b]` samples; the output has
+      `frame_rate` states per second (ude2 masks state t of clip b when t >= ceil(lengths[b] * frame_rate / 16000)).
+      HuBERT: 50 states/s, 1024 wide for large (768 for base). MERT-v1 (a public MTR-like music encoder)
+      works at 24 kHz: the wrapper resamples inside, 75 states/s, 768 wide.
+
+Usage:
+  python3 scripts/export_encoders.py clip   --out models/clip_text.pt [--model ViT-B/32]
+  python3 scripts/export_encoders.py hubert --out models/hubert.pt    [--model facebook/hubert-large-ll60k]
+  python3 scripts/export_encoders.py music  --out models/mert.pt      [--model m-a-p/MERT-v1-95M]
+  python3 scripts/export_encoders.py module --out models/x.pt --kind speech --factory pkg.mod:make --output-dim 768
+      (--factory names a function returning an nn.Module that already follows the audio contract)
+"""
+import argparse
+import json
+import sys
+
+
+def _torch():
+    try:
+        import torch
+    except ImportError:
+        sys.exit("export_encoders.py needs PyTorch in this Python environment (pip install torch)")
+    return torch
+
+
+def _check_and_report(torch, module, path, inputs, kind, output_dim, frame_rate=None):
+    """Trace `module` on `inputs`, save, reload, compare with eager, print the config section."""
+    module.eval()
+    with torch.no_grad():
+        eager = module(*inputs)
+        traced = torch.jit.trace(module, inputs, check_trace=False)
+        traced.save(path)
+        loaded = torch.jit.load(path)
+        again = loaded(*inputs)
+    if eager.dim() != 3 or eager.shape[0] != inputs[0].shape[0] or eager.shape[2] != output_dim:
+        sys.exit(f"{path}: the wrapper returned {tuple(eager.shape)}, expected [B, T', {output_dim}]")
+    err = (eager - again).abs().max().item()
+    if err > 1e-4:
+        sys.exit(f"{path}: the reloaded TorchScript differs from the eager model by {err:g}")
+    section = {"kind": "clip_torchscript" if kind == "text" else "torchscript", "path": path,
+               "output_dim": output_dim, "frozen": True}
+    if frame_rate is not None:
+        section["frame_rate"] = frame_rate
+    print(f"wrote {path}: output {tuple(eager.shape)}, reload max difference {err:.2e}")
+    print(json.dumps({"encoders": {kind: section}}, indent=2))
+
+
+def export_clip(args):
+    torch = _torch()
+    try:
+        import clip  # OpenAI's package (pip install git+https://github.com/openai/CLIP)
+        model, _ = clip.load(args.model or "ViT-B/32", device="cpu", jit=False)
+        tokenize = clip.tokenize
+    except ImportError:
+        try:
+            import open_clip
+        except ImportError:
+            sys.exit("install OpenAI's clip package or open_clip_torch")
+        name = args.model or "ViT-B-32"
+        model, _, _ = open_clip.create_model_and_transforms(name, pretrained="openai")
+        tokenize = open_clip.get_tokenizer(name)
+
+    class TextTower(torch.nn.Module):
+        def __init__(self, m):
+            super().__init__()
+            self.token_embedding = m.token_embedding
+            self.positional_embedding = m.positional_embedding
+            self.transformer = m.transformer
+            self.ln_final = m.ln_final
+            # open_clip keeps the causal mask as a buffer and passes it to its transformer; OpenAI's CLIP
+            # builds it into each residual block, so its transformer takes none.
+            self.pass_mask = hasattr(m, "attn_mask")
+            if self.pass_mask:
+                self.register_buffer("attn_mask", m.attn_mask, persistent=False)
+            self.batch_first = getattr(m.transformer, "batch_first", False)
+
+        def forward(self, ids):
+            x = self.token_embedding(ids).float() + self.positional_embedding.float()
+            if not self.batch_first:
+                x = x.permute(1, 0, 2)
+            x = self.transformer(x, attn_mask=self.attn_mask) if self.pass_mask else self.transformer(x)
+            if not self.batch_first:
+                x = x.permute(1, 0, 2)
+            return self.ln_final(x).float()
+
+    tower = TextTower(model.float())
+    ids = tokenize(["a person walks forward", "a photo of a cat"]).long()
+    width = model.ln_final.normalized_shape[0]
+    _check_and_report(torch, tower, args.out, (ids,), "text", width)
+
+
+def export_hubert(args):
+    torch = _torch()
+    try:
+        from transformers import HubertModel
+    except ImportError:
+        sys.exit("install transformers (HubertModel)")
+    model = HubertModel.from_pretrained(args.model or "facebook/hubert-large-ll60k", torchscript=True).float()
+
+    class Speech(torch.nn.Module):
+        def __init__(self, m):
+            super().__init__()
+            self.m = m
+
+        def forward(self, waveform, lengths):
+            steps = torch.arange(waveform.shape[1], device=waveform.device).unsqueeze(0)
+            mask = (steps < lengths.unsqueeze(1)).long()
+            return self.m(waveform, attention_mask=mask)[0]
+
+    wave = torch.randn(2, 32000) * 0.1
+    lengths = torch.tensor([32000, 20000])
+    _check_and_report(torch, Speech(model), args.out, (wave, lengths), "speech", model.config.hidden_size, 50.0)
+
+
+def export_music(args):
+    torch = _torch()
+    try:
+        import torchaudio
+        from transformers import AutoModel
+    except ImportError:
+        sys.exit("install transformers and torchaudio (MERT needs trust_remote_code)")
+    model = AutoModel.from_pretrained(args.model or "m-a-p/MERT-v1-95M", trust_remote_code=True, torchscript=True).float()
+
+    class Music(torch.nn.Module):
+        def __init__(self, m):
+            super().__init__()
+            self.m = m
+
+        def forward(self, waveform, lengths):
+            x = torchaudio.functional.resample(waveform, 16000, 24000)  # MERT-v1 is trained at 24 kHz
+            steps = torch.arange(x.shape[1], device=x.device).unsqueeze(0)
+            mask = (steps < (lengths.unsqueeze(1) * 3) // 2).long()
+            return self.m(x, attention_mask=mask)[0]
+
+    wave = torch.randn(2, 32000) * 0.1
+    lengths = torch.tensor([32000, 20000])
+    _check_and_report(torch, Music(model), args.out, (wave, lengths), "music", model.config.hidden_size, 75.0)
+
+
+def export_module(args):
+    torch = _torch()
+    import importlib
+    mod_name, _, fn = args.factory.partition(":")
+    module = getattr(importlib.import_module(mod_name), fn)()
+    if args.kind == "text":
+        ids = torch.zeros(2, 77, dtype=torch.long)
+        ids[:, 0], ids[:, 1], ids[:, 2] = 49406, 320, 49407
+        _check_and_report(torch, module, args.out, (ids,), "text", args.output_dim)
+    else:
+        wave = torch.randn(2, 32000) * 0.1
+        _check_and_report(torch, module, args.out, (wave, torch.tensor([32000, 20000])), args.kind, args.output_dim,
+                          args.frame_rate)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="what", required=True)
+    for name in ("clip", "hubert", "music", "module"):
+        s = sub.add_parser(name)
+        s.add_argument("--out", required=True, help="TorchScript file to write")
+        s.add_argument("--model", default=None, help="model name for the package that provides it")
+        if name == "module":
+            s.add_argument("--factory", required=True, help="module:function returning an nn.Module")
+            s.add_argument("--kind", required=True, choices=["text", "music", "speech"])
+            s.add_argument("--output-dim", type=int, required=True)
+            s.add_argument("--frame-rate", type=float, default=50.0)
+    args = p.parse_args()
+    {"clip": export_clip, "hubert": export_hubert, "music": export_music, "module": export_module}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()
