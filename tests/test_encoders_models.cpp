@@ -400,3 +400,44 @@ TEST_CASE("[encoders] config sections parse with full key paths", "[encoders]") 
   CHECK(error_of([&] { validate(e, "model.encoders"); }) ==
         "model.encoders.speech.transformer: d_model 256 is not divisible by heads 5");
 }
+
+TEST_CASE("[encoders] a frozen TorchScript audio encoder caches its outputs by content hash", "[encoders]") {
+  ude2::test::TempDir dir("ts-cache");
+  const std::string module = save_audio_module(dir.file("hubert.pt"), 8);
+  AudioEncoderOptions s = default_speech_options();
+  s.kind = "torchscript";
+  s.path = module;
+  s.output_dim = 8;
+  s.frozen = true;
+  s.cache = dir.file("cache");
+  std::vector<Condition> talk = {audio_condition(Domain::speech, 1.0, 200), audio_condition(Domain::speech, 0.5, 300)};
+  ude2::io::write_wav(dir.file("a.wav"), talk[0].waveform, 16000);
+  ude2::io::write_wav(dir.file("b.wav"), talk[1].waveform, 16000);
+  talk[0].audio_path = dir.file("a.wav");
+  talk[1].audio_path = dir.file("b.wav");
+  auto enc = make_audio_encoder(Domain::speech, s, "encoders.speech");
+  auto* ts = dynamic_cast<ude2::encoders::TorchScriptEncoderImpl*>(enc.get());
+  REQUIRE(ts != nullptr);
+  const auto first = enc->forward(ptrs(talk));
+  CHECK(ts->cache_misses() == 1);
+  CHECK(ts->cache_hits() == 0);
+  // The second epoch reads the states back: same valid states, same mask, no module run.
+  const auto second = enc->forward(ptrs(talk));
+  CHECK(ts->cache_hits() == 1);
+  REQUIRE(second.mask.sum(1).equal(first.mask.sum(1)));
+  for (int64_t b = 0; b < 2; ++b) {
+    const int64_t n = first.mask[b].sum().item<int64_t>();
+    CHECK(torch::allclose(second.states[b].narrow(0, 0, n), first.states[b].narrow(0, 0, n)));
+  }
+  // Another encoder file misses; a non-frozen encoder never caches.
+  const std::string other = save_audio_module(dir.file("other.pt"), 8);
+  s.path = other;
+  auto enc2 = make_audio_encoder(Domain::speech, s, "encoders.speech");
+  enc2->forward(ptrs(talk));
+  CHECK(dynamic_cast<ude2::encoders::TorchScriptEncoderImpl*>(enc2.get())->cache_misses() == 1);
+  s.frozen = false;
+  auto trainable = make_audio_encoder(Domain::speech, s, "encoders.speech");
+  trainable->forward(ptrs(talk));
+  trainable->forward(ptrs(talk));
+  CHECK(dynamic_cast<ude2::encoders::TorchScriptEncoderImpl*>(trainable.get())->cache_hits() == 0);
+}

@@ -8,6 +8,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "io/audio.h"
+#include "io/npy.h"
 
 namespace ude2::encoders {
 
@@ -388,10 +389,64 @@ EncodedCondition TorchScriptEncoderImpl::forward(const std::vector<const Conditi
     for (const Condition* c : batch) texts.push_back(pick_caption(*c, caption, caption_choice_, rng_));
     return encode_ids(clip_->tokenize_batch(texts).to(device_of(*this)));
   }
-  const auto w = batch_waveforms(batch);
-  auto out = encode_waveforms(w.waveform.to(device_of(*this)), w.lengths.to(device_of(*this)));
+  EncodedCondition out;
+  std::vector<std::string> entries(batch.size());
+  std::vector<torch::Tensor> cached(batch.size());
+  bool all_hit = !cache_dir_.empty() && frozen_;
+  if (all_hit) {
+    for (size_t i = 0; i < batch.size(); ++i) {
+      const std::string& audio = batch[i]->audio_path;
+      if (audio.empty() || !fs::exists(audio)) {
+        all_hit = false;
+        continue;
+      }
+      entries[i] = fs::join(cache_dir_, content_hash(fs::read_file(audio)) + "-" + module_hash_ + ".npy");
+      if (fs::exists(entries[i])) {
+        try {
+          cached[i] = io::read_npy(entries[i]);
+        } catch (const UserError&) {
+          cached[i] = torch::Tensor();  // unreadable entry: recompute and rewrite it
+        }
+      }
+      if (!cached[i].defined() || cached[i].dim() != 2 || cached[i].size(1) != output_dim_) all_hit = false;
+    }
+  }
+  if (all_hit) {
+    ++cache_hits_;
+    int64_t longest = 1;
+    for (const auto& c : cached) longest = std::max(longest, c.size(0));
+    auto states = torch::zeros({static_cast<int64_t>(batch.size()), longest, output_dim_});
+    auto mask = torch::zeros({static_cast<int64_t>(batch.size()), longest}, torch::kBool);
+    for (size_t i = 0; i < batch.size(); ++i) {
+      states[static_cast<int64_t>(i)].narrow(0, 0, cached[i].size(0)).copy_(cached[i]);
+      mask[static_cast<int64_t>(i)].narrow(0, 0, cached[i].size(0)).fill_(true);
+    }
+    out = {states.to(device_of(*this)), mask.to(device_of(*this))};
+  } else {
+    const auto w = batch_waveforms(batch);
+    out = encode_waveforms(w.waveform.to(device_of(*this)), w.lengths.to(device_of(*this)));
+    if (!cache_dir_.empty() && frozen_) {
+      ++cache_misses_;
+      for (size_t i = 0; i < batch.size(); ++i) {
+        if (entries[i].empty() || (cached[i].defined() && cached[i].dim() == 2 && cached[i].size(1) == output_dim_))
+          continue;
+        const int64_t valid = out.mask[static_cast<int64_t>(i)].sum().item<int64_t>();
+        io::write_npy(entries[i], out.states[static_cast<int64_t>(i)].narrow(0, 0, valid).detach().cpu().contiguous());
+      }
+    }
+  }
   if (speaker) out = append_speaker(out, speaker, batch, speaker->options.num_embeddings());
   return out;
+}
+
+void TorchScriptEncoderImpl::set_output_cache(const std::string& dir) {
+  if (dir.empty()) return;
+  if (domain_ == Domain::text) throw std::logic_error("set_output_cache: audio encoders only");
+  fs::make_directories(dir);
+  cache_dir_ = dir;
+  // The encoder's identity: its file's bytes and the contract parameters the states depend on.
+  module_hash_ = content_hash(fs::read_file(path_) + "|" + std::to_string(output_dim_) + "|" +
+                              fmt::format("{}", frame_rate_)).substr(0, 16);
 }
 
 void TorchScriptEncoderImpl::set_caption_choice(const std::string& choice, int64_t seed) {
@@ -432,8 +487,10 @@ ConditionEncoder make_audio_encoder(Domain domain, const AudioEncoderOptions& o,
   if (domain == Domain::text) throw std::logic_error("make_audio_encoder: text is not an audio domain");
   if (o.kind == "torchscript") {
     if (o.path.empty()) throw UserError(where + ".path: required when kind is torchscript");
-    return std::make_shared<TorchScriptEncoderImpl>(domain, o.path, o.output_dim, o.frame_rate, o.frozen, where, nullptr,
-                                                    domain == Domain::speech ? o.num_speakers : 0);
+    auto enc = std::make_shared<TorchScriptEncoderImpl>(domain, o.path, o.output_dim, o.frame_rate, o.frozen, where,
+                                                        nullptr, domain == Domain::speech ? o.num_speakers : 0);
+    if (o.frozen) enc->set_output_cache(o.cache);
+    return enc;
   }
   return std::make_shared<BuiltinAudioEncoderImpl>(domain, o);
 }

@@ -108,7 +108,8 @@ struct AudioEncoderOptions {
   bool frozen = false;            // no gradients into the encoder
   int64_t num_speakers = 0;       // speech: append a learned speaker token (0: none)
   int64_t conv_kernel = 3;        // builtin: kernel of the two input convolutions
-  std::string cache;              // folder of the front-end feature cache ("" = no cache)
+  std::string cache;              // folder of the front-end feature cache, and of a frozen TorchScript encoder's
+                                  // outputs ("" = no cache)
   AudioFrontEndOptions front_end; // builtin: features
   TransformerOptions transformer; // builtin: the encoder
 };
@@ -267,6 +268,14 @@ class TorchScriptEncoderImpl : public ConditionEncoderImpl {
   EncodedCondition encode_waveforms(const torch::Tensor& waveform, const torch::Tensor& lengths);
   // Text: how forward picks a condition's caption (random with `seed`, or first).
   void set_caption_choice(const std::string& choice, int64_t seed);
+  // Audio, frozen only: cache each condition's valid states [T'_b, c'] in `dir`, keyed by the content hash of
+  // its audio file and of the TorchScript file (the outputs of a frozen encoder depend on nothing else).
+  // A batch whose every condition hits is assembled from the cache (zero-padded to its longest row, mask
+  // from the stored lengths); any miss runs the module on the whole batch and stores the missing rows.
+  // Conditions without an audio_path are never cached.
+  void set_output_cache(const std::string& dir);
+  int64_t cache_hits() const { return cache_hits_; }
+  int64_t cache_misses() const { return cache_misses_; }
   int64_t output_dim() const override { return output_dim_; }
   Domain domain() const override { return domain_; }
   bool frozen() const override { return frozen_; }
@@ -282,6 +291,8 @@ class TorchScriptEncoderImpl : public ConditionEncoderImpl {
   std::shared_ptr<const ClipTokenizer> clip_;
   std::string caption_choice_ = "random";
   std::mt19937_64 rng_{1};
+  std::string cache_dir_, module_hash_;
+  int64_t cache_hits_ = 0, cache_misses_ = 0;
   torch::jit::Module module_;
   torch::nn::Embedding speaker{nullptr};
 };
