@@ -29,6 +29,19 @@ TEST_CASE("part features invert exactly back into a clip", "[parts]") {
   CHECK(parts[1].joints.size() == 15);
   CHECK(parts[1].pca_components == 12);
   CHECK(part_feature_dim(parts[0]) == 69);  // REFERENCE.md: SMPL-X torso keeps 69 values
+  // A BVH file's skeleton with SMPL-X joints (the synthetic world's speech) gets the same parts by joint names;
+  // any other skeleton is one torso of its channel-carrying joints.
+  Skeleton bvh = s;
+  bvh.name = "0_kalm_0_0_0";
+  std::swap(bvh.joints[1], bvh.joints[2]);  // depth-first BVH order differs from the preset's
+  const auto bvh_parts = default_parts(bvh);
+  REQUIRE(bvh_parts.size() == 3);
+  CHECK(bvh_parts[1].joints == parts[1].joints);
+  Skeleton other = s;
+  other.name = "other";
+  other.joints[0] = "Hips";
+  REQUIRE(default_parts(other).size() == 1);
+  CHECK(default_parts(other)[0].joints.size() == 55);
   CHECK(part_feature_dim(parts[1]) == 45);
   const auto clip = random_clip(s, 20, 1);
   MotionClip rebuilt = clip;

@@ -205,6 +205,12 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
   hand->fit_normalizers({hand->raw_input(clip)});
   const auto ids = torso->encode(clip);
   const auto hand_ids = hand->encode(clip);
+  // A hand's windows get zero anchors of the batch's shape, like a torso's, so evaluation treats them alike.
+  const auto hand_batch = hand->features(torch::stack({hand->raw_input(clip), hand->raw_input(clip)}));
+  CHECK(hand_batch.anchor.sizes() == torch::IntArrayRef({2, 3}));
+  const auto report = evaluate_tokenizer(*hand, {clip}, 16, 4);
+  CHECK(report.frames == 50);
+  CHECK(report.errors.mpjpe > 0);
   CHECK(ids.size(0) == 13);
   torso->save(dir.file("torso"));
 

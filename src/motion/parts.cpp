@@ -1,5 +1,7 @@
 #include "motion/parts.h"
 
+#include <algorithm>
+
 #include <torch/torch.h>
 
 #include "core/error.h"
@@ -27,12 +29,22 @@ constexpr double kMinStd = 1e-4;
 }  // namespace
 
 std::vector<PartSpec> default_parts(const Skeleton& skeleton) {
-  if (skeleton.name == "smplx55") {
-    return {PartSpec{"torso", names_of(skeleton, 0, 22), true, 0},
-            PartSpec{"left_hand", names_of(skeleton, 25, 40), false, 12},
-            PartSpec{"right_hand", names_of(skeleton, 40, 55), false, 12}};
+  // By joint names, in any order, so a BVH file with SMPL-X or SMPL joints (the synthetic world's speech, written
+  // depth-first) gets the same parts as the preset; the parts name the preset's joints.
+  static const Skeleton smplx = smplx55(), smpl = smpl24();
+  auto same_joints = [&](const Skeleton& preset) {
+    if (skeleton.name == preset.name) return true;
+    std::vector<std::string> a = skeleton.joints, b = preset.joints;
+    std::sort(a.begin(), a.end());
+    std::sort(b.begin(), b.end());
+    return a == b;
+  };
+  if (same_joints(smplx)) {
+    return {PartSpec{"torso", names_of(smplx, 0, 22), true, 0},
+            PartSpec{"left_hand", names_of(smplx, 25, 40), false, 12},
+            PartSpec{"right_hand", names_of(smplx, 40, 55), false, 12}};
   }
-  if (skeleton.name == "smpl24") return {PartSpec{"torso", names_of(skeleton, 0, 24), true, 0}};
+  if (same_joints(smpl)) return {PartSpec{"torso", names_of(smpl, 0, 24), true, 0}};
   PartSpec torso{"torso", {}, true, 0};
   for (int64_t j = 0; j < skeleton.num_joints(); ++j)
     if (!skeleton.is_end_site(j)) torso.joints.push_back(skeleton.joints[static_cast<size_t>(j)]);

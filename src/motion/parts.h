@@ -35,7 +35,8 @@ void describe(V& v, PartSpec& o) {
 enum class RootMode { offsets, global };
 
 // torso / left_hand / right_hand for smplx55 (hands: 15 finger joints each, 12 PCA components) and
-// smpl24 (torso only: SMPL has no fingers); any other skeleton (a BVH file's) is one torso part of all its joints
+// smpl24 (torso only: SMPL has no fingers), recognised by name or by their joint names (a BVH file with SMPL-X
+// joints counts); any other skeleton (a BVH file's) is one torso part of all its joints
 // that carry channels (End Sites left out).
 std::vector<PartSpec> default_parts(const Skeleton& skeleton);
 

@@ -102,7 +102,10 @@ PartWindow Tokenizer::features(const torch::Tensor& raw) const {
   if (!part_.root || t == 0) {
     w.local = local_.normalize(x);
     w.global = w.local;
-    w.anchor = torch::zeros({3});
+    auto shape = x.sizes().vec();  // [..., T, D] -> [..., 3]: one (zero) anchor per window, as for a root part
+    shape.pop_back();
+    shape.back() = 3;
+    w.anchor = torch::zeros(shape);
     return w;
   }
   auto trans = x.narrow(-1, 0, 3);
