@@ -232,6 +232,10 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
   const auto decoded = again.decode(tokens, "speech", 50, clip.root_translation[0]);
   CHECK(decoded.num_frames() == 50);
   CHECK(decoded.skeleton.num_joints() == 55);
+  PartTokens uneven = tokens;
+  uneven["left_hand"] = tokens.at("left_hand").narrow(0, 0, 10);
+  CHECK_THAT(test::error_of([&] { again.decode(uneven, "speech"); }),
+             Contains("parts decode to different lengths (left_hand 40, torso 52 frames)"));
   CHECK_THAT(test::error_of([&] { again.at("right_hand", "speech"); }),
              Contains("no tokenizer for part 'right_hand' and domain 'speech'; it has left_hand/speech, torso/speech"));
 }

@@ -314,15 +314,24 @@ PartTokens TokenizerSet::encode(const MotionClip& clip, const std::string& domai
 MotionClip TokenizerSet::decode(const PartTokens& ids, const std::string& domain, int64_t frames,
                                 const torch::Tensor& anchor) {
   Tokenizer* first = nullptr;
+  int64_t n = frames;
+  std::string lengths;
+  bool differ = false;
   for (auto& [part, t] : ids) {
     Tokenizer& tok = at(part, domain);
-    if (!first) first = &tok;
-    const int64_t n = frames >= 0 ? frames : t.numel() * tok.factor();
-    if (first && n != (frames >= 0 ? frames : t.numel() * first->factor()))
-      throw UserError("tokenizer set: parts decode to different lengths; give the frame count");
+    const int64_t part_frames = t.numel() * tok.factor();
+    lengths += (lengths.empty() ? "" : ", ") + part + " " + std::to_string(part_frames);
+    if (!first) {
+      first = &tok;
+      if (frames < 0) n = part_frames;
+    } else if (frames < 0 && part_frames != n) {
+      differ = true;
+    }
   }
   if (!first) throw UserError("tokenizer set: no token ids to decode");
-  const int64_t n = frames >= 0 ? frames : ids.begin()->second.numel() * first->factor();
+  if (differ)
+    throw UserError("tokenizer set: parts decode to different lengths (" + lengths +
+                    " frames); give the frame count to decode them to");
   MotionClip clip;
   clip.skeleton = first->skeleton();
   clip.fps = first->fps();
