@@ -400,7 +400,7 @@ EncodedCondition TorchScriptEncoderImpl::forward(const std::vector<const Conditi
         all_hit = false;
         continue;
       }
-      entries[i] = fs::join(cache_dir_, content_hash(fs::read_file(audio)) + "-" + module_hash_ + ".npy");
+      entries[i] = fs::join(cache_dir_, file_content_hash(audio) + "-" + module_hash_ + ".npy");
       if (fs::exists(entries[i])) {
         try {
           cached[i] = io::read_npy(entries[i]);

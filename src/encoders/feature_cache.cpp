@@ -1,7 +1,10 @@
 #include "encoders/feature_cache.h"
 
 #include <cstdio>
+#include <filesystem>
 #include <map>
+#include <mutex>
+#include <tuple>
 #include <torch/torch.h>
 
 #include "core/config.h"
@@ -32,6 +35,25 @@ std::string content_hash(const std::string& bytes) {
          hex(fnv1a(bytes, 0x84222325cbf29ce4ULL, 0x9E3779B97F4A7C15ULL));
 }
 
+std::string file_content_hash(const std::string& path) {
+  static std::mutex mu;
+  static std::map<std::tuple<std::string, uintmax_t, int64_t>, std::string> known;
+  std::error_code ec;
+  const auto size = std::filesystem::file_size(path, ec);
+  const auto time = std::filesystem::last_write_time(path, ec).time_since_epoch().count();
+  if (ec) return content_hash(fs::read_file(path));  // read_file names the file when it cannot be read
+  const auto key = std::make_tuple(path, size, static_cast<int64_t>(time));
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    const auto it = known.find(key);
+    if (it != known.end()) return it->second;
+  }
+  const std::string hash = content_hash(fs::read_file(path));
+  std::lock_guard<std::mutex> lock(mu);
+  known[key] = hash;
+  return hash;
+}
+
 FeatureCache::FeatureCache(std::string dir) : dir_(std::move(dir)) {
   if (dir_.empty()) throw UserError("feature cache: the folder name is empty");
   fs::make_directories(dir_);
@@ -39,7 +61,7 @@ FeatureCache::FeatureCache(std::string dir) : dir_(std::move(dir)) {
 
 std::string FeatureCache::entry(const std::string& audio_path, const AudioFrontEndOptions& options) const {
   const std::string config = config::to_json(options).dump();
-  return fs::join(dir_, content_hash(fs::read_file(audio_path)) + "-" + content_hash(config).substr(0, 16) + ".npz");
+  return fs::join(dir_, file_content_hash(audio_path) + "-" + content_hash(config).substr(0, 16) + ".npz");
 }
 
 AudioFeatures FeatureCache::get(const std::string& audio_path, const AudioFrontEndOptions& options,

@@ -17,6 +17,9 @@ namespace ude2::encoders {
 
 // 32 hex digits of the content hash of `bytes`.
 std::string content_hash(const std::string& bytes);
+// content_hash of a file's bytes, remembered per (path, size, modification time) for the life of the process,
+// so the caches do not re-read every audio file each epoch only to find their entry.
+std::string file_content_hash(const std::string& path);
 
 class FeatureCache {
  public:
