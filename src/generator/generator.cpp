@@ -174,14 +174,39 @@ GeneratorLosses GeneratorImpl::losses(const GeneratorOutput& out, const std::map
 GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
   validate(go.sampling);
   const int64_t limit = options_.decoder.max_tokens;
-  if (go.length > limit)
-    throw UserError("generate.length: " + std::to_string(go.length) + " tokens exceed generator.decoder.max_tokens " +
-                    std::to_string(limit));
-  const int64_t steps = go.length > 0 ? go.length : (go.max_tokens > 0 ? std::min(go.max_tokens, limit) : limit);
   const auto ks = keys(condition.domain);
   const auto ps = parts(condition.domain);
   std::vector<HeadDecoder> heads;
   for (const auto& k : ks) heads.push_back(decoder->head(k));
+
+  // The prefix: every part of the domain, [B, P] motion ids of one P.
+  int64_t p_len = 0;
+  std::map<std::string, torch::Tensor> prefix;  // key -> [B, P] int64
+  if (!go.prefix.empty()) {
+    const auto by = by_key(condition.domain, go.prefix, "generate.prefix");
+    for (size_t i = 0; i < ks.size(); ++i) {
+      const auto& t = by.at(ks[i]);
+      const std::string at = "generate.prefix[" + quote(ps[i]) + "]";
+      if (t.dim() != 2) throw UserError(at + ": expected [B, P] motion ids, got a " + std::to_string(t.dim()) + "-D tensor");
+      if (i == 0) p_len = t.size(1);
+      if (t.size(1) != p_len)
+        throw UserError(at + ": " + std::to_string(t.size(1)) + " tokens, but part " + quote(ps[0]) + " has " +
+                        std::to_string(p_len) + " (every part needs the same prefix length)");
+      const auto ids = t.to(torch::kLong);
+      const int64_t k = heads[i]->embedding->vocabulary().codebook_size;
+      if (ids.numel() > 0 && (ids.min().item<int64_t>() < 0 || ids.max().item<int64_t>() >= k))
+        throw UserError(at + ": ids must be motion codes in [0, " + std::to_string(k) + ")");
+      prefix[ks[i]] = ids;
+    }
+  }
+  if (p_len + go.length > limit)
+    throw UserError("generate: prefix " + std::to_string(p_len) + " + length " + std::to_string(go.length) +
+                    " tokens exceed generator.decoder.max_tokens " + std::to_string(limit));
+  if (p_len >= limit)
+    throw UserError("generate: prefix of " + std::to_string(p_len) +
+                    " tokens leaves no room under generator.decoder.max_tokens " + std::to_string(limit));
+  const int64_t room = limit - p_len;
+  const int64_t steps = go.length > 0 ? go.length : (go.max_tokens > 0 ? std::min(go.max_tokens, room) : room);
 
   // Eval mode for the generation, the previous mode restored however it ends.
   struct ModeGuard {
@@ -195,32 +220,34 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   const int64_t b = encoded.memory.size(0);
   const auto dev = encoded.memory.device();
   const auto lopt = torch::TensorOptions(torch::kLong).device(dev);
+  for (const auto& [k, t] : prefix)
+    if (t.size(0) != b)
+      throw UserError("generate.prefix: " + std::to_string(t.size(0)) + " rows for a condition batch of " +
+                      std::to_string(b));
 
   std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
   DecoderCache cache;
-  std::map<std::string, std::vector<torch::Tensor>> history;  // key -> inputs [B, 1] per step (uncached path)
-  std::map<std::string, torch::Tensor> current;               // key -> input of this step [B, 1]
-  std::map<std::string, torch::Tensor> out;                   // key -> [B, steps]
+  std::map<std::string, torch::Tensor> history;  // key -> every input so far [B, fed] (uncached path)
+  std::map<std::string, torch::Tensor> current;  // key -> inputs of this step: SOS + prefix first, then [B, 1]
+  std::map<std::string, torch::Tensor> out;      // key -> [B, steps]
   for (size_t i = 0; i < ks.size(); ++i) {
     const auto& v = heads[i]->embedding->vocabulary();
     current[ks[i]] = torch::full({b, 1}, v.sos(), lopt);
+    if (p_len > 0) current[ks[i]] = torch::cat({current[ks[i]], prefix[ks[i]].to(dev)}, 1);
     out[ks[i]] = torch::full({b, steps}, v.pad(), torch::kLong);
   }
   auto finished = torch::zeros({b}, torch::kBool);
   auto lengths = torch::full({b}, steps, torch::kLong);
-  int64_t produced = 0;
+  int64_t produced = 0, fed = 0;  // fed: positions the decoder has read (SOS + prefix + tokens)
   for (int64_t s = 0; s < steps; ++s) {
     std::map<std::string, torch::Tensor> logits;
     if (go.use_cache) {
-      logits = decoder->decode(encoded, ks, current, s, &cache);
+      logits = decoder->decode(encoded, ks, current, fed, &cache);
     } else {
-      std::map<std::string, torch::Tensor> whole;
-      for (const auto& k : ks) {
-        history[k].push_back(current[k]);
-        whole[k] = torch::cat(history[k], 1);
-      }
-      logits = decoder->decode(encoded, ks, whole, 0, nullptr);
+      for (const auto& k : ks) history[k] = history.count(k) ? torch::cat({history[k], current[k]}, 1) : current[k];
+      logits = decoder->decode(encoded, ks, history, 0, nullptr);
     }
+    fed += current[ks[0]].size(1);
     std::map<std::string, torch::Tensor> chosen;
     for (size_t i = 0; i < ks.size(); ++i) {
       const auto& v = heads[i]->embedding->vocabulary();

@@ -83,6 +83,10 @@ struct GenerateOptions {
   int64_t min_tokens = 1;    // with length 0: EOS not allowed before this many tokens
   bool use_cache = true;     // KV cache (false: every step re-runs the whole sequence; same tokens)
   int64_t seed = 1;          // seeds the std::mt19937_64 of the draws: same seed, same tokens
+  // Decoder seed after SOS (long generation: the previous window's last tokens): part -> [B, P] motion ids,
+  // every part of the domain, the same P; empty: none. The cache is primed with SOS + prefix in one pass; the
+  // result holds only the tokens generated after it, and P + length (or P + max_tokens) <= decoder.max_tokens.
+  std::map<std::string, torch::Tensor> prefix;
 };
 
 template <class V>
@@ -109,8 +113,8 @@ struct GeneratorLosses {
 };
 
 struct GenerateResult {
-  std::map<std::string, torch::Tensor> ids;  // part -> [B, T] motion ids; PAD after a row's end
-  torch::Tensor lengths;                     // [B] int64 tokens per row (the same for every part)
+  std::map<std::string, torch::Tensor> ids;  // part -> [B, T] motion ids; PAD after a row's end (prefix excluded)
+  torch::Tensor lengths;                     // [B] int64 tokens per row (the same for every part; prefix excluded)
 };
 
 // Next-token cross-entropy of logits [B, T, V] against target [B, T], positions whose target is `pad` ignored

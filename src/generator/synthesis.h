@@ -1,0 +1,120 @@
+// From conditions to motion clips: the generation path of ude2-generate, the evaluators and the benchmark.
+//
+// Text: one pass of the generator until the lead part's EOS (min/max tokens from the options), or a fixed
+// length when `seconds` is given; the ids of every part of the domain are decoded by the tokenizers.
+//
+// Music and speech of any length: sliding windows. The clip's F = round(seconds * fps) frames are N =
+// ceil(F / frames_per_token) tokens per part, cut into windows of W = window_frames / frames_per_token new tokens.
+// Window k generates tokens [k W, min((k + 1) W, N)); its decoder prefix is the last c_k = min(context_tokens,
+// k W) tokens generated so far (every part), and its condition is the audio of the frames its context and new
+// tokens cover, [(k W - c_k) f, end_k f) (so consecutive windows' segments overlap by the context), encoded on
+// its own. Joins:
+//   - each window is decoded with its context (context + new ids, (c + n) f frames) and only the new frames are
+//     kept, so the decoder sees the motion that precedes the seam;
+//   - the root: the tokenizer gives the translation relative to the decoded span's first frame; the window is
+//     re-anchored at the seam frame (its last context frame, the frame the output already ends with): its
+//     heading (yaw about +y) is turned to the previous output's last heading and its translation continues from
+//     the previous output's last root position, trans_t = prev + R_yaw (x_t - x_seam). The first window starts at
+//     the standing height of the skeleton above the origin.
+// Every part of the domain is generated and assembled into one whole-body clip on the tokenizers' skeleton.
+//
+// Samples: sample i of a condition draws with seeds derived from (seed, i, window), so the same seed gives
+// the same clips and sample i does not depend on how many samples are asked for.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include <torch/types.h>
+
+#include "core/config.h"
+#include "data/dataset.h"
+#include "generator/generator.h"
+#include "motion/clip.h"
+#include "tokenizers/tokenizer.h"
+
+namespace ude2::generator {
+
+// One condition (batch 1) -> the adapted states the generator reads (the trained encoders + adapters).
+using ConditionEncodeFn = std::function<ConditionInput(const Condition& condition, const std::string& domain)>;
+
+struct SynthesisOptions {
+  SamplingOptions sampling;     // how tokens are drawn (semantic-aware, t 2.0, top-k 20 by default)
+  int64_t num_samples = 1;      // clips per condition, each with its own seeds
+  int64_t seed = 1;             // base seed
+  bool use_cache = true;        // KV cache in the decoder
+  int64_t min_tokens = 1;       // text: EOS not before this many tokens
+  int64_t max_tokens = 0;       // text: at most this many tokens (0: the decoder's limit)
+  int64_t window_frames = 160;  // music, speech: new frames per window (a multiple of frames per token)
+  int64_t context_tokens = 40;  // music, speech: cap on the decoder prefix taken from the motion so far
+  double seconds = 0.0;         // > 0: this many seconds (audio: at most its duration; text: a fixed length)
+};
+
+// The keys of the checkpoint's "sample" section this reads (the sampling fields flattened).
+template <class V>
+void describe(V& v, SynthesisOptions& o) {
+  describe(v, o.sampling);
+  v.field("num_samples", o.num_samples, config::in_range(1, 100000));
+  v.field("seed", o.seed, config::at_least(0));
+  v.field("use_cache", o.use_cache);
+  v.field("min_tokens", o.min_tokens, config::in_range(0, 1 << 16));
+  v.field("max_tokens", o.max_tokens, config::in_range(0, 1 << 16));
+  v.field("window_frames", o.window_frames, config::in_range(1, 1 << 20));
+  v.field("context_tokens", o.context_tokens, config::in_range(0, 1 << 16));
+  v.field("seconds", o.seconds, config::at_least(0));
+}
+
+// `base` with the keys of a "sample" section that SynthesisOptions knows (type and range checked, errors name
+// `where`.key); keys it does not know belong to other readers of the section and are left alone.
+SynthesisOptions synthesis_options_from(const Json& sample, const std::string& where, SynthesisOptions base = {});
+
+// What generation needs: the generator, the tokenizers of its (part, domain) pairs and the condition encoder.
+struct SynthesisModel {
+  Generator generator{nullptr};
+  tokenizers::TokenizerSet* tokenizers = nullptr;  // not owned
+  ConditionEncodeFn encode;
+  double fps = 30.0;             // motion frame rate of the tokenizers
+  int64_t frames_per_token = 4;  // the tokenizers' temporal factor
+};
+
+// One window of a long generation, in frames of the output clip.
+struct WindowSpan {
+  int64_t context_begin = 0;  // first frame of its context (= begin for the first window)
+  int64_t begin = 0;          // first new frame
+  int64_t end = 0;            // one past its last new frame (the last window ends at the clip's end)
+  int64_t context_tokens = 0; // tokens of its decoder prefix
+  int64_t new_tokens = 0;     // tokens it generates
+};
+
+// The windows of a clip of `frames` frames (see the file comment). UserError for window_frames that is not a
+// positive multiple of frames_per_token.
+std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
+                                     int64_t context_tokens);
+
+struct SynthesisResult {
+  std::vector<MotionClip> clips;                // one per sample, whole body on the tokenizers' skeleton
+  std::vector<tokenizers::PartTokens> tokens;   // one per sample: part -> [N] motion ids of the whole clip
+  std::vector<WindowSpan> windows;              // music, speech: the windows (empty for text)
+};
+
+// Generate `options.num_samples` clips for one condition of `domain` (text | music | speech; audio from
+// condition.waveform, [N] 16 kHz). UserError for a missing waveform or caption, seconds beyond the audio, or
+// a model without the domain.
+SynthesisResult synthesize(SynthesisModel& model, const Condition& condition, const std::string& domain,
+                           const SynthesisOptions& options);
+
+// The root height at which the skeleton's lowest joint touches y = 0 in the rest pose (skeleton units).
+double standing_height(const Skeleton& skeleton);
+
+// Output files of ude2-generate.
+// "out.bvh" with n == 1 -> {"out.bvh"}; n > 1 -> {"out_000.bvh", "out_001.bvh", ...}.
+std::vector<std::string> numbered_paths(const std::string& path, int64_t n);
+// The format of an output path by its extension: "bvh" | "npz"; UserError naming the path otherwise.
+std::string motion_format(const std::string& path);
+// Write a clip as BVH (io/bvh.h) or npz: rotations_axis_angle [T, J, 3], rotations_quaternion [T, J, 4]
+// (w, x, y, z), root_translation [T, 3], joints [T, J, 3] (forward kinematics), fps [1], parents [J].
+void write_motion(const std::string& path, const MotionClip& clip);
+
+}  // namespace ude2::generator
