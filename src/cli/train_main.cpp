@@ -3,6 +3,8 @@
 
 #include "cli/common.h"
 #include "core/log.h"
+#include "core/runtime.h"
+#include "train/needs.h"
 #include "train/trainer.h"
 
 int main(int argc, char** argv) {
@@ -19,6 +21,9 @@ int main(int argc, char** argv) {
       return 0;
     }
     ude2::cli::apply_runtime(e.cfg, args.log_level);
+    // What this run needs and lacks (tokenizers, priors, earlier stages) is trained first, in this process.
+    if (!ude2::build_needs(e.cfg, args.config).empty())
+      ude2::runtime::seed_everything(static_cast<uint64_t>(e.cfg.run.seed));  // as if nothing ran before
     auto task = e.plan.build();
     ude2::Trainer trainer(e.cfg, e.resolved, *task);
     const auto r = trainer.run();

@@ -218,7 +218,10 @@ TrainResult Trainer::run() {
     }
     const double lr = t.optimizer.lr * lr_factor(t.schedule, state_.step, t.max_steps);
     set_lr(lr);
-    optimizer_->zero_grad();
+    // Gradients are cleared to undefined, not to zero: Adam skips a parameter whose gradient is undefined, so a
+    // module that took no part in a step (another domain's head) is left bit-identical, momentum and decay included.
+    task_.module().zero_grad(/*set_to_none=*/true);
+    for (auto& p : task_.trainable_parameters()) p.mutable_grad() = torch::Tensor();
     Losses losses = task_.step(state_.step_in_epoch);
     const double loss = losses.total.item<double>();
     if (!std::isfinite(loss)) {
