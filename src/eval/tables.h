@@ -1,0 +1,175 @@
+// The paper's metric tables (Tables 1-3): one domain's test conditions, several rows of motion (ground truth, a
+// tokenizer's reconstructions, a generator's samples, ground truth with shuffled conditions), each scored by the
+// trained evaluators and printed as Markdown, JSON and CSV.
+//
+//   text   (Table 1): R-precision top-1..5, FID, matching score (MM-Dist), Diversity, MultiModality
+//   music  (Table 2): MDSC Acc, Top-1 retrieval, I2I, Simi, FID, Diversity, BAS, MultiModality
+//   speech (Table 3): ID Acc, I2I, FID, Diversity, MultiModality
+//
+// Choices (documented in the README): FID, Diversity and MultiModality use the motion autoencoder's mu; R-precision
+// and the matching score use the text-motion alignment model's two embeddings; MDSC and ID use their models'
+// motion embeddings against their learned cluster centres (Acc: nearest centre; I2I: metrics.h i2i with the
+// centres; MDSC Top-1 and Simi: the music embedding of the paired condition against the dance embedding). Every figure is repeated R times: R-precision re-draws its batches, Diversity and
+// MultiModality their pairs, and every other figure is computed on a random 80% of the items (FID: of both sets),
+// so each has a spread; a generator row samples `sample_repeats` times with different seeds and repeat r uses
+// sample set r mod sample_repeats. Mean +- 1.96 sd / sqrt(R).
+//
+// Music and speech clips are cut into consecutive segments of segment_seconds (the tail shorter than half a
+// segment is dropped) with the matching span of the waveform, so a few long pieces give many items.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+#include "data/dataset.h"
+#include "eval/metrics.h"
+#include "motion/clip.h"
+
+namespace ude2::eval {
+
+struct EvalRowOptions {
+  std::string name;            // row label ("GT", "Ours", "Ours w/o SaS", ...)
+  std::string source;          // ground_truth | shuffled | tokenizer | generator
+  std::string path;            // tokenizer: a tokenizer set / run / generator checkpoint; generator: its run or checkpoint
+  Json sample = Json::object();  // generator: overrides of the checkpoint's "sample" section (e.g. {"kind": "topk"})
+  int64_t seed = 1;            // generator: the first sampling seed
+};
+
+template <class V>
+void describe(V& v, EvalRowOptions& o) {
+  v.field("name", o.name);
+  v.field("source", o.source, config::one_of({"ground_truth", "shuffled", "tokenizer", "generator"}));
+  v.field("path", o.path);
+  v.field("sample", o.sample);
+  v.field("seed", o.seed, config::at_least(0));
+}
+
+struct EvaluatorPaths {
+  std::string motion_ae;   // FID / Diversity / MultiModality space
+  std::string text_motion; // text: R-precision, matching score
+  std::string mdsc;        // music: MDSC
+  std::string speaker_id;  // speech: ID consistency
+};
+
+template <class V>
+void describe(V& v, EvaluatorPaths& o) {
+  v.field("motion_ae", o.motion_ae);
+  v.field("text_motion", o.text_motion);
+  v.field("mdsc", o.mdsc);
+  v.field("speaker_id", o.speaker_id);
+}
+
+struct ProbeOptions {
+  std::string text;     // a prompt ("a person walks forward")
+  double sign = 0;      // expected direction of travel along the first frame's facing (+1, -1; 0: report only)
+};
+
+template <class V>
+void describe(V& v, ProbeOptions& o) {
+  v.field("text", o.text);
+  v.field("sign", o.sign, config::in_range(-1, 1));
+}
+
+struct EvalTableOptions {
+  std::string domain = "text";         // which table
+  std::vector<DatasetOptions> datasets;
+  std::string split = "test";          // the conditions evaluated
+  int64_t max_items = 0;               // at most this many items (clips or segments; 0: all)
+  double segment_seconds = 5.0;        // music / speech: segment length (0: whole clips)
+  EvaluatorPaths evaluators;
+  std::vector<EvalRowOptions> rows;
+  int64_t repeats = 20;                // R
+  int64_t batch = 32;                  // R-precision batch (1 true + batch-1 others)
+  int64_t diversity_pairs = 300;       // Diversity pairs (capped by the items)
+  int64_t sample_repeats = 1;          // generator rows: sample sets with different seeds
+  int64_t mm_conditions = 0;           // MultiModality: conditions (0: off)
+  int64_t mm_samples = 10;             // ... samples per condition
+  int64_t mm_pairs = 10;               // ... pairs per condition
+  std::vector<ProbeOptions> probes;    // text: prompts whose direction of travel is checked per generator row
+  int64_t probe_samples = 8;           // samples per probe
+  std::vector<std::string> figure_captions;  // text: Fig. 11, cosine similarity of these captions' embeddings
+  int64_t load_workers = 2;
+};
+
+template <class V>
+void describe(V& v, EvalTableOptions& o) {
+  v.field("domain", o.domain, config::one_of({"text", "music", "speech"}));
+  v.sections("datasets", o.datasets);
+  v.field("split", o.split, config::one_of({"train", "val", "test"}));
+  v.field("max_items", o.max_items, config::at_least(0));
+  v.field("segment_seconds", o.segment_seconds, config::in_range(0, 3600));
+  v.section("evaluators", o.evaluators);
+  v.sections("rows", o.rows);
+  v.field("repeats", o.repeats, config::in_range(1, 10000));
+  v.field("batch", o.batch, config::in_range(2, 4096));
+  v.field("diversity_pairs", o.diversity_pairs, config::at_least(1));
+  v.field("sample_repeats", o.sample_repeats, config::in_range(1, 1000));
+  v.field("mm_conditions", o.mm_conditions, config::at_least(0));
+  v.field("mm_samples", o.mm_samples, config::in_range(2, 1000));
+  v.field("mm_pairs", o.mm_pairs, config::at_least(1));
+  v.sections("probes", o.probes);
+  v.field("probe_samples", o.probe_samples, config::in_range(1, 1000));
+  v.field("figure_captions", o.figure_captions);
+  v.field("load_workers", o.load_workers, config::in_range(1, 64));
+}
+
+// UserError naming the key: no rows, a row without a path where it needs one, a missing evaluator the domain
+// needs, duplicate row names.
+void validate(const EvalTableOptions& o, const std::string& where = "eval");
+
+// One item of the table: a ground-truth clip (or segment) and its condition.
+struct EvalItem {
+  std::string name;
+  MotionClip motion;
+  Condition condition;
+};
+
+// The items of the options' domain and split (segmented), in a fixed order.
+std::vector<EvalItem> load_eval_items(const EvalTableOptions& o);
+
+// Motion for a row: `conditions` -> one clip per condition, drawn with `seed`. `reference` holds the ground-truth
+// clip of each condition (a tokenizer row reconstructs them; a generator row may use their length).
+using MotionSource = std::function<std::vector<MotionClip>(const std::vector<const Condition*>& conditions,
+                                                           const std::vector<const MotionClip*>& reference,
+                                                           uint64_t seed)>;
+// Builds the source of a tokenizer or generator row (the program wires the tokenizers and generators in, so this
+// library does not depend on them).
+using SourceFactory = std::function<MotionSource(const EvalRowOptions& row, const std::string& domain)>;
+
+struct EvalRowResult {
+  std::string name, source;
+  std::map<std::string, Repeated> metrics;       // column -> mean +- ci
+  std::map<std::string, double> probes;          // probe text -> mean displacement along the facing (m)
+  double seconds = 0;                            // time spent producing and scoring the row
+};
+
+struct EvalTable {
+  std::string domain;
+  std::vector<std::string> columns;  // in print order
+  std::vector<EvalRowResult> rows;
+  int64_t items = 0;
+  std::map<std::string, double> chance;  // column -> chance level (where one exists)
+  std::string markdown;
+  std::string csv;
+  Json json;
+};
+
+// Score every row; `progress` gets a line per finished row.
+EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory,
+                         const std::function<void(const std::string&)>& progress = {});
+
+// The table as Markdown (also in EvalTable::markdown), CSV and JSON.
+std::string table_markdown(const EvalTable& t);
+std::string table_csv(const EvalTable& t);
+Json table_json(const EvalTable& t);
+
+// Displacement of the root from the first to the last frame along the first frame's facing (the rest pose faces
+// +z, y up), in the skeleton's units.
+double forward_displacement(const MotionClip& clip);
+
+}  // namespace ude2::eval

@@ -1,0 +1,172 @@
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <torch/torch.h>
+
+#include "core/config.h"
+#include "eval/tables.h"
+#include "helpers.h"
+#include "motion/skeleton.h"
+#include "synth/world.h"
+#include "train/options.h"
+#include "train/task.h"
+#include "train/trainer.h"
+#include "core/runtime.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+using ude2::test::error_of;
+
+namespace {
+
+// A clip whose root walks `metres` along +z of the world while its root is turned by `yaw` about +y.
+MotionClip walking_clip(double yaw, double metres, int64_t frames = 31) {
+  MotionClip c;
+  c.skeleton = smpl24();
+  c.fps = 30;
+  c.rotations = torch::zeros({frames, c.skeleton.num_joints(), 3});
+  c.rotations.index_put_({torch::indexing::Slice(), 0, 1}, static_cast<float>(yaw));
+  c.root_translation = torch::zeros({frames, 3});
+  c.root_translation.index_put_({torch::indexing::Slice(), 2}, torch::linspace(0, metres, frames));
+  c.root_translation.index_put_({torch::indexing::Slice(), 1}, 0.9f);
+  return c;
+}
+
+eval::EvalTableOptions parse_options(const std::string& json) {
+  auto doc = config::from_string(json, "table.json");
+  config::Reader r(&doc.json, "", &doc.sources);
+  eval::EvalTableOptions o;
+  r.section("eval", o);
+  r.finish();
+  return o;
+}
+
+}  // namespace
+
+TEST_CASE("forward displacement follows the first frame's facing", "[eval_tables]") {
+  // Facing +z (rest pose) and walking +z: forward.
+  CHECK(eval::forward_displacement(walking_clip(0.0, 1.5)) == Approx(1.5).margin(1e-5));
+  // Turned round (yaw pi faces -z) but still moving +z: that is walking backward.
+  CHECK(eval::forward_displacement(walking_clip(M_PI, 1.5)) == Approx(-1.5).margin(1e-5));
+  // Turned a quarter (faces +x) and moving +z: sideways, nothing along the facing.
+  CHECK(eval::forward_displacement(walking_clip(M_PI / 2, 1.5)) == Approx(0.0).margin(1e-5));
+  // Vertical motion is not travel.
+  auto jump = walking_clip(0.0, 0.0);
+  jump.root_translation.index_put_({torch::indexing::Slice(), 1}, torch::linspace(0.9, 1.4, 31));
+  CHECK(eval::forward_displacement(jump) == Approx(0.0).margin(1e-6));
+}
+
+TEST_CASE("table options are checked with messages that name the key", "[eval_tables]") {
+  const std::string base = R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": "x"}],
+    "evaluators": {"motion_ae": "a", "text_motion": "b"}, )";
+  CHECK_NOTHROW(eval::validate(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}]}})")));
+  CHECK_THAT(error_of([&] { eval::validate(parse_options(base + R"("rows": []}})")); }),
+             Contains("eval.rows: empty"));
+  CHECK_THAT(error_of([&] {
+               eval::validate(parse_options(base + R"("rows": [{"name": "Ours", "source": "generator"}]}})"));
+             }),
+             Contains("eval.rows[0].path: missing; a generator row needs"));
+  CHECK_THAT(error_of([&] {
+               eval::validate(parse_options(
+                   base + R"("rows": [{"name": "GT", "source": "ground_truth"}, {"name": "GT", "source": "shuffled"}]}})"));
+             }),
+             Contains("eval.rows[1].name = \"GT\": used by an earlier row"));
+  CHECK_THAT(error_of([&] {
+               parse_options(base + R"("rows": [{"name": "GT", "source": "groundtruth"}]}})");
+             }),
+             Contains("eval.rows[0].source"));
+  CHECK_THAT(error_of([&] {
+               eval::validate(parse_options(R"({"eval": {"domain": "music", "datasets": [{"kind": "synth", "root": "x"}],
+                 "evaluators": {"motion_ae": "a"}, "rows": [{"name": "GT", "source": "ground_truth"}]}})"));
+             }),
+             Contains("eval.evaluators.mdsc: missing"));
+  CHECK_THAT(error_of([&] {
+               eval::validate(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}],
+                 "probes": [{"text": "walk", "sign": 2}]}})"));
+             }),
+             Contains("eval.probes[0].sign"));
+}
+
+TEST_CASE("tables print every column with its interval, chance and probes; CSV and JSON carry the same", "[eval_tables]") {
+  eval::EvalTable t;
+  t.domain = "speech";
+  t.columns = {"ID-Acc", "I2I", "FID", "Diversity", "MModality"};
+  t.items = 12;
+  t.chance["ID-Acc"] = 1.0 / 6;
+  eval::EvalRowResult gt{"GT", "ground_truth", {}, {}, 0};
+  gt.metrics["ID-Acc"] = eval::summarize({0.9, 0.8});
+  gt.metrics["I2I"] = eval::summarize({0.5, 0.5});
+  gt.metrics["FID"] = eval::summarize({0.01, 0.03});
+  gt.metrics["Diversity"] = eval::summarize({2.0, 2.0});
+  t.rows.push_back(gt);
+  const std::string md = eval::table_markdown(t);
+  CHECK_THAT(md, Contains("Table 3 (speech-to-gesture): 12 items"));
+  CHECK_THAT(md, Contains("| Method | ID-Acc (%) | I2I | FID | Diversity | MModality |"));
+  // 0.85 +- 1.96 * 0.05 / sqrt(2) = 0.0693 -> in percent.
+  CHECK_THAT(md, Contains("| GT | 85.00 ± 6.93 | 0.500 ± 0.000 | 0.020 ± 0.014 | 2.000 ± 0.000 | - |"));
+  CHECK_THAT(md, Contains("| chance | 16.67 | - | - | - | - |"));
+  const std::string csv = eval::table_csv(t);
+  CHECK_THAT(csv, Contains("method,source,ID-Acc,ID-Acc_ci95,I2I,I2I_ci95"));
+  CHECK_THAT(csv, Contains("\"GT\",ground_truth,0.85,0.0692965,0.5,0,0.02,0.0138593,2,0,,"));
+  const Json j = eval::table_json(t);
+  CHECK(j["rows"][0]["metrics"]["ID-Acc"]["mean"].get<double>() == Approx(0.85));
+  CHECK(j["rows"][0]["metrics"]["ID-Acc"]["values"].size() == 2);
+  CHECK(j["chance"]["ID-Acc"].get<double>() == Approx(1.0 / 6));
+
+  t.rows[0].probes["a person walks forward"] = 1.25;
+  CHECK_THAT(eval::table_markdown(t), Contains("| GT | a person walks forward | +1.250 |"));
+}
+
+namespace {
+
+// Train one config (JSON text) in-process, as ude2-train does.
+void train_config(const std::string& json) {
+  auto doc = config::from_string(json, "test-config");
+  const auto cfg = config::parse<ExperimentConfig>(doc);
+  auto plan = plan_task(cfg, doc);
+  const auto resolved = resolved_config(cfg, plan);
+  runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
+  auto task = plan.build();
+  Trainer trainer(cfg, resolved, *task);
+  trainer.run();
+}
+
+}  // namespace
+
+TEST_CASE("the text table on a small synthetic world: ground truth far above chance, shuffled conditions near it",
+          "[eval_tables][slow]") {
+  test::TempDir dir("eval_tables_world");
+  synth::SynthOptions so;
+  so.out = dir.file("world");
+  so.domains = {"text"};
+  so.text_clips = 500;  // 10% test: about 50 clips, one R-precision batch of 32 per repeat
+  synth::write_synth_world(so);
+  const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out + R"(", "domains": ["text"]}],
+                              "domains": ["text"], "batch_size": 32})";
+  const std::string train = R"("train": {"max_steps": 300, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
+  train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("ae") +
+               R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff": 64,
+               "max_frames": 196, "min_frames": 40, "hands": false}, )" + data + "}");
+  train_config(R"({"run": {"name": "tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("tm") +
+               R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" + dir.file("ae") +
+               R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
+               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff": 64}}}, )" + data + "}");
+
+  auto o = parse_options(R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": ")" + so.out +
+                         R"(", "domains": ["text"]}], "evaluators": {"motion_ae": ")" + dir.file("ae") +
+                         R"(", "text_motion": ")" + dir.file("tm") + R"("}, "repeats": 5, "diversity_pairs": 20,
+                         "rows": [{"name": "GT", "source": "ground_truth"}, {"name": "Shuffled", "source": "shuffled"}]}})");
+  const auto t = eval::evaluate_table(o, [](const eval::EvalRowOptions&, const std::string&) -> eval::MotionSource {
+    FAIL("no row of this table needs a source");
+    return {};
+  });
+  REQUIRE(t.rows.size() == 2);
+  const auto& gt = t.rows[0].metrics;
+  const auto& sh = t.rows[1].metrics;
+  INFO(t.markdown);
+  CHECK(gt.at("R-Top3").mean > 3 * 3.0 / 32);      // far above chance (9.4%)
+  CHECK(sh.at("R-Top3").mean < 2 * 3.0 / 32);      // near chance
+  CHECK(gt.at("MM-Dist").mean < sh.at("MM-Dist").mean);
+  CHECK(gt.at("FID").mean < 1.0);                  // two random 80% subsets of the same set
+  CHECK(gt.at("R-Top3").ci95 > 0);                 // the repeats draw other batches
+  CHECK(gt.at("Diversity").mean == Approx(sh.at("Diversity").mean));  // the same motions, the same pairs
+}
