@@ -1,19 +1,32 @@
-// Generating 10 s of speech-driven whole-body motion at the paper's scale: d 512, 8 heads, FF 1024, condition
-// encoder 8 + base decoder 6 + head decoders 2 layers; torso (K 1024 x 512) + both hands (K 512 x 512); 30 fps
-// motion with 4x downsampling -> 75 tokens per part; the condition is 500 adapted states (50 Hz x 10 s, HuBERT's
-// rate) plus a speaker token. Semantic-aware sampling (t 2.0, top-k 20), batch 1, with and without the KV
-// cache, 1 and 2 intra-op threads; the time includes the condition encoder. The real-time factor is seconds of
-// motion per second of compute (> 1: faster than real time). Untrained weights: the cost does not depend on them.
-// Usage: ude2-bench-generator [repetitions=5]. Prints a Markdown table of medians.
+// Generating speech-driven whole-body motion at the paper's scale: d 512, 8 heads, FF 1024, condition encoder
+// 8 + base decoder 6 + head decoders 2 layers; torso (K 1024 x 512) + both hands (K 512 x 512); 30 fps motion with
+// 4x downsampling. Untrained weights: the cost does not depend on them. Semantic-aware sampling (t 2.0, top-k 20),
+// batch 1, with and without the KV cache, 1 and 2 intra-op threads. The real-time factor is seconds of motion per
+// second of compute (> 1: faster than real time).
+//
+// Table 1, one pass: 10 s = 75 tokens per part from SOS; the condition is 500 adapted states (50 Hz x 10 s,
+// HuBERT's rate) plus a speaker token; the time includes the condition encoder.
+// Table 2, the long-generation path (generator/synthesis.h): sliding windows of 160 new frames with the decoder
+// prefix capped at 40 tokens, each window's audio segment (context + new frames) encoded on its own, every window
+// decoded by paper-scale tokenizers (torso two-stage VQ-VAE width 512 with the 256/512/1024 U-Net, hands width
+// 512) with its context, seams re-anchored; the condition states stand in for HuBERT + adapter (random, 50 Hz
+// of the segment), so the time is the generator + tokenizers, not the speech encoder.
+// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30]. Prints Markdown tables of medians.
 #include <torch/torch.h>
 
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cmath>
 #include <cstdlib>
+#include <string>
 #include <vector>
 
 #include "generator/generator.h"
+#include "generator/synthesis.h"
+#include "motion/parts.h"
+#include "motion/skeleton.h"
+#include "tokenizers/tokenizer.h"
 
 namespace {
 
@@ -24,9 +37,106 @@ double median(std::vector<double> v) {
 
 }  // namespace
 
+// Paper-scale untrained tokenizers for the speech parts on SMPL-X (REFERENCE section 3), normalisers fitted on a
+// random clip.
+ude2::tokenizers::TokenizerSet paper_tokenizers() {
+  using namespace ude2;
+  const Skeleton s = smplx55();
+  MotionClip clip;
+  clip.skeleton = s;
+  clip.fps = 30.0;
+  clip.root_translation = torch::cumsum(torch::randn({320, 3}) * 0.01, 0);
+  clip.rotations = torch::randn({320, s.num_joints(), 3}) * 0.3;
+  tokenizers::TokenizerSet set;
+  for (const auto& part : default_parts(s)) {
+    tokenizers::VqVaeOptions o;
+    o.input_dim = 0;
+    o.width = 512;
+    o.quantizer.codebook_size = part.root ? 1024 : 512;
+    o.quantizer.dim = 512;
+    auto tok = std::make_unique<tokenizers::Tokenizer>(part, "speech", s, 30.0, o);
+    tok->fit_normalizers({tok->raw_input(clip)});
+    set.add(std::move(tok));
+  }
+  return set;
+}
+
+void long_generation_table(int reps, const std::vector<double>& durations) {
+  using namespace ude2;
+  using namespace ude2::generator;
+  torch::manual_seed(2);
+  auto o = paper_scale_options();
+  o.encoder.num_speakers = 4;
+  o.encoder.max_length = 640;  // a window's segment: (40 context + 40 new tokens) x 4 frames at 50 Hz = 534 states
+  o.transformer.dropout = 0.0;
+  auto set = paper_tokenizers();
+  SynthesisModel m;
+  m.generator = Generator(o);
+  m.generator->eval();
+  for (const auto& [part, domain] : set.keys())
+    if (domain == "speech") m.generator->set_codebook(part, domain, set.at(part, domain).model()->quantizer()->codebook());
+  m.tokenizers = &set;
+  m.fps = 30.0;
+  m.frames_per_token = 4;
+  const int64_t d = o.transformer.d_model;
+  m.encode = [d](const Condition& c, const std::string& domain) {
+    ConditionInput in;
+    const int64_t states = std::max<int64_t>(1, (c.waveform.size(0) * 50 + 15999) / 16000);
+    in.states = torch::randn({1, states, d});
+    in.mask = torch::ones({1, states}, torch::kBool);
+    in.domain = domain;
+    in.speaker = torch::zeros({1}, torch::kLong);
+    return in;
+  };
+  SynthesisOptions so;  // semantic-aware, t 2.0, top-k 20; windows of 160 frames, context 40
+  std::printf("\nLong generation (sliding windows of %lld new frames, context <= %lld tokens; generator + paper-scale "
+              "tokenizers, condition states given); median of %d runs\n\n",
+              static_cast<long long>(so.window_frames), static_cast<long long>(so.context_tokens), reps);
+  std::printf("| motion (s) | windows | KV cache | threads | generate (ms) | per window (ms) | real-time factor | same clip |\n");
+  std::printf("|---|---|---|---|---|---|---|---|\n");
+  for (const double seconds : durations) {
+    Condition c;
+    c.domain = Domain::speech;
+    c.speaker = 0;
+    c.waveform = torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1;
+    for (const int threads : {1, 2}) {
+      at::set_num_threads(threads);
+      torch::Tensor reference;
+      for (const bool cache : {true, false}) {
+        so.use_cache = cache;
+        synthesize(m, c, "speech", so);  // warm-up
+        std::vector<double> ms;
+        SynthesisResult r;
+        for (int i = 0; i < reps; ++i) {
+          torch::manual_seed(7);  // the stand-in condition states are the same every run
+          const auto t0 = std::chrono::steady_clock::now();
+          r = synthesize(m, c, "speech", so);
+          ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+        }
+        if (cache) reference = r.clips[0].rotations;
+        const bool same = torch::equal(reference, r.clips[0].rotations) &&
+                          r.clips[0].num_frames() == static_cast<int64_t>(std::llround(seconds * 30));
+        const double med = median(ms);
+        std::printf("| %.0f | %zu | %s | %d | %.0f | %.0f | %.2f | %s |\n", seconds, r.windows.size(),
+                    cache ? "yes" : "no", threads, med, med / static_cast<double>(r.windows.size()),
+                    seconds / (med / 1000.0), same ? "yes" : "NO");
+      }
+    }
+  }
+}
+
 int main(int argc, char** argv) {
   using namespace ude2::generator;
   const int reps = argc > 1 ? std::max(1, std::atoi(argv[1])) : 5;
+  std::vector<double> durations = {10.0, 30.0};
+  if (argc > 2) {
+    durations.clear();
+    for (std::string list = argv[2]; !list.empty();) {
+      const auto comma = list.find(',');
+      durations.push_back(std::atof(list.substr(0, comma).c_str()));
+      list = comma == std::string::npos ? "" : list.substr(comma + 1);
+    }
+  }
   at::set_num_interop_threads(1);
   const double seconds = 10.0;
   const int64_t tokens = 75, states = 500;
@@ -77,5 +187,6 @@ int main(int argc, char** argv) {
                   seconds / (m / 1000.0), same ? "yes" : "NO");
     }
   }
+  long_generation_table(reps, durations);
   return 0;
 }

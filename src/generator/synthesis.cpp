@@ -184,8 +184,10 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
     if (rooted && k > 0) {
       // Re-anchor at the seam frame (the last context frame): heading turned onto the previous output's last
       // heading, translation continued from its last root position.
-      const auto seam_rot = clip.rotations[keep_from - 1][0].unsqueeze(0);
-      const auto seam_pos = clip.root_translation[keep_from - 1].to(torch::kDouble);
+      // Without a context (context_tokens 0) the window's first frame is put on the previous last pose.
+      const int64_t seam = std::max<int64_t>(0, keep_from - 1);
+      const auto seam_rot = clip.rotations[seam][0].unsqueeze(0);
+      const auto seam_pos = clip.root_translation[seam].to(torch::kDouble);
       const double delta = heading(last_rotation.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
       const auto turn = yaw_matrix(delta);
       trans = last_position.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
@@ -256,7 +258,7 @@ std::vector<std::string> numbered_paths(const std::string& path, int64_t n) {
   const std::string ext = has_ext ? path.substr(dot) : "";
   std::vector<std::string> out;
   for (int64_t i = 0; i < n; ++i) {
-    char buf[16];
+    char buf[32];
     std::snprintf(buf, sizeof buf, "_%03lld", static_cast<long long>(i));
     out.push_back(stem + buf + ext);
   }
