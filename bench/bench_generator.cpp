@@ -6,8 +6,8 @@
 //
 // Table 1, one pass: 10 s = 75 tokens per part from SOS; the condition is 500 adapted states (50 Hz x 10 s,
 // HuBERT's rate) plus a speaker token; the time includes the condition encoder.
-// Table 2, the long-generation path (generator/synthesis.h): sliding windows of 160 new frames with the decoder
-// prefix capped at 40 tokens, each window's audio segment (context + new frames) encoded on its own, every window
+// Table 2, the long-generation path (generator/synthesis.h): sliding windows of 160 frames (40 tokens) whose
+// decoder prefix is the last <= 10 tokens (40 frames) so far, each window's audio segment encoded on its own, every window
 // decoded by paper-scale tokenizers (torso two-stage VQ-VAE width 512 with the 256/512/1024 U-Net, hands width
 // 512) with its context, seams re-anchored; the condition states stand in for HuBERT + adapter (random, 50 Hz
 // of the segment), so the time is the generator + tokenizers, not the speech encoder.
@@ -67,7 +67,6 @@ void long_generation_table(int reps, const std::vector<double>& durations) {
   torch::manual_seed(2);
   auto o = paper_scale_options();
   o.encoder.num_speakers = 4;
-  o.encoder.max_length = 640;  // a window's segment: (40 context + 40 new tokens) x 4 frames at 50 Hz = 534 states
   o.transformer.dropout = 0.0;
   auto set = paper_tokenizers();
   SynthesisModel m;
@@ -88,8 +87,8 @@ void long_generation_table(int reps, const std::vector<double>& durations) {
     in.speaker = torch::zeros({1}, torch::kLong);
     return in;
   };
-  SynthesisOptions so;  // semantic-aware, t 2.0, top-k 20; windows of 160 frames, context 40
-  std::printf("\nLong generation (sliding windows of %lld new frames, context <= %lld tokens; generator + paper-scale "
+  SynthesisOptions so;  // semantic-aware, t 2.0, top-k 20; windows of 160 frames, context 10 tokens
+  std::printf("\nLong generation (sliding windows of %lld frames, context <= %lld tokens; generator + paper-scale "
               "tokenizers, condition states given); median of %d runs\n\n",
               static_cast<long long>(so.window_frames), static_cast<long long>(so.context_tokens), reps);
   std::printf("| motion (s) | windows | KV cache | threads | generate (ms) | per window (ms) | real-time factor | same clip |\n");
@@ -127,6 +126,7 @@ void long_generation_table(int reps, const std::vector<double>& durations) {
 
 int main(int argc, char** argv) {
   using namespace ude2::generator;
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);  // rows appear as they are measured, also into a file
   const int reps = argc > 1 ? std::max(1, std::atoi(argv[1])) : 5;
   std::vector<double> durations = {10.0, 30.0};
   if (argc > 2) {

@@ -200,11 +200,13 @@ TEST_CASE("a decoder prefix: cached == uncached, it changes what follows, its le
   CHECK_THAT(test::error_of([&] { g->generate(c, go); }), Contains("generate.prefix['torso']: ids must be motion codes in [0, 8)"));
 }
 
-TEST_CASE("windows of a long clip: new frames per window, the context capped, the last one shorter", "[synthesis]") {
-  const auto w = plan_windows(600, 4, 160, 40);
-  REQUIRE(w.size() == 4);
-  const int64_t expected[4][5] = {{0, 0, 160, 0, 40}, {0, 160, 320, 40, 40}, {160, 320, 480, 40, 40}, {320, 480, 600, 40, 30}};
-  for (size_t i = 0; i < 4; ++i) {
+TEST_CASE("windows of a long clip: the context inside the window, capped, the last one shorter", "[synthesis]") {
+  // 600 frames = 150 tokens, windows of 40 tokens: 40 from SOS, then 10 context + 30 new, the last 20 new.
+  const auto w = plan_windows(600, 4, 160, 10);
+  REQUIRE(w.size() == 5);
+  const int64_t expected[5][5] = {
+      {0, 0, 160, 0, 40}, {120, 160, 280, 10, 30}, {240, 280, 400, 10, 30}, {360, 400, 520, 10, 30}, {480, 520, 600, 10, 20}};
+  for (size_t i = 0; i < w.size(); ++i) {
     INFO("window " << i);
     CHECK(w[i].context_begin == expected[i][0]);
     CHECK(w[i].begin == expected[i][1]);
@@ -212,14 +214,18 @@ TEST_CASE("windows of a long clip: new frames per window, the context capped, th
     CHECK(w[i].context_tokens == expected[i][3]);
     CHECK(w[i].new_tokens == expected[i][4]);
   }
-  // 601 frames: 151 tokens, the clip still ends at frame 601; a small context is capped below the window.
+  // 601 frames: 151 tokens, the clip still ends at frame 601.
   const auto odd = plan_windows(601, 4, 80, 8);
-  REQUIRE(odd.size() == 8);
+  REQUIRE(odd.size() == 12);
   CHECK(odd.back().new_tokens == 11);
   CHECK(odd.back().end == 601);
-  CHECK(odd[3].context_begin == 240 - 32);
-  CHECK_THAT(test::error_of([] { plan_windows(600, 4, 162, 40); }),
+  CHECK(odd[3].begin == 44 * 4);
+  CHECK(odd[3].context_begin == 36 * 4);
+  CHECK(plan_windows(100, 4, 160, 10).size() == 1);  // shorter than a window: one pass
+  CHECK_THAT(test::error_of([] { plan_windows(600, 4, 162, 10); }),
              Contains("sample.window_frames: 162 must be a positive multiple of 4 frames per token"));
+  CHECK_THAT(test::error_of([] { plan_windows(600, 4, 160, 40); }),
+             Contains("sample.context_tokens: 40 must be in [0, 40), below the tokens of a window"));
 }
 
 TEST_CASE("20 s of speech: exact length, overlapping windows, a continuous root, seeds", "[synthesis]") {
@@ -236,11 +242,12 @@ TEST_CASE("20 s of speech: exact length, overlapping windows, a continuous root,
   CHECK_NOTHROW(clip.validate("generated"));
   for (const auto* part : {"torso", "left_hand", "right_hand"}) CHECK(r.tokens[0].at(part).numel() == 150);
 
-  // Windows overlap by the context: each one's context is the previous one's last 40 tokens.
-  REQUIRE(r.windows.size() == 4);
+  // Windows overlap by the context: each one's context is the previous one's last 10 tokens.
+  REQUIRE(r.windows.size() == 5);
   for (size_t k = 1; k < r.windows.size(); ++k) {
     CHECK(r.windows[k].begin == r.windows[k - 1].end);
-    CHECK(r.windows[k - 1].end - r.windows[k].context_begin == 40 * 4);
+    CHECK(r.windows[k - 1].end - r.windows[k].context_begin == 10 * 4);
+    CHECK(r.windows[k].end - r.windows[k].context_begin <= 160);  // never longer than the training window
   }
 
   // Every window is decoded with its context and keeps its new frames: a finger joint's rotations in window 2
@@ -330,7 +337,7 @@ TEST_CASE("sampling options from a checkpoint's sample section; output files", "
   CHECK(o.sampling.top_k == 5);
   CHECK(o.sampling.sas_temperature == 2.0);
   CHECK(o.window_frames == 80);
-  CHECK(o.context_tokens == 40);
+  CHECK(o.context_tokens == 10);
   CHECK_THAT(test::error_of([] { synthesis_options_from({{"kind", "beam"}}, "config.json: sample"); }),
              Contains("kind"));
   CHECK_THAT(test::error_of([] { synthesis_options_from({{"context_tokens", -1}}, "config.json: sample"); }),
@@ -441,7 +448,7 @@ TEST_CASE("ude2-generate: BVH, npz and PNG from speech and text; a bad speaker o
   REQUIRE(r.status == 0);
   CHECK_THAT(r.output, Contains("talk_000.bvh (bvh: 90 frames, 3.00 s at 30 fps)"));
   CHECK_THAT(r.output, Contains("generated 2 sample(s) of speech"));
-  CHECK_THAT(r.output, Contains("3 windows"));  // window_frames 40 from the checkpoint's sample section
+  CHECK_THAT(r.output, Contains("4 windows"));  // window_frames 40, context 4 from the checkpoint's sample section
   for (const auto* name : {"out/talk_000.bvh", "out/talk_001.bvh", "out/talk_000.png", "out/talk_001.png"})
     CHECK(fs::exists(dir.file(name)));
   const auto a = io::read_bvh(dir.file("out/talk_000.bvh"));

@@ -85,18 +85,22 @@ std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, i
   if (window_frames < frames_per_token || window_frames % frames_per_token != 0)
     throw UserError("sample.window_frames: " + std::to_string(window_frames) + " must be a positive multiple of " +
                     std::to_string(frames_per_token) + " frames per token");
-  if (context_tokens < 0) throw UserError("sample.context_tokens: must be >= 0");
-  const int64_t tokens = (frames + frames_per_token - 1) / frames_per_token;
   const int64_t per_window = window_frames / frames_per_token;
+  if (context_tokens < 0 || context_tokens >= per_window)
+    throw UserError("sample.context_tokens: " + std::to_string(context_tokens) + " must be in [0, " +
+                    std::to_string(per_window) + "), below the tokens of a window (sample.window_frames " +
+                    std::to_string(window_frames) + " / " + std::to_string(frames_per_token) + " frames per token)");
+  const int64_t tokens = (frames + frames_per_token - 1) / frames_per_token;
   std::vector<WindowSpan> out;
-  for (int64_t begin = 0; begin < tokens; begin += per_window) {
+  for (int64_t begin = 0; begin < tokens;) {
     WindowSpan w;
-    w.new_tokens = std::min(per_window, tokens - begin);
     w.context_tokens = std::min(context_tokens, begin);
+    w.new_tokens = std::min(per_window - w.context_tokens, tokens - begin);
     w.begin = begin * frames_per_token;
     w.context_begin = (begin - w.context_tokens) * frames_per_token;
     w.end = std::min(frames, (begin + w.new_tokens) * frames_per_token);
     out.push_back(w);
+    begin += w.new_tokens;
   }
   return out;
 }

@@ -4,11 +4,12 @@
 // length when `seconds` is given; the ids of every part of the domain are decoded by the tokenizers.
 //
 // Music and speech of any length: sliding windows. The clip's F = round(seconds * fps) frames are N =
-// ceil(F / frames_per_token) tokens per part, cut into windows of W = window_frames / frames_per_token new tokens.
-// Window k generates tokens [k W, min((k + 1) W, N)); its decoder prefix is the last c_k = min(context_tokens,
-// k W) tokens generated so far (every part), and its condition is the audio of the frames its context and new
-// tokens cover, [(k W - c_k) f, end_k f) (so consecutive windows' segments overlap by the context), encoded on
-// its own. Joins:
+// ceil(F / frames_per_token) tokens per part. A window spans W = window_frames / frames_per_token tokens, the
+// length the generator was trained on (REFERENCE: 160 frames), its context included: the first window generates
+// W tokens from SOS; every later one takes as decoder prefix the last c = min(context_tokens, so far) tokens
+// generated (every part) and generates the W - c tokens after them (fewer at the end), with `length` fixed. Its
+// condition is the audio of the frames its context and new tokens cover, [first context frame, last new frame],
+// encoded on its own, so consecutive windows overlap by the context. Joins:
 //   - each window is decoded with its context (context + new ids, (c + n) f frames) and only the new frames are
 //     kept, so the decoder sees the motion that precedes the seam;
 //   - the root: the tokenizer gives the translation relative to the decoded span's first frame; the window is
@@ -47,8 +48,10 @@ struct SynthesisOptions {
   bool use_cache = true;        // KV cache in the decoder
   int64_t min_tokens = 1;       // text: EOS not before this many tokens
   int64_t max_tokens = 0;       // text: at most this many tokens (0: the decoder's limit)
-  int64_t window_frames = 160;  // music, speech: new frames per window (a multiple of frames per token)
-  int64_t context_tokens = 40;  // music, speech: cap on the decoder prefix taken from the motion so far
+  int64_t window_frames = 160;  // music, speech: frames a window spans, context included (a multiple of the
+                                // frames per token; the generator's training window)
+  int64_t context_tokens = 10;  // music, speech: cap on the decoder prefix taken from the motion so far (below
+                                // the window's tokens; 10 tokens = 40 frames, the paper's 40-frame seed)
   double seconds = 0.0;         // > 0: this many seconds (audio: at most its duration; text: a fixed length)
 };
 
@@ -89,7 +92,7 @@ struct WindowSpan {
 };
 
 // The windows of a clip of `frames` frames (see the file comment). UserError for window_frames that is not a
-// positive multiple of frames_per_token.
+// positive multiple of frames_per_token, or a context that leaves a window no new token.
 std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
                                      int64_t context_tokens);
 
