@@ -11,7 +11,8 @@
 // decoded by paper-scale tokenizers (torso two-stage VQ-VAE width 512 with the 256/512/1024 U-Net, hands width
 // 512) with its context, seams re-anchored; the condition states stand in for HuBERT + adapter (random, 50 Hz
 // of the segment), so the time is the generator + tokenizers, not the speech encoder.
-// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30]. Prints Markdown tables of medians.
+// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long].
+// Prints Markdown tables of medians.
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -29,6 +30,17 @@
 #include "tokenizers/tokenizer.h"
 
 namespace {
+
+// "1,2" -> {1, 2}
+std::vector<double> numbers(const std::string& list) {
+  std::vector<double> out;
+  for (std::string rest = list; !rest.empty();) {
+    const auto comma = rest.find(',');
+    out.push_back(std::atof(rest.substr(0, comma).c_str()));
+    rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
+  }
+  return out;
+}
 
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
@@ -61,7 +73,7 @@ ude2::tokenizers::TokenizerSet paper_tokenizers() {
   return set;
 }
 
-void long_generation_table(int reps, const std::vector<double>& durations) {
+void long_generation_table(int reps, const std::vector<double>& durations, const std::vector<int>& thread_counts) {
   using namespace ude2;
   using namespace ude2::generator;
   torch::manual_seed(2);
@@ -98,7 +110,7 @@ void long_generation_table(int reps, const std::vector<double>& durations) {
     c.domain = Domain::speech;
     c.speaker = 0;
     c.waveform = torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1;
-    for (const int threads : {1, 2}) {
+    for (const int threads : thread_counts) {
       at::set_num_threads(threads);
       torch::Tensor reference;
       for (const bool cache : {true, false}) {
@@ -128,15 +140,10 @@ int main(int argc, char** argv) {
   using namespace ude2::generator;
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // rows appear as they are measured, also into a file
   const int reps = argc > 1 ? std::max(1, std::atoi(argv[1])) : 5;
-  std::vector<double> durations = {10.0, 30.0};
-  if (argc > 2) {
-    durations.clear();
-    for (std::string list = argv[2]; !list.empty();) {
-      const auto comma = list.find(',');
-      durations.push_back(std::atof(list.substr(0, comma).c_str()));
-      list = comma == std::string::npos ? "" : list.substr(comma + 1);
-    }
-  }
+  const std::vector<double> durations = numbers(argc > 2 ? argv[2] : "10,30");
+  std::vector<int> thread_counts;
+  for (const double t : numbers(argc > 3 ? argv[3] : "1,2")) thread_counts.push_back(std::max(1, static_cast<int>(t)));
+  const std::string tables = argc > 4 ? argv[4] : "both";  // both | pass | long
   at::set_num_interop_threads(1);
   const double seconds = 10.0;
   const int64_t tokens = 75, states = 500;
@@ -159,34 +166,36 @@ int main(int argc, char** argv) {
   go.sampling.top_k = 20;
   go.sampling.sas_temperature = 2.0;
 
-  std::printf("Paper-scale generator (%.1fM parameters): %.0f s of speech-driven whole-body motion = %lld tokens x 3 "
-              "parts (torso, left hand, right hand), condition %lld states + speaker (memory %lld); batch 1, "
-              "semantic-aware sampling; median of %d runs\n\n",
-              params / 1e6, seconds, static_cast<long long>(tokens), static_cast<long long>(states),
-              static_cast<long long>(o.encoder.max_length), reps);
-  std::printf("| KV cache | threads | generate 10 s (ms) | per token step (ms) | real-time factor | same tokens |\n");
-  std::printf("|---|---|---|---|---|---|\n");
-  for (const int threads : {1, 2}) {
-    at::set_num_threads(threads);
-    torch::Tensor reference;
-    for (const bool cache : {true, false}) {
-      go.use_cache = cache;
-      model->generate(c, go);  // warm-up
-      std::vector<double> ms;
-      GenerateResult r;
-      for (int i = 0; i < reps; ++i) {
-        const auto t0 = std::chrono::steady_clock::now();
-        r = model->generate(c, go);
-        ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+  if (tables != "long") {
+    std::printf("Paper-scale generator (%.1fM parameters): %.0f s of speech-driven whole-body motion = %lld tokens x 3 "
+                "parts (torso, left hand, right hand), condition %lld states + speaker (memory %lld); batch 1, "
+                "semantic-aware sampling; median of %d runs\n\n",
+                params / 1e6, seconds, static_cast<long long>(tokens), static_cast<long long>(states),
+                static_cast<long long>(o.encoder.max_length), reps);
+    std::printf("| KV cache | threads | generate 10 s (ms) | per token step (ms) | real-time factor | same tokens |\n");
+    std::printf("|---|---|---|---|---|---|\n");
+    for (const int threads : thread_counts) {
+      at::set_num_threads(threads);
+      torch::Tensor reference;
+      for (const bool cache : {true, false}) {
+        go.use_cache = cache;
+        model->generate(c, go);  // warm-up
+        std::vector<double> ms;
+        GenerateResult r;
+        for (int i = 0; i < reps; ++i) {
+          const auto t0 = std::chrono::steady_clock::now();
+          r = model->generate(c, go);
+          ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+        }
+        if (cache) reference = r.ids.at("torso");
+        const bool same = torch::equal(reference, r.ids.at("torso")) &&
+                          r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
+        const double m = median(ms);
+        std::printf("| %s | %d | %.0f | %.2f | %.1f | %s |\n", cache ? "yes" : "no", threads, m, m / tokens,
+                    seconds / (m / 1000.0), same ? "yes" : "NO");
       }
-      if (cache) reference = r.ids.at("torso");
-      const bool same = torch::equal(reference, r.ids.at("torso")) &&
-                        r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
-      const double m = median(ms);
-      std::printf("| %s | %d | %.0f | %.2f | %.1f | %s |\n", cache ? "yes" : "no", threads, m, m / tokens,
-                  seconds / (m / 1000.0), same ? "yes" : "NO");
     }
   }
-  long_generation_table(reps, durations);
+  if (tables != "pass") long_generation_table(reps, durations, thread_counts);
   return 0;
 }
