@@ -276,10 +276,18 @@ class MotionAeTask : public EvaluatorTask {
     meta_.feature_dim = train_[0].features.size(1);
     meta_.fps = train_[0].fps;
     vae_ = MotionVae(meta_.feature_dim, o);
-    std::vector<torch::Tensor> all;
-    for (const auto& c : train_) all.push_back(c.features);
-    const auto cat = torch::cat(all, 0).to(torch::kDouble);
-    vae_->set_statistics(cat.mean(0).to(torch::kFloat), cat.std(0).to(torch::kFloat));
+    // Mean / std over every training frame, accumulated per clip in double (no copy of the whole set).
+    auto sum = torch::zeros({meta_.feature_dim}, torch::kDouble), sq = torch::zeros({meta_.feature_dim}, torch::kDouble);
+    double n = 0;
+    for (const auto& c : train_) {
+      const auto f = c.features.to(torch::kDouble);
+      sum += f.sum(0);
+      sq += f.pow(2).sum(0);
+      n += static_cast<double>(f.size(0));
+    }
+    const auto mean = sum / n;
+    const auto var = (sq / n - mean.pow(2)).clamp_min(0) * (n / std::max(1.0, n - 1));
+    vae_->set_statistics(mean.to(torch::kFloat), var.sqrt().to(torch::kFloat));
     log_data("motion_ae");
     start_epoch(0, seed);
   }
