@@ -2,6 +2,7 @@
 // Trainer; init_from by name, plug-in heads untouched by another domain's steps, load_generator, needs.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 
 #include <torch/torch.h>
