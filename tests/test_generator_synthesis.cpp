@@ -74,7 +74,8 @@ struct World {
     const auto train = test::random_clip(skeleton, 160, 3, 30.0, 0.3, 0.02);
     for (const auto& [part_name, domain] : std::vector<std::pair<std::string, std::string>>{
              {"torso", "text"}, {"torso", "speech"}, {"left_hand", "speech"}, {"right_hand", "speech"}}) {
-      const auto spec = *std::find_if(parts.begin(), parts.end(), [&](const PartSpec& p) { return p.name == part_name; });
+      const std::string wanted = part_name;  // a lambda cannot capture a structured binding before C++20 (clang)
+      const auto spec = *std::find_if(parts.begin(), parts.end(), [&](const PartSpec& p) { return p.name == wanted; });
       auto tok = std::make_unique<tokenizers::Tokenizer>(spec, domain, skeleton, 30.0, tiny_vqvae());
       tok->fit_normalizers({tok->raw_input(train)});
       tok->model()->eval();
