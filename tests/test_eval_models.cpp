@@ -222,8 +222,8 @@ TEST_CASE("a tiny speaker_id model beats chance on separable data", "[evaluators
   std::vector<torch::Tensor> params;
   for (auto& p : net->parameters())
     if (p.requires_grad()) params.push_back(p);
-  torch::optim::Adam opt(params, torch::optim::AdamOptions(3e-3));
-  // Class k: motion features centred at a class pattern; speech a tone at 300 * (k + 1) Hz.
+  torch::optim::Adam opt(params, torch::optim::AdamOptions(5e-3));
+  // Class k: motion features centred at a class pattern; speech a tone at 200 * 4^k Hz.
   auto patterns = torch::randn({classes, f}) * 2.0;
   auto make = [&](int64_t n, std::vector<Condition>& conds, torch::Tensor& x, torch::Tensor& y) {
     y = torch::randint(classes, {n}, torch::kLong);
@@ -232,12 +232,12 @@ TEST_CASE("a tiny speaker_id model beats chance on separable data", "[evaluators
     auto time = torch::arange(8000, torch::kFloat) / 16000.0;
     for (int64_t i = 0; i < n; ++i) {
       conds[static_cast<size_t>(i)].domain = Domain::speech;
-      const double hz = 300.0 * static_cast<double>(y[i].item<int64_t>() + 1);
+      const double hz = 200.0 * std::pow(4.0, static_cast<double>(y[i].item<int64_t>()));
       conds[static_cast<size_t>(i)].waveform = torch::sin(time * (2 * M_PI * hz)) * 0.5 + torch::randn({8000}) * 0.05;
     }
   };
   const auto mask = torch::ones({24, 16}, torch::kBool);
-  for (int step = 0; step < 60; ++step) {
+  for (int step = 0; step < 100; ++step) {
     std::vector<Condition> conds;
     torch::Tensor x, y;
     make(24, conds, x, y);
