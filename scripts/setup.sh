@@ -19,8 +19,9 @@ for arg in "$@"; do
 done
 
 packages=(
-  # tool chain
-  build-essential cmake ninja-build pkg-config git ca-certificates
+  # tool chain: clang compiles against the precompiled LibTorch header ~3x faster than g++ (below);
+  # libclang-rt-14-dev holds its sanitizer runtimes
+  build-essential clang-14 libclang-rt-14-dev cmake ninja-build pkg-config git ca-certificates
   # LibTorch 1.13 and a fast BLAS (the reference BLAS is ~10x slower)
   libtorch-dev libopenblas0-pthread
   # config, logging, command lines, tests
@@ -68,13 +69,24 @@ esac
 jobs=$(nproc 2> /dev/null || echo 2)
 # Ninja, not Make: CMake's Makefiles list every source's precompiled-header flags in one flags.make that all
 # objects depend on, so adding any .cpp file rebuilt the whole library; Ninja rebuilds only what changed.
+# clang++, not g++: a translation unit spends most of its time on the precompiled LibTorch header, which g++
+# loads whole (a 640 MB image, ~14 s of CPU per file even for an empty one) and clang reads lazily, with the
+# header's templates instantiated once in the PCH (~4 s); the full build drops from ~16 to ~6 minutes on 2 cores.
+# UDE2_CXX=g++ picks another compiler.
+cxx=${UDE2_CXX:-clang++-14}
+command -v "$cxx" > /dev/null || { echo "error: setup.sh: compiler '$cxx' not found (set UDE2_CXX)" >&2; exit 2; }
+cxx_path=$(command -v "$cxx")
 if [ -f "$build_dir/CMakeCache.txt" ] && ! grep -q '^CMAKE_GENERATOR:INTERNAL=Ninja$' "$build_dir/CMakeCache.txt"; then
   echo "[setup] $build_dir/ was configured with another generator: reconfiguring it for Ninja"
   rm -rf "$build_dir"
 fi
+if [ -f "$build_dir/CMakeCache.txt" ] && ! grep -q "^CMAKE_CXX_COMPILER:[A-Z]*=$cxx_path\$" "$build_dir/CMakeCache.txt"; then
+  echo "[setup] $build_dir/ was configured with another compiler: reconfiguring it for $cxx"
+  rm -rf "$build_dir"
+fi
 if [ ! -f "$build_dir/CMakeCache.txt" ]; then
-  echo "[setup] configuring $build_dir/"
-  cmake -S . -B "$build_dir" -G Ninja -DCMAKE_BUILD_TYPE=Release "${cmake_extra[@]}" > /dev/null
+  echo "[setup] configuring $build_dir/ ($cxx)"
+  cmake -S . -B "$build_dir" -G Ninja -DCMAKE_BUILD_TYPE=Release -DCMAKE_CXX_COMPILER="$cxx_path" "${cmake_extra[@]}" > /dev/null
 fi
 echo "[setup] building $build_dir/ with $jobs jobs"
 start=$(date +%s)

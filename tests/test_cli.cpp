@@ -108,8 +108,9 @@ TEST_CASE("ude2-train trains, resumes, and ude2-eval reads the checkpoint", "[cl
   CHECK(j["metrics"]["val_mse"].get<double>() > 0.0);
 
   const auto g = test::run_command(test::program("ude2-generate") + " --checkpoint " + dir.file("run") +
-                                   " --text 'a person walks'");
-  check_user_error(g, "model kind 'mlp_regression' cannot generate motion");
+                                   " --text 'a person walks' --out " + dir.file("g.bvh"));
+  check_user_error(g, "a checkpoint of model kind 'mlp_regression', not a generator");
+  CHECK_FALSE(fs::exists(dir.file("g.bvh")));
 }
 
 TEST_CASE("SIGINT to ude2-train saves a checkpoint and exits 130; the same command resumes", "[cli]") {

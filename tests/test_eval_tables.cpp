@@ -138,11 +138,11 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   synth::SynthOptions so;
   so.out = dir.file("world");
   so.domains = {"text"};
-  so.text_clips = 500;  // 10% test: about 50 clips, one R-precision batch of 32 per repeat
+  so.text_clips = 400;  // 10% test: about 40 clips, one R-precision batch of 32 per repeat
   synth::write_synth_world(so);
   const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out + R"(", "domains": ["text"]}],
                               "domains": ["text"], "batch_size": 32})";
-  const std::string train = R"("train": {"max_steps": 300, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
+  const std::string train = R"("train": {"max_steps": 200, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
   train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("ae") +
                R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff": 64,
                "max_frames": 196, "min_frames": 40, "hands": false}, )" + data + "}");

@@ -34,8 +34,8 @@ torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const KeyValue& kv,
 }
 
 FeedForwardImpl::FeedForwardImpl(const TransformerOptions& o) {
-  in_ = register_module("in", nn::Linear(o.d_model, o.ff_dim));
-  out_ = register_module("out", nn::Linear(o.ff_dim, o.d_model));
+  in_ = register_module("expand", nn::Linear(o.d_model, o.ff_dim));
+  out_ = register_module("project", nn::Linear(o.ff_dim, o.d_model));
   dropout_ = register_module("dropout", nn::Dropout(o.dropout));
 }
 
