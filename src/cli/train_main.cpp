@@ -14,6 +14,8 @@ int main(int argc, char** argv) {
   app.set_help_all_flag("--help-all");
   ude2::cli::ConfigArgs args;
   ude2::cli::add_config_options(app, args);
+  bool needs_only = false;
+  app.add_flag("--needs-only", needs_only, "train what the config's \"needs\" lack, then stop (not the config itself)");
   return ude2::cli::run_main(app, argc, argv, [&] {
     auto e = ude2::cli::load_experiment(args);
     if (args.print_config) {
@@ -22,8 +24,14 @@ int main(int argc, char** argv) {
     }
     ude2::cli::apply_runtime(e.cfg, args.log_level);
     // What this run needs and lacks (tokenizers, priors, earlier stages) is trained first, in this process.
-    if (!ude2::build_needs(e.cfg, args.config).empty())
-      ude2::runtime::seed_everything(static_cast<uint64_t>(e.cfg.run.seed));  // as if nothing ran before
+    const auto trained = ude2::build_needs(e.cfg, args.config);
+    if (needs_only) {
+      std::cout << "needs of " << args.config << ": " << (trained.empty() ? "all finished" : "trained");
+      for (const auto& t : trained) std::cout << " " << t;
+      std::cout << "\n";
+      return 0;
+    }
+    if (!trained.empty()) ude2::runtime::seed_everything(static_cast<uint64_t>(e.cfg.run.seed));  // as if nothing ran before
     auto task = e.plan.build();
     ude2::Trainer trainer(e.cfg, e.resolved, *task);
     const auto r = trainer.run();
