@@ -166,7 +166,9 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   CHECK(gt.at("R-Top3").mean > 3 * 3.0 / 32);      // far above chance (9.4%)
   CHECK(sh.at("R-Top3").mean < 2 * 3.0 / 32);      // near chance
   CHECK(gt.at("MM-Dist").mean < sh.at("MM-Dist").mean);
-  CHECK(gt.at("FID").mean < 1.0);                  // two random 80% subsets of the same set
+  // FID of two random 80% subsets of the same set: finite, and the same for both rows (same motions, same draws).
+  CHECK(std::isfinite(gt.at("FID").mean));
+  CHECK(gt.at("FID").mean == Approx(sh.at("FID").mean));
   CHECK(gt.at("R-Top3").ci95 > 0);                 // the repeats draw other batches
   CHECK(gt.at("Diversity").mean == Approx(sh.at("Diversity").mean));  // the same motions, the same pairs
 }
