@@ -603,13 +603,19 @@ void check_transformer(const encoders::TransformerOptions& t, const std::string&
                     ".d_model = " + std::to_string(t.d_model));
 }
 
-TaskPlan plan_motion_ae(const ExperimentConfig& cfg, const config::Document& doc) {
+// The model and data sections of an evaluator config, checked; the data needs at least one dataset.
+template <class M>
+void read_sections(const config::Document& doc, M& m, EvaluatorDataOptions& d) {
   config::Reader root(&doc.json, "", &doc.sources);
-  MotionAeOptions m;
-  EvaluatorDataOptions d;
   root.section("model", m);
   root.section("data", d);
   if (d.datasets.empty()) throw UserError(doc.sources.of("data") + ": data.datasets: empty; expected at least one dataset");
+}
+
+TaskPlan plan_motion_ae(const ExperimentConfig& cfg, const config::Document& doc) {
+  MotionAeOptions m;
+  EvaluatorDataOptions d;
+  read_sections(doc, m, d);
   check_ae(m, doc);
   default_domains(d, {"text", "music", "speech"});
   TaskPlan plan;
@@ -622,12 +628,9 @@ TaskPlan plan_motion_ae(const ExperimentConfig& cfg, const config::Document& doc
 }
 
 TaskPlan plan_text_motion(const ExperimentConfig& cfg, const config::Document& doc) {
-  config::Reader root(&doc.json, "", &doc.sources);
   TextMotionOptions m;
   EvaluatorDataOptions d;
-  root.section("model", m);
-  root.section("data", d);
-  if (d.datasets.empty()) throw UserError(doc.sources.of("data") + ": data.datasets: empty; expected at least one dataset");
+  read_sections(doc, m, d);
   if (m.motion_ae.empty())
     throw UserError(doc.sources.of("model") + ": model.motion_ae: not set; expected the motion_ae run or checkpoint "
                     "directory to start from (and its config in \"needs\")");
@@ -649,10 +652,7 @@ TaskPlan plan_cluster(const ExperimentConfig& cfg, const config::Document& doc) 
   const std::string kind = model.value("kind", std::string("mdsc"));
   m.audio = kind == "speaker_id" ? encoders::default_speech_options() : encoders::default_music_options();
   EvaluatorDataOptions d;
-  config::Reader root(&doc.json, "", &doc.sources);
-  root.section("model", m);
-  root.section("data", d);
-  if (d.datasets.empty()) throw UserError(doc.sources.of("data") + ": data.datasets: empty; expected at least one dataset");
+  read_sections(doc, m, d);
   if (m.motion_ae.empty())
     throw UserError(doc.sources.of("model") + ": model.motion_ae: not set; expected the motion_ae run or checkpoint "
                     "directory to start from (and its config in \"needs\")");
