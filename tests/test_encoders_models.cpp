@@ -217,6 +217,61 @@ TEST_CASE("[encoders] built-in music and speech encoders, speaker token, adapter
   CHECK(mlp->parameters().size() == 6);  // two linears + layer norm
 }
 
+TEST_CASE("[encoders] built-in audio input statistics: running mean and variance of the real frames", "[encoders]") {
+  AudioEncoderOptions s = default_speech_options();
+  s.transformer = small_transformer();
+  auto speech = make_audio_encoder(Domain::speech, s, "encoders.speech");
+  auto& enc = dynamic_cast<BuiltinAudioEncoderImpl&>(*speech);
+  // Two batches of [B, T, 2] frames with padding: the statistics must be those of the real frames only,
+  // pooled over both batches.
+  auto x1 = torch::tensor({1.0f, 10.0f, 3.0f, 30.0f, 99.0f, 99.0f}).view({1, 3, 2});
+  auto m1 = torch::tensor({true, true, false}).view({1, 3});
+  auto x2 = torch::tensor({5.0f, 50.0f, 7.0f, 70.0f}).view({2, 1, 2});
+  auto m2 = torch::tensor({true, true}).view({2, 1});
+  // normalize() works on the front end's channel count; build matching tensors by padding the channel dim.
+  const int64_t c = feature_channels(s.front_end);
+  auto widen = [&](const torch::Tensor& t) { return torch::cat({t, torch::zeros({t.size(0), t.size(1), c - 2})}, 2); };
+  enc.train();
+  enc.normalize(widen(x1), m1);
+  const auto y = enc.normalize(widen(x2), m2);
+  // Real frames: channel 0 = {1, 3, 5, 7} (mean 4, variance 5), channel 1 = {10, 30, 50, 70} (mean 40, var 500).
+  const auto& mean = enc.named_buffers()["input_mean"];
+  const auto& var = enc.named_buffers()["input_var"];
+  CHECK(mean[0].item<double>() == Approx(4.0));
+  CHECK(mean[1].item<double>() == Approx(40.0));
+  CHECK(var[0].item<double>() == Approx(5.0));
+  CHECK(var[1].item<double>() == Approx(500.0));
+  CHECK(enc.named_buffers()["input_count"].item<double>() == 4.0);
+  CHECK(y[1][0][0].item<float>() == Approx(3.0 / std::sqrt(5.0)).epsilon(1e-4));
+  // In eval mode the statistics stay put, and are saved with the model.
+  enc.eval();
+  enc.normalize(widen(x1 * 100), m1);
+  CHECK(enc.named_buffers()["input_mean"][0].item<double>() == Approx(4.0));
+  CHECK(enc.named_buffers()["input_count"].item<double>() == 4.0);
+}
+
+TEST_CASE("[encoders] built-in audio keeps the features of file-less waveforms in memory", "[encoders]") {
+  AudioEncoderOptions s = default_speech_options();
+  s.transformer = small_transformer();
+  auto speech = make_audio_encoder(Domain::speech, s, "encoders.speech");
+  auto& enc = dynamic_cast<BuiltinAudioEncoderImpl&>(*speech);
+  Condition a = audio_condition(Domain::speech, 1.0, 200), b = audio_condition(Domain::speech, 1.0, 300);
+  const auto fa = enc.features(a);
+  CHECK(enc.memory_hits() == 0);
+  Condition a_copy = a;
+  a_copy.waveform = a.waveform.clone();  // same samples, another tensor: a hit
+  CHECK(torch::equal(enc.features(a_copy), fa));
+  CHECK(enc.memory_hits() == 1);
+  CHECK_FALSE(torch::equal(enc.features(b), fa));  // other samples: a miss
+  CHECK(enc.memory_hits() == 1);
+  s.memory_cache_mb = 0;
+  auto off = make_audio_encoder(Domain::speech, s, "encoders.speech");
+  auto& enc_off = dynamic_cast<BuiltinAudioEncoderImpl&>(*off);
+  enc_off.features(a);
+  enc_off.features(a);
+  CHECK(enc_off.memory_hits() == 0);
+}
+
 TEST_CASE("[encoders] frozen encoders have no gradients and stay in eval mode", "[encoders]") {
   TextEncoderOptions o;
   o.transformer = small_transformer();

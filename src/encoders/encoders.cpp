@@ -215,6 +215,11 @@ BuiltinAudioEncoderImpl::BuiltinAudioEncoderImpl(Domain domain, const AudioEncod
   validate_transformer(o.transformer, where);
   if (!o.cache.empty()) cache_ = std::make_unique<FeatureCache>(o.cache);
   const int64_t c = feature_channels(o.front_end), d = o.transformer.d_model, k = o.conv_kernel;
+  if (o.normalize_input) {
+    input_mean = register_buffer("input_mean", torch::zeros({c}, torch::kFloat64));
+    input_var = register_buffer("input_var", torch::ones({c}, torch::kFloat64));
+    input_count = register_buffer("input_count", torch::zeros({1}, torch::kFloat64));
+  }
   conv1 = register_module("conv1", torch::nn::Conv1d(torch::nn::Conv1dOptions(c, d, k).padding(k / 2)));
   conv2 = register_module("conv2", torch::nn::Conv1d(torch::nn::Conv1dOptions(d, d, k).padding(k / 2)));
   if (o.num_speakers > 0) speaker = register_module("speaker", torch::nn::Embedding(o.num_speakers, d));
@@ -236,7 +241,53 @@ torch::Tensor BuiltinAudioEncoderImpl::features(const Condition& c) {
   };
   if (cache_ && !c.audio_path.empty() && fs::exists(c.audio_path))
     return cache_->get(c.audio_path, options_.front_end, compute).frames;
-  return compute().frames;
+  const bool memo = options_.memory_cache_mb > 0 && c.audio_path.empty() && c.waveform.defined() && c.waveform.numel() > 0;
+  if (!memo) return compute().frames;
+  const auto wave = c.waveform.to(torch::kCPU, torch::kFloat32).contiguous();
+  const std::string key = content_hash(std::string(static_cast<const char*>(wave.data_ptr()),
+                                                   static_cast<size_t>(wave.numel()) * sizeof(float))) +
+                          "-" + std::to_string(wave.numel());
+  {
+    std::lock_guard<std::mutex> lock(memory_mutex_);
+    auto it = memory_.find(key);
+    if (it != memory_.end()) {
+      ++memory_hits_;
+      return it->second;
+    }
+  }
+  auto frames = compute().frames;
+  const auto bytes = static_cast<int64_t>(frames.numel() * frames.element_size());
+  std::lock_guard<std::mutex> lock(memory_mutex_);
+  if (memory_bytes_ + bytes <= options_.memory_cache_mb * (int64_t{1} << 20)) {
+    memory_.emplace(key, frames);
+    memory_bytes_ += bytes;
+  }
+  return frames;
+}
+
+torch::Tensor BuiltinAudioEncoderImpl::normalize(const torch::Tensor& x, const torch::Tensor& mask) {
+  if (!input_mean.defined()) return x;
+  torch::NoGradGuard no_grad;
+  if (is_training() && !options_.frozen) {
+    // Merge the batch's real frames into the running mean and variance (Chan et al.'s pairwise update), so the
+    // statistics are those of every training frame seen so far.
+    const auto m = mask.to(torch::kFloat64).unsqueeze(-1).to(x.device());
+    const auto xd = x.to(torch::kFloat64);
+    const double n = m.sum().item<double>();
+    if (n > 0) {
+      const auto batch_mean = (xd * m).sum(std::vector<int64_t>{0, 1}) / n;
+      const auto batch_var = ((xd - batch_mean).pow(2) * m).sum(std::vector<int64_t>{0, 1}) / n;
+      const double count = input_count.item<double>(), total = count + n;
+      const auto delta = batch_mean - input_mean.to(x.device());
+      const auto var = (input_var.to(x.device()) * count + batch_var * n + delta.pow(2) * (count * n / total)) / total;
+      input_mean.copy_(input_mean.to(x.device()) + delta * (n / total));
+      input_var.copy_(var);
+      input_count.fill_(total);
+    }
+  }
+  const auto mean = input_mean.to(x.device(), x.scalar_type());
+  const auto inv_std = torch::rsqrt(input_var.to(x.device(), x.scalar_type()) + 1e-5);
+  return (x - mean) * inv_std;
 }
 
 EncodedCondition BuiltinAudioEncoderImpl::forward(const std::vector<const Condition*>& batch, int64_t) {
@@ -262,6 +313,7 @@ EncodedCondition BuiltinAudioEncoderImpl::forward(const std::vector<const Condit
   mask = mask.to(device);
   // Padding is zeroed before each convolution so a clip's states do not depend on its batch neighbours.
   const auto m = mask.unsqueeze(1).to(x.scalar_type());
+  x = normalize(x, mask);
   auto h = torch::gelu(conv1(x.transpose(1, 2) * m)) * m;
   h = torch::gelu(conv2(h)) * m;
   EncodedCondition out{encoder(h.transpose(1, 2), mask), mask};

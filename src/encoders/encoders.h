@@ -17,9 +17,11 @@
 
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <random>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include <torch/nn/module.h>
@@ -110,6 +112,11 @@ struct AudioEncoderOptions {
   int64_t conv_kernel = 3;        // builtin: kernel of the two input convolutions
   std::string cache;              // folder of the front-end feature cache, and of a frozen TorchScript encoder's
                                   // outputs ("" = no cache)
+  bool normalize_input = true;    // builtin: standardise each front-end channel by running statistics of the
+                                  // training frames (log-mel dB and MFCC are in the hundreds; unscaled they made
+                                  // the convolutions' gradients blow up)
+  int64_t memory_cache_mb = 1024; // builtin: keep the features of waveforms without a file (training windows) in
+                                  // memory, keyed by a hash of the samples (0 = recompute every time)
   AudioFrontEndOptions front_end; // builtin: features
   TransformerOptions transformer; // builtin: the encoder
 };
@@ -124,6 +131,8 @@ void describe(V& v, AudioEncoderOptions& o) {
   v.field("num_speakers", o.num_speakers, config::at_least(0));
   v.field("conv_kernel", o.conv_kernel, config::in_range(1, 31));
   v.field("cache", o.cache);
+  v.field("normalize_input", o.normalize_input);
+  v.field("memory_cache_mb", o.memory_cache_mb, config::in_range(0, 1 << 20));
   v.section("front_end", o.front_end);
   v.section("transformer", o.transformer);
 }
@@ -244,11 +253,18 @@ class BuiltinAudioEncoderImpl : public ConditionEncoderImpl {
   Domain domain() const override { return domain_; }
   bool frozen() const override { return options_.frozen; }
   const FeatureCache* cache() const { return cache_.get(); }
+  // Front-end frames [B, T, C] standardised by the running statistics (updated first when training).
+  torch::Tensor normalize(const torch::Tensor& x, const torch::Tensor& mask);
+  int64_t memory_hits() const { return memory_hits_; }
 
  private:
   Domain domain_;
   AudioEncoderOptions options_;
   std::unique_ptr<FeatureCache> cache_;
+  std::mutex memory_mutex_;
+  std::unordered_map<std::string, torch::Tensor> memory_;  // waveform hash -> frames
+  int64_t memory_bytes_ = 0, memory_hits_ = 0;
+  torch::Tensor input_mean, input_var, input_count;  // buffers [C], [C], [1] float64
   torch::nn::Conv1d conv1{nullptr}, conv2{nullptr};
   torch::nn::Embedding speaker{nullptr};
   SequenceEncoder encoder{nullptr};
