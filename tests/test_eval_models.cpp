@@ -211,11 +211,9 @@ TEST_CASE("motion VAE: the masked reconstruction + KL loss falls on a tiny set",
   CHECK(torch::allclose(m1, m2, 1e-4, 1e-5));
 }
 
-// [!mayfail]: about 1 run in 5 the speech side ends near chance (speech acc 0.21 with motion acc 1.0) with the same
-// seed: the built-in audio path trains non-deterministically and sometimes collapses (the same family as the
-// non-finite gradients of the music/speech generator stages); open bug, see the issue 7/8 notes. The motion side and
-// I2I are checked the same way and hold every run.
-TEST_CASE("a tiny speaker_id model beats chance on separable data", "[evaluators][!mayfail]") {
+// This case collapsed about 1 run in 5 before ops::gelu: LibTorch 1.13's gelu backward returned garbage for the
+// audio convolutions' transposed gradients (src/core/ops.h). Run it with --order rand -r N to check it holds.
+TEST_CASE("a tiny speaker_id model beats chance on separable data", "[evaluators]") {
   torch::manual_seed(2);
   const int64_t f = 10, classes = 3;
   MotionVae vae(f, tiny_ae());

@@ -6,6 +6,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "core/ops.h"
 #include "core/fs.h"
 #include "io/audio.h"
 #include "io/npy.h"
@@ -91,7 +92,7 @@ AdapterImpl::AdapterImpl(int64_t in_dim, const AdapterOptions& o) : options_(o) 
 
 torch::Tensor AdapterImpl::forward(const torch::Tensor& states) {
   torch::Tensor h;
-  if (second) h = second(dropout(torch::gelu(first(states))));
+  if (second) h = second(dropout(ops::gelu(first(states))));
   else h = first(dropout(states));
   return norm ? norm(h) : h;
 }
@@ -314,8 +315,8 @@ EncodedCondition BuiltinAudioEncoderImpl::forward(const std::vector<const Condit
   // Padding is zeroed before each convolution so a clip's states do not depend on its batch neighbours.
   const auto m = mask.unsqueeze(1).to(x.scalar_type());
   x = normalize(x, mask);
-  auto h = torch::gelu(conv1(x.transpose(1, 2) * m)) * m;
-  h = torch::gelu(conv2(h)) * m;
+  auto h = ops::gelu(conv1(x.transpose(1, 2) * m)) * m;
+  h = ops::gelu(conv2(h)) * m;
   EncodedCondition out{encoder(h.transpose(1, 2), mask), mask};
   if (speaker) out = append_speaker(out, speaker, batch, options_.num_speakers);
   return out;

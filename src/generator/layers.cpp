@@ -1,5 +1,7 @@
 #include "generator/layers.h"
 
+#include "core/ops.h"
+
 #include <cmath>
 #include <limits>
 
@@ -39,7 +41,7 @@ FeedForwardImpl::FeedForwardImpl(const TransformerOptions& o) {
   dropout_ = register_module("dropout", nn::Dropout(o.dropout));
 }
 
-torch::Tensor FeedForwardImpl::forward(const torch::Tensor& x) { return out_(dropout_(torch::gelu(in_(x)))); }
+torch::Tensor FeedForwardImpl::forward(const torch::Tensor& x) { return out_(dropout_(ops::gelu(in_(x)))); }
 
 EncoderLayerImpl::EncoderLayerImpl(const TransformerOptions& o) : norm_first_(o.norm_first) {
   attention_ = register_module("attention", Attention(o.d_model, o.heads, o.dropout));

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <csignal>
 #include <cstring>
+#include <unordered_map>
 
 #include "core/fs.h"
 #include "core/log.h"
@@ -231,20 +232,38 @@ TrainResult Trainer::run() {
                                       loss, state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
     }
     losses.total.backward();
+    // The global gradient norm from per-parameter norms summed in double (a float sum of squares overflows
+    // long before the gradients do), then clipped to train.grad_clip.
     double grad_norm = 0.0;
-    {
-      auto params = task_.trainable_parameters();
-      if (t.grad_clip > 0) {
-        grad_norm = torch::nn::utils::clip_grad_norm_(params, t.grad_clip);
-      } else {
-        grad_norm = torch::nn::utils::clip_grad_norm_(params, std::numeric_limits<double>::infinity());
-      }
+    std::vector<std::pair<double, torch::Tensor>> norms;
+    for (auto& p : task_.trainable_parameters()) {
+      if (!p.grad().defined()) continue;
+      const double n = p.grad().norm().item<double>();
+      norms.emplace_back(n, p);
+      grad_norm += n * n;
     }
+    grad_norm = std::sqrt(grad_norm);
     if (!std::isfinite(grad_norm)) {
+      // Name the parameters with the largest (or non-finite) gradients: that is where to look.
+      std::unordered_map<const void*, std::string> names;
+      for (const auto& item : task_.module().named_parameters()) names[item.value().unsafeGetTensorImpl()] = item.key();
+      std::stable_sort(norms.begin(), norms.end(), [](const auto& a, const auto& b) {
+        return !std::isfinite(a.first) ? std::isfinite(b.first) : std::isfinite(b.first) && a.first > b.first;
+      });
+      std::string worst;
+      for (size_t i = 0; i < std::min<size_t>(3, norms.size()); ++i) {
+        const auto it = names.find(norms[i].second.unsafeGetTensorImpl());
+        worst += fmt::format("{}{} {:.3g}", i ? ", " : "", it == names.end() ? "?" : it->second, norms[i].first);
+      }
       const auto latest = store_.latest();
-      throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}); the step was not applied; last "
-                                      "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
-                                      state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
+      throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}; largest: {}); the step was not "
+                                      "applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
+                                      "train.grad_clip",
+                                      state_.step + 1, state_.epoch, worst, latest ? *latest : std::string("none")));
+    }
+    if (t.grad_clip > 0 && grad_norm > t.grad_clip) {
+      const double scale = t.grad_clip / (grad_norm + 1e-6);
+      for (auto& [n, p] : norms) p.mutable_grad().mul_(scale);
     }
     optimizer_->step();
     ++state_.step;
