@@ -174,6 +174,20 @@ TEST_CASE("[encoders] built-in music and speech encoders, speaker token, adapter
   const auto alone = music->forward({&clips[1]});
   CHECK(torch::allclose(alone.states[0], e.states[1].narrow(0, 0, 30), 1e-4, 1e-5));
 
+  // A strided second convolution: ceil(T / 2) states, the mask halved the same way, still batch-independent.
+  m.conv_stride = 2;
+  auto strided = make_audio_encoder(Domain::music, m, "encoders.music");
+  strided->eval();
+  const auto e2 = strided->forward(ptrs(clips));
+  REQUIRE(e2.states.sizes() == torch::IntArrayRef({2, 30, 32}));
+  CHECK(e2.mask.sum(1).equal(torch::tensor({30, 15}, torch::kInt64)));
+  CHECK(torch::allclose(strided->forward({&clips[1]}).states[0], e2.states[1].narrow(0, 0, 15), 1e-4, 1e-5));
+  m.conv_stride = 1;
+  m.conv_kernel = 4;
+  CHECK(error_of([&] { make_audio_encoder(Domain::music, m, "encoders.music"); }) ==
+        "music.conv_kernel: 4 is even; an odd kernel keeps the states aligned with the frames");
+  m.conv_kernel = 3;
+
   // With a cache folder, a second epoch over audio files reads the features back instead of decoding.
   ude2::test::TempDir dir("music-cache");
   ude2::io::write_wav(dir.file("a.wav"), clips[0].waveform, 16000, ude2::io::WavEncoding::float32);

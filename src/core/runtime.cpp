@@ -4,7 +4,10 @@
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
 
+#include <dlfcn.h>
+
 #include <atomic>
+#include <cstdlib>
 #include <csignal>
 #include <cstring>
 #include <mutex>
@@ -36,6 +39,15 @@ int set_threads(int64_t requested) {
     g_interop_set = true;
   }
   at::set_num_threads(n);
+  // OpenBLAS (libopenblas0-pthread) keeps its own thread pool beside LibTorch's OpenMP one. With both at 2 on 2
+  // cores, libgomp's spinning workers and OpenBLAS's fight for the cores: the generator's music stage ran at
+  // 0.5 steps/s with 2 threads against 0.8 with 1. With OpenBLAS single-threaded under LibTorch's 2 it ran at 0.9
+  // (ude2-train, 20 steps, configs/stage2_music.json). OPENBLAS_NUM_THREADS, when set, is left alone.
+  if (std::getenv("OPENBLAS_NUM_THREADS") == nullptr) {
+    using SetThreads = void (*)(int);
+    if (auto* set_blas = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads")))
+      set_blas(n > 1 ? 1 : n);
+  }
   return at::get_num_threads();
 }
 

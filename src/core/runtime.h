@@ -9,7 +9,9 @@
 namespace ude2::runtime {
 
 // Intra-op threads for LibTorch: `requested` > 0, or all cores when 0. Inter-op is set to 1 the first
-// time only (LibTorch refuses a second call). Returns the intra-op count now in effect.
+// time only (LibTorch refuses a second call). OpenBLAS runs single-threaded under more than one intra-op
+// thread (its pool and OpenMP's fight for the cores otherwise; see runtime.cpp) unless OPENBLAS_NUM_THREADS
+// is set. Returns the intra-op count now in effect.
 int set_threads(int64_t requested);
 
 // Seed torch's default CPU generator.

@@ -216,13 +216,18 @@ BuiltinAudioEncoderImpl::BuiltinAudioEncoderImpl(Domain domain, const AudioEncod
   validate_transformer(o.transformer, where);
   if (!o.cache.empty()) cache_ = std::make_unique<FeatureCache>(o.cache);
   const int64_t c = feature_channels(o.front_end), d = o.transformer.d_model, k = o.conv_kernel;
+  if (k % 2 == 0) {
+    throw UserError(where + ".conv_kernel: " + std::to_string(k) + " is even; an odd kernel keeps the states aligned "
+                    "with the frames");
+  }
   if (o.normalize_input) {
     input_mean = register_buffer("input_mean", torch::zeros({c}, torch::kFloat64));
     input_var = register_buffer("input_var", torch::ones({c}, torch::kFloat64));
     input_count = register_buffer("input_count", torch::zeros({1}, torch::kFloat64));
   }
   conv1 = register_module("conv1", torch::nn::Conv1d(torch::nn::Conv1dOptions(c, d, k).padding(k / 2)));
-  conv2 = register_module("conv2", torch::nn::Conv1d(torch::nn::Conv1dOptions(d, d, k).padding(k / 2)));
+  conv2 = register_module("conv2",
+                          torch::nn::Conv1d(torch::nn::Conv1dOptions(d, d, k).padding(k / 2).stride(o.conv_stride)));
   if (o.num_speakers > 0) speaker = register_module("speaker", torch::nn::Embedding(o.num_speakers, d));
   encoder = register_module("encoder", SequenceEncoder(o.transformer));
   if (o.frozen) {
@@ -316,7 +321,13 @@ EncodedCondition BuiltinAudioEncoderImpl::forward(const std::vector<const Condit
   const auto m = mask.unsqueeze(1).to(x.scalar_type());
   x = normalize(x, mask);
   auto h = ops::gelu(conv1(x.transpose(1, 2) * m)) * m;
-  h = ops::gelu(conv2(h)) * m;
+  h = ops::gelu(conv2(h));
+  if (options_.conv_stride > 1) {
+    // Output state t sees input frames around t * stride: it is real when that frame is. The conv gives
+    // ceil(T / stride) states (odd kernel, padding kernel / 2), as many as this slice.
+    mask = mask.slice(1, 0, longest, options_.conv_stride);
+  }
+  h = h * mask.unsqueeze(1).to(h.scalar_type());
   EncodedCondition out{encoder(h.transpose(1, 2), mask), mask};
   if (speaker) out = append_speaker(out, speaker, batch, options_.num_speakers);
   return out;

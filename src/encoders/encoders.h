@@ -11,7 +11,7 @@
 //           t < ceil(lengths[b] * frame_rate / 16000))
 // Built-in: text = word tokenizer (vocabulary built from the training captions, a file kept with the model)
 // + transformer; music = the audio front end's frames (log-mel, MFCC, chroma, onset, beat at the motion frame
-// rate) + conv + transformer; speech = 50 Hz log-mel + 2 convs + transformer. Frozen encoders run in eval mode
+// rate) + conv + transformer; speech = 50 Hz log-mel + 2 convs + transformer (the second conv may stride). Frozen encoders run in eval mode
 // without gradients. Speech can append a learned speaker token (num_speakers > 0; paper appendix b.3).
 #pragma once
 
@@ -110,6 +110,8 @@ struct AudioEncoderOptions {
   bool frozen = false;            // no gradients into the encoder
   int64_t num_speakers = 0;       // speech: append a learned speaker token (0: none)
   int64_t conv_kernel = 3;        // builtin: kernel of the two input convolutions
+  int64_t conv_stride = 1;        // builtin: stride of the second convolution: states at frame rate / stride (the
+                                  // transformers after it cost about 1/stride as much)
   std::string cache;              // folder of the front-end feature cache, and of a frozen TorchScript encoder's
                                   // outputs ("" = no cache)
   bool normalize_input = true;    // builtin: standardise each front-end channel by running statistics of the
@@ -130,6 +132,7 @@ void describe(V& v, AudioEncoderOptions& o) {
   v.field("frozen", o.frozen);
   v.field("num_speakers", o.num_speakers, config::at_least(0));
   v.field("conv_kernel", o.conv_kernel, config::in_range(1, 31));
+  v.field("conv_stride", o.conv_stride, config::in_range(1, 8));
   v.field("cache", o.cache);
   v.field("normalize_input", o.normalize_input);
   v.field("memory_cache_mb", o.memory_cache_mb, config::in_range(0, 1 << 20));
