@@ -7,6 +7,7 @@
 #include "core/fs.h"
 #include "helpers.h"
 #include "io/bvh.h"
+#include "motion/rotations.h"
 #include "motion/skeleton.h"
 #include "tokenizers/evaluate.h"
 #include "tokenizers/quantizer.h"
@@ -185,9 +186,50 @@ TEST_CASE("the reverse R sums decoded offsets into window-relative translation",
   // Offsets restart at the window: the local root of frame 0 is 0, the global root of frame 0 is 0.
   const auto off = tok.local_normalizer().denormalize(f.local);
   CHECK(off[0].narrow(0, 0, 3).abs().max().item<double>() < 1e-5);
-  CHECK(torch::allclose(off.narrow(1, 0, 3).cumsum(0), raw.narrow(1, 0, 3) - raw[0].narrow(0, 0, 3), 1e-4, 1e-4));
-  // raw_output re-anchors the decoded global representation at the first frame.
+  // Canonical facing turns the window about +y: the summed offsets are the relative translation turned, so
+  // heights and horizontal lengths agree.
+  const auto summed = off.narrow(1, 0, 3).cumsum(0), relative = raw.narrow(1, 0, 3) - raw[0].narrow(0, 0, 3);
+  CHECK(torch::allclose(summed.select(1, 1), relative.select(1, 1), 1e-4, 1e-4));
+  CHECK(torch::allclose(summed.norm(2, 1), relative.norm(2, 1), 1e-4, 1e-4));
+  // raw_output re-anchors the decoded global representation at the first frame, heading included.
+  REQUIRE(f.anchor.numel() == 4);
   CHECK(torch::allclose(tok.raw_output(f.global, f.anchor), raw, 1e-4, 1e-4));
+  // Without canonical facing (the paper's world-frame windows) the sum is the relative translation itself.
+  auto world = tiny_vqvae(75, true);
+  world.canonical_facing = false;
+  Tokenizer plain(PartSpec{"torso", s.joints, true, 0}, "text", s, 30.0, world);
+  plain.fit_normalizers({plain.raw_input(clip)});
+  const auto fw = plain.features(clip);
+  CHECK(torch::allclose(plain.local_normalizer().denormalize(fw.local).narrow(1, 0, 3).cumsum(0), relative, 1e-4, 1e-4));
+  CHECK(fw.anchor[3].item<double>() == 0.0);
+  CHECK(torch::allclose(plain.raw_output(fw.global, fw.anchor), raw, 1e-4, 1e-4));
+}
+
+TEST_CASE("canonical facing: a clip turned about +y gives the same features and tokens", "[vqvae]") {
+  Skeleton s = smpl24();
+  const auto clip = random_clip(s, 16, 11);
+  Tokenizer tok(PartSpec{"torso", s.joints, true, 0}, "text", s, 30.0, tiny_vqvae(75, true));
+  tok.fit_normalizers({tok.raw_input(clip)});
+  // The same motion facing 1.2 rad further left: translation and root orientation turned about +y.
+  const double a = 1.2;
+  const auto r = torch::tensor({std::cos(a), 0.0, std::sin(a), 0.0, 1.0, 0.0, -std::sin(a), 0.0, std::cos(a)}, torch::kDouble).view({3, 3});
+  MotionClip turned = clip;
+  turned.root_translation = torch::matmul(clip.root_translation.to(torch::kDouble), r.t()).to(clip.root_translation.dtype());
+  turned.rotations = clip.rotations.clone();
+  turned.rotations.select(1, 0).copy_(
+      matrix_to_axis_angle(torch::matmul(r, axis_angle_to_matrix(clip.rotations.select(1, 0).to(torch::kDouble))))
+          .to(clip.rotations.dtype()));
+  const auto f = tok.features(clip), g = tok.features(turned);
+  CHECK(torch::allclose(f.global, g.global, 1e-4, 1e-4));
+  CHECK(torch::allclose(f.local, g.local, 1e-4, 1e-4));
+  CHECK(torch::equal(tok.encode(clip), tok.encode(turned)));
+  double dyaw = g.anchor[3].item<double>() - f.anchor[3].item<double>();
+  dyaw = std::remainder(dyaw, 2 * M_PI);
+  CHECK(dyaw == Approx(a).margin(1e-4));
+  // Decoding onto the turned clip's anchor gives the turned clip back.
+  CHECK(torch::allclose(tok.raw_output(g.global, g.anchor), tok.raw_input(turned), 1e-4, 1e-4));
+  CHECK_THAT(test::error_of([&] { tok.raw_output(g.global, torch::zeros({2})); }),
+             Contains("an anchor has 3 values (position) or 4 (position, yaw), got 2"));
 }
 
 TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]") {
@@ -207,7 +249,7 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
   const auto hand_ids = hand->encode(clip);
   // A hand's windows get zero anchors of the batch's shape, like a torso's, so evaluation treats them alike.
   const auto hand_batch = hand->features(torch::stack({hand->raw_input(clip), hand->raw_input(clip)}));
-  CHECK(hand_batch.anchor.sizes() == torch::IntArrayRef({2, 3}));
+  CHECK(hand_batch.anchor.sizes() == torch::IntArrayRef({2, 4}));
   const auto report = evaluate_tokenizer(*hand, {clip}, 16, 4);
   CHECK(report.frames == 50);
   CHECK(report.errors.mpjpe > 0);

@@ -102,7 +102,7 @@ ude2::tokenizers::TokenizerSet load_tokenizers(const std::string& path) {
 }
 
 // Reconstructions of the reference clips through a tokenizer set (encode, decode to the same length, anchored at
-// the clip's first root position).
+// the clip's first root position and heading).
 ude2::eval::MotionSource tokenizer_source(const std::string& path, const std::string& domain) {
   auto set = std::make_shared<ude2::tokenizers::TokenizerSet>(load_tokenizers(path));
   return [set, domain](const std::vector<const ude2::Condition*>&, const std::vector<const ude2::MotionClip*>& ref,
@@ -111,7 +111,7 @@ ude2::eval::MotionSource tokenizer_source(const std::string& path, const std::st
     for (const auto* c : ref) {
       if (!c) throw ude2::UserError("eval: a tokenizer row needs ground-truth clips to reconstruct");
       const auto ids = set->encode(*c, domain);
-      out.push_back(set->decode(ids, domain, c->num_frames(), c->root_translation[0]));
+      out.push_back(set->decode(ids, domain, c->num_frames(), set->anchor(*c, domain)));
     }
     return out;
   };

@@ -323,6 +323,22 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
     EvalRowResult result{row.name, row.source, {}, {}, 0};
     for (const auto& [k, v] : values) result.metrics[k] = summarize(v);
 
+    if ((row.source == "ground_truth" || row.source == "tokenizer") && !o.probes.empty()) {
+      // The reference direction: this row's motions of the items whose captions contain the probe's phrase.
+      for (const auto& p : o.probes) {
+        if (p.match.empty()) continue;
+        double sum = 0;
+        int64_t count = 0;
+        for (int64_t i = 0; i < n; ++i) {
+          const auto& caps = items[static_cast<size_t>(i)].condition.captions;
+          if (std::none_of(caps.begin(), caps.end(), [&](const Caption& c) { return c.text.find(p.match) != std::string::npos; }))
+            continue;
+          sum += forward_displacement(sets[0][static_cast<size_t>(i)]);
+          ++count;
+        }
+        if (count > 0) result.probes[p.text] = sum / static_cast<double>(count);
+      }
+    }
     if (row.source == "generator" && !o.probes.empty()) {
       for (const auto& p : o.probes) {
         std::vector<Condition> cs(static_cast<size_t>(o.probe_samples));

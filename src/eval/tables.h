@@ -67,12 +67,15 @@ void describe(V& v, EvaluatorPaths& o) {
 struct ProbeOptions {
   std::string text;     // a prompt ("a person walks forward")
   double sign = 0;      // expected direction of travel along the first frame's facing (+1, -1; 0: report only)
+  std::string match;    // the reference: ground-truth and tokenizer rows report the mean over the test items with
+                        // a caption containing this phrase ("walks forward"; "" = generator rows only)
 };
 
 template <class V>
 void describe(V& v, ProbeOptions& o) {
   v.field("text", o.text);
   v.field("sign", o.sign, config::in_range(-1, 1));
+  v.field("match", o.match);
 }
 
 struct EvalTableOptions {

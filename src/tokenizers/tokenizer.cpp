@@ -7,6 +7,7 @@
 #include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
+#include "motion/rotations.h"
 
 namespace ude2::tokenizers {
 
@@ -87,6 +88,50 @@ Tokenizer::Tokenizer(PartSpec part, std::string domain, Skeleton skeleton, doubl
   global_ = PartNormalizer(part_, RootMode::global);
   options_.input_dim = local_.dim();
   model_ = VqVae(options_);
+  if (part_.root && options_.canonical_facing) {
+    for (size_t i = 0; i < part_.joints.size(); ++i) {
+      const int64_t j = skeleton_.index_of(part_.joints[i]);
+      if (j >= 0 && skeleton_.parents.at(static_cast<size_t>(j)) < 0) root_column_ = 3 + 3 * static_cast<int64_t>(i);
+    }
+  }
+}
+
+namespace {
+// R_y(yaw) [..., 3, 3]: turns +z to (sin yaw, 0, cos yaw).
+torch::Tensor yaw_matrix(const torch::Tensor& yaw) {
+  const auto c = torch::cos(yaw), s = torch::sin(yaw), zero = torch::zeros_like(yaw), one = torch::ones_like(yaw);
+  return torch::stack({c, zero, s, zero, one, zero, -s, zero, c}, -1).reshape(c10::IntArrayRef(
+      [&] { auto v = yaw.sizes().vec(); v.push_back(3); v.push_back(3); return v; }()));
+}
+
+// Turn translation [..., T, 3] and root axis-angles [..., T, 3] by R_y(yaw) (yaw [...]).
+void turn(torch::Tensor& trans, torch::Tensor& root, const torch::Tensor& yaw) {
+  const auto r = yaw_matrix(yaw).unsqueeze(-3);  // [..., 1, 3, 3]
+  trans = matvec3(r, trans);
+  root = matrix_to_axis_angle(matmul3(r, axis_angle_to_matrix(root)));
+}
+}  // namespace
+
+torch::Tensor Tokenizer::canonical(const torch::Tensor& raw, torch::Tensor& anchor) const {
+  const int64_t d = raw.size(-1);
+  auto trans = raw.narrow(-1, 0, 3);
+  auto first = trans.select(-2, 0);
+  auto shape = first.sizes().vec();
+  shape.back() = 1;
+  auto yaw = torch::zeros(shape, raw.options());
+  auto relative = trans - first.unsqueeze(-2);
+  auto rot = raw.narrow(-1, 3, d - 3);
+  if (root_column_ >= 0) {
+    // The facing of the first frame: its root orientation applied to +z, projected on the ground.
+    const auto r0 = axis_angle_to_matrix(raw.select(-2, 0).narrow(-1, root_column_, 3).to(torch::kDouble));
+    const auto facing = r0.select(-1, 2);  // [..., 3]
+    yaw = torch::atan2(facing.narrow(-1, 0, 1), facing.narrow(-1, 2, 1)).to(raw.scalar_type());
+    auto root = rot.narrow(-1, root_column_ - 3, 3);
+    turn(relative, root, -yaw.squeeze(-1));
+    rot = torch::cat({rot.narrow(-1, 0, root_column_ - 3), root, rot.narrow(-1, root_column_, d - 3 - root_column_)}, -1);
+  }
+  anchor = torch::cat({first, yaw}, -1);
+  return torch::cat({relative, rot}, -1);
 }
 
 torch::Tensor Tokenizer::raw_input(const MotionClip& clip) const { return part_features(clip, part_, RootMode::global); }
@@ -102,22 +147,19 @@ PartWindow Tokenizer::features(const torch::Tensor& raw) const {
   if (!part_.root || t == 0) {
     w.local = local_.normalize(x);
     w.global = w.local;
-    auto shape = x.sizes().vec();  // [..., T, D] -> [..., 3]: one (zero) anchor per window, as for a root part
+    auto shape = x.sizes().vec();  // [..., T, D] -> [..., 4]: one (zero) anchor per window, as for a root part
     shape.pop_back();
-    shape.back() = 3;
+    shape.back() = 4;
     w.anchor = torch::zeros(shape);
     return w;
   }
-  auto trans = x.narrow(-1, 0, 3);
-  w.anchor = trans.select(-2, 0).clone();
-  auto relative = trans - w.anchor.unsqueeze(-2);
-  auto rot = x.narrow(-1, 3, d - 3);
-  auto global_raw = torch::cat({relative, rot}, -1);
+  const auto global_raw = canonical(x, w.anchor);
   w.global = global_.normalize(global_raw);
   if (local_.mode() == RootMode::offsets) {
+    const auto trans = global_raw.narrow(-1, 0, 3);
     auto off = torch::zeros_like(trans);
     if (t > 1) off.narrow(-2, 1, t - 1).copy_(trans.narrow(-2, 1, t - 1) - trans.narrow(-2, 0, t - 1));
-    w.local = local_.normalize(torch::cat({off, rot}, -1));
+    w.local = local_.normalize(torch::cat({off, global_raw.narrow(-1, 3, d - 3)}, -1));
   } else {
     w.local = w.global;
   }
@@ -135,12 +177,13 @@ void Tokenizer::fit_normalizers(const std::vector<torch::Tensor>& raw_windows) {
       continue;
     }
     const int64_t t = x.size(0);
-    auto trans = x.narrow(1, 0, 3);
-    auto rot = x.narrow(1, 3, d - 3);
-    global.push_back(torch::cat({trans - trans[0].unsqueeze(0), rot}, 1));
+    torch::Tensor anchor;
+    global.push_back(canonical(x, anchor));
+    const auto trans = global.back().narrow(1, 0, 3);
     auto off = torch::zeros_like(trans);
     if (t > 1) off.narrow(0, 1, t - 1).copy_(trans.narrow(0, 1, t - 1) - trans.narrow(0, 0, t - 1));
-    local.push_back(local_.mode() == RootMode::offsets ? torch::cat({off, rot}, 1) : global.back());
+    local.push_back(local_.mode() == RootMode::offsets ? torch::cat({off, global.back().narrow(1, 3, d - 3)}, 1)
+                                                        : global.back());
   }
   local_.fit(local);
   global_.fit(part_.root ? global : local);
@@ -157,8 +200,20 @@ void Tokenizer::fit_normalizers(const std::vector<torch::Tensor>& raw_windows) {
 torch::Tensor Tokenizer::raw_output(const torch::Tensor& output, const torch::Tensor& anchor) const {
   auto raw = global_.denormalize(output);
   if (part_.root) {
+    const auto a = anchor.reshape({-1}).to(raw.dtype());
+    if (a.numel() != 3 && a.numel() != 4)
+      throw UserError("tokenizer " + part_.name + "/" + domain_ + ": an anchor has 3 values (position) or 4 (position, "
+                      "yaw), got " + std::to_string(a.numel()));
     raw = raw.clone();
-    raw.narrow(-1, 0, 3).add_(anchor.reshape({3}).to(raw.dtype()));
+    if (root_column_ >= 0 && a.numel() == 4) {
+      auto trans = raw.narrow(-1, 0, 3), root = raw.narrow(-1, root_column_, 3);
+      const auto yaw = a.narrow(0, 3, 1).squeeze(0).expand(raw.sizes().slice(0, raw.dim() - 2));
+      auto t2 = trans.clone(), r2 = root.clone();
+      turn(t2, r2, yaw);
+      trans.copy_(t2);
+      root.copy_(r2);
+    }
+    raw.narrow(-1, 0, 3).add_(a.narrow(0, 0, 3));
   }
   return raw;
 }
@@ -309,6 +364,12 @@ PartTokens TokenizerSet::encode(const MotionClip& clip, const std::string& domai
     if (key.second == domain) out[key.first] = e.tokenizer->encode(clip);
   if (out.empty()) throw UserError("tokenizer set: no tokenizer for domain " + quote(domain));
   return out;
+}
+
+torch::Tensor TokenizerSet::anchor(const MotionClip& clip, const std::string& domain) const {
+  for (const auto& [key, e] : entries_)
+    if (key.second == domain && e.tokenizer->part().root) return e.tokenizer->features(clip).anchor;
+  return clip.root_translation[0].to(torch::kFloat);
 }
 
 MotionClip TokenizerSet::decode(const PartTokens& ids, const std::string& domain, int64_t frames,

@@ -1,6 +1,13 @@
 // A motion tokenizer: the VQ-VAE of one (part, domain) pair with everything needed to turn clips into token ids
 // and back: the part (joints, root, PCA), the normalisation statistics of both representations, the skeleton
-// and the frame rate. A tokenizer set holds one per (part, domain) and is saved and loaded as one directory.
+// and the frame rate.
+//
+// Canonical facing (model.canonical_facing, default on; a part with the skeleton's root): every window is turned
+// about +y so that its first frame faces +z, translation and root orientation alike, the way HumanML3D-style
+// representations are; the anchor keeps the first frame's root position and yaw to turn it back. The paper
+// quantises world-frame windows: a codebook then has to spend codes on every heading, and after 600 steps on the
+// synthetic world its reconstructions of "walks forward" and "walks backward" clips both drifted -0.23 m along the
+// facing where the clips travel +3.7 m and -2.0 m. A tokenizer set holds one per (part, domain) and is saved and loaded as one directory.
 //
 // On disk a tokenizer is a directory with model.pt (the VQ-VAE), tokenizer.json (part, domain, skeleton, fps,
 // model options) and normalizer_local.pt / normalizer_global.pt; every training checkpoint of a tokenizer is
@@ -26,7 +33,8 @@ namespace ude2::tokenizers {
 struct PartWindow {
   torch::Tensor local;   // [..., T, C] encoder input: root offsets (two-stage) or the global representation
   torch::Tensor global;  // [..., T, C] target: window-relative root translation (trans - trans[0]) + rotations
-  torch::Tensor anchor;  // [..., 3] raw root translation of the first frame (zeros for a part without a root)
+  torch::Tensor anchor;  // [..., 4] the first frame's raw root translation and yaw (radians about +y; 0 without
+                         // canonical facing); zeros for a part without a root
 };
 
 class Tokenizer {
@@ -42,7 +50,8 @@ class Tokenizer {
   // frame (off[0] = 0) and the global translation is taken relative to it.
   PartWindow features(const torch::Tensor& raw) const;
   PartWindow features(const MotionClip& clip) const { return features(raw_input(clip)); }
-  // Normalised global output [T, C] -> raw part features [T, D] with the root re-anchored at `anchor`.
+  // Normalised global output [T, C] -> raw part features [T, D] with the root re-anchored at `anchor`: [3] a
+  // position (the first frame then faces +z), or [4] a position and a yaw as in PartWindow::anchor.
   torch::Tensor raw_output(const torch::Tensor& output, const torch::Tensor& anchor) const;
   // Write a decoded part into `clip` (which has this skeleton and T frames).
   void apply(MotionClip& clip, const torch::Tensor& output, const torch::Tensor& anchor) const;
@@ -77,6 +86,11 @@ class Tokenizer {
   VqVaeOptions options_;
   PartNormalizer local_, global_;
   VqVae model_{nullptr};
+  int64_t root_column_ = -1;  // column of the root joint's rotation in the raw features (-1: no canonical facing)
+
+  // Raw windows [..., T, D] -> the root translation relative to the first frame and, with canonical facing,
+  // translation and root orientation turned by minus the first frame's yaw; anchor [..., 4] as in PartWindow.
+  torch::Tensor canonical(const torch::Tensor& raw, torch::Tensor& anchor) const;
 };
 
 // Token ids of every part of one clip.
@@ -97,6 +111,9 @@ class TokenizerSet {
 
   // Every part of `domain`: ids per part name, and a clip (the first tokenizer's skeleton) decoded from them.
   PartTokens encode(const MotionClip& clip, const std::string& domain);
+  // The anchor (first root position and yaw, PartWindow::anchor) a clip's tokens decode back onto: from the
+  // domain's tokenizer of the part with the root, else the first root position.
+  torch::Tensor anchor(const MotionClip& clip, const std::string& domain) const;
   MotionClip decode(const PartTokens& ids, const std::string& domain, int64_t frames = -1,
                     const torch::Tensor& anchor = {});
 

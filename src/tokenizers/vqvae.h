@@ -47,6 +47,8 @@ struct VqVaeOptions {
   int64_t down_layers = 2;                          // stride-2 stages: temporal factor 2^down_layers (4x)
   int64_t res_blocks = 3;                           // ResBlocks in the local decoder
   bool two_stage = true;                            // the paper's two-stage decoder (needs a root part)
+  bool canonical_facing = true;                     // turn each window about +y so its first frame faces +z
+                                                    // (tokenizer.h); false: the paper's world-frame windows
   std::vector<int64_t> refiner_channels = {256, 512, 1024};  // D_g U-Net widths, one per level
   QuantizerOptions quantizer;                       // codebook
   LossWeights loss;                                 // Eq. 2 alphas
@@ -58,6 +60,7 @@ void describe(V& v, VqVaeOptions& o) {
   v.field("down_layers", o.down_layers, config::in_range(0, 6));
   v.field("res_blocks", o.res_blocks, config::in_range(0, 16));
   v.field("two_stage", o.two_stage);
+  v.field("canonical_facing", o.canonical_facing);
   v.field("refiner_channels", o.refiner_channels);
   v.section("quantizer", o.quantizer);
   v.section("loss", o.loss);
