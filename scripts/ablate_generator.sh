@@ -5,9 +5,11 @@
 # sampling). Then Tables 1-3 are printed with the rows GT, Ours, Ours w/o SaS, Ours w/o SemE and ground truth with
 # shuffled conditions (the chance baseline).
 #   bash scripts/ablate_generator.sh [--steps N] [--seed S] [--out DIR] [--threads T] [--repeats R] [--resume]
-# --steps N overrides every stage's train.max_steps (default: the stage configs'). The tokenizers and evaluators
-# the stages need are trained first when missing (their configs' "needs"), into their usual run directories.
-# Each variant's runs stay under DIR/<variant>/stage{1,2,3}; the tables go to DIR/tables/ as Markdown, JSON, CSV.
+# Without --steps, "Ours" is the main curriculum itself, runs/stage{1,2,3}_* (the stage configs' budgets and seed
+# 1): `ude2-train --config configs/stage3_speech.json` trains whatever of it (and of its tokenizers and
+# evaluators) is missing, and only the variant without SemE trains under DIR/no_seme/stage{1,2,3}.
+# --steps N trains both variants under DIR/<variant>/stage{1,2,3} with every stage's train.max_steps set to N.
+# The tables go to DIR/tables/ as Markdown, JSON, CSV. UDE2_BIN names the folder of the binaries (build/bin).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,7 +27,8 @@ while [ $# -gt 0 ]; do
     *) echo "error: ablate_generator.sh: unknown option '$1'" >&2; usage ;;
   esac
 done
-[ -x build/bin/ude2-train ] || bash scripts/setup.sh
+bin=${UDE2_BIN:-build/bin}
+[ -x "$bin/ude2-train" ] || bash scripts/setup.sh
 stages=(configs/stage1_text.json configs/stage2_music.json configs/stage3_speech.json)
 for c in "${stages[@]}" configs/eval/text.json configs/eval/music.json configs/eval/speech.json; do
   [ -f "$c" ] || { echo "error: ablate_generator.sh: $c: missing" >&2; exit 2; }
@@ -33,12 +36,19 @@ done
 [ $resume = 1 ] || rm -rf "$out"
 mkdir -p "$out/tables"
 
-# What every stage needs besides the previous stage (tokenizers, the motion prior): trained once, shared.
-echo "== building what the stages need (tokenizers, evaluators)" >&2
-for c in "${stages[@]}"; do
-  build/bin/ude2-train --config "$c" --needs-only --set "run.threads=$threads" >> "$out/needs.out" 2>&1 ||
-    { echo "error: ablate_generator.sh: building the needs of $c failed; see $out/needs.out" >&2; tail -3 "$out/needs.out" >&2; exit 1; }
-done
+if [ -z "$steps" ]; then
+  # The main curriculum is "Ours": trained (or finished, if interrupted) with everything it needs.
+  echo "== the main curriculum (configs/stage3_speech.json and what it needs)" >&2
+  "$bin/ude2-train" --config configs/stage3_speech.json --set "run.threads=$threads" >> "$out/main.out" 2>&1 ||
+    { echo "error: ablate_generator.sh: training the main curriculum failed; see $out/main.out" >&2; tail -3 "$out/main.out" >&2; exit 1; }
+else
+  # What every stage needs besides the previous stage (tokenizers, the motion prior): trained once, shared.
+  echo "== building what the stages need (tokenizers, evaluators)" >&2
+  for c in "${stages[@]}"; do
+    "$bin/ude2-train" --config "$c" --needs-only --set "run.threads=$threads" >> "$out/needs.out" 2>&1 ||
+      { echo "error: ablate_generator.sh: building the needs of $c failed; see $out/needs.out" >&2; tail -3 "$out/needs.out" >&2; exit 1; }
+  done
+fi
 
 # train_variant NAME SEMANTIC_WEIGHT: stages 1-3 under $out/NAME, each starting from the one before.
 train_variant() {
@@ -51,7 +61,7 @@ train_variant() {
     [ -z "$prev" ] || sets+=(--set "model.init_from=$prev")
     [ -z "$steps" ] || sets+=(--set "train.max_steps=$steps")
     start=$(date +%s)
-    build/bin/ude2-train --config "$c" "${sets[@]}" > "$run.out" 2>&1 ||
+    "$bin/ude2-train" --config "$c" "${sets[@]}" > "$run.out" 2>&1 ||
       { echo "error: ablate_generator.sh: training $name stage $i failed; see $run.out" >&2; tail -3 "$run.out" >&2; return 1; }
     echo "== $name stage $i ($c): $(tail -2 "$run.out" | head -1) in $(( $(date +%s) - start )) s" >&2
     prev=$run
@@ -59,10 +69,15 @@ train_variant() {
   done
 }
 
-mkdir -p "$out/seme" "$out/no_seme"
-train_variant seme ""      # the stage configs' semantic weight
+mkdir -p "$out/no_seme"
+if [ -z "$steps" ]; then
+  ours=runs/stage3_speech
+else
+  mkdir -p "$out/seme"
+  train_variant seme ""    # the stage configs' semantic weight
+  ours=$out/seme/stage3
+fi
 train_variant no_seme 0
-ours=$out/seme/stage3
 no_seme=$out/no_seme/stage3
 
 for domain in text music speech; do
@@ -85,7 +100,7 @@ for domain in text music speech; do
 }
 EOF
   echo "== evaluating $domain" >&2
-  build/bin/ude2-eval --log-level warn --config "$cfg" --set "run.threads=$threads" | tee "$out/tables/table_$domain.out"
+  "$bin/ude2-eval" --log-level warn --config "$cfg" --set "run.threads=$threads" | tee "$out/tables/table_$domain.out"
   echo
 done
 echo "tables: $out/tables/table_{text,music,speech}.{md,json,csv}"

@@ -133,6 +133,46 @@ TEST_CASE("a non-finite loss stops training, naming the step, keeping the last g
   CHECK(store.list().size() == 1);
 }
 
+namespace {
+// A finite loss whose gradient is not: d sqrt(w) / dw at w = 0 is +inf.
+class InfiniteGradient : public Task {
+ public:
+  std::string kind() const override { return "inf_grad_test"; }
+  InfiniteGradient() {
+    net_ = std::make_shared<torch::nn::Module>();
+    net_->register_parameter("fine", torch::ones({2}));
+    net_->register_parameter("kink", torch::zeros({3}));
+  }
+  torch::nn::Module& module() override { return *net_; }
+  int64_t steps_per_epoch() const override { return 4; }
+  void start_epoch(int64_t, uint64_t) override {}
+  Losses step(int64_t) override {
+    const auto p = net_->named_parameters();
+    return {p["fine"].pow(2).sum() + p["kink"].sqrt().sum(), {}};
+  }
+  Metrics validate() override { return {}; }
+
+ private:
+  std::shared_ptr<torch::nn::Module> net_;
+};
+}  // namespace
+
+TEST_CASE("a non-finite gradient stops training, naming the parameter", "[trainer]") {
+  test::TempDir dir("trainer-inf-grad");
+  auto setup = test::make_run(dir.file("run"), R"({"train": {"max_steps": 5}})");
+  InfiniteGradient task;
+  Trainer trainer(setup.cfg, setup.resolved, task);
+  try {
+    trainer.run();
+    FAIL("no divergence reported");
+  } catch (const DivergedError& e) {
+    CHECK_THAT(e.what(), Contains("non-finite gradient norm at step 1 (epoch 0; largest: kink inf, fine 2.83)") &&
+                             Contains("the step was not applied"));
+  }
+  // Nothing was applied: the parameters are as they started.
+  CHECK(torch::equal(task.module().named_parameters()["fine"], torch::ones({2})));
+}
+
 TEST_CASE("the same seed reproduces a run exactly", "[trainer]") {
   test::TempDir dir("trainer-seed");
   auto a = test::make_run(dir.file("a"));

@@ -100,8 +100,9 @@ namespace {
 // R_y(yaw) [..., 3, 3]: turns +z to (sin yaw, 0, cos yaw).
 torch::Tensor yaw_matrix(const torch::Tensor& yaw) {
   const auto c = torch::cos(yaw), s = torch::sin(yaw), zero = torch::zeros_like(yaw), one = torch::ones_like(yaw);
-  return torch::stack({c, zero, s, zero, one, zero, -s, zero, c}, -1).reshape(c10::IntArrayRef(
-      [&] { auto v = yaw.sizes().vec(); v.push_back(3); v.push_back(3); return v; }()));
+  auto shape = yaw.sizes().vec();
+  shape.insert(shape.end(), {3, 3});
+  return torch::stack({c, zero, s, zero, one, zero, -s, zero, c}, -1).reshape(shape);
 }
 
 // Turn translation [..., T, 3] and root axis-angles [..., T, 3] by R_y(yaw) (yaw [...]).
