@@ -2,19 +2,20 @@
 # Table 5 of the paper on the synthetic world: semantic enhancement (SemE, Eq. 4) and semantic-aware sampling
 # (SaS, Eq. 5). Two generators go through the whole curriculum (text -> music -> speech) with the same configs,
 # budget and seed, one with the semantic loss and one without; the first is also sampled without SaS (plain top-k
-# sampling). Then Tables 1-3 are printed with the rows GT, Ours, Ours w/o SaS, Ours w/o SemE and ground truth with
-# shuffled conditions (the chance baseline).
-#   bash scripts/ablate_generator.sh [--steps N] [--seed S] [--out DIR] [--threads T] [--repeats R] [--resume]
+# sampling). Then Tables 1-3 are printed with the rows GT, Tokenizer (Ours' tokenizers' reconstructions), Ours,
+# Ours w/o SaS, Ours w/o SemE and ground truth with shuffled conditions (the chance baseline).
+#   bash scripts/ablate_generator.sh [--steps N] [--seed S] [--out DIR] [--threads T] [--repeats R] [--resume] [--parallel-tables]
 # Without --steps, "Ours" is the main curriculum itself, runs/stage{1,2,3}_* (the stage configs' budgets and seed
 # 1): `ude2-train --config configs/stage3_speech.json` trains whatever of it (and of its tokenizers and
 # evaluators) is missing, and only the variant without SemE trains under DIR/no_seme/stage{1,2,3}.
 # --steps N trains both variants under DIR/<variant>/stage{1,2,3} with every stage's train.max_steps set to N.
-# The tables go to DIR/tables/ as Markdown, JSON, CSV. UDE2_BIN names the folder of the binaries (build/bin).
+# --resume keeps DIR and continues (finished runs are not trained again); --parallel-tables evaluates the three
+# tables at once, one thread each. The tables go to DIR/tables/ as Markdown, JSON, CSV. UDE2_BIN names the folder of the binaries (build/bin).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-usage() { echo "usage: $0 [--steps N] [--seed S] [--out DIR] [--threads T] [--repeats R] [--resume]" >&2; exit 2; }
-steps=""; seed=1; out=runs/ablate_generator; threads=0; repeats=20; resume=0
+usage() { echo "usage: $0 [--steps N] [--seed S] [--out DIR] [--threads T] [--repeats R] [--resume] [--parallel-tables]" >&2; exit 2; }
+steps=""; seed=1; out=runs/ablate_generator; threads=0; repeats=20; resume=0; parallel=0; pids=()
 while [ $# -gt 0 ]; do
   case $1 in
     --steps) steps=$2; shift 2 ;;
@@ -23,6 +24,7 @@ while [ $# -gt 0 ]; do
     --threads) threads=$2; shift 2 ;;
     --repeats) repeats=$2; shift 2 ;;
     --resume) resume=1; shift ;;
+    --parallel-tables) parallel=1; shift ;;
     -h|--help) usage ;;
     *) echo "error: ablate_generator.sh: unknown option '$1'" >&2; usage ;;
   esac
@@ -91,6 +93,7 @@ for domain in text music speech; do
     "repeats": $repeats,
     "rows": [
       {"name": "GT", "source": "ground_truth"},
+      {"name": "Tokenizer", "source": "tokenizer", "path": "$ours"},
       {"name": "Ours", "source": "generator", "path": "$ours", "seed": $seed},
       {"name": "Ours w/o SaS", "source": "generator", "path": "$ours", "seed": $seed, "sample": {"kind": "sample"}},
       {"name": "Ours w/o SemE", "source": "generator", "path": "$no_seme", "seed": $seed},
@@ -99,8 +102,22 @@ for domain in text music speech; do
   }
 }
 EOF
-  echo "== evaluating $domain" >&2
-  "$bin/ude2-eval" --log-level warn --config "$cfg" --set "run.threads=$threads" | tee "$out/tables/table_$domain.out"
-  echo
+  if [ $parallel = 1 ]; then
+    # One process per table, one thread each: the tables' work is many small ops, and three single-threaded
+    # processes finish sooner than one after the other with all cores.
+    echo "== evaluating $domain (in the background)" >&2
+    "$bin/ude2-eval" --log-level warn --config "$cfg" --set "run.threads=1" > "$out/tables/table_$domain.out" 2>&1 &
+    pids+=($!)
+  else
+    echo "== evaluating $domain" >&2
+    "$bin/ude2-eval" --log-level warn --config "$cfg" --set "run.threads=$threads" | tee "$out/tables/table_$domain.out"
+    echo
+  fi
 done
+if [ $parallel = 1 ]; then
+  failed=0
+  for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
+  for domain in text music speech; do cat "$out/tables/table_$domain.out"; echo; done
+  [ $failed = 0 ] || { echo "error: ablate_generator.sh: a table failed; see $out/tables/table_*.out" >&2; exit 1; }
+fi
 echo "tables: $out/tables/table_{text,music,speech}.{md,json,csv}"

@@ -37,9 +37,10 @@ int main(int argc, char** argv) {
     const auto r = trainer.run();
     std::string val;
     for (const auto& [k, v] : r.last_validation) val += " " + k + "=" + fmt::format("{:.5g}", v);
-    std::cout << "trained " << r.steps << " steps (" << r.steps_this_run << " this run); loss "
-              << fmt::format("{:.5g} -> {:.5g}", r.first_loss, r.last_loss) << ";" << val << "\ncheckpoint "
-              << r.last_checkpoint << "\n";
+    const std::string loss = r.steps_this_run > 0 ? fmt::format("loss {:.5g} -> {:.5g}", r.first_loss, r.last_loss)
+                                                  : std::string("already finished");
+    std::cout << "trained " << r.steps << " steps (" << r.steps_this_run << " this run); " << loss << ";" << val
+              << "\ncheckpoint " << r.last_checkpoint << "\n";
     return 0;
   });
 }
