@@ -6,8 +6,8 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
-#include "core/ops.h"
 #include "core/fs.h"
+#include "core/ops.h"
 #include "io/audio.h"
 #include "io/npy.h"
 
