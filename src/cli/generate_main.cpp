@@ -42,7 +42,7 @@ int main(int argc, char** argv) {
   CLI::App app{"ude2-generate: turn text, music or speech into whole-body (torso + hands) motion with a trained "
                "generator."};
   std::string checkpoint, which = "best", text, music, speech, out, render, sampling, log_level = "warn";
-  int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 0;
+  int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 1;
   double seconds = 0.0, temperature = 0.0, sas_temperature = 0.0, top_p = 0.0;
   bool no_cache = false;
   app.add_option("--checkpoint", checkpoint, "generator run directory or checkpoint directory")->required();
@@ -74,7 +74,10 @@ int main(int argc, char** argv) {
       ->check(CLI::NonNegativeNumber);
   app.add_option("--top-p", top_p, "nucleus mass for topp (default 0.9)")->check(CLI::Range(1e-9, 1.0));
   app.add_flag("--no-cache", no_cache, "decode without the KV cache (slower; the same motion)");
-  app.add_option("--threads", threads, "intra-op threads (0: all cores)")->check(CLI::NonNegativeNumber);
+  // Batch-1 decoding is many small ops: on 2 cores the paper-scale model generated 10 s of speech in 2389 ms with
+  // 1 thread and 7908 ms with 2 (ude2-bench-generator, KV cache), so 1 is the default.
+  app.add_option("--threads", threads, "intra-op threads (default 1, the fastest for one sample at a time; 0: all cores)")
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
   return ude2::cli::run_main(app, argc, argv, [&] {
     using namespace ude2;
