@@ -257,14 +257,14 @@ TEST_CASE("load_generator round-trips a trained generator and refuses other chec
   go.sampling.kind = "greedy";
   go.max_tokens = 8;
   {
-  torch::NoGradGuard no_grad;
-  r.task->model()->eval();
-  const auto mine = r.task->model()->generator->generate(r.task->model()->encode({&c}, "text", 0), go);
-  const auto theirs = g.model->generator->generate(g.model->encode({&c}, "text", 0), go);
-  CHECK(torch::equal(mine.ids.at("torso"), theirs.ids.at("torso")));
-  // The loaded tokenizer decodes what the generator makes.
-  const auto ids = g.model->generator->vocabulary("torso", "text").strip(theirs.ids.at("torso")[0]);
-  if (ids.numel() > 0) CHECK(g.tokenizers->decode({{"torso", ids}}, "text").num_frames() == ids.size(0) * 4);
+    torch::NoGradGuard no_grad;
+    r.task->model()->eval();
+    const auto mine = r.task->model()->generator->generate(r.task->model()->encode({&c}, "text", 0), go);
+    const auto theirs = g.model->generator->generate(g.model->encode({&c}, "text", 0), go);
+    CHECK(torch::equal(mine.ids.at("torso"), theirs.ids.at("torso")));
+    // The loaded tokenizer decodes what the generator makes.
+    const auto ids = g.model->generator->vocabulary("torso", "text").strip(theirs.ids.at("torso")[0]);
+    if (ids.numel() > 0) CHECK(g.tokenizers->decode({{"torso", ids}}, "text").num_frames() == ids.size(0) * 4);
   }  // gradients on again for the regression run below
 
   // A tokenizer directory is not a generator checkpoint; neither is a run of another kind.

@@ -247,7 +247,8 @@ torch::Tensor BuiltinAudioEncoderImpl::features(const Condition& c) {
   };
   if (cache_ && !c.audio_path.empty() && fs::exists(c.audio_path))
     return cache_->get(c.audio_path, options_.front_end, compute).frames;
-  const bool memo = options_.memory_cache_mb > 0 && c.audio_path.empty() && c.waveform.defined() && c.waveform.numel() > 0;
+  const bool memo =
+      options_.memory_cache_mb > 0 && c.audio_path.empty() && c.waveform.defined() && c.waveform.numel() > 0;
   if (!memo) return compute().frames;
   const auto wave = c.waveform.to(torch::kCPU, torch::kFloat32).contiguous();
   const std::string key = content_hash(std::string(static_cast<const char*>(wave.data_ptr()),
@@ -277,23 +278,21 @@ torch::Tensor BuiltinAudioEncoderImpl::normalize(const torch::Tensor& x, const t
   if (is_training() && !options_.frozen) {
     // Merge the batch's real frames into the running mean and variance (Chan et al.'s pairwise update), so the
     // statistics are those of every training frame seen so far.
-    const auto m = mask.to(torch::kFloat64).unsqueeze(-1).to(x.device());
+    // The buffers live on the module's device, where forward() has already moved x and the mask.
+    const auto m = mask.to(torch::kFloat64).unsqueeze(-1);
     const auto xd = x.to(torch::kFloat64);
     const double n = m.sum().item<double>();
     if (n > 0) {
       const auto batch_mean = (xd * m).sum(std::vector<int64_t>{0, 1}) / n;
       const auto batch_var = ((xd - batch_mean).pow(2) * m).sum(std::vector<int64_t>{0, 1}) / n;
       const double count = input_count.item<double>(), total = count + n;
-      const auto delta = batch_mean - input_mean.to(x.device());
-      const auto var = (input_var.to(x.device()) * count + batch_var * n + delta.pow(2) * (count * n / total)) / total;
-      input_mean.copy_(input_mean.to(x.device()) + delta * (n / total));
-      input_var.copy_(var);
+      const auto delta = batch_mean - input_mean;
+      input_var.copy_((input_var * count + batch_var * n + delta.pow(2) * (count * n / total)) / total);
+      input_mean.add_(delta * (n / total));
       input_count.fill_(total);
     }
   }
-  const auto mean = input_mean.to(x.device(), x.scalar_type());
-  const auto inv_std = torch::rsqrt(input_var.to(x.device(), x.scalar_type()) + 1e-5);
-  return (x - mean) * inv_std;
+  return (x - input_mean.to(x.scalar_type())) * torch::rsqrt(input_var.to(x.scalar_type()) + 1e-5);
 }
 
 EncodedCondition BuiltinAudioEncoderImpl::forward(const std::vector<const Condition*>& batch, int64_t) {

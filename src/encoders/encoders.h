@@ -11,8 +11,9 @@
 //           t < ceil(lengths[b] * frame_rate / 16000))
 // Built-in: text = word tokenizer (vocabulary built from the training captions, a file kept with the model)
 // + transformer; music = the audio front end's frames (log-mel, MFCC, chroma, onset, beat at the motion frame
-// rate) + conv + transformer; speech = 50 Hz log-mel + 2 convs + transformer (the second conv may stride). Frozen encoders run in eval mode
-// without gradients. Speech can append a learned speaker token (num_speakers > 0; paper appendix b.3).
+// rate) + conv + transformer; speech = 50 Hz log-mel + 2 convs + transformer (the second conv may stride).
+// Frozen encoders run in eval mode without gradients. Speech can append a learned speaker token (num_speakers > 0;
+// paper appendix b.3).
 #pragma once
 
 #include <cstdint>

@@ -207,12 +207,12 @@ torch::Tensor Tokenizer::raw_output(const torch::Tensor& output, const torch::Te
                       "yaw), got " + std::to_string(a.numel()));
     raw = raw.clone();
     if (root_column_ >= 0 && a.numel() == 4) {
-      auto trans = raw.narrow(-1, 0, 3), root = raw.narrow(-1, root_column_, 3);
+      auto trans = raw.narrow(-1, 0, 3), root = raw.narrow(-1, root_column_, 3);  // views into raw
       const auto yaw = a.narrow(0, 3, 1).squeeze(0).expand(raw.sizes().slice(0, raw.dim() - 2));
-      auto t2 = trans.clone(), r2 = root.clone();
-      turn(t2, r2, yaw);
-      trans.copy_(t2);
-      root.copy_(r2);
+      auto turned_trans = trans, turned_root = root;  // turn() rebinds them to new tensors
+      turn(turned_trans, turned_root, yaw);
+      trans.copy_(turned_trans);
+      root.copy_(turned_root);
     }
     raw.narrow(-1, 0, 3).add_(a.narrow(0, 0, 3));
   }
