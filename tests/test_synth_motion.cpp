@@ -1,6 +1,7 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <torch/torch.h>
 
@@ -254,10 +255,16 @@ TEST_CASE("synth gestures: strokes follow emphasised words; speakers' styles dif
       "I *really* think that this is the *best* idea we have had. Today, we *start*; tomorrow we *finish* it, "
       "and then we will *celebrate* together.";
   double amp[6] = {0}, left_share[6] = {0};
+  std::array<std::array<double, 5>, 6> posture{};  // frame 0 (at rest), metres
   for (int speaker = 0; speaker < 6; ++speaker) {
     const auto speech = synthesize_speech(text, speaker);
     const auto g = make_gestures(speech, 9);
     const auto f = frames_of(g.clip);
+    // Rest posture, unchanged by the heading: wrist heights above the pelvis, the wrists' horizontal distance,
+    // the head's horizontal offset from the pelvis and its height.
+    auto horizontal = [&](int64_t a, int64_t b) { return std::hypot(f.x(0, a, 0) - f.x(0, b, 0), f.x(0, a, 2) - f.x(0, b, 2)); };
+    posture[speaker] = {f.x(0, 20, 1) - f.x(0, 0, 1), f.x(0, 21, 1) - f.x(0, 0, 1), horizontal(20, 21), horizontal(15, 0),
+                        f.x(0, 15, 1) - f.x(0, 0, 1)};
     const auto sl = joint_speed(f, 20), sr = joint_speed(f, 21);
     std::vector<double> speed(f.t);
     for (int64_t t = 0; t < f.t; ++t) speed[t] = std::max(sl[t], sr[t]);
@@ -283,4 +290,12 @@ TEST_CASE("synth gestures: strokes follow emphasised words; speakers' styles dif
                                << left_share[2] << ", speaker 4 " << left_share[4]);
   CHECK(amp[3] > 1.5 * amp[1]);
   CHECK(left_share[2] > left_share[4] + 0.2);
+  // Each speaker's habitual posture tells them apart at rest: every pair differs by over 4 cm in some measure.
+  for (int a = 0; a < 6; ++a)
+    for (int b = a + 1; b < 6; ++b) {
+      double most = 0;
+      for (int k = 0; k < 5; ++k) most = std::max(most, std::fabs(posture[a][k] - posture[b][k]));
+      INFO("speakers " << a << " and " << b << ": largest posture difference " << most * 100 << " cm");
+      CHECK(most > 0.04);
+    }
 }

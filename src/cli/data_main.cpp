@@ -47,7 +47,11 @@ int main(int argc, char** argv) {
   int64_t clips = -1;
   synth->add_option("--out", so.out, "output folder")->required();
   synth->add_option("--domains", domains, "comma-separated: text, music, speech");
-  synth->add_option("--clips", clips, "text clips (music pieces and speech clips scale with it: /40 and /20)");
+  int64_t music_pieces = -1, speech_clips = -1;
+  synth->add_option("--clips", clips, "text clips (default 2000; music pieces and speech clips scale with it, as 48 and 384 "
+                                      "do with 2000)");
+  synth->add_option("--music-pieces", music_pieces, "music pieces (overrides the scaling of --clips)")->check(CLI::NonNegativeNumber);
+  synth->add_option("--speech-clips", speech_clips, "speech clips (overrides the scaling of --clips)")->check(CLI::NonNegativeNumber);
   synth->add_option("--seed", so.seed, "seed: the same seed gives byte-identical files");
   synth->add_option("--music-seconds", so.music_seconds, "duration of each music piece");
   synth->add_option("--preview", preview, "also draw a few clips per domain as PNG pose strips into this folder");
@@ -87,9 +91,11 @@ int main(int argc, char** argv) {
       for (std::string d; std::getline(ss, d, ',');) so.domains.push_back(d);
       if (clips >= 0) {
         so.text_clips = clips;
-        so.music_pieces = std::max<int64_t>(clips > 0 ? 1 : 0, clips / 40);
-        so.speech_clips = std::max<int64_t>(clips > 0 ? 1 : 0, clips / 20);
+        so.music_pieces = std::max<int64_t>(clips > 0 ? 1 : 0, clips * 48 / 2000);
+        so.speech_clips = std::max<int64_t>(clips > 0 ? 1 : 0, clips * 384 / 2000);
       }
+      if (music_pieces >= 0) so.music_pieces = music_pieces;
+      if (speech_clips >= 0) so.speech_clips = speech_clips;
       std::map<std::string, std::unique_ptr<ude2::Progress>> bars;
       const auto summary = ude2::synth::write_synth_world(so, [&](const std::string& domain, int64_t done, int64_t total) {
         auto& bar = bars[domain];

@@ -16,16 +16,25 @@ constexpr double kPi = 3.14159265358979323846;
 
 double uniform01(std::mt19937_64& rng) { return static_cast<double>(rng() >> 11) * (1.0 / 9007199254740992.0); }
 
-// Hands resting at the sides, and hands ready in front of the belly.
-Pose rest_pose() {
+// The speaker's resting pose (arms as the style holds them), and hands ready in front of the belly, raised from it.
+Pose rest_pose(const GestureStyle& st) {
   Pose p;
-  for (int s = 0; s < 2; ++s) { p.arm_down[s] = 1.32; p.arm_fwd[s] = 0.1; p.elbow[s] = 0.3; set_hand(p, s, HandShape::relaxed); }
+  for (int s = 0; s < 2; ++s) {
+    p.arm_down[s] = st.rest_arm_down[s];
+    p.arm_fwd[s] = st.rest_arm_fwd[s];
+    p.elbow[s] = st.rest_elbow[s];
+    set_hand(p, s, st.rest_shape);
+  }
   return p;
 }
 
 Pose ready_pose(const Pose& rest) {
   Pose p = rest;
-  for (int s = 0; s < 2; ++s) { p.arm_down[s] = 1.2; p.arm_fwd[s] = 0.45; p.elbow[s] = 1.2; }
+  for (int s = 0; s < 2; ++s) {
+    p.arm_down[s] = std::min(rest.arm_down[s], 1.2);
+    p.arm_fwd[s] = std::max(rest.arm_fwd[s], 0.45);
+    p.elbow[s] = std::max(rest.elbow[s], 1.2);
+  }
   return p;
 }
 
@@ -51,18 +60,37 @@ const std::vector<GestureStyle>& gesture_styles() {
       v[i].sway = sway;
       v[i].description = text;
     };
+    // speaker, rest arm down / forward / elbow (left, right), rest hand shape, lean, side lean, head pitch/yaw/roll
+    auto posture = [&](int i, double down_l, double down_r, double fwd_l, double fwd_r, double elbow_l,
+                       double elbow_r, HandShape shape, double lean, double side, double pitch, double yaw,
+                       double roll) {
+      GestureStyle& g = v[i];
+      g.rest_arm_down[0] = down_l; g.rest_arm_down[1] = down_r;
+      g.rest_arm_fwd[0] = fwd_l; g.rest_arm_fwd[1] = fwd_r;
+      g.rest_elbow[0] = elbow_l; g.rest_elbow[1] = elbow_r;
+      g.rest_shape = shape;
+      g.lean = lean; g.side_lean = side;
+      g.head_pitch = pitch; g.head_yaw = yaw; g.head_roll = roll;
+    };
     set(0, 0.70, 0.85, 0.10, HandShape::relaxed, HandShape::open, 0.32, 0.70, 0.50, 0.08, 0.10, 0.02,
-        "calm, right-handed, relaxed hands, moderate nods");
+        "calm, right-handed, relaxed hands, moderate nods; arms hang at the sides, head level");
+    posture(0, 1.32, 1.32, 0.10, 0.10, 0.30, 0.30, HandShape::relaxed, 0.02, 0.0, 0.0, 0.0, 0.0);
     set(1, 0.50, 0.55, 0.40, HandShape::open, HandShape::relaxed, 0.40, 0.80, 0.70, 0.10, 0.05, 0.015,
-        "restrained and slow, often both hands, few strokes");
+        "restrained and slow, often both hands, few strokes; hands held together in front, leans back, head "
+        "tilted right");
+    posture(1, 1.25, 1.25, 0.40, 0.40, 1.45, 1.45, HandShape::fist, -0.08, 0.0, -0.05, 0.0, -0.15);
     set(2, 1.00, 0.15, 0.20, HandShape::point, HandShape::fist, 0.28, 0.65, 0.45, 0.07, 0.15, 0.03,
-        "left-handed, pointing and fists, firm nods");
+        "left-handed, pointing and fists, firm nods; elbows bent at the sides, leans left, looks to the left");
+    posture(2, 1.30, 1.30, 0.05, 0.05, 0.85, 0.85, HandShape::fist, 0.0, 0.08, 0.0, 0.25, 0.0);
     set(3, 1.35, 0.60, 0.30, HandShape::open, HandShape::point, 0.22, 0.60, 0.35, 0.06, 0.20, 0.05,
-        "lively and fast, large open-handed strokes, strong nods");
+        "lively and fast, large open-handed strokes, strong nods; hands kept up in front, leans forward");
+    posture(3, 1.15, 1.15, 0.55, 0.55, 1.35, 1.35, HandShape::open, 0.15, 0.0, 0.05, 0.0, 0.0);
     set(4, 0.90, 0.90, 0.05, HandShape::point, HandShape::relaxed, 0.30, 0.70, 0.45, 0.08, 0.08, 0.025,
-        "right-handed pointer, medium size");
+        "right-handed pointer, medium size; left hand on the hip, head down");
+    posture(4, 1.00, 1.32, -0.25, 0.10, 1.70, 0.30, HandShape::fist, 0.03, 0.0, 0.22, 0.0, 0.0);
     set(5, 1.20, 0.25, 0.30, HandShape::open, HandShape::fist, 0.24, 0.60, 0.40, 0.06, 0.18, 0.04,
-        "expressive, mostly left hand, quick strokes");
+        "expressive, mostly left hand, quick strokes; arms held out from the body, leans right, looks right");
+    posture(5, 1.05, 1.05, 0.20, 0.20, 0.60, 0.60, HandShape::open, -0.03, -0.08, -0.08, -0.22, 0.10);
     return v;
   }();
   return styles;
@@ -83,7 +111,7 @@ Gestures make_gestures(const SpeechClip& speech, uint64_t seed) {
   const Skeleton skeleton = varied_skeleton(rng);
   const double duration = std::max(speech.duration, 0.2);
   const int64_t frames = std::max<int64_t>(2, std::llround(duration * kMotionFps));
-  const Pose rest = rest_pose();
+  const Pose rest = rest_pose(st);
   const Pose ready = ready_pose(rest);
   const double half = st.stroke_seconds / 2;
 
@@ -152,6 +180,11 @@ Gestures make_gestures(const SpeechClip& speech, uint64_t seed) {
   for (int64_t f = 0; f < frames; ++f) {
     const double t = f / kMotionFps;
     Pose q = poses[f];
+    q.spine_bend += st.lean;
+    q.spine_side += st.side_lean;
+    q.head_pitch += st.head_pitch;
+    q.head_yaw += st.head_yaw;
+    q.head_roll += st.head_roll;
     q.pelvis_roll += st.sway * std::sin(2 * kPi * sway_freq * t + sway_phase);
     q.spine_twist += st.sway * std::sin(2 * kPi * 0.7 * sway_freq * t);
     for (int s = 0; s < 2; ++s) q.knee[s] += 0.05 + 0.04 * std::sin(2 * kPi * sway_freq * t + sway_phase + s * kPi);

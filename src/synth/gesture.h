@@ -1,6 +1,8 @@
 // Co-speech gestures for the synthetic world (speech -> gesture): beat gestures of both hands (finger shapes
 // included), head nods and torso shifts whose strokes (wrist-speed peaks) land just before emphasised words,
-// retractions to rest in pauses, and a speaker-specific style.
+// retractions to rest in pauses, and a speaker-specific style: stroke size, tempo, handedness and hand shapes, and
+// a habitual posture (where the arms rest, how the torso leans, how the head is held) that shows in every frame,
+// as the speakers of BEAT differ most visibly in their idle posture.
 #pragma once
 
 #include <cstdint>
@@ -25,6 +27,14 @@ struct GestureStyle {
   double lead = 0.08;                         // the stroke's speed peak comes this long before the word starts
   double nod = 0.1;                           // head nod on each stroke (radians)
   double sway = 0.03;                         // torso sway while speaking (radians)
+  // Habitual posture, [left, right] where sided (radians, the Pose conventions).
+  double rest_arm_down[2] = {1.32, 1.32};     // upper arms lowered from the T-pose while resting
+  double rest_arm_fwd[2] = {0.1, 0.1};        // upper arms forward while resting
+  double rest_elbow[2] = {0.3, 0.3};          // elbows bent while resting
+  HandShape rest_shape = HandShape::relaxed;  // hands while resting
+  double lean = 0;                            // torso bent forward (< 0: leaning back)
+  double side_lean = 0;                       // torso leaning to the left (< 0: right)
+  double head_pitch = 0, head_yaw = 0, head_roll = 0;  // head held down / turned left / tilted left
   std::string description;                    // one line
 };
 

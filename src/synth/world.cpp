@@ -595,9 +595,12 @@ std::vector<std::string> write_previews(const std::string& out, const std::strin
       {"speech", fs::join(out, "speech"), ".bvh"}};
   for (const auto& [domain, dir, ext] : sources) {
     const auto files = sorted_files(dir, ext);
-    for (int i = 0; i < per_domain && i < static_cast<int>(files.size()); ++i) {
-      const MotionClip clip = read_motion(files[i]);
-      const std::string png = fs::join(preview_dir, domain + "_" + std::filesystem::path(files[i]).stem().string() + ".png");
+    // Spread over the sorted names, so that the previews show several genres and speakers.
+    const int64_t n = std::min<int64_t>(per_domain, static_cast<int64_t>(files.size()));
+    for (int64_t i = 0; i < n; ++i) {
+      const std::string& file = files[i * static_cast<int64_t>(files.size()) / n];
+      const MotionClip clip = read_motion(file);
+      const std::string png = fs::join(preview_dir, domain + "_" + std::filesystem::path(file).stem().string() + ".png");
       render_preview(clip, png, 8, domain == "text" ? "side" : "front");
       written.push_back(png);
     }

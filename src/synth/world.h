@@ -23,7 +23,7 @@ struct SynthOptions {
   std::vector<std::string> domains = {"text", "music", "speech"};  // which domains to write
   int64_t text_clips = 2000;                                   // text: motion clips (1-3 primitives each)
   int64_t music_pieces = 48;                                   // music: pieces (genres in turn) with a dance each
-  int64_t speech_clips = 96;                                   // speech: utterances (speakers in turn)
+  int64_t speech_clips = 384;                                  // speech: utterances (speakers in turn)
   uint64_t seed = 1;                                           // everything is drawn from this
   double music_seconds = 20;                                   // duration of each music piece
   int speech_sentences = 3;                                    // sentences per utterance (1..n, varies by clip)
@@ -57,7 +57,8 @@ std::vector<Primitive> text_clip_primitives(uint64_t seed, int64_t index);
 // 0.5 m fixed in the world. PNG written atomically.
 void render_preview(const MotionClip& clip, const std::string& png_path, int frames = 8,
                     const std::string& view = "side");
-// Previews of the first `per_domain` clips of each domain found under `out` into `preview_dir`; returns the paths.
+// Previews of `per_domain` clips of each domain found under `out` (spread over the sorted names) into
+// `preview_dir`; returns the paths.
 std::vector<std::string> write_previews(const std::string& out, const std::string& preview_dir, int per_domain = 3);
 
 }  // namespace ude2::synth
