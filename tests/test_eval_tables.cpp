@@ -154,12 +154,19 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   auto o = parse_options(R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": ")" + so.out +
                          R"(", "domains": ["text"]}], "evaluators": {"motion_ae": ")" + dir.file("ae") +
                          R"(", "text_motion": ")" + dir.file("tm") + R"("}, "repeats": 5, "diversity_pairs": 20,
-                         "rows": [{"name": "GT", "source": "ground_truth"}, {"name": "Shuffled", "source": "shuffled"}]}})");
-  const auto t = eval::evaluate_table(o, [](const eval::EvalRowOptions&, const std::string&) -> eval::MotionSource {
-    FAIL("no row of this table needs a source");
-    return {};
-  });
-  REQUIRE(t.rows.size() == 2);
+                         "rows": [{"name": "GT", "source": "ground_truth"}, {"name": "Shuffled", "source": "shuffled"},
+                                  {"name": "One body", "source": "tokenizer", "path": "unused"}]}})");
+  // "One body": the ground truth performed by the first item's body, as a tokenizer that decodes onto one
+  // skeleton would give it back; the world's bodies vary by up to 8% in size.
+  const auto one_body = [](const eval::EvalRowOptions&, const std::string&) -> eval::MotionSource {
+    return [](const std::vector<const Condition*>&, const std::vector<const MotionClip*>& ref, uint64_t) {
+      std::vector<MotionClip> out;
+      for (const auto* c : ref) out.push_back(retarget(*c, ref[0]->skeleton));
+      return out;
+    };
+  };
+  const auto t = eval::evaluate_table(o, one_body);
+  REQUIRE(t.rows.size() == 3);
   const auto& gt = t.rows[0].metrics;
   const auto& sh = t.rows[1].metrics;
   INFO(t.markdown);
@@ -171,4 +178,14 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   CHECK(gt.at("FID").mean == Approx(sh.at("FID").mean));
   CHECK(gt.at("R-Top3").ci95 > 0);                 // the repeats draw other batches
   CHECK(gt.at("Diversity").mean == Approx(sh.at("Diversity").mean));  // the same motions, the same pairs
+  // Performed by each item's own body again (eval.reference_skeleton, the default), "One body" is the ground
+  // truth up to rounding; left on the one body, its FID rises far above the ground truth's.
+  const auto& one = t.rows[2].metrics;
+  CHECK(one.at("FID").mean == Approx(gt.at("FID").mean).margin(1e-3));
+  CHECK(one.at("R-Top3").mean == Approx(gt.at("R-Top3").mean).margin(0.01));
+  o.reference_skeleton = false;
+  o.rows = {o.rows[0], o.rows[2]};
+  const auto kept = eval::evaluate_table(o, one_body);
+  INFO(kept.markdown);
+  CHECK(kept.rows[1].metrics.at("FID").mean > 2 * gt.at("FID").mean + 0.1);
 }

@@ -188,3 +188,42 @@ TEST_CASE("fold_root_motion moves the hips' position channels into the root, kee
   c.joint_offsets = torch::Tensor();
   CHECK(torch::equal(fold_root_motion(c).root_translation, c.root_translation));
 }
+
+TEST_CASE("retarget keeps the rotations, takes the target's offsets and scales the root by the height ratio", "[clip]") {
+  const Skeleton s = symmetric_body();  // the knees lie 0.1 + 0.4 = 0.5 below the pelvis
+  Skeleton big = s;
+  big.name = "sym8_big";
+  big.offsets = s.offsets * 1.5;       // 0.75 below
+  MotionClip c = random_clip(s, 6, 30, 11);
+  const MotionClip r = retarget(c, big);
+  CHECK(r.skeleton.name == "sym8_big");
+  CHECK(max_abs(r.rotations, c.rotations) == 0.0);
+  CHECK(max_abs(r.root_translation, c.root_translation * 1.5) < 1e-6);
+  // Every length scaled by 1.5: forward kinematics scales by 1.5 exactly.
+  CHECK(max_abs(joint_positions(r), joint_positions(c) * 1.5) < 1e-5);
+  // And back.
+  CHECK(max_abs(retarget(r, s).root_translation, c.root_translation) < 1e-6);
+
+  // Another body shape: the ratio is the standing heights' (legs 0.45 long: 0.55 / 0.5 = 1.1), not the arms'.
+  Skeleton legs = s;
+  auto off = legs.offsets.clone();
+  off[3][1] = -0.45f;
+  off[4][1] = -0.45f;
+  off[6][0] = 0.5f;  // a longer left arm changes nothing below the root
+  legs.offsets = off;
+  CHECK(max_abs(retarget(c, legs).root_translation, c.root_translation * 1.1) < 1e-6);
+
+  // Per-frame offsets keep their deviation from rest, scaled.
+  c.joint_offsets = s.offsets.unsqueeze(0).repeat({6, 1, 1});
+  c.joint_offsets[2][1][0] += 0.02f;
+  const auto jo = retarget(c, big).joint_offsets;
+  REQUIRE(jo.defined());
+  CHECK(jo[0][1][0].item<double>() == Approx(big.offsets[1][0].item<double>()));
+  CHECK(jo[2][1][0].item<double>() == Approx(big.offsets[1][0].item<double>() + 0.03).margin(1e-6));
+
+  Skeleton other = s;
+  other.name = "sym8_other";
+  other.parents[7] = 0;
+  CHECK_THROWS_WITH(retarget(c, other), Contains("retarget: skeleton 'sym8'") && Contains("'sym8_other'") &&
+                                            Contains("expected the same hierarchy"));
+}

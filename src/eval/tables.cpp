@@ -247,7 +247,21 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
       sets.push_back(gt);
       pair = derangement(n, mix(row.seed, 77));
     } else {
-      source = factory(row, o.domain);
+      auto produce = factory(row, o.domain);
+      source = [produce, &o](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
+                             uint64_t seed) {
+        auto clips = produce(cs, rs, seed);
+        if (o.reference_skeleton)
+          for (size_t i = 0; i < clips.size() && i < rs.size(); ++i)
+            if (rs[i]) {
+              try {
+                clips[i] = retarget(clips[i], rs[i]->skeleton);
+              } catch (const UserError& e) {
+                throw UserError(std::string("eval.reference_skeleton: ") + e.what() + " (or set it false)");
+              }
+            }
+        return clips;
+      };
       const int64_t s_count = row.source == "generator" ? o.sample_repeats : 1;
       for (int64_t s = 0; s < s_count; ++s) {
         auto clips = source(conditions, reference, static_cast<uint64_t>(row.seed + s));

@@ -97,6 +97,11 @@ struct EvalTableOptions {
   int64_t probe_samples = 8;           // samples per probe
   std::vector<std::string> figure_captions;  // text: Fig. 11, cosine similarity of these captions' embeddings
   int64_t load_workers = 2;
+  // Tokenizer and generator rows are performed by the body of the item's ground-truth clip (retarget(): rotations
+  // kept, offsets replaced, root translation scaled by the height ratio) before they are embedded, so that FID,
+  // Diversity and the evaluators compare motion, not body proportions (the tokenizers decode onto one skeleton,
+  // the datasets have many; HumanML3D normalises every motion to one skeleton for the same reason).
+  bool reference_skeleton = true;
 };
 
 template <class V>
@@ -119,6 +124,7 @@ void describe(V& v, EvalTableOptions& o) {
   v.field("probe_samples", o.probe_samples, config::in_range(1, 1000));
   v.field("figure_captions", o.figure_captions);
   v.field("load_workers", o.load_workers, config::in_range(1, 64));
+  v.field("reference_skeleton", o.reference_skeleton);
 }
 
 // UserError naming the key: no rows, a row without a path where it needs one, a missing evaluator the domain

@@ -1,6 +1,8 @@
 #include "motion/clip.h"
 
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "core/error.h"
 #include "motion/rotations.h"
@@ -121,6 +123,43 @@ MotionClip mirror(const MotionClip& clip) {
   if (clip.joint_offsets.defined())
     out.joint_offsets = clip.joint_offsets.index_select(1, perm.to(clip.joint_offsets.device())) *
                         pos_sign.to(clip.joint_offsets.options());
+  return out;
+}
+
+namespace {
+
+// How far the lowest joint of the rest pose lies below the root (skeleton units; offsets summed down the tree).
+double standing_height(const Skeleton& s) {
+  const auto off = s.offsets.to(torch::kDouble).contiguous();
+  const double* o = off.data_ptr<double>();
+  std::vector<double> y(static_cast<size_t>(s.num_joints()), 0.0);
+  double lowest = 0;
+  for (int64_t j = 0; j < s.num_joints(); ++j) {
+    const int64_t p = s.parents[static_cast<size_t>(j)];
+    y[static_cast<size_t>(j)] = p < 0 ? 0.0 : y[static_cast<size_t>(p)] + o[j * 3 + 1];
+    lowest = std::min(lowest, y[static_cast<size_t>(j)]);
+  }
+  return -lowest;
+}
+
+}  // namespace
+
+MotionClip retarget(const MotionClip& clip, const Skeleton& target) {
+  const Skeleton& from = clip.skeleton;
+  if (from.joints != target.joints || from.parents != target.parents)
+    throw UserError("retarget: skeleton " + quote(from.name) + " (" + std::to_string(from.num_joints()) +
+                    " joints) and " + quote(target.name) + " (" + std::to_string(target.num_joints()) +
+                    " joints) differ in their joints or hierarchy; expected the same hierarchy");
+  const double hs = standing_height(from), ht = standing_height(target);
+  const double ratio = hs > 0 && ht > 0 ? ht / hs : 1.0;
+  MotionClip out = clip;
+  out.skeleton = target;
+  out.root_translation = clip.root_translation * ratio;
+  if (clip.joint_offsets.defined()) {
+    const auto rest_from = from.offsets.to(clip.joint_offsets.dtype()).unsqueeze(0);
+    const auto rest_to = target.offsets.to(clip.joint_offsets.dtype()).unsqueeze(0);
+    out.joint_offsets = rest_to + (clip.joint_offsets - rest_from) * ratio;
+  }
   return out;
 }
 

@@ -44,6 +44,14 @@ MotionClip mirror(const MotionClip& clip);
 // other joint moves by more than `tolerance` (file units). Every joint but the (virtual) root keeps its position.
 MotionClip fold_root_motion(const MotionClip& clip, double tolerance = 1e-4);
 
+// The clip performed by another body of the same joint hierarchy: the local rotations are kept, the rest offsets
+// become `target`'s, and the root translation (and any per-frame offsets' deviation from rest) is scaled by the
+// ratio of the bodies' standing heights, h(target) / h(clip.skeleton), where h is how far the lowest joint of the
+// rest pose lies below the root, in each skeleton's own units (so strides and the root height follow the legs,
+// and the feet stay on the floor). A ratio of 1 where either height is not positive. UserError naming both
+// skeletons when their joint names or parents differ.
+MotionClip retarget(const MotionClip& clip, const Skeleton& target);
+
 // Global joint positions [T, J, 3] in skeleton units (forward kinematics of the clip).
 torch::Tensor joint_positions(const MotionClip& clip);
 
