@@ -86,7 +86,7 @@ const std::vector<GestureStyle>& gesture_styles() {
         "lively and fast, large open-handed strokes, strong nods; hands kept up in front, leans forward");
     posture(3, 1.15, 1.15, 0.55, 0.55, 1.35, 1.35, HandShape::open, 0.15, 0.0, 0.05, 0.0, 0.0);
     set(4, 0.90, 0.90, 0.05, HandShape::point, HandShape::relaxed, 0.30, 0.70, 0.45, 0.08, 0.08, 0.025,
-        "right-handed pointer, medium size; left hand on the hip, head down");
+        "right-handed pointer, medium size; left arm folded up, the hand at the chest, head down");
     posture(4, 1.00, 1.32, -0.25, 0.10, 1.70, 0.30, HandShape::fist, 0.03, 0.0, 0.22, 0.0, 0.0);
     set(5, 1.20, 0.25, 0.30, HandShape::open, HandShape::fist, 0.24, 0.60, 0.40, 0.06, 0.18, 0.04,
         "expressive, mostly left hand, quick strokes; arms held out from the body, leans right, looks right");
