@@ -43,13 +43,15 @@ int main(int argc, char** argv) {
 
   auto* synth = app.add_subcommand("synth", "generate the synthetic world: paired text, music and speech motion data");
   ude2::synth::SynthOptions so;
+  const ude2::synth::SynthOptions defaults;  // --clips scales the other domains as the defaults relate
   std::string domains = "text,music,speech", preview;
   int64_t clips = -1;
   synth->add_option("--out", so.out, "output folder")->required();
   synth->add_option("--domains", domains, "comma-separated: text, music, speech");
   int64_t music_pieces = -1, speech_clips = -1;
-  synth->add_option("--clips", clips, "text clips (default 2000; music pieces and speech clips scale with it, as 48 and 384 "
-                                      "do with 2000)");
+  synth->add_option("--clips", clips, fmt::format("text clips (default {}; music pieces and speech clips scale with it, "
+                                                  "as {} and {} do with {})", defaults.text_clips,
+                                                  defaults.music_pieces, defaults.speech_clips, defaults.text_clips));
   synth->add_option("--music-pieces", music_pieces, "music pieces (overrides the scaling of --clips)")->check(CLI::NonNegativeNumber);
   synth->add_option("--speech-clips", speech_clips, "speech clips (overrides the scaling of --clips)")->check(CLI::NonNegativeNumber);
   synth->add_option("--seed", so.seed, "seed: the same seed gives byte-identical files");
@@ -91,8 +93,11 @@ int main(int argc, char** argv) {
       for (std::string d; std::getline(ss, d, ',');) so.domains.push_back(d);
       if (clips >= 0) {
         so.text_clips = clips;
-        so.music_pieces = std::max<int64_t>(clips > 0 ? 1 : 0, clips * 48 / 2000);
-        so.speech_clips = std::max<int64_t>(clips > 0 ? 1 : 0, clips * 384 / 2000);
+        const auto scaled = [&](int64_t at_default) {
+          return std::max<int64_t>(clips > 0 ? 1 : 0, clips * at_default / defaults.text_clips);
+        };
+        so.music_pieces = scaled(defaults.music_pieces);
+        so.speech_clips = scaled(defaults.speech_clips);
       }
       if (music_pieces >= 0) so.music_pieces = music_pieces;
       if (speech_clips >= 0) so.speech_clips = speech_clips;

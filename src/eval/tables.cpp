@@ -251,15 +251,13 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
       source = [produce, &o](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
                              uint64_t seed) {
         auto clips = produce(cs, rs, seed);
-        if (o.reference_skeleton)
+        if (!o.reference_skeleton) return clips;
+        try {
           for (size_t i = 0; i < clips.size() && i < rs.size(); ++i)
-            if (rs[i]) {
-              try {
-                clips[i] = retarget(clips[i], rs[i]->skeleton);
-              } catch (const UserError& e) {
-                throw UserError(std::string("eval.reference_skeleton: ") + e.what() + " (or set it false)");
-              }
-            }
+            if (rs[i]) clips[i] = retarget(clips[i], rs[i]->skeleton);
+        } catch (const UserError& e) {
+          throw UserError(std::string("eval.reference_skeleton: ") + e.what() + " (or set it false)");
+        }
         return clips;
       };
       const int64_t s_count = row.source == "generator" ? o.sample_repeats : 1;

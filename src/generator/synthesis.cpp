@@ -9,7 +9,6 @@
 #include "core/error.h"
 #include "io/bvh.h"
 #include "io/npy.h"
-#include "motion/fk.h"
 #include "motion/rotations.h"
 
 namespace ude2::generator {
@@ -103,14 +102,6 @@ std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, i
     begin += w.new_tokens;
   }
   return out;
-}
-
-double standing_height(const Skeleton& skeleton) {
-  const int64_t j = skeleton.num_joints();
-  if (j == 0) return 0.0;
-  const auto rest = torch::eye(3).expand({1, j, 3, 3});
-  const auto fk = forward_kinematics(skeleton, rest, torch::zeros({1, 3}));
-  return std::max(0.0, -fk.positions.select(-1, 1).min().item<double>());
 }
 
 namespace {

@@ -108,9 +108,6 @@ struct SynthesisResult {
 SynthesisResult synthesize(SynthesisModel& model, const Condition& condition, const std::string& domain,
                            const SynthesisOptions& options);
 
-// The root height at which the skeleton's lowest joint touches y = 0 in the rest pose (skeleton units).
-double standing_height(const Skeleton& skeleton);
-
 // Output files of ude2-generate.
 // "out.bvh" with n == 1 -> {"out.bvh"}; n > 1 -> {"out_000.bvh", "out_001.bvh", ...}.
 std::vector<std::string> numbered_paths(const std::string& path, int64_t n);

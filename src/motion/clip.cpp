@@ -1,8 +1,6 @@
 #include "motion/clip.h"
 
-#include <algorithm>
 #include <cmath>
-#include <vector>
 
 #include "core/error.h"
 #include "motion/rotations.h"
@@ -125,24 +123,6 @@ MotionClip mirror(const MotionClip& clip) {
                         pos_sign.to(clip.joint_offsets.options());
   return out;
 }
-
-namespace {
-
-// How far the lowest joint of the rest pose lies below the root (skeleton units; offsets summed down the tree).
-double standing_height(const Skeleton& s) {
-  const auto off = s.offsets.to(torch::kDouble).contiguous();
-  const double* o = off.data_ptr<double>();
-  std::vector<double> y(static_cast<size_t>(s.num_joints()), 0.0);
-  double lowest = 0;
-  for (int64_t j = 0; j < s.num_joints(); ++j) {
-    const int64_t p = s.parents[static_cast<size_t>(j)];
-    y[static_cast<size_t>(j)] = p < 0 ? 0.0 : y[static_cast<size_t>(p)] + o[j * 3 + 1];
-    lowest = std::min(lowest, y[static_cast<size_t>(j)]);
-  }
-  return -lowest;
-}
-
-}  // namespace
 
 MotionClip retarget(const MotionClip& clip, const Skeleton& target) {
   const Skeleton& from = clip.skeleton;

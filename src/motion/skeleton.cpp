@@ -233,4 +233,17 @@ std::vector<int64_t> mirror_pairs(const Skeleton& skeleton) {
   return pair;
 }
 
+double standing_height(const Skeleton& skeleton) {
+  const auto off = skeleton.offsets.to(torch::kDouble).contiguous();
+  const double* o = off.data_ptr<double>();
+  std::vector<double> y(static_cast<size_t>(skeleton.num_joints()), 0.0);  // parents come before children
+  double lowest = 0;
+  for (int64_t j = 0; j < skeleton.num_joints(); ++j) {
+    const int64_t p = skeleton.parents[static_cast<size_t>(j)];
+    y[static_cast<size_t>(j)] = p < 0 ? 0.0 : y[static_cast<size_t>(p)] + o[j * 3 + 1];
+    lowest = std::min(lowest, y[static_cast<size_t>(j)]);
+  }
+  return -lowest;
+}
+
 }  // namespace ude2

@@ -37,6 +37,10 @@ Skeleton smplx55();
 // A preset by name ("smpl24", "smplx55"); UserError listing the presets otherwise.
 Skeleton skeleton_preset(const std::string& name);
 
+// The root height at which the skeleton's lowest joint touches y = 0 in the rest pose (skeleton units; the
+// offsets summed down the tree; 0 when no joint lies below the root).
+double standing_height(const Skeleton& skeleton);
+
 // For mirroring: the index of each joint's left/right counterpart (itself when unpaired), matched by name
 // ("left_"/"right_", "Left"/"Right", "L_"/"R_", leading "l"/"r" before an upper-case letter, ...).
 std::vector<int64_t> mirror_pairs(const Skeleton& skeleton);
