@@ -288,13 +288,116 @@ TEST_CASE("semantic enhancement term: e_c from the aggregation token or the mean
   CHECK(torch::allclose(gm->condition_embedding(outm.encoder), outm.encoder.mean));
 }
 
+TEST_CASE("time-aligned condition: hand-computed overlap weights, options and input errors", "[generator]") {
+  // Two states per token: state j covers [j - 1/2, j + 1/2) / 2 tokens. Row 1 has 3 real states of 5.
+  auto mask = torch::ones({2, 5}, torch::kBool);
+  mask[1].narrow(0, 3, 2).fill_(false);
+  const auto w = alignment_weights(mask, 2.0, 0, 4);
+  REQUIRE(w.sizes() == torch::IntArrayRef({2, 4, 5}));
+  const auto row = [&](int64_t b, int64_t i) {
+    std::vector<double> v;
+    for (int64_t j = 0; j < 5; ++j) v.push_back(w[b][i][j].item<double>());
+    return v;
+  };
+  using V = std::vector<double>;
+  const auto near = [](const V& a, const V& b) {
+    for (size_t j = 0; j < a.size(); ++j)
+      if (std::abs(a[j] - b[j]) > 1e-6) return false;
+    return true;
+  };
+  CHECK(near(row(0, 0), V{0.25, 0.5, 0.25, 0, 0}));  // token 0 = [0, 1): a quarter of state 0, all of 1, ...
+  CHECK(near(row(0, 1), V{0, 0, 0.25, 0.5, 0.25}));
+  CHECK(near(row(0, 2), V{0, 0, 0, 0, 1}));          // only the second half of state 4 reaches token 2
+  CHECK(near(row(0, 3), V{0, 0, 0, 0, 1}));          // past the states: the last one
+  CHECK(near(row(1, 0), V{0.25, 0.5, 0.25, 0, 0}));
+  CHECK(near(row(1, 1), V{0, 0, 1, 0, 0}));          // masked states 3, 4 excluded, the rest renormalised
+  CHECK(near(row(1, 3), V{0, 0, 1, 0, 0}));
+  CHECK(torch::allclose(alignment_weights(mask, 2.0, 1, 2), w.narrow(1, 1, 2)));  // positions from `start`
+  // Half a state per token: state j covers tokens [2j - 1, 2j + 1).
+  const auto h = alignment_weights(torch::ones({1, 3}, torch::kBool), 0.5, 0, 4);
+  CHECK(near({h[0][0][0].item<double>(), h[0][1][1].item<double>(), h[0][2][1].item<double>(), h[0][3][2].item<double>()},
+             V{1, 1, 1, 1}));
+  CHECK_THAT(test::error_of([&] { alignment_weights(mask, 0.0, 0, 4); }), Contains("states_per_token must be > 0"));
+
+  auto o = tiny({{"torso", "music", 8, 4}});
+  o.decoder.aligned_domains = {"dance"};
+  CHECK_THAT(test::error_of([&] { validate(o); }),
+             Contains("generator.decoder.aligned_domains[0]: 'dance' is not in generator.encoder.domains"));
+  o.decoder.aligned_domains = {"music", "music"};
+  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("'music' is listed twice"));
+  o.decoder.aligned_domains = {"music"};
+  Generator g(o);
+  auto c = condition(2, 6, "music", 3);
+  const auto tf = g->vocabulary("torso", "music").teacher_forcing({torch::tensor({1, 2}, torch::kLong),
+                                                                   torch::tensor({3, 4}, torch::kLong)}, false);
+  CHECK_THAT(test::error_of([&] { g->forward(c, {{"torso", tf.input}}); }),
+             Contains("generator.decoder.aligned_domains: 'music' conditions have no frame rate"));
+  c.frame_rate = 15.0;
+  CHECK(g->encode(c).states_per_token == Approx(2.0));  // 15 states/s over token_rate 7.5
+  CHECK(g->forward(c, {{"torso", tf.input}}).logits.at("torso").size(1) == 2);
+}
+
+TEST_CASE("a time-aligned condition teaches a tiny generator to follow the audio where cross-attention alone does not",
+          "[generator]") {
+  // Each window's token i is the code its condition carries at time i (one-hot states, two per token: state
+  // 2i + 1, centred on the token's span): a per-window permutation of 8 codes, so no fixed sequence or position table can predict it.
+  // The same budget, seed and data for both forms; measured next-token accuracy on held-out windows.
+  auto make = [](int64_t n, uint64_t seed) {
+    torch::manual_seed(seed);
+    std::vector<torch::Tensor> ids;
+    auto states = torch::zeros({n, 16, 32});
+    for (int64_t b = 0; b < n; ++b) {
+      const auto perm = torch::randperm(8, torch::kLong);
+      ids.push_back(perm);
+      for (int64_t i = 0; i < 8; ++i) states[b][2 * i + 1][perm[i].item<int64_t>()] = 3.0;
+    }
+    ConditionInput c;
+    c.states = states + 0.1 * torch::randn({n, 16, 32});
+    c.domain = "music";
+    c.frame_rate = 2.0;  // with token_rate 1: two states per token
+    return std::make_pair(c, ids);
+  };
+  const auto [train_c, train_ids] = make(64, 1);
+  const auto [test_c, test_ids] = make(32, 2);
+  std::map<bool, double> accuracy;
+  for (const bool aligned : {false, true}) {
+    torch::manual_seed(4);
+    auto o = tiny({{"torso", "music", 8, 4}});
+    o.encoder.max_length = 24;
+    o.decoder.token_rate = 1.0;
+    if (aligned) o.decoder.aligned_domains = {"music"};
+    Generator g(o);
+    const auto v = g->vocabulary("torso", "music");
+    const auto tf = v.teacher_forcing(train_ids, false);
+    torch::optim::Adam opt(g->parameters(), torch::optim::AdamOptions(3e-3));
+    for (int step = 0; step < 120; ++step) {
+      g->zero_grad(true);
+      g->losses(g->forward(train_c, {{"torso", tf.input}}), {{"torso", tf.target}}).total.backward();
+      opt.step();
+    }
+    g->eval();
+    torch::NoGradGuard no_grad;
+    const auto test_tf = v.teacher_forcing(test_ids, false);
+    const auto logits = g->forward(test_c, {{"torso", test_tf.input}}).logits.at("torso");
+    accuracy[aligned] = logits.argmax(2).eq(test_tf.target).to(torch::kFloat64).mean().item<double>();
+  }
+  INFO("next-token accuracy: cross-attention " << accuracy[false] << ", aligned " << accuracy[true]);
+  CHECK(accuracy[true] > 0.95);
+  CHECK(accuracy[true] > accuracy[false] + 0.2);
+}
+
 TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same seed", "[kvcache]") {
-  for (const std::string arch : {"cross_attention", "prefix_lm"}) {
+  for (const std::string arch : {"cross_attention", "prefix_lm", "aligned"}) {
     INFO("architecture " << arch);
     torch::manual_seed(9);
-    Generator g(tiny({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}}, arch));
+    auto o = tiny({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}},
+                  arch == "aligned" ? "cross_attention" : arch);
+    if (arch == "aligned") o.decoder.aligned_domains = {"speech"};
+    o.decoder.token_rate = 1.0;
+    Generator g(o);
     g->eval();
-    const auto c = condition(2, 5, "speech", 4, true);
+    auto c = condition(2, 5, "speech", 4, true);
+    c.frame_rate = 0.7;  // states cover 7 tokens; the tokens after take the last one
     {
       // Step-by-step cached logits match one full pass.
       torch::NoGradGuard no_grad;
@@ -303,7 +406,8 @@ TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same
                                                   {"left_hand/speech", torch::randint(0, 9, {2, 7}, torch::kLong)},
                                                   {"right_hand/speech", torch::randint(0, 9, {2, 7}, torch::kLong)}};
       const std::vector<std::string> keys = {"torso/speech", "left_hand/speech", "right_hand/speech"};
-      const auto enc = g->encoder->forward(c);
+      const auto enc = g->encode(c);
+      if (arch == "aligned") REQUIRE(enc.states_per_token == Approx(0.7));
       const auto full = g->decoder->decode(enc, keys, ids, 0, nullptr);
       DecoderCache cache;
       for (int64_t s = 0; s < 7; ++s) {

@@ -295,6 +295,12 @@ torch::Tensor BuiltinAudioEncoderImpl::normalize(const torch::Tensor& x, const t
   return (x - input_mean.to(x.scalar_type())) * torch::rsqrt(input_var.to(x.scalar_type()) + 1e-5);
 }
 
+double BuiltinAudioEncoderImpl::frame_rate() const {
+  if (speaker) return 0.0;
+  const double fps = options_.front_end.fps > 0 ? options_.front_end.fps : stft_fps(options_.front_end);
+  return fps / static_cast<double>(options_.conv_stride);
+}
+
 EncodedCondition BuiltinAudioEncoderImpl::forward(const std::vector<const Condition*>& batch, int64_t) {
   std::optional<torch::NoGradGuard> no_grad;
   if (options_.frozen) no_grad.emplace();
@@ -406,7 +412,6 @@ TorchScriptEncoderImpl::TorchScriptEncoderImpl(Domain domain, const std::string&
                     ".output_dim = " + std::to_string(output_dim_) + ")");
   }
   if (num_speakers > 0) speaker = register_module("speaker", torch::nn::Embedding(num_speakers, output_dim_));
-  (void)frame_rate_;
 }
 
 torch::Tensor TorchScriptEncoderImpl::run(const std::vector<torch::jit::IValue>& inputs, const std::string& what) {

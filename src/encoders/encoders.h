@@ -189,6 +189,9 @@ class ConditionEncoderImpl : public torch::nn::Module {
   virtual int64_t output_dim() const = 0;  // c'
   virtual Domain domain() const = 0;
   virtual bool frozen() const = 0;
+  // States per second when state t is the audio around t / frame_rate() s (the audio encoders); 0 when the
+  // states do not follow time (text, and an audio encoder that appends a speaker token after them).
+  virtual double frame_rate() const { return 0.0; }
   // Files that belong with the model (the word vocabulary), written into `dir`.
   virtual void save_assets(const std::string& dir) const {}
   // A frozen encoder stays in eval mode whatever its owner asks.
@@ -256,6 +259,7 @@ class BuiltinAudioEncoderImpl : public ConditionEncoderImpl {
   int64_t output_dim() const override { return options_.transformer.d_model; }
   Domain domain() const override { return domain_; }
   bool frozen() const override { return options_.frozen; }
+  double frame_rate() const override;  // front-end fps (STFT rate when 0) / conv_stride
   const FeatureCache* cache() const { return cache_.get(); }
   // Front-end frames [B, T, C] standardised by the running statistics (updated first when training).
   torch::Tensor normalize(const torch::Tensor& x, const torch::Tensor& mask);
@@ -299,6 +303,7 @@ class TorchScriptEncoderImpl : public ConditionEncoderImpl {
   int64_t output_dim() const override { return output_dim_; }
   Domain domain() const override { return domain_; }
   bool frozen() const override { return frozen_; }
+  double frame_rate() const override { return domain_ == Domain::text || speaker ? 0.0 : frame_rate_; }
   void train(bool on = true) override;
 
  private:

@@ -99,6 +99,7 @@ EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
   out.real = real;
   out.mask = options_.mask_padding ? real : torch::ones_like(real);
   out.aggregate = x.select(1, 0);
+  out.condition_length = tc;
   const auto w = mask.to(x.dtype()).unsqueeze(2);
   out.mean = (x.narrow(1, 1, tc) * w).sum(1) / w.sum(1).clamp_min(1.0);
   return out;

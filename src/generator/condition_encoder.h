@@ -53,6 +53,8 @@ struct ConditionInput {
   torch::Tensor mask;    // [B, Tc] bool, true = a real state (undefined: all real)
   std::string domain;    // text | music | speech | any domain of the options
   torch::Tensor speaker; // [B] int64 speaker ids in [0, num_speakers) (undefined: no auxiliary token)
+  double frame_rate = 0; // states per second when state t is the condition around t / frame_rate s (audio; the
+                         // encoder's frame_rate()); 0: the states do not follow time (text)
 };
 
 struct EncoderOutput {
@@ -61,6 +63,9 @@ struct EncoderOutput {
   torch::Tensor real;       // [B, L] bool: aggregation, real condition states and auxiliary tokens
   torch::Tensor aggregate;  // [B, d] state of the aggregation token (e_c of the official code)
   torch::Tensor mean;       // [B, d] mean state over the real condition positions (e_c of the paper, Eq. 4)
+  int64_t condition_length = 0;  // Tc: the condition states sit at memory positions 1 .. Tc
+  double states_per_token = 0;   // > 0: the decoder adds each token's time-aligned condition states (set by the
+                                 // Generator for decoder.aligned_domains: frame_rate / decoder.token_rate)
 };
 
 class ConditionEncoderImpl : public torch::nn::Module {

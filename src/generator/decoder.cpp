@@ -45,10 +45,29 @@ HeadDecoderImpl::HeadDecoderImpl(const HeadOptions& head, const TransformerOptio
   output = register_module("output", nn::Linear(t.d_model, head.codebook_size + 3));
 }
 
+torch::Tensor alignment_weights(const torch::Tensor& mask, double states_per_token, int64_t start, int64_t t) {
+  if (!mask.defined() || mask.dim() != 2 || mask.scalar_type() != torch::kBool)
+    throw UserError("alignment_weights: expected a bool mask [B, Tc]");
+  if (!(states_per_token > 0)) throw UserError("alignment_weights: states_per_token must be > 0");
+  const int64_t b = mask.size(0), tc = mask.size(1);
+  const auto opts = torch::TensorOptions(torch::kFloat64).device(mask.device());
+  const auto pos = torch::arange(start, start + t, opts).view({1, t, 1});           // token i covers [i, i + 1)
+  const auto centre = torch::arange(0, tc, opts).view({1, 1, tc}) / states_per_token;
+  const double half = 0.5 / states_per_token;
+  auto w = (torch::minimum(pos + 1.0, centre + half) - torch::maximum(pos, centre - half)).clamp_min(0.0)
+               .expand({b, t, tc}) * mask.view({b, 1, tc}).to(torch::kFloat64);
+  const auto sum = w.sum(2, /*keepdim=*/true);
+  const auto last = (mask.to(torch::kLong).sum(1) - 1).clamp_min(0);                 // [B]
+  const auto fallback = torch::nn::functional::one_hot(last, tc).to(torch::kFloat64).view({b, 1, tc});
+  w = torch::where(sum > 0, w / sum.clamp_min(1e-12), fallback.expand({b, t, tc}));
+  return w.to(torch::kFloat32);
+}
+
 HierarchicalDecoderImpl::HierarchicalDecoderImpl(const TransformerOptions& t, const DecoderOptions& o,
                                                  const std::vector<HeadOptions>& heads)
     : transformer_(t), options_(o) {
   positions_ = register_parameter("positions", torch::randn({o.max_tokens, t.d_model}) * 0.02);
+  if (!o.aligned_domains.empty()) aligned_ = register_module("aligned", nn::Linear(t.d_model, t.d_model));
   base_ = register_module("base", nn::ModuleList());
   const bool cross = o.architecture != "prefix_lm";
   for (int64_t i = 0; i < o.base_layers; ++i) base_->push_back(DecoderLayer(t, cross));
@@ -94,6 +113,14 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
     throw UserError("generator.decode: positions " + std::to_string(start) + " .. " + std::to_string(start + t - 1) +
                     " exceed generator.decoder.max_tokens " + std::to_string(options_.max_tokens));
   x = x + positions_.narrow(0, start, t).unsqueeze(0);
+  if (memory.states_per_token > 0) {
+    if (aligned_.is_empty())
+      throw UserError("generator.decode: a time-aligned condition, but generator.decoder.aligned_domains is empty");
+    const int64_t tc = memory.condition_length;
+    const auto states = memory.memory.narrow(1, 1, tc);
+    const auto w = alignment_weights(memory.real.narrow(1, 1, tc), memory.states_per_token, start, t);
+    x = x + aligned_(torch::bmm(w.to(states.dtype()), states));
+  }
 
   const bool prefix = prefix_lm();
   const int64_t p = prefix ? length : 0;

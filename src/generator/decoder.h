@@ -15,6 +15,16 @@
 // (architecture "prefix_lm", the official code's GPT): no cross-attention; the memory is prefixed to the
 // token sequence, prefix positions attend to the real prefix, tokens to the real prefix and causally to tokens.
 //
+// Time-aligned condition (decoder.aligned_domains; not in the paper, off by default). Music and speech states
+// follow the motion in time, but cross-attention must find, from the content alone, which states belong to the
+// token it predicts; with 48 pieces to learn from, it never did (the dances' BAS stayed below that of the ground
+// truth under other music). For an aligned domain the input at position i, which predicts motion token i (time
+// [i, i + 1) / token_rate s), also gets Linear(d, d) of the mean of the encoder's condition states over that
+// span: state j covers [j - 1/2, j + 1/2) / frame_rate s, each weighted by its overlap with the span, padding
+// excluded; a token past the real states takes the last one (alignment_weights). Cross-attention stays as it is.
+// Positions count from the window's first token, so a long generation's windows (decoder prefix = their
+// context, condition = the audio of context and new tokens) line up as training windows do.
+//
 // Caching. decode() takes the new positions only when given a DecoderCache: self-attention keys/values are
 // appended per layer, cross-attention keys/values of the memory computed once per layer; the prefix (prefix-LM)
 // runs once at the first call.
@@ -61,6 +71,9 @@ struct DecoderOptions {
   int64_t base_layers = 3;                       // N: shared base decoder layers (paper 6)
   int64_t head_layers = 1;                       // M: layers of each head decoder (paper 2)
   int64_t max_tokens = 256;                      // longest token sequence, SOS included (positional table)
+  std::vector<std::string> aligned_domains;      // domains whose condition states follow the motion in time and
+                                                 // are added per token (see the file comment; [] = paper)
+  double token_rate = 7.5;                       // motion tokens per second (fps / frames per token), for them
 };
 
 template <class V>
@@ -69,7 +82,15 @@ void describe(V& v, DecoderOptions& o) {
   v.field("base_layers", o.base_layers, config::in_range(0, 64));
   v.field("head_layers", o.head_layers, config::in_range(0, 64));
   v.field("max_tokens", o.max_tokens, config::in_range(2, 1 << 16));
+  v.field("aligned_domains", o.aligned_domains);
+  v.field("token_rate", o.token_rate, config::greater_than(0));
 }
+
+// Weights [B, T, Tc] of the condition states for token positions start .. start + T - 1 (rows sum to 1): state
+// j covers [j - 1/2, j + 1/2) / states_per_token tokens, weighted by its overlap with [i, i + 1), states where
+// mask [B, Tc] is false excluded; a position past every real state takes the last real one (the first when the
+// row has none).
+torch::Tensor alignment_weights(const torch::Tensor& mask, double states_per_token, int64_t start, int64_t t);
 
 // Motion-token input embedding of one vocabulary.
 class TokenEmbeddingImpl : public torch::nn::Module {
@@ -130,6 +151,7 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   TransformerOptions transformer_;
   DecoderOptions options_;
   torch::Tensor positions_;  // [max_tokens, d]
+  torch::nn::Linear aligned_{nullptr};  // d -> d, with aligned_domains only
   torch::nn::ModuleList base_{nullptr};
   std::map<std::string, HeadDecoder> heads_;  // registered as "head_<part>_<domain>"
 };

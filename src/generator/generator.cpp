@@ -62,6 +62,14 @@ void validate(const GeneratorOptions& o) {
     if (!names.insert(h.part + "_" + h.domain).second)
       throw UserError(at + ": " + quote(h.key()) + " has the parameter name of another head");
   }
+  const auto& aligned = o.decoder.aligned_domains;
+  for (size_t i = 0; i < aligned.size(); ++i) {
+    if (!domains.count(aligned[i]))
+      throw UserError("generator.decoder.aligned_domains[" + std::to_string(i) + "]: " + quote(aligned[i]) +
+                      " is not in generator.encoder.domains");
+    if (std::find(aligned.begin(), aligned.begin() + static_cast<long>(i), aligned[i]) != aligned.begin() + static_cast<long>(i))
+      throw UserError("generator.decoder.aligned_domains: " + quote(aligned[i]) + " is listed twice");
+  }
 }
 
 torch::Tensor token_loss(const torch::Tensor& logits, const torch::Tensor& target, int64_t pad) {
@@ -128,12 +136,24 @@ void GeneratorImpl::set_codebook(const std::string& part, const std::string& dom
   decoder->head(head_key(part, domain))->embedding->set_codebook(codes);
 }
 
+EncoderOutput GeneratorImpl::encode(const ConditionInput& condition) {
+  auto out = encoder->forward(condition);
+  const auto& aligned = options_.decoder.aligned_domains;
+  if (std::find(aligned.begin(), aligned.end(), condition.domain) != aligned.end()) {
+    if (!(condition.frame_rate > 0))
+      throw UserError("generator.decoder.aligned_domains: " + quote(condition.domain) +
+                      " conditions have no frame rate (its encoder's states do not follow time)");
+    out.states_per_token = condition.frame_rate / options_.decoder.token_rate;
+  }
+  return out;
+}
+
 GeneratorOutput GeneratorImpl::forward(const ConditionInput& condition,
                                        const std::map<std::string, torch::Tensor>& input) {
   GeneratorOutput out;
   out.domain = condition.domain;
   const auto ids = by_key(condition.domain, input, "generator.forward");  // checks the domain first
-  out.encoder = encoder->forward(condition);
+  out.encoder = encode(condition);
   const auto ks = keys(condition.domain);
   const auto logits = decoder->decode(out.encoder, ks, ids, 0, nullptr);
   for (const auto& p : parts(condition.domain)) out.logits[p] = logits.at(head_key(p, condition.domain));
@@ -216,7 +236,7 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   } mode_guard{this, is_training()};
   eval();
   torch::NoGradGuard no_grad;
-  const auto encoded = encoder->forward(condition);
+  const auto encoded = encode(condition);
   const int64_t b = encoded.memory.size(0);
   const auto dev = encoded.memory.device();
   const auto lopt = torch::TensorOptions(torch::kLong).device(dev);

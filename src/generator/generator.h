@@ -131,6 +131,9 @@ class GeneratorImpl : public torch::nn::Module {
   // AE, or undefined (no semantic term).
   GeneratorLosses losses(const GeneratorOutput& out, const std::map<std::string, torch::Tensor>& target,
                          const torch::Tensor& motion_embedding = {});
+  // The condition encoder's output, with the time alignment of decoder.aligned_domains (UserError for an
+  // aligned domain whose condition has no frame rate).
+  EncoderOutput encode(const ConditionInput& condition);
   // e_c of Eq. 4 (semantic.source, projected to semantic.motion_dim where that differs from d).
   torch::Tensor condition_embedding(const EncoderOutput& encoded);
   // Autoregressive generation in eval mode under NoGradGuard (the training mode is restored after).

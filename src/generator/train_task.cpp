@@ -227,6 +227,11 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
   }
   const auto& lead = tokenizers_->at(heads.front().part, heads.front().domain);
   const int64_t factor = lead.factor();
+  const auto& decoder = model_options_.generator.decoder;
+  if (!decoder.aligned_domains.empty() && std::abs(decoder.token_rate - lead.fps() / static_cast<double>(factor)) > 1e-6)
+    throw UserError("model.generator.decoder.token_rate: " + fmt::format("{}", decoder.token_rate) + ", but the tokenizers give " +
+                    fmt::format("{} fps / {} frames per token = {}", lead.fps(), factor, lead.fps() / static_cast<double>(factor)) +
+                    " tokens per second");
 
   // Items, tokenized once.
   const bool want_prior = !model_options_.motion_prior.empty();

@@ -68,6 +68,7 @@ ConditionInput UnifiedModelImpl::encode(const std::vector<const Condition*>& bat
   in.states = e.states;
   in.mask = e.mask;
   in.domain = domain;
+  in.frame_rate = enc->encoder->frame_rate();
   const int64_t speakers = options_.generator.encoder.num_speakers;
   if (speakers > 0 && domain == "speech") {
     auto ids = torch::empty({static_cast<int64_t>(batch.size())}, torch::kLong);
