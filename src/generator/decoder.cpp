@@ -67,7 +67,10 @@ HierarchicalDecoderImpl::HierarchicalDecoderImpl(const TransformerOptions& t, co
                                                  const std::vector<HeadOptions>& heads)
     : transformer_(t), options_(o) {
   positions_ = register_parameter("positions", torch::randn({o.max_tokens, t.d_model}) * 0.02);
-  if (!o.aligned_domains.empty()) aligned_ = register_module("aligned", nn::Linear(t.d_model, t.d_model));
+  if (!o.aligned_domains.empty()) {
+    aligned_ = register_module("aligned", nn::Linear(t.d_model, t.d_model));
+    aligned_global_ = register_module("aligned_global", nn::Linear(t.d_model, t.d_model));
+  }
   base_ = register_module("base", nn::ModuleList());
   const bool cross = o.architecture != "prefix_lm";
   for (int64_t i = 0; i < o.base_layers; ++i) base_->push_back(DecoderLayer(t, cross));
@@ -119,7 +122,7 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
     const int64_t tc = memory.condition_length;
     const auto states = memory.memory.narrow(1, 1, tc);
     const auto w = alignment_weights(memory.real.narrow(1, 1, tc), memory.states_per_token, start, t);
-    x = x + aligned_(torch::bmm(w.to(states.dtype()), states));
+    x = x + aligned_(torch::bmm(w.to(states.dtype()), states)) + aligned_global_(memory.aggregate).unsqueeze(1);
   }
 
   const bool prefix = prefix_lm();

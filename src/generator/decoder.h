@@ -21,7 +21,8 @@
 // truth under other music). For an aligned domain the input at position i, which predicts motion token i (time
 // [i, i + 1) / token_rate s), also gets Linear(d, d) of the mean of the encoder's condition states over that
 // span: state j covers [j - 1/2, j + 1/2) / frame_rate s, each weighted by its overlap with the span, padding
-// excluded; a token past the real states takes the last one (alignment_weights). Cross-attention stays as it is.
+// excluded; a token past the real states takes the last one (alignment_weights), and Linear(d, d) of the
+// aggregation token's state, the same at every position. Cross-attention stays as it is.
 // Positions count from the window's first token, so a long generation's windows (decoder prefix = their
 // context, condition = the audio of context and new tokens) line up as training windows do.
 //
@@ -151,7 +152,8 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   TransformerOptions transformer_;
   DecoderOptions options_;
   torch::Tensor positions_;  // [max_tokens, d]
-  torch::nn::Linear aligned_{nullptr};  // d -> d, with aligned_domains only
+  torch::nn::Linear aligned_{nullptr};         // d -> d, with aligned_domains only: the token's span
+  torch::nn::Linear aligned_global_{nullptr};  // d -> d, idem: the aggregation token's state
   torch::nn::ModuleList base_{nullptr};
   std::map<std::string, HeadDecoder> heads_;  // registered as "head_<part>_<domain>"
 };
