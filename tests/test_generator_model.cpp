@@ -294,29 +294,19 @@ TEST_CASE("time-aligned condition: hand-computed overlap weights, options and in
   mask[1].narrow(0, 3, 2).fill_(false);
   const auto w = alignment_weights(mask, 2.0, 0, 4);
   REQUIRE(w.sizes() == torch::IntArrayRef({2, 4, 5}));
-  const auto row = [&](int64_t b, int64_t i) {
-    std::vector<double> v;
-    for (int64_t j = 0; j < 5; ++j) v.push_back(w[b][i][j].item<double>());
-    return v;
+  const auto is = [](const torch::Tensor& got, std::vector<float> want) {
+    return torch::allclose(got, torch::tensor(want).view(got.sizes()), 0.0, 1e-6);
   };
-  using V = std::vector<double>;
-  const auto near = [](const V& a, const V& b) {
-    for (size_t j = 0; j < a.size(); ++j)
-      if (std::abs(a[j] - b[j]) > 1e-6) return false;
-    return true;
-  };
-  CHECK(near(row(0, 0), V{0.25, 0.5, 0.25, 0, 0}));  // token 0 = [0, 1): a quarter of state 0, all of 1, ...
-  CHECK(near(row(0, 1), V{0, 0, 0.25, 0.5, 0.25}));
-  CHECK(near(row(0, 2), V{0, 0, 0, 0, 1}));          // only the second half of state 4 reaches token 2
-  CHECK(near(row(0, 3), V{0, 0, 0, 0, 1}));          // past the states: the last one
-  CHECK(near(row(1, 0), V{0.25, 0.5, 0.25, 0, 0}));
-  CHECK(near(row(1, 1), V{0, 0, 1, 0, 0}));          // masked states 3, 4 excluded, the rest renormalised
-  CHECK(near(row(1, 3), V{0, 0, 1, 0, 0}));
+  CHECK(is(w[0][0], {0.25, 0.5, 0.25, 0, 0}));  // token 0 = [0, 1): a quarter of state 0, all of 1, ...
+  CHECK(is(w[0][1], {0, 0, 0.25, 0.5, 0.25}));
+  CHECK(is(w[0][2], {0, 0, 0, 0, 1}));          // only the second half of state 4 reaches token 2
+  CHECK(is(w[0][3], {0, 0, 0, 0, 1}));          // past the states: the last one
+  CHECK(is(w[1][0], {0.25, 0.5, 0.25, 0, 0}));
+  CHECK(is(w[1][1], {0, 0, 1, 0, 0}));          // masked states 3, 4 excluded, the rest renormalised
+  CHECK(is(w[1][3], {0, 0, 1, 0, 0}));
   CHECK(torch::allclose(alignment_weights(mask, 2.0, 1, 2), w.narrow(1, 1, 2)));  // positions from `start`
   // Half a state per token: state j covers tokens [2j - 1, 2j + 1).
-  const auto h = alignment_weights(torch::ones({1, 3}, torch::kBool), 0.5, 0, 4);
-  CHECK(near({h[0][0][0].item<double>(), h[0][1][1].item<double>(), h[0][2][1].item<double>(), h[0][3][2].item<double>()},
-             V{1, 1, 1, 1}));
+  CHECK(is(alignment_weights(torch::ones({1, 3}, torch::kBool), 0.5, 0, 4), {1, 0, 0, 0, 1, 0, 0, 1, 0, 0, 0, 1}));
   CHECK_THAT(test::error_of([&] { alignment_weights(mask, 0.0, 0, 4); }), Contains("states_per_token must be > 0"));
 
   auto o = tiny({{"torso", "music", 8, 4}});

@@ -62,13 +62,13 @@ void validate(const GeneratorOptions& o) {
     if (!names.insert(h.part + "_" + h.domain).second)
       throw UserError(at + ": " + quote(h.key()) + " has the parameter name of another head");
   }
-  const auto& aligned = o.decoder.aligned_domains;
-  for (size_t i = 0; i < aligned.size(); ++i) {
-    if (!domains.count(aligned[i]))
-      throw UserError("generator.decoder.aligned_domains[" + std::to_string(i) + "]: " + quote(aligned[i]) +
+  std::set<std::string> aligned;
+  for (size_t i = 0; i < o.decoder.aligned_domains.size(); ++i) {
+    const auto& d = o.decoder.aligned_domains[i];
+    if (!domains.count(d))
+      throw UserError("generator.decoder.aligned_domains[" + std::to_string(i) + "]: " + quote(d) +
                       " is not in generator.encoder.domains");
-    if (std::find(aligned.begin(), aligned.begin() + static_cast<long>(i), aligned[i]) != aligned.begin() + static_cast<long>(i))
-      throw UserError("generator.decoder.aligned_domains: " + quote(aligned[i]) + " is listed twice");
+    if (!aligned.insert(d).second) throw UserError("generator.decoder.aligned_domains: " + quote(d) + " is listed twice");
   }
 }
 
