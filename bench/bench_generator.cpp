@@ -11,7 +11,10 @@
 // decoded by paper-scale tokenizers (torso two-stage VQ-VAE width 512 with the 256/512/1024 U-Net, hands width
 // 512) with its context, seams re-anchored; the condition states stand in for HuBERT + adapter (random, 50 Hz
 // of the segment), so the time is the generator + tokenizers, not the speech encoder.
-// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long].
+// Table 1 is measured for both part streams (decoder.part_streams): "own" (the paper's: the base decoder runs over
+// each part's own tokens, 3 x the rows) and "joint" (ours: over their sum); the long-generation table uses "own".
+// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long]
+//                             [streams=own,joint].
 // Prints Markdown tables of medians.
 #include <torch/torch.h>
 
@@ -147,15 +150,17 @@ int main(int argc, char** argv) {
   at::set_num_interop_threads(1);
   const double seconds = 10.0;
   const int64_t tokens = 75, states = 500;
-  torch::manual_seed(1);
+  std::vector<std::string> streams;
+  for (std::string rest = argc > 5 ? argv[5] : "own,joint"; !rest.empty();) {
+    const auto comma = rest.find(',');
+    streams.push_back(rest.substr(0, comma));
+    rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
+  }
   auto o = paper_scale_options();
   o.encoder.num_speakers = 4;
   o.transformer.dropout = 0.0;
-  Generator model(o);
-  model->eval();
-  int64_t params = 0;
-  for (const auto& p : model->parameters()) params += p.numel();
   ConditionInput c;
+  torch::manual_seed(3);
   c.states = torch::randn({1, states, o.transformer.d_model});
   c.mask = torch::ones({1, states}, torch::kBool);
   c.domain = "speech";
@@ -167,32 +172,45 @@ int main(int argc, char** argv) {
   go.sampling.sas_temperature = 2.0;
 
   if (tables != "long") {
-    std::printf("Paper-scale generator (%.1fM parameters): %.0f s of speech-driven whole-body motion = %lld tokens x 3 "
-                "parts (torso, left hand, right hand), condition %lld states + speaker (memory %lld); batch 1, "
-                "semantic-aware sampling; median of %d runs\n\n",
-                params / 1e6, seconds, static_cast<long long>(tokens), static_cast<long long>(states),
-                static_cast<long long>(o.encoder.max_length), reps);
-    std::printf("| KV cache | threads | generate 10 s (ms) | per token step (ms) | real-time factor | same tokens |\n");
-    std::printf("|---|---|---|---|---|---|\n");
-    for (const int threads : thread_counts) {
-      at::set_num_threads(threads);
-      torch::Tensor reference;
-      for (const bool cache : {true, false}) {
-        go.use_cache = cache;
-        model->generate(c, go);  // warm-up
-        std::vector<double> ms;
-        GenerateResult r;
-        for (int i = 0; i < reps; ++i) {
-          const auto t0 = std::chrono::steady_clock::now();
-          r = model->generate(c, go);
-          ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    bool header = false;
+    for (const auto& stream : streams) {
+      o.decoder.part_streams = stream;
+      torch::manual_seed(1);
+      Generator model(o);
+      model->eval();
+      if (!header) {
+        int64_t params = 0;
+        for (const auto& p : model->parameters()) params += p.numel();
+        std::printf("Paper-scale generator (%.1fM parameters): %.0f s of speech-driven whole-body motion = %lld tokens "
+                    "x 3 parts (torso, left hand, right hand), condition %lld states + speaker (memory %lld); batch 1, "
+                    "semantic-aware sampling; median of %d runs\n\n",
+                    params / 1e6, seconds, static_cast<long long>(tokens), static_cast<long long>(states),
+                    static_cast<long long>(o.encoder.max_length), reps);
+        std::printf("| part streams | KV cache | threads | generate 10 s (ms) | per token step (ms) | real-time factor | "
+                    "same tokens |\n");
+        std::printf("|---|---|---|---|---|---|---|\n");
+        header = true;
+      }
+      for (const int threads : thread_counts) {
+        at::set_num_threads(threads);
+        torch::Tensor reference;
+        for (const bool cache : {true, false}) {
+          go.use_cache = cache;
+          model->generate(c, go);  // warm-up
+          std::vector<double> ms;
+          GenerateResult r;
+          for (int i = 0; i < reps; ++i) {
+            const auto t0 = std::chrono::steady_clock::now();
+            r = model->generate(c, go);
+            ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+          }
+          if (cache) reference = r.ids.at("torso");
+          const bool same = torch::equal(reference, r.ids.at("torso")) &&
+                            r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
+          const double m = median(ms);
+          std::printf("| %s | %s | %d | %.0f | %.2f | %.1f | %s |\n", stream.c_str(), cache ? "yes" : "no", threads, m,
+                      m / tokens, seconds / (m / 1000.0), same ? "yes" : "NO");
         }
-        if (cache) reference = r.ids.at("torso");
-        const bool same = torch::equal(reference, r.ids.at("torso")) &&
-                          r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
-        const double m = median(ms);
-        std::printf("| %s | %d | %.0f | %.2f | %.1f | %s |\n", cache ? "yes" : "no", threads, m, m / tokens,
-                    seconds / (m / 1000.0), same ? "yes" : "NO");
       }
     }
   }

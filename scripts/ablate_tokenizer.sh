@@ -2,17 +2,22 @@
 # Table 4 of the paper for one dataset: the 2 x 2 of {two-stage decoder, weight re-initialisation} for the torso
 # tokenizer, trained with the same config, budget (steps) and seed, evaluated on the held-out test split.
 #   bash scripts/ablate_tokenizer.sh DATASET [--steps N] [--seed S] [--out DIR] [--threads T] [--jobs J] [--resume]
+#                                    [--motion-ae DIR] [--set KEY=VALUE ...]
 # --jobs J trains J variants at once (each with --threads T, default 1 then): on 2 cores two single-threaded
 # runs beat one two-threaded run, and a loaded machine makes two-threaded OpenMP runs crawl.
 # DATASET: bandai (../shared/data/bandai-namco-2), synth (the synthetic world), or a config file.
-# Prints a Markdown table; each variant's run, eval JSON and Fig. 12 PNG stay under DIR/<variant>/.
+# --motion-ae DIR adds the reconstruction FID (whole clips, in that motion AE's space: the paper's Table 4 FID);
+# --set passes an override to every variant's training (e.g. --set model.canonical_facing=false for the paper's
+# world-frame windows; configs/bandai/tokenizers/torso_text_paper.json is the paper's tokenizer at paper scale).
+# Prints a Markdown table (tiled MPJPE/MPJVE/MPJAE, whole-clip MPJPE with one anchor per clip, FID); each variant's
+# run, eval JSON and Fig. 12 PNG stay under DIR/<variant>/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-usage() { echo "usage: $0 DATASET [--steps N] [--seed S] [--out DIR] [--threads T] [--jobs J] [--resume]" >&2; exit 2; }
+usage() { echo "usage: $0 DATASET [--steps N] [--seed S] [--out DIR] [--threads T] [--jobs J] [--resume] [--motion-ae DIR] [--set K=V ...]" >&2; exit 2; }
 [ $# -ge 1 ] || usage
 dataset=$1; shift
-steps=""; seed=1; out=""; threads=""; jobs=1; resume=0
+steps=""; seed=1; out=""; threads=""; jobs=1; resume=0; motion_ae=""; extra=()
 while [ $# -gt 0 ]; do
   case $1 in
     --steps) steps=$2; shift 2 ;;
@@ -21,6 +26,8 @@ while [ $# -gt 0 ]; do
     --threads) threads=$2; shift 2 ;;
     --jobs) jobs=$2; shift 2 ;;
     --resume) resume=1; shift ;;
+    --motion-ae) motion_ae=$2; shift 2 ;;
+    --set) extra+=(--set "$2"); shift 2 ;;
     *) echo "error: ablate_tokenizer.sh: unknown option '$1'" >&2; usage ;;
   esac
 done
@@ -49,6 +56,7 @@ train_variant() {
   local sets=(--set "run.out_dir=$run" --set "run.name=$variant" --set "run.seed=$seed" --set "run.threads=$threads"
               --set "model.two_stage=$two_stage" --set "model.quantizer.reinit.enabled=$reinit")
   [ -z "$steps" ] || sets+=(--set "train.max_steps=$steps")
+  sets+=("${extra[@]}")
   local start
   start=$(date +%s)
   build/bin/ude2-train --config "$config" "${sets[@]}" > "$run/train.out" 2>&1 ||
@@ -72,19 +80,24 @@ for v in "${variants[@]}"; do
   variant="two_stage-${two_stage}_reinit-${reinit}"
   run="$out/$variant"
   echo "== $variant: evaluating the best checkpoint (val MPJPE) on the test split" >&2
+  fid_args=()
+  [ -z "$motion_ae" ] || fid_args=(--motion-ae "$motion_ae")
   build/bin/ude2-eval --log-level warn tokenizer --checkpoint "$run" --which best --split test \
-    --out "$run/eval" --json "$run/eval/report.json" >&2
+    --out "$run/eval" --json "$run/eval/report.json" "${fid_args[@]}" >&2
   j="$run/eval/report.json"
-  rows+=("$(printf '| %s | %s | %.4f | %.5f | %.5f | %.1f%% | %.1f | %s | %ss |' \
+  fid=$(num "$j" fid); fid=${fid:--}
+  [ "$fid" = - ] || fid=$(printf '%.4f' "$fid")
+  rows+=("$(printf '| %s | %s | %.4f | %.4f | %.5f | %.5f | %s | %.1f%% | %.1f | %s | %ss |' \
     "$([ $two_stage = true ] && echo yes || echo no)" "$([ $reinit = true ] && echo yes || echo no)" \
-    "$(num "$j" mpjpe)" "$(num "$j" mpjve)" "$(num "$j" mpjae)" \
+    "$(num "$j" mpjpe)" "$(num "$j" whole_clip_mpjpe)" "$(num "$j" mpjve)" "$(num "$j" mpjae)" "$fid" \
     "$(awk "BEGIN {print 100 * $(num "$j" activation_rate)}")" "$(num "$j" perplexity)" "$(num "$j" step)" \
     "$(cat "$run/train_seconds")")")
 done
 
 echo
-echo "Table 4 ($name, test split, seed $seed): MPJPE in metres, MPJVE m/frame, MPJAE m/frame^2"
+echo "Table 4 ($name, test split, seed $seed${extra[*]:+, ${extra[*]}}): MPJPE (tiled) and whole-clip MPJPE in metres," \
+  "MPJVE m/frame, MPJAE m/frame^2, FID${motion_ae:+ in the space of $motion_ae}"
 echo
-echo "| Two-stage | Re-init | MPJPE | MPJVE | MPJAE | code activation | perplexity | best step | train time |"
-echo "|---|---|---|---|---|---|---|---|---|"
+echo "| Two-stage | Re-init | MPJPE | whole-clip MPJPE | MPJVE | MPJAE | FID | code activation | perplexity | best step | train time |"
+echo "|---|---|---|---|---|---|---|---|---|---|---|"
 printf '%s\n' "${rows[@]}"

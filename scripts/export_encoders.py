@@ -18,15 +18,27 @@ file and the config key):
       forward(waveform: Tensor[B, N] float32, lengths: Tensor[B] int64) -> Tensor[B, T', output_dim] float32
       waveform is mono 16 kHz in [-1, 1], zero-padded after each clip's `lengths[b]` samples; the output has
       `frame_rate` states per second (ude2 masks state t of clip b when t >= ceil(lengths[b] * frame_rate / 16000)).
-      HuBERT: 50 states/s, 1024 wide for large (768 for base). MERT-v1 (a public MTR-like music encoder)
-      works at 24 kHz: the wrapper resamples inside, 75 states/s, 768 wide.
+      HuBERT: 50 states/s, 1024 wide for large (768 for base).
+
+The music encoder. The paper uses MTR (Doh et al., a music-text joint embedding); it has no packaged release that
+loads by name, so `music` exports MERT-v1-95M (m-a-p, a public self-supervised music encoder on the same kind of
+audio) as the stand-in: it works at 24 kHz (the wrapper resamples inside), 75 states/s, 768 wide. The paper-scale
+generator config and the AIST++ MDSC evaluator config both read it from models/music.pt at 75 states/s. A user
+with MTR's own code wraps its audio tower to the contract and exports it with `module` to the same file (and sets
+output_dim / frame_rate to its values).
 
 Usage:
   python3 scripts/export_encoders.py clip   --out models/clip_text.pt [--model ViT-B/32]
   python3 scripts/export_encoders.py hubert --out models/hubert.pt    [--model facebook/hubert-large-ll60k]
-  python3 scripts/export_encoders.py music  --out models/mert.pt      [--model m-a-p/MERT-v1-95M]
+  python3 scripts/export_encoders.py music  --out models/music.pt     [--model m-a-p/MERT-v1-95M]
   python3 scripts/export_encoders.py module --out models/x.pt --kind speech --factory pkg.mod:make --output-dim 768
       (--factory names a function returning an nn.Module that already follows the audio contract)
+  python3 scripts/export_encoders.py random --out F.pt --kind text|music|speech --output-dim D [--frame-rate R]
+                                            [--seed S] [--probe DIR]
+      a randomly initialised module of the contract (needs only torch: the tests use it to prove the contract
+      across the language boundary, and it lets the paper configs run before real weights are at hand);
+      --probe writes DIR/input.npy (and DIR/lengths.npy for audio) and DIR/output.npy: the module's output on a
+      fixed input, computed here, for the loader on the other side to reproduce
 """
 import argparse
 import json
@@ -170,20 +182,93 @@ def export_module(args):
                           args.frame_rate)
 
 
+def random_module(torch, kind, output_dim, frame_rate, seed):
+    """A small randomly initialised module that follows the `kind` contract exactly."""
+    torch.manual_seed(seed)
+    width = 32
+
+    class Text(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.embed = torch.nn.Embedding(49408, width)
+            self.position = torch.nn.Parameter(torch.randn(77, width) * 0.1)
+            self.mix = torch.nn.Linear(width, width)
+            self.out = torch.nn.Linear(width, output_dim)
+
+        def forward(self, ids):
+            x = self.embed(ids) + self.position
+            # causal running mean, as CLIP's states depend only on the tokens up to each position
+            steps = torch.arange(1, ids.shape[1] + 1, dtype=x.dtype).view(1, -1, 1)
+            x = torch.cumsum(torch.tanh(self.mix(x)), dim=1) / steps
+            return self.out(x)
+
+    class Audio(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.hop = int(round(16000 / frame_rate))
+            self.frame = torch.nn.Linear(self.hop, width)
+            self.out = torch.nn.Linear(width, output_dim)
+
+        def forward(self, waveform, lengths):
+            b, n = waveform.shape
+            t = (n + self.hop - 1) // self.hop
+            padded = torch.nn.functional.pad(waveform, (0, t * self.hop - n))
+            steps = torch.arange(t * self.hop).unsqueeze(0)
+            padded = padded * (steps < lengths.unsqueeze(1)).to(padded.dtype)
+            frames = padded.view(b, t, self.hop)
+            return self.out(torch.tanh(self.frame(frames)))
+
+    return Text() if kind == "text" else Audio()
+
+
+def export_random(args):
+    torch = _torch()
+    module = random_module(torch, args.kind, args.output_dim, args.frame_rate, args.seed)
+    if args.kind == "text":
+        ids = torch.zeros(2, 77, dtype=torch.long)
+        ids[0, :4] = torch.tensor([49406, 320, 2533, 49407])
+        ids[1, :3] = torch.tensor([49406, 1929, 49407])
+        inputs = (ids,)
+        _check_and_report(torch, module, args.out, inputs, "text", args.output_dim)
+    else:
+        gen = torch.Generator().manual_seed(args.seed + 1)
+        wave = torch.randn(2, 16000, generator=gen) * 0.1
+        inputs = (wave, torch.tensor([16000, 9000]))
+        _check_and_report(torch, module, args.out, inputs, args.kind, args.output_dim, args.frame_rate)
+    if args.probe:
+        import os
+        import numpy
+        os.makedirs(args.probe, exist_ok=True)
+        loaded = torch.jit.load(args.out)
+        with torch.no_grad():
+            out = loaded(*inputs)
+        numpy.save(os.path.join(args.probe, "input.npy"), inputs[0].numpy())
+        if len(inputs) > 1:
+            numpy.save(os.path.join(args.probe, "lengths.npy"), inputs[1].numpy())
+        numpy.save(os.path.join(args.probe, "output.npy"), out.numpy())
+        print(f"wrote the probe {args.probe}/input.npy -> output.npy {tuple(out.shape)}")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)
-    for name in ("clip", "hubert", "music", "module"):
+    for name in ("clip", "hubert", "music", "module", "random"):
         s = sub.add_parser(name)
         s.add_argument("--out", required=True, help="TorchScript file to write")
-        s.add_argument("--model", default=None, help="model name for the package that provides it")
+        if name != "random":
+            s.add_argument("--model", default=None, help="model name for the package that provides it")
         if name == "module":
             s.add_argument("--factory", required=True, help="module:function returning an nn.Module")
+        if name in ("module", "random"):
             s.add_argument("--kind", required=True, choices=["text", "music", "speech"])
             s.add_argument("--output-dim", type=int, required=True)
             s.add_argument("--frame-rate", type=float, default=50.0)
+        if name == "random":
+            s.add_argument("--seed", type=int, default=1)
+            s.add_argument("--probe", default=None, help="folder for input.npy / output.npy")
     args = p.parse_args()
-    {"clip": export_clip, "hubert": export_hubert, "music": export_music, "module": export_module}[args.what](args)
+    {"clip": export_clip, "hubert": export_hubert, "music": export_music, "module": export_module,
+     "random": export_random}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,9 @@ packages=(
   fluidsynth libfluidsynth-dev fluid-soundfont-gm flite flite1-dev
   # benchmarks: assimp's BVH importer is the comparison point for BVH loading
   libassimp-dev
+  # tests: scripts/export_encoders.py writes TorchScript encoders with Debian's PyTorch (the same LibTorch 1.13),
+  # proving the file contract across the language boundary
+  python3-torch
 )
 
 missing=()

@@ -40,5 +40,9 @@ MotionClip random_clip(const Skeleton& s, int64_t frames, uint64_t seed, double 
                        double rotation_scale = 0.3, double step = 0.01);
 // ../shared/data, or "" when absent.
 std::string shared_data();
+// A skeleton in BEAT v0.2.1's BVH layout (REFERENCE section 6): its 75 joints by name and in file order (Hips,
+// spine, neck and head, then per side R then L the shoulder, arm, forearm, hand and 23 finger joints, then the
+// legs), an End Site under each leaf; centimetre offsets of a plausible body (BEAT's own are not published here).
+Skeleton beat_skeleton();
 
 }  // namespace ude2::test

@@ -14,6 +14,7 @@
 #include "io/npy.h"
 #include "io/pickle.h"
 #include "io/textgrid.h"
+#include "motion/parts.h"
 #include "synth/world.h"
 
 using namespace ude2;
@@ -167,6 +168,32 @@ TEST_CASE("BEAT layout: BVH + wav + TextGrid, speaker from the name, 120 -> 30 f
   REQUIRE(s.condition.words.size() == 2);
   CHECK(s.condition.words[0].text == "hello");
   CHECK(s.condition.words[1].start == Approx(0.9));
+}
+
+TEST_CASE("BEAT: the paper's speakers only (data.datasets[].speakers), BEAT's own BVH skeleton with hands", "[data]") {
+  test::TempDir dir("data-beat-speakers");
+  const int rate = 16000;
+  const Skeleton beat = test::beat_skeleton();
+  for (const char* name : {"2_scott_0_1_1", "3_solomon_0_1_1", "4_lawrence_0_2_2"}) {
+    io::write_wav(dir.file(std::string(name) + ".wav"), torch::zeros({rate}), rate);
+    io::write_bvh(dir.file(std::string(name) + ".bvh"), test::random_clip(beat, 120, 5, 120.0, 0.1));
+  }
+  auto all = open_dataset(options("beat", dir.path()), "data.datasets[0]");
+  CHECK(all->index().size() == 3);
+  auto o = options("beat", dir.path());
+  o.speakers = {2, 4, 6, 8};
+  auto paper = open_dataset(o, "data.datasets[0]");
+  REQUIRE(paper->index().size() == 2);
+  for (const auto& r : paper->index()) CHECK((r.speaker == 2 || r.speaker == 4));
+  const auto s = paper->load(paper->index()[0]);
+  CHECK(s.clip.fps == 30.0);
+  CHECK(s.clip.num_frames() == 30);
+  const auto parts = default_parts(s.clip.skeleton);  // read back from BEAT's layout: torso and both hands
+  REQUIRE(parts.size() == 3);
+  CHECK(parts[1].joints.size() == 18);
+  o.speakers = {9};
+  CHECK_THAT(test::error_of([&] { open_dataset(o, "data.datasets[0]"); }),
+             Contains("no BEAT pairs") && Contains("of the speakers in data.datasets[0].speakers"));
 }
 
 TEST_CASE("a dataset config pointing at a missing folder is a user error naming the key", "[data]") {

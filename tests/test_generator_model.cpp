@@ -376,12 +376,65 @@ TEST_CASE("a time-aligned condition teaches a tiny generator to follow the audio
   CHECK(accuracy[true] > accuracy[false] + 0.2);
 }
 
-TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same seed", "[kvcache]") {
-  for (const std::string arch : {"cross_attention", "prefix_lm", "aligned"}) {
+TEST_CASE("part streams: 'own' conditions each part on its own past tokens only (paper Eq. 3), 'joint' on all",
+          "[generator]") {
+  for (const std::string arch : {"cross_attention", "prefix_lm"}) {
     INFO("architecture " << arch);
+    std::map<std::string, std::map<std::string, torch::Tensor>> by_streams;
+    for (const std::string streams : {"own", "joint"}) {
+      INFO("part streams " << streams);
+      torch::manual_seed(5);
+      auto o = tiny({{"torso", "text", 8, 4}, {"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4},
+                     {"right_hand", "speech", 6, 4}}, arch);
+      o.decoder.part_streams = streams;
+      Generator g(o);
+      g->eval();
+      torch::NoGradGuard no_grad;
+      const std::vector<std::string> keys = {"torso/speech", "left_hand/speech", "right_hand/speech"};
+      const auto enc = g->encode(condition(2, 5, "speech", 4, true));
+      torch::manual_seed(2);
+      std::map<std::string, torch::Tensor> ids = {{"torso/speech", torch::randint(0, 11, {2, 6}, torch::kLong)},
+                                                  {"left_hand/speech", torch::randint(0, 9, {2, 6}, torch::kLong)},
+                                                  {"right_hand/speech", torch::randint(0, 9, {2, 6}, torch::kLong)}};
+      const auto base = g->decoder->decode(enc, keys, ids, 0, nullptr);
+      // Other tokens for the hands from position 2 on.
+      auto other = ids;
+      other["left_hand/speech"].narrow(1, 2, 4).fill_(3);
+      other["right_hand/speech"].narrow(1, 2, 4).fill_(1);
+      const auto moved = g->decoder->decode(enc, keys, other, 0, nullptr);
+      const auto torso_same = torch::allclose(moved.at("torso/speech"), base.at("torso/speech"), 1e-6, 1e-6);
+      // Positions before the change see the same past in both forms (causality).
+      CHECK(torch::allclose(moved.at("left_hand/speech").narrow(1, 0, 2), base.at("left_hand/speech").narrow(1, 0, 2),
+                            1e-6, 1e-6));
+      if (streams == "own") {
+        CHECK(torso_same);  // the torso head never reads the hands' tokens
+      } else {
+        CHECK_FALSE(torso_same);  // the joint stream sums them into the torso's input
+        CHECK(torch::allclose(moved.at("torso/speech").narrow(1, 0, 2), base.at("torso/speech").narrow(1, 0, 2), 1e-6,
+                              1e-6));
+      }
+      // A domain with one part computes the same in both forms (the parameters are the same: same seed, same names).
+      const auto text_enc = g->encode(condition(2, 5, "text", 6));
+      by_streams[streams]["text"] =
+          g->decoder->decode(text_enc, {"torso/text"}, {{"torso/text", ids.at("torso/speech")}}, 0, nullptr)
+              .at("torso/text");
+    }
+    CHECK(torch::allclose(by_streams["own"]["text"], by_streams["joint"]["text"], 1e-6, 1e-6));
+  }
+  const auto bad = config::from_string(R"({"decoder": {"part_streams": "both"}})", "generator.json");
+  CHECK_THAT(test::error_of([&] { config::parse<GeneratorOptions>(bad); }),
+             Contains("decoder.part_streams") && Contains("both"));
+}
+
+TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same seed", "[kvcache]") {
+  for (const std::string variant : {"cross_attention", "prefix_lm", "aligned", "own", "own_prefix_lm", "own_aligned"}) {
+    INFO("variant " << variant);
+    const bool own = variant.rfind("own", 0) == 0;
+    const std::string arch = own ? (variant == "own" ? "cross_attention" : variant.substr(4)) : variant;
     torch::manual_seed(9);
     auto o = tiny({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}},
                   arch == "aligned" ? "cross_attention" : arch);
+    if (own) o.decoder.part_streams = "own";
     if (arch == "aligned") o.decoder.aligned_domains = {"speech"};
     o.decoder.token_rate = 1.0;
     Generator g(o);

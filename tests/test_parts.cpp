@@ -2,6 +2,8 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
+
 #include "helpers.h"
 #include "motion/parts.h"
 
@@ -103,4 +105,51 @@ TEST_CASE("normaliser: standardises, PCA keeps low-rank hands, save/load round t
   PartNormalizer seven(hand, RootMode::offsets);
   CHECK_THROWS_WITH(seven.load(dir.file("left_hand.pt")), Contains("stats have 12 dimensions") && Contains("expects 7"));
   CHECK_THROWS_WITH(wrong.load(dir.file("absent.pt")), Contains("absent.pt: no such file"));
+}
+
+TEST_CASE("BEAT's BVH skeleton gets hand parts by joint name: the 18 finger joints below each wrist", "[parts]") {
+  const Skeleton s = test::beat_skeleton();
+  int64_t channels = 0;
+  for (int64_t j = 0; j < s.num_joints(); ++j) channels += s.is_end_site(j) ? 0 : 1;
+  REQUIRE(channels == 75);  // BEAT v0.2.1: 75 joints, 228 values per frame
+  const auto parts = default_parts(s);
+  REQUIRE(parts.size() == 3);
+  CHECK(parts[0].name == "torso");
+  CHECK(parts[0].root);
+  CHECK(parts[1].name == "left_hand");
+  CHECK(parts[2].name == "right_hand");
+  CHECK(parts[1].pca_components == 12);
+  // The field's beat_141 subset per hand: M1-M3, R, R1-R3, P, P1-P3, I, I1-I3, T1-T3; the tips (x4) are in no part.
+  const std::vector<std::string> left = {"LHandM1", "LHandM2", "LHandM3", "LHandR",  "LHandR1", "LHandR2",
+                                         "LHandR3", "LHandP",  "LHandP1", "LHandP2", "LHandP3", "LHandI",
+                                         "LHandI1", "LHandI2", "LHandI3", "LHandT1", "LHandT2", "LHandT3"};
+  CHECK(parts[1].joints == left);
+  CHECK(parts[2].joints.size() == 18);
+  CHECK(parts[2].joints.front() == "RHandM1");
+  const auto& torso = parts[0].joints;
+  CHECK(torso.size() == 75 - 2 * 23);  // every joint but the fingers (tips included)
+  CHECK(std::find(torso.begin(), torso.end(), "LHand") != torso.end());    // the wrist stays in the torso
+  CHECK(std::find(torso.begin(), torso.end(), "LHandM4") == torso.end());  // a finger tip is in no part
+  CHECK(std::find(torso.begin(), torso.end(), "HeadEnd") != torso.end());
+  // The hands' features invert into the clip like SMPL-X's.
+  const auto clip = random_clip(s, 12, 3);
+  const auto f = part_features(clip, parts[1], RootMode::global);
+  CHECK(f.size(1) == 54);
+  MotionClip back = clip;
+  back.rotations = torch::zeros_like(clip.rotations);
+  apply_part_features(back, parts[1], f, RootMode::global, torch::zeros({3}));
+  CHECK(torch::allclose(part_features(back, parts[1], RootMode::global), f));
+}
+
+TEST_CASE("a skeleton with too few finger joints stays one torso part", "[parts]") {
+  // CMU's layout: LeftHand -> LeftFingerBase -> LeftHandIndex1 (a tip) and LThumb (a tip): one finger joint a hand.
+  Skeleton s;
+  s.name = "cmu_like";
+  s.joints = {"Hips", "LeftHand", "LeftFingerBase", "LeftHandIndex1", "LThumb", "RightHand", "RightFingerBase",
+              "RightHandIndex1", "RThumb"};
+  s.parents = {-1, 0, 1, 2, 1, 0, 5, 6, 5};
+  s.offsets = torch::ones({9, 3});
+  const auto parts = default_parts(s);
+  REQUIRE(parts.size() == 1);
+  CHECK(parts[0].joints.size() == 9);
 }

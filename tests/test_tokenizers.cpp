@@ -4,6 +4,7 @@
 
 #include <torch/torch.h>
 
+#include "core/config.h"
 #include "core/fs.h"
 #include "helpers.h"
 #include "io/bvh.h"
@@ -70,6 +71,54 @@ TEST_CASE("nearest code by one matmul equals the brute-force search", "[quantize
   // The forward returns the chosen codes themselves.
   const auto out = q->forward(z.t().unsqueeze(0));
   CHECK(torch::allclose(out.quantized.squeeze(0).t(), book.index_select(0, ids)));
+}
+
+TEST_CASE("codebook start: the first training batch (data) or U(-1/K, 1/K) kept (uniform, the official code)",
+          "[quantizer]") {
+  for (const std::string init : {"data", "uniform"}) {
+    INFO("init " << init);
+    torch::manual_seed(4);
+    auto o = small_quantizer(16, 3);
+    o.init = init;
+    Quantizer q(o);
+    const auto before = q->codebook().detach().clone();
+    CHECK(before.abs().max().item<double>() <= 1.0 / 16);  // both start uniform in +-1/K
+    const auto z = torch::randn({2, 3, 40}) * 5 + 10;      // encoder outputs far from the uniform start
+    q->train();
+    q->forward(z);
+    const auto after = q->codebook().detach();
+    // Every code now lies within noise of some encoder output (data), or the start is untouched (uniform).
+    const auto rows = z.permute({0, 2, 1}).reshape({-1, 3});
+    const auto nearest_row = std::get<0>(torch::cdist(after, rows).min(1));
+    if (init == "data") {
+      CHECK(nearest_row.max().item<double>() < 1.0);
+      CHECK_FALSE(torch::equal(after, before));
+    } else {
+      CHECK(torch::equal(after, before));
+      CHECK(nearest_row.min().item<double>() > 5.0);
+    }
+  }
+  const auto bad = config::from_string(R"({"init": "kmeans"})", "quantizer.json");
+  CHECK_THAT(test::error_of([&] { config::parse<QuantizerOptions>(bad); }), Contains("init") && Contains("kmeans"));
+}
+
+TEST_CASE("the paper's refiner outputs the global poses; ours adds its output to the sub-optimal ones",
+          "[vqvae]") {
+  torch::manual_seed(8);
+  for (const bool residual : {true, false}) {
+    INFO("refiner_residual " << residual);
+    auto o = tiny_vqvae(9, true);
+    o.refiner_residual = residual;
+    VqVae model(o);
+    model->eval();
+    torch::NoGradGuard no_grad;
+    const auto out = model->forward(torch::randn({2, 16, 9}));
+    // The residual refiner starts as the identity on the sub-optimal global poses; the paper's does not.
+    if (residual)
+      CHECK(torch::allclose(out.output, out.subglobal));
+    else
+      CHECK_FALSE(torch::allclose(out.output, out.subglobal, 1e-3, 1e-3));
+  }
 }
 
 TEST_CASE("straight-through gradients pass the quantizer unchanged and reach the encoder", "[quantizer]") {
@@ -253,6 +302,15 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
   const auto report = evaluate_tokenizer(*hand, {clip}, 16, 4);
   CHECK(report.frames == 50);
   CHECK(report.errors.mpjpe > 0);
+  CHECK(report.whole.mpjpe > 0);
+  CHECK(report.reconstructions.empty());
+  // A clip that is exactly one tile: the whole-clip figures are the tiled ones; kept reconstructions span the clip.
+  const MotionClip tile = slice(clip, 0, 48);
+  const auto one = evaluate_tokenizer(*torso, {tile}, 48, 4, true);
+  CHECK(one.whole.mpjpe == Approx(one.errors.mpjpe).epsilon(1e-6));
+  CHECK(one.whole.mpjae == Approx(one.errors.mpjae).epsilon(1e-6));
+  REQUIRE(one.reconstructions.size() == 1);
+  CHECK(one.reconstructions[0].num_frames() == 48);
   CHECK(ids.size(0) == 13);
   torso->save(dir.file("torso"));
 

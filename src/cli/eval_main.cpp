@@ -59,14 +59,20 @@ int run_validate(const std::string& checkpoint, const std::string& which, const 
 
 // A tokenizer checkpoint on a split of its datasets: MPJPE/MPJVE/MPJAE, code activation, Fig. 12.
 int run_tokenizer(const std::string& checkpoint, const std::string& which, const std::vector<std::string>& sets,
-                  const ude2::tokenizers::TokenizerEvalRequest& request, const std::string& json_out,
-                  const std::string& log_level) {
+                  const ude2::tokenizers::TokenizerEvalRequest& request, const std::string& motion_ae,
+                  const std::string& json_out, const std::string& log_level) {
   const std::string dir = ude2::resolve_checkpoint(checkpoint, which);
   auto e = ude2::cli::load_checkpoint_experiment(dir, sets);
   if (e.plan.kind != "vqvae")
     throw ude2::UserError(dir + ": model kind '" + e.plan.kind + "' is not a tokenizer (expected vqvae)");
   ude2::cli::apply_runtime(e.cfg, log_level.empty() ? "warn" : log_level);
-  const auto result = ude2::tokenizers::evaluate_checkpoint(dir, e.doc, request);
+  auto req = request;
+  if (!motion_ae.empty()) {
+    auto prior = std::make_shared<ude2::eval::MotionPrior>(ude2::eval::MotionPrior::load(motion_ae));
+    req.embed = [prior](const std::vector<ude2::MotionClip>& clips) { return prior->embed_motion(clips); };
+    req.embedder = motion_ae;
+  }
+  const auto result = ude2::tokenizers::evaluate_checkpoint(dir, e.doc, req);
   std::cout << result.markdown;
   if (!json_out.empty()) ude2::fs::write_file_atomic(json_out, result.report.dump(2) + "\n");
   return 0;
@@ -249,7 +255,7 @@ int main(int argc, char** argv) {
 
   auto* tokenizer = app.add_subcommand("tokenizer", "reconstruction errors and code activation of a tokenizer (Table 4, Fig. 12)");
   ude2::tokenizers::TokenizerEvalRequest request;
-  std::string json_out;
+  std::string json_out, motion_ae;
   tokenizer->add_option("--checkpoint", checkpoint, "tokenizer checkpoint directory, or its run directory")->required();
   tokenizer->add_option("--which", which, "in a run directory: latest or best")->check(CLI::IsMember({"latest", "best"}));
   tokenizer->add_option("--split", request.split, "train, val or test (default test)");
@@ -257,6 +263,8 @@ int main(int argc, char** argv) {
   tokenizer->add_option("--max-clips", request.max_clips, "evaluate at most this many clips");
   tokenizer->add_option("--out", request.out_dir, "write tokenizer_eval.json and activation.png (Fig. 12) here");
   tokenizer->add_option("--json", json_out, "also write the report as JSON to this file");
+  tokenizer->add_option("--motion-ae", motion_ae,
+                        "a motion AE run or checkpoint: adds the reconstruction FID of the whole clips in its space");
   tokenizer->add_option("--set", sets, "override a key of the checkpoint's config (e.g. data.datasets)");
 
   ude2::eval::MetricCommandArgs metric_args;
@@ -271,7 +279,7 @@ int main(int argc, char** argv) {
     if (!metric->parsed() && !tokenizer->parsed() && !validate->parsed())
       throw ude2::UserError("expected --config FILE or a subcommand (validate, tokenizer, metric); see --help");
     if (metric->parsed()) return ude2::eval::run_metric_command(metric_args, std::cout);
-    if (tokenizer->parsed()) return run_tokenizer(checkpoint, which, sets, request, json_out, log_level);
+    if (tokenizer->parsed()) return run_tokenizer(checkpoint, which, sets, request, motion_ae, json_out, log_level);
     return run_validate(checkpoint, which, sets, out, log_level);
   });
 }

@@ -88,6 +88,8 @@ struct DatasetOptions {
   std::string index;                  // amass: HumanML3D's index.csv (crops and names; "" = every npz whole)
   std::string texts;                  // amass: HumanML3D's texts/ folder of captions
   std::string splits;                 // amass: folder with HumanML3D's train/val/test.txt
+  std::vector<int64_t> speakers;      // beat: keep only these speaker ids (the first field of the file name;
+                                      // empty: all; the paper trains on 2, 4, 6, 8)
   SplitOptions split;
 };
 
@@ -111,6 +113,7 @@ void describe(V& v, DatasetOptions& o) {
   v.field("index", o.index);
   v.field("texts", o.texts);
   v.field("splits", o.splits);
+  v.field("speakers", o.speakers, config::at_least(0));
   v.section("split", o.split);
 }
 

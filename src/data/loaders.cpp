@@ -413,6 +413,8 @@ class BeatDataset : public Dataset {
       r.domain = Domain::speech;
       r.audio_path = wav;
       r.speaker = std::stoll(m[1].str());
+      if (!o.speakers.empty() && std::find(o.speakers.begin(), o.speakers.end(), r.speaker) == o.speakers.end())
+        continue;
       if (fs::exists(base + ".bvh"))
         r.motion_path = base + ".bvh";
       else if (fs::exists(base + ".npz"))
@@ -424,7 +426,8 @@ class BeatDataset : public Dataset {
       index_.push_back(r);
     }
     if (index_.empty())
-      throw UserError(where + ".root = \"" + o.root + "\": no BEAT pairs (SPEAKER_NAME_*.wav with a .bvh or .npz beside it)");
+      throw UserError(where + ".root = \"" + o.root + "\": no BEAT pairs (SPEAKER_NAME_*.wav with a .bvh or .npz beside it)" +
+                      (o.speakers.empty() ? std::string() : " of the speakers in " + where + ".speakers"));
     cap_splits(index_, o.max_clips);
   }
   std::string kind() const override { return "beat"; }

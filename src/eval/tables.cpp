@@ -4,6 +4,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <map>
 #include <mutex>
 #include <numeric>
 #include <random>
@@ -74,6 +75,41 @@ std::vector<int64_t> music_beat_frames(const Condition& c, double fps, int64_t f
   return beats;
 }
 
+// full_then_crop: a source for the first k items (k <= items.size(), the conditions and references those items'
+// own) that runs `whole_source` once on the whole clips those items were cut from and crops each item's segment
+// out of its whole clip's motion (clamped where the made motion is shorter than the ground truth).
+MotionSource crop_source(MotionSource whole_source, const std::vector<EvalItem>& items,
+                         const std::vector<EvalItem>& wholes) {
+  return [whole_source, &items, &wholes](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
+                                         uint64_t seed) {
+    (void)rs;
+    std::map<int64_t, size_t> slot;  // whole index -> position in the batch of whole clips
+    std::vector<const Condition*> whole_cs;
+    std::vector<const MotionClip*> whole_rs;
+    for (size_t i = 0; i < cs.size(); ++i) {
+      const int64_t w = items[i].whole;
+      if (w < 0 || slot.count(w)) continue;
+      slot[w] = whole_cs.size();
+      whole_cs.push_back(&wholes[static_cast<size_t>(w)].condition);
+      whole_rs.push_back(&wholes[static_cast<size_t>(w)].motion);
+    }
+    const auto made = whole_cs.empty() ? std::vector<MotionClip>() : whole_source(whole_cs, whole_rs, seed);
+    std::vector<MotionClip> out;
+    for (size_t i = 0; i < cs.size(); ++i) {
+      const auto& it = items[i];
+      if (it.whole < 0) {
+        out.push_back(whole_source({cs[i]}, {&it.motion}, seed).at(0));
+        continue;
+      }
+      const MotionClip& m = made.at(slot.at(it.whole));
+      const int64_t t = m.num_frames();
+      const int64_t b = std::min(it.begin, t - 1), e = std::min(t, b + it.motion.num_frames());
+      out.push_back(slice(m, b, e));
+    }
+    return out;
+  };
+}
+
 Evaluator& need(const std::unique_ptr<Evaluator>& e, const char* what) {
   if (!e) throw UserError(std::string("eval.evaluators.") + what + ": missing; this table needs it");
   return *e;
@@ -104,7 +140,7 @@ void validate(const EvalTableOptions& o, const std::string& where) {
   if (!o.probes.empty() && o.domain != "text") throw UserError(where + ".probes: only the text table has prompts to probe");
 }
 
-std::vector<EvalItem> load_eval_items(const EvalTableOptions& o) {
+std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<EvalItem>* wholes) {
   const Domain domain = parse_domain(o.domain, "eval.domain");
   std::vector<EvalItem> items;
   for (size_t d = 0; d < o.datasets.size(); ++d) {
@@ -142,6 +178,8 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o) {
         throw UserError(where + ": clip " + s.name + " has no waveform (set load_audio true)");
       const double fps = s.clip.fps;
       const auto seg = static_cast<int64_t>(std::lround(o.segment_seconds * fps));
+      const int64_t whole = wholes ? static_cast<int64_t>(wholes->size()) : -1;
+      if (wholes) wholes->push_back({s.name, s.clip, s.condition});
       const int64_t frames = s.clip.num_frames();
       const int64_t samples_n = s.condition.waveform.size(0);
       for (int64_t k = 0, begin = 0; begin < frames; ++k, begin += seg) {
@@ -150,7 +188,7 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o) {
         const int64_t a0 = std::min(samples_n, static_cast<int64_t>(std::lround(begin / fps * kAudioRate)));
         const int64_t a1 = std::min(samples_n, static_cast<int64_t>(std::lround(end / fps * kAudioRate)));
         if (a1 - a0 < kAudioRate / 2) break;  // the audio ends before the motion
-        EvalItem item{fmt::format("{}@{}", s.name, k), slice(s.clip, begin, end), s.condition};
+        EvalItem item{fmt::format("{}@{}", s.name, k), slice(s.clip, begin, end), s.condition, whole, begin};
         item.condition.waveform = s.condition.waveform.slice(0, a0, a1).clone();
         item.condition.audio_path.clear();  // a segment is not the file (caches key on files)
         std::vector<Word> words;
@@ -185,7 +223,10 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
                          const std::function<void(const std::string&)>& progress) {
   validate(o);
   torch::NoGradGuard no_grad;
-  auto items = load_eval_items(o);
+  // full_then_crop: tokenizer and generator rows make each whole clip, and the segments are cropped from it.
+  const bool crop = o.protocol == "full_then_crop" && o.domain != "text" && o.segment_seconds > 0;
+  std::vector<EvalItem> wholes;
+  auto items = load_eval_items(o, crop ? &wholes : nullptr);
   const auto n = static_cast<int64_t>(items.size());
   if (o.domain == "text" && n < o.batch)
     throw UserError(fmt::format("eval.batch = {}: the text table has only {} items (R-precision needs a whole batch)",
@@ -218,8 +259,23 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
     if ((labels < 0).any().item<bool>()) throw UserError("eval: a condition's class is unknown to the " + dm.kind() + " model");
     centres = dm.centres();
   }
-  if (o.domain == "music")
-    for (const auto& it : items) beats.push_back(music_beat_frames(it.condition, it.motion.fps, it.motion.num_frames()));
+  if (o.domain == "music") {
+    std::map<int64_t, std::vector<int64_t>> whole_beats;  // full_then_crop: beats of the whole piece, once each
+    for (const auto& it : items) {
+      if (!crop || it.whole < 0) {
+        beats.push_back(music_beat_frames(it.condition, it.motion.fps, it.motion.num_frames()));
+        continue;
+      }
+      if (!whole_beats.count(it.whole)) {
+        const auto& w = wholes[static_cast<size_t>(it.whole)];
+        whole_beats[it.whole] = music_beat_frames(w.condition, w.motion.fps, w.motion.num_frames());
+      }
+      std::vector<int64_t> b;
+      for (const int64_t f : whole_beats[it.whole])
+        if (f >= it.begin && f < it.begin + it.motion.num_frames()) b.push_back(f - it.begin);
+      beats.push_back(std::move(b));
+    }
+  }
 
   EvalTable table;
   table.domain = o.domain;
@@ -260,6 +316,7 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
         }
         return clips;
       };
+      if (crop) source = crop_source(source, items, wholes);
       const int64_t s_count = row.source == "generator" ? o.sample_repeats : 1;
       for (int64_t s = 0; s < s_count; ++s) {
         auto clips = source(conditions, reference, static_cast<uint64_t>(row.seed + s));

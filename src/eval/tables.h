@@ -15,7 +15,12 @@
 // sample set r mod sample_repeats. Mean +- 1.96 sd / sqrt(R).
 //
 // Music and speech clips are cut into consecutive segments of segment_seconds (the tail shorter than half a
-// segment is dropped) with the matching span of the waveform, so a few long pieces give many items.
+// segment is dropped) with the matching span of the waveform, so a few long pieces give many items. How a
+// tokenizer or generator row makes a segment's motion is eval.protocol:
+//   "segments" (ours, the synthetic world's tables): each segment's condition on its own (a generator starts it
+//     from SOS), music beats tracked on the segment's audio;
+//   "full_then_crop" (the paper): each whole clip is generated (reconstructed) as long as its input, then the
+//     consecutive segments are cropped from it; music beats are tracked on the whole piece, then cropped.
 #pragma once
 
 #include <cstdint>
@@ -84,6 +89,7 @@ struct EvalTableOptions {
   std::string split = "test";          // the conditions evaluated
   int64_t max_items = 0;               // at most this many items (clips or segments; 0: all)
   double segment_seconds = 5.0;        // music / speech: segment length (0: whole clips)
+  std::string protocol = "segments";   // music / speech: segments (each on its own) | full_then_crop (the paper)
   EvaluatorPaths evaluators;
   std::vector<EvalRowOptions> rows;
   int64_t repeats = 20;                // R
@@ -111,6 +117,7 @@ void describe(V& v, EvalTableOptions& o) {
   v.field("split", o.split, config::one_of({"train", "val", "test"}));
   v.field("max_items", o.max_items, config::at_least(0));
   v.field("segment_seconds", o.segment_seconds, config::in_range(0, 3600));
+  v.field("protocol", o.protocol, config::one_of({"segments", "full_then_crop"}));
   v.section("evaluators", o.evaluators);
   v.sections("rows", o.rows);
   v.field("repeats", o.repeats, config::in_range(1, 10000));
@@ -136,10 +143,13 @@ struct EvalItem {
   std::string name;
   MotionClip motion;
   Condition condition;
+  int64_t whole = -1;  // a segment: index of its whole clip (load_eval_items' `wholes`); -1: the item is whole
+  int64_t begin = 0;   // a segment: its first frame in the whole clip
 };
 
-// The items of the options' domain and split (segmented), in a fixed order.
-std::vector<EvalItem> load_eval_items(const EvalTableOptions& o);
+// The items of the options' domain and split (segmented), in a fixed order; with `wholes`, also the whole clips
+// the segments were cut from (EvalItem::whole indexes them).
+std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<EvalItem>* wholes = nullptr);
 
 // Motion for a row: `conditions` -> one clip per condition, drawn with `seed`. `reference` holds the ground-truth
 // clip of each condition (a tokenizer row reconstructs them; a generator row may use their length).

@@ -96,7 +96,7 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   const int64_t b = memory.memory.size(0), length = memory.memory.size(1);
   std::vector<HeadDecoder> heads;
   int64_t t = -1;
-  torch::Tensor x;
+  std::vector<torch::Tensor> streams;  // per part [B, T, d]
   for (const auto& key : keys) {
     heads.push_back(head(key));
     const auto it = ids.find(key);
@@ -108,22 +108,35 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
     const int64_t size = heads.back()->embedding->vocabulary().size();
     if (v.numel() > 0 && (v.min().item<int64_t>() < 0 || v.max().item<int64_t>() >= size))
       throw UserError("generator.decode: ids of " + quote(key) + " must lie in 0 .. " + std::to_string(size - 1));
-    const auto e = heads.back()->embedding->forward(v.to(torch::kLong));
-    x = x.defined() ? x + e : e;
+    streams.push_back(heads.back()->embedding->forward(v.to(torch::kLong)));
   }
   if (t == 0) throw UserError("generator.decode: no token positions given");
   if (start < 0 || start + t > options_.max_tokens)
     throw UserError("generator.decode: positions " + std::to_string(start) + " .. " + std::to_string(start + t - 1) +
                     " exceed generator.decoder.max_tokens " + std::to_string(options_.max_tokens));
-  x = x + positions_.narrow(0, start, t).unsqueeze(0);
+  // What every stream adds: the positions and, for an aligned domain, the condition over each token's span.
+  torch::Tensor shared = positions_.narrow(0, start, t).unsqueeze(0);
   if (memory.states_per_token > 0) {
     if (aligned_.is_empty())
       throw UserError("generator.decode: a time-aligned condition, but generator.decoder.aligned_domains is empty");
     const int64_t tc = memory.condition_length;
     const auto states = memory.memory.narrow(1, 1, tc);
     const auto w = alignment_weights(memory.real.narrow(1, 1, tc), memory.states_per_token, start, t);
-    x = x + aligned_(torch::bmm(w.to(states.dtype()), states)) + aligned_global_(memory.aggregate).unsqueeze(1);
+    shared = shared + aligned_(torch::bmm(w.to(states.dtype()), states)) + aligned_global_(memory.aggregate).unsqueeze(1);
   }
+  // Own streams: the parts stacked along the batch (rows p * B .. p * B + B - 1 are part p); joint: their sum.
+  const int64_t n = own_streams() ? static_cast<int64_t>(streams.size()) : 1;
+  torch::Tensor x;
+  if (n > 1) {
+    for (auto& e : streams) e = e + shared;
+    x = torch::cat(streams, 0);
+  } else {
+    x = streams.front();
+    for (size_t i = 1; i < streams.size(); ++i) x = x + streams[i];
+    x = x + shared;
+  }
+  const auto base_memory = n > 1 ? memory.memory.repeat({n, 1, 1}) : memory.memory;
+  const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
 
   const bool prefix = prefix_lm();
   const int64_t p = prefix ? length : 0;
@@ -132,23 +145,26 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
     throw UserError("generator.decode: start " + std::to_string(start) + " does not follow the cached positions");
   torch::Tensor h = x;
   int64_t q_start = fresh ? 0 : cache->length;
-  if (prefix && fresh) h = torch::cat({memory.memory.to(x.dtype()), x}, 1);
+  if (prefix && fresh) h = torch::cat({base_memory.to(x.dtype()), x}, 1);
   const int64_t k_len = q_start + h.size(1);
-  const auto allowed = attention_mask(q_start, h.size(1), k_len, p, prefix ? memory.mask : torch::Tensor(), x.device());
+  const auto allowed = attention_mask(q_start, h.size(1), k_len, p, prefix ? base_mask : torch::Tensor(), x.device());
+  const auto head_allowed =
+      n > 1 && prefix ? attention_mask(q_start, h.size(1), k_len, p, memory.mask, x.device()) : allowed;
   const auto memory_allowed = memory.mask.view({b, 1, 1, length});
+  const auto base_memory_allowed = n > 1 ? base_mask.view({n * b, 1, 1, length}) : memory_allowed;
   if (cache && fresh) {
     cache->base.assign(base_->size(), LayerCache{});
     for (size_t i = 0; i < keys.size(); ++i) cache->heads[keys[i]].assign(heads[i]->layers->size(), LayerCache{});
   }
   for (size_t l = 0; l < base_->size(); ++l)
-    h = base_[l]->as<DecoderLayer>()->forward(h, allowed, cache ? &cache->base[l] : nullptr, memory.memory,
-                                              memory_allowed);
+    h = base_[l]->as<DecoderLayer>()->forward(h, allowed, cache ? &cache->base[l] : nullptr, base_memory,
+                                              base_memory_allowed);
   std::map<std::string, torch::Tensor> logits;
   for (size_t i = 0; i < keys.size(); ++i) {
-    auto hk = h;
+    auto hk = n > 1 ? h.narrow(0, static_cast<int64_t>(i) * b, b) : h;
     auto& layers = heads[i]->layers;
     for (size_t l = 0; l < layers->size(); ++l)
-      hk = layers[l]->as<DecoderLayer>()->forward(hk, allowed, cache ? &cache->heads[keys[i]][l] : nullptr,
+      hk = layers[l]->as<DecoderLayer>()->forward(hk, head_allowed, cache ? &cache->heads[keys[i]][l] : nullptr,
                                                   memory.memory, memory_allowed);
     hk = hk.narrow(1, hk.size(1) - t, t);
     if (!heads[i]->final_norm.is_empty()) hk = heads[i]->final_norm(hk);

@@ -2,12 +2,17 @@
 //
 // Inputs. Each head owns its vocabulary's input embedding: the part's frozen codebook [K, c] (a buffer, set from
 // the tokenizer) through a Linear(c, d) for motion ids, and learned vectors for SOS, EOS and PAD (the official
-// code's choice). At step i the base decoder reads
-//     x_i = sum over the domain's parts of embed_part(token_part,i) + position_i.
-// The parts are summed rather than concatenated and projected: every part's tokens cover the same time span (the
-// same 4x downsampling), a sum keeps the base decoder's input width d whatever the number of parts, and adding a
-// part (or a domain with other parts) adds one term instead of changing the shape of a shared projection, so the
-// base decoder of a trained model loads unchanged into a model with more parts (the paper's plug-in claim).
+// code's choice). Part streams (decoder.part_streams):
+//   "own" (paper Eq. 3, the official code, the paper configs): each part conditions on its own past tokens and the
+//     condition only. The shared base decoder runs over every part's stream x^p_i = embed_p(token_p,i) +
+//     position_i, the parts stacked along the batch ([P * B, T, d]: one pass, one KV cache of P * B rows), and
+//     head p continues from its part's rows.
+//   "joint" (ours, the synthetic world's curriculum): the base decoder runs once over
+//     x_i = sum over the domain's parts of embed_p(token_p,i) + position_i,
+//     so the torso and both hands condition on each other's past tokens, and every head continues that stream.
+//     A sum rather than a concatenation keeps the base decoder's input width d whatever the number of parts.
+// In both forms adding a part adds a head and an embedding, so a trained base decoder loads unchanged into a model
+// with more parts (the paper's plug-in claim). A domain with one part (text, music) computes the same either way.
 //
 // Layers. Cross-attention form (paper, the default): the base decoder's N layers run causal self-attention over
 // the tokens and cross-attention to the condition memory; each head continues the residual stream with its own
@@ -75,6 +80,9 @@ struct DecoderOptions {
   std::vector<std::string> aligned_domains;      // domains whose condition states follow the motion in time and
                                                  // are added per token (see the file comment; [] = paper)
   double token_rate = 7.5;                       // motion tokens per second (fps / frames per token), for them
+  std::string part_streams = "joint";            // joint: every part reads the sum of all parts' tokens (ours;
+                                                 // checkpoints from before the option) | own: each part reads
+                                                 // its own past tokens (paper Eq. 3)
 };
 
 template <class V>
@@ -85,6 +93,7 @@ void describe(V& v, DecoderOptions& o) {
   v.field("max_tokens", o.max_tokens, config::in_range(2, 1 << 16));
   v.field("aligned_domains", o.aligned_domains);
   v.field("token_rate", o.token_rate, config::greater_than(0));
+  v.field("part_streams", o.part_streams, config::one_of({"own", "joint"}));
 }
 
 // Weights [B, T, Tc] of the condition states for token positions start .. start + T - 1 (rows sum to 1): state
@@ -147,6 +156,7 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   bool has_head(const std::string& key) const { return heads_.count(key) > 0; }
   const DecoderOptions& options() const { return options_; }
   bool prefix_lm() const { return options_.architecture == "prefix_lm"; }
+  bool own_streams() const { return options_.part_streams == "own"; }
 
  private:
   TransformerOptions transformer_;

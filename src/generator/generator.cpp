@@ -28,6 +28,7 @@ GeneratorOptions paper_scale_options() {
   o.decoder.base_layers = 6;
   o.decoder.head_layers = 2;
   o.decoder.max_tokens = 512;
+  o.decoder.part_streams = "own";
   o.heads = {{"torso", "text", 1024, 512},
              {"torso", "music", 1024, 512},
              {"torso", "speech", 1024, 512},

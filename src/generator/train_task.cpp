@@ -66,6 +66,15 @@ void validate(const UnifiedOptions& m, const GeneratorDataOptions& d) {
   for (auto it = m.tokenizers.begin(); it != m.tokenizers.end(); ++it)
     if (!keys.count(it.key()))
       throw UserError("model.tokenizers." + it.key() + ": no head " + quote(it.key()) + " in model.generator.heads");
+  if (!m.motion_priors.is_object())
+    throw UserError("model.motion_priors: expected an object {\"domain\": DIR, ...}");
+  for (auto it = m.motion_priors.begin(); it != m.motion_priors.end(); ++it) {
+    if (std::find(domains.begin(), domains.end(), it.key()) == domains.end())
+      throw UserError("model.motion_priors." + it.key() + ": " + quote(it.key()) +
+                      " has no heads in model.generator.heads (domains with heads: " + list + ")");
+    if (!it.value().is_string() || it.value().get<std::string>().empty())
+      throw UserError("model.motion_priors." + it.key() + ": expected a motion AE run or checkpoint directory (a string)");
+  }
 }
 
 // ----- data
@@ -234,7 +243,6 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
                     " tokens per second");
 
   // Items, tokenized once.
-  const bool want_prior = !model_options_.motion_prior.empty();
   items_->train_clips.resize(data_.domains.size());
   items_->val_clips.resize(data_.domains.size());
   for (size_t i = 0; i < data_.domains.size(); ++i) {
@@ -242,6 +250,7 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     dom.domain = data_.domains[i].domain;
     dom.weight = data_.domains[i].weight;
     dom.windows = dom.domain != "text";
+    const bool want_prior = !motion_prior_of(model_options_, dom.domain).empty();
     load_items(data_, dom, "train", *tokenizers_, want_prior ? &items_->train_clips[i] : nullptr, samples_.get());
     load_items(data_, dom, "val", *tokenizers_, want_prior ? &items_->val_clips[i] : nullptr, samples_.get());
     if (dom.train.empty())
@@ -298,15 +307,29 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     model_->generator->set_codebook(h.part, h.domain,
                                     tokenizers_->at(h.part, h.domain).model()->quantizer()->codebook().detach());
 
-  // e_m of every item, once (the prior is frozen).
-  if (want_prior) {
-    const auto prior = load_motion_prior(model_options_.motion_prior);
-    const auto& sem = model_options_.generator.semantic;
-    const int64_t expect = sem.motion_dim > 0 ? sem.motion_dim : model_options_.generator.transformer.d_model;
-    if (prior.dim != expect)
-      throw UserError("model.generator.semantic.motion_dim: " + std::to_string(sem.motion_dim) + " gives e_c of width " +
-                      std::to_string(expect) + ", but the motion prior " + model_options_.motion_prior + " embeds into " +
-                      std::to_string(prior.dim) + "; set motion_dim to " + std::to_string(prior.dim));
+  // e_m of every item, once (the priors are frozen): each domain by its own prior, each prior loaded once.
+  std::map<std::string, MotionPriorHandle> priors;
+  const auto& sem = model_options_.generator.semantic;
+  const int64_t expect = sem.motion_dim > 0 ? sem.motion_dim : model_options_.generator.transformer.d_model;
+  for (size_t i = 0; i < items_->domains.size(); ++i) {
+    auto& dom = items_->domains[i];
+    const std::string path = motion_prior_of(model_options_, dom.domain);
+    if (path.empty()) {
+      if (sem.weight > 0) log::info("data", "generator {}: no motion prior, the semantic enhancement term is off", dom.domain);
+      continue;
+    }
+    const std::string key = model_options_.motion_priors.contains(dom.domain) ? "model.motion_priors." + dom.domain
+                                                                             : std::string("model.motion_prior");
+    if (!priors.count(path)) {
+      auto prior = load_motion_prior(path);
+      if (prior.dim != expect)
+        throw UserError(key + ": the motion prior " + path + " embeds into " + std::to_string(prior.dim) +
+                        "-D, but model.generator.semantic.motion_dim " + std::to_string(sem.motion_dim) +
+                        " gives e_c of width " + std::to_string(expect) + "; set motion_dim to " +
+                        std::to_string(prior.dim));
+      priors.emplace(path, std::move(prior));
+    }
+    const auto& prior = priors.at(path);
     torch::NoGradGuard no_grad;
     auto embed_all = [&](std::vector<MotionClip>& clips) {
       std::vector<torch::Tensor> rows;
@@ -319,13 +342,9 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
       clips.shrink_to_fit();
       return rows.empty() ? torch::Tensor() : torch::cat(rows);
     };
-    for (size_t i = 0; i < items_->domains.size(); ++i) {
-      items_->domains[i].train_prior = embed_all(items_->train_clips[i]);
-      items_->domains[i].val_prior = embed_all(items_->val_clips[i]);
-    }
-    log::info("data", "motion prior {}: e_m ({}-D) of every item computed", model_options_.motion_prior, prior.dim);
-  } else if (model_options_.generator.semantic.weight > 0) {
-    log::info("data", "no model.motion_prior: the semantic enhancement term is off");
+    dom.train_prior = embed_all(items_->train_clips[i]);
+    dom.val_prior = embed_all(items_->val_clips[i]);
+    log::info("data", "generator {}: motion prior {}: e_m ({}-D) of every item computed", dom.domain, path, prior.dim);
   }
   start_epoch(0, seed_);
 }

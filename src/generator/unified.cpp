@@ -19,6 +19,12 @@ std::vector<std::string> head_domains(const GeneratorOptions& o) {
   return out;
 }
 
+std::string motion_prior_of(const UnifiedOptions& o, const std::string& domain) {
+  if (o.motion_priors.is_object() && o.motion_priors.contains(domain) && o.motion_priors[domain].is_string())
+    return o.motion_priors[domain].get<std::string>();
+  return o.motion_prior;
+}
+
 namespace {
 std::string joined(const std::vector<std::string>& names) {
   std::string out;

@@ -34,7 +34,10 @@ struct UnifiedOptions {
   GeneratorOptions generator;           // condition encoder, decoders, heads, semantic loss
   encoders::EncodersOptions encoders;   // modality encoders + adapters (adapter.d must be generator d_model)
   Json tokenizers = Json::object();     // "part/domain" -> tokenizer run or checkpoint directory (one per head)
-  std::string motion_prior;             // run or checkpoint of the frozen motion AE giving e_m ("": none)
+  std::string motion_prior;             // run or checkpoint of the frozen motion AE giving e_m ("": none), for
+                                        // every domain without an entry in motion_priors
+  Json motion_priors = Json::object();  // domain -> the motion AE of that domain's dataset and skeleton (the
+                                        // paper's datasets cannot share one: SMPL-X, SMPL 24, BEAT's BVH)
   std::string init_from;                // previous stage's run or checkpoint, loaded by name and shape ("": none)
 };
 
@@ -45,11 +48,15 @@ void describe(V& v, UnifiedOptions& o) {
   v.section("encoders", o.encoders);
   v.field("tokenizers", o.tokenizers);
   v.field("motion_prior", o.motion_prior);
+  v.field("motion_priors", o.motion_priors);
   v.field("init_from", o.init_from);
 }
 
 // The domains with heads, in the order of generator.heads.
 std::vector<std::string> head_domains(const GeneratorOptions& o);
+
+// The motion prior of a domain: motion_priors[domain], else motion_prior ("": none).
+std::string motion_prior_of(const UnifiedOptions& o, const std::string& domain);
 
 class UnifiedModelImpl : public torch::nn::Module {
  public:

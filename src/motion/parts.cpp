@@ -45,10 +45,51 @@ std::vector<PartSpec> default_parts(const Skeleton& skeleton) {
             PartSpec{"right_hand", names_of(smplx, 40, 55), false, 12}};
   }
   if (same_joints(smpl)) return {PartSpec{"torso", names_of(smpl, 0, 24), true, 0}};
-  PartSpec torso{"torso", {}, true, 0};
-  for (int64_t j = 0; j < skeleton.num_joints(); ++j)
-    if (!skeleton.is_end_site(j)) torso.joints.push_back(skeleton.joints[static_cast<size_t>(j)]);
-  return {torso};
+  // A mocap skeleton with named wrists (BEAT: LHand / RHand; Mixamo-style: LeftHand / RightHand): the finger joints
+  // below each wrist are that hand's part, finger tips (joints whose children are only End Sites) left out as in
+  // the field's BEAT subset ("beat_141": M1-M3, R-R3, P-P3, I-I3, T1-T3); the wrist stays in the torso, as in SMPL-X.
+  const auto kids = skeleton.children();
+  auto channels = [&](int64_t j) { return !skeleton.is_end_site(j); };
+  auto tip = [&](int64_t j) {
+    for (const int64_t c : kids[static_cast<size_t>(j)])
+      if (channels(c)) return false;
+    return true;
+  };
+  std::vector<int> hand(static_cast<size_t>(skeleton.num_joints()), 0);  // 0 torso, 1 left, 2 right, -1 tip
+  bool hands = false;
+  for (const auto& [left, right] : {std::pair<const char*, const char*>{"LHand", "RHand"}, {"LeftHand", "RightHand"}}) {
+    const int64_t l = skeleton.index_of(left), r = skeleton.index_of(right);
+    if (l < 0 || r < 0 || kids[static_cast<size_t>(l)].empty() || kids[static_cast<size_t>(r)].empty()) continue;
+    for (int64_t j = 0; j < skeleton.num_joints(); ++j) {
+      const int64_t p = skeleton.parents[static_cast<size_t>(j)];
+      if (p >= 0 && (p == l || p == r || hand[static_cast<size_t>(p)] != 0))  // parents come first
+        hand[static_cast<size_t>(j)] = hand[static_cast<size_t>(p)] != 0 ? std::abs(hand[static_cast<size_t>(p)])
+                                                                          : (p == l ? 1 : 2);
+    }
+    for (int64_t j = 0; j < skeleton.num_joints(); ++j)
+      if (hand[static_cast<size_t>(j)] != 0 && (!channels(j) || tip(j))) hand[static_cast<size_t>(j)] = -1;
+    hands = true;
+    break;
+  }
+  PartSpec torso{"torso", {}, true, 0}, left_hand{"left_hand", {}, false, 12}, right_hand{"right_hand", {}, false, 12};
+  for (int64_t j = 0; j < skeleton.num_joints(); ++j) {
+    if (!channels(j)) continue;
+    const auto& name = skeleton.joints[static_cast<size_t>(j)];
+    switch (hand[static_cast<size_t>(j)]) {
+      case 0: torso.joints.push_back(name); break;
+      case 1: left_hand.joints.push_back(name); break;
+      case 2: right_hand.joints.push_back(name); break;
+      default: break;
+    }
+  }
+  // Fewer than five finger joints a hand (CMU's LeftFingerBase + two tips) is no hand to tokenise: one torso part.
+  if (!hands || left_hand.joints.size() < 5 || right_hand.joints.size() < 5) {
+    torso.joints.clear();
+    for (int64_t j = 0; j < skeleton.num_joints(); ++j)
+      if (channels(j)) torso.joints.push_back(skeleton.joints[static_cast<size_t>(j)]);
+    return {torso};
+  }
+  return {torso, left_hand, right_hand};
 }
 
 int64_t part_feature_dim(const PartSpec& spec) {

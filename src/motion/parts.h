@@ -36,8 +36,10 @@ enum class RootMode { offsets, global };
 
 // torso / left_hand / right_hand for smplx55 (hands: 15 finger joints each, 12 PCA components) and
 // smpl24 (torso only: SMPL has no fingers), recognised by name or by their joint names (a BVH file with SMPL-X
-// joints counts); any other skeleton (a BVH file's) is one torso part of all its joints
-// that carry channels (End Sites left out).
+// joints counts). A mocap skeleton with named wrists (BEAT's LHand / RHand, or LeftHand / RightHand) gets the
+// finger joints below each wrist as its hands (12 PCA components; finger tips, whose children are only End
+// Sites, left out; at least five joints a hand) and the other joints as its torso. Any other skeleton (a BVH
+// file's) is one torso part of all its joints that carry channels (End Sites left out).
 std::vector<PartSpec> default_parts(const Skeleton& skeleton);
 
 // Raw features [T, D]: [root 3 when spec.root] + 3 per joint. UserError when a joint is missing.

@@ -8,7 +8,7 @@
 namespace ude2::tokenizers {
 
 TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<MotionClip>& clips, int64_t window,
-                                   int64_t batch_size) {
+                                   int64_t batch_size, bool keep_reconstructions) {
   if (window <= 0) window = 64;
   TokenizerReport report;
   report.clips = static_cast<int64_t>(clips.size());
@@ -58,8 +58,21 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
     }
     errors.add(torch::stack(pred), torch::stack(gt), batch.mask);
   }
+  // Whole clips, one anchor each.
+  eval::JointErrorAccumulator whole;
+  for (const auto& clip : clips) {
+    const auto f = tokenizer.features(tokenizer.raw_input(clip).unsqueeze(0));
+    const auto mask = torch::ones({1, clip.num_frames()}, torch::kBool);
+    const auto out = model->forward(f.local, mask);
+    MotionClip decoded = clip;
+    tokenizer.apply(decoded, out.output[0], f.anchor[0]);
+    whole.add((joint_positions(decoded).index_select(1, joint_idx) * metres).unsqueeze(0),
+              (joint_positions(clip).index_select(1, joint_idx) * metres).unsqueeze(0), mask);
+    if (keep_reconstructions) report.reconstructions.push_back(std::move(decoded));
+  }
   if (was_training) model->train();
   report.errors = errors.mean();
+  report.whole = whole.mean();
   report.reconstruction = rec_n > 0 ? rec_sum / static_cast<double>(rec_n) : 0.0;
   report.usage = eval::code_usage(report.counts);
   report.frames = rec_n;

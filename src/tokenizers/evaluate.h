@@ -1,7 +1,10 @@
-// Reconstruction quality of a tokenizer on a set of clips (paper Table 4 and Fig. 12): each clip is cut into
-// consecutive tiles of `window` frames (the last one masked where the clip ends), every tile is encoded and
-// decoded, decoded tiles are re-anchored at the ground truth's first-frame root, and the part's joints are
-// compared after forward kinematics through the skeleton (the other parts keep their ground truth).
+// Reconstruction quality of a tokenizer on a set of clips (paper Table 4 and Fig. 12), two ways:
+//   tiled: each clip is cut into consecutive tiles of `window` frames (the last one masked where the clip ends),
+//     every tile is encoded and decoded and re-anchored at the ground truth's root in the tile's first frame;
+//   whole clip: each clip is encoded and decoded in one piece (the model is convolutional) with one anchor, the
+//     clip's first frame, so drift of the root over the whole clip counts (what a user of the tokens sees).
+// The part's joints are compared after forward kinematics through the skeleton (the other parts keep their ground
+// truth). The whole-clip reconstructions can be kept (reconstruction FID: report.h).
 #pragma once
 
 #include <cstdint>
@@ -16,7 +19,9 @@
 namespace ude2::tokenizers {
 
 struct TokenizerReport {
-  eval::JointErrors errors;    // metres, metres/frame, metres/frame^2
+  eval::JointErrors errors;    // tiled: metres, metres/frame, metres/frame^2
+  eval::JointErrors whole;     // whole clips, one anchor each
+  std::vector<MotionClip> reconstructions;  // whole-clip reconstructions (with keep_reconstructions only)
   double reconstruction = 0;   // L1 of the normalised global representation (the a3 term of Eq. 2)
   eval::CodeUsage usage;       // codes used by the set's tokens
   torch::Tensor counts;        // [K] token counts over the set
@@ -26,6 +31,6 @@ struct TokenizerReport {
 
 // `window` <= 0 uses the tokenizer's training-free default of 64 frames; `batch_size` tiles per forward.
 TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<MotionClip>& clips, int64_t window,
-                                   int64_t batch_size = 32);
+                                   int64_t batch_size = 32, bool keep_reconstructions = false);
 
 }  // namespace ude2::tokenizers

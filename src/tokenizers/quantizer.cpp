@@ -11,7 +11,8 @@ namespace ude2::tokenizers {
 
 QuantizerImpl::QuantizerImpl(QuantizerOptions options) : options_(std::move(options)) {
   const int64_t k = options_.codebook_size, d = options_.dim;
-  // Uniform in +-1/K as in the original VQ-VAE; replaced by encoder outputs on the first training batch.
+  // Uniform in +-1/K as in the original VQ-VAE; with init "data", replaced by encoder outputs on the first
+  // training batch.
   auto init = torch::empty({k, d}).uniform_(-1.0 / static_cast<double>(k), 1.0 / static_cast<double>(k));
   if (options_.ema) {
     codebook_ = register_buffer("codebook", init);
@@ -84,7 +85,7 @@ QuantizerOutput QuantizerImpl::forward(const torch::Tensor& z, const torch::Tens
   torch::Tensor keep;
   if (mask.defined()) keep = mask.reshape({b * t}).to(torch::kBool);
 
-  if (is_training() && initialised_.item<int64_t>() == 0) {
+  if (options_.init == "data" && is_training() && initialised_.item<int64_t>() == 0) {
     // Initialise the codebook from encoder outputs of the first batch (random rows, repeated if fewer than K).
     torch::NoGradGuard no_grad;
     auto rows = keep.defined() ? flat.detach().index({keep}) : flat.detach();

@@ -55,6 +55,8 @@ struct QuantizerOptions {
   double ema_decay = 0.99;       // EMA decay of cluster sizes and sums
   double ema_epsilon = 1e-5;     // Laplace smoothing of the EMA cluster sizes
   int64_t usage_window = 200;    // steps whose code usage the activation rate counts
+  std::string init = "data";     // codebook start: data (encoder outputs of the first training batch; ours) |
+                                 // uniform (U(-1/K, 1/K), the original VQ-VAE and the official UDE-2 code)
   ReinitOptions reinit;          // weight re-initialisation
 };
 
@@ -68,6 +70,7 @@ void describe(V& v, QuantizerOptions& o) {
   v.field("ema_decay", o.ema_decay, config::in_range(0, 0.999999));
   v.field("ema_epsilon", o.ema_epsilon, config::greater_than(0));
   v.field("usage_window", o.usage_window, config::in_range(1, 1000000));
+  v.field("init", o.init, config::one_of({"data", "uniform"}));
   v.section("reinit", o.reinit);
 }
 
@@ -113,7 +116,7 @@ class QuantizerImpl : public torch::nn::Module {
   torch::Tensor ema_sum_;       // [K, D] EMA sums of assigned vectors
   torch::Tensor usage_;         // [W, K] per-step counts (ring buffer)
   torch::Tensor usage_pos_;     // [1] int64 current ring slot
-  torch::Tensor initialised_;   // [1] int64: 1 once the codebook was initialised from data
+  torch::Tensor initialised_;   // [1] int64: 1 once the codebook was initialised from data (init "data" only)
 };
 TORCH_MODULE(Quantizer);
 

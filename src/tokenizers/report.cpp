@@ -28,8 +28,15 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
                                      quote(data.domain));
   const int64_t window = request.window > 0 ? request.window : data.window.length;
   const auto t0 = std::chrono::steady_clock::now();
-  const auto r = evaluate_tokenizer(*tokenizer, clips, window, data.window.batch_size);
+  const auto r = evaluate_tokenizer(*tokenizer, clips, window, data.window.batch_size, static_cast<bool>(request.embed));
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  // FID of the whole-clip reconstructions against the ground truth in the motion AE's space (needs 2+ clips).
+  double fid = -1;
+  if (request.embed) {
+    if (clips.size() < 2) throw UserError("--motion-ae: reconstruction FID needs at least 2 clips, the split has " +
+                                          std::to_string(clips.size()));
+    fid = eval::fid(request.embed(clips).to(torch::kDouble), request.embed(r.reconstructions).to(torch::kDouble));
+  }
 
   TokenizerEvalResult out;
   Json& j = out.report;
@@ -46,6 +53,13 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   j["mpjpe"] = r.errors.mpjpe;
   j["mpjve"] = r.errors.mpjve;
   j["mpjae"] = r.errors.mpjae;
+  j["whole_clip_mpjpe"] = r.whole.mpjpe;
+  j["whole_clip_mpjve"] = r.whole.mpjve;
+  j["whole_clip_mpjae"] = r.whole.mpjae;
+  if (fid >= 0) {
+    j["fid"] = fid;
+    j["fid_motion_ae"] = request.embedder;
+  }
   j["reconstruction_l1"] = r.reconstruction;
   j["activation_rate"] = r.usage.activation_rate;
   j["active_codes"] = r.usage.active;
@@ -55,13 +69,16 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   std::vector<double> counts(r.counts.data_ptr<double>(), r.counts.data_ptr<double>() + r.counts.numel());
   j["code_counts"] = counts;
 
-  out.markdown = "| tokenizer | step | split | clips | frames | MPJPE (m) | MPJVE (m/frame) | MPJAE (m/frame^2) | rec L1 | "
-                 "activation | perplexity |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
-  out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.5f} | {:.5f} | {:.4f} | {:.1f}% ({}/{}) | {:.1f} |\n",
+  out.markdown = "| tokenizer | step | split | clips | frames | MPJPE (m) | MPJVE (m/frame) | MPJAE (m/frame^2) | "
+                 "whole-clip MPJPE (m) | FID | rec L1 | activation | perplexity |\n"
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+  out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.5f} | {:.5f} | {:.4f} | {} | {:.4f} | "
+                              "{:.1f}% ({}/{}) | {:.1f} |\n",
                               tokenizer->part().name, tokenizer->domain(),
                               tokenizer->options().two_stage ? "two-stage" : "single-stage",
                               tokenizer->options().quantizer.reinit.enabled ? ", re-init" : "", state.step,
                               request.split, r.clips, r.frames, r.errors.mpjpe, r.errors.mpjve, r.errors.mpjae,
+                              r.whole.mpjpe, fid >= 0 ? fmt::format("{:.4f}", fid) : std::string("-"),
                               r.reconstruction, 100.0 * r.usage.activation_rate, r.usage.active,
                               tokenizer->codebook_size(), r.usage.perplexity);
   if (!request.out_dir.empty()) {

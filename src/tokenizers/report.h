@@ -2,9 +2,14 @@
 // Markdown row, a JSON report and the paper's Fig. 12 (sorted code activation, log axis) as a PNG.
 #pragma once
 
+#include <functional>
 #include <string>
+#include <vector>
+
+#include <torch/types.h>
 
 #include "core/config.h"
+#include "motion/clip.h"
 
 namespace ude2::tokenizers {
 
@@ -13,6 +18,10 @@ struct TokenizerEvalRequest {
   int64_t window = 0;          // tile length (0: the training window)
   int64_t max_clips = 0;       // clips of the split (0: all)
   std::string out_dir;         // where tokenizer_eval.json and activation.png go ("": nowhere)
+  // Reconstruction FID (Table 4): embeds clips [N] -> [N, dim] in a motion AE's space (the caller loads it:
+  // tokenizers sit below the evaluator models); empty: no FID. `embedder` names it in the report.
+  std::function<torch::Tensor(const std::vector<MotionClip>&)> embed;
+  std::string embedder;
 };
 
 struct TokenizerEvalResult {

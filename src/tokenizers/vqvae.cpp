@@ -47,7 +47,7 @@ torch::Tensor ResBlockImpl::forward(const torch::Tensor& x) {
   return x + conv2_->forward(torch::leaky_relu(conv1_->forward(x), 0.2));
 }
 
-UNet1dImpl::UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<int64_t> channels)
+UNet1dImpl::UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<int64_t> channels, bool zero_head)
     : levels_(static_cast<int64_t>(channels.size())) {
   if (channels.empty()) throw UserError("model.refiner_channels: empty; expected one width per U-Net level");
   down_ = register_module("down", nn::ModuleList());
@@ -73,8 +73,8 @@ UNet1dImpl::UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<in
     up_->push_back(s);
   }
   head_ = register_module("head", conv(channels[0], out_channels, 3, 1, 1));
-  // The refiner starts as the identity on the sub-optimal global poses (its output is added to them).
-  nn::init::zeros_(head_->weight);
+  // A residual refiner starts as the identity on the sub-optimal global poses (its output is added to them).
+  if (zero_head) nn::init::zeros_(head_->weight);
 }
 
 torch::Tensor UNet1dImpl::forward(const torch::Tensor& x) {
@@ -125,7 +125,7 @@ VqVaeImpl::VqVaeImpl(VqVaeOptions options) : options_(std::move(options)) {
 
   if (options_.two_stage) {
     if (c < 3) throw UserError("model.two_stage: the part has no root translation (fewer than 3 features)");
-    refiner_ = register_module("refiner", UNet1d(2 * c, c, options_.refiner_channels));
+    refiner_ = register_module("refiner", UNet1d(2 * c, c, options_.refiner_channels, options_.refiner_residual));
   }
   offsets_mean_ = register_buffer("offsets_mean", torch::zeros({3}));
   offsets_std_ = register_buffer("offsets_std", torch::ones({3}));
@@ -162,7 +162,8 @@ VqVaeOutput VqVaeImpl::decode_latent(const torch::Tensor& q, int64_t frames) {
     // The U-Net needs a multiple of its own factor; the decoded length is a multiple of the VQ factor.
     auto padded = pad_to_multiple(local, std::max(refiner_->factor(), int64_t{1}));
     auto sub = reverse(padded);
-    auto refined = sub + refiner_->forward(torch::cat({padded, sub}, 2).permute({0, 2, 1})).permute({0, 2, 1});
+    auto refined = refiner_->forward(torch::cat({padded, sub}, 2).permute({0, 2, 1})).permute({0, 2, 1});
+    if (options_.refiner_residual) refined = refined + sub;
     out.local = local.narrow(1, 0, frames);
     out.subglobal = sub.narrow(1, 0, frames);
     out.output = refined.narrow(1, 0, frames);

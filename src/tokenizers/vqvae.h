@@ -4,7 +4,8 @@
 //   local decoder D_l: conv3, res_blocks ResBlocks, down_layers x [nearest x2 -> conv3 -> LeakyReLU], conv3 out.
 // Two-stage torso (two_stage = true, a part with a root): the encoder sees the root *offsets* (Eq. 1); D_l
 // decodes local poses with offsets; the reverse R sums the decoded offsets from zero into the sub-optimal global
-// poses; a 1D U-Net D_g over concat(local, sub-global) refines them (residually) into the global poses.
+// poses; a 1D U-Net D_g over concat(local, sub-global) refines them into the global poses (residually by default:
+// refiner_residual).
 // Single-stage (two_stage = false, and every part without a root): encoder and D_l on one representation.
 //
 // Inputs are normalised features [B, T, C]. Any length T: the input is padded at the end by repeating its last
@@ -50,6 +51,9 @@ struct VqVaeOptions {
   bool canonical_facing = true;                     // turn each window about +y so its first frame faces +z
                                                     // (tokenizer.h); false: the paper's world-frame windows
   std::vector<int64_t> refiner_channels = {256, 512, 1024};  // D_g U-Net widths, one per level
+  bool refiner_residual = true;                     // D_g's output is added to the sub-optimal global poses and
+                                                    // starts as zero (ours); false: D_g outputs the global poses
+                                                    // (the paper)
   QuantizerOptions quantizer;                       // codebook
   LossWeights loss;                                 // Eq. 2 alphas
 };
@@ -62,6 +66,7 @@ void describe(V& v, VqVaeOptions& o) {
   v.field("two_stage", o.two_stage);
   v.field("canonical_facing", o.canonical_facing);
   v.field("refiner_channels", o.refiner_channels);
+  v.field("refiner_residual", o.refiner_residual);
   v.section("quantizer", o.quantizer);
   v.section("loss", o.loss);
 }
@@ -82,7 +87,8 @@ TORCH_MODULE(ResBlock);
 // 2^(levels - 1).
 class UNet1dImpl : public torch::nn::Module {
  public:
-  UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<int64_t> channels);
+  // zero_head: the output convolution starts at zero (a residual refiner starts as the identity).
+  UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<int64_t> channels, bool zero_head = true);
   torch::Tensor forward(const torch::Tensor& x);
   int64_t factor() const { return int64_t{1} << (levels_ - 1); }
 
