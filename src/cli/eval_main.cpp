@@ -199,13 +199,14 @@ std::vector<std::string> write_caption_figures(const TableConfig& cfg, const std
   return written;
 }
 
-int run_table(const std::string& config_path, const std::vector<std::string>& sets, const std::string& log_level) {
+int run_table(const std::string& config_path, const std::vector<std::string>& sets, const std::string& log_level,
+              bool skip_needs) {
   auto doc = ude2::config::load(config_path);
   for (const auto& a : sets) ude2::config::apply_override(doc, a);
   const auto cfg = ude2::config::parse<TableConfig>(doc);
   ude2::eval::validate(cfg.eval);
   ude2::log::init(log_level.empty() ? cfg.run.log_level : log_level);
-  if (!cfg.needs.empty()) {
+  if (!cfg.needs.empty() && !skip_needs) {
     ude2::ExperimentConfig needing;
     needing.run = cfg.run;
     needing.needs = cfg.needs;
@@ -244,6 +245,8 @@ int main(int argc, char** argv) {
   app.add_option("--config", table_config,
                  "print the paper's table for a domain (configs/eval/text.json, music.json, speech.json)");
   app.add_option("--set", table_sets, "with --config: override a key of it (eval.repeats=5)");
+  bool skip_needs = false;
+  app.add_flag("--skip-needs", skip_needs, "with --config: neither check nor train its \"needs\" (the runs are yours)");
 
   auto* validate = app.add_subcommand("validate", "run a checkpoint's own validation on its validation split");
   std::string checkpoint, which = "latest", out;
@@ -274,7 +277,7 @@ int main(int argc, char** argv) {
     if (!table_config.empty()) {
       if (metric->parsed() || tokenizer->parsed() || validate->parsed())
         throw ude2::UserError("--config: prints a table on its own; give it without a subcommand");
-      return run_table(table_config, table_sets, log_level);
+      return run_table(table_config, table_sets, log_level, skip_needs);
     }
     if (!metric->parsed() && !tokenizer->parsed() && !validate->parsed())
       throw ude2::UserError("expected --config FILE or a subcommand (validate, tokenizer, metric); see --help");

@@ -14,8 +14,12 @@ int main(int argc, char** argv) {
   app.set_help_all_flag("--help-all");
   ude2::cli::ConfigArgs args;
   ude2::cli::add_config_options(app, args);
-  bool needs_only = false;
+  bool needs_only = false, skip_needs = false;
   app.add_flag("--needs-only", needs_only, "train what the config's \"needs\" lack, then stop (not the config itself)");
+  app.add_flag("--skip-needs", skip_needs,
+               "neither check nor train the config's \"needs\": their runs are yours (e.g. trained with --set "
+               "overrides, which a need's own config does not know)")
+      ->excludes("--needs-only");
   return ude2::cli::run_main(app, argc, argv, [&] {
     auto e = ude2::cli::load_experiment(args);
     if (args.print_config) {
@@ -24,7 +28,7 @@ int main(int argc, char** argv) {
     }
     ude2::cli::apply_runtime(e.cfg, args.log_level);
     // What this run needs and lacks (tokenizers, priors, earlier stages) is trained first, in this process.
-    const auto trained = ude2::build_needs(e.cfg, args.config);
+    const auto trained = skip_needs ? std::vector<std::string>() : ude2::build_needs(e.cfg, args.config);
     if (needs_only) {
       std::cout << "needs of " << args.config << ": " << (trained.empty() ? "all finished" : "trained");
       for (const auto& t : trained) std::cout << " " << t;

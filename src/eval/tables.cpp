@@ -358,8 +358,8 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
       const uint64_t seed = mix(static_cast<uint64_t>(o.repeats), static_cast<uint64_t>(r) + 1);
       const SetEmb& e = emb[static_cast<size_t>(r) % emb.size()];
       const auto sub = subset(n, 0.8, 2, seed);
-      const auto sub_gt = subset(n, 0.8, 2, mix(seed, 1));
-      values["FID"].push_back(fid(e.ae.index_select(0, sub), gt_ae.index_select(0, sub_gt)));
+      const auto fid_a = subset(n, o.fid_fraction, 2, seed), fid_b = subset(n, o.fid_fraction, 2, mix(seed, 1));
+      values["FID"].push_back(fid(e.ae.index_select(0, fid_a), gt_ae.index_select(0, fid_b)));
       values["Diversity"].push_back(diversity(e.ae, std::min(o.diversity_pairs, n), seed));
       if (o.domain == "text") {
         const auto rp = r_precision(paired_cond, e.dm, o.batch, seed);

@@ -95,7 +95,10 @@ struct EvalTableOptions {
   int64_t repeats = 20;                // R
   int64_t batch = 32;                  // R-precision batch (1 true + batch-1 others)
   int64_t diversity_pairs = 300;       // Diversity pairs (capped by the items)
-  int64_t sample_repeats = 1;          // generator rows: sample sets with different seeds
+  int64_t sample_repeats = 1;          // generator rows: sample sets with different seeds (the paper: = repeats,
+                                       // every replication regenerates; costs sample_repeats x the generation)
+  double fid_fraction = 0.8;           // FID of each replication on this random share of both sets (1: the full
+                                       // sets, the paper's; its spread then comes from regeneration only)
   int64_t mm_conditions = 0;           // MultiModality: conditions (0: off)
   int64_t mm_samples = 10;             // ... samples per condition
   int64_t mm_pairs = 10;               // ... pairs per condition
@@ -124,6 +127,7 @@ void describe(V& v, EvalTableOptions& o) {
   v.field("batch", o.batch, config::in_range(2, 4096));
   v.field("diversity_pairs", o.diversity_pairs, config::at_least(1));
   v.field("sample_repeats", o.sample_repeats, config::in_range(1, 1000));
+  v.field("fid_fraction", o.fid_fraction, config::in_range(0.1, 1));
   v.field("mm_conditions", o.mm_conditions, config::at_least(0));
   v.field("mm_samples", o.mm_samples, config::in_range(2, 1000));
   v.field("mm_pairs", o.mm_pairs, config::at_least(1));

@@ -1,0 +1,164 @@
+// The paper's own path, part 1: every paper-scale config resolves (through `ude2-train --print-config`, defaults
+// included, as a user sees it) to the paper's values. Each expectation names the section of the paper
+// (../shared/paper/ude2-paper.txt) or of REFERENCE.md it comes from; our additions must be off.
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+#include "helpers.h"
+
+using ude2::Json;
+using ude2::test::program;
+using ude2::test::run_command;
+
+namespace {
+
+// The resolved config of `path`, as printed by ude2-train (or ude2-eval for tables: their file as it is).
+Json resolved(const std::string& path) {
+  const auto r = run_command(program("ude2-train") + " --config " + path + " --print-config");
+  INFO(path << ": " << r.output);
+  REQUIRE(r.status == 0);
+  return Json::parse(r.output);
+}
+
+struct Expect {
+  const char* pointer;  // JSON pointer into the resolved config
+  Json value;
+  const char* source;   // where the paper says so
+};
+
+void check_all(const std::string& path, const Json& j, const std::vector<Expect>& table) {
+  for (const auto& e : table) {
+    INFO(path << " " << e.pointer << " (" << e.source << ")");
+    const Json::json_pointer p(e.pointer);
+    REQUIRE(j.contains(p));
+    CHECK(j.at(p) == e.value);
+  }
+}
+
+const std::vector<std::string> kStages = {"configs/generator/paper/stage1_humanml3d.json",
+                                          "configs/generator/paper/stage2_aistpp.json",
+                                          "configs/generator/paper/stage3_beat.json"};
+
+}  // namespace
+
+TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's values", "[paper]") {
+  const std::vector<Expect> generator = {
+      {"/model/generator/transformer/d_model", 512, "REFERENCE 4: d = 512"},
+      {"/model/generator/transformer/heads", 8, "REFERENCE 4: 8 heads"},
+      {"/model/generator/transformer/ff_dim", 1024, "REFERENCE 4: FF 1024"},
+      {"/model/generator/encoder/layers", 8, "4.2: an 8-layer transformer encoder"},
+      {"/model/generator/decoder/base_layers", 6, "4.2: a 6-layer base decoder"},
+      {"/model/generator/decoder/head_layers", 2, "4.2: 2-layer head decoders"},
+      {"/model/generator/decoder/architecture", "cross_attention", "3.2: an encoder-decoder transformer"},
+      {"/model/generator/decoder/part_streams", "own", "3.2 Eq. 3: each part on its own past tokens X_{b,p,<i} and C_p"},
+      {"/model/generator/decoder/aligned_domains", Json::array(), "ours (time-aligned input): off"},
+      {"/model/generator/semantic/source", "mean", "3.2 Eq. 4: e_c is the temporal average of the encoder states"},
+      {"/model/generator/semantic/motion_dim", 0, "3.2 Eq. 4: e_c and e_m both 1 x d, no projection"},
+      {"/model/generator/semantic/weight", 1.0, "3.2: semantic enhancement on"},
+      {"/model/motion_prior", "", "3.2: no prior shared across datasets and skeletons"},
+      {"/sample/kind", "semantic_aware", "3.2 Eq. 5: semantic-aware sampling"},
+      {"/sample/sas_temperature", 2.0, "REFERENCE 4: t = 2.0 (the official default; the paper gives none)"},
+      {"/sample/top_k", 0, "3.2 Eq. 5: w * p over all K codes, no top-k cut"},
+      {"/model/encoders/text/kind", "clip_torchscript", "3.2: CLIP text encoder"},
+      {"/model/encoders/speech/kind", "torchscript", "3.2: HuBERT"},
+      {"/model/encoders/music/path", "models/music.pt", "3.2: MTR (MERT stands in: scripts/export_encoders.py)"},
+  };
+  const std::vector<std::vector<std::pair<std::string, std::string>>> priors = {
+      {{"text", "runs/humanml3d/evaluators/motion_ae"}},
+      {{"text", "runs/humanml3d/evaluators/motion_ae"}, {"music", "runs/aistpp/evaluators/motion_ae"}},
+      {{"text", "runs/humanml3d/evaluators/motion_ae"}, {"music", "runs/aistpp/evaluators/motion_ae"},
+       {"speech", "runs/beat/evaluators/motion_ae"}}};
+  const std::vector<std::string> prior_configs = {"configs/humanml3d/evaluators/motion_ae.json",
+                                                  "configs/aistpp/evaluators/motion_ae.json",
+                                                  "configs/beat/evaluators/motion_ae.json"};
+  for (size_t s = 0; s < kStages.size(); ++s) {
+    const Json j = resolved(kStages[s]);
+    check_all(kStages[s], j, generator);
+    INFO(kStages[s]);
+    // 3.2: e_m from a motion AE of each domain's own dataset and skeleton, built by the stage's needs.
+    Json expect = Json::object();
+    for (const auto& [d, dir] : priors[s]) expect[d] = dir;
+    CHECK(j.at("model").at("motion_priors") == expect);
+    const auto needs = j.at("needs").get<std::vector<std::string>>();
+    CHECK(std::find(needs.begin(), needs.end(), prior_configs[s]) != needs.end());
+    // 4.2: the curriculum, text -> + music -> + speech, each stage from the previous one.
+    CHECK(j.at("train").at("stage") == std::vector<std::string>{"stage1_text", "stage2_music", "stage3_speech"}[s]);
+    if (s > 0) CHECK(j.at("model").at("init_from") == "runs/paper/stage" + std::to_string(s) +
+                                                        (s == 1 ? "_humanml3d" : "_aistpp"));
+  }
+  // Each prior embeds into the generator's width (e_c and e_m of one width).
+  for (const auto& c : prior_configs) {
+    const Json j = resolved(c);
+    INFO(c);
+    CHECK(j.at("model").at("d_model") == 512);
+  }
+  // 4.1: BEAT's IDs 2, 4, 6 and 8.
+  const Json stage3 = resolved(kStages[2]);
+  bool beat = false;
+  for (const auto& d : stage3.at("data").at("datasets"))
+    if (d.at("kind") == "beat") {
+      beat = true;
+      CHECK(d.at("speakers") == std::vector<int64_t>{2, 4, 6, 8});
+    }
+  CHECK(beat);
+}
+
+TEST_CASE("[paper] the paper-scale tokenizers quantise world-frame windows with the official codebook start",
+          "[paper]") {
+  const std::vector<Expect> tokenizer = {
+      {"/model/canonical_facing", false, "3.1 Eq. 1: world-frame windows (ours: canonical facing, off)"},
+      {"/model/quantizer/init", "uniform", "official code: codebook U(-1/K, 1/K) (ours: from data, off)"},
+      {"/model/refiner_residual", false, "3.1: the U-Net outputs the global poses (ours: residual, off)"},
+      {"/model/two_stage", true, "3.1 Eq. 1-2: two-stage torso decoder"},
+      {"/model/quantizer/reinit/enabled", true, "3.1: weight re-initialisation"},
+      {"/model/quantizer/dim", 512, "4.2: embedding dimensions 512"},
+      {"/model/width", 512, "REFERENCE 3: 512 channels"},
+      {"/data/window/batch_size", 128, "REFERENCE 3: batch 128"},
+  };
+  const std::vector<std::pair<std::string, int64_t>> configs = {
+      {"configs/humanml3d/tokenizers/torso_text.json", 1024}, {"configs/aistpp/tokenizers/torso_music.json", 1024},
+      {"configs/beat/tokenizers/torso_speech.json", 1024},    {"configs/beat/tokenizers/left_hand_speech.json", 512},
+      {"configs/beat/tokenizers/right_hand_speech.json", 512}, {"configs/bandai/tokenizers/torso_text_paper.json", 1024}};
+  for (const auto& [path, k] : configs) {
+    const Json j = resolved(path);
+    check_all(path, j, tokenizer);
+    INFO(path);
+    CHECK(j.at("model").at("quantizer").at("codebook_size") == k);  // 4.2: body parts 1024, hands 512
+  }
+  // Windows (REFERENCE 1): 40 frames for text and music, 160 for speech.
+  CHECK(resolved("configs/humanml3d/tokenizers/torso_text.json").at("data").at("window").at("length") == 40);
+  CHECK(resolved("configs/beat/tokenizers/left_hand_speech.json").at("data").at("window").at("length") == 160);
+}
+
+TEST_CASE("[paper] the paper's evaluation configs: 20 replications, regenerated, full sets, whole clips cropped",
+          "[paper]") {
+  for (const std::string path : {"configs/humanml3d/eval/text.json", "configs/aistpp/eval/music.json",
+                                 "configs/beat/eval/speech.json"}) {
+    INFO(path);
+    const Json j = ude2::config::load(path).json;
+    const Json& e = j.at("eval");
+    CHECK(e.at("repeats") == 20);         // REFERENCE 5: mean +- 1.96 sd / sqrt(20) over 20 replications
+    CHECK(e.at("sample_repeats") == 20);  // every replication regenerates
+    CHECK(e.at("fid_fraction") == 1.0);   // FID on the full sets
+    CHECK(e.at("diversity_pairs") == 300);
+    CHECK(e.at("mm_conditions") == 100);  // 4.3 MM (all three tables): 100 conditions x 30 samples, 10 pairs
+    CHECK(e.at("mm_samples") == 30);
+    CHECK(e.at("mm_pairs") == 10);
+    if (e.at("domain") != "text") {
+      CHECK(e.at("protocol") == "full_then_crop");  // 4.4: generated as long as the input, then 5 s crops
+      CHECK(e.at("segment_seconds") == 5.0);
+    }
+    // The generator row samples as the stage config does (SaS t = 2, no top-k inside it).
+    for (const auto& row : e.at("rows"))
+      if (row.at("name") == "Ours") CHECK_FALSE(row.contains("sample"));
+    // The table program accepts every key of the file (they are checked before anything loads) and stops at the
+    // first thing this checkout lacks: the dataset.
+    const auto r = run_command(program("ude2-eval") + " --config " + path + " --skip-needs");
+    CHECK(r.status == 2);
+    CHECK_THAT(r.output, Catch::Contains("eval.datasets[0].root") && Catch::Contains("no such folder"));
+  }
+}
