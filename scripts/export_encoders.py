@@ -55,6 +55,8 @@ def _torch():
 
 def _check_and_report(torch, module, path, inputs, kind, output_dim, frame_rate=None):
     """Trace `module` on `inputs`, save, reload, compare with eager, print the config section."""
+    import os
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     module.eval()
     with torch.no_grad():
         eager = module(*inputs)

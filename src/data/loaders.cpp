@@ -328,7 +328,13 @@ class AistDataset : public Dataset {
         r.motion_path = f;
         r.genre = aist_genre(r.name);
         std::smatch m;
-        if (std::regex_search(r.name, m, kMusic)) r.audio_path = fs::join(wavs, m[1].str() + ".wav");
+        // AIST++ names its music after the sequence's m field (gBR_..._mBR0_ch01 -> wav/mBR0.wav); the synthetic
+        // world writes wav/BR0.wav.
+        if (std::regex_search(r.name, m, kMusic)) {
+          r.audio_path = fs::join(wavs, "m" + m[1].str() + ".wav");
+          if (!fs::exists(r.audio_path) && fs::exists(fs::join(wavs, m[1].str() + ".wav")))
+            r.audio_path = fs::join(wavs, m[1].str() + ".wav");
+        }
         r.split = split_of.count(r.name) ? split_of[r.name] : assign_split(r.name, o.split);
         index_.push_back(r);
       }
