@@ -145,6 +145,7 @@ TEST_CASE("[paper] the paper's evaluation configs: 20 replications, regenerated,
     CHECK(e.at("sample_repeats") == 20);  // every replication regenerates
     CHECK(e.at("fid_fraction") == 1.0);   // FID on the full sets
     CHECK(e.at("diversity_pairs") == 300);
+    CHECK(e.at("reference_skeleton") == false);  // ours (retargeting rows before scoring): off
     CHECK(e.at("mm_conditions") == 100);  // 4.3 MM (all three tables): 100 conditions x 30 samples, 10 pairs
     CHECK(e.at("mm_samples") == 30);
     CHECK(e.at("mm_pairs") == 10);

@@ -282,7 +282,8 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
   table.columns = columns_of(o.domain);
   table.items = n;
   if (o.domain == "text")
-    for (int k = 1; k <= 5; ++k) table.chance[fmt::format("R-Top{}", k)] = std::min(1.0, static_cast<double>(k) / o.batch);
+    for (int k = 1; k <= 5; ++k)
+      table.chance[fmt::format("R-Top{}", k)] = std::min(1.0, static_cast<double>(k) / static_cast<double>(o.batch));
   if (o.domain != "text") {
     const double c = 1.0 / static_cast<double>(centres.size(0));
     table.chance[o.domain == "music" ? "MDSC-Acc" : "ID-Acc"] = c;
