@@ -189,3 +189,64 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   INFO(kept.markdown);
   CHECK(kept.rows[1].metrics.at("FID").mean > 2 * gt.at("FID").mean + 0.1);
 }
+
+TEST_CASE("full_then_crop: each whole clip is made once, as long as its input, and the segments cut from it",
+          "[eval_tables]") {
+  // Two whole clips (100 and 70 frames) and their five 30-frame segments, as load_eval_items cuts them.
+  std::vector<eval::EvalItem> wholes(2), items;
+  for (int64_t w = 0; w < 2; ++w) {
+    wholes[w].name = "clip" + std::to_string(w);
+    wholes[w].motion = walking_clip(0.0, 1.0, w == 0 ? 100 : 70);
+    wholes[w].condition.domain = Domain::speech;
+    wholes[w].condition.speaker = w;
+    for (int64_t b = 0; b + 15 <= wholes[w].motion.num_frames(); b += 30) {
+      const int64_t e = std::min<int64_t>(b + 30, wholes[w].motion.num_frames());
+      if (e - b < 15) break;
+      items.push_back({wholes[w].name + "@" + std::to_string(b / 30), slice(wholes[w].motion, b, e),
+                       wholes[w].condition, w, b});
+    }
+  }
+  REQUIRE(items.size() == 5);  // [0, 30) [30, 60) [60, 90) of clip 0, [0, 30) [30, 60) of clip 1 ([60, 70) dropped)
+  // The made motion's root x is 1000 * speaker + frame, so a crop shows where it came from; clip 0 comes out
+  // 80 frames long (shorter than its input).
+  int calls = 0;
+  size_t made = 0;
+  eval::MotionSource whole = [&](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
+                                 uint64_t) {
+    ++calls;
+    made += cs.size();
+    std::vector<MotionClip> out;
+    for (size_t i = 0; i < cs.size(); ++i) {
+      const int64_t t = cs[i]->speaker == 0 ? 80 : rs[i]->num_frames();
+      MotionClip m = walking_clip(0.0, 1.0, t);
+      m.root_translation.select(1, 0).copy_(torch::arange(t, torch::kFloat) + 1000.0f * static_cast<float>(cs[i]->speaker));
+      out.push_back(m);
+    }
+    return out;
+  };
+  const auto source = eval::full_then_crop(whole, items, wholes);
+  std::vector<const Condition*> cs;
+  std::vector<const MotionClip*> rs;
+  for (const auto& it : items) {
+    cs.push_back(&it.condition);
+    rs.push_back(&it.motion);
+  }
+  const auto clips = source(cs, rs, 1);
+  CHECK(calls == 1);
+  CHECK(made == 2);  // once per whole clip, not per segment
+  REQUIRE(clips.size() == 5);
+  const std::vector<std::pair<float, int64_t>> expect = {{0, 30}, {30, 30}, {60, 20}, {1000, 30}, {1030, 30}};
+  for (size_t i = 0; i < clips.size(); ++i) {
+    INFO("item " << items[i].name);
+    CHECK(clips[i].num_frames() == expect[i].second);  // clip 0's last segment clamped to the 80 frames made
+    CHECK(clips[i].root_translation[0][0].item<float>() == expect[i].first);
+  }
+  // The first k items only (MultiModality's conditions): only their whole clips are made.
+  calls = 0;
+  made = 0;
+  const auto first = source({cs[0], cs[1]}, {rs[0], rs[1]}, 2);
+  CHECK(made == 1);
+  CHECK(first.size() == 2);
+  CHECK_THAT(error_of([] { parse_options(R"({"eval": {"domain": "music", "protocol": "whole"}})"); }),
+             Contains("eval.protocol") && Contains("whole"));
+}

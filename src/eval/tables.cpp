@@ -75,41 +75,6 @@ std::vector<int64_t> music_beat_frames(const Condition& c, double fps, int64_t f
   return beats;
 }
 
-// full_then_crop: a source for the first k items (k <= items.size(), the conditions and references those items'
-// own) that runs `whole_source` once on the whole clips those items were cut from and crops each item's segment
-// out of its whole clip's motion (clamped where the made motion is shorter than the ground truth).
-MotionSource crop_source(MotionSource whole_source, const std::vector<EvalItem>& items,
-                         const std::vector<EvalItem>& wholes) {
-  return [whole_source, &items, &wholes](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
-                                         uint64_t seed) {
-    (void)rs;
-    std::map<int64_t, size_t> slot;  // whole index -> position in the batch of whole clips
-    std::vector<const Condition*> whole_cs;
-    std::vector<const MotionClip*> whole_rs;
-    for (size_t i = 0; i < cs.size(); ++i) {
-      const int64_t w = items[i].whole;
-      if (w < 0 || slot.count(w)) continue;
-      slot[w] = whole_cs.size();
-      whole_cs.push_back(&wholes[static_cast<size_t>(w)].condition);
-      whole_rs.push_back(&wholes[static_cast<size_t>(w)].motion);
-    }
-    const auto made = whole_cs.empty() ? std::vector<MotionClip>() : whole_source(whole_cs, whole_rs, seed);
-    std::vector<MotionClip> out;
-    for (size_t i = 0; i < cs.size(); ++i) {
-      const auto& it = items[i];
-      if (it.whole < 0) {
-        out.push_back(whole_source({cs[i]}, {&it.motion}, seed).at(0));
-        continue;
-      }
-      const MotionClip& m = made.at(slot.at(it.whole));
-      const int64_t t = m.num_frames();
-      const int64_t b = std::min(it.begin, t - 1), e = std::min(t, b + it.motion.num_frames());
-      out.push_back(slice(m, b, e));
-    }
-    return out;
-  };
-}
-
 Evaluator& need(const std::unique_ptr<Evaluator>& e, const char* what) {
   if (!e) throw UserError(std::string("eval.evaluators.") + what + ": missing; this table needs it");
   return *e;
@@ -205,6 +170,38 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<Eva
     throw UserError("eval: the " + o.split + " split has " + std::to_string(items.size()) + " " + o.domain +
                     " items; expected at least 2");
   return items;
+}
+
+MotionSource full_then_crop(MotionSource whole_source, const std::vector<EvalItem>& items,
+                         const std::vector<EvalItem>& wholes) {
+  return [whole_source, &items, &wholes](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
+                                         uint64_t seed) {
+    (void)rs;
+    std::map<int64_t, size_t> slot;  // whole index -> position in the batch of whole clips
+    std::vector<const Condition*> whole_cs;
+    std::vector<const MotionClip*> whole_rs;
+    for (size_t i = 0; i < cs.size(); ++i) {
+      const int64_t w = items[i].whole;
+      if (w < 0 || slot.count(w)) continue;
+      slot[w] = whole_cs.size();
+      whole_cs.push_back(&wholes[static_cast<size_t>(w)].condition);
+      whole_rs.push_back(&wholes[static_cast<size_t>(w)].motion);
+    }
+    const auto made = whole_cs.empty() ? std::vector<MotionClip>() : whole_source(whole_cs, whole_rs, seed);
+    std::vector<MotionClip> out;
+    for (size_t i = 0; i < cs.size(); ++i) {
+      const auto& it = items[i];
+      if (it.whole < 0) {
+        out.push_back(whole_source({cs[i]}, {&it.motion}, seed).at(0));
+        continue;
+      }
+      const MotionClip& m = made.at(slot.at(it.whole));
+      const int64_t t = m.num_frames();
+      const int64_t b = std::min(it.begin, t - 1), e = std::min(t, b + it.motion.num_frames());
+      out.push_back(slice(m, b, e));
+    }
+    return out;
+  };
 }
 
 double forward_displacement(const MotionClip& clip) {
@@ -317,7 +314,7 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
         }
         return clips;
       };
-      if (crop) source = crop_source(source, items, wholes);
+      if (crop) source = full_then_crop(source, items, wholes);
       const int64_t s_count = row.source == "generator" ? o.sample_repeats : 1;
       for (int64_t s = 0; s < s_count; ++s) {
         auto clips = source(conditions, reference, static_cast<uint64_t>(row.seed + s));

@@ -160,6 +160,12 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<Eva
 using MotionSource = std::function<std::vector<MotionClip>(const std::vector<const Condition*>& conditions,
                                                            const std::vector<const MotionClip*>& reference,
                                                            uint64_t seed)>;
+// eval.protocol "full_then_crop": a source for the first k items (k <= items.size(); the conditions and references
+// it is called with are those items' own) that runs `whole_source` once on the whole clips the items were cut from
+// (EvalItem::whole into `wholes`) and crops each item's segment out of its whole clip's motion (clamped where the
+// made motion is shorter than the ground truth). Items that are whole are made on their own.
+MotionSource full_then_crop(MotionSource whole_source, const std::vector<EvalItem>& items,
+                            const std::vector<EvalItem>& wholes);
 // Builds the source of a tokenizer or generator row (the program wires the tokenizers and generators in, so this
 // library does not depend on them).
 using SourceFactory = std::function<MotionSource(const EvalRowOptions& row, const std::string& domain)>;
