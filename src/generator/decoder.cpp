@@ -135,12 +135,13 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
     for (size_t i = 1; i < streams.size(); ++i) x = x + streams[i];
     x = x + shared;
   }
-  const auto base_memory = n > 1 ? memory.memory.repeat({n, 1, 1}) : memory.memory;
-  const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
-
   const bool prefix = prefix_lm();
   const int64_t p = prefix ? length : 0;
   const bool fresh = !cache || cache->length == 0;
+  // The base decoder's memory, one copy per stream: only a fresh pass reads it (cached steps reuse the cross
+  // keys/values and the prefix's states), so cached steps do not pay for the copy.
+  const auto base_memory = n > 1 && fresh ? memory.memory.repeat({n, 1, 1}) : memory.memory;
+  const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
   if (fresh ? start != 0 : cache->length != p + start)
     throw UserError("generator.decode: start " + std::to_string(start) + " does not follow the cached positions");
   torch::Tensor h = x;
