@@ -310,6 +310,34 @@ TEST_CASE("20 s of speech: exact length, overlapping windows, a continuous root,
   CHECK_THAT(test::error_of([&] { synthesize(world.model, cond, "music", o); }), Contains("no heads for domain 'music'"));
 }
 
+TEST_CASE("every window is encoded from its own audio, never looked up by the clip's file", "[synthesis]") {
+  // An encoder cache keys on Condition::audio_path (the feature cache of the built-in encoders, the output cache of
+  // frozen TorchScript ones): a window that kept its clip's path got the whole file's features.
+  World world;
+  std::vector<Condition> seen;
+  const auto encode = world.model.encode;
+  world.model.encode = [&](const Condition& c, const std::string& domain) {
+    seen.push_back(c);
+    return encode(c, domain);
+  };
+  test::TempDir dir("synthesis-window-audio");
+  Condition cond = speech(12.0);
+  io::write_wav(dir.file("talk.wav"), cond.waveform, 16000);
+  cond.audio_path = dir.file("talk.wav");
+  SynthesisOptions o;
+  const auto r = synthesize(world.model, cond, "speech", o);
+  REQUIRE(r.windows.size() == 3);
+  REQUIRE(seen.size() == 3);
+  for (size_t k = 0; k < seen.size(); ++k) {
+    INFO("window " << k);
+    CHECK(seen[k].audio_path.empty());
+    const auto& w = r.windows[k];
+    const int64_t a0 = w.context_begin * 16000 / 30, n = (w.end - w.context_begin) * 16000 / 30;
+    REQUIRE(seen[k].waveform.size(0) == n);
+    CHECK(torch::equal(seen[k].waveform, cond.waveform.narrow(0, a0, n)));  // the window's own span of the clip
+  }
+}
+
 TEST_CASE("text: one pass until EOS within the token limits, or a fixed number of seconds", "[synthesis]") {
   World world;
   Condition c;

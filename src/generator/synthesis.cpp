@@ -150,6 +150,8 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
     Condition segment = condition;
     segment.waveform = wave.narrow(0, a0, a1 - a0);
     segment.words.clear();
+    segment.audio_path.clear();  // the window's audio is the waveform: a cache keyed by the file would give the
+                                 // whole file's features to every window
     const auto input = m.encode(segment, domain);
 
     GenerateOptions g = generate_options(o, derive_seed(o.seed, sample, static_cast<int64_t>(k)));
