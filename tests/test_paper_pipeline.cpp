@@ -232,7 +232,6 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
     const auto out = train(config, kGenerator + " --log-level info");
     for (const auto& d : domains) {
       CHECK_THAT(out, Catch::Contains("generator " + d + ": motion prior runs/"));
-      CHECK_THAT(out, Catch::Contains("generator " + d + ":"));
     }
     CHECK_THAT(out, Catch::Contains(": semantic "));  // the semantic enhancement term is in the loss
   }
