@@ -1,7 +1,7 @@
 cmake_minimum_required(VERSION 3.18)
 project(ude2 VERSION 0.1.0 LANGUAGES CXX)
 
-# ude2: one static library, thin programs, one test binary registered per component with CTest.
+# ude2: one static library, thin programs, one test binary with a CTest entry per test file (+ slow, layers).
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -42,23 +42,12 @@ endif()
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter -Wno-array-bounds)
 
-# UDE2_ONLY="io;motion" builds just core, train, cli and the named src/ components with their tests
-# (test_<component>*.cpp): for working on one part while others are in flux. Empty: everything.
-set(UDE2_ONLY "" CACHE STRING "build only these src/ components (plus core, train, cli)")
 file(GLOB_RECURSE UDE2_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/*.cpp)
 list(FILTER UDE2_SOURCES EXCLUDE REGEX ".*/src/cli/.*_main\\.cpp$")
-if(UDE2_ONLY)
-  set(keep_regex "/src/(core|train|cli")
-  foreach(c ${UDE2_ONLY})
-    string(APPEND keep_regex "|${c}")
-  endforeach()
-  string(APPEND keep_regex ")")
-  list(FILTER UDE2_SOURCES INCLUDE REGEX "${keep_regex}")
-endif()
 
-# An object library: every program links all objects, so the model kinds that components register during
-# static initialisation (train/task.h) are never dropped by the linker.
-add_library(ude2 OBJECT ${UDE2_SOURCES})
+# One static library; the programs are thin mains over it. The model kinds are one table (src/cli/kinds.cpp),
+# so nothing depends on static initialisation and the linker may drop what a program does not use.
+add_library(ude2 STATIC ${UDE2_SOURCES})
 target_include_directories(ude2 PUBLIC ${CMAKE_SOURCE_DIR}/src)
 target_compile_definitions(ude2 PUBLIC JSON_DIAGNOSTICS=1 UDE2_VERSION="${PROJECT_VERSION}")
 target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog CLI11::CLI11 Threads::Threads
@@ -77,46 +66,44 @@ if(UDE2_BUILD_TESTS)
   enable_testing()
   find_package(Catch2 2 REQUIRED)
   file(GLOB UDE2_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*.cpp)
-  if(UDE2_ONLY)
-    set(keep_regex "/tests/(test_main|helpers|test_(config|checkpoint|schedule|trainer|cli|progress|ops)")
-    foreach(c ${UDE2_ONLY})
-      string(APPEND keep_regex "|test_${c}")
-    endforeach()
-    string(APPEND keep_regex ")")
-    list(FILTER UDE2_TEST_SOURCES INCLUDE REGEX "${keep_regex}")
-  endif()
   add_executable(ude2-tests ${UDE2_TEST_SOURCES})
   target_link_libraries(ude2-tests PRIVATE ude2 Catch2::Catch2)
   target_precompile_headers(ude2-tests REUSE_FROM ude2)
   target_compile_definitions(ude2-tests PRIVATE
     UDE2_SOURCE_DIR="${CMAKE_SOURCE_DIR}" UDE2_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}")
-  # One CTest entry per component: the first tag of each TEST_CASE names its component ([io], [bvh], ...).
-  # Each entry fails if it matches no test; [slow] tests get an entry of their own.
-  set(UDE2_TEST_TAGS "")
-  foreach(src ${UDE2_TEST_SOURCES})
-    file(STRINGS ${src} case_lines REGEX "TEST_CASE\\(")
-    foreach(line ${case_lines})
-      string(REGEX MATCH "\"\\[([a-z0-9_]+)\\]" first "${line}")
-      if(first AND NOT CMAKE_MATCH_1 STREQUAL "slow")
-        list(APPEND UDE2_TEST_TAGS ${CMAKE_MATCH_1})
-      endif()
-    endforeach()
-  endforeach()
-  list(REMOVE_DUPLICATES UDE2_TEST_TAGS)
-  foreach(tag ${UDE2_TEST_TAGS})
-    add_test(NAME ${tag} COMMAND ude2-tests "[${tag}]~[slow]" --warn NoTests --order decl)
-    set_tests_properties(${tag} PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
-  endforeach()
+  # One CTest entry per test file, named after it: tests/test_io_bvh.cpp -> "io_bvh", which runs that file's
+  # tests (Catch's file-name tag "#test_io_bvh") except the [slow] ones; a file with only [slow] tests has no
+  # fast entry. Every [slow] test runs in the one "slow" entry. Each entry fails if it matches no test.
   set(UDE2_HAS_SLOW OFF)
   foreach(src ${UDE2_TEST_SOURCES})
-    file(STRINGS ${src} slow_lines REGEX "\\[slow\\]")
-    if(slow_lines)
-      set(UDE2_HAS_SLOW ON)
+    get_filename_component(stem ${src} NAME_WE)
+    if(NOT stem MATCHES "^test_" OR stem STREQUAL "test_main")
+      continue()
+    endif()
+    string(REGEX REPLACE "^test_" "" entry ${stem})
+    file(STRINGS ${src} case_lines REGEX "TEST_CASE\\(")
+    set(has_fast OFF)
+    foreach(line ${case_lines})
+      if(line MATCHES "\\[slow\\]")
+        set(UDE2_HAS_SLOW ON)
+      else()
+        set(has_fast ON)
+      endif()
+    endforeach()
+    if(has_fast)
+      add_test(NAME ${entry} COMMAND ude2-tests "[#${stem}]~[slow]" "-#" --warn NoTests --order decl)
+      set_tests_properties(${entry} PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
     endif()
   endforeach()
   if(UDE2_HAS_SLOW)
     add_test(NAME slow COMMAND ude2-tests "[slow]" --warn NoTests)
     set_tests_properties(slow PROPERTIES LABELS "slow" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+  endif()
+  # The house's layering (scripts/layers.py): no folder of src/ includes a folder above it.
+  find_package(Python3 COMPONENTS Interpreter QUIET)
+  if(Python3_Interpreter_FOUND)
+    add_test(NAME layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_SOURCE_DIR}/scripts/layers.py --check)
+    set_tests_properties(layers PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   endif()
 endif()
 

@@ -97,7 +97,7 @@ int main(int argc, char** argv) {
       {"MFCC 20", [&] { AudioFrontEndOptions o = no_beat; o.features = {"mfcc"}; compute_features(wave, o); }},
       {"chroma 12", [&] { AudioFrontEndOptions o = no_beat; o.features = {"chroma"}; compute_features(wave, o); }},
       {"onset strength", [&] { AudioFrontEndOptions o = no_beat; o.features = {"onset"}; compute_features(wave, o); }},
-      {"beats + tempo (aubio, incl. resampling to 44.1 kHz)", [&] { track_beats(wave, 16000); }},
+      {"beats + tempo (aubio, incl. resampling to 44.1 kHz)", [&] { ude2::io::track_beats(wave, 16000); }},
       {"music front end, all 114 channels at 30 fps", [&] { compute_features(wave, music_o.front_end); }},
       {"built-in music encoder (front end + conv + 4-layer transformer)", [&] { music->forward({&music_c}); }},
       {"built-in speech encoder (50 Hz log-mel + convs + 4-layer transformer)", [&] { speech->forward({&speech_c}); }},

@@ -1,4 +1,4 @@
-// Time of each metric of eval/metrics.h at the paper's scales (HumanML3D test set: 4,384 pairs; FID features
+// Time of each metric of metrics/metrics.h at the paper's scales (HumanML3D test set: 4,384 pairs; FID features
 // 10,000 x 512; AIST++-like BAS: 1,000 clips of 20 s at 30 fps), 1 vs 2 intra-op threads.
 // Prints a Markdown table of medians over several runs: ude2-bench-metrics [runs = 5].
 #include <torch/torch.h>
@@ -12,8 +12,8 @@
 #include <unistd.h>
 #include <vector>
 
-#include "eval/figures.h"
-#include "eval/metrics.h"
+#include "metrics/figures.h"
+#include "metrics/metrics.h"
 
 namespace {
 
@@ -74,28 +74,28 @@ int main(int argc, char** argv) {
   std::system(("mkdir -p " + dir).c_str());
 
   std::vector<Case> cases = {
-      {"FID", "10,000 x 512 vs 10,000 x 512", [&] { sink = eval::fid(fid_a, fid_b); }},
+      {"FID", "10,000 x 512 vs 10,000 x 512", [&] { sink = metrics::fid(fid_a, fid_b); }},
       {"R-precision + matching score", "4,384 pairs x 512, batches of 32",
-       [&] { sink = eval::r_precision(text, motion, 32, 1).top[0]; }},
-      {"Diversity", "300 pairs of 4,384 x 512", [&] { sink = eval::diversity(text, 300, 1); }},
-      {"MultiModality", "100 conditions x 30 x 512, 10 pairs", [&] { sink = eval::multimodality(mm, 10, 1); }},
-      {"BAS", "1,000 clips x 600 frames x 24 joints", [&] { sink = eval::bas_mean(clips, beats); }},
+       [&] { sink = metrics::r_precision(text, motion, 32, 1).top[0]; }},
+      {"Diversity", "300 pairs of 4,384 x 512", [&] { sink = metrics::diversity(text, 300, 1); }},
+      {"MultiModality", "100 conditions x 30 x 512, 10 pairs", [&] { sink = metrics::multimodality(mm, 10, 1); }},
+      {"BAS", "1,000 clips x 600 frames x 24 joints", [&] { sink = metrics::bas_mean(clips, beats); }},
       {"MPJPE/MPJVE/MPJAE", "137 batches of 32 x 196 x 22 (4,384 clips)",
        [&] {
-         eval::JointErrorAccumulator acc;
+         metrics::JointErrorAccumulator acc;
          for (size_t i = 0; i < pred.size(); ++i) acc.add(pred[i], gt[i]);
          sink = acc.mean().mpjpe;
        }},
-      {"MDSC Acc", "1,000 x 10 logits", [&] { sink = eval::accuracy(logits, labels); }},
-      {"MDSC Top-1 Retr.", "1,000 x 1,000 (512-D, cosine)", [&] { sink = eval::retrieval_top1(emb, emb * 2); }},
-      {"I2I (class-mean centres)", "1,000 x 512, 10 clusters", [&] { sink = eval::i2i(emb, labels); }},
-      {"Simi", "1,000 pairs x 512", [&] { sink = eval::mean_pair_cosine(emb, emb + 1); }},
+      {"MDSC Acc", "1,000 x 10 logits", [&] { sink = metrics::accuracy(logits, labels); }},
+      {"MDSC Top-1 Retr.", "1,000 x 1,000 (512-D, cosine)", [&] { sink = metrics::retrieval_top1(emb, emb * 2); }},
+      {"I2I (class-mean centres)", "1,000 x 512, 10 clusters", [&] { sink = metrics::i2i(emb, labels); }},
+      {"Simi", "1,000 pairs x 512", [&] { sink = metrics::mean_pair_cosine(emb, emb + 1); }},
       {"code counts + usage", "4,384 x 49 ids, K = 512",
-       [&] { sink = eval::code_usage(eval::code_counts(ids, 512)).perplexity; }},
+       [&] { sink = metrics::code_usage(metrics::code_counts(ids, 512)).perplexity; }},
       {"Fig. 12 histogram PNG", "512 codes, 800 x 480",
-       [&] { eval::write_activation_histogram(counts, dir + "/hist.png", "bench"); }},
+       [&] { metrics::write_activation_histogram(counts, dir + "/hist.png", "bench"); }},
       {"Fig. 11 similarity PNG", "10 x 10, 1000 x 720",
-       [&] { eval::write_similarity_matrix(sim, {}, dir + "/sim.png", "bench"); }},
+       [&] { metrics::write_similarity_matrix(sim, {}, dir + "/sim.png", "bench"); }},
   };
 
   std::printf("| metric | scale | 1 thread (ms) | 2 threads (ms) |\n|---|---|---:|---:|\n");

@@ -49,7 +49,7 @@ TransformerOptions small_transformer() {
   t.d_model = 32;
   t.layers = 2;
   t.heads = 4;
-  t.ff = 64;
+  t.ff_dim = 64;
   t.dropout = 0.0;
   t.max_length = 256;
   return t;
@@ -440,7 +440,7 @@ TEST_CASE("[encoders] config sections parse with full key paths", "[encoders]") 
   CHECK(parsed.encoders.music.front_end.n_mfcc == 20);  // defaults kept
   CHECK(parsed.encoders.speech.front_end.hop_length == 320);
   CHECK(parsed.encoders.speech.kind == "torchscript");
-  validate(parsed.encoders, "encoders");
+  check(parsed.encoders, "encoders");
 
   const auto bad = ude2::config::from_string(R"({"encoders": {"music": {"front_end": {"n_mel": 64}}}})", "bad.json");
   ude2::config::Reader r2(&bad.json, "", &bad.sources);
@@ -457,16 +457,16 @@ TEST_CASE("[encoders] config sections parse with full key paths", "[encoders]") 
     EncodersOptions parsed_example;
     r.section("encoders", parsed_example);
     r.finish();
-    validate(parsed_example, "encoders");
+    check(parsed_example, "encoders");
   }
 
   EncodersOptions e;
   e.text.kind = "clip_torchscript";
-  CHECK(error_of([&] { validate(e, "model.encoders"); }) ==
+  CHECK(error_of([&] { check(e, "model.encoders"); }) ==
         "model.encoders.text.path: required when kind is clip_torchscript (the exported CLIP text tower)");
   e = {};
   e.speech.transformer.heads = 5;
-  CHECK(error_of([&] { validate(e, "model.encoders"); }) ==
+  CHECK(error_of([&] { check(e, "model.encoders"); }) ==
         "model.encoders.speech.transformer: d_model 256 is not divisible by heads 5");
 }
 

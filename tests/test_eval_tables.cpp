@@ -2,6 +2,7 @@
 #include <cmath>
 #include <torch/torch.h>
 
+#include "cli/kinds.h"
 #include "core/config.h"
 #include "eval/tables.h"
 #include "helpers.h"
@@ -58,15 +59,15 @@ TEST_CASE("forward displacement follows the first frame's facing", "[eval_tables
 TEST_CASE("table options are checked with messages that name the key", "[eval_tables]") {
   const std::string base = R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": "x"}],
     "evaluators": {"motion_ae": "a", "text_motion": "b"}, )";
-  CHECK_NOTHROW(eval::validate(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}]}})")));
-  CHECK_THAT(error_of([&] { eval::validate(parse_options(base + R"("rows": []}})")); }),
+  CHECK_NOTHROW(eval::check(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}]}})")));
+  CHECK_THAT(error_of([&] { eval::check(parse_options(base + R"("rows": []}})")); }),
              Contains("eval.rows: empty"));
   CHECK_THAT(error_of([&] {
-               eval::validate(parse_options(base + R"("rows": [{"name": "Ours", "source": "generator"}]}})"));
+               eval::check(parse_options(base + R"("rows": [{"name": "Ours", "source": "generator"}]}})"));
              }),
              Contains("eval.rows[0].path: missing; a generator row needs"));
   CHECK_THAT(error_of([&] {
-               eval::validate(parse_options(
+               eval::check(parse_options(
                    base + R"("rows": [{"name": "GT", "source": "ground_truth"}, {"name": "GT", "source": "shuffled"}]}})"));
              }),
              Contains("eval.rows[1].name = \"GT\": used by an earlier row"));
@@ -75,12 +76,12 @@ TEST_CASE("table options are checked with messages that name the key", "[eval_ta
              }),
              Contains("eval.rows[0].source"));
   CHECK_THAT(error_of([&] {
-               eval::validate(parse_options(R"({"eval": {"domain": "music", "datasets": [{"kind": "synth", "root": "x"}],
+               eval::check(parse_options(R"({"eval": {"domain": "music", "datasets": [{"kind": "synth", "root": "x"}],
                  "evaluators": {"motion_ae": "a"}, "rows": [{"name": "GT", "source": "ground_truth"}]}})"));
              }),
              Contains("eval.evaluators.mdsc: missing"));
   CHECK_THAT(error_of([&] {
-               eval::validate(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}],
+               eval::check(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}],
                  "probes": [{"text": "walk", "sign": 2}]}})"));
              }),
              Contains("eval.probes[0].sign"));
@@ -93,10 +94,10 @@ TEST_CASE("tables print every column with its interval, chance and probes; CSV a
   t.items = 12;
   t.chance["ID-Acc"] = 1.0 / 6;
   eval::EvalRowResult gt{"GT", "ground_truth", {}, {}, 0};
-  gt.metrics["ID-Acc"] = eval::summarize({0.9, 0.8});
-  gt.metrics["I2I"] = eval::summarize({0.5, 0.5});
-  gt.metrics["FID"] = eval::summarize({0.01, 0.03});
-  gt.metrics["Diversity"] = eval::summarize({2.0, 2.0});
+  gt.metrics["ID-Acc"] = metrics::summarize({0.9, 0.8});
+  gt.metrics["I2I"] = metrics::summarize({0.5, 0.5});
+  gt.metrics["FID"] = metrics::summarize({0.01, 0.03});
+  gt.metrics["Diversity"] = metrics::summarize({2.0, 2.0});
   t.rows.push_back(gt);
   const std::string md = eval::table_markdown(t);
   CHECK_THAT(md, Contains("Table 3 (speech-to-gesture): 12 items"));
@@ -144,12 +145,12 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
                               "domains": ["text"], "batch_size": 32})";
   const std::string train = R"("train": {"max_steps": 200, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
   train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("ae") +
-               R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff": 64,
+               R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64,
                "max_frames": 196, "min_frames": 40, "hands": false}, )" + data + "}");
   train_config(R"({"run": {"name": "tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("tm") +
                R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" + dir.file("ae") +
                R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
-               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff": 64}}}, )" + data + "}");
+               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" + data + "}");
 
   auto o = parse_options(R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": ")" + so.out +
                          R"(", "domains": ["text"]}], "evaluators": {"motion_ae": ")" + dir.file("ae") +

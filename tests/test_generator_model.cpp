@@ -173,15 +173,15 @@ TEST_CASE("generator options: describe round trip, paper scale, cross-field rule
   CHECK_THAT(test::error_of([&] { config::parse<GeneratorOptions>(unknown); }), Contains("layers"));
 
   auto o = tiny({{"torso", "dance", 8, 4}});
-  CHECK_THAT(test::error_of([&] { validate(o); }),
+  CHECK_THAT(test::error_of([&] { check(o); }),
              Contains("generator.heads[0].domain: 'dance' is not in generator.encoder.domains (text, music, speech)"));
   o = tiny({{"torso", "text", 8, 4}, {"torso", "text", 16, 4}});
-  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("generator.heads[1]: a second head for 'torso/text'"));
+  CHECK_THAT(test::error_of([&] { check(o); }), Contains("generator.heads[1]: a second head for 'torso/text'"));
   o = tiny({{"torso", "text", 8, 4}});
   o.transformer.heads = 5;
   CHECK_THAT(test::error_of([&] { Generator bad(o); }), Contains("generator.transformer.heads: 5 must divide d_model 32"));
   o = tiny({});
-  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("generator.heads: at least one"));
+  CHECK_THAT(test::error_of([&] { check(o); }), Contains("generator.heads: at least one"));
 }
 
 TEST_CASE("a tiny generator learns fixed token sequences and greedy decoding reproduces them", "[generator][slow]") {
@@ -311,10 +311,10 @@ TEST_CASE("time-aligned condition: hand-computed overlap weights, options and in
 
   auto o = tiny({{"torso", "music", 8, 4}});
   o.decoder.aligned_domains = {"dance"};
-  CHECK_THAT(test::error_of([&] { validate(o); }),
+  CHECK_THAT(test::error_of([&] { check(o); }),
              Contains("generator.decoder.aligned_domains[0]: 'dance' is not in generator.encoder.domains"));
   o.decoder.aligned_domains = {"music", "music"};
-  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("'music' is listed twice"));
+  CHECK_THAT(test::error_of([&] { check(o); }), Contains("'music' is listed twice"));
   o.decoder.aligned_domains = {"music"};
   Generator g(o);
   auto c = condition(2, 6, "music", 3);

@@ -152,10 +152,10 @@ TEST_CASE("draws follow the distribution and repeat with the seed", "[sampling]"
 TEST_CASE("sampling options are checked with messages that name the key", "[sampling]") {
   SamplingOptions o;
   o.kind = "beam";
-  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("sampling.kind") && Contains("beam"));
+  CHECK_THAT(test::error_of([&] { check(o); }), Contains("sampling.kind") && Contains("beam"));
   o = SamplingOptions{};
   o.top_p = 0;
-  CHECK_THAT(test::error_of([&] { validate(o); }), Contains("sampling.top_p"));
+  CHECK_THAT(test::error_of([&] { check(o); }), Contains("sampling.top_p"));
   const auto doc = config::from_string(R"({"kind": "semantic_aware", "top_p": 0})", "sampling.json");
   CHECK_THAT(test::error_of([&] { config::parse<SamplingOptions>(doc); }), Contains("top_p"));
   const auto bad_kind = config::from_string(R"({"kind": "nucleus"})", "sampling.json");

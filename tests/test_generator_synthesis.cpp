@@ -411,7 +411,7 @@ std::string write_checkpoint(const test::TempDir& dir, World& world) {
     t->d_model = 32;
     t->layers = 1;
     t->heads = 2;
-    t->ff = 64;
+    t->ff_dim = 64;
     t->dropout = 0.0;
   }
   u.encoders.adapter.d = kWidth;

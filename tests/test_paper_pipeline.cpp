@@ -153,7 +153,7 @@ const std::string kTokenizer = steps(3) +
     " --set model.width=32 --set model.res_blocks=1 --set 'model.refiner_channels=[16,32,64]'"
     " --set model.quantizer.usage_window=3 --set model.quantizer.reinit.every=2 --set data.window.batch_size=8";
 const std::string kPrior = steps(3) +
-    " --set model.d_model=64 --set model.layers=1 --set model.ff=128 --set model.min_frames=16"
+    " --set model.d_model=64 --set model.layers=1 --set model.ff_dim=128 --set model.min_frames=16"
     " --set model.max_frames=64 --set data.batch_size=8";
 const std::string kEvaluator = steps(3) + " --set model.d=64 --set model.adapter_hidden=128 --set data.batch_size=8";
 const std::string kGenerator = steps(2) +

@@ -132,8 +132,9 @@ TEST_CASE("music: aubio finds each genre's composed tempo and beats", "[music][s
   for (uint64_t seed : {7, 21, 1234})
   for (const auto& genre : synth::music_genres()) {
     const auto p = synth::compose_music(genre, seed, 25.0);
-    const double bpm = synth::estimate_tempo(p.audio, p.sample_rate);
-    const auto detected = synth::detect_beats(p.audio, p.sample_rate);
+    const auto track = io::track_beats(p.audio, p.sample_rate);
+    const double bpm = track.bpm;
+    const auto& detected = track.beat_times;
     const double ratio = bpm / p.bpm;
     // aubio may lock on the beat, twice it or half it; beats are compared at the level it chose.
     const bool doubled = std::fabs(ratio - 2.0) <= 0.1;

@@ -76,12 +76,12 @@ TEST_CASE("synth world: captions are paraphrases with paired modifiers", "[synth
                synth::SynthOptions o;
                o.out = "x";
                o.domains = {"dance"};
-               synth::validate(o);
+               synth::check(o);
              }),
              Contains("synth.domains") && Contains("'dance'"));
   CHECK_THAT(error_of([] {
                synth::SynthOptions o;
-               synth::validate(o);
+               synth::check(o);
              }),
              Contains("synth.out"));
 }

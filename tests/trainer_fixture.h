@@ -4,6 +4,7 @@
 #include <memory>
 #include <string>
 
+#include "cli/kinds.h"
 #include "core/config.h"
 #include "core/runtime.h"
 #include "train/options.h"

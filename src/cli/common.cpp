@@ -5,6 +5,7 @@
 #include <csignal>
 #include <iostream>
 
+#include "cli/kinds.h"
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/runtime.h"

@@ -4,7 +4,7 @@
 #include "cli/common.h"
 #include "core/log.h"
 #include "core/runtime.h"
-#include "train/needs.h"
+#include "cli/needs.h"
 #include "train/trainer.h"
 
 int main(int argc, char** argv) {

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "core/fs.h"
+#include "core/log.h"
 
 namespace ude2::config {
 
@@ -221,8 +222,21 @@ bool Reader::has(const char* key) const { return object_ && object_->contains(ke
 
 const Json* Reader::take(const char* key) {
   known_.insert(key);
-  if (!object_ || !object_->contains(key)) return nullptr;
-  return &(*object_)[key];
+  if (!object_) return nullptr;
+  if (object_->contains(key)) return &(*object_)[key];
+  const auto old = renamed_.find(key);
+  if (old != renamed_.end()) return &(*object_)[old->second];
+  return nullptr;
+}
+
+void Reader::renamed(const char* old_key, const char* new_key) {
+  known_.insert(old_key);
+  if (!object_ || !object_->contains(old_key)) return;
+  if (object_->contains(new_key))
+    fail(old_key, (*object_)[old_key], std::string("the old name of ") + join(new_key) + ", which is also set; keep one");
+  renamed_[new_key] = old_key;
+  log::warn("config", "{}: {} is now called {}; read as {}", sources_ ? sources_->of(join(old_key)) : join(old_key),
+            join(old_key), new_key, join(new_key));
 }
 
 void Reader::fail(const char* key, const Json& value, const std::string& what) const {

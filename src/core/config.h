@@ -107,6 +107,10 @@ class Reader {
     }
   }
 
+  // `old_key` is an earlier name of `new_key` (call it before the field): a config that still uses it is read
+  // as if it said `new_key` (with a warning naming both), so older configs and checkpoints keep loading; both
+  // at once is an error.
+  void renamed(const char* old_key, const char* new_key);
   // A reader over the sub-object `key` (an empty object when absent); marks `key` as known.
   Reader child(const char* key);
   // Throws for keys of this object that no field() or section() asked for.
@@ -126,11 +130,13 @@ class Reader {
   std::string path_;
   const Sources* sources_;
   std::set<std::string> known_;
+  std::map<std::string, std::string> renamed_;  // new key -> the old key this config uses for it
 };
 
 // Writes option structs back to JSON (the resolved config).
 class Writer {
  public:
+  void renamed(const char*, const char*) {}  // the resolved config says only the new name
   template <class T>
   void field(const char* key, const T& value, const Rule& = {}) {
     out[key] = value;

@@ -2,14 +2,33 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <sstream>
 
 #include "core/fs.h"
+#include "io/audio.h"
 
 namespace ude2 {
 
 namespace stdfs = std::filesystem;
+
+Condition crop_condition(const Condition& c, double fps, int64_t begin, int64_t end) {
+  Condition out = c;
+  out.audio_path.clear();
+  if (c.waveform.defined() && c.waveform.numel() > 0) {
+    const int64_t n = c.waveform.size(0);
+    const int64_t s0 = std::clamp<int64_t>(std::llround(begin / fps * io::kAudioRate), 0, n - 1);
+    const int64_t s1 = std::clamp<int64_t>(std::llround(end / fps * io::kAudioRate), s0 + 1, n);
+    out.waveform = c.waveform.narrow(0, s0, s1 - s0).clone();
+  }
+  out.words.clear();
+  for (const auto& w : c.words)
+    if (w.end * fps > begin && w.start * fps < end)
+      out.words.push_back({w.text, std::max(0.0, w.start - begin / fps), w.end - begin / fps});
+  return out;
+}
 
 std::string domain_name(Domain d) {
   switch (d) {

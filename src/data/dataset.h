@@ -45,6 +45,13 @@ struct Condition {
   std::string style;              // style label (active, elderly, ...)
 };
 
+// The condition of frames [begin, end) of a clip at `fps`: the waveform's samples of that span (a copy; its
+// start clamped into the waveform, at least one sample), the words that overlap the span with their times
+// shifted to its start, and no audio_path: the crop's audio is its waveform, and a feature cache keyed by the
+// file would give every crop the whole file's features. The one place every window, segment and crop of a
+// clip's audio is cut (training windows, evaluator crops, table segments, synthesis windows).
+Condition crop_condition(const Condition& c, double fps, int64_t begin, int64_t end);
+
 struct Sample {
   std::string name;
   std::string split;      // train, val, test
@@ -68,6 +75,7 @@ struct SampleRef {
   bool mirror = false;          // load mirrored (left <-> right)
   int64_t speaker = -1;
   std::string genre, content, style;
+  int64_t source = 0;           // which of the query's datasets it comes from (data/split.h)
 };
 
 struct SplitOptions {

@@ -11,7 +11,7 @@
 #include "core/log.h"
 #include "data/dataset.h"
 #include "data/humanml3d.h"
-#include "data/inspect.h"
+#include "io/motion_file.h"
 #include "io/audio.h"
 #include "io/bvh.h"
 #include "io/npy.h"
@@ -62,7 +62,7 @@ void require_dir(const std::string& path, const std::string& where, const std::s
 }
 
 torch::Tensor load_waveform(const std::string& path) {
-  const auto audio = io::decode_audio(path, 16000);
+  const auto audio = io::decode_audio(path, io::kAudioRate);
   return audio.samples;
 }
 
@@ -151,7 +151,7 @@ class HumanML3DDataset : public Dataset {
     s.condition.domain = Domain::text;
     if (fs::exists(r.text_path)) s.condition.captions = read_captions(r.text_path);
     if (npz_) {
-      s.clip = read_motion_npz(r.motion_path);
+      s.clip = io::read_motion_npz(r.motion_path);
       if (s.clip.fps != fps_) s.clip = resample(s.clip, fps_);
       return s;
     }
@@ -354,7 +354,7 @@ class AistDataset : public Dataset {
       Sample s;
       s.name = r.name;
       s.split = r.split;
-      s.clip = read_motion_npz(r.motion_path);
+      s.clip = io::read_motion_npz(r.motion_path);
       if (s.clip.fps != fps_) s.clip = resample(s.clip, fps_);
       fill_music(s, r);
       return s;

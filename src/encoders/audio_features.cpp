@@ -1,7 +1,5 @@
 #include "encoders/audio_features.h"
 
-#include <aubio/aubio.h>
-
 #include <cmath>
 #include <torch/torch.h>
 
@@ -17,7 +15,6 @@ constexpr double kSlaneyLogHz = 1000.0;  // where the scale turns logarithmic
 constexpr double kSlaneyLogMel = kSlaneyLogHz / kSlaneyHzPerMel;  // 15
 const double kSlaneyLogStep = std::log(6.4) / 27.0;
 constexpr double kAmin = 1e-10;        // power floor of the dB conversion
-constexpr int kAubioRate = 44100;
 
 double f_max_of(const AudioFrontEndOptions& o) { return o.f_max > 0 ? o.f_max : o.sample_rate / 2.0; }
 int64_t win_of(const AudioFrontEndOptions& o) { return o.win_length > 0 ? o.win_length : o.n_fft; }
@@ -37,7 +34,7 @@ void require_mono(const torch::Tensor& wave, const char* what) {
 
 }  // namespace
 
-void validate(const AudioFrontEndOptions& o, const std::string& where) {
+void check(const AudioFrontEndOptions& o, const std::string& where) {
   auto fail = [&](const std::string& what) { throw UserError(where + ": " + what); };
   if (win_of(o) > o.n_fft) fail("win_length " + std::to_string(o.win_length) + " must be <= n_fft " + std::to_string(o.n_fft));
   if (f_max_of(o) > o.sample_rate / 2.0)
@@ -166,29 +163,6 @@ torch::Tensor onset_strength(const torch::Tensor& log_mel_db, const AudioFrontEn
   return out;
 }
 
-BeatTrack track_beats(const torch::Tensor& wave, int64_t sample_rate) {
-  require_mono(wave, "beat tracking");
-  const torch::Tensor x = io::resample(wave, static_cast<double>(sample_rate), kAubioRate);
-  const float* data = x.data_ptr<float>();
-  const int64_t n = x.size(0);
-  const uint_t win = 1024, hop = 512;
-  aubio_tempo_t* tempo = new_aubio_tempo("default", win, hop, kAubioRate);
-  if (!tempo) throw std::runtime_error("aubio: cannot create the tempo tracker");
-  fvec_t* in = new_fvec(hop);
-  fvec_t* out = new_fvec(1);
-  BeatTrack r;
-  for (int64_t pos = 0; pos < n; pos += hop) {
-    for (uint_t i = 0; i < hop; ++i) in->data[i] = pos + i < n ? data[pos + i] : 0.0f;
-    aubio_tempo_do(tempo, in, out);
-    if (out->data[0] != 0) r.beat_times.push_back(aubio_tempo_get_last_s(tempo));
-  }
-  r.bpm = r.beat_times.empty() ? 0.0 : aubio_tempo_get_bpm(tempo);
-  del_fvec(out);
-  del_fvec(in);
-  del_aubio_tempo(tempo);
-  return r;
-}
-
 torch::Tensor resample_frames(const torch::Tensor& frames, double from_fps, double to_fps) {
   if (frames.dim() != 2) throw UserError("resample_frames: expected frames [T, C], got " + std::to_string(frames.dim()) + " dimensions");
   if (!(from_fps > 0) || !(to_fps > 0)) throw UserError("resample_frames: frame rates must be > 0");
@@ -204,7 +178,7 @@ torch::Tensor resample_frames(const torch::Tensor& frames, double from_fps, doub
 
 AudioFeatures compute_features(const torch::Tensor& wave, const AudioFrontEndOptions& o) {
   require_mono(wave, "audio features");
-  validate(o, "audio front end");
+  check(o, "audio front end");
   torch::NoGradGuard no_grad;
   const auto power = power_spectrogram(wave, o);
   torch::Tensor mel_db;
@@ -215,9 +189,9 @@ AudioFeatures compute_features(const torch::Tensor& wave, const AudioFrontEndOpt
   const int64_t frames = power.size(1);
   const auto out_frames =
       o.fps > 0 ? static_cast<int64_t>(std::llround(static_cast<double>(frames) * o.fps / in_fps)) : frames;
-  BeatTrack beats;
+  io::BeatTrack beats;
   if (has(o, "beat")) {
-    beats = track_beats(wave, o.sample_rate);
+    beats = io::track_beats(wave, o.sample_rate);
     out.bpm = beats.bpm;
     out.beat_times = beats.beat_times;
   }

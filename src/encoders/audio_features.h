@@ -27,11 +27,12 @@
 #include <torch/types.h>
 
 #include "core/config.h"
+#include "io/audio.h"
 
 namespace ude2::encoders {
 
 struct AudioFrontEndOptions {
-  int64_t sample_rate = 16000;   // rate of the input waveform (Condition::waveform is 16 kHz)
+  int64_t sample_rate = io::kAudioRate;  // rate of the input waveform (Condition::waveform)
   int64_t n_fft = 1024;          // FFT size
   int64_t win_length = 0;        // Hann window length (0: n_fft)
   int64_t hop_length = 160;      // samples between STFT frames (160 at 16 kHz: 100 frames/s)
@@ -61,7 +62,7 @@ void describe(V& v, AudioFrontEndOptions& o) {
 
 // Cross-field rules (window <= n_fft, f_min < f_max <= Nyquist, n_mfcc <= n_mels, features non-empty);
 // UserError naming `where` (a config key path).
-void validate(const AudioFrontEndOptions& o, const std::string& where);
+void check(const AudioFrontEndOptions& o, const std::string& where);
 
 // Frame rate of the STFT: sample_rate / hop_length.
 double stft_fps(const AudioFrontEndOptions& o);
@@ -86,13 +87,6 @@ torch::Tensor mfcc(const torch::Tensor& log_mel_db, int64_t n_mfcc);
 torch::Tensor chroma(const torch::Tensor& power, const AudioFrontEndOptions& o);
 // Onset strength envelope [T] of a log-mel (dB) computed with `o`.
 torch::Tensor onset_strength(const torch::Tensor& log_mel_db, const AudioFrontEndOptions& o);
-
-struct BeatTrack {
-  double bpm = 0;                  // aubio's final tempo estimate (0: no beat found)
-  std::vector<double> beat_times;  // seconds
-};
-// aubio beat tracking of a mono waveform [N] at `sample_rate`.
-BeatTrack track_beats(const torch::Tensor& wave, int64_t sample_rate);
 
 // Linear resampling of frames [T, C] from `from_fps` to `to_fps`: round(T * to / from) frames, frame i
 // taken at time i / to_fps.

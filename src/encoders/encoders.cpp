@@ -60,7 +60,7 @@ AudioEncoderOptions default_speech_options() {
   return o;
 }
 
-void validate(const EncodersOptions& o, const std::string& where) {
+void check(const EncodersOptions& o, const std::string& where) {
   if (o.text.kind == "clip_torchscript" && o.text.path.empty())
     throw UserError(where + ".text.path: required when kind is clip_torchscript (the exported CLIP text tower)");
   if (o.text.kind == "builtin") validate_transformer(o.text.transformer, where + ".text");
@@ -76,7 +76,7 @@ void validate(const EncodersOptions& o, const std::string& where) {
       throw UserError(at + ".num_speakers: speaker tokens are for speech; set it to 0 for music");
     if (a->kind == "builtin") {
       validate_transformer(a->transformer, at);
-      validate(a->front_end, at + ".front_end");
+      check(a->front_end, at + ".front_end");
     }
   }
 }
@@ -104,7 +104,7 @@ SequenceEncoderImpl::SequenceEncoderImpl(const TransformerOptions& o) : options_
   layers = register_module("layers", torch::nn::ModuleList());
   for (int64_t i = 0; i < o.layers; ++i) {
     layers->push_back(torch::nn::TransformerEncoderLayer(torch::nn::TransformerEncoderLayerOptions(o.d_model, o.heads)
-                                                             .dim_feedforward(o.ff)
+                                                             .dim_feedforward(o.ff_dim)
                                                              .dropout(o.dropout)
                                                              .activation(torch::kGELU)));
   }
@@ -142,7 +142,7 @@ WaveBatch batch_waveforms(const std::vector<const Condition*>& batch) {
   for (const Condition* c : batch) {
     torch::Tensor w;
     if (c->waveform.defined() && c->waveform.numel() > 0) w = c->waveform;
-    else if (!c->audio_path.empty()) w = io::decode_audio(c->audio_path, 16000).samples;
+    else if (!c->audio_path.empty()) w = io::decode_audio(c->audio_path, io::kAudioRate).samples;
     else throw UserError("audio condition has neither a waveform nor an audio file");
     if (w.dim() != 1) throw UserError("audio condition waveform must be [N], got " + shape_of(w));
     waves.push_back(w.to(torch::kFloat32));
@@ -212,7 +212,7 @@ void BuiltinTextEncoderImpl::save_assets(const std::string& dir) const { tokeniz
 
 BuiltinAudioEncoderImpl::BuiltinAudioEncoderImpl(Domain domain, const AudioEncoderOptions& o) : domain_(domain), options_(o) {
   const std::string where = domain_name(domain);
-  validate(o.front_end, where + ".front_end");
+  check(o.front_end, where + ".front_end");
   validate_transformer(o.transformer, where);
   if (!o.cache.empty()) cache_ = std::make_unique<FeatureCache>(o.cache);
   const int64_t c = feature_channels(o.front_end), d = o.transformer.d_model, k = o.conv_kernel;
@@ -446,7 +446,7 @@ EncodedCondition TorchScriptEncoderImpl::encode_waveforms(const torch::Tensor& w
   if (states.dim() != 3 || states.size(0) != waveform.size(0) || states.size(2) != output_dim_)
     throw UserError(where_ + ".path: " + path_ + ": forward returned " + shape_of(states) + " for waveform " + shape_of(waveform));
   const int64_t t = states.size(1);
-  const auto valid = torch::ceil(lengths.to(torch::kFloat64) * (frame_rate_ / 16000.0)).to(torch::kInt64).clamp(1, t);
+  const auto valid = torch::ceil(lengths.to(torch::kFloat64) * (frame_rate_ / io::kAudioRate)).to(torch::kInt64).clamp(1, t);
   const auto mask = torch::arange(t, torch::kInt64).unsqueeze(0) < valid.unsqueeze(1);
   return {states.to(torch::kFloat32), mask.to(states.device())};
 }

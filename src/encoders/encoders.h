@@ -54,7 +54,7 @@ struct TransformerOptions {
   int64_t d_model = 256;     // width of the built-in encoder (its output c')
   int64_t layers = 4;        // transformer encoder layers
   int64_t heads = 4;         // attention heads
-  int64_t ff = 1024;         // feed-forward width
+  int64_t ff_dim = 1024;        // feed-forward width
   double dropout = 0.1;      // dropout in the layers
   int64_t max_length = 1024; // longest sequence (learned positions)
 };
@@ -64,7 +64,8 @@ void describe(V& v, TransformerOptions& o) {
   v.field("d_model", o.d_model, config::in_range(8, 8192));
   v.field("layers", o.layers, config::in_range(0, 64));
   v.field("heads", o.heads, config::in_range(1, 64));
-  v.field("ff", o.ff, config::in_range(8, 65536));
+  v.renamed("ff", "ff_dim");
+  v.field("ff_dim", o.ff_dim, config::in_range(8, 65536));
   v.field("dropout", o.dropout, config::in_range(0, 0.9));
   v.field("max_length", o.max_length, config::in_range(1, 100000));
 }
@@ -178,7 +179,7 @@ void describe(V& v, EncodersOptions& o) {
 
 // Cross-field rules of a parsed section (path given for torchscript, heads divide d_model, front end);
 // UserError with the key path under `where` (e.g. "model.encoders").
-void validate(const EncodersOptions& o, const std::string& where);
+void check(const EncodersOptions& o, const std::string& where);
 
 // ----- the encoder interface
 

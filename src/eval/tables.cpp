@@ -1,40 +1,29 @@
 #include "eval/tables.h"
 
 #include <algorithm>
-#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <map>
-#include <mutex>
 #include <numeric>
+#include <optional>
 #include <random>
 #include <set>
 #include <sstream>
-#include <thread>
 
 #include <fmt/format.h>
 #include <torch/torch.h>
 
 #include "core/error.h"
 #include "core/log.h"
-#include "eval/evaluators.h"
+#include "evaluators/evaluators.h"
 #include "motion/rotations.h"
-#include "synth/music.h"
+#include "data/split.h"
+#include "io/audio.h"
 
 namespace ude2::eval {
 
 namespace {
 
-constexpr int kAudioRate = 16000;  // Condition::waveform
-
-std::vector<std::string> columns_of(const std::string& domain) {
-  if (domain == "text") return {"R-Top1", "R-Top2", "R-Top3", "R-Top4", "R-Top5", "FID", "MM-Dist", "Diversity", "MModality"};
-  if (domain == "music") return {"MDSC-Acc", "Top1-Retr", "I2I", "Simi", "FID", "Diversity", "BAS", "MModality"};
-  return {"ID-Acc", "I2I", "FID", "Diversity", "MModality"};
-}
-
-// Percentages print x100 with 2 decimals, distances with 3.
-bool is_percent(const std::string& c) { return c.rfind("R-Top", 0) == 0 || c == "MDSC-Acc" || c == "Top1-Retr" || c == "ID-Acc"; }
 
 uint64_t mix(uint64_t a, uint64_t b) {
   uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x7F4A7C159E3779B9ull + (a << 6) + (a >> 2));
@@ -68,21 +57,21 @@ std::vector<int64_t> derangement(int64_t n, uint64_t seed) {
 
 std::vector<int64_t> music_beat_frames(const Condition& c, double fps, int64_t frames) {
   std::vector<int64_t> beats;
-  for (double t : synth::detect_beats(c.waveform, kAudioRate)) {
+  for (double t : io::track_beats(c.waveform, io::kAudioRate).beat_times) {
     const auto f = static_cast<int64_t>(std::lround(t * fps));
     if (f >= 0 && f < frames) beats.push_back(f);
   }
   return beats;
 }
 
-Evaluator& need(const std::unique_ptr<Evaluator>& e, const char* what) {
+evaluators::Evaluator& need(const std::unique_ptr<evaluators::Evaluator>& e, const char* what) {
   if (!e) throw UserError(std::string("eval.evaluators.") + what + ": missing; this table needs it");
   return *e;
 }
 
 }  // namespace
 
-void validate(const EvalTableOptions& o, const std::string& where) {
+void check(const EvalTableOptions& o, const std::string& where) {
   if (o.datasets.empty()) throw UserError(where + ".datasets: empty; expected at least one dataset");
   if (o.rows.empty()) throw UserError(where + ".rows: empty; expected at least one row (e.g. {\"name\": \"GT\", \"source\": \"ground_truth\"})");
   std::set<std::string> names;
@@ -108,61 +97,39 @@ void validate(const EvalTableOptions& o, const std::string& where) {
 std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<EvalItem>* wholes) {
   const Domain domain = parse_domain(o.domain, "eval.domain");
   std::vector<EvalItem> items;
-  for (size_t d = 0; d < o.datasets.size(); ++d) {
-    const std::string where = "eval.datasets[" + std::to_string(d) + "]";
-    auto ds = open_dataset(o.datasets[d], where);
-    std::vector<SampleRef> refs;
-    for (const auto& r : ds->split(o.split))
-      if (r.domain == domain) refs.push_back(r);
-    std::vector<Sample> samples(refs.size());
-    std::atomic<size_t> next{0};
-    std::mutex error_mutex;
-    std::string error;
-    auto work = [&] {
-      for (size_t i = next++; i < refs.size(); i = next++) {
-        try {
-          samples[i] = ds->load(refs[i]);
-        } catch (const std::exception& e) {
-          std::lock_guard<std::mutex> lock(error_mutex);
-          if (error.empty()) error = e.what();
-        }
-      }
-    };
-    std::vector<std::thread> pool;
-    for (int64_t w = 0; w < o.load_workers; ++w) pool.emplace_back(work);
-    for (auto& t : pool) t.join();
-    if (!error.empty()) throw UserError(error);
-    for (auto& s : samples) {
-      if (s.clip.num_frames() == 0)
-        throw UserError(where + ": clip " + s.name + " has no rotations (the tables need motion clips)");
-      if (domain == Domain::text || o.segment_seconds <= 0) {
-        items.push_back({s.name, std::move(s.clip), std::move(s.condition)});
-        continue;
-      }
-      if (!s.condition.waveform.defined())
-        throw UserError(where + ": clip " + s.name + " has no waveform (set load_audio true)");
-      const double fps = s.clip.fps;
-      const auto seg = static_cast<int64_t>(std::lround(o.segment_seconds * fps));
-      const int64_t whole = wholes ? static_cast<int64_t>(wholes->size()) : -1;
-      if (wholes) wholes->push_back({s.name, s.clip, s.condition});
-      const int64_t frames = s.clip.num_frames();
-      const int64_t samples_n = s.condition.waveform.size(0);
-      for (int64_t k = 0, begin = 0; begin < frames; ++k, begin += seg) {
-        const int64_t end = std::min(frames, begin + seg);
-        if (2 * (end - begin) < seg) break;
-        const int64_t a0 = std::min(samples_n, static_cast<int64_t>(std::lround(begin / fps * kAudioRate)));
-        const int64_t a1 = std::min(samples_n, static_cast<int64_t>(std::lround(end / fps * kAudioRate)));
-        if (a1 - a0 < kAudioRate / 2) break;  // the audio ends before the motion
-        EvalItem item{fmt::format("{}@{}", s.name, k), slice(s.clip, begin, end), s.condition, whole, begin};
-        item.condition.waveform = s.condition.waveform.slice(0, a0, a1).clone();
-        item.condition.audio_path.clear();  // a segment is not the file (caches key on files)
-        std::vector<Word> words;
-        for (const auto& w : s.condition.words)
-          if (w.end * fps > begin && w.start * fps < end)
-            words.push_back({w.text, std::max(0.0, w.start - begin / fps), w.end - begin / fps});
-        item.condition.words = std::move(words);
-        items.push_back(std::move(item));
-      }
+  SplitQuery q;
+  q.datasets = o.datasets;
+  q.where = "eval.datasets";
+  q.split = o.split;
+  q.domains = {domain};
+  q.workers = o.load_workers;
+  using Loaded = std::pair<Sample, int64_t>;  // the clip and the index of its dataset
+  std::vector<Loaded> loaded =
+      load_split<Loaded>(q, [](Sample&& s, const SampleRef& ref) { return Loaded{std::move(s), ref.source}; });
+  for (auto& [s, source] : loaded) {
+    const std::string where = "eval.datasets[" + std::to_string(source) + "]";
+    if (s.clip.num_frames() == 0)
+      throw UserError(where + ": clip " + s.name + " has no rotations (the tables need motion clips)");
+    if (domain == Domain::text || o.segment_seconds <= 0) {
+      items.push_back({s.name, std::move(s.clip), std::move(s.condition)});
+      continue;
+    }
+    if (!s.condition.waveform.defined())
+      throw UserError(where + ": clip " + s.name + " has no waveform (set load_audio true)");
+    const double fps = s.clip.fps;
+    const auto seg = static_cast<int64_t>(std::lround(o.segment_seconds * fps));
+    const int64_t whole = wholes ? static_cast<int64_t>(wholes->size()) : -1;
+    if (wholes) wholes->push_back({s.name, s.clip, s.condition});
+    const int64_t frames = s.clip.num_frames();
+    const int64_t samples_n = s.condition.waveform.size(0);
+    for (int64_t k = 0, begin = 0; begin < frames; ++k, begin += seg) {
+      const int64_t end = std::min(frames, begin + seg);
+      if (2 * (end - begin) < seg) break;
+      const int64_t a0 = std::min(samples_n, static_cast<int64_t>(std::lround(begin / fps * io::kAudioRate)));
+      const int64_t a1 = std::min(samples_n, static_cast<int64_t>(std::lround(end / fps * io::kAudioRate)));
+      if (a1 - a0 < io::kAudioRate / 2) break;  // the audio ends before the motion
+      items.push_back({fmt::format("{}@{}", s.name, k), slice(s.clip, begin, end),
+                       crop_condition(s.condition, fps, begin, end), whole, begin});
     }
   }
   if (o.max_items > 0 && static_cast<int64_t>(items.size()) > o.max_items) items.resize(static_cast<size_t>(o.max_items));
@@ -216,214 +183,362 @@ double forward_displacement(const MotionClip& clip) {
   return (delta * facing).sum().item<double>() / norm;
 }
 
-EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory,
-                         const std::function<void(const std::string&)>& progress) {
-  validate(o);
-  torch::NoGradGuard no_grad;
-  // full_then_crop: tokenizer and generator rows make each whole clip, and the segments are cropped from it.
-  const bool crop = o.protocol == "full_then_crop" && o.domain != "text" && o.segment_seconds > 0;
-  std::vector<EvalItem> wholes;
-  auto items = load_eval_items(o, crop ? &wholes : nullptr);
-  const auto n = static_cast<int64_t>(items.size());
-  if (o.domain == "text" && n < o.batch)
-    throw UserError(fmt::format("eval.batch = {}: the text table has only {} items (R-precision needs a whole batch)",
-                                o.batch, n));
+namespace {
 
-  std::unique_ptr<Evaluator> ae_model = Evaluator::load(o.evaluators.motion_ae);
-  Evaluator& ae = *ae_model;
-  std::unique_ptr<Evaluator> domain_model;
-  if (o.domain == "text") domain_model = Evaluator::load(o.evaluators.text_motion);
-  if (o.domain == "music") domain_model = Evaluator::load(o.evaluators.mdsc);
-  if (o.domain == "speech") domain_model = Evaluator::load(o.evaluators.speaker_id);
-  Evaluator& dm = need(domain_model, o.domain == "text" ? "text_motion" : o.domain == "music" ? "mdsc" : "speaker_id");
+// ----- phase 1: the set every row is scored against
 
+// The items, the evaluators, and what the ground truth gives once: its clips, the conditions' embeddings, their
+// class labels and cluster centres (music, speech) and the music beats.
+struct TableSet {
+  Domain domain = Domain::text;
+  std::vector<EvalItem> items;
+  std::vector<EvalItem> wholes;  // full_then_crop: the whole clips the items were cut from
+  bool crop = false;             // full_then_crop applies (music / speech segments)
+  int64_t n = 0;
+  std::unique_ptr<evaluators::Evaluator> ae, dm;  // the motion AE and the domain's model
   std::vector<MotionClip> gt;
   std::vector<const Condition*> conditions;
   std::vector<const MotionClip*> reference;
-  for (const auto& it : items) {
-    gt.push_back(it.motion);
-    conditions.push_back(&it.condition);
-  }
-  for (const auto& c : gt) reference.push_back(&c);
-  const torch::Tensor gt_ae = ae.embed_motion(gt);
-  const torch::Tensor cond_emb = dm.embed_condition(conditions);  // text / music / speech per item
-  torch::Tensor labels, centres;
+  torch::Tensor gt_ae, cond_emb, labels, centres;
+  std::vector<std::vector<int64_t>> beats;  // music: per item, frame indices
+};
+
+std::vector<std::vector<int64_t>> item_beats(const TableSet& t) {
   std::vector<std::vector<int64_t>> beats;
-  if (o.domain != "text") {
-    std::vector<int64_t> l;
-    for (const auto* c : conditions) l.push_back(dm.class_of(*c));
-    labels = torch::tensor(l, torch::kLong);
-    if ((labels < 0).any().item<bool>()) throw UserError("eval: a condition's class is unknown to the " + dm.kind() + " model");
-    centres = dm.centres();
+  std::map<int64_t, std::vector<int64_t>> whole_beats;  // full_then_crop: beats of the whole piece, once each
+  for (const auto& it : t.items) {
+    if (!t.crop || it.whole < 0) {
+      beats.push_back(music_beat_frames(it.condition, it.motion.fps, it.motion.num_frames()));
+      continue;
+    }
+    if (!whole_beats.count(it.whole)) {
+      const auto& w = t.wholes[static_cast<size_t>(it.whole)];
+      whole_beats[it.whole] = music_beat_frames(w.condition, w.motion.fps, w.motion.num_frames());
+    }
+    std::vector<int64_t> b;
+    for (const int64_t f : whole_beats[it.whole])
+      if (f >= it.begin && f < it.begin + it.motion.num_frames()) b.push_back(f - it.begin);
+    beats.push_back(std::move(b));
   }
-  if (o.domain == "music") {
-    std::map<int64_t, std::vector<int64_t>> whole_beats;  // full_then_crop: beats of the whole piece, once each
-    for (const auto& it : items) {
-      if (!crop || it.whole < 0) {
-        beats.push_back(music_beat_frames(it.condition, it.motion.fps, it.motion.num_frames()));
-        continue;
+  return beats;
+}
+
+std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
+  auto t = std::make_unique<TableSet>();
+  t->domain = parse_domain(o.domain, "eval.domain");
+  const Domain d = t->domain;
+  // full_then_crop: tokenizer and generator rows make each whole clip, and the segments are cropped from it.
+  t->crop = o.protocol == "full_then_crop" && d != Domain::text && o.segment_seconds > 0;
+  t->items = load_eval_items(o, t->crop ? &t->wholes : nullptr);
+  t->n = static_cast<int64_t>(t->items.size());
+  if (d == Domain::text && t->n < o.batch)
+    throw UserError(fmt::format("eval.batch = {}: the text table has only {} items (R-precision needs a whole batch)",
+                                o.batch, t->n));
+  t->ae = evaluators::Evaluator::load(o.evaluators.motion_ae);
+  if (d == Domain::text) t->dm = evaluators::Evaluator::load(o.evaluators.text_motion);
+  if (d == Domain::music) t->dm = evaluators::Evaluator::load(o.evaluators.mdsc);
+  if (d == Domain::speech) t->dm = evaluators::Evaluator::load(o.evaluators.speaker_id);
+  evaluators::Evaluator& dm =
+      need(t->dm, d == Domain::text ? "text_motion" : d == Domain::music ? "mdsc" : "speaker_id");
+  for (const auto& it : t->items) {
+    t->gt.push_back(it.motion);
+    t->conditions.push_back(&it.condition);
+  }
+  for (const auto& c : t->gt) t->reference.push_back(&c);
+  t->gt_ae = t->ae->embed_motion(t->gt);
+  t->cond_emb = dm.embed_condition(t->conditions);  // text / music / speech per item
+  if (d != Domain::text) {
+    std::vector<int64_t> l;
+    for (const auto* c : t->conditions) l.push_back(dm.class_of(*c));
+    t->labels = torch::tensor(l, torch::kLong);
+    if ((t->labels < 0).any().item<bool>())
+      throw UserError("eval: a condition's class is unknown to the " + dm.kind() + " model");
+    t->centres = dm.centres();
+  }
+  if (d == Domain::music) t->beats = item_beats(*t);
+  return t;
+}
+
+// ----- phase 2: a row's motion
+
+struct RowMotion {
+  std::vector<std::vector<MotionClip>> sets;  // one per sample repeat (the ground truth: one)
+  std::vector<int64_t> pair;                  // the condition each motion is paired with
+  MotionSource source;                        // made rows: makes more (MultiModality, probes)
+};
+
+RowMotion make_row_motion(const EvalTableOptions& o, const TableSet& t, const EvalRowOptions& row,
+                          const SourceFactory& factory) {
+  RowMotion m;
+  m.pair.resize(static_cast<size_t>(t.n));
+  std::iota(m.pair.begin(), m.pair.end(), 0);
+  if (row.source == "ground_truth") {
+    m.sets.push_back(t.gt);
+    return m;
+  }
+  if (row.source == "shuffled") {
+    m.sets.push_back(t.gt);
+    m.pair = derangement(t.n, mix(row.seed, 77));
+    return m;
+  }
+  auto produce = factory(row, o.domain);
+  const bool reference_skeleton = o.reference_skeleton;
+  m.source = [produce, reference_skeleton](const std::vector<const Condition*>& cs,
+                                           const std::vector<const MotionClip*>& rs, uint64_t seed) {
+    auto clips = produce(cs, rs, seed);
+    if (!reference_skeleton) return clips;
+    try {
+      for (size_t i = 0; i < clips.size() && i < rs.size(); ++i)
+        if (rs[i]) clips[i] = retarget(clips[i], rs[i]->skeleton);
+    } catch (const UserError& e) {
+      throw UserError(std::string("eval.reference_skeleton: ") + e.what() + " (or set it false)");
+    }
+    return clips;
+  };
+  if (t.crop) m.source = full_then_crop(m.source, t.items, t.wholes);
+  const int64_t s_count = row.source == "generator" ? o.sample_repeats : 1;
+  for (int64_t s = 0; s < s_count; ++s) {
+    auto clips = m.source(t.conditions, t.reference, static_cast<uint64_t>(row.seed + s));
+    if (static_cast<int64_t>(clips.size()) != t.n)
+      throw std::logic_error(fmt::format("eval row {}: source gave {} clips for {} conditions", row.name, clips.size(), t.n));
+    m.sets.push_back(std::move(clips));
+  }
+  return m;
+}
+
+// ----- phase 3: scoring, one column table per domain
+
+// One motion set in the evaluators' spaces.
+struct SetEmb {
+  torch::Tensor ae, dm;
+  std::vector<torch::Tensor> joints;  // music: FK joints per clip (BAS)
+};
+
+// What one repeat of one row hands the columns: the set of this repeat, its random subsets and seed, and the
+// conditions (embeddings, labels, beats) paired with its motions.
+struct Repeat {
+  const EvalTableOptions& o;
+  const TableSet& t;
+  const SetEmb& e;
+  const std::vector<int64_t>& pair;
+  const torch::Tensor& paired_cond;
+  const torch::Tensor& mm;  // [C, G, D] MultiModality embeddings (undefined: not a generator row)
+  uint64_t seed = 0;
+  torch::Tensor sub, fid_a, fid_b;  // random 80% of the items; FID's fractions of the two sets
+  torch::Tensor z, y;               // music / speech: the domain model's motion embeddings and paired labels on `sub`
+  mutable std::optional<metrics::RPrecision> rp;  // text: computed once per repeat, read by six columns
+  const metrics::RPrecision& r_precision() const {
+    if (!rp) rp = metrics::r_precision(paired_cond, e.dm, o.batch, seed);
+    return *rp;
+  }
+};
+
+// A column of a table: its name, whether it prints as a percentage, its chance level where one exists, and its
+// value on one repeat (none: no value this repeat). Adding a metric to a table is one entry here.
+struct Column {
+  std::string name;
+  bool percent = false;
+  std::function<std::optional<double>(const EvalTableOptions&, const TableSet&)> chance;
+  std::function<std::optional<double>(const Repeat&)> value;
+};
+
+Column fid_column() {
+  return {"FID", false, {}, [](const Repeat& r) -> std::optional<double> {
+            return metrics::fid(r.e.ae.index_select(0, r.fid_a), r.t.gt_ae.index_select(0, r.fid_b));
+          }};
+}
+Column diversity_column() {
+  return {"Diversity", false, {}, [](const Repeat& r) -> std::optional<double> {
+            return metrics::diversity(r.e.ae, std::min(r.o.diversity_pairs, r.t.n), r.seed);
+          }};
+}
+Column mmodality_column() {
+  return {"MModality", false, {}, [](const Repeat& r) -> std::optional<double> {
+            if (!r.mm.defined()) return std::nullopt;
+            return metrics::multimodality(r.mm, std::min(r.o.mm_pairs, r.o.mm_samples), r.seed);
+          }};
+}
+Column i2i_column() {
+  return {"I2I", false, {}, [](const Repeat& r) -> std::optional<double> { return metrics::i2i(r.z, r.y, r.t.centres); }};
+}
+Column class_accuracy_column(const std::string& name) {
+  return {name, true,
+          [](const EvalTableOptions&, const TableSet& t) -> std::optional<double> {
+            return 1.0 / static_cast<double>(t.centres.size(0));
+          },
+          [](const Repeat& r) -> std::optional<double> { return metrics::nearest_centre_accuracy(r.z, r.t.centres, r.y); }};
+}
+
+const std::vector<Column>& columns_of(Domain domain) {
+  static const std::vector<Column> text = [] {
+    std::vector<Column> c;
+    for (int k = 1; k <= 5; ++k)
+      c.push_back({fmt::format("R-Top{}", k), true,
+                   [k](const EvalTableOptions& o, const TableSet&) -> std::optional<double> {
+                     return std::min(1.0, static_cast<double>(k) / static_cast<double>(o.batch));
+                   },
+                   [k](const Repeat& r) -> std::optional<double> { return r.r_precision().top[k - 1]; }});
+    c.push_back(fid_column());
+    c.push_back({"MM-Dist", false, {}, [](const Repeat& r) -> std::optional<double> { return r.r_precision().matching_score; }});
+    c.push_back(diversity_column());
+    c.push_back(mmodality_column());
+    return c;
+  }();
+  static const std::vector<Column> music = [] {
+    std::vector<Column> c;
+    c.push_back(class_accuracy_column("MDSC-Acc"));
+    c.push_back({"Top1-Retr", true,
+                 [](const EvalTableOptions&, const TableSet& t) -> std::optional<double> {
+                   return 1.0 / std::floor(0.8 * static_cast<double>(t.n));
+                 },
+                 [](const Repeat& r) -> std::optional<double> {
+                   return metrics::retrieval_top1(r.paired_cond.index_select(0, r.sub), r.z);
+                 }});
+    c.push_back(i2i_column());
+    c.push_back({"Simi", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   return metrics::mean_pair_cosine(r.paired_cond.index_select(0, r.sub), r.z);
+                 }});
+    c.push_back(fid_column());
+    c.push_back(diversity_column());
+    c.push_back({"BAS", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   std::vector<torch::Tensor> js;
+                   std::vector<std::vector<int64_t>> bs;
+                   const auto sub_v = r.sub.accessor<int64_t, 1>();
+                   for (int64_t i = 0; i < r.sub.size(0); ++i) {
+                     const auto& b = r.t.beats[static_cast<size_t>(r.pair[sub_v[i]])];
+                     if (b.empty()) continue;
+                     js.push_back(r.e.joints[sub_v[i]]);
+                     bs.push_back(b);
+                   }
+                   if (bs.empty()) return std::nullopt;
+                   return metrics::bas_mean(js, bs);
+                 }});
+    c.push_back(mmodality_column());
+    return c;
+  }();
+  static const std::vector<Column> speech = [] {
+    return std::vector<Column>{class_accuracy_column("ID-Acc"), i2i_column(), fid_column(), diversity_column(),
+                               mmodality_column()};
+  }();
+  if (domain == Domain::text) return text;
+  if (domain == Domain::music) return music;
+  return speech;
+}
+
+// Every column's values over the repeats of one row.
+std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, const TableSet& t,
+                                                     const RowMotion& m, const EvalRowOptions& row) {
+  const auto pair_t = torch::tensor(m.pair, torch::kLong);
+  const torch::Tensor paired_cond = t.cond_emb.index_select(0, pair_t);
+  const torch::Tensor paired_labels = t.labels.defined() ? t.labels.index_select(0, pair_t) : torch::Tensor();
+  std::vector<SetEmb> emb;
+  for (const auto& s : m.sets) {
+    SetEmb e{t.ae->embed_motion(s), t.dm->embed_motion(s), {}};
+    if (t.domain == Domain::music)
+      for (const auto& c : s) e.joints.push_back(joint_positions(c));
+    emb.push_back(std::move(e));
+  }
+  // MultiModality: mm_samples generations for each of the first mm_conditions conditions.
+  torch::Tensor mm;
+  if (row.source == "generator" && o.mm_conditions > 0) {
+    const int64_t c = std::min(o.mm_conditions, t.n);
+    std::vector<const Condition*> cs(t.conditions.begin(), t.conditions.begin() + c);
+    std::vector<const MotionClip*> rs(t.reference.begin(), t.reference.begin() + c);
+    std::vector<torch::Tensor> per_sample;
+    for (int64_t g = 0; g < o.mm_samples; ++g)
+      per_sample.push_back(t.ae->embed_motion(m.source(cs, rs, static_cast<uint64_t>(row.seed + 1000 + g))));
+    mm = torch::stack(per_sample, 1);  // [C, G, D]
+  }
+  std::map<std::string, std::vector<double>> values;
+  for (int64_t i = 0; i < o.repeats; ++i) {
+    const uint64_t seed = mix(static_cast<uint64_t>(o.repeats), static_cast<uint64_t>(i) + 1);
+    Repeat r{o, t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, seed, {}, {}, {}, {}, {}, {}};
+    r.sub = subset(t.n, 0.8, 2, seed);
+    r.fid_a = subset(t.n, o.fid_fraction, 2, seed);
+    r.fid_b = subset(t.n, o.fid_fraction, 2, mix(seed, 1));
+    if (t.domain != Domain::text) {
+      r.z = r.e.dm.index_select(0, r.sub);
+      r.y = paired_labels.index_select(0, r.sub);
+    }
+    for (const auto& c : columns_of(t.domain))
+      if (const auto v = c.value(r)) values[c.name].push_back(*v);
+  }
+  return values;
+}
+
+// ----- phase 4: the direction probes (text)
+
+// Ground truth and tokenizer rows: the mean displacement of this row's motions of the items whose captions contain
+// a probe's phrase (the reference direction). Generator rows: of probe_samples samples of the probe's text.
+std::map<std::string, double> row_probes(const EvalTableOptions& o, const TableSet& t, const RowMotion& m,
+                                         const EvalRowOptions& row) {
+  std::map<std::string, double> probes;
+  if (o.probes.empty()) return probes;
+  if (row.source == "ground_truth" || row.source == "tokenizer") {
+    for (const auto& p : o.probes) {
+      if (p.match.empty()) continue;
+      double sum = 0;
+      int64_t count = 0;
+      for (int64_t i = 0; i < t.n; ++i) {
+        const auto& caps = t.items[static_cast<size_t>(i)].condition.captions;
+        if (std::none_of(caps.begin(), caps.end(), [&](const Caption& c) { return c.text.find(p.match) != std::string::npos; }))
+          continue;
+        sum += forward_displacement(m.sets[0][static_cast<size_t>(i)]);
+        ++count;
       }
-      if (!whole_beats.count(it.whole)) {
-        const auto& w = wholes[static_cast<size_t>(it.whole)];
-        whole_beats[it.whole] = music_beat_frames(w.condition, w.motion.fps, w.motion.num_frames());
-      }
-      std::vector<int64_t> b;
-      for (const int64_t f : whole_beats[it.whole])
-        if (f >= it.begin && f < it.begin + it.motion.num_frames()) b.push_back(f - it.begin);
-      beats.push_back(std::move(b));
+      if (count > 0) probes[p.text] = sum / static_cast<double>(count);
     }
   }
+  if (row.source == "generator") {
+    for (const auto& p : o.probes) {
+      std::vector<Condition> cs(static_cast<size_t>(o.probe_samples));
+      std::vector<const Condition*> ptr;
+      for (auto& c : cs) {
+        c.domain = Domain::text;
+        c.captions = {Caption{p.text, "", 0, 0}};
+        ptr.push_back(&c);
+      }
+      std::vector<const MotionClip*> no_ref(cs.size(), nullptr);
+      const auto clips = m.source(ptr, no_ref, static_cast<uint64_t>(row.seed + 500));
+      double sum = 0;
+      for (const auto& c : clips) sum += forward_displacement(c);
+      probes[p.text] = sum / static_cast<double>(clips.size());
+    }
+  }
+  return probes;
+}
 
+// Percentages print x100 with 2 decimals, distances with 3.
+bool is_percent(const std::string& name) {
+  for (const Domain domain : {Domain::text, Domain::music, Domain::speech})
+    for (const auto& c : columns_of(domain))
+      if (c.name == name) return c.percent;
+  return false;
+}
+
+}  // namespace
+
+EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory,
+                         const std::function<void(const std::string&)>& progress) {
+  check(o);
+  torch::NoGradGuard no_grad;
+  const auto t = load_table_set(o);
   EvalTable table;
   table.domain = o.domain;
-  table.columns = columns_of(o.domain);
-  table.items = n;
-  if (o.domain == "text")
-    for (int k = 1; k <= 5; ++k)
-      table.chance[fmt::format("R-Top{}", k)] = std::min(1.0, static_cast<double>(k) / static_cast<double>(o.batch));
-  if (o.domain != "text") {
-    const double c = 1.0 / static_cast<double>(centres.size(0));
-    table.chance[o.domain == "music" ? "MDSC-Acc" : "ID-Acc"] = c;
-    if (o.domain == "music") table.chance["Top1-Retr"] = 1.0 / std::floor(0.8 * n);
+  table.items = t->n;
+  for (const auto& c : columns_of(t->domain)) {
+    table.columns.push_back(c.name);
+    if (c.chance)
+      if (const auto v = c.chance(o, *t)) table.chance[c.name] = *v;
   }
-
-  for (size_t ri = 0; ri < o.rows.size(); ++ri) {
-    const auto& row = o.rows[ri];
+  for (const auto& row : o.rows) {
     const auto t0 = std::chrono::steady_clock::now();
-    // Motion sets and the condition each motion is paired with.
-    std::vector<std::vector<MotionClip>> sets;
-    std::vector<int64_t> pair(static_cast<size_t>(n));
-    std::iota(pair.begin(), pair.end(), 0);
-    MotionSource source;
-    if (row.source == "ground_truth") {
-      sets.push_back(gt);
-    } else if (row.source == "shuffled") {
-      sets.push_back(gt);
-      pair = derangement(n, mix(row.seed, 77));
-    } else {
-      auto produce = factory(row, o.domain);
-      source = [produce, &o](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
-                             uint64_t seed) {
-        auto clips = produce(cs, rs, seed);
-        if (!o.reference_skeleton) return clips;
-        try {
-          for (size_t i = 0; i < clips.size() && i < rs.size(); ++i)
-            if (rs[i]) clips[i] = retarget(clips[i], rs[i]->skeleton);
-        } catch (const UserError& e) {
-          throw UserError(std::string("eval.reference_skeleton: ") + e.what() + " (or set it false)");
-        }
-        return clips;
-      };
-      if (crop) source = full_then_crop(source, items, wholes);
-      const int64_t s_count = row.source == "generator" ? o.sample_repeats : 1;
-      for (int64_t s = 0; s < s_count; ++s) {
-        auto clips = source(conditions, reference, static_cast<uint64_t>(row.seed + s));
-        if (static_cast<int64_t>(clips.size()) != n)
-          throw std::logic_error(fmt::format("eval row {}: source gave {} clips for {} conditions", row.name, clips.size(), n));
-        sets.push_back(std::move(clips));
-      }
-    }
-    const auto pair_t = torch::tensor(pair, torch::kLong);
-    const torch::Tensor paired_cond = cond_emb.index_select(0, pair_t);
-    const torch::Tensor paired_labels = labels.defined() ? labels.index_select(0, pair_t) : torch::Tensor();
-
-    struct SetEmb {
-      torch::Tensor ae, dm;
-      std::vector<torch::Tensor> joints;
-    };
-    std::vector<SetEmb> emb;
-    for (const auto& s : sets) {
-      SetEmb e{ae.embed_motion(s), dm.embed_motion(s), {}};
-      if (o.domain == "music")
-        for (const auto& c : s) e.joints.push_back(joint_positions(c));
-      emb.push_back(std::move(e));
-    }
-
-    // MultiModality: mm_samples generations for each of the first mm_conditions conditions.
-    torch::Tensor mm;
-    if (row.source == "generator" && o.mm_conditions > 0) {
-      const int64_t c = std::min(o.mm_conditions, n);
-      std::vector<const Condition*> cs(conditions.begin(), conditions.begin() + c);
-      std::vector<const MotionClip*> rs(reference.begin(), reference.begin() + c);
-      std::vector<torch::Tensor> per_sample;
-      for (int64_t g = 0; g < o.mm_samples; ++g)
-        per_sample.push_back(ae.embed_motion(source(cs, rs, static_cast<uint64_t>(row.seed + 1000 + g))));
-      mm = torch::stack(per_sample, 1);  // [C, G, D]
-    }
-
-    std::map<std::string, std::vector<double>> values;
-    for (int64_t r = 0; r < o.repeats; ++r) {
-      const uint64_t seed = mix(static_cast<uint64_t>(o.repeats), static_cast<uint64_t>(r) + 1);
-      const SetEmb& e = emb[static_cast<size_t>(r) % emb.size()];
-      const auto sub = subset(n, 0.8, 2, seed);
-      const auto fid_a = subset(n, o.fid_fraction, 2, seed), fid_b = subset(n, o.fid_fraction, 2, mix(seed, 1));
-      values["FID"].push_back(fid(e.ae.index_select(0, fid_a), gt_ae.index_select(0, fid_b)));
-      values["Diversity"].push_back(diversity(e.ae, std::min(o.diversity_pairs, n), seed));
-      if (o.domain == "text") {
-        const auto rp = r_precision(paired_cond, e.dm, o.batch, seed);
-        for (int k = 0; k < 5; ++k) values[fmt::format("R-Top{}", k + 1)].push_back(rp.top[k]);
-        values["MM-Dist"].push_back(rp.matching_score);
-      } else {
-        const auto z = e.dm.index_select(0, sub);
-        const auto y = paired_labels.index_select(0, sub);
-        values[o.domain == "music" ? "MDSC-Acc" : "ID-Acc"].push_back(nearest_centre_accuracy(z, centres, y));
-        values["I2I"].push_back(i2i(z, y, centres));
-        if (o.domain == "music") {
-          const auto m = paired_cond.index_select(0, sub);
-          values["Top1-Retr"].push_back(retrieval_top1(m, z));
-          values["Simi"].push_back(mean_pair_cosine(m, z));
-          std::vector<torch::Tensor> js;
-          std::vector<std::vector<int64_t>> bs;
-          const auto sub_v = sub.accessor<int64_t, 1>();
-          for (int64_t i = 0; i < sub.size(0); ++i) {
-            const auto& b = beats[static_cast<size_t>(pair[sub_v[i]])];
-            if (b.empty()) continue;
-            js.push_back(e.joints[sub_v[i]]);
-            bs.push_back(b);
-          }
-          if (!bs.empty()) values["BAS"].push_back(bas_mean(js, bs));
-        }
-      }
-      if (mm.defined()) values["MModality"].push_back(multimodality(mm, std::min(o.mm_pairs, o.mm_samples), seed));
-    }
-
+    const RowMotion m = make_row_motion(o, *t, row, factory);
     EvalRowResult result{row.name, row.source, {}, {}, 0};
-    for (const auto& [k, v] : values) result.metrics[k] = summarize(v);
-
-    if ((row.source == "ground_truth" || row.source == "tokenizer") && !o.probes.empty()) {
-      // The reference direction: this row's motions of the items whose captions contain the probe's phrase.
-      for (const auto& p : o.probes) {
-        if (p.match.empty()) continue;
-        double sum = 0;
-        int64_t count = 0;
-        for (int64_t i = 0; i < n; ++i) {
-          const auto& caps = items[static_cast<size_t>(i)].condition.captions;
-          if (std::none_of(caps.begin(), caps.end(), [&](const Caption& c) { return c.text.find(p.match) != std::string::npos; }))
-            continue;
-          sum += forward_displacement(sets[0][static_cast<size_t>(i)]);
-          ++count;
-        }
-        if (count > 0) result.probes[p.text] = sum / static_cast<double>(count);
-      }
-    }
-    if (row.source == "generator" && !o.probes.empty()) {
-      for (const auto& p : o.probes) {
-        std::vector<Condition> cs(static_cast<size_t>(o.probe_samples));
-        std::vector<const Condition*> ptr;
-        for (auto& c : cs) {
-          c.domain = Domain::text;
-          c.captions = {Caption{p.text, "", 0, 0}};
-          ptr.push_back(&c);
-        }
-        std::vector<const MotionClip*> no_ref(cs.size(), nullptr);
-        const auto clips = source(ptr, no_ref, static_cast<uint64_t>(row.seed + 500));
-        double sum = 0;
-        for (const auto& c : clips) sum += forward_displacement(c);
-        result.probes[p.text] = sum / static_cast<double>(clips.size());
-      }
-    }
+    for (const auto& [k, v] : score_row(o, *t, m, row)) result.metrics[k] = metrics::summarize(v);
+    result.probes = row_probes(o, *t, m, row);
     result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (progress) progress(fmt::format("{}: {} items x {} repeats in {:.1f} s", row.name, n, o.repeats, result.seconds));
+    if (progress) progress(fmt::format("{}: {} items x {} repeats in {:.1f} s", row.name, t->n, o.repeats, result.seconds));
     table.rows.push_back(std::move(result));
   }
   table.markdown = table_markdown(table);

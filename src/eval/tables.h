@@ -6,7 +6,7 @@
 //   music  (Table 2): MDSC Acc, Top-1 retrieval, I2I, Simi, FID, Diversity, BAS, MultiModality
 //   speech (Table 3): ID Acc, I2I, FID, Diversity, MultiModality
 //
-// Choices (documented in the README): FID, Diversity and MultiModality use the motion autoencoder's mu; R-precision
+// Choices (documented in docs/architecture.md): FID, Diversity and MultiModality use the motion autoencoder's mu; R-precision
 // and the matching score use the text-motion alignment model's two embeddings; MDSC and ID use their models'
 // motion embeddings against their learned cluster centres (Acc: nearest centre; I2I: metrics.h i2i with the
 // centres; MDSC Top-1 and Simi: the music embedding of the paired condition against the dance embedding). Every figure is repeated R times: R-precision re-draws its batches, Diversity and
@@ -32,7 +32,7 @@
 
 #include "core/config.h"
 #include "data/dataset.h"
-#include "eval/metrics.h"
+#include "metrics/metrics.h"
 #include "motion/clip.h"
 
 namespace ude2::eval {
@@ -140,7 +140,7 @@ void describe(V& v, EvalTableOptions& o) {
 
 // UserError naming the key: no rows, a row without a path where it needs one, a missing evaluator the domain
 // needs, duplicate row names.
-void validate(const EvalTableOptions& o, const std::string& where = "eval");
+void check(const EvalTableOptions& o, const std::string& where = "eval");
 
 // One item of the table: a ground-truth clip (or segment) and its condition.
 struct EvalItem {
@@ -166,13 +166,13 @@ using MotionSource = std::function<std::vector<MotionClip>(const std::vector<con
 // made motion is shorter than the ground truth). Items that are whole are made on their own.
 MotionSource full_then_crop(MotionSource whole_source, const std::vector<EvalItem>& items,
                             const std::vector<EvalItem>& wholes);
-// Builds the source of a tokenizer or generator row (the program wires the tokenizers and generators in, so this
-// library does not depend on them).
+// Builds the source of a tokenizer or generator row: eval::row_source (eval/rows.h) for the programs; tests pass
+// sources of their own.
 using SourceFactory = std::function<MotionSource(const EvalRowOptions& row, const std::string& domain)>;
 
 struct EvalRowResult {
   std::string name, source;
-  std::map<std::string, Repeated> metrics;       // column -> mean +- ci
+  std::map<std::string, metrics::Repeated> metrics;       // column -> mean +- ci
   std::map<std::string, double> probes;          // probe text -> mean displacement along the facing (m)
   double seconds = 0;                            // time spent producing and scoring the row
 };

@@ -37,7 +37,7 @@ GeneratorOptions paper_scale_options() {
   return o;
 }
 
-void validate(const GeneratorOptions& o) {
+void check(const GeneratorOptions& o) {
   const auto& t = o.transformer;
   if (t.d_model % t.heads != 0)
     throw UserError("generator.transformer.heads: " + std::to_string(t.heads) + " must divide d_model " +
@@ -84,7 +84,7 @@ torch::Tensor token_loss(const torch::Tensor& logits, const torch::Tensor& targe
 }
 
 GeneratorImpl::GeneratorImpl(GeneratorOptions options) : options_(std::move(options)) {
-  validate(options_);
+  check(options_);
   encoder = register_module("encoder", ConditionEncoder(options_.transformer, options_.encoder));
   decoder = register_module("decoder", HierarchicalDecoder(options_.transformer, options_.decoder, options_.heads));
   const int64_t md = options_.semantic.motion_dim;
@@ -193,7 +193,7 @@ GeneratorLosses GeneratorImpl::losses(const GeneratorOutput& out, const std::map
 }
 
 GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
-  validate(go.sampling);
+  check(go.sampling);
   const int64_t limit = options_.decoder.max_tokens;
   const auto ks = keys(condition.domain);
   const auto ps = parts(condition.domain);

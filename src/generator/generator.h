@@ -73,7 +73,7 @@ void describe(V& v, GeneratorOptions& o) {
 GeneratorOptions paper_scale_options();
 
 // Cross-field rules; UserError naming the key ("generator.heads[2].domain: ...").
-void validate(const GeneratorOptions& o);
+void check(const GeneratorOptions& o);
 
 struct GenerateOptions {
   SamplingOptions sampling;  // how each step picks its tokens

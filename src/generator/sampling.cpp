@@ -8,7 +8,7 @@
 
 namespace ude2::generator {
 
-void validate(const SamplingOptions& o) {
+void check(const SamplingOptions& o) {
   if (o.kind != "greedy" && o.kind != "sample" && o.kind != "semantic_aware")
     throw UserError("sampling.kind: " + quote(o.kind) + " is not one of greedy, sample, semantic_aware");
   if (!(o.temperature > 0)) throw UserError("sampling.temperature: must be > 0, got " + std::to_string(o.temperature));

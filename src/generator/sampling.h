@@ -49,7 +49,7 @@ void describe(V& v, SamplingOptions& o) {
 }
 
 // UserError naming the field for values the config rules would reject (for options built in code).
-void validate(const SamplingOptions& o);
+void check(const SamplingOptions& o);
 
 // bool [B, V]: the k largest logits of each row (exactly k; ties by position; k <= 0 or k >= V: all).
 torch::Tensor top_k_keep(const torch::Tensor& logits, int64_t k);

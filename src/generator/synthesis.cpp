@@ -7,6 +7,8 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "generator/unified.h"
+#include "io/audio.h"
 #include "io/bvh.h"
 #include "io/npy.h"
 #include "motion/rotations.h"
@@ -14,8 +16,6 @@
 namespace ude2::generator {
 
 namespace {
-
-constexpr double kAudioRate = 16000.0;
 
 // A seed for (sample, window) of a run seeded with `seed`: the same on every platform (seed_seq is specified).
 int64_t derive_seed(int64_t seed, int64_t sample, int64_t window) {
@@ -63,19 +63,35 @@ void check_model(const SynthesisModel& m) {
 
 }  // namespace
 
-SynthesisOptions synthesis_options_from(const Json& sample, const std::string& where, SynthesisOptions base) {
+SynthesisOptions synthesis_options_from(const Json& sample, const std::string& where, SynthesisOptions base,
+                                        bool strict) {
   if (sample.is_null()) return base;
   if (!sample.is_object()) throw UserError(where + ": expected an object");
-  const Json names = config::to_json(base);
   Json known = Json::object();
-  for (auto it = sample.begin(); it != sample.end(); ++it)
-    if (names.contains(it.key())) known[it.key()] = it.value();
+  if (strict) {
+    known = sample;
+  } else {
+    const Json names = config::to_json(base);
+    for (auto it = sample.begin(); it != sample.end(); ++it)
+      if (names.contains(it.key())) known[it.key()] = it.value();
+  }
   config::Sources sources;
   sources.root = where;
   config::Reader reader(&known, where, &sources);
   describe(reader, base);
   reader.finish();
   return base;
+}
+
+SynthesisModel synthesis_model(LoadedGenerator& g) {
+  SynthesisModel m;
+  m.generator = g.model->generator;
+  m.tokenizers = g.tokenizers.get();
+  LoadedGenerator* loaded = &g;
+  m.encode = [loaded](const Condition& c, const std::string& d) { return loaded->model->encode({&c}, d, 0); };
+  m.fps = g.fps;
+  m.frames_per_token = g.factor;
+  return m;
 }
 
 std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
@@ -135,8 +151,6 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
                         int64_t frames, tokenizers::PartTokens& tokens_out) {
   const auto parts = m.generator->parts(domain);
   const bool rooted = has_root_part(*m.tokenizers, parts, domain);
-  const auto& wave = condition.waveform;
-  const int64_t samples = wave.size(0);
   std::map<std::string, torch::Tensor> all;                 // part -> ids so far [n]
   MotionClip out;
   std::vector<torch::Tensor> translation, rotations;
@@ -145,13 +159,7 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
     const auto& w = windows[k];
     // The audio of the frames this window's context and new tokens cover.
     const int64_t new_end_frame = w.begin + w.new_tokens * m.frames_per_token;
-    const int64_t a0 = std::clamp<int64_t>(std::llround(w.context_begin * kAudioRate / m.fps), 0, samples - 1);
-    const int64_t a1 = std::clamp<int64_t>(std::llround(new_end_frame * kAudioRate / m.fps), a0 + 1, samples);
-    Condition segment = condition;
-    segment.waveform = wave.narrow(0, a0, a1 - a0);
-    segment.words.clear();
-    segment.audio_path.clear();  // the window's audio is the waveform: a cache keyed by the file would give the
-                                 // whole file's features to every window
+    const Condition segment = crop_condition(condition, m.fps, w.context_begin, new_end_frame);
     const auto input = m.encode(segment, domain);
 
     GenerateOptions g = generate_options(o, derive_seed(o.seed, sample, static_cast<int64_t>(k)));
@@ -214,7 +222,7 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
 SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const std::string& domain,
                            const SynthesisOptions& o) {
   check_model(m);
-  validate(o.sampling);
+  check(o.sampling);
   if (o.num_samples < 1) throw UserError("sample.num_samples: must be >= 1");
   const auto parts = m.generator->parts(domain);  // UserError for a domain without heads
   for (const auto& p : parts) m.tokenizers->at(p, domain);
@@ -231,7 +239,7 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
   }
   if (!condition.waveform.defined() || condition.waveform.dim() != 1 || condition.waveform.size(0) == 0)
     throw UserError("synthesis: a " + domain + " condition needs a waveform [N] at 16 kHz");
-  const double duration = condition.waveform.size(0) / kAudioRate;
+  const double duration = condition.waveform.size(0) / static_cast<double>(io::kAudioRate);
   if (o.seconds > duration + 1e-9)
     throw UserError("sample.seconds: " + std::to_string(o.seconds) + " s is longer than the audio (" +
                     std::to_string(duration) + " s)");

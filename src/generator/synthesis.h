@@ -70,8 +70,11 @@ void describe(V& v, SynthesisOptions& o) {
 }
 
 // `base` with the keys of a "sample" section that SynthesisOptions knows (type and range checked, errors name
-// `where`.key); keys it does not know belong to other readers of the section and are left alone.
-SynthesisOptions synthesis_options_from(const Json& sample, const std::string& where, SynthesisOptions base = {});
+// `where`.key); keys it does not know are left alone (a checkpoint's section may carry keys of other readers).
+// `strict`: an unknown key is a UserError with the closest known name; the generator kind checks its config's
+// section so when it is planned, so a typo fails before training, not at the first generation.
+SynthesisOptions synthesis_options_from(const Json& sample, const std::string& where, SynthesisOptions base = {},
+                                        bool strict = false);
 
 // What generation needs: the generator, the tokenizers of its (part, domain) pairs and the condition encoder.
 struct SynthesisModel {
@@ -81,6 +84,11 @@ struct SynthesisModel {
   double fps = 30.0;             // motion frame rate of the tokenizers
   int64_t frames_per_token = 4;  // the tokenizers' temporal factor
 };
+
+struct LoadedGenerator;
+// The synthesis model of a loaded generator (which must outlive it): its generator, tokenizers and condition
+// encoder, at its tokenizers' frame rate and temporal factor.
+SynthesisModel synthesis_model(LoadedGenerator& g);
 
 // One window of a long generation, in frames of the output clip.
 struct WindowSpan {

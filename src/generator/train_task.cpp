@@ -12,35 +12,19 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "data/split.h"
 #include "data/windows.h"
+#include "evaluators/evaluators.h"
+#include "generator/synthesis.h"
 #include "io/bvh.h"
 #include "train/options.h"
 
 namespace ude2::generator {
 
-// ----- motion prior hook
-
-namespace {
-MotionPriorLoader& prior_loader() {
-  static MotionPriorLoader loader;
-  return loader;
-}
-}  // namespace
-
-void register_motion_prior_loader(MotionPriorLoader loader) { prior_loader() = std::move(loader); }
-
-MotionPriorHandle load_motion_prior(const std::string& path) {
-  if (!prior_loader())
-    throw UserError("model.motion_prior = " + quote(path) +
-                    ": this build has no motion-prior loader (the evaluator models); set it to \"\" or build the eval "
-                    "component");
-  return prior_loader()(path);
-}
-
 // ----- validation of the config
 
-void validate(const UnifiedOptions& m, const GeneratorDataOptions& d) {
-  generator::validate(m.generator);
+void check(const UnifiedOptions& m, const GeneratorDataOptions& d) {
+  generator::check(m.generator);
   const auto domains = head_domains(m.generator);
   std::string list;
   for (const auto& x : domains) list += (list.empty() ? "" : ", ") + x;
@@ -120,75 +104,65 @@ namespace {
 
 std::string ref_audio(const SampleRef& r) { return r.audio_path.empty() ? "no audio file" : r.audio_path; }
 
-// The items of one split of one domain: clips parsed in parallel, cut, tokenized once.
+// Cut one clip into the items of its split (the whole text clip up to text_max_frames; audio clips in windows)
+// and tokenize each once. `audio_source` names the clip's audio for errors.
+void cut_items(const GeneratorDataOptions& data, DomainItems& dom, const std::string& split, const Sample& s,
+               const std::string& audio_source, tokenizers::TokenizerSet& toks, std::vector<MotionClip>* keep_clips) {
+  const int64_t t = s.clip.num_frames();
+  if (t < data.min_frames || !s.clip.rotations.defined()) return;
+  std::vector<std::pair<int64_t, int64_t>> spans;  // [begin, end)
+  if (!dom.windows) {
+    spans.emplace_back(0, std::min(t, data.text_max_frames));
+  } else if (t <= data.window) {
+    spans.emplace_back(0, t);
+  } else {
+    // Validation tiles without overlap; training windows hop by window_stride.
+    const int64_t hop = split == "train" ? data.window_stride : data.window;
+    for (int64_t b = 0; b + data.window <= t; b += hop) spans.emplace_back(b, b + data.window);
+  }
+  auto& out = split == "train" ? dom.train : dom.val;
+  for (const auto& [b, e] : spans) {
+    Item item;
+    item.name = s.name + (dom.windows ? "@" + std::to_string(b) : "");
+    const MotionClip clip = (b == 0 && e == t) ? s.clip : slice(s.clip, b, e);
+    item.frames = e - b;
+    item.anchor = clip.root_translation[0].clone();
+    item.condition = s.condition;
+    if (dom.windows) {
+      if (!s.condition.waveform.defined() || s.condition.waveform.numel() == 0)
+        throw UserError(s.name + ": " + dom.domain + " clip without audio (" + audio_source + ")");
+      item.condition = crop_condition(s.condition, clip.fps, b, e);
+    }
+    item.ids = toks.encode(clip, dom.domain);
+    if (keep_clips) keep_clips->push_back(clip);
+    out.push_back(std::move(item));
+  }
+}
+
+// The items of one split of one domain: clips parsed in parallel (or taken from `memory`), cut, tokenized once.
 void load_items(const GeneratorDataOptions& data, DomainItems& dom, const std::string& split,
                 tokenizers::TokenizerSet& toks, std::vector<MotionClip>* keep_clips,
                 const std::vector<Sample>* memory) {
-  std::vector<std::pair<const Dataset*, SampleRef>> refs;
-  std::vector<std::unique_ptr<Dataset>> sets;
-  std::vector<const Sample*> given;
-  if (memory)
-    for (const auto& s : *memory)
-      if (s.split == split && domain_name(s.condition.domain) == dom.domain) given.push_back(&s);
-  for (size_t i = 0; !memory && i < data.datasets.size(); ++i) {
-    DatasetOptions o = data.datasets[i];
-    o.load_audio = dom.windows;
-    if (o.kind == "synth" && o.domains.empty())
-      for (const auto& m : data.domains) o.domains.push_back(m.domain);
-    sets.push_back(open_dataset(o, "data.datasets[" + std::to_string(i) + "]"));
-    for (const auto& r : sets.back()->split(split))
-      if (domain_name(r.domain) == dom.domain) refs.emplace_back(sets.back().get(), r);
-  }
   const int64_t limit = split == "train" ? data.max_train_clips : data.max_val_clips;
-  if (limit > 0 && static_cast<int64_t>(refs.size()) > limit) refs.resize(static_cast<size_t>(limit));
-  if (limit > 0 && static_cast<int64_t>(given.size()) > limit) given.resize(static_cast<size_t>(limit));
-  const size_t count = memory ? given.size() : refs.size();
-  Prefetcher<Sample> loader(
-      static_cast<int64_t>(count),
-      [&](int64_t i) {
-        return memory ? *given[static_cast<size_t>(i)]
-                      : refs[static_cast<size_t>(i)].first->load(refs[static_cast<size_t>(i)].second);
-      },
-      8, data.load_workers);
-  auto& out = split == "train" ? dom.train : dom.val;
   torch::NoGradGuard no_grad;
-  for (size_t r = 0; r < count; ++r) {
-    Sample s = loader.next();
-    const int64_t t = s.clip.num_frames();
-    if (t < data.min_frames || !s.clip.rotations.defined()) continue;
-    std::vector<std::pair<int64_t, int64_t>> spans;  // [begin, end)
-    if (!dom.windows) {
-      spans.emplace_back(0, std::min(t, data.text_max_frames));
-    } else if (t <= data.window) {
-      spans.emplace_back(0, t);
-    } else {
-      // Validation tiles without overlap; training windows hop by window_stride.
-      const int64_t hop = split == "train" ? data.window_stride : data.window;
-      for (int64_t b = 0; b + data.window <= t; b += hop) spans.emplace_back(b, b + data.window);
-    }
-    for (const auto& [b, e] : spans) {
-      Item item;
-      item.name = s.name + (dom.windows ? "@" + std::to_string(b) : "");
-      const MotionClip clip = (b == 0 && e == t) ? s.clip : slice(s.clip, b, e);
-      item.frames = e - b;
-      item.anchor = clip.root_translation[0].clone();
-      item.condition = s.condition;
-      if (dom.windows) {
-        if (!s.condition.waveform.defined() || s.condition.waveform.numel() == 0)
-          throw UserError(s.name + ": " + dom.domain + " clip without audio (" +
-                          (memory ? std::string("in memory") : ref_audio(refs[r].second)) + ")");
-        const int64_t n = s.condition.waveform.size(0);
-        const int64_t s0 = std::min<int64_t>(n - 1, std::llround(b / clip.fps * 16000.0));
-        const int64_t s1 = std::clamp<int64_t>(std::llround(e / clip.fps * 16000.0), s0 + 1, n);
-        item.condition.waveform = s.condition.waveform.narrow(0, s0, s1 - s0).clone();
-        item.condition.audio_path.clear();  // the window's audio is the waveform, not the file
-        item.condition.words.clear();
-      }
-      item.ids = toks.encode(clip, dom.domain);
-      if (keep_clips) keep_clips->push_back(clip);
-      out.push_back(std::move(item));
-    }
+  if (memory) {
+    int64_t n = 0;
+    for (const auto& s : *memory)
+      if (s.split == split && domain_name(s.condition.domain) == dom.domain && (limit <= 0 || n++ < limit))
+        cut_items(data, dom, split, s, "in memory", toks, keep_clips);
+    return;
   }
+  SplitQuery q;
+  q.datasets = data.datasets;
+  q.split = split;
+  q.domains = {parse_domain(dom.domain, "data.domains")};
+  for (const auto& m : data.domains) q.synth_domains.push_back(parse_domain(m.domain, "data.domains"));
+  q.load_audio = dom.windows;
+  q.max_clips = limit;
+  q.workers = data.load_workers;
+  for_each_sample<Sample>(
+      q, [](Sample&& s, const SampleRef&) { return std::move(s); },
+      [&](Sample&& s, const SampleRef& ref) { cut_items(data, dom, split, s, ref_audio(ref), toks, keep_clips); });
 }
 
 }  // namespace
@@ -201,11 +175,20 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
       samples_(std::move(samples)), items_(std::make_unique<Data>()) {
   if (data_.domains.empty())
     for (const auto& d : head_domains(model_options_.generator)) data_.domains.push_back({d, 1.0});
-  generator::validate(model_options_, data_);
+  generator::check(model_options_, data_);
   if (!samples_ && data_.datasets.empty()) throw UserError("data.datasets: empty; expected at least one dataset");
-  const auto& heads = model_options_.generator.heads;
+  load_tokenizers();
+  load_data();
+  build_model();
+  embed_priors();
+  start_epoch(0, seed_);
+}
 
-  // Tokenizers: one per head, frozen.
+// ----- the phases of construction
+
+// One frozen tokenizer per head, checked against the head's codebook size and code width.
+void GeneratorTask::load_tokenizers() {
+  const auto& heads = model_options_.generator.heads;
   tokenizers_ = std::make_shared<tokenizers::TokenizerSet>();
   for (size_t i = 0; i < heads.size(); ++i) {
     const auto& h = heads[i];
@@ -241,8 +224,12 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     throw UserError("model.generator.decoder.token_rate: " + fmt::format("{}", decoder.token_rate) + ", but the tokenizers give " +
                     fmt::format("{} fps / {} frames per token = {}", lead.fps(), factor, lead.fps() / static_cast<double>(factor)) +
                     " tokens per second");
+}
 
-  // Items, tokenized once.
+// Every domain's items of both splits, cut and tokenized once (and their clips kept for the prior).
+void GeneratorTask::load_data() {
+  const auto& heads = model_options_.generator.heads;
+  const int64_t factor = tokenizers_->at(heads.front().part, heads.front().domain).factor();
   items_->train_clips.resize(data_.domains.size());
   items_->val_clips.resize(data_.domains.size());
   for (size_t i = 0; i < data_.domains.size(); ++i) {
@@ -267,7 +254,12 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     throw UserError("data.text_max_frames: " + std::to_string(data_.text_max_frames) + " frames give more tokens than "
                     "model.generator.decoder.max_tokens " + std::to_string(model_options_.generator.decoder.max_tokens));
 
-  // The word vocabulary: the previous stage's (ids must keep their meaning), else built from the captions.
+}
+
+// The model: the word vocabulary of the previous stage (ids must keep their meaning) or of the captions, the
+// previous stage's parameters by name, and the tokenizers' codebooks as the heads' embeddings.
+void GeneratorTask::build_model() {
+  const auto& heads = model_options_.generator.heads;
   std::string init_ckpt;
   if (!model_options_.init_from.empty()) {
     try {
@@ -307,8 +299,11 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     model_->generator->set_codebook(h.part, h.domain,
                                     tokenizers_->at(h.part, h.domain).model()->quantizer()->codebook().detach());
 
-  // e_m of every item, once (the priors are frozen): each domain by its own prior, each prior loaded once.
-  std::map<std::string, MotionPriorHandle> priors;
+}
+
+// e_m of every item, once (the priors are frozen): each domain by its own prior, each prior loaded once.
+void GeneratorTask::embed_priors() {
+  std::map<std::string, evaluators::MotionPrior> priors;
   const auto& sem = model_options_.generator.semantic;
   const int64_t expect = sem.motion_dim > 0 ? sem.motion_dim : model_options_.generator.transformer.d_model;
   for (size_t i = 0; i < items_->domains.size(); ++i) {
@@ -321,22 +316,22 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     const std::string key = model_options_.motion_priors.contains(dom.domain) ? "model.motion_priors." + dom.domain
                                                                              : std::string("model.motion_prior");
     if (!priors.count(path)) {
-      auto prior = load_motion_prior(path);
-      if (prior.dim != expect)
-        throw UserError(key + ": the motion prior " + path + " embeds into " + std::to_string(prior.dim) +
+      auto prior = evaluators::MotionPrior::load(path);
+      if (prior.dim() != expect)
+        throw UserError(key + ": the motion prior " + path + " embeds into " + std::to_string(prior.dim()) +
                         "-D, but model.generator.semantic.motion_dim " + std::to_string(sem.motion_dim) +
                         " gives e_c of width " + std::to_string(expect) + "; set motion_dim to " +
-                        std::to_string(prior.dim));
+                        std::to_string(prior.dim()));
       priors.emplace(path, std::move(prior));
     }
-    const auto& prior = priors.at(path);
+    auto& prior = priors.at(path);
     torch::NoGradGuard no_grad;
     auto embed_all = [&](std::vector<MotionClip>& clips) {
       std::vector<torch::Tensor> rows;
       for (size_t b = 0; b < clips.size(); b += 64) {
         std::vector<MotionClip> chunk(clips.begin() + static_cast<long>(b),
                                       clips.begin() + static_cast<long>(std::min(clips.size(), b + 64)));
-        rows.push_back(prior.embed(chunk).to(torch::kFloat).cpu());
+        rows.push_back(prior.embed_motion(chunk).to(torch::kFloat).cpu());
       }
       clips.clear();
       clips.shrink_to_fit();
@@ -344,9 +339,8 @@ GeneratorTask::GeneratorTask(UnifiedOptions model, GeneratorDataOptions data, ui
     };
     dom.train_prior = embed_all(items_->train_clips[i]);
     dom.val_prior = embed_all(items_->val_clips[i]);
-    log::info("data", "generator {}: motion prior {}: e_m ({}-D) of every item computed", dom.domain, path, prior.dim);
+    log::info("data", "generator {}: motion prior {}: e_m ({}-D) of every item computed", dom.domain, path, prior.dim());
   }
-  start_epoch(0, seed_);
 }
 
 GeneratorTask::~GeneratorTask() = default;
@@ -442,7 +436,7 @@ Metrics GeneratorTask::after_step(int64_t step) {
   return {};
 }
 
-Metrics GeneratorTask::validate() {
+Metrics GeneratorTask::teacher_forced_metrics() {
   Metrics m;
   double loss_sum = 0.0, acc_sum = 0.0;
   int64_t counted = 0;
@@ -476,52 +470,59 @@ Metrics GeneratorTask::validate() {
   }
   m["val_loss"] = loss_sum / std::max<int64_t>(1, counted);
   m["val_acc"] = acc_sum / std::max<int64_t>(1, counted);
+  return m;
+}
 
-  // A few greedy samples, decoded by the tokenizers into BVH.
-  if (data_.samples > 0 && !run_dir_.empty()) {
-    const std::string dir = fs::join(run_dir_, "samples/step_" + std::to_string(step_));
-    fs::make_directories(dir);
-    std::string index;
-    int64_t written = 0;
-    for (const auto& dom : items_->domains) {
-      const auto& items = dom.val.empty() ? dom.train : dom.val;
-      std::vector<int64_t> rows;
-      for (int64_t r = 0; r < std::min<int64_t>(data_.samples, static_cast<int64_t>(items.size())); ++r) rows.push_back(r);
-      if (rows.empty()) continue;
-      std::vector<const Condition*> conds;
-      for (const auto r : rows) conds.push_back(&items[static_cast<size_t>(r)].condition);
-      const auto condition = model_->encode(conds, dom.domain, 0);
-      const auto parts = model_->generator->parts(dom.domain);
-      const auto& lead_tok = tokenizers_->at(parts.front(), dom.domain);
-      GenerateOptions go;
-      go.sampling.kind = "greedy";
-      if (dom.windows) {
-        go.length = items[0].ids.at(parts.front()).size(0);
-      } else {
-        go.max_tokens = data_.text_max_frames / lead_tok.factor() + 1;
-      }
-      const auto res = model_->generator->generate(condition, go);
-      for (size_t i = 0; i < rows.size(); ++i) {
-        const Item& it = items[static_cast<size_t>(rows[i])];
-        tokenizers::PartTokens ids;
-        bool empty = false;
-        for (const auto& part : parts) {
-          ids[part] = model_->generator->vocabulary(part, dom.domain).strip(res.ids.at(part)[static_cast<int64_t>(i)]);
-          empty = empty || ids[part].numel() == 0;
-        }
-        if (empty) continue;
-        const MotionClip clip = tokenizers_->decode(ids, dom.domain, -1, it.anchor);
-        const std::string file = dom.domain + "_" + std::to_string(i) + ".bvh";
-        io::write_bvh(fs::join(dir, file), clip);
-        index += file + "\t" + it.name + "\t" + std::to_string(clip.num_frames()) + " frames\t" +
-                 describe_condition(it.condition) + "\n";
-        ++written;
-      }
+// A few greedy samples of each domain's first validation items, decoded by the tokenizers into BVH under
+// <run>/samples/step_N/ with index.txt naming their conditions.
+void GeneratorTask::write_samples() {
+  const std::string dir = fs::join(run_dir_, "samples/step_" + std::to_string(step_));
+  fs::make_directories(dir);
+  std::string index;
+  int64_t written = 0;
+  for (const auto& dom : items_->domains) {
+    const auto& items = dom.val.empty() ? dom.train : dom.val;
+    std::vector<int64_t> rows;
+    for (int64_t r = 0; r < std::min<int64_t>(data_.samples, static_cast<int64_t>(items.size())); ++r) rows.push_back(r);
+    if (rows.empty()) continue;
+    std::vector<const Condition*> conds;
+    for (const auto r : rows) conds.push_back(&items[static_cast<size_t>(r)].condition);
+    const auto condition = model_->encode(conds, dom.domain, 0);
+    const auto parts = model_->generator->parts(dom.domain);
+    const auto& lead_tok = tokenizers_->at(parts.front(), dom.domain);
+    GenerateOptions go;
+    go.sampling.kind = "greedy";
+    if (dom.windows) {
+      go.length = items[0].ids.at(parts.front()).size(0);
+    } else {
+      go.max_tokens = data_.text_max_frames / lead_tok.factor() + 1;
     }
-    fs::write_file_atomic(fs::join(dir, "index.txt"), index);
-    last_samples_ = dir;
-    log::info("samples", "step {}: {} greedy samples (BVH) in {} (conditions in index.txt)", step_, written, dir);
+    const auto res = model_->generator->generate(condition, go);
+    for (size_t i = 0; i < rows.size(); ++i) {
+      const Item& it = items[static_cast<size_t>(rows[i])];
+      tokenizers::PartTokens ids;
+      bool empty = false;
+      for (const auto& part : parts) {
+        ids[part] = model_->generator->vocabulary(part, dom.domain).strip(res.ids.at(part)[static_cast<int64_t>(i)]);
+        empty = empty || ids[part].numel() == 0;
+      }
+      if (empty) continue;
+      const MotionClip clip = tokenizers_->decode(ids, dom.domain, -1, it.anchor);
+      const std::string file = dom.domain + "_" + std::to_string(i) + ".bvh";
+      io::write_bvh(fs::join(dir, file), clip);
+      index += file + "\t" + it.name + "\t" + std::to_string(clip.num_frames()) + " frames\t" +
+               describe_condition(it.condition) + "\n";
+      ++written;
+    }
   }
+  fs::write_file_atomic(fs::join(dir, "index.txt"), index);
+  last_samples_ = dir;
+  log::info("samples", "step {}: {} greedy samples (BVH) in {} (conditions in index.txt)", step_, written, dir);
+}
+
+Metrics GeneratorTask::validate() {
+  Metrics m = teacher_forced_metrics();
+  if (data_.samples > 0 && !run_dir_.empty()) write_samples();
   return m;
 }
 
@@ -530,29 +531,23 @@ void GeneratorTask::save_files(const std::string& dir) {
   model_->save_assets(fs::join(dir, "assets"));
 }
 
-// ----- registration
+// ----- the planner
 
-namespace {
 TaskPlan plan_generator(const ExperimentConfig& cfg, const config::Document& doc) {
-  config::Reader root(&doc.json, "", &doc.sources);
-  UnifiedOptions m;
-  GeneratorDataOptions d;
-  root.section("model", m);
-  root.section("data", d);
-  if (d.datasets.empty()) throw UserError(doc.sources.of("data") + ": data.datasets: empty; expected at least one dataset");
-  if (d.domains.empty())
-    for (const auto& x : head_domains(m.generator)) d.domains.push_back({x, 1.0});
-  validate(m, d);
-  TaskPlan plan;
-  plan.options["model"] = config::to_json(m);
-  plan.options["data"] = config::to_json(d);
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
   const std::string run_dir = cfg.run.out_dir;
-  plan.build = [m, d, seed, run_dir] { return std::make_unique<GeneratorTask>(m, d, seed, run_dir); };
-  return plan;
+  return plan_kind(
+      doc, UnifiedOptions{}, GeneratorDataOptions{},
+      [&](UnifiedOptions& m, GeneratorDataOptions& d) {
+        require_datasets(d.datasets.size(), doc);
+        if (d.domains.empty())
+          for (const auto& x : head_domains(m.generator)) d.domains.push_back({x, 1.0});
+        check(m, d);
+        synthesis_options_from(cfg.sample, "sample", {}, /*strict=*/true);
+      },
+      [seed, run_dir](const UnifiedOptions& m, const GeneratorDataOptions& d, const Json&) {
+        return std::make_unique<GeneratorTask>(m, d, seed, run_dir);
+      });
 }
-
-const TaskRegistration kGenerator("generator", plan_generator);
-}  // namespace
 
 }  // namespace ude2::generator

@@ -64,20 +64,9 @@ void describe(V& v, GeneratorDataOptions& o) {
   v.field("load_workers", o.load_workers, config::in_range(1, 64));
 }
 
-// The frozen motion prior that gives e_m (paper Eq. 4): a loader registered by the component that owns the
-// evaluator models, so the generator does not depend on it. Without a registered loader a configured
-// model.motion_prior is a UserError.
-struct MotionPriorHandle {
-  std::function<torch::Tensor(const std::vector<MotionClip>&)> embed;  // clips -> [N, dim]
-  int64_t dim = 0;
-};
-using MotionPriorLoader = std::function<MotionPriorHandle(const std::string& path)>;
-void register_motion_prior_loader(MotionPriorLoader loader);
-MotionPriorHandle load_motion_prior(const std::string& path);
-
 // Cross-field rules of a generator config that need no data: the mix's domains have heads, every head has a
 // tokenizer entry and every entry a head. UserError naming the key.
-void validate(const UnifiedOptions& model, const GeneratorDataOptions& data);
+void check(const UnifiedOptions& model, const GeneratorDataOptions& data);
 
 class GeneratorTask : public Task {
  public:
@@ -106,6 +95,15 @@ class GeneratorTask : public Task {
   struct Data;  // items per domain (tokens, conditions, prior embeddings)
 
  private:
+  // The phases of construction, in order.
+  void load_tokenizers();
+  void load_data();
+  void build_model();
+  void embed_priors();
+  // The phases of validate(): teacher-forced token cross-entropy and accuracy per domain; greedy samples as BVH.
+  Metrics teacher_forced_metrics();
+  void write_samples();
+
   UnifiedOptions model_options_;
   GeneratorDataOptions data_;
   uint64_t seed_;
@@ -119,5 +117,8 @@ class GeneratorTask : public Task {
   int64_t step_ = 0;
   std::string last_samples_;
 };
+
+// The planner of the "generator" model kind (the registry of kinds is cli/kinds.cpp).
+TaskPlan plan_generator(const ExperimentConfig& cfg, const config::Document& doc);
 
 }  // namespace ude2::generator

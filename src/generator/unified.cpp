@@ -40,7 +40,7 @@ UnifiedModelImpl::UnifiedModelImpl(const UnifiedOptions& options, const std::vec
     throw UserError("model.encoders.adapter.d: " + std::to_string(options_.encoders.adapter.d) +
                     " must equal model.generator.transformer.d_model " + std::to_string(d) +
                     " (the adapters feed the condition encoder)");
-  encoders::validate(options_.encoders, "model.encoders");
+  encoders::check(options_.encoders, "model.encoders");
   for (const auto& domain : domains_) {
     const std::string where = "model.encoders." + domain;
     const Domain kind = parse_domain(domain, "model.generator.heads (domain " + quote(domain) + ")");

@@ -1,5 +1,6 @@
 #include "io/audio.h"
 
+#include <aubio/aubio.h>
 #include <samplerate.h>
 #include <sndfile.h>
 #include <unistd.h>
@@ -15,6 +16,8 @@
 namespace ude2::io {
 
 namespace {
+
+constexpr int kAubioRate = 44100;
 
 [[noreturn]] void fail(const std::string& path, const std::string& what) { throw UserError(path + ": " + what); }
 
@@ -159,6 +162,35 @@ void write_wav(const std::string& path, const torch::Tensor& samples, int rate, 
     std::filesystem::remove(tmp, ec);
     fail(path, "cannot rename temporary file into place: " + ec.message());
   }
+}
+
+// aubio's tracker works in frames of its onset function: its preferred beat period and its lag resolution were
+// tuned for hop 512 at 44.1 kHz (86 frames/s). At 16 kHz the same hop gives 31 frames/s, which pulls every
+// estimate to half tempo and quantises it by ~3%, so the audio goes to 44.1 kHz first.
+BeatTrack track_beats(const torch::Tensor& wave, int64_t sample_rate) {
+  if (!wave.defined() || wave.dim() != 1)
+    throw UserError(std::string("beat tracking: expected a mono waveform [N], got ") +
+                    (wave.defined() ? std::to_string(wave.dim()) + " dimensions" : std::string("no tensor")));
+  if (wave.size(0) == 0) throw UserError("beat tracking: the waveform is empty");
+  const torch::Tensor x = resample(wave, static_cast<double>(sample_rate), kAubioRate);
+  const float* data = x.data_ptr<float>();
+  const int64_t n = x.size(0);
+  const uint_t win = 1024, hop = 512;
+  aubio_tempo_t* tempo = new_aubio_tempo("default", win, hop, kAubioRate);
+  if (!tempo) throw std::runtime_error("aubio: cannot create the tempo tracker");
+  fvec_t* in = new_fvec(hop);
+  fvec_t* out = new_fvec(1);
+  BeatTrack r;
+  for (int64_t pos = 0; pos < n; pos += hop) {
+    for (uint_t i = 0; i < hop; ++i) in->data[i] = pos + i < n ? data[pos + i] : 0.0f;
+    aubio_tempo_do(tempo, in, out);
+    if (out->data[0] != 0) r.beat_times.push_back(aubio_tempo_get_last_s(tempo));
+  }
+  r.bpm = r.beat_times.empty() ? 0.0 : aubio_tempo_get_bpm(tempo);
+  del_fvec(out);
+  del_fvec(in);
+  del_aubio_tempo(tempo);
+  return r;
 }
 
 }  // namespace ude2::io

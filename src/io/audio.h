@@ -7,8 +7,13 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 namespace ude2::io {
+
+// The rate of every waveform inside ude2 (Condition::waveform, the audio encoders' input, the synthetic
+// world's renders): 16 kHz.
+inline constexpr int kAudioRate = 16000;
 
 struct AudioClip {
   torch::Tensor samples;       // [N] float32, mono (channels averaged), nominally in [-1, 1], at `rate`
@@ -25,7 +30,7 @@ struct AudioClip {
 // (SRC_SINC_MEDIUM_QUALITY: the same 97 dB stop band as BEST with a 90% instead of 97% pass band, ~3x faster;
 // what is lost is above 0.45 * target_rate, i.e. 7.2-8 kHz at 16 kHz, where speech and music features
 // put almost no weight). UserError "PATH: not a recognised audio file (...)" for anything else.
-AudioClip decode_audio(const std::string& path, int target_rate = 16000);
+AudioClip decode_audio(const std::string& path, int target_rate = kAudioRate);
 
 // Resample mono `samples` ([N], any float type) from `from_rate` to `to_rate` Hz with libsamplerate at the
 // quality decode_audio uses (SRC_SINC_MEDIUM_QUALITY). The result is [round(N * to_rate / from_rate)] float32:
@@ -39,5 +44,15 @@ enum class WavEncoding { pcm16, pcm24, pcm32, float32 };
 // any float type, values in [-1, 1] (PCM encodings clip beyond that).
 void write_wav(const std::string& path, const torch::Tensor& samples, int rate,
                WavEncoding encoding = WavEncoding::pcm16);
+
+// Beats and tempo of a mono waveform [N] at `sample_rate` by aubio's tempo tracker ("default" method, window
+// 1024, hop 512) on the waveform resampled to 44.1 kHz. The one beat tracker of ude2: the music encoder's
+// beat channel, BAS's music beats and the synthetic world's checks all use it. UserError for a waveform that is
+// not 1-D or is empty.
+struct BeatTrack {
+  double bpm = 0;                  // aubio's final tempo estimate (0: no beat found)
+  std::vector<double> beat_times;  // seconds
+};
+BeatTrack track_beats(const torch::Tensor& wave, int64_t sample_rate);
 
 }  // namespace ude2::io

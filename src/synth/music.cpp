@@ -1,6 +1,5 @@
 #include "synth/music.h"
 
-#include <aubio/aubio.h>
 #include <fluidsynth.h>
 
 #include <algorithm>
@@ -21,7 +20,7 @@ namespace {
 // by interpolation without band-limiting, so rendering at 16 kHz directly folds hi-hat and cymbal energy above
 // 8 kHz back into the band. The resampler is deterministic, so this costs only time (~2.75x more rendering).
 constexpr int kRenderRate = 44100;
-constexpr int kOutputRate = 16000;
+constexpr int kOutputRate = io::kAudioRate;
 
 // SplitMix64: a tiny generator whose sequence is fixed by its definition (std:: distributions are not portable).
 class Rng {
@@ -647,45 +646,5 @@ MusicPiece compose_music(const std::string& genre, uint64_t seed, double duratio
   piece.audio = torch::from_blob(audio.data(), {out_frames}, torch::kFloat32).clone();
   return piece;
 }
-
-namespace {
-struct TempoResult {
-  double bpm = 0;
-  std::vector<double> beats;
-};
-
-TempoResult run_aubio_tempo(const torch::Tensor& audio, int rate) {
-  if (audio.dim() != 1) throw UserError("tempo estimation: expected mono audio [N], got " + std::to_string(audio.dim()) + " dimensions");
-  if (rate <= 0) throw UserError("tempo estimation: sample rate " + std::to_string(rate) + " must be > 0");
-  const auto x = audio.to(torch::kFloat32).contiguous();
-  // aubio's tracker works in frames of its onset function: its preferred beat period and its lag resolution
-  // were tuned for hop 512 at 44.1 kHz (86 frames/s). At 16 kHz the same hop gives 31 frames/s, which pulls every
-  // estimate to half tempo and quantises it by ~3%, so the audio goes to 44.1 kHz first.
-  const torch::Tensor at_render_rate = io::resample(x, rate, kRenderRate);
-  std::vector<float> samples(at_render_rate.data_ptr<float>(), at_render_rate.data_ptr<float>() + at_render_rate.size(0));
-  const float* data = samples.data();
-  const int64_t n = static_cast<int64_t>(samples.size());
-  const uint_t win = 1024, hop = 512;
-  aubio_tempo_t* tempo = new_aubio_tempo("default", win, hop, static_cast<uint_t>(kRenderRate));
-  if (!tempo) throw std::runtime_error("aubio: cannot create the tempo tracker");
-  fvec_t* in = new_fvec(hop);
-  fvec_t* out = new_fvec(1);
-  TempoResult r;
-  for (int64_t pos = 0; pos < n; pos += hop) {
-    for (uint_t i = 0; i < hop; ++i) in->data[i] = pos + i < n ? data[pos + i] : 0.0f;
-    aubio_tempo_do(tempo, in, out);
-    if (out->data[0] != 0) r.beats.push_back(aubio_tempo_get_last_s(tempo));
-  }
-  r.bpm = aubio_tempo_get_bpm(tempo);
-  del_fvec(out);
-  del_fvec(in);
-  del_aubio_tempo(tempo);
-  return r;
-}
-}  // namespace
-
-double estimate_tempo(const torch::Tensor& audio, int rate) { return run_aubio_tempo(audio, rate).bpm; }
-
-std::vector<double> detect_beats(const torch::Tensor& audio, int rate) { return run_aubio_tempo(audio, rate).beats; }
 
 }  // namespace ude2::synth

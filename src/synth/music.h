@@ -9,6 +9,8 @@
 #include <string>
 #include <vector>
 
+#include "io/audio.h"
+
 namespace ude2::synth {
 
 struct MusicPiece {
@@ -24,7 +26,7 @@ struct MusicPiece {
                                       // 0.85, beats of a drum fill 0.9, backbeats 0.6, other beats 0.4
   std::vector<int> fill_bars;         // bars (0-based) that end in a drum fill
   torch::Tensor audio;                // [N] float32 mono, peak-normalised to 0.9
-  int sample_rate = 16000;
+  int sample_rate = io::kAudioRate;
 };
 
 // The genres compose_music accepts, in a fixed order.
@@ -40,10 +42,5 @@ std::string default_soundfont();
 // missing or is not a SoundFont 2 file fluidsynth can load.
 MusicPiece compose_music(const std::string& genre, uint64_t seed, double duration_seconds,
                          const std::string& soundfont = default_soundfont());
-
-// aubio's tempo tracker (method "default", window 1024, hop 512) over `audio` ([N] float, mono at `rate`):
-// the final tempo estimate in bpm (0 when it found no beats), and the beat times in seconds it reported.
-double estimate_tempo(const torch::Tensor& audio, int rate);
-std::vector<double> detect_beats(const torch::Tensor& audio, int rate);
 
 }  // namespace ude2::synth

@@ -23,7 +23,7 @@ cst_voice* register_cmu_us_slt(const char* voxdir);
 namespace ude2::synth {
 namespace {
 
-constexpr int kRate = 16000;
+constexpr int kRate = io::kAudioRate;
 
 // Measured with estimate_pitch on make_sentences output (see tests/test_synth_speech.cpp): kal honours
 // int_f0_target_mean closely, awb and slt approximately, rms not at all, so rms sits at its natural ~105 Hz and

@@ -8,6 +8,8 @@
 #include <string>
 #include <vector>
 
+#include "io/audio.h"
+
 namespace ude2::synth {
 
 struct SpokenWord {
@@ -24,7 +26,7 @@ struct SpeechClip {
   int speaker = 0;                // index into speakers()
   std::string text;               // the text as given (with any *emphasis* marks)
   torch::Tensor audio;            // [N] float32 mono in [-1, 1]
-  int sample_rate = 16000;
+  int sample_rate = io::kAudioRate;
   std::vector<SpokenWord> words;  // in order, non-overlapping, inside [0, duration]
   double duration = 0;            // seconds, audio.size(0) / sample_rate
 };

@@ -1,8 +1,6 @@
 #include "synth/world.h"
 
-#include <cairo/cairo.h>
 #include <torch/torch.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <cmath>
@@ -16,10 +14,11 @@
 
 #include "core/error.h"
 #include "core/fs.h"
-#include "data/inspect.h"
+#include "io/motion_file.h"
 #include "io/audio.h"
 #include "io/bvh.h"
 #include "io/textgrid.h"
+#include "metrics/figures.h"
 #include "synth/dance.h"
 #include "synth/gesture.h"
 #include "synth/music.h"
@@ -29,7 +28,6 @@ namespace ude2::synth {
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 
 // SplitMix64: independent seeds per (world seed, stream, index).
 uint64_t mix_seed(uint64_t seed, uint64_t stream, uint64_t index) {
@@ -233,7 +231,7 @@ void write_text(const SynthOptions& o, SynthSummary& sum, const SynthProgress& p
     const auto captions = make_captions(prims, rng);
     std::string text;
     for (const auto& c : captions) text += c + "#" + tokens_of(c) + "#0.0#0.0\n";
-    write_motion_npz(fs::join(root, "motions/" + id + ".npz"), gen.clip, false);
+    io::write_motion_npz(fs::join(root, "motions/" + id + ".npz"), gen.clip, false);
     fs::write_file_atomic(fs::join(root, "texts/" + id + ".txt"), text);
     const std::string split = split_of(i);
     splits[split].push_back(id);
@@ -273,7 +271,7 @@ void write_music(const SynthOptions& o, SynthSummary& sum, const SynthProgress& 
     const MusicPiece piece = compose_music(genre, mix_seed(o.seed, 21, i), o.music_seconds);
     const Dance dance = make_dance(piece, mix_seed(o.seed, 22, i), o.dance_jitter_ms);
     io::write_wav(fs::join(root, "wav/" + music_id + ".wav"), piece.audio, piece.sample_rate);
-    write_motion_npz(fs::join(root, "motions/" + name + ".npz"), dance.clip, false);
+    io::write_motion_npz(fs::join(root, "motions/" + name + ".npz"), dance.clip, false);
     const std::string split = split_of(i);
     splits[split].push_back(name);
     auto rounded = [](const std::vector<double>& v) {
@@ -399,7 +397,7 @@ std::string readme(const SynthOptions& o) {
 
 }  // namespace
 
-void validate(const SynthOptions& o) {
+void check(const SynthOptions& o) {
   if (o.out.empty()) throw UserError("synth.out: missing; expected the output folder");
   if (o.domains.empty()) throw UserError("synth.domains: empty; expected some of text, music, speech");
   for (const auto& d : o.domains)
@@ -464,7 +462,7 @@ std::vector<std::string> make_captions(const std::vector<Primitive>& prims, std:
 }
 
 SynthSummary write_synth_world(const SynthOptions& o, const SynthProgress& progress) {
-  validate(o);
+  check(o);
   fs::make_directories(o.out);
   SynthSummary sum;
   auto has = [&](const std::string& d) { return std::find(o.domains.begin(), o.domains.end(), d) != o.domains.end(); };
@@ -481,101 +479,6 @@ SynthSummary write_synth_world(const SynthOptions& o, const SynthProgress& progr
 }
 
 // ---------------------------------------------------------------- previews
-
-void render_preview(const MotionClip& clip, const std::string& png_path, int frames, const std::string& view) {
-  if (frames < 1) throw UserError("render_preview: frames = " + std::to_string(frames) + ", expected >= 1");
-  if (view != "side" && view != "front") throw UserError("render_preview: view " + quote(view) + ", expected side or front");
-  const int64_t t_count = clip.num_frames();
-  if (t_count == 0) throw UserError(png_path + ": cannot preview an empty clip");
-  const auto pos = positions_flat(clip);
-  const int64_t nj = clip.skeleton.num_joints();
-  const double unit = clip.skeleton.metres_per_unit;
-  // Facing of the first frame: the root's +z axis, on the floor.
-  const auto r0 = clip.rotations[0][0].to(torch::kDouble).contiguous();
-  const double* rv = r0.data_ptr<double>();
-  const auto f0 = quat_rotate(quat_from_rotvec(rv[0], rv[1], rv[2]), {0, 0, 1});
-  const double yaw = std::atan2(f0[0], f0[2]);
-  // Screen coordinates: side view: horizontal = along the facing; front view (camera in front, looking back at
-  // the body): horizontal = towards the body's left.
-  auto project = [&](int64_t t, int64_t j, double& sx, double& sy) {
-    const double x = pos[(t * nj + j) * 3] * unit, y = pos[(t * nj + j) * 3 + 1] * unit, z = pos[(t * nj + j) * 3 + 2] * unit;
-    const double along = x * std::sin(yaw) + z * std::cos(yaw), across = x * std::cos(yaw) - z * std::sin(yaw);
-    sx = view == "side" ? along : across;  // front: the viewer sees the body's left on the right
-    sy = y;
-  };
-  const int pw = 180, ph = 260, margin = 10;
-  const double scale = 110.0;  // pixels per metre
-  cairo_surface_t* surf = cairo_image_surface_create(CAIRO_FORMAT_RGB24, pw * frames, ph);
-  cairo_t* cr = cairo_create(surf);
-  cairo_set_source_rgb(cr, 1, 1, 1);
-  cairo_paint(cr);
-  for (int i = 0; i < frames; ++i) {
-    const int64_t t = frames == 1 ? 0 : (t_count - 1) * i / (frames - 1);
-    double cx, cy;
-    project(t, 0, cx, cy);
-    const double ox = i * pw + pw / 2.0, oy = ph - 30.0;
-    auto X = [&](double sx) { return ox + (sx - cx) * scale; };
-    auto Y = [&](double sy) { return oy - sy * scale; };
-    // Panel frame, floor and world-fixed ticks every 0.5 m.
-    cairo_set_source_rgb(cr, 0.85, 0.85, 0.85);
-    cairo_set_line_width(cr, 1);
-    cairo_rectangle(cr, i * pw + 0.5, 0.5, pw - 1, ph - 1);
-    cairo_stroke(cr);
-    cairo_set_source_rgb(cr, 0.4, 0.4, 0.4);
-    cairo_move_to(cr, i * pw + margin, Y(0));
-    cairo_line_to(cr, (i + 1) * pw - margin, Y(0));
-    cairo_stroke(cr);
-    for (double tick = std::floor((cx - 1) * 2) / 2; tick <= cx + 1; tick += 0.5) {
-      const double px = X(tick);
-      if (px < i * pw + margin || px > (i + 1) * pw - margin) continue;
-      cairo_move_to(cr, px, Y(0));
-      cairo_line_to(cr, px, Y(0) + 6);
-      cairo_stroke(cr);
-    }
-    // Bones: left side blue, right red, the rest dark grey; fingers thin.
-    for (int64_t j = 1; j < nj; ++j) {
-      const int64_t p = clip.skeleton.parents[j];
-      const std::string& name = clip.skeleton.joints[j];
-      const bool left = name.rfind("left", 0) == 0, right = name.rfind("right", 0) == 0;
-      if (left) cairo_set_source_rgb(cr, 0.1, 0.3, 0.9);
-      else if (right) cairo_set_source_rgb(cr, 0.9, 0.15, 0.1);
-      else cairo_set_source_rgb(cr, 0.15, 0.15, 0.15);
-      bool small = false;
-      for (const char* part : {"index", "middle", "ring", "pinky", "thumb", "eye", "jaw", "_end"})
-        small = small || name.find(part) != std::string::npos;
-      cairo_set_line_width(cr, small ? 1.0 : 3.0);
-      double ax, ay, bx, by;
-      project(t, p, ax, ay);
-      project(t, j, bx, by);
-      cairo_move_to(cr, X(ax), Y(ay));
-      cairo_line_to(cr, X(bx), Y(by));
-      cairo_stroke(cr);
-    }
-    double hx, hy;
-    const int64_t head = clip.skeleton.index_of("head");
-    project(t, head >= 0 ? head : nj - 1, hx, hy);
-    cairo_set_source_rgb(cr, 0.15, 0.15, 0.15);
-    cairo_arc(cr, X(hx), Y(hy), 7, 0, 2 * kPi);
-    cairo_stroke(cr);
-    char label[64];
-    std::snprintf(label, sizeof label, "t=%.2fs", t / clip.fps);
-    cairo_move_to(cr, i * pw + 6, ph - 8);
-    cairo_set_font_size(cr, 11);
-    cairo_show_text(cr, label);
-  }
-  cairo_destroy(cr);
-  cairo_surface_flush(surf);
-  const std::string tmp = png_path + ".tmp-" + std::to_string(::getpid());
-  const auto status = cairo_surface_write_to_png(surf, tmp.c_str());
-  cairo_surface_destroy(surf);
-  if (status != CAIRO_STATUS_SUCCESS) {
-    std::remove(tmp.c_str());
-    throw UserError(png_path + ": cannot write PNG (" + cairo_status_to_string(status) + ")");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, png_path, ec);
-  if (ec) throw UserError(png_path + ": cannot rename temporary file into place: " + ec.message());
-}
 
 std::vector<std::string> write_previews(const std::string& out, const std::string& preview_dir, int per_domain) {
   fs::make_directories(preview_dir);
@@ -599,9 +502,9 @@ std::vector<std::string> write_previews(const std::string& out, const std::strin
     const int64_t n = std::min<int64_t>(per_domain, static_cast<int64_t>(files.size()));
     for (int64_t i = 0; i < n; ++i) {
       const std::string& file = files[i * static_cast<int64_t>(files.size()) / n];
-      const MotionClip clip = read_motion(file);
+      const MotionClip clip = io::read_motion(file);
       const std::string png = fs::join(preview_dir, domain + "_" + std::filesystem::path(file).stem().string() + ".png");
-      render_preview(clip, png, 8, domain == "text" ? "side" : "front");
+      metrics::write_pose_strip(clip, png, 8, domain == "text" ? "side" : "front");
       written.push_back(png);
     }
   }

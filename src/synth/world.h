@@ -32,7 +32,7 @@ struct SynthOptions {
 };
 
 // UserError naming the option and the rule.
-void validate(const SynthOptions& o);
+void check(const SynthOptions& o);
 
 struct SynthSummary {
   int64_t text_clips = 0, music_pieces = 0, speech_clips = 0;  // clips written per domain
@@ -52,11 +52,6 @@ std::vector<std::string> make_captions(const std::vector<Primitive>& primitives,
 // modifiers: forward <-> backward, left <-> right, clockwise <-> counterclockwise).
 std::vector<Primitive> text_clip_primitives(uint64_t seed, int64_t index);
 
-// A pose strip: `frames` evenly spaced frames side by side, stick figure seen from the side (`view` "side": the
-// first frame's facing points right) or from the front ("front"), left limbs blue, right red, floor ticks every
-// 0.5 m fixed in the world. PNG written atomically.
-void render_preview(const MotionClip& clip, const std::string& png_path, int frames = 8,
-                    const std::string& view = "side");
 // Previews of `per_domain` clips of each domain found under `out` (spread over the sorted names) into
 // `preview_dir`; returns the paths.
 std::vector<std::string> write_previews(const std::string& out, const std::string& preview_dir, int per_domain = 3);

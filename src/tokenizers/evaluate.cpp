@@ -30,7 +30,7 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
   auto& model = tokenizer.model();
   const bool was_training = model->is_training();
   model->eval();
-  eval::JointErrorAccumulator errors;
+  metrics::JointErrorAccumulator errors;
   double rec_sum = 0;
   int64_t rec_n = 0;
   for (size_t start = 0; start < tiles.size(); start += static_cast<size_t>(batch_size)) {
@@ -47,7 +47,7 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
 
     // Token counts of real tokens (a token is real when the first frame of its span is).
     const auto token_mask = batch.mask.slice(1, 0, window, tokenizer.factor()).narrow(1, 0, out.ids.size(1));
-    report.counts += eval::code_counts(out.ids.masked_select(token_mask), tokenizer.codebook_size());
+    report.counts += metrics::code_counts(out.ids.masked_select(token_mask), tokenizer.codebook_size());
 
     std::vector<torch::Tensor> pred, gt;
     for (size_t r = 0; r < batch.clips.size(); ++r) {
@@ -59,7 +59,7 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
     errors.add(torch::stack(pred), torch::stack(gt), batch.mask);
   }
   // Whole clips, one anchor each.
-  eval::JointErrorAccumulator whole;
+  metrics::JointErrorAccumulator whole;
   for (const auto& clip : clips) {
     const auto f = tokenizer.features(tokenizer.raw_input(clip).unsqueeze(0));
     const auto mask = torch::ones({1, clip.num_frames()}, torch::kBool);
@@ -74,7 +74,7 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
   report.errors = errors.mean();
   report.whole = whole.mean();
   report.reconstruction = rec_n > 0 ? rec_sum / static_cast<double>(rec_n) : 0.0;
-  report.usage = eval::code_usage(report.counts);
+  report.usage = metrics::code_usage(report.counts);
   report.frames = rec_n;
   return report;
 }

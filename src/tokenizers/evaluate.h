@@ -12,18 +12,18 @@
 
 #include <torch/types.h>
 
-#include "eval/metrics.h"
+#include "metrics/metrics.h"
 #include "motion/clip.h"
 #include "tokenizers/tokenizer.h"
 
 namespace ude2::tokenizers {
 
 struct TokenizerReport {
-  eval::JointErrors errors;    // tiled: metres, metres/frame, metres/frame^2
-  eval::JointErrors whole;     // whole clips, one anchor each
+  metrics::JointErrors errors;    // tiled: metres, metres/frame, metres/frame^2
+  metrics::JointErrors whole;     // whole clips, one anchor each
   std::vector<MotionClip> reconstructions;  // whole-clip reconstructions (with keep_reconstructions only)
   double reconstruction = 0;   // L1 of the normalised global representation (the a3 term of Eq. 2)
-  eval::CodeUsage usage;       // codes used by the set's tokens
+  metrics::CodeUsage usage;       // codes used by the set's tokens
   torch::Tensor counts;        // [K] token counts over the set
   int64_t clips = 0;
   int64_t frames = 0;          // valid frames evaluated

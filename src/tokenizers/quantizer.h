@@ -96,7 +96,7 @@ class QuantizerImpl : public torch::nn::Module {
   torch::Tensor dequantize(const torch::Tensor& ids) const;
 
   // Usage over the sliding window: per-code counts [K] summed over the last usage_window steps
-  // (eval::code_usage turns them into the activation rate and perplexity).
+  // (metrics::code_usage turns them into the activation rate and perplexity).
   torch::Tensor window_counts() const;
   // Ends the current usage step (the trainer calls it once per optimisation step via the task).
   void advance_window();

@@ -8,7 +8,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
-#include "eval/figures.h"
+#include "metrics/figures.h"
 #include "tokenizers/evaluate.h"
 #include "tokenizers/train_task.h"
 
@@ -35,7 +35,7 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   if (request.embed) {
     if (clips.size() < 2) throw UserError("--motion-ae: reconstruction FID needs at least 2 clips, the split has " +
                                           std::to_string(clips.size()));
-    fid = eval::fid(request.embed(clips).to(torch::kDouble), request.embed(r.reconstructions).to(torch::kDouble));
+    fid = metrics::fid(request.embed(clips).to(torch::kDouble), request.embed(r.reconstructions).to(torch::kDouble));
   }
 
   TokenizerEvalResult out;
@@ -84,7 +84,7 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   if (!request.out_dir.empty()) {
     fs::make_directories(request.out_dir);
     const std::string png = fs::join(request.out_dir, "activation.png");
-    eval::write_activation_histogram(
+    metrics::write_activation_histogram(
         counts, png,
         fmt::format("{}/{} code activation on {} ({})", tokenizer->part().name, tokenizer->domain(), request.split,
                     tokenizer->options().quantizer.reinit.enabled ? "re-init" : "no re-init"));

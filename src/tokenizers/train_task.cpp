@@ -4,6 +4,7 @@
 
 #include "core/error.h"
 #include "core/log.h"
+#include "data/split.h"
 #include "tokenizers/evaluate.h"
 #include "train/options.h"
 
@@ -16,36 +17,29 @@ void describe(V& v, TokenizerModelOptions& o) {
 }
 
 std::vector<MotionClip> load_split_clips(const TokenizerDataOptions& data, const std::string& split, int64_t max_clips) {
-  if (data.datasets.empty()) throw UserError("data.datasets: empty; expected at least one dataset");
-  std::vector<std::pair<const Dataset*, SampleRef>> refs;
-  std::vector<std::unique_ptr<Dataset>> sets;
-  for (size_t i = 0; i < data.datasets.size(); ++i) {
-    DatasetOptions o = data.datasets[i];
-    o.load_audio = false;  // a tokenizer reads motion only
-    if (o.kind == "synth" && o.domains.empty()) o.domains = {data.domain};
-    sets.push_back(open_dataset(o, "data.datasets[" + std::to_string(i) + "]"));
-    for (const auto& r : sets.back()->split(split))
-      if (domain_name(r.domain) == data.domain) refs.emplace_back(sets.back().get(), r);
+  SplitQuery q;
+  q.datasets = data.datasets;
+  q.split = split;
+  q.domains = {parse_domain(data.domain, "data.domain")};
+  q.load_audio = false;  // a tokenizer reads motion only
+  q.max_clips = max_clips;
+  q.workers = data.load_workers;
+  using Loaded = std::pair<MotionClip, std::string>;  // the clip and its motion file
+  auto loaded = load_split<Loaded>(q, [](Sample&& s, const SampleRef& ref) {
+    if (s.clip.num_frames() == 0 || !s.clip.rotations.defined())
+      throw UserError(ref.motion_path + ": no joint rotations (a tokenizer needs rotations; for HumanML3D use the "
+                      "amass kind with HumanML3D's index.csv)");
+    return Loaded{std::move(s.clip), ref.motion_path};
+  });
+  std::vector<MotionClip> clips;
+  for (auto& [clip, path] : loaded) {
+    const MotionClip& first = clips.empty() ? clip : clips[0];
+    if (clip.skeleton.num_joints() != first.skeleton.num_joints() || clip.fps != first.fps)
+      throw UserError(path + ": skeleton or frame rate differs from the first clip's (" +
+                      std::to_string(first.skeleton.num_joints()) + " joints at " + fmt::format("{}", first.fps) +
+                      " fps); a tokenizer needs one skeleton");
+    clips.push_back(std::move(clip));
   }
-  if (max_clips > 0 && static_cast<int64_t>(refs.size()) > max_clips) refs.resize(static_cast<size_t>(max_clips));
-  std::vector<MotionClip> clips(refs.size());
-  Prefetcher<MotionClip> loader(
-      static_cast<int64_t>(refs.size()),
-      [&](int64_t i) {
-        const auto& [ds, ref] = refs[static_cast<size_t>(i)];
-        Sample s = ds->load(ref);
-        if (s.clip.num_frames() == 0 || !s.clip.rotations.defined())
-          throw UserError(ref.motion_path + ": no joint rotations (a tokenizer needs rotations; for HumanML3D use the "
-                          "amass kind with HumanML3D's index.csv)");
-        return s.clip;
-      },
-      8, data.load_workers);
-  for (size_t i = 0; i < refs.size(); ++i) clips[i] = loader.next();
-  for (size_t i = 1; i < clips.size(); ++i)
-    if (clips[i].skeleton.num_joints() != clips[0].skeleton.num_joints() || clips[i].fps != clips[0].fps)
-      throw UserError(refs[i].second.motion_path + ": skeleton or frame rate differs from the first clip's (" +
-                      std::to_string(clips[0].skeleton.num_joints()) + " joints at " +
-                      fmt::format("{}", clips[0].fps) + " fps); a tokenizer needs one skeleton");
   return clips;
 }
 
@@ -127,7 +121,7 @@ Metrics TokenizerTask::after_step(int64_t step) {
   Metrics m;
   if (r.enabled && step >= r.start_after && step % r.every == 0) {
     std::mt19937_64 rng(seed_ * 7919ULL + static_cast<uint64_t>(step));
-    const auto before = eval::code_usage(q->window_counts());
+    const auto before = metrics::code_usage(q->window_counts());
     const auto moved = q->reinitialize(rng);
     log::info("vq", "step {} : re-initialised {} of {} codes (active over the last {} steps: {:.1f}%, perplexity {:.1f})",
               step, moved.size(), q->options().codebook_size, q->options().usage_window,
@@ -144,7 +138,7 @@ Metrics TokenizerTask::validate() {
   const auto report =
       evaluate_tokenizer(*tokenizer_, clips, data_.val_window > 0 ? data_.val_window : data_.window.length,
                          data_.window.batch_size);
-  const auto window = eval::code_usage(tokenizer_->model()->quantizer()->window_counts());
+  const auto window = metrics::code_usage(tokenizer_->model()->quantizer()->window_counts());
   return {{"val_mpjpe", report.errors.mpjpe},       {"val_mpjve", report.errors.mpjve},
           {"val_mpjae", report.errors.mpjae},       {"val_rec", report.reconstruction},
           {"val_activation", report.usage.activation_rate}, {"val_perplexity", report.usage.perplexity},
@@ -153,23 +147,14 @@ Metrics TokenizerTask::validate() {
 
 void TokenizerTask::load_files(const std::string& dir) { tokenizer_->load_normalizers(dir); }
 
-namespace {
 TaskPlan plan_vqvae(const ExperimentConfig& cfg, const config::Document& doc) {
-  config::Reader root(&doc.json, "", &doc.sources);
-  TokenizerModelOptions m;
-  TokenizerDataOptions d;
-  root.section("model", m);
-  root.section("data", d);
-  if (d.datasets.empty()) throw UserError(doc.sources.of("data") + ": data.datasets: empty; expected at least one dataset");
-  TaskPlan plan;
-  plan.options["model"] = config::to_json(m);
-  plan.options["data"] = config::to_json(d);
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  plan.build = [m, d, seed] { return std::make_unique<TokenizerTask>(m.vqvae, d, seed); };
-  return plan;
+  return plan_kind(
+      doc, TokenizerModelOptions{}, TokenizerDataOptions{},
+      [&](TokenizerModelOptions&, TokenizerDataOptions& d) { require_datasets(d.datasets.size(), doc); },
+      [seed](const TokenizerModelOptions& m, const TokenizerDataOptions& d, const Json&) {
+        return std::make_unique<TokenizerTask>(m.vqvae, d, seed);
+      });
 }
-
-const TaskRegistration kVqVae("vqvae", plan_vqvae);
-}  // namespace
 
 }  // namespace ude2::tokenizers

@@ -80,4 +80,7 @@ class TokenizerTask : public Task {
   std::unique_ptr<Tokenizer> tokenizer_;
 };
 
+// The planner of the "vqvae" model kind (the registry of kinds is cli/kinds.cpp).
+TaskPlan plan_vqvae(const ExperimentConfig& cfg, const config::Document& doc);
+
 }  // namespace ude2::tokenizers

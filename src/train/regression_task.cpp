@@ -71,4 +71,12 @@ Metrics RegressionTask::validate() {
           {"val_r2", 1.0 - mse / baseline}};
 }
 
+TaskPlan plan_regression(const ExperimentConfig&, const config::Document& doc) {
+  return plan_kind(
+      doc, RegressionModelOptions{}, RegressionDataOptions{}, [](auto&, auto&) {},
+      [](const RegressionModelOptions& m, const RegressionDataOptions& d, const Json&) {
+        return std::make_unique<RegressionTask>(m, d);
+      });
+}
+
 }  // namespace ude2

@@ -65,4 +65,7 @@ class RegressionTask : public Task {
   torch::Tensor order_;
 };
 
+// The planner of "mlp_regression" (the registry of kinds is cli/kinds.cpp).
+TaskPlan plan_regression(const ExperimentConfig& cfg, const config::Document& doc);
+
 }  // namespace ude2

@@ -51,30 +51,38 @@ class Task {
 };
 
 // A parsed model kind: its resolved options (for config.json and --print-config) and a builder, so a
-// config is fully checked before anything expensive (data loading) happens.
+// config is fully checked before anything expensive (data loading) happens. Made by plan_kind.
 struct TaskPlan {
   std::string kind;
   Json options = Json::object();  // {"model": {...}, "data": {...}} with defaults filled in
   std::function<std::unique_ptr<Task>()> build;
 };
 
-// Parse the model/data sections of the kind named by model.kind; `doc` gives error sources.
-TaskPlan plan_task(const ExperimentConfig& cfg, const config::Document& doc);
-
 // The full resolved config: run/train/needs from `cfg` and the kind's own sections from `plan`.
 Json resolved_config(const ExperimentConfig& cfg, const TaskPlan& plan);
 
-// The model kinds plan_task knows.
-std::vector<std::string> task_kinds();
+// UserError "data.datasets: empty; expected at least one dataset" (named by its source in `doc`) when n == 0.
+void require_datasets(size_t n, const config::Document& doc);
 
-// Model kinds are plug-ins: each component registers its kinds with a planner that parses the model/data
-// sections (the regression kind here, "vqvae" in tokenizers/, ...). Registration happens during static
-// initialisation (the library is linked as objects, so every registration is kept).
-using TaskPlanner = std::function<TaskPlan(const ExperimentConfig& cfg, const config::Document& doc)>;
-void register_task_kind(const std::string& kind, TaskPlanner planner);
-
-struct TaskRegistration {
-  TaskRegistration(const std::string& kind, TaskPlanner planner) { register_task_kind(kind, std::move(planner)); }
-};
+// The planner every model kind shares: read the model and data sections of `doc` into `m` and `d` (which
+// come in with the kind's defaults; unknown keys and bad values are UserErrors naming the key), apply the
+// kind's cross-field rules `check(m, d)` (which may fill derived defaults and throws UserError naming the key),
+// and keep the resolved options and a builder `build(m, d, model_json)` that makes the task later. The
+// registry of kinds (cli/kinds.cpp) maps model.kind to each kind's planner.
+template <class M, class D, class Check, class Build>
+TaskPlan plan_kind(const config::Document& doc, M m, D d, Check check, Build build) {
+  config::Reader root(&doc.json, "", &doc.sources);
+  root.section("model", m);
+  root.section("data", d);
+  check(m, d);
+  TaskPlan plan;
+  plan.options["model"] = config::to_json(m);
+  plan.options["data"] = config::to_json(d);
+  Json model_json = plan.options["model"];
+  plan.build = [m = std::move(m), d = std::move(d), model_json = std::move(model_json), build = std::move(build)] {
+    return build(m, d, model_json);
+  };
+  return plan;
+}
 
 }  // namespace ude2

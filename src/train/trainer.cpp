@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <chrono>
 #include <cmath>
 #include <csignal>
 #include <cstring>
@@ -166,9 +167,9 @@ Metrics Trainer::validate() {
   return m;
 }
 
-TrainResult Trainer::run() {
-  const auto& t = cfg_.train;
-  TrainResult result;
+// ----- the phases of run()
+
+int64_t Trainer::start(TrainResult& result) {
   store_.clean_temporaries();
   fs::write_file_atomic(fs::join(cfg_.run.out_dir, "config.json"), resolved_.dump(2) + "\n");
   if (auto latest = store_.latest()) {
@@ -182,15 +183,133 @@ TrainResult Trainer::run() {
   }
   const int64_t per_epoch = task_.steps_per_epoch();
   if (per_epoch <= 0) throw UserError("model kind '" + task_.kind() + "': the training split yields no batches");
-  const uint64_t seed = static_cast<uint64_t>(cfg_.run.seed);
+  int64_t parameters = 0;
+  for (const auto& p : task_.trainable_parameters()) parameters += p.numel();
   log::info("train", "{}: model kind {}, {} parameters, {} steps/epoch, steps {} -> {}", cfg_.run.name, task_.kind(),
-            [&] {
-              int64_t n = 0;
-              for (const auto& p : task_.trainable_parameters()) n += p.numel();
-              return n;
-            }(),
-            per_epoch, state_.step, t.max_steps);
+            parameters, per_epoch, state_.step, cfg_.train.max_steps);
+  return per_epoch;
+}
 
+Trainer::Step Trainer::step(double lr) {
+  set_lr(lr);
+  // Gradients are cleared to undefined, not to zero: Adam skips a parameter whose gradient is undefined, so a
+  // module that took no part in a step (another domain's head) is left bit-identical, momentum and decay included.
+  task_.module().zero_grad(/*set_to_none=*/true);
+  for (auto& p : task_.trainable_parameters()) p.mutable_grad() = torch::Tensor();
+  Step out;
+  out.losses = task_.step(state_.step_in_epoch);
+  out.loss = out.losses.total.item<double>();
+  if (!std::isfinite(out.loss)) {
+    const auto latest = store_.latest();
+    throw DivergedError(fmt::format("non-finite loss ({}) at step {} (epoch {}); the step was not applied; last "
+                                    "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
+                                    out.loss, state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
+  }
+  out.losses.total.backward();
+  out.grad_norm = clip_gradients();
+  optimizer_->step();
+  ++state_.step;
+  ++state_.step_in_epoch;
+  return out;
+}
+
+double Trainer::clip_gradients() {
+  // The global gradient norm from per-parameter norms summed in double (a float sum of squares overflows
+  // long before the gradients do), then clipped to train.grad_clip.
+  double grad_norm = 0.0;
+  std::vector<std::pair<double, torch::Tensor>> norms;
+  for (auto& p : task_.trainable_parameters()) {
+    if (!p.grad().defined()) continue;
+    const double n = p.grad().norm().item<double>();
+    norms.emplace_back(n, p);
+    grad_norm += n * n;
+  }
+  grad_norm = std::sqrt(grad_norm);
+  if (!std::isfinite(grad_norm)) {
+    // Name the parameters with the largest (or non-finite) gradients: that is where to look.
+    std::unordered_map<const void*, std::string> names;
+    for (const auto& item : task_.module().named_parameters()) names[item.value().unsafeGetTensorImpl()] = item.key();
+    std::stable_sort(norms.begin(), norms.end(), [](const auto& a, const auto& b) {
+      return !std::isfinite(a.first) ? std::isfinite(b.first) : std::isfinite(b.first) && a.first > b.first;
+    });
+    std::string worst;
+    for (size_t i = 0; i < std::min<size_t>(3, norms.size()); ++i) {
+      const auto it = names.find(norms[i].second.unsafeGetTensorImpl());
+      worst += fmt::format("{}{} {:.3g}", i ? ", " : "", it == names.end() ? "?" : it->second, norms[i].first);
+    }
+    const auto latest = store_.latest();
+    throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}; largest: {}); the step was not "
+                                    "applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
+                                    "train.grad_clip",
+                                    state_.step + 1, state_.epoch, worst, latest ? *latest : std::string("none")));
+  }
+  const double clip = cfg_.train.grad_clip;
+  if (clip > 0 && grad_norm > clip) {
+    const double scale = clip / (grad_norm + 1e-6);
+    for (auto& [n, p] : norms) p.mutable_grad().mul_(scale);
+  }
+  return grad_norm;
+}
+
+void Trainer::Interval::add(const Step& s) {
+  sums["loss"] += s.loss;
+  for (const auto& [name, value] : s.losses.parts) sums[name] += value.item<double>();
+  ++count;
+}
+
+void Trainer::log_interval(Interval& interval, double lr, double grad_norm, TrainResult& result) {
+  const auto& t = cfg_.train;
+  const auto now = std::chrono::steady_clock::now();
+  const double secs = std::chrono::duration<double>(now - interval.started).count();
+  interval.started = now;
+  const double mean_loss = interval.sums["loss"] / interval.count;
+  if (interval.first) result.first_loss = mean_loss;
+  interval.first = false;
+  result.last_loss = mean_loss;
+  for (const auto& [name, sum] : interval.sums)
+    metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, sum / interval.count);
+  metrics_.write(state_.step, state_.epoch, t.stage, "train/lr", lr);
+  metrics_.write(state_.step, state_.epoch, t.stage, "train/grad_norm", grad_norm);
+  log::info("train", "Ep. {} : Up. {}{} : lr {:.3g} : {:.1f} steps/s", state_.epoch, state_.step,
+            format_losses(interval.sums, interval.count), lr, interval.count / std::max(1e-9, secs));
+  interval.sums.clear();
+  interval.count = 0;
+}
+
+void Trainer::stop_if_asked(Progress& progress) {
+  const int sig = runtime::stop_requested();
+  if (!sig) return;
+  progress.finish();
+  const std::string path = last_saved_step_ == state_.step ? store_.latest().value_or("") : save(signal_name(sig));
+  runtime::clear_stop();
+  throw InterruptedError(fmt::format("interrupted by {} at step {}; checkpoint {}; run the same command again "
+                                     "to resume",
+                                     signal_name(sig), state_.step, path),
+                         sig);
+}
+
+void Trainer::finish(const Interval& interval, bool validated_now, TrainResult& result) {
+  if (interval.count > 0) {
+    const double mean_loss = interval.sums.at("loss") / interval.count;
+    if (interval.first) result.first_loss = mean_loss;
+    result.last_loss = mean_loss;
+  }
+  if (!validated_now) result.last_validation = validate();
+  if (last_saved_step_ != state_.step || !store_.latest())
+    result.last_checkpoint = save("final");
+  else
+    result.last_checkpoint = store_.latest().value_or("");
+  result.steps = state_.step;
+  log::info("train", "done: {} steps, checkpoint {}", state_.step, result.last_checkpoint);
+}
+
+// ----- the loop
+
+TrainResult Trainer::run() {
+  const auto& t = cfg_.train;
+  TrainResult result;
+  const int64_t per_epoch = start(result);
+  const uint64_t seed = static_cast<uint64_t>(cfg_.run.seed);
   runtime::install_stop_handlers();
   struct Restore {
     ~Restore() { runtime::uninstall_stop_handlers(); }
@@ -200,13 +319,9 @@ TrainResult Trainer::run() {
   task_.start_epoch(state_.epoch, seed);
   // The bar is for people watching: shown at log level info and below.
   Progress progress("train", t.max_steps, "step", log::get().should_log(spdlog::level::info) ? -1 : 2);
-  std::map<std::string, double> sums;
-  int64_t interval_count = 0;
-  bool first_interval = true;
+  Interval interval;
+  interval.started = std::chrono::steady_clock::now();
   bool validated_now = false;
-  const auto interval_start = std::chrono::steady_clock::now();
-  auto last_log = interval_start;
-
   auto epochs_done = [&] { return t.max_epochs > 0 && state_.epoch >= t.max_epochs; };
   while (state_.step < t.max_steps && !epochs_done()) {
     if (state_.step_in_epoch >= per_epoch) {
@@ -218,116 +333,29 @@ TrainResult Trainer::run() {
       task_.start_epoch(state_.epoch, seed);
     }
     const double lr = t.optimizer.lr * lr_factor(t.schedule, state_.step, t.max_steps);
-    set_lr(lr);
-    // Gradients are cleared to undefined, not to zero: Adam skips a parameter whose gradient is undefined, so a
-    // module that took no part in a step (another domain's head) is left bit-identical, momentum and decay included.
-    task_.module().zero_grad(/*set_to_none=*/true);
-    for (auto& p : task_.trainable_parameters()) p.mutable_grad() = torch::Tensor();
-    Losses losses = task_.step(state_.step_in_epoch);
-    const double loss = losses.total.item<double>();
-    if (!std::isfinite(loss)) {
-      const auto latest = store_.latest();
-      throw DivergedError(fmt::format("non-finite loss ({}) at step {} (epoch {}); the step was not applied; last "
-                                      "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
-                                      loss, state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
-    }
-    losses.total.backward();
-    // The global gradient norm from per-parameter norms summed in double (a float sum of squares overflows
-    // long before the gradients do), then clipped to train.grad_clip.
-    double grad_norm = 0.0;
-    std::vector<std::pair<double, torch::Tensor>> norms;
-    for (auto& p : task_.trainable_parameters()) {
-      if (!p.grad().defined()) continue;
-      const double n = p.grad().norm().item<double>();
-      norms.emplace_back(n, p);
-      grad_norm += n * n;
-    }
-    grad_norm = std::sqrt(grad_norm);
-    if (!std::isfinite(grad_norm)) {
-      // Name the parameters with the largest (or non-finite) gradients: that is where to look.
-      std::unordered_map<const void*, std::string> names;
-      for (const auto& item : task_.module().named_parameters()) names[item.value().unsafeGetTensorImpl()] = item.key();
-      std::stable_sort(norms.begin(), norms.end(), [](const auto& a, const auto& b) {
-        return !std::isfinite(a.first) ? std::isfinite(b.first) : std::isfinite(b.first) && a.first > b.first;
-      });
-      std::string worst;
-      for (size_t i = 0; i < std::min<size_t>(3, norms.size()); ++i) {
-        const auto it = names.find(norms[i].second.unsafeGetTensorImpl());
-        worst += fmt::format("{}{} {:.3g}", i ? ", " : "", it == names.end() ? "?" : it->second, norms[i].first);
-      }
-      const auto latest = store_.latest();
-      throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}; largest: {}); the step was not "
-                                      "applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
-                                      "train.grad_clip",
-                                      state_.step + 1, state_.epoch, worst, latest ? *latest : std::string("none")));
-    }
-    if (t.grad_clip > 0 && grad_norm > t.grad_clip) {
-      const double scale = t.grad_clip / (grad_norm + 1e-6);
-      for (auto& [n, p] : norms) p.mutable_grad().mul_(scale);
-    }
-    optimizer_->step();
-    ++state_.step;
-    ++state_.step_in_epoch;
+    const Step s = step(lr);
     ++result.steps_this_run;
     validated_now = false;
-
-    sums["loss"] += loss;
-    for (const auto& [name, value] : losses.parts) sums[name] += value.item<double>();
-    ++interval_count;
+    interval.add(s);
     for (const auto& [name, value] : task_.after_step(state_.step)) {
       metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, value);
       log::debug("train", "step {} : {} {}", state_.step, name, value);
     }
-    progress.update(state_.step, fmt::format("loss {:.4g}", loss));
-
-    TrainEvent ev{state_.step, state_.epoch, loss, nullptr};
+    progress.update(state_.step, fmt::format("loss {:.4g}", s.loss));
+    TrainEvent ev{state_.step, state_.epoch, s.loss, nullptr};
     for (auto& f : on_step) f(ev);
 
-    if (state_.step % t.log_every == 0 || state_.step == t.max_steps) {
-      const auto now = std::chrono::steady_clock::now();
-      const double secs = std::chrono::duration<double>(now - last_log).count();
-      last_log = now;
-      const double mean_loss = sums["loss"] / interval_count;
-      if (first_interval) result.first_loss = mean_loss;
-      first_interval = false;
-      result.last_loss = mean_loss;
-      for (const auto& [name, sum] : sums) metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, sum / interval_count);
-      metrics_.write(state_.step, state_.epoch, t.stage, "train/lr", lr);
-      metrics_.write(state_.step, state_.epoch, t.stage, "train/grad_norm", grad_norm);
-      log::info("train", "Ep. {} : Up. {}{} : lr {:.3g} : {:.1f} steps/s", state_.epoch, state_.step,
-                format_losses(sums, interval_count), lr, interval_count / std::max(1e-9, secs));
-      sums.clear();
-      interval_count = 0;
-    }
+    if (state_.step % t.log_every == 0 || state_.step == t.max_steps) log_interval(interval, lr, s.grad_norm, result);
     if (t.validate_every > 0 && state_.step % t.validate_every == 0) {
       result.last_validation = validate();
       validated_now = true;
     }
     if (t.checkpoint_every > 0 && state_.step % t.checkpoint_every == 0 && last_saved_step_ != state_.step)
       result.last_checkpoint = save("periodic");
-    if (const int sig = runtime::stop_requested()) {
-      progress.finish();
-      const std::string path = last_saved_step_ == state_.step ? store_.latest().value_or("") : save(signal_name(sig));
-      runtime::clear_stop();
-      throw InterruptedError(fmt::format("interrupted by {} at step {}; checkpoint {}; run the same command again "
-                                         "to resume",
-                                         signal_name(sig), state_.step, path),
-                             sig);
-    }
+    stop_if_asked(progress);
   }
   progress.finish(fmt::format("loss {:.4g}", result.last_loss));
-  if (interval_count > 0) {
-    const double mean_loss = sums["loss"] / interval_count;
-    if (first_interval) result.first_loss = mean_loss;
-    result.last_loss = mean_loss;
-  }
-  if (!validated_now) result.last_validation = validate();
-  if (last_saved_step_ != state_.step || !store_.latest())
-    result.last_checkpoint = save("final");
-  else
-    result.last_checkpoint = store_.latest().value_or("");
-  result.steps = state_.step;
-  log::info("train", "done: {} steps, checkpoint {}", state_.step, result.last_checkpoint);
+  finish(interval, validated_now, result);
   return result;
 }
 

@@ -2,7 +2,9 @@
 // resume, best-checkpoint tracking, progress, metrics.jsonl, NaN stop and SIGINT/SIGTERM checkpoints.
 #pragma once
 
+#include <chrono>
 #include <functional>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -15,6 +17,8 @@
 #include "train/task.h"
 
 namespace ude2 {
+
+class Progress;
 
 struct TrainResult {
   int64_t steps = 0;              // optimizer steps done in total (including before a resume)
@@ -49,6 +53,30 @@ class Trainer {
   const std::string& run_dir() const { return cfg_.run.out_dir; }
 
  private:
+  // One optimizer step's outcome.
+  struct Step {
+    Losses losses;
+    double loss = 0.0;       // losses.total
+    double grad_norm = 0.0;  // before clipping
+  };
+  // The losses summed over a logging interval.
+  struct Interval {
+    std::map<std::string, double> sums;
+    int64_t count = 0;
+    bool first = true;  // the first interval of this call
+    std::chrono::steady_clock::time_point started;
+    void add(const Step& s);
+  };
+  // The phases of run(): resume or start fresh (returns the steps per epoch); one step at `lr`; the gradient
+  // norm and clipping (a non-finite norm is a DivergedError naming the worst parameters); the interval's log
+  // lines and metrics; a checkpoint and InterruptedError on SIGINT / SIGTERM; the final validation and checkpoint.
+  int64_t start(TrainResult& result);
+  Step step(double lr);
+  double clip_gradients();
+  void log_interval(Interval& interval, double lr, double grad_norm, TrainResult& result);
+  void stop_if_asked(Progress& progress);
+  void finish(const Interval& interval, bool validated_now, TrainResult& result);
+
   void build_optimizer();
   void resume(const std::string& checkpoint);
   std::string save(const std::string& reason);

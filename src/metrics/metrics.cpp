@@ -1,4 +1,4 @@
-#include "eval/metrics.h"
+#include "metrics/metrics.h"
 
 #include <torch/torch.h>
 
@@ -10,7 +10,7 @@
 
 #include "core/error.h"
 
-namespace ude2::eval {
+namespace ude2::metrics {
 
 namespace {
 
@@ -498,4 +498,4 @@ std::string format_ci(const Repeated& r, int decimals, double scale) {
   return buf;
 }
 
-}  // namespace ude2::eval
+}  // namespace ude2::metrics

@@ -7,6 +7,7 @@
 
 #include <torch/torch.h>
 
+#include "cli/kinds.h"
 #include "core/config.h"
 #include "core/fs.h"
 #include "core/runtime.h"
@@ -15,7 +16,7 @@
 #include "helpers.h"
 #include "motion/skeleton.h"
 #include "tokenizers/tokenizer.h"
-#include "train/needs.h"
+#include "cli/needs.h"
 #include "train/trainer.h"
 
 using namespace ude2;
@@ -98,8 +99,8 @@ Json tiny_config(const World& w, const std::string& out_dir, bool music) {
                     "decoder": {"base_layers": 1, "head_layers": 1, "max_tokens": 32},
                     "heads": [{"part": "torso", "domain": "text", "codebook_size": 64, "code_dim": 16}],
                     "semantic": {"weight": 0.0}},
-      "encoders": {"text": {"transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff": 64, "dropout": 0.0}},
-                   "music": {"transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff": 64, "dropout": 0.0},
+      "encoders": {"text": {"transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64, "dropout": 0.0}},
+                   "music": {"transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64, "dropout": 0.0},
                              "front_end": {"n_fft": 512, "features": ["log_mel", "onset"], "n_mels": 16}},
                    "adapter": {"d": 32}}},
     "data": {"datasets": [{"kind": "synth", "root": "unused"}], "domains": [{"domain": "text"}],
@@ -306,6 +307,12 @@ TEST_CASE("generator config errors name the key", "[generator_train]") {
   j = tiny_config(w, "unused", false);
   j["data"]["domains"] = Json::parse(R"([{"domain": "text", "weight": 0}])");
   CHECK_THAT(plan_error(j), Contains("data.domains[0].weight"));
+  // The sample section is checked when the config is planned, not at the first generation.
+  j = tiny_config(w, "unused", false);
+  j["sample"] = Json::parse(R"({"kind": "semantic_aware", "sas_temprature": 4.0})");
+  CHECK_THAT(plan_error(j), Contains("sample.sas_temprature: unknown key") && Contains("sas_temperature"));
+  j["sample"] = Json::parse(R"({"top_k": -1})");
+  CHECK_THAT(plan_error(j), Contains("sample.top_k"));
 
   // At build: a tokenizer path that does not exist, and a head whose codebook differs from its tokenizer's.
   test::TempDir dir("generator_train_errors");

@@ -20,7 +20,7 @@
 #include <string>
 #include <vector>
 
-namespace ude2::eval {
+namespace ude2::metrics {
 
 // ---------------------------------------------------------------------------------------------------------
 // Distribution metrics (Tables 1-3: FID, Div, MM)
@@ -182,4 +182,4 @@ std::vector<Repeated> repeat_many(const std::function<std::vector<double>(uint64
 // "54.48 ± 0.21": the mean and ci95 with `decimals` decimals (scale multiplies both, e.g. 100 for percent).
 std::string format_ci(const Repeated& r, int decimals = 2, double scale = 1);
 
-}  // namespace ude2::eval
+}  // namespace ude2::metrics

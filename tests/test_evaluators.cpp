@@ -7,16 +7,17 @@
 #include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
-#include "eval/evaluator_models.h"
-#include "eval/evaluators.h"
-#include "eval/metrics.h"
-#include "eval/motion_features.h"
+#include "evaluators/evaluator_models.h"
+#include "evaluators/evaluators.h"
+#include "metrics/metrics.h"
+#include "evaluators/motion_features.h"
 #include "helpers.h"
 #include "motion/rotations.h"
 #include "motion/skeleton.h"
 
 using namespace ude2;
-using namespace ude2::eval;
+using namespace ude2::evaluators;
+using namespace ude2::metrics;
 using ude2::test::error_of;
 
 namespace {
@@ -52,12 +53,12 @@ MotionClip turned(const MotionClip& c, double yaw) {
   return out;
 }
 
-MotionAeOptions tiny_ae() {
-  MotionAeOptions o;
+ude2::evaluators::MotionAeOptions tiny_ae() {
+  ude2::evaluators::MotionAeOptions o;
   o.d_model = 32;
   o.layers = 1;
   o.heads = 4;
-  o.ff = 64;
+  o.ff_dim = 64;
   o.dropout = 0.0;
   o.max_frames = 24;
   o.min_frames = 8;
@@ -69,13 +70,13 @@ encoders::AudioEncoderOptions tiny_speech() {
   o.transformer.d_model = 32;
   o.transformer.layers = 1;
   o.transformer.heads = 4;
-  o.transformer.ff = 64;
+  o.transformer.ff_dim = 64;
   o.transformer.dropout = 0.0;
   return o;
 }
 
 // Save `m` as a checkpoint of a run directory with evaluator.json (+ extra files); returns the run dir.
-void save_run(const std::string& run, torch::nn::Module& m, const EvaluatorMeta& meta,
+void save_run(const std::string& run, torch::nn::Module& m, const ude2::evaluators::EvaluatorMeta& meta,
               const std::function<void(const std::string&)>& extra = {}) {
   CheckpointStore store(run);
   CheckpointState s;

@@ -1,4 +1,4 @@
-#include "eval/motion_features.h"
+#include "evaluators/motion_features.h"
 
 #include <cmath>
 
@@ -9,7 +9,7 @@
 #include "motion/parts.h"
 #include "motion/rotations.h"
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 MotionFeatureJoints motion_feature_joints(const Skeleton& skeleton, bool hands) {
   const auto parts = default_parts(skeleton);
@@ -96,4 +96,4 @@ torch::Tensor motion_features(const MotionClip& clip, bool hands) {
   return out.to(torch::kFloat).contiguous();
 }
 
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators

@@ -1,7 +1,7 @@
 // Evaluator models (paper section 4.3, Appendices A and B) and the API that loads them.
 //
-// Four model kinds, each trained with ude2-train (src/eval/evaluator_tasks.cpp):
-//   motion_ae   ACTOR-style transformer VAE over the evaluator motion features (eval/motion_features.h); its mu is
+// Four model kinds, each trained with ude2-train (src/evaluators/train_tasks.cpp):
+//   motion_ae   ACTOR-style transformer VAE over the evaluator motion features (evaluators/motion_features.h); its mu is
 //               the FID feature space and the generator's semantic prior e_m.
 //   text_motion motion encoder (+ decoder) from a motion_ae checkpoint, a text encoder, two adapters into a shared
 //               space; loss = reconstruction + InfoNCE with false negatives masked (Appendix A, Table 6).
@@ -29,7 +29,7 @@
 #include "data/dataset.h"
 #include "motion/clip.h"
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 class Evaluator {
  public:
@@ -53,7 +53,7 @@ class Evaluator {
   // The same from precomputed raw (not normalised) motion features: feats [B, T, F] as motion_features() gives
   // them, zero-padded, mask [B, T] bool (true = real frame). T may exceed max_frames() (windows as above). [B, dim].
   torch::Tensor embed_features(const torch::Tensor& feats, const torch::Tensor& mask);
-  // Raw motion features of a clip for this model ([T, F], the layout of eval/motion_features.h with or without
+  // Raw motion features of a clip for this model ([T, F], the layout of evaluators/motion_features.h with or without
   // hands as the model was trained).
   torch::Tensor features(const MotionClip& clip) const;
 
@@ -97,4 +97,4 @@ class MotionPrior {
   std::shared_ptr<Evaluator> evaluator_;
 };
 
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators

@@ -7,7 +7,9 @@
 #include <string>
 #include <vector>
 
-namespace ude2::eval {
+#include "motion/clip.h"
+
+namespace ude2::metrics {
 
 // Pixel size of a figure.
 struct FigureSize {
@@ -41,4 +43,10 @@ void write_similarity_matrix(const torch::Tensor& sim, const std::vector<std::st
 // The viridis colour at t in [0, 1] (clamped), as r, g, b in [0, 1]: interpolated between nine samples.
 void viridis(double t, double& r, double& g, double& b);
 
-}  // namespace ude2::eval
+// A pose strip: `frames` evenly spaced frames side by side, stick figure seen from the side (`view` "side": the
+// first frame's facing points right) or from the front ("front"), left limbs blue, right red, floor ticks every
+// 0.5 m fixed in the world. UserError: frames < 1, another view, an empty clip, an unwritable path.
+void write_pose_strip(const MotionClip& clip, const std::string& png_path, int frames = 8,
+                      const std::string& view = "side");
+
+}  // namespace ude2::metrics

@@ -1,4 +1,4 @@
-// The evaluator networks behind eval/evaluators.h and the four training kinds (eval/evaluator_tasks.cpp):
+// The evaluator networks behind evaluators/evaluators.h and the four training kinds (evaluators/train_tasks.cpp):
 // options, the ACTOR-style motion VAE, the alignment / clustering network, and their losses.
 #pragma once
 
@@ -14,7 +14,7 @@
 #include "core/config.h"
 #include "encoders/encoders.h"
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 // ----- options
 
@@ -23,7 +23,7 @@ struct MotionAeOptions {
   int64_t d_model = 256;           // transformer width = width of mu (the embedding)
   int64_t layers = 4;              // encoder layers (the decoder has as many)
   int64_t heads = 4;               // attention heads
-  int64_t ff = 1024;               // feed-forward width
+  int64_t ff_dim = 1024;              // feed-forward width
   double dropout = 0.1;            // dropout in the transformer layers
   int64_t max_frames = 196;        // longest window the encoder reads
   int64_t min_frames = 40;         // shortest training window (lengths drawn uniformly in [min, max])
@@ -37,7 +37,8 @@ void describe(V& v, MotionAeOptions& o) {
   v.field("d_model", o.d_model, config::in_range(8, 4096));
   v.field("layers", o.layers, config::in_range(1, 32));
   v.field("heads", o.heads, config::in_range(1, 64));
-  v.field("ff", o.ff, config::in_range(8, 65536));
+  v.renamed("ff", "ff_dim");
+  v.field("ff_dim", o.ff_dim, config::in_range(8, 65536));
   v.field("dropout", o.dropout, config::in_range(0, 0.9));
   v.field("max_frames", o.max_frames, config::in_range(2, 10000));
   v.field("min_frames", o.min_frames, config::in_range(1, 10000));
@@ -257,4 +258,4 @@ torch::Tensor masked_mse(const torch::Tensor& a, const torch::Tensor& b, const t
 // KL(N(mu, sigma^2) || N(0, 1)) summed over dims, mean over the batch.
 torch::Tensor kl_divergence(const torch::Tensor& mu, const torch::Tensor& logvar);
 
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators

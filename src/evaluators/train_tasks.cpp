@@ -5,7 +5,7 @@
 //   speaker_id   data.domains (default speech); val_acc, val_speech_acc, val_i2i
 // Training windows: each clip gives data.windows_per_clip crops per epoch of a length drawn uniformly in
 // [model min_frames, max_frames] (the clip's length when shorter); the audio of a window is the same time span.
-// Validation of the downstream kinds goes through an Evaluator over the live modules (eval/evaluators.h), so it
+// Validation of the downstream kinds goes through an Evaluator over the live modules (evaluators/evaluators.h), so it
 // measures what a loaded checkpoint computes. Every checkpoint directory holds evaluator.json (+ words.txt).
 #include <algorithm>
 #include <random>
@@ -17,16 +17,18 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "data/split.h"
 #include "data/windows.h"
-#include "eval/evaluator_models.h"
-#include "eval/evaluators.h"
-#include "eval/metrics.h"
-#include "eval/motion_features.h"
+#include "evaluators/evaluator_models.h"
+#include "evaluators/evaluators.h"
+#include "metrics/metrics.h"
+#include "evaluators/motion_features.h"
 #include "io/audio.h"
 #include "train/options.h"
 #include "train/task.h"
+#include "evaluators/train_tasks.h"
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 struct EvaluatorDataOptions {
   std::vector<DatasetOptions> datasets;  // where the clips come from
@@ -65,43 +67,35 @@ struct Crop {
 
 std::vector<Clip> load_clips(const EvaluatorDataOptions& d, const std::string& split, int64_t max_clips, bool audio,
                              bool hands) {
-  if (d.datasets.empty()) throw UserError("data.datasets: empty; expected at least one dataset");
-  std::vector<std::pair<const Dataset*, SampleRef>> refs;
-  std::vector<std::unique_ptr<Dataset>> sets;
-  for (size_t i = 0; i < d.datasets.size(); ++i) {
-    DatasetOptions o = d.datasets[i];
-    o.load_audio = audio;
-    if (o.kind == "synth" && o.domains.empty()) o.domains = d.domains;
-    sets.push_back(open_dataset(o, "data.datasets[" + std::to_string(i) + "]"));
-    for (const auto& r : sets.back()->split(split))
-      if (std::find(d.domains.begin(), d.domains.end(), domain_name(r.domain)) != d.domains.end())
-        refs.emplace_back(sets.back().get(), r);
-  }
-  if (max_clips > 0 && static_cast<int64_t>(refs.size()) > max_clips) refs.resize(static_cast<size_t>(max_clips));
-  Prefetcher<Clip> loader(
-      static_cast<int64_t>(refs.size()),
-      [&](int64_t i) {
-        const auto& [ds, ref] = refs[static_cast<size_t>(i)];
-        Sample s = ds->load(ref);
-        if (s.clip.num_frames() == 0 || !s.clip.rotations.defined())
-          throw UserError(ref.motion_path + ": no joint rotations (the evaluator features need rotations; for "
-                          "HumanML3D use the amass kind with HumanML3D's index.csv)");
-        Clip c;
-        c.name = s.name;
-        c.condition = std::move(s.condition);
-        c.features = motion_features(s.clip, hands);
-        c.fps = s.clip.fps;
-        return c;
-      },
-      8, d.load_workers);
+  SplitQuery q;
+  q.datasets = d.datasets;
+  q.split = split;
+  for (const auto& name : d.domains) q.domains.push_back(parse_domain(name, "data.domains"));
+  q.load_audio = audio;
+  q.max_clips = max_clips;
+  q.workers = d.load_workers;
+  using Loaded = std::pair<Clip, std::string>;  // the clip and its motion file
+  auto loaded = load_split<Loaded>(q, [hands](Sample&& s, const SampleRef& ref) {
+    if (s.clip.num_frames() == 0 || !s.clip.rotations.defined())
+      throw UserError(ref.motion_path + ": no joint rotations (the evaluator features need rotations; for "
+                      "HumanML3D use the amass kind with HumanML3D's index.csv)");
+    Clip c;
+    c.name = s.name;
+    c.condition = std::move(s.condition);
+    c.features = motion_features(s.clip, hands);
+    c.fps = s.clip.fps;
+    return Loaded{std::move(c), ref.motion_path};
+  });
   std::vector<Clip> clips;
-  for (size_t i = 0; i < refs.size(); ++i) clips.push_back(loader.next());
-  for (size_t i = 1; i < clips.size(); ++i)
-    if (clips[i].features.size(1) != clips[0].features.size(1) || clips[i].fps != clips[0].fps)
-      throw UserError(refs[i].second.motion_path + ": motion features of width " +
-                      std::to_string(clips[i].features.size(1)) + " at " + fmt::format("{}", clips[i].fps) +
-                      " fps differ from the first clip's (" + std::to_string(clips[0].features.size(1)) + " at " +
-                      fmt::format("{}", clips[0].fps) + " fps); an evaluator needs one skeleton and frame rate");
+  for (auto& [c, path] : loaded) {
+    const Clip& first = clips.empty() ? c : clips[0];
+    if (c.features.size(1) != first.features.size(1) || c.fps != first.fps)
+      throw UserError(path + ": motion features of width " + std::to_string(c.features.size(1)) + " at " +
+                      fmt::format("{}", c.fps) + " fps differ from the first clip's (" +
+                      std::to_string(first.features.size(1)) + " at " + fmt::format("{}", first.fps) +
+                      " fps); an evaluator needs one skeleton and frame rate");
+    clips.push_back(std::move(c));
+  }
   return clips;
 }
 
@@ -131,19 +125,6 @@ MotionVae load_motion_ae(const std::string& path, const std::string& key, Evalua
   log::info("eval", "motion AE from {} ({} features, d {}, max_frames {}, hands {})", dir, m.feature_dim, m.ae.d_model,
             m.ae.max_frames, m.ae.hands);
   return vae;
-}
-
-// Condition of one training crop: the audio of the same time span (no path, so no cache keyed by the file).
-Condition audio_crop(const Condition& src, double fps, int64_t begin, int64_t length) {
-  Condition c;
-  c.domain = src.domain;
-  c.speaker = src.speaker;
-  c.genre = src.genre;
-  const int64_t n = src.waveform.size(0);
-  const int64_t a = std::min<int64_t>(n - 1, static_cast<int64_t>(std::llround(begin / fps * 16000.0)));
-  const int64_t b = std::min<int64_t>(n, static_cast<int64_t>(std::llround((begin + length) / fps * 16000.0)));
-  c.waveform = src.waveform.narrow(0, std::max<int64_t>(0, a), std::max<int64_t>(1, b - std::max<int64_t>(0, a)));
-  return c;
 }
 
 // ------------------------------------------------------------------------------------------ the shared base
@@ -416,7 +397,7 @@ class TextMotionTask : public EvaluatorTask {
                 "is not measured", motion.size(0));
       return {{"val_r_top1", 0}, {"val_r_top3", 0}};
     }
-    const auto r = r_precision(text, motion, 32, 0);
+    const auto r = metrics::r_precision(text, motion, 32, 0);
     for (int k = 0; k < 5; ++k) m["val_r_top" + std::to_string(k + 1)] = r.top[static_cast<size_t>(k)];
     m["val_matching"] = r.matching_score;
     return m;
@@ -476,7 +457,7 @@ class ClusterTask : public EvaluatorTask {
         if (it == meta_.classes.end()) continue;  // a class the training split lacks
         c.label = it - meta_.classes.begin();
         if (!c.condition.waveform.defined() || c.condition.waveform.numel() == 0)
-          c.condition.waveform = io::decode_audio(c.condition.audio_path, 16000).samples;
+          c.condition.waveform = io::decode_audio(c.condition.audio_path, io::kAudioRate).samples;
         kept.push_back(std::move(c));
       }
       clips = std::move(kept);
@@ -509,7 +490,7 @@ class ClusterTask : public EvaluatorTask {
     std::vector<int64_t> labels;
     for (const auto& k : crops) {
       const auto& c = train_[static_cast<size_t>(k.clip)];
-      conds.push_back(audio_crop(c.condition, meta_.fps, k.begin, k.length));
+      conds.push_back(crop_condition(c.condition, meta_.fps, k.begin, k.begin + k.length));
       labels.push_back(c.label);
     }
     std::vector<const Condition*> ptrs;
@@ -529,7 +510,7 @@ class ClusterTask : public EvaluatorTask {
     out.total = total;
     out.parts["cluster"] = (lm.clustering + la.clustering).detach();
     out.parts["ce"] = (lm.cross_entropy + la.cross_entropy).detach();
-    out.parts["acc"] = torch::tensor(accuracy(lm.logits.detach(), y));
+    out.parts["acc"] = torch::tensor(metrics::accuracy(lm.logits.detach(), y));
     return out;
   }
 
@@ -553,7 +534,7 @@ class ClusterTask : public EvaluatorTask {
       const auto& c = clips[static_cast<size_t>(k.clip)];
       x[static_cast<int64_t>(r)].narrow(0, 0, k.length).copy_(c.features.narrow(0, k.begin, k.length));
       mask[static_cast<int64_t>(r)].narrow(0, 0, k.length).fill_(true);
-      conds.push_back(audio_crop(c.condition, meta_.fps, k.begin, k.length));
+      conds.push_back(crop_condition(c.condition, meta_.fps, k.begin, k.begin + k.length));
       labels.push_back(c.label);
     }
     std::vector<const Condition*> ptrs;
@@ -563,12 +544,12 @@ class ClusterTask : public EvaluatorTask {
     const auto centres = net_->centres.detach();
     const auto y = torch::tensor(labels, torch::kLong);
     Metrics m;
-    m["val_acc"] = nearest_centre_accuracy(motion, centres, y);
-    m[kind_ == "mdsc" ? "val_music_acc" : "val_speech_acc"] = nearest_centre_accuracy(audio, centres, y);
-    m["val_i2i"] = i2i(motion, y, centres);
+    m["val_acc"] = metrics::nearest_centre_accuracy(motion, centres, y);
+    m[kind_ == "mdsc" ? "val_music_acc" : "val_speech_acc"] = metrics::nearest_centre_accuracy(audio, centres, y);
+    m["val_i2i"] = metrics::i2i(motion, y, centres);
     if (kind_ == "mdsc") {
-      m["val_top1"] = retrieval_top1(audio, motion);
-      m["val_simi"] = mean_pair_cosine(audio, motion);
+      m["val_top1"] = metrics::retrieval_top1(audio, motion);
+      m["val_simi"] = metrics::mean_pair_cosine(audio, motion);
     }
     m["val_windows"] = static_cast<double>(crops.size());
     return m;
@@ -580,7 +561,11 @@ class ClusterTask : public EvaluatorTask {
   std::unique_ptr<Evaluator> evaluator_;
 };
 
+}  // namespace
+
 // ------------------------------------------------------------------------------------------ planners
+
+namespace {
 
 void default_domains(EvaluatorDataOptions& d, std::vector<std::string> domains) {
   if (d.domains.empty()) d.domains = std::move(domains);
@@ -603,78 +588,64 @@ void check_transformer(const encoders::TransformerOptions& t, const std::string&
                     ".d_model = " + std::to_string(t.d_model));
 }
 
-// The model and data sections of an evaluator config, checked; the data needs at least one dataset.
-template <class M>
-void read_sections(const config::Document& doc, M& m, EvaluatorDataOptions& d) {
-  config::Reader root(&doc.json, "", &doc.sources);
-  root.section("model", m);
-  root.section("data", d);
-  if (d.datasets.empty()) throw UserError(doc.sources.of("data") + ": data.datasets: empty; expected at least one dataset");
+void require_motion_ae(const std::string& motion_ae, const config::Document& doc) {
+  if (motion_ae.empty())
+    throw UserError(doc.sources.of("model") + ": model.motion_ae: not set; expected the motion_ae run or checkpoint "
+                    "directory to start from (and its config in \"needs\")");
 }
 
+}  // namespace
+
 TaskPlan plan_motion_ae(const ExperimentConfig& cfg, const config::Document& doc) {
-  MotionAeOptions m;
-  EvaluatorDataOptions d;
-  read_sections(doc, m, d);
-  check_ae(m, doc);
-  default_domains(d, {"text", "music", "speech"});
-  TaskPlan plan;
-  plan.kind = "motion_ae";
-  plan.options["model"] = config::to_json(m);
-  plan.options["data"] = config::to_json(d);
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  plan.build = [m, d, seed] { return std::make_unique<MotionAeTask>(m, d, seed); };
-  return plan;
+  return plan_kind(
+      doc, MotionAeOptions{}, EvaluatorDataOptions{},
+      [&](MotionAeOptions& m, EvaluatorDataOptions& d) {
+        require_datasets(d.datasets.size(), doc);
+        check_ae(m, doc);
+        default_domains(d, {"text", "music", "speech"});
+      },
+      [seed](const MotionAeOptions& m, const EvaluatorDataOptions& d, const Json&) {
+        return std::make_unique<MotionAeTask>(m, d, seed);
+      });
 }
 
 TaskPlan plan_text_motion(const ExperimentConfig& cfg, const config::Document& doc) {
-  TextMotionOptions m;
-  EvaluatorDataOptions d;
-  read_sections(doc, m, d);
-  if (m.motion_ae.empty())
-    throw UserError(doc.sources.of("model") + ": model.motion_ae: not set; expected the motion_ae run or checkpoint "
-                    "directory to start from (and its config in \"needs\")");
-  if (m.text.kind == "builtin") check_transformer(m.text.transformer, "model.text.transformer", doc);
-  default_domains(d, {"text"});
-  TaskPlan plan;
-  plan.kind = "text_motion";
-  plan.options["model"] = config::to_json(m);
-  plan.options["data"] = config::to_json(d);
-  const Json model_json = plan.options["model"];
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  plan.build = [m, model_json, d, seed] { return std::make_unique<TextMotionTask>(m, model_json, d, seed); };
-  return plan;
+  return plan_kind(
+      doc, TextMotionOptions{}, EvaluatorDataOptions{},
+      [&](TextMotionOptions& m, EvaluatorDataOptions& d) {
+        require_datasets(d.datasets.size(), doc);
+        require_motion_ae(m.motion_ae, doc);
+        if (m.text.kind == "builtin") check_transformer(m.text.transformer, "model.text.transformer", doc);
+        default_domains(d, {"text"});
+      },
+      [seed](const TextMotionOptions& m, const EvaluatorDataOptions& d, const Json& model_json) {
+        return std::make_unique<TextMotionTask>(m, model_json, d, seed);
+      });
 }
 
 TaskPlan plan_cluster(const ExperimentConfig& cfg, const config::Document& doc) {
   const Json model = doc.json.contains("model") ? doc.json["model"] : Json::object();
-  ClusterModelOptions m;
+  ClusterModelOptions defaults;
   const std::string kind = model.value("kind", std::string("mdsc"));
-  m.audio = kind == "speaker_id" ? encoders::default_speech_options() : encoders::default_music_options();
-  EvaluatorDataOptions d;
-  read_sections(doc, m, d);
-  if (m.motion_ae.empty())
-    throw UserError(doc.sources.of("model") + ": model.motion_ae: not set; expected the motion_ae run or checkpoint "
-                    "directory to start from (and its config in \"needs\")");
-  if (m.audio.num_speakers > 0)
-    throw UserError(doc.sources.of("model.audio.num_speakers") + ": model.audio.num_speakers = " +
-                    std::to_string(m.audio.num_speakers) + ": must be 0 (a speaker token would give the label away)");
-  if (m.audio.kind == "builtin") check_transformer(m.audio.transformer, "model.audio.transformer", doc);
-  default_domains(d, {m.kind == "mdsc" ? "music" : "speech"});
-  TaskPlan plan;
-  plan.kind = m.kind;
-  plan.options["model"] = config::to_json(m);
-  plan.options["data"] = config::to_json(d);
-  const Json model_json = plan.options["model"];
+  defaults.audio = kind == "speaker_id" ? encoders::default_speech_options() : encoders::default_music_options();
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  plan.build = [m, model_json, d, seed] { return std::make_unique<ClusterTask>(m, model_json, d, seed); };
-  return plan;
+  return plan_kind(
+      doc, defaults, EvaluatorDataOptions{},
+      [&](ClusterModelOptions& m, EvaluatorDataOptions& d) {
+        require_datasets(d.datasets.size(), doc);
+        require_motion_ae(m.motion_ae, doc);
+        if (m.audio.num_speakers > 0)
+          throw UserError(doc.sources.of("model.audio.num_speakers") + ": model.audio.num_speakers = " +
+                          std::to_string(m.audio.num_speakers) +
+                          ": must be 0 (a speaker token would give the label away)");
+        if (m.audio.kind == "builtin") check_transformer(m.audio.transformer, "model.audio.transformer", doc);
+        default_domains(d, {m.kind == "mdsc" ? "music" : "speech"});
+      },
+      [seed](const ClusterModelOptions& m, const EvaluatorDataOptions& d, const Json& model_json) {
+        return std::make_unique<ClusterTask>(m, model_json, d, seed);
+      });
 }
 
-const TaskRegistration kMotionAe("motion_ae", plan_motion_ae);
-const TaskRegistration kTextMotion("text_motion", plan_text_motion);
-const TaskRegistration kMdsc("mdsc", plan_cluster);
-const TaskRegistration kSpeakerId("speaker_id", plan_cluster);
-
-}  // namespace
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators

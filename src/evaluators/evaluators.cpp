@@ -1,4 +1,4 @@
-#include "eval/evaluators.h"
+#include "evaluators/evaluators.h"
 
 #include <algorithm>
 #include <cctype>
@@ -10,11 +10,11 @@
 #include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
-#include "eval/evaluator_models.h"
-#include "eval/motion_features.h"
+#include "evaluators/evaluator_models.h"
+#include "evaluators/motion_features.h"
 #include "io/audio.h"
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 // ---------------------------------------------------------------------------------------------- motion VAE
 
@@ -25,7 +25,7 @@ MotionEncoderImpl::MotionEncoderImpl(int64_t feature_dim, const MotionAeOptions&
   t.d_model = o.d_model;
   t.layers = o.layers;
   t.heads = o.heads;
-  t.ff = o.ff;
+  t.ff_dim = o.ff_dim;
   t.dropout = o.dropout;
   t.max_length = o.max_frames + 2;
   encoder = register_module("encoder", encoders::SequenceEncoder(t));
@@ -52,7 +52,7 @@ MotionDecoderImpl::MotionDecoderImpl(int64_t feature_dim, const MotionAeOptions&
   latent = register_module("latent", torch::nn::Linear(o.d_model, o.d_model));
   decoder = register_module(
       "decoder", torch::nn::TransformerDecoder(torch::nn::TransformerDecoderOptions(
-                     torch::nn::TransformerDecoderLayerOptions(o.d_model, o.heads).dim_feedforward(o.ff).dropout(o.dropout),
+                     torch::nn::TransformerDecoderLayerOptions(o.d_model, o.heads).dim_feedforward(o.ff_dim).dropout(o.dropout),
                      o.layers)));
   output = register_module("output", torch::nn::Linear(o.d_model, feature_dim));
 }
@@ -342,7 +342,7 @@ torch::Tensor Evaluator::embed_condition(const std::vector<const Condition*>& co
     return out.to(im.device);
   }
   // Audio: windows of max_frames / fps seconds, the mean of their embeddings.
-  const int64_t window = static_cast<int64_t>(std::llround(im.ae.max_frames / im.fps * 16000.0));
+  const int64_t window = static_cast<int64_t>(std::llround(im.ae.max_frames / im.fps * io::kAudioRate));
   struct Piece {
     size_t cond;
     Condition c;
@@ -353,7 +353,7 @@ torch::Tensor Evaluator::embed_condition(const std::vector<const Condition*>& co
     torch::Tensor wave = src.waveform;
     if (!wave.defined() || wave.numel() == 0) {
       if (src.audio_path.empty()) throw UserError("embed_condition: condition " + std::to_string(i) + " has no audio");
-      wave = io::decode_audio(src.audio_path, 16000).samples;
+      wave = io::decode_audio(src.audio_path, io::kAudioRate).samples;
     }
     const int64_t n = wave.size(0);
     const int64_t parts = std::max<int64_t>(1, (n + window - 1) / window);
@@ -401,11 +401,11 @@ int64_t Evaluator::class_of(const Condition& c) const {
 
 MotionPrior MotionPrior::load(const std::string& path) { return MotionPrior(std::shared_ptr<Evaluator>(Evaluator::load(path))); }
 
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators
 
 // ---------------------------------------------------------------------------------------------- loading
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 void write_evaluator_meta(const std::string& dir, const EvaluatorMeta& meta) {
   Json j;
@@ -544,4 +544,4 @@ std::unique_ptr<Evaluator> Evaluator::load(const std::string& path) {
   return std::make_unique<Evaluator>(std::move(im));
 }
 
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators

@@ -152,7 +152,7 @@ TEST_CASE("[features] tempo of the amen loop is 140 bpm", "[features]") {
     return;
   }
   const auto clip = ude2::io::decode_audio(root + "/music/loop_amen_full.flac", 16000);
-  const auto beats = track_beats(clip.samples, 16000);
+  const auto beats = ude2::io::track_beats(clip.samples, 16000);
   INFO("aubio tempo " << beats.bpm << " bpm, " << beats.beat_times.size() << " beats");
   CHECK(beats.bpm == Approx(140.0).epsilon(0.03));
   REQUIRE(beats.beat_times.size() >= 8);
@@ -166,14 +166,14 @@ TEST_CASE("[features] tempo of the amen loop is 140 bpm", "[features]") {
 TEST_CASE("[features] option rules name the key", "[features]") {
   AudioFrontEndOptions o;
   o.n_mfcc = 90;
-  CHECK(ude2::test::error_of([&] { validate(o, "encoders.music.front_end"); }) ==
+  CHECK(ude2::test::error_of([&] { check(o, "encoders.music.front_end"); }) ==
         "encoders.music.front_end: n_mfcc 90 must be <= n_mels 80");
   o = {};
   o.f_max = 9000;
-  CHECK_THAT(ude2::test::error_of([&] { validate(o, "x"); }), Catch::Contains("above the Nyquist frequency 8000 Hz"));
+  CHECK_THAT(ude2::test::error_of([&] { check(o, "x"); }), Catch::Contains("above the Nyquist frequency 8000 Hz"));
   o = {};
   o.win_length = 2048;
-  CHECK_THAT(ude2::test::error_of([&] { validate(o, "x"); }), Catch::Contains("win_length 2048 must be <= n_fft 1024"));
+  CHECK_THAT(ude2::test::error_of([&] { check(o, "x"); }), Catch::Contains("win_length 2048 must be <= n_fft 1024"));
   CHECK_THAT(ude2::test::error_of([&] { power_spectrogram(torch::zeros({2, 100}), AudioFrontEndOptions{}); }),
              Catch::Contains("expected a mono waveform [N], got 2 dimensions"));
   const auto doc = ude2::config::from_string(R"({"n_mels": 40, "mel_scale": "mel"})", "fe.json");

@@ -1,5 +1,6 @@
 #include <catch2/catch.hpp>
 
+#include "cli/kinds.h"
 #include "core/config.h"
 #include "helpers.h"
 #include "train/options.h"
@@ -158,4 +159,29 @@ TEST_CASE("closest_match suggests only close words", "[config]") {
   CHECK(config::closest_match("optimzer", {"optimizer", "schedule"}) == "optimizer");
   CHECK(config::closest_match("xyz", {"optimizer", "schedule"}).empty());
   CHECK(config::closest_match("lr", {"lr", "eps"}) == "lr");
+}
+
+namespace {
+struct Renamed {
+  int64_t ff_dim = 7;
+};
+template <class V>
+void describe(V& v, Renamed& o) {
+  v.renamed("ff", "ff_dim");
+  v.field("ff_dim", o.ff_dim, config::at_least(1));
+}
+}  // namespace
+
+TEST_CASE("a renamed key: the old name still reads, both names at once is an error", "[config]") {
+  test::TempDir dir("config-renamed");
+  auto parse_text = [&](const std::string& text) {
+    return config::parse<Renamed>(config::load(dir.write("r.json", text)));
+  };
+  CHECK(parse_text(R"({"ff": 64})").ff_dim == 64);
+  CHECK(parse_text(R"({"ff_dim": 32})").ff_dim == 32);
+  CHECK(parse_text(R"({})").ff_dim == 7);
+  CHECK_THAT(error_of([&] { parse_text(R"({"ff": 64, "ff_dim": 32})"); }),
+             Contains("ff") && Contains("the old name of ff_dim, which is also set"));
+  CHECK_THAT(error_of([&] { parse_text(R"({"ff": 0})"); }), Contains("ff_dim"));  // rules apply to the old name too
+  CHECK(config::to_json(parse_text(R"({"ff": 64})")) == Json{{"ff_dim", 64}});   // written under the new name
 }

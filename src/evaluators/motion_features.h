@@ -1,6 +1,6 @@
 // Evaluator motion features: one HumanML3D-like vector per frame, computed from forward kinematics, so every
 // motion source (ground truth, tokenizer reconstructions, generated clips) is embedded the same way by the
-// evaluator models (eval/evaluators.h).
+// evaluator models (evaluators/evaluators.h).
 //
 // Joints: the skeleton's default parts (motion/parts.h default_parts): the torso part's joints, and with
 // `hands` also the left_hand and right_hand parts' joints, in that order (K joints). The heading joint h is the
@@ -26,7 +26,7 @@
 
 #include "motion/clip.h"
 
-namespace ude2::eval {
+namespace ude2::evaluators {
 
 struct MotionFeatureJoints {
   std::vector<int64_t> joints;  // selected joint indices (K)
@@ -43,4 +43,4 @@ int64_t motion_feature_dim(const Skeleton& skeleton, bool hands);
 // [T, F] float32 features of a clip (layout above). UserError for an empty clip.
 torch::Tensor motion_features(const MotionClip& clip, bool hands);
 
-}  // namespace ude2::eval
+}  // namespace ude2::evaluators

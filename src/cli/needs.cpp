@@ -1,4 +1,5 @@
-#include "train/needs.h"
+#include "cli/kinds.h"
+#include "cli/needs.h"
 
 #include <filesystem>
 
