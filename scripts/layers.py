@@ -16,11 +16,11 @@ LAYERS = [
     "core",        # errors, config, logging, checkpoints, file system, progress, runtime
     "motion",      # skeletons, clips, rotations, forward kinematics, body parts
     "io",          # file formats: BVH, npy/npz, pickle, audio (decode, resample, beats), TextGrid, motion files
+    "train",       # the Trainer, its options, schedules, the Task interface and plan_kind
     "metrics",     # the paper's metrics and figures, pure functions of tensors; `ude2-eval metric`
     "synth",       # the synthetic world: motion, music, speech, gestures, dances, the world on disk
     "data",        # datasets and their loaders, splits, windows, conditions
     "encoders",    # condition encoders: text (CLIP BPE, built-in), audio front ends, TorchScript, adapters
-    "train",       # the Trainer, its options, schedules, the Task interface
     "tokenizers",  # per-part VQ-VAE tokenizers and their model kind
     "evaluators",  # evaluator models (motion AE, text-motion, MDSC, speaker ID) and their kinds
     "generator",   # the unified generator, sampling, synthesis, its model kind
