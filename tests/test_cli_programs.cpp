@@ -67,6 +67,24 @@ TEST_CASE("config mistakes exit 2 with one line naming file and key", "[cli][err
   check_user_error(train("--config " + ok + " --set model.hidden=0"), "model.hidden = 0: must be in [1, 65536]");
 }
 
+TEST_CASE("a missing file, a directory and a bad number on the command line exit 2 with one short line", "[cli][errors]") {
+  test::TempDir dir("cli-inputs");
+  const std::string data = test::program("ude2-data");
+  check_user_error(test::run_command(data + " info " + dir.file("absent.bvh")), dir.file("absent.bvh") + ": no such file");
+  check_user_error(test::run_command(data + " info " + dir.path()), dir.path() + ": is a directory, expected a file");
+  const std::string generate =
+      test::program("ude2-generate") + " --checkpoint " + dir.file("run") + " --text walk --out " + dir.file("o.bvh");
+  for (const std::string& bad : {"-1", "nan", "inf", "1e400"}) {
+    const auto r = test::run_command(generate + " --seconds " + bad);
+    check_user_error(r, "--seconds");
+    check_user_error(r, "expected a finite number >= 0, got " + bad);
+    CHECK(r.output.size() < 200);
+  }
+  check_user_error(test::run_command(generate + " --top-p 1.5"), "expected a finite number > 0 and <= 1, got 1.5");
+  check_user_error(test::run_command(generate + " --temperature 0"), "expected a finite number > 0, got 0");
+  CHECK_FALSE(fs::exists(dir.file("o.bvh")));
+}
+
 TEST_CASE("--print-config prints the resolved config with --set applied", "[cli]") {
   const auto r = train("--config configs/examples/regression.json --set train.max_steps=77 --set run.name=x "
                        "--print-config");

@@ -2,6 +2,9 @@
 
 #include <torch/torch.h>
 
+#include <fmt/format.h>
+
+#include <cmath>
 #include <csignal>
 #include <iostream>
 
@@ -71,6 +74,25 @@ Experiment finish_experiment(config::Document doc, const std::vector<std::string
   return e;
 }
 }  // namespace
+
+CLI::Validator finite_number(double min, bool exclusive, double max, bool has_max) {
+  std::string rule = fmt::format("a finite number {} {:g}", exclusive ? ">" : ">=", min);
+  if (has_max) rule += fmt::format(" and <= {:g}", max);
+  return CLI::Validator(
+      [=](std::string& text) -> std::string {
+        double v = 0;
+        size_t used = 0;
+        try {
+          v = std::stod(text, &used);
+        } catch (const std::exception&) {
+          used = 0;
+        }
+        if (used != text.size() || !std::isfinite(v) || (exclusive ? v <= min : v < min) || (has_max && v > max))
+          return "expected " + rule + ", got " + text;
+        return "";
+      },
+      rule);
+}
 
 Experiment load_experiment(const ConfigArgs& args) {
   if (args.config.empty()) throw UserError("--config: required (a JSON experiment config)");

@@ -27,6 +27,10 @@ struct ConfigArgs {
 
 void add_config_options(CLI::App& app, ConfigArgs& args, bool config_required = true);
 
+// A number option's check: finite (nan and inf are refused) and at least `min` (above it when `exclusive`), with at
+// most `max` when given. The message names the value and the rule in a few words ("expected a finite number >= 0").
+CLI::Validator finite_number(double min, bool exclusive = false, double max = 0, bool has_max = false);
+
 struct Experiment {
   config::Document doc;
   ExperimentConfig cfg;

@@ -64,17 +64,18 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--render", a.render, "also write a PNG strip of poses (FILE.png; numbered like --out)");
   app.add_option("--seconds", a.seconds, "seconds of motion (audio: at most its length, default all of it; text: "
                                          "a fixed length instead of stopping at EOS)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(ude2::cli::finite_number(0));
   app.add_option("--sampling", a.sampling, "greedy, sas (semantic-aware, Eq. 5), topk or topp (default: the "
                                            "checkpoint's sample section, else sas)")
       ->check(CLI::IsMember({"greedy", "sas", "topk", "topp"}));
   app.add_option("--temperature", a.temperature, "softmax temperature of the logits (sas, topk, topp)")
-      ->check(CLI::PositiveNumber);
+      ->check(ude2::cli::finite_number(0, /*exclusive=*/true));
   app.add_option("--sas-temperature", a.sas_temperature, "t of Eq. 5 (semantic-aware; default 2.0)")
-      ->check(CLI::PositiveNumber);
+      ->check(ude2::cli::finite_number(0, /*exclusive=*/true));
   app.add_option("--top-k", a.top_k, "keep the k most likely tokens (0: all; default 20)")
       ->check(CLI::NonNegativeNumber);
-  app.add_option("--top-p", a.top_p, "nucleus mass for topp (default 0.9)")->check(CLI::Range(1e-9, 1.0));
+  app.add_option("--top-p", a.top_p, "nucleus mass for topp (default 0.9)")
+      ->check(ude2::cli::finite_number(0, /*exclusive=*/true, 1.0, /*has_max=*/true));
   app.add_flag("--no-cache", a.no_cache, "decode without the KV cache (slower; the same motion)");
   // Batch-1 decoding is many small ops: on 2 cores the paper-scale model generated 10 s of speech in 2389 ms with
   // 1 thread and 7908 ms with 2 (ude2-bench-generator, KV cache), so 1 is the default.

@@ -34,9 +34,10 @@ std::string describe_clip(const MotionClip& c) {
 }  // namespace
 
 std::string describe_file(const std::string& path) {
+  const io::FileKind kind = io::sniff(path);  // first: a missing file or a directory is a UserError naming it
   const auto bytes = std::filesystem::file_size(path);
   const std::string size = fmt::format("{:.1f} kB", bytes / 1024.0);
-  switch (io::sniff(path)) {
+  switch (kind) {
     case io::FileKind::bvh: {
       const auto data = io::read_bvh_data(path);
       int64_t joints = 0, ends = 0;
