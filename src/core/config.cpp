@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <mutex>
 #include <sstream>
 
 #include "core/fs.h"
@@ -235,8 +236,15 @@ void Reader::renamed(const char* old_key, const char* new_key) {
   if (object_->contains(new_key))
     fail(old_key, (*object_)[old_key], std::string("the old name of ") + join(new_key) + ", which is also set; keep one");
   renamed_[new_key] = old_key;
-  log::warn("config", "{}: {} is now called {}; read as {}", sources_ ? sources_->of(join(old_key)) : join(old_key),
-            join(old_key), new_key, join(new_key));
+  // Once per file and key: a table loads the same checkpoint for several rows.
+  static std::mutex mutex;
+  static std::set<std::string> warned;
+  const std::string where = sources_ ? sources_->of(join(old_key)) : join(old_key);
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    if (!warned.insert(where + "\n" + join(old_key)).second) return;
+  }
+  log::warn("config", "{}: {} is now called {}; read as {}", where, join(old_key), new_key, join(new_key));
 }
 
 void Reader::fail(const char* key, const Json& value, const std::string& what) const {

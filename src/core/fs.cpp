@@ -14,12 +14,28 @@ namespace ude2::fs {
 
 namespace stdfs = std::filesystem;
 
-std::string read_file(const std::string& path) {
+namespace {
+std::ifstream open_for_reading(const std::string& path) {
   std::error_code ec;
   if (!stdfs::exists(path, ec)) throw UserError(file_error(path, "no such file"));
   if (stdfs::is_directory(path, ec)) throw UserError(file_error(path, "is a directory, expected a file"));
   std::ifstream in(path, std::ios::binary);
   if (!in) throw UserError(file_error(path, std::string("cannot open: ") + std::strerror(errno)));
+  return in;
+}
+}  // namespace
+
+std::string read_prefix(const std::string& path, size_t n) {
+  std::ifstream in = open_for_reading(path);
+  std::string out(n, '\0');
+  in.read(out.data(), static_cast<std::streamsize>(n));
+  if (in.bad()) throw UserError(file_error(path, "read failed"));
+  out.resize(static_cast<size_t>(in.gcount()));
+  return out;
+}
+
+std::string read_file(const std::string& path) {
+  std::ifstream in = open_for_reading(path);
   std::ostringstream ss;
   ss << in.rdbuf();
   if (in.bad()) throw UserError(file_error(path, "read failed"));

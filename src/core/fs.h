@@ -7,6 +7,9 @@ namespace ude2::fs {
 
 // Whole file as bytes; UserError naming the path if it is missing or unreadable.
 std::string read_file(const std::string& path);
+// At most the first `n` bytes of `path` (the same errors as read_file), for sniffing a format without reading
+// the whole file.
+std::string read_prefix(const std::string& path, size_t n);
 
 // Write `bytes` to `path` atomically: to "<path>.tmp-<pid>" first, then rename over `path`.
 void write_file_atomic(const std::string& path, const std::string& bytes);

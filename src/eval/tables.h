@@ -172,9 +172,9 @@ using SourceFactory = std::function<MotionSource(const EvalRowOptions& row, cons
 
 struct EvalRowResult {
   std::string name, source;
-  std::map<std::string, metrics::Repeated> metrics;       // column -> mean +- ci
-  std::map<std::string, double> probes;          // probe text -> mean displacement along the facing (m)
-  double seconds = 0;                            // time spent producing and scoring the row
+  std::map<std::string, metrics::Repeated> metrics;  // column -> mean +- ci
+  std::map<std::string, double> probes;              // probe text -> mean displacement along the facing (m)
+  double seconds = 0;                                // time spent producing and scoring the row
 };
 
 struct EvalTable {

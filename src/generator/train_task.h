@@ -13,7 +13,6 @@
 // Every checkpoint is a self-contained generator (see unified.h): tokenizers/ and assets/ are written beside model.pt.
 #pragma once
 
-#include <functional>
 #include <memory>
 #include <string>
 #include <vector>

@@ -18,7 +18,7 @@
 namespace ude2::io {
 
 FileKind sniff(const std::string& path) {
-  const std::string head = fs::read_file(path).substr(0, 256);
+  const std::string head = fs::read_prefix(path, 256);
   auto starts = [&](const std::string& p) { return head.compare(0, p.size(), p) == 0; };
   std::string trimmed = head;
   const size_t first = trimmed.find_first_not_of(" \t\r\n\xef\xbb\xbf");

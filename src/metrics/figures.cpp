@@ -344,8 +344,8 @@ void write_similarity_matrix(const torch::Tensor& sim_in, const std::vector<std:
 }
 
 void write_pose_strip(const MotionClip& clip, const std::string& png_path, int frames, const std::string& view) {
-  if (frames < 1) throw UserError("pose strip: frames = " + std::to_string(frames) + ", expected >= 1");
-  if (view != "side" && view != "front") throw UserError("pose strip: view " + quote(view) + ", expected side or front");
+  if (frames < 1) throw UserError(png_path + ": pose strip of frames = " + std::to_string(frames) + ", expected >= 1");
+  if (view != "side" && view != "front") throw UserError(png_path + ": pose strip view " + quote(view) + ", expected side or front");
   const int64_t t_count = clip.num_frames();
   if (t_count == 0) throw UserError(png_path + ": cannot preview an empty clip");
   const auto joints = joint_positions(clip).to(torch::kFloat32).contiguous();
