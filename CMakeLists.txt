@@ -15,6 +15,9 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 option(UDE2_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
 option(UDE2_BUILD_TESTS "Build the Catch2 tests" ON)
 option(UDE2_BUILD_BENCH "Build the benchmarks" ON)
+# With a CUDA LibTorch built with NCCL (-DTorch_DIR=...), data parallel runs on CUDA devices use c10d's NCCL
+# process group; Gloo otherwise. Never built on the CPU machines this project is developed on.
+option(UDE2_NCCL "Use c10d's NCCL process group for run.device cuda (a CUDA LibTorch with NCCL)" OFF)
 
 find_package(Torch REQUIRED)
 find_package(nlohmann_json 3.10 REQUIRED)
@@ -50,6 +53,9 @@ list(FILTER UDE2_SOURCES EXCLUDE REGEX ".*/src/cli/.*_main\\.cpp$")
 add_library(ude2 STATIC ${UDE2_SOURCES})
 target_include_directories(ude2 PUBLIC ${CMAKE_SOURCE_DIR}/src)
 target_compile_definitions(ude2 PUBLIC JSON_DIAGNOSTICS=1 UDE2_VERSION="${PROJECT_VERSION}")
+if(UDE2_NCCL)
+  target_compile_definitions(ude2 PRIVATE USE_C10D_NCCL=1)
+endif()
 target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog CLI11::CLI11 Threads::Threads
   PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO PkgConfig::CAIRO
   PkgConfig::FLUIDSYNTH ${UDE2_FLITE_LIBS})

@@ -24,6 +24,8 @@ packages=(
   build-essential clang-14 libclang-rt-14-dev cmake ninja-build pkg-config git ca-certificates
   # LibTorch 1.13 and a fast BLAS (the reference BLAS is ~10x slower)
   libtorch-dev libopenblas0-pthread
+  # Gloo's headers, for c10d's Gloo process group (data parallel training; the library is in libtorch)
+  libgloo-dev
   # config, logging, command lines, tests
   nlohmann-json3-dev libspdlog-dev libfmt-dev libcli11-dev catch2
   # audio decode and resampling, beats/onsets, npz, figures

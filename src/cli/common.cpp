@@ -7,11 +7,13 @@
 #include <cmath>
 #include <csignal>
 #include <iostream>
+#include <thread>
 
 #include "cli/kinds.h"
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/runtime.h"
+#include "train/distributed.h"
 
 namespace ude2::cli {
 
@@ -41,6 +43,9 @@ int run_main(CLI::App& app, int argc, char** argv, const std::function<int()>& b
   } catch (const DivergedError& e) {
     std::cerr << "error: " << first_line(e.what()) << "\n";
     return kExitDiverged;
+  } catch (const DistributedError& e) {
+    std::cerr << "error: " << first_line(e.what()) << "\n";
+    return kExitDistributed;
   } catch (const InterruptedError& e) {
     std::cerr << e.what() << "\n";
     return 128 + e.signal;
@@ -105,10 +110,23 @@ Experiment load_checkpoint_experiment(const std::string& checkpoint_dir, const s
 }
 
 void apply_runtime(const ExperimentConfig& cfg, const std::string& log_level_override) {
-  log::init(log_level_override.empty() ? cfg.run.log_level : log_level_override);
-  const int threads = runtime::set_threads(cfg.run.threads);
+  // In a data parallel job (torchrun's variables, or ude2-train --nproc) only rank 0 talks at info level, and
+  // run.threads = 0 shares the cores among the machine's workers (LOCAL_WORLD_SIZE) instead of giving each all.
+  const auto job = dist::env_from_environment();
+  std::string level = log_level_override.empty() ? cfg.run.log_level : log_level_override;
+  if (job && job->rank > 0 && (level == "info" || level == "debug" || level == "trace")) level = "warn";
+  log::init(level);
+  int64_t requested = cfg.run.threads;
+  int local_world = 1;
+  if (const char* lws = std::getenv("LOCAL_WORLD_SIZE"); job && lws && std::atoi(lws) > 1) local_world = std::atoi(lws);
+  if (requested == 0 && local_world > 1)
+    requested = std::max<int64_t>(1, static_cast<int64_t>(std::thread::hardware_concurrency()) / local_world);
+  const int threads = runtime::set_threads(requested);
+  runtime::set_device(cfg.run.device);
   runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
-  log::info("runtime", "threads: {} intra-op (run.threads = {}), seed {}", threads, cfg.run.threads, cfg.run.seed);
+  log::info("runtime", "threads: {} intra-op (run.threads = {}{}), device {}, seed {}", threads, cfg.run.threads,
+            local_world > 1 ? fmt::format(", {} workers on this machine", local_world) : std::string(),
+            runtime::device().str(), cfg.run.seed);
 }
 
 }  // namespace ude2::cli

@@ -2,15 +2,20 @@
 #include <iostream>
 
 #include "cli/common.h"
+#include "cli/launch.h"
 #include "core/log.h"
 #include "core/runtime.h"
 #include "cli/needs.h"
+#include "train/distributed.h"
 #include "train/trainer.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"ude2-train: train a model (tokenizer, evaluator, generator, ...) from a JSON config.\n"
                "Re-running the same command in the same run directory resumes from the last checkpoint.\n"
-               "Exit status: 0 done, 1 internal error, 2 user error, 3 non-finite loss, 130/143 interrupted."};
+               "Data parallel: --nproc N starts N local workers; under torchrun (or srun/mpirun with RANK, WORLD_SIZE,\n"
+               "MASTER_ADDR, MASTER_PORT set) each process joins the job itself.\n"
+               "Exit status: 0 done, 1 internal error, 2 user error, 3 non-finite loss, 4 another rank died or hung,\n"
+               "130/143 interrupted."};
   app.set_help_all_flag("--help-all");
   ude2::cli::ConfigArgs args;
   ude2::cli::add_config_options(app, args);
@@ -20,13 +25,24 @@ int main(int argc, char** argv) {
                "neither check nor train the config's \"needs\": their runs are yours (e.g. trained with --set "
                "overrides, which a need's own config does not know)")
       ->excludes("--needs-only");
+  int nproc = 1;
+  app.add_option("--nproc", nproc, "data parallel: start N local worker processes (torchrun style) and wait for them")
+      ->check(CLI::Range(1, 1024));
   return ude2::cli::run_main(app, argc, argv, [&] {
     auto e = ude2::cli::load_experiment(args);
     if (args.print_config) {
       std::cout << e.resolved.dump(2) << "\n";
       return 0;
     }
+    if (nproc > 1) {
+      if (std::getenv("WORLD_SIZE")) throw ude2::UserError("--nproc: WORLD_SIZE is set already (this process is a rank "
+                                                           "of a job); use one or the other");
+      // The config was checked above, once; each worker loads it again itself.
+      return ude2::cli::launch_local(nproc, ude2::cli::without_nproc(argc, argv), e.cfg.run.distributed.timeout_s + 30);
+    }
     ude2::cli::apply_runtime(e.cfg, args.log_level);
+    if (const auto job = ude2::dist::env_from_environment())
+      ude2::dist::init(*job, std::chrono::milliseconds(static_cast<int64_t>(e.cfg.run.distributed.timeout_s * 1000)));
     // What this run needs and lacks (tokenizers, priors, earlier stages) is trained first, in this process.
     const auto trained = skip_needs ? std::vector<std::string>() : ude2::build_needs(e.cfg, args.config);
     if (needs_only) {
@@ -43,6 +59,7 @@ int main(int argc, char** argv) {
     for (const auto& [k, v] : r.last_validation) val += " " + k + "=" + fmt::format("{:.5g}", v);
     const std::string loss = r.steps_this_run > 0 ? fmt::format("loss {:.5g} -> {:.5g}", r.first_loss, r.last_loss)
                                                   : std::string("already finished");
+    if (!ude2::dist::is_main()) return 0;  // rank 0 reports for the job
     std::cout << "trained " << r.steps << " steps (" << r.steps_this_run << " this run); " << loss << ";" << val
               << "\ncheckpoint " << r.last_checkpoint << "\n";
     return 0;

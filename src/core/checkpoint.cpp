@@ -23,6 +23,10 @@ Json to_json(const CheckpointState& s) {
   j["stage"] = s.stage;
   j["kind"] = s.kind;
   j["rng"] = s.rng;
+  if (s.world_size > 1) {
+    j["world_size"] = s.world_size;
+    j["rank_rngs"] = s.rank_rngs;
+  }
   j["best_metric"] = s.best_metric;
   j["best_value"] = s.best_value;
   j["best_step"] = s.best_step;
@@ -46,6 +50,8 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
     s.stage = j.at("stage").get<std::string>();
     s.kind = j.at("kind").get<std::string>();
     s.rng = j.at("rng").get<std::string>();
+    s.world_size = j.value("world_size", 1);
+    s.rank_rngs = j.value("rank_rngs", std::vector<std::string>());
     s.best_metric = j.at("best_metric").get<std::string>();
     s.best_value = j.at("best_value").is_number() ? j.at("best_value").get<double>() : 0.0;
     s.best_step = j.at("best_step").get<int64_t>();

@@ -26,7 +26,9 @@ struct CheckpointState {
   int64_t step_in_epoch = 0;               // steps already taken within that epoch
   std::string stage;                       // curriculum stage ("" when not staged)
   std::string kind;                        // model kind (task) that wrote it
-  std::string rng;                         // base64 of torch's CPU generator state
+  std::string rng;                         // base64 of torch's CPU generator state (rank 0's)
+  int world_size = 1;                      // data parallel processes that wrote it
+  std::vector<std::string> rank_rngs;      // base64 generator states of ranks 1 .. world_size - 1
   std::string best_metric;                 // metric tracked for the best checkpoint ("" for none)
   double best_value = 0.0;                 // its best value so far (valid when best_step >= 0)
   int64_t best_step = -1;                  // step of the best checkpoint (-1: none yet)

@@ -26,12 +26,19 @@ class InterruptedError : public std::runtime_error {
   int signal;
 };
 
+// A data parallel collective failed: a rank died, hung past the timeout, or the rendezvous did not complete.
+class DistributedError : public std::runtime_error {
+ public:
+  explicit DistributedError(const std::string& message) : std::runtime_error(message) {}
+};
+
 // Exit statuses shared by every program.
 enum ExitStatus : int {
   kExitOk = 0,
   kExitInternal = 1,
   kExitUser = 2,
   kExitDiverged = 3,
+  kExitDistributed = 4,  // another rank of a data parallel job died or hung
 };
 
 // "path: message", the form every file error takes.

@@ -51,6 +51,36 @@ int set_threads(int64_t requested) {
   return at::get_num_threads();
 }
 
+namespace {
+torch::Device g_device(torch::kCPU);
+}
+
+torch::Device device() { return g_device; }
+
+void set_device(const std::string& spec, const std::string& key) {
+  const std::string at = key + " = '" + spec + "'";
+  if (spec == "cpu") {
+    g_device = torch::Device(torch::kCPU);
+    return;
+  }
+  int index = -1;
+  if (spec == "cuda") {
+    index = 0;
+  } else if (spec.rfind("cuda:", 0) == 0 && spec.size() > 5 && spec.size() < 9 &&
+             spec.find_first_not_of("0123456789", 5) == std::string::npos) {
+    index = std::stoi(spec.substr(5));
+  } else {
+    throw UserError(at + ": expected cpu, cuda or cuda:N");
+  }
+  if (!torch::cuda::is_available())
+    throw UserError(at + ": this LibTorch (" + std::string(TORCH_VERSION) + ") has no CUDA" +
+                    " (Debian's is built without it); build against a CUDA LibTorch with cmake -DTorch_DIR=..." +
+                    " (see README), or use cpu");
+  const auto count = static_cast<int>(torch::cuda::device_count());
+  if (index >= count) throw UserError(at + ": " + std::to_string(count) + " CUDA device(s) visible");
+  g_device = torch::Device(torch::kCUDA, static_cast<c10::DeviceIndex>(index));
+}
+
 void seed_everything(uint64_t seed) { torch::manual_seed(seed); }
 
 std::string rng_state() {

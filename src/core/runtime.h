@@ -14,6 +14,12 @@ namespace ude2::runtime {
 // is set. Returns the intra-op count now in effect.
 int set_threads(int64_t requested);
 
+// The device that models, batches, caches, evaluators and generation use (run.device; the CPU by default).
+torch::Device device();
+// Select it from "cpu", "cuda" or "cuda:N". A malformed value, or a CUDA device that this LibTorch cannot run
+// (built without CUDA, or fewer GPUs than N + 1), is a UserError naming `key` and the value.
+void set_device(const std::string& spec, const std::string& key = "run.device");
+
 // Seed torch's default CPU generator.
 void seed_everything(uint64_t seed);
 

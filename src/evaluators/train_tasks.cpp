@@ -24,6 +24,8 @@
 #include "metrics/metrics.h"
 #include "evaluators/motion_features.h"
 #include "io/audio.h"
+#include "train/data_parallel.h"
+#include "train/distributed.h"
 #include "train/options.h"
 #include "train/task.h"
 #include "evaluators/train_tasks.h"
@@ -275,7 +277,7 @@ class MotionAeTask : public EvaluatorTask {
   torch::nn::Module& module() override { return *vae_; }
 
   Losses step(int64_t index) override {
-    const auto [x, mask] = batch(epoch_.at(static_cast<size_t>(index)), train_);
+    const auto [x, mask] = batch(local_part(epoch_.at(static_cast<size_t>(index)), shard_), train_);
     const auto out = vae_->forward(x, mask);
     const auto rec = masked_mse(out.reconstruction, x, mask);
     const auto kl = kl_divergence(out.mu, out.logvar);
@@ -346,16 +348,20 @@ class TextMotionTask : public EvaluatorTask {
 
   Losses step(int64_t index) override {
     snapshot();
-    const auto& crops = epoch_.at(static_cast<size_t>(index));
+    // This rank embeds its part of the global batch; the contrastive loss sees the whole batch (every rank's
+    // embeddings, see gather_batch_rows), so the negatives are the same at any world size.
+    const auto& global = epoch_.at(static_cast<size_t>(index));
+    const auto crops = local_part(global, shard_);
     const auto [x, mask] = batch(crops, train_);
     std::vector<Condition> conds(crops.size());
-    std::vector<std::string> texts;
     for (size_t r = 0; r < crops.size(); ++r) {
       const auto& src = train_[static_cast<size_t>(crops[r].clip)].condition;
       conds[r].domain = Domain::text;
       conds[r].captions = {src.captions[static_cast<size_t>(crops[r].caption)]};
-      texts.push_back(conds[r].captions[0].text);
     }
+    std::vector<std::string> texts;
+    for (const auto& k : global)
+      texts.push_back(train_[static_cast<size_t>(k.clip)].condition.captions[static_cast<size_t>(k.caption)].text);
     std::vector<const Condition*> ptrs;
     for (const auto& c : conds) ptrs.push_back(&c);
     const auto zm = net_->embed_motion(x, mask);
@@ -365,14 +371,17 @@ class TextMotionTask : public EvaluatorTask {
     if (options_.caption_similarity == "words") {
       sim = word_similarity(texts);
     } else {
-      const auto p = torch::nn::functional::normalize(pooled.detach(), torch::nn::functional::NormalizeFuncOptions().dim(1));
+      const auto p = torch::nn::functional::normalize(dist::all_gather_rows(pooled.detach()),
+                                                      torch::nn::functional::NormalizeFuncOptions().dim(1));
       sim = torch::matmul(p, p.t());
     }
     const auto exclude = sim >= options_.false_negative_threshold;
-    const auto nce = info_nce(zm, zt, options_.tau, exclude);
+    const auto nce = info_nce(gather_batch_rows(zm), gather_batch_rows(zt), options_.tau, exclude);
     const auto rec = masked_mse(net_->reconstruct(zm, mask), x, mask);
-    const auto masked = (exclude.sum() - static_cast<int64_t>(crops.size())).to(torch::kDouble) / static_cast<double>(crops.size());
-    return {nce + options_.recon_weight * rec, {{"nce", nce.detach()}, {"recon", rec.detach()}, {"false_neg", masked}}};
+    const auto n = static_cast<int64_t>(global.size());
+    const auto masked = (exclude.sum() - n).to(torch::kDouble) / static_cast<double>(n);
+    return {nce * static_cast<double>(shard_.world) + options_.recon_weight * rec,
+            {{"nce", nce.detach()}, {"recon", rec.detach()}, {"false_neg", masked}}};
   }
 
   Metrics validate() override {
@@ -484,7 +493,7 @@ class ClusterTask : public EvaluatorTask {
 
   Losses step(int64_t index) override {
     snapshot();
-    const auto& crops = epoch_.at(static_cast<size_t>(index));
+    const auto crops = local_part(epoch_.at(static_cast<size_t>(index)), shard_);  // this rank's part
     const auto [x, mask] = batch(crops, train_);
     std::vector<Condition> conds;
     std::vector<int64_t> labels;
@@ -503,8 +512,9 @@ class ClusterTask : public EvaluatorTask {
     auto total = options_.cluster_weight * (lm.clustering + la.clustering) + options_.ce_weight * (lm.cross_entropy + la.cross_entropy);
     Losses out;
     if (options_.pair_weight > 0) {
-      const auto nce = info_nce(zm, za, options_.tau);
-      total = total + options_.pair_weight * nce;
+      // The pairs of the whole global batch (see gather_batch_rows); the world size undoes the gradient average.
+      const auto nce = info_nce(gather_batch_rows(zm), gather_batch_rows(za), options_.tau);
+      total = total + options_.pair_weight * static_cast<double>(shard_.world) * nce;
       out.parts["nce"] = nce.detach();
     }
     out.total = total;

@@ -17,6 +17,7 @@
 #include "evaluators/evaluators.h"
 #include "generator/synthesis.h"
 #include "io/bvh.h"
+#include "train/distributed.h"
 #include "train/options.h"
 
 namespace ude2::generator {
@@ -417,8 +418,9 @@ Batch make_batch(UnifiedModel& model, const DomainItems& dom, const std::vector<
 }  // namespace
 
 Losses GeneratorTask::step(int64_t index) {
-  const auto& [d, rows] = plan_.at(static_cast<size_t>(index));
+  const auto& [d, batch_rows] = plan_.at(static_cast<size_t>(index));
   const DomainItems& dom = items_->domains[d];
+  const auto rows = local_part(batch_rows, shard_);  // this rank's part of the global batch
   Batch b = make_batch(model_, dom, dom.train, rows, -1);
   const auto out = model_->generator->forward(b.condition, b.input);
   torch::Tensor e_m;
@@ -443,9 +445,12 @@ Metrics GeneratorTask::teacher_forced_metrics() {
   for (const auto& dom : items_->domains) {
     const auto& items = dom.val.empty() ? dom.train : dom.val;
     double ce = 0.0, correct = 0.0, tokens = 0.0;
-    for (size_t s = 0; s < items.size(); s += static_cast<size_t>(data_.batch_size)) {
+    // This rank's shard of the items; the sums are added over the ranks below, so every rank returns the
+    // figures of the whole validation set.
+    const auto [lo, hi] = shard_range(static_cast<int64_t>(items.size()), shard_);
+    for (auto s = static_cast<size_t>(lo); s < static_cast<size_t>(hi); s += static_cast<size_t>(data_.batch_size)) {
       std::vector<int64_t> rows;
-      for (size_t r = s; r < std::min(items.size(), s + static_cast<size_t>(data_.batch_size)); ++r)
+      for (size_t r = s; r < std::min(static_cast<size_t>(hi), s + static_cast<size_t>(data_.batch_size)); ++r)
         rows.push_back(static_cast<int64_t>(r));
       Batch b = make_batch(model_, dom, items, rows, 0);
       const auto out = model_->generator->forward(b.condition, b.input);
@@ -461,6 +466,11 @@ Metrics GeneratorTask::teacher_forced_metrics() {
         tokens += real.sum().item<double>();
       }
     }
+    auto sums = torch::tensor(std::vector<double>{ce, correct, tokens}, torch::kDouble);
+    dist::all_reduce_sum(sums);
+    ce = sums[0].item<double>();
+    correct = sums[1].item<double>();
+    tokens = sums[2].item<double>();
     const double loss = ce / std::max(1.0, tokens), acc = correct / std::max(1.0, tokens);
     m["val_loss_" + dom.domain] = loss;
     m["val_acc_" + dom.domain] = acc;
@@ -522,7 +532,7 @@ void GeneratorTask::write_samples() {
 
 Metrics GeneratorTask::validate() {
   Metrics m = teacher_forced_metrics();
-  if (data_.samples > 0 && !run_dir_.empty()) write_samples();
+  if (data_.samples > 0 && !run_dir_.empty() && dist::is_main()) write_samples();  // rank 0 writes
   return m;
 }
 

@@ -6,6 +6,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "train/distributed.h"
 
 namespace ude2::tokenizers {
 
@@ -49,7 +50,11 @@ torch::Tensor QuantizerImpl::dequantize(const torch::Tensor& ids) const {
 void QuantizerImpl::record(const torch::Tensor& ids) {
   torch::NoGradGuard no_grad;
   const int64_t slot = usage_pos_.item<int64_t>();
-  usage_[slot].add_(torch::bincount(ids.flatten(), {}, options_.codebook_size));
+  // Usage over the whole global batch: every rank of a data parallel job sees the same counts, so codes are
+  // re-initialised alike everywhere.
+  auto counts = torch::bincount(ids.flatten(), {}, options_.codebook_size);
+  dist::all_reduce_sum(counts);
+  usage_[slot].add_(counts);
 }
 
 void QuantizerImpl::advance_window() {
@@ -67,8 +72,11 @@ void QuantizerImpl::ema_update(const torch::Tensor& flat, const torch::Tensor& i
   const double decay = options_.ema_decay, eps = options_.ema_epsilon;
   auto onehot = torch::zeros({flat.size(0), k}, flat.options());
   onehot.scatter_(1, ids.unsqueeze(1), 1.0);
-  ema_size_.mul_(decay).add_(onehot.sum(0), 1.0 - decay);
-  ema_sum_.mul_(decay).add_(onehot.t().matmul(flat), 1.0 - decay);
+  // The cluster sizes and sums of the global batch (summed over the ranks of a data parallel job).
+  auto stats = torch::cat({onehot.sum(0).unsqueeze(1), onehot.t().matmul(flat)}, 1);
+  dist::all_reduce_sum(stats);
+  ema_size_.mul_(decay).add_(stats.select(1, 0), 1.0 - decay);
+  ema_sum_.mul_(decay).add_(stats.narrow(1, 1, flat.size(1)), 1.0 - decay);
   // Laplace smoothing keeps unused codes from dividing by zero: n_k <- (n_k + eps) / (n + K eps) * n.
   const auto n = ema_size_.sum();
   const auto size = (ema_size_ + eps) / (n + static_cast<double>(k) * eps) * n;
@@ -87,12 +95,19 @@ QuantizerOutput QuantizerImpl::forward(const torch::Tensor& z, const torch::Tens
 
   if (options_.init == "data" && is_training() && initialised_.item<int64_t>() == 0) {
     // Initialise the codebook from encoder outputs of the first batch (random rows, repeated if fewer than K).
+    // In a data parallel job: the rows of the whole global batch (in rank order), drawn by rank 0, sent to all.
     torch::NoGradGuard no_grad;
-    auto rows = keep.defined() ? flat.detach().index({keep}) : flat.detach();
+    auto rows = dist::all_gather_rows(keep.defined() ? flat.detach().index({keep}) : flat.detach());
     if (rows.size(0) > 0) {
-      auto pick = torch::randint(rows.size(0), {options_.codebook_size}, torch::kLong);
-      auto init = rows.index_select(0, pick);
-      init.add_(torch::randn_like(init) * (rows.std().item<double>() * 1e-2 + 1e-6));
+      torch::Tensor init;
+      if (dist::is_main()) {
+        auto pick = torch::randint(rows.size(0), {options_.codebook_size}, torch::kLong);
+        init = rows.index_select(0, pick);
+        init.add_(torch::randn_like(init) * (rows.std().item<double>() * 1e-2 + 1e-6));
+      } else {
+        init = torch::empty({options_.codebook_size, rows.size(1)}, rows.options());
+      }
+      dist::broadcast(init, 0);
       codebook_.copy_(init);
       if (options_.ema) {
         ema_sum_.copy_(init);

@@ -4,6 +4,7 @@
 
 #include "core/error.h"
 #include "core/log.h"
+#include "core/runtime.h"
 #include "data/split.h"
 #include "tokenizers/evaluate.h"
 #include "train/options.h"
@@ -97,7 +98,10 @@ torch::Tensor TokenizerTask::batch_raw(const std::vector<Window>& windows, torch
 
 Losses TokenizerTask::step(int64_t index) {
   torch::Tensor mask;
-  const auto raw = batch_raw(epoch_.at(static_cast<size_t>(index)), mask);
+  // This rank's part of the global batch (all of it in a plain run), on the run's device.
+  auto raw = batch_raw(local_part(epoch_.at(static_cast<size_t>(index)), shard_), mask);
+  raw = raw.to(runtime::device());
+  mask = mask.to(runtime::device());
   const auto f = tokenizer_->features(raw);
   const auto all_real = mask.all().item<bool>();
   const auto m = all_real ? torch::Tensor() : mask;
@@ -134,7 +138,13 @@ Metrics TokenizerTask::after_step(int64_t step) {
 }
 
 Metrics TokenizerTask::validate() {
-  const auto& clips = val_.empty() ? train_ : val_;
+  // This rank's shard of the validation clips; the trainer weighs each rank's means by its clips. (The code
+  // usage figures of a shard are the shard's: their mean over ranks is close to, not equal to, the whole set's.)
+  const auto& all = val_.empty() ? train_ : val_;
+  const auto [lo, hi] = shard_range(static_cast<int64_t>(all.size()), shard_);
+  val_clips_ = hi - lo;
+  // A rank with no clip of its own (fewer clips than ranks) measures one and counts for none.
+  const std::vector<MotionClip> clips(all.begin() + (hi > lo ? lo : 0), all.begin() + (hi > lo ? hi : 1));
   const auto report =
       evaluate_tokenizer(*tokenizer_, clips, data_.val_window > 0 ? data_.val_window : data_.window.length,
                          data_.window.batch_size);

@@ -62,6 +62,7 @@ class TokenizerTask : public Task {
   Losses step(int64_t index) override;
   Metrics after_step(int64_t step) override;
   Metrics validate() override;
+  int64_t validation_items() const override { return val_clips_; }
   void save_files(const std::string& dir) override { tokenizer_->save_meta(dir); }
   void load_files(const std::string& dir) override;
 
@@ -78,6 +79,7 @@ class TokenizerTask : public Task {
   std::vector<int64_t> lengths_;
   std::vector<std::vector<Window>> epoch_;
   std::unique_ptr<Tokenizer> tokenizer_;
+  int64_t val_clips_ = 1;  // validation clips of this rank's shard
 };
 
 // The planner of the "vqvae" model kind (the registry of kinds is cli/kinds.cpp).

@@ -9,12 +9,21 @@
 
 namespace ude2 {
 
+// Data parallel training (see train/distributed.h); the job itself comes from the torchrun variables or
+// ude2-train --nproc.
+struct DistributedOptions {
+  double timeout_s = 300.0;  // a collective that does not complete in this long ends the job on every rank
+  double bucket_mb = 25.0;   // gradients are all-reduced in buckets of about this size, overlapped with backward
+};
+
 struct RunOptions {
   std::string name = "run";          // run name shown in logs
   std::string out_dir = "runs/run";  // run directory: checkpoints, train.log, metrics.jsonl, config.json
   int64_t seed = 1;                  // seed for torch and the data order
   int64_t threads = 0;               // intra-op threads (0: all cores)
   std::string log_level = "info";    // trace, debug, info, warn, error
+  std::string device = "cpu";        // cpu, cuda or cuda:N: models, batches, caches, evaluators, generation
+  DistributedOptions distributed;
 };
 
 struct OptimizerOptions {
@@ -61,12 +70,20 @@ struct ExperimentConfig {
 };
 
 template <class V>
+void describe(V& v, DistributedOptions& o) {
+  v.field("timeout_s", o.timeout_s, config::in_range(1, 86400));
+  v.field("bucket_mb", o.bucket_mb, config::in_range(0.001, 4096));
+}
+
+template <class V>
 void describe(V& v, RunOptions& o) {
   v.field("name", o.name);
   v.field("out_dir", o.out_dir);
   v.field("seed", o.seed, config::at_least(0));
   v.field("threads", o.threads, config::in_range(0, 1024));
   v.field("log_level", o.log_level, config::one_of({"trace", "debug", "info", "warn", "error", "off"}));
+  v.field("device", o.device);
+  v.section("distributed", o.distributed);
 }
 
 template <class V>

@@ -52,9 +52,13 @@ void RegressionTask::start_epoch(int64_t epoch, uint64_t seed) {
 
 Losses RegressionTask::step(int64_t index) {
   const int64_t b = std::min(data_.batch_size, data_.train_size);
-  const auto rows = order_.slice(0, index * b, (index + 1) * b);
-  const auto x = x_train_.index_select(0, rows);
-  const auto y = y_train_.index_select(0, rows);
+  // This rank's contiguous part of the global batch.
+  if (b < shard_.world) throw_small_batch(b, shard_);
+  const auto [lo, hi] = shard_range(b, shard_);
+  const auto rows = order_.slice(0, index * b + lo, index * b + hi);
+  const auto device = net_->parameters().front().device();
+  const auto x = x_train_.index_select(0, rows).to(device);
+  const auto y = y_train_.index_select(0, rows).to(device);
   const auto pred = net_->forward(x);
   Losses out;
   out.total = torch::mse_loss(pred, y);
@@ -63,12 +67,15 @@ Losses RegressionTask::step(int64_t index) {
 }
 
 Metrics RegressionTask::validate() {
-  const auto pred = net_->forward(x_val_);
-  const double baseline = torch::mse_loss(torch::zeros_like(y_val_) + y_train_.mean(), y_val_).item<double>();
-  const double mse = torch::mse_loss(pred, y_val_).item<double>();
-  return {{"val_mse", mse},
-          {"val_mae", torch::l1_loss(pred, y_val_).item<double>()},
-          {"val_r2", 1.0 - mse / baseline}};
+  // This rank's shard of the validation rows; the trainer weighs each rank's means by its rows.
+  const auto [lo, hi] = shard_range(x_val_.size(0), shard_);
+  const auto device = net_->parameters().front().device();
+  const auto x = x_val_.slice(0, lo, hi).to(device), y = y_val_.slice(0, lo, hi).to(device);
+  val_rows_ = hi - lo;
+  const auto pred = net_->forward(x);
+  const double baseline = torch::mse_loss(torch::zeros_like(y) + y_train_.mean().to(device), y).item<double>();
+  const double mse = torch::mse_loss(pred, y).item<double>();
+  return {{"val_mse", mse}, {"val_mae", torch::l1_loss(pred, y).item<double>()}, {"val_r2", 1.0 - mse / baseline}};
 }
 
 TaskPlan plan_regression(const ExperimentConfig&, const config::Document& doc) {

@@ -54,6 +54,7 @@ class RegressionTask : public Task {
   void start_epoch(int64_t epoch, uint64_t seed) override;
   Losses step(int64_t index) override;
   Metrics validate() override;
+  int64_t validation_items() const override { return val_rows_; }
 
   torch::nn::Sequential& net() { return net_; }
 
@@ -63,6 +64,7 @@ class RegressionTask : public Task {
   torch::nn::Sequential net_{nullptr};
   torch::Tensor x_train_, y_train_, x_val_, y_val_;
   torch::Tensor order_;
+  int64_t val_rows_ = 1;
 };
 
 // The planner of "mlp_regression" (the registry of kinds is cli/kinds.cpp).

@@ -25,6 +25,31 @@ struct Losses {
 
 using Metrics = std::map<std::string, double>;
 
+// Which part of every global batch (and of the validation set) this process handles: rank `rank` of `world`
+// data parallel processes (0 of 1 in a plain run).
+struct Shard {
+  int rank = 0;
+  int world = 1;
+};
+
+// The contiguous part [begin, end) of n items that belongs to `s` (sizes differ by at most one).
+inline std::pair<int64_t, int64_t> shard_range(int64_t n, const Shard& s) {
+  return {n * s.rank / s.world, n * (s.rank + 1) / s.world};
+}
+
+[[noreturn]] void throw_small_batch(int64_t n, const Shard& s);
+
+// This rank's part of one global batch, in order: the W parts together are exactly the batch that one process
+// would take. A batch smaller than the world is a UserError (on every rank alike, so none waits for the others).
+template <class T>
+std::vector<T> local_part(const std::vector<T>& batch, const Shard& s) {
+  if (s.world == 1) return batch;
+  const auto n = static_cast<int64_t>(batch.size());
+  if (n < s.world) throw_small_batch(n, s);
+  const auto [b, e] = shard_range(n, s);
+  return std::vector<T>(batch.begin() + b, batch.begin() + e);
+}
+
 class Task {
  public:
   virtual ~Task() = default;
@@ -40,14 +65,25 @@ class Task {
   virtual Losses step(int64_t index) = 0;
   // Called after the optimizer step (codebook re-initialisation and the like); returns metrics to log.
   virtual Metrics after_step(int64_t step) { return {}; }
-  // Validation metrics; the trainer wraps it in NoGradGuard + eval() and an isolated RNG stream.
+  // Validation metrics; the trainer wraps it in NoGradGuard + eval() and an isolated RNG stream. A task may
+  // validate only its shard of the validation set (see shard()) and say how many items that was in
+  // validation_items(): the trainer then takes the item-weighted mean of every metric over the ranks. A task
+  // that validates everything on every rank (the default weight 1 each) gets its own figures back.
   virtual Metrics validate() = 0;
+  virtual int64_t validation_items() const { return 1; }
+
+  // Set by the trainer before the first step; (0, 1) in a plain run.
+  void set_shard(const Shard& s) { shard_ = s; }
+  const Shard& shard() const { return shard_; }
 
   // State beyond parameters, saved in state.json and extra files in the checkpoint directory.
   virtual Json state() const { return Json::object(); }
   virtual void load_state(const Json& state) {}
   virtual void save_files(const std::string& dir) {}
   virtual void load_files(const std::string& dir) {}
+
+ protected:
+  Shard shard_;
 };
 
 // A parsed model kind: its resolved options (for config.json and --print-config) and a builder, so a

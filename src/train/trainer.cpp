@@ -12,6 +12,8 @@
 #include "core/log.h"
 #include "core/progress.h"
 #include "core/runtime.h"
+#include "train/data_parallel.h"
+#include "train/distributed.h"
 #include "train/schedule.h"
 
 namespace ude2 {
@@ -38,11 +40,14 @@ void diff_into(const Json& a, const Json& b, const std::string& path, std::vecto
 
 std::string signal_name(int sig) { return sig == SIGINT ? "SIGINT" : sig == SIGTERM ? "SIGTERM" : "signal " + std::to_string(sig); }
 
-std::string format_losses(const std::map<std::string, double>& sums, int64_t count) {
+std::string format_losses(const std::map<std::string, double>& means) {
   std::string out;
-  for (const auto& [name, sum] : sums) out += fmt::format(" : {} {:.4g}", name, sum / std::max<int64_t>(1, count));
+  for (const auto& [name, mean] : means) out += fmt::format(" : {} {:.4g}", name, mean);
   return out;
 }
+
+// Rank r > 0 draws from its own stream (dropout, sampling); rank 0's is the single-process stream.
+uint64_t rank_seed(uint64_t seed, int rank) { return seed + 1 + 0x9E3779B97F4A7C15ULL * static_cast<uint64_t>(rank); }
 
 }  // namespace
 
@@ -54,10 +59,16 @@ std::vector<std::string> json_differences(const Json& a, const Json& b, size_t l
 
 Trainer::Trainer(ExperimentConfig cfg, Json resolved, Task& task)
     : cfg_(std::move(cfg)), resolved_(std::move(resolved)), task_(task), store_(cfg_.run.out_dir) {
-  fs::make_directories(cfg_.run.out_dir);
-  metrics_ = MetricsLog(fs::join(cfg_.run.out_dir, "metrics.jsonl"));
-  log::add_file(fs::join(cfg_.run.out_dir, "train.log"));
+  // Rank 0 writes the run directory; the other ranks read its checkpoints.
+  if (dist::is_main()) {
+    fs::make_directories(cfg_.run.out_dir);
+    metrics_ = MetricsLog(fs::join(cfg_.run.out_dir, "metrics.jsonl"));
+    log::add_file(fs::join(cfg_.run.out_dir, "train.log"));
+  }
+  task_.set_shard(Shard{dist::rank(), dist::world()});
+  task_.module().to(runtime::device());
   build_optimizer();
+  if (dist::active()) sync_ = std::make_unique<GradientSync>(task_.trainable_parameters(), cfg_.run.distributed.bucket_mb);
 }
 
 Trainer::~Trainer() { log::remove_files(); }
@@ -96,7 +107,18 @@ void Trainer::resume(const std::string& checkpoint) {
   }
   task_.load_files(checkpoint);
   task_.load_state(state_.task);
-  runtime::set_rng_state(runtime::base64_decode(state_.rng));
+  // Each rank's stream where the checkpoint has it; a rank the writing job did not have starts a fresh one
+  // (resuming at another world size changes the dropout draws, not the data order).
+  const int r = dist::rank();
+  if (r == 0)
+    runtime::set_rng_state(runtime::base64_decode(state_.rng));
+  else if (r < state_.world_size && static_cast<size_t>(r - 1) < state_.rank_rngs.size())
+    runtime::set_rng_state(runtime::base64_decode(state_.rank_rngs[static_cast<size_t>(r - 1)]));
+  else
+    runtime::seed_everything(rank_seed(static_cast<uint64_t>(cfg_.run.seed), r) + static_cast<uint64_t>(state_.step));
+  if (state_.world_size != dist::world())
+    log::info("train", "checkpoint written by {} process(es), resumed by {}: the data order is the same; ranks "
+              "without a saved stream start fresh ones", state_.world_size, dist::world());
   const Json saved = read_checkpoint_config(checkpoint);
   for (const auto& d : json_differences(saved, resolved_)) log::warn("train", "config differs from checkpoint: {}", d);
   metrics_.truncate_after(state_.step);
@@ -107,9 +129,17 @@ void Trainer::resume(const std::string& checkpoint) {
 std::string Trainer::save(const std::string& reason) {
   state_.kind = task_.kind();
   state_.stage = cfg_.train.stage;
-  state_.rng = runtime::base64_encode(runtime::rng_state());
+  // Every rank's stream goes into the checkpoint (a collective: every rank saves at the same steps).
+  const auto rngs = dist::all_gather_strings(runtime::base64_encode(runtime::rng_state()));
+  state_.rng = rngs[0];
+  state_.world_size = dist::world();
+  state_.rank_rngs.assign(rngs.begin() + 1, rngs.end());
   state_.reason = reason;
   state_.task = task_.state();
+  if (!dist::is_main()) {
+    last_saved_step_ = state_.step;
+    return fs::join(fs::join(cfg_.run.out_dir, "checkpoints"), CheckpointStore::name_for(state_.step));
+  }
   const std::string path = store_.save(state_, resolved_, [&](const std::string& dir) {
     save_module(task_.module(), fs::join(dir, "model.pt"));
     torch::serialize::OutputArchive archive;
@@ -129,13 +159,26 @@ Metrics Trainer::validate() {
   const std::string saved_rng = runtime::rng_state();
   runtime::seed_everything(static_cast<uint64_t>(cfg_.run.seed) * 7919u + 17u);
   Metrics m;
+  int64_t items = 1;
   {
     torch::NoGradGuard no_grad;
     task_.module().eval();
     m = task_.validate();
+    items = task_.validation_items();
     task_.module().train();
   }
   runtime::set_rng_state(saved_rng);
+  if (dist::active()) {
+    // The item-weighted mean of each metric over the ranks' shards (in key order, the same on every rank).
+    std::vector<double> v;
+    for (const auto& kv : m) v.push_back(items > 0 ? kv.second * static_cast<double>(items) : 0.0);
+    v.push_back(static_cast<double>(items));
+    auto t = torch::tensor(v, torch::kDouble);
+    dist::all_reduce_sum(t);
+    const auto a = t.accessor<double, 1>();
+    size_t i = 0;
+    for (auto& kv : m) kv.second = a[static_cast<int64_t>(i++)] / std::max(1.0, a[static_cast<int64_t>(v.size() - 1)]);
+  }
   std::string line;
   for (const auto& [name, value] : m) {
     line += fmt::format(" : {} {:.5g}", name, value);
@@ -170,16 +213,34 @@ Metrics Trainer::validate() {
 // ----- the phases of run()
 
 int64_t Trainer::start(TrainResult& result) {
-  store_.clean_temporaries();
-  fs::write_file_atomic(fs::join(cfg_.run.out_dir, "config.json"), resolved_.dump(2) + "\n");
-  if (auto latest = store_.latest()) {
+  if (dist::is_main()) {
+    store_.clean_temporaries();
+    fs::write_file_atomic(fs::join(cfg_.run.out_dir, "config.json"), resolved_.dump(2) + "\n");
+  }
+  const auto latest = store_.latest();
+  if (dist::active()) {
+    // Every rank must resume from the same checkpoint: the run directory is on a filesystem they share.
+    const auto seen = dist::all_gather_strings(latest.value_or("none"));
+    for (size_t r = 1; r < seen.size(); ++r)
+      if (seen[r] != seen[0])
+        throw UserError(fmt::format("run.out_dir = {}: rank 0 sees checkpoint {} and rank {} sees {}; every rank "
+                                    "must see the same run directory (a shared filesystem)",
+                                    quote(cfg_.run.out_dir), seen[0], r, seen[r]));
+  }
+  if (latest) {
     resume(*latest);
     result.resumed_from = state_.step;
   } else {
     state_ = CheckpointState{};
     if (fs::exists(metrics_.path())) metrics_.truncate_after(-1);
-    // The training stream (dropout, sampling) is a function of the seed alone, whatever ran before.
-    runtime::seed_everything(static_cast<uint64_t>(cfg_.run.seed) + 1);
+    // The training stream (dropout, sampling) is a function of the seed (and rank) alone, whatever ran before.
+    runtime::seed_everything(rank_seed(static_cast<uint64_t>(cfg_.run.seed), dist::rank()));
+  }
+  if (dist::active()) {
+    // One start for all: rank 0's parameters and buffers (equal already when every rank built alike).
+    std::vector<torch::Tensor> state = task_.module().parameters();
+    for (const auto& b : task_.module().buffers()) state.push_back(b);
+    broadcast_module_state(state);
   }
   const int64_t per_epoch = task_.steps_per_epoch();
   if (per_epoch <= 0) throw UserError("model kind '" + task_.kind() + "': the training split yields no batches");
@@ -187,6 +248,10 @@ int64_t Trainer::start(TrainResult& result) {
   for (const auto& p : task_.trainable_parameters()) parameters += p.numel();
   log::info("train", "{}: model kind {}, {} parameters, {} steps/epoch, steps {} -> {}", cfg_.run.name, task_.kind(),
             parameters, per_epoch, state_.step, cfg_.train.max_steps);
+  if (sync_)
+    log::info("dist", "data parallel over {} processes: every global batch split in {}, gradients averaged in {} "
+              "bucket(s) of up to {:g} MB ({:.1f} MB per step)", dist::world(), dist::world(), sync_->buckets(),
+              cfg_.run.distributed.bucket_mb, sync_->bytes() / 1048576.0);
   return per_epoch;
 }
 
@@ -198,62 +263,78 @@ Trainer::Step Trainer::step(double lr) {
   for (auto& p : task_.trainable_parameters()) p.mutable_grad() = torch::Tensor();
   Step out;
   out.losses = task_.step(state_.step_in_epoch);
-  out.loss = out.losses.total.item<double>();
+  if (sync_) sync_->prepare(out.losses.total);
+  out.losses.total.backward();
+  if (sync_) sync_->finish();
+  // One host transfer per step: the loss (summed over ranks), a stop asked on any rank, the gradient norm.
+  auto shared = torch::stack({out.losses.total.detach().to(torch::kDouble).reshape({}),
+                              torch::full({}, static_cast<double>(runtime::stop_requested()),
+                                          torch::TensorOptions().dtype(torch::kDouble).device(runtime::device()))});
+  dist::all_reduce_sum(shared);
+  const auto host = torch::cat({shared, gradient_norm().reshape({1})}).cpu();
+  const auto h = host.accessor<double, 1>();
+  out.loss = h[0] / dist::world();
+  out.stop_signal = h[1] > 0 ? (runtime::stop_requested() ? runtime::stop_requested() : SIGTERM) : 0;
+  out.grad_norm = h[2];
   if (!std::isfinite(out.loss)) {
     const auto latest = store_.latest();
     throw DivergedError(fmt::format("non-finite loss ({}) at step {} (epoch {}); the step was not applied; last "
                                     "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
                                     out.loss, state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
   }
-  out.losses.total.backward();
-  out.grad_norm = clip_gradients();
+  if (!std::isfinite(out.grad_norm)) throw_diverged_gradients(out.grad_norm);
+  const double clip = cfg_.train.grad_clip;
+  if (clip > 0 && out.grad_norm > clip) {
+    const double scale = clip / (out.grad_norm + 1e-6);
+    for (auto& p : task_.trainable_parameters())
+      if (p.grad().defined()) p.mutable_grad().mul_(scale);
+  }
   optimizer_->step();
   ++state_.step;
   ++state_.step_in_epoch;
   return out;
 }
 
-double Trainer::clip_gradients() {
-  // The global gradient norm from per-parameter norms summed in double (a float sum of squares overflows
-  // long before the gradients do), then clipped to train.grad_clip.
-  double grad_norm = 0.0;
+torch::Tensor Trainer::gradient_norm() {
+  // The global gradient norm, from per-parameter norms summed in double (a float sum of squares overflows long
+  // before the gradients do), on the device: no host copy per parameter.
+  std::vector<torch::Tensor> norms;
+  for (auto& p : task_.trainable_parameters())
+    if (p.grad().defined()) norms.push_back(p.grad().norm().to(torch::kDouble));
+  if (norms.empty()) return torch::zeros({}, torch::TensorOptions().dtype(torch::kDouble).device(runtime::device()));
+  return torch::stack(norms).pow(2).sum().sqrt();
+}
+
+void Trainer::throw_diverged_gradients(double grad_norm) {
+  // Name the parameters with the largest (or non-finite) gradients: that is where to look.
+  std::unordered_map<const void*, std::string> names;
+  for (const auto& item : task_.module().named_parameters()) names[item.value().unsafeGetTensorImpl()] = item.key();
   std::vector<std::pair<double, torch::Tensor>> norms;
-  for (auto& p : task_.trainable_parameters()) {
-    if (!p.grad().defined()) continue;
-    const double n = p.grad().norm().item<double>();
-    norms.emplace_back(n, p);
-    grad_norm += n * n;
+  for (auto& p : task_.trainable_parameters())
+    if (p.grad().defined()) norms.emplace_back(p.grad().norm().item<double>(), p);
+  std::stable_sort(norms.begin(), norms.end(), [](const auto& a, const auto& b) {
+    return !std::isfinite(a.first) ? std::isfinite(b.first) : std::isfinite(b.first) && a.first > b.first;
+  });
+  std::string worst;
+  for (size_t i = 0; i < std::min<size_t>(3, norms.size()); ++i) {
+    const auto it = names.find(norms[i].second.unsafeGetTensorImpl());
+    worst += fmt::format("{}{} {:.3g}", i ? ", " : "", it == names.end() ? "?" : it->second, norms[i].first);
   }
-  grad_norm = std::sqrt(grad_norm);
-  if (!std::isfinite(grad_norm)) {
-    // Name the parameters with the largest (or non-finite) gradients: that is where to look.
-    std::unordered_map<const void*, std::string> names;
-    for (const auto& item : task_.module().named_parameters()) names[item.value().unsafeGetTensorImpl()] = item.key();
-    std::stable_sort(norms.begin(), norms.end(), [](const auto& a, const auto& b) {
-      return !std::isfinite(a.first) ? std::isfinite(b.first) : std::isfinite(b.first) && a.first > b.first;
-    });
-    std::string worst;
-    for (size_t i = 0; i < std::min<size_t>(3, norms.size()); ++i) {
-      const auto it = names.find(norms[i].second.unsafeGetTensorImpl());
-      worst += fmt::format("{}{} {:.3g}", i ? ", " : "", it == names.end() ? "?" : it->second, norms[i].first);
-    }
-    const auto latest = store_.latest();
-    throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}; largest: {}); the step was not "
-                                    "applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
-                                    "train.grad_clip",
-                                    state_.step + 1, state_.epoch, worst, latest ? *latest : std::string("none")));
-  }
-  const double clip = cfg_.train.grad_clip;
-  if (clip > 0 && grad_norm > clip) {
-    const double scale = clip / (grad_norm + 1e-6);
-    for (auto& [n, p] : norms) p.mutable_grad().mul_(scale);
-  }
-  return grad_norm;
+  const auto latest = store_.latest();
+  throw DivergedError(fmt::format("non-finite gradient norm ({}) at step {} (epoch {}; largest: {}); the step was "
+                                  "not applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
+                                  "train.grad_clip",
+                                  grad_norm, state_.step + 1, state_.epoch, worst,
+                                  latest ? *latest : std::string("none")));
 }
 
 void Trainer::Interval::add(const Step& s) {
-  sums["loss"] += s.loss;
-  for (const auto& [name, value] : s.losses.parts) sums[name] += value.item<double>();
+  loss_sum += s.loss;
+  for (const auto& [name, value] : s.losses.parts) {
+    auto& sum = part_sums[name];
+    const auto v = value.detach().to(torch::kDouble).reshape({});
+    sum = sum.defined() ? sum + v : v;
+  }
   ++count;
 }
 
@@ -262,22 +343,40 @@ void Trainer::log_interval(Interval& interval, double lr, double grad_norm, Trai
   const auto now = std::chrono::steady_clock::now();
   const double secs = std::chrono::duration<double>(now - interval.started).count();
   interval.started = now;
-  const double mean_loss = interval.sums["loss"] / interval.count;
+  const double mean_loss = interval.loss_sum / interval.count;
   if (interval.first) result.first_loss = mean_loss;
   interval.first = false;
   result.last_loss = mean_loss;
-  for (const auto& [name, sum] : interval.sums)
-    metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, sum / interval.count);
+  // The parts come to the host once per interval, averaged over the ranks (every rank logs at the same steps).
+  std::map<std::string, double> means{{"loss", mean_loss}};
+  if (!interval.part_sums.empty()) {
+    std::vector<torch::Tensor> sums;
+    for (const auto& kv : interval.part_sums) sums.push_back(kv.second);
+    auto all = torch::stack(sums);
+    dist::all_reduce_sum(all);
+    const auto host = all.cpu();
+    size_t i = 0;
+    for (const auto& kv : interval.part_sums)
+      means[kv.first] = host[static_cast<int64_t>(i++)].item<double>() / interval.count / dist::world();
+  }
+  for (const auto& [name, mean] : means) metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, mean);
   metrics_.write(state_.step, state_.epoch, t.stage, "train/lr", lr);
   metrics_.write(state_.step, state_.epoch, t.stage, "train/grad_norm", grad_norm);
-  log::info("train", "Ep. {} : Up. {}{} : lr {:.3g} : {:.1f} steps/s", state_.epoch, state_.step,
-            format_losses(interval.sums, interval.count), lr, interval.count / std::max(1e-9, secs));
-  interval.sums.clear();
+  std::string sync;
+  if (sync_) {
+    const double ms = 1000.0 * sync_->wait_seconds() / interval.count;
+    metrics_.write(state_.step, state_.epoch, t.stage, "train/allreduce_wait_ms", ms);
+    sync = fmt::format(" : all-reduce wait {:.1f} ms/step", ms);
+  }
+  log::info("train", "Ep. {} : Up. {}{} : lr {:.3g} : {:.1f} steps/s{}", state_.epoch, state_.step,
+            format_losses(means), lr, interval.count / std::max(1e-9, secs), sync);
+  interval.loss_sum = 0.0;
+  interval.part_sums.clear();
   interval.count = 0;
 }
 
-void Trainer::stop_if_asked(Progress& progress) {
-  const int sig = runtime::stop_requested();
+void Trainer::stop_if_asked(Progress& progress, int sig) {
+  // `sig` was agreed by every rank in the step, so all of them stop at the same step.
   if (!sig) return;
   progress.finish();
   const std::string path = last_saved_step_ == state_.step ? store_.latest().value_or("") : save(signal_name(sig));
@@ -290,16 +389,19 @@ void Trainer::stop_if_asked(Progress& progress) {
 
 void Trainer::finish(const Interval& interval, bool validated_now, TrainResult& result) {
   if (interval.count > 0) {
-    const double mean_loss = interval.sums.at("loss") / interval.count;
+    const double mean_loss = interval.loss_sum / interval.count;
     if (interval.first) result.first_loss = mean_loss;
     result.last_loss = mean_loss;
   }
   if (!validated_now) result.last_validation = validate();
-  if (last_saved_step_ != state_.step || !store_.latest())
+  // Decided on what every rank knows alike (not on the filesystem, which rank 0 may be writing to just now).
+  if (last_saved_step_ != state_.step)
     result.last_checkpoint = save("final");
   else
-    result.last_checkpoint = store_.latest().value_or("");
+    result.last_checkpoint = dist::is_main() ? store_.latest().value_or("") : std::string();
   result.steps = state_.step;
+  // No rank leaves before rank 0's final checkpoint is in place (a later stage reads it at once).
+  dist::barrier();
   log::info("train", "done: {} steps, checkpoint {}", state_.step, result.last_checkpoint);
 }
 
@@ -352,7 +454,7 @@ TrainResult Trainer::run() {
     }
     if (t.checkpoint_every > 0 && state_.step % t.checkpoint_every == 0 && last_saved_step_ != state_.step)
       result.last_checkpoint = save("periodic");
-    stop_if_asked(progress);
+    stop_if_asked(progress, s.stop_signal);
   }
   progress.finish(fmt::format("loss {:.4g}", result.last_loss));
   finish(interval, validated_now, result);

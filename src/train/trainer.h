@@ -18,6 +18,7 @@
 
 namespace ude2 {
 
+class GradientSync;
 class Progress;
 
 struct TrainResult {
@@ -56,12 +57,14 @@ class Trainer {
   // One optimizer step's outcome.
   struct Step {
     Losses losses;
-    double loss = 0.0;       // losses.total
+    double loss = 0.0;       // losses.total (the mean over ranks)
     double grad_norm = 0.0;  // before clipping
+    int stop_signal = 0;     // SIGINT/SIGTERM asked on any rank (0: none)
   };
-  // The losses summed over a logging interval.
+  // The losses summed over a logging interval (the parts stay on the device until it is logged).
   struct Interval {
-    std::map<std::string, double> sums;
+    double loss_sum = 0.0;
+    std::map<std::string, torch::Tensor> part_sums;
     int64_t count = 0;
     bool first = true;  // the first interval of this call
     std::chrono::steady_clock::time_point started;
@@ -72,9 +75,10 @@ class Trainer {
   // lines and metrics; a checkpoint and InterruptedError on SIGINT / SIGTERM; the final validation and checkpoint.
   int64_t start(TrainResult& result);
   Step step(double lr);
-  double clip_gradients();
+  torch::Tensor gradient_norm();
+  [[noreturn]] void throw_diverged_gradients(double grad_norm);
   void log_interval(Interval& interval, double lr, double grad_norm, TrainResult& result);
-  void stop_if_asked(Progress& progress);
+  void stop_if_asked(Progress& progress, int signal);
   void finish(const Interval& interval, bool validated_now, TrainResult& result);
 
   void build_optimizer();
@@ -91,6 +95,7 @@ class Trainer {
   MetricsLog metrics_;
   CheckpointState state_;
   int64_t last_saved_step_ = -1;
+  std::unique_ptr<GradientSync> sync_;  // data parallel runs only
 };
 
 

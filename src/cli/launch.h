@@ -1,0 +1,20 @@
+// ude2-train --nproc N: start N local workers of this very command, torchrun style (RANK, WORLD_SIZE,
+// LOCAL_RANK, LOCAL_WORLD_SIZE, MASTER_ADDR, MASTER_PORT in their environment), and supervise them.
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace ude2::cli {
+
+// The arguments without "--nproc N" / "--nproc=N".
+std::vector<std::string> without_nproc(int argc, char** argv);
+
+// Run `args` (args[0] is replaced by this executable) as `nproc` workers on this machine. Output goes where
+// this process's goes. SIGTERM is passed on (SIGINT from a terminal reaches them as a group already). When
+// one worker fails, the others get `grace_s` seconds to fail on their own (their collectives time out or see
+// the closed sockets), then SIGKILL. Returns the first failing worker's status (128 + signal when one was
+// killed), else 0.
+int launch_local(int nproc, const std::vector<std::string>& args, double grace_s);
+
+}  // namespace ude2::cli
