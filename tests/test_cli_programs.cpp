@@ -152,3 +152,25 @@ TEST_CASE("SIGINT to ude2-train saves a checkpoint and exits 130; the same comma
   CHECK(again.status == 0);
   CHECK_THAT(again.output, Contains("resumed from") && Contains("(10 this run)"));
 }
+
+TEST_CASE("a second trainer on a run directory in use exits 2 naming the process that holds it", "[cli][errors]") {
+  test::TempDir dir("cli-lock");
+  const std::string args = "--config configs/examples/regression.json --set run.threads=1 --set train.log_every=50 "
+                           "--set train.max_steps=100000000 --set train.validate_every=0 "
+                           "--set train.checkpoint_every=0 --set run.out_dir=" + dir.file("run");
+  const std::string exe = test::program("ude2-train");
+  const auto r = test::run_command(
+      exe + " " + args + " > " + dir.file("first.log") + " 2>&1 & p=$!; for i in $(seq 100); do grep -q 'Up. 50 ' " +
+      dir.file("run/train.log") + " 2>/dev/null && break; sleep 0.1; done; " + exe + " " + args +
+      " 2>&1; s=$?; kill -TERM $p; wait $p; echo \"second=$s first=$? pid=$p\"");
+  INFO(r.output);
+  const std::string pid = r.output.substr(r.output.find("pid=") + 4, r.output.find_last_not_of("\n") - r.output.find("pid=") - 3);
+  CHECK_THAT(r.output, Contains("second=2 first=143"));
+  CHECK_THAT(r.output, Contains("error: " + dir.file("run/.lock") + ": run directory '" + dir.file("run") +
+                                  "' is in use by process " + pid + " (ude2-train); wait for it to finish"));
+  // The second wrote nothing: the log has one start line, the first one's.
+  const std::string log = fs::read_file(dir.file("run/train.log"));
+  size_t starts = 0;
+  for (size_t at = log.find("model kind mlp_regression"); at != std::string::npos; at = log.find("model kind mlp_regression", at + 1)) ++starts;
+  CHECK(starts == 1);
+}

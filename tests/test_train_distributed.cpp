@@ -122,6 +122,20 @@ TEST_CASE("a checkpoint resumes at another world size: 1 -> 2 and 2 -> 1", "[dis
   CHECK(state.rank_rngs.size() == 1);
 }
 
+TEST_CASE("resuming at the same world size is exact, dropout streams of every rank included", "[distributed]") {
+  test::TempDir dir("dist-exact");
+  const std::string dropout = "--set model.dropout=0.1";
+  REQUIRE(train("--nproc 2 " + regression(dir.file("straight"), 120, dropout)).status == 0);
+  REQUIRE(train("--nproc 2 " + regression(dir.file("resumed"), 60, dropout)).status == 0);
+  const auto r = train("--nproc 2 " + regression(dir.file("resumed"), 120, dropout));
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("trained 120 steps (60 this run)"));
+  const auto [diff, n] = max_difference(final_model(dir.file("straight")), final_model(dir.file("resumed")));
+  CHECK(n == 6);
+  CHECK(diff == 0.0);
+}
+
 TEST_CASE("a tokenizer trains alike on 1 and 2 ranks: data init, usage counts and re-initialisation are shared",
           "[distributed]") {
   test::TempDir dir("dist-tokenizer");

@@ -122,9 +122,12 @@ int launch_local(int nproc, const std::vector<std::string>& args, double grace_s
       const int code = status_of(st);
       if (code != 0 && first_failure == 0) {
         first_failure = code;
-        if (running > 0) {
+        const bool stopped = code == 128 + SIGINT || code == 128 + SIGTERM;  // asked to stop: they all are
+        if (running > 0 && !stopped) {
           std::cerr << "error: ude2-train --nproc: rank " << r << " exited with status " << code
                     << "; waiting up to " << grace_s << " s for the other ranks\n";
+        }
+        if (running > 0) {
           deadline = std::chrono::steady_clock::now() +
                      std::chrono::milliseconds(static_cast<int64_t>(grace_s * 1000));
         }

@@ -46,6 +46,7 @@ int main(int argc, char** argv) {
     // What this run needs and lacks (tokenizers, priors, earlier stages) is trained first, in this process.
     const auto trained = skip_needs ? std::vector<std::string>() : ude2::build_needs(e.cfg, args.config);
     if (needs_only) {
+      if (!ude2::dist::is_main()) return 0;  // rank 0 reports for the job
       std::cout << "needs of " << args.config << ": " << (trained.empty() ? "all finished" : "trained");
       for (const auto& t : trained) std::cout << " " << t;
       std::cout << "\n";

@@ -1,5 +1,7 @@
 #include "core/fs.h"
 
+#include <fcntl.h>
+#include <sys/file.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -92,6 +94,41 @@ std::string parent_dir(const std::string& path) { return stdfs::path(path).paren
 std::string join(const std::string& a, const std::string& b) {
   if (a.empty()) return b;
   return (stdfs::path(a) / b).string();
+}
+
+ExclusiveLock::ExclusiveLock(const std::string& path, const std::string& what, bool wait) {
+  fd_ = ::open(path.c_str(), O_CREAT | O_RDWR | O_CLOEXEC, 0644);
+  if (fd_ < 0) throw UserError(path + ": cannot create the lock file: " + std::strerror(errno));
+  if (::flock(fd_, LOCK_EX | (wait ? 0 : LOCK_NB)) != 0) {
+    const int err = errno;
+    std::string holder;
+    char buf[512];
+    const ssize_t n = ::pread(fd_, buf, sizeof buf - 1, 0);
+    if (n > 0) holder.assign(buf, static_cast<size_t>(n));
+    while (!holder.empty() && (holder.back() == '\n' || holder.back() == ' ')) holder.pop_back();
+    ::close(fd_);
+    fd_ = -1;
+    if (err == EWOULDBLOCK)
+      throw UserError(path + ": " + what + " is in use by process " + (holder.empty() ? "(unknown)" : holder) +
+                      "; wait for it to finish or use another one");
+    throw UserError(path + ": cannot lock: " + std::strerror(err));
+  }
+  // Who holds it, for the message of the next one that tries.
+  std::string cmd;
+  std::ifstream in("/proc/self/cmdline", std::ios::binary);
+  std::getline(in, cmd, '\0');
+  const std::string me = std::to_string(::getpid()) + " (" + cmd.substr(cmd.rfind('/') + 1) + ")\n";
+  if (::ftruncate(fd_, 0) == 0 && ::pwrite(fd_, me.data(), me.size(), 0) < 0) {
+    // the lock holds without its note
+  }
+}
+
+ExclusiveLock::~ExclusiveLock() { release(); }
+
+void ExclusiveLock::release() {
+  if (fd_ < 0) return;
+  ::close(fd_);  // closing the last descriptor releases the flock
+  fd_ = -1;
 }
 
 }  // namespace ude2::fs

@@ -21,6 +21,21 @@ bool exists(const std::string& path);
 bool is_directory(const std::string& path);
 void make_directories(const std::string& path);
 
+// An exclusive advisory lock (flock) on the file `path` (created if missing), held until destruction or release;
+// the holder's pid and command line are written into it. wait = false: a UserError when another process holds
+// it, "<path>: <what> is in use by process <pid> (<command>)"; wait = true: block until it is free.
+class ExclusiveLock {
+ public:
+  ExclusiveLock(const std::string& path, const std::string& what, bool wait);
+  ~ExclusiveLock();
+  ExclusiveLock(const ExclusiveLock&) = delete;
+  ExclusiveLock& operator=(const ExclusiveLock&) = delete;
+  void release();
+
+ private:
+  int fd_ = -1;
+};
+
 // Directory part of a path ("" for a bare file name) and path joining.
 std::string parent_dir(const std::string& path);
 std::string join(const std::string& a, const std::string& b);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <memory>
 #include <regex>
 #include <sstream>
 
@@ -529,12 +530,25 @@ class SynthDataset : public Dataset {
   SynthDataset(const DatasetOptions& o, const std::string& where) {
     if (o.root.empty()) throw UserError(where + ".root: missing; expected the synthetic world's folder");
     std::vector<std::string> domains = o.domains.empty() ? std::vector<std::string>{"text", "music", "speech"} : o.domains;
-    if (!fs::is_directory(o.root)) {
-      log::info("data", "synth: {} is missing; generating the synthetic world there (default sizes, seed 1)", o.root);
-      synth::SynthOptions so;
-      so.out = o.root;
-      so.domains = domains;
-      synth::write_synth_world(so);
+    {
+      // One process generates it; the others (the ranks of a data parallel job, or a second job) wait on the
+      // lock until it is complete (the folder appears before its files do). A read-only world needs no lock.
+      const std::string parent = fs::parent_dir(o.root);
+      std::unique_ptr<fs::ExclusiveLock> lock;
+      try {
+        if (!parent.empty() && !fs::is_directory(o.root)) fs::make_directories(parent);
+        lock = std::make_unique<fs::ExclusiveLock>(o.root + ".lock", "the synthetic world", /*wait=*/true);
+      } catch (const UserError&) {
+        if (!fs::is_directory(o.root)) throw;
+      }
+      if (!fs::is_directory(o.root)) {
+        log::info("data", "synth: {} is missing; generating the synthetic world there (default sizes, seed 1)",
+                  o.root);
+        synth::SynthOptions so;
+        so.out = o.root;
+        so.domains = domains;
+        synth::write_synth_world(so);
+      }
     }
     for (const auto& d : domains) {
       DatasetOptions sub = o;

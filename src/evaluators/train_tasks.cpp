@@ -17,6 +17,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "core/runtime.h"
 #include "data/split.h"
 #include "data/windows.h"
 #include "evaluators/evaluator_models.h"
@@ -202,7 +203,9 @@ class EvaluatorTask : public Task {
       x[r].narrow(0, 0, k.length).copy_(clips[static_cast<size_t>(k.clip)].features.narrow(0, k.begin, k.length));
       mask[r].narrow(0, 0, k.length).fill_(true);
     }
-    return {vae_->normalize(x) * mask.unsqueeze(-1).to(torch::kFloat), mask};
+    // On the run's device (normalize() moves x to its statistics' device, the mask follows).
+    const auto m = mask.to(runtime::device());
+    return {vae_->normalize(x) * m.unsqueeze(-1).to(torch::kFloat), m};
   }
 
   void prepare_tuning(const std::vector<torch::Tensor>& tuned, double multiplier) {

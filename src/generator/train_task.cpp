@@ -410,8 +410,9 @@ Batch make_batch(UnifiedModel& model, const DomainItems& dom, const std::vector<
   for (const auto& part : model->generator->parts(dom.domain)) {
     const auto v = model->generator->vocabulary(part, dom.domain);
     const auto tf = v.teacher_forcing(ids.at(part), /*add_eos=*/!dom.windows);
-    b.input[part] = tf.input;
-    b.target[part] = tf.target;
+    // On the device of the encoded condition (the model's: run.device).
+    b.input[part] = tf.input.to(b.condition.states.device());
+    b.target[part] = tf.target.to(b.condition.states.device());
   }
   return b;
 }
@@ -424,7 +425,8 @@ Losses GeneratorTask::step(int64_t index) {
   Batch b = make_batch(model_, dom, dom.train, rows, -1);
   const auto out = model_->generator->forward(b.condition, b.input);
   torch::Tensor e_m;
-  if (dom.train_prior.defined()) e_m = dom.train_prior.index_select(0, torch::tensor(rows, torch::kLong));
+  if (dom.train_prior.defined())
+    e_m = dom.train_prior.index_select(0, torch::tensor(rows, torch::kLong)).to(b.condition.states.device());
   const auto l = model_->generator->losses(out, b.target, e_m);
   Losses losses;
   losses.total = l.total;

@@ -60,8 +60,21 @@ std::vector<std::string> json_differences(const Json& a, const Json& b, size_t l
 Trainer::Trainer(ExperimentConfig cfg, Json resolved, Task& task)
     : cfg_(std::move(cfg)), resolved_(std::move(resolved)), task_(task), store_(cfg_.run.out_dir) {
   // Rank 0 writes the run directory; the other ranks read its checkpoints.
+  // One process owns a run directory: a second trainer on it stops here, before it writes anything (every
+  // rank of a data parallel job with the same message).
+  std::string taken;
   if (dist::is_main()) {
     fs::make_directories(cfg_.run.out_dir);
+    try {
+      lock_ = std::make_unique<fs::ExclusiveLock>(fs::join(cfg_.run.out_dir, ".lock"),
+                                                  "run directory " + quote(cfg_.run.out_dir), /*wait=*/false);
+    } catch (const UserError& e) {
+      taken = e.what();
+    }
+  }
+  if (dist::active()) taken = dist::all_gather_strings(taken)[0];
+  if (!taken.empty()) throw UserError(taken);
+  if (dist::is_main()) {
     metrics_ = MetricsLog(fs::join(cfg_.run.out_dir, "metrics.jsonl"));
     log::add_file(fs::join(cfg_.run.out_dir, "train.log"));
   }
@@ -282,7 +295,7 @@ Trainer::Step Trainer::step(double lr) {
                                     "good checkpoint: {}; try a lower train.optimizer.lr or set train.grad_clip",
                                     out.loss, state_.step + 1, state_.epoch, latest ? *latest : std::string("none")));
   }
-  if (!std::isfinite(out.grad_norm)) throw_diverged_gradients(out.grad_norm);
+  if (!std::isfinite(out.grad_norm)) throw_diverged_gradients();
   const double clip = cfg_.train.grad_clip;
   if (clip > 0 && out.grad_norm > clip) {
     const double scale = clip / (out.grad_norm + 1e-6);
@@ -305,7 +318,7 @@ torch::Tensor Trainer::gradient_norm() {
   return torch::stack(norms).pow(2).sum().sqrt();
 }
 
-void Trainer::throw_diverged_gradients(double grad_norm) {
+void Trainer::throw_diverged_gradients() {
   // Name the parameters with the largest (or non-finite) gradients: that is where to look.
   std::unordered_map<const void*, std::string> names;
   for (const auto& item : task_.module().named_parameters()) names[item.value().unsafeGetTensorImpl()] = item.key();
@@ -321,11 +334,10 @@ void Trainer::throw_diverged_gradients(double grad_norm) {
     worst += fmt::format("{}{} {:.3g}", i ? ", " : "", it == names.end() ? "?" : it->second, norms[i].first);
   }
   const auto latest = store_.latest();
-  throw DivergedError(fmt::format("non-finite gradient norm ({}) at step {} (epoch {}; largest: {}); the step was "
-                                  "not applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
+  throw DivergedError(fmt::format("non-finite gradient norm at step {} (epoch {}; largest: {}); the step was not "
+                                  "applied; last good checkpoint: {}; try a lower train.optimizer.lr or set "
                                   "train.grad_clip",
-                                  grad_norm, state_.step + 1, state_.epoch, worst,
-                                  latest ? *latest : std::string("none")));
+                                  state_.step + 1, state_.epoch, worst, latest ? *latest : std::string("none")));
 }
 
 void Trainer::Interval::add(const Step& s) {
@@ -454,7 +466,8 @@ TrainResult Trainer::run() {
     }
     if (t.checkpoint_every > 0 && state_.step % t.checkpoint_every == 0 && last_saved_step_ != state_.step)
       result.last_checkpoint = save("periodic");
-    stop_if_asked(progress, s.stop_signal);
+    // Alone, a stop asked at any moment up to here; in a job, the stop every rank agreed on in the step.
+    stop_if_asked(progress, dist::active() ? s.stop_signal : runtime::stop_requested());
   }
   progress.finish(fmt::format("loss {:.4g}", result.last_loss));
   finish(interval, validated_now, result);

@@ -12,6 +12,7 @@
 #include <torch/optim/optimizer.h>
 
 #include "core/checkpoint.h"
+#include "core/fs.h"
 #include "core/metrics.h"
 #include "train/options.h"
 #include "train/task.h"
@@ -70,13 +71,14 @@ class Trainer {
     std::chrono::steady_clock::time_point started;
     void add(const Step& s);
   };
-  // The phases of run(): resume or start fresh (returns the steps per epoch); one step at `lr`; the gradient
-  // norm and clipping (a non-finite norm is a DivergedError naming the worst parameters); the interval's log
-  // lines and metrics; a checkpoint and InterruptedError on SIGINT / SIGTERM; the final validation and checkpoint.
+  // The phases of run(): resume or start fresh (returns the steps per epoch); one step at `lr` (forward, backward,
+  // the gradient average of a data parallel job, the global gradient norm on the device, clipping, Adam); a
+  // non-finite norm is a DivergedError naming the worst parameters; the interval's log lines and metrics; a
+  // checkpoint and InterruptedError on SIGINT / SIGTERM; the final validation and checkpoint.
   int64_t start(TrainResult& result);
   Step step(double lr);
   torch::Tensor gradient_norm();
-  [[noreturn]] void throw_diverged_gradients(double grad_norm);
+  [[noreturn]] void throw_diverged_gradients();
   void log_interval(Interval& interval, double lr, double grad_norm, TrainResult& result);
   void stop_if_asked(Progress& progress, int signal);
   void finish(const Interval& interval, bool validated_now, TrainResult& result);
@@ -96,6 +98,7 @@ class Trainer {
   CheckpointState state_;
   int64_t last_saved_step_ = -1;
   std::unique_ptr<GradientSync> sync_;  // data parallel runs only
+  std::unique_ptr<fs::ExclusiveLock> lock_;  // rank 0 owns the run directory while it trains
 };
 
 
