@@ -174,3 +174,20 @@ TEST_CASE("a second trainer on a run directory in use exits 2 naming the process
   for (size_t at = log.find("model kind mlp_regression"); at != std::string::npos; at = log.find("model kind mlp_regression", at + 1)) ++starts;
   CHECK(starts == 1);
 }
+
+TEST_CASE("a checkpoint whose generator state is short or not base64 stops the resume with exit 2", "[cli][errors]") {
+  test::TempDir dir("cli-rng");
+  const std::string args = "--config configs/examples/regression.json --set run.threads=1 --set train.validate_every=0 "
+                           "--set train.checkpoint_every=0 --set run.out_dir=" + dir.file("run");
+  REQUIRE(train(args + " --set train.max_steps=20").status == 0);
+  const std::string state = dir.file("run/checkpoints/step-00000020/state.json");
+  const Json good = Json::parse(fs::read_file(state));
+  for (const auto& [value, message] : std::vector<std::pair<std::string, std::string>>{
+           {"AAAA", "state.json: rng: not a generator state of this LibTorch (3 bytes; "},
+           {"!!", "state.json: rng: invalid base64 character"}}) {
+    Json j = good;
+    j["rng"] = value;
+    fs::write_file_atomic(state, j.dump());
+    check_user_error(train(args + " --set train.max_steps=40 --log-level error"), message);
+  }
+}

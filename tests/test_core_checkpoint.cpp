@@ -101,6 +101,31 @@ TEST_CASE("a newer checkpoint format is refused with a clear message", "[checkpo
   CHECK_THROWS_WITH(read_checkpoint_state(path), Contains("state.json: not a valid checkpoint state"));
 }
 
+TEST_CASE("every counter of state.json is range-checked, naming the field", "[checkpoint][errors]") {
+  test::TempDir dir("ckpt-ranges");
+  CheckpointStore store(dir.path());
+  auto s = state_at(30);
+  s.epoch = 2;
+  s.step_in_epoch = 5;
+  const std::string path = store.save(s, Json::object(), [](const std::string& d) { write_model(d, "x"); });
+  const Json good = Json::parse(fs::read_file(path + "/state.json"));
+  CHECK(read_checkpoint_state(path).step == 30);
+  const auto with = [&](const std::string& key, const Json& value) {
+    Json j = good;
+    j[key] = value;
+    fs::write_file_atomic(path + "/state.json", j.dump());
+    return test::error_of([&] { read_checkpoint_state(path); });
+  };
+  CHECK_THAT(with("step", 1000000000000000000LL), Contains("state.json: step = 1000000000000000000: expected 0 .. "));
+  CHECK_THAT(with("step", -4), Contains("step = -4"));
+  CHECK_THAT(with("epoch", -3), Contains("epoch = -3: expected 0 .. 30"));
+  CHECK_THAT(with("step_in_epoch", -1), Contains("step_in_epoch = -1: expected 0 .. 30"));
+  CHECK_THAT(with("best_step", 31), Contains("best_step = 31: expected -1 .. 30"));
+  CHECK_THAT(with("world_size", 0), Contains("world_size = 0"));
+  CHECK_THAT(with("world_size", 2), Contains("rank_rngs: 0 generator states for world_size 2; expected 1"));
+  CHECK_THAT(with("step", "ten"), Contains("malformed checkpoint state"));
+}
+
 TEST_CASE("resolve_checkpoint accepts checkpoint and run directories", "[checkpoint]") {
   test::TempDir dir("ckpt-resolve");
   CHECK_THROWS_WITH(resolve_checkpoint(dir.path() + "/nope"), Contains("no such checkpoint or run directory"));

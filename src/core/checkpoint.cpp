@@ -60,6 +60,22 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
   } catch (const Json::exception& e) {
     throw UserError(where + ": malformed checkpoint state: " + e.what());
   }
+  // Every counter within what a run can reach (10^12 steps is weeks at a million steps per second).
+  const auto range = [&](const char* key, int64_t v, int64_t lo, int64_t hi) {
+    if (v < lo || v > hi)
+      throw UserError(where + ": " + key + " = " + std::to_string(v) + ": expected " + std::to_string(lo) + " .. " +
+                      std::to_string(hi) + " (corrupt checkpoint state)");
+  };
+  constexpr int64_t kMaxSteps = 1000000000000LL;
+  range("step", s.step, 0, kMaxSteps);
+  range("epoch", s.epoch, 0, s.step);
+  range("step_in_epoch", s.step_in_epoch, 0, s.step);
+  range("best_step", s.best_step, -1, s.step);
+  range("world_size", s.world_size, 1, 65536);
+  if (static_cast<int64_t>(s.rank_rngs.size()) != s.world_size - 1)
+    throw UserError(where + ": rank_rngs: " + std::to_string(s.rank_rngs.size()) + " generator states for world_size " +
+                    std::to_string(s.world_size) + "; expected " + std::to_string(s.world_size - 1) +
+                    " (corrupt checkpoint state)");
   return s;
 }
 

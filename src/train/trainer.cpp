@@ -123,10 +123,21 @@ void Trainer::resume(const std::string& checkpoint) {
   // Each rank's stream where the checkpoint has it; a rank the writing job did not have starts a fresh one
   // (resuming at another world size changes the dropout draws, not the data order).
   const int r = dist::rank();
+  const auto restore = [&](const std::string& b64, const std::string& key) {
+    try {
+      runtime::set_rng_state(runtime::base64_decode(b64));
+    } catch (const UserError& e) {
+      throw UserError(fs::join(checkpoint, "state.json") + ": " + key + ": " + e.what());
+    } catch (const c10::Error& e) {
+      throw UserError(fs::join(checkpoint, "state.json") + ": " + key + ": not a generator state of this LibTorch (" +
+                      std::to_string(runtime::base64_decode(b64).size()) + " bytes; " +
+                      std::to_string(runtime::rng_state().size()) + " expected)");
+    }
+  };
   if (r == 0)
-    runtime::set_rng_state(runtime::base64_decode(state_.rng));
+    restore(state_.rng, "rng");
   else if (r < state_.world_size && static_cast<size_t>(r - 1) < state_.rank_rngs.size())
-    runtime::set_rng_state(runtime::base64_decode(state_.rank_rngs[static_cast<size_t>(r - 1)]));
+    restore(state_.rank_rngs[static_cast<size_t>(r - 1)], "rank_rngs[" + std::to_string(r - 1) + "]");
   else
     runtime::seed_everything(rank_seed(static_cast<uint64_t>(cfg_.run.seed), r) + static_cast<uint64_t>(state_.step));
   if (state_.world_size != dist::world())
