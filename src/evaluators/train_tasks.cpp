@@ -383,7 +383,7 @@ class TextMotionTask : public EvaluatorTask {
     const auto rec = masked_mse(net_->reconstruct(zm, mask), x, mask);
     const auto n = static_cast<int64_t>(global.size());
     const auto masked = (exclude.sum() - n).to(torch::kDouble) / static_cast<double>(n);
-    return {nce * static_cast<double>(shard_.world) + options_.recon_weight * rec,
+    return {nce + options_.recon_weight * rec,
             {{"nce", nce.detach()}, {"recon", rec.detach()}, {"false_neg", masked}}};
   }
 
@@ -515,9 +515,9 @@ class ClusterTask : public EvaluatorTask {
     auto total = options_.cluster_weight * (lm.clustering + la.clustering) + options_.ce_weight * (lm.cross_entropy + la.cross_entropy);
     Losses out;
     if (options_.pair_weight > 0) {
-      // The pairs of the whole global batch (see gather_batch_rows); the world size undoes the gradient average.
+      // The pairs of the whole global batch (see gather_batch_rows).
       const auto nce = info_nce(gather_batch_rows(zm), gather_batch_rows(za), options_.tau);
-      total = total + options_.pair_weight * static_cast<double>(shard_.world) * nce;
+      total = total + options_.pair_weight * nce;
       out.parts["nce"] = nce.detach();
     }
     out.total = total;

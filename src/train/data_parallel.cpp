@@ -197,7 +197,10 @@ torch::Tensor gather_batch_rows(const torch::Tensor& local) {
   int64_t before = 0;
   for (int r = 0; r < dist::rank(); ++r) before += counts[static_cast<size_t>(r)];
   const int64_t after = all.size(0) - before - local.size(0);
-  return torch::cat({all.narrow(0, 0, before), local, all.narrow(0, before + local.size(0), after)}, 0);
+  // This rank's rows with their value unchanged and their gradient times W (2x - x is x exactly for W = 2).
+  const double w = dist::world();
+  const auto live = local * w - local.detach() * (w - 1.0);
+  return torch::cat({all.narrow(0, 0, before), live, all.narrow(0, before + local.size(0), after)}, 0);
 }
 
 void broadcast_module_state(std::vector<torch::Tensor> tensors) {

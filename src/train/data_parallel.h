@@ -37,10 +37,10 @@ class GradientSync {
   std::unique_ptr<Impl> impl_;
 };
 
-// Every rank's rows of `local` in rank order, the gradient flowing into this rank's own rows only. A loss over
-// the whole global batch built from it (a contrastive loss, whose negatives are the other rows), multiplied by
-// the world size, gives after the gradient average exactly the gradient of one process on the whole batch:
-// (1/W) sum_r W dL/dz_r dz_r/dtheta = dL/dtheta. In a plain run it is `local` itself.
+// Every rank's rows of `local` in rank order, the gradient flowing into this rank's own rows only, scaled by the
+// world size W. A loss over the whole global batch built from it (a contrastive loss, whose negatives are the
+// other rows) then has the one-process value on every rank, and after the gradient average exactly the gradient
+// of one process on the whole batch: (1/W) sum_r W dL/dz_r dz_r/dtheta = dL/dtheta. In a plain run it is `local`.
 torch::Tensor gather_batch_rows(const torch::Tensor& local);
 
 // Rank 0's parameters and buffers to every rank (a start that does not depend on every rank seeding alike).
