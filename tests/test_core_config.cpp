@@ -1,7 +1,9 @@
 #include <catch2/catch.hpp>
 
 #include "cli/kinds.h"
+#include "core/checkpoint.h"
 #include "core/config.h"
+#include "core/fs.h"
 #include "helpers.h"
 #include "train/options.h"
 #include "train/task.h"
@@ -184,4 +186,33 @@ TEST_CASE("a renamed key: the old name still reads, both names at once is an err
              Contains("ff") && Contains("the old name of ff_dim, which is also set"));
   CHECK_THAT(error_of([&] { parse_text(R"({"ff": 0})"); }), Contains("ff_dim"));  // rules apply to the old name too
   CHECK(config::to_json(parse_text(R"({"ff": 64})")) == Json{{"ff_dim", 64}});   // written under the new name
+}
+
+TEST_CASE("JSON nested deeper than 128 levels is refused before parsing, in files, --set and checkpoints",
+          "[config][errors]") {
+  test::TempDir dir("config-deep");
+  const auto nested = [](int depth, const std::string& open, const std::string& close, const std::string& inner) {
+    std::string s;
+    for (int i = 0; i < depth; ++i) s += open;
+    s += inner;
+    for (int i = 0; i < depth; ++i) s += close;
+    return s;
+  };
+  // 100,000 levels overflowed the stack (exit 139) in nlohmann's recursive parser.
+  const std::string arrays = dir.write("arrays.json", "{\"run\":\n {\"name\": " + nested(100000, "[", "]", "") + "}}");
+  CHECK(error_of([&] { config::load(arrays); }) == arrays + ": line 2: JSON nested deeper than 128 levels");
+  const std::string objects = dir.write("objects.json", "{\"run\": " + nested(100000, "{\"a\":", "}", "1") + "}");
+  CHECK_THAT(error_of([&] { config::load(objects); }), Contains("objects.json: line 1: JSON nested deeper than 128"));
+  // Brackets inside strings do not count; 128 levels parse.
+  const std::string fine = dir.write("fine.json", "{\"run\": {\"name\": \"[[[[{{{{\\\"\"}, \"x\": " +
+                                                      nested(126, "[", "]", "") + "}");
+  CHECK(config::load(fine).json["run"]["name"] == "[[[[{{{{\"");
+  auto doc = config::from_string("{\"run\": {}}", "inline");
+  CHECK_THAT(error_of([&] { config::apply_override(doc, "run.name=" + nested(200, "[", "]", "")); }),
+             Contains("--set run.name: line 1: JSON nested deeper than 128 levels"));
+  // A checkpoint's state.json.
+  fs::make_directories(dir.file("ckpt"));
+  dir.write("ckpt/state.json", nested(5000, "[", "]", ""));
+  CHECK_THAT(error_of([&] { read_checkpoint_state(dir.file("ckpt")); }),
+             Contains("state.json: not a valid checkpoint state (corrupt JSON: line 1: JSON nested deeper than 128"));
 }

@@ -352,3 +352,21 @@ TEST_CASE("Bandai-Namco: all 1050 clips load", "[bvh]") {
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   WARN("1050 clips in " << secs << " s");
 }
+
+TEST_CASE("joints nested deeper than 256 levels are an error naming the line, not a stack overflow", "[bvh][errors]") {
+  test::TempDir dir("bvh-deep");
+  const auto write = [&](const std::string& name, int depth) {
+    std::string s = "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n";
+    for (int i = 0; i < depth; ++i) s += "JOINT j" + std::to_string(i) + "\n{\nOFFSET 0 1 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n";
+    s += "End Site\n{\nOFFSET 0 1 0\n}\n";
+    for (int i = 0; i < depth; ++i) s += "}\n";
+    s += "}\nMOTION\nFrames: 1\nFrame Time: 0.033333\n";
+    for (int i = 0; i < 6 + 3 * depth; ++i) s += "0 ";
+    return dir.write(name, s + "\n");
+  };
+  // 20,000 levels crashed (exit 139); 256 levels below the root (255 joints and the End Site) still load.
+  const std::string deep = write("deep.bvh", 20000);
+  CHECK(test::error_of([&] { io::read_bvh_data(deep); }) ==
+        deep + ":1031: joint 'j256' is nested deeper than 256 levels");
+  CHECK(io::read_bvh_data(write("ok.bvh", 255)).joints.size() == 257);  // root, 255 joints, the End Site
+}

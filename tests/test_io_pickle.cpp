@@ -281,3 +281,25 @@ TEST_CASE("pickle: the AIST++ sample holds the poses and translations decoded by
   CHECK_THAT(error_of([&] { io::parse_pickle(bytes.substr(0, 12), path); }),
              Contains(path + ": byte 2: truncated pickle: frame of 147 bytes, only 1 left"));
 }
+
+TEST_CASE("a pickle nested 200,000 deep or expanding through shared objects is an error, not a crash",
+          "[pickle][errors]") {
+  // 200,000 nested empty lists (Python's own unpickler loads it): this crashed with a stack overflow.
+  std::string deep = "\x80\x02";
+  deep += std::string(200000, ']') + std::string(199999, 'a') + ".";
+  CHECK(test::error_of([&] { io::parse_pickle(deep, "deep.pkl"); }) ==
+        "deep.pkl: byte 400001: pickle nests deeper than 500 levels (a self-referencing object?)");
+  // x = []; 30 times x = [x, x]: 304 bytes that become 2^31 values when every use is copied.
+  std::string shared = "\x80\x02]";
+  for (int i = 0; i < 30; ++i) shared += std::string("q\x00", 2) + "0](" + std::string("h\x00h\x00", 4) + "e";
+  shared += ".";
+  CHECK_THAT(test::error_of([&] { io::parse_pickle(shared, "shared.pkl"); }),
+             Contains("shared.pkl: byte 303: pickle expands to more than 1019456 values"));
+  // Three levels of the same sharing are 15 values, and fine.
+  std::string small = "\x80\x02]";
+  for (int i = 0; i < 3; ++i) small += std::string("q\x00", 2) + "0](" + std::string("h\x00h\x00", 4) + "e";
+  small += ".";
+  const auto v = io::parse_pickle(small, "small.pkl");
+  REQUIRE(v.as_items().size() == 2);
+  CHECK(v.as_items()[0].as_items()[1].as_items().size() == 2);
+}

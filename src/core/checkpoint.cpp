@@ -7,6 +7,7 @@
 
 #include <torch/torch.h>
 
+#include "core/config.h"
 #include "core/error.h"
 #include "core/fs.h"
 
@@ -165,19 +166,30 @@ void CheckpointStore::clean_temporaries() {
   }
 }
 
+namespace {
+// A JSON object from a checkpoint's file: "<path>: not a valid <what> (corrupt JSON: ...)" otherwise.
+Json parse_checkpoint_json(const std::string& text, const std::string& path, const std::string& what) {
+  Json j;
+  try {
+    j = config::parse_json(text, path);
+  } catch (const UserError& e) {
+    const std::string why = std::string(e.what()).substr(path.size() + 2);
+    throw UserError(path + ": not a valid " + what + " (corrupt JSON: " + why + ")");
+  }
+  if (!j.is_object()) throw UserError(path + ": not a valid " + what + " (corrupt JSON: not an object)");
+  return j;
+}
+}  // namespace
+
 CheckpointState read_checkpoint_state(const std::string& checkpoint_dir) {
   const std::string path = fs::join(checkpoint_dir, "state.json");
-  const std::string text = fs::read_file(path);
-  const Json j = Json::parse(text, nullptr, /*allow_exceptions=*/false);
-  if (j.is_discarded() || !j.is_object()) throw UserError(path + ": not a valid checkpoint state (corrupt JSON)");
+  const Json j = parse_checkpoint_json(fs::read_file(path), path, "checkpoint state");
   return state_from_json(j, path);
 }
 
 Json read_checkpoint_config(const std::string& checkpoint_dir) {
   const std::string path = fs::join(checkpoint_dir, "config.json");
-  const Json j = Json::parse(fs::read_file(path), nullptr, false);
-  if (j.is_discarded() || !j.is_object()) throw UserError(path + ": not a valid config (corrupt JSON)");
-  return j;
+  return parse_checkpoint_json(fs::read_file(path), path, "config");
 }
 
 std::string resolve_checkpoint(const std::string& path, const std::string& which) {

@@ -57,6 +57,31 @@ void record_sources(const Json& j, const std::string& path, const std::string& s
 }
 
 Json parse_json_text(const std::string& text, const std::string& name) {
+  constexpr int kMaxDepth = 128;
+  int depth = 0;
+  int64_t line = 1;
+  bool in_string = false, escaped = false;
+  for (const char c : text) {
+    if (c == '\n') ++line;
+    if (in_string) {
+      if (escaped)
+        escaped = false;
+      else if (c == '\\')
+        escaped = true;
+      else if (c == '"')
+        in_string = false;
+      continue;
+    }
+    if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > kMaxDepth)
+        throw UserError(name + ": line " + std::to_string(line) + ": JSON nested deeper than " +
+                        std::to_string(kMaxDepth) + " levels");
+    } else if (c == ']' || c == '}') {
+      --depth;
+    }
+  }
   try {
     return Json::parse(text);
   } catch (const Json::parse_error& e) {
@@ -128,6 +153,8 @@ Document load(const std::string& path) {
   return doc;
 }
 
+Json parse_json(const std::string& text, const std::string& name) { return parse_json_text(text, name); }
+
 Document from_string(const std::string& text, const std::string& name) {
   Document doc;
   doc.sources.root = name;
@@ -152,8 +179,9 @@ void apply_override(Document& doc, const std::string& assignment) {
     throw UserError("--set " + quote(assignment) + ": key " + quote(key_path) + " has an empty part");
   Json value;
   try {
-    value = Json::parse(text);
-  } catch (const Json::parse_error&) {
+    value = parse_json_text(text, "--set " + key_path);
+  } catch (const UserError& e) {
+    if (std::string(e.what()).find("nested deeper") != std::string::npos) throw;
     value = text;  // a bare word is a string: --set run.name=foo
   }
   Json* node = &doc.json;

@@ -47,6 +47,11 @@ Document load(const std::string& path);
 // Parse a JSON text as a document (for tests and embedded configs); `name` stands in for the file.
 Document from_string(const std::string& text, const std::string& name);
 
+// JSON text as a value: UserError "<name>: invalid JSON: ..." when malformed, and "<name>: line L: JSON nested
+// deeper than 128 levels" before parsing anything deeper (nlohmann's parser and destructor recurse: 100,000
+// levels overflowed the stack). Every JSON file ude2 reads goes through it.
+Json parse_json(const std::string& text, const std::string& name);
+
 // Apply one "a.b.c=value" override.
 void apply_override(Document& doc, const std::string& assignment);
 

@@ -8,6 +8,7 @@
 #include <torch/torch.h>
 
 #include "core/checkpoint.h"
+#include "core/config.h"
 #include "core/error.h"
 #include "core/fs.h"
 #include "evaluators/evaluator_models.h"
@@ -424,12 +425,7 @@ EvaluatorMeta read_evaluator_meta(const std::string& dir) {
   if (!fs::exists(path))
     throw UserError(dir + ": not an evaluator checkpoint (no evaluator.json; expected a checkpoint or run directory of "
                     "model kind motion_ae, text_motion, mdsc or speaker_id)");
-  Json j;
-  try {
-    j = Json::parse(fs::read_file(path));
-  } catch (const Json::exception& e) {
-    throw UserError(path + ": not valid JSON (" + e.what() + ")");
-  }
+  const Json j = config::parse_json(fs::read_file(path), path);
   EvaluatorMeta m;
   try {
     const int format = j.at("format").get<int>();

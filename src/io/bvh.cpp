@@ -175,8 +175,15 @@ bool channel_of(std::string_view name, BvhChannel& c) {
 bool is_rotation(BvhChannel c) { return static_cast<int>(c) >= 3; }
 int axis_of(BvhChannel c) { return static_cast<int>(c) % 3; }
 
-// One "{ ... }" joint block; the opening brace is already consumed.
-void parse_block(Parser& p, BvhData& data, int64_t self) {
+// Skeletons of real captures nest a dozen levels (a finger tip); the parser recurses per level, and 20,000 nested
+// JOINTs overflowed the stack.
+constexpr int kMaxJointDepth = 256;
+
+// One "{ ... }" joint block; the opening brace is already consumed. `depth`: the joint's level (the root's is 0).
+void parse_block(Parser& p, BvhData& data, int64_t self, int depth) {
+  if (depth > kMaxJointDepth)
+    p.fail(p.token_line(), "joint " + quote(data.joints[self].name) + " is nested deeper than " +
+                               std::to_string(kMaxJointDepth) + " levels");
   bool have_offset = false;
   const auto name = [&] { return quote(data.joints[self].name); };
   while (true) {
@@ -221,7 +228,7 @@ void parse_block(Parser& p, BvhData& data, int64_t self) {
       const auto child_index = static_cast<int64_t>(data.joints.size()) - 1;
       p.expect("{", "after " + std::string(t == "JOINT" ? "JOINT " : "End Site of ") +
                         quote(data.joints[t == "JOINT" ? child_index : self].name));
-      parse_block(p, data, child_index);
+      parse_block(p, data, child_index, depth + 1);
     } else {
       p.fail(line, "unexpected " + quote(std::string(t)) + " in joint " + name() +
                        ", expected OFFSET, CHANNELS, JOINT, End Site or '}'");
@@ -275,7 +282,7 @@ BvhData parse_bvh(const std::string& text, const std::string& path) {
   if (root.name.empty()) p.fail("ROOT without a name, expected 'ROOT name'");
   data.joints.push_back(root);
   p.expect("{", "after ROOT " + quote(root.name));
-  parse_block(p, data, 0);
+  parse_block(p, data, 0, 0);
 
   auto t = p.token();
   if (t == "ROOT") p.fail(p.token_line(), "a second ROOT, expected one skeleton per file and then MOTION");

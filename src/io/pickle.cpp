@@ -46,6 +46,23 @@ struct Node {
   bool zero_dim = false;           // strings: came from a 0-d array (becomes a plain string)
   Global global = Global::ndarray; // global
   char byte_order = '=';           // dtype (set by its BUILD)
+
+  Node() = default;
+  Node(const Node&) = delete;
+  Node& operator=(const Node&) = delete;
+  // A chain of 200,000 nested lists would be released one stack frame per level (a stack overflow): the
+  // children whose last owner this is are released here, iteratively.
+  ~Node() {
+    std::vector<NodePtr> pending = std::move(items);
+    while (!pending.empty()) {
+      NodePtr n = std::move(pending.back());
+      pending.pop_back();
+      if (n && n.use_count() == 1) {
+        for (auto& c : n->items) pending.push_back(std::move(c));
+        n->items.clear();
+      }
+    }
+  }
 };
 
 NodePtr make(Node::Type t) {
@@ -674,6 +691,11 @@ class Unpickler {
 
   PickleValue convert(const Node& n, int depth) const {
     if (depth > 500) fail_at(op_pos_, "pickle nests deeper than 500 levels (a self-referencing object?)");
+    // An object shared through the memo is copied into the tree at every use: 30 levels of one shared list are
+    // 2^30 values from 250 bytes. The tree may hold at most a million values plus 64 per byte of the file.
+    if (++converted_ > 1000000 + 64 * b_.size())
+      fail_at(op_pos_, "pickle expands to more than " + std::to_string(1000000 + 64 * b_.size()) +
+                           " values (objects shared through the memo, copied at every use)");
     PickleValue v;
     switch (n.type) {
       case Node::Type::none: break;
@@ -737,6 +759,7 @@ class Unpickler {
   const std::string& name_;
   size_t pos_ = 0;
   size_t op_pos_ = 0;
+  mutable size_t converted_ = 0;  // values made by convert()
   unsigned char op_ = 0;
   std::vector<NodePtr> stack_;
   std::vector<size_t> marks_;

@@ -5,6 +5,7 @@
 #include <torch/torch.h>
 
 #include "core/checkpoint.h"
+#include "core/config.h"
 #include "core/error.h"
 #include "core/fs.h"
 #include "motion/rotations.h"
@@ -25,13 +26,7 @@ Json tensor_rows(const torch::Tensor& t) {
   return rows;
 }
 
-Json read_json(const std::string& path) {
-  try {
-    return Json::parse(fs::read_file(path));
-  } catch (const Json::exception& e) {
-    throw UserError(path + ": not valid JSON: " + e.what());
-  }
-}
+Json read_json(const std::string& path) { return config::parse_json(fs::read_file(path), path); }
 
 // Copy the files of a tokenizer directory (not recursive: checkpoints keep only files).
 void copy_tokenizer_files(const std::string& from, const std::string& to) {
