@@ -216,3 +216,11 @@ TEST_CASE("JSON nested deeper than 128 levels is refused before parsing, in file
   CHECK_THAT(error_of([&] { read_checkpoint_state(dir.file("ckpt")); }),
              Contains("state.json: not a valid checkpoint state (corrupt JSON: line 1: JSON nested deeper than 128"));
 }
+
+TEST_CASE("a config that is a device or a directory is refused before reading it", "[config][errors]") {
+  test::TempDir dir("config-device");
+  // "extends": "/dev/zero" read until memory ran out.
+  const std::string zero = dir.write("zero.json", R"({"extends": "/dev/zero"})");
+  CHECK(error_of([&] { config::load(zero); }) == "/dev/zero: not a regular file; expected a JSON config file");
+  CHECK(error_of([&] { config::load(dir.path()); }) == dir.path() + ": not a regular file; expected a JSON config file");
+}

@@ -102,6 +102,14 @@ void load_into(const std::string& path, Document& doc, std::vector<std::string>&
       throw UserError(path + ": extends cycle: " + chain + canonical);
     }
   }
+  // A config is a regular file of reasonable size ("extends": "/dev/zero" read until memory ran out).
+  std::error_code fec;
+  const auto status = stdfs::status(path, fec);
+  if (!fec && stdfs::exists(status) && !stdfs::is_regular_file(status))
+    throw UserError(path + ": not a regular file; expected a JSON config file");
+  constexpr uintmax_t kMaxConfigBytes = 16u << 20;
+  if (!fec && stdfs::is_regular_file(status) && stdfs::file_size(path, fec) > kMaxConfigBytes && !fec)
+    throw UserError(path + ": " + std::to_string(stdfs::file_size(path)) + " bytes; a config is at most 16 MB");
   Json j = parse_json_text(fs::read_file(path), path);
   if (!j.is_object()) throw UserError(path + ": expected a JSON object at the top level, got " + type_name(j));
   stack.push_back(canonical);
