@@ -370,3 +370,23 @@ TEST_CASE("joints nested deeper than 256 levels are an error naming the line, no
         deep + ":1031: joint 'j256' is nested deeper than 256 levels");
   CHECK(io::read_bvh_data(write("ok.bvh", 255)).joints.size() == 257);  // root, 255 joints, the End Site
 }
+
+TEST_CASE("Frames: counts that the file cannot hold are errors naming the line, before any allocation",
+          "[bvh][errors]") {
+  test::TempDir dir("bvh-frames");
+  const auto with_frames = [&](const std::string& frames, const std::string& lines) {
+    const std::string text = "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition "
+                             "Zrotation Xrotation Yrotation\nEnd Site\n{\nOFFSET 0 1 0\n}\n}\nMOTION\nFrames: " +
+                             frames + "\nFrame Time: 0.033333\n" + lines;
+    const std::string path = dir.write("f.bvh", text);
+    return test::error_of([&] { io::read_bvh_data(path); });
+  };
+  const std::string frame = "0 0 0 0 0 0\n";
+  CHECK_THAT(with_frames("1", frame), Contains("(no error)"));
+  // Was a bad_alloc (exit 1), a float-to-int overflow, and an internal error in every reader of the clip.
+  CHECK_THAT(with_frames("1e12", frame), Contains("f.bvh:12: Frames: 1e+12, but the remaining 12 bytes hold at most 2 "
+                                                  "frames of 6 channels"));
+  CHECK_THAT(with_frames("1e300", frame), Contains("f.bvh:12: Frames: 1e+300, expected a whole number from 0 to 1e15"));
+  CHECK_THAT(with_frames("0", ""), Contains("f.bvh:12: Frames: 0, expected at least one frame of motion"));
+  CHECK_THAT(with_frames("-2", frame), Contains("Frames: -2, expected a whole number"));
+}

@@ -30,6 +30,9 @@ class Parser {
   }
   [[noreturn]] void fail(const std::string& what) const { fail(line_, what); }
 
+  // Bytes not read yet.
+  size_t remaining() const { return pos_ < text_.size() ? text_.size() - pos_ : 0; }
+
   bool at_end() {
     skip_space();
     return pos_ >= text_.size();
@@ -291,8 +294,9 @@ BvhData parse_bvh(const std::string& text, const std::string& path) {
                                " after the hierarchy, expected 'MOTION'");
   p.expect("Frames:", "in the MOTION header");
   const double frames = p.number("Frames");
-  if (frames < 0 || frames != std::floor(frames))
-    p.fail(p.token_line(), "Frames: " + std::to_string(frames) + ", expected a whole number >= 0");
+  const int64_t frames_line = p.token_line();
+  if (!(frames >= 0) || frames != std::floor(frames) || frames > 1e15)
+    p.fail(frames_line, "Frames: " + fmt::format("{:g}", frames) + ", expected a whole number from 0 to 1e15");
   p.expect("Frame", "after Frames");
   p.expect("Time:", "after 'Frame'");
   data.frame_time = p.number("Frame Time");
@@ -300,8 +304,15 @@ BvhData parse_bvh(const std::string& text, const std::string& path) {
     p.fail(p.token_line(), "Frame Time " + std::to_string(data.frame_time) + ", expected seconds > 0");
   p.end_line();
 
-  data.num_frames = static_cast<int64_t>(frames);
+  if (frames == 0) p.fail(frames_line, "Frames: 0, expected at least one frame of motion");
   const int64_t channels = data.num_channels();
+  // Every frame needs at least two bytes per channel ("0 "): a count the rest of the file cannot hold is refused
+  // before anything is reserved for it (Frames: 1e12 was a bad_alloc).
+  const double most = std::floor(static_cast<double>(p.remaining()) / (2.0 * std::max<int64_t>(1, channels))) + 1;
+  if (frames > most)
+    p.fail(frames_line, fmt::format("Frames: {:g}, but the remaining {} bytes hold at most {:g} frames of {} channels",
+                                    frames, p.remaining(), most, channels));
+  data.num_frames = static_cast<int64_t>(frames);
   data.frames.reserve(static_cast<size_t>(data.num_frames * channels));
   for (int64_t k = 1; k <= data.num_frames; ++k) {
     int64_t count = 0, line = 0;
