@@ -172,6 +172,10 @@ TEST_CASE("npy: unicode and bytes arrays are strings; object arrays are refused"
 
   CHECK_THAT(error_of([] { io::decode_npy(npy("|O", false, "(2,)", std::string(16, '\0')), "obj.npy"); }),
              Contains("obj.npy: object arrays") && Contains("pickled"));
+  // Zero-width strings take no bytes of the file: 128 bytes of '|S0' with shape (1e8,) became 3.3 GB.
+  CHECK(error_of([] { io::decode_npy(npy("|S0", false, "(100000000,)", ""), "s0.npy"); }) ==
+        "s0.npy: dtype '|S0' has zero bytes per item; expected strings of at least one character");
+  CHECK_THAT(error_of([] { io::decode_npy(npy("<U0", false, "(7,)", ""), "u0.npy"); }), Contains("'<U0' has zero bytes"));
   test::TempDir dir("npy-text");
   const auto p = dir.file("g.npy");
   fs::write_file_atomic(p, npy("<U6", false, "()", female));

@@ -277,10 +277,11 @@ NpyDtype parse_npy_dtype(const std::string& descr, const std::string& where) {
       d.item_size = n;
       break;
     case 'U':
-      d.item_size = 4 * n;
-      break;
     case 'S':
-      d.item_size = n;
+      // A zero-width string holds nothing, and its items take no bytes of the file: 128 bytes of '|S0' with
+      // shape (1e8,) became 3.3 GB of empty strings.
+      if (n == 0) fail(where, "dtype '" + descr + "' has zero bytes per item; expected strings of at least one character");
+      d.item_size = d.kind == 'U' ? 4 * n : n;
       break;
     case 'O':
       fail(where, "object arrays (dtype '" + descr + "') are pickled Python objects and are not read; save the "
