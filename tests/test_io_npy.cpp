@@ -367,3 +367,23 @@ TEST_CASE("npz: the AMASS sample reads numbers and strings", "[npy]") {
   CHECK_THAT(error_of([&] { io::require(m, "gender", path); }),
              Contains(path + ": no numeric array 'gender'") && Contains("betas, dmpls"));
 }
+
+TEST_CASE("npz: an entry whose header claims more bytes than its data can hold is refused before reading",
+          "[npy][errors]") {
+  test::TempDir dir("npz-claim");
+  const auto p = dir.file("claim.npz");
+  io::write_npz(p, {{"a", torch::zeros({4})}});
+  std::string b = fs::read_file(p);
+  // The uncompressed size in the local header and in the central directory: 2,000,000,000 (was read as 2.26 GB).
+  const auto put32 = [&](size_t at, uint32_t v) {
+    for (int k = 0; k < 4; ++k) b[at + k] = static_cast<char>((v >> (8 * k)) & 0xFF);
+  };
+  const size_t local = b.find("PK\x03\x04"), central = b.find("PK\x01\x02");
+  REQUIRE(local != std::string::npos);
+  REQUIRE(central != std::string::npos);
+  put32(local + 22, 2000000000u);
+  put32(central + 24, 2000000000u);
+  fs::write_file_atomic(p, b);
+  CHECK_THAT(error_of([&] { io::read_npz(p); }),
+             Contains(p + ": a.npy: zip entry claims 2000000000 bytes from ") && Contains("(corrupt archive)"));
+}

@@ -470,15 +470,36 @@ std::map<std::string, NpyArray> read_npz_arrays(const std::string& path) {
     if (!name.empty() && name.back() == '/') continue;  // a directory entry
     const std::string where = path + ": " + name;
     if (!(st.valid & ZIP_STAT_SIZE)) fail(where, "zip entry has no size");
+    // The header's sizes are claims: deflate expands at most 1032:1 and a stored entry not at all (a 180-byte
+    // npz claiming 2 GB took 2.26 GB). The entry is read in pieces, so memory follows the bytes that really come.
+    if (st.valid & ZIP_STAT_COMP_SIZE) {
+      const bool stored = (st.valid & ZIP_STAT_COMP_METHOD) && st.comp_method == ZIP_CM_STORE;
+      const zip_uint64_t most = stored ? st.comp_size : st.comp_size * 1032 + 1024;
+      if (st.size > most)
+        fail(where, "zip entry claims " + std::to_string(st.size) + " bytes from " + std::to_string(st.comp_size) +
+                        " compressed; expected at most " + std::to_string(most) + " (corrupt archive)");
+    }
     zip_file_t* f = zip_fopen_index(z.get(), i, 0);
     if (!f) fail(where, std::string("cannot open zip entry: ") + zip_strerror(z.get()));
-    std::string bytes(st.size, '\0');
-    const zip_int64_t got = zip_fread(f, bytes.data(), st.size);
-    const std::string ferr = got < 0 ? zip_file_strerror(f) : "";
+    std::string bytes;
+    zip_int64_t got = 0;
+    std::string ferr;
+    while (static_cast<zip_uint64_t>(bytes.size()) < st.size) {
+      const size_t piece = static_cast<size_t>(std::min<zip_uint64_t>(st.size - bytes.size(), 1u << 20));
+      const size_t at = bytes.size();
+      bytes.resize(at + piece);
+      got = zip_fread(f, bytes.data() + at, piece);
+      if (got < 0) {
+        ferr = zip_file_strerror(f);
+        break;
+      }
+      bytes.resize(at + static_cast<size_t>(got));
+      if (got == 0) break;
+    }
     zip_fclose(f);  // also checks the CRC of what was read
     if (got < 0) fail(where, "cannot decompress zip entry: " + ferr);
-    if (static_cast<zip_uint64_t>(got) != st.size) {
-      fail(where, "truncated zip entry (" + std::to_string(got) + " of " + std::to_string(st.size) + " bytes)");
+    if (static_cast<zip_uint64_t>(bytes.size()) != st.size) {
+      fail(where, "truncated zip entry (" + std::to_string(bytes.size()) + " of " + std::to_string(st.size) + " bytes)");
     }
     out[strip_npy_suffix(name)] = decode_npy(bytes, where);
   }
