@@ -210,6 +210,9 @@ TEST_CASE("JSON nested deeper than 128 levels is refused before parsing, in file
   auto doc = config::from_string("{\"run\": {}}", "inline");
   CHECK_THAT(error_of([&] { config::apply_override(doc, "run.name=" + nested(200, "[", "]", "")); }),
              Contains("--set run.name: line 1: JSON nested deeper than 128 levels"));
+  // A number beyond double (was an internal error, exit 1).
+  const std::string huge = dir.write("huge.json", R"({"run": {"seed": 1e400}})");
+  CHECK_THAT(error_of([&] { config::load(huge); }), Contains("huge.json: invalid JSON: number overflow parsing '1e400'"));
   // A checkpoint's state.json.
   fs::make_directories(dir.file("ckpt"));
   dir.write("ckpt/state.json", nested(5000, "[", "]", ""));
