@@ -122,6 +122,13 @@ TEST_CASE("audio: non-audio files and bad arguments are user errors naming the f
              Contains("x.wav: samples must be [N] or [channels, N]"));
   CHECK_THAT(error_of([&] { io::write_wav(dir.file("no/such/dir/x.wav"), torch::zeros({4}), 16000); }),
              Contains("x.wav: cannot write"));
+  // 8 Hz was libsamplerate's ratio error (an internal error); 1 kHz is the lowest rate read.
+  io::write_wav(dir.file("8hz.wav"), torch::zeros({16}), 8);
+  CHECK(error_of([&] { io::decode_audio(dir.file("8hz.wav")); }) ==
+        dir.file("8hz.wav") + ": sample rate 8 Hz; expected 1000 to 768000 Hz");
+  io::write_wav(dir.file("1khz.wav"), torch::zeros({1000}), 1000);
+  CHECK(io::decode_audio(dir.file("1khz.wav")).samples.size(0) == 16000);
+  CHECK_THAT(error_of([] { io::resample(torch::zeros({4}), 10, 16000); }), Contains("outside 1/256 .. 256"));
 }
 
 TEST_CASE("audio: every real speech and music file decodes to 16 kHz with its duration", "[audio]") {

@@ -52,6 +52,9 @@ torch::Tensor resample(const torch::Tensor& samples, double from_rate, double to
   const torch::Tensor in = samples.to(torch::kCPU, torch::kFloat).contiguous();
   if (from_rate == to_rate) return in.clone();
   const double ratio = to_rate / from_rate;
+  if (ratio > 256 || ratio < 1.0 / 256)
+    throw UserError("resample: " + fmt::format("{:g} -> {:g} Hz", from_rate, to_rate) +
+                    " is a ratio outside 1/256 .. 256 (libsamplerate's range)");
   const auto n = in.size(0);
   const auto expected = static_cast<int64_t>(std::llround(static_cast<double>(n) * ratio));
   if (n == 0 || expected == 0) return torch::zeros({expected}, torch::kFloat);
@@ -97,6 +100,10 @@ AudioClip decode_audio(const std::string& path, int target_rate) {
     fail(path, "audio file reports " + std::to_string(info.channels) + " channels at " +
                    std::to_string(info.samplerate) + " Hz");
   }
+  // Below 1 kHz nothing is speech or music, and the resampler's ratio would leave its range (8 Hz was an internal
+  // error; a FLAC header claiming 63 Hz took 29 s and 770 MB to resample).
+  if (info.samplerate < 1000 || info.samplerate > 768000)
+    fail(path, "sample rate " + std::to_string(info.samplerate) + " Hz; expected 1000 to 768000 Hz");
   AudioClip clip;
   clip.original_rate = info.samplerate;
   clip.channels = info.channels;
@@ -106,7 +113,8 @@ AudioClip decode_audio(const std::string& path, int target_rate) {
   const sf_count_t chunk = 65536;
   std::vector<float> buf(static_cast<size_t>(chunk * ch));
   std::vector<float> mono;
-  if (info.frames > 0 && info.frames < (int64_t{1} << 32)) mono.reserve(static_cast<size_t>(info.frames));
+  // The header's frame count is a claim: reserve at most 16 M frames ahead; the vector grows with what decodes.
+  if (info.frames > 0) mono.reserve(static_cast<size_t>(std::min<sf_count_t>(info.frames, sf_count_t{1} << 24)));
   // Read until the decoder stops: compressed streams may report an estimated frame count.
   while (true) {
     const sf_count_t n = sf_readf_float(f.get(), buf.data(), chunk);
