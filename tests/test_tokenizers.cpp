@@ -346,7 +346,8 @@ TEST_CASE("tokenizer loading names the missing or newer file", "[tokenizer]") {
   dir.write("tokenizer.json", R"({"format": 9, "part": {}, "model": {}, "skeleton": {}})");
   CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer format 9 is newer"));
   dir.write("tokenizer.json", "{not json");
-  CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer.json: not valid JSON"));
+  CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }),
+             Contains("tokenizer.json: invalid JSON: parse error at line 1"));
 }
 
 TEST_CASE("the loss of a tokenizer falls on a real batch of mocap", "[tokenizer]") {

@@ -1,7 +1,8 @@
 #include "train/distributed.h"
 
-// c10d's Gloo process group: Debian's LibTorch (and PyTorch's own builds) are built with it; its header is
-// gated on the build flag, which a consumer of the library has to set itself. Gloo's headers: libgloo-dev.
+// c10d's Gloo process group: Debian's LibTorch (and PyTorch's own builds) are built with it, and Torch's CMake
+// target passes USE_C10D_GLOO to its consumers; the header is gated on it (set here too, for a LibTorch whose
+// config does not). Gloo's headers: libgloo-dev.
 #ifndef USE_C10D_GLOO
 #define USE_C10D_GLOO 1
 #endif
