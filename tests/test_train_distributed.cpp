@@ -160,7 +160,7 @@ TEST_CASE("a tokenizer trains alike on 1 and 2 ranks: data init, usage counts an
   const auto [diff, n] = max_difference(final_model(dir.file("one")), final_model(dir.file("two")));
   INFO("max |difference| " << diff << " over " << n << " tensors");
   CHECK(n > 20);
-  CHECK(diff < 1e-4);  // measured 1.6e-6 (24 steps, the codebook drawn from data and re-initialised twice)
+  CHECK(diff < 1e-4);  // measured 1.6e-6 (24 steps, the codebook drawn from data, re-initialisation due at steps 8, 16, 24)
 }
 
 TEST_CASE("a rank that dies or hangs ends the job on every rank within the timeout", "[distributed]") {
