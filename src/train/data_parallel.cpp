@@ -25,7 +25,6 @@ struct GradientSync::Impl {
     std::vector<size_t> slots;
     size_t pending = 0;  // slots not yet ready this step
     dist::Pending work;
-    bool launched = false;
   };
   std::vector<Slot> slots;
   std::vector<Bucket> buckets;
@@ -48,7 +47,6 @@ struct GradientSync::Impl {
     while (next_launch < buckets.size() && buckets[next_launch].pending == 0) {
       Bucket& b = buckets[next_launch++];
       b.work = dist::all_reduce_sum_async(b.flat);
-      b.launched = true;
     }
   }
 };
@@ -145,10 +143,7 @@ void GradientSync::prepare(const torch::Tensor& loss) {
   const auto a = agreed.accessor<float, 1>();
   std::lock_guard<std::mutex> lock(m.mutex);
   m.next_launch = 0;
-  for (auto& b : m.buckets) {
-    b.pending = b.slots.size();
-    b.launched = false;
-  }
+  for (auto& b : m.buckets) b.pending = b.slots.size();
   for (auto& s : m.slots) s.ready = false;
   for (size_t k = 0; k < m.slots.size(); ++k) {
     m.global_unused[k] = a[static_cast<int64_t>(k)] == 0.0f;

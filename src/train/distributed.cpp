@@ -150,14 +150,6 @@ void all_reduce_sum(torch::Tensor& t) {
   run("all-reduce", g_group->group->allreduce(ts, c10d::AllreduceOptions{}));
 }
 
-void all_reduce_max(torch::Tensor& t) {
-  if (!g_group) return;
-  std::vector<torch::Tensor> ts{t};
-  c10d::AllreduceOptions o;
-  o.reduceOp = c10d::ReduceOp::MAX;
-  run("all-reduce (max)", g_group->group->allreduce(ts, o));
-}
-
 void broadcast(torch::Tensor& t, int root) {
   if (!g_group) return;
   std::vector<torch::Tensor> ts{t};
@@ -229,7 +221,6 @@ Pending::Pending() = default;
 Pending::~Pending() = default;
 Pending::Pending(Pending&&) noexcept = default;
 Pending& Pending::operator=(Pending&&) noexcept = default;
-bool Pending::valid() const { return impl_ != nullptr; }
 
 void Pending::wait() {
   if (!impl_) return;

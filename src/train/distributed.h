@@ -51,7 +51,6 @@ std::string where();  // "rank 1 of 2" (for messages)
 
 // Collectives (in place; identities in a world of one). Every rank must call them in the same order.
 void all_reduce_sum(torch::Tensor& t);
-void all_reduce_max(torch::Tensor& t);
 void broadcast(torch::Tensor& t, int root = 0);
 void barrier();
 // The rows of every rank's `t` (first dimensions may differ, the rest must agree), in rank order.
@@ -68,7 +67,6 @@ class Pending {
   Pending(Pending&&) noexcept;
   Pending& operator=(Pending&&) noexcept;
   void wait();
-  bool valid() const;
   struct Impl;
 
  private:
