@@ -1,6 +1,7 @@
 #include <catch2/catch.hpp>
 
 #include <filesystem>
+#include <sstream>
 
 #include "core/checkpoint.h"
 #include "core/fs.h"
@@ -190,4 +191,84 @@ TEST_CASE("a checkpoint whose generator state is short or not base64 stops the r
     fs::write_file_atomic(state, j.dump());
     check_user_error(train(args + " --set train.max_steps=40 --log-level error"), message);
   }
+}
+
+namespace {
+// Fill the filesystem at `dir` up to `leave` free bytes with one file; returns its path.
+std::string fill_leaving(const std::string& dir, uint64_t leave) {
+  const std::string path = dir + "/filler";
+  const auto free_bytes = [&] { return std::filesystem::space(dir).available; };
+  FILE* f = std::fopen(path.c_str(), "wb");
+  REQUIRE(f);
+  const std::string chunk(4096, 'f');
+  while (free_bytes() > leave + chunk.size() && std::fwrite(chunk.data(), 1, chunk.size(), f) == chunk.size())
+    std::fflush(f);
+  // leave = 0: to the last byte (tmpfs hands out whole pages).
+  while (leave == 0 && std::fputc('f', f) != EOF && std::fflush(f) == 0) {
+  }
+  std::fclose(f);
+  return path;
+}
+}  // namespace
+
+TEST_CASE("a full disk stops training with exit 2 naming the file, the last checkpoint intact", "[cli][errors]") {
+  test::TempDir dir("cli-enospc");
+  const std::string mnt = dir.file("small");
+  fs::make_directories(mnt);
+  const auto mounted = test::run_command("mount -t tmpfs -o size=4m ude2-test " + mnt + " 2>&1");
+  if (mounted.status != 0) {
+    WARN("skipped: cannot mount a small tmpfs here (" << mounted.output << "); the full-disk path is not tested");
+    return;
+  }
+  struct Unmount {
+    std::string at;
+    ~Unmount() { test::run_command("umount " + at); }
+  } unmount{mnt};
+  const std::string run = mnt + "/run";
+  const std::string cmd = test::program("ude2-train") +
+                          " --config configs/examples/regression.json --set run.threads=1 --set model.hidden=256 "
+                          "--set train.validate_every=0 --set train.checkpoint_every=10 --set train.keep_last=1 "
+                          "--set run.out_dir=" + run;
+  auto r = test::run_command(cmd + " --set train.max_steps=20");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  const std::string last = run + "/checkpoints/step-00000020";
+  // Room for model.pt (280 kB) but not optimizer.pt (560 kB): the disk fills inside LibTorch's archive writer.
+  const std::string filler = fill_leaving(mnt, 400 << 10);
+  r = test::run_command(cmd + " --set train.max_steps=40");
+  INFO(r.output);
+  CHECK(r.status == 2);
+  CHECK_THAT(r.output, Contains("/optimizer.pt: no space left on device"));
+  CHECK(verify_checkpoint(last).step == 20);
+  CHECK(CheckpointStore(run).list() == std::vector<std::string>{last});
+  for (const auto& e : std::filesystem::recursive_directory_iterator(run))
+    CHECK(e.path().filename().string().find(".tmp-") == std::string::npos);
+  for (const auto& line : [&] {
+         std::vector<std::string> v;
+         std::istringstream in(fs::read_file(run + "/metrics.jsonl"));
+         for (std::string l; std::getline(in, l);) v.push_back(l);
+         return v;
+       }())
+    CHECK_NOTHROW(Json::parse(line));
+  // Not a byte left: the first write of the run (config.json) is the one that says so.
+  std::filesystem::remove(filler);
+  const std::string full = fill_leaving(mnt, 0);
+  r = test::run_command(cmd + " --set train.max_steps=40");
+  CHECK(r.status == 2);
+  CHECK_THAT(r.output, Contains("error: " + run + "/config.json: no space left on device"));
+  // Room again: the run resumes from the checkpoint the failures left intact.
+  std::filesystem::remove(full);
+  r = test::run_command(cmd + " --set train.max_steps=40");
+  CHECK(r.status == 0);
+  CHECK_THAT(r.output, Contains("resumed from " + last) && Contains("(20 this run)"));
+}
+
+TEST_CASE("control bytes from the input are escaped in error messages, not sent to the terminal", "[cli][errors]") {
+  // A file name with an ANSI escape sequence (ESC [31m) and a carriage return.
+  const auto r = test::run_command(test::program("ude2-data") + " info \"$(printf 'red\\033[31m\\rname.bvh')\"");
+  INFO(r.output);
+  CHECK(r.status == 2);
+  CHECK(r.output.find('\x1b') == std::string::npos);
+  CHECK(r.output.find('\r') == std::string::npos);
+  CHECK_THAT(r.output, Contains("error: red\\x1b[31m\\x0dname.bvh: no such file"));
 }

@@ -8,6 +8,7 @@
 #include "core/checkpoint.h"
 #include "core/fs.h"
 #include "core/runtime.h"
+#include "core/sha256.h"
 #include "helpers.h"
 
 using namespace ude2;
@@ -134,6 +135,105 @@ TEST_CASE("resolve_checkpoint accepts checkpoint and run directories", "[checkpo
   const auto p = store.save(state_at(7), Json::object(), [](const std::string& d) { write_model(d, "x"); });
   CHECK(resolve_checkpoint(dir.path()) == p);
   CHECK(resolve_checkpoint(p) == p);
+}
+
+TEST_CASE("SHA-256 gives the FIPS 180-4 digests, in one piece or in any chunks", "[checkpoint]") {
+  CHECK(sha256_hex("") == "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
+  CHECK(sha256_hex("abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+  CHECK(sha256_hex("abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq") ==
+        "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1");
+  const std::string million(1000000, 'a');
+  CHECK(sha256_hex(million) == "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+  for (size_t chunk : {1, 7, 63, 64, 65, 4096}) {
+    Sha256 h;
+    for (size_t at = 0; at < million.size(); at += chunk) h.update(million.data() + at, std::min(chunk, million.size() - at));
+    CHECK(h.hex_digest() == "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+  }
+  test::TempDir dir("sha256");
+  uint64_t bytes = 0;
+  CHECK(sha256_file(dir.write("m", million), &bytes) == sha256_hex(million));
+  CHECK(bytes == 1000000);
+  CHECK_THROWS_WITH(sha256_file(dir.file("none")), dir.file("none") + ": no such file or directory");
+}
+
+TEST_CASE("state.json vouches for every file by size and SHA-256; a flipped byte is found", "[checkpoint][errors]") {
+  test::TempDir dir("ckpt-digest");
+  CheckpointStore store(dir.path());
+  const std::string path = store.save(state_at(4), Json{{"a", 1}}, [](const std::string& d) {
+    write_model(d, std::string(5000, 'w'));
+    fs::make_directories(d + "/assets");
+    fs::write_file_atomic(d + "/assets/extra.bin", "extra");
+  });
+  const auto s = verify_checkpoint(path);
+  REQUIRE(s.files.size() == 3);  // model.pt, config.json, assets/extra.bin; state.json itself is not listed
+  CHECK(s.files.at("model.pt").bytes == 5000);
+  CHECK(s.files.at("model.pt").sha256 == sha256_hex(std::string(5000, 'w')));
+  CHECK(s.files.count("assets/extra.bin") == 1);
+  std::string flipped(5000, 'w');
+  flipped[2500] = 'x';
+  fs::write_file_atomic(path + "/model.pt", flipped);
+  CHECK_THAT(test::error_of([&] { verify_checkpoint(path); }),
+             Contains(path + "/model.pt: SHA-256 ") && Contains("in state.json (corrupt checkpoint)"));
+  CHECK_THAT(test::error_of([&] { resolve_checkpoint(dir.path()); }), Contains("model.pt: SHA-256"));
+  fs::write_file_atomic(path + "/model.pt", "short");
+  CHECK_THAT(test::error_of([&] { verify_checkpoint(path); }),
+             Contains("model.pt: 5 bytes where state.json says 5000 (truncated or corrupt checkpoint)"));
+  stdfs::remove(path + "/assets/extra.bin");
+  fs::write_file_atomic(path + "/model.pt", std::string(5000, 'w'));
+  CHECK_THAT(test::error_of([&] { verify_checkpoint(path); }),
+             Contains("assets/extra.bin: missing (state.json lists it; the checkpoint is incomplete)"));
+  Json j = Json::parse(fs::read_file(path + "/state.json"));
+  j["files"]["../../etc/passwd"] = {{"bytes", 1}, {"sha256", std::string(64, '0')}};
+  fs::write_file_atomic(path + "/state.json", j.dump());
+  CHECK_THAT(test::error_of([&] { read_checkpoint_state(path); }), Contains("files.../../etc/passwd: expected a relative"));
+}
+
+TEST_CASE("pruning renames before it deletes; start-up removes exactly a crash's leftovers", "[checkpoint]") {
+  test::TempDir dir("ckpt-leftovers");
+  CheckpointStore store(dir.path());
+  for (int64_t step : {10, 20, 30, 40})
+    store.save(state_at(step), Json::object(), [](const std::string& d) { write_model(d, "m"); });
+  store.prune(2, 10);  // keeps 30, 40 and the best, 10
+  std::vector<std::string> names;
+  for (const auto& e : stdfs::directory_iterator(store.dir())) names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end());
+  CHECK(names == std::vector<std::string>{"step-00000010", "step-00000030", "step-00000040"});
+  // What kill -9 leaves at each point: mid-prune (.del-*), mid-save (.tmp-*), a half-deleted step-* of an older
+  // ude2, a replaced checkpoint's .old-* copy whose replacement never arrived, a run directory's temporary file.
+  const std::string d = store.dir();
+  fs::make_directories(d + "/.del-step-00000020-77");
+  fs::write_file_atomic(d + "/.del-step-00000020-77/optimizer.pt", "o");
+  fs::make_directories(d + "/.tmp-step-00000050-78");
+  fs::make_directories(d + "/step-00000005");
+  fs::write_file_atomic(d + "/step-00000005/model.pt", "m");
+  stdfs::rename(d + "/step-00000040", d + "/.old-step-00000040-79");
+  fs::write_file_atomic(dir.file("config.json.tmp-80"), "{");
+  fs::write_file_atomic(dir.file("notes.tmp-mine"), "kept: not a pid");
+  const auto done = store.clean_temporaries();
+  CHECK(done.size() == 5);
+  names.clear();
+  for (const auto& e : stdfs::directory_iterator(store.dir())) names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end());
+  CHECK(names == std::vector<std::string>{"step-00000010", "step-00000030", "step-00000040"});
+  CHECK(verify_checkpoint(d + "/step-00000040").step == 40);
+  CHECK_FALSE(fs::exists(dir.file("config.json.tmp-80")));
+  CHECK(fs::exists(dir.file("notes.tmp-mine")));
+  CHECK(store.clean_temporaries().empty());
+}
+
+TEST_CASE("a write that fails is the system's reason, with nothing half-written", "[checkpoint][errors]") {
+  // /dev/full fails every write with ENOSPC, as a full disk does.
+  CHECK_THROWS_WITH(fs::append_line("/dev/full", "{\"step\": 1}"), "/dev/full: no space left on device");
+  test::TempDir dir("write-fail");
+  CHECK_THROWS_WITH(fs::write_file_atomic(dir.file("no/such/dir/f.json"), "x"),
+                    dir.file("no/such/dir/f.json") + ": cannot write: no such file or directory");
+  fs::make_directories(dir.file("taken"));
+  fs::write_file_atomic(dir.file("taken/x"), "x");
+  CHECK_THROWS_WITH(fs::write_file_atomic(dir.file("taken"), "x"),
+                    Contains("taken: cannot rename the temporary file into place: ") && !Contains("Success"));
+  int left = 0;
+  for (const auto& e : stdfs::directory_iterator(dir.path())) left += e.path().filename().string().find(".tmp-") != std::string::npos;
+  CHECK(left == 0);
 }
 
 TEST_CASE("RNG state round-trips through base64", "[checkpoint]") {

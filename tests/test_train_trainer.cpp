@@ -4,6 +4,7 @@
 #include <filesystem>
 #include <fstream>
 
+#include "core/checkpoint.h"
 #include "core/fs.h"
 #include "helpers.h"
 #include "trainer_fixture.h"
@@ -203,8 +204,50 @@ TEST_CASE("keep_last prunes old checkpoints but keeps the best", "[trainer]") {
   CHECK(r.last_validation.count("val_mse") == 1);
 }
 
-TEST_CASE("best_metric must be a metric the validation reports", "[trainer]") {
+TEST_CASE("best_metric must be a metric the validation reports, checked before any work", "[trainer]") {
   test::TempDir dir("trainer-best-missing");
-  auto run = test::make_run(dir.file("run"), R"({"train": {"max_steps": 5, "best_metric": "val_fid"}})");
-  CHECK_THROWS_WITH(test::train(run), Contains("train.best_metric = 'val_fid'") && Contains("val_mse"));
+  // Planning the config refuses it: before a model is built, not after the training at the first validation.
+  CHECK_THAT(test::error_of([&] { test::make_run(dir.file("run"), R"({"train": {"max_steps": 5, "best_metric": "val_mes"}})"); }),
+             Contains("train.best_metric = \"val_mes\": validation of model kind 'mlp_regression' reports val_mse, "
+                      "val_mae, val_r2 (did you mean \"val_mse\"?)"));
+  CHECK_FALSE(fs::exists(dir.file("run")));
+}
+
+namespace {
+// Flip `n` bytes spread over the middle of a file, as a bad disk or a bad copy would.
+void flip_bytes(const std::string& path, int n) {
+  std::string bytes = fs::read_file(path);
+  for (int i = 0; i < n; ++i) bytes[bytes.size() / 4 + static_cast<size_t>(i) * (bytes.size() / 2 / n)] ^= 0x5a;
+  fs::write_file_atomic(path, bytes);
+}
+}  // namespace
+
+TEST_CASE("a corrupt latest checkpoint is reported and the newest valid one resumed, unless fallback is off",
+          "[trainer][errors]") {
+  test::TempDir dir("trainer-fallback");
+  const std::string cfg = R"({"train": {"max_steps": 40, "checkpoint_every": 10, "keep_last": 3}})";
+  auto reference = test::make_run(dir.file("ref"), cfg);
+  test::train(reference);
+  auto first = test::make_run(dir.file("run"), cfg);
+  test::train(first);
+  const std::string latest = dir.file("run/checkpoints/step-00000040");
+  flip_bytes(latest + "/model.pt", 20);
+  {
+    auto strict = test::make_run(dir.file("run"), cfg);
+    Trainer trainer(strict.cfg, strict.resolved, *strict.task);
+    trainer.fallback = false;
+    CHECK_THAT(test::error_of([&] { trainer.run(); }),
+               Contains(latest + "/model.pt: SHA-256") && Contains("(--no-fallback: the older checkpoints are not tried)"));
+  }
+  auto again = test::make_run(dir.file("run"), cfg);
+  const auto r = test::train(again);
+  CHECK(r.resumed_from == 30);  // step 40 was skipped; 30 is the newest valid one
+  CHECK(r.steps_this_run == 10);
+  CHECK(torch::equal(test::flat_parameters(*again.task), test::flat_parameters(*reference.task)));
+  CHECK(verify_checkpoint(latest).step == 40);  // written anew
+  for (const auto& c : CheckpointStore(dir.file("run")).list()) flip_bytes(c + "/optimizer.pt", 3);
+  auto broken = test::make_run(dir.file("run"), cfg);
+  CHECK_THAT(test::error_of([&] { test::train(broken); }),
+             Contains("every checkpoint is corrupt (3 of them, newest step-00000040); move") &&
+                 Contains("/checkpoints away to train afresh"));
 }

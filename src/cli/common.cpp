@@ -18,9 +18,23 @@
 namespace ude2::cli {
 
 namespace {
+// The first line of a message, with the control bytes that an input file may have put in it (an escape
+// sequence in a file name or a quoted value) written as \xNN, so an error cannot drive the terminal.
 std::string first_line(const std::string& s) {
   const size_t nl = s.find('\n');
-  return nl == std::string::npos ? s : s.substr(0, nl);
+  std::string out;
+  for (const char c : nl == std::string::npos ? s : s.substr(0, nl)) {
+    const auto u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u == 0x7f) {
+      static const char* hex = "0123456789abcdef";
+      out += "\\x";
+      out += hex[u >> 4];
+      out += hex[u & 15];
+    } else {
+      out += c;
+    }
+  }
+  return out;
 }
 }  // namespace
 

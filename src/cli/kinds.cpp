@@ -59,6 +59,16 @@ TaskPlan plan_task(const ExperimentConfig& cfg, const config::Document& doc) {
     if (kind == k.name) {
       TaskPlan plan = k.plan(cfg, doc);
       plan.kind = kind;
+      const std::string& best = cfg.train.best_metric;
+      if (!best.empty() && !plan.metrics.empty() &&
+          std::find(plan.metrics.begin(), plan.metrics.end(), best) == plan.metrics.end()) {
+        std::string names;
+        for (const auto& n : plan.metrics) names += (names.empty() ? "" : ", ") + n;
+        const std::string close = config::closest_match(best, plan.metrics);
+        throw UserError(doc.sources.of("train.best_metric") + ": train.best_metric = \"" + best +
+                        "\": validation of model kind '" + kind + "' reports " + names +
+                        (close.empty() ? "" : " (did you mean \"" + close + "\"?)"));
+      }
       return plan;
     }
   std::string hint;

@@ -25,6 +25,10 @@ int main(int argc, char** argv) {
                "neither check nor train the config's \"needs\": their runs are yours (e.g. trained with --set "
                "overrides, which a need's own config does not know)")
       ->excludes("--needs-only");
+  bool no_fallback = false;
+  app.add_flag("--no-fallback", no_fallback,
+               "on resume, stop with the error when the latest checkpoint is corrupt (default: report it and resume "
+               "from the newest valid one)");
   int nproc = 1;
   app.add_option("--nproc", nproc, "data parallel: start N local worker processes (torchrun style) and wait for them")
       ->check(CLI::Range(1, 1024));
@@ -55,6 +59,7 @@ int main(int argc, char** argv) {
     if (!trained.empty()) ude2::runtime::seed_everything(static_cast<uint64_t>(e.cfg.run.seed));  // as if nothing ran before
     auto task = e.plan.build();
     ude2::Trainer trainer(e.cfg, e.resolved, *task);
+    trainer.fallback = !no_fallback;
     const auto r = trainer.run();
     std::string val;
     for (const auto& [k, v] : r.last_validation) val += " " + k + "=" + fmt::format("{:.5g}", v);

@@ -10,6 +10,8 @@
 #include "core/config.h"
 #include "core/error.h"
 #include "core/fs.h"
+#include "core/log.h"
+#include "core/sha256.h"
 
 namespace ude2 {
 
@@ -33,6 +35,11 @@ Json to_json(const CheckpointState& s) {
   j["best_step"] = s.best_step;
   j["reason"] = s.reason;
   j["task"] = s.task;
+  if (!s.files.empty()) {
+    Json files = Json::object();
+    for (const auto& [name, d] : s.files) files[name] = {{"bytes", d.bytes}, {"sha256", d.sha256}};
+    j["files"] = files;
+  }
   return j;
 }
 
@@ -58,6 +65,19 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
     s.best_step = j.at("best_step").get<int64_t>();
     s.reason = j.value("reason", "");
     s.task = j.value("task", Json::object());
+    if (j.contains("files")) {
+      for (const auto& [name, d] : j.at("files").items()) {
+        CheckpointState::FileDigest fd;
+        fd.bytes = d.at("bytes").get<uint64_t>();
+        fd.sha256 = d.at("sha256").get<std::string>();
+        const bool hex = fd.sha256.size() == 64 &&
+                         fd.sha256.find_first_not_of("0123456789abcdef") == std::string::npos;
+        if (!hex || name.empty() || name[0] == '/' || name.find("..") != std::string::npos)
+          throw UserError(where + ": files." + name + ": expected a relative file name and 64 hex digits of SHA-256 "
+                          "(corrupt checkpoint state)");
+        s.files[name] = fd;
+      }
+    }
   } catch (const Json::exception& e) {
     throw UserError(where + ": malformed checkpoint state: " + e.what());
   }
@@ -99,7 +119,20 @@ std::string CheckpointStore::save(const CheckpointState& state, const Json& conf
   try {
     write_files(tmp_dir);
     fs::write_file_atomic(fs::join(tmp_dir, "config.json"), config.dump(2) + "\n");
-    fs::write_file_atomic(fs::join(tmp_dir, "state.json"), to_json(state).dump(2) + "\n");
+    // What state.json vouches for: every file written above, read back (from the page cache) and hashed.
+    CheckpointState with_files = state;
+    with_files.files.clear();
+    for (const auto& entry : stdfs::recursive_directory_iterator(tmp_dir)) {
+      if (!entry.is_regular_file()) continue;
+      const std::string rel = stdfs::relative(entry.path(), tmp_dir).generic_string();
+      CheckpointState::FileDigest d;
+      d.sha256 = sha256_file(entry.path().string(), &d.bytes);
+      with_files.files[rel] = d;
+    }
+    fs::write_file_atomic(fs::join(tmp_dir, "state.json"), to_json(with_files).dump(2) + "\n");
+  } catch (const stdfs::filesystem_error& e) {
+    stdfs::remove_all(tmp_dir, ec);
+    throw UserError(file_error(tmp_dir, "cannot list the checkpoint's files: " + e.code().message()));
   } catch (...) {
     stdfs::remove_all(tmp_dir, ec);
     throw;
@@ -108,16 +141,23 @@ std::string CheckpointStore::save(const CheckpointState& state, const Json& conf
     // Same step written again (e.g. a final save right after a periodic one): swap atomically enough.
     const std::string old_dir = fs::join(dir_, ".old-" + name_for(state.step) + "-" + std::to_string(::getpid()));
     stdfs::rename(final_dir, old_dir, ec);
-    stdfs::rename(tmp_dir, final_dir, ec);
-    if (ec) throw UserError(final_dir + ": cannot move checkpoint into place: " + ec.message());
+    if (!ec) stdfs::rename(tmp_dir, final_dir, ec);
+    if (ec) {
+      const std::string why = ec.message();
+      if (!fs::exists(final_dir)) stdfs::rename(old_dir, final_dir, ec);
+      stdfs::remove_all(tmp_dir, ec);
+      throw UserError(final_dir + ": cannot move checkpoint into place: " + why);
+    }
     stdfs::remove_all(old_dir, ec);
   } else {
     stdfs::rename(tmp_dir, final_dir, ec);
     if (ec) {
+      const std::string why = ec.message();
       stdfs::remove_all(tmp_dir, ec);
-      throw UserError(final_dir + ": cannot move checkpoint into place: " + ec.message());
+      throw UserError(final_dir + ": cannot move checkpoint into place: " + why);
     }
   }
+  fs::sync_directory(dir_);
   return final_dir;
 }
 
@@ -152,18 +192,65 @@ void CheckpointStore::prune(int64_t keep_last, int64_t best_step) {
   const int64_t n = static_cast<int64_t>(all.size());
   for (int64_t i = 0; i < n - keep_last; ++i) {
     if (all[i] == best) continue;
+    // Out of the way in one rename, then deleted: a crash in between leaves a .del-* that the next start removes.
+    const std::string name = stdfs::path(all[i]).filename().string();
+    const std::string doomed = fs::join(dir_, ".del-" + name + "-" + std::to_string(::getpid()));
     std::error_code ec;
-    stdfs::remove_all(all[i], ec);
+    stdfs::rename(all[i], doomed, ec);
+    if (ec) {
+      log::warn("ckpt", "cannot prune {}: {}", all[i], ec.message());
+      continue;
+    }
+    stdfs::remove_all(doomed, ec);
   }
 }
 
-void CheckpointStore::clean_temporaries() {
+std::vector<std::string> CheckpointStore::clean_temporaries() {
+  std::vector<std::string> done;
   std::error_code ec;
-  if (!stdfs::is_directory(dir_, ec)) return;
-  for (const auto& entry : stdfs::directory_iterator(dir_, ec)) {
-    const std::string name = entry.path().filename().string();
-    if (name.rfind(".tmp-", 0) == 0 || name.rfind(".old-", 0) == 0) stdfs::remove_all(entry.path(), ec);
+  const auto starts = [](const std::string& s, const char* p) { return s.rfind(p, 0) == 0; };
+  const std::string run_dir = stdfs::path(dir_).parent_path().string();
+  // "<file>.tmp-<pid>" of fs::AtomicWriter in the run directory (config.json, metrics.jsonl).
+  if (stdfs::is_directory(run_dir, ec))
+    for (const auto& entry : stdfs::directory_iterator(run_dir, ec)) {
+      const std::string name = entry.path().filename().string();
+      const size_t at = name.rfind(".tmp-");
+      if (at == std::string::npos || at == 0 || !entry.is_regular_file()) continue;
+      if (name.find_first_not_of("0123456789", at + 5) != std::string::npos || name.size() == at + 5) continue;
+      stdfs::remove(entry.path(), ec);
+      done.push_back("removed " + entry.path().string());
+    }
+  if (!stdfs::is_directory(dir_, ec)) return done;
+  std::vector<stdfs::path> entries;
+  for (const auto& entry : stdfs::directory_iterator(dir_, ec)) entries.push_back(entry.path());
+  std::sort(entries.begin(), entries.end());
+  for (const auto& path : entries) {
+    const std::string name = path.filename().string();
+    if (starts(name, ".old-step-")) {
+      // .old-step-<8 digits>-<pid>: the replaced copy; it is the checkpoint when the replacement never arrived.
+      const std::string step_name = name.substr(5, 13);
+      const std::string final_dir = fs::join(dir_, step_name);
+      if (!fs::exists(fs::join(final_dir, "state.json")) && fs::exists(fs::join(path.string(), "state.json"))) {
+        stdfs::remove_all(final_dir, ec);
+        stdfs::rename(path, final_dir, ec);
+        if (!ec) {
+          done.push_back("restored " + final_dir + " from " + name);
+          continue;
+        }
+      }
+      stdfs::remove_all(path, ec);
+      done.push_back("removed " + path.string());
+    } else if (starts(name, ".tmp-step-") || starts(name, ".del-step-")) {
+      stdfs::remove_all(path, ec);
+      done.push_back("removed " + path.string());
+    } else if (starts(name, "step-") && stdfs::is_directory(path, ec) &&
+               !fs::exists(fs::join(path.string(), "state.json"))) {
+      // state.json is written before the directory gets its name: without it, this is what a deletion left.
+      stdfs::remove_all(path, ec);
+      done.push_back("removed " + path.string() + " (no state.json: a deletion cut short)");
+    }
   }
+  return done;
 }
 
 namespace {
@@ -187,6 +274,23 @@ CheckpointState read_checkpoint_state(const std::string& checkpoint_dir) {
   return state_from_json(j, path);
 }
 
+CheckpointState verify_checkpoint(const std::string& checkpoint_dir) {
+  CheckpointState s = read_checkpoint_state(checkpoint_dir);
+  for (const auto& [name, want] : s.files) {
+    const std::string path = fs::join(checkpoint_dir, name);
+    if (!fs::exists(path)) throw UserError(path + ": missing (state.json lists it; the checkpoint is incomplete)");
+    uint64_t bytes = 0;
+    const std::string got = sha256_file(path, &bytes);
+    if (bytes != want.bytes)
+      throw UserError(path + ": " + std::to_string(bytes) + " bytes where state.json says " +
+                      std::to_string(want.bytes) + " (truncated or corrupt checkpoint)");
+    if (got != want.sha256)
+      throw UserError(path + ": SHA-256 " + got.substr(0, 12) + "... differs from " + want.sha256.substr(0, 12) +
+                      "... in state.json (corrupt checkpoint)");
+  }
+  return s;
+}
+
 Json read_checkpoint_config(const std::string& checkpoint_dir) {
   const std::string path = fs::join(checkpoint_dir, "config.json");
   return parse_checkpoint_json(fs::read_file(path), path, "config");
@@ -194,7 +298,10 @@ Json read_checkpoint_config(const std::string& checkpoint_dir) {
 
 std::string resolve_checkpoint(const std::string& path, const std::string& which) {
   if (!fs::exists(path)) throw UserError(path + ": no such checkpoint or run directory");
-  if (fs::exists(fs::join(path, "state.json"))) return path;
+  if (fs::exists(fs::join(path, "state.json"))) {
+    verify_checkpoint(path);
+    return path;
+  }
   CheckpointStore store(path);
   auto latest = store.latest();
   if (!latest)
@@ -204,18 +311,33 @@ std::string resolve_checkpoint(const std::string& path, const std::string& which
     const CheckpointState s = read_checkpoint_state(*latest);
     if (s.best_step >= 0) {
       const std::string best = fs::join(store.dir(), CheckpointStore::name_for(s.best_step));
-      if (fs::exists(fs::join(best, "state.json"))) return best;
+      if (fs::exists(fs::join(best, "state.json"))) {
+        verify_checkpoint(best);
+        return best;
+      }
     }
   } else if (which != "latest") {
     throw UserError("--which " + quote(which) + ": expected latest or best");
   }
+  verify_checkpoint(*latest);
   return *latest;
+}
+
+void save_archive(torch::serialize::OutputArchive& archive, const std::string& path) {
+  fs::AtomicWriter out(path);
+  // The writer reports every byte as written, so torch's stream never fails inside its destructor; the
+  // first failure is kept and commit() throws it.
+  archive.save_to([&out](const void* data, size_t n) -> size_t {
+    out.write(data, n);
+    return n;
+  });
+  out.commit();
 }
 
 void save_module(torch::nn::Module& m, const std::string& path) {
   torch::serialize::OutputArchive archive;
   m.save(archive);
-  archive.save_to(path);
+  save_archive(archive, path);
 }
 
 void load_module(torch::nn::Module& m, const std::string& path) {

@@ -1,10 +1,14 @@
 // Checkpoints: one directory each, <run>/checkpoints/step-00001234/, holding model.pt, optimizer.pt,
-// state.json (format version, step, epoch, stage, RNG state, best metric) and config.json, plus any files
-// a task adds. A checkpoint is written under a temporary name and renamed into place, so a crash
-// mid-write leaves the previous checkpoint as the latest loadable one.
+// state.json (format version, step, epoch, stage, RNG state, best metric, and the size and SHA-256 of every
+// other file) and config.json, plus any files a task adds. A checkpoint is written under a temporary name
+// (.tmp-step-*), each file flushed to the disk, and renamed into place, so a crash mid-write leaves the previous
+// checkpoint as the latest loadable one; pruning renames a checkpoint out of the way (.del-step-*) before it
+// deletes it, so a crash mid-prune never leaves a step-* directory without its files.
 #pragma once
 
+#include <cstdint>
 #include <functional>
+#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -13,6 +17,9 @@
 
 namespace torch::nn {
 class Module;
+}
+namespace torch::serialize {
+class OutputArchive;
 }
 
 namespace ude2 {
@@ -34,6 +41,11 @@ struct CheckpointState {
   int64_t best_step = -1;                  // step of the best checkpoint (-1: none yet)
   std::string reason;                      // why it was written: periodic, final, SIGINT, ...
   Json task = Json::object();              // task-specific state
+  struct FileDigest {
+    uint64_t bytes = 0;
+    std::string sha256;
+  };
+  std::map<std::string, FileDigest> files;  // every other file of the checkpoint, by relative path (written by save)
 };
 
 Json to_json(const CheckpointState& s);
@@ -52,10 +64,14 @@ class CheckpointStore {
   // Complete checkpoints, oldest first.
   std::vector<std::string> list() const;
   std::optional<std::string> latest() const;
-  // Delete all but the newest `keep_last` and the one at `best_step`.
+  // Delete all but the newest `keep_last` and the one at `best_step` (each renamed to .del-* first).
   void prune(int64_t keep_last, int64_t best_step);
-  // Remove temporary directories left by a crash.
-  void clean_temporaries();
+  // Remove what a crash of this store's writer left (call it holding the run directory's lock, so nothing
+  // else is writing): .tmp-step-* and .del-step-* directories, step-* directories without state.json (a
+  // deletion by an older ude2 cut short), and "*.tmp-<pid>" files of the run directory. A step's .old-* copy
+  // (a checkpoint replaced by one of the same step) goes back into place when the replacement is missing.
+  // Returns what it removed or restored, for the log.
+  std::vector<std::string> clean_temporaries();
 
   std::string dir() const { return dir_; }
   static std::string name_for(int64_t step);
@@ -66,11 +82,20 @@ class CheckpointStore {
 
 // Read state.json of a checkpoint directory, refusing newer format versions.
 CheckpointState read_checkpoint_state(const std::string& checkpoint_dir);
+// read_checkpoint_state, then every file listed in it checked for its size and SHA-256: a UserError naming the
+// first file that is missing, truncated or altered. (A checkpoint of an older ude2 lists no files: only its
+// state is checked.)
+CheckpointState verify_checkpoint(const std::string& checkpoint_dir);
 Json read_checkpoint_config(const std::string& checkpoint_dir);
 
 // A checkpoint directory from a path that is either a checkpoint or a run directory
-// (`which`: "latest" or "best"). UserError when there is none.
+// (`which`: "latest" or "best"), verified (verify_checkpoint). UserError when there is none or it is corrupt.
 std::string resolve_checkpoint(const std::string& path, const std::string& which = "latest");
+
+// A torch archive written atomically (fs::AtomicWriter): a full disk is "<path>: no space left on device" and
+// leaves `path` as it was. (OutputArchive::save_to(path) aborts the process there: its writer throws from a
+// destructor.)
+void save_archive(torch::serialize::OutputArchive& archive, const std::string& path);
 
 // A module's parameters and buffers as model.pt (torch archive), and back; UserError naming the file on failure.
 void save_module(torch::nn::Module& m, const std::string& path);

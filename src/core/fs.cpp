@@ -22,7 +22,7 @@ std::ifstream open_for_reading(const std::string& path) {
   if (!stdfs::exists(path, ec)) throw UserError(file_error(path, "no such file"));
   if (stdfs::is_directory(path, ec)) throw UserError(file_error(path, "is a directory, expected a file"));
   std::ifstream in(path, std::ios::binary);
-  if (!in) throw UserError(file_error(path, std::string("cannot open: ") + std::strerror(errno)));
+  if (!in) throw UserError(file_error(path, "cannot open: " + errno_message(errno)));
   return in;
 }
 }  // namespace
@@ -44,32 +44,87 @@ std::string read_file(const std::string& path) {
   return ss.str();
 }
 
-void write_file_atomic(const std::string& path, const std::string& bytes) {
-  const std::string tmp = path + ".tmp-" + std::to_string(::getpid());
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw UserError(file_error(path, std::string("cannot write: ") + std::strerror(errno)));
-    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    out.flush();
-    if (!out) {
-      std::error_code ec;
-      stdfs::remove(tmp, ec);
-      throw UserError(file_error(path, "write failed (disk full?)"));
+std::string errno_message(int err) {
+  std::string m = std::strerror(err);
+  if (!m.empty() && m[0] >= 'A' && m[0] <= 'Z' && !(m.size() > 1 && m[1] >= 'A' && m[1] <= 'Z')) m[0] = static_cast<char>(m[0] - 'A' + 'a');
+  return m;
+}
+
+namespace {
+// write(2) of all of `n` bytes; 0 or the errno of the failure.
+int write_all(int fd, const char* p, size_t n) {
+  while (n > 0) {
+    const ssize_t w = ::write(fd, p, n);
+    if (w < 0) {
+      if (errno == EINTR) continue;
+      return errno;
     }
+    if (w == 0) return ENOSPC;
+    p += w;
+    n -= static_cast<size_t>(w);
   }
-  std::error_code ec;
-  stdfs::rename(tmp, path, ec);
-  if (ec) {
-    stdfs::remove(tmp, ec);
-    throw UserError(file_error(path, "cannot rename temporary file into place: " + ec.message()));
+  return 0;
+}
+}  // namespace
+
+AtomicWriter::AtomicWriter(std::string path) : path_(std::move(path)), tmp_(path_ + ".tmp-" + std::to_string(::getpid())) {
+  fd_ = ::open(tmp_.c_str(), O_CREAT | O_TRUNC | O_WRONLY | O_CLOEXEC, 0644);
+  if (fd_ < 0) throw UserError(file_error(path_, "cannot write: " + errno_message(errno)));
+}
+
+AtomicWriter::~AtomicWriter() { abandon(); }
+
+void AtomicWriter::abandon() {
+  if (fd_ >= 0) ::close(fd_);
+  if (fd_ >= 0 || error_ != 0) ::unlink(tmp_.c_str());
+  fd_ = -1;
+}
+
+void AtomicWriter::write(const void* data, size_t n) {
+  if (error_ != 0 || fd_ < 0) return;
+  error_ = write_all(fd_, static_cast<const char*>(data), n);
+}
+
+void AtomicWriter::commit() {
+  if (fd_ < 0) throw std::logic_error("AtomicWriter::commit: " + path_ + " was committed already");
+  if (error_ == 0 && ::fsync(fd_) != 0) error_ = errno;
+  if (::close(fd_) != 0 && error_ == 0) error_ = errno;
+  fd_ = -1;
+  if (error_ == 0 && ::rename(tmp_.c_str(), path_.c_str()) != 0) {
+    const int err = errno;
+    ::unlink(tmp_.c_str());
+    throw UserError(file_error(path_, "cannot rename the temporary file into place: " + errno_message(err)));
+  }
+  if (error_ != 0) {
+    ::unlink(tmp_.c_str());
+    throw UserError(file_error(path_, errno_message(error_)));
   }
 }
 
+void write_file_atomic(const std::string& path, const std::string& bytes) {
+  AtomicWriter w(path);
+  w.write(bytes.data(), bytes.size());
+  w.commit();
+}
+
 void append_line(const std::string& path, const std::string& line) {
-  std::ofstream out(path, std::ios::binary | std::ios::app);
-  if (!out) throw UserError(file_error(path, std::string("cannot append: ") + std::strerror(errno)));
-  out << line << '\n';
-  out.flush();
+  const int fd = ::open(path.c_str(), O_CREAT | O_WRONLY | O_APPEND | O_CLOEXEC, 0644);
+  if (fd < 0) throw UserError(file_error(path, "cannot append: " + errno_message(errno)));
+  const off_t before = ::lseek(fd, 0, SEEK_END);
+  const std::string bytes = line + "\n";
+  const int err = write_all(fd, bytes.data(), bytes.size());
+  if (err != 0 && before >= 0 && ::ftruncate(fd, before) != 0) {
+    // the cut failed too: the message below still names the first failure
+  }
+  ::close(fd);
+  if (err != 0) throw UserError(file_error(path, errno_message(err)));
+}
+
+void sync_directory(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) return;
+  ::fsync(fd);
+  ::close(fd);
 }
 
 bool exists(const std::string& path) {
@@ -98,7 +153,7 @@ std::string join(const std::string& a, const std::string& b) {
 
 ExclusiveLock::ExclusiveLock(const std::string& path, const std::string& what, bool wait) {
   fd_ = ::open(path.c_str(), O_CREAT | O_RDWR | O_CLOEXEC, 0644);
-  if (fd_ < 0) throw UserError(path + ": cannot create the lock file: " + std::strerror(errno));
+  if (fd_ < 0) throw UserError(path + ": cannot create the lock file: " + errno_message(errno));
   if (::flock(fd_, LOCK_EX | (wait ? 0 : LOCK_NB)) != 0) {
     const int err = errno;
     std::string holder;
@@ -111,7 +166,7 @@ ExclusiveLock::ExclusiveLock(const std::string& path, const std::string& what, b
     if (err == EWOULDBLOCK)
       throw UserError(path + ": " + what + " is in use by process " + (holder.empty() ? "(unknown)" : holder) +
                       "; wait for it to finish or use another one");
-    throw UserError(path + ": cannot lock: " + std::strerror(err));
+    throw UserError(path + ": cannot lock: " + errno_message(err));
   }
   // Who holds it, for the message of the next one that tries.
   std::string cmd;

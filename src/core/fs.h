@@ -11,11 +11,38 @@ std::string read_file(const std::string& path);
 // the whole file.
 std::string read_prefix(const std::string& path, size_t n);
 
-// Write `bytes` to `path` atomically: to "<path>.tmp-<pid>" first, then rename over `path`.
+// strerror(err) in the form of our messages: "no space left on device".
+std::string errno_message(int err);
+
+// A file written atomically: the bytes go to "<path>.tmp-<pid>", which commit() flushes to the disk (fsync) and
+// renames over `path`. write() never throws (a serializer's callback may call it): the first failure is kept and
+// commit() throws it as "<path>: no space left on device" (or whatever the system said), removing the temporary.
+// Destroyed without commit() (an exception on the way), the temporary is removed and `path` is untouched.
+class AtomicWriter {
+ public:
+  explicit AtomicWriter(std::string path);
+  ~AtomicWriter();
+  AtomicWriter(const AtomicWriter&) = delete;
+  AtomicWriter& operator=(const AtomicWriter&) = delete;
+  void write(const void* data, size_t n);
+  void commit();
+
+ private:
+  void abandon();
+  std::string path_, tmp_;
+  int fd_ = -1;
+  int error_ = 0;
+};
+
+// Write `bytes` to `path` atomically (AtomicWriter).
 void write_file_atomic(const std::string& path, const std::string& bytes);
 
-// Append one line (a '\n' is added) and flush.
+// Append one line (a '\n' is added) with one write(2). On a failure (a full disk) the file is cut back to its
+// length before the call, so no half line stays, and a UserError names the path and the reason.
 void append_line(const std::string& path, const std::string& line);
+
+// fsync of a directory, so the renames in it survive a power cut (best effort: errors are ignored).
+void sync_directory(const std::string& path);
 
 bool exists(const std::string& path);
 bool is_directory(const std::string& path);

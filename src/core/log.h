@@ -10,8 +10,13 @@ namespace ude2::log {
 
 // Console logger at `level` (trace, debug, info, warn, error, off); UserError for another name.
 void init(const std::string& level);
-// Also write everything to `path` (appending).
+// Also write everything to `path` (appending, one write(2) per message). A failed write (a full disk) cuts the
+// file back to its last whole line and is kept, not thrown: spdlog calls sinks where exceptions are swallowed.
 void add_file(const std::string& path);
+// The first write failure of the log file as "<path>: <reason>" ("" when none); throw_if_file_failed() throws
+// it as a UserError (the trainer calls it after each step).
+std::string file_failure();
+void throw_if_file_failed();
 // Stop writing to the file added last (tests run several trainers in one process).
 void remove_files();
 spdlog::logger& get();

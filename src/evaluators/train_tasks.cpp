@@ -611,7 +611,7 @@ void require_motion_ae(const std::string& motion_ae, const config::Document& doc
 
 TaskPlan plan_motion_ae(const ExperimentConfig& cfg, const config::Document& doc) {
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  return plan_kind(
+  TaskPlan plan = plan_kind(
       doc, MotionAeOptions{}, EvaluatorDataOptions{},
       [&](MotionAeOptions& m, EvaluatorDataOptions& d) {
         require_datasets(d.datasets.size(), doc);
@@ -621,11 +621,13 @@ TaskPlan plan_motion_ae(const ExperimentConfig& cfg, const config::Document& doc
       [seed](const MotionAeOptions& m, const EvaluatorDataOptions& d, const Json&) {
         return std::make_unique<MotionAeTask>(m, d, seed);
       });
+  plan.metrics = {"val_recon", "val_kl"};
+  return plan;
 }
 
 TaskPlan plan_text_motion(const ExperimentConfig& cfg, const config::Document& doc) {
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  return plan_kind(
+  TaskPlan plan = plan_kind(
       doc, TextMotionOptions{}, EvaluatorDataOptions{},
       [&](TextMotionOptions& m, EvaluatorDataOptions& d) {
         require_datasets(d.datasets.size(), doc);
@@ -636,6 +638,8 @@ TaskPlan plan_text_motion(const ExperimentConfig& cfg, const config::Document& d
       [seed](const TextMotionOptions& m, const EvaluatorDataOptions& d, const Json& model_json) {
         return std::make_unique<TextMotionTask>(m, model_json, d, seed);
       });
+  plan.metrics = {"val_r_top1", "val_r_top2", "val_r_top3", "val_r_top4", "val_r_top5", "val_matching"};
+  return plan;
 }
 
 TaskPlan plan_cluster(const ExperimentConfig& cfg, const config::Document& doc) {
@@ -644,7 +648,7 @@ TaskPlan plan_cluster(const ExperimentConfig& cfg, const config::Document& doc) 
   const std::string kind = model.value("kind", std::string("mdsc"));
   defaults.audio = kind == "speaker_id" ? encoders::default_speech_options() : encoders::default_music_options();
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  return plan_kind(
+  TaskPlan plan = plan_kind(
       doc, defaults, EvaluatorDataOptions{},
       [&](ClusterModelOptions& m, EvaluatorDataOptions& d) {
         require_datasets(d.datasets.size(), doc);
@@ -659,6 +663,10 @@ TaskPlan plan_cluster(const ExperimentConfig& cfg, const config::Document& doc) 
       [seed](const ClusterModelOptions& m, const EvaluatorDataOptions& d, const Json& model_json) {
         return std::make_unique<ClusterTask>(m, model_json, d, seed);
       });
+  const bool mdsc = kind != "speaker_id";
+  plan.metrics = {"val_acc", mdsc ? "val_music_acc" : "val_speech_acc", "val_i2i", "val_windows"};
+  if (mdsc) plan.metrics.insert(plan.metrics.end(), {"val_top1", "val_simi"});
+  return plan;
 }
 
 }  // namespace ude2::evaluators

@@ -548,7 +548,7 @@ void GeneratorTask::save_files(const std::string& dir) {
 TaskPlan plan_generator(const ExperimentConfig& cfg, const config::Document& doc) {
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
   const std::string run_dir = cfg.run.out_dir;
-  return plan_kind(
+  TaskPlan plan = plan_kind(
       doc, UnifiedOptions{}, GeneratorDataOptions{},
       [&](UnifiedOptions& m, GeneratorDataOptions& d) {
         require_datasets(d.datasets.size(), doc);
@@ -560,6 +560,13 @@ TaskPlan plan_generator(const ExperimentConfig& cfg, const config::Document& doc
       [seed, run_dir](const UnifiedOptions& m, const GeneratorDataOptions& d, const Json&) {
         return std::make_unique<GeneratorTask>(m, d, seed, run_dir);
       });
+  plan.metrics = {"val_loss", "val_acc"};
+  for (const auto& mix : plan.options["data"]["domains"]) {
+    const std::string domain = mix.at("domain").get<std::string>();
+    plan.metrics.push_back("val_loss_" + domain);
+    plan.metrics.push_back("val_acc_" + domain);
+  }
+  return plan;
 }
 
 }  // namespace ude2::generator

@@ -167,8 +167,9 @@ void write_wav(const std::string& path, const torch::Tensor& samples, int rate, 
   }
   std::filesystem::rename(tmp, path, ec);
   if (ec) {
+    const std::string why = ec.message();  // before remove() overwrites ec
     std::filesystem::remove(tmp, ec);
-    fail(path, "cannot rename temporary file into place: " + ec.message());
+    fail(path, "cannot rename temporary file into place: " + why);
   }
 }
 

@@ -565,8 +565,9 @@ void write_npz(const std::string& path, const std::map<std::string, torch::Tenso
   z.release();  // closed successfully: zip_close freed it
   std::filesystem::rename(tmp, path, ec);
   if (ec) {
+    const std::string why = ec.message();  // before remove() overwrites ec
     std::filesystem::remove(tmp, ec);
-    fail(path, "cannot rename temporary file into place: " + ec.message());
+    fail(path, "cannot rename temporary file into place: " + why);
   }
 }
 

@@ -4,6 +4,7 @@
 
 #include <torch/torch.h>
 
+#include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
 
@@ -198,9 +199,7 @@ void PartNormalizer::save(const std::string& path) const {
     ar.write("pca_mean", pca_mean_);
     ar.write("pca_basis", pca_basis_);
   }
-  const std::string tmp = path + ".tmp";
-  ar.save_to(tmp);
-  std::rename(tmp.c_str(), path.c_str());
+  save_archive(ar, path);
 }
 
 void PartNormalizer::load(const std::string& path) {

@@ -254,9 +254,7 @@ void Tokenizer::load_normalizers(const std::string& dir) {
 
 void Tokenizer::save(const std::string& dir) const {
   save_meta(dir);
-  const std::string tmp = fs::join(dir, "model.pt.tmp");
-  save_module(*const_cast<VqVae&>(model_), tmp);
-  std::filesystem::rename(tmp, fs::join(dir, "model.pt"));
+  save_module(*const_cast<VqVae&>(model_), fs::join(dir, "model.pt"));
 }
 
 std::unique_ptr<Tokenizer> Tokenizer::load(const std::string& dir) {

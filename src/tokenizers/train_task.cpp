@@ -159,12 +159,15 @@ void TokenizerTask::load_files(const std::string& dir) { tokenizer_->load_normal
 
 TaskPlan plan_vqvae(const ExperimentConfig& cfg, const config::Document& doc) {
   const uint64_t seed = static_cast<uint64_t>(cfg.run.seed);
-  return plan_kind(
+  TaskPlan plan = plan_kind(
       doc, TokenizerModelOptions{}, TokenizerDataOptions{},
       [&](TokenizerModelOptions&, TokenizerDataOptions& d) { require_datasets(d.datasets.size(), doc); },
       [seed](const TokenizerModelOptions& m, const TokenizerDataOptions& d, const Json&) {
         return std::make_unique<TokenizerTask>(m.vqvae, d, seed);
       });
+  plan.metrics = {"val_mpjpe",      "val_mpjve",       "val_mpjae",       "val_rec",
+                  "val_activation", "val_perplexity", "train_activation"};
+  return plan;
 }
 
 }  // namespace ude2::tokenizers

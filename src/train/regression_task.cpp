@@ -79,11 +79,13 @@ Metrics RegressionTask::validate() {
 }
 
 TaskPlan plan_regression(const ExperimentConfig&, const config::Document& doc) {
-  return plan_kind(
+  TaskPlan plan = plan_kind(
       doc, RegressionModelOptions{}, RegressionDataOptions{}, [](auto&, auto&) {},
       [](const RegressionModelOptions& m, const RegressionDataOptions& d, const Json&) {
         return std::make_unique<RegressionTask>(m, d);
       });
+  plan.metrics = {"val_mse", "val_mae", "val_r2"};
+  return plan;
 }
 
 }  // namespace ude2

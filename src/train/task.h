@@ -92,6 +92,9 @@ struct TaskPlan {
   std::string kind;
   Json options = Json::object();  // {"model": {...}, "data": {...}} with defaults filled in
   std::function<std::unique_ptr<Task>()> build;
+  // The names validate() reports, known from the options alone (train.best_metric is checked against them
+  // when the config is planned, not after the training); empty: not known in advance.
+  std::vector<std::string> metrics;
 };
 
 // The full resolved config: run/train/needs from `cfg` and the kind's own sections from `plan`.

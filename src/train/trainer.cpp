@@ -6,6 +6,7 @@
 #include <cmath>
 #include <csignal>
 #include <cstring>
+#include <filesystem>
 #include <unordered_map>
 
 #include "core/fs.h"
@@ -17,6 +18,8 @@
 #include "train/schedule.h"
 
 namespace ude2 {
+
+namespace stdfs = std::filesystem;
 
 namespace {
 
@@ -168,7 +171,7 @@ std::string Trainer::save(const std::string& reason) {
     save_module(task_.module(), fs::join(dir, "model.pt"));
     torch::serialize::OutputArchive archive;
     optimizer_->save(archive);
-    archive.save_to(fs::join(dir, "optimizer.pt"));
+    save_archive(archive, fs::join(dir, "optimizer.pt"));
     task_.save_files(dir);
   });
   store_.prune(cfg_.train.keep_last, state_.best_step);
@@ -236,12 +239,40 @@ Metrics Trainer::validate() {
 
 // ----- the phases of run()
 
+std::optional<std::string> Trainer::checkpoint_to_resume() {
+  const auto all = store_.list();
+  std::vector<std::string> skipped;
+  for (auto it = all.rbegin(); it != all.rend(); ++it) {
+    try {
+      verify_checkpoint(*it);
+    } catch (const UserError& e) {
+      if (!fallback)
+        throw UserError(std::string(e.what()) + " (--no-fallback: the older checkpoints are not tried)");
+      log::warn("ckpt", "skipping a corrupt checkpoint: {}", e.what());
+      skipped.push_back(stdfs::path(*it).filename().string());
+      continue;
+    }
+    if (!skipped.empty()) {
+      std::string names;
+      for (const auto& n : skipped) names += (names.empty() ? "" : ", ") + n;
+      log::warn("ckpt", "resuming from {}, the newest valid checkpoint; skipped (corrupt): {}", *it, names);
+    }
+    return *it;
+  }
+  if (!skipped.empty())
+    throw UserError(fmt::format("run.out_dir = {}: every checkpoint is corrupt ({} of them, newest {}); move "
+                                "{}/checkpoints away to train afresh", quote(cfg_.run.out_dir), skipped.size(),
+                                skipped.front(), cfg_.run.out_dir));
+  return std::nullopt;
+}
+
 int64_t Trainer::start(TrainResult& result) {
   if (dist::is_main()) {
-    store_.clean_temporaries();
+    // This process holds the run directory's lock: what a crash left in it is its own.
+    for (const auto& what : store_.clean_temporaries()) log::warn("ckpt", "left by an interrupted run: {}", what);
     fs::write_file_atomic(fs::join(cfg_.run.out_dir, "config.json"), resolved_.dump(2) + "\n");
   }
-  const auto latest = store_.latest();
+  const auto latest = checkpoint_to_resume();
   if (dist::active()) {
     // Every rank must resume from the same checkpoint: the run directory is on a filesystem they share.
     const auto seen = dist::all_gather_strings(latest.value_or("none"));
@@ -471,6 +502,7 @@ TrainResult Trainer::run() {
     for (auto& f : on_step) f(ev);
 
     if (state_.step % t.log_every == 0 || state_.step == t.max_steps) log_interval(interval, lr, s.grad_norm, result);
+    log::throw_if_file_failed();  // train.log could not be written (a full disk): stop, as metrics.jsonl would
     if (t.validate_every > 0 && state_.step % t.validate_every == 0) {
       result.last_validation = validate();
       validated_now = true;

@@ -6,6 +6,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -48,6 +49,9 @@ class Trainer {
   TrainResult run();
 
   // Observers, called in order of registration.
+  // On resume, a latest checkpoint that fails verification (verify_checkpoint) is reported and the newest valid
+  // one is used; false (ude2-train --no-fallback): the run stops there with the error instead.
+  bool fallback = true;
   std::vector<std::function<void(const TrainEvent&)>> on_step;
   std::vector<std::function<void(const TrainEvent&)>> on_epoch;
   std::vector<std::function<void(const TrainEvent&)>> on_validation;
@@ -85,6 +89,7 @@ class Trainer {
 
   void build_optimizer();
   void resume(const std::string& checkpoint);
+  std::optional<std::string> checkpoint_to_resume();
   std::string save(const std::string& reason);
   Metrics validate();
   void set_lr(double lr);
