@@ -15,6 +15,9 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 option(UDE2_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
 option(UDE2_BUILD_TESTS "Build the Catch2 tests" ON)
 option(UDE2_BUILD_BENCH "Build the benchmarks" ON)
+# libFuzzer programs, one per parser (fuzz/targets.h), with ASan + UBSan; clang only. This build has nothing
+# else in it (scripts/fuzz.sh configures build-fuzz/ with it).
+option(UDE2_FUZZ "Build only the libFuzzer targets (clang: -fsanitize=fuzzer,address,undefined)" OFF)
 # With a CUDA LibTorch built with NCCL (-DTorch_DIR=...), data parallel runs on CUDA devices use c10d's NCCL
 # process group; Gloo otherwise. Never built on the CPU machines this project is developed on.
 option(UDE2_NCCL "Use c10d's NCCL process group for run.device cuda (a CUDA LibTorch with NCCL)" OFF)
@@ -45,6 +48,31 @@ endif()
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter -Wno-array-bounds)
 
+if(UDE2_FUZZ)
+  # The parsers and what they stand on (core, io, motion, CLIP's tokenizer), instrumented for coverage; then one
+  # program per target, each its own libFuzzer main.
+  file(GLOB UDE2_FUZZ_LIB_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/core/*.cpp ${CMAKE_SOURCE_DIR}/src/io/*.cpp
+       ${CMAKE_SOURCE_DIR}/src/motion/*.cpp)
+  list(APPEND UDE2_FUZZ_LIB_SOURCES ${CMAKE_SOURCE_DIR}/src/encoders/clip_bpe.cpp ${CMAKE_SOURCE_DIR}/fuzz/targets.cpp)
+  set(UDE2_FUZZ_FLAGS -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g)
+  add_library(ude2-fuzz STATIC ${UDE2_FUZZ_LIB_SOURCES})
+  target_include_directories(ude2-fuzz PUBLIC ${CMAKE_SOURCE_DIR}/src ${CMAKE_SOURCE_DIR}/fuzz)
+  target_compile_definitions(ude2-fuzz PUBLIC JSON_DIAGNOSTICS=1 UDE2_VERSION="${PROJECT_VERSION}")
+  target_compile_options(ude2-fuzz PUBLIC ${UDE2_FUZZ_FLAGS} -fsanitize=fuzzer-no-link)
+  target_link_libraries(ude2-fuzz PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads
+    PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO)
+  target_link_options(ude2-fuzz PUBLIC -fsanitize=address,undefined)
+  target_precompile_headers(ude2-fuzz PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
+  foreach(t bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text)
+    add_executable(fuzz-${t} ${CMAKE_SOURCE_DIR}/fuzz/fuzz_main.cpp)
+    target_compile_definitions(fuzz-${t} PRIVATE UDE2_FUZZ_TARGET="${t}")
+    target_link_libraries(fuzz-${t} PRIVATE ude2-fuzz)
+    target_link_options(fuzz-${t} PRIVATE -fsanitize=fuzzer)
+    target_precompile_headers(fuzz-${t} REUSE_FROM ude2-fuzz)
+  endforeach()
+  return()
+endif()
+
 file(GLOB_RECURSE UDE2_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/*.cpp)
 list(FILTER UDE2_SOURCES EXCLUDE REGEX ".*/src/cli/.*_main\\.cpp$")
 
@@ -72,7 +100,9 @@ if(UDE2_BUILD_TESTS)
   enable_testing()
   find_package(Catch2 2 REQUIRED)
   file(GLOB UDE2_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*.cpp)
-  add_executable(ude2-tests ${UDE2_TEST_SOURCES})
+  # The fuzz targets run in the tests too: tests/fuzz/<target>/ holds the findings, replayed by test_fuzz_regressions.
+  add_executable(ude2-tests ${UDE2_TEST_SOURCES} ${CMAKE_SOURCE_DIR}/fuzz/targets.cpp)
+  target_include_directories(ude2-tests PRIVATE ${CMAKE_SOURCE_DIR}/fuzz)
   target_link_libraries(ude2-tests PRIVATE ude2 Catch2::Catch2)
   target_precompile_headers(ude2-tests REUSE_FROM ude2)
   target_compile_definitions(ude2-tests PRIVATE

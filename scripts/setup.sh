@@ -4,6 +4,7 @@
 #   bash scripts/setup.sh              packages + build/
 #   bash scripts/setup.sh --no-build   packages only
 #   bash scripts/setup.sh --sanitize   packages + build-asan/ (AddressSanitizer + UBSan)
+#   bash scripts/setup.sh --fuzz       packages + build-fuzz/ (the libFuzzer targets only; scripts/fuzz.sh runs them)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -14,7 +15,8 @@ for arg in "$@"; do
   case "$arg" in
     --no-build) build=0 ;;
     --sanitize) build_dir=build-asan; cmake_extra+=(-DUDE2_SANITIZE=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo) ;;
-    *) echo "error: setup.sh: unknown option '$arg' (expected --no-build or --sanitize)" >&2; exit 2 ;;
+    --fuzz) build_dir=build-fuzz; cmake_extra+=(-DUDE2_FUZZ=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo) ;;
+    *) echo "error: setup.sh: unknown option '$arg' (expected --no-build, --sanitize or --fuzz)" >&2; exit 2 ;;
   esac
 done
 

@@ -272,3 +272,13 @@ TEST_CASE("control bytes from the input are escaped in error messages, not sent 
   CHECK(r.output.find('\r') == std::string::npos);
   CHECK_THAT(r.output, Contains("error: red\\x1b[31m\\x0dname.bvh: no such file"));
 }
+
+TEST_CASE("kill -9 at random moments: every re-run resumes, nothing is left over, the result is bit-identical",
+          "[cli][slow]") {
+  test::TempDir dir("cli-kill-stress");
+  const auto r = test::run_command("bash scripts/kill_stress.sh 6 " + dir.file("stress") + " 2>&1");
+  INFO(r.output);
+  CHECK(r.status == 0);
+  CHECK_THAT(r.output, Contains("[kill-stress] ok: 6 kill -9, no leftovers") &&
+                           Contains("equals the uninterrupted run's, no duplicated metrics rows"));
+}

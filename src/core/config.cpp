@@ -174,6 +174,14 @@ Document from_string(const std::string& text, const std::string& name) {
 }
 
 void apply_override(Document& doc, const std::string& assignment) {
+  try {
+    (void)Json(assignment).dump();  // a config is JSON text: UTF-8 (nlohmann's parser holds files to it)
+  } catch (const Json::type_error& e) {
+    const std::string what = e.what();
+    const size_t at = what.find("at index ");
+    throw UserError("--set: not valid UTF-8 (byte " + (at == std::string::npos ? std::string("?") : what.substr(at + 9, what.find(':', at) - at - 9)) +
+                    " of the assignment); a config value is UTF-8 text");
+  }
   const size_t eq = assignment.find('=');
   if (eq == std::string::npos || eq == 0)
     throw UserError("--set " + quote(assignment) + ": expected KEY=VALUE, e.g. train.max_steps=100");

@@ -262,6 +262,10 @@ std::string read_gzip(const std::string& path) {
   const uint32_t crc = read_le(gz, gz.size() - 8, 4);
   const uint32_t size = read_le(gz, gz.size() - 4, 4);
   const auto compressed = static_cast<uint32_t>(gz.size() - 8 - pos);
+  // The output is allocated from the trailer's claim: hold it to what the stream can inflate to.
+  if (static_cast<uint64_t>(size) > static_cast<uint64_t>(compressed) * 1032 + 64)
+    fail("the gzip trailer claims " + std::to_string(size) + " bytes from " + std::to_string(compressed) +
+         " compressed (deflate inflates at most 1032:1): corrupt or truncated");
   // The gzip member is one raw deflate stream with its CRC-32 and length in the trailer: exactly what a
   // zip entry holds. Wrap it as a one-entry zip in memory and let libzip (already linked) inflate and verify it.
   const std::string name = "x";

@@ -65,7 +65,7 @@ struct Node {
   }
 };
 
-NodePtr make(Node::Type t) {
+NodePtr new_node(Node::Type t) {
   auto n = std::make_shared<Node>();
   n->type = t;
   return n;
@@ -187,6 +187,20 @@ bool utf8_to_latin1(const std::string& s, std::string* out) {
 class Unpickler {
  public:
   Unpickler(const std::string& bytes, const std::string& name) : b_(bytes), name_(name) {}
+  // A pickle may hold cycles (a list that contains itself through the memo, as Python writes a recursive
+  // structure): shared_ptr alone would leak them. Every node made is known here; at the end each one's
+  // children are cut, so every cycle is broken and nothing is released recursively.
+  ~Unpickler() {
+    std::vector<NodePtr> alive;
+    for (const auto& w : made_)
+      if (auto n = w.lock()) alive.push_back(std::move(n));
+    made_.clear();
+    std::vector<NodePtr> children;
+    for (auto& n : alive) {
+      for (auto& c : n->items) children.push_back(std::move(c));
+      n->items.clear();
+    }
+  }
 
   PickleValue run() {
     while (true) {
@@ -288,6 +302,11 @@ class Unpickler {
     std::vector<NodePtr> items(stack_.begin() + m, stack_.end());
     stack_.resize(m);
     return items;
+  }
+  NodePtr make(Node::Type t) {
+    NodePtr n = new_node(t);
+    made_.push_back(n);
+    return n;
   }
   NodePtr scalar(Node::Type t) { return make(t); }
   NodePtr integer(int64_t v) {
@@ -764,6 +783,7 @@ class Unpickler {
   std::vector<NodePtr> stack_;
   std::vector<size_t> marks_;
   std::unordered_map<uint64_t, NodePtr> memo_;
+  std::vector<std::weak_ptr<Node>> made_;  // every node made, for the destructor
 };
 
 [[noreturn]] void kind_error(const std::string& where, const char* expected, const PickleValue& v) {

@@ -1,0 +1,117 @@
+#include "targets.h"
+
+#include <unistd.h>
+
+#include <fstream>
+#include <memory>
+#include <stdexcept>
+
+#include "core/checkpoint.h"
+#include "core/config.h"
+#include "core/error.h"
+#include "core/fs.h"
+#include "encoders/clip_bpe.h"
+#include "io/audio.h"
+#include "io/bvh.h"
+#include "io/npy.h"
+#include "io/pickle.h"
+#include "io/textgrid.h"
+#include "train/options.h"
+
+namespace ude2::fuzz {
+
+namespace {
+
+using namespace ude2::io;
+
+// The parsers that read a path get the input as a file of their extension in a directory of this process.
+std::string as_file(const std::string& bytes, const std::string& name) {
+  static const std::string dir = [] {
+    const char* shm = "/dev/shm";
+    std::string d = std::string(fs::is_directory(shm) ? shm : "/tmp") + "/ude2-fuzz-" + std::to_string(::getpid());
+    fs::make_directories(d);
+    return d;
+  }();
+  const std::string path = dir + "/" + name;
+  std::ofstream(path, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  return path;
+}
+
+void bvh(const std::string& in) {
+  const BvhData data = parse_bvh(in, "fuzz.bvh");
+  bvh_to_clip(data, "fuzz");
+}
+
+void npy(const std::string& in) {
+  const NpyArray a = decode_npy(in, "fuzz.npy");
+  (void)a;
+}
+
+void npz(const std::string& in) { read_npz_arrays(as_file(in, "fuzz.npz")); }
+
+void pickle(const std::string& in) { parse_pickle(in, "fuzz.pkl"); }
+
+void audio(const std::string& in) { decode_audio(as_file(in, "fuzz.wav"), kAudioRate); }
+
+void textgrid(const std::string& in) { words(parse_textgrid(in, "fuzz.TextGrid")); }
+
+void config_file(const std::string& in) {
+  // The first line is a --set override, the rest the config file.
+  const size_t nl = in.find('\n');
+  const std::string assignment = in.substr(0, nl == std::string::npos ? in.size() : nl);
+  config::Document doc = config::load(as_file(nl == std::string::npos ? std::string("{}") : in.substr(nl + 1), "fuzz.json"));
+  if (assignment.find('=') != std::string::npos) config::apply_override(doc, assignment);
+  config::parse<ExperimentConfig>(doc);
+}
+
+void checkpoint_state(const std::string& in) {
+  const Json j = config::parse_json(in, "state.json");
+  state_from_json(j, "state.json");
+}
+
+void clip_vocab(const std::string& in) { encoders::ClipTokenizer tokenizer(as_file(in, "vocab.txt.gz")); }
+
+void clip_text(const std::string& in) {
+  // CLIP's own vocabulary (../shared/data/clip), loaded once; the input is a caption.
+  static const auto tokenizer = std::make_unique<encoders::ClipTokenizer>(encoders::default_clip_vocab());
+  const auto ids = tokenizer->tokenize(in);
+  tokenizer->decode(ids);
+}
+
+struct Target {
+  const char* name;
+  void (*run)(const std::string&);
+};
+
+constexpr Target kTargets[] = {
+    {"bvh", bvh},          {"npy", npy},         {"npz", npz},
+    {"pickle", pickle},    {"audio", audio},     {"textgrid", textgrid},
+    {"config", config_file}, {"checkpoint_state", checkpoint_state}, {"clip_vocab", clip_vocab},
+    {"clip_text", clip_text},
+};
+
+}  // namespace
+
+const std::vector<std::string>& target_names() {
+  static const std::vector<std::string> names = [] {
+    std::vector<std::string> v;
+    for (const auto& t : kTargets) v.push_back(t.name);
+    return v;
+  }();
+  return names;
+}
+
+void run_one(const std::string& target, const uint8_t* data, size_t size) {
+  for (const auto& t : kTargets) {
+    if (target != t.name) continue;
+    try {
+      t.run(std::string(reinterpret_cast<const char*>(data), size));
+    } catch (const UserError&) {
+      // the input's fault, reported as it should be
+    }
+    return;
+  }
+  throw std::invalid_argument("fuzz target '" + target + "': unknown");
+}
+
+}  // namespace ude2::fuzz
