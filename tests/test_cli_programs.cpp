@@ -282,3 +282,28 @@ TEST_CASE("kill -9 at random moments: every re-run resumes, nothing is left over
   CHECK_THAT(r.output, Contains("[kill-stress] ok: 6 kill -9, no leftovers") &&
                            Contains("equals the uninterrupted run's, no duplicated metrics rows"));
 }
+
+TEST_CASE("a missing dataset folder, in the config or in an unfinished need, stops ude2-train before any work",
+          "[cli][errors]") {
+  test::TempDir dir("cli-inputs");
+  const std::string base = std::string(UDE2_SOURCE_DIR) + "/configs/bandai/tokenizers/torso_text.json";
+  const auto need = dir.write("need.json", "{\"extends\": \"" + base + "\", \"run\": {\"out_dir\": \"" + dir.file("need-run") +
+                                               "\"}, \"data\": {\"datasets\": [{\"kind\": \"bandai\", \"root\": \"/nope/bandai\"}]}}");
+  const std::string expected = need + ": data.datasets[0].root = \"/nope/bandai\": no such folder (inputs are checked "
+                                      "before anything trains)";
+  check_user_error(train("--config " + need), expected);
+  // As the need of another run: found before the run's other needs or the run itself start.
+  const auto top = dir.write("top.json", "{\"needs\": [\"" + need + "\"], \"run\": {\"out_dir\": \"" + dir.file("top-run") +
+                                             "\"}, \"model\": {\"kind\": \"mlp_regression\"}}");
+  check_user_error(train("--config " + top), expected);
+  CHECK_FALSE(fs::exists(dir.file("need-run")));
+  CHECK_FALSE(fs::exists(dir.file("top-run")));
+  // A need's config mistake too (its train.best_metric here), before the first need trains.
+  const auto typo = dir.write("typo.json", "{\"extends\": \"" + base + "\", \"run\": {\"out_dir\": \"" + dir.file("typo-run") +
+                                               "\"}, \"train\": {\"best_metric\": \"val_mpjpee\"}}");
+  const auto top2 = dir.write("top2.json", "{\"needs\": [\"" + typo + "\"], \"run\": {\"out_dir\": \"" + dir.file("top-run") +
+                                               "\"}, \"model\": {\"kind\": \"mlp_regression\"}}");
+  check_user_error(train("--config " + top2), "train.best_metric = \"val_mpjpee\"");
+  check_user_error(train("--config " + top2), "(did you mean \"val_mpjpe\"?)");
+  CHECK_FALSE(fs::exists(dir.file("typo-run")));
+}

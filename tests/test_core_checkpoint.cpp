@@ -124,7 +124,12 @@ TEST_CASE("every counter of state.json is range-checked, naming the field", "[ch
   CHECK_THAT(with("best_step", 31), Contains("best_step = 31: expected -1 .. 30"));
   CHECK_THAT(with("world_size", 0), Contains("world_size = 0"));
   CHECK_THAT(with("world_size", 2), Contains("rank_rngs: 0 generator states for world_size 2; expected 1"));
-  CHECK_THAT(with("step", "ten"), Contains("malformed checkpoint state"));
+  CHECK_THAT(with("step", "ten"), Contains("state.json: step = \"ten\": expected an integer"));
+  CHECK_THAT(with("kind", 3), Contains("malformed checkpoint state"));
+  // A float where an integer belongs: refused by value, not cast (2e76 to int64 is undefined behaviour).
+  CHECK_THAT(with("step", 2.2e76), Contains("state.json: step = 2.2e+76: expected an integer"));
+  CHECK_THAT(with("epoch", 1.5), Contains("epoch = 1.5: expected an integer"));
+  CHECK(read_checkpoint_state([&] { with("step", 30.0); return path; }()).step == 30);
 }
 
 TEST_CASE("resolve_checkpoint accepts checkpoint and run directories", "[checkpoint]") {
@@ -148,6 +153,16 @@ TEST_CASE("SHA-256 gives the FIPS 180-4 digests, in one piece or in any chunks",
     Sha256 h;
     for (size_t at = 0; at < million.size(); at += chunk) h.update(million.data() + at, std::min(chunk, million.size() - at));
     CHECK(h.hex_digest() == "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+  }
+  // The CPU's SHA extensions (where this machine has them) and the portable path agree on every length.
+  std::string text;
+  for (int i = 0; i < 300; ++i) text += static_cast<char>((i * 131 + 7) & 0xff);
+  for (size_t n = 0; n <= text.size(); n += 13) {
+    const std::string fast = sha256_hex(text.substr(0, n));
+    sha256_force_portable(true);
+    const std::string portable = sha256_hex(text.substr(0, n));
+    sha256_force_portable(false);
+    CHECK(fast == portable);
   }
   test::TempDir dir("sha256");
   uint64_t bytes = 0;

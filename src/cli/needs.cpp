@@ -62,7 +62,12 @@ void walk(const ExperimentConfig& cfg, const std::string& config_path, std::vect
     const std::string path = need_path(need, config_path);
     const std::string key = canonical(path);
     check_cycle(key, need, chain, shown);
-    const ExperimentConfig need_cfg = config::parse<ExperimentConfig>(config::load(path));
+    const config::Document doc = config::load(path);
+    const ExperimentConfig need_cfg = config::parse<ExperimentConfig>(doc);
+    if (!run_finished(need_cfg)) {
+      plan_task(need_cfg, doc);  // every check of the need's config, now rather than after the needs before it
+      check_inputs(doc);
+    }
     chain.push_back(key);
     shown.push_back(need);
     walk(need_cfg, path, chain, shown);
@@ -109,11 +114,35 @@ void build(const ExperimentConfig& cfg, const std::string& config_path, std::vec
 
 }  // namespace
 
+void check_inputs(const config::Document& doc) {
+  if (!doc.json.is_object() || !doc.json.contains("data")) return;
+  const Json& data = doc.json["data"];
+  if (!data.is_object() || !data.contains("datasets") || !data["datasets"].is_array()) return;
+  size_t i = 0;
+  for (const Json& d : data["datasets"]) {
+    const std::string at = "data.datasets[" + std::to_string(i++) + "]";
+    if (!d.is_object() || (d.contains("kind") && d["kind"] == "synth")) continue;
+    for (const char* key : {"root", "index", "texts", "splits"}) {
+      if (!d.contains(key) || !d[key].is_string() || d[key].get<std::string>().empty()) continue;
+      const std::string path = d[key].get<std::string>();
+      const bool file = std::string(key) == "index";
+      if (file ? fs::exists(path) && !fs::is_directory(path) : fs::is_directory(path)) continue;
+      throw UserError(doc.sources.of("data.datasets") + ": " + at + "." + key + " = \"" + path + "\": no such " +
+                      (file ? "file" : "folder") + " (inputs are checked before anything trains)");
+    }
+  }
+}
+
 bool run_finished(const ExperimentConfig& cfg) {
   CheckpointState s;
   if (!latest_state(cfg, s)) return false;
   if (s.step >= cfg.train.max_steps) return true;
   return cfg.train.max_epochs > 0 && s.epoch >= cfg.train.max_epochs;
+}
+
+void check_needs(const ExperimentConfig& cfg, const std::string& config_path) {
+  std::vector<std::string> chain{canonical(config_path)}, shown{config_path};
+  walk(cfg, config_path, chain, shown);
 }
 
 std::vector<std::string> build_needs(const ExperimentConfig& cfg, const std::string& config_path) {

@@ -38,6 +38,9 @@ int main(int argc, char** argv) {
       std::cout << e.resolved.dump(2) << "\n";
       return 0;
     }
+    // Everything that can be checked without training, before anything trains (and before the workers start).
+    ude2::check_inputs(e.doc);
+    if (!skip_needs) ude2::check_needs(e.cfg, args.config);
     if (nproc > 1) {
       if (std::getenv("WORLD_SIZE")) throw ude2::UserError("--nproc: WORLD_SIZE is set already (this process is a rank "
                                                            "of a job); use one or the other");

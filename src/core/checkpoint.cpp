@@ -46,29 +46,30 @@ Json to_json(const CheckpointState& s) {
 CheckpointState state_from_json(const Json& j, const std::string& where) {
   CheckpointState s;
   try {
-    s.format_version = j.at("format_version").get<int>();
+    const auto integer = [&](const char* key) { return config::json_int(j.at(key), where + ": " + key); };
+    s.format_version = static_cast<int>(config::json_int(j.at("format_version"), where + ": format_version", 0, 1 << 30));
     if (s.format_version > kCheckpointFormat)
       throw UserError(where + ": checkpoint format version " + std::to_string(s.format_version) +
                       " was written by a newer ude2; this build reads versions up to " +
                       std::to_string(kCheckpointFormat) + " (forward compatibility is not guaranteed)");
     if (s.format_version < 1) throw UserError(where + ": invalid checkpoint format version " + std::to_string(s.format_version));
-    s.step = j.at("step").get<int64_t>();
-    s.epoch = j.at("epoch").get<int64_t>();
-    s.step_in_epoch = j.at("step_in_epoch").get<int64_t>();
+    s.step = integer("step");
+    s.epoch = integer("epoch");
+    s.step_in_epoch = integer("step_in_epoch");
     s.stage = j.at("stage").get<std::string>();
     s.kind = j.at("kind").get<std::string>();
     s.rng = j.at("rng").get<std::string>();
-    s.world_size = j.value("world_size", 1);
+    s.world_size = static_cast<int>(config::json_int(j, "world_size", 1, where + ": world_size", 1, 65536));
     s.rank_rngs = j.value("rank_rngs", std::vector<std::string>());
     s.best_metric = j.at("best_metric").get<std::string>();
     s.best_value = j.at("best_value").is_number() ? j.at("best_value").get<double>() : 0.0;
-    s.best_step = j.at("best_step").get<int64_t>();
+    s.best_step = integer("best_step");
     s.reason = j.value("reason", "");
     s.task = j.value("task", Json::object());
     if (j.contains("files")) {
       for (const auto& [name, d] : j.at("files").items()) {
         CheckpointState::FileDigest fd;
-        fd.bytes = d.at("bytes").get<uint64_t>();
+        fd.bytes = static_cast<uint64_t>(config::json_int(d.at("bytes"), where + ": files." + name + ".bytes", 0));
         fd.sha256 = d.at("sha256").get<std::string>();
         const bool hex = fd.sha256.size() == 64 &&
                          fd.sha256.find_first_not_of("0123456789abcdef") == std::string::npos;

@@ -173,6 +173,36 @@ Document from_string(const std::string& text, const std::string& name) {
   return doc;
 }
 
+int64_t json_int(const Json& v, const std::string& what, int64_t lo, int64_t hi) {
+  const auto bad = [&] {
+    const bool any = lo == INT64_MIN && hi == INT64_MAX;
+    throw UserError(what + " = " + v.dump() + ": expected an integer" +
+                    (any ? std::string() : " in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]"));
+  };
+  int64_t out = 0;
+  if (v.is_number_unsigned()) {
+    const uint64_t u = v.get<uint64_t>();
+    if (u > static_cast<uint64_t>(INT64_MAX)) bad();
+    out = static_cast<int64_t>(u);
+  } else if (v.is_number_integer()) {
+    out = v.get<int64_t>();
+  } else if (v.is_number_float()) {
+    const double d = v.get<double>();
+    // 2^63 is exactly representable; every double below it in magnitude converts without overflow.
+    if (!std::isfinite(d) || d != std::floor(d) || d >= 9223372036854775808.0 || d < -9223372036854775808.0) bad();
+    out = static_cast<int64_t>(d);
+  } else {
+    bad();
+  }
+  if (out < lo || out > hi) bad();
+  return out;
+}
+
+int64_t json_int(const Json& object, const char* key, int64_t fallback, const std::string& what, int64_t lo, int64_t hi) {
+  if (!object.is_object() || !object.contains(key)) return fallback;
+  return json_int(object.at(key), what, lo, hi);
+}
+
 void apply_override(Document& doc, const std::string& assignment) {
   try {
     (void)Json(assignment).dump();  // a config is JSON text: UTF-8 (nlohmann's parser holds files to it)

@@ -8,6 +8,8 @@
 // and saved is exactly what was parsed, defaults included.
 #pragma once
 
+#include <cstdint>
+
 #include <map>
 #include <optional>
 #include <set>
@@ -51,6 +53,13 @@ Document from_string(const std::string& text, const std::string& name);
 // deeper than 128 levels" before parsing anything deeper (nlohmann's parser and destructor recurse: 100,000
 // levels overflowed the stack). Every JSON file ude2 reads goes through it.
 Json parse_json(const std::string& text, const std::string& name);
+
+// An integer from a JSON value read from a file: a JSON integer, or a float with an integral value, within
+// [lo, hi]; otherwise a UserError "<what> = <value>: expected an integer [in [lo, hi]]". (nlohmann's get<int64_t>()
+// casts a float such as 2e76 as it is, which is undefined behaviour.) A missing value: `fallback` when given.
+int64_t json_int(const Json& v, const std::string& what, int64_t lo = INT64_MIN, int64_t hi = INT64_MAX);
+int64_t json_int(const Json& object, const char* key, int64_t fallback, const std::string& what, int64_t lo = INT64_MIN,
+                 int64_t hi = INT64_MAX);
 
 // Apply one "a.b.c=value" override.
 void apply_override(Document& doc, const std::string& assignment);

@@ -30,7 +30,10 @@ void MetricsLog::truncate_after(int64_t step) {
   for (std::string line; std::getline(in, line);) {
     if (line.empty()) continue;
     const auto j = nlohmann::json::parse(line, nullptr, /*allow_exceptions=*/false);
-    if (j.is_discarded() || !j.contains("step") || j["step"].get<int64_t>() <= step) kept += line + "\n";
+    // A line that is not ours (not an object with an integral step) is kept as it is.
+    if (j.is_discarded() || !j.is_object() || !j.contains("step") || !j["step"].is_number_integer() ||
+        j["step"].get<int64_t>() <= step)
+      kept += line + "\n";
   }
   fs::write_file_atomic(path_, kept);
 }

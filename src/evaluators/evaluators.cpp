@@ -428,12 +428,12 @@ EvaluatorMeta read_evaluator_meta(const std::string& dir) {
   const Json j = config::parse_json(fs::read_file(path), path);
   EvaluatorMeta m;
   try {
-    const int format = j.at("format").get<int>();
+    const int format = static_cast<int>(config::json_int(j.at("format"), path + ": format", 0, 1 << 30));
     if (format > kEvaluatorFormat)
       throw UserError(path + ": format " + std::to_string(format) + " was written by a later version (this one reads " +
                       std::to_string(kEvaluatorFormat) + ")");
     m.kind = j.at("kind").get<std::string>();
-    m.feature_dim = j.at("feature_dim").get<int64_t>();
+    m.feature_dim = config::json_int(j.at("feature_dim"), path + ": feature_dim", 1, 1 << 20);
     m.fps = j.at("fps").get<double>();
     m.model = j.at("model");
     m.classes = j.at("classes").get<std::vector<std::string>>();

@@ -261,7 +261,7 @@ std::unique_ptr<Tokenizer> Tokenizer::load(const std::string& dir) {
   const std::string meta = fs::join(dir, "tokenizer.json");
   if (!fs::exists(meta)) throw UserError(meta + ": no such file (expected a tokenizer directory or checkpoint)");
   const Json j = read_json(meta);
-  const int format = j.value("format", 0);
+  const int format = static_cast<int>(config::json_int(j, "format", 0, meta + ": format", 0, 1 << 30));
   if (format > kTokenizerFormat)
     throw UserError(meta + ": tokenizer format " + std::to_string(format) + " is newer than this build reads (" +
                     std::to_string(kTokenizerFormat) + ")");
@@ -309,8 +309,9 @@ TokenizerSet TokenizerSet::load(const std::string& dir) {
     return set;
   }
   const Json j = read_json(index);
-  if (j.value("format", 0) > kTokenizerFormat)
-    throw UserError(index + ": format " + std::to_string(j.value("format", 0)) + " is newer than this build reads");
+  const int64_t format = config::json_int(j, "format", 0, index + ": format", 0, 1 << 30);
+  if (format > kTokenizerFormat)
+    throw UserError(index + ": format " + std::to_string(format) + " is newer than this build reads");
   if (!j.contains("entries") || !j["entries"].is_array())
     throw UserError(index + ": entries: missing; expected [{\"part\", \"domain\", \"dir\"}]");
   for (const auto& e : j["entries"]) set.add(fs::join(dir, e.value("dir", std::string())));
