@@ -57,10 +57,48 @@ prepare() {
   case "$t" in
     bvh) seed bvh $(pick 8 "$shared"/bvh '*.bvh') $(pick 24 "$shared"/bandai-namco-2 '*.bvh') $(pick 8 data/synth '*.bvh') ;;
     npy) seed npy $(pick 8 "$shared"/humanml3d '*.npy') ;;
-    npz) seed npz $(pick 4 "$shared"/amass '*.npz') $(pick 16 data/synth '*.npz') ;;
+    npz)
+      tmp=$out/seeds/npz
+      mkdir -p "$tmp"
+      # A small npz of every kind of entry ude2 reads (stored and deflated), when numpy is at hand.
+      /usr/bin/python3 -c 'import numpy as n, sys
+n.savez(sys.argv[1] + "/small.npz", poses=n.zeros((4, 9), "f4"), trans=n.ones((4, 3)), fps=n.array(30), names=n.array(["a", "bc"]))
+n.savez_compressed(sys.argv[1] + "/small_deflated.npz", poses=n.arange(24, dtype="f8").reshape(2, 12))' "$tmp" 2> /dev/null || true
+      seed npz $(pick 4 "$tmp" '*.npz') $(pick 4 "$shared"/amass '*.npz') $(pick 16 data/synth '*.npz') ;;
     pickle) seed pickle $(pick 4 "$shared"/aistpp '*.pkl') ;;
     audio) seed audio $(pick 4 "$shared"/beat '*.wav') $(pick 4 "$shared"/music '*.*') $(pick 8 data/synth '*.wav') ;;
-    textgrid) seed textgrid $(pick 16 data/synth '*.TextGrid') ;;
+    textgrid)
+      tmp=$out/seeds/textgrid
+      mkdir -p "$tmp"
+      cat > "$tmp/words.TextGrid" << 'TEXTGRID'
+File type = "ooTextFile"
+Object class = "TextGrid"
+
+xmin = 0
+xmax = 1.5
+tiers? <exists>
+size = 1
+item []:
+    item [1]:
+        class = "IntervalTier"
+        name = "words"
+        xmin = 0
+        xmax = 1.5
+        intervals: size = 3
+        intervals [1]:
+            xmin = 0
+            xmax = 0.4
+            text = "hello"
+        intervals [2]:
+            xmin = 0.4
+            xmax = 0.9
+            text = ""
+        intervals [3]:
+            xmin = 0.9
+            xmax = 1.5
+            text = "world"
+TEXTGRID
+      seed textgrid "$tmp/words.TextGrid" $(pick 16 data/synth '*.TextGrid') ;;
     config)
       tmp=$out/seeds/config
       mkdir -p "$tmp"

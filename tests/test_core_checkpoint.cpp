@@ -7,6 +7,7 @@
 
 #include "core/checkpoint.h"
 #include "core/fs.h"
+#include "core/log.h"
 #include "core/runtime.h"
 #include "core/sha256.h"
 #include "helpers.h"
@@ -239,6 +240,13 @@ TEST_CASE("pruning renames before it deletes; start-up removes exactly a crash's
 TEST_CASE("a write that fails is the system's reason, with nothing half-written", "[checkpoint][errors]") {
   // /dev/full fails every write with ENOSPC, as a full disk does.
   CHECK_THROWS_WITH(fs::append_line("/dev/full", "{\"step\": 1}"), "/dev/full: no space left on device");
+  // The log file: spdlog swallows a sink's exceptions, so the failure is kept and the trainer throws it.
+  log::add_file("/dev/full");
+  log::warn("test", "a line that cannot be written");
+  CHECK(log::file_failure() == "/dev/full: no space left on device");
+  CHECK_THROWS_WITH(log::throw_if_file_failed(), "/dev/full: no space left on device");
+  log::remove_files();
+  CHECK(log::file_failure().empty());
   test::TempDir dir("write-fail");
   CHECK_THROWS_WITH(fs::write_file_atomic(dir.file("no/such/dir/f.json"), "x"),
                     dir.file("no/such/dir/f.json") + ": cannot write: no such file or directory");

@@ -128,9 +128,12 @@ std::string CheckpointStore::save(const CheckpointState& state, const Json& conf
       const std::string rel = stdfs::relative(entry.path(), tmp_dir).generic_string();
       CheckpointState::FileDigest d;
       d.sha256 = sha256_file(entry.path().string(), &d.bytes);
+      fs::sync_file(entry.path().string());  // on the disk before the rename makes the checkpoint count
       with_files.files[rel] = d;
     }
-    fs::write_file_atomic(fs::join(tmp_dir, "state.json"), to_json(with_files).dump(2) + "\n");
+    const std::string state_path = fs::join(tmp_dir, "state.json");
+    fs::write_file_atomic(state_path, to_json(with_files).dump(2) + "\n");
+    fs::sync_file(state_path);
   } catch (const stdfs::filesystem_error& e) {
     stdfs::remove_all(tmp_dir, ec);
     throw UserError(file_error(tmp_dir, "cannot list the checkpoint's files: " + e.code().message()));

@@ -87,7 +87,6 @@ void AtomicWriter::write(const void* data, size_t n) {
 
 void AtomicWriter::commit() {
   if (fd_ < 0) throw std::logic_error("AtomicWriter::commit: " + path_ + " was committed already");
-  if (error_ == 0 && ::fsync(fd_) != 0) error_ = errno;
   if (::close(fd_) != 0 && error_ == 0) error_ = errno;
   fd_ = -1;
   if (error_ == 0 && ::rename(tmp_.c_str(), path_.c_str()) != 0) {
@@ -125,6 +124,15 @@ void sync_directory(const std::string& path) {
   if (fd < 0) return;
   ::fsync(fd);
   ::close(fd);
+}
+
+void sync_file(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw UserError(file_error(path, "cannot open to flush: " + errno_message(errno)));
+  const int rc = ::fsync(fd);
+  const int err = errno;
+  ::close(fd);
+  if (rc != 0) throw UserError(file_error(path, errno_message(err)));
 }
 
 bool exists(const std::string& path) {

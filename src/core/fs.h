@@ -14,8 +14,9 @@ std::string read_prefix(const std::string& path, size_t n);
 // strerror(err) in the form of our messages: "no space left on device".
 std::string errno_message(int err);
 
-// A file written atomically: the bytes go to "<path>.tmp-<pid>", which commit() flushes to the disk (fsync) and
-// renames over `path`. write() never throws (a serializer's callback may call it): the first failure is kept and
+// A file written atomically: the bytes go to "<path>.tmp-<pid>", which commit() closes and renames over `path`
+// (no fsync: a killed process loses nothing that was committed; checkpoints, which must survive a power cut
+// too, are flushed by CheckpointStore::save). write() never throws (a serializer's callback may call it): the first failure is kept and
 // commit() throws it as "<path>: no space left on device" (or whatever the system said), removing the temporary.
 // Destroyed without commit() (an exception on the way), the temporary is removed and `path` is untouched.
 class AtomicWriter {
@@ -43,6 +44,8 @@ void append_line(const std::string& path, const std::string& line);
 
 // fsync of a directory, so the renames in it survive a power cut (best effort: errors are ignored).
 void sync_directory(const std::string& path);
+// fsync of a file's data (UserError naming the path when it fails: the disk did not take the bytes).
+void sync_file(const std::string& path);
 
 bool exists(const std::string& path);
 bool is_directory(const std::string& path);
