@@ -13,8 +13,8 @@
 // of the segment), so the time is the generator + tokenizers, not the speech encoder.
 // Table 1 is measured for both part streams (decoder.part_streams): "own" (the paper's: the base decoder runs over
 // each part's own tokens, 3 x the rows) and "joint" (ours: over their sum); the long-generation table uses "own".
-// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long]
-//                             [streams=own,joint].
+// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long|kernels]
+//                             [streams=own,joint] [paths=modules,fp32,fp16,int8].
 // Prints Markdown tables of medians.
 #include <torch/torch.h>
 
@@ -23,9 +23,13 @@
 #include <cstdio>
 #include <cmath>
 #include <cstdlib>
+#include <cstring>
 #include <string>
 #include <vector>
 
+#include "core/parallel.h"
+#include "core/runtime.h"
+#include "generator/fast_decode.h"
 #include "generator/generator.h"
 #include "generator/synthesis.h"
 #include "motion/parts.h"
@@ -48,6 +52,78 @@ std::vector<double> numbers(const std::string& list) {
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   return v[v.size() / 2];
+}
+
+// Bytes copied per second by memcpy of a 256 MB buffer (into another), `threads` at once, median of 5.
+double copy_bandwidth(int threads) {
+  const size_t n = size_t{256} << 20;
+  std::vector<char> a(n, 1), b(n, 0);
+  ude2::runtime::set_threads(threads);
+  std::vector<double> gbs;
+  for (int rep = 0; rep < 6; ++rep) {
+    const auto t0 = std::chrono::steady_clock::now();
+    ude2::parallel::chunks(static_cast<int64_t>(n), 1 << 20, [&](int64_t begin, int64_t end) {
+      std::memcpy(b.data() + begin, a.data() + begin, static_cast<size_t>(end - begin));
+    });
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (rep > 0) gbs.push_back(static_cast<double>(n) / s / 1e9);
+  }
+  return median(gbs);
+}
+
+std::vector<std::string> head_keys(ude2::generator::Generator& model, const std::string& domain) {
+  std::vector<std::string> keys;
+  for (const auto& p : model->parts(domain)) keys.push_back(ude2::generator::head_key(p, domain));
+  return keys;
+}
+
+// Keys/values one step reads: cross-attention over `memory` positions in every decoder layer (one copy per
+// condition row, or one per part on the module path's own streams) and self-attention over `length` positions.
+double kv_bytes(const ude2::generator::GeneratorOptions& o, int64_t parts, int64_t memory, int64_t length, bool own,
+                bool half, bool modules) {
+  const double d = static_cast<double>(o.transformer.d_model);
+  const double base_rows = own ? static_cast<double>(parts) : 1.0;
+  const double base = static_cast<double>(o.decoder.base_layers), head = static_cast<double>(o.decoder.head_layers) * parts;
+  const double cross = (modules ? base * base_rows : base) + head;
+  const double self = base * base_rows + head;
+  return cross * memory * d * 2 * (half ? 2 : 4) + self * length * d * 2 * 4;
+}
+
+// The packed linears alone: y = W x + b of 1024 x 512 layers whose weights stream from memory (a set of 96
+// layers, 48-192 MB, each applied once per pass) or stay in the cache (one layer, applied 96 times per pass).
+void kernel_table(int reps, const std::vector<int>& thread_counts) {
+  using namespace ude2::generator;
+  std::printf("\nPacked linear kernels: 96 layers 1024 x 512 per pass (from memory) or one layer 96 times (from the "
+              "cache); GB/s of weights read, median of %d passes\n\n", reps);
+  std::printf("| weights | rows | threads | from memory (GB/s) | from cache (GB/s) |\n|---|---|---|---|---|\n");
+  torch::manual_seed(5);
+  const int64_t layers = 96, out = 1024, in = 512;
+  for (const auto* name : {"fp32", "fp16", "int8"}) {
+    const auto format = weight_format(name);
+    std::vector<PackedLinear> set;
+    for (int64_t l = 0; l < layers; ++l) set.emplace_back(torch::randn({out, in}) * 0.05, torch::randn({out}), format);
+    const double bytes = static_cast<double>(set.front().weight_bytes()) * layers;
+    for (const int64_t rows : {1, 3}) {
+      std::vector<float> x(static_cast<size_t>(rows * in), 0.5f), y(static_cast<size_t>(rows * out));
+      for (const int threads : thread_counts) {
+        ude2::runtime::set_threads(threads);
+        auto pass = [&](bool cached) {
+          const auto t0 = std::chrono::steady_clock::now();
+          for (int64_t l = 0; l < layers; ++l) set[cached ? 0 : l].apply(x.data(), rows, y.data());
+          return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        };
+        std::vector<double> mem, cache;
+        pass(false);
+        pass(true);
+        for (int r = 0; r < reps; ++r) {
+          mem.push_back(bytes / pass(false) / 1e9);
+          cache.push_back(bytes / pass(true) / 1e9);
+        }
+        std::printf("| %s | %lld | %d | %.1f | %.1f |\n", name, static_cast<long long>(rows), threads, median(mem),
+                    median(cache));
+      }
+    }
+  }
 }
 
 }  // namespace
@@ -114,7 +190,7 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
     c.speaker = 0;
     c.waveform = torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1;
     for (const int threads : thread_counts) {
-      at::set_num_threads(threads);
+      ude2::runtime::set_threads(threads);
       torch::Tensor reference;
       for (const bool cache : {true, false}) {
         so.use_cache = cache;
@@ -147,13 +223,18 @@ int main(int argc, char** argv) {
   std::vector<int> thread_counts;
   for (const double t : numbers(argc > 3 ? argv[3] : "1,2")) thread_counts.push_back(std::max(1, static_cast<int>(t)));
   const std::string tables = argc > 4 ? argv[4] : "both";  // both | pass | long
-  at::set_num_interop_threads(1);
   const double seconds = 10.0;
   const int64_t tokens = 75, states = 500;
   std::vector<std::string> streams;
   for (std::string rest = argc > 5 ? argv[5] : "own,joint"; !rest.empty();) {
     const auto comma = rest.find(',');
     streams.push_back(rest.substr(0, comma));
+    rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
+  }
+  std::vector<std::string> path_names;
+  for (std::string rest = argc > 6 ? argv[6] : "modules,fp32,fp16,int8"; !rest.empty();) {
+    const auto comma = rest.find(',');
+    path_names.push_back(rest.substr(0, comma));
     rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
   }
   auto o = paper_scale_options();
@@ -171,49 +252,85 @@ int main(int argc, char** argv) {
   go.sampling.top_k = 20;
   go.sampling.sas_temperature = 2.0;
 
-  if (tables != "long") {
+  if (tables != "long" && tables != "kernels") {
+    const auto copy1 = copy_bandwidth(1), copy2 = copy_bandwidth(2);
+    std::printf("Machine: memcpy of 256 MB, median of 5: %.1f GB/s on 1 thread, %.1f GB/s on 2\n\n", copy1, copy2);
     bool header = false;
     for (const auto& stream : streams) {
       o.decoder.part_streams = stream;
       torch::manual_seed(1);
       Generator model(o);
       model->eval();
+      const auto keys = head_keys(model, "speech");
       if (!header) {
         int64_t params = 0;
         for (const auto& p : model->parameters()) params += p.numel();
         std::printf("Paper-scale generator (%.1fM parameters): %.0f s of speech-driven whole-body motion = %lld tokens "
                     "x 3 parts (torso, left hand, right hand), condition %lld states + speaker (memory %lld); batch 1, "
-                    "semantic-aware sampling; median of %d runs\n\n",
+                    "semantic-aware sampling; median of %d runs. 'modules': every step through the LibTorch modules "
+                    "(sample.fast false); 'packed': generator/fast_decode.h with the weights in fp32, fp16 or int8 "
+                    "(sample.weights). MB per step: the decoder weights one token step reads + the cross- and "
+                    "self-attention keys/values (at the middle length); GB/s: those bytes x %lld steps / the decoding "
+                    "time (generate - encoder); roofline: the copy bandwidth above at the same thread count.\n\n",
                     params / 1e6, seconds, static_cast<long long>(tokens), static_cast<long long>(states),
-                    static_cast<long long>(o.encoder.max_length), reps);
-        std::printf("| part streams | KV cache | threads | generate 10 s (ms) | per token step (ms) | real-time factor | "
-                    "same tokens |\n");
-        std::printf("|---|---|---|---|---|---|---|\n");
+                    static_cast<long long>(o.encoder.max_length), reps, static_cast<long long>(tokens));
+        std::printf("| part streams | path | weights | threads | generate 10 s (ms) | encoder (ms) | per token step (ms) | "
+                    "MB per step (weights + KV) | GB/s | roofline GB/s | real-time factor | same tokens as modules |\n");
+        std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
         header = true;
       }
+      struct Path {
+        bool fast;
+        std::string weights;
+      };
+      std::vector<Path> paths;
+      for (const auto& name : path_names) paths.push_back(name == "modules" ? Path{false, "fp32"} : Path{true, name});
       for (const int threads : thread_counts) {
-        at::set_num_threads(threads);
-        torch::Tensor reference;
-        for (const bool cache : {true, false}) {
-          go.use_cache = cache;
-          model->generate(c, go);  // warm-up
-          std::vector<double> ms;
+        ude2::runtime::set_threads(threads);
+        torch::Tensor reference, reference_hands;
+        for (const auto& path : paths) {
+          go.use_cache = true;
+          go.fast = path.fast;
+          go.weights = path.weights;
+          model->generate(c, go);  // warm-up (packs the weights)
+          std::vector<double> ms, enc;
           GenerateResult r;
           for (int i = 0; i < reps; ++i) {
-            const auto t0 = std::chrono::steady_clock::now();
+            auto t0 = std::chrono::steady_clock::now();
+            {
+              torch::NoGradGuard ng;
+              model->encode(c);
+            }
+            enc.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+            t0 = std::chrono::steady_clock::now();
             r = model->generate(c, go);
             ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
           }
-          if (cache) reference = r.ids.at("torso");
-          const bool same = torch::equal(reference, r.ids.at("torso")) &&
-                            r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
-          const double m = median(ms);
-          std::printf("| %s | %s | %d | %.0f | %.2f | %.1f | %s |\n", stream.c_str(), cache ? "yes" : "no", threads, m,
-                      m / tokens, seconds / (m / 1000.0), same ? "yes" : "NO");
+          if (!path.fast) {
+            reference = r.ids.at("torso");
+            reference_hands = r.ids.at("left_hand");
+          }
+          const bool complete = r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
+          const char* same = !complete ? "NO (length)"
+                             : !reference.defined() ? "-"
+                             : torch::equal(reference, r.ids.at("torso")) && torch::equal(reference_hands, r.ids.at("left_hand")) ? "yes"
+                                                                                                    : "no";
+          const double m = median(ms), e = median(enc);
+          const auto format = ude2::generator::weight_format(path.weights);
+          const auto weights = ude2::generator::pack_decoder(*model->decoder, keys, format)->weight_bytes_per_step();
+          const double kv = kv_bytes(o, static_cast<int64_t>(keys.size()), states + 2, tokens / 2, stream == "own",
+                                     path.fast && format != ude2::generator::WeightFormat::fp32, !path.fast);
+          const double bytes = static_cast<double>(weights) + kv;
+          const double decode_s = (m - e) / 1000.0;
+          std::printf("| %s | %s | %s | %d | %.0f | %.0f | %.2f | %.1f + %.1f | %.1f | %.1f | %.1f | %s |\n",
+                      stream.c_str(), path.fast ? "packed" : "modules", path.weights.c_str(), threads, m, e,
+                      (m - e) / tokens, weights / 1e6, kv / 1e6, bytes * tokens / decode_s / 1e9,
+                      threads > 1 ? copy2 : copy1, seconds / (m / 1000.0), same);
         }
       }
     }
   }
-  if (tables != "pass") long_generation_table(reps, durations, thread_counts);
+  if (tables == "kernels" || tables == "both") kernel_table(reps, thread_counts);
+  if (tables != "pass" && tables != "kernels") long_generation_table(reps, durations, thread_counts);
   return 0;
 }

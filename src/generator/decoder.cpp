@@ -88,6 +88,19 @@ HeadDecoder HierarchicalDecoderImpl::head(const std::string& key) const {
   return it->second;
 }
 
+torch::Tensor HierarchicalDecoderImpl::position_terms(const EncoderOutput& memory, int64_t start, int64_t t) {
+  torch::Tensor shared = positions_.narrow(0, start, t).unsqueeze(0);
+  if (memory.states_per_token > 0) {
+    if (aligned_.is_empty())
+      throw UserError("generator.decode: a time-aligned condition, but generator.decoder.aligned_domains is empty");
+    const int64_t tc = memory.condition_length;
+    const auto states = memory.memory.narrow(1, 1, tc);
+    const auto w = alignment_weights(memory.real.narrow(1, 1, tc), memory.states_per_token, start, t);
+    shared = shared + aligned_(torch::bmm(w.to(states.dtype()), states)) + aligned_global_(memory.aggregate).unsqueeze(1);
+  }
+  return shared;
+}
+
 std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const EncoderOutput& memory,
                                                                      const std::vector<std::string>& keys,
                                                                      const std::map<std::string, torch::Tensor>& ids,
@@ -114,16 +127,7 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   if (start < 0 || start + t > options_.max_tokens)
     throw UserError("generator.decode: positions " + std::to_string(start) + " .. " + std::to_string(start + t - 1) +
                     " exceed generator.decoder.max_tokens " + std::to_string(options_.max_tokens));
-  // What every stream adds: the positions and, for an aligned domain, the condition over each token's span.
-  torch::Tensor shared = positions_.narrow(0, start, t).unsqueeze(0);
-  if (memory.states_per_token > 0) {
-    if (aligned_.is_empty())
-      throw UserError("generator.decode: a time-aligned condition, but generator.decoder.aligned_domains is empty");
-    const int64_t tc = memory.condition_length;
-    const auto states = memory.memory.narrow(1, 1, tc);
-    const auto w = alignment_weights(memory.real.narrow(1, 1, tc), memory.states_per_token, start, t);
-    shared = shared + aligned_(torch::bmm(w.to(states.dtype()), states)) + aligned_global_(memory.aggregate).unsqueeze(1);
-  }
+  const torch::Tensor shared = position_terms(memory, start, t);
   // Own streams: the parts stacked along the batch (rows p * B .. p * B + B - 1 are part p); joint: their sum.
   const int64_t n = own_streams() ? static_cast<int64_t>(streams.size()) : 1;
   torch::Tensor x;
@@ -138,9 +142,11 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   const bool prefix = prefix_lm();
   const int64_t p = prefix ? length : 0;
   const bool fresh = !cache || cache->length == 0;
-  // The base decoder's memory, one copy per stream: only a fresh pass reads it (cached steps reuse the cross
-  // keys/values and the prefix's states), so cached steps do not pay for the copy.
-  const auto base_memory = n > 1 && fresh ? memory.memory.repeat({n, 1, 1}) : memory.memory;
+  // The prefix-LM base decoder's memory, one copy per stream: only a fresh pass reads it (cached steps reuse the
+  // prefix's states), so cached steps do not pay for the copy. Cross-attention layers project the memory once
+  // and repeat its keys/values for the streams.
+  const auto base_memory = n > 1 && fresh && prefix_lm() ? memory.memory.repeat({n, 1, 1}) : memory.memory;
+  const int64_t memory_copies = prefix_lm() ? 1 : n;
   const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
   if (fresh ? start != 0 : cache->length != p + start)
     throw UserError("generator.decode: start " + std::to_string(start) + " does not follow the cached positions");
@@ -159,7 +165,7 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   }
   for (size_t l = 0; l < base_->size(); ++l)
     h = base_[l]->as<DecoderLayer>()->forward(h, allowed, cache ? &cache->base[l] : nullptr, base_memory,
-                                              base_memory_allowed);
+                                              base_memory_allowed, memory_copies);
   std::map<std::string, torch::Tensor> logits;
   for (size_t i = 0; i < keys.size(); ++i) {
     auto hk = n > 1 ? h.narrow(0, static_cast<int64_t>(i) * b, b) : h;

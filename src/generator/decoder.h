@@ -152,7 +152,13 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
                                               const std::map<std::string, torch::Tensor>& ids, int64_t start,
                                               DecoderCache* cache);
 
+  // What every part's stream adds at token positions start .. start + t - 1, [1 or B, t, d]: the learned
+  // positions and, for a time-aligned condition, its states over each token's span (see the file comment).
+  torch::Tensor position_terms(const EncoderOutput& memory, int64_t start, int64_t t);
+
   HeadDecoder head(const std::string& key) const;  // UserError listing the keys for an unknown one
+  size_t num_base_layers() const { return base_->size(); }
+  DecoderLayer base_layer(size_t i) const { return DecoderLayer(base_->ptr<DecoderLayerImpl>(i)); }
   bool has_head(const std::string& key) const { return heads_.count(key) > 0; }
   const DecoderOptions& options() const { return options_; }
   bool prefix_lm() const { return options_.architecture == "prefix_lm"; }

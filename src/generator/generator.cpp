@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "generator/fast_decode.h"
 
 namespace ude2::generator {
 
@@ -248,6 +249,18 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
 
   std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
   DecoderCache cache;
+  // Packed decoding takes over after the first pass (which fills the module cache).
+  const bool packed = go.use_cache && go.fast && steps > 1 && packed_decoding_supported(*decoder, dev) &&
+                      encoded.memory.scalar_type() == torch::kFloat32;
+  std::shared_ptr<PackedDecoder> packed_weights;
+  if (packed) {
+    const std::string key = condition.domain + "/" + go.weights;
+    auto& slot = packed_[key];
+    if (!slot || !slot->current(packed_sources(*decoder, ks))) slot = pack_decoder(*decoder, ks, weight_format(go.weights));
+    packed_weights = slot;
+  }
+  std::unique_ptr<PackedDecoding> fast;
+  std::vector<torch::Tensor> step_ids(ks.size());
   std::map<std::string, torch::Tensor> history;  // key -> every input so far [B, fed] (uncached path)
   std::map<std::string, torch::Tensor> current;  // key -> inputs of this step: SOS + prefix first, then [B, 1]
   std::map<std::string, torch::Tensor> out;      // key -> [B, steps]
@@ -262,8 +275,18 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   int64_t produced = 0, fed = 0;  // fed: positions the decoder has read (SOS + prefix + tokens)
   for (int64_t s = 0; s < steps; ++s) {
     std::map<std::string, torch::Tensor> logits;
-    if (go.use_cache) {
+    if (fast) {
+      for (size_t i = 0; i < ks.size(); ++i) step_ids[i] = current[ks[i]].select(1, 0);
+      const auto l = fast->step(step_ids);
+      for (size_t i = 0; i < ks.size(); ++i) logits[ks[i]] = l[i].unsqueeze(1);
+    } else if (go.use_cache) {
       logits = decoder->decode(encoded, ks, current, fed, &cache);
+      if (packed_weights) {
+        const int64_t after = fed + current[ks[0]].size(1);  // positions read once this pass is done
+        fast = std::make_unique<PackedDecoding>(packed_weights, encoded, cache,
+                                                decoder->position_terms(encoded, after, steps - 1), steps - 1);
+        cache = DecoderCache{};
+      }
     } else {
       for (const auto& k : ks) history[k] = history.count(k) ? torch::cat({history[k], current[k]}, 1) : current[k];
       logits = decoder->decode(encoded, ks, history, 0, nullptr);

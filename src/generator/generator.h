@@ -18,6 +18,7 @@
 
 #include <cstdint>
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -34,6 +35,8 @@
 #include "generator/vocabulary.h"
 
 namespace ude2::generator {
+
+struct PackedDecoder;  // generator/fast_decode.h
 
 struct SemanticOptions {
   double weight = 1.0;                 // weight of L_sem (Eq. 4) in the total loss (0: off)
@@ -82,6 +85,9 @@ struct GenerateOptions {
   int64_t max_tokens = 0;    // with length 0: at most this many (0: decoder.max_tokens)
   int64_t min_tokens = 1;    // with length 0: EOS not allowed before this many tokens
   bool use_cache = true;     // KV cache (false: every step re-runs the whole sequence; same tokens)
+  bool fast = true;          // with the cache on the CPU: per-token steps by packed decoding
+                             // (generator/fast_decode.h); false: through the LibTorch modules
+  std::string weights = "fp32";  // packed decoding's weights: fp32 (same function) | fp16 | int8
   int64_t seed = 1;          // seeds the std::mt19937_64 of the draws: same seed, same tokens
   // Decoder seed after SOS (long generation: the previous window's last tokens): part -> [B, P] motion ids,
   // every part of the domain, the same P; empty: none. The cache is primed with SOS + prefix in one pass; the
@@ -96,6 +102,8 @@ void describe(V& v, GenerateOptions& o) {
   v.field("max_tokens", o.max_tokens, config::in_range(0, 1 << 16));
   v.field("min_tokens", o.min_tokens, config::in_range(0, 1 << 16));
   v.field("use_cache", o.use_cache);
+  v.field("fast", o.fast);
+  v.field("weights", o.weights, config::one_of({"fp32", "fp16", "int8"}));
   v.field("seed", o.seed, config::at_least(0));
 }
 
@@ -155,6 +163,8 @@ class GeneratorImpl : public torch::nn::Module {
                                               const char* what) const;
   GeneratorOptions options_;
   torch::nn::Linear semantic_projection_{nullptr};
+  // Packed decoders by "<domain>/<weights>", rebuilt when a weight they read has changed.
+  std::map<std::string, std::shared_ptr<PackedDecoder>> packed_;
 };
 TORCH_MODULE(Generator);
 

@@ -88,27 +88,29 @@ torch::Tensor DecoderLayerImpl::self_block(const torch::Tensor& h, const torch::
 }
 
 torch::Tensor DecoderLayerImpl::cross_block(const torch::Tensor& h, LayerCache* cache, const torch::Tensor& memory,
-                                            const torch::Tensor& memory_allowed) {
+                                            const torch::Tensor& memory_allowed, int64_t memory_copies) {
   KeyValue kv;
   if (cache && cache->cross.k.defined()) {
     kv = cache->cross;
   } else {
     kv = cross_->project(memory);
+    if (memory_copies > 1) kv = {kv.k.repeat({memory_copies, 1, 1, 1}), kv.v.repeat({memory_copies, 1, 1, 1})};
     if (cache) cache->cross = kv;
   }
   return cross_(h, kv, memory_allowed);
 }
 
 torch::Tensor DecoderLayerImpl::forward(const torch::Tensor& x, const torch::Tensor& self_allowed, LayerCache* cache,
-                                        const torch::Tensor& memory, const torch::Tensor& memory_allowed) {
+                                        const torch::Tensor& memory, const torch::Tensor& memory_allowed,
+                                        int64_t memory_copies) {
   const bool cross = !cross_.is_empty();
   if (norm_first_) {
     auto y = x + dropout_(self_block(norm1_(x), self_allowed, cache));
-    if (cross) y = y + dropout_(cross_block(norm2_(y), cache, memory, memory_allowed));
+    if (cross) y = y + dropout_(cross_block(norm2_(y), cache, memory, memory_allowed, memory_copies));
     return y + dropout_(ff_(norm3_(y)));
   }
   auto y = norm1_(x + dropout_(self_block(x, self_allowed, cache)));
-  if (cross) y = norm2_(y + dropout_(cross_block(y, cache, memory, memory_allowed)));
+  if (cross) y = norm2_(y + dropout_(cross_block(y, cache, memory, memory_allowed, memory_copies)));
   return norm3_(y + dropout_(ff_(y)));
 }
 

@@ -61,6 +61,12 @@ class AttentionImpl : public torch::nn::Module {
   // Queries from x [B, Tq, d] over `kv` ([B, H, Tk, dh]); `allowed` is a bool mask broadcastable to
   // [B, H, Tq, Tk], true = may attend (undefined: everything). Every query must be allowed one key.
   torch::Tensor forward(const torch::Tensor& x, const KeyValue& kv, const torch::Tensor& allowed);
+  int64_t heads() const { return heads_; }
+  // The projections (read by the packed decoding path, generator/fast_decode.h).
+  const torch::nn::Linear& q() const { return q_; }
+  const torch::nn::Linear& k() const { return k_; }
+  const torch::nn::Linear& v() const { return v_; }
+  const torch::nn::Linear& o() const { return o_; }
 
  private:
   torch::Tensor split(const torch::Tensor& x) const;  // [B, T, d] -> [B, H, T, dh]
@@ -76,6 +82,8 @@ class FeedForwardImpl : public torch::nn::Module {
  public:
   explicit FeedForwardImpl(const TransformerOptions& o);
   torch::Tensor forward(const torch::Tensor& x);
+  const torch::nn::Linear& expand() const { return in_; }
+  const torch::nn::Linear& project() const { return out_; }
 
  private:
   torch::nn::Linear in_{nullptr}, out_{nullptr};
@@ -105,15 +113,25 @@ class DecoderLayerImpl : public torch::nn::Module {
   // x [B, T, d]: the new positions. self_allowed: bool [B|1, 1, T, Tk] over the keys (cached ones first, then
   // x's). cache: null (keys/values are x's alone) or the layer's cache, which x's keys/values are appended to
   // and whose cross keys/values are computed once. memory [B, L, d] and memory_allowed [B, 1, 1, L]: the
-  // condition (ignored without cross-attention).
+  // condition (ignored without cross-attention). memory_copies > 1 (own part streams): x's batch is that many
+  // copies of memory's B rows, stacked (memory_allowed already is); the cross keys/values are projected once and
+  // repeated rather than projected for each copy.
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& self_allowed, LayerCache* cache,
-                        const torch::Tensor& memory, const torch::Tensor& memory_allowed);
+                        const torch::Tensor& memory, const torch::Tensor& memory_allowed, int64_t memory_copies = 1);
   bool has_cross_attention() const { return !cross_.is_empty(); }
+  // The parts (read by the packed decoding path, generator/fast_decode.h).
+  bool norm_first() const { return norm_first_; }
+  const Attention& self_attention() const { return self_; }
+  const Attention& cross_attention() const { return cross_; }
+  const FeedForward& feed_forward() const { return ff_; }
+  const torch::nn::LayerNorm& norm1() const { return norm1_; }
+  const torch::nn::LayerNorm& norm2() const { return norm2_; }  // cross-attention only
+  const torch::nn::LayerNorm& norm3() const { return norm3_; }
 
  private:
   torch::Tensor self_block(const torch::Tensor& h, const torch::Tensor& allowed, LayerCache* cache);
   torch::Tensor cross_block(const torch::Tensor& h, LayerCache* cache, const torch::Tensor& memory,
-                            const torch::Tensor& memory_allowed);
+                            const torch::Tensor& memory_allowed, int64_t memory_copies);
   bool norm_first_;
   Attention self_{nullptr}, cross_{nullptr};
   FeedForward ff_{nullptr};

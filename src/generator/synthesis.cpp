@@ -30,6 +30,8 @@ GenerateOptions generate_options(const SynthesisOptions& o, int64_t seed) {
   GenerateOptions g;
   g.sampling = o.sampling;
   g.use_cache = o.use_cache;
+  g.fast = o.fast;
+  g.weights = o.weights;
   g.min_tokens = o.min_tokens;
   g.max_tokens = o.max_tokens;
   g.seed = seed;
