@@ -1,8 +1,14 @@
 // ude2-data: inspect, convert and summarise data (synth arrives with the synthetic-world issue).
+#include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
 #include <iostream>
 #include <iterator>
 #include <sstream>
 #include <map>
+#include <thread>
 
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
@@ -11,6 +17,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "io/audio.h"
 #include "core/runtime.h"
 #include "data/dataset.h"
 #include "data/inspect.h"
@@ -70,6 +77,13 @@ int main(int argc, char** argv) {
   tokenize->add_option("--vocab", tokenizer_vocab, "clip: bpe_simple_vocab_16e6.txt.gz (default: found under data/clip or ../shared/data/clip); words: the vocabulary file");
   tokenize->add_option("--file", tokenize_file, "read the texts from this file, one per line ('-': standard input)");
   tokenize->add_option("texts", tokenize_texts, "texts to tokenize");
+
+  auto* pcm = app.add_subcommand("pcm", "decode audio to 16 kHz mono 16-bit PCM (s16le) on stdout: the input of "
+                                       "ude2-generate --stream");
+  std::string pcm_file;
+  bool pcm_realtime = false;
+  pcm->add_option("file", pcm_file, "audio file (wav, flac, ogg, mp3)")->required();
+  pcm->add_flag("--realtime", pcm_realtime, "write at the pace of the audio (20 ms blocks), as a microphone would");
 
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
@@ -139,6 +153,23 @@ int main(int argc, char** argv) {
         if (tokenizer_vocab.empty()) throw ude2::UserError("tokenize --tokenizer words: --vocab FILE is required");
         const auto words = ude2::encoders::WordTokenizer::load(tokenizer_vocab);
         for (const auto& t : texts) print(words.encode(t));
+      }
+    } else if (*pcm) {
+      const auto audio = ude2::io::decode_audio(pcm_file, ude2::io::kAudioRate).samples.contiguous();
+      const float* x = audio.data_ptr<float>();
+      const int64_t n = audio.numel(), block = ude2::io::kAudioRate / 50;
+      const auto start = std::chrono::steady_clock::now();
+      std::vector<int16_t> out;
+      for (int64_t at = 0; at < n; at += block) {
+        const int64_t m = std::min(block, n - at);
+        out.resize(static_cast<size_t>(m));
+        for (int64_t i = 0; i < m; ++i)
+          out[i] = static_cast<int16_t>(std::lround(std::clamp(x[at + i], -1.0f, 32767.0f / 32768.0f) * 32768.0f));
+        if (pcm_realtime)  // block k leaves once its last sample would have been recorded
+          std::this_thread::sleep_until(start + std::chrono::microseconds((at + m) * 1000000 / ude2::io::kAudioRate));
+        if (std::fwrite(out.data(), sizeof(int16_t), out.size(), stdout) != out.size())
+          throw ude2::UserError("stdout: " + ude2::fs::errno_message(errno));
+        std::fflush(stdout);
       }
     } else if (*stats) {
       auto doc = ude2::config::load(stats_args.config);

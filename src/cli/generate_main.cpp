@@ -11,6 +11,7 @@
 #include <torch/torch.h>
 
 #include "cli/common.h"
+#include "cli/stream.h"
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
@@ -41,7 +42,10 @@ struct GenerateArgs {
   std::string checkpoint, which = "best", text, music, speech, out, render, sampling, log_level = "warn";
   int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 1;
   double seconds = 0.0, temperature = 0.0, sas_temperature = 0.0, top_p = 0.0;
-  bool no_cache = false;
+  bool no_cache = false, stream = false;
+  std::string weights;
+  int64_t stream_tokens = 2;
+  double stream_idle = 1.0;
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
   std::string audio_path() const { return !music.empty() ? music : speech; }
 };
@@ -77,6 +81,19 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--top-p", a.top_p, "nucleus mass for topp (default 0.9)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true, 1.0, /*has_max=*/true));
   app.add_flag("--no-cache", a.no_cache, "decode without the KV cache (slower; the same motion)");
+  app.add_option("--weights", a.weights, "decoder weights of the token steps: fp32 (the model as trained), fp16 or "
+                                         "int8 (faster; docs/speed.md gives their effect on the metrics)")
+      ->check(CLI::IsMember({"fp32", "fp16", "int8"}));
+  app.add_flag("--stream", a.stream, "music/speech as it is recorded: 16 kHz mono 16-bit PCM (raw or WAV) from "
+                                     "--speech/--music - (stdin) or a growing file; frames leave as they are made "
+                                     "(--out - : BVH frame lines on stdout; FILE.bvh; FILE.npz: one per window)");
+  app.add_option("--stream-tokens", a.stream_tokens, "--stream: new tokens per window (the latency: each waits for "
+                                                     "this many tokens of audio; default 2; 0: the offline windows, "
+                                                     "the motion of the same command without --stream)")
+      ->check(CLI::Range(int64_t{0}, int64_t{1 << 16}));
+  app.add_option("--stream-idle", a.stream_idle, "--stream from a file: it has ended once it has not grown for this "
+                                                 "many seconds (default 1)")
+      ->check(ude2::cli::finite_number(0));
   // Batch-1 decoding is many small ops: on 2 cores the paper-scale model generated 10 s of speech in 2389 ms with
   // 1 thread and 7908 ms with 2 (ude2-bench-generator, KV cache), so 1 is the default.
   app.add_option("--threads", a.threads, "intra-op threads (default 1, the fastest for one sample at a time; 0: all cores)")
@@ -89,9 +106,21 @@ void check_inputs(const GenerateArgs& a) {
   using ude2::UserError;
   if (a.text.empty() && a.music.empty() && a.speech.empty())
     throw UserError("one condition is required: --text, --music or --speech");
+  const std::string audio = a.audio_path();
+  if (a.stream) {
+    if (!a.text.empty()) throw UserError("--stream: only --music or --speech (text has no stream)");
+    if (a.num != 1) throw UserError("--stream: one sample at a time (--num 1)");
+    if (a.seconds > 0) throw UserError("--stream: the stream's end is the motion's end (no --seconds)");
+    if (!a.render.empty()) throw UserError("--stream: no --render (render the finished file with ude2-data)");
+    if (a.out != "-") ude2::generator::motion_format(a.out);
+    if (audio != "-" && !ude2::fs::exists(audio))
+      throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
+    return;
+  }
+  if (audio == "-") throw UserError(std::string(!a.music.empty() ? "--music" : "--speech") + " -: stdin only with --stream");
+  if (a.out == "-") throw UserError("--out -: stdout only with --stream");
   ude2::generator::motion_format(a.out);
   if (!a.render.empty() && !ends_with_png(a.render)) throw UserError("--render " + a.render + ": expected a .png file");
-  const std::string audio = a.audio_path();
   if (!audio.empty() && !ude2::fs::exists(audio))
     throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
   if (a.speaker >= 0 && a.speech.empty())
@@ -135,6 +164,7 @@ ude2::generator::SynthesisOptions synthesis_options(const ude2::generator::Loade
   if (a.temperature > 0) o.sampling.temperature = a.temperature;
   if (a.sas_temperature > 0) o.sampling.sas_temperature = a.sas_temperature;
   if (a.no_cache) o.use_cache = false;
+  if (!a.weights.empty()) o.weights = a.weights;
   o.num_samples = a.num;
   o.seed = a.seed;
   o.seconds = a.seconds;
@@ -192,9 +222,30 @@ int main(int argc, char** argv) {
     const std::string domain = args.domain();
     auto loaded = generator::load_generator(args.checkpoint, args.which);
     const int64_t speaker = checked_speaker(loaded, args);
-    const auto o = synthesis_options(loaded, args);
-    const Condition condition = make_condition(args, speaker);
+    auto o = synthesis_options(loaded, args);
     generator::SynthesisModel model = generator::synthesis_model(loaded);
+    if (args.stream) {
+      // Windows of the generator's length whose context is everything but the new tokens.
+      const int64_t per_window = o.window_frames / std::max<int64_t>(1, model.frames_per_token);
+      if (args.stream_tokens >= per_window)
+        throw UserError("--stream-tokens " + std::to_string(args.stream_tokens) + ": must be below the " +
+                        std::to_string(per_window) + " tokens of a window (sample.window_frames " +
+                        std::to_string(o.window_frames) + ")");
+      if (args.stream_tokens > 0) {
+        o.step_tokens = args.stream_tokens;
+        o.context_tokens = per_window - args.stream_tokens;
+      }
+      Condition base;
+      base.domain = parse_domain(domain, "--" + domain);
+      base.speaker = speaker;
+      torch::NoGradGuard no_grad;
+      loaded.model->eval();
+      generator::StreamingSynthesis stream(model, base, domain, o);
+      const auto report = cli::run_stream(stream, {args.audio_path(), args.out, args.stream_idle});
+      std::cerr << cli::describe(report, model.fps);
+      return 0;
+    }
+    const Condition condition = make_condition(args, speaker);
 
     torch::NoGradGuard no_grad;
     loaded.model->eval();

@@ -96,8 +96,9 @@ SynthesisModel synthesis_model(LoadedGenerator& g) {
   return m;
 }
 
-std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
-                                     int64_t context_tokens) {
+namespace {
+
+int64_t window_tokens(int64_t frames_per_token, int64_t window_frames, int64_t context_tokens) {
   if (frames_per_token < 1) throw UserError("synthesis: frames_per_token must be >= 1");
   if (window_frames < frames_per_token || window_frames % frames_per_token != 0)
     throw UserError("sample.window_frames: " + std::to_string(window_frames) + " must be a positive multiple of " +
@@ -107,17 +108,35 @@ std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, i
     throw UserError("sample.context_tokens: " + std::to_string(context_tokens) + " must be in [0, " +
                     std::to_string(per_window) + "), below the tokens of a window (sample.window_frames " +
                     std::to_string(window_frames) + " / " + std::to_string(frames_per_token) + " frames per token)");
+  return per_window;
+}
+
+// The window that starts at token `begin`; total_tokens < 0: not known yet (a stream), the window is whole.
+WindowSpan next_window(int64_t begin, int64_t frames_per_token, int64_t per_window, int64_t context_tokens,
+                       int64_t step_tokens, int64_t frames, int64_t total_tokens) {
+  WindowSpan w;
+  w.context_tokens = std::min(context_tokens, begin);
+  w.new_tokens = per_window - w.context_tokens;
+  if (step_tokens > 0) w.new_tokens = std::min(w.new_tokens, step_tokens);
+  if (total_tokens >= 0) w.new_tokens = std::min(w.new_tokens, total_tokens - begin);
+  w.begin = begin * frames_per_token;
+  w.context_begin = (begin - w.context_tokens) * frames_per_token;
+  w.end = (begin + w.new_tokens) * frames_per_token;
+  if (frames >= 0) w.end = std::min(frames, w.end);
+  return w;
+}
+
+}  // namespace
+
+std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
+                                     int64_t context_tokens, int64_t step_tokens) {
+  const int64_t per_window = window_tokens(frames_per_token, window_frames, context_tokens);
+  if (step_tokens < 0) throw UserError("sample.step_tokens: must be >= 0 (0: as many as a window holds)");
   const int64_t tokens = (frames + frames_per_token - 1) / frames_per_token;
   std::vector<WindowSpan> out;
   for (int64_t begin = 0; begin < tokens;) {
-    WindowSpan w;
-    w.context_tokens = std::min(context_tokens, begin);
-    w.new_tokens = std::min(per_window - w.context_tokens, tokens - begin);
-    w.begin = begin * frames_per_token;
-    w.context_begin = (begin - w.context_tokens) * frames_per_token;
-    w.end = std::min(frames, (begin + w.new_tokens) * frames_per_token);
-    out.push_back(w);
-    begin += w.new_tokens;
+    out.push_back(next_window(begin, frames_per_token, per_window, context_tokens, step_tokens, frames, tokens));
+    begin += out.back().new_tokens;
   }
   return out;
 }
@@ -148,74 +167,114 @@ MotionClip decode_text(SynthesisModel& m, const Condition& condition, const Synt
   return m.tokenizers->decode(ids, domain, frames, anchor);
 }
 
-MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std::string& domain,
-                        const SynthesisOptions& o, int64_t sample, const std::vector<WindowSpan>& windows,
-                        int64_t frames, tokenizers::PartTokens& tokens_out) {
-  const auto parts = m.generator->parts(domain);
-  const bool rooted = has_root_part(*m.tokenizers, parts, domain);
-  std::map<std::string, torch::Tensor> all;                 // part -> ids so far [n]
-  MotionClip out;
-  std::vector<torch::Tensor> translation, rotations;
-  torch::Tensor last_position, last_rotation;  // previous output's last root position [3], rotation [3]
-  for (size_t k = 0; k < windows.size(); ++k) {
-    const auto& w = windows[k];
-    // The audio of the frames this window's context and new tokens cover.
-    const int64_t new_end_frame = w.begin + w.new_tokens * m.frames_per_token;
-    const Condition segment = crop_condition(condition, m.fps, w.context_begin, new_end_frame);
-    const auto input = m.encode(segment, domain);
+}  // namespace
 
-    GenerateOptions g = generate_options(o, derive_seed(o.seed, sample, static_cast<int64_t>(k)));
+// One window after another of a long generation (see the file comment): the tokens so far, the previous
+// output's last root pose for the re-anchoring.
+class WindowRunner {
+ public:
+  WindowRunner(SynthesisModel& m, const std::string& domain, const SynthesisOptions& o, int64_t sample)
+      : m_(m), domain_(domain), o_(o), sample_(sample), parts_(m.generator->parts(domain)),
+        rooted_(has_root_part(*m.tokenizers, parts_, domain)) {}
+
+  // Window `w` (the next one) over `segment`, the audio of its context and new frames: its new frames.
+  MotionClip run(const Condition& segment, const WindowSpan& w) {
+    const int64_t k = count_++;
+    const auto input = m_.encode(segment, domain_);
+    GenerateOptions g = generate_options(o_, derive_seed(o_.seed, sample_, k));
     g.length = w.new_tokens;
     if (w.context_tokens > 0)
-      for (const auto& p : parts) g.prefix[p] = all[p].narrow(0, all[p].size(0) - w.context_tokens, w.context_tokens).unsqueeze(0);
-    const auto r = m.generator->generate(input, g);
+      for (const auto& p : parts_)
+        g.prefix[p] = all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens).unsqueeze(0);
+    const auto r = m_.generator->generate(input, g);
 
     // Decode context + new tokens, keep the new frames.
     tokenizers::PartTokens ids;
-    for (const auto& p : parts) {
+    for (const auto& p : parts_) {
       const auto fresh = r.ids.at(p)[0].narrow(0, 0, w.new_tokens);
       ids[p] = w.context_tokens > 0
-                   ? torch::cat({all[p].narrow(0, all[p].size(0) - w.context_tokens, w.context_tokens), fresh})
+                   ? torch::cat({all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens), fresh})
                    : fresh.clone();
-      all[p] = all.count(p) ? torch::cat({all[p], fresh}) : fresh.clone();
+      all_[p] = all_.count(p) ? torch::cat({all_[p], fresh}) : fresh.clone();
     }
-    const int64_t span = (w.context_tokens + w.new_tokens) * m.frames_per_token;
-    const auto skeleton = m.tokenizers->at(parts[0], domain).skeleton();
+    const int64_t span = (w.context_tokens + w.new_tokens) * m_.frames_per_token;
+    const auto skeleton = m_.tokenizers->at(parts_[0], domain_).skeleton();
     const auto start = k == 0 ? torch::tensor({0.0, standing_height(skeleton), 0.0}, torch::kFloat)
                               : torch::zeros({3});
-    auto clip = m.tokenizers->decode(ids, domain, span, start);
-    const int64_t keep_from = w.context_tokens * m.frames_per_token;
+    auto clip = m_.tokenizers->decode(ids, domain_, span, start);
+    const int64_t keep_from = w.context_tokens * m_.frames_per_token;
     const int64_t keep = w.end - w.begin;
     auto trans = clip.root_translation.narrow(0, keep_from, keep).to(torch::kDouble);
     auto rot = clip.rotations.narrow(0, keep_from, keep).clone();
-    if (rooted && k > 0) {
+    if (rooted_ && k > 0) {
       // Re-anchor at the seam frame (the last context frame): heading turned onto the previous output's last
       // heading, translation continued from its last root position.
       // Without a context (context_tokens 0) the window's first frame is put on the previous last pose.
       const int64_t seam = std::max<int64_t>(0, keep_from - 1);
       const auto seam_rot = clip.rotations[seam][0].unsqueeze(0);
       const auto seam_pos = clip.root_translation[seam].to(torch::kDouble);
-      const double delta = heading(last_rotation.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
+      const double delta = heading(last_rotation_.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
       const auto turn = yaw_matrix(delta);
-      trans = last_position.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
+      trans = last_position_.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
       const auto root = axis_angle_to_matrix(rot.select(1, 0).to(torch::kDouble));
       rot.select(1, 0).copy_(matrix_to_axis_angle(matmul3(turn, root)).to(rot.dtype()));
     }
-    translation.push_back(trans.to(torch::kFloat));
-    rotations.push_back(rot);
-    last_position = translation.back()[keep - 1].clone();
-    last_rotation = rot[keep - 1][0].clone();
-    if (k == 0) {
-      out.skeleton = clip.skeleton;
-      out.fps = clip.fps;
-    }
+    MotionClip out;
+    out.skeleton = clip.skeleton;
+    out.fps = clip.fps;
+    out.root_translation = trans.to(torch::kFloat);
+    out.rotations = rot;
+    last_position_ = out.root_translation[keep - 1].clone();
+    last_rotation_ = rot[keep - 1][0].clone();
+    return out;
   }
+
+  const tokenizers::PartTokens& tokens() const { return all_; }
+
+ private:
+  SynthesisModel& m_;
+  std::string domain_;
+  SynthesisOptions o_;
+  int64_t sample_;
+  std::vector<std::string> parts_;
+  bool rooted_;
+  int64_t count_ = 0;
+  tokenizers::PartTokens all_;                   // part -> ids so far [n]
+  torch::Tensor last_position_, last_rotation_;  // previous output's last root position [3], rotation [3]
+};
+
+namespace {
+
+MotionClip join_clips(const std::vector<MotionClip>& pieces) {
+  MotionClip out;
+  std::vector<torch::Tensor> translation, rotations;
+  for (const auto& p : pieces) {
+    translation.push_back(p.root_translation);
+    rotations.push_back(p.rotations);
+  }
+  out.skeleton = pieces.front().skeleton;
+  out.fps = pieces.front().fps;
   out.root_translation = torch::cat(translation, 0);
   out.rotations = torch::cat(rotations, 0);
+  return out;
+}
+
+MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std::string& domain,
+                        const SynthesisOptions& o, int64_t sample, const std::vector<WindowSpan>& windows,
+                        int64_t frames, tokenizers::PartTokens& tokens_out) {
+  WindowRunner runner(m, domain, o, sample);
+  std::vector<MotionClip> pieces;
+  for (size_t k = 0; k < windows.size(); ++k) {
+    const auto& w = windows[k];
+    // The audio of the frames this window's context and new tokens cover.
+    const int64_t new_end_frame = w.begin + w.new_tokens * m.frames_per_token;
+    pieces.push_back(runner.run(crop_condition(condition, m.fps, w.context_begin, new_end_frame), w));
+  }
+  MotionClip out = join_clips(pieces);
   if (out.num_frames() != frames)
     throw std::logic_error("synthesis: assembled " + std::to_string(out.num_frames()) + " frames, expected " +
                            std::to_string(frames));
-  tokens_out = all;
+  tokens_out = runner.tokens();
   return out;
 }
 
@@ -247,13 +306,77 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
                     std::to_string(duration) + " s)");
   const double seconds = o.seconds > 0 ? o.seconds : duration;
   const int64_t frames = std::max<int64_t>(1, std::llround(seconds * m.fps));
-  result.windows = plan_windows(frames, m.frames_per_token, o.window_frames, o.context_tokens);
+  result.windows = plan_windows(frames, m.frames_per_token, o.window_frames, o.context_tokens, o.step_tokens);
   for (int64_t i = 0; i < o.num_samples; ++i) {
     tokenizers::PartTokens tokens;
     result.clips.push_back(decode_audio(m, condition, domain, o, i, result.windows, frames, tokens));
     result.tokens.push_back(tokens);
   }
   return result;
+}
+
+StreamingSynthesis::StreamingSynthesis(SynthesisModel& model, const Condition& base, const std::string& domain,
+                                       const SynthesisOptions& options)
+    : model_(model), base_(base), domain_(domain), options_(options) {
+  check_model(model_);
+  check(options_.sampling);
+  if (domain_ == "text") throw UserError("streaming: text has no stream; only music and speech");
+  if (options_.num_samples != 1) throw UserError("streaming: one sample at a time (num_samples 1)");
+  for (const auto& p : model_.generator->parts(domain_)) model_.tokenizers->at(p, domain_);
+  per_window_ = window_tokens(model_.frames_per_token, options_.window_frames, options_.context_tokens);
+  if (options_.step_tokens < 0) throw UserError("sample.step_tokens: must be >= 0");
+  base_.waveform = torch::Tensor();
+  base_.audio_path.clear();
+  runner_ = std::make_unique<WindowRunner>(model_, domain_, options_, 0);
+}
+
+StreamingSynthesis::~StreamingSynthesis() = default;
+
+int64_t StreamingSynthesis::sample_of_frame(int64_t f) const {
+  return std::llround(static_cast<double>(f) / model_.fps * io::kAudioRate);
+}
+
+std::vector<MotionClip> StreamingSynthesis::push(const float* samples, int64_t n) {
+  if (finished_) throw std::logic_error("streaming: push after finish");
+  audio_.insert(audio_.end(), samples, samples + n);
+  received_ += n;
+  return run_ready(-1, -1);
+}
+
+std::vector<MotionClip> StreamingSynthesis::finish() {
+  if (finished_) return {};
+  finished_ = true;
+  if (received_ == 0) throw UserError("streaming: the stream ended before any audio arrived");
+  const int64_t frames = std::max<int64_t>(1, std::llround(received_ / static_cast<double>(io::kAudioRate) * model_.fps));
+  const int64_t tokens = (frames + model_.frames_per_token - 1) / model_.frames_per_token;
+  return run_ready(frames, tokens);
+}
+
+std::vector<MotionClip> StreamingSynthesis::run_ready(int64_t frames, int64_t total_tokens) {
+  std::vector<MotionClip> out;
+  const int64_t f = model_.frames_per_token;
+  while (total_tokens < 0 || next_token_ < total_tokens) {
+    const auto w = next_window(next_token_, f, per_window_, options_.context_tokens, options_.step_tokens, frames,
+                               total_tokens);
+    const int64_t new_end_frame = w.begin + w.new_tokens * f;
+    // crop_condition's sample range over the whole stream, which must have arrived (or the stream ended).
+    const int64_t s_end = std::llround(new_end_frame / model_.fps * io::kAudioRate);
+    if (total_tokens < 0 && received_ < s_end) break;
+    const int64_t n = received_;
+    const int64_t s0 = std::clamp<int64_t>(std::llround(w.context_begin / model_.fps * io::kAudioRate), 0, n - 1);
+    const int64_t s1 = std::clamp<int64_t>(s_end, s0 + 1, n);
+    Condition segment = base_;
+    segment.waveform = torch::from_blob(audio_.data() + (s0 - offset_), {s1 - s0}, torch::kFloat).clone();
+    out.push_back(runner_->run(segment, w));
+    next_token_ += w.new_tokens;
+    emitted_frames_ += out.back().num_frames();
+    // Audio before the next window's context is never read again.
+    const int64_t next_context = std::max<int64_t>(0, next_token_ - options_.context_tokens) * f;
+    const int64_t keep_from = std::clamp<int64_t>(std::llround(next_context / model_.fps * io::kAudioRate) - 1, offset_, received_);
+    audio_.erase(audio_.begin(), audio_.begin() + (keep_from - offset_));
+    offset_ = keep_from;
+  }
+  return out;
 }
 
 std::vector<std::string> numbered_paths(const std::string& path, int64_t n) {

@@ -25,6 +25,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -54,6 +55,8 @@ struct SynthesisOptions {
                                 // frames per token; the generator's training window)
   int64_t context_tokens = 10;  // music, speech: cap on the decoder prefix taken from the motion so far (below
                                 // the window's tokens; 10 tokens = 40 frames, the paper's 40-frame seed)
+  int64_t step_tokens = 0;      // music, speech: at most this many new tokens per window (0: as many as the
+                                // window holds after its context); ude2-generate --stream's latency
   double seconds = 0.0;         // > 0: this many seconds (audio: at most its duration; text: a fixed length)
 };
 
@@ -70,6 +73,7 @@ void describe(V& v, SynthesisOptions& o) {
   v.field("max_tokens", o.max_tokens, config::in_range(0, 1 << 16));
   v.field("window_frames", o.window_frames, config::in_range(1, 1 << 20));
   v.field("context_tokens", o.context_tokens, config::in_range(0, 1 << 16));
+  v.field("step_tokens", o.step_tokens, config::in_range(0, 1 << 16));
   v.field("seconds", o.seconds, config::at_least(0));
 }
 
@@ -103,10 +107,11 @@ struct WindowSpan {
   int64_t new_tokens = 0;     // tokens it generates
 };
 
-// The windows of a clip of `frames` frames (see the file comment). UserError for window_frames that is not a
-// positive multiple of frames_per_token, or a context that leaves a window no new token.
+// The windows of a clip of `frames` frames (see the file comment), each adding at most step_tokens new tokens
+// (0: no cap). UserError for window_frames that is not a positive multiple of frames_per_token, or a context
+// that leaves a window no new token.
 std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
-                                     int64_t context_tokens);
+                                     int64_t context_tokens, int64_t step_tokens = 0);
 
 struct SynthesisResult {
   std::vector<MotionClip> clips;                // one per sample, whole body on the tokenizers' skeleton
@@ -119,6 +124,44 @@ struct SynthesisResult {
 // a model without the domain.
 SynthesisResult synthesize(SynthesisModel& model, const Condition& condition, const std::string& domain,
                            const SynthesisOptions& options);
+
+class WindowRunner;  // synthesis.cpp: one window after another
+
+// Streaming generation for music and speech: audio arrives in pieces (push), and the frames of each window
+// leave as soon as the audio of its last new frame has arrived. The windows and their audio are the ones
+// synthesize() computes for the whole recording with the same options (the offline path is causal at the
+// window level: a window's condition is the audio of its own frames, never later audio), so the streamed clip
+// equals the offline clip frame for frame. What sets the latency is how many new frames a window waits for:
+// options.step_tokens (with a context of window tokens - step_tokens, the longest the window leaves).
+class StreamingSynthesis {
+ public:
+  // `base` carries the speaker; its waveform is ignored. UserError for text, for num_samples > 1, or a model
+  // without the domain.
+  StreamingSynthesis(SynthesisModel& model, const Condition& base, const std::string& domain,
+                     const SynthesisOptions& options);
+  ~StreamingSynthesis();
+  // Append `n` samples at 16 kHz; returns the frames of every window that became ready (in order; maybe none).
+  std::vector<MotionClip> push(const float* samples, int64_t n);
+  // The audio has ended: the remaining windows (the last one covers the final partial token).
+  std::vector<MotionClip> finish();
+  int64_t samples() const { return received_; }
+  int64_t frames() const { return emitted_frames_; }
+  // Stream sample index of the audio at output frame f (where its latency is measured from).
+  int64_t sample_of_frame(int64_t f) const;
+
+ private:
+  std::vector<MotionClip> run_ready(int64_t frames, int64_t total_tokens);
+  SynthesisModel& model_;
+  Condition base_;
+  std::string domain_;
+  SynthesisOptions options_;
+  int64_t per_window_ = 0;
+  std::unique_ptr<WindowRunner> runner_;
+  std::vector<float> audio_;  // samples [offset_, received_)
+  int64_t offset_ = 0, received_ = 0;
+  int64_t next_token_ = 0, emitted_frames_ = 0;
+  bool finished_ = false;
+};
 
 // Output files of ude2-generate.
 // "out.bvh" with n == 1 -> {"out.bvh"}; n > 1 -> {"out_000.bvh", "out_001.bvh", ...}.

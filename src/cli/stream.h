@@ -1,0 +1,38 @@
+// ude2-generate --stream: audio in as it is recorded, motion frames out as they are made.
+//
+// Input: 16 kHz mono 16-bit PCM, raw (s16le) or with a WAV header, from stdin ("-"), a pipe, or a file that grows
+// (read to its end, then followed until it has not grown for `idle_s`). Output ("-": stdout): BVH text, the
+// HIERARCHY and `Frame Time:` first and a frame line per motion frame as each window is made (a stream has no
+// `Frames:` count); a FILE.bvh, the same with a `Frames:` line padded to ten digits and filled in at the end, so
+// the file is a complete BVH once the stream ends; or FILE.npz: one numbered npz per window (FILE_00000.npz, ...).
+// Latency of a frame: from the arrival of the audio sample at the frame's time to the frame's write.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "generator/synthesis.h"
+
+namespace ude2::cli {
+
+struct StreamIo {
+  std::string input;   // "-" (stdin) or a path
+  std::string output;  // "-" (BVH on stdout), FILE.bvh or FILE.npz
+  double idle_s = 1.0; // a growing file has ended once it has not grown for this long
+};
+
+struct StreamReport {
+  int64_t samples = 0, frames = 0, windows = 0;
+  std::vector<double> latency_ms;  // per frame
+  double compute_s = 0;            // time spent generating (not waiting for audio)
+  double wall_s = 0;               // from the first byte read to the last frame written
+};
+
+// Run the stream to its end. UserError for a malformed header or a WAV that is not 16 kHz mono 16-bit.
+StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& io);
+
+// "stream: ..." summary lines (latency median and p95, real-time factor).
+std::string describe(const StreamReport& r, double fps);
+
+}  // namespace ude2::cli
