@@ -2,7 +2,9 @@
 // seams, text until EOS, seeds, and the output files of ude2-generate.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <random>
 #include <map>
 #include <string>
 #include <vector>
@@ -503,4 +505,110 @@ TEST_CASE("ude2-generate: BVH, npz and PNG from speech and text; a bad speaker o
   };
   fails("--speech " + dir.file("talk.wav") + " --speaker 7 --out " + dir.file("bad.bvh"),
         "error: --speaker 7: the generator was trained with 3 speakers (ids 0..2)");
+}
+
+TEST_CASE("streaming: audio in pieces of any size gives the offline clip of the same windows, frame for frame",
+          "[synthesis][stream]") {
+  World world;
+  const auto cond = speech(12.3);
+  const int64_t n = cond.waveform.size(0);
+  for (const int64_t step : {0, 2, 7}) {  // 0: the offline windows (context 10, as many new tokens as fit)
+    INFO("step_tokens " << step);
+    SynthesisOptions o;
+    o.seed = 5;
+    o.step_tokens = step;
+    if (step > 0) o.context_tokens = 40 - step;  // as ude2-generate --stream sets it
+    const auto offline = synthesize(world.model, cond, "speech", o);
+    StreamingSynthesis stream(world.model, cond, "speech", o);
+    std::vector<MotionClip> pieces;
+    std::mt19937 rng(static_cast<uint32_t>(step + 1));
+    const auto x = cond.waveform.contiguous();
+    int64_t ready_at_frames = 0;
+    for (int64_t at = 0; at < n;) {
+      const int64_t m = std::min<int64_t>(n - at, 1 + rng() % 5000);
+      for (auto& c : stream.push(x.data_ptr<float>() + at, m)) pieces.push_back(c);
+      at += m;
+      // A window leaves only once the audio of its last new frame is in.
+      CHECK(stream.sample_of_frame(stream.frames()) <= at + 1);
+      CHECK(stream.frames() >= ready_at_frames);
+      ready_at_frames = stream.frames();
+    }
+    for (auto& c : stream.finish()) pieces.push_back(c);
+    CHECK(pieces.size() == offline.windows.size());
+    std::vector<torch::Tensor> rot, trans;
+    for (const auto& p : pieces) {
+      rot.push_back(p.rotations);
+      trans.push_back(p.root_translation);
+    }
+    CHECK(torch::equal(torch::cat(rot), offline.clips[0].rotations));
+    CHECK(torch::equal(torch::cat(trans), offline.clips[0].root_translation));
+    CHECK(stream.frames() == offline.clips[0].num_frames());
+    if (step == 2) CHECK(offline.windows.size() == 47);  // ceil(369 frames / 8 per window)
+  }
+  // Errors: text, several samples, nothing received.
+  SynthesisOptions o;
+  CHECK_THAT(test::error_of([&] { StreamingSynthesis(world.model, cond, "text", o); }), Contains("only music and speech"));
+  o.num_samples = 2;
+  CHECK_THAT(test::error_of([&] { StreamingSynthesis(world.model, cond, "speech", o); }), Contains("one sample at a time"));
+  o.num_samples = 1;
+  StreamingSynthesis empty(world.model, cond, "speech", o);
+  CHECK_THAT(test::error_of([&] { empty.finish(); }), Contains("ended before any audio arrived"));
+}
+
+TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline motion with --stream-tokens 0",
+          "[synthesis][stream]") {
+  test::TempDir dir("generate_stream");
+  World world;
+  const std::string ckpt = write_checkpoint(dir, world);
+  io::write_wav(dir.file("talk.wav"), speech(3.0).waveform, 16000);
+  const std::string gen = test::program("ude2-generate") + " --threads 1 --checkpoint " + ckpt;
+  const std::string pcm = test::program("ude2-data") + " pcm " + dir.file("talk.wav");
+
+  auto r = test::run_command(gen + " --speech " + dir.file("talk.wav") + " --seed 3 --out " + dir.file("offline.bvh"));
+  REQUIRE(r.status == 0);
+  // The offline windows, streamed: the same frames; the file's Frames: line is padded to be filled in at the end.
+  r = test::run_command(pcm + " | " + gen + " --stream --stream-tokens 0 --speech - --seed 3 --out " +
+                        dir.file("streamed.bvh") + " 2>&1");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("stream: 3.00 s of audio, 90 frames (3.00 s at 30 fps) in 4 windows"));
+  CHECK_THAT(r.output, Contains("latency from a sample's arrival to its frame: median"));
+  const auto offline = io::read_bvh(dir.file("offline.bvh"));
+  const auto streamed = io::read_bvh(dir.file("streamed.bvh"));
+  CHECK(torch::equal(offline.rotations, streamed.rotations));
+  CHECK(torch::equal(offline.root_translation, streamed.root_translation));
+  CHECK_THAT(fs::read_file(dir.file("streamed.bvh")), Contains("Frames:         90\n"));
+
+  // Two new tokens per window on stdout: the header without a Frames: line, then 90 frame lines.
+  r = test::run_command("(" + pcm + " | " + gen + " --stream --speech - --out - 2> " + dir.file("log.txt") + ")");
+  REQUIRE(r.status == 0);
+  CHECK(r.output.rfind("HIERARCHY\n", 0) == 0);
+  CHECK(r.output.find("Frames:") == std::string::npos);
+  const auto motion = r.output.find("Frame Time:");
+  REQUIRE(motion != std::string::npos);
+  CHECK(std::count(r.output.begin() + static_cast<std::ptrdiff_t>(motion), r.output.end(), '\n') == 91);
+  CHECK_THAT(fs::read_file(dir.file("log.txt")), Contains("in 12 windows"));  // 23 tokens: 11 x 2 + 1
+
+  // A numbered npz per window; a WAV header on the pipe is read and checked.
+  r = test::run_command("cat " + dir.file("talk.wav") + " | " + gen + " --stream --stream-tokens 4 --speech - --out " +
+                        dir.file("chunks/c.npz") + " 2>&1");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK(fs::exists(dir.file("chunks/c_00000.npz")));
+  CHECK(fs::exists(dir.file("chunks/c_00005.npz")));
+  CHECK_FALSE(fs::exists(dir.file("chunks/c_00006.npz")));  // 23 tokens: 5 x 4 + 3
+  io::write_wav(dir.file("cd.wav"), speech(1.0).waveform, 44100);
+  const auto fails = [&](const std::string& args, const std::string& message) {
+    const auto f = test::run_command(gen + " " + args + " 2>&1");
+    INFO(f.output);
+    CHECK(f.status == 2);
+    CHECK_THAT(f.output, Contains(message));
+  };
+  fails("--stream --speech - --out - < " + dir.file("cd.wav"),
+        "WAV of 1 channel(s) at 44100 Hz, 16 bits (format 1); a stream must be 16 kHz mono 16-bit PCM");
+  fails("--stream --text 'a walk' --out -", "--stream: only --music or --speech");
+  fails("--stream --speech - --num 2 --out -", "--stream: one sample at a time");
+  fails("--stream --stream-tokens 10 --speech - --out - < /dev/null", "--stream-tokens 10: must be below the 10 tokens");
+  fails("--speech - --out " + dir.file("x.bvh"), "--speech -: stdin only with --stream");
+  fails("--stream --speech - --out - < /dev/null", "the stream ended before any audio arrived");
 }

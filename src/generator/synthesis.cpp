@@ -372,7 +372,8 @@ std::vector<MotionClip> StreamingSynthesis::run_ready(int64_t frames, int64_t to
     emitted_frames_ += out.back().num_frames();
     // Audio before the next window's context is never read again.
     const int64_t next_context = std::max<int64_t>(0, next_token_ - options_.context_tokens) * f;
-    const int64_t keep_from = std::clamp<int64_t>(std::llround(next_context / model_.fps * io::kAudioRate) - 1, offset_, received_);
+    const int64_t keep_from = std::clamp<int64_t>(std::llround(next_context / model_.fps * io::kAudioRate) - 1, offset_,
+                                                  std::max<int64_t>(offset_, received_ - 1));
     audio_.erase(audio_.begin(), audio_.begin() + (keep_from - offset_));
     offset_ = keep_from;
   }
