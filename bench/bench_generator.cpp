@@ -13,7 +13,7 @@
 // of the segment), so the time is the generator + tokenizers, not the speech encoder.
 // Table 1 is measured for both part streams (decoder.part_streams): "own" (the paper's: the base decoder runs over
 // each part's own tokens, 3 x the rows) and "joint" (ours: over their sum); the long-generation table uses "own".
-// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long|kernels]
+// Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long|kernels|stream]
 //                             [streams=own,joint] [paths=modules,fp32,fp16,int8].
 // Prints Markdown tables of medians.
 #include <torch/torch.h>
@@ -215,6 +215,101 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
   }
 }
 
+// Streaming at the paper's scale: 10 s of speech arriving in 20 ms blocks at the pace of a recording, the
+// generator + tokenizers of the long-generation table, step_tokens new tokens per window. The clock is virtual:
+// a block arrives at its recording time, and the stream handles it once the previous work is done (one
+// process, as ude2-generate --stream runs), so the latency of a frame is when its window finished minus when
+// the audio at the frame's time arrived, without the bench having to wait in real time.
+void stream_table(int reps, const std::vector<int>& thread_counts) {
+  using namespace ude2;
+  using namespace ude2::generator;
+  torch::manual_seed(2);
+  auto o = paper_scale_options();
+  o.encoder.num_speakers = 4;
+  o.transformer.dropout = 0.0;
+  auto set = paper_tokenizers();
+  SynthesisModel m;
+  m.generator = Generator(o);
+  m.generator->eval();
+  for (const auto& [part, domain] : set.keys())
+    if (domain == "speech") m.generator->set_codebook(part, domain, set.at(part, domain).model()->quantizer()->codebook());
+  m.tokenizers = &set;
+  m.fps = 30.0;
+  m.frames_per_token = 4;
+  const int64_t d = o.transformer.d_model;
+  m.encode = [d](const Condition& c, const std::string& domain) {
+    ConditionInput in;
+    const int64_t states = std::max<int64_t>(1, (c.waveform.size(0) * 50 + 15999) / 16000);
+    in.states = torch::randn({1, states, d});
+    in.mask = torch::ones({1, states}, torch::kBool);
+    in.domain = domain;
+    in.speaker = torch::zeros({1}, torch::kLong);
+    return in;
+  };
+  const double seconds = 10.0;
+  const auto audio = (torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1).contiguous();
+  std::printf("\nStreaming 10 s of speech at the paper's scale (windows of 160 frames = 40 tokens, the context the rest;"
+              " generator + paper-scale tokenizers, condition states given), 20 ms blocks at recording pace on a "
+              "virtual clock; median over %d runs of each run's median and p95\n\n", reps);
+  std::printf("| new tokens per window | weights | threads | windows | latency median (ms) | latency p95 (ms) | "
+              "compute (s) | real-time factor |\n|---|---|---|---|---|---|---|---|\n");
+  for (const int threads : thread_counts) {
+    ude2::runtime::set_threads(threads);
+    for (const int64_t step : {2, 4, 8}) {
+      for (const std::string weights : {"fp32", "int8"}) {
+        SynthesisOptions so;
+        so.step_tokens = step;
+        so.context_tokens = 40 - step;
+        so.weights = weights;
+        std::vector<double> med, p95, compute;
+        int64_t windows = 0;
+        for (int rep = 0; rep < reps; ++rep) {
+          Condition base;
+          base.domain = Domain::speech;
+          base.speaker = 0;
+          StreamingSynthesis stream(m, base, "speech", so);
+          const int64_t block = 320;
+          double busy_until = 0, total = 0;  // virtual seconds
+          std::vector<double> latency;
+          int64_t frames = 0;
+          windows = 0;
+          auto account = [&](size_t chunks, double done) {
+            windows += static_cast<int64_t>(chunks);
+            for (; frames < stream.frames(); ++frames)
+              // The block that holds the frame's sample arrived at that block's end.
+              latency.push_back((done - std::min<int64_t>((stream.sample_of_frame(frames) / block + 1) * block,
+                                                          stream.samples()) / 16000.0) * 1000.0);
+          };
+          for (int64_t at = 0; at < audio.numel(); at += block) {
+            const int64_t n = std::min<int64_t>(block, audio.numel() - at);
+            const double arrival = (at + n) / 16000.0;
+            const auto t0 = std::chrono::steady_clock::now();
+            const auto chunks = stream.push(audio.data_ptr<float>() + at, n);
+            const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+            total += took;
+            busy_until = std::max(busy_until, arrival) + took;
+            account(chunks.size(), busy_until);
+          }
+          const auto t0 = std::chrono::steady_clock::now();
+          const auto chunks = stream.finish();
+          const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+          total += took;
+          busy_until += took;
+          account(chunks.size(), busy_until);
+          std::sort(latency.begin(), latency.end());
+          med.push_back(latency[latency.size() / 2]);
+          p95.push_back(latency[static_cast<size_t>(0.95 * (latency.size() - 1) + 0.5)]);
+          compute.push_back(total);
+        }
+        const double c = median(compute);
+        std::printf("| %lld | %s | %d | %lld | %.0f | %.0f | %.2f | %.2f |\n", static_cast<long long>(step),
+                    weights.c_str(), threads, static_cast<long long>(windows), median(med), median(p95), c,
+                    seconds / c);
+      }
+    }
+  }
+}
+
 int main(int argc, char** argv) {
   using namespace ude2::generator;
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // rows appear as they are measured, also into a file
@@ -252,7 +347,7 @@ int main(int argc, char** argv) {
   go.sampling.top_k = 20;
   go.sampling.sas_temperature = 2.0;
 
-  if (tables != "long" && tables != "kernels") {
+  if (tables == "both" || tables == "pass") {
     const auto copy1 = copy_bandwidth(1), copy2 = copy_bandwidth(2);
     std::printf("Machine: memcpy of 256 MB, median of 5: %.1f GB/s on 1 thread, %.1f GB/s on 2\n\n", copy1, copy2);
     bool header = false;
@@ -331,6 +426,7 @@ int main(int argc, char** argv) {
     }
   }
   if (tables == "kernels" || tables == "both") kernel_table(reps, thread_counts);
-  if (tables != "pass" && tables != "kernels") long_generation_table(reps, durations, thread_counts);
+  if (tables == "stream" || tables == "both") stream_table(reps, thread_counts);
+  if (tables == "both" || tables == "long") long_generation_table(reps, durations, thread_counts);
   return 0;
 }

@@ -237,34 +237,74 @@ UDE2_AVX2 void to_half_avx2(const float* x, uint16_t* y, int64_t n) {
   for (; i < n; ++i) y[i] = c10::detail::fp16_ieee_from_fp32_value(x[i]);
 }
 
-// One query over `len` keys/values (rows of dh floats or halves, dh % 8 == 0): out = softmax(q.k / sqrt(dh)) v
-// over the allowed keys (allowed null: all). p: len floats of scratch.
+// e^x for 8 floats: x = n ln 2 + r with |r| <= ln 2 / 2, e^r by Cephes' degree-5 minimax polynomial (relative
+// error ~1e-7), 2^n through the exponent bits; x below -87.3 (a masked score, -inf) gives 0.
+UDE2_AVX2 inline __m256 exp8(__m256 x) {
+  const __m256 tiny = _mm256_cmp_ps(x, _mm256_set1_ps(-87.3f), _CMP_LT_OQ);
+  x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.3f)), _mm256_set1_ps(88.3f));
+  const __m256 n = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
+                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), x);
+  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
+  __m256 y = _mm256_set1_ps(1.9875691500e-4f);
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(1.3981999507e-3f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(8.3334519073e-3f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(4.1665795894e-2f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(1.6666665459e-1f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(5.0000001201e-1f));
+  y = _mm256_fmadd_ps(y, _mm256_mul_ps(r, r), _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
+  const __m256i bits = _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23);
+  return _mm256_andnot_ps(tiny, _mm256_mul_ps(y, _mm256_castsi256_ps(bits)));
+}
+
+// G queries (G <= 4) over the same `len` keys/values (rows of dh floats or halves, dh % 8 == 0): out[g] =
+// softmax(q[g].k / sqrt(dh)) v over the allowed keys (allowed null: all). Each key and value row is loaded and
+// converted once for the G queries. p: G * len floats of scratch (len rounded up to 8).
 template <class KV>
-UDE2_AVX2 void attend_avx2(const float* q, const KV* k, const KV* v, const uint8_t* allowed, int64_t len, int64_t dh,
-                           float scale, float* out, float* p) {
-  float top = -std::numeric_limits<float>::infinity();
+UDE2_AVX2 void attend_avx2(const float* const* q, int64_t group, const KV* k, const KV* v, const uint8_t* allowed,
+                           int64_t len, int64_t dh, float scale, float* const* out, float* p) {
+  const int64_t stride = (len + 7) / 8 * 8;
+  const float neg = -std::numeric_limits<float>::infinity();
   for (int64_t m = 0; m < len; ++m) {
-    if (allowed && !allowed[m]) continue;
+    if (allowed && !allowed[m]) {
+      for (int64_t g = 0; g < group; ++g) p[g * stride + m] = neg;
+      continue;
+    }
     const KV* km = k + m * dh;
-    __m256 acc = _mm256_setzero_ps();
-    for (int64_t c = 0; c < dh; c += 8) acc = _mm256_fmadd_ps(_mm256_loadu_ps(q + c), load8(km + c), acc);
-    p[m] = hsum(acc) * scale;
-    top = p[m] > top ? p[m] : top;
+    __m256 acc[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
+    for (int64_t c = 0; c < dh; c += 8) {
+      const __m256 kv = load8(km + c);
+      for (int64_t g = 0; g < group; ++g) acc[g] = _mm256_fmadd_ps(_mm256_loadu_ps(q[g] + c), kv, acc[g]);
+    }
+    for (int64_t g = 0; g < group; ++g) p[g * stride + m] = hsum(acc[g]) * scale;
   }
-  float sum = 0;
+  for (int64_t g = 0; g < group; ++g) {
+    float* pg = p + g * stride;
+    for (int64_t m = len; m < stride; ++m) pg[m] = neg;
+    __m256 top = _mm256_set1_ps(neg);
+    for (int64_t m = 0; m < stride; m += 8) top = _mm256_max_ps(top, _mm256_loadu_ps(pg + m));
+    __m128 t = _mm_max_ps(_mm256_castps256_ps128(top), _mm256_extractf128_ps(top, 1));
+    t = _mm_max_ps(t, _mm_movehl_ps(t, t));
+    t = _mm_max_ss(t, _mm_movehdup_ps(t));
+    const __m256 mx = _mm256_set1_ps(_mm_cvtss_f32(t));
+    __m256 sum = _mm256_setzero_ps();
+    for (int64_t m = 0; m < stride; m += 8) {
+      const __m256 e = exp8(_mm256_sub_ps(_mm256_loadu_ps(pg + m), mx));
+      _mm256_storeu_ps(pg + m, e);
+      sum = _mm256_add_ps(sum, e);
+    }
+    const __m256 inv = _mm256_set1_ps(1.0f / hsum(sum));
+    for (int64_t m = 0; m < stride; m += 8) _mm256_storeu_ps(pg + m, _mm256_mul_ps(_mm256_loadu_ps(pg + m), inv));
+    for (int64_t c = 0; c < dh; c += 8) _mm256_storeu_ps(out[g] + c, _mm256_setzero_ps());
+  }
   for (int64_t m = 0; m < len; ++m) {
     if (allowed && !allowed[m]) continue;
-    p[m] = std::exp(p[m] - top);
-    sum += p[m];
-  }
-  const float inv = 1.0f / sum;
-  for (int64_t c = 0; c < dh; c += 8) _mm256_storeu_ps(out + c, _mm256_setzero_ps());
-  for (int64_t m = 0; m < len; ++m) {
-    if (allowed && !allowed[m]) continue;
-    const __m256 w = _mm256_set1_ps(p[m] * inv);
     const KV* vm = v + m * dh;
-    for (int64_t c = 0; c < dh; c += 8)
-      _mm256_storeu_ps(out + c, _mm256_fmadd_ps(w, load8(vm + c), _mm256_loadu_ps(out + c)));
+    for (int64_t c = 0; c < dh; c += 8) {
+      const __m256 vv = load8(vm + c);
+      for (int64_t g = 0; g < group; ++g)
+        _mm256_storeu_ps(out[g] + c, _mm256_fmadd_ps(_mm256_set1_ps(p[g * stride + m]), vv, _mm256_loadu_ps(out[g] + c)));
+    }
   }
 }
 #endif
@@ -288,23 +328,26 @@ void axpy(float a, const W* b, float* y, int64_t n) {
 }
 
 template <class KV>
-void attend(const float* q, const KV* k, const KV* v, const uint8_t* allowed, int64_t len, int64_t dh, float scale,
-            float* out, float* p) {
+void attend(const float* const* q, int64_t group, const KV* k, const KV* v, const uint8_t* allowed, int64_t len,
+            int64_t dh, float scale, float* const* out, std::vector<float>& p) {
+  p.resize(static_cast<size_t>(group * ((len + 7) / 8 * 8)));
 #ifdef UDE2_X86
-  if (has_avx2() && dh % 8 == 0) return attend_avx2(q, k, v, allowed, len, dh, scale, out, p);
+  if (has_avx2() && dh % 8 == 0 && group <= 4) return attend_avx2(q, group, k, v, allowed, len, dh, scale, out, p.data());
 #endif
-  float top = -std::numeric_limits<float>::infinity();
-  for (int64_t m = 0; m < len; ++m) {
-    if (allowed && !allowed[m]) continue;
-    p[m] = dot(q, k + m * dh, dh) * scale;
-    top = std::max(top, p[m]);
+  for (int64_t g = 0; g < group; ++g) {
+    float top = -std::numeric_limits<float>::infinity();
+    for (int64_t m = 0; m < len; ++m) {
+      if (allowed && !allowed[m]) continue;
+      p[m] = dot(q[g], k + m * dh, dh) * scale;
+      top = std::max(top, p[m]);
+    }
+    float sum = 0;
+    for (int64_t m = 0; m < len; ++m)
+      if (!allowed || allowed[m]) sum += (p[m] = std::exp(p[m] - top));
+    std::fill(out[g], out[g] + dh, 0.0f);
+    for (int64_t m = 0; m < len; ++m)
+      if (!allowed || allowed[m]) axpy(p[m] / sum, v + m * dh, out[g], dh);
   }
-  float sum = 0;
-  for (int64_t m = 0; m < len; ++m)
-    if (!allowed || allowed[m]) sum += (p[m] = std::exp(p[m] - top));
-  std::fill(out, out + dh, 0.0f);
-  for (int64_t m = 0; m < len; ++m)
-    if (!allowed || allowed[m]) axpy(p[m] / sum, v + m * dh, out, dh);
 }
 
 void to_half(const float* x, uint16_t* y, int64_t n) {
@@ -624,11 +667,13 @@ void PackedDecoding::self_attention(const PackedLayer& layer, LayerState& state,
       std::memcpy(state.v.data() + at, v_new_.data() + r * d_ + j * dh, sizeof(float) * dh);
     }
   parallel::chunks(rows * h, 2, [&](int64_t begin, int64_t end) {
-    std::vector<float> p(static_cast<size_t>(t));
+    std::vector<float> p;
     for (int64_t rh = begin; rh < end; ++rh) {
       const int64_t r = rh / h, j = rh % h;
-      attend(q_.data() + r * d_ + j * dh, state.k.data() + rh * capacity_ * dh, state.v.data() + rh * capacity_ * dh,
-             nullptr, t, dh, scale, a_.data() + r * d_ + j * dh, p.data());
+      const float* q[1] = {q_.data() + r * d_ + j * dh};
+      float* out[1] = {a_.data() + r * d_ + j * dh};
+      attend(q, 1, state.k.data() + rh * capacity_ * dh, state.v.data() + rh * capacity_ * dh, nullptr, t, dh, scale,
+             out, p);
     }
   });
 }
@@ -638,20 +683,25 @@ void PackedDecoding::cross_attention(const PackedLayer& layer, LayerState& state
   const int64_t group = rows / b;  // queries per memory row (own streams: one per part)
   const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(dh)));
   // Row r = g * B + i reads memory row i: the queries of the G parts that share a memory row go through its
-  // keys/values one after the other, while they are in the cache.
+  // keys/values together.
   parallel::chunks(b * h, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> p(static_cast<size_t>(len));
+    std::vector<float> p;
+    std::vector<const float*> q(4);
+    std::vector<float*> out(4);
     for (int64_t ij = begin; ij < end; ++ij) {
       const int64_t i = ij / h, j = ij % h;
       const uint8_t* allowed = memory_allowed_.data() + i * len;
       const int64_t off = ij * len * dh;  // [B, H, L, dh]
-      for (int64_t g = 0; g < group; ++g) {
-        const float* q = q_.data() + (g * b + i) * d_ + j * dh;
-        float* out = a_.data() + (g * b + i) * d_ + j * dh;
+      for (int64_t g0 = 0; g0 < group; g0 += 4) {  // up to 4 queries share each load of a key/value row
+        const int64_t n = std::min<int64_t>(4, group - g0);
+        for (int64_t g = 0; g < n; ++g) {
+          q[g] = q_.data() + ((g0 + g) * b + i) * d_ + j * dh;
+          out[g] = a_.data() + ((g0 + g) * b + i) * d_ + j * dh;
+        }
         if (half_memory_)
-          attend(q, state.ck16.data() + off, state.cv16.data() + off, allowed, len, dh, scale, out, p.data());
+          attend(q.data(), n, state.ck16.data() + off, state.cv16.data() + off, allowed, len, dh, scale, out.data(), p);
         else
-          attend(q, state.ck.data() + off, state.cv.data() + off, allowed, len, dh, scale, out, p.data());
+          attend(q.data(), n, state.ck.data() + off, state.cv.data() + off, allowed, len, dh, scale, out.data(), p);
       }
     }
   });
