@@ -54,6 +54,20 @@ double median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+// GFLOP/s of LibTorch's float GEMM at the condition encoder's shapes ([512, 512] x [512, 1024]), median of 7.
+double gemm_rate(int threads) {
+  ude2::runtime::set_threads(threads);
+  const auto a = torch::randn({512, 512}), b = torch::randn({512, 1024});
+  std::vector<double> rates;
+  for (int rep = 0; rep < 8; ++rep) {
+    const auto t0 = std::chrono::steady_clock::now();
+    for (int i = 0; i < 10; ++i) torch::matmul(a, b);
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (rep > 0) rates.push_back(10 * 2.0 * 512 * 512 * 1024 / s / 1e9);
+  }
+  return median(rates);
+}
+
 // Bytes copied per second by memcpy of a 256 MB buffer (into another), `threads` at once, median of 5.
 double copy_bandwidth(int threads) {
   const size_t n = size_t{256} << 20;
@@ -349,7 +363,19 @@ int main(int argc, char** argv) {
 
   if (tables == "both" || tables == "pass") {
     const auto copy1 = copy_bandwidth(1), copy2 = copy_bandwidth(2);
-    std::printf("Machine: memcpy of 256 MB, median of 5: %.1f GB/s on 1 thread, %.1f GB/s on 2\n\n", copy1, copy2);
+    const auto gemm1 = gemm_rate(1), gemm2 = gemm_rate(2);
+    std::printf("Machine: memcpy of 256 MB, median of 5: %.1f GB/s on 1 thread, %.1f GB/s on 2; float GEMM "
+                "512 x 512 x 1024: %.1f GFLOP/s on 1 thread, %.1f on 2\n", copy1, copy2, gemm1, gemm2);
+    {
+      // The work a 10 s generation cannot skip: the condition encoder over its memory and, once, every decoder
+      // layer's cross keys/values of it (GEMMs); then 75 steps that each read the decoder's weights.
+      const double d = o.transformer.d_model, ff = o.transformer.ff_dim, l = o.encoder.max_length;
+      const double enc = o.encoder.layers * (2 * l * (4 * d * d + 2 * d * ff) + 4 * l * l * d);
+      const double kv = (o.decoder.base_layers + 3.0 * o.decoder.head_layers) * 2 * l * 2 * d * d;
+      std::printf("Floor of one 10 s generation: condition encoder %.1f GFLOP + cross keys/values %.1f GFLOP = "
+                  "%.0f ms at the 2-thread GEMM rate (%.0f ms at 1 thread), before any token step\n\n",
+                  enc / 1e9, kv / 1e9, (enc + kv) / gemm2 / 1e6, (enc + kv) / gemm1 / 1e6);
+    }
     bool header = false;
     for (const auto& stream : streams) {
       o.decoder.part_streams = stream;

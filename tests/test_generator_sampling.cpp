@@ -161,3 +161,17 @@ TEST_CASE("sampling options are checked with messages that name the key", "[samp
   const auto bad_kind = config::from_string(R"({"kind": "nucleus"})", "sampling.json");
   CHECK_THAT(test::error_of([&] { config::parse<SamplingOptions>(bad_kind); }), Contains("kind"));
 }
+
+TEST_CASE("semantic weights of float codes (the vector path) equal the formula in double tensor ops", "[sampling]") {
+  torch::manual_seed(4);
+  for (const int64_t dim : {64, 12, 7}) {  // 8-wide, 4-wide and portable loops
+    const auto codes = torch::randn({50, dim});
+    const auto anchor = torch::tensor({3, 49, 0}, torch::kLong);
+    const auto c = codes.to(torch::kDouble);
+    const auto z = c.index_select(0, anchor);
+    const auto want = torch::softmax(-(z.unsqueeze(1) - c.unsqueeze(0)).pow(2).sum(-1).sqrt() / 2.0, -1);
+    const auto got = ude2::generator::semantic_weights(codes, anchor, 2.0);
+    CHECK(got.scalar_type() == torch::kDouble);
+    CHECK(torch::allclose(got, want, 1e-12, 1e-14));
+  }
+}

@@ -11,12 +11,12 @@
 #include <stdexcept>
 
 #if defined(__x86_64__)
-#include <cpuid.h>
 #include <immintrin.h>
 #define UDE2_X86 1
 #define UDE2_AVX2 __attribute__((target("avx2,fma,f16c")))
 #endif
 
+#include "core/cpu.h"
 #include "core/error.h"
 #include "core/parallel.h"
 
@@ -26,25 +26,7 @@ namespace {
 
 using Epilogue = PackedLinear::Epilogue;
 
-// AVX2 + FMA + F16C with the OS saving the YMM state.
-bool has_avx2() {
-#ifdef UDE2_X86
-  static const bool ok = [] {
-    unsigned a = 0, b = 0, c = 0, d = 0;
-    if (!__get_cpuid(1, &a, &b, &c, &d)) return false;
-    const bool fma = c & (1u << 12), osxsave = c & (1u << 27), avx = c & (1u << 28), f16c = c & (1u << 29);
-    if (!(fma && osxsave && avx && f16c)) return false;
-    unsigned lo = 0, hi = 0;
-    __asm__("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
-    if ((lo & 6u) != 6u) return false;
-    if (!__get_cpuid_count(7, 0, &a, &b, &c, &d)) return false;
-    return (b & (1u << 5)) != 0;
-  }();
-  return ok;
-#else
-  return false;
-#endif
-}
+bool has_avx2() { return cpu::has_avx2(); }
 
 inline float gelu(float x) { return 0.5f * x * (1.0f + std::erf(x * 0.70710678118654752f)); }
 

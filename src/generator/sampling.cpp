@@ -1,10 +1,16 @@
 #include "generator/sampling.h"
 
 #include <cmath>
+#include <type_traits>
 #include <limits>
 
 #include <torch/torch.h>
 
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
+#include "core/cpu.h"
 #include "core/error.h"
 
 namespace ude2::generator {
@@ -38,9 +44,48 @@ torch::Tensor top_p_keep(const torch::Tensor& logits, double p) {
   return torch::zeros_like(logits, torch::kBool).scatter(-1, order, keep_sorted);
 }
 
+namespace {
+
+#if defined(__x86_64__)
+// sum_i (z_i - c_i)^2 in double over float vectors (n % 4 == 0), four lanes.
+__attribute__((target("avx2,fma"))) double squared_distance_avx2(const float* z, const float* c, int64_t n) {
+  __m256d s0 = _mm256_setzero_pd(), s1 = _mm256_setzero_pd();
+  int64_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const __m256d a0 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i)), _mm256_cvtps_pd(_mm_loadu_ps(c + i)));
+    const __m256d a1 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i + 4)), _mm256_cvtps_pd(_mm_loadu_ps(c + i + 4)));
+    s0 = _mm256_fmadd_pd(a0, a0, s0);
+    s1 = _mm256_fmadd_pd(a1, a1, s1);
+  }
+  for (; i + 4 <= n; i += 4) {
+    const __m256d a = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i)), _mm256_cvtps_pd(_mm_loadu_ps(c + i)));
+    s0 = _mm256_fmadd_pd(a, a, s0);
+  }
+  alignas(32) double lanes[4];
+  _mm256_store_pd(lanes, _mm256_add_pd(s0, s1));
+  return (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+}
+#endif
+
+template <class T>
+double squared_distance(const T* z, const T* c, int64_t n) {
+#if defined(__x86_64__)
+  if constexpr (std::is_same_v<T, float>)
+    if (n % 4 == 0 && cpu::has_avx2()) return squared_distance_avx2(z, c, n);
+#endif
+  double s = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const double diff = static_cast<double>(z[i]) - static_cast<double>(c[i]);
+    s += diff * diff;
+  }
+  return s;
+}
+
+}  // namespace
+
 torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t) {
-  // Plain loops in double over the codes as stored: a step of the paper-scale torso (K 1024 x 512) took ~1.5 ms
-  // through tensor ops (a double copy of the codebook and a [B, K, c] difference), ~0.3 ms here.
+  // Loops in double over the codes as stored (AVX2 for float codes): a step of the paper-scale torso (K 1024 x
+  // 512) took ~1.5 ms through tensor ops (a double copy of the codebook and a [B, K, c] difference).
   const auto c = codes.detach().to(torch::kCPU).contiguous();
   const auto a = anchor.to(torch::kCPU, torch::kLong).contiguous();
   if (c.dim() != 2) throw UserError("semantic_weights: codes must be [K, c]");
@@ -55,13 +100,7 @@ torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& 
       double* w = out.data_ptr<double>() + r * k;
       double top = -std::numeric_limits<double>::infinity();
       for (int64_t j = 0; j < k; ++j) {
-        const scalar_t* cj = cp + j * dim;
-        double s = 0;
-        for (int64_t i = 0; i < dim; ++i) {
-          const double diff = static_cast<double>(z[i]) - static_cast<double>(cj[i]);
-          s += diff * diff;
-        }
-        w[j] = -std::sqrt(s) / t;
+        w[j] = -std::sqrt(squared_distance(z, cp + j * dim, dim)) / t;
         top = std::max(top, w[j]);
       }
       double sum = 0;
