@@ -93,11 +93,14 @@ int main(int argc, char** argv) {
 #ifdef UDE2_HAVE_ASSIMP
     // assimp builds a node tree and one aiAnimation with per-node position and rotation (quaternion) keys: it
     // parses and converts Euler angles per key, but computes no global joint positions (no FK).
+    // One Importer per file: assimp 5.2's BVH loader keeps the previous file's nodes in a reused Importer and
+    // then reads each frame with the channels of both skeletons, failing at the end of every file after the
+    // first ("Unexpected end of file while trying to read a float"), so it never built those scenes.
     int64_t assimp_ok = 0;
     std::string assimp_error;
     rows.push_back({"assimp Importer::ReadFile (parse + keys, no FK)", time_median(reps, [&] {
-                      Assimp::Importer importer;
                       for (const auto& f : files) {
+                        Assimp::Importer importer;
                         const aiScene* scene = importer.ReadFile(f, 0);
                         if (scene && scene->mNumAnimations > 0) ++assimp_ok;
                         else if (assimp_error.empty()) assimp_error = f + ": " + importer.GetErrorString();

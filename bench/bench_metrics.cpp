@@ -1,6 +1,8 @@
 // Time of each metric of metrics/metrics.h at the paper's scales (HumanML3D test set: 4,384 pairs; FID features
 // 10,000 x 512; AIST++-like BAS: 1,000 clips of 20 s at 30 fps), 1 vs 2 intra-op threads.
 // Prints a Markdown table of medians over several runs: ude2-bench-metrics [runs = 5].
+// Threads are set as ude2-eval sets them (runtime::set_threads: OpenBLAS single-threaded beside LibTorch's pool),
+// so a row measures what the programs get; OPENBLAS_NUM_THREADS, when set, is left alone as there.
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -12,6 +14,7 @@
 #include <unistd.h>
 #include <vector>
 
+#include "core/runtime.h"
 #include "metrics/figures.h"
 #include "metrics/metrics.h"
 
@@ -44,7 +47,7 @@ volatile double sink = 0;  // keeps results alive
 
 int main(int argc, char** argv) {
   const int runs = argc > 1 ? std::max(1, std::atoi(argv[1])) : 5;
-  at::set_num_interop_threads(1);
+  ude2::runtime::set_threads(1);  // also sets the inter-op threads to 1, once
   torch::manual_seed(0);
   using namespace ude2;
 
@@ -100,9 +103,9 @@ int main(int argc, char** argv) {
 
   std::printf("| metric | scale | 1 thread (ms) | 2 threads (ms) |\n|---|---|---:|---:|\n");
   for (const auto& c : cases) {
-    at::set_num_threads(1);
+    runtime::set_threads(1);
     const double t1 = time_ms(c.run, runs);
-    at::set_num_threads(2);
+    runtime::set_threads(2);
     const double t2 = time_ms(c.run, runs);
     std::printf("| %s | %s | %.2f | %.2f |\n", c.name.c_str(), c.scale.c_str(), t1, t2);
     std::fflush(stdout);

@@ -1,4 +1,5 @@
 #include <catch2/catch.hpp>
+#include <array>
 #include <cmath>
 #include <torch/torch.h>
 
@@ -253,6 +254,140 @@ TEST_CASE("metrics: MPJPE / MPJVE / MPJAE on a hand-made case, with a mask, stre
   CHECK_THAT(error_of([&] { metrics::joint_errors(pred, gt, torch::ones({3}, torch::kBool)); }),
              Contains("[B, T] = [1, 3]"));
   CHECK_THAT(error_of([&] { metrics::joint_errors(pred, torch::zeros({1, 3, 3, 3})); }), Contains("same shape"));
+}
+
+namespace {
+
+// The thread count of LibTorch's pool for one scope, then the previous one back.
+struct ThreadsFor {
+  explicit ThreadsFor(int n) : saved(at::get_num_threads()) { at::set_num_threads(n); }
+  ~ThreadsFor() { at::set_num_threads(saved); }
+  int saved;
+};
+
+// FID by its definition in float64, the slow way: covariances by numpy.cov's formula and Tr (S1 S2)^{1/2} as the
+// sum of the square roots of the (general, complex) eigenvalues of S1 S2, real part, as scipy's sqrtm gives.
+double reference_fid(const torch::Tensor& a, const torch::Tensor& b) {
+  const auto x = a.to(torch::kDouble), y = b.to(torch::kDouble);
+  const auto cov = [](const torch::Tensor& v) {
+    const auto c = v - v.mean(0, true);
+    return torch::matmul(c.t(), c) / static_cast<double>(v.size(0) - 1);
+  };
+  const auto s1 = cov(x), s2 = cov(y);
+  const auto lambda = torch::linalg_eigvals(torch::matmul(s1, s2));
+  const double tr_sqrt = torch::real(torch::sqrt(lambda)).sum().item<double>();
+  const double mean_term = (x.mean(0) - y.mean(0)).pow(2).sum().item<double>();
+  return mean_term + s1.trace().item<double>() + s2.trace().item<double>() - 2 * tr_sqrt;
+}
+
+// MPJPE / MPJVE / MPJAE sums by their definition with tensor ops (the first form of joint_errors).
+std::array<double, 3> reference_joint_errors(const torch::Tensor& pred, const torch::Tensor& gt, torch::Tensor valid) {
+  auto diff = pred.to(torch::kDouble) - gt.to(torch::kDouble);
+  std::array<double, 3> out{};
+  for (int order = 0; order < 3; ++order) {
+    if (order > 0) {
+      if (diff.size(1) < 2) break;
+      diff = diff.slice(1, 1) - diff.slice(1, 0, -1);
+      valid = valid.slice(1, 1).logical_and(valid.slice(1, 0, -1));
+    }
+    const auto n = valid.sum().item<int64_t>() * diff.size(2);
+    const double sum = (diff.norm(2, 3) * valid.to(torch::kDouble).unsqueeze(2)).sum().item<double>();
+    out[order] = n > 0 ? sum / static_cast<double>(n) : 0.0;
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST_CASE("metrics: FID equals its float64 definition (general eigenvalues of S1 S2) on random data", "[metrics]") {
+  torch::manual_seed(21);
+  // D = 300 and 301: blocked covariances with a ragged last block; N < D: a singular S1 (no Cholesky factor).
+  for (const auto& [n, d] : {std::pair<int64_t, int64_t>{600, 300}, {700, 301}, {120, 300}, {50, 7}}) {
+    INFO("N " << n << ", D " << d);
+    const auto mix = torch::randn({d, d}, torch::kDouble) / std::sqrt(static_cast<double>(d));
+    const auto a = torch::randn({n, d}).matmul(mix.to(torch::kFloat)) + 0.1;
+    const auto b = 1.2 * torch::randn({n + 30, d}) - 0.05;
+    const double expected = reference_fid(a, b);
+    CHECK(metrics::fid(a, b) == Approx(expected).epsilon(1e-6));
+    CHECK(metrics::fid(b, a) == Approx(expected).epsilon(1e-6));
+    // The covariance equals numpy.cov's to double rounding, exactly symmetric, on 1 and 2 threads.
+    const auto x = a.to(torch::kDouble), c = x - x.mean(0, true);
+    const auto cov = torch::matmul(c.t(), c) / static_cast<double>(n - 1);
+    for (int threads : {1, 2}) {
+      ThreadsFor scope(threads);
+      const auto g = metrics::gaussian_stats(a);
+      CHECK((g.sigma - cov).abs().max().item<double>() < 1e-12 * cov.abs().max().item<double>());
+      CHECK(torch::equal(g.sigma, g.sigma.t()));
+      CHECK(metrics::fid(a, b) == Approx(expected).epsilon(1e-6));
+    }
+  }
+}
+
+TEST_CASE("metrics: MPJPE / MPJVE / MPJAE equal their tensor definition, batched or clip by clip, any threads",
+          "[metrics]") {
+  torch::manual_seed(22);
+  for (const auto& [t, dtype] : {std::pair<int64_t, torch::Dtype>{9, torch::kFloat}, {9, torch::kDouble},
+                                 {2, torch::kFloat}, {1, torch::kDouble}}) {
+    INFO("T " << t << ", dtype " << dtype);
+    const auto gt = torch::randn({6, t, 4, 3}, dtype);
+    const auto pred = gt + 0.1 * torch::randn({6, t, 4, 3}, dtype);
+    const auto mask = torch::rand({6, t}) > 0.25;
+    const auto expected = reference_joint_errors(pred, gt, mask);
+    metrics::JointErrors one, two;
+    {
+      ThreadsFor scope(1);
+      one = metrics::joint_errors(pred, gt, mask);
+    }
+    {
+      ThreadsFor scope(2);
+      two = metrics::joint_errors(pred, gt, mask);
+    }
+    CHECK(one.mpjpe == Approx(expected[0]).epsilon(1e-12));
+    CHECK(one.mpjve == Approx(expected[1]).epsilon(1e-12));
+    CHECK(one.mpjae == Approx(expected[2]).epsilon(1e-12));
+    CHECK(one.mpjpe == two.mpjpe);  // clips are summed in order: the same bits on any thread count
+    CHECK(one.mpjve == two.mpjve);
+    CHECK(one.mpjae == two.mpjae);
+    // Clip by clip through the accumulator, and a strided (non-contiguous) view, give the same means.
+    metrics::JointErrorAccumulator acc;
+    for (int64_t b = 0; b < 6; ++b) acc.add(pred[b], gt[b], mask[b]);
+    CHECK(acc.mean().mpjpe == Approx(expected[0]).epsilon(1e-12));
+    CHECK(acc.mean().mpjve == Approx(expected[1]).epsilon(1e-12));
+    CHECK(acc.mean().mpjae == Approx(expected[2]).epsilon(1e-12));
+    const auto strided = torch::cat({pred, pred}, 2).narrow(2, 0, 4);
+    CHECK(metrics::joint_errors(strided, gt, mask).mpjpe == one.mpjpe);
+  }
+  // Mixed dtypes are read as double.
+  const auto g = torch::randn({2, 5, 3, 3});
+  CHECK(metrics::joint_errors(g.to(torch::kDouble) + 1, g).mpjpe == Approx(std::sqrt(3.0)));
+}
+
+TEST_CASE("metrics: mean joint speed equals its tensor definition; bas_mean is the mean of bas on any threads",
+          "[metrics]") {
+  torch::manual_seed(23);
+  std::vector<torch::Tensor> clips;
+  std::vector<std::vector<int64_t>> beats;
+  for (int i = 0; i < 9; ++i) {
+    clips.push_back(torch::randn({120 + 7 * i, 5, 3}).cumsum(0) * 0.01);
+    beats.push_back({5 + i, 30 + i, 61, 90});
+  }
+  const auto x = clips[3].to(torch::kDouble);
+  const auto expected = (x.slice(0, 1) - x.slice(0, 0, -1)).norm(2, 2).mean(1);
+  CHECK((metrics::mean_joint_speed(clips[3]) - expected).abs().max().item<double>() < 1e-15);
+  double total = 0;
+  for (size_t i = 0; i < clips.size(); ++i) total += metrics::bas(clips[i], beats[i]);
+  for (int threads : {1, 2}) {
+    ThreadsFor scope(threads);
+    CHECK(metrics::bas_mean(clips, beats) == total / static_cast<double>(clips.size()));
+  }
+  // The first bad clip is the one named, whatever the threads.
+  auto bad = clips;
+  bad[4] = torch::zeros({1, 5, 3});
+  bad[6] = torch::zeros({5, 3});
+  CHECK_THAT(error_of([&] { metrics::bas_mean(bad, beats); }), Contains("[1, 5, 3]"));
+  auto no_beats = beats;
+  no_beats[2].clear();
+  CHECK_THAT(error_of([&] { metrics::bas_mean(bad, no_beats); }), Contains("clip 2 has no music beats"));
 }
 
 TEST_CASE("metrics: repetitions give mean +- 1.96 sd / sqrt(R)", "[metrics]") {

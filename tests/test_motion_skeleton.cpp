@@ -179,6 +179,34 @@ TEST_CASE("forward kinematics: rest pose sums offsets, batched [B, T] equals per
   CHECK(max_abs(big.positions - trans.unsqueeze(2), 2 * (p - trans.unsqueeze(2))) < 1e-12);
 }
 
+TEST_CASE("forward kinematics: the plain loops equal the level-by-level tensor ops", "[fk]") {
+  // Inputs that require grad take the tensor ops; the same values without grad take the plain loops.
+  const auto tensor_path = [](const torch::Tensor& t) { return t.detach().clone().requires_grad_(true); };
+  const auto s = smpl24();
+  torch::manual_seed(12);
+  for (auto dtype : {torch::kDouble, torch::kFloat32}) {
+    INFO("dtype " << dtype);
+    const double tol = dtype == torch::kDouble ? 1e-12 : 1e-5;
+    // [3, 70] frames: more than one parallel task.
+    auto rot = axis_angle_to_matrix(torch::randn({3, 70, 24, 3}, torch::kDouble) * 0.8).to(dtype);
+    auto trans = torch::randn({3, 70, 3}, torch::kDouble).to(dtype);
+    auto offsets = (s.offsets.to(torch::kDouble) + 0.01 * torch::randn({3, 70, 24, 3}, torch::kDouble)).to(dtype);
+    const auto plain = forward_kinematics(s, rot, trans);
+    const auto ref = forward_kinematics(s, tensor_path(rot), tensor_path(trans));
+    CHECK(plain.positions.sizes() == ref.positions.sizes());
+    CHECK(plain.rotations.sizes() == ref.rotations.sizes());
+    CHECK(plain.positions.scalar_type() == dtype);
+    CHECK(max_abs(plain.positions, ref.positions.detach()) < tol);
+    CHECK(max_abs(plain.rotations, ref.rotations.detach()) < tol);
+    // Per-frame offsets, and a root translation broadcast over the leading dims.
+    const auto root = trans[0][0];
+    const auto plain_off = forward_kinematics(s, rot, root, offsets);
+    const auto ref_off = forward_kinematics(s, tensor_path(rot), root, tensor_path(offsets));
+    CHECK(max_abs(plain_off.positions, ref_off.positions.detach()) < tol);
+    CHECK(max_abs(plain_off.positions.select(2, 0), root.expand({3, 70, 3})) == 0);
+  }
+}
+
 TEST_CASE("joint_positions(clip) is FK of the axis-angle rotations, with per-frame offsets", "[fk]") {
   MotionClip clip;
   clip.skeleton = chain3();

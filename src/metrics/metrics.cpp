@@ -1,8 +1,11 @@
 #include "metrics/metrics.h"
 
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <map>
 #include <numeric>
@@ -18,18 +21,53 @@ std::string shape_of(const torch::Tensor& t) { return t.defined() ? std::string(
 
 torch::Tensor as_double(const torch::Tensor& t) { return t.detach().to(torch::kCPU, torch::kDouble).contiguous(); }
 
-// [N, D] floating features with N >= min_rows.
-torch::Tensor features_arg(const torch::Tensor& t, const char* fn, const char* name, int64_t min_rows = 1) {
+// Values per parallel task of the elementwise loops below.
+constexpr int64_t kElementGrain = 1 << 15;
+
+// `t` as a contiguous CPU float64 tensor (itself when it is one), checked for non-finite values in the same pass:
+// one loop over the values instead of a conversion, an isfinite and a reduction (each a pass over 40 MB for FID).
+torch::Tensor finite_double(const torch::Tensor& t, const char* fn, const char* name) {
+  torch::Tensor src = t.detach();
+  if (!src.device().is_cpu() || (src.scalar_type() != torch::kFloat && src.scalar_type() != torch::kDouble))
+    src = src.to(torch::kCPU, torch::kDouble);
+  src = src.contiguous();
+  const bool in_place = src.scalar_type() == torch::kDouble;
+  torch::Tensor out = in_place ? src : torch::empty(src.sizes(), src.options().dtype(torch::kDouble));
+  std::atomic<bool> finite{true};
+  AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "finite_double", [&] {
+    const scalar_t* p = src.data_ptr<scalar_t>();
+    double* q = out.data_ptr<double>();
+    at::parallel_for(0, src.numel(), kElementGrain, [&](int64_t begin, int64_t end) {
+      bool ok = true;
+      if (in_place) {
+        for (int64_t i = begin; i < end; ++i) ok &= std::isfinite(static_cast<double>(p[i]));
+      } else {
+        for (int64_t i = begin; i < end; ++i) {
+          q[i] = static_cast<double>(p[i]);
+          ok &= std::isfinite(q[i]);
+        }
+      }
+      if (!ok) finite.store(false);
+    });
+  });
+  if (!finite.load()) throw UserError(std::string(fn) + ": " + name + " holds non-finite values");
+  return out;
+}
+
+// The shape rules of features: [N, D] with N >= min_rows and D >= 1.
+void features_shape(const torch::Tensor& t, const char* fn, const char* name, int64_t min_rows) {
   if (!t.defined() || t.dim() != 2)
     throw UserError(std::string(fn) + ": " + name + " has shape " + shape_of(t) + ", expected [N, D]");
   if (t.size(0) < min_rows)
     throw UserError(std::string(fn) + ": " + name + " has " + std::to_string(t.size(0)) + " rows, needs at least " +
                     std::to_string(min_rows));
   if (t.size(1) < 1) throw UserError(std::string(fn) + ": " + name + " has no feature columns (D = 0)");
-  torch::Tensor d = as_double(t);
-  if (!torch::isfinite(d).all().item<bool>())
-    throw UserError(std::string(fn) + ": " + name + " holds non-finite values");
-  return d;
+}
+
+// [N, D] finite floating features with N >= min_rows, as float64.
+torch::Tensor features_arg(const torch::Tensor& t, const char* fn, const char* name, int64_t min_rows = 1) {
+  features_shape(t, fn, name, min_rows);
+  return finite_double(t, fn, name);
 }
 
 void same_shape(const torch::Tensor& a, const torch::Tensor& b, const char* fn, const char* na, const char* nb) {
@@ -79,13 +117,123 @@ torch::Tensor symmetric(const torch::Tensor& m) { return (m + m.transpose(0, 1))
 
 // ---------------------------------------------------------------------------------------------------------
 
-GaussianStats gaussian_stats(const torch::Tensor& features) {
-  const torch::Tensor x = features_arg(features, "gaussian_stats", "features", 2);
+namespace {
+
+// Rows of the product per task: below this a GEMM is too small to be worth a thread.
+constexpr int64_t kMinGemmRows = 64;
+
+// a [M, K] @ b [K, N] with the rows of a split over LibTorch's threads, one single-threaded GEMM each. ude2's
+// programs run OpenBLAS single-threaded beside LibTorch's OpenMP pool (runtime::set_threads: the two pools fight
+// for the cores otherwise), so a plain matmul would use one core.
+torch::Tensor parallel_mm(const torch::Tensor& a, const torch::Tensor& b) {
+  const int64_t m = a.size(0);
+  const int64_t tasks = std::min<int64_t>(at::get_num_threads(), std::max<int64_t>(1, m / kMinGemmRows));
+  if (tasks <= 1) return torch::mm(a, b);
+  torch::Tensor out = torch::empty({m, b.size(1)}, a.options());
+  const int64_t rows = (m + tasks - 1) / tasks;
+  at::parallel_for(0, tasks, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t k = begin; k < end; ++k) {
+      const int64_t r0 = k * rows, n = std::min(rows, m - r0);
+      if (n <= 0) continue;
+      torch::Tensor rows_out = out.narrow(0, r0, n);
+      torch::mm_out(rows_out, a.narrow(0, r0, n), b);
+    }
+  });
+  return out;
+}
+
+// Rows of the centred features formed at a time: a buffer that stays in the caches. Allocating the whole centred
+// [N, D] copy instead costs as much as the arithmetic here (40 ms of page faults for 10,000 x 512 doubles).
+constexpr int64_t kChunkRows = 1024;
+// Rows per block of the column sums: fixed, so the mean is the same sum on any thread count.
+constexpr int64_t kSumRows = 256;
+
+// Mean and covariance (N - 1) of features x [N, D] (float32 or float64, contiguous, CPU), which are checked for
+// non-finite values on the way. Pass 1: column sums by blocks of rows (double). Pass 2, a chunk of rows at a time:
+// centre the chunk into the buffer, then add its c^T c to the blocks of the Gram matrix on and above the diagonal
+// (one GEMM per block, the blocks spread over LibTorch's threads; 10 of 16 blocks for 4 a side), which are
+// mirrored at the end. Every sum runs in the same order on any thread count.
+template <typename T>
+GaussianStats stats_of(const T* p, int64_t n, int64_t d, const char* fn, const char* name) {
+  const int64_t sum_blocks = (n + kSumRows - 1) / kSumRows;
+  std::vector<double> partial(static_cast<size_t>(sum_blocks * d), 0.0);
+  std::atomic<bool> finite{true};
+  at::parallel_for(0, sum_blocks, 1, [&](int64_t begin, int64_t end) {
+    bool ok = true;
+    for (int64_t blk = begin; blk < end; ++blk) {
+      double* sum = partial.data() + blk * d;
+      for (int64_t r = blk * kSumRows; r < std::min(n, (blk + 1) * kSumRows); ++r) {
+        for (int64_t k = 0; k < d; ++k) {
+          const double v = static_cast<double>(p[r * d + k]);
+          ok &= std::isfinite(v);
+          sum[k] += v;
+        }
+      }
+    }
+    if (!ok) finite.store(false);
+  });
+  if (!finite.load()) throw UserError(std::string(fn) + ": " + name + " holds non-finite values");
   GaussianStats g;
-  g.mu = x.mean(0);
-  const torch::Tensor c = x - g.mu;
-  g.sigma = symmetric(torch::matmul(c.transpose(0, 1), c) / static_cast<double>(x.size(0) - 1));
+  g.mu = torch::zeros({d}, torch::kDouble);
+  double* mu = g.mu.data_ptr<double>();
+  for (int64_t blk = 0; blk < sum_blocks; ++blk)
+    for (int64_t k = 0; k < d; ++k) mu[k] += partial[blk * d + k];
+  for (int64_t k = 0; k < d; ++k) mu[k] /= static_cast<double>(n);
+
+  const int64_t side = d >= 256 ? 4 : 1;
+  const int64_t width = (d + side - 1) / side;
+  std::vector<std::pair<int64_t, int64_t>> blocks;
+  for (int64_t i = 0; i < side; ++i)
+    for (int64_t j = i; j < side; ++j)
+      if (i * width < d && j * width < d) blocks.emplace_back(i, j);
+  const auto span = [&](int64_t b) { return std::make_pair(b * width, std::min(width, d - b * width)); };
+  torch::Tensor gram = torch::zeros({d, d}, torch::kDouble);
+  torch::Tensor chunk = torch::empty({std::min(n, kChunkRows), d}, torch::kDouble);
+  double* cp = chunk.data_ptr<double>();
+  for (int64_t r0 = 0; r0 < n; r0 += kChunkRows) {
+    const int64_t rows = std::min(kChunkRows, n - r0);
+    at::parallel_for(0, rows, std::max<int64_t>(1, kElementGrain / d), [&](int64_t begin, int64_t end) {
+      for (int64_t r = begin; r < end; ++r)
+        for (int64_t k = 0; k < d; ++k) cp[r * d + k] = static_cast<double>(p[(r0 + r) * d + k]) - mu[k];
+    });
+    const torch::Tensor c = chunk.narrow(0, 0, rows);
+    at::parallel_for(0, static_cast<int64_t>(blocks.size()), 1, [&](int64_t begin, int64_t end) {
+      for (int64_t k = begin; k < end; ++k) {
+        const auto [i0, ni] = span(blocks[k].first);
+        const auto [j0, nj] = span(blocks[k].second);
+        torch::Tensor out = gram.narrow(0, i0, ni).narrow(1, j0, nj);
+        out.addmm_(c.narrow(1, i0, ni).transpose(0, 1), c.narrow(1, j0, nj));
+      }
+    });
+  }
+  for (const auto& [i, j] : blocks) {
+    if (i == j) continue;
+    const auto [i0, ni] = span(i);
+    const auto [j0, nj] = span(j);
+    gram.narrow(0, j0, nj).narrow(1, i0, ni).copy_(gram.narrow(0, i0, ni).narrow(1, j0, nj).transpose(0, 1));
+  }
+  g.sigma = symmetric(gram / static_cast<double>(n - 1));
   return g;
+}
+
+// FID's features: shape rules as features_arg, values read in place when they are CPU float32/float64.
+GaussianStats feature_stats(const torch::Tensor& t, const char* fn, const char* name) {
+  features_shape(t, fn, name, 2);
+  torch::Tensor x = t.detach();
+  if (!x.device().is_cpu() || (x.scalar_type() != torch::kFloat && x.scalar_type() != torch::kDouble))
+    x = x.to(torch::kCPU, torch::kDouble);
+  x = x.contiguous();
+  GaussianStats g;
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "gaussian_stats", [&] {
+    g = stats_of(x.data_ptr<scalar_t>(), x.size(0), x.size(1), fn, name);
+  });
+  return g;
+}
+
+}  // namespace
+
+GaussianStats gaussian_stats(const torch::Tensor& features) {
+  return feature_stats(features, "gaussian_stats", "features");
 }
 
 torch::Tensor sqrtm_psd(const torch::Tensor& s) {
@@ -102,9 +250,17 @@ double frechet_distance(const GaussianStats& a, const GaussianStats& b) {
                     ", sigma " + shape_of(a.sigma) + " / " + shape_of(b.sigma));
   const torch::Tensor mu1 = as_double(a.mu), mu2 = as_double(b.mu);
   const torch::Tensor s1 = symmetric(as_double(a.sigma)), s2 = symmetric(as_double(b.sigma));
-  const torch::Tensor r1 = sqrtm_psd(s1);
-  const torch::Tensor m = symmetric(torch::matmul(torch::matmul(r1, s2), r1));
-  const torch::Tensor lambda = torch::linalg_eigvalsh(m, "L");
+  // M is similar to S1 S2, so its eigenvalues are those of S1 S2: M = L^T S2 L with S1 = L L^T when S1 is
+  // positive definite (a Cholesky factor costs a fraction of an eigen-decomposition), else S1^{1/2} S2 S1^{1/2}.
+  torch::Tensor m;
+  const auto [l, info] = torch::linalg_cholesky_ex(s1);
+  if (info.item<int64_t>() == 0) {
+    m = parallel_mm(parallel_mm(l.transpose(0, 1).contiguous(), s2), l);
+  } else {
+    const torch::Tensor r1 = sqrtm_psd(s1);
+    m = parallel_mm(parallel_mm(r1, s2), r1);
+  }
+  const torch::Tensor lambda = torch::linalg_eigvalsh(symmetric(m), "L");
   const double tr_sqrt = lambda.clamp_min(0).sqrt().sum().item<double>();
   const double mean_term = (mu1 - mu2).pow(2).sum().item<double>();
   const double value = mean_term + s1.trace().item<double>() + s2.trace().item<double>() - 2 * tr_sqrt;
@@ -112,10 +268,10 @@ double frechet_distance(const GaussianStats& a, const GaussianStats& b) {
 }
 
 double fid(const torch::Tensor& a, const torch::Tensor& b) {
-  const torch::Tensor x = features_arg(a, "fid", "a", 2), y = features_arg(b, "fid", "b", 2);
-  if (x.size(1) != y.size(1))
+  const GaussianStats x = feature_stats(a, "fid", "a"), y = feature_stats(b, "fid", "b");
+  if (a.size(1) != b.size(1))
     throw UserError("fid: a " + shape_of(a) + " and b " + shape_of(b) + " must have the same feature size D");
-  return frechet_distance(gaussian_stats(x), gaussian_stats(y));
+  return frechet_distance(x, y);
 }
 
 double diversity(const torch::Tensor& features, int64_t pairs, uint64_t seed) {
@@ -195,11 +351,33 @@ RPrecision r_precision(const torch::Tensor& text, const torch::Tensor& motion, i
 
 // ---------------------------------------------------------------------------------------------------------
 
-torch::Tensor mean_joint_speed(const torch::Tensor& joints) {
+namespace {
+
+void check_joints_for_speed(const torch::Tensor& joints) {
   if (!joints.defined() || joints.dim() != 3 || joints.size(2) != 3 || joints.size(0) < 2 || joints.size(1) < 1)
     throw UserError("mean_joint_speed: joints have shape " + shape_of(joints) + ", expected [T, J, 3] with T >= 2");
+}
+
+}  // namespace
+
+torch::Tensor mean_joint_speed(const torch::Tensor& joints) {
+  check_joints_for_speed(joints);
   const torch::Tensor x = as_double(joints);
-  return (x.slice(0, 1) - x.slice(0, 0, -1)).norm(2, 2).mean(1);
+  const int64_t t = x.size(0), j = x.size(1);
+  torch::Tensor speed = torch::empty({t - 1}, torch::kDouble);
+  const double* p = x.data_ptr<double>();
+  double* out = speed.data_ptr<double>();
+  for (int64_t f = 0; f + 1 < t; ++f) {
+    const double* a = p + f * j * 3;
+    const double* b = a + j * 3;
+    double total = 0;
+    for (int64_t k = 0; k < j * 3; k += 3) {
+      const double dx = b[k] - a[k], dy = b[k + 1] - a[k + 1], dz = b[k + 2] - a[k + 2];
+      total += std::sqrt(dx * dx + dy * dy + dz * dz);
+    }
+    out[f] = total / static_cast<double>(j);
+  }
+  return speed;
 }
 
 torch::Tensor gaussian_smooth(const torch::Tensor& x_in, double sigma) {
@@ -270,11 +448,18 @@ double bas_mean(const std::vector<torch::Tensor>& joints, const std::vector<std:
   if (joints.empty() || joints.size() != music_beats.size())
     throw UserError("bas: " + std::to_string(joints.size()) + " clips and " + std::to_string(music_beats.size()) +
                     " beat lists: expected the same number, at least one");
-  double total = 0;
+  // Every clip is checked first, in order, so the parallel part cannot fail and the first bad clip is the one named.
   for (size_t i = 0; i < joints.size(); ++i) {
     if (music_beats[i].empty()) throw UserError("bas: clip " + std::to_string(i) + " has no music beats");
-    total += bas(joints[i], music_beats[i]);
+    check_joints_for_speed(joints[i]);
   }
+  // One clip per task; the scores are added in clip order (the same sum on any thread count).
+  std::vector<double> score(joints.size());
+  at::parallel_for(0, static_cast<int64_t>(joints.size()), 1, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) score[i] = bas(joints[i], music_beats[i]);
+  });
+  double total = 0;
+  for (double v : score) total += v;
   return total / static_cast<double>(joints.size());
 }
 
@@ -394,15 +579,48 @@ struct ErrorSums {
   std::array<int64_t, 3> n{};
 };
 
+// Sums of one clip's errors: d = pred - gt [T, J, 3] and its first and second differences along T, each counted
+// where the frames it uses are valid. Plain loops in double (the tensor form spent most of its time in norms over
+// a dimension of 3); the differences are taken as in their definition, difference of differences.
+template <typename T>
+ErrorSums clip_error_sums(const T* pred, const T* gt, const bool* valid, int64_t t, int64_t j) {
+  ErrorSums s;
+  const int64_t row = j * 3;
+  std::vector<double> d(static_cast<size_t>(t * row)), d1(static_cast<size_t>(std::max<int64_t>(t - 1, 0) * row));
+  for (int64_t i = 0; i < t * row; ++i) d[i] = static_cast<double>(pred[i]) - static_cast<double>(gt[i]);
+  for (size_t i = 0; i < d1.size(); ++i) d1[i] = d[i + row] - d[i];
+  const auto norm_sum = [row](const double* x) {
+    double total = 0;
+    for (int64_t k = 0; k < row; k += 3) total += std::sqrt(x[k] * x[k] + x[k + 1] * x[k + 1] + x[k + 2] * x[k + 2]);
+    return total;
+  };
+  for (int64_t f = 0; f < t; ++f) {
+    if (!valid[f]) continue;
+    s.sum[0] += norm_sum(d.data() + f * row);
+    s.n[0] += j;
+    if (f + 1 >= t || !valid[f + 1]) continue;
+    s.sum[1] += norm_sum(d1.data() + f * row);
+    s.n[1] += j;
+    if (f + 2 >= t || !valid[f + 2]) continue;
+    double d2[3];
+    double total = 0;
+    for (int64_t k = 0; k < row; k += 3) {
+      for (int a = 0; a < 3; ++a) d2[a] = d1[(f + 1) * row + k + a] - d1[f * row + k + a];
+      total += std::sqrt(d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]);
+    }
+    s.sum[2] += total;
+    s.n[2] += j;
+  }
+  return s;
+}
+
 ErrorSums joint_error_sums(const torch::Tensor& pred_in, const torch::Tensor& gt_in, const torch::Tensor& mask_in) {
   if (!pred_in.defined() || !gt_in.defined() || (pred_in.dim() != 3 && pred_in.dim() != 4) ||
       pred_in.size(-1) != 3)
     throw UserError("joint_errors: pred has shape " + shape_of(pred_in) + ", expected [B, T, J, 3] or [T, J, 3]");
   same_shape(pred_in, gt_in, "joint_errors", "pred", "gt");
   const bool single = pred_in.dim() == 3;
-  const torch::Tensor pred = single ? as_double(pred_in).unsqueeze(0) : as_double(pred_in);
-  const torch::Tensor gt = single ? as_double(gt_in).unsqueeze(0) : as_double(gt_in);
-  const int64_t b = pred.size(0), t = pred.size(1), j = pred.size(2);
+  const int64_t b = single ? 1 : pred_in.size(0), t = pred_in.size(-3), j = pred_in.size(-2);
   torch::Tensor mask;
   if (mask_in.defined()) {
     const std::vector<int64_t> want = single ? std::vector<int64_t>{t} : std::vector<int64_t>{b, t};
@@ -410,23 +628,34 @@ ErrorSums joint_error_sums(const torch::Tensor& pred_in, const torch::Tensor& gt
       throw UserError("joint_errors: mask has shape " + shape_of(mask_in) + ", expected " +
                       (single ? "[T] = [" + std::to_string(t) + "]"
                               : "[B, T] = [" + std::to_string(b) + ", " + std::to_string(t) + "]"));
-    mask = mask_in.detach().to(torch::kCPU).to(torch::kBool).reshape({b, t});
+    mask = mask_in.detach().to(torch::kCPU).to(torch::kBool).reshape({b, t}).contiguous();
   } else {
     mask = torch::ones({b, t}, torch::kBool);
   }
+  // float32 or float64 CPU inputs of one dtype are read in place; anything else is converted to double first.
+  torch::Tensor pred = pred_in.detach(), gt = gt_in.detach();
+  const bool readable = pred.device().is_cpu() && gt.device().is_cpu() && pred.scalar_type() == gt.scalar_type() &&
+                        (pred.scalar_type() == torch::kFloat || pred.scalar_type() == torch::kDouble);
+  pred = readable ? pred.contiguous() : as_double(pred);
+  gt = readable ? gt.contiguous() : as_double(gt);
+  // One clip per task; the clips' sums are added in clip order, so the result is the same on any thread count.
+  std::vector<ErrorSums> per_clip(static_cast<size_t>(b));
+  const bool* valid = mask.data_ptr<bool>();
+  AT_DISPATCH_FLOATING_TYPES(pred.scalar_type(), "joint_errors", [&] {
+    const scalar_t* p = pred.data_ptr<scalar_t>();
+    const scalar_t* g = gt.data_ptr<scalar_t>();
+    const int64_t clip = t * j * 3;
+    at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i)
+        per_clip[i] = clip_error_sums(p + i * clip, g + i * clip, valid + i * t, t, j);
+    });
+  });
   ErrorSums s;
-  torch::Tensor diff = pred - gt;  // [B, T, J, 3]
-  torch::Tensor valid = mask;      // [B, T']
-  for (int order = 0; order < 3; ++order) {
-    if (order > 0) {
-      if (diff.size(1) < 2) break;
-      diff = diff.slice(1, 1) - diff.slice(1, 0, -1);
-      valid = valid.slice(1, 1).logical_and(valid.slice(1, 0, -1));
+  for (const auto& c : per_clip) {
+    for (int k = 0; k < 3; ++k) {
+      s.sum[k] += c.sum[k];
+      s.n[k] += c.n[k];
     }
-    const torch::Tensor norms = diff.norm(2, 3);  // [B, T', J]
-    const torch::Tensor w = valid.to(torch::kDouble).unsqueeze(2);
-    s.sum[order] = (norms * w).sum().item<double>();
-    s.n[order] = valid.sum().item<int64_t>() * j;
   }
   return s;
 }

@@ -1,6 +1,11 @@
 #include "motion/rotations.h"
 
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <torch/torch.h>
+
 #include <array>
+#include <cmath>
 
 #include "core/error.h"
 
@@ -53,10 +58,179 @@ std::array<int, 3> parse_order(const std::string& order) {
   return axes;
 }
 
+// Rotations per parallel task: each costs tens of nanoseconds, so small batches stay on one thread.
+constexpr int64_t kPlainGrain = 2048;
+
+// out[..., out_width] = f(in[..., in_width]) row by row, as loops over the values, in the input's dtype.
+template <typename F>
+torch::Tensor plain_map(const torch::Tensor& in, int64_t in_width, std::vector<int64_t> out_tail, F f) {
+  const auto x = in.contiguous();
+  auto sizes = x.sizes().vec();
+  sizes.resize(sizes.size() - (in_width == 9 ? 2 : 1));
+  const int64_t rows = c10::multiply_integers(sizes);
+  int64_t out_width = 1;
+  for (auto d : out_tail) out_width *= d;
+  sizes.insert(sizes.end(), out_tail.begin(), out_tail.end());
+  auto out = torch::empty(sizes, x.options());
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "plain_rotations", [&] {
+    const scalar_t* src = x.data_ptr<scalar_t>();
+    scalar_t* dst = out.data_ptr<scalar_t>();
+    at::parallel_for(0, rows, kPlainGrain, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) f(src + i * in_width, dst + i * out_width);
+    });
+  });
+  return out;
+}
+
 }  // namespace
+
+bool plain_rotations(const torch::Tensor& t) {
+  return t.defined() && t.device().is_cpu() &&
+         (t.scalar_type() == torch::kFloat || t.scalar_type() == torch::kDouble) &&
+         !(t.requires_grad() && torch::GradMode::is_enabled());
+}
+
+std::array<int, 3> euler_axes(const std::string& order) { return parse_order(order); }
+
+namespace rot3 {
+
+// Each kernel follows its tensor function line by line (same terms, same order of operations), so the two
+// agree to the rounding of the elementwise kernels.
+
+template <typename T>
+void axis_angle_to_matrix(const T* v, T* r) {
+  const T x = v[0], y = v[1], z = v[2];
+  const T theta2 = x * x + y * y + z * z;
+  const T theta = std::sqrt(theta2);
+  T a, b;
+  if (theta < T(1e-3)) {
+    a = T(1) - theta2 / T(6) + theta2 * theta2 / T(120);
+    b = T(0.5) - theta2 / T(24) + theta2 * theta2 / T(720);
+  } else {
+    const T half_sin = std::sin(theta * T(0.5)) / theta;
+    a = std::sin(theta) / theta;
+    b = T(2) * half_sin * half_sin;
+  }
+  // R = I (1 - b |v|^2) + a K + b v v^T.
+  const T diag = T(1) - b * theta2;
+  r[0] = diag + b * (x * x);
+  r[1] = a * -z + b * (x * y);
+  r[2] = a * y + b * (x * z);
+  r[3] = a * z + b * (y * x);
+  r[4] = diag + b * (y * y);
+  r[5] = a * -x + b * (y * z);
+  r[6] = a * -y + b * (z * x);
+  r[7] = a * x + b * (z * y);
+  r[8] = diag + b * (z * z);
+}
+
+template <typename T>
+void matrix_to_quaternion(const T* m, T* q) {
+  const T m00 = m[0], m01 = m[1], m02 = m[2], m10 = m[3], m11 = m[4], m12 = m[5], m20 = m[6], m21 = m[7],
+          m22 = m[8];
+  const T t[4] = {T(1) + m00 + m11 + m22, T(1) + m00 - m11 - m22, T(1) - m00 + m11 - m22, T(1) - m00 - m11 + m22};
+  int best = 0;  // the first largest t_i, as argmax
+  for (int i = 1; i < 4; ++i)
+    if (t[i] > t[best]) best = i;
+  T c[4];
+  if (best == 0) {
+    c[0] = t[0], c[1] = m21 - m12, c[2] = m02 - m20, c[3] = m10 - m01;
+  } else if (best == 1) {
+    c[0] = m21 - m12, c[1] = t[1], c[2] = m01 + m10, c[3] = m02 + m20;
+  } else if (best == 2) {
+    c[0] = m02 - m20, c[1] = m01 + m10, c[2] = t[2], c[3] = m12 + m21;
+  } else {
+    c[0] = m10 - m01, c[1] = m02 + m20, c[2] = m12 + m21, c[3] = t[3];
+  }
+  const T scale = T(2) * std::sqrt(std::max(t[best], T(0.1)));
+  for (int i = 0; i < 4; ++i) c[i] = c[i] / scale;
+  const T n = std::max(std::sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3]), T(1e-12));
+  const T sign = c[0] / n < 0 ? T(-1) : T(1);
+  for (int i = 0; i < 4; ++i) q[i] = sign * (c[i] / n);
+}
+
+template <typename T>
+void quaternion_to_axis_angle(const T* quaternion, T* v) {
+  const T* p = quaternion;
+  const T len = std::max(std::sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2] + p[3] * p[3]), T(1e-12));
+  T q[4];
+  for (int i = 0; i < 4; ++i) q[i] = p[i] / len;
+  if (q[0] < 0)
+    for (T& e : q) e = -e;  // w >= 0: angle in [0, pi]
+  const T w = q[0];
+  const T n = std::sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+  const T factor = n < T(1e-4) ? T(2) / w * (T(1) - n * n / (T(3) * w * w)) : T(2) * std::atan2(n, w) / n;
+  for (int i = 0; i < 3; ++i) v[i] = q[i + 1] * factor;
+}
+
+template <typename T>
+void matrix_to_axis_angle(const T* m, T* v) {
+  T q[4];
+  matrix_to_quaternion(m, q);
+  quaternion_to_axis_angle(q, v);
+}
+
+template <typename T>
+void matmul(const T* a, const T* b, T* c) {
+  for (int i = 0; i < 3; ++i)
+    for (int k = 0; k < 3; ++k) c[i * 3 + k] = a[i * 3] * b[k] + a[i * 3 + 1] * b[3 + k] + a[i * 3 + 2] * b[6 + k];
+}
+
+template <typename T>
+void matvec(const T* m, const T* v, T* out) {
+  for (int i = 0; i < 3; ++i) out[i] = m[i * 3] * v[0] + m[i * 3 + 1] * v[1] + m[i * 3 + 2] * v[2];
+}
+
+namespace {
+
+template <typename T>
+void elementary(int axis, T angle, T* r) {
+  const T c = std::cos(angle), s = std::sin(angle);
+  if (axis == 0) {
+    const T e[9] = {1, 0, 0, 0, c, -s, 0, s, c};
+    std::copy(e, e + 9, r);
+  } else if (axis == 1) {
+    const T e[9] = {c, 0, s, 0, 1, 0, -s, 0, c};
+    std::copy(e, e + 9, r);
+  } else {
+    const T e[9] = {c, -s, 0, s, c, 0, 0, 0, 1};
+    std::copy(e, e + 9, r);
+  }
+}
+
+}  // namespace
+
+template <typename T>
+void euler_to_matrix(const T* angles, const std::array<int, 3>& axes, T* matrix) {
+  T e0[9], e1[9], e01[9];
+  elementary(axes[0], angles[0], e0);
+  elementary(axes[1], angles[1], e1);
+  matmul(e0, e1, e01);
+  elementary(axes[2], angles[2], e0);
+  matmul(e01, e0, matrix);
+}
+
+template void axis_angle_to_matrix<float>(const float*, float*);
+template void axis_angle_to_matrix<double>(const double*, double*);
+template void matrix_to_quaternion<float>(const float*, float*);
+template void matrix_to_quaternion<double>(const double*, double*);
+template void quaternion_to_axis_angle<float>(const float*, float*);
+template void quaternion_to_axis_angle<double>(const double*, double*);
+template void matrix_to_axis_angle<float>(const float*, float*);
+template void matrix_to_axis_angle<double>(const double*, double*);
+template void euler_to_matrix<float>(const float*, const std::array<int, 3>&, float*);
+template void euler_to_matrix<double>(const double*, const std::array<int, 3>&, double*);
+template void matmul<float>(const float*, const float*, float*);
+template void matmul<double>(const double*, const double*, double*);
+template void matvec<float>(const float*, const float*, float*);
+template void matvec<double>(const double*, const double*, double*);
+
+}  // namespace rot3
 
 torch::Tensor axis_angle_to_matrix(const torch::Tensor& axis_angle) {
   TORCH_CHECK(axis_angle.size(-1) == 3, "axis_angle_to_matrix: expected [..., 3], got ", axis_angle.sizes());
+  if (plain_rotations(axis_angle))
+    return plain_map(axis_angle, 3, {3, 3}, [](const auto* in, auto* out) { rot3::axis_angle_to_matrix(in, out); });
   const auto& v = axis_angle;
   auto theta2 = (v * v).sum(-1, true);  // [..., 1]
   auto theta = theta2.sqrt();
@@ -89,6 +263,8 @@ torch::Tensor axis_angle_to_quaternion(const torch::Tensor& axis_angle) {
 
 torch::Tensor quaternion_to_axis_angle(const torch::Tensor& quaternion) {
   TORCH_CHECK(quaternion.size(-1) == 4, "quaternion_to_axis_angle: expected [..., 4], got ", quaternion.sizes());
+  if (plain_rotations(quaternion))
+    return plain_map(quaternion, 4, {3}, [](const auto* in, auto* out) { rot3::quaternion_to_axis_angle(in, out); });
   auto q = normalized(quaternion);
   q = torch::where(q.narrow(-1, 0, 1) < 0, -q, q);  // w >= 0: angle in [0, pi]
   auto w = q.narrow(-1, 0, 1);
@@ -115,6 +291,8 @@ torch::Tensor quaternion_to_matrix(const torch::Tensor& quaternion) {
 torch::Tensor matrix_to_quaternion(const torch::Tensor& matrix) {
   TORCH_CHECK(matrix.dim() >= 2 && matrix.size(-1) == 3 && matrix.size(-2) == 3,
               "matrix_to_quaternion: expected [..., 3, 3], got ", matrix.sizes());
+  if (plain_rotations(matrix))
+    return plain_map(matrix, 9, {4}, [](const auto* in, auto* out) { rot3::matrix_to_quaternion(in, out); });
   auto m00 = at(matrix, 0, 0), m01 = at(matrix, 0, 1), m02 = at(matrix, 0, 2);
   auto m10 = at(matrix, 1, 0), m11 = at(matrix, 1, 1), m12 = at(matrix, 1, 2);
   auto m20 = at(matrix, 2, 0), m21 = at(matrix, 2, 1), m22 = at(matrix, 2, 2);
@@ -136,6 +314,8 @@ torch::Tensor matrix_to_quaternion(const torch::Tensor& matrix) {
 }
 
 torch::Tensor matrix_to_axis_angle(const torch::Tensor& matrix) {
+  if (plain_rotations(matrix) && matrix.dim() >= 2 && matrix.size(-1) == 3 && matrix.size(-2) == 3)
+    return plain_map(matrix, 9, {3}, [](const auto* in, auto* out) { rot3::matrix_to_axis_angle(in, out); });
   return quaternion_to_axis_angle(matrix_to_quaternion(matrix));
 }
 
@@ -178,6 +358,8 @@ torch::Tensor matvec3(const torch::Tensor& m, const torch::Tensor& v) {
 torch::Tensor euler_to_matrix(const torch::Tensor& angles, const std::string& order) {
   const auto axes = parse_order(order);
   TORCH_CHECK(angles.size(-1) == 3, "euler_to_matrix: expected [..., 3], got ", angles.sizes());
+  if (plain_rotations(angles))
+    return plain_map(angles, 3, {3, 3}, [&](const auto* in, auto* out) { rot3::euler_to_matrix(in, axes, out); });
   auto r = elementary(axes[0], angles.select(-1, 0));
   r = matmul3(r, elementary(axes[1], angles.select(-1, 1)));
   return matmul3(r, elementary(axes[2], angles.select(-1, 2)));
