@@ -17,6 +17,8 @@ namespace stdfs = std::filesystem;
 
 namespace {
 
+constexpr double kPi = 3.14159265358979323846;
+
 double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
   return (a.to(torch::kDouble) - b.to(torch::kDouble)).abs().max().item<double>();
 }
@@ -331,6 +333,78 @@ TEST_CASE("Bandai-Namco: 20 clips load (6 channels per joint) and one round trip
   const auto back = io::read_bvh(out);
   CHECK(relative_fk_error(clip, back) < 1e-4);
   CHECK(back.joint_offsets.defined());
+}
+
+TEST_CASE("Bandai-Namco: the conversion equals the BVH definition computed joint by joint with tensor ops", "[bvh]") {
+  const auto data = test::shared_data();
+  if (data.empty()) {
+    WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
+    return;
+  }
+  // Two clips of different lengths and contents (frames take more than one parallel task).
+  for (const auto* name : {"dataset-2_walk_normal_001.bvh", "dataset-2_raise-up-both-hands_active_002.bvh"}) {
+    const std::string path = data + "/bandai-namco-2/data/" + name;
+    INFO(path);
+    const auto raw = io::read_bvh_data(path);
+    const auto clip = io::read_bvh(path);
+    const int64_t t = raw.num_frames, c = raw.num_channels(), nj = clip.skeleton.num_joints();
+    REQUIRE(nj == static_cast<int64_t>(raw.joints.size()));
+    const auto frames = torch::tensor(raw.frames, torch::kDouble).view({t, c});
+    const auto starts = raw.channel_starts();
+    // Each joint's local rotation as the product of one elementary rotation per channel, in file order; its
+    // offset and the root's translation straight from the position channels.
+    std::vector<torch::Tensor> local(nj), offset(nj);
+    torch::Tensor root;
+    for (int64_t j = 0; j < nj; ++j) {
+      const auto& bj = raw.joints[j];
+      torch::Tensor r = torch::eye(3, torch::kDouble).expand({t, 3, 3});
+      torch::Tensor off = torch::tensor(std::vector<double>(bj.offset.begin(), bj.offset.end()), torch::kDouble)
+                              .expand({t, 3}).clone();
+      for (size_t k = 0; k < bj.channels.size(); ++k) {
+        const auto ch = static_cast<int>(bj.channels[k]);
+        const auto v = frames.select(1, starts[j] + static_cast<int64_t>(k));
+        if (ch < 3) {
+          if (j == 0) off.select(1, ch).add_(v);
+          else off.select(1, ch).copy_(v);
+          continue;
+        }
+        const auto a = v * (kPi / 180.0);
+        const auto cs = a.cos(), sn = a.sin(), one = torch::ones_like(a), zero = torch::zeros_like(a);
+        std::vector<torch::Tensor> e;
+        if (ch == 3) e = {one, zero, zero, zero, cs, -sn, zero, sn, cs};
+        else if (ch == 4) e = {cs, zero, sn, zero, one, zero, -sn, zero, cs};
+        else e = {cs, -sn, zero, sn, cs, zero, zero, zero, one};
+        r = r.matmul(torch::stack(e, 1).view({t, 3, 3}));
+      }
+      local[j] = r;
+      offset[j] = off;
+      if (j == 0) root = off;
+    }
+    // Rotations: the clip's axis-angles give the same matrices, and equal the tensor conversion's axis-angles.
+    const auto rot_ref = torch::stack(local, 1);  // [T, J, 3, 3]
+    CHECK(max_abs(axis_angle_to_matrix(clip.rotations.to(torch::kDouble)), rot_ref) < 1e-5);
+    const auto aa_ref = matrix_to_axis_angle(rot_ref.clone().requires_grad_(true)).detach();  // the tensor ops
+    CHECK(max_abs(clip.rotations, aa_ref) < 1e-5);
+    CHECK(max_abs(clip.root_translation, root) < 1e-4);  // centimetres in float32
+    REQUIRE(clip.joint_offsets.defined());
+    CHECK(max_abs(clip.joint_offsets.select(1, 0), clip.skeleton.offsets[0].expand({t, 3})) == 0);
+    CHECK(max_abs(clip.joint_offsets.narrow(1, 1, nj - 1), torch::stack(offset, 1).narrow(1, 1, nj - 1)) < 1e-4);
+    // FK joint by joint: global rotation = parent's * local, position = parent's + parent's rotation * offset.
+    std::vector<torch::Tensor> grot(nj), gpos(nj);
+    for (int64_t j = 0; j < nj; ++j) {
+      const int64_t p = raw.joints[j].parent;
+      if (p < 0) {
+        grot[j] = local[j];
+        gpos[j] = root;
+      } else {
+        grot[j] = grot[p].matmul(local[j]);
+        gpos[j] = gpos[p] + grot[p].matmul(offset[j].unsqueeze(-1)).squeeze(-1);
+      }
+    }
+    const auto pos_ref = torch::stack(gpos, 1);
+    const double size = (pos_ref.amax({0, 1}) - pos_ref.amin({0, 1})).max().item<double>();
+    CHECK(max_abs(joint_positions(clip), pos_ref) / size < 1e-6);
+  }
 }
 
 TEST_CASE("Bandai-Namco: all 1050 clips load", "[bvh]") {

@@ -357,6 +357,17 @@ TEST_CASE("metrics: MPJPE / MPJVE / MPJAE equal their tensor definition, batched
     const auto strided = torch::cat({pred, pred}, 2).narrow(2, 0, 4);
     CHECK(metrics::joint_errors(strided, gt, mask).mpjpe == one.mpjpe);
   }
+  // A NaN in a frame outside the mask does not reach the sums.
+  const auto gt = torch::randn({2, 6, 3, 3});
+  auto pred = gt + 0.1;
+  auto mask = torch::ones({2, 6}, torch::kBool);
+  mask[1][4] = false;
+  const auto clean = metrics::joint_errors(pred, gt, mask);
+  pred[1][4][2][0] = std::nan("");
+  const auto masked = metrics::joint_errors(pred, gt, mask);
+  CHECK(masked.mpjpe == clean.mpjpe);
+  CHECK(masked.mpjae == clean.mpjae);
+  CHECK(std::isnan(metrics::joint_errors(pred, gt).mpjpe));
   // Mixed dtypes are read as double.
   const auto g = torch::randn({2, 5, 3, 3});
   CHECK(metrics::joint_errors(g.to(torch::kDouble) + 1, g).mpjpe == Approx(std::sqrt(3.0)));

@@ -4,11 +4,11 @@
 #include <cctype>
 #include <charconv>
 #include <cmath>
-#include <map>
 #include <string_view>
 
 #include "core/error.h"
 #include "core/fs.h"
+#include "core/parallel.h"
 #include "motion/fk.h"
 #include "motion/rotations.h"
 
@@ -435,59 +435,65 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
   auto offsets64 = torch::tensor(offsets_flat, torch::kDouble).view({nj, 3});
   skel.offsets = offsets64.to(torch::kFloat32);
 
-  // Column gathers: one index_select builds all angles, one all positions; column `channels` is a zero column
-  // standing in for an absent channel.
-  const int64_t zero_col = channels;
-  std::vector<int64_t> rot_cols, pos_cols;
-  std::vector<std::string> orders(nj);
+  // The frame column of each joint's three angles (in its rotation order) and of each position axis; -1 for an
+  // absent channel, which reads as 0.
+  struct JointColumns {
+    std::array<int, 3> axes{0, 1, 2};  // the rotation order's axes; XYZ for a joint without rotation channels
+    std::array<int64_t, 3> rot{-1, -1, -1}, pos{-1, -1, -1};
+  };
+  std::vector<JointColumns> columns(nj);
   bool non_root_positions = false;
-  rot_cols.reserve(nj * 3);
-  pos_cols.reserve(nj * 3);
   for (int64_t k = 0; k < nj; ++k) {
     const auto& bj = data.joints[keep[k]];
     std::string order = rotation_order(bj);
-    if (order.empty()) order = "XYZ";  // no rotation channels: all three angles read the zero column
-    orders[k] = order;
-    std::array<int64_t, 3> rc{zero_col, zero_col, zero_col}, pc{-1, -1, -1};
+    if (order.empty()) order = "XYZ";  // no rotation channels: all three angles read 0
+    auto& jc = columns[k];
+    jc.axes = euler_axes(order);
     for (size_t c = 0; c < bj.channels.size(); ++c) {
       const auto ch = bj.channels[c];
       const int64_t col = all_starts[keep[k]] + static_cast<int64_t>(c);
-      if (is_rotation(ch)) rc[order.find("XYZ"[axis_of(ch)])] = col;
-      else pc[axis_of(ch)] = col;
+      if (is_rotation(ch)) jc.rot[order.find("XYZ"[axis_of(ch)])] = col;
+      else jc.pos[axis_of(ch)] = col;
     }
-    for (int a = 0; a < 3; ++a) {
-      rot_cols.push_back(rc[a]);
-      pos_cols.push_back(pc[a] < 0 ? zero_col : pc[a]);
-      if (k > 0 && pc[a] >= 0) non_root_positions = true;
-    }
-  }
-  auto frames = torch::from_blob(const_cast<double*>(data.frames.data()), {t, channels}, torch::kDouble);
-  auto ext = torch::cat({frames, torch::zeros({t, 1}, torch::kDouble)}, 1);  // a copy: data.frames stays as is
-  auto angles = ext.index_select(1, torch::tensor(rot_cols, torch::kLong)).view({t, nj, 3}) * (kPi / 180.0);
-
-  // Local rotations, one euler_to_matrix per distinct order.
-  std::map<std::string, std::vector<int64_t>> by_order;
-  for (int64_t k = 0; k < nj; ++k) by_order[orders[k]].push_back(k);
-  torch::Tensor rotmats;
-  if (by_order.size() == 1) {
-    rotmats = euler_to_matrix(angles, by_order.begin()->first);
-  } else {
-    rotmats = torch::empty({t, nj, 3, 3}, torch::kDouble);
-    for (const auto& [order, js] : by_order) {
-      auto idx = torch::tensor(js, torch::kLong);
-      rotmats.index_copy_(1, idx, euler_to_matrix(angles.index_select(1, idx), order));
-    }
+    for (int a = 0; a < 3; ++a)
+      if (k > 0 && jc.pos[a] >= 0) non_root_positions = true;
   }
 
-  // Position channels: the root's add to its OFFSET; others replace the OFFSET component they name.
-  auto pos = ext.index_select(1, torch::tensor(pos_cols, torch::kLong)).view({t, nj, 3});
-  auto root_translation = pos.select(1, 0) + offsets64[0];
+  // Frame by frame as plain loops (a few tensor ops per joint and frame cost ten times the parse): local rotation
+  // matrices from the angles (radians), their axis-angle, the root translation (position channels + the root's
+  // OFFSET) and, with non-root position channels, per-frame local offsets (a channel replaces the OFFSET component
+  // it names). All in double, as the tensor form of the same formulas was.
+  auto rotmats = torch::empty({t, nj, 3, 3}, torch::kDouble);
+  auto axis_angles = torch::empty({t, nj, 3}, torch::kDouble);
+  auto root_translation = torch::empty({t, 3}, torch::kDouble);
   torch::Tensor local_offsets;  // [T, J, 3] or undefined
-  if (non_root_positions) {
-    std::vector<uint8_t> has(nj * 3);
-    for (int64_t i = 0; i < nj * 3; ++i) has[i] = (i >= 3 && pos_cols[i] != zero_col) ? 1 : 0;
-    auto mask = torch::tensor(std::vector<int64_t>(has.begin(), has.end()), torch::kLong).to(torch::kBool).view({nj, 3});
-    local_offsets = torch::where(mask, pos, offsets64.expand({t, nj, 3}));
+  if (non_root_positions) local_offsets = torch::empty({t, nj, 3}, torch::kDouble);
+  {
+    const double* frames = data.frames.data();
+    const double* off = offsets_flat.data();
+    double* rm = rotmats.data_ptr<double>();
+    double* aa = axis_angles.data_ptr<double>();
+    double* root = root_translation.data_ptr<double>();
+    double* lo = non_root_positions ? local_offsets.data_ptr<double>() : nullptr;
+    parallel::chunks(t, 16, [&](int64_t begin, int64_t end) {
+      for (int64_t f = begin; f < end; ++f) {
+        const double* row = frames + f * channels;
+        const auto value = [row](int64_t col) { return col < 0 ? 0.0 : row[col]; };
+        for (int64_t k = 0; k < nj; ++k) {
+          const auto& jc = columns[k];
+          const double angles[3] = {value(jc.rot[0]) * (kPi / 180.0), value(jc.rot[1]) * (kPi / 180.0),
+                                    value(jc.rot[2]) * (kPi / 180.0)};
+          double* m = rm + (f * nj + k) * 9;
+          rot3::euler_to_matrix(angles, jc.axes, m);
+          rot3::matrix_to_axis_angle(m, aa + (f * nj + k) * 3);
+          if (lo) {
+            for (int a = 0; a < 3; ++a)
+              lo[(f * nj + k) * 3 + a] = k > 0 && jc.pos[a] >= 0 ? row[jc.pos[a]] : off[k * 3 + a];
+          }
+        }
+        for (int a = 0; a < 3; ++a) root[f * 3 + a] = value(columns[0].pos[a]) + off[a];
+      }
+    });
   }
 
   // Body size for the unit guess and the tolerance: FK of up to 16 evenly spaced frames (rest pose without frames).
@@ -515,8 +521,15 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
   skel.metres_per_unit = options.metres_per_unit > 0 ? options.metres_per_unit : guess_metres_per_unit(height);
 
   if (local_offsets.defined()) {
-    const double moved = (local_offsets - offsets64).abs().max().item<double>();
-    if (moved <= options.offset_tolerance * height) local_offsets = torch::Tensor();
+    double moved = 0;
+    bool nan = false;  // a "nan" in the file keeps the offsets, as a NaN maximum did
+    const double* lo = local_offsets.data_ptr<double>();
+    for (int64_t i = 0; i < t * nj * 3; ++i) {
+      const double d = std::abs(lo[i] - offsets_flat[i % (nj * 3)]);
+      nan = nan || std::isnan(d);
+      moved = std::max(moved, d);
+    }
+    if (!nan && moved <= options.offset_tolerance * height) local_offsets = torch::Tensor();
   }
 
   MotionClip clip;
@@ -524,9 +537,9 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
   double fps = 1.0 / data.frame_time;
   if (std::abs(fps - std::round(fps)) <= 1e-4 * fps) fps = std::round(fps);
   clip.fps = fps;
-  clip.root_translation = root_translation.to(torch::kFloat32).contiguous();
-  clip.rotations = matrix_to_axis_angle(rotmats).to(torch::kFloat32).contiguous();
-  if (local_offsets.defined()) clip.joint_offsets = local_offsets.to(torch::kFloat32).contiguous();
+  clip.root_translation = root_translation.to(torch::kFloat32);
+  clip.rotations = axis_angles.to(torch::kFloat32);
+  if (local_offsets.defined()) clip.joint_offsets = local_offsets.to(torch::kFloat32);
   return clip;
 }
 

@@ -1,7 +1,6 @@
 #include "metrics/metrics.h"
 
 #include <ATen/Dispatch.h>
-#include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -12,6 +11,7 @@
 #include <random>
 
 #include "core/error.h"
+#include "core/parallel.h"
 
 namespace ude2::metrics {
 
@@ -37,7 +37,7 @@ torch::Tensor finite_double(const torch::Tensor& t, const char* fn, const char* 
   AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "finite_double", [&] {
     const scalar_t* p = src.data_ptr<scalar_t>();
     double* q = out.data_ptr<double>();
-    at::parallel_for(0, src.numel(), kElementGrain, [&](int64_t begin, int64_t end) {
+    parallel::chunks(src.numel(), kElementGrain, [&](int64_t begin, int64_t end) {
       bool ok = true;
       if (in_place) {
         for (int64_t i = begin; i < end; ++i) ok &= std::isfinite(static_cast<double>(p[i]));
@@ -127,11 +127,11 @@ constexpr int64_t kMinGemmRows = 64;
 // for the cores otherwise), so a plain matmul would use one core.
 torch::Tensor parallel_mm(const torch::Tensor& a, const torch::Tensor& b) {
   const int64_t m = a.size(0);
-  const int64_t tasks = std::min<int64_t>(at::get_num_threads(), std::max<int64_t>(1, m / kMinGemmRows));
+  const int64_t tasks = std::min<int64_t>(parallel::threads(), std::max<int64_t>(1, m / kMinGemmRows));
   if (tasks <= 1) return torch::mm(a, b);
   torch::Tensor out = torch::empty({m, b.size(1)}, a.options());
   const int64_t rows = (m + tasks - 1) / tasks;
-  at::parallel_for(0, tasks, 1, [&](int64_t begin, int64_t end) {
+  parallel::chunks(tasks, 1, [&](int64_t begin, int64_t end) {
     for (int64_t k = begin; k < end; ++k) {
       const int64_t r0 = k * rows, n = std::min(rows, m - r0);
       if (n <= 0) continue;
@@ -158,7 +158,7 @@ GaussianStats stats_of(const T* p, int64_t n, int64_t d, const char* fn, const c
   const int64_t sum_blocks = (n + kSumRows - 1) / kSumRows;
   std::vector<double> partial(static_cast<size_t>(sum_blocks * d), 0.0);
   std::atomic<bool> finite{true};
-  at::parallel_for(0, sum_blocks, 1, [&](int64_t begin, int64_t end) {
+  parallel::chunks(sum_blocks, 1, [&](int64_t begin, int64_t end) {
     bool ok = true;
     for (int64_t blk = begin; blk < end; ++blk) {
       double* sum = partial.data() + blk * d;
@@ -192,12 +192,12 @@ GaussianStats stats_of(const T* p, int64_t n, int64_t d, const char* fn, const c
   double* cp = chunk.data_ptr<double>();
   for (int64_t r0 = 0; r0 < n; r0 += kChunkRows) {
     const int64_t rows = std::min(kChunkRows, n - r0);
-    at::parallel_for(0, rows, std::max<int64_t>(1, kElementGrain / d), [&](int64_t begin, int64_t end) {
+    parallel::chunks(rows, std::max<int64_t>(1, kElementGrain / d), [&](int64_t begin, int64_t end) {
       for (int64_t r = begin; r < end; ++r)
         for (int64_t k = 0; k < d; ++k) cp[r * d + k] = static_cast<double>(p[(r0 + r) * d + k]) - mu[k];
     });
     const torch::Tensor c = chunk.narrow(0, 0, rows);
-    at::parallel_for(0, static_cast<int64_t>(blocks.size()), 1, [&](int64_t begin, int64_t end) {
+    parallel::chunks(static_cast<int64_t>(blocks.size()), 1, [&](int64_t begin, int64_t end) {
       for (int64_t k = begin; k < end; ++k) {
         const auto [i0, ni] = span(blocks[k].first);
         const auto [j0, nj] = span(blocks[k].second);
@@ -455,7 +455,7 @@ double bas_mean(const std::vector<torch::Tensor>& joints, const std::vector<std:
   }
   // One clip per task; the scores are added in clip order (the same sum on any thread count).
   std::vector<double> score(joints.size());
-  at::parallel_for(0, static_cast<int64_t>(joints.size()), 1, [&](int64_t begin, int64_t end) {
+  parallel::chunks(static_cast<int64_t>(joints.size()), 1, [&](int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) score[i] = bas(joints[i], music_beats[i]);
   });
   double total = 0;
@@ -645,7 +645,7 @@ ErrorSums joint_error_sums(const torch::Tensor& pred_in, const torch::Tensor& gt
     const scalar_t* p = pred.data_ptr<scalar_t>();
     const scalar_t* g = gt.data_ptr<scalar_t>();
     const int64_t clip = t * j * 3;
-    at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
+    parallel::chunks(b, 1, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i)
         per_clip[i] = clip_error_sums(p + i * clip, g + i * clip, valid + i * t, t, j);
     });

@@ -25,7 +25,8 @@ namespace ude2::metrics {
 // ---------------------------------------------------------------------------------------------------------
 // Distribution metrics (Tables 1-3: FID, Div, MM)
 
-// Mean [D] and covariance [D, D] (unbiased, N - 1, as numpy.cov) of features [N, D], N >= 2; double.
+// Mean [D] and covariance [D, D] (unbiased, N - 1, as numpy.cov) of features [N, D], N >= 2; double. The
+// covariance is exactly symmetric; float32 features are read in place (no float64 copy of them is made).
 struct GaussianStats {
   torch::Tensor mu;     // [D]
   torch::Tensor sigma;  // [D, D]
@@ -34,9 +35,10 @@ GaussianStats gaussian_stats(const torch::Tensor& features);
 
 // Frechet distance between two Gaussians (Heusel et al. 2017; the FID of T2M/HumanML3D):
 //   FID = |mu1 - mu2|^2 + Tr(S1 + S2 - 2 (S1 S2)^{1/2}).
-// Tr (S1 S2)^{1/2} is computed stably as sum_i sqrt(lambda_i) of the symmetric PSD matrix
-// M = S1^{1/2} S2 S1^{1/2} (same eigenvalues as S1 S2), with S1^{1/2} and the lambda_i from symmetric
-// eigen-decompositions; eigenvalues below 0 (round-off) are clamped to 0, and so is a final value below 0.
+// Tr (S1 S2)^{1/2} is computed stably as sum_i sqrt(lambda_i) of a symmetric PSD matrix M with the eigenvalues
+// of S1 S2: M = L^T S2 L with the Cholesky factor S1 = L L^T when S1 is positive definite, else
+// M = S1^{1/2} S2 S1^{1/2} with S1^{1/2} from a symmetric eigen-decomposition; the lambda_i from a symmetric
+// eigenvalue solver. Eigenvalues below 0 (round-off) are clamped to 0, and so is a final value below 0.
 // Units: squared feature units.
 double frechet_distance(const GaussianStats& a, const GaussianStats& b);
 // FID between feature sets a [N, D] and b [M, D] (N, M >= 2).
@@ -94,7 +96,8 @@ double beat_align_score(const std::vector<int64_t>& motion_beats, const std::vec
                         double sigma = 3);
 // BAS of joints [T, J, 3] against music beats (frame indices).
 double bas(const torch::Tensor& joints, const std::vector<int64_t>& music_beats);
-// Dataset BAS: the mean over clips of each clip's BAS (joints[i] [T_i, J, 3], music_beats[i]).
+// Dataset BAS: the mean over clips of each clip's BAS (joints[i] [T_i, J, 3], music_beats[i]). Every clip is
+// checked before any is scored; clips are scored on LibTorch's threads and summed in order.
 double bas_mean(const std::vector<torch::Tensor>& joints, const std::vector<std::vector<int64_t>>& music_beats);
 
 // ---------------------------------------------------------------------------------------------------------
@@ -149,7 +152,9 @@ struct JointErrors {
 //   MPJVE = mean over valid (b, t, j) of |d[b,t+1,j] - d[b,t,j]|             (metres / frame)
 //   MPJAE = mean over valid (b, t, j) of |d[b,t+2,j] - 2 d[b,t+1,j] + d[b,t,j]| (metres / frame^2)
 // i.e. the errors of the first and second differences along T. mask [B, T] (or [T]) bool: a frame is valid
-// when true; a difference is valid when all the frames it uses are. No valid entry: that error is 0.
+// when true; a difference is valid when all the frames it uses are. No valid entry: that error is 0. Errors of
+// frames outside the mask are not summed at all (a NaN there does not reach the result). Clips are summed in
+// order, split over LibTorch's threads: the same result on any thread count.
 JointErrors joint_errors(const torch::Tensor& pred, const torch::Tensor& gt, const torch::Tensor& mask = {});
 
 // Streaming version over many batches: mean() equals joint_errors on all the batches concatenated along B.

@@ -1,11 +1,11 @@
 #include "motion/fk.h"
 
 #include <ATen/Dispatch.h>
-#include <ATen/Parallel.h>
 
 #include <algorithm>
 
 #include "core/error.h"
+#include "core/parallel.h"
 #include "motion/clip.h"
 #include "motion/rotations.h"
 
@@ -36,7 +36,7 @@ FkResult plain_forward_kinematics(const std::vector<int64_t>& parents, const tor
     const scalar_t* off = offsets.data_ptr<scalar_t>();
     scalar_t* grot = global_rot.data_ptr<scalar_t>();
     scalar_t* gpos = global_pos.data_ptr<scalar_t>();
-    at::parallel_for(0, frames, kFrameGrain, [&](int64_t begin, int64_t end) {
+    parallel::chunks(frames, kFrameGrain, [&](int64_t begin, int64_t end) {
       for (int64_t f = begin; f < end; ++f) {
         const scalar_t* lr = local + f * n * 9;
         const scalar_t* of = off + (offsets_per_frame ? f * n * 3 : 0);

@@ -1,13 +1,13 @@
 #include "motion/rotations.h"
 
 #include <ATen/Dispatch.h>
-#include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include <array>
 #include <cmath>
 
 #include "core/error.h"
+#include "core/parallel.h"
 
 namespace ude2 {
 
@@ -75,7 +75,7 @@ torch::Tensor plain_map(const torch::Tensor& in, int64_t in_width, std::vector<i
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "plain_rotations", [&] {
     const scalar_t* src = x.data_ptr<scalar_t>();
     scalar_t* dst = out.data_ptr<scalar_t>();
-    at::parallel_for(0, rows, kPlainGrain, [&](int64_t begin, int64_t end) {
+    parallel::chunks(rows, kPlainGrain, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) f(src + i * in_width, dst + i * out_width);
     });
   });
