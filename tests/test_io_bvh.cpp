@@ -341,7 +341,7 @@ TEST_CASE("Bandai-Namco: the conversion equals the BVH definition computed joint
     WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
     return;
   }
-  // Two clips of different lengths and contents (frames take more than one parallel task).
+  // Two clips of different lengths and contents.
   for (const auto* name : {"dataset-2_walk_normal_001.bvh", "dataset-2_raise-up-both-hands_active_002.bvh"}) {
     const std::string path = data + "/bandai-namco-2/data/" + name;
     INFO(path);

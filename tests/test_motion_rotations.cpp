@@ -184,38 +184,40 @@ TEST_CASE("slerp: endpoints, halfway about one axis, shorter arc, nearly equal i
   CHECK(max_abs(quaternion_to_matrix(out[4]), quaternion_to_matrix(qb[4])) < 1e-12);
 }
 
-TEST_CASE("plain loops equal the tensor formulas (float32 and float64, hard cases, all Euler orders)", "[rotations]") {
-  // A tensor that requires grad takes the tensor ops; the same values without grad take the plain loops.
+TEST_CASE("plain loops equal the tensor formulas (float64; float32 stays on the tensor ops), hard cases, all orders",
+          "[rotations]") {
+  // A tensor that requires grad takes the tensor ops; the same float64 values without grad take the plain loops.
+  // float32 takes the tensor ops either way: its results must be the same bits.
   const auto tensor_path = [](const torch::Tensor& t) { return t.detach().clone().requires_grad_(true); };
   for (auto dtype : {torch::kDouble, torch::kFloat32}) {
     INFO("dtype " << dtype);
-    const double tol = dtype == torch::kDouble ? 1e-12 : 2e-6;
-    // 4 x 64 rotations: more than one parallel task of the plain loops.
-    auto aa = test_axis_angles(dtype).repeat({4, 1}).view({4, 64, 3});
+    const double tol = dtype == torch::kDouble ? 1e-12 : 0.0;
+    // 300 x 64 rotations: more than one parallel task of the plain loops.
+    auto aa = test_axis_angles(dtype).repeat({300, 1}).view({300, 64, 3});
     CHECK(plain_rotations(aa));
     CHECK_FALSE(plain_rotations(tensor_path(aa)));
 
     const auto m = axis_angle_to_matrix(aa);
     const auto m_ref = axis_angle_to_matrix(tensor_path(aa)).detach();
     CHECK(m.sizes() == m_ref.sizes());
-    CHECK(max_abs(m, m_ref) < tol);
+    CHECK(max_abs(m, m_ref) <= tol);
 
     const auto q = matrix_to_quaternion(m);
-    CHECK(max_abs(q, matrix_to_quaternion(tensor_path(m)).detach()) < tol);
+    CHECK(max_abs(q, matrix_to_quaternion(tensor_path(m)).detach()) <= tol);
     // Near pi the axis-angle of -q and q differ in sign: compare through the matrices there, exactly elsewhere.
     const auto back = quaternion_to_axis_angle(q);
     const auto back_ref = quaternion_to_axis_angle(tensor_path(q)).detach();
-    CHECK(max_abs(axis_angle_to_matrix(back), axis_angle_to_matrix(back_ref)) < tol * 10);
-    CHECK(max_abs(back.narrow(1, 8, 56), back_ref.narrow(1, 8, 56)) < tol * 10);
+    CHECK(max_abs(axis_angle_to_matrix(back), axis_angle_to_matrix(back_ref)) <= tol * 10);
+    CHECK(max_abs(back.narrow(1, 8, 56), back_ref.narrow(1, 8, 56)) <= tol * 10);
     const auto direct = matrix_to_axis_angle(m);
     CHECK(max_abs(direct, back) == 0);
-    CHECK(max_abs(direct.narrow(1, 8, 56), matrix_to_axis_angle(tensor_path(m)).detach().narrow(1, 8, 56)) < tol * 10);
+    CHECK(max_abs(direct.narrow(1, 8, 56), matrix_to_axis_angle(tensor_path(m)).detach().narrow(1, 8, 56)) <= tol * 10);
 
     torch::manual_seed(5);
     const auto angles = ((torch::rand({300, 3}, torch::kDouble) * 2 - 1) * kPi).to(dtype);
     for (std::string order : {"XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}) {
       INFO("order " << order);
-      CHECK(max_abs(euler_to_matrix(angles, order), euler_to_matrix(tensor_path(angles), order).detach()) < tol);
+      CHECK(max_abs(euler_to_matrix(angles, order), euler_to_matrix(tensor_path(angles), order).detach()) <= tol);
     }
   }
   // A non-contiguous input reads the right values.

@@ -187,10 +187,10 @@ TEST_CASE("forward kinematics: the plain loops equal the level-by-level tensor o
   for (auto dtype : {torch::kDouble, torch::kFloat32}) {
     INFO("dtype " << dtype);
     const double tol = dtype == torch::kDouble ? 1e-12 : 1e-5;
-    // [3, 70] frames: more than one parallel task.
-    auto rot = axis_angle_to_matrix(torch::randn({3, 70, 24, 3}, torch::kDouble) * 0.8).to(dtype);
-    auto trans = torch::randn({3, 70, 3}, torch::kDouble).to(dtype);
-    auto offsets = (s.offsets.to(torch::kDouble) + 0.01 * torch::randn({3, 70, 24, 3}, torch::kDouble)).to(dtype);
+    // [3, 700] frames: more than one parallel task.
+    auto rot = axis_angle_to_matrix(torch::randn({3, 700, 24, 3}, torch::kDouble) * 0.8).to(dtype);
+    auto trans = torch::randn({3, 700, 3}, torch::kDouble).to(dtype);
+    auto offsets = (s.offsets.to(torch::kDouble) + 0.01 * torch::randn({3, 700, 24, 3}, torch::kDouble)).to(dtype);
     const auto plain = forward_kinematics(s, rot, trans);
     const auto ref = forward_kinematics(s, tensor_path(rot), tensor_path(trans));
     CHECK(plain.positions.sizes() == ref.positions.sizes());
@@ -203,7 +203,7 @@ TEST_CASE("forward kinematics: the plain loops equal the level-by-level tensor o
     const auto plain_off = forward_kinematics(s, rot, root, offsets);
     const auto ref_off = forward_kinematics(s, tensor_path(rot), root, tensor_path(offsets));
     CHECK(max_abs(plain_off.positions, ref_off.positions.detach()) < tol);
-    CHECK(max_abs(plain_off.positions.select(2, 0), root.expand({3, 70, 3})) == 0);
+    CHECK(max_abs(plain_off.positions.select(2, 0), root.expand({3, 700, 3})) == 0);
   }
 }
 

@@ -178,6 +178,10 @@ bool channel_of(std::string_view name, BvhChannel& c) {
 bool is_rotation(BvhChannel c) { return static_cast<int>(c) >= 3; }
 int axis_of(BvhChannel c) { return static_cast<int>(c) % 3; }
 
+// Frames per parallel task of the conversion (about 3 us a frame): a clip of a few hundred frames stays on one
+// thread, where a thread team would cost more than it saves, and much more on a loaded machine.
+constexpr int64_t kFramesPerTask = 512;
+
 // Skeletons of real captures nest a dozen levels (a finger tip); the parser recurses per level, and 20,000 nested
 // JOINTs overflowed the stack.
 constexpr int kMaxJointDepth = 256;
@@ -475,7 +479,7 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
     double* aa = axis_angles.data_ptr<double>();
     double* root = root_translation.data_ptr<double>();
     double* lo = non_root_positions ? local_offsets.data_ptr<double>() : nullptr;
-    parallel::chunks(t, 16, [&](int64_t begin, int64_t end) {
+    parallel::chunks(t, kFramesPerTask, [&](int64_t begin, int64_t end) {
       for (int64_t f = begin; f < end; ++f) {
         const double* row = frames + f * channels;
         const auto value = [row](int64_t col) { return col < 0 ? 0.0 : row[col]; };

@@ -113,6 +113,23 @@ torch::Tensor euclidean(const torch::Tensor& a, const torch::Tensor& b) {
 
 torch::Tensor symmetric(const torch::Tensor& m) { return (m + m.transpose(0, 1)) * 0.5; }
 
+// Mean Euclidean distance of the row pairs (x[first[k]], x[second[k]]) of x [N, D] (float64, contiguous). A few
+// hundred pairs: one plain loop on the calling thread (a thread team costs more than the work).
+double mean_pair_distance(const torch::Tensor& x, const std::vector<int64_t>& first,
+                          const std::vector<int64_t>& second) {
+  const int64_t d = x.size(1);
+  const double* p = x.data_ptr<double>();
+  double total = 0;
+  for (size_t k = 0; k < first.size(); ++k) {
+    const double* a = p + first[k] * d;
+    const double* b = p + second[k] * d;
+    double sq = 0;
+    for (int64_t i = 0; i < d; ++i) sq += (a[i] - b[i]) * (a[i] - b[i]);
+    total += std::sqrt(sq);
+  }
+  return total / static_cast<double>(first.size());
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------------------
@@ -278,9 +295,9 @@ double diversity(const torch::Tensor& features, int64_t pairs, uint64_t seed) {
   if (pairs < 1) throw UserError("diversity: pairs must be >= 1, got " + std::to_string(pairs));
   const torch::Tensor x = features_arg(features, "diversity", "features", pairs);
   std::mt19937_64 rng(seed);
-  const auto first = index_tensor(sample_distinct(x.size(0), pairs, rng));
-  const auto second = index_tensor(sample_distinct(x.size(0), pairs, rng));
-  return (x.index_select(0, first) - x.index_select(0, second)).norm(2, 1).mean().item<double>();
+  const auto first = sample_distinct(x.size(0), pairs, rng);
+  const auto second = sample_distinct(x.size(0), pairs, rng);
+  return mean_pair_distance(x, first, second);
 }
 
 double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed) {
@@ -293,9 +310,18 @@ double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed
                     std::to_string(pairs) + " generations each");
   const torch::Tensor x = as_double(features);
   std::mt19937_64 rng(seed);
-  const auto first = index_tensor(sample_distinct(x.size(1), pairs, rng));
-  const auto second = index_tensor(sample_distinct(x.size(1), pairs, rng));
-  return (x.index_select(1, first) - x.index_select(1, second)).norm(2, 2).mean().item<double>();
+  const auto first = sample_distinct(x.size(1), pairs, rng);
+  const auto second = sample_distinct(x.size(1), pairs, rng);
+  // The same indices in every condition: rows c * G + i of x viewed as [C * G, D], pairs ordered by condition.
+  const int64_t g = x.size(1);
+  std::vector<int64_t> rows_a, rows_b;
+  for (int64_t c = 0; c < x.size(0); ++c) {
+    for (size_t k = 0; k < first.size(); ++k) {
+      rows_a.push_back(c * g + first[k]);
+      rows_b.push_back(c * g + second[k]);
+    }
+  }
+  return mean_pair_distance(x.view({x.size(0) * g, x.size(2)}), rows_a, rows_b);
 }
 
 double multimodality_grouped(const torch::Tensor& features, const torch::Tensor& labels, int64_t pairs,
@@ -316,8 +342,7 @@ double multimodality_grouped(const torch::Tensor& features, const torch::Tensor&
     for (int64_t k : sample_distinct(g, pairs, rng)) first.push_back(members[k]);
     for (int64_t k : sample_distinct(g, pairs, rng)) second.push_back(members[k]);
   }
-  return (x.index_select(0, index_tensor(first)) - x.index_select(0, index_tensor(second))).norm(2, 1).mean()
-      .item<double>();
+  return mean_pair_distance(x, first, second);
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -491,7 +516,7 @@ double retrieval_top1(const torch::Tensor& music, const torch::Tensor& dance, Si
   torch::Tensor score;  // higher is closer
   if (sim == Similarity::cosine) {
     const auto an = a / a.norm(2, 1, true).clamp_min(1e-12), bn = b / b.norm(2, 1, true).clamp_min(1e-12);
-    score = torch::matmul(an, bn.transpose(0, 1));
+    score = parallel_mm(an, bn.transpose(0, 1));
   } else {
     score = -euclidean(a, b);
   }
@@ -534,9 +559,22 @@ double i2i(const torch::Tensor& embeddings, const torch::Tensor& labels, const t
 double mean_pair_cosine(const torch::Tensor& a_in, const torch::Tensor& b_in) {
   const torch::Tensor a = features_arg(a_in, "simi", "a"), b = features_arg(b_in, "simi", "b");
   same_shape(a_in, b_in, "simi", "a", "b");
-  const torch::Tensor denom = a.norm(2, 1) * b.norm(2, 1);
-  const torch::Tensor cos = torch::where(denom > 0, (a * b).sum(1) / denom.clamp_min(1e-300), torch::zeros_like(denom));
-  return cos.mean().item<double>();
+  // One plain loop on the calling thread (a thread team costs more than this work).
+  const int64_t n = a.size(0), d = a.size(1);
+  const double* pa = a.data_ptr<double>();
+  const double* pb = b.data_ptr<double>();
+  double total = 0;
+  for (int64_t r = 0; r < n; ++r) {
+    double dot = 0, na = 0, nb = 0;
+    for (int64_t i = 0; i < d; ++i) {
+      dot += pa[r * d + i] * pb[r * d + i];
+      na += pa[r * d + i] * pa[r * d + i];
+      nb += pb[r * d + i] * pb[r * d + i];
+    }
+    const double denom = std::sqrt(na) * std::sqrt(nb);
+    total += denom > 0 ? dot / std::max(denom, 1e-300) : 0.0;
+  }
+  return total / static_cast<double>(n);
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -545,11 +583,22 @@ torch::Tensor code_counts(const torch::Tensor& ids, int64_t codebook_size) {
   if (codebook_size < 1) throw UserError("code_counts: codebook size must be >= 1");
   if (!ids.defined() || ids.is_floating_point())
     throw UserError("code_counts: ids must be an integer tensor, got " + (ids.defined() ? std::string(c10::toString(ids.scalar_type())) : "none"));
-  const torch::Tensor flat = ids.detach().to(torch::kCPU, torch::kLong).reshape({-1});
-  if (flat.numel() > 0 && (flat.min().item<int64_t>() < 0 || flat.max().item<int64_t>() >= codebook_size))
+  const torch::Tensor flat = ids.detach().to(torch::kCPU, torch::kLong).contiguous().reshape({-1});
+  // One plain loop for the range check and the counts (four tensor ops and their thread teams before).
+  const int64_t n = flat.numel();
+  const int64_t* p = flat.data_ptr<int64_t>();
+  int64_t lo = n > 0 ? p[0] : 0, hi = lo;
+  for (int64_t i = 1; i < n; ++i) {
+    lo = std::min(lo, p[i]);
+    hi = std::max(hi, p[i]);
+  }
+  if (n > 0 && (lo < 0 || hi >= codebook_size))
     throw UserError("code_counts: ids must lie in [0, " + std::to_string(codebook_size) + "), found [" +
-                    std::to_string(flat.min().item<int64_t>()) + ", " + std::to_string(flat.max().item<int64_t>()) + "]");
-  return torch::bincount(flat, {}, codebook_size).to(torch::kDouble);
+                    std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  torch::Tensor counts = torch::zeros({codebook_size}, torch::kDouble);
+  double* c = counts.data_ptr<double>();
+  for (int64_t i = 0; i < n; ++i) c[p[i]] += 1;
+  return counts;
 }
 
 CodeUsage code_usage(const torch::Tensor& counts_in) {

@@ -17,8 +17,9 @@ torch::Tensor index_tensor(const std::vector<int64_t>& v) {
   return torch::tensor(v, torch::kLong);
 }
 
-// Frames per parallel task (a frame of 25 joints takes well under a microsecond).
-constexpr int64_t kFrameGrain = 64;
+// Frames per parallel task (a frame of 25 joints takes well under a microsecond): a clip of a few hundred frames
+// stays on one thread.
+constexpr int64_t kFrameGrain = 1024;
 
 // The loop form of the level-by-level tensor code below, frame by frame in joint order (parents first), with the
 // same products (rot3::matmul and rot3::matvec follow matmul3 and matvec3). rotmats [F, J, 3, 3], root [F, 3],

@@ -59,7 +59,7 @@ std::array<int, 3> parse_order(const std::string& order) {
 }
 
 // Rotations per parallel task: each costs tens of nanoseconds, so small batches stay on one thread.
-constexpr int64_t kPlainGrain = 2048;
+constexpr int64_t kPlainGrain = 16384;
 
 // out[..., out_width] = f(in[..., in_width]) row by row, as loops over the values, in the input's dtype.
 template <typename F>
@@ -91,6 +91,16 @@ bool plain_rotations(const torch::Tensor& t) {
 }
 
 std::array<int, 3> euler_axes(const std::string& order) { return parse_order(order); }
+
+namespace {
+
+// The conversions take the plain loops for float64 only. float32 stays on the tensor ops, bit for bit as before:
+// the loops' std::sin and the tensor ops' vectorised sin differ in the last bit, and the synthetic world is
+// built from float32 joint positions (synth/motion.cpp), so a last-bit change there changes the world every
+// training run and test sees (the tokenizer's 1-vs-2-rank difference went from 1.6e-6 to 1.1e-4 with it).
+bool plain_conversion(const torch::Tensor& t) { return plain_rotations(t) && t.scalar_type() == torch::kDouble; }
+
+}  // namespace
 
 namespace rot3 {
 
@@ -229,7 +239,7 @@ template void matvec<double>(const double*, const double*, double*);
 
 torch::Tensor axis_angle_to_matrix(const torch::Tensor& axis_angle) {
   TORCH_CHECK(axis_angle.size(-1) == 3, "axis_angle_to_matrix: expected [..., 3], got ", axis_angle.sizes());
-  if (plain_rotations(axis_angle))
+  if (plain_conversion(axis_angle))
     return plain_map(axis_angle, 3, {3, 3}, [](const auto* in, auto* out) { rot3::axis_angle_to_matrix(in, out); });
   const auto& v = axis_angle;
   auto theta2 = (v * v).sum(-1, true);  // [..., 1]
@@ -263,7 +273,7 @@ torch::Tensor axis_angle_to_quaternion(const torch::Tensor& axis_angle) {
 
 torch::Tensor quaternion_to_axis_angle(const torch::Tensor& quaternion) {
   TORCH_CHECK(quaternion.size(-1) == 4, "quaternion_to_axis_angle: expected [..., 4], got ", quaternion.sizes());
-  if (plain_rotations(quaternion))
+  if (plain_conversion(quaternion))
     return plain_map(quaternion, 4, {3}, [](const auto* in, auto* out) { rot3::quaternion_to_axis_angle(in, out); });
   auto q = normalized(quaternion);
   q = torch::where(q.narrow(-1, 0, 1) < 0, -q, q);  // w >= 0: angle in [0, pi]
@@ -291,7 +301,7 @@ torch::Tensor quaternion_to_matrix(const torch::Tensor& quaternion) {
 torch::Tensor matrix_to_quaternion(const torch::Tensor& matrix) {
   TORCH_CHECK(matrix.dim() >= 2 && matrix.size(-1) == 3 && matrix.size(-2) == 3,
               "matrix_to_quaternion: expected [..., 3, 3], got ", matrix.sizes());
-  if (plain_rotations(matrix))
+  if (plain_conversion(matrix))
     return plain_map(matrix, 9, {4}, [](const auto* in, auto* out) { rot3::matrix_to_quaternion(in, out); });
   auto m00 = at(matrix, 0, 0), m01 = at(matrix, 0, 1), m02 = at(matrix, 0, 2);
   auto m10 = at(matrix, 1, 0), m11 = at(matrix, 1, 1), m12 = at(matrix, 1, 2);
@@ -314,7 +324,7 @@ torch::Tensor matrix_to_quaternion(const torch::Tensor& matrix) {
 }
 
 torch::Tensor matrix_to_axis_angle(const torch::Tensor& matrix) {
-  if (plain_rotations(matrix) && matrix.dim() >= 2 && matrix.size(-1) == 3 && matrix.size(-2) == 3)
+  if (plain_conversion(matrix) && matrix.dim() >= 2 && matrix.size(-1) == 3 && matrix.size(-2) == 3)
     return plain_map(matrix, 9, {3}, [](const auto* in, auto* out) { rot3::matrix_to_axis_angle(in, out); });
   return quaternion_to_axis_angle(matrix_to_quaternion(matrix));
 }
@@ -358,7 +368,7 @@ torch::Tensor matvec3(const torch::Tensor& m, const torch::Tensor& v) {
 torch::Tensor euler_to_matrix(const torch::Tensor& angles, const std::string& order) {
   const auto axes = parse_order(order);
   TORCH_CHECK(angles.size(-1) == 3, "euler_to_matrix: expected [..., 3], got ", angles.sizes());
-  if (plain_rotations(angles))
+  if (plain_conversion(angles))
     return plain_map(angles, 3, {3, 3}, [&](const auto* in, auto* out) { rot3::euler_to_matrix(in, axes, out); });
   auto r = elementary(axes[0], angles.select(-1, 0));
   r = matmul3(r, elementary(axes[1], angles.select(-1, 1)));

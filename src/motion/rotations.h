@@ -3,9 +3,10 @@
 // returned quaternions normalised and w >= 0; axis-angle is axis * angle in radians; 6D is the first two
 // matrix columns (Zhou et al. 2019) concatenated as [c0 | c1].
 // Speed: a tensor op costs about a microsecond whatever its size, and these conversions are dozens of ops. On
-// CPU float32/float64 inputs that autograd does not track, the conversions marked [plain] run the same formulas
-// as loops over the values instead (the rot3:: kernels below, split over LibTorch's threads); the results equal
-// the tensor formulas' to float rounding. Anything else (CUDA, a tensor that requires grad) takes the tensor ops.
+// CPU float64 inputs that autograd does not track, the conversions marked [plain] run the same formulas as loops
+// over the values instead (the rot3:: kernels below, split over LibTorch's threads); the results equal the
+// tensor formulas' to double rounding. Anything else (float32, CUDA, a tensor that requires grad) takes the tensor
+// ops: float32 results stay bit for bit what they were (rotations.cpp says why).
 #pragma once
 
 #include <array>
@@ -54,7 +55,8 @@ torch::Tensor matvec3(const torch::Tensor& m, const torch::Tensor& v);
 // t broadcastable to [...] (one weight per quaternion). Falls back to normalised lerp for nearly equal inputs.
 torch::Tensor quaternion_slerp(const torch::Tensor& q0, const torch::Tensor& q1, const torch::Tensor& t);
 
-// True when a [plain] conversion of `t` runs as loops: a CPU float32/float64 tensor that autograd does not track.
+// A CPU float32/float64 tensor that autograd does not track: forward_kinematics runs as loops on it, and the
+// [plain] conversions do when it is float64.
 bool plain_rotations(const torch::Tensor& t);
 
 // One rotation at a time on plain arrays (row-major 3x3 matrices), float or double: the formulas of the tensor
