@@ -40,7 +40,7 @@ std::string join(const std::vector<std::string>& v) {
 // What the command line asks for.
 struct GenerateArgs {
   std::string checkpoint, which = "best", text, music, speech, out, render, sampling, log_level = "warn";
-  int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 1;
+  int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 0;
   double seconds = 0.0, temperature = 0.0, sas_temperature = 0.0, top_p = 0.0;
   bool no_cache = false, stream = false;
   std::string weights;
@@ -94,9 +94,11 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--stream-idle", a.stream_idle, "--stream from a file: it has ended once it has not grown for this "
                                                  "many seconds (default 1)")
       ->check(ude2::cli::finite_number(0));
-  // Batch-1 decoding is many small ops: on 2 cores the paper-scale model generated 10 s of speech in 2389 ms with
-  // 1 thread and 7908 ms with 2 (ude2-bench-generator, KV cache), so 1 is the default.
-  app.add_option("--threads", a.threads, "intra-op threads (default 1, the fastest for one sample at a time; 0: all cores)")
+  // With packed decoding the token steps share LibTorch's thread pool: on 2 cores the paper-scale model generated
+  // 10 s of speech in 2055 ms on 1 thread and 1302 ms on 2 (ude2-bench-generator, fp32); the synthetic world's
+  // took 0.20 s either way. So all cores is the default.
+  app.add_option("--threads", a.threads, "intra-op threads (default 0: all cores; the token steps split their weights "
+                                         "over them)")
       ->check(CLI::NonNegativeNumber);
   app.add_option("--log-level", a.log_level, "trace, debug, info, warn, error");
 }

@@ -9,22 +9,25 @@
 // preallocated buffers:
 //   - every Linear is a PackedLinear: y = W x + b for the few rows of a step, AVX2/FMA (F16C for fp16) dot
 //     products with fp32 accumulation, four outputs by up to three rows per inner loop so that each weight is
-//     loaded once per step, the outputs split over LibTorch's intra-op threads (at::parallel_for: one pool, no
-//     second BLAS pool spinning beside it). The residual add and the GELU are fused into the output loop.
+//     loaded once per step, prefetched 8 kB ahead, the outputs split over LibTorch's intra-op threads
+//     (parallel::chunks: LibTorch's own pool, no second one spinning beside it). The residual add and the GELU
+//     are fused into the output loop.
 //   - weight formats: fp32 (the parameters themselves, no copy), fp16 (IEEE half, converted exactly back to
-//     fp32 by F16C) and int8 (symmetric, one fp32 scale per output row: w = scale * q, q in [-127, 127]).
+//     fp32 by F16C) and int8 (symmetric, one fp32 scale per output row: w = scale * q, q in [-127, 127]; the
+//     activations rounded to int16 with one scale per row, the products summed exactly in int32 lanes).
 //   - the self-attention keys/values live in buffers sized for the whole generation; the condition's
-//     cross-attention keys/values are stored once per condition row (own part streams share them instead of
-//     holding one copy per part), in fp32 with fp32 weights and in fp16 otherwise.
+//     cross-attention keys/values are stored once per condition row (own part streams share them, and each key
+//     row is loaded once for the parts' queries), in fp32 with fp32 weights and in fp16 otherwise; the softmax
+//     takes a vectorised exp.
 //   - each head's input embedding is a table [K + 3, d]: the projected codebook (Linear(c, d) of every code) and
 //     the three special vectors, so a step looks one row up instead of projecting a code.
 // The first pass (SOS and the decoder prefix) still runs through the modules, which fill the module cache;
 // the packed state starts from it, so a prefix costs one batched pass, and only the per-token steps change.
 //
-// Numerics. fp32 computes the same function as the modules with another summation order (about 1e-6 relative
-// on the logits): the tokens are the same unless two draws sit within that of a boundary. fp16 and int8 round
-// the weights (relative errors about 5e-4 and 4e-3 per weight); the tests bound the logits' deviation, and the
-// bench and docs/speed.md give their effect on the metrics.
+// Numerics. fp32 computes the same function as the modules with another summation order (logits within 1e-5 of
+// their spread): the tokens are the same unless a draw sits within that of a boundary. fp16 and int8 round the
+// weights (relative errors up to 5e-4 and 4e-3 per weight); the tests bound the logits' deviation (5e-3 and 5e-2
+// of their spread), and docs/speed.md gives their effect on Tables 1-3.
 //
 // Applies to the cross-attention architecture on the CPU in float32 with the KV cache; generation falls back to
 // the modules elsewhere (prefix_lm, CUDA, use_cache false, sample.fast false).
