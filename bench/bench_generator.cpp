@@ -166,32 +166,45 @@ ude2::tokenizers::TokenizerSet paper_tokenizers() {
   return set;
 }
 
+// The long-generation model: the paper-scale generator (seeded) with paper-scale untrained tokenizers, 30 fps,
+// 4 frames per token; the condition states stand in for HuBERT + adapter (random, 50 Hz of the segment).
+struct PaperSynthesis {
+  ude2::tokenizers::TokenizerSet set;
+  ude2::generator::SynthesisModel model;
+  PaperSynthesis() {
+    using namespace ude2;
+    using namespace ude2::generator;
+    torch::manual_seed(2);
+    auto o = paper_scale_options();
+    o.encoder.num_speakers = 4;
+    o.transformer.dropout = 0.0;
+    set = paper_tokenizers();
+    model.generator = Generator(o);
+    model.generator->eval();
+    for (const auto& [part, domain] : set.keys())
+      if (domain == "speech")
+        model.generator->set_codebook(part, domain, set.at(part, domain).model()->quantizer()->codebook());
+    model.tokenizers = &set;
+    model.fps = 30.0;
+    model.frames_per_token = 4;
+    const int64_t d = o.transformer.d_model;
+    model.encode = [d](const Condition& c, const std::string& domain) {
+      ConditionInput in;
+      const int64_t states = std::max<int64_t>(1, (c.waveform.size(0) * 50 + 15999) / 16000);
+      in.states = torch::randn({1, states, d});
+      in.mask = torch::ones({1, states}, torch::kBool);
+      in.domain = domain;
+      in.speaker = torch::zeros({1}, torch::kLong);
+      return in;
+    };
+  }
+};
+
 void long_generation_table(int reps, const std::vector<double>& durations, const std::vector<int>& thread_counts) {
   using namespace ude2;
   using namespace ude2::generator;
-  torch::manual_seed(2);
-  auto o = paper_scale_options();
-  o.encoder.num_speakers = 4;
-  o.transformer.dropout = 0.0;
-  auto set = paper_tokenizers();
-  SynthesisModel m;
-  m.generator = Generator(o);
-  m.generator->eval();
-  for (const auto& [part, domain] : set.keys())
-    if (domain == "speech") m.generator->set_codebook(part, domain, set.at(part, domain).model()->quantizer()->codebook());
-  m.tokenizers = &set;
-  m.fps = 30.0;
-  m.frames_per_token = 4;
-  const int64_t d = o.transformer.d_model;
-  m.encode = [d](const Condition& c, const std::string& domain) {
-    ConditionInput in;
-    const int64_t states = std::max<int64_t>(1, (c.waveform.size(0) * 50 + 15999) / 16000);
-    in.states = torch::randn({1, states, d});
-    in.mask = torch::ones({1, states}, torch::kBool);
-    in.domain = domain;
-    in.speaker = torch::zeros({1}, torch::kLong);
-    return in;
-  };
+  PaperSynthesis paper;
+  SynthesisModel& m = paper.model;
   SynthesisOptions so;  // semantic-aware, t 2.0, top-k 20; windows of 160 frames, context 10 tokens
   std::printf("\nLong generation (sliding windows of %lld frames, context <= %lld tokens; generator + paper-scale "
               "tokenizers, condition states given); median of %d runs\n\n",
@@ -237,29 +250,8 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
 void stream_table(int reps, const std::vector<int>& thread_counts) {
   using namespace ude2;
   using namespace ude2::generator;
-  torch::manual_seed(2);
-  auto o = paper_scale_options();
-  o.encoder.num_speakers = 4;
-  o.transformer.dropout = 0.0;
-  auto set = paper_tokenizers();
-  SynthesisModel m;
-  m.generator = Generator(o);
-  m.generator->eval();
-  for (const auto& [part, domain] : set.keys())
-    if (domain == "speech") m.generator->set_codebook(part, domain, set.at(part, domain).model()->quantizer()->codebook());
-  m.tokenizers = &set;
-  m.fps = 30.0;
-  m.frames_per_token = 4;
-  const int64_t d = o.transformer.d_model;
-  m.encode = [d](const Condition& c, const std::string& domain) {
-    ConditionInput in;
-    const int64_t states = std::max<int64_t>(1, (c.waveform.size(0) * 50 + 15999) / 16000);
-    in.states = torch::randn({1, states, d});
-    in.mask = torch::ones({1, states}, torch::kBool);
-    in.domain = domain;
-    in.speaker = torch::zeros({1}, torch::kLong);
-    return in;
-  };
+  PaperSynthesis paper;
+  SynthesisModel& m = paper.model;
   const double seconds = 10.0;
   const auto audio = (torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1).contiguous();
   std::printf("\nStreaming 10 s of speech at the paper's scale (windows of 160 frames = 40 tokens, the context the rest;"
