@@ -254,10 +254,24 @@ TEST_CASE("BVH errors are user errors naming file and line", "[bvh]") {
   p = dir.write("offset.bvh", join(bad_offset));
   CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":8: OFFSET of joint 'Chest' is 'ten', expected a number"));
 
+  // Frame lines past Frames: are ignored, as assimp and Blender do (the declared 2 are kept); a line that is not
+  // a frame is still an error.
   auto extra = lines;
   extra.push_back("1 2 3 4 5 6 7 8 9");
+  extra.push_back("");
+  extra.push_back("9 8 7 6 5 4 3 2 1");
   p = dir.write("extra.bvh", join(extra));
-  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":21: more frames than the 2 declared"));
+  const auto lenient = io::read_bvh_data(p);
+  CHECK(lenient.num_frames == 2);
+  CHECK(lenient.frames.size() == 2 * 9);
+  CHECK(io::read_bvh(p).num_frames() == 2);
+  extra.push_back("1 2 3");
+  p = dir.write("extra_short.bvh", join(extra));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":24: a line of 3 values after the 2 frames declared by Frames:, "
+                                              "expected frames of 9 values or the end of file"));
+  extra.back() = "end";
+  p = dir.write("extra_text.bvh", join(extra));
+  CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":24: frame 5 value 1 'end' is not a number"));
 
   auto bad_time = lines;
   bad_time[17] = "Frame Time: 0";

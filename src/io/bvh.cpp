@@ -8,6 +8,7 @@
 
 #include "core/error.h"
 #include "core/fs.h"
+#include "core/log.h"
 #include "core/parallel.h"
 #include "motion/fk.h"
 #include "motion/rotations.h"
@@ -327,8 +328,24 @@ BvhData parse_bvh(const std::string& text, const std::string& path) {
       p.fail(line, "frame " + std::to_string(k) + " has " + std::to_string(count) + " values, expected " +
                        std::to_string(channels));
   }
-  if (!p.at_end())
-    p.fail("more frames than the " + std::to_string(data.num_frames) + " declared by Frames:, expected the end of file");
+  // Frame lines past the declared count: assimp and Blender read the declared frames and ignore the rest (Debian's
+  // assimp-testmodels Boxing_Toes.bvh has one more), so do we, with a warning that says what was ignored. Anything
+  // else after the frames is still an error.
+  std::vector<double> ignored;
+  int64_t extra = 0, first_extra = 0;
+  for (int64_t k = data.num_frames + 1; !p.at_end(); ++k) {
+    int64_t count = 0, line = 0;
+    ignored.clear();
+    if (!p.row(ignored, k, count, line)) break;
+    if (count != channels)
+      p.fail(line, "a line of " + std::to_string(count) + " values after the " + std::to_string(data.num_frames) +
+                       " frames declared by Frames:, expected frames of " + std::to_string(channels) +
+                       " values or the end of file");
+    if (extra++ == 0) first_extra = line;
+  }
+  if (extra > 0)
+    log::warn("bvh", "{}: {} frame line(s) after the {} declared by Frames: (from line {}) ignored, as assimp and "
+              "Blender do", path, extra, data.num_frames, first_extra);
   return data;
 }
 
