@@ -127,6 +127,11 @@ TEST_CASE("npy: float16/32/64, big-endian floats, 0-d arrays, versions 2.0 and 3
     CHECK(v[0][0].item<float>() == 3.5f);
     CHECK(v[1][0].item<float>() == -1.0f);
   }
+  // A zero dimension makes no elements, but the other dimensions still make the strides: they must fit in int64
+  // (a shape like this crashed inside LibTorch; found by fuzz-npy).
+  CHECK_THAT(error_of([] { io::decode_npy(npy("<f4", false, "(99990, 0, 8099999999999160, 22)", ""), "z.npy"); }),
+             Contains("z.npy: shape (99990, 0, 8099999999999160, 22) is too large"));
+  CHECK(io::decode_npy(npy("<f4", false, "(7, 0, 1000000, 9)", ""), "t").tensor.numel() == 0);
   auto empty = io::decode_npy(npy("<f4", false, "(0, 3)", ""), "t").tensor;
   CHECK(empty.sizes() == torch::IntArrayRef({0, 3}));
 }

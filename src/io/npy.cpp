@@ -42,13 +42,21 @@ std::string shape_string(const std::vector<int64_t>& shape) {
 
 // Number of elements, refusing negative extents and products that overflow (a corrupt header).
 int64_t element_count(const std::vector<int64_t>& shape, const std::string& where) {
+  // The product of the non-zero dimensions must fit too, even when a zero makes the count 0: the tensor's
+  // strides are products of them (a shape (9, 0, 8e15, 2000) overflowed its strides and crashed in LibTorch;
+  // found by fuzz-npy).
   int64_t n = 1;
+  bool empty = false;
   for (int64_t d : shape) {
     if (d < 0) fail(where, "negative dimension in shape " + shape_string(shape));
-    if (d != 0 && n > INT64_MAX / d) fail(where, "shape " + shape_string(shape) + " is too large");
+    if (d == 0) {
+      empty = true;
+      continue;
+    }
+    if (n > INT64_MAX / d) fail(where, "shape " + shape_string(shape) + " is too large");
     n *= d;
   }
-  return n;
+  return empty ? 0 : n;
 }
 
 void check_data_size(size_t size, int64_t count, int64_t item_size, const std::vector<int64_t>& shape,
