@@ -510,13 +510,10 @@ std::shared_ptr<PackedDecoder> pack_decoder(HierarchicalDecoderImpl& decoder, co
   torch::NoGradGuard no_grad;
   auto p = std::make_shared<PackedDecoder>();
   p->format = format;
-  p->keys = keys;
   p->own_streams = decoder.own_streams() && keys.size() > 1;
-  for (const auto& t : decoder.parameters()) {
+  for (const auto& t : packed_sources(decoder, keys))
     if (t.scalar_type() != torch::kFloat32 || !t.device().is_cpu())
       throw UserError("packed decoding: the decoder must be float32 on the CPU");
-    break;
-  }
   for (size_t l = 0; l < decoder.num_base_layers(); ++l) {
     auto layer = decoder.base_layer(l);
     p->base.push_back(pack_layer(*layer, format));
@@ -628,7 +625,7 @@ size_t PackedDecoding::cache_bytes() const {
   return s;
 }
 
-void PackedDecoding::self_attention(const PackedLayer& layer, LayerState& state, int64_t rows) {
+void PackedDecoding::self_attention(LayerState& state, int64_t rows) {
   const int64_t h = heads_, dh = dh_, t = length_ + 1;
   const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(dh)));
   // The new position's keys/values into the buffers.
@@ -650,7 +647,7 @@ void PackedDecoding::self_attention(const PackedLayer& layer, LayerState& state,
   });
 }
 
-void PackedDecoding::cross_attention(const PackedLayer& layer, LayerState& state, int64_t rows) {
+void PackedDecoding::cross_attention(LayerState& state, int64_t rows) {
   const int64_t h = heads_, dh = dh_, len = memory_length_, b = b_;
   const int64_t group = rows / b;  // queries per memory row (own streams: one per part)
   const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(dh)));
@@ -686,12 +683,12 @@ void PackedDecoding::run_layer(const PackedLayer& layer, LayerState& state, floa
     layer.q.apply(h_.data(), rows, q_.data());
     layer.k.apply(h_.data(), rows, k_new_.data());
     layer.v.apply(h_.data(), rows, v_new_.data());
-    self_attention(layer, state, rows);
+    self_attention(state, rows);
     layer.o.apply(a_.data(), rows, x, Epilogue::add);
     if (layer.cross) {
       layer_norm(layer.norm2, x, rows, d, h_.data());
       layer.cq.apply(h_.data(), rows, q_.data());
-      cross_attention(layer, state, rows);
+      cross_attention(state, rows);
       layer.co.apply(a_.data(), rows, x, Epilogue::add);
     }
     layer_norm(layer.norm3, x, rows, d, h_.data());
@@ -702,12 +699,12 @@ void PackedDecoding::run_layer(const PackedLayer& layer, LayerState& state, floa
   layer.q.apply(x, rows, q_.data());
   layer.k.apply(x, rows, k_new_.data());
   layer.v.apply(x, rows, v_new_.data());
-  self_attention(layer, state, rows);
+  self_attention(state, rows);
   layer.o.apply(a_.data(), rows, x, Epilogue::add);
   layer_norm(layer.norm1, x, rows, d, x);
   if (layer.cross) {
     layer.cq.apply(x, rows, q_.data());
-    cross_attention(layer, state, rows);
+    cross_attention(state, rows);
     layer.co.apply(a_.data(), rows, x, Epilogue::add);
     layer_norm(layer.norm2, x, rows, d, x);
   }

@@ -103,7 +103,6 @@ struct PackedHead {
 // The packed weights of one domain's heads (and the base decoder), in one format.
 struct PackedDecoder {
   WeightFormat format = WeightFormat::fp32;
-  std::vector<std::string> keys;
   int64_t d_model = 0;
   std::vector<PackedLayer> base;
   std::vector<PackedHead> heads;  // in the order of `keys`
@@ -148,8 +147,8 @@ class PackedDecoding {
     std::vector<uint16_t> ck16, cv16; // cross, fp16
   };
   void run_layer(const PackedLayer& layer, LayerState& state, float* x, int64_t rows);
-  void self_attention(const PackedLayer& layer, LayerState& state, int64_t rows);
-  void cross_attention(const PackedLayer& layer, LayerState& state, int64_t rows);
+  void self_attention(LayerState& state, int64_t rows);
+  void cross_attention(LayerState& state, int64_t rows);
   LayerState take(const LayerCache& cache, int64_t rows);
 
   std::shared_ptr<const PackedDecoder> weights_;
