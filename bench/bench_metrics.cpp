@@ -1,6 +1,7 @@
 // Time of each metric of metrics/metrics.h at the paper's scales (HumanML3D test set: 4,384 pairs; FID features
 // 10,000 x 512; AIST++-like BAS: 1,000 clips of 20 s at 30 fps), 1 vs 2 intra-op threads.
-// Prints a Markdown table of medians over several runs: ude2-bench-metrics [runs = 5].
+// Prints a Markdown table of medians over several runs: ude2-bench-metrics [runs = 5] [ROW...] (only the rows
+// whose name contains one of the ROW words).
 // Threads are set as ude2-eval sets them (runtime::set_threads: OpenBLAS single-threaded beside LibTorch's pool),
 // so a row measures what the programs get; OPENBLAS_NUM_THREADS, when set, is left alone as there.
 #include <torch/torch.h>
@@ -25,8 +26,13 @@ double median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+// Warm-up: calls for at least 200 ms (and once). After a thread-count change the woken pool worker first shares
+// the main thread's core until the scheduler moves it (measured: a 3 ms row ran at 6.6 ms for its first ~10
+// calls on 2 threads, then 2.8 ms), and the programs set their threads once, so that transient is not timed.
 double time_ms(const std::function<void()>& f, int runs) {
-  f();  // warm-up
+  const auto warm = std::chrono::steady_clock::now();
+  do f();
+  while (std::chrono::steady_clock::now() - warm < std::chrono::milliseconds(200));
   std::vector<double> t;
   for (int i = 0; i < runs; ++i) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -47,6 +53,7 @@ volatile double sink = 0;  // keeps results alive
 
 int main(int argc, char** argv) {
   const int runs = argc > 1 ? std::max(1, std::atoi(argv[1])) : 5;
+  const std::vector<std::string> only(argv + std::min(argc, 2), argv + argc);
   ude2::runtime::set_threads(1);  // also sets the inter-op threads to 1, once
   torch::manual_seed(0);
   using namespace ude2;
@@ -103,6 +110,10 @@ int main(int argc, char** argv) {
 
   std::printf("| metric | scale | 1 thread (ms) | 2 threads (ms) |\n|---|---|---:|---:|\n");
   for (const auto& c : cases) {
+    if (!only.empty() && std::none_of(only.begin(), only.end(), [&](const std::string& w) {
+          return c.name.find(w) != std::string::npos;
+        }))
+      continue;
     runtime::set_threads(1);
     const double t1 = time_ms(c.run, runs);
     runtime::set_threads(2);
@@ -110,7 +121,7 @@ int main(int argc, char** argv) {
     std::printf("| %s | %s | %.2f | %.2f |\n", c.name.c_str(), c.scale.c_str(), t1, t2);
     std::fflush(stdout);
   }
-  std::printf("\nmedians of %d runs after one warm-up\n", runs);
+  std::printf("\nmedians of %d runs after a warm-up of at least 200 ms\n", runs);
   std::system(("rm -rf " + dir).c_str());
   return 0;
 }

@@ -190,6 +190,11 @@ TEST_CASE("metrics: accuracy, I2I, retrieval and Simi on constructed clusters", 
   CHECK(metrics::nearest_centre_accuracy(z, centres, longs({0, 2, 1, 1})) == 0.75);
   CHECK_THAT(error_of([&] { metrics::i2i(z, longs({0, 0, 0, 0})); }), Contains("at least 2 distinct labels"));
   CHECK_THAT(error_of([&] { metrics::i2i(z, longs({0, 0, 5, 1}), centres); }), Contains("3 centres"));
+  CHECK(metrics::i2i(z.to(torch::kFloat), lab) == Approx(1 / inter2));  // float32 read in place
+  auto bad = z.clone();
+  bad[2][1] = std::nan("");
+  CHECK_THAT(error_of([&] { metrics::i2i(bad, lab); }), Contains("i2i: embeddings holds non-finite values"));
+  CHECK_THAT(error_of([&] { metrics::i2i(z, lab, rows({{0, 0, 0}, {1, 1, 1}})); }), Contains("same D"));
 
   const auto eye = torch::eye(3, torch::kDouble);
   CHECK(metrics::retrieval_top1(eye, eye) == 1.0);
@@ -418,4 +423,28 @@ TEST_CASE("metrics: repetitions give mean +- 1.96 sd / sqrt(R)", "[metrics]") {
   CHECK(many[0].ci95 == 0.0);
   CHECK(many[1].mean == 1.0);
   CHECK_THAT(error_of([] { metrics::repeat([](uint64_t) { return 0.0; }, 0); }), Contains("repeats must be >= 1"));
+}
+
+TEST_CASE("metrics: I2I equals its tensor definition, the same figure on 1 and 2 threads", "[metrics]") {
+  torch::manual_seed(29);
+  const auto z = torch::randn({700, 64}) + torch::randint(5, {700, 1}).to(torch::kFloat) * 3;
+  const auto labels = torch::randint(5, {700}, torch::kLong) * 2 + 1;  // values 1, 3, ..., 9
+  // The definition with tensors: class means of the labels present, cdist, own vs the mean of the others.
+  const auto x = z.to(torch::kDouble);
+  const auto [uniq, inverse] = torch::_unique(labels, true, true);
+  const int64_t c = uniq.size(0);
+  const auto centres = torch::zeros({c, 64}, torch::kDouble).index_add_(0, inverse, x) /
+                       torch::bincount(inverse, {}, c).to(torch::kDouble).unsqueeze(1);
+  const auto dist = torch::cdist(x, centres);
+  const auto intra = dist.gather(1, inverse.unsqueeze(1)).squeeze(1);
+  const auto inter = (dist.sum(1) - intra) / static_cast<double>(c - 1);
+  const double expected = intra.mean().item<double>() / inter.mean().item<double>();
+  double first = 0;
+  for (int threads : {1, 2}) {
+    ThreadsFor scope(threads);
+    const double got = metrics::i2i(z, labels);
+    CHECK(std::abs(got - expected) < 1e-12 * expected);
+    if (threads == 1) first = got;
+    else CHECK(got == first);
+  }
 }

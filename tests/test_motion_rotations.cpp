@@ -184,14 +184,13 @@ TEST_CASE("slerp: endpoints, halfway about one axis, shorter arc, nearly equal i
   CHECK(max_abs(quaternion_to_matrix(out[4]), quaternion_to_matrix(qb[4])) < 1e-12);
 }
 
-TEST_CASE("plain loops equal the tensor formulas (float64; float32 stays on the tensor ops), hard cases, all orders",
-          "[rotations]") {
-  // A tensor that requires grad takes the tensor ops; the same float64 values without grad take the plain loops.
-  // float32 takes the tensor ops either way: its results must be the same bits.
+TEST_CASE("plain loops equal the tensor formulas (float64 and float32), hard cases, all orders", "[rotations]") {
+  // A tensor that requires grad takes the tensor ops; the same values without grad take the plain loops. In
+  // float32 the loops' std::sin and LibTorch's vectorised sin differ in the last bits: a few ulps of 1.
   const auto tensor_path = [](const torch::Tensor& t) { return t.detach().clone().requires_grad_(true); };
   for (auto dtype : {torch::kDouble, torch::kFloat32}) {
     INFO("dtype " << dtype);
-    const double tol = dtype == torch::kDouble ? 1e-12 : 0.0;
+    const double tol = dtype == torch::kDouble ? 1e-12 : 5e-7;
     // 300 x 64 rotations: more than one parallel task of the plain loops.
     auto aa = test_axis_angles(dtype).repeat({300, 1}).view({300, 64, 3});
     CHECK(plain_rotations(aa));
@@ -201,6 +200,8 @@ TEST_CASE("plain loops equal the tensor formulas (float64; float32 stays on the 
     const auto m_ref = axis_angle_to_matrix(tensor_path(aa)).detach();
     CHECK(m.sizes() == m_ref.sizes());
     CHECK(max_abs(m, m_ref) <= tol);
+    // The tensor-op form the synthetic world keeps is the tensor path's bits, with or without grad.
+    CHECK(max_abs(axis_angle_to_matrix_tensor_ops(aa), m_ref) == 0);
 
     const auto q = matrix_to_quaternion(m);
     CHECK(max_abs(q, matrix_to_quaternion(tensor_path(m)).detach()) <= tol);

@@ -70,6 +70,34 @@ torch::Tensor features_arg(const torch::Tensor& t, const char* fn, const char* n
   return finite_double(t, fn, name);
 }
 
+// `t` as a contiguous CPU float32 or float64 tensor: itself when it is one (read where it lies), else a float64
+// copy. The row loops below read it through AT_DISPATCH_FLOATING_TYPES.
+torch::Tensor plain_values(const torch::Tensor& t) {
+  torch::Tensor x = t.detach();
+  if (!x.device().is_cpu() || (x.scalar_type() != torch::kFloat && x.scalar_type() != torch::kDouble))
+    x = x.to(torch::kCPU, torch::kDouble);
+  return x.contiguous();
+}
+
+// The shape rules of features_arg and its finiteness check, read in place: no [N, D] float64 copy. The metrics
+// that read a few hundred rows (Diversity, MultiModality) or one pass (Simi, I2I) got slower on two threads
+// with the copy, whose fresh pages both threads faulted in.
+torch::Tensor features_in_place(const torch::Tensor& t, const char* fn, const char* name, int64_t min_rows = 1) {
+  features_shape(t, fn, name, min_rows);
+  const torch::Tensor x = plain_values(t);
+  std::atomic<bool> finite{true};
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "features_in_place", [&] {
+    const scalar_t* p = x.data_ptr<scalar_t>();
+    parallel::chunks(x.numel(), kElementGrain, [&](int64_t begin, int64_t end) {
+      bool ok = true;
+      for (int64_t i = begin; i < end; ++i) ok &= std::isfinite(static_cast<double>(p[i]));
+      if (!ok) finite.store(false);
+    });
+  });
+  if (!finite.load()) throw UserError(std::string(fn) + ": " + name + " holds non-finite values");
+  return x;
+}
+
 void same_shape(const torch::Tensor& a, const torch::Tensor& b, const char* fn, const char* na, const char* nb) {
   if (a.sizes() != b.sizes())
     throw UserError(std::string(fn) + ": " + na + " " + shape_of(a) + " and " + nb + " " + shape_of(b) +
@@ -113,20 +141,25 @@ torch::Tensor euclidean(const torch::Tensor& a, const torch::Tensor& b) {
 
 torch::Tensor symmetric(const torch::Tensor& m) { return (m + m.transpose(0, 1)) * 0.5; }
 
-// Mean Euclidean distance of the row pairs (x[first[k]], x[second[k]]) of x [N, D] (float64, contiguous). A few
-// hundred pairs: one plain loop on the calling thread (a thread team costs more than the work).
+// Mean Euclidean distance of the row pairs (x[first[k]], x[second[k]]) of x [N, D] (plain_values), in float64.
+// A few hundred pairs: one plain loop on the calling thread (a thread team costs more than the work).
 double mean_pair_distance(const torch::Tensor& x, const std::vector<int64_t>& first,
                           const std::vector<int64_t>& second) {
-  const int64_t d = x.size(1);
-  const double* p = x.data_ptr<double>();
+  const int64_t d = x.size(-1);
   double total = 0;
-  for (size_t k = 0; k < first.size(); ++k) {
-    const double* a = p + first[k] * d;
-    const double* b = p + second[k] * d;
-    double sq = 0;
-    for (int64_t i = 0; i < d; ++i) sq += (a[i] - b[i]) * (a[i] - b[i]);
-    total += std::sqrt(sq);
-  }
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mean_pair_distance", [&] {
+    const scalar_t* p = x.data_ptr<scalar_t>();
+    for (size_t k = 0; k < first.size(); ++k) {
+      const scalar_t* a = p + first[k] * d;
+      const scalar_t* b = p + second[k] * d;
+      double sq = 0;
+      for (int64_t i = 0; i < d; ++i) {
+        const double e = static_cast<double>(a[i]) - static_cast<double>(b[i]);
+        sq += e * e;
+      }
+      total += std::sqrt(sq);
+    }
+  });
   return total / static_cast<double>(first.size());
 }
 
@@ -293,7 +326,7 @@ double fid(const torch::Tensor& a, const torch::Tensor& b) {
 
 double diversity(const torch::Tensor& features, int64_t pairs, uint64_t seed) {
   if (pairs < 1) throw UserError("diversity: pairs must be >= 1, got " + std::to_string(pairs));
-  const torch::Tensor x = features_arg(features, "diversity", "features", pairs);
+  const torch::Tensor x = features_in_place(features, "diversity", "features", pairs);
   std::mt19937_64 rng(seed);
   const auto first = sample_distinct(x.size(0), pairs, rng);
   const auto second = sample_distinct(x.size(0), pairs, rng);
@@ -308,7 +341,7 @@ double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed
   if (features.size(0) < 1 || features.size(1) < pairs)
     throw UserError("multimodality: features " + shape_of(features) + " need C >= 1 conditions and G >= " +
                     std::to_string(pairs) + " generations each");
-  const torch::Tensor x = as_double(features);
+  const torch::Tensor x = plain_values(features);
   std::mt19937_64 rng(seed);
   const auto first = sample_distinct(x.size(1), pairs, rng);
   const auto second = sample_distinct(x.size(1), pairs, rng);
@@ -321,13 +354,13 @@ double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed
       rows_b.push_back(c * g + second[k]);
     }
   }
-  return mean_pair_distance(x.view({x.size(0) * g, x.size(2)}), rows_a, rows_b);
+  return mean_pair_distance(x, rows_a, rows_b);  // rows of [C * G, D]
 }
 
 double multimodality_grouped(const torch::Tensor& features, const torch::Tensor& labels, int64_t pairs,
                              uint64_t seed) {
   if (pairs < 1) throw UserError("multimodality: pairs must be >= 1, got " + std::to_string(pairs));
-  const torch::Tensor x = features_arg(features, "multimodality", "features");
+  const torch::Tensor x = features_in_place(features, "multimodality", "features");
   const torch::Tensor l = labels_arg(labels, x.size(0), "multimodality");
   std::map<int64_t, std::vector<int64_t>> groups;
   const int64_t* lp = l.data_ptr<int64_t>();
@@ -526,54 +559,101 @@ double retrieval_top1(const torch::Tensor& music, const torch::Tensor& dance, Si
 }
 
 double i2i(const torch::Tensor& embeddings, const torch::Tensor& labels, const torch::Tensor& centres_in) {
-  const torch::Tensor z = features_arg(embeddings, "i2i", "embeddings");
-  torch::Tensor l = labels_arg(labels, z.size(0), "i2i");
-  torch::Tensor centres;
+  // Loops over the embeddings where they lie (float32 or float64): no [N, D] float64 copy, no [N, C] distance
+  // tensor. The tensor form (a conversion, _unique, index_add_, cdist, gather) ran ~6 ms and got slower on two
+  // threads, each op waking the thread team for a few microseconds of work and the copy faulting in fresh pages.
+  const torch::Tensor z = features_in_place(embeddings, "i2i", "embeddings");
+  const int64_t n = z.size(0), d = z.size(1);
+  const torch::Tensor l = labels_arg(labels, n, "i2i");
+  std::vector<int64_t> label(l.data_ptr<int64_t>(), l.data_ptr<int64_t>() + n);
+
+  std::vector<double> centres;  // [C, D]
+  int64_t c = 0;
   if (centres_in.defined()) {
-    centres = features_arg(centres_in, "i2i", "centres", 2);
-    if (centres.size(1) != z.size(1))
+    const torch::Tensor given = features_arg(centres_in, "i2i", "centres", 2);
+    if (given.size(1) != d)
       throw UserError("i2i: embeddings " + shape_of(embeddings) + " and centres " + shape_of(centres_in) +
                       " must have the same D");
-    if (l.max().item<int64_t>() >= centres.size(0))
-      throw UserError("i2i: a label is " + std::to_string(l.max().item<int64_t>()) + " but there are " +
-                      std::to_string(centres.size(0)) + " centres");
+    c = given.size(0);
+    const int64_t top = *std::max_element(label.begin(), label.end());
+    if (top >= c)
+      throw UserError("i2i: a label is " + std::to_string(top) + " but there are " + std::to_string(c) + " centres");
+    centres.assign(given.data_ptr<double>(), given.data_ptr<double>() + c * d);
   } else {
-    // Centres = class means of the labels present; labels renumbered 0..C-1.
-    const auto [uniq, inverse] = torch::_unique(l, true, true);
-    if (uniq.size(0) < 2) throw UserError("i2i: needs at least 2 distinct labels, got " + std::to_string(uniq.size(0)));
-    l = inverse;
-    const int64_t c = uniq.size(0);
-    centres = torch::zeros({c, z.size(1)}, torch::kDouble).index_add_(0, l, z);
-    const auto count = torch::bincount(l, {}, c).to(torch::kDouble);
-    centres = centres / count.unsqueeze(1);
+    // Centres = class means of the labels present; labels renumbered 0..C-1 in sorted order.
+    std::vector<int64_t> uniq = label;
+    std::sort(uniq.begin(), uniq.end());
+    uniq.erase(std::unique(uniq.begin(), uniq.end()), uniq.end());
+    if (uniq.size() < 2) throw UserError("i2i: needs at least 2 distinct labels, got " + std::to_string(uniq.size()));
+    for (auto& v : label) v = std::lower_bound(uniq.begin(), uniq.end(), v) - uniq.begin();
+    c = static_cast<int64_t>(uniq.size());
   }
-  const int64_t c = centres.size(0);
-  const torch::Tensor dist = euclidean(z, centres);  // [N, C]
-  const torch::Tensor intra = dist.gather(1, l.unsqueeze(1)).squeeze(1);
-  const torch::Tensor inter = (dist.sum(1) - intra) / static_cast<double>(c - 1);
-  const double mean_inter = inter.mean().item<double>();
+
+  std::vector<double> intra(n), inter(n);
+  AT_DISPATCH_FLOATING_TYPES(z.scalar_type(), "i2i", [&] {
+    const scalar_t* p = z.data_ptr<scalar_t>();
+    if (!centres_in.defined()) {
+      centres.assign(c * d, 0.0);
+      std::vector<int64_t> count(c, 0);
+      for (int64_t r = 0; r < n; ++r) {
+        double* centre = centres.data() + label[r] * d;
+        const scalar_t* row = p + r * d;
+        for (int64_t i = 0; i < d; ++i) centre[i] += static_cast<double>(row[i]);
+        ++count[label[r]];
+      }
+      for (int64_t k = 0; k < c; ++k)
+        for (int64_t i = 0; i < d; ++i) centres[k * d + i] /= static_cast<double>(count[k]);
+    }
+    parallel::chunks(n, std::max<int64_t>(1, kElementGrain / (d * c)), [&](int64_t begin, int64_t end) {
+      for (int64_t r = begin; r < end; ++r) {
+        const scalar_t* row = p + r * d;
+        double own = 0, others = 0;
+        for (int64_t k = 0; k < c; ++k) {
+          const double* centre = centres.data() + k * d;
+          double sq = 0;
+          for (int64_t i = 0; i < d; ++i) {
+            const double e = static_cast<double>(row[i]) - centre[i];
+            sq += e * e;
+          }
+          (k == label[r] ? own : others) += std::sqrt(sq);
+        }
+        intra[r] = own;
+        inter[r] = others / static_cast<double>(c - 1);
+      }
+    });
+  });
+  // Summed in row order on one thread: the same figure for any thread count.
+  double sum_intra = 0, sum_inter = 0;
+  for (int64_t r = 0; r < n; ++r) sum_intra += intra[r], sum_inter += inter[r];
+  const double mean_inter = sum_inter / static_cast<double>(n);
   if (!(mean_inter > 0)) throw UserError("i2i: all cluster centres coincide (mean inter-cluster distance is 0)");
-  return intra.mean().item<double>() / mean_inter;
+  return (sum_intra / static_cast<double>(n)) / mean_inter;
 }
 
 double mean_pair_cosine(const torch::Tensor& a_in, const torch::Tensor& b_in) {
-  const torch::Tensor a = features_arg(a_in, "simi", "a"), b = features_arg(b_in, "simi", "b");
+  const torch::Tensor a = features_in_place(a_in, "simi", "a"), b = features_in_place(b_in, "simi", "b");
   same_shape(a_in, b_in, "simi", "a", "b");
-  // One plain loop on the calling thread (a thread team costs more than this work).
+  // One plain loop on the calling thread (a thread team costs more than this work), each side read in its dtype.
   const int64_t n = a.size(0), d = a.size(1);
-  const double* pa = a.data_ptr<double>();
-  const double* pb = b.data_ptr<double>();
   double total = 0;
-  for (int64_t r = 0; r < n; ++r) {
-    double dot = 0, na = 0, nb = 0;
-    for (int64_t i = 0; i < d; ++i) {
-      dot += pa[r * d + i] * pb[r * d + i];
-      na += pa[r * d + i] * pa[r * d + i];
-      nb += pb[r * d + i] * pb[r * d + i];
-    }
-    const double denom = std::sqrt(na) * std::sqrt(nb);
-    total += denom > 0 ? dot / std::max(denom, 1e-300) : 0.0;
-  }
+  AT_DISPATCH_FLOATING_TYPES(a.scalar_type(), "simi", [&] {
+    using A = scalar_t;
+    const A* pa = a.data_ptr<A>();
+    AT_DISPATCH_FLOATING_TYPES(b.scalar_type(), "simi", [&] {
+      const scalar_t* pb = b.data_ptr<scalar_t>();
+      for (int64_t r = 0; r < n; ++r) {
+        double dot = 0, na = 0, nb = 0;
+        for (int64_t i = 0; i < d; ++i) {
+          const double x = static_cast<double>(pa[r * d + i]), y = static_cast<double>(pb[r * d + i]);
+          dot += x * y;
+          na += x * x;
+          nb += y * y;
+        }
+        const double denom = std::sqrt(na) * std::sqrt(nb);
+        total += denom > 0 ? dot / std::max(denom, 1e-300) : 0.0;
+      }
+    });
+  });
   return total / static_cast<double>(n);
 }
 

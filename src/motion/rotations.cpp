@@ -94,11 +94,11 @@ std::array<int, 3> euler_axes(const std::string& order) { return parse_order(ord
 
 namespace {
 
-// The conversions take the plain loops for float64 only. float32 stays on the tensor ops, bit for bit as before:
-// the loops' std::sin and the tensor ops' vectorised sin differ in the last bit, and the synthetic world is
-// built from float32 joint positions (synth/motion.cpp), so a last-bit change there changes the world every
-// training run and test sees (the tokenizer's 1-vs-2-rank difference went from 1.6e-6 to 1.1e-4 with it).
-bool plain_conversion(const torch::Tensor& t) { return plain_rotations(t) && t.scalar_type() == torch::kDouble; }
+// The [plain] conversions run as loops on every plain tensor, float32 included. The loops' std::sin and the tensor
+// ops' vectorised sin differ in the last bit of float32; the synthetic world, whose float32 joint positions define
+// the data every training run and test sees, keeps the tensor form (axis_angle_to_matrix_tensor_ops) so that it
+// stays bit for bit what it was.
+bool plain_conversion(const torch::Tensor& t) { return plain_rotations(t); }
 
 }  // namespace
 
@@ -241,6 +241,11 @@ torch::Tensor axis_angle_to_matrix(const torch::Tensor& axis_angle) {
   TORCH_CHECK(axis_angle.size(-1) == 3, "axis_angle_to_matrix: expected [..., 3], got ", axis_angle.sizes());
   if (plain_conversion(axis_angle))
     return plain_map(axis_angle, 3, {3, 3}, [](const auto* in, auto* out) { rot3::axis_angle_to_matrix(in, out); });
+  return axis_angle_to_matrix_tensor_ops(axis_angle);
+}
+
+torch::Tensor axis_angle_to_matrix_tensor_ops(const torch::Tensor& axis_angle) {
+  TORCH_CHECK(axis_angle.size(-1) == 3, "axis_angle_to_matrix: expected [..., 3], got ", axis_angle.sizes());
   const auto& v = axis_angle;
   auto theta2 = (v * v).sum(-1, true);  // [..., 1]
   auto theta = theta2.sqrt();

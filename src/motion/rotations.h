@@ -18,6 +18,9 @@ namespace ude2 {
 
 // [..., 3] -> [..., 3, 3] (Rodrigues; Taylor terms near 0). [plain]
 torch::Tensor axis_angle_to_matrix(const torch::Tensor& axis_angle);
+// The same as elementwise tensor ops on every input (LibTorch's vectorised sin), never as loops: the synthetic
+// world's definition of its float32 joint positions, which the loops would change in the last bit.
+torch::Tensor axis_angle_to_matrix_tensor_ops(const torch::Tensor& axis_angle);
 // [..., 3, 3] -> [..., 3] with angles in [0, pi] (through quaternions, stable near 0 and pi). [plain]
 torch::Tensor matrix_to_axis_angle(const torch::Tensor& matrix);
 
@@ -55,8 +58,8 @@ torch::Tensor matvec3(const torch::Tensor& m, const torch::Tensor& v);
 // t broadcastable to [...] (one weight per quaternion). Falls back to normalised lerp for nearly equal inputs.
 torch::Tensor quaternion_slerp(const torch::Tensor& q0, const torch::Tensor& q1, const torch::Tensor& t);
 
-// A CPU float32/float64 tensor that autograd does not track: forward_kinematics runs as loops on it, and the
-// [plain] conversions do when it is float64.
+// A CPU float32/float64 tensor that autograd does not track: forward_kinematics and the [plain] conversions run
+// as loops on it.
 bool plain_rotations(const torch::Tensor& t);
 
 // One rotation at a time on plain arrays (row-major 3x3 matrices), float or double: the formulas of the tensor

@@ -6,6 +6,8 @@
 #include <cmath>
 
 #include "core/error.h"
+#include "motion/fk.h"
+#include "motion/rotations.h"
 
 namespace ude2::synth {
 
@@ -227,7 +229,11 @@ Skeleton varied_skeleton(std::mt19937_64& rng) {
 }
 
 std::vector<float> positions_flat(const MotionClip& clip) {
-  const auto p = joint_positions(clip).to(torch::kFloat32).contiguous();
+  // The tensor-op rotation form, not the loops joint_positions takes: the world's float32 data is defined by it.
+  const auto rotmats = axis_angle_to_matrix_tensor_ops(clip.rotations);
+  const auto p = forward_kinematics(clip.skeleton, rotmats, clip.root_translation, clip.joint_offsets)
+                     .positions.to(torch::kFloat32)
+                     .contiguous();
   return std::vector<float>(p.data_ptr<float>(), p.data_ptr<float>() + p.numel());
 }
 
