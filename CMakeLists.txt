@@ -34,6 +34,8 @@ pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
 pkg_check_modules(AUBIO REQUIRED IMPORTED_TARGET aubio)
 pkg_check_modules(CAIRO REQUIRED IMPORTED_TARGET cairo)
 pkg_check_modules(FLUIDSYNTH REQUIRED IMPORTED_TARGET fluidsynth)
+# Videos: H.264 (libx264 inside Debian's libavcodec) and AAC in mp4, through FFmpeg's libraries.
+pkg_check_modules(FFMPEG REQUIRED IMPORTED_TARGET libavformat libavcodec libswscale libavutil)
 # flite ships no pkg-config file: the library, the US English front end and the four CMU voices.
 set(UDE2_FLITE_LIBS "")
 foreach(lib flite_cmu_us_kal flite_cmu_us_awb flite_cmu_us_rms flite_cmu_us_slt flite_usenglish flite_cmulex flite)
@@ -86,7 +88,7 @@ if(UDE2_NCCL)
 endif()
 target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog CLI11::CLI11 Threads::Threads
   PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO PkgConfig::CAIRO
-  PkgConfig::FLUIDSYNTH ${UDE2_FLITE_LIBS})
+  PkgConfig::FLUIDSYNTH PkgConfig::FFMPEG ${UDE2_FLITE_LIBS})
 # LibTorch headers cost ~20 s per translation unit: compile them once.
 target_precompile_headers(ude2 PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
 

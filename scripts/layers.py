@@ -18,6 +18,7 @@ LAYERS = [
     "io",          # file formats: BVH, npy/npz, pickle, audio (decode, resample, beats), TextGrid, motion files
     "train",       # the Trainer, its options, schedules, the Task interface and plan_kind
     "metrics",     # the paper's metrics and figures, pure functions of tensors; `ude2-eval metric`
+    "render",      # the shaded figure renderer, mp4 videos with sound (FFmpeg), the PNG pose strip
     "synth",       # the synthetic world: motion, music, speech, gestures, dances, the world on disk
     "data",        # datasets and their loaders, splits, windows, conditions
     "encoders",    # condition encoders: text (CLIP BPE, built-in), audio front ends, TorchScript, adapters

@@ -32,6 +32,8 @@ packages=(
   nlohmann-json3-dev libspdlog-dev libfmt-dev libcli11-dev catch2
   # audio decode and resampling, beats/onsets, npz, figures
   libsndfile1-dev libsamplerate0-dev libaubio-dev libzip-dev libcairo2-dev
+  # videos: H.264 + AAC in mp4 through FFmpeg's libraries (libavcodec59 links libx264)
+  libavformat-dev libavcodec-dev libswscale-dev libavutil-dev
   # the synthetic world's audio: General MIDI synthesis and speech synthesis
   fluidsynth libfluidsynth-dev fluid-soundfont-gm flite flite1-dev
   # benchmarks: assimp's BVH importer is the comparison point for BVH loading

@@ -3,6 +3,9 @@
 // variant, packs rebuilt when a weight changes, and the option's errors.
 #include <catch2/catch.hpp>
 
+#include <chrono>
+#include <thread>
+
 #include <string>
 #include <vector>
 
@@ -235,6 +238,44 @@ TEST_CASE("packed decoding on 2 threads gives the 1-thread tokens", "[fast_decod
                       if (b > 0) throw UserError("chunk failed");
                     }),
                     Contains("chunk failed"));
+  runtime::set_threads(before);
+}
+
+TEST_CASE("parallel::chunks drops to one thread while the team's other threads keep it waiting, then retries",
+          "[fast_decode]") {
+  const int before = at::get_num_threads();
+  runtime::set_threads(2);
+  // The second chunk stands for a worker the kernel has not scheduled: the caller waits 3 ms for it.
+  const auto late_worker = [](int64_t b, int64_t) {
+    if (b > 0) std::this_thread::sleep_for(std::chrono::milliseconds(3));
+  };
+  parallel::chunks(100, 10, late_worker);
+  parallel::chunks(100, 10, late_worker);
+  CHECK(parallel::threads() == 2);  // two slow regions are not yet a pattern
+  CHECK_FALSE(parallel::guard_serial());
+  parallel::chunks(100, 10, late_worker);
+  CHECK(parallel::threads() == 1);  // the third: one thread, LibTorch's ops too
+  CHECK(at::get_num_threads() == 1);
+  CHECK(parallel::guard_serial());
+  int calls = 0;
+  parallel::chunks(100, 10, [&](int64_t b, int64_t e) {
+    CHECK(b == 0);
+    CHECK(e == 100);  // serial: one chunk on the caller
+    ++calls;
+  });
+  CHECK(calls == 1);
+  std::this_thread::sleep_for(std::chrono::milliseconds(220));
+  parallel::chunks(100, 10, [](int64_t, int64_t) {});
+  CHECK(parallel::threads() == 2);  // 200 ms later the threads are back
+  CHECK_FALSE(parallel::guard_serial());
+  // An explicit thread count replaces what the guard would restore.
+  for (int i = 0; i < 3; ++i) parallel::chunks(100, 10, late_worker);
+  CHECK(parallel::guard_serial());
+  runtime::set_threads(1);
+  CHECK_FALSE(parallel::guard_serial());
+  std::this_thread::sleep_for(std::chrono::milliseconds(220));
+  parallel::chunks(100, 10, [](int64_t, int64_t) {});
+  CHECK(parallel::threads() == 1);
   runtime::set_threads(before);
 }
 

@@ -5,6 +5,7 @@
 // atomically.
 #include <algorithm>
 #include <chrono>
+#include <filesystem>
 #include <iostream>
 
 #include <fmt/format.h>
@@ -20,15 +21,16 @@
 #include "generator/synthesis.h"
 #include "generator/unified.h"
 #include "io/audio.h"
-#include "metrics/figures.h"
+#include "render/video.h"
 
 namespace {
 
-bool ends_with_png(const std::string& path) {
-  if (path.size() < 4) return false;
+// ".png", ".mp4" or "" (another extension), from the end of `path`, in any case.
+std::string render_kind(const std::string& path) {
+  if (path.size() < 4) return "";
   std::string ext = path.substr(path.size() - 4);
   for (auto& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return ext == ".png";
+  return ext == ".png" || ext == ".mp4" ? ext : "";
 }
 
 std::string join(const std::vector<std::string>& v) {
@@ -40,6 +42,7 @@ std::string join(const std::vector<std::string>& v) {
 // What the command line asks for.
 struct GenerateArgs {
   std::string checkpoint, which = "best", text, music, speech, out, render, sampling, log_level = "warn";
+  std::string render_size = "640x480";
   int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 0;
   double seconds = 0.0, temperature = 0.0, sas_temperature = 0.0, top_p = 0.0;
   bool no_cache = false, stream = false;
@@ -65,7 +68,9 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--seed", a.seed, "sampling seed (same seed, same motion)")->check(CLI::NonNegativeNumber);
   app.add_option("--out", a.out, "output file: FILE.bvh (Blender imports it) or FILE.npz (rotations, joints)")
       ->required();
-  app.add_option("--render", a.render, "also write a PNG strip of poses (FILE.png; numbered like --out)");
+  app.add_option("--render", a.render, "also write a video (FILE.mp4: H.264 with the condition's audio) or a strip "
+                                       "of poses (FILE.png); numbered like --out");
+  app.add_option("--render-size", a.render_size, "--render FILE.mp4: WIDTHxHEIGHT (default 640x480)");
   app.add_option("--seconds", a.seconds, "seconds of motion (audio: at most its length, default all of it; text: "
                                          "a fixed length instead of stopping at EOS)")
       ->check(ude2::cli::finite_number(0));
@@ -103,6 +108,23 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--log-level", a.log_level, "trace, debug, info, warn, error");
 }
 
+// --render-size WIDTHxHEIGHT as video options.
+ude2::render::VideoOptions video_options(const GenerateArgs& a) {
+  ude2::render::VideoOptions o;
+  const auto x = a.render_size.find('x');
+  try {
+    size_t used = 0;
+    if (x == std::string::npos) throw std::invalid_argument("no x");
+    o.width = std::stoi(a.render_size.substr(0, x), &used);
+    if (used != x) throw std::invalid_argument("width");
+    o.height = std::stoi(a.render_size.substr(x + 1), &used);
+    if (used != a.render_size.size() - x - 1) throw std::invalid_argument("height");
+  } catch (const std::exception&) {
+    throw ude2::UserError("--render-size " + a.render_size + ": expected WIDTHxHEIGHT, e.g. 640x480");
+  }
+  return o;
+}
+
 // The inputs, checked before anything is loaded or written.
 void check_inputs(const GenerateArgs& a) {
   using ude2::UserError;
@@ -122,7 +144,9 @@ void check_inputs(const GenerateArgs& a) {
   if (audio == "-") throw UserError(std::string(!a.music.empty() ? "--music" : "--speech") + " -: stdin only with --stream");
   if (a.out == "-") throw UserError("--out -: stdout only with --stream");
   ude2::generator::motion_format(a.out);
-  if (!a.render.empty() && !ends_with_png(a.render)) throw UserError("--render " + a.render + ": expected a .png file");
+  if (!a.render.empty() && render_kind(a.render).empty())
+    throw UserError("--render " + a.render + ": expected a .mp4 (video) or .png (pose strip) file");
+  if (render_kind(a.render) == ".mp4") ude2::render::validate(video_options(a));
   if (!audio.empty() && !ude2::fs::exists(audio))
     throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
   if (a.speaker >= 0 && a.speech.empty())
@@ -189,7 +213,7 @@ ude2::Condition make_condition(const GenerateArgs& a, int64_t speaker) {
   return c;
 }
 
-// Each sample as --out (numbered when --num > 1) and its pose strip as --render; a line per file.
+// Each sample as --out (numbered when --num > 1) and its video or pose strip as --render; a line per file.
 void write_outputs(const ude2::generator::SynthesisResult& result, const GenerateArgs& a) {
   using namespace ude2;
   const std::string format = generator::motion_format(a.out);
@@ -201,11 +225,22 @@ void write_outputs(const ude2::generator::SynthesisResult& result, const Generat
     generator::write_motion(paths[i], clip);
     std::cout << fmt::format("wrote {} ({}: {} frames, {:.2f} s at {:g} fps)\n", paths[i], format, clip.num_frames(),
                              clip.duration(), clip.fps);
-    if (!renders.empty()) {
-      if (!fs::parent_dir(renders[i]).empty()) fs::make_directories(fs::parent_dir(renders[i]));
-      metrics::write_pose_strip(clip, renders[i]);
+    if (renders.empty()) continue;
+    const std::string caption =
+        !a.text.empty() ? a.text : a.domain() + ": " + std::filesystem::path(a.audio_path()).filename().string();
+    if (render_kind(renders[i]) == ".png") {
+      render::write_strip(clip, renders[i], 8, caption);
       std::cout << fmt::format("wrote {} (pose strip)\n", renders[i]);
+      continue;
     }
+    const auto o = video_options(a);
+    const auto stats = render::write_video({{clip, "", caption}}, renders[i], a.audio_path(), o);
+    std::cout << fmt::format("wrote {} (H.264 {}x{}, {} frames at {:g} fps{}; drawn at {:.0f} frames/s, encoded at "
+                             "{:.0f} frames/s)\n",
+                             renders[i], o.width, o.height, stats.frames, clip.fps,
+                             stats.audio ? ", with the " + a.domain() + " as AAC" : "",
+                             stats.frames / std::max(1e-9, stats.render_seconds),
+                             stats.frames / std::max(1e-9, stats.encode_seconds));
   }
 }
 

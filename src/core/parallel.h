@@ -22,4 +22,12 @@ void chunks(int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)
 // Threads chunks() may use now (LibTorch's intra-op count; 1 without libgomp).
 int threads();
 
+// The oversubscription guard: when the calling thread of chunks() waits for the team's other threads (more than
+// 0.5 ms and 4x its own chunk, three regions in a row: other processes hold the cores), the process drops to one
+// intra-op thread for 200 ms, LibTorch's ops included, then tries its threads again. UDE2_PARALLEL_GUARD=0 turns
+// it off. guard_serial(): it has dropped to one thread now. reset_guard(): forget what it would restore
+// (runtime::set_threads calls it, so an explicit count stands).
+bool guard_serial();
+void reset_guard();
+
 }  // namespace ude2::parallel

@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "core/error.h"
+#include "core/parallel.h"
 
 namespace ude2::runtime {
 
@@ -38,6 +39,7 @@ int set_threads(int64_t requested) {
     }
     g_interop_set = true;
   }
+  parallel::reset_guard();
   at::set_num_threads(n);
   // OpenBLAS (libopenblas0-pthread) keeps its own thread pool beside LibTorch's OpenMP one. With both at 2 on 2
   // cores, libgomp's spinning workers and OpenBLAS's fight for the cores: the generator's music stage ran at
