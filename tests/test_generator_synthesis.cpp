@@ -19,6 +19,7 @@
 #include "io/audio.h"
 #include "helpers.h"
 #include "io/bvh.h"
+#include "render/video.h"
 #include "io/npy.h"
 #include "motion/parts.h"
 #include "motion/rotations.h"
@@ -460,6 +461,10 @@ TEST_CASE("ude2-generate: a missing file, an unknown extension or another kind o
   fails("--speech " + dir.file("nope.wav") + " --out " + dir.file("bad.bvh"), "nope.wav: no such file");
   fails("--text walk --out " + dir.file("bad.fbx"), "unknown extension '.fbx' (expected .bvh or .npz)");
   fails("--text walk --out " + dir.file("bad.bvh"), "vq: a checkpoint of model kind 'vqvae', not a generator");
+  fails("--text walk --out " + dir.file("bad.bvh") + " --render " + dir.file("bad.gif"),
+        "bad.gif: expected a .mp4 (video) or .png (pose strip) file");
+  fails("--text walk --out " + dir.file("bad.bvh") + " --render " + dir.file("bad.mp4") + " --render-size 7x7",
+        "video size 7x7: expected even sizes of at least 16");
 }
 
 // Needs a generator checkpoint that loads: a module named "in" (generator/layers.cpp's feed-forward) cannot be
@@ -482,6 +487,15 @@ TEST_CASE("ude2-generate: BVH, npz and PNG from speech and text; a bad speaker o
   CHECK_THAT(r.output, Contains("4 windows"));  // window_frames 40, context 4 from the checkpoint's sample section
   for (const auto* name : {"out/talk_000.bvh", "out/talk_001.bvh", "out/talk_000.png", "out/talk_001.png"})
     CHECK(fs::exists(dir.file(name)));
+  // A video with the speech muxed in: as many frames as the motion, the audio as long as the video.
+  r = test::run_command(gen + " --speech " + dir.file("talk.wav") + " --out " + dir.file("out/one.bvh") +
+                        " --render " + dir.file("out/one.mp4") + " --render-size 160x120");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("one.mp4 (H.264 160x120, 90 frames at 30 fps, with the speech as AAC"));
+  const auto video = render::probe_video(dir.file("out/one.mp4"));
+  CHECK(video.video_frames == 90);
+  CHECK(std::abs(video.audio_duration - video.video_duration) <= 1.0 / 30);
   const auto a = io::read_bvh(dir.file("out/talk_000.bvh"));
   const auto b = io::read_bvh(dir.file("out/talk_001.bvh"));
   CHECK(a.num_frames() == 90);

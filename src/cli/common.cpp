@@ -143,4 +143,19 @@ void apply_runtime(const ExperimentConfig& cfg, const std::string& log_level_ove
             runtime::device().str(), cfg.run.seed);
 }
 
+std::pair<int, int> parse_size(const std::string& size, const std::string& option) {
+  const auto x = size.find('x');
+  try {
+    size_t used = 0;
+    if (x == std::string::npos) throw std::invalid_argument("no x");
+    const int w = std::stoi(size.substr(0, x), &used);
+    if (used != x) throw std::invalid_argument("width");
+    const int h = std::stoi(size.substr(x + 1), &used);
+    if (used != size.size() - x - 1) throw std::invalid_argument("height");
+    return {w, h};
+  } catch (const std::exception&) {
+    throw UserError(option + " " + size + ": expected WIDTHxHEIGHT, e.g. 640x480");
+  }
+}
+
 }  // namespace ude2::cli

@@ -4,6 +4,7 @@
 
 #include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -30,6 +31,9 @@ void add_config_options(CLI::App& app, ConfigArgs& args, bool config_required = 
 // A number option's check: finite (nan and inf are refused) and at least `min` (above it when `exclusive`), with at
 // most `max` when given. The message names the value and the rule in a few words ("expected a finite number >= 0").
 CLI::Validator finite_number(double min, bool exclusive = false, double max = 0, bool has_max = false);
+
+// "WIDTHxHEIGHT" (e.g. 640x480) as {width, height}; UserError naming `option` otherwise.
+std::pair<int, int> parse_size(const std::string& size, const std::string& option);
 
 struct Experiment {
   config::Document doc;

@@ -1,14 +1,16 @@
-// ude2-data: inspect, convert and summarise data (synth arrives with the synthetic-world issue).
+// ude2-data: inspect, convert, render and summarise data; generate the synthetic world.
 #include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <iostream>
 #include <iterator>
 #include <sstream>
 #include <map>
 #include <thread>
+#include <tuple>
 
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
@@ -24,6 +26,8 @@
 #include "encoders/clip_bpe.h"
 #include "encoders/word_tokenizer.h"
 #include "core/progress.h"
+#include "io/motion_file.h"
+#include "render/video.h"
 #include "synth/world.h"
 
 int main(int argc, char** argv) {
@@ -84,6 +88,20 @@ int main(int argc, char** argv) {
   bool pcm_realtime = false;
   pcm->add_option("file", pcm_file, "audio file (wav, flac, ogg, mp3)")->required();
   pcm->add_flag("--realtime", pcm_realtime, "write at the pace of the audio (20 ms blocks), as a microphone would");
+
+  auto* render = app.add_subcommand("render", "draw motion as an H.264 video with sound (.mp4) or a pose strip (.png); "
+                                             "--compare places several clips side by side");
+  std::string render_motion, render_out, render_audio, render_size = "640x480", render_caption, render_skeleton;
+  std::vector<std::string> render_compare, render_labels;
+  render->add_option("motion", render_motion, "motion file (.bvh, ude2 / AMASS-like .npz, AIST++ .pkl)")->required();
+  render->add_option("--compare", render_compare, "more motion files, drawn side by side with the first (mp4 only)");
+  render->add_option("--out", render_out, "FILE.mp4 (video) or FILE.png (pose strip)")->required();
+  render->add_option("--audio", render_audio, "audio muxed from t = 0 (music or speech; wav, flac, ogg, mp3)");
+  render->add_option("--labels", render_labels, "a label per clip drawn in bold (default with --compare: the file "
+                                                "names)")->delimiter(',');
+  render->add_option("--caption", render_caption, "text on every panel (default without --compare: the file name)");
+  render->add_option("--size", render_size, "pixels per panel, WIDTHxHEIGHT (default 640x480)");
+  render->add_option("--skeleton", render_skeleton, "skeleton preset for AMASS-like npz input without one");
 
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
@@ -170,6 +188,45 @@ int main(int argc, char** argv) {
         if (std::fwrite(out.data(), sizeof(int16_t), out.size(), stdout) != out.size())
           throw ude2::UserError("stdout: " + ude2::fs::errno_message(errno));
         std::fflush(stdout);
+      }
+    } else if (*render) {
+      ude2::runtime::set_threads(1);
+      std::vector<std::string> files{render_motion};
+      files.insert(files.end(), render_compare.begin(), render_compare.end());
+      std::string ext = render_out.size() >= 4 ? render_out.substr(render_out.size() - 4) : "";
+      for (auto& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+      if (ext != ".mp4" && ext != ".png")
+        throw ude2::UserError("--out " + render_out + ": expected FILE.mp4 (video) or FILE.png (pose strip)");
+      if (ext == ".png" && files.size() > 1) throw ude2::UserError("--compare: side by side only in a video (.mp4)");
+      if (ext == ".png" && !render_audio.empty()) throw ude2::UserError("--audio: only for a video (.mp4)");
+      if (!render_labels.empty() && render_labels.size() != files.size())
+        throw ude2::UserError("--labels: " + std::to_string(render_labels.size()) + " labels for " +
+                              std::to_string(files.size()) + " clips");
+      if (!render_audio.empty() && !ude2::fs::exists(render_audio))
+        throw ude2::UserError("--audio " + render_audio + ": no such file");
+      ude2::render::VideoOptions vo;
+      std::tie(vo.width, vo.height) = ude2::cli::parse_size(render_size, "--size");
+      ude2::render::validate(vo);
+      std::vector<ude2::render::VideoPanel> panels;
+      for (size_t i = 0; i < files.size(); ++i) {
+        const std::string name = std::filesystem::path(files[i]).filename().string();
+        ude2::render::VideoPanel p;
+        p.clip = ude2::io::read_motion(files[i], render_skeleton);
+        p.label = !render_labels.empty() ? render_labels[i] : files.size() > 1 ? name : "";
+        p.caption = !render_caption.empty() ? render_caption : files.size() > 1 ? "" : name;
+        panels.push_back(std::move(p));
+      }
+      if (ext == ".png") {
+        ude2::render::write_strip(panels[0].clip, render_out, 8, panels[0].caption);
+        std::cout << "wrote " << render_out << " (pose strip of " << panels[0].clip.num_frames() << " frames)\n";
+      } else {
+        const auto st = ude2::render::write_video(panels, render_out, render_audio, vo);
+        std::cout << fmt::format("wrote {} (H.264 {}x{}, {} panel(s), {} frames, {:.2f} s{}; drawn at {:.0f} frames/s, "
+                                 "encoded at {:.0f} frames/s)\n",
+                                 render_out, vo.width * static_cast<int>(panels.size()), vo.height, panels.size(),
+                                 st.frames, st.duration, st.audio ? ", with AAC audio" : "",
+                                 st.frames / std::max(1e-9, st.render_seconds),
+                                 st.frames / std::max(1e-9, st.encode_seconds));
       }
     } else if (*stats) {
       auto doc = ude2::config::load(stats_args.config);

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
+#include <tuple>
 #include <iostream>
 
 #include <fmt/format.h>
@@ -111,17 +112,7 @@ void add_options(CLI::App& app, GenerateArgs& a) {
 // --render-size WIDTHxHEIGHT as video options.
 ude2::render::VideoOptions video_options(const GenerateArgs& a) {
   ude2::render::VideoOptions o;
-  const auto x = a.render_size.find('x');
-  try {
-    size_t used = 0;
-    if (x == std::string::npos) throw std::invalid_argument("no x");
-    o.width = std::stoi(a.render_size.substr(0, x), &used);
-    if (used != x) throw std::invalid_argument("width");
-    o.height = std::stoi(a.render_size.substr(x + 1), &used);
-    if (used != a.render_size.size() - x - 1) throw std::invalid_argument("height");
-  } catch (const std::exception&) {
-    throw ude2::UserError("--render-size " + a.render_size + ": expected WIDTHxHEIGHT, e.g. 640x480");
-  }
+  std::tie(o.width, o.height) = ude2::cli::parse_size(a.render_size, "--render-size");
   return o;
 }
 

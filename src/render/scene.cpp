@@ -151,20 +151,26 @@ Figure::Figure(const MotionClip& clip, const CameraOptions& camera) : camera_(ca
   positions_.assign(pos.data_ptr<float>(), pos.data_ptr<float>() + pos.numel());
   for (auto& v : positions_) v = static_cast<float>(v * unit);
 
-  // Rest pose: offsets summed along the parents.
+  // The floor is the lowest point any joint reaches (a clip need not stand on y = 0), and the body's height the
+  // median over frames of its vertical extent (rest offsets need not be a T-pose: Bandai-Namco's lie along x).
   const auto& sk = clip.skeleton;
   parents_ = sk.parents;
-  const auto off = sk.offsets.to(torch::kDouble).contiguous();
-  const double* o = off.data_ptr<double>();
-  std::vector<Vec3> rest(static_cast<size_t>(joints_));
-  double lo = 1e30, hi = -1e30;
-  for (int64_t j = 0; j < joints_; ++j) {
-    const Vec3 d = {o[j * 3] * unit, o[j * 3 + 1] * unit, o[j * 3 + 2] * unit};
-    rest[j] = sk.parents[j] < 0 ? Vec3{0, 0, 0} : add(rest[sk.parents[j]], d);
-    lo = std::min(lo, rest[j][1]);
-    hi = std::max(hi, rest[j][1]);
+  double floor = 1e30;
+  std::vector<double> extent(static_cast<size_t>(frames_));
+  for (int64_t t = 0; t < frames_; ++t) {
+    double lo = 1e30, hi = -1e30;
+    for (int64_t j = 0; j < joints_; ++j) {
+      const double y = positions_[(t * joints_ + j) * 3 + 1];
+      lo = std::min(lo, y);
+      hi = std::max(hi, y);
+    }
+    floor = std::min(floor, lo);
+    extent[t] = hi - lo;
   }
-  height_ = hi - lo > 0.3 ? hi - lo : 1.7;
+  for (size_t i = 1; i < positions_.size(); i += 3) positions_[i] = static_cast<float>(positions_[i] - floor);
+  std::nth_element(extent.begin(), extent.begin() + frames_ / 2, extent.end());
+  const double median_extent = extent[static_cast<size_t>(frames_ / 2)];
+  height_ = median_extent > 0.3 && median_extent < 3.0 ? median_extent : 1.7;
   const double s = height_ / 1.7;
 
   std::set<int64_t> hand;
@@ -184,9 +190,15 @@ Figure::Figure(const MotionClip& clip, const CameraOptions& camera) : camera_(ca
 
   const std::array<double, 3> torso = {0.60, 0.63, 0.68}, left = {0.30, 0.50, 0.86}, right = {0.86, 0.36, 0.30},
                               left_hand = {0.38, 0.72, 0.96}, right_hand = {0.97, 0.62, 0.34};
+  // A root called "root" (Bandai-Namco's joint_Root, a ground reference under the hips) is not a body segment.
+  const bool reference_root = has(lower(sk.joints[0]), "root");
+  const auto off = sk.offsets.to(torch::kDouble).contiguous();
+  const double* o = off.data_ptr<double>();
   for (int64_t j = 1; j < joints_; ++j) {
     const int64_t p = sk.parents[j];
-    if (std::sqrt(dot(sub(rest[j], rest[p]), sub(rest[j], rest[p]))) < 1e-3 * s) continue;  // zero length
+    if (p == 0 && reference_root) continue;
+    if (std::hypot(o[j * 3], o[j * 3 + 1], o[j * 3 + 2]) * unit < 1e-3 * s && !clip.joint_offsets.defined())
+      continue;  // zero length
     const std::string name = lower(sk.joints[j]);
     if (has(name, "eye") || has(name, "jaw")) continue;  // inside the head sphere
     if (p == head_) continue;
@@ -199,7 +211,7 @@ Figure::Figure(const MotionClip& clip, const CameraOptions& camera) : camera_(ca
     } else {
       const std::string ends_at = sk.is_end_site(j) ? sk.joints[p] : sk.joints[j];
       b.radius = (sk.is_end_site(j) ? (has(lower(ends_at), "hand") ? 0.035 : 0.032) : body_radius(ends_at)) * s;
-      const int side = side_of(sk.joints[j]);
+      const int side = side_of(sk.is_end_site(j) ? sk.joints[p] : sk.joints[j]);
       b.rgb = side < 0 ? left : side > 0 ? right : torso;
     }
     bones_.push_back(b);

@@ -391,7 +391,8 @@ VideoProbe probe_video(const std::string& path) {
       p.audio_rate = c->sample_rate;
     }
   }
-  // Durations from the packets: the last presentation end minus the first start, per stream.
+  // Durations from the packets: each stream's last presentation end, from t = 0 (the AAC encoder's priming
+  // packet starts before 0 and is cut by the file's edit list, as players and ffprobe do).
   AVPacket* packet = av_packet_alloc();
   while (av_read_frame(format, packet) >= 0) {
     const int s = packet->stream_index;
@@ -405,7 +406,8 @@ VideoProbe probe_video(const std::string& path) {
   av_packet_free(&packet);
   for (unsigned i = 0; i < format->nb_streams; ++i) {
     if (start[i] == INT64_MAX) continue;
-    const double secs = static_cast<double>(end[i] - start[i]) * av_q2d(format->streams[i]->time_base);
+    const double secs = static_cast<double>(end[i] - std::max<int64_t>(0, start[i])) *
+                        av_q2d(format->streams[i]->time_base);
     if (format->streams[i]->codecpar->codec_type == AVMEDIA_TYPE_VIDEO) p.video_duration = secs;
     else if (format->streams[i]->codecpar->codec_type == AVMEDIA_TYPE_AUDIO) p.audio_duration = secs;
   }
