@@ -5,6 +5,7 @@
 #include "cli/kinds.h"
 #include "core/config.h"
 #include "eval/tables.h"
+#include "render/video.h"
 #include "helpers.h"
 #include "motion/skeleton.h"
 #include "synth/world.h"
@@ -166,8 +167,19 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
       return out;
     };
   };
+  o.videos = 2;
+  o.videos_dir = dir.file("videos");
   const auto t = eval::evaluate_table(o, one_body);
   REQUIRE(t.rows.size() == 3);
+  // eval.videos: two items, the three rows side by side (400 x 300 each), no audio for text.
+  REQUIRE(t.videos.size() == 2);
+  CHECK(t.json.at("videos").size() == 2);
+  const auto video = render::probe_video(t.videos[0]);
+  CHECK(video.width == 3 * 400);
+  CHECK(video.height == 300);
+  CHECK(video.audio_streams == 0);
+  CHECK(video.video_frames > 0);
+  o.videos = 0;
   const auto& gt = t.rows[0].metrics;
   const auto& sh = t.rows[1].metrics;
   INFO(t.markdown);

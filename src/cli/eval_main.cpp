@@ -101,10 +101,12 @@ void write_table_files(const TableConfig& cfg, const ude2::eval::EvalTable& tabl
 }
 
 int run_table(const std::string& config_path, const std::vector<std::string>& sets, const std::string& log_level,
-              bool skip_needs) {
+              bool skip_needs, int64_t videos) {
   auto doc = ude2::config::load(config_path);
   for (const auto& a : sets) ude2::config::apply_override(doc, a);
-  const auto cfg = ude2::config::parse<TableConfig>(doc);
+  if (videos >= 0) ude2::config::apply_override(doc, "eval.videos=" + std::to_string(videos));
+  auto cfg = ude2::config::parse<TableConfig>(doc);
+  cfg.eval.videos_dir = ude2::fs::join(cfg.run.out_dir, "videos");
   ude2::eval::check(cfg.eval);
   ude2::log::init(log_level.empty() ? cfg.run.log_level : log_level);
   if (!cfg.needs.empty() && !skip_needs) {
@@ -121,6 +123,7 @@ int run_table(const std::string& config_path, const std::vector<std::string>& se
   std::cout << table.markdown;
   write_table_files(cfg, table);
   for (const auto& f : ude2::eval::write_caption_figures(cfg.eval, cfg.run.out_dir)) std::cout << "figure: " << f << "\n";
+  for (const auto& v : table.videos) std::cout << "video: " << v << "\n";
   return 0;
 }
 
@@ -136,6 +139,10 @@ int main(int argc, char** argv) {
                  "print the paper's table for a domain (configs/eval/text.json, music.json, speech.json)");
   app.add_option("--set", table_sets, "with --config: override a key of it (eval.repeats=5)");
   bool skip_needs = false;
+  int64_t videos = -1;
+  app.add_option("--videos", videos, "with --config: side-by-side mp4s of N test items, every row (GT first) with "
+                                     "the item's audio, into run.out_dir/videos (eval.videos)")
+      ->check(CLI::Range(int64_t{0}, int64_t{1000}));
   app.add_flag("--skip-needs", skip_needs, "with --config: neither check nor train its \"needs\" (the runs are yours)");
 
   auto* validate = app.add_subcommand("validate", "run a checkpoint's own validation on its validation split");
@@ -167,7 +174,7 @@ int main(int argc, char** argv) {
     if (!table_config.empty()) {
       if (metric->parsed() || tokenizer->parsed() || validate->parsed())
         throw ude2::UserError("--config: prints a table on its own; give it without a subcommand");
-      return run_table(table_config, table_sets, log_level, skip_needs);
+      return run_table(table_config, table_sets, log_level, skip_needs, videos);
     }
     if (!metric->parsed() && !tokenizer->parsed() && !validate->parsed())
       throw ude2::UserError("expected --config FILE or a subcommand (validate, tokenizer, metric); see --help");

@@ -1,6 +1,7 @@
 #include "eval/tables.h"
 
 #include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <map>
@@ -14,11 +15,13 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "core/fs.h"
 #include "core/log.h"
 #include "evaluators/evaluators.h"
 #include "motion/rotations.h"
 #include "data/split.h"
 #include "io/audio.h"
+#include "render/video.h"
 
 namespace ude2::eval {
 
@@ -518,9 +521,50 @@ bool is_percent(const std::string& name) {
 
 }  // namespace
 
+namespace {
+
+// eval.videos items, evenly spaced over the n items.
+std::vector<int64_t> video_item_indices(const EvalTableOptions& o, int64_t n) {
+  std::vector<int64_t> idx;
+  const int64_t count = std::min(o.videos, n);
+  for (int64_t k = 0; k < count; ++k) idx.push_back(k * n / count);
+  return idx;
+}
+
+// A file name from an item's name: letters, digits, '-' and '_' kept, anything else '_'.
+std::string file_safe(const std::string& s) {
+  std::string out;
+  for (char c : s) out += std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_' ? c : '_';
+  return out.substr(0, 60);
+}
+
+// One item's rows side by side (GT first, as the rows are listed), with its audio; returns the path.
+std::string write_item_video(const EvalTableOptions& o, const TableSet& t, int64_t item, size_t k,
+                             const std::vector<MotionClip>& clips) {
+  const Condition& c = *t.conditions[static_cast<size_t>(item)];
+  std::string caption = t.items[static_cast<size_t>(item)].name;
+  if (!c.captions.empty()) caption = c.captions[0].text;
+  std::vector<render::VideoPanel> panels;
+  for (size_t r = 0; r < clips.size(); ++r) panels.push_back({clips[r], o.rows[r].name, caption});
+  render::VideoOptions vo;
+  vo.width = 400;
+  vo.height = 300;
+  const std::string path = fs::join(o.videos_dir, fmt::format("{}_{:02d}_{}.mp4", o.domain, k,
+                                                               file_safe(t.items[static_cast<size_t>(item)].name)));
+  if (c.waveform.defined() && c.waveform.numel() > 0)
+    render::write_video(panels, path, c.waveform, io::kAudioRate, vo);
+  else
+    render::write_video(panels, path, torch::Tensor(), 0, vo);
+  return path;
+}
+
+}  // namespace
+
 EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory,
                          const std::function<void(const std::string&)>& progress) {
   check(o);
+  if (o.videos > 0 && o.videos_dir.empty())
+    throw UserError("eval.videos = " + std::to_string(o.videos) + ": no folder for the videos (eval.videos_dir)");
   torch::NoGradGuard no_grad;
   const auto t = load_table_set(o);
   EvalTable table;
@@ -531,15 +575,28 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
     if (c.chance)
       if (const auto v = c.chance(o, *t)) table.chance[c.name] = *v;
   }
+  const auto video_items = video_item_indices(o, t->n);
+  std::vector<std::vector<MotionClip>> video_clips(video_items.size());  // [item][row]
   for (const auto& row : o.rows) {
     const auto t0 = std::chrono::steady_clock::now();
     const RowMotion m = make_row_motion(o, *t, row, factory);
+    for (size_t k = 0; k < video_items.size(); ++k) {  // the motion paired with the item's own condition
+      const auto at = std::find(m.pair.begin(), m.pair.end(), video_items[k]) - m.pair.begin();
+      video_clips[k].push_back(m.sets[0][static_cast<size_t>(at)]);
+    }
     EvalRowResult result{row.name, row.source, {}, {}, 0};
     for (const auto& [k, v] : score_row(o, *t, m, row)) result.metrics[k] = metrics::summarize(v);
     result.probes = row_probes(o, *t, m, row);
     result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (progress) progress(fmt::format("{}: {} items x {} repeats in {:.1f} s", row.name, t->n, o.repeats, result.seconds));
     table.rows.push_back(std::move(result));
+  }
+  for (size_t k = 0; k < video_items.size(); ++k) {
+    const auto t0 = std::chrono::steady_clock::now();
+    table.videos.push_back(write_item_video(o, *t, video_items[k], k, video_clips[k]));
+    if (progress)
+      progress(fmt::format("video {} in {:.1f} s", table.videos.back(),
+                           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()));
   }
   table.markdown = table_markdown(table);
   table.csv = table_csv(table);
@@ -621,6 +678,7 @@ Json table_json(const EvalTable& t) {
     if (!r.probes.empty()) row["probes"] = r.probes;
     j["rows"].push_back(row);
   }
+  if (!t.videos.empty()) j["videos"] = t.videos;
   return j;
 }
 

@@ -111,6 +111,10 @@ struct EvalTableOptions {
   // Diversity and the evaluators compare motion, not body proportions (the tokenizers decode onto one skeleton,
   // the datasets have many; HumanML3D normalises every motion to one skeleton for the same reason).
   bool reference_skeleton = true;
+  // Side-by-side videos of this many test items (evenly spaced over them): every row's motion for the same item,
+  // GT first, with the item's music or speech, into videos_dir (ude2-eval: run.out_dir/videos). 0: none.
+  int64_t videos = 0;
+  std::string videos_dir;  // not a config key: the program sets it
 };
 
 template <class V>
@@ -136,6 +140,7 @@ void describe(V& v, EvalTableOptions& o) {
   v.field("figure_captions", o.figure_captions);
   v.field("load_workers", o.load_workers, config::in_range(1, 64));
   v.field("reference_skeleton", o.reference_skeleton);
+  v.field("videos", o.videos, config::in_range(0, 1000));
 }
 
 // UserError naming the key: no rows, a row without a path where it needs one, a missing evaluator the domain
@@ -183,6 +188,7 @@ struct EvalTable {
   std::vector<EvalRowResult> rows;
   int64_t items = 0;
   std::map<std::string, double> chance;  // column -> chance level (where one exists)
+  std::vector<std::string> videos;       // eval.videos: the files written
   std::string markdown;
   std::string csv;
   Json json;
