@@ -304,11 +304,25 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
   CHECK(report.errors.mpjpe > 0);
   CHECK(report.whole.mpjpe > 0);
   CHECK(report.reconstructions.empty());
+  // A hand moves no root: the trajectory error is 0 and the pose error is the MPJPE; the joints' own MPJPEs
+  // average to it (every joint counts the same frames).
+  CHECK(report.split.root == 0);
+  CHECK(report.split.pose == Approx(report.errors.mpjpe).epsilon(1e-6));
+  REQUIRE(report.joint_mpjpe.size() == hand->part().joints.size());
+  CHECK(report.joint_names == hand->part().joints);
+  double mean_joint = 0;
+  for (double e : report.joint_mpjpe) mean_joint += e / static_cast<double>(report.joint_mpjpe.size());
+  CHECK(mean_joint == Approx(report.errors.mpjpe).epsilon(1e-6));
   // A clip that is exactly one tile: the whole-clip figures are the tiled ones; kept reconstructions span the clip.
   const MotionClip tile = slice(clip, 0, 48);
   const auto one = evaluate_tokenizer(*torso, {tile}, 48, 4, true);
   CHECK(one.whole.mpjpe == Approx(one.errors.mpjpe).epsilon(1e-6));
   CHECK(one.whole.mpjae == Approx(one.errors.mpjae).epsilon(1e-6));
+  // The torso's error splits into trajectory and pose, which bound it (triangle inequality), both non-zero.
+  CHECK(one.split.root > 0);
+  CHECK(one.split.pose > 0);
+  CHECK(one.split.root + one.split.pose >= one.errors.mpjpe * (1 - 1e-9));
+  CHECK(one.whole_split.root == Approx(one.split.root).epsilon(1e-6));
   REQUIRE(one.reconstructions.size() == 1);
   CHECK(one.reconstructions[0].num_frames() == 48);
   CHECK(ids.size(0) == 13);

@@ -7,6 +7,43 @@
 
 namespace ude2::tokenizers {
 
+namespace {
+
+// Root and root-relative errors, and per-joint MPJPE, over valid frames.
+class SplitAccumulator {
+ public:
+  explicit SplitAccumulator(size_t joints) : joint_sum_(joints, 0.0) {}
+  // full_pred / full_gt [B, T, J_all, 3] (metres; joint 0 the root), part [k] the part's joints, mask [B, T].
+  void add(const torch::Tensor& full_pred, const torch::Tensor& full_gt, const torch::Tensor& part,
+           const torch::Tensor& mask) {
+    const auto m = mask.to(torch::kDouble);
+    const auto root_p = full_pred.select(2, 0), root_g = full_gt.select(2, 0);  // [B, T, 3]
+    root_ += ((root_p - root_g).to(torch::kDouble).norm(2, -1) * m).sum().item<double>();
+    const auto rel_p = full_pred.index_select(2, part) - root_p.unsqueeze(2);
+    const auto rel_g = full_gt.index_select(2, part) - root_g.unsqueeze(2);
+    pose_ += ((rel_p - rel_g).to(torch::kDouble).norm(2, -1) * m.unsqueeze(-1)).sum().item<double>();
+    const auto per_joint = ((full_pred.index_select(2, part) - full_gt.index_select(2, part)).to(torch::kDouble)
+                                .norm(2, -1) * m.unsqueeze(-1)).sum(torch::IntArrayRef{0, 1}).contiguous();
+    for (size_t j = 0; j < joint_sum_.size(); ++j) joint_sum_[j] += per_joint[static_cast<int64_t>(j)].item<double>();
+    frames_ += m.sum().item<double>();
+  }
+  ErrorSplit split() const {
+    if (frames_ <= 0) return {};
+    return {root_ / frames_, pose_ / (frames_ * static_cast<double>(joint_sum_.size()))};
+  }
+  std::vector<double> per_joint() const {
+    std::vector<double> v;
+    for (double s : joint_sum_) v.push_back(frames_ > 0 ? s / frames_ : 0.0);
+    return v;
+  }
+
+ private:
+  double root_ = 0, pose_ = 0, frames_ = 0;
+  std::vector<double> joint_sum_;
+};
+
+}  // namespace
+
 TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<MotionClip>& clips, int64_t window,
                                    int64_t batch_size, bool keep_reconstructions) {
   if (window <= 0) window = 64;
@@ -31,6 +68,7 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
   const bool was_training = model->is_training();
   model->eval();
   metrics::JointErrorAccumulator errors;
+  SplitAccumulator split(joints.size()), whole_split(joints.size());
   double rec_sum = 0;
   int64_t rec_n = 0;
   for (size_t start = 0; start < tiles.size(); start += static_cast<size_t>(batch_size)) {
@@ -53,10 +91,12 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
     for (size_t r = 0; r < batch.clips.size(); ++r) {
       MotionClip decoded = batch.clips[r];
       tokenizer.apply(decoded, out.output[static_cast<int64_t>(r)], f.anchor[static_cast<int64_t>(r)]);
-      pred.push_back(joint_positions(decoded).index_select(1, joint_idx) * metres);
-      gt.push_back(joint_positions(batch.clips[r]).index_select(1, joint_idx) * metres);
+      pred.push_back(joint_positions(decoded) * metres);
+      gt.push_back(joint_positions(batch.clips[r]) * metres);
     }
-    errors.add(torch::stack(pred), torch::stack(gt), batch.mask);
+    const auto full_pred = torch::stack(pred), full_gt = torch::stack(gt);
+    errors.add(full_pred.index_select(2, joint_idx), full_gt.index_select(2, joint_idx), batch.mask);
+    split.add(full_pred, full_gt, joint_idx, batch.mask);
   }
   // Whole clips, one anchor each.
   metrics::JointErrorAccumulator whole;
@@ -66,13 +106,19 @@ TokenizerReport evaluate_tokenizer(Tokenizer& tokenizer, const std::vector<Motio
     const auto out = model->forward(f.local, mask);
     MotionClip decoded = clip;
     tokenizer.apply(decoded, out.output[0], f.anchor[0]);
-    whole.add((joint_positions(decoded).index_select(1, joint_idx) * metres).unsqueeze(0),
-              (joint_positions(clip).index_select(1, joint_idx) * metres).unsqueeze(0), mask);
+    const auto full_pred = (joint_positions(decoded) * metres).unsqueeze(0);
+    const auto full_gt = (joint_positions(clip) * metres).unsqueeze(0);
+    whole.add(full_pred.index_select(2, joint_idx), full_gt.index_select(2, joint_idx), mask);
+    whole_split.add(full_pred, full_gt, joint_idx, mask);
     if (keep_reconstructions) report.reconstructions.push_back(std::move(decoded));
   }
   if (was_training) model->train();
   report.errors = errors.mean();
   report.whole = whole.mean();
+  report.split = split.split();
+  report.whole_split = whole_split.split();
+  report.joint_names = tokenizer.part().joints;
+  report.joint_mpjpe = split.per_joint();
   report.reconstruction = rec_n > 0 ? rec_sum / static_cast<double>(rec_n) : 0.0;
   report.usage = metrics::code_usage(report.counts);
   report.frames = rec_n;

@@ -18,9 +18,18 @@
 
 namespace ude2::tokenizers {
 
+// MPJPE split in two: where the body is and how it is posed.
+struct ErrorSplit {
+  double root = 0;  // root trajectory error: mean distance of the root joint (joint 0), metres
+  double pose = 0;  // root-relative pose error: MPJPE of the part's joints after subtracting each one's root, metres
+};
+
 struct TokenizerReport {
   metrics::JointErrors errors;    // tiled: metres, metres/frame, metres/frame^2
   metrics::JointErrors whole;     // whole clips, one anchor each
+  ErrorSplit split, whole_split;  // tiled and whole-clip MPJPE split into trajectory and pose
+  std::vector<std::string> joint_names;  // the part's joints
+  std::vector<double> joint_mpjpe;       // tiled MPJPE of each, metres
   std::vector<MotionClip> reconstructions;  // whole-clip reconstructions (with keep_reconstructions only)
   double reconstruction = 0;   // L1 of the normalised global representation (the a3 term of Eq. 2)
   metrics::CodeUsage usage;       // codes used by the set's tokens

@@ -1,5 +1,6 @@
 #include "tokenizers/report.h"
 
+#include <algorithm>
 #include <chrono>
 
 #include <torch/torch.h>
@@ -56,6 +57,11 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   j["whole_clip_mpjpe"] = r.whole.mpjpe;
   j["whole_clip_mpjve"] = r.whole.mpjve;
   j["whole_clip_mpjae"] = r.whole.mpjae;
+  j["root_error"] = r.split.root;
+  j["pose_error"] = r.split.pose;
+  j["whole_clip_root_error"] = r.whole_split.root;
+  j["whole_clip_pose_error"] = r.whole_split.pose;
+  for (size_t k = 0; k < r.joint_names.size(); ++k) j["joint_mpjpe"][r.joint_names[k]] = r.joint_mpjpe[k];
   if (fid >= 0) {
     j["fid"] = fid;
     j["fid_motion_ae"] = request.embedder;
@@ -69,18 +75,31 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   std::vector<double> counts(r.counts.data_ptr<double>(), r.counts.data_ptr<double>() + r.counts.numel());
   j["code_counts"] = counts;
 
-  out.markdown = "| tokenizer | step | split | clips | frames | MPJPE (m) | MPJVE (m/frame) | MPJAE (m/frame^2) | "
-                 "whole-clip MPJPE (m) | FID | rec L1 | activation | perplexity |\n"
-                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
-  out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.5f} | {:.5f} | {:.4f} | {} | {:.4f} | "
-                              "{:.1f}% ({}/{}) | {:.1f} |\n",
+  out.markdown = "| tokenizer | step | split | clips | frames | MPJPE (m) | pose (m) | root (m) | MPJVE (m/frame) | "
+                 "MPJAE (m/frame^2) | whole-clip MPJPE (m) | whole pose (m) | whole root (m) | FID | rec L1 | "
+                 "activation | perplexity |\n"
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+  out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.4f} | {:.4f} | {:.5f} | {:.5f} | "
+                              "{:.4f} | {:.4f} | {:.4f} | {} | {:.4f} | {:.1f}% ({}/{}) | {:.1f} |\n",
                               tokenizer->part().name, tokenizer->domain(),
                               tokenizer->options().two_stage ? "two-stage" : "single-stage",
                               tokenizer->options().quantizer.reinit.enabled ? ", re-init" : "", state.step,
-                              request.split, r.clips, r.frames, r.errors.mpjpe, r.errors.mpjve, r.errors.mpjae,
-                              r.whole.mpjpe, fid >= 0 ? fmt::format("{:.4f}", fid) : std::string("-"),
-                              r.reconstruction, 100.0 * r.usage.activation_rate, r.usage.active,
-                              tokenizer->codebook_size(), r.usage.perplexity);
+                              request.split, r.clips, r.frames, r.errors.mpjpe, r.split.pose, r.split.root,
+                              r.errors.mpjve, r.errors.mpjae, r.whole.mpjpe, r.whole_split.pose, r.whole_split.root,
+                              fid >= 0 ? fmt::format("{:.4f}", fid) : std::string("-"), r.reconstruction,
+                              100.0 * r.usage.activation_rate, r.usage.active, tokenizer->codebook_size(),
+                              r.usage.perplexity);
+  // The five joints with the largest tiled MPJPE: where a tokenizer loses most.
+  std::vector<size_t> order(r.joint_names.size());
+  for (size_t k = 0; k < order.size(); ++k) order[k] = k;
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return r.joint_mpjpe[a] > r.joint_mpjpe[b]; });
+  if (!order.empty()) {
+    out.markdown += "\nlargest joint errors (tiled MPJPE, m):";
+    for (size_t k = 0; k < std::min<size_t>(5, order.size()); ++k)
+      out.markdown += fmt::format(" {} {:.4f}{}", r.joint_names[order[k]], r.joint_mpjpe[order[k]],
+                                  k + 1 < std::min<size_t>(5, order.size()) ? "," : "");
+    out.markdown += "\n";
+  }
   if (!request.out_dir.empty()) {
     fs::make_directories(request.out_dir);
     const std::string png = fs::join(request.out_dir, "activation.png");
