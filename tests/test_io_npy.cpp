@@ -392,3 +392,21 @@ TEST_CASE("npz: an entry whose header claims more bytes than its data can hold i
   CHECK_THAT(error_of([&] { io::read_npz(p); }),
              Contains(p + ": a.npy: zip entry claims 2000000000 bytes from ") && Contains("(corrupt archive)"));
 }
+
+TEST_CASE("npz text entries: 0-d unicode arrays as numpy writes a str", "[npy][io]") {
+  test::TempDir dir("npz-text");
+  const std::string p = dir.file("t.npz");
+  io::write_npz(p, {{"x", torch::ones({2})}}, {{"gender", "neutral"}, {"empty", ""}, {"name", "Zo\xc3\xab \xe2\x82\xac"}});
+  const auto a = io::read_npz_arrays(p);
+  CHECK(a.at("gender").descr == "<U7");
+  CHECK(a.at("gender").strings == std::vector<std::string>{"neutral"});
+  CHECK(a.at("empty").descr == "<U1");
+  CHECK(a.at("empty").strings == std::vector<std::string>{""});
+  CHECK(a.at("name").descr == "<U5");
+  CHECK(a.at("name").strings == std::vector<std::string>{"Zo\xc3\xab \xe2\x82\xac"});
+  CHECK_THAT(test::error_of([&] { io::write_npz(dir.file("bad.npz"), {}, {{"g", "a\xff"}}); }),
+             Contains(dir.file("bad.npz") + ": g: text is not UTF-8 (byte 1)"));
+  CHECK_THAT(test::error_of([&] { io::write_npz(dir.file("bad.npz"), {{"g", torch::ones({1})}}, {{"g", "a"}}); }),
+             Contains("entry 'g' given as an array and as text"));
+  CHECK_FALSE(fs::exists(dir.file("bad.npz")));
+}

@@ -451,6 +451,34 @@ std::string encode_npy(const torch::Tensor& tensor) {
   return out + data;
 }
 
+std::string encode_npy_text(const std::string& utf8, const std::string& where) {
+  // UTF-8 -> code points (numpy's 'U' is UTF-32, one unit per code point).
+  std::vector<uint32_t> points;
+  for (size_t i = 0; i < utf8.size();) {
+    const auto b = static_cast<unsigned char>(utf8[i]);
+    const int extra = b < 0x80 ? 0 : (b & 0xE0) == 0xC0 ? 1 : (b & 0xF0) == 0xE0 ? 2 : (b & 0xF8) == 0xF0 ? 3 : -1;
+    if (extra < 0 || i + static_cast<size_t>(extra) >= utf8.size())
+      fail(where, "text is not UTF-8 (byte " + std::to_string(i) + ")");
+    uint32_t cp = extra == 0 ? b : b & (0x3F >> extra);
+    for (int k = 1; k <= extra; ++k) {
+      const auto c = static_cast<unsigned char>(utf8[i + k]);
+      if ((c & 0xC0) != 0x80) fail(where, "text is not UTF-8 (byte " + std::to_string(i + k) + ")");
+      cp = (cp << 6) | (c & 0x3F);
+    }
+    if (cp == 0 || cp > 0x10FFFF) fail(where, "text holds code point " + std::to_string(cp) + ", expected 1 to 0x10FFFF");
+    points.push_back(cp);
+    i += static_cast<size_t>(extra) + 1;
+  }
+  // numpy writes '<U1' for the empty string (one NUL unit).
+  const size_t units = std::max<size_t>(1, points.size());
+  std::string out = build_header("<U" + std::to_string(units), {});
+  for (size_t k = 0; k < units; ++k) {
+    const uint32_t cp = k < points.size() ? points[k] : 0;
+    for (int byte = 0; byte < 4; ++byte) out += static_cast<char>((cp >> (8 * byte)) & 0xFF);
+  }
+  return out;
+}
+
 NpyArray read_npy_array(const std::string& path) { return decode_npy(fs::read_file(path), path); }
 
 torch::Tensor read_npy(const std::string& path) {
@@ -530,8 +558,16 @@ std::map<std::string, std::vector<std::string>> read_npz_strings(const std::stri
   return out;
 }
 
-void write_npz(const std::string& path, const std::map<std::string, torch::Tensor>& arrays) {
-  if (arrays.empty()) {
+void write_npz(const std::string& path, const std::map<std::string, torch::Tensor>& arrays,
+               const std::map<std::string, std::string>& texts) {
+  // Every entry's .npy bytes first (nothing is created when one cannot be encoded).
+  std::map<std::string, std::string> entries;
+  for (const auto& kv : arrays) entries[kv.first] = encode_npy(kv.second);
+  for (const auto& kv : texts) {
+    if (arrays.count(kv.first)) fail(path, "entry '" + kv.first + "' given as an array and as text, expected one");
+    entries[kv.first] = encode_npy_text(kv.second, path + ": " + kv.first);
+  }
+  if (entries.empty()) {
     // libzip writes nothing for an archive without entries; numpy writes the bare end-of-directory record.
     std::string eocd("PK\x05\x06", 4);
     eocd.append(18, '\0');
@@ -544,12 +580,9 @@ void write_npz(const std::string& path, const std::map<std::string, torch::Tenso
   int code = 0;
   ZipPtr z(zip_open(tmp.c_str(), ZIP_CREATE | ZIP_TRUNCATE, &code));
   if (!z) fail(path, "cannot create archive: " + zip_open_error(code));
-  // libzip reads the sources at zip_close, so the encoded bytes must live until then.
-  std::vector<std::string> buffers;
-  buffers.reserve(arrays.size());
-  for (const auto& kv : arrays) {
-    buffers.push_back(encode_npy(kv.second));
-    const std::string& b = buffers.back();
+  // libzip reads the sources at zip_close, so the encoded bytes (in `entries`) must live until then.
+  for (const auto& kv : entries) {
+    const std::string& b = kv.second;
     zip_source_t* src = zip_source_buffer(z.get(), b.data(), b.size(), 0);
     if (!src) fail(path, std::string("cannot add entry '") + kv.first + "': " + zip_strerror(z.get()));
     const zip_int64_t idx = zip_file_add(z.get(), (kv.first + ".npy").c_str(), src, ZIP_FL_OVERWRITE | ZIP_FL_ENC_UTF_8);

@@ -59,6 +59,9 @@ struct NpyArray {
 NpyArray decode_npy(const std::string& bytes, const std::string& where);
 // Encode a tensor as .npy bytes (little-endian, C order). kBFloat16 is widened to f4; complex is refused.
 std::string encode_npy(const torch::Tensor& tensor);
+// Encode UTF-8 text as a 0-d unicode array ('<U' + its length in code points, UTF-32), as numpy saves a Python
+// str (np.savez(f, gender='neutral')); UserError naming `where` for bytes that are not UTF-8.
+std::string encode_npy_text(const std::string& utf8, const std::string& where);
 
 // Read a numeric .npy file; a text array is a UserError (use read_npy_array).
 torch::Tensor read_npy(const std::string& path);
@@ -75,8 +78,10 @@ std::map<std::string, std::vector<std::string>> read_npz_strings(const std::stri
 std::map<std::string, NpyArray> read_npz_arrays(const std::string& path);
 
 // Write numeric arrays as a deflated .npz, atomically (temporary name + rename). Keys get ".npy" appended.
-// Entries carry a fixed time (1980-01-01), so the same arrays give the same bytes.
-void write_npz(const std::string& path, const std::map<std::string, torch::Tensor>& arrays);
+// Entries carry a fixed time (1980-01-01), so the same arrays give the same bytes. `texts` are written as 0-d
+// unicode arrays (encode_npy_text); a key in both maps is an error.
+void write_npz(const std::string& path, const std::map<std::string, torch::Tensor>& arrays,
+               const std::map<std::string, std::string>& texts = {});
 
 // The entry `key` of an npz read from `path`; UserError naming the file, the key and the keys present.
 const torch::Tensor& require(const std::map<std::string, torch::Tensor>& arrays, const std::string& key,
