@@ -109,6 +109,13 @@ if(UDE2_BUILD_TESTS)
   target_precompile_headers(ude2-tests REUSE_FROM ude2)
   target_compile_definitions(ude2-tests PRIVATE
     UDE2_SOURCE_DIR="${CMAKE_SOURCE_DIR}" UDE2_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}")
+  # assimp, where installed, is the BVH client the tests compare ude2's files with (test_io_bvh.cpp); without it
+  # those tests skip with a warning.
+  find_package(assimp QUIET)
+  if(assimp_FOUND)
+    target_link_libraries(ude2-tests PRIVATE assimp::assimp)
+    target_compile_definitions(ude2-tests PRIVATE UDE2_HAVE_ASSIMP=1)
+  endif()
   # One CTest entry per test file, named after it: tests/test_io_bvh.cpp -> "io_bvh", which runs that file's
   # tests (Catch's file-name tag "#test_io_bvh") except the [slow] ones; a file with only [slow] tests has no
   # fast entry. Every [slow] test runs in the one "slow" entry. Each entry fails if it matches no test.
@@ -146,7 +153,7 @@ if(UDE2_BUILD_TESTS)
 endif()
 
 if(UDE2_BUILD_BENCH)
-  # assimp is only the comparison point of the BVH loading benchmark.
+  # assimp is the comparison point of the BVH loading benchmark.
   find_package(assimp QUIET)
   file(GLOB UDE2_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/bench/bench_*.cpp)
   foreach(src ${UDE2_BENCH_SOURCES})

@@ -4,12 +4,22 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <functional>
+#include <map>
+#include <sstream>
+
+#ifdef UDE2_HAVE_ASSIMP
+#include <assimp/Importer.hpp>
+#include <assimp/scene.h>
+#endif
 
 #include "core/error.h"
+#include "core/fs.h"
 #include "helpers.h"
 #include "io/bvh.h"
 #include "motion/fk.h"
 #include "motion/rotations.h"
+#include "synth/motion.h"
 
 using namespace ude2;
 using Catch::Matchers::Contains;
@@ -104,16 +114,17 @@ TEST_CASE("a small hand-written BVH (tabs, CRLF) parses and its FK equals hand-c
     CHECK(clip.skeleton.is_end_site(2));
     CHECK(!clip.joint_offsets.defined());
     CHECK_NOTHROW(clip.validate("small"));
-    // Frame 0: root = OFFSET + channels = (1, 2, 3); Chest 10 up, its End Site 5 more.
-    // Frame 1: root (11, 2, 3) turned 90 deg about z: Chest = root + Rz (0, 10, 0) = (1, 2, 3);
+    // The root's position channels replace its OFFSET (1, 2, 3), as assimp and Blender read them.
+    // Frame 0: root = channels = (0, 0, 0); Chest 10 up, its End Site 5 more.
+    // Frame 1: root (10, 0, 0) turned 90 deg about z: Chest = root + Rz (0, 10, 0) = (0, 0, 0);
     // Chest turned 90 deg about x: End Site = Chest + Rz Rx (0, 5, 0) = Chest + (0, 0, 5).
     auto p = joint_positions(clip);
-    auto expected = torch::tensor({1.0, 2.0, 3.0, 1.0, 12.0, 3.0, 1.0, 17.0, 3.0,  //
-                                   11.0, 2.0, 3.0, 1.0, 2.0, 3.0, 1.0, 2.0, 8.0},
+    auto expected = torch::tensor({0.0, 0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 15.0, 0.0,  //
+                                   10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.0},
                                   torch::kDouble)
                         .view({2, 3, 3});
     CHECK(max_abs(p, expected) < 1e-5);
-    CHECK(max_abs(clip.root_translation[1], torch::tensor({11.0, 2.0, 3.0})) < 1e-6);
+    CHECK(max_abs(clip.root_translation[1], torch::tensor({10.0, 0.0, 0.0})) < 1e-6);
   }
   // Without End Sites.
   const auto path = dir.write("small2.bvh", join(small_lines()));
@@ -153,10 +164,10 @@ TEST_CASE("non-root position channels: equal to OFFSET are constant, others per-
   auto moving = io::read_bvh(dir.write("moving.bvh", join(lines)));
   REQUIRE(moving.joint_offsets.defined());
   CHECK(moving.joint_offsets.sizes() == torch::IntArrayRef({2, 3, 3}));
-  auto p = joint_positions(moving);
-  CHECK(max_abs(p[1][1], torch::tensor({1.0, 22.0, 3.0})) < 1e-5);
-  CHECK(max_abs(p[1][2], torch::tensor({1.0, 27.0, 3.0})) < 1e-5);
-  CHECK(max_abs(p[0][2], torch::tensor({1.0, 17.0, 3.0})) < 1e-5);
+  auto p = joint_positions(moving);  // the root at its channels (0, 0, 0), not at its OFFSET (1, 2, 3)
+  CHECK(max_abs(p[1][1], torch::tensor({0.0, 20.0, 0.0})) < 1e-5);
+  CHECK(max_abs(p[1][2], torch::tensor({0.0, 25.0, 0.0})) < 1e-5);
+  CHECK(max_abs(p[0][2], torch::tensor({0.0, 15.0, 0.0})) < 1e-5);
 
   // Written back with 6 channels on Chest, and FK survives the round trip.
   const auto out = dir.file("moving_out.bvh");
@@ -477,4 +488,324 @@ TEST_CASE("Frames: counts that the file cannot hold are errors naming the line, 
   CHECK_THAT(with_frames("1e300", frame), Contains("f.bvh:12: Frames: 1e+300, expected a whole number from 0 to 1e15"));
   CHECK_THAT(with_frames("0", ""), Contains("f.bvh:12: Frames: 0, expected at least one frame of motion"));
   CHECK_THAT(with_frames("-2", frame), Contains("Frames: -2, expected a whole number"));
+}
+
+namespace {
+
+// Largest difference of the local rotation matrices of two clips, joints matched by name.
+double rotation_error(const MotionClip& a, const MotionClip& b) {
+  std::vector<int64_t> idx;
+  for (const auto& n : a.skeleton.joints) idx.push_back(b.skeleton.require(n));
+  const auto ra = axis_angle_to_matrix(a.rotations.to(torch::kDouble));
+  const auto rb = axis_angle_to_matrix(b.rotations.to(torch::kDouble).index_select(1, torch::tensor(idx)));
+  return max_abs(ra, rb);
+}
+
+// A synthetic-world clip (SMPL-X joints, metres) whose root OFFSET is not zero, so that a reader that adds the
+// root's OFFSET to its position channels shows.
+MotionClip synthetic_clip_with_root_offset() {
+  synth::Primitive walk, wave;
+  walk.action = synth::Action::walk;
+  walk.direction = synth::Direction::forward;
+  wave.action = synth::Action::wave;
+  wave.side = synth::Side::left;
+  auto clip = synth::generate_motion({walk, wave}, 11).clip;
+  clip.skeleton.offsets = clip.skeleton.offsets.clone();
+  clip.skeleton.offsets[0] = torch::tensor({0.05f, 0.9f, -0.02f});
+  return clip;
+}
+
+// `data` with each joint's channels as `order` lists them (a reordering, or a subset: a dropped channel's values
+// are dropped from every frame); the frame columns follow.
+io::BvhData with_channels(const io::BvhData& data,
+                          const std::function<std::vector<io::BvhChannel>(const io::BvhJoint&, size_t)>& order) {
+  io::BvhData out = data;
+  const auto starts = data.channel_starts();
+  std::vector<int64_t> columns;
+  for (size_t j = 0; j < data.joints.size(); ++j) {
+    if (data.joints[j].end_site) continue;
+    out.joints[j].channels = order(data.joints[j], j);
+    for (auto c : out.joints[j].channels) {
+      const auto& old = data.joints[j].channels;
+      columns.push_back(starts[j] + (std::find(old.begin(), old.end(), c) - old.begin()));
+    }
+  }
+  out.frames.clear();
+  const int64_t width = data.num_channels();
+  for (int64_t f = 0; f < data.num_frames; ++f)
+    for (auto c : columns) out.frames.push_back(data.frames[f * width + c]);
+  return out;
+}
+
+std::string replace_all(std::string s, const std::string& from, const std::string& to) {
+  for (size_t at = s.find(from); at != std::string::npos; at = s.find(from, at + to.size())) s.replace(at, from.size(), to);
+  return s;
+}
+
+#ifdef UDE2_HAVE_ASSIMP
+// What assimp's BVH importer makes of a file: every node's global position at every frame, its aiAnimation's
+// position and rotation keys evaluated per frame (a node without a channel keeps its transformation) and the node
+// transforms composed from the root; `error` is assimp's message when it refuses the file.
+struct AssimpMotion {
+  std::string error;
+  int64_t frames = 0;
+  double ticks_per_second = 0;
+  std::map<std::string, std::vector<std::array<double, 3>>> positions;  // node name -> frame -> xyz
+};
+
+AssimpMotion assimp_motion(const std::string& path) {
+  AssimpMotion m;
+  Assimp::Importer importer;  // one per file: assimp 5.2's BVH loader keeps a reused importer's previous skeleton
+  const aiScene* scene = importer.ReadFile(path, 0);
+  if (!scene || scene->mNumAnimations == 0) {
+    m.error = importer.GetErrorString();
+    if (m.error.empty()) m.error = "no animation";
+    return m;
+  }
+  const aiAnimation* anim = scene->mAnimations[0];
+  std::map<std::string, const aiNodeAnim*> channels;
+  for (unsigned c = 0; c < anim->mNumChannels; ++c) channels[anim->mChannels[c]->mNodeName.C_Str()] = anim->mChannels[c];
+  m.frames = std::llround(anim->mDuration) + 1;
+  m.ticks_per_second = anim->mTicksPerSecond;
+  // The nodes parents first, each with its parent's slot and its animation channel (or none).
+  struct Slot {
+    const aiNode* node;
+    int64_t parent;
+    const aiNodeAnim* channel;
+    std::vector<std::array<double, 3>>* out;
+  };
+  std::vector<Slot> slots;
+  std::vector<std::pair<const aiNode*, int64_t>> stack{{scene->mRootNode, -1}};
+  while (!stack.empty()) {
+    const auto [node, parent] = stack.back();
+    stack.pop_back();
+    const auto it = channels.find(node->mName.C_Str());
+    slots.push_back({node, parent, it == channels.end() ? nullptr : it->second, &m.positions[node->mName.C_Str()]});
+    for (unsigned c = 0; c < node->mNumChildren; ++c)
+      stack.emplace_back(node->mChildren[c], static_cast<int64_t>(slots.size()) - 1);
+  }
+  // The key at `frame` (a track of one key holds still); assimp keys BVH frame k at time k.
+  const auto key_at = [](const auto* keys, unsigned n, int64_t frame) -> const auto& {
+    if (frame < n && std::llround(keys[frame].mTime) == frame) return keys[frame];
+    for (unsigned k = 0; k < n; ++k)
+      if (std::llround(keys[k].mTime) == frame) return keys[k];
+    return keys[n - 1];
+  };
+  std::vector<aiMatrix4x4> global(slots.size());
+  for (int64_t f = 0; f < m.frames; ++f) {
+    for (size_t k = 0; k < slots.size(); ++k) {
+      const auto& s = slots[k];
+      aiMatrix4x4 local = s.node->mTransformation;
+      if (s.channel)
+        local = aiMatrix4x4(aiVector3D(1, 1, 1), key_at(s.channel->mRotationKeys, s.channel->mNumRotationKeys, f).mValue,
+                            key_at(s.channel->mPositionKeys, s.channel->mNumPositionKeys, f).mValue);
+      global[k] = s.parent < 0 ? local : global[s.parent] * local;
+      s.out->push_back({global[k].a4, global[k].b4, global[k].c4});
+    }
+  }
+  return m;
+}
+
+// Largest coordinate difference between assimp's global joint positions for `path` and ude2's FK of `clip`,
+// relative to the clip's body height (the body's largest extent along an axis in any frame). Joints by name; an
+// End Site "<parent>_end" is assimp's "EndSite_<parent>".
+double assimp_vs_fk(const std::string& path, const MotionClip& clip) {
+  const auto m = assimp_motion(path);
+  INFO(path << ": " << m.error);
+  REQUIRE(m.error.empty());
+  REQUIRE(m.frames == clip.num_frames());
+  CHECK(m.ticks_per_second == Approx(clip.fps).epsilon(1e-5));
+  const auto fk = joint_positions(clip).to(torch::kDouble).contiguous();
+  const double height = (fk.amax(1) - fk.amin(1)).max().item<double>();  // the body's largest extent in any frame
+  const double* p = fk.data_ptr<double>();
+  const int64_t nj = clip.skeleton.num_joints();
+  double worst = 0;
+  for (int64_t j = 0; j < nj; ++j) {
+    const auto& name = clip.skeleton.joints[j];
+    std::string node = name;
+    if (clip.skeleton.is_end_site(j)) node = "EndSite_" + clip.skeleton.joints[clip.skeleton.parents[j]];
+    const auto it = m.positions.find(node);
+    INFO("joint " << name << " (assimp node " << node << ")");
+    REQUIRE(it != m.positions.end());
+    for (int64_t f = 0; f < clip.num_frames(); ++f)
+      for (int a = 0; a < 3; ++a) worst = std::max(worst, std::abs(it->second[f][a] - p[(f * nj + j) * 3 + a]));
+  }
+  return worst / height;
+}
+#endif
+
+}  // namespace
+
+TEST_CASE("BVH variants that assimp and Blender read load as the canonical file", "[io][bvh]") {
+  test::TempDir dir("bvh-variants");
+  const auto clip = synthetic_clip_with_root_offset();
+  io::write_bvh(dir.file("canonical.bvh"), clip);
+  const std::string text = fs::read_file(dir.file("canonical.bvh"));
+  const auto canonical = io::read_bvh(dir.file("canonical.bvh"));
+  const auto data = io::parse_bvh(text, "canonical.bvh");
+  const std::string frame_time = text.substr(text.find("Frame Time:"), text.find('\n', text.find("Frame Time:")) -
+                                                                            text.find("Frame Time:"));
+  const std::string time_value = frame_time.substr(std::string("Frame Time: ").size());
+  const std::string frames_line = "Frames: " + std::to_string(clip.num_frames());
+
+  struct Variant {
+    std::string name, text;
+    bool assimp;  // whether assimp 5.2's importer takes it (checked below when built with assimp)
+  };
+  std::vector<Variant> variants;
+  variants.push_back({"crlf", replace_all(text, "\n", "\r\n"), true});
+  variants.push_back({"cr", replace_all(text, "\n", "\r"), true});
+  variants.push_back({"tabs", replace_all(text, " ", "\t"), true});
+  variants.push_back({"spaces", replace_all(text, "\t", "    "), true});
+  {
+    std::string mixed, line;
+    std::stringstream lines(text);
+    for (int k = 0; std::getline(lines, line); ++k)
+      mixed += (k % 2 ? replace_all(line, " ", " \t ") : replace_all(line, "\t", "  ")) + "\n";
+    variants.push_back({"mixed", mixed, true});
+  }
+  variants.push_back({"no_final_newline", text.substr(0, text.size() - 1), true});
+  variants.push_back({"frame_time_glued", replace_all(text, frame_time, "Frame Time:" + time_value), false});
+  variants.push_back({"frame_time_spaced", replace_all(text, frame_time, "Frame   Time:   " + time_value + "  "), true});
+  variants.push_back({"frame_time_tabs", replace_all(text, frame_time, "Frame\tTime:\t" + time_value), true});
+  variants.push_back({"frames_glued", replace_all(text, frames_line, "Frames:" + std::to_string(clip.num_frames())),
+                      false});
+  const auto is_position = [](io::BvhChannel c) { return static_cast<int>(c) < 3; };
+  // Rotations before positions, and positions between rotations, on every joint with both.
+  variants.push_back({"rotations_first", io::format_bvh(with_channels(data, [&](const io::BvhJoint& j, size_t) {
+                        std::vector<io::BvhChannel> c;
+                        for (auto ch : j.channels) if (!is_position(ch)) c.push_back(ch);
+                        for (auto ch : j.channels) if (is_position(ch)) c.push_back(ch);
+                        return c;
+                      })), true});
+  variants.push_back({"interleaved", io::format_bvh(with_channels(data, [&](const io::BvhJoint& j, size_t) {
+                        if (j.channels.size() != 6) return j.channels;
+                        return std::vector<io::BvhChannel>{j.channels[3], j.channels[0], j.channels[4],
+                                                           j.channels[1], j.channels[5], j.channels[2]};
+                      })), true});
+  // Other rotation orders (the same rotations as other Euler angles), XYZ with the positions after them.
+  for (const char* order : {"XYZ", "YZX", "ZYX", "XZY"}) {
+    io::BvhWriteOptions w;
+    w.rotation_order = order;
+    auto d = io::clip_to_bvh(clip, w);
+    if (std::string(order) == "XYZ")
+      d = with_channels(d, [&](const io::BvhJoint& j, size_t) {
+        std::vector<io::BvhChannel> c;
+        for (auto ch : j.channels) if (!is_position(ch)) c.push_back(ch);
+        for (auto ch : j.channels) if (is_position(ch)) c.push_back(ch);
+        return c;
+      });
+    variants.push_back({std::string("order_") + order, io::format_bvh(d), true});
+  }
+
+  const auto fk_error = [](const MotionClip& a, const MotionClip& b) {
+    auto pa = joint_positions(a);
+    auto pb = positions_by_name(b, a.skeleton.joints);
+    const double size = (std::get<0>(pa.amax(1).max(0)) - std::get<0>(pa.amin(1).min(0))).max().item<double>();
+    return max_abs(pa, pb) / size;
+  };
+  for (const auto& v : variants) {
+    INFO(v.name);
+    const std::string path = dir.write(v.name + ".bvh", v.text);
+    const auto got = io::read_bvh(path);
+    CHECK(got.num_frames() == canonical.num_frames());
+    CHECK(got.fps == canonical.fps);
+    CHECK(fk_error(canonical, got) < 1e-5);
+    CHECK(rotation_error(canonical, got) < 1e-5);
+    CHECK(max_abs(got.root_translation, canonical.root_translation) < 1e-5);
+#ifdef UDE2_HAVE_ASSIMP
+    const auto m = assimp_motion(path);
+    INFO("assimp: " << (m.error.empty() ? "loads" : m.error));
+    CHECK(m.error.empty() == v.assimp);
+#endif
+  }
+#ifndef UDE2_HAVE_ASSIMP
+  WARN("what assimp accepts of each variant is not checked: built without assimp (libassimp-dev)");
+#endif
+
+  // Rotation-only joints, the root included: a root that never moves from its OFFSET needs no position channels.
+  auto still = clip;
+  still.root_translation = still.skeleton.offsets[0].expand({clip.num_frames(), 3}).clone();
+  io::write_bvh(dir.file("still.bvh"), still);
+  const auto still_data = io::read_bvh_data(dir.file("still.bvh"));
+  REQUIRE(still_data.joints[0].channels.size() == 6);
+  const auto rotation_only = with_channels(still_data, [&](const io::BvhJoint& j, size_t) {
+    std::vector<io::BvhChannel> c;
+    for (auto ch : j.channels) if (!is_position(ch)) c.push_back(ch);
+    return c;
+  });
+  const std::string path = dir.file("rotation_only.bvh");
+  io::write_bvh_data(path, rotation_only);
+  const auto got = io::read_bvh(path);
+  CHECK(io::read_bvh_data(path).joints[0].channels.size() == 3);
+  CHECK(fk_error(io::read_bvh(dir.file("still.bvh")), got) < 1e-5);
+  CHECK(rotation_error(io::read_bvh(dir.file("still.bvh")), got) < 1e-5);
+#ifdef UDE2_HAVE_ASSIMP
+  CHECK(assimp_vs_fk(path, got) < 1e-4);
+#endif
+}
+
+TEST_CASE("BVH variants the clients disagree on are one-line errors naming the file, the line and what was expected",
+          "[io][bvh][errors]") {
+  test::TempDir dir("bvh-variant-errors");
+  auto lines = small_lines();
+  // A frame over two lines: assimp reads values as a stream of words, Blender's reader one frame per line.
+  auto split = lines;
+  split[19] = "10 0 0 90 0";
+  split.push_back("0 90 0 0");
+  auto p = dir.write("split.bvh", join(split));
+  CHECK(test::error_of([&] { io::read_bvh(p); }) == p + ":20: frame 2 has 5 values, expected 9");
+  // Lower-case channel names: Blender lower-cases them, assimp refuses them.
+  auto lower = lines;
+  lower[8] = "\t\tCHANNELS 3 xrotation Yrotation Zrotation";
+  p = dir.write("lower.bvh", join(lower));
+  CHECK(test::error_of([&] { io::read_bvh(p); }) ==
+        p + ":9: unknown channel 'xrotation' in joint 'Chest', expected one of Xposition Yposition Zposition "
+            "Xrotation Yrotation Zrotation");
+  auto glued = lines;
+  glued[17] = "Frame Time:fast";
+  p = dir.write("glued.bvh", join(glued));
+  CHECK(test::error_of([&] { io::read_bvh(p); }) == p + ":18: Frame Time is 'fast', expected a number");
+  glued[17] = "Frame Times: 0.5";
+  p = dir.write("glued2.bvh", join(glued));
+  CHECK(test::error_of([&] { io::read_bvh(p); }) == p + ":18: found 'Times:' after 'Frame', expected 'Time:'");
+}
+
+TEST_CASE("assimp reads ude2's BVH as ude2 does: global joint positions to 1e-4 of the body height", "[io][bvh]") {
+#ifndef UDE2_HAVE_ASSIMP
+  WARN("assimp comparison skipped: ude2 was built without assimp (CMake found no libassimp-dev)");
+#else
+  test::TempDir dir("bvh-assimp");
+  // A synthetic-world clip with a root OFFSET, as ude2 writes it.
+  const auto clip = synthetic_clip_with_root_offset();
+  io::write_bvh(dir.file("synthetic.bvh"), clip);
+  const double synthetic = assimp_vs_fk(dir.file("synthetic.bvh"), clip);
+  WARN("assimp vs ude2 FK, synthetic-world clip written by ude2: max error " << synthetic << " of the body height");
+  CHECK(synthetic < 1e-4);
+  CHECK(assimp_vs_fk(dir.file("synthetic.bvh"), io::read_bvh(dir.file("synthetic.bvh"))) < 1e-4);
+  // The hand-written file (root OFFSET 1 2 3 with position channels, an End Site) and ude2's rewrite of it.
+  const auto small = dir.write("small.bvh", join(small_lines()));
+  CHECK(assimp_vs_fk(small, io::read_bvh(small)) < 1e-6);
+  io::write_bvh(dir.file("small_out.bvh"), io::read_bvh(small));
+  CHECK(assimp_vs_fk(dir.file("small_out.bvh"), io::read_bvh(small)) < 1e-6);
+
+  const auto data = test::shared_data();
+  if (data.empty()) {
+    WARN("assimp comparison of real clips skipped: ../shared/data absent");
+    return;
+  }
+  // Real clips: Bandai-Namco (6 channels on every joint, the Hips walking in their position channels) and CMU
+  // (root 6, others 3, CMU units): the original file and ude2's output of it.
+  for (const auto& original : {bandai_files(data).front(), data + "/bvh/01_01.bvh"}) {
+    const auto read = io::read_bvh(original);
+    const double in = assimp_vs_fk(original, read);
+    const std::string out = dir.file(stdfs::path(original).filename().string());
+    io::write_bvh(out, read);
+    const double rewritten = assimp_vs_fk(out, read);
+    WARN("assimp vs ude2 FK, " << original << ": max error " << in << " of the body height as read, " << rewritten
+                               << " as ude2 writes it");
+    CHECK(in < 1e-4);
+    CHECK(rewritten < 1e-4);
+  }
+#endif
 }

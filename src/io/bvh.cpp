@@ -72,6 +72,20 @@ class Parser {
     return v;
   }
 
+  // `word` and then a number, as one token or two ("Frames: 2" and "Frames:2", "Time:0.033"): assimp wants
+  // them apart, Blender's reader splits words on white space too; taking both costs nothing.
+  double keyword_number(std::string_view word, const std::string& context, const std::string& what) {
+    const auto t = token();
+    if (t == word) return number(what);
+    double v = 0;
+    if (t.size() > word.size() && t.substr(0, word.size()) == word) {
+      if (!parse_double(t.substr(word.size()), v))
+        fail(token_line_, what + " is " + quote(std::string(t.substr(word.size()))) + ", expected a number");
+      return v;
+    }
+    fail(token_line_, found(t) + " " + context + ", expected " + quote(std::string(word)));
+  }
+
   static std::string found(std::string_view t) {
     return t.empty() ? std::string("end of file") : "found " + quote(std::string(t));
   }
@@ -280,7 +294,17 @@ std::string rotation_order(const BvhJoint& joint) {
   return order;
 }
 
-BvhData parse_bvh(const std::string& text, const std::string& path) {
+BvhData parse_bvh(const std::string& file_text, const std::string& path) {
+  // Classic Mac line ends (a lone CR) are line ends to assimp (any white space) and Blender (it splits on CR when
+  // the file has no LF): read them as LF, so that frames stay one per line and errors name the right line.
+  std::string lf_text;
+  const size_t cr = file_text.find('\r');
+  const bool lone_cr = cr != std::string::npos && file_text.find("\r\n") == std::string::npos;
+  if (lone_cr) {
+    lf_text = file_text;
+    std::replace(lf_text.begin(), lf_text.end(), '\r', '\n');
+  }
+  const std::string& text = lone_cr ? lf_text : file_text;
   Parser p(text, path);
   BvhData data;
   p.expect("HIERARCHY", "at the start of the file");
@@ -297,14 +321,12 @@ BvhData parse_bvh(const std::string& text, const std::string& path) {
   if (t != "MOTION")
     p.fail(p.token_line(), (t.empty() ? std::string("truncated file: end of file") : Parser::found(t)) +
                                " after the hierarchy, expected 'MOTION'");
-  p.expect("Frames:", "in the MOTION header");
-  const double frames = p.number("Frames");
+  const double frames = p.keyword_number("Frames:", "in the MOTION header", "Frames");
   const int64_t frames_line = p.token_line();
   if (!(frames >= 0) || frames != std::floor(frames) || frames > 1e15)
     p.fail(frames_line, "Frames: " + fmt::format("{:g}", frames) + ", expected a whole number from 0 to 1e15");
   p.expect("Frame", "after Frames");
-  p.expect("Time:", "after 'Frame'");
-  data.frame_time = p.number("Frame Time");
+  data.frame_time = p.keyword_number("Time:", "after 'Frame'", "Frame Time");
   if (!(data.frame_time > 0) || !std::isfinite(data.frame_time))
     p.fail(p.token_line(), "Frame Time " + std::to_string(data.frame_time) + ", expected seconds > 0");
   p.end_line();
@@ -481,9 +503,9 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
   }
 
   // Frame by frame as plain loops (a few tensor ops per joint and frame cost ten times the parse): local rotation
-  // matrices from the angles (radians), their axis-angle, the root translation (position channels + the root's
-  // OFFSET) and, with non-root position channels, per-frame local offsets (a channel replaces the OFFSET component
-  // it names). All in double, as the tensor form of the same formulas was.
+  // matrices from the angles (radians), their axis-angle, the root translation and, with non-root position
+  // channels, per-frame local offsets (for the root and every other joint a position channel replaces the OFFSET
+  // component it names). All in double, as the tensor form of the same formulas was.
   auto rotmats = torch::empty({t, nj, 3, 3}, torch::kDouble);
   auto axis_angles = torch::empty({t, nj, 3}, torch::kDouble);
   auto root_translation = torch::empty({t, 3}, torch::kDouble);
@@ -512,7 +534,7 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
               lo[(f * nj + k) * 3 + a] = k > 0 && jc.pos[a] >= 0 ? row[jc.pos[a]] : off[k * 3 + a];
           }
         }
-        for (int a = 0; a < 3; ++a) root[f * 3 + a] = value(columns[0].pos[a]) + off[a];
+        for (int a = 0; a < 3; ++a) root[f * 3 + a] = columns[0].pos[a] >= 0 ? row[columns[0].pos[a]] : off[a];
       }
     });
   }
@@ -646,7 +668,7 @@ BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options) {
     auto euler = matrix_to_euler(axis_angle_to_matrix(clip.rotations.to(torch::kDouble)), order) * (180.0 / kPi);
     auto positions = clip.joint_offsets.defined() ? clip.joint_offsets.to(torch::kDouble).clone()
                                                   : offsets64.expand({t, nj, 3}).clone();
-    positions.select(1, 0).copy_(clip.root_translation.to(torch::kDouble) - offsets64[0]);
+    positions.select(1, 0).copy_(clip.root_translation.to(torch::kDouble));
     auto src = torch::cat({positions.reshape({t, nj * 3}), euler.reshape({t, nj * 3})}, 1);
     auto rows = src.index_select(1, torch::tensor(cols, torch::kLong)).contiguous();
     data.frames.assign(rows.data_ptr<double>(), rows.data_ptr<double>() + rows.numel());

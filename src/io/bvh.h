@@ -3,12 +3,19 @@
 // Conventions (what the conversion decides; see bvh.cpp for the why):
 // - Rotation channels are intrinsic Euler angles in degrees in the listed order: "Zrotation Xrotation
 //   Yrotation" means R = Rz * Rx * Ry acting on column vectors (euler_to_matrix with order "ZXY").
-// - Root: position = OFFSET + position channels (the usual BVH reading; OFFSET is usually 0). The clip's
-//   root_translation is that sum, and forward_kinematics does not add the root offset again. The writer writes
-//   the skeleton's root offset and root_translation - offset as the channels.
-// - Non-root position channels replace the OFFSET for that frame (BVH exporters write OFFSET there for a still
-//   bone). When every one of them equals its OFFSET within options.offset_tolerance, the clip keeps only the
-//   rest offsets; otherwise MotionClip::joint_offsets holds [T, J, 3] local offsets for every joint.
+// - Position channels replace the OFFSET component they name for that frame, on the root as on every other joint:
+//   assimp, Blender (whose exporter writes the rest position as the root's OFFSET and the absolute position as its
+//   channels) and the motion-learning readers take the root's channels as its position. The clip's
+//   root_translation is the root's position (OFFSET where it has no position channel), and forward_kinematics does
+//   not add the root offset again. The writer writes the skeleton's root offset and root_translation as the
+//   channels.
+// - Below the root, BVH exporters write OFFSET into the position channels of a still bone. When every non-root
+//   position channel equals its OFFSET within options.offset_tolerance, the clip keeps only the rest offsets;
+//   otherwise MotionClip::joint_offsets holds [T, J, 3] local offsets for every joint.
+// - Accepted as the clients accept them: LF, CRLF or CR line ends, tabs and spaces in any mix, no final newline,
+//   "Frames:2" and "Frame Time:0.033" as well as the spaced forms, channels in any order, 0 to 6 channels per
+//   joint (absent rotation axes read 0), frame lines past Frames: (ignored with a warning). Still refused, each
+//   with "PATH:LINE: what, expected ...": a frame split over several lines, lower-case keywords or channels.
 // - End Sites become leaf joints named "<parent>_end" with zero rotation, flagged in Skeleton::end_sites so the
 //   writer writes them back as End Site (BvhReadOptions::keep_end_sites = false drops them).
 // - Units: metres_per_unit is guessed from the body size unless given: the largest extent along any axis of
