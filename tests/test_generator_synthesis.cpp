@@ -19,8 +19,10 @@
 #include "io/audio.h"
 #include "helpers.h"
 #include "io/bvh.h"
+#include "io/motion_file.h"
 #include "render/video.h"
 #include "io/npy.h"
+#include "motion/fk.h"
 #include "motion/parts.h"
 #include "motion/rotations.h"
 #include "motion/skeleton.h"
@@ -377,21 +379,26 @@ TEST_CASE("sampling options from a checkpoint's sample section; output files", "
 
   CHECK(numbered_paths("out/a.bvh", 1) == std::vector<std::string>{"out/a.bvh"});
   CHECK(numbered_paths("out.d/a.bvh", 2) == std::vector<std::string>{"out.d/a_000.bvh", "out.d/a_001.bvh"});
+  CHECK(numbered_paths("out/a.smplx.npz", 2) == std::vector<std::string>{"out/a_000.smplx.npz", "out/a_001.smplx.npz"});
   CHECK(motion_format("x/y.NPZ") == "npz");
+  CHECK(motion_format("x/y.smplx.npz") == "smplx");
   CHECK_THAT(test::error_of([] { motion_format("x/y.fbx"); }),
-             Contains("--out x/y.fbx: unknown extension '.fbx' (expected .bvh or .npz)"));
+             Contains("--out x/y.fbx: unknown extension '.fbx' (expected .bvh, .npz or .smplx.npz)"));
 
   test::TempDir dir("synthesis_outputs");
   const auto clip = test::random_clip(smplx55(), 24, 4);
+  // The one motion npz layout (io::write_motion_npz) with the FK joints; no quaternion copy (nothing read it).
   write_motion(dir.file("m.npz"), clip);
   const auto npz = io::read_npz(dir.file("m.npz"));
-  CHECK(torch::allclose(npz.at("rotations_axis_angle"), clip.rotations));
-  CHECK(torch::allclose(npz.at("root_translation"), clip.root_translation));
-  CHECK(npz.at("rotations_quaternion").sizes() == torch::IntArrayRef({24, 55, 4}));
-  CHECK(torch::allclose(quaternion_to_axis_angle(npz.at("rotations_quaternion")),
-                        quaternion_to_axis_angle(axis_angle_to_quaternion(clip.rotations)), 1e-5, 1e-5));
+  CHECK(torch::equal(npz.at("poses"), clip.rotations.reshape({24, 165})));
+  CHECK(torch::equal(npz.at("trans"), clip.root_translation));
+  CHECK(npz.count("rotations_quaternion") == 0);
   CHECK(torch::allclose(npz.at("joints"), joint_positions(clip), 1e-5, 1e-5));
   CHECK(npz.at("parents").size(0) == 55);
+  CHECK(npz.at("offsets").sizes() == torch::IntArrayRef({55, 3}));
+  const auto read = io::read_motion(dir.file("m.npz"));
+  CHECK(torch::equal(read.rotations, clip.rotations));
+  CHECK(read.skeleton.joints == clip.skeleton.joints);
   write_motion(dir.file("m.bvh"), clip);
   const auto back = io::read_bvh(dir.file("m.bvh"));
   CHECK(back.num_frames() == 24);
@@ -400,6 +407,19 @@ TEST_CASE("sampling options from a checkpoint's sample section; output files", "
   std::vector<int64_t> order;
   for (const auto& name : clip.skeleton.joints) order.push_back(back.skeleton.require(name));
   CHECK(torch::allclose(joint_positions(back).index_select(1, torch::tensor(order)), joint_positions(clip), 1e-3, 1e-3));
+
+  // SMPL-X output is checked against the tokenizers' skeleton before anything is generated.
+  tokenizers::TokenizerSet smpl_set;
+  const auto smpl_parts = default_parts(smpl24());
+  smpl_set.add(std::make_unique<tokenizers::Tokenizer>(smpl_parts.front(), "text", smpl24(), 30.0, tiny_vqvae()));
+  SynthesisModel smpl_model;
+  smpl_model.tokenizers = &smpl_set;
+  CHECK_NOTHROW(check_output(smpl_model, "text", "walk.npz"));
+  CHECK_NOTHROW(check_output(smpl_model, "text", "-"));
+  CHECK_THAT(test::error_of([&] { check_output(smpl_model, "text", "walk.smplx.npz"); }),
+             Contains("--out walk.smplx.npz: skeleton 'smpl24' is not SMPL-X (no joint 'jaw')"));
+  World world;
+  CHECK_NOTHROW(check_output(world.model, "speech", "talk.smplx.npz"));
 }
 
 namespace {
@@ -459,7 +479,7 @@ TEST_CASE("ude2-generate: a missing file, an unknown extension or another kind o
     CHECK_FALSE(fs::exists(dir.file("bad.bvh")));
   };
   fails("--speech " + dir.file("nope.wav") + " --out " + dir.file("bad.bvh"), "nope.wav: no such file");
-  fails("--text walk --out " + dir.file("bad.fbx"), "unknown extension '.fbx' (expected .bvh or .npz)");
+  fails("--text walk --out " + dir.file("bad.fbx"), "unknown extension '.fbx' (expected .bvh, .npz or .smplx.npz)");
   fails("--text walk --out " + dir.file("bad.bvh"), "vq: a checkpoint of model kind 'vqvae', not a generator");
   fails("--text walk --out " + dir.file("bad.bvh") + " --render " + dir.file("bad.gif"),
         "bad.gif: expected a .mp4 (video) or .png (pose strip) file");
@@ -508,7 +528,8 @@ TEST_CASE("ude2-generate: BVH, npz and PNG from speech and text; a bad speaker o
   REQUIRE(r.status == 0);
   const auto npz = io::read_npz(dir.file("walk.npz"));
   CHECK(npz.at("joints").size(0) == 60);
-  CHECK(npz.count("rotations_quaternion") == 1);
+  CHECK(npz.at("poses").size(0) == 60);
+  CHECK(io::read_motion(dir.file("walk.npz")).num_frames() == 60);
 
   const auto fails = [&](const std::string& args, const std::string& message) {
     const auto f = test::run_command(gen + " " + args);
@@ -519,6 +540,57 @@ TEST_CASE("ude2-generate: BVH, npz and PNG from speech and text; a bad speaker o
   };
   fails("--speech " + dir.file("talk.wav") + " --speaker 7 --out " + dir.file("bad.bvh"),
         "error: --speaker 7: the generator was trained with 3 speakers (ids 0..2)");
+}
+
+TEST_CASE("ude2-generate F.npz, then ude2-data convert F.npz F.bvh: the BVH ude2-generate writes for the seed",
+          "[synthesis][io]") {
+  test::TempDir dir("generate_convert");
+  World world;
+  const std::string ckpt = write_checkpoint(dir, world);
+  io::write_wav(dir.file("talk.wav"), speech(2.0).waveform, 16000);
+  const std::string gen = test::program("ude2-generate") + " --threads 1 --checkpoint " + ckpt + " --speech " +
+                          dir.file("talk.wav") + " --seed 7 --out ";
+  for (const std::string ext : {".bvh", ".npz", ".smplx.npz"}) {
+    const auto r = test::run_command(gen + dir.file("talk" + ext));
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+  }
+  const auto r = test::run_command(test::program("ude2-data") + " convert " + dir.file("talk.npz") + " " +
+                                   dir.file("converted.bvh"));
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  const auto direct = io::read_bvh(dir.file("talk.bvh"));
+  REQUIRE(direct.num_frames() == 60);
+  const auto from_npz = io::read_bvh(dir.file("converted.bvh"));
+  const auto npz = io::read_motion(dir.file("talk.npz"));
+  const auto smplx = io::read_motion(dir.file("talk.smplx.npz"));
+  // Joints by name: each file has its own order (BVH depth-first, npz and SMPL-X the skeleton's).
+  const auto index_in = [&](const MotionClip& c) {
+    std::vector<int64_t> idx;
+    for (const auto& name : direct.skeleton.joints) idx.push_back(c.skeleton.require(name));
+    return torch::tensor(idx);
+  };
+  const auto rot = [&](const MotionClip& c) {
+    return axis_angle_to_matrix(c.rotations.to(torch::kDouble)).index_select(1, index_in(c));
+  };
+  const auto direct_pos = joint_positions(direct).to(torch::kDouble);
+  const double position_error =
+      (joint_positions(from_npz).to(torch::kDouble).index_select(1, index_in(from_npz)) - direct_pos).abs().max().item<double>();
+  const double rotation_error = (rot(from_npz) - rot(direct)).abs().max().item<double>();
+  const bool same_bytes = fs::read_file(dir.file("talk.bvh")) == fs::read_file(dir.file("converted.bvh"));
+  WARN("ude2-generate .npz -> ude2-data convert -> .bvh vs ude2-generate .bvh: FK max error " << position_error
+       << " m, rotation matrices " << rotation_error << "; the files are " << (same_bytes ? "byte-identical" : "different bytes"));
+  CHECK(position_error < 1e-5);
+  CHECK(rotation_error < 1e-5);
+  CHECK(same_bytes);  // the clip in the npz is the clip generated: the same float32 values, the same text
+  CHECK(torch::allclose(direct.root_translation, from_npz.root_translation, 0, 1e-5));
+  // The FK joints ude2-generate stores are the clip's.
+  const auto joints = io::read_npz(dir.file("talk.npz")).at("joints").to(torch::kDouble);
+  CHECK((joints.index_select(1, index_in(npz)) - direct_pos).abs().max().item<double>() < 1e-5);
+  // SMPL-X holds the rotations and the root (its body is the smplx55 preset's, not the generator's).
+  CHECK(smplx.skeleton.name == "smplx55");
+  CHECK((rot(smplx) - rot(direct)).abs().max().item<double>() < 1e-5);
+  CHECK(torch::allclose(direct.root_translation, smplx.root_translation, 0, 1e-5));
 }
 
 TEST_CASE("streaming: audio in pieces of any size gives the offline clip of the same windows, frame for frame",
@@ -611,6 +683,8 @@ TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline 
   CHECK(fs::exists(dir.file("chunks/c_00000.npz")));
   CHECK(fs::exists(dir.file("chunks/c_00005.npz")));
   CHECK_FALSE(fs::exists(dir.file("chunks/c_00006.npz")));  // 23 tokens: 5 x 4 + 3
+  // Each chunk is in the one motion npz layout (FILE.smplx.npz numbers FILE_00000.smplx.npz, ... the same way).
+  CHECK(io::read_motion(dir.file("chunks/c_00000.npz")).skeleton.index_of("left_index1") >= 0);
   io::write_wav(dir.file("cd.wav"), speech(1.0).waveform, 44100);
   const auto fails = [&](const std::string& args, const std::string& message) {
     const auto f = test::run_command(gen + " " + args + " 2>&1");

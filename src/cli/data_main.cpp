@@ -42,14 +42,18 @@ int main(int argc, char** argv) {
   std::vector<std::string> info_files;
   info->add_option("files", info_files, "files to describe")->required();
 
-  auto* convert = app.add_subcommand("convert", "convert motion between BVH and npz");
+  auto* convert = app.add_subcommand("convert", "convert motion between BVH, ude2's motion npz and SMPL-X npz");
   std::string in, out, skeleton;
   bool joints = false;
   double fps = 0;
-  convert->add_option("input", in, "input motion (.bvh, or .npz written by ude2 / AMASS-like)")->required();
-  convert->add_option("output", out, "output motion (.bvh or .npz)")->required();
-  convert->add_flag("--joints", joints, "npz output: also store FK joint positions [T, J, 3] as 'joints'");
-  convert->add_option("--skeleton", skeleton, "skeleton preset for AMASS-like npz input without one (smpl24, smplx55)");
+  convert->add_option("input", in, "input motion, by content: BVH, ude2's npz, SMPL-X / AMASS npz, AIST++ pickle")
+      ->required();
+  convert->add_option("output", out, "output motion, by name: F.bvh, F.npz (ude2's motion npz) or F.smplx.npz "
+                                     "(SMPL-X in the BEAT2 / AMASS layout, y-up; smplx55 joints only)")
+      ->required();
+  convert->add_flag("--joints", joints, "F.npz output: also store FK joint positions [T, J, 3] as 'joints'");
+  convert->add_option("--skeleton", skeleton, "skeleton preset of an npz input without one (smpl24, smplx55): AMASS-like "
+                                              "poses (165 columns default to smplx55) or ude2-generate's old layout");
   convert->add_option("--fps", fps, "resample to this frame rate");
 
   auto* synth = app.add_subcommand("synth", "generate the synthetic world: paired text, music and speech motion data");

@@ -67,7 +67,8 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--num", a.num, "samples per condition (N > 1 writes FILE_000.ext, FILE_001.ext, ...)")
       ->check(CLI::Range(int64_t{1}, int64_t{1000}));
   app.add_option("--seed", a.seed, "sampling seed (same seed, same motion)")->check(CLI::NonNegativeNumber);
-  app.add_option("--out", a.out, "output file: FILE.bvh (Blender imports it) or FILE.npz (rotations, joints)")
+  app.add_option("--out", a.out, "output file: FILE.bvh (Blender imports it), FILE.npz (ude2's motion npz with the FK "
+                                 "joints) or FILE.smplx.npz (SMPL-X as BEAT2 / AMASS, y-up; SMPL-X generators only)")
       ->required();
   app.add_option("--render", a.render, "also write a video (FILE.mp4: H.264 with the condition's audio) or a strip "
                                        "of poses (FILE.png); numbered like --out");
@@ -252,6 +253,7 @@ int main(int argc, char** argv) {
     const int64_t speaker = checked_speaker(loaded, args);
     auto o = synthesis_options(loaded, args);
     generator::SynthesisModel model = generator::synthesis_model(loaded);
+    generator::check_output(model, domain, args.out);  // SMPL-X output needs an SMPL-X skeleton
     if (args.stream) {
       // Windows of the generator's length whose context is everything but the new tokens.
       const int64_t per_window = o.window_frames / std::max<int64_t>(1, model.frames_per_token);

@@ -17,6 +17,7 @@
 #include "core/fs.h"
 #include "io/audio.h"
 #include "io/bvh.h"
+#include "io/motion_file.h"
 
 namespace ude2::cli {
 
@@ -133,9 +134,9 @@ class FrameSink {
   }
 
   void write(const MotionClip& chunk) {
-    if (format_ == "npz") {
-      const auto dot = output_.find_last_of('.');
-      const std::string name = fmt::format("{}_{:05d}{}", output_.substr(0, dot), chunks_, output_.substr(dot));
+    if (format_ != "bvh") {  // an npz per window (the one motion layout or SMPL-X, as the name says)
+      const auto [stem, ext] = io::split_motion_name(output_);
+      const std::string name = fmt::format("{}_{:05d}{}", stem, chunks_, ext);
       if (!fs::parent_dir(name).empty()) fs::make_directories(fs::parent_dir(name));
       generator::write_motion(name, chunk);
       ++chunks_;

@@ -4,7 +4,8 @@
 // (read to its end, then followed until it has not grown for `idle_s`). Output ("-": stdout): BVH text, the
 // HIERARCHY and `Frame Time:` first and a frame line per motion frame as each window is made (a stream has no
 // `Frames:` count); a FILE.bvh, the same with a `Frames:` line padded to ten digits and filled in at the end, so
-// the file is a complete BVH once the stream ends; or FILE.npz: one numbered npz per window (FILE_00000.npz, ...).
+// the file is a complete BVH once the stream ends; or FILE.npz / FILE.smplx.npz: one numbered npz per window in
+// the one motion layout or SMPL-X (FILE_00000.npz, ... / FILE_00000.smplx.npz, ...).
 // Latency of a frame: from the arrival of the audio sample at the frame's time to the frame's write.
 #pragma once
 
@@ -18,7 +19,7 @@ namespace ude2::cli {
 
 struct StreamIo {
   std::string input;   // "-" (stdin) or a path
-  std::string output;  // "-" (BVH on stdout), FILE.bvh or FILE.npz
+  std::string output;  // "-" (BVH on stdout), FILE.bvh, FILE.npz or FILE.smplx.npz
   double idle_s = 1.0; // a growing file has ended once it has not grown for this long
 };
 

@@ -91,15 +91,13 @@ std::string describe_file(const std::string& path) {
 
 std::string convert_motion(const std::string& in, const std::string& out, bool with_joints, const std::string& skeleton,
                            double fps) {
+  // The output's name is checked before anything is read.
+  const std::string format = io::motion_format(out, "output");
+  if (with_joints && format != "npz")
+    throw UserError("--joints: FK joints go into the one motion npz layout (OUT.npz), not into " + out);
   MotionClip clip = io::read_motion(in, skeleton);
   if (fps > 0) clip = resample(clip, fps);
-  const std::string ext = std::filesystem::path(out).extension().string();
-  if (ext == ".bvh")
-    io::write_bvh(out, clip);
-  else if (ext == ".npz")
-    io::write_motion_npz(out, clip, with_joints);
-  else
-    throw UserError(out + ": unknown output format " + quote(ext) + " (expected .bvh or .npz)");
+  io::write_motion(out, clip, with_joints);
   return fmt::format("{} -> {}: {}", in, out, describe_clip(clip));
 }
 

@@ -11,7 +11,8 @@ namespace ude2 {
 // One or more lines describing a file, chosen by its content (BVH, npy, npz, pickle, audio, TextGrid).
 std::string describe_file(const std::string& path);
 
-// Convert `in` to `out` (format from out's extension); returns a one-line summary.
+// Convert `in` (any motion file, io::read_motion) to `out` (format from its name, io::motion_format: .bvh, .npz or
+// .smplx.npz); returns a one-line summary.
 std::string convert_motion(const std::string& in, const std::string& out, bool with_joints,
                            const std::string& skeleton_preset, double fps);
 

@@ -443,6 +443,8 @@ class BeatDataset : public Dataset {
     MotionClip clip;
     if (r.motion_path.compare(r.motion_path.size() - 4, 4, ".bvh") == 0) {
       clip = io::read_bvh(r.motion_path);
+    } else if (io::read_npz(r.motion_path).count("joint_names")) {
+      clip = io::read_motion_npz(r.motion_path);  // ude2's motion npz (ude2-generate, ude2-data convert)
     } else {
       // BEAT2: SMPL-X npz (poses [T, 165], trans, mocap_frame_rate).
       const auto a = io::read_npz(r.motion_path);

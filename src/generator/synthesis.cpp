@@ -9,8 +9,7 @@
 #include "core/error.h"
 #include "generator/unified.h"
 #include "io/audio.h"
-#include "io/bvh.h"
-#include "io/npy.h"
+#include "io/motion_file.h"
 #include "motion/rotations.h"
 
 namespace ude2::generator {
@@ -382,11 +381,7 @@ std::vector<MotionClip> StreamingSynthesis::run_ready(int64_t frames, int64_t to
 
 std::vector<std::string> numbered_paths(const std::string& path, int64_t n) {
   if (n <= 1) return {path};
-  const auto dot = path.find_last_of('.');
-  const auto slash = path.find_last_of('/');
-  const bool has_ext = dot != std::string::npos && (slash == std::string::npos || dot > slash);
-  const std::string stem = has_ext ? path.substr(0, dot) : path;
-  const std::string ext = has_ext ? path.substr(dot) : "";
+  const auto [stem, ext] = io::split_motion_name(path);
   std::vector<std::string> out;
   for (int64_t i = 0; i < n; ++i) {
     char buf[32];
@@ -396,29 +391,19 @@ std::vector<std::string> numbered_paths(const std::string& path, int64_t n) {
   return out;
 }
 
-std::string motion_format(const std::string& path) {
-  const auto dot = path.find_last_of('.');
-  std::string ext = dot == std::string::npos ? "" : path.substr(dot + 1);
-  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
-  if (ext == "bvh" || ext == "npz") return ext;
-  throw UserError("--out " + path + ": unknown extension " + quote(ext.empty() ? "(none)" : "." + ext) +
-                  " (expected .bvh or .npz)");
+std::string motion_format(const std::string& path) { return io::motion_format(path, "--out"); }
+
+void check_output(SynthesisModel& model, const std::string& domain, const std::string& path) {
+  if (path == "-" || motion_format(path) != "smplx" || !model.tokenizers) return;
+  for (const auto& [part, d] : model.tokenizers->keys()) {
+    if (d != domain) continue;
+    io::smplx_joint_order(model.tokenizers->at(part, d).skeleton(), "--out " + path);
+    return;
+  }
 }
 
 void write_motion(const std::string& path, const MotionClip& clip) {
-  const std::string format = motion_format(path);
-  if (format == "bvh") {
-    io::write_bvh(path, clip);
-    return;
-  }
-  std::map<std::string, torch::Tensor> arrays;
-  arrays["rotations_axis_angle"] = clip.rotations.to(torch::kFloat).contiguous();
-  arrays["rotations_quaternion"] = axis_angle_to_quaternion(clip.rotations).to(torch::kFloat).contiguous();
-  arrays["root_translation"] = clip.root_translation.to(torch::kFloat).contiguous();
-  arrays["joints"] = joint_positions(clip).to(torch::kFloat).contiguous();
-  arrays["fps"] = torch::tensor({clip.fps}, torch::kDouble);
-  arrays["parents"] = torch::tensor(clip.skeleton.parents, torch::kLong);
-  io::write_npz(path, arrays);
+  io::write_motion(path, clip, /*with_joints=*/true);
 }
 
 }  // namespace ude2::generator

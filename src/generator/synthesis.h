@@ -164,12 +164,18 @@ class StreamingSynthesis {
 };
 
 // Output files of ude2-generate.
-// "out.bvh" with n == 1 -> {"out.bvh"}; n > 1 -> {"out_000.bvh", "out_001.bvh", ...}.
+// "out.bvh" with n == 1 -> {"out.bvh"}; n > 1 -> {"out_000.bvh", "out_001.bvh", ...} (the number goes before
+// the whole motion extension: "out_000.smplx.npz").
 std::vector<std::string> numbered_paths(const std::string& path, int64_t n);
-// The format of an output path by its extension: "bvh" | "npz"; UserError naming the path otherwise.
+// The format of an output path by its name (io::motion_format): "bvh" | "npz" | "smplx"; UserError naming
+// --out and the path otherwise.
 std::string motion_format(const std::string& path);
-// Write a clip as BVH (io/bvh.h) or npz: rotations_axis_angle [T, J, 3], rotations_quaternion [T, J, 4]
-// (w, x, y, z), root_translation [T, 3], joints [T, J, 3] (forward kinematics), fps [1], parents [J].
+// Before anything is generated: whether --out's format can hold the motion of `domain` (SMPL-X output needs the
+// SMPL-X joints, io::smplx_joint_order, of the skeleton the domain's tokenizers decode onto); UserError naming
+// --out otherwise. "-" (BVH on stdout) always can.
+void check_output(SynthesisModel& model, const std::string& domain, const std::string& path);
+// Write a clip as --out names it (io::write_motion): BVH, ude2's one motion npz layout with the FK joints
+// (io::write_motion_npz) or SMPL-X npz (io::write_smplx_npz).
 void write_motion(const std::string& path, const MotionClip& clip);
 
 }  // namespace ude2::generator

@@ -1,8 +1,11 @@
 // Motion files by content: the one npz layout ude2 writes for motion (read back by every program that reads
-// motion), AMASS-like npz, BVH and AIST++ pickles; and the sniffing of a file's format from its first bytes.
+// motion), SMPL-X npz in the AMASS / BEAT2 layout, AMASS-like npz, BVH and AIST++ pickles; the sniffing of a
+// file's format from its first bytes; and the choice of an output format from a file's name.
 #pragma once
 
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "motion/clip.h"
 
@@ -13,13 +16,43 @@ namespace ude2::io {
 enum class FileKind { bvh, npy, npz, pickle, textgrid, other };
 FileKind sniff(const std::string& path);
 
-// Motion npz written by ude2: trans [T,3], poses [T,3J] axis-angle, fps, parents [J], offsets [J,3],
-// metres_per_unit, joint_names (UTF-8 bytes, '\n'-separated), joint_offsets [T,J,3] when the joints'
-// offsets move per frame (BVH position channels), end_sites [J] flags, and optionally joints [T,J,3].
+// Motion npz written by ude2 (every program that writes motion npz writes this): trans [T,3], poses [T,3J]
+// axis-angle, fps, parents [J], offsets [J,3], metres_per_unit, joint_names (UTF-8 bytes, '\n'-separated),
+// joint_offsets [T,J,3] when the joints' offsets move per frame (BVH position channels), end_sites [J] flags,
+// and joints [T,J,3] (forward kinematics, skeleton units) when `with_joints`.
 void write_motion_npz(const std::string& path, const MotionClip& clip, bool with_joints);
-// Read a motion npz: ude2's own layout, or AMASS-like (poses/trans/mocap_framerate) with `skeleton_preset`.
+
+// SMPL-X npz in the layout of BEAT2 (EMAGE's beat_format_save) that AMASS's SMPL-X release and the SMPL-X Blender
+// add-on also read: poses [T, 165] float32 axis-angle of the 55 SMPL-X joints in SMPL-X order, trans [T, 3]
+// metres (the root joint's position, as ude2's AMASS and BEAT2 readers take it: the model's rest pelvis offset
+// is not subtracted), betas [300] zeros, expressions [T, 100] zeros, mocap_frame_rate and mocap_framerate (int64
+// for a whole fps, else float64), gender "neutral", model "smplx2020", surface_model_type "smplx". Y-up, as
+// BEAT2 and ude2 (AMASS is z-up). The clip must have SMPL-X's 55 joints (the smplx55 preset's names and parents,
+// in any order; End Sites are left out) and no per-frame offsets; UserError naming the skeleton otherwise.
+// Nothing is retargeted: the rotations are written as they are.
+void write_smplx_npz(const std::string& path, const MotionClip& clip);
+
+// For each joint of the smplx55 preset, its index in `skeleton`; UserError naming `where` and the skeleton when
+// `skeleton` is not SMPL-X's 55 joints by name and parent (End Sites aside).
+std::vector<int64_t> smplx_joint_order(const Skeleton& skeleton, const std::string& where);
+
+// Read a motion npz: ude2's own layout; SMPL-X / AMASS-like (poses, trans, mocap_framerate or mocap_frame_rate)
+// with `skeleton_preset` (default: smplx55 for poses of 165 columns; SMPL-H's 156 map to smplx55's body and
+// fingers); or the layout ude2-generate wrote before this one (rotations_axis_angle, root_translation, parents)
+// with `skeleton_preset`. Wrong keys or shapes are a UserError naming the file, the key and what was expected.
 MotionClip read_motion_npz(const std::string& path, const std::string& skeleton_preset = "");
 // Read any motion file by content (.bvh, motion .npz, AIST++ .pkl).
 MotionClip read_motion(const std::string& path, const std::string& skeleton_preset = "");
+
+// The motion format an output name asks for, case-insensitively: "bvh" (.bvh), "smplx" (.smplx.npz,
+// write_smplx_npz) or "npz" (any other .npz, write_motion_npz). Otherwise a UserError "<what> PATH: unknown
+// extension ..." (`what` names the option, e.g. "--out").
+std::string motion_format(const std::string& path, const std::string& what);
+// A motion file name split before its format's extension: "a/b.smplx.npz" -> {"a/b", ".smplx.npz"},
+// "a/b.bvh" -> {"a/b", ".bvh"}, "a.d/b" -> {"a.d/b", ""}.
+std::pair<std::string, std::string> split_motion_name(const std::string& path);
+// Write `clip` in the format of its name (motion_format): BVH, ude2's npz (FK joints when `with_joints`; the flag
+// is for npz only) or SMPL-X npz. Atomic, as every writer here.
+void write_motion(const std::string& path, const MotionClip& clip, bool with_joints = false);
 
 }  // namespace ude2::io
