@@ -7,6 +7,7 @@
 #include <functional>
 #include <map>
 #include <sstream>
+#include <tuple>
 
 #ifdef UDE2_HAVE_ASSIMP
 #include <assimp/Importer.hpp>
@@ -665,6 +666,25 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
     variants.push_back({"mixed", mixed, true});
   }
   variants.push_back({"no_final_newline", text.substr(0, text.size() - 1), true});
+  {
+    // "ROOT pelvis {" and "JOINT left_hip {": each block's brace on its name's line.
+    std::vector<std::string> out;
+    std::string line;
+    std::stringstream lines(text);
+    while (std::getline(lines, line)) {
+      const bool brace = line.find_first_not_of('\t') != std::string::npos && line.substr(line.find_first_not_of('\t')) == "{";
+      const bool named = !out.empty() && (out.back().find("ROOT ") != std::string::npos ||
+                                          out.back().find("JOINT ") != std::string::npos);
+      if (brace && named)
+        out.back() += " {";
+      else
+        out.push_back(line);
+    }
+    std::string joined;
+    for (const auto& l : out) joined += l + "\n";
+    REQUIRE(joined.find("ROOT pelvis {\n") != std::string::npos);
+    variants.push_back({"brace_on_name_line", joined, true});
+  }
   variants.push_back({"frame_time_glued", replace_all(text, frame_time, "Frame Time:" + time_value), false});
   variants.push_back({"frame_time_spaced", replace_all(text, frame_time, "Frame   Time:   " + time_value + "  "), true});
   variants.push_back({"frame_time_tabs", replace_all(text, frame_time, "Frame\tTime:\t" + time_value), true});
@@ -743,6 +763,24 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
 #ifdef UDE2_HAVE_ASSIMP
   CHECK(assimp_vs_fk(path, got) < 1e-4);
 #endif
+
+  // End Sites: the brace on the "End Site" line (assimp takes it), a name after "End Site" (assimp refuses it).
+  const auto small = io::read_bvh(dir.write("small.bvh", join(small_lines())));
+  for (const auto& [name, end_site, assimp] : std::vector<std::tuple<std::string, std::string, bool>>{
+           {"end_site_brace", "\t\tEnd Site {", true}, {"end_site_named", "\t\tEnd Site tip", false}}) {
+    INFO(name);
+    auto lines = small_lines();
+    lines[9] = end_site;
+    if (end_site.back() == '{') lines.erase(lines.begin() + 10);
+    const std::string p = dir.write(name + ".bvh", join(lines));
+    const auto c = io::read_bvh(p);
+    CHECK(c.skeleton.joints == small.skeleton.joints);
+    CHECK(c.skeleton.is_end_site(2));
+    CHECK(fk_error(small, c) < 1e-6);
+#ifdef UDE2_HAVE_ASSIMP
+    CHECK(assimp_motion(p).error.empty() == assimp);
+#endif
+  }
 }
 
 TEST_CASE("BVH variants the clients disagree on are one-line errors naming the file, the line and what was expected",

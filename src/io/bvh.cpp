@@ -190,6 +190,18 @@ bool channel_of(std::string_view name, BvhChannel& c) {
   return false;
 }
 
+// The rest of a ROOT / JOINT / End Site line, and whether it ends with the block's opening brace: assimp reads
+// "ROOT Hips {" as "ROOT Hips" and "{" (its words are split on white space alone).
+std::string name_and_brace(Parser& p, bool& brace) {
+  std::string rest = p.rest_of_line();
+  brace = !rest.empty() && rest.back() == '{' && (rest.size() == 1 || is_space(rest[rest.size() - 2]));
+  if (brace) {
+    rest.pop_back();
+    while (!rest.empty() && is_space(rest.back())) rest.pop_back();
+  }
+  return rest;
+}
+
 bool is_rotation(BvhChannel c) { return static_cast<int>(c) >= 3; }
 int axis_of(BvhChannel c) { return static_cast<int>(c) % 3; }
 
@@ -237,19 +249,21 @@ void parse_block(Parser& p, BvhData& data, int64_t self, int depth) {
       if (data.joints[self].end_site) p.fail(line, quote(std::string(t)) + " inside an End Site, expected '}'");
       BvhJoint child;
       child.parent = self;
+      bool brace = false;
       if (t == "JOINT") {
-        child.name = p.rest_of_line();
+        child.name = name_and_brace(p, brace);
         if (child.name.empty()) p.fail(line, "JOINT without a name, expected 'JOINT name'");
       } else {
         p.expect("Site", "after 'End'");
-        p.rest_of_line();  // some exporters put a name after "End Site"
+        name_and_brace(p, brace);  // some exporters put a name after "End Site"
         child.name = data.joints[self].name + "_end";
         child.end_site = true;
       }
       data.joints.push_back(std::move(child));
       const auto child_index = static_cast<int64_t>(data.joints.size()) - 1;
-      p.expect("{", "after " + std::string(t == "JOINT" ? "JOINT " : "End Site of ") +
-                        quote(data.joints[t == "JOINT" ? child_index : self].name));
+      if (!brace)
+        p.expect("{", "after " + std::string(t == "JOINT" ? "JOINT " : "End Site of ") +
+                          quote(data.joints[t == "JOINT" ? child_index : self].name));
       parse_block(p, data, child_index, depth + 1);
     } else {
       p.fail(line, "unexpected " + quote(std::string(t)) + " in joint " + name() +
@@ -310,10 +324,11 @@ BvhData parse_bvh(const std::string& file_text, const std::string& path) {
   p.expect("HIERARCHY", "at the start of the file");
   p.expect("ROOT", "after HIERARCHY");
   BvhJoint root;
-  root.name = p.rest_of_line();
+  bool brace = false;
+  root.name = name_and_brace(p, brace);
   if (root.name.empty()) p.fail("ROOT without a name, expected 'ROOT name'");
   data.joints.push_back(root);
-  p.expect("{", "after ROOT " + quote(root.name));
+  if (!brace) p.expect("{", "after ROOT " + quote(root.name));
   parse_block(p, data, 0, 0);
 
   auto t = p.token();

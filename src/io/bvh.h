@@ -13,9 +13,10 @@
 //   position channel equals its OFFSET within options.offset_tolerance, the clip keeps only the rest offsets;
 //   otherwise MotionClip::joint_offsets holds [T, J, 3] local offsets for every joint.
 // - Accepted as the clients accept them: LF, CRLF or CR line ends, tabs and spaces in any mix, no final newline,
-//   "Frames:2" and "Frame Time:0.033" as well as the spaced forms, channels in any order, 0 to 6 channels per
-//   joint (absent rotation axes read 0), frame lines past Frames: (ignored with a warning). Still refused, each
-//   with "PATH:LINE: what, expected ...": a frame split over several lines, lower-case keywords or channels.
+//   "Frames:2" and "Frame Time:0.033" as well as the spaced forms, "ROOT Hips {" (the brace on the name's line),
+//   a name after "End Site", channels in any order, 0 to 6 channels per joint (absent rotation axes read 0),
+//   frame lines past Frames: (ignored with a warning). Still refused, each with "PATH:LINE: what, expected ...":
+//   a frame split over several lines, lower-case keywords or channel names.
 // - End Sites become leaf joints named "<parent>_end" with zero rotation, flagged in Skeleton::end_sites so the
 //   writer writes them back as End Site (BvhReadOptions::keep_end_sites = false drops them).
 // - Units: metres_per_unit is guessed from the body size unless given: the largest extent along any axis of
