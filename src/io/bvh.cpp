@@ -72,6 +72,20 @@ class Parser {
     return v;
   }
 
+  // `word` and then a number, as one token or two ("Frames: 2" and "Frames:2", "Time:0.033"): assimp wants
+  // them apart, Blender's reader splits words on white space too; taking both costs nothing.
+  double keyword_number(std::string_view word, const std::string& context, const std::string& what) {
+    const auto t = token();
+    if (t == word) return number(what);
+    double v = 0;
+    if (t.size() > word.size() && t.substr(0, word.size()) == word) {
+      if (!parse_double(t.substr(word.size()), v))
+        fail(token_line_, what + " is " + quote(std::string(t.substr(word.size()))) + ", expected a number");
+      return v;
+    }
+    fail(token_line_, found(t) + " " + context + ", expected " + quote(std::string(word)));
+  }
+
   static std::string found(std::string_view t) {
     return t.empty() ? std::string("end of file") : "found " + quote(std::string(t));
   }
@@ -176,6 +190,18 @@ bool channel_of(std::string_view name, BvhChannel& c) {
   return false;
 }
 
+// The rest of a ROOT / JOINT / End Site line, and whether it ends with the block's opening brace: assimp reads
+// "ROOT Hips {" as "ROOT Hips" and "{" (its words are split on white space alone).
+std::string name_and_brace(Parser& p, bool& brace) {
+  std::string rest = p.rest_of_line();
+  brace = !rest.empty() && rest.back() == '{' && (rest.size() == 1 || is_space(rest[rest.size() - 2]));
+  if (brace) {
+    rest.pop_back();
+    while (!rest.empty() && is_space(rest.back())) rest.pop_back();
+  }
+  return rest;
+}
+
 bool is_rotation(BvhChannel c) { return static_cast<int>(c) >= 3; }
 int axis_of(BvhChannel c) { return static_cast<int>(c) % 3; }
 
@@ -223,19 +249,21 @@ void parse_block(Parser& p, BvhData& data, int64_t self, int depth) {
       if (data.joints[self].end_site) p.fail(line, quote(std::string(t)) + " inside an End Site, expected '}'");
       BvhJoint child;
       child.parent = self;
+      bool brace = false;
       if (t == "JOINT") {
-        child.name = p.rest_of_line();
+        child.name = name_and_brace(p, brace);
         if (child.name.empty()) p.fail(line, "JOINT without a name, expected 'JOINT name'");
       } else {
         p.expect("Site", "after 'End'");
-        p.rest_of_line();  // some exporters put a name after "End Site"
+        name_and_brace(p, brace);  // some exporters put a name after "End Site"
         child.name = data.joints[self].name + "_end";
         child.end_site = true;
       }
       data.joints.push_back(std::move(child));
       const auto child_index = static_cast<int64_t>(data.joints.size()) - 1;
-      p.expect("{", "after " + std::string(t == "JOINT" ? "JOINT " : "End Site of ") +
-                        quote(data.joints[t == "JOINT" ? child_index : self].name));
+      if (!brace)
+        p.expect("{", "after " + std::string(t == "JOINT" ? "JOINT " : "End Site of ") +
+                          quote(data.joints[t == "JOINT" ? child_index : self].name));
       parse_block(p, data, child_index, depth + 1);
     } else {
       p.fail(line, "unexpected " + quote(std::string(t)) + " in joint " + name() +
@@ -280,16 +308,27 @@ std::string rotation_order(const BvhJoint& joint) {
   return order;
 }
 
-BvhData parse_bvh(const std::string& text, const std::string& path) {
+BvhData parse_bvh(const std::string& file_text, const std::string& path) {
+  // Classic Mac line ends (a lone CR) are line ends to assimp (any white space) and Blender (it splits on CR when
+  // the file has no LF): read them as LF, so that frames stay one per line and errors name the right line.
+  std::string lf_text;
+  const size_t cr = file_text.find('\r');
+  const bool lone_cr = cr != std::string::npos && file_text.find("\r\n") == std::string::npos;
+  if (lone_cr) {
+    lf_text = file_text;
+    std::replace(lf_text.begin(), lf_text.end(), '\r', '\n');
+  }
+  const std::string& text = lone_cr ? lf_text : file_text;
   Parser p(text, path);
   BvhData data;
   p.expect("HIERARCHY", "at the start of the file");
   p.expect("ROOT", "after HIERARCHY");
   BvhJoint root;
-  root.name = p.rest_of_line();
+  bool brace = false;
+  root.name = name_and_brace(p, brace);
   if (root.name.empty()) p.fail("ROOT without a name, expected 'ROOT name'");
   data.joints.push_back(root);
-  p.expect("{", "after ROOT " + quote(root.name));
+  if (!brace) p.expect("{", "after ROOT " + quote(root.name));
   parse_block(p, data, 0, 0);
 
   auto t = p.token();
@@ -297,14 +336,12 @@ BvhData parse_bvh(const std::string& text, const std::string& path) {
   if (t != "MOTION")
     p.fail(p.token_line(), (t.empty() ? std::string("truncated file: end of file") : Parser::found(t)) +
                                " after the hierarchy, expected 'MOTION'");
-  p.expect("Frames:", "in the MOTION header");
-  const double frames = p.number("Frames");
+  const double frames = p.keyword_number("Frames:", "in the MOTION header", "Frames");
   const int64_t frames_line = p.token_line();
   if (!(frames >= 0) || frames != std::floor(frames) || frames > 1e15)
     p.fail(frames_line, "Frames: " + fmt::format("{:g}", frames) + ", expected a whole number from 0 to 1e15");
   p.expect("Frame", "after Frames");
-  p.expect("Time:", "after 'Frame'");
-  data.frame_time = p.number("Frame Time");
+  data.frame_time = p.keyword_number("Time:", "after 'Frame'", "Frame Time");
   if (!(data.frame_time > 0) || !std::isfinite(data.frame_time))
     p.fail(p.token_line(), "Frame Time " + std::to_string(data.frame_time) + ", expected seconds > 0");
   p.end_line();
@@ -481,9 +518,9 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
   }
 
   // Frame by frame as plain loops (a few tensor ops per joint and frame cost ten times the parse): local rotation
-  // matrices from the angles (radians), their axis-angle, the root translation (position channels + the root's
-  // OFFSET) and, with non-root position channels, per-frame local offsets (a channel replaces the OFFSET component
-  // it names). All in double, as the tensor form of the same formulas was.
+  // matrices from the angles (radians), their axis-angle, the root translation and, with non-root position
+  // channels, per-frame local offsets (for the root and every other joint a position channel replaces the OFFSET
+  // component it names). All in double, as the tensor form of the same formulas was.
   auto rotmats = torch::empty({t, nj, 3, 3}, torch::kDouble);
   auto axis_angles = torch::empty({t, nj, 3}, torch::kDouble);
   auto root_translation = torch::empty({t, 3}, torch::kDouble);
@@ -512,7 +549,7 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
               lo[(f * nj + k) * 3 + a] = k > 0 && jc.pos[a] >= 0 ? row[jc.pos[a]] : off[k * 3 + a];
           }
         }
-        for (int a = 0; a < 3; ++a) root[f * 3 + a] = value(columns[0].pos[a]) + off[a];
+        for (int a = 0; a < 3; ++a) root[f * 3 + a] = columns[0].pos[a] >= 0 ? row[columns[0].pos[a]] : off[a];
       }
     });
   }
@@ -646,7 +683,7 @@ BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options) {
     auto euler = matrix_to_euler(axis_angle_to_matrix(clip.rotations.to(torch::kDouble)), order) * (180.0 / kPi);
     auto positions = clip.joint_offsets.defined() ? clip.joint_offsets.to(torch::kDouble).clone()
                                                   : offsets64.expand({t, nj, 3}).clone();
-    positions.select(1, 0).copy_(clip.root_translation.to(torch::kDouble) - offsets64[0]);
+    positions.select(1, 0).copy_(clip.root_translation.to(torch::kDouble));
     auto src = torch::cat({positions.reshape({t, nj * 3}), euler.reshape({t, nj * 3})}, 1);
     auto rows = src.index_select(1, torch::tensor(cols, torch::kLong)).contiguous();
     data.frames.assign(rows.data_ptr<double>(), rows.data_ptr<double>() + rows.numel());
