@@ -105,7 +105,8 @@ int main(int argc, char** argv) {
                                                 "names)")->delimiter(',');
   render->add_option("--caption", render_caption, "text on every panel (default without --compare: the file name)");
   render->add_option("--size", render_size, "pixels per panel, WIDTHxHEIGHT (default 640x480)");
-  render->add_option("--skeleton", render_skeleton, "skeleton preset for AMASS-like npz input without one");
+  render->add_option("--skeleton", render_skeleton, "skeleton preset of an npz input without one (smpl24, smplx55): "
+                                                   "AMASS-like poses or ude2-generate's old layout");
 
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
