@@ -121,6 +121,37 @@ TEST_CASE("the paper's refiner outputs the global poses; ours adds its output to
   }
 }
 
+TEST_CASE("loss.trajectory adds its weight times the L1 of the root-translation channels; 0 adds nothing",
+          "[vqvae]") {
+  torch::manual_seed(9);
+  auto o = tiny_vqvae(9, true);
+  VqVae model(o);
+  model->eval();
+  torch::NoGradGuard no_grad;
+  const auto x_local = torch::randn({2, 16, 9}), x_global = torch::randn({2, 16, 9});
+  auto mask = torch::ones({2, 16}, torch::kBool);
+  mask[1].slice(0, 10).fill_(false);
+  const auto out = model->forward(x_local, mask);
+  const auto off = model->losses(out, x_local, x_global, mask);
+  CHECK(off.trajectory.item<double>() == 0);
+  // By hand: the mean |output - target| over the 3 translation channels of the 16 + 10 real frames.
+  const auto m = mask.to(torch::kFloat).unsqueeze(-1);
+  const double by_hand =
+      ((out.output.narrow(-1, 0, 3) - x_global.narrow(-1, 0, 3)).abs() * m).sum().item<double>() / (26.0 * 3);
+  VqVaeOptions weighted = o;
+  weighted.loss.trajectory = 2.5;
+  VqVae with(weighted);
+  for (size_t i = 0; i < model->parameters().size(); ++i) with->parameters()[i].copy_(model->parameters()[i]);
+  for (size_t i = 0; i < model->buffers().size(); ++i) with->buffers()[i].copy_(model->buffers()[i]);
+  with->eval();
+  const auto out2 = with->forward(x_local, mask);
+  const auto on = with->losses(out2, x_local, x_global, mask);
+  CHECK(on.trajectory.item<double>() == Approx(by_hand).epsilon(1e-5));
+  CHECK((on.total - off.total).item<double>() == Approx(2.5 * by_hand).epsilon(1e-4));
+  const auto bad = config::from_string(R"({"trajectory": -1})", "loss.json");
+  CHECK_THAT(test::error_of([&] { config::parse<LossWeights>(bad); }), Contains("trajectory"));
+}
+
 TEST_CASE("straight-through gradients pass the quantizer unchanged and reach the encoder", "[quantizer]") {
   torch::manual_seed(4);
   Quantizer q(small_quantizer(16, 4));

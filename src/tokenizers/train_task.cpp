@@ -114,6 +114,7 @@ Losses TokenizerTask::step(int64_t index) {
   if (model->two_stage()) {
     losses.parts["rec_local"] = l.rec_local.detach();
     losses.parts["rec_subglobal"] = l.rec_subglobal.detach();
+    if (model->options().loss.trajectory > 0) losses.parts["rec_trajectory"] = l.trajectory.detach();
   }
   losses.parts["commit"] = out.commit_loss.detach();
   return losses;

@@ -213,8 +213,11 @@ VqVaeLosses VqVaeImpl::losses(const VqVaeOutput& out, const torch::Tensor& x_loc
     if (mask.defined()) m = mask.narrow(1, 1, mask.size(1) - 1) & mask.narrow(1, 0, mask.size(1) - 1);
     l.velocity = masked_l1(dv(out.output), dv(target), m);
   }
+  l.trajectory = zero;
+  if (w.trajectory > 0 && options_.two_stage)
+    l.trajectory = masked_l1(out.output.narrow(-1, 0, 3), x_global.narrow(-1, 0, 3), mask);
   l.total = w.local * l.rec_local + w.subglobal * l.rec_subglobal + w.global * l.rec_global + w.velocity * l.velocity +
-            out.vq_loss;
+            w.trajectory * l.trajectory + out.vq_loss;
   return l;
 }
 

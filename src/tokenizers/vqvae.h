@@ -32,6 +32,9 @@ struct LossWeights {
   double subglobal = 1.0;   // alpha_2: |x - y_subglobal| (two-stage only)
   double global = 1.0;      // alpha_3: |x - y| (the only reconstruction term of the single stage)
   double velocity = 0.0;    // optional L1 on first differences of the final output (0: off, as in the paper)
+  double trajectory = 0.0;  // ours: extra L1 on the final output's 3 root-translation channels (two-stage only;
+                            // 0: off, as in the paper). They are 3 of the ~69 channels alpha_3 averages over,
+                            // and the root's drift is most of the torso's MPJPE (docs/results.md)
 };
 
 template <class V>
@@ -40,6 +43,7 @@ void describe(V& v, LossWeights& o) {
   v.field("subglobal", o.subglobal, config::at_least(0));
   v.field("global", o.global, config::at_least(0));
   v.field("velocity", o.velocity, config::at_least(0));
+  v.field("trajectory", o.trajectory, config::at_least(0));
 }
 
 struct VqVaeOptions {
@@ -117,7 +121,7 @@ struct VqVaeOutput {
 
 struct VqVaeLosses {
   torch::Tensor total;
-  torch::Tensor rec_local, rec_subglobal, rec_global, velocity;
+  torch::Tensor rec_local, rec_subglobal, rec_global, velocity, trajectory;
 };
 
 class VqVaeImpl : public torch::nn::Module {
