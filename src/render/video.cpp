@@ -246,8 +246,6 @@ struct Surface {
   cairo_t* cr;
 };
 
-std::string quote(const std::string& s) { return "'" + s + "'"; }
-
 }  // namespace
 
 void validate(const VideoOptions& o) {
