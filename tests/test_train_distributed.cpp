@@ -5,6 +5,7 @@
 #include <torch/torch.h>
 
 #include <chrono>
+#include <filesystem>
 #include <map>
 
 #include "core/checkpoint.h"
@@ -97,6 +98,50 @@ TEST_CASE("2 ranks x B/2 train the parameters of 1 rank x B", "[distributed]") {
   // The same validation figures: each rank validates its half, the means are weighted by rows.
   const auto val = [](const std::string& out) { return out.substr(out.find("val_mse=")).substr(0, 15); };
   CHECK(val(one.output) == val(two.output));
+}
+
+TEST_CASE("run.nproc starts the workers from the config, for the run and for each need", "[distributed]") {
+  test::TempDir dir("dist-config");
+  const std::string base = std::filesystem::absolute("configs/examples/regression.json").string();
+  const auto write = [&](const std::string& name, const std::string& body) {
+    fs::write_file_atomic(dir.file(name), "{\"extends\": \"" + base + "\", " + body + "}");
+    return dir.file(name);
+  };
+  const std::string plain = "\"model\": {\"dropout\": 0}, \"train\": {\"max_steps\": 60, \"validate_every\": 0, "
+                            "\"checkpoint_every\": 0, \"schedule\": {\"kind\": \"constant\", \"warmup_steps\": 0}}";
+  // A need of two workers and a run of one: the need trains first with its own workers, then the run here.
+  const auto need = write("need.json", "\"run\": {\"out_dir\": \"" + dir.file("need") + "\", \"nproc\": 2, "
+                                      "\"threads\": 1}, " + plain);
+  const auto main_cfg = write("main.json", "\"needs\": [\"" + need + "\"], \"run\": {\"out_dir\": \"" +
+                                               dir.file("main") + "\", \"threads\": 1}, " + plain);
+  const auto r = train("--config " + main_cfg);
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains(need + ": 2 workers (run.nproc)") && Contains("trained " + need + " (2 workers)"));
+  CHECK_THAT(fs::read_file(dir.file("need/train.log")), Contains("data parallel over 2 processes"));
+  CHECK_FALSE(fs::read_file(dir.file("main/train.log")).find("data parallel") != std::string::npos);
+  // The same need trained by one process: the parameters agree as with --nproc 2.
+  REQUIRE(train(regression(dir.file("one"), 60)).status == 0);
+  CHECK(max_difference(final_model(dir.file("one")), final_model(dir.file("need"))).first < 1e-5);
+  // The run's own run.nproc, and --nproc over it.
+  const auto two = train(regression(dir.file("two"), 20, "--set run.nproc=2"));
+  INFO(two.output);
+  REQUIRE(two.status == 0);
+  CHECK_THAT(fs::read_file(dir.file("two/train.log")), Contains("data parallel over 2 processes"));
+  const auto one = train("--nproc 1 " + regression(dir.file("over"), 20, "--set run.nproc=2"));
+  REQUIRE(one.status == 0);
+  CHECK_FALSE(fs::read_file(dir.file("over/train.log")).find("data parallel") != std::string::npos);
+  // A need whose workers fail: the run stops with their status and says which need it was.
+  const auto bad = write("bad.json", "\"run\": {\"out_dir\": \"" + dir.file("bad") + "\", \"nproc\": 2, "
+                                    "\"threads\": 1}, \"data\": {\"batch_size\": 1}, " + plain);
+  const auto stops = write("stops.json", "\"needs\": [\"" + bad + "\"], \"run\": {\"out_dir\": \"" +
+                                            dir.file("stops") + "\"}, " + plain);
+  const auto failed = train("--config " + stops);
+  INFO(failed.output);
+  CHECK(failed.status == 2);
+  CHECK_THAT(failed.output, Contains("a batch of 1 items cannot be split over 2 data parallel processes") &&
+                                Contains("error: " + bad + ": its 2 workers (run.nproc) stopped with status 2"));
+  CHECK_FALSE(fs::exists(dir.file("stops/checkpoints")));
 }
 
 TEST_CASE("a checkpoint resumes at another world size: 1 -> 2 and 2 -> 1", "[distributed]") {

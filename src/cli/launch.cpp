@@ -138,4 +138,16 @@ int launch_local(int nproc, const std::vector<std::string>& args, double grace_s
   return first_failure;
 }
 
+void train_with_workers(int nproc, const std::string& config_path, double grace_s) {
+  const int code = launch_local(nproc, {"ude2-train", "--config", config_path, "--skip-needs"}, grace_s);
+  if (code == 0) return;
+  const std::string what = config_path + ": its " + std::to_string(nproc) + " workers (run.nproc) stopped with status " +
+                           std::to_string(code);
+  if (code == kExitUser) throw UserError(what);
+  if (code == kExitDiverged) throw DivergedError(what);
+  if (code == kExitDistributed) throw DistributedError(what);
+  if (code == 128 + SIGINT || code == 128 + SIGTERM) throw InterruptedError(what, code - 128);
+  throw std::runtime_error(what);
+}
+
 }  // namespace ude2::cli

@@ -17,4 +17,10 @@ std::vector<std::string> without_nproc(int argc, char** argv);
 // killed), else 0.
 int launch_local(int nproc, const std::vector<std::string>& args, double grace_s);
 
+// Train the config at `config_path` with `nproc` local workers and no needs of its own (they are built):
+// "ude2-train --config PATH --skip-needs" under launch_local. A failing worker's status comes back as the
+// exception the programs map to it again (2 UserError, 3 DivergedError, 4 DistributedError, 130/143
+// InterruptedError, else std::runtime_error), each naming the config; the workers printed their own errors.
+void train_with_workers(int nproc, const std::string& config_path, double grace_s);
+
 }  // namespace ude2::cli

@@ -1,10 +1,13 @@
 #include "cli/kinds.h"
 #include "cli/needs.h"
 
+#include <cstdlib>
+
 #include <filesystem>
 
 #include <torch/torch.h>
 
+#include "cli/launch.h"
 #include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
@@ -101,6 +104,14 @@ void build(const ExperimentConfig& cfg, const std::string& config_path, std::vec
                 need_cfg.train.max_steps);
     else
       log::info("needs", "training {} (missing {})", path, need_cfg.run.out_dir);
+    if (need_cfg.run.nproc > 1 && !std::getenv("WORLD_SIZE")) {
+      // Its own workers, as "ude2-train --config PATH" would start them; its needs are built above.
+      log::info("needs", "{}: {} workers (run.nproc)", path, need_cfg.run.nproc);
+      cli::train_with_workers(static_cast<int>(need_cfg.run.nproc), path, need_cfg.run.distributed.timeout_s + 30);
+      log::info("needs", "trained {} ({} workers)", path, need_cfg.run.nproc);
+      trained.push_back(path);
+      continue;
+    }
     const TaskPlan plan = plan_task(need_cfg, doc);
     const Json resolved = resolved_config(need_cfg, plan);
     runtime::seed_everything(static_cast<uint64_t>(need_cfg.run.seed));  // as main does before the model exists

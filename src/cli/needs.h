@@ -1,7 +1,8 @@
 // `needs`: the configs whose outputs a run needs (tokenizers, the motion prior, the previous curriculum stage).
 // Before a run trains, each needed config's run directory (its run.out_dir) is checked for a finished checkpoint,
-// one that reached train.max_steps (or train.max_epochs); a missing or unfinished one is trained first, in this
-// process, after its own needs (depth first), and a cycle is a UserError naming the chain.
+// one that reached train.max_steps (or train.max_epochs); a missing or unfinished one is trained first, after its
+// own needs (depth first): in this process, or, when its run.nproc > 1 and this process is not a rank of a job, by
+// that many local workers (ude2-train --nproc). A cycle is a UserError naming the chain.
 #pragma once
 
 #include <string>

@@ -29,8 +29,10 @@ int main(int argc, char** argv) {
   app.add_flag("--no-fallback", no_fallback,
                "on resume, stop with the error when the latest checkpoint is corrupt (default: report it and resume "
                "from the newest valid one)");
-  int nproc = 1;
-  app.add_option("--nproc", nproc, "data parallel: start N local worker processes (torchrun style) and wait for them")
+  int nproc = 0;
+  app.add_option("--nproc", nproc,
+                 "data parallel: start N local worker processes (torchrun style) and wait for them (default: the "
+                 "config's run.nproc; its needs train first, in this process or with their own run.nproc)")
       ->check(CLI::Range(1, 1024));
   return ude2::cli::run_main(app, argc, argv, [&] {
     auto e = ude2::cli::load_experiment(args);
@@ -41,11 +43,21 @@ int main(int argc, char** argv) {
     // Everything that can be checked without training, before anything trains (and before the workers start).
     ude2::check_inputs(e.doc);
     if (!skip_needs) ude2::check_needs(e.cfg, args.config);
-    if (nproc > 1) {
-      if (std::getenv("WORLD_SIZE")) throw ude2::UserError("--nproc: WORLD_SIZE is set already (this process is a rank "
-                                                           "of a job); use one or the other");
-      // The config was checked above, once; each worker loads it again itself.
-      return ude2::cli::launch_local(nproc, ude2::cli::without_nproc(argc, argv), e.cfg.run.distributed.timeout_s + 30);
+    const bool in_job = std::getenv("WORLD_SIZE") != nullptr;
+    if (nproc > 1 && in_job)
+      throw ude2::UserError("--nproc: WORLD_SIZE is set already (this process is a rank of a job); use one or the other");
+    // Inside a job (torchrun, or the workers below) run.nproc means nothing: this process is one rank.
+    const int workers = nproc > 0 ? nproc : in_job ? 1 : static_cast<int>(e.cfg.run.nproc);
+    if (workers > 1 && !needs_only) {
+      // The needs first, here, once (each with its own run.nproc), then the workers for this config alone; the
+      // config was checked above, and each worker loads it again itself.
+      if (!skip_needs) {
+        ude2::cli::apply_runtime(e.cfg, args.log_level);
+        ude2::build_needs(e.cfg, args.config);
+      }
+      auto argv_workers = ude2::cli::without_nproc(argc, argv);
+      if (!skip_needs) argv_workers.push_back("--skip-needs");
+      return ude2::cli::launch_local(workers, argv_workers, e.cfg.run.distributed.timeout_s + 30);
     }
     ude2::cli::apply_runtime(e.cfg, args.log_level);
     if (const auto job = ude2::dist::env_from_environment())

@@ -21,6 +21,8 @@ struct RunOptions {
   std::string out_dir = "runs/run";  // run directory: checkpoints, train.log, metrics.jsonl, config.json
   int64_t seed = 1;                  // seed for torch and the data order
   int64_t threads = 0;               // intra-op threads (0: all cores)
+  int64_t nproc = 1;                 // ours: data parallel workers ude2-train starts on this machine for this config
+                                     // (like --nproc, which overrides it; ignored inside a job: WORLD_SIZE set)
   std::string log_level = "info";    // trace, debug, info, warn, error
   std::string device = "cpu";        // cpu, cuda or cuda:N: models, batches, caches, evaluators, generation
   DistributedOptions distributed;
@@ -81,6 +83,7 @@ void describe(V& v, RunOptions& o) {
   v.field("out_dir", o.out_dir);
   v.field("seed", o.seed, config::at_least(0));
   v.field("threads", o.threads, config::in_range(0, 1024));
+  v.field("nproc", o.nproc, config::in_range(1, 1024));
   v.field("log_level", o.log_level, config::one_of({"trace", "debug", "info", "warn", "error", "off"}));
   v.field("device", o.device);
   v.section("distributed", o.distributed);
