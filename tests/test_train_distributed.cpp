@@ -109,17 +109,21 @@ TEST_CASE("run.nproc starts the workers from the config, for the run and for eac
   };
   const std::string plain = "\"model\": {\"dropout\": 0}, \"train\": {\"max_steps\": 60, \"validate_every\": 0, "
                             "\"checkpoint_every\": 0, \"schedule\": {\"kind\": \"constant\", \"warmup_steps\": 0}}";
+  // The run section: its directory under dir, and two workers of one thread each when `workers`.
+  const auto run = [&](const std::string& out, bool workers) {
+    return "\"run\": {\"out_dir\": \"" + dir.file(out) + "\", \"threads\": 1" +
+           (workers ? ", \"nproc\": 2" : "") + "}, ";
+  };
+  const auto needs = [](const std::string& need) { return "\"needs\": [\"" + need + "\"], "; };
   // A need of two workers and a run of one: the need trains first with its own workers, then the run here.
-  const auto need = write("need.json", "\"run\": {\"out_dir\": \"" + dir.file("need") + "\", \"nproc\": 2, "
-                                      "\"threads\": 1}, " + plain);
-  const auto main_cfg = write("main.json", "\"needs\": [\"" + need + "\"], \"run\": {\"out_dir\": \"" +
-                                               dir.file("main") + "\", \"threads\": 1}, " + plain);
+  const auto need = write("need.json", run("need", true) + plain);
+  const auto main_cfg = write("main.json", needs(need) + run("main", false) + plain);
   const auto r = train("--config " + main_cfg);
   INFO(r.output);
   REQUIRE(r.status == 0);
   CHECK_THAT(r.output, Contains(need + ": 2 workers (run.nproc)") && Contains("trained " + need + " (2 workers)"));
   CHECK_THAT(fs::read_file(dir.file("need/train.log")), Contains("data parallel over 2 processes"));
-  CHECK_FALSE(fs::read_file(dir.file("main/train.log")).find("data parallel") != std::string::npos);
+  CHECK_THAT(fs::read_file(dir.file("main/train.log")), !Contains("data parallel"));
   // The same need trained by one process: the parameters agree as with --nproc 2.
   REQUIRE(train(regression(dir.file("one"), 60)).status == 0);
   CHECK(max_difference(final_model(dir.file("one")), final_model(dir.file("need"))).first < 1e-5);
@@ -130,12 +134,10 @@ TEST_CASE("run.nproc starts the workers from the config, for the run and for eac
   CHECK_THAT(fs::read_file(dir.file("two/train.log")), Contains("data parallel over 2 processes"));
   const auto one = train("--nproc 1 " + regression(dir.file("over"), 20, "--set run.nproc=2"));
   REQUIRE(one.status == 0);
-  CHECK_FALSE(fs::read_file(dir.file("over/train.log")).find("data parallel") != std::string::npos);
+  CHECK_THAT(fs::read_file(dir.file("over/train.log")), !Contains("data parallel"));
   // A need whose workers fail: the run stops with their status and says which need it was.
-  const auto bad = write("bad.json", "\"run\": {\"out_dir\": \"" + dir.file("bad") + "\", \"nproc\": 2, "
-                                    "\"threads\": 1}, \"data\": {\"batch_size\": 1}, " + plain);
-  const auto stops = write("stops.json", "\"needs\": [\"" + bad + "\"], \"run\": {\"out_dir\": \"" +
-                                            dir.file("stops") + "\"}, " + plain);
+  const auto bad = write("bad.json", run("bad", true) + "\"data\": {\"batch_size\": 1}, " + plain);
+  const auto stops = write("stops.json", needs(bad) + run("stops", false) + plain);
   const auto failed = train("--config " + stops);
   INFO(failed.output);
   CHECK(failed.status == 2);

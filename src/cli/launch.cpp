@@ -47,6 +47,8 @@ int status_of(int st) { return WIFEXITED(st) ? WEXITSTATUS(st) : WIFSIGNALED(st)
 
 }  // namespace
 
+bool inside_job() { return std::getenv("WORLD_SIZE") != nullptr; }
+
 std::vector<std::string> without_nproc(int argc, char** argv) {
   std::vector<std::string> out;
   for (int i = 0; i < argc; ++i) {

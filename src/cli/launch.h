@@ -7,6 +7,9 @@
 
 namespace ude2::cli {
 
+// True when this process is a rank of a data parallel job (WORLD_SIZE set: torchrun, or --nproc's workers).
+bool inside_job();
+
 // The arguments without "--nproc N" / "--nproc=N".
 std::vector<std::string> without_nproc(int argc, char** argv);
 

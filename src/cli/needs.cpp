@@ -1,8 +1,6 @@
 #include "cli/kinds.h"
 #include "cli/needs.h"
 
-#include <cstdlib>
-
 #include <filesystem>
 
 #include <torch/torch.h>
@@ -104,7 +102,7 @@ void build(const ExperimentConfig& cfg, const std::string& config_path, std::vec
                 need_cfg.train.max_steps);
     else
       log::info("needs", "training {} (missing {})", path, need_cfg.run.out_dir);
-    if (need_cfg.run.nproc > 1 && !std::getenv("WORLD_SIZE")) {
+    if (need_cfg.run.nproc > 1 && !cli::inside_job()) {
       // Its own workers, as "ude2-train --config PATH" would start them; its needs are built above.
       log::info("needs", "{}: {} workers (run.nproc)", path, need_cfg.run.nproc);
       cli::train_with_workers(static_cast<int>(need_cfg.run.nproc), path, need_cfg.run.distributed.timeout_s + 30);

@@ -43,7 +43,7 @@ int main(int argc, char** argv) {
     // Everything that can be checked without training, before anything trains (and before the workers start).
     ude2::check_inputs(e.doc);
     if (!skip_needs) ude2::check_needs(e.cfg, args.config);
-    const bool in_job = std::getenv("WORLD_SIZE") != nullptr;
+    const bool in_job = ude2::cli::inside_job();
     if (nproc > 1 && in_job)
       throw ude2::UserError("--nproc: WORLD_SIZE is set already (this process is a rank of a job); use one or the other");
     // Inside a job (torchrun, or the workers below) run.nproc means nothing: this process is one rank.
