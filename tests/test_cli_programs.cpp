@@ -1,9 +1,11 @@
 #include <catch2/catch.hpp>
 
 #include <filesystem>
+#include <set>
 #include <sstream>
 
 #include "core/checkpoint.h"
+#include "core/config.h"
 #include "core/fs.h"
 #include "helpers.h"
 
@@ -306,4 +308,69 @@ TEST_CASE("a missing dataset folder, in the config or in an unfinished need, sto
   check_user_error(train("--config " + top2), "train.best_metric = \"val_mpjpee\"");
   check_user_error(train("--config " + top2), "(did you mean \"val_mpjpe\"?)");
   CHECK_FALSE(fs::exists(dir.file("typo-run")));
+}
+
+namespace {
+// The run directory each need of `config` writes (its run.out_dir), following needs of needs.
+void collect_outputs(const std::string& config, std::set<std::string>& outputs, int depth = 0) {
+  REQUIRE(depth < 16);
+  const auto doc = config::load(std::string(UDE2_SOURCE_DIR) + "/" + config).json;
+  if (!doc.contains("needs")) return;
+  for (const auto& need : doc.at("needs")) {
+    const auto path = need.get<std::string>();
+    outputs.insert(config::load(std::string(UDE2_SOURCE_DIR) + "/" + path).json.at("run").at("out_dir").get<std::string>());
+    collect_outputs(path, outputs, depth + 1);
+  }
+}
+
+// The run directories a config reads: its tokenizers, the stage it starts from, the motion prior, a table's
+// evaluators and rows.
+std::vector<std::string> runs_read(const Json& doc) {
+  std::vector<std::string> read;
+  auto add = [&](const Json& v) {
+    if (v.is_string() && !v.get<std::string>().empty()) read.push_back(v.get<std::string>());
+  };
+  if (doc.contains("model")) {
+    const auto& m = doc.at("model");
+    if (m.contains("tokenizers"))
+      for (const auto& t : m.at("tokenizers")) add(t);
+    if (m.contains("init_from")) add(m.at("init_from"));
+    if (m.contains("motion_prior")) add(m.at("motion_prior"));
+  }
+  if (doc.contains("eval")) {
+    const auto& e = doc.at("eval");
+    if (e.contains("evaluators"))
+      for (const auto& v : e.at("evaluators")) add(v);
+    if (e.contains("rows"))
+      for (const auto& row : e.at("rows"))
+        if (row.contains("path")) add(row.at("path"));
+  }
+  return read;
+}
+}  // namespace
+
+TEST_CASE("every config with needs reads only the runs its needs train (the curriculum, the quality preset, the paper)",
+          "[cli]") {
+  const std::string root = std::string(UDE2_SOURCE_DIR) + "/";
+  int checked = 0;
+  for (const auto& e : std::filesystem::recursive_directory_iterator(root + "configs")) {
+    if (e.path().extension() != ".json") continue;
+    const auto config = e.path().string().substr(root.size());
+    const auto doc = config::load(e.path().string()).json;
+    if (!doc.contains("needs") || doc.at("needs").empty()) continue;
+    std::set<std::string> outputs;
+    collect_outputs(config, outputs);
+    for (const auto& run : runs_read(doc)) {
+      INFO(config << " reads " << run);
+      CHECK(outputs.count(run) == 1);
+    }
+    ++checked;
+  }
+  // The curriculum (3 stages, 3 tables), the quality preset (3 stages, 3 tables) and the paper's stages and tables.
+  CHECK(checked >= 12);
+  // The preset's last stage reads its own runs, not the quick start's, where it trains longer.
+  const auto q = config::load(root + "configs/quality/stage3_speech.json").json;
+  CHECK(q.at("model").at("init_from") == "runs/quality/stage2_music");
+  CHECK(q.at("model").at("tokenizers").at("torso/text") == "runs/quality/tokenizers/torso_text");
+  CHECK(q.at("model").at("tokenizers").at("torso/music") == "runs/generator/tokenizers/torso_music");
 }
