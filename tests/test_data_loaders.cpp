@@ -284,3 +284,32 @@ TEST_CASE("the synth kind reads the synthetic world's three folders through the 
   partial.domains = {"music"};
   CHECK(open_dataset(partial, "d")->index().size() == 1);
 }
+
+TEST_CASE("a synth dataset's world size: generated at that size where missing, checked where it is there", "[data]") {
+  test::TempDir dir("data-synth-size");
+  DatasetOptions o = options("synth", dir.file("world"));
+  o.domains = {"text"};
+  o.world.clips = 12;
+  auto ds = open_dataset(o, "data.datasets[0]");
+  CHECK(ds->index().size() == 12);
+  CHECK(ds->split("test").size() == 1);  // clip 9: every tenth clip, from the tenth, is a test clip
+  // The clips are the default world's first ones (a pure function of seed and index): the same captions.
+  synth::SynthOptions so;
+  so.out = dir.file("small");
+  so.domains = {"text"};
+  synth::set_sizes(so, 10, -1, -1);
+  CHECK(so.music_pieces == 1);  // scaled as ude2-data synth --clips scales: 48 per 2000, at least 1
+  CHECK(so.speech_clips == 1);
+  synth::write_synth_world(so);
+  CHECK(fs::read_file(dir.file("small/text/texts/000003.txt")) == fs::read_file(dir.file("world/text/texts/000003.txt")));
+  // Another size asked of the world that is there: one line naming the key, both sizes and the folder.
+  DatasetOptions bigger = o;
+  bigger.world.clips = 40;
+  CHECK(test::error_of([&] { open_dataset(bigger, "data.datasets[0]"); }) ==
+        "data.datasets[0].world.clips asks for 40 text clips, but the world in \"" + dir.file("world") +
+            "\" has 12 (another size: remove it to regenerate, or give another root)");
+  // No size asked: whatever world is there is read, as before.
+  DatasetOptions any = options("synth", dir.file("world"));
+  any.domains = {"text"};
+  CHECK(open_dataset(any, "d")->index().size() == 12);
+}

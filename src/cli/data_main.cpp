@@ -128,16 +128,7 @@ int main(int argc, char** argv) {
       so.domains.clear();
       std::stringstream ss(domains);
       for (std::string d; std::getline(ss, d, ',');) so.domains.push_back(d);
-      if (clips >= 0) {
-        so.text_clips = clips;
-        const auto scaled = [&](int64_t at_default) {
-          return std::max<int64_t>(clips > 0 ? 1 : 0, clips * at_default / defaults.text_clips);
-        };
-        so.music_pieces = scaled(defaults.music_pieces);
-        so.speech_clips = scaled(defaults.speech_clips);
-      }
-      if (music_pieces >= 0) so.music_pieces = music_pieces;
-      if (speech_clips >= 0) so.speech_clips = speech_clips;
+      ude2::synth::set_sizes(so, clips, music_pieces, speech_clips);
       std::map<std::string, std::unique_ptr<ude2::Progress>> bars;
       const auto summary = ude2::synth::write_synth_world(so, [&](const std::string& domain, int64_t done, int64_t total) {
         auto& bar = bars[domain];

@@ -84,6 +84,15 @@ struct SplitOptions {
   int64_t seed = 1;            // the hold-out draw
 };
 
+// synth: the size of a world generated where `root` is missing, and checked where it is there (0: the default, with
+// music pieces and speech clips scaled to the text clips as `ude2-data synth --clips` scales them).
+struct WorldSize {
+  int64_t clips = 0;         // text clips (0: 2000)
+  int64_t music_pieces = 0;  // 0: 48 per 2000 text clips
+  int64_t speech_clips = 0;  // 0: 384 per 2000 text clips
+  bool any() const { return clips > 0 || music_pieces > 0 || speech_clips > 0; }
+};
+
 struct DatasetOptions {
   std::string kind;                   // humanml3d, amass, aistpp, beat, bandai, synth (generated when missing)
   std::string root;                   // dataset folder
@@ -98,6 +107,7 @@ struct DatasetOptions {
   std::string splits;                 // amass: folder with HumanML3D's train/val/test.txt
   std::vector<int64_t> speakers;      // beat: keep only these speaker ids (the first field of the file name;
                                       // empty: all; the paper trains on 2, 4, 6, 8)
+  WorldSize world;                    // synth: the world's size (all zero: the default world, whatever is there)
   SplitOptions split;
 };
 
@@ -106,6 +116,13 @@ void describe(V& v, SplitOptions& o) {
   v.field("val_fraction", o.val_fraction, config::in_range(0, 0.9));
   v.field("test_fraction", o.test_fraction, config::in_range(0, 0.9));
   v.field("seed", o.seed, config::at_least(0));
+}
+
+template <class V>
+void describe(V& v, WorldSize& o) {
+  v.field("clips", o.clips, config::in_range(0, 10000000));
+  v.field("music_pieces", o.music_pieces, config::in_range(0, 1000000));
+  v.field("speech_clips", o.speech_clips, config::in_range(0, 10000000));
 }
 
 template <class V>
@@ -122,6 +139,7 @@ void describe(V& v, DatasetOptions& o) {
   v.field("texts", o.texts);
   v.field("splits", o.splits);
   v.field("speakers", o.speakers, config::at_least(0));
+  v.section("world", o.world);
   v.section("split", o.split);
 }
 

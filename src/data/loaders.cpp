@@ -527,6 +527,28 @@ class BandaiDataset : public Dataset {
 
 // The synthetic world's three folders through the real loaders (text: HumanML3D-like, music: AIST++-like,
 // speech: BEAT-like); generated first (default sizes, seed 1) when the folder is missing.
+// A world that is there must have the size its config asks for: a world of another size would train silently on
+// other data. Counted from each domain's labels.jsonl (one line per clip or piece).
+void check_world_size(const DatasetOptions& o, const std::vector<std::string>& domains, const std::string& where) {
+  synth::SynthOptions want;
+  synth::set_sizes(want, o.world.clips > 0 ? o.world.clips : -1, o.world.music_pieces > 0 ? o.world.music_pieces : -1,
+                   o.world.speech_clips > 0 ? o.world.speech_clips : -1);
+  for (const auto& d : domains) {
+    const auto labels = fs::join(fs::join(o.root, d), "labels.jsonl");
+    if (!fs::exists(labels)) continue;  // reported below as a missing folder, or read by the domain's loader
+    const auto text = fs::read_file(labels);
+    const auto have = static_cast<int64_t>(std::count(text.begin(), text.end(), '\n') +
+                                           (!text.empty() && text.back() != '\n' ? 1 : 0));
+    const bool is_text = d == "text", is_music = d == "music";
+    const int64_t expected = is_text ? want.text_clips : is_music ? want.music_pieces : want.speech_clips;
+    if (have == expected) continue;
+    const std::string key = is_text ? "clips" : is_music ? "music_pieces" : "speech_clips";
+    throw UserError(where + ".world." + key + " asks for " + std::to_string(expected) + " " +
+                    (is_music ? "music pieces" : d + " clips") + ", but the world in \"" + o.root + "\" has " +
+                    std::to_string(have) + " (another size: remove it to regenerate, or give another root)");
+  }
+}
+
 class SynthDataset : public Dataset {
  public:
   SynthDataset(const DatasetOptions& o, const std::string& where) {
@@ -544,14 +566,17 @@ class SynthDataset : public Dataset {
         if (!fs::is_directory(o.root)) throw;
       }
       if (!fs::is_directory(o.root)) {
-        log::info("data", "synth: {} is missing; generating the synthetic world there (default sizes, seed 1)",
-                  o.root);
         synth::SynthOptions so;
         so.out = o.root;
         so.domains = domains;
+        synth::set_sizes(so, o.world.clips > 0 ? o.world.clips : -1, o.world.music_pieces > 0 ? o.world.music_pieces : -1,
+                         o.world.speech_clips > 0 ? o.world.speech_clips : -1);
+        log::info("data", "synth: {} is missing; generating the synthetic world there ({} text clips, {} music pieces, "
+                  "{} speech clips, seed 1)", o.root, so.text_clips, so.music_pieces, so.speech_clips);
         synth::write_synth_world(so);
       }
     }
+    if (o.world.any()) check_world_size(o, domains, where);
     for (const auto& d : domains) {
       DatasetOptions sub = o;
       sub.root = fs::join(o.root, d);

@@ -461,6 +461,20 @@ std::vector<std::string> make_captions(const std::vector<Primitive>& prims, std:
   return out;
 }
 
+void set_sizes(SynthOptions& o, int64_t clips, int64_t music_pieces, int64_t speech_clips) {
+  const SynthOptions defaults;
+  if (clips >= 0) {
+    o.text_clips = clips;
+    const auto scaled = [&](int64_t at_default) {
+      return std::max<int64_t>(clips > 0 ? 1 : 0, clips * at_default / defaults.text_clips);
+    };
+    o.music_pieces = scaled(defaults.music_pieces);
+    o.speech_clips = scaled(defaults.speech_clips);
+  }
+  if (music_pieces >= 0) o.music_pieces = music_pieces;
+  if (speech_clips >= 0) o.speech_clips = speech_clips;
+}
+
 SynthSummary write_synth_world(const SynthOptions& o, const SynthProgress& progress) {
   check(o);
   fs::make_directories(o.out);

@@ -34,6 +34,10 @@ struct SynthOptions {
 // UserError naming the option and the rule.
 void check(const SynthOptions& o);
 
+// The sizes of `ude2-data synth --clips C --music-pieces M --speech-clips S`: music pieces and speech clips scale with
+// the text clips (48 and 384 at 2000) unless given. A negative value is not given (keeps the default).
+void set_sizes(SynthOptions& o, int64_t clips, int64_t music_pieces, int64_t speech_clips);
+
 struct SynthSummary {
   int64_t text_clips = 0, music_pieces = 0, speech_clips = 0;  // clips written per domain
   double text_seconds = 0, music_seconds = 0, speech_seconds = 0;  // motion written per domain
