@@ -525,14 +525,17 @@ class BandaiDataset : public Dataset {
 
 // ---------------------------------------------------------------- the synthetic world
 
-// The synthetic world's three folders through the real loaders (text: HumanML3D-like, music: AIST++-like,
-// speech: BEAT-like); generated first (default sizes, seed 1) when the folder is missing.
+// The sizes datasets[].world asks for (0: the default, scaled to the text clips).
+void set_world_size(synth::SynthOptions& so, const WorldSize& w) {
+  synth::set_sizes(so, w.clips > 0 ? w.clips : -1, w.music_pieces > 0 ? w.music_pieces : -1,
+                   w.speech_clips > 0 ? w.speech_clips : -1);
+}
+
 // A world that is there must have the size its config asks for: a world of another size would train silently on
 // other data. Counted from each domain's labels.jsonl (one line per clip or piece).
 void check_world_size(const DatasetOptions& o, const std::vector<std::string>& domains, const std::string& where) {
   synth::SynthOptions want;
-  synth::set_sizes(want, o.world.clips > 0 ? o.world.clips : -1, o.world.music_pieces > 0 ? o.world.music_pieces : -1,
-                   o.world.speech_clips > 0 ? o.world.speech_clips : -1);
+  set_world_size(want, o.world);
   for (const auto& d : domains) {
     const auto labels = fs::join(fs::join(o.root, d), "labels.jsonl");
     if (!fs::exists(labels)) continue;  // reported below as a missing folder, or read by the domain's loader
@@ -549,6 +552,8 @@ void check_world_size(const DatasetOptions& o, const std::vector<std::string>& d
   }
 }
 
+// The synthetic world's three folders through the real loaders (text: HumanML3D-like, music: AIST++-like,
+// speech: BEAT-like); generated first (at datasets[].world's size, seed 1) when the folder is missing.
 class SynthDataset : public Dataset {
  public:
   SynthDataset(const DatasetOptions& o, const std::string& where) {
@@ -569,8 +574,7 @@ class SynthDataset : public Dataset {
         synth::SynthOptions so;
         so.out = o.root;
         so.domains = domains;
-        synth::set_sizes(so, o.world.clips > 0 ? o.world.clips : -1, o.world.music_pieces > 0 ? o.world.music_pieces : -1,
-                         o.world.speech_clips > 0 ? o.world.speech_clips : -1);
+        set_world_size(so, o.world);
         log::info("data", "synth: {} is missing; generating the synthetic world there ({} text clips, {} music pieces, "
                   "{} speech clips, seed 1)", o.root, so.text_clips, so.music_pieces, so.speech_clips);
         synth::write_synth_world(so);
