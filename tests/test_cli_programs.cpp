@@ -308,18 +308,28 @@ TEST_CASE("a missing dataset folder, in the config or in an unfinished need, sto
   check_user_error(train("--config " + top2), "train.best_metric = \"val_mpjpee\"");
   check_user_error(train("--config " + top2), "(did you mean \"val_mpjpe\"?)");
   CHECK_FALSE(fs::exists(dir.file("typo-run")));
+  // A synthetic world of another size than the config asks for, named with the config's file.
+  REQUIRE(test::run_command(test::program("ude2-data") + " synth --out " + dir.file("world") +
+                            " --domains text --clips 5").status == 0);
+  const auto sized = dir.write("sized.json", "{\"extends\": \"" + std::string(UDE2_SOURCE_DIR) +
+                                                 "/configs/generator/tokenizers/torso_text.json\", \"run\": {\"out_dir\": \"" +
+                                                 dir.file("sized-run") + "\"}, \"data\": {\"datasets\": [{\"kind\": \"synth\", "
+                                                 "\"root\": \"" + dir.file("world") + "\", \"domains\": [\"text\"], "
+                                                 "\"world\": {\"clips\": 6}}]}}");
+  check_user_error(train("--config " + sized), sized + ": data.datasets[0].world.clips asks for 6 text clips, but the "
+                                                       "world in \"" + dir.file("world") + "\" has 5");
+  CHECK_FALSE(fs::exists(dir.file("sized-run")));
 }
 
 namespace {
-// The run directory each need of `config` writes (its run.out_dir), following needs of needs.
-void collect_outputs(const std::string& config, std::set<std::string>& outputs, int depth = 0) {
+// The run directory each need of the resolved config `doc` writes (its run.out_dir), following needs of needs.
+void collect_outputs(const Json& doc, std::set<std::string>& outputs, int depth = 0) {
   REQUIRE(depth < 16);
-  const auto doc = config::load(std::string(UDE2_SOURCE_DIR) + "/" + config).json;
   if (!doc.contains("needs")) return;
   for (const auto& need : doc.at("needs")) {
-    const auto path = need.get<std::string>();
-    outputs.insert(config::load(std::string(UDE2_SOURCE_DIR) + "/" + path).json.at("run").at("out_dir").get<std::string>());
-    collect_outputs(path, outputs, depth + 1);
+    const auto need_doc = config::load(std::string(UDE2_SOURCE_DIR) + "/" + need.get<std::string>()).json;
+    outputs.insert(need_doc.at("run").at("out_dir").get<std::string>());
+    collect_outputs(need_doc, outputs, depth + 1);
   }
 }
 
@@ -359,7 +369,7 @@ TEST_CASE("every config with needs reads only the runs its needs train (the curr
     const auto doc = config::load(e.path().string()).json;
     if (!doc.contains("needs") || doc.at("needs").empty()) continue;
     std::set<std::string> outputs;
-    collect_outputs(config, outputs);
+    collect_outputs(doc, outputs);
     for (const auto& run : runs_read(doc)) {
       INFO(config << " reads " << run);
       CHECK(outputs.count(run) == 1);

@@ -11,6 +11,7 @@
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/runtime.h"
+#include "data/dataset.h"
 #include "train/task.h"
 #include "train/trainer.h"
 
@@ -130,7 +131,16 @@ void check_inputs(const config::Document& doc) {
   size_t i = 0;
   for (const Json& d : data["datasets"]) {
     const std::string at = "data.datasets[" + std::to_string(i++) + "]";
-    if (!d.is_object() || (d.contains("kind") && d["kind"] == "synth")) continue;
+    if (!d.is_object()) continue;
+    if (d.contains("kind") && d["kind"] == "synth") {
+      // Generated when missing; a world that is there must have the size the config asks for.
+      if (d.contains("world")) {
+        config::Document entry;
+        entry.json = d;
+        check_world_size(config::parse<DatasetOptions>(entry), doc.sources.of("data.datasets") + ": " + at);
+      }
+      continue;
+    }
     for (const char* key : {"root", "index", "texts", "splits"}) {
       if (!d.contains(key) || !d[key].is_string() || d[key].get<std::string>().empty()) continue;
       const std::string path = d[key].get<std::string>();

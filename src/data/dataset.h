@@ -163,6 +163,11 @@ class Dataset {
 // Check the options (root exists, kind known) and build the index. `where` names the config key for errors.
 std::unique_ptr<Dataset> open_dataset(const DatasetOptions& options, const std::string& where);
 
+// synth: a world that is in `options.root` must have the size `options.world` asks for (nothing to check when it
+// asks for none, or when the folder is missing and will be generated). UserError "<where>.world.<key> asks for N
+// ..., but the world in ROOT has M ..." otherwise: a world of another size would train silently on other data.
+void check_world_size(const DatasetOptions& options, const std::string& where);
+
 // Deterministic split of names by hash of (name, seed): the same clip always lands in the same split.
 std::string assign_split(const std::string& name, const SplitOptions& o);
 

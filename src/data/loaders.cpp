@@ -531,25 +531,9 @@ void set_world_size(synth::SynthOptions& so, const WorldSize& w) {
                    w.speech_clips > 0 ? w.speech_clips : -1);
 }
 
-// A world that is there must have the size its config asks for: a world of another size would train silently on
-// other data. Counted from each domain's labels.jsonl (one line per clip or piece).
-void check_world_size(const DatasetOptions& o, const std::vector<std::string>& domains, const std::string& where) {
-  synth::SynthOptions want;
-  set_world_size(want, o.world);
-  for (const auto& d : domains) {
-    const auto labels = fs::join(fs::join(o.root, d), "labels.jsonl");
-    if (!fs::exists(labels)) continue;  // reported below as a missing folder, or read by the domain's loader
-    const auto text = fs::read_file(labels);
-    const auto have = static_cast<int64_t>(std::count(text.begin(), text.end(), '\n') +
-                                           (!text.empty() && text.back() != '\n' ? 1 : 0));
-    const bool is_text = d == "text", is_music = d == "music";
-    const int64_t expected = is_text ? want.text_clips : is_music ? want.music_pieces : want.speech_clips;
-    if (have == expected) continue;
-    const std::string key = is_text ? "clips" : is_music ? "music_pieces" : "speech_clips";
-    throw UserError(where + ".world." + key + " asks for " + std::to_string(expected) + " " +
-                    (is_music ? "music pieces" : d + " clips") + ", but the world in \"" + o.root + "\" has " +
-                    std::to_string(have) + " (another size: remove it to regenerate, or give another root)");
-  }
+// The domains a synth dataset reads (all three when it names none).
+std::vector<std::string> synth_domains_of(const DatasetOptions& o) {
+  return o.domains.empty() ? std::vector<std::string>{"text", "music", "speech"} : o.domains;
 }
 
 // The synthetic world's three folders through the real loaders (text: HumanML3D-like, music: AIST++-like,
@@ -558,7 +542,7 @@ class SynthDataset : public Dataset {
  public:
   SynthDataset(const DatasetOptions& o, const std::string& where) {
     if (o.root.empty()) throw UserError(where + ".root: missing; expected the synthetic world's folder");
-    std::vector<std::string> domains = o.domains.empty() ? std::vector<std::string>{"text", "music", "speech"} : o.domains;
+    const std::vector<std::string> domains = synth_domains_of(o);
     {
       // One process generates it; the others (the ranks of a data parallel job, or a second job) wait on the
       // lock until it is complete (the folder appears before its files do). A read-only world needs no lock.
@@ -580,7 +564,7 @@ class SynthDataset : public Dataset {
         synth::write_synth_world(so);
       }
     }
-    if (o.world.any()) check_world_size(o, domains, where);
+    check_world_size(o, where);
     for (const auto& d : domains) {
       DatasetOptions sub = o;
       sub.root = fs::join(o.root, d);
@@ -609,6 +593,27 @@ class SynthDataset : public Dataset {
 };
 
 }  // namespace
+
+// The world's size, counted from each domain's labels.jsonl (one line per clip or piece).
+void check_world_size(const DatasetOptions& o, const std::string& where) {
+  if (!o.world.any() || !fs::is_directory(o.root)) return;
+  synth::SynthOptions want;
+  set_world_size(want, o.world);
+  for (const auto& d : synth_domains_of(o)) {
+    const auto labels = fs::join(fs::join(o.root, d), "labels.jsonl");
+    if (!fs::exists(labels)) continue;  // reported below as a missing folder, or read by the domain's loader
+    const auto text = fs::read_file(labels);
+    const auto have = static_cast<int64_t>(std::count(text.begin(), text.end(), '\n') +
+                                           (!text.empty() && text.back() != '\n' ? 1 : 0));
+    const bool is_text = d == "text", is_music = d == "music";
+    const int64_t expected = is_text ? want.text_clips : is_music ? want.music_pieces : want.speech_clips;
+    if (have == expected) continue;
+    const std::string key = is_text ? "clips" : is_music ? "music_pieces" : "speech_clips";
+    throw UserError(where + ".world." + key + " asks for " + std::to_string(expected) + " " +
+                    (is_music ? "music pieces" : d + " clips") + ", but the world in \"" + o.root + "\" has " +
+                    std::to_string(have) + " (another size: remove it to regenerate, or give another root)");
+  }
+}
 
 std::unique_ptr<Dataset> open_dataset(const DatasetOptions& o, const std::string& where) {
   if (o.kind == "humanml3d") return std::make_unique<HumanML3DDataset>(o, where);
