@@ -385,6 +385,47 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
              Contains("no tokenizer for part 'right_hand' and domain 'speech'; it has left_hand/speech, torso/speech"));
 }
 
+
+TEST_CASE("an EMA tokenizer saves its trained codebook and EMA state, and loads to the same tokens", "[tokenizer]") {
+  test::TempDir dir("tokenizer_ema_roundtrip");
+  Skeleton s = smplx55();
+  const auto clip = random_clip(s, 48, 3);
+  auto o = tiny_vqvae(0, true);
+  o.quantizer.ema = true;
+  Tokenizer torso(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0},
+                  "text", s, 30.0, o);
+  torso.fit_normalizers({torso.raw_input(clip)});
+  // Two training passes: the first initialises the codebook from the batch, the second moves it by EMA.
+  const auto w = torso.features(torso.raw_input(clip).unsqueeze(0));
+  torso.model()->train();
+  torch::Tensor after_init;
+  {
+    torch::NoGradGuard no_grad;
+    torso.model()->forward(w.local);
+    after_init = torso.model()->quantizer()->codebook().clone();
+    torso.model()->forward(w.local);
+  }
+  const auto book = torso.model()->quantizer()->codebook().clone();
+  CHECK_FALSE(torch::equal(book, after_init));  // EMA moved the codes it assigned
+  torso.model()->eval();
+  const auto ids = torso.encode(clip);
+  torso.save(dir.file("torso"));
+
+  auto loaded = Tokenizer::load(dir.file("torso"));
+  CHECK(loaded->options().quantizer.ema);
+  CHECK(torch::equal(loaded->model()->quantizer()->codebook(), book));
+  CHECK(torch::equal(loaded->encode(clip), ids));
+  for (const auto& name : {"ema_size", "ema_sum"}) {
+    torch::Tensor saved, read;
+    for (auto& b : torso.model()->quantizer()->named_buffers())
+      if (b.key() == name) saved = b.value();
+    for (auto& b : loaded->model()->quantizer()->named_buffers())
+      if (b.key() == name) read = b.value();
+    REQUIRE(saved.defined());
+    REQUIRE(read.defined());
+    CHECK(torch::equal(saved, read));
+  }
+}
 TEST_CASE("tokenizer loading names the missing or newer file", "[tokenizer]") {
   test::TempDir dir("tokenizer_errors");
   CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer.json: no such file"));
