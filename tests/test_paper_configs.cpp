@@ -115,6 +115,7 @@ TEST_CASE("[paper] the paper-scale tokenizers quantise world-frame windows with 
       {"/model/refiner_residual", false, "3.1: the U-Net outputs the global poses (ours: residual, off)"},
       {"/model/two_stage", true, "3.1 Eq. 1-2: two-stage torso decoder"},
       {"/model/quantizer/reinit/enabled", true, "3.1: weight re-initialisation"},
+      {"/model/quantizer/ema", false, "3.1: the codebook learns by its loss term (ours: EMA updates, off)"},
       {"/model/quantizer/dim", 512, "4.2: embedding dimensions 512"},
       {"/model/width", 512, "REFERENCE 3: 512 channels"},
       {"/data/window/batch_size", 128, "REFERENCE 3: batch 128"},
