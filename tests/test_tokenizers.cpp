@@ -385,7 +385,6 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
              Contains("no tokenizer for part 'right_hand' and domain 'speech'; it has left_hand/speech, torso/speech"));
 }
 
-
 TEST_CASE("an EMA tokenizer saves its trained codebook and EMA state, and loads to the same tokens", "[tokenizer]") {
   test::TempDir dir("tokenizer_ema_roundtrip");
   Skeleton s = smplx55();
@@ -426,6 +425,7 @@ TEST_CASE("an EMA tokenizer saves its trained codebook and EMA state, and loads 
     CHECK(torch::equal(saved, read));
   }
 }
+
 TEST_CASE("tokenizer loading names the missing or newer file", "[tokenizer]") {
   test::TempDir dir("tokenizer_errors");
   CHECK_THAT(test::error_of([&] { Tokenizer::load(dir.path()); }), Contains("tokenizer.json: no such file"));
