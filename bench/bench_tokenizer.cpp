@@ -31,7 +31,6 @@ double time_ms(F&& f, int n) {
 }
 
 struct Shape {
-  const char* variant;
   int64_t channels, width, res_blocks, codebook, code_dim, batch;
   bool two_stage;
   std::vector<int64_t> refiner;
@@ -82,7 +81,8 @@ void bench_row(const Shape& s, int reps, int steps) {
     refiner.clear();
     for (size_t i = 0; i < s.refiner.size(); ++i) refiner += (i ? ", " : "") + std::to_string(s.refiner[i]);
   }
-  std::printf("| %s | %s | %d | %.2fM | %.1f | %.1f | %.0f | %.0f | %.0f |\n", s.variant, refiner.c_str(), s.threads,
+  std::printf("| %s | %s | %d | %.2fM | %.1f | %.1f | %.0f | %.0f | %.0f |\n",
+              s.two_stage ? "two-stage" : "single-stage", refiner.c_str(), s.threads,
               params / 1e6, t, 1000.0 / t, frames / (t / 1000.0), frames / (e / 1000.0), frames / (d / 1000.0));
   std::fflush(stdout);
 }
@@ -100,11 +100,10 @@ int main(int argc, char** argv) {
               "%d repetitions (%d steps each)\n\n%s", reps, steps, header);
   for (const bool two_stage : {true, false})
     for (const int threads : {1, 2})
-      bench_row({two_stage ? "two-stage" : "single-stage", 75, 512, 3, 1024, 512, 32, two_stage, {256, 512, 1024},
-                 threads}, reps, steps);
+      bench_row({75, 512, 3, 1024, 512, 32, two_stage, {256, 512, 1024}, threads}, reps, steps);
   std::printf("\nThe quick start's torso tokenizer: input 69-D, width 128, codebook 512 x 128, window 64, batch 16; "
               "median of %d repetitions (%d steps each)\n\n%s", reps, 3 * steps, header);
   for (const auto& refiner : {std::vector<int64_t>{32, 64, 128}, std::vector<int64_t>{64, 128, 256}})
-    bench_row({"two-stage", 69, 128, 2, 512, 128, 16, true, refiner, 2}, reps, 3 * steps);
+    bench_row({69, 128, 2, 512, 128, 16, true, refiner, 2}, reps, 3 * steps);
   return 0;
 }

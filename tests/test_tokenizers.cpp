@@ -414,15 +414,12 @@ TEST_CASE("an EMA tokenizer saves its trained codebook and EMA state, and loads 
   CHECK(loaded->options().quantizer.ema);
   CHECK(torch::equal(loaded->model()->quantizer()->codebook(), book));
   CHECK(torch::equal(loaded->encode(clip), ids));
-  for (const auto& name : {"ema_size", "ema_sum"}) {
-    torch::Tensor saved, read;
-    for (auto& b : torso.model()->quantizer()->named_buffers())
-      if (b.key() == name) saved = b.value();
-    for (auto& b : loaded->model()->quantizer()->named_buffers())
-      if (b.key() == name) read = b.value();
-    REQUIRE(saved.defined());
-    REQUIRE(read.defined());
-    CHECK(torch::equal(saved, read));
+  const auto saved = torso.model()->quantizer()->named_buffers(), read = loaded->model()->quantizer()->named_buffers();
+  for (const auto* name : {"ema_size", "ema_sum"}) {
+    INFO(name);
+    REQUIRE(saved.find(name) != nullptr);
+    REQUIRE(read.find(name) != nullptr);
+    CHECK(torch::equal(*saved.find(name), *read.find(name)));
   }
 }
 
