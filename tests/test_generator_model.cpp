@@ -1,5 +1,6 @@
 // The generator model: vocabularies, the condition encoder, losses, options, learning a fixed sequence, heads
 // added by options training without touching the others, and the KV cache giving the uncached path's tokens.
+#include <random>
 #include <catch2/catch.hpp>
 
 #include <map>
@@ -87,6 +88,31 @@ TEST_CASE("vocabulary: specials, wrapping, padding, teacher forcing, stripping",
              Contains("more than the padded length 1"));
   CHECK(as_vector(v.strip(torch::tensor({5, 1, 7, 2, 6, 3}, torch::kLong))) == std::vector<int64_t>{1, 2});
   CHECK_THAT(test::error_of([&] { v.strip(torch::tensor({9}, torch::kLong)); }), Contains("outside the vocabulary"));
+}
+
+TEST_CASE("vocabulary: token corruption replaces motion inputs at its rate and keeps SOS, EOS and PAD",
+          "[generator]") {
+  const Vocabulary v{5};
+  // SOS, 6 motion ids, EOS, PAD: corrupt(p = 1) redraws every motion id, never a special.
+  const auto row = torch::tensor({5, 0, 1, 2, 3, 4, 0, 6, 7}, torch::kLong).view({1, 9});
+  std::mt19937_64 rng(1);
+  const auto all = as_vector(v.corrupt(row, 1.0, rng));
+  CHECK(all[0] == 5);
+  CHECK(all[7] == 6);
+  CHECK(all[8] == 7);
+  for (int i = 1; i <= 6; ++i) CHECK(v.is_motion(all[static_cast<size_t>(i)]));
+  std::mt19937_64 rng0(1);
+  CHECK(as_vector(v.corrupt(row, 0.0, rng0)) == as_vector(row));  // p = 0: unchanged
+  CHECK(as_vector(row) == std::vector<int64_t>{5, 0, 1, 2, 3, 4, 0, 6, 7});  // the input is not touched
+  // The same stream gives the same corruption.
+  std::mt19937_64 a(9), b(9);
+  const auto big = torch::zeros({64, 100}, torch::kLong);  // all code 0
+  CHECK(torch::equal(v.corrupt(big, 0.3, a), v.corrupt(big, 0.3, b)));
+  // At p = 0.5 about half are hit, and a hit draws code 0 again with probability 1/5: changed ~ 0.5 * 4/5 = 0.4.
+  std::mt19937_64 c(3);
+  const double changed = (v.corrupt(big, 0.5, c) != 0).to(torch::kDouble).mean().item<double>();
+  CHECK(changed == Approx(0.4).margin(0.03));
+  CHECK_THAT(test::error_of([&] { v.corrupt(row, 1.5, rng); }), Contains("p must be in [0, 1], got 1.5"));
 }
 
 TEST_CASE("the token loss ignores PAD targets; the semantic loss is 1 - cos", "[generator]") {

@@ -60,6 +60,7 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
       {"/model/generator/semantic/motion_dim", 0, "3.2 Eq. 4: e_c and e_m both 1 x d, no projection"},
       {"/model/generator/semantic/weight", 1.0, "3.2: semantic enhancement on"},
       {"/model/motion_prior", "", "3.2: no prior shared across datasets and skeletons"},
+      {"/data/input_noise", 0.0, "3.2: teacher forcing on the true tokens (ours: T2M-GPT's token corruption, off)"},
       {"/sample/kind", "semantic_aware", "3.2 Eq. 5: semantic-aware sampling"},
       {"/sample/sas_temperature", 2.0, "REFERENCE 4: t = 2.0 (the official default; the paper gives none)"},
       {"/sample/top_k", 0, "3.2 Eq. 5: w * p over all K codes, no top-k cut"},

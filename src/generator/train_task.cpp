@@ -356,6 +356,8 @@ std::vector<torch::Tensor> GeneratorTask::trainable_parameters() {
 int64_t GeneratorTask::steps_per_epoch() const { return static_cast<int64_t>(plan_.size()); }
 
 void GeneratorTask::start_epoch(int64_t epoch, uint64_t seed) {
+  epoch_ = epoch;
+  epoch_seed_ = seed;
   std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + static_cast<uint64_t>(epoch) * 1000003ULL + 11ULL);
   const auto& doms = items_->domains;
   std::vector<std::vector<int64_t>> order(doms.size());
@@ -396,8 +398,10 @@ struct Batch {
   std::map<std::string, torch::Tensor> input, target;
 };
 
+// `noise` > 0: the inputs are corrupted with Vocabulary::corrupt from `rng` (training only).
 Batch make_batch(UnifiedModel& model, const DomainItems& dom, const std::vector<Item>& items,
-                 const std::vector<int64_t>& rows, int64_t caption) {
+                 const std::vector<int64_t>& rows, int64_t caption, double noise = 0.0,
+                 std::mt19937_64* rng = nullptr) {
   std::vector<const Condition*> conds;
   std::map<std::string, std::vector<torch::Tensor>> ids;
   for (const int64_t r : rows) {
@@ -410,8 +414,9 @@ Batch make_batch(UnifiedModel& model, const DomainItems& dom, const std::vector<
   for (const auto& part : model->generator->parts(dom.domain)) {
     const auto v = model->generator->vocabulary(part, dom.domain);
     const auto tf = v.teacher_forcing(ids.at(part), /*add_eos=*/!dom.windows);
+    const auto input = noise > 0.0 && rng ? v.corrupt(tf.input, noise, *rng) : tf.input;
     // On the device of the encoded condition (the model's: run.device).
-    b.input[part] = tf.input.to(b.condition.states.device());
+    b.input[part] = input.to(b.condition.states.device());
     b.target[part] = tf.target.to(b.condition.states.device());
   }
   return b;
@@ -422,7 +427,12 @@ Losses GeneratorTask::step(int64_t index) {
   const auto& [d, batch_rows] = plan_.at(static_cast<size_t>(index));
   const DomainItems& dom = items_->domains[d];
   const auto rows = local_part(batch_rows, shard_);  // this rank's part of the global batch
-  Batch b = make_batch(model_, dom, dom.train, rows, -1);
+  // The corruption's stream: a function of the run's seed, the epoch, the step and the rank, so a resumed or
+  // repeated run corrupts the same tokens.
+  std::mt19937_64 noise_rng(epoch_seed_ ^ (static_cast<uint64_t>(epoch_) * 0x9E3779B97F4A7C15ULL) ^
+                            (static_cast<uint64_t>(index) * 0xBF58476D1CE4E5B9ULL) ^
+                            (static_cast<uint64_t>(shard_.rank) * 0x94D049BB133111EBULL) ^ 0x5EEDULL);
+  Batch b = make_batch(model_, dom, dom.train, rows, -1, data_.input_noise, &noise_rng);
   const auto out = model_->generator->forward(b.condition, b.input);
   torch::Tensor e_m;
   if (dom.train_prior.defined())

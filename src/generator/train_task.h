@@ -46,6 +46,10 @@ struct GeneratorDataOptions {
   int64_t max_val_clips = 32;            // per domain (0: all)
   int64_t samples = 2;                   // greedy samples per domain written at each validation (0: none)
   int64_t load_workers = 2;              // threads parsing the clips at start-up
+  // Ours, not the paper's (T2M-GPT's 1 - pkeep): each teacher-forced input motion token is replaced by a
+  // uniformly random motion code with this probability at every training step (SOS and PAD stay; the targets
+  // stay), so the decoder learns to recover from its own sampling errors. 0: off (the paper configs).
+  double input_noise = 0.0;
 };
 
 template <class V>
@@ -61,6 +65,7 @@ void describe(V& v, GeneratorDataOptions& o) {
   v.field("max_val_clips", o.max_val_clips, config::at_least(0));
   v.field("samples", o.samples, config::in_range(0, 1000));
   v.field("load_workers", o.load_workers, config::in_range(1, 64));
+  v.field("input_noise", o.input_noise, config::in_range(0, 1));
 }
 
 // Cross-field rules of a generator config that need no data: the mix's domains have heads, every head has a
@@ -114,6 +119,8 @@ class GeneratorTask : public Task {
   TransferReport init_report_;
   std::vector<std::pair<size_t, std::vector<int64_t>>> plan_;  // (domain index, item indices) per step
   int64_t step_ = 0;
+  int64_t epoch_ = 0;
+  uint64_t epoch_seed_ = 0;
   std::string last_samples_;
 };
 

@@ -64,6 +64,19 @@ TeacherForcing Vocabulary::teacher_forcing(const std::vector<torch::Tensor>& ids
   return out;
 }
 
+torch::Tensor Vocabulary::corrupt(const torch::Tensor& input, double p, std::mt19937_64& rng) const {
+  if (!(p >= 0.0 && p <= 1.0)) throw UserError("vocabulary.corrupt: p must be in [0, 1], got " + std::to_string(p));
+  auto out = input.to(torch::kCPU, torch::kLong).contiguous().clone();
+  int64_t* x = out.data_ptr<int64_t>();
+  std::uniform_real_distribution<double> coin(0.0, 1.0);
+  std::uniform_int_distribution<int64_t> code(0, codebook_size - 1);
+  for (int64_t i = 0; i < out.numel(); ++i) {
+    const bool hit = coin(rng) < p;  // drawn for every element, so the stream does not depend on the ids
+    if (hit && is_motion(x[i])) x[i] = code(rng);
+  }
+  return out;
+}
+
 torch::Tensor Vocabulary::strip(const torch::Tensor& row) const {
   const auto x = as_ids(row, "vocabulary.strip");
   const int64_t* p = x.data_ptr<int64_t>();

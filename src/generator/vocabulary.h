@@ -5,6 +5,7 @@
 #pragma once
 
 #include <cstdint>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -39,6 +40,10 @@ struct Vocabulary {
   torch::Tensor pad_batch(const std::vector<torch::Tensor>& sequences, int64_t length = -1) const;
   // Motion ids per sample -> wrapped, padded, and split into decoder input and target (shifted by one).
   TeacherForcing teacher_forcing(const std::vector<torch::Tensor>& ids, bool add_eos = true) const;
+  // Token corruption (data.input_noise): a copy of a CPU int64 decoder input [B, T] in which each motion id is
+  // replaced, with probability p, by a motion code drawn uniformly from [0, K) (it may draw the same code);
+  // SOS, EOS and PAD are kept. One uniform per element, in row-major order, from `rng`.
+  torch::Tensor corrupt(const torch::Tensor& input, double p, std::mt19937_64& rng) const;
   // The motion ids of one row [T] (a generated or wrapped sequence): SOS and PAD dropped, everything from the
   // first EOS on dropped. UserError for an id outside [0, K + 3).
   torch::Tensor strip(const torch::Tensor& row) const;
