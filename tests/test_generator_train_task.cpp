@@ -283,6 +283,30 @@ TEST_CASE("load_generator round-trips a trained generator and refuses other chec
              Contains("a checkpoint of model kind 'mlp_regression', not a generator"));
 }
 
+TEST_CASE("data.input_noise corrupts the training inputs from a stream of the seed, epoch and step", "[generator_train]") {
+  test::TempDir dir("generator_train_noise");
+  const World w = make_world(dir);
+  // Dropout and the semantic term are off in the tiny config and the caption is the first, so a step's loss is a
+  // function of its inputs.
+  auto first_losses = [&](double noise) {
+    Json j = tiny_config(w, dir.file("run"), false);
+    j["data"]["input_noise"] = noise;
+    j["model"]["encoders"]["text"]["caption"] = "first";  // no caption draw between the steps
+    Run r = make_run(w, j);  // the same seed: the same initial weights
+    r.task->start_epoch(0, 5);
+    std::vector<double> out;
+    for (int k = 0; k < 2; ++k) out.push_back(r.task->step(0).total.item<double>());  // no optimiser step between
+    r.task->start_epoch(1, 5);
+    out.push_back(r.task->step(0).total.item<double>());
+    return out;
+  };
+  const auto clean = first_losses(0.0), noisy = first_losses(0.9);
+  CHECK(clean[0] == clean[1]);
+  CHECK(noisy[0] == noisy[1]);                              // the same step corrupts the same tokens
+  CHECK(std::abs(noisy[0] - clean[0]) > 1e-6);              // and it does corrupt them
+  CHECK(std::abs(noisy[2] - first_losses(0.9)[2]) < 1e-12);  // a rerun draws the same stream
+}
+
 TEST_CASE("generator config errors name the key", "[generator_train]") {
   World w;
   w.text_tokenizer = "tok_text";
@@ -313,6 +337,9 @@ TEST_CASE("generator config errors name the key", "[generator_train]") {
   CHECK_THAT(plan_error(j), Contains("sample.sas_temprature: unknown key") && Contains("sas_temperature"));
   j["sample"] = Json::parse(R"({"top_k": -1})");
   CHECK_THAT(plan_error(j), Contains("sample.top_k"));
+  j = tiny_config(w, "unused", false);
+  j["data"]["input_noise"] = 1.5;
+  CHECK_THAT(plan_error(j), Contains("data.input_noise") && Contains("1.5"));
 
   // At build: a tokenizer path that does not exist, and a head whose codebook differs from its tokenizer's.
   test::TempDir dir("generator_train_errors");
