@@ -1,9 +1,9 @@
 // The generator model: vocabularies, the condition encoder, losses, options, learning a fixed sequence, heads
 // added by options training without touching the others, and the KV cache giving the uncached path's tokens.
-#include <random>
 #include <catch2/catch.hpp>
 
 #include <map>
+#include <random>
 #include <string>
 #include <vector>
 

@@ -283,7 +283,7 @@ TEST_CASE("load_generator round-trips a trained generator and refuses other chec
              Contains("a checkpoint of model kind 'mlp_regression', not a generator"));
 }
 
-TEST_CASE("data.input_noise corrupts the training inputs from a stream of the seed, epoch and step", "[generator_train]") {
+TEST_CASE("data.input_noise corrupts the training inputs, the same tokens for the same seed and step", "[generator_train]") {
   test::TempDir dir("generator_train_noise");
   const World w = make_world(dir);
   // Dropout and the semantic term are off in the tiny config and the caption is the first, so a step's loss is a
