@@ -356,8 +356,7 @@ std::vector<torch::Tensor> GeneratorTask::trainable_parameters() {
 int64_t GeneratorTask::steps_per_epoch() const { return static_cast<int64_t>(plan_.size()); }
 
 void GeneratorTask::start_epoch(int64_t epoch, uint64_t seed) {
-  epoch_ = epoch;
-  epoch_seed_ = seed;
+  noise_seed_ = seed ^ (static_cast<uint64_t>(epoch) * 0x9E3779B97F4A7C15ULL) ^ 0x5EEDULL;
   std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + static_cast<uint64_t>(epoch) * 1000003ULL + 11ULL);
   const auto& doms = items_->domains;
   std::vector<std::vector<int64_t>> order(doms.size());
@@ -429,9 +428,8 @@ Losses GeneratorTask::step(int64_t index) {
   const auto rows = local_part(batch_rows, shard_);  // this rank's part of the global batch
   // The corruption's stream: a function of the run's seed, the epoch, the step and the rank, so a resumed or
   // repeated run corrupts the same tokens.
-  std::mt19937_64 noise_rng(epoch_seed_ ^ (static_cast<uint64_t>(epoch_) * 0x9E3779B97F4A7C15ULL) ^
-                            (static_cast<uint64_t>(index) * 0xBF58476D1CE4E5B9ULL) ^
-                            (static_cast<uint64_t>(shard_.rank) * 0x94D049BB133111EBULL) ^ 0x5EEDULL);
+  std::mt19937_64 noise_rng(noise_seed_ ^ (static_cast<uint64_t>(index) * 0xBF58476D1CE4E5B9ULL) ^
+                            (static_cast<uint64_t>(shard_.rank) * 0x94D049BB133111EBULL));
   Batch b = make_batch(model_, dom, dom.train, rows, -1, data_.input_noise, &noise_rng);
   const auto out = model_->generator->forward(b.condition, b.input);
   torch::Tensor e_m;

@@ -47,8 +47,8 @@ struct GeneratorDataOptions {
   int64_t samples = 2;                   // greedy samples per domain written at each validation (0: none)
   int64_t load_workers = 2;              // threads parsing the clips at start-up
   // Ours, not the paper's (T2M-GPT's 1 - pkeep): each teacher-forced input motion token is replaced by a
-  // uniformly random motion code with this probability at every training step (SOS and PAD stay; the targets
-  // stay), so the decoder learns to recover from its own sampling errors. 0: off (the paper configs).
+  // uniformly random motion code with this probability at every training step (SOS, EOS and PAD stay; the
+  // targets stay), so the decoder learns to recover from its own sampling errors. 0: off (the paper configs).
   double input_noise = 0.0;
 };
 
@@ -119,8 +119,7 @@ class GeneratorTask : public Task {
   TransferReport init_report_;
   std::vector<std::pair<size_t, std::vector<int64_t>>> plan_;  // (domain index, item indices) per step
   int64_t step_ = 0;
-  int64_t epoch_ = 0;
-  uint64_t epoch_seed_ = 0;
+  uint64_t noise_seed_ = 0;  // this epoch's part of the token-corruption stream's seed (start_epoch)
   std::string last_samples_;
 };
 
