@@ -152,3 +152,57 @@ TEST_CASE("synth world: a tiny world is deterministic, loads through the real lo
   CHECK(previews.size() == 3);
   for (const auto& p : previews) CHECK(fs::read_file(p).substr(1, 3) == "PNG");
 }
+
+TEST_CASE("synth world: speech written beside text and music gives the bytes of each domain written alone, with "
+          "progress for every clip", "[synth][slow]") {
+  test::TempDir dir("synth-concurrent");
+  const std::string all = dir.file("all"), text_music = dir.file("tm"), speech = dir.file("s");
+  std::map<std::string, int64_t> last;
+  int64_t calls = 0;
+  const auto sum = synth::write_synth_world(tiny(all, 3), [&](const std::string& d, int64_t done, int64_t total) {
+    // Called under the world's lock: a plain map and counter are safe here.
+    ++calls;
+    CHECK(done <= total);
+    last[d] = std::max(last[d], done);
+  });
+  CHECK(sum.text_clips == 20);
+  CHECK(sum.speech_clips == 3);
+  CHECK(sum.speech_seconds > 0);
+  CHECK(calls == 20 + 2 + 3);
+  CHECK(last == std::map<std::string, int64_t>{{"music", 2}, {"speech", 3}, {"text", 20}});
+
+  auto o = tiny(text_music, 3);
+  o.domains = {"text", "music"};
+  const auto sum_tm = synth::write_synth_world(o);
+  o = tiny(speech, 3);
+  o.domains = {"speech"};
+  const auto sum_s = synth::write_synth_world(o);
+  // README.txt names the domains written; every other file must be identical.
+  CHECK(sum.files == sum_tm.files + sum_s.files - 1);
+  const auto t_all = tree(all), t_tm = tree(text_music), t_s = tree(speech);
+  int64_t compared = 0;
+  for (const auto& [path, bytes] : t_all) {
+    if (path == "README.txt") continue;
+    INFO(path);
+    const auto& alone = path.rfind("speech/", 0) == 0 ? t_s : t_tm;
+    REQUIRE(alone.count(path));
+    CHECK(alone.at(path) == bytes);
+    ++compared;
+  }
+  CHECK(compared == static_cast<int64_t>(t_all.size()) - 1);
+  CHECK(compared == static_cast<int64_t>(t_tm.size() + t_s.size()) - 2);
+}
+
+TEST_CASE("synth world: an error on the speech thread reaches the caller after text and music are written", "[synth]") {
+  test::TempDir dir("synth-speech-error");
+  const std::string out = dir.file("w");
+  fs::make_directories(out);
+  fs::write_file_atomic(fs::join(out, "speech"), "a file where the speech folder goes\n");
+  auto o = tiny(out, 1);
+  o.music_pieces = 0;
+  o.domains = {"text", "speech"};
+  CHECK_THAT(error_of([&] { synth::write_synth_world(o); }),
+             Contains(fs::join(out, "speech")) && Contains("cannot create directory"));
+  CHECK(fs::exists(fs::join(out, "text/labels.jsonl")));
+  CHECK(!fs::exists(fs::join(out, "README.txt")));
+}

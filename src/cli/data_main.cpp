@@ -129,13 +129,27 @@ int main(int argc, char** argv) {
       std::stringstream ss(domains);
       for (std::string d; std::getline(ss, d, ',');) so.domains.push_back(d);
       ude2::synth::set_sizes(so, clips, music_pieces, speech_clips);
-      std::map<std::string, std::unique_ptr<ude2::Progress>> bars;
+      // One bar over every clip: speech is written beside text and music, so per-domain bars would share a line.
+      std::map<std::string, int64_t> done_of, total_of;
+      auto wanted = [&](const std::string& d) { return std::count(so.domains.begin(), so.domains.end(), d) > 0; };
+      if (wanted("text")) total_of["text"] = so.text_clips;
+      if (wanted("music")) total_of["music"] = so.music_pieces;
+      if (wanted("speech")) total_of["speech"] = so.speech_clips;
+      int64_t all = 0;
+      for (const auto& [d, n] : total_of) all += n;
+      ude2::Progress bar("synth", all, "clip");
       const auto summary = ude2::synth::write_synth_world(so, [&](const std::string& domain, int64_t done, int64_t total) {
-        auto& bar = bars[domain];
-        if (!bar) bar = std::make_unique<ude2::Progress>("synth " + domain, total, "clip");
-        bar->update(done);
-        if (done == total) bar->finish();
+        done_of[domain] = done;
+        total_of[domain] = total;
+        int64_t sum = 0;
+        std::string note;
+        for (const auto& [d, n] : total_of) {
+          sum += done_of[d];
+          note += (note.empty() ? "" : ", ") + d + " " + std::to_string(done_of[d]) + "/" + std::to_string(n);
+        }
+        bar.update(sum, note);
       });
+      bar.finish();
       std::cout << "synthetic world in " << so.out << ": " << summary.text_clips << " text clips ("
                 << fmt::format("{:.1f}", summary.text_seconds / 60) << " min), " << summary.music_pieces
                 << " music pieces (" << fmt::format("{:.1f}", summary.music_seconds / 60) << " min), "

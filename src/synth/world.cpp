@@ -6,10 +6,13 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <exception>
 #include <map>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
+#include <thread>
 #include <tuple>
 
 #include "core/error.h"
@@ -478,11 +481,41 @@ void set_sizes(SynthOptions& o, int64_t clips, int64_t music_pieces, int64_t spe
 SynthSummary write_synth_world(const SynthOptions& o, const SynthProgress& progress) {
   check(o);
   fs::make_directories(o.out);
-  SynthSummary sum;
   auto has = [&](const std::string& d) { return std::find(o.domains.begin(), o.domains.end(), d) != o.domains.end(); };
-  if (has("text")) write_text(o, sum, progress);
-  if (has("music")) write_music(o, sum, progress);
-  if (has("speech")) write_speech(o, sum, progress);
+  // Every clip is seeded by its world seed and index alone, so the domains can be written side by side: speech
+  // (flite, the slowest) on a second thread, text and then music (fluidsynth) here. The files are the same bytes
+  // as one after another; the progress callback is called under a lock, from either thread.
+  std::mutex progress_mutex;
+  SynthProgress locked;
+  if (progress)
+    locked = [&](const std::string& d, int64_t done, int64_t total) {
+      std::lock_guard<std::mutex> lock(progress_mutex);
+      progress(d, done, total);
+    };
+  SynthSummary sum, speech_sum;
+  std::exception_ptr speech_error;
+  std::thread speech;
+  if (has("speech"))
+    speech = std::thread([&] {
+      at::init_num_threads();  // this thread's intra-op pool the size the caller set, not the machine's
+      try {
+        write_speech(o, speech_sum, locked);
+      } catch (...) {
+        speech_error = std::current_exception();
+      }
+    });
+  try {
+    if (has("text")) write_text(o, sum, locked);
+    if (has("music")) write_music(o, sum, locked);
+  } catch (...) {
+    if (speech.joinable()) speech.join();
+    throw;
+  }
+  if (speech.joinable()) speech.join();
+  if (speech_error) std::rethrow_exception(speech_error);
+  sum.speech_clips = speech_sum.speech_clips;
+  sum.speech_seconds = speech_sum.speech_seconds;
+  sum.files += speech_sum.files;
   fs::write_file_atomic(fs::join(o.out, "README.txt"), readme(o));
   sum.files += 1;
   if (o.preview_clips > 0) {
