@@ -159,12 +159,14 @@ TEST_CASE("synth world: speech written beside text and music gives the bytes of 
   const std::string all = dir.file("all"), text_music = dir.file("tm"), speech = dir.file("s");
   std::map<std::string, int64_t> last;
   int64_t calls = 0;
+  bool within = true;
   const auto sum = synth::write_synth_world(tiny(all, 3), [&](const std::string& d, int64_t done, int64_t total) {
-    // Called under the world's lock: a plain map and counter are safe here.
+    // Called under the world's lock, from either thread: plain state is safe here, Catch's assertions are not.
     ++calls;
-    CHECK(done <= total);
+    within = within && done >= 1 && done <= total;
     last[d] = std::max(last[d], done);
   });
+  CHECK(within);
   CHECK(sum.text_clips == 20);
   CHECK(sum.speech_clips == 3);
   CHECK(sum.speech_seconds > 0);
@@ -193,7 +195,7 @@ TEST_CASE("synth world: speech written beside text and music gives the bytes of 
   CHECK(compared == static_cast<int64_t>(t_tm.size() + t_s.size()) - 2);
 }
 
-TEST_CASE("synth world: an error on the speech thread reaches the caller after text and music are written", "[synth]") {
+TEST_CASE("synth world: an error on the speech thread reaches the caller after the other domains are written", "[synth]") {
   test::TempDir dir("synth-speech-error");
   const std::string out = dir.file("w");
   fs::make_directories(out);
