@@ -138,9 +138,8 @@ int main(int argc, char** argv) {
       int64_t all = 0;
       for (const auto& [d, n] : total_of) all += n;
       ude2::Progress bar("synth", all, "clip");
-      const auto summary = ude2::synth::write_synth_world(so, [&](const std::string& domain, int64_t done, int64_t total) {
+      const auto summary = ude2::synth::write_synth_world(so, [&](const std::string& domain, int64_t done, int64_t) {
         done_of[domain] = done;
-        total_of[domain] = total;
         int64_t sum = 0;
         std::string note;
         for (const auto& [d, n] : total_of) {
