@@ -32,3 +32,18 @@ TEST_CASE("step schedule multiplies by gamma every step_size steps", "[schedule]
   CHECK(lr_factor(o, 10, 100) == Approx(0.5));
   CHECK(lr_factor(o, 35, 100) == Approx(0.125));
 }
+
+TEST_CASE("the schedule's horizon is the step the run stops at: max_epochs before max_steps", "[schedule]") {
+  TrainOptions t;
+  t.max_steps = 1000000;  // the paper configs: a step cap far beyond the epochs
+  t.max_epochs = 200;
+  CHECK(schedule_horizon(t, 50) == 10000);
+  t.max_epochs = 0;
+  CHECK(schedule_horizon(t, 50) == 1000000);
+  t.max_steps = 300;
+  t.max_epochs = 10;
+  CHECK(schedule_horizon(t, 50) == 300);  // the step cap comes first
+  t.max_steps = INT64_MAX / 2;
+  t.max_epochs = INT64_MAX / 4;
+  CHECK(schedule_horizon(t, 1 << 20) == INT64_MAX / 2);  // no overflow
+}

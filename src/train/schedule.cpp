@@ -17,4 +17,11 @@ double lr_factor(const ScheduleOptions& o, int64_t step, int64_t total_steps) {
   return 1.0;
 }
 
+int64_t schedule_horizon(const TrainOptions& t, int64_t steps_per_epoch) {
+  if (t.max_epochs <= 0 || steps_per_epoch <= 0) return t.max_steps;
+  // Guarded against overflow: a paper config may say 10^6 steps and 500 epochs of 10^4 steps.
+  if (steps_per_epoch > t.max_steps / t.max_epochs) return t.max_steps;
+  return std::min(t.max_steps, t.max_epochs * steps_per_epoch);
+}
+
 }  // namespace ude2

@@ -239,7 +239,7 @@ Metrics Trainer::validate() {
 
 // ----- the phases of run()
 
-std::optional<std::string> Trainer::checkpoint_to_resume() {
+std::optional<std::string> Trainer::checkpoint_to_resume(std::vector<std::string>& corrupt) {
   const auto all = store_.list();
   std::vector<std::string> skipped;
   for (auto it = all.rbegin(); it != all.rend(); ++it) {
@@ -250,6 +250,7 @@ std::optional<std::string> Trainer::checkpoint_to_resume() {
         throw UserError(std::string(e.what()) + " (--no-fallback: the older checkpoints are not tried)");
       log::warn("ckpt", "skipping a corrupt checkpoint: {}", e.what());
       skipped.push_back(stdfs::path(*it).filename().string());
+      corrupt.push_back(*it);
       continue;
     }
     if (!skipped.empty()) {
@@ -272,7 +273,8 @@ int64_t Trainer::start(TrainResult& result) {
     for (const auto& what : store_.clean_temporaries()) log::warn("ckpt", "left by an interrupted run: {}", what);
     fs::write_file_atomic(fs::join(cfg_.run.out_dir, "config.json"), resolved_.dump(2) + "\n");
   }
-  const auto latest = checkpoint_to_resume();
+  std::vector<std::string> corrupt;
+  const auto latest = checkpoint_to_resume(corrupt);
   if (dist::active()) {
     // Every rank must resume from the same checkpoint: the run directory is on a filesystem they share.
     const auto seen = dist::all_gather_strings(latest.value_or("none"));
@@ -282,6 +284,10 @@ int64_t Trainer::start(TrainResult& result) {
                                     "must see the same run directory (a shared filesystem)",
                                     quote(cfg_.run.out_dir), seen[0], r, seen[r]));
   }
+  // A corrupt checkpoint left in the store would count as kept when pruning (deleting good ones) and be named as
+  // the latest: out of the store with it, once every rank has made its choice.
+  if (dist::is_main())
+    for (const auto& c : corrupt) store_.move_aside(c);
   if (latest) {
     resume(*latest);
     result.resumed_from = state_.step;
@@ -301,8 +307,12 @@ int64_t Trainer::start(TrainResult& result) {
   if (per_epoch <= 0) throw UserError("model kind '" + task_.kind() + "': the training split yields no batches");
   int64_t parameters = 0;
   for (const auto& p : task_.trainable_parameters()) parameters += p.numel();
-  log::info("train", "{}: model kind {}, {} parameters, {} steps/epoch, steps {} -> {}", cfg_.run.name, task_.kind(),
-            parameters, per_epoch, state_.step, cfg_.train.max_steps);
+  const int64_t horizon = schedule_horizon(cfg_.train, per_epoch);
+  log::info("train", "{}: model kind {}, {} parameters, {} steps/epoch, steps {} -> {}{}", cfg_.run.name, task_.kind(),
+            parameters, per_epoch, state_.step, horizon,
+            horizon < cfg_.train.max_steps ? fmt::format(" (train.max_epochs {}; the schedule's horizon)",
+                                                         cfg_.train.max_epochs)
+                                           : std::string());
   if (sync_)
     log::info("dist", "data parallel over {} processes: every global batch split in {}, gradients averaged in {} "
               "bucket(s) of up to {:g} MB ({:.1f} MB per step)", dist::world(), dist::world(), sync_->buckets(),
@@ -474,7 +484,9 @@ TrainResult Trainer::run() {
   task_.module().train();
   task_.start_epoch(state_.epoch, seed);
   // The bar is for people watching: shown at log level info and below.
-  Progress progress("train", t.max_steps, "step", log::get().should_log(spdlog::level::info) ? -1 : 2);
+  // The schedule anneals over the steps this run will take (max_epochs can end it before max_steps).
+  const int64_t horizon = schedule_horizon(t, per_epoch);
+  Progress progress("train", horizon, "step", log::get().should_log(spdlog::level::info) ? -1 : 2);
   Interval interval;
   interval.started = std::chrono::steady_clock::now();
   bool validated_now = false;
@@ -488,7 +500,7 @@ TrainResult Trainer::run() {
       if (epochs_done()) break;
       task_.start_epoch(state_.epoch, seed);
     }
-    const double lr = t.optimizer.lr * lr_factor(t.schedule, state_.step, t.max_steps);
+    const double lr = t.optimizer.lr * lr_factor(t.schedule, state_.step, horizon);
     const Step s = step(lr);
     ++result.steps_this_run;
     validated_now = false;
@@ -501,7 +513,7 @@ TrainResult Trainer::run() {
     TrainEvent ev{state_.step, state_.epoch, s.loss, nullptr};
     for (auto& f : on_step) f(ev);
 
-    if (state_.step % t.log_every == 0 || state_.step == t.max_steps) log_interval(interval, lr, s.grad_norm, result);
+    if (state_.step % t.log_every == 0 || state_.step == horizon) log_interval(interval, lr, s.grad_norm, result);
     log::throw_if_file_failed();  // train.log could not be written (a full disk): stop, as metrics.jsonl would
     if (t.validate_every > 0 && state_.step % t.validate_every == 0) {
       result.last_validation = validate();

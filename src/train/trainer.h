@@ -89,7 +89,9 @@ class Trainer {
 
   void build_optimizer();
   void resume(const std::string& checkpoint);
-  std::optional<std::string> checkpoint_to_resume();
+  // The newest checkpoint that verifies; the corrupt ones newer than it are listed in `corrupt` (moved aside by
+  // rank 0 once every rank has chosen).
+  std::optional<std::string> checkpoint_to_resume(std::vector<std::string>& corrupt);
   std::string save(const std::string& reason);
   Metrics validate();
   void set_lr(double lr);
