@@ -251,3 +251,50 @@ TEST_CASE("a corrupt latest checkpoint is reported and the newest valid one resu
              Contains("every checkpoint is corrupt (3 of them, newest step-00000040); move") &&
                  Contains("/checkpoints away to train afresh"));
 }
+
+TEST_CASE("a corrupt checkpoint skipped on resume is moved aside and never counted as kept", "[trainer][errors]") {
+  // keep_last = 1 after a fallback: on 61b5dd4 the corrupt step 40 stayed the newest, so pruning after the resumed
+  // run deleted the good step 35 it had just written and kept the corrupt one.
+  test::TempDir dir("trainer-aside");
+  auto first = test::make_run(dir.file("run"), R"({"train": {"max_steps": 40, "checkpoint_every": 10, "keep_last": 2}})");
+  test::train(first);
+  const std::string corrupt = dir.file("run/checkpoints/step-00000040");
+  flip_bytes(corrupt + "/model.pt", 20);
+  auto again = test::make_run(dir.file("run"), R"({"train": {"max_steps": 35, "checkpoint_every": 10, "keep_last": 1}})");
+  const auto r = test::train(again);
+  CHECK(r.resumed_from == 30);
+  CheckpointStore store(dir.file("run"));
+  const auto kept = store.list();
+  REQUIRE(kept.size() == 1);
+  CHECK(kept[0] == dir.file("run/checkpoints/step-00000035"));
+  CHECK(verify_checkpoint(kept[0]).step == 35);
+  CHECK_FALSE(stdfs::exists(corrupt));
+  int aside = 0;
+  for (const auto& e : stdfs::directory_iterator(dir.file("run/checkpoints")))
+    if (e.path().filename().string().rfind("corrupt-step-00000040-", 0) == 0) {
+      ++aside;
+      CHECK(stdfs::exists(e.path() / "model.pt"));  // kept for a post-mortem, not deleted
+    }
+  CHECK(aside == 1);
+  CHECK(r.last_checkpoint == kept[0]);
+}
+
+TEST_CASE("a cosine schedule anneals to its floor at the last step when max_epochs ends the run", "[trainer]") {
+  // On 61b5dd4 the horizon was train.max_steps: with 10^6 steps and 2 epochs of 8 steps, the last lr was 0.99999+
+  // of the peak instead of the floor.
+  test::TempDir dir("trainer-horizon");
+  auto setup = test::make_run(dir.file("run"), R"({"train": {"max_steps": 1000000, "max_epochs": 2, "log_every": 1,
+      "schedule": {"kind": "cosine", "warmup_steps": 2, "min_lr_ratio": 0.1}}})");
+  const auto r = test::train(setup);
+  REQUIRE(r.steps == 16);  // 256 / 32 = 8 steps an epoch
+  std::vector<double> lrs;
+  std::ifstream metrics(dir.file("run/metrics.jsonl"));
+  for (std::string line; std::getline(metrics, line);) {
+    const Json j = Json::parse(line);
+    if (j.value("name", "") == "train/lr") lrs.push_back(j.at("value").get<double>());
+  }
+  REQUIRE(lrs.size() == 16);
+  // The update after step 15 of a 16-step horizon: 0.1 + 0.9 * 0.5 * (1 + cos(pi * 13/14)), times the peak 0.003.
+  CHECK(lrs.back() == Approx(0.003 * (0.1 + 0.45 * (1 + std::cos(M_PI * 13.0 / 14.0)))));
+  CHECK(lrs.back() < 0.003 * 0.12);  // on 61b5dd4: 0.003 * 0.99999
+}

@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <mutex>
+#include <set>
 
 #include <torch/torch.h>
 
@@ -209,6 +211,17 @@ void CheckpointStore::prune(int64_t keep_last, int64_t best_step) {
   }
 }
 
+std::string CheckpointStore::move_aside(const std::string& checkpoint_dir) {
+  const std::string name = stdfs::path(checkpoint_dir).filename().string();
+  const std::string target = fs::join(dir_, "corrupt-" + name + "-" + std::to_string(::getpid()));
+  std::error_code ec;
+  stdfs::rename(checkpoint_dir, target, ec);
+  if (ec) throw UserError(checkpoint_dir + ": cannot move the corrupt checkpoint aside to " + target + ": " + ec.message());
+  fs::sync_directory(dir_);
+  log::warn("ckpt", "moved the corrupt checkpoint {} aside to {}", checkpoint_dir, target);
+  return target;
+}
+
 std::vector<std::string> CheckpointStore::clean_temporaries() {
   std::vector<std::string> done;
   std::error_code ec;
@@ -280,6 +293,14 @@ CheckpointState read_checkpoint_state(const std::string& checkpoint_dir) {
 
 CheckpointState verify_checkpoint(const std::string& checkpoint_dir) {
   CheckpointState s = read_checkpoint_state(checkpoint_dir);
+  if (s.files.empty()) {
+    static std::mutex m;
+    static std::set<std::string> warned;
+    std::lock_guard<std::mutex> lock(m);
+    if (warned.insert(stdfs::absolute(checkpoint_dir).lexically_normal().string()).second)
+      log::warn("ckpt", "{}: state.json lists no files (an older ude2 wrote it): its files' sizes and SHA-256 "
+                "are not checked", checkpoint_dir);
+  }
   for (const auto& [name, want] : s.files) {
     const std::string path = fs::join(checkpoint_dir, name);
     if (!fs::exists(path)) throw UserError(path + ": missing (state.json lists it; the checkpoint is incomplete)");
@@ -315,11 +336,14 @@ std::string resolve_checkpoint(const std::string& path, const std::string& which
     const CheckpointState s = read_checkpoint_state(*latest);
     if (s.best_step >= 0) {
       const std::string best = fs::join(store.dir(), CheckpointStore::name_for(s.best_step));
-      if (fs::exists(fs::join(best, "state.json"))) {
-        verify_checkpoint(best);
-        return best;
-      }
+      if (!fs::exists(fs::join(best, "state.json")))
+        throw UserError(best + ": the best checkpoint (" + s.best_metric + ", named by " + *latest +
+                        "/state.json) is missing; pass the checkpoint directory you want, or --which latest");
+      verify_checkpoint(best);
+      return best;
     }
+    // A run that tracks no best (no train.best_metric): its latest checkpoint is its result.
+    log::debug("ckpt", "{}: no best checkpoint tracked (train.best_metric unset): using the latest, {}", path, *latest);
   } else if (which != "latest") {
     throw UserError("--which " + quote(which) + ": expected latest or best");
   }

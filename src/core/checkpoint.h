@@ -73,6 +73,11 @@ class CheckpointStore {
   // Returns what it removed or restored, for the log.
   std::vector<std::string> clean_temporaries();
 
+  // Rename a corrupt checkpoint out of the store (to corrupt-step-<8 digits>-<pid>, which list() and pruning never
+  // see and clean_temporaries() leaves alone), so that it is neither counted as kept nor named as the latest.
+  // Returns the new path.
+  std::string move_aside(const std::string& checkpoint_dir);
+
   std::string dir() const { return dir_; }
   static std::string name_for(int64_t step);
 
@@ -84,7 +89,7 @@ class CheckpointStore {
 CheckpointState read_checkpoint_state(const std::string& checkpoint_dir);
 // read_checkpoint_state, then every file listed in it checked for its size and SHA-256: a UserError naming the
 // first file that is missing, truncated or altered. (A checkpoint of an older ude2 lists no files: only its
-// state is checked.)
+// state is checked, and a warning naming the checkpoint says so, once per checkpoint and process.)
 CheckpointState verify_checkpoint(const std::string& checkpoint_dir);
 Json read_checkpoint_config(const std::string& checkpoint_dir);
 
