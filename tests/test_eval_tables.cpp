@@ -107,8 +107,9 @@ TEST_CASE("tables print every column with its interval, chance and probes; CSV a
   CHECK_THAT(md, Contains("| GT | 85.00 ± 6.93 | 0.500 ± 0.000 | 0.020 ± 0.014 | 2.000 ± 0.000 | - |"));
   CHECK_THAT(md, Contains("| chance | 16.67 | - | - | - | - |"));
   const std::string csv = eval::table_csv(t);
-  CHECK_THAT(csv, Contains("method,source,ID-Acc,ID-Acc_ci95,I2I,I2I_ci95"));
-  CHECK_THAT(csv, Contains("\"GT\",ground_truth,0.85,0.0692965,0.5,0,0.02,0.0138593,2,0,,"));
+  CHECK_THAT(csv, Contains("method,source,decode,ID-Acc,ID-Acc_ci95,I2I,I2I_ci95"));
+  CHECK_THAT(csv, Contains("\"GT\",ground_truth,\"\",0.85,0.0692965,0.5,0,0.02,0.0138593,2,0,,"));
+  CHECK(md.find("Decode") == std::string::npos);  // no row generated: no Decode column
   const Json j = eval::table_json(t);
   CHECK(j["rows"][0]["metrics"]["ID-Acc"]["mean"].get<double>() == Approx(0.85));
   CHECK(j["rows"][0]["metrics"]["ID-Acc"]["values"].size() == 2);
@@ -116,6 +117,22 @@ TEST_CASE("tables print every column with its interval, chance and probes; CSV a
 
   t.rows[0].probes["a person walks forward"] = 1.25;
   CHECK_THAT(eval::table_markdown(t), Contains("| GT | a person walks forward | +1.250 |"));
+
+  // A generator row prints the decode path its token steps ran, and the table the evaluators it scored with.
+  eval::EvalRowResult ours{"Ours", "generator", {}, {}, 0, "packed int8"};
+  ours.metrics["ID-Acc"] = metrics::summarize({0.5, 0.5});
+  t.rows.push_back(ours);
+  t.evaluators["motion_ae"] = "runs/ae/checkpoints/step-00000100";
+  t.evaluators["speaker_id"] = "runs/sid/checkpoints/step-00000040 (FALLBACK to latest: best checkpoint failed: x)";
+  const std::string with = eval::table_markdown(t);
+  CHECK_THAT(with, Contains("| Method | ID-Acc (%) | I2I | FID | Diversity | MModality | Decode |"));
+  CHECK_THAT(with, Contains("| GT | 85.00 ± 6.93 | 0.500 ± 0.000 | 0.020 ± 0.014 | 2.000 ± 0.000 | - | - |"));
+  CHECK_THAT(with, Contains("| Ours | 50.00 ± 0.00 | - | - | - | - | packed int8 |"));
+  CHECK_THAT(with, Contains("| chance | 16.67 | - | - | - | - | - |"));
+  CHECK_THAT(with, Contains("Evaluators: motion_ae runs/ae/checkpoints/step-00000100; speaker_id "
+                            "runs/sid/checkpoints/step-00000040 (FALLBACK to latest: best checkpoint failed: x)"));
+  CHECK(eval::table_json(t)["rows"][1]["decode"] == "packed int8");
+  CHECK_THAT(eval::table_csv(t), Contains("\"Ours\",generator,\"packed int8\",0.5,"));
 }
 
 namespace {

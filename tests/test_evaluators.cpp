@@ -2,6 +2,8 @@
 #include <cmath>
 
 #include <catch2/catch.hpp>
+
+#include <fstream>
 #include <torch/torch.h>
 
 #include "core/checkpoint.h"
@@ -342,6 +344,52 @@ TEST_CASE("Evaluator::load round trip: same embeddings; windows for long clips; 
   // MotionPrior is the same embedding.
   auto prior = MotionPrior::load(tmp.file("ae"));
   CHECK(torch::allclose(prior.embed_motion(clips), e));
+}
+
+TEST_CASE("a corrupt best evaluator stops the table naming the file; latest only when asked, and said",
+          "[evaluators][errors]") {
+  // On 61b5dd4 a best checkpoint that failed its SHA-256 check was replaced by latest without a word.
+  test::TempDir tmp("eval_models_fallback");
+  auto o = tiny_ae();
+  o.hands = false;
+  const int64_t f = motion_feature_dim(smpl24(), false);
+  MotionVae vae(f, o);
+  EvaluatorMeta meta;
+  meta.kind = "motion_ae";
+  meta.feature_dim = f;
+  meta.ae = o;
+  CheckpointStore store(tmp.file("ae"));
+  for (const int64_t step : {10, 20}) {
+    CheckpointState s;
+    s.step = step;
+    s.kind = meta.kind;
+    s.best_metric = "val_recon";
+    s.best_value = 0.5;
+    s.best_step = 10;
+    store.save(s, Json::object(), [&](const std::string& dir) {
+      save_module(*vae, fs::join(dir, "model.pt"));
+      write_evaluator_meta(dir, meta);
+    });
+  }
+  const std::string best = tmp.file("ae/checkpoints/step-00000010");
+  CHECK(Evaluator::load(tmp.file("ae"))->checkpoint() == best);
+  CHECK(Evaluator::load(tmp.file("ae"))->source() == best);
+  {
+    std::fstream model(best + "/model.pt", std::ios::in | std::ios::out | std::ios::binary);
+    model.seekg(40);
+    const char c = static_cast<char>(model.get() ^ 0xff);
+    model.seekp(40);
+    model.put(c);
+  }
+  const std::string err = error_of([&] { Evaluator::load(tmp.file("ae")); });
+  CHECK_THAT(err, Catch::Matchers::Contains(best + "/model.pt: SHA-256") &&
+                      Catch::Matchers::Contains("set eval.evaluators.fallback=latest"));
+  CHECK_THAT(error_of([&] { MotionPrior::load(tmp.file("ae")); }), Catch::Matchers::Contains(best + "/model.pt"));
+  CHECK_THAT(error_of([&] { Evaluator::load(best); }), Catch::Matchers::Contains(best + "/model.pt: SHA-256"));
+  const auto fell = Evaluator::load(tmp.file("ae"), /*fallback=*/true);
+  CHECK(fell->checkpoint() == tmp.file("ae/checkpoints/step-00000020"));
+  CHECK_THAT(fell->source(), Catch::Matchers::StartsWith(tmp.file("ae/checkpoints/step-00000020") +
+                                                          " (FALLBACK to latest: best checkpoint failed: " + best));
 }
 
 TEST_CASE("Evaluator::load of a speaker_id checkpoint: centres, classes, condition embeddings", "[evaluators]") {

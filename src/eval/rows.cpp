@@ -52,15 +52,17 @@ MotionSource tokenizer_source(const std::string& path, const std::string& domain
 // Samples of a trained generator, one per condition: the checkpoint's "sample" section with the row's overrides;
 // music and speech as long as their reference clip, text until the generator's EOS (caption 0, the caption the
 // text-motion model embeds).
-MotionSource generator_source(const EvalRowOptions& row, const std::string& domain) {
+RowSource generator_source(const EvalRowOptions& row, const std::string& domain) {
   auto loaded = std::make_shared<generator::LoadedGenerator>(generator::load_generator(row.path));
   const std::string where = "eval.rows[" + row.name + "].sample";
   auto base = generator::synthesis_options_from(loaded->config.value("sample", Json::object()),
                                                       loaded->checkpoint + "/config.json: sample");
   const auto options = generator::synthesis_options_from(row.sample, where, base);
   auto model = std::make_shared<generator::SynthesisModel>(generator::synthesis_model(*loaded));
-  return [loaded, model, options, domain](const std::vector<const Condition*>& conditions,
-                                          const std::vector<const MotionClip*>& reference, uint64_t seed) {
+  auto decode = std::make_shared<DecodeLog>();
+  MotionSource produce = [loaded, model, options, domain, decode](const std::vector<const Condition*>& conditions,
+                                                                  const std::vector<const MotionClip*>& reference,
+                                                                  uint64_t seed) {
     std::vector<MotionClip> out;
     for (size_t i = 0; i < conditions.size(); ++i) {
       auto o = options;
@@ -72,10 +74,13 @@ MotionSource generator_source(const EvalRowOptions& row, const std::string& doma
         o.seconds = reference[i]->duration();
         if (w.defined()) o.seconds = std::min(o.seconds, static_cast<double>(w.size(0)) / io::kAudioRate);
       }
-      out.push_back(std::move(generator::synthesize(*model, *conditions[i], domain, o).clips.at(0)));
+      auto r = generator::synthesize(*model, *conditions[i], domain, o);
+      decode->add(r.decode_paths);
+      out.push_back(std::move(r.clips.at(0)));
     }
     return out;
   };
+  return RowSource(std::move(produce), std::move(decode));
 }
 
 // Cosine similarity [N, N] of the rows of x [N, D].
@@ -86,7 +91,7 @@ torch::Tensor cosine_matrix(const torch::Tensor& x) {
 
 }  // namespace
 
-MotionSource row_source(const EvalRowOptions& row, const std::string& domain) {
+RowSource row_source(const EvalRowOptions& row, const std::string& domain) {
   if (row.source == "tokenizer") return tokenizer_source(row.path, domain);
   if (row.source == "generator") return generator_source(row, domain);
   throw UserError("eval.rows[" + row.name + "].source = " + quote(row.source) +

@@ -14,7 +14,7 @@ namespace ude2::eval {
 // or a "generator" row (row.path: a generator run or checkpoint; its config's "sample" section with row.sample's
 // overrides; music and speech as long as their reference clip, text until the generator's EOS). The
 // SourceFactory the programs pass to evaluate_table.
-MotionSource row_source(const EvalRowOptions& row, const std::string& domain);
+RowSource row_source(const EvalRowOptions& row, const std::string& domain);
 
 // Fig. 11 of a text table: caption similarity as the text-motion model and each generator row's condition encoder
 // (e_c, the embedding the semantic loss shapes) see o.figure_captions. Returns the PNG files written into `dir`.

@@ -237,10 +237,11 @@ std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
   if (d == Domain::text && t->n < o.batch)
     throw UserError(fmt::format("eval.batch = {}: the text table has only {} items (R-precision needs a whole batch)",
                                 o.batch, t->n));
-  t->ae = evaluators::Evaluator::load(o.evaluators.motion_ae);
-  if (d == Domain::text) t->dm = evaluators::Evaluator::load(o.evaluators.text_motion);
-  if (d == Domain::music) t->dm = evaluators::Evaluator::load(o.evaluators.mdsc);
-  if (d == Domain::speech) t->dm = evaluators::Evaluator::load(o.evaluators.speaker_id);
+  const bool fallback = o.evaluators.fallback == "latest";
+  t->ae = evaluators::Evaluator::load(o.evaluators.motion_ae, fallback);
+  if (d == Domain::text) t->dm = evaluators::Evaluator::load(o.evaluators.text_motion, fallback);
+  if (d == Domain::music) t->dm = evaluators::Evaluator::load(o.evaluators.mdsc, fallback);
+  if (d == Domain::speech) t->dm = evaluators::Evaluator::load(o.evaluators.speaker_id, fallback);
   evaluators::Evaluator& dm =
       need(t->dm, d == Domain::text ? "text_motion" : d == Domain::music ? "mdsc" : "speaker_id");
   for (const auto& it : t->items) {
@@ -268,6 +269,7 @@ struct RowMotion {
   std::vector<std::vector<MotionClip>> sets;  // one per sample repeat (the ground truth: one)
   std::vector<int64_t> pair;                  // the condition each motion is paired with
   MotionSource source;                        // made rows: makes more (MultiModality, probes)
+  std::shared_ptr<DecodeLog> decode;          // generator rows: the decode paths their generations ran
 };
 
 RowMotion make_row_motion(const EvalTableOptions& o, const TableSet& t, const EvalRowOptions& row,
@@ -284,7 +286,9 @@ RowMotion make_row_motion(const EvalTableOptions& o, const TableSet& t, const Ev
     m.pair = derangement(t.n, mix(row.seed, 77));
     return m;
   }
-  auto produce = factory(row, o.domain);
+  RowSource made = factory(row, o.domain);
+  auto produce = std::move(made.produce);
+  m.decode = std::move(made.decode);
   const bool reference_skeleton = o.reference_skeleton;
   m.source = [produce, reference_skeleton](const std::vector<const Condition*>& cs,
                                            const std::vector<const MotionClip*>& rs, uint64_t seed) {
@@ -560,6 +564,18 @@ std::string write_item_video(const EvalTableOptions& o, const TableSet& t, int64
 
 }  // namespace
 
+void DecodeLog::add(const std::set<std::string>& labels) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  labels_.insert(labels.begin(), labels.end());
+}
+
+std::string DecodeLog::joined() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::string out;
+  for (const auto& l : labels_) out += (out.empty() ? "" : " + ") + l;
+  return out;
+}
+
 EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory,
                          const std::function<void(const std::string&)>& progress) {
   check(o);
@@ -570,6 +586,8 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
   EvalTable table;
   table.domain = o.domain;
   table.items = t->n;
+  table.evaluators["motion_ae"] = t->ae->source();
+  table.evaluators[t->dm->kind()] = t->dm->source();
   for (const auto& c : columns_of(t->domain)) {
     table.columns.push_back(c.name);
     if (c.chance)
@@ -587,8 +605,11 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
     EvalRowResult result{row.name, row.source, {}, {}, 0};
     for (const auto& [k, v] : score_row(o, *t, m, row)) result.metrics[k] = metrics::summarize(v);
     result.probes = row_probes(o, *t, m, row);
+    if (m.decode) result.decode = m.decode->joined();
     result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (progress) progress(fmt::format("{}: {} items x {} repeats in {:.1f} s", row.name, t->n, o.repeats, result.seconds));
+    if (progress)
+      progress(fmt::format("{}: {} items x {} repeats in {:.1f} s{}", row.name, t->n, o.repeats, result.seconds,
+                           result.decode.empty() ? "" : ", decode " + result.decode));
     table.rows.push_back(std::move(result));
   }
   for (size_t k = 0; k < video_items.size(); ++k) {
@@ -610,10 +631,13 @@ std::string table_markdown(const EvalTable& t) {
                                                                                            : "Table 3 (speech-to-gesture)";
   const int64_t repeats = t.rows.empty() || t.rows[0].metrics.empty() ? 0
                             : static_cast<int64_t>(t.rows[0].metrics.begin()->second.values.size());
+  bool decoded = false;  // a Decode column when a row generated (the path its token steps ran)
+  for (const auto& r : t.rows) decoded = decoded || !r.decode.empty();
   s << "### " << title << ": " << t.items << " items, mean ± 1.96 sd / sqrt(" << repeats << ")\n\n| Method |";
   for (const auto& c : t.columns) s << " " << c << (is_percent(c) ? " (%)" : "") << " |";
+  if (decoded) s << " Decode |";
   s << "\n|---|";
-  for (size_t i = 0; i < t.columns.size(); ++i) s << "---|";
+  for (size_t i = 0; i < t.columns.size() + (decoded ? 1 : 0); ++i) s << "---|";
   s << "\n";
   for (const auto& r : t.rows) {
     s << "| " << r.name << " |";
@@ -625,6 +649,7 @@ std::string table_markdown(const EvalTable& t) {
       }
       s << " " << format_ci(it->second, is_percent(c) ? 2 : 3, is_percent(c) ? 100 : 1) << " |";
     }
+    if (decoded) s << " " << (r.decode.empty() ? std::string("-") : r.decode) << " |";
     s << "\n";
   }
   if (!t.chance.empty()) {
@@ -633,7 +658,13 @@ std::string table_markdown(const EvalTable& t) {
       auto it = t.chance.find(c);
       s << " " << (it == t.chance.end() ? std::string("-") : fmt::format("{:.2f}", it->second * 100)) << " |";
     }
+    if (decoded) s << " - |";
     s << "\n";
+  }
+  if (!t.evaluators.empty()) {
+    std::string list;
+    for (const auto& [role, where] : t.evaluators) list += (list.empty() ? "" : "; ") + role + " " + where;
+    s << "\nEvaluators: " << list << "\n";
   }
   bool probes = false;
   for (const auto& r : t.rows) probes = probes || !r.probes.empty();
@@ -647,11 +678,11 @@ std::string table_markdown(const EvalTable& t) {
 
 std::string table_csv(const EvalTable& t) {
   std::ostringstream s;
-  s << "method,source";
+  s << "method,source,decode";
   for (const auto& c : t.columns) s << "," << c << "," << c << "_ci95";
   s << "\n";
   for (const auto& r : t.rows) {
-    s << "\"" << r.name << "\"," << r.source;
+    s << "\"" << r.name << "\"," << r.source << ",\"" << r.decode << "\"";
     for (const auto& c : t.columns) {
       auto it = r.metrics.find(c);
       if (it == r.metrics.end()) s << ",,";
@@ -668,12 +699,14 @@ Json table_json(const EvalTable& t) {
   j["items"] = t.items;
   j["columns"] = t.columns;
   j["chance"] = t.chance;
+  j["evaluators"] = t.evaluators;
   j["rows"] = Json::array();
   for (const auto& r : t.rows) {
     Json row;
     row["name"] = r.name;
     row["source"] = r.source;
     row["seconds"] = r.seconds;
+    if (!r.decode.empty()) row["decode"] = r.decode;
     for (const auto& [k, v] : r.metrics) row["metrics"][k] = {{"mean", v.mean}, {"ci95", v.ci95}, {"values", v.values}};
     if (!r.probes.empty()) row["probes"] = r.probes;
     j["rows"].push_back(row);

@@ -27,6 +27,8 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <mutex>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -59,6 +61,9 @@ struct EvaluatorPaths {
   std::string text_motion; // text: R-precision, matching score
   std::string mdsc;        // music: MDSC
   std::string speaker_id;  // speech: ID consistency
+  std::string fallback = "none";  // a run directory's best checkpoint that fails its check: none (exit 2 naming
+                                  // the file) | latest (the latest checkpoint instead, warned and printed with
+                                  // the table)
 };
 
 template <class V>
@@ -67,6 +72,7 @@ void describe(V& v, EvaluatorPaths& o) {
   v.field("text_motion", o.text_motion);
   v.field("mdsc", o.mdsc);
   v.field("speaker_id", o.speaker_id);
+  v.field("fallback", o.fallback, config::one_of({"none", "latest"}));
 }
 
 struct ProbeOptions {
@@ -173,13 +179,30 @@ MotionSource full_then_crop(MotionSource whole_source, const std::vector<EvalIte
                             const std::vector<EvalItem>& wholes);
 // Builds the source of a tokenizer or generator row: eval::row_source (eval/rows.h) for the programs; tests pass
 // sources of their own.
-using SourceFactory = std::function<MotionSource(const EvalRowOptions& row, const std::string& domain)>;
+// The decode paths a generator row's generations ran (generator::DecodePath::label()), collected as it runs.
+class DecodeLog {
+ public:
+  void add(const std::set<std::string>& labels);
+  std::string joined() const;  // "packed fp32", or several joined by " + "; "" when nothing was generated
+ private:
+  mutable std::mutex mutex_;
+  std::set<std::string> labels_;
+};
+// What a factory makes of a row: its motion, and for a generator row the log of its decode paths.
+struct RowSource {
+  RowSource(MotionSource produce) : produce(std::move(produce)) {}  // NOLINT: a plain source converts
+  RowSource(MotionSource produce, std::shared_ptr<DecodeLog> decode) : produce(std::move(produce)), decode(std::move(decode)) {}
+  MotionSource produce;
+  std::shared_ptr<DecodeLog> decode;  // null for rows that decode nothing
+};
+using SourceFactory = std::function<RowSource(const EvalRowOptions& row, const std::string& domain)>;
 
 struct EvalRowResult {
   std::string name, source;
   std::map<std::string, metrics::Repeated> metrics;  // column -> mean +- ci
   std::map<std::string, double> probes;              // probe text -> mean displacement along the facing (m)
   double seconds = 0;                                // time spent producing and scoring the row
+  std::string decode;                                // generator rows: the decode paths that ran ("" otherwise)
 };
 
 struct EvalTable {
@@ -188,6 +211,7 @@ struct EvalTable {
   std::vector<EvalRowResult> rows;
   int64_t items = 0;
   std::map<std::string, double> chance;  // column -> chance level (where one exists)
+  std::map<std::string, std::string> evaluators;  // kind -> the checkpoint it loaded (and any fallback taken)
   std::vector<std::string> videos;       // eval.videos: the files written
   std::string markdown;
   std::string csv;

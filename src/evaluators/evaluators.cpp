@@ -10,6 +10,7 @@
 #include "core/checkpoint.h"
 #include "core/config.h"
 #include "core/error.h"
+#include "core/log.h"
 #include "core/fs.h"
 #include "evaluators/evaluator_models.h"
 #include "evaluators/motion_features.h"
@@ -213,6 +214,7 @@ torch::Tensor kl_divergence(const torch::Tensor& mu, const torch::Tensor& logvar
 
 struct Evaluator::Impl {
   std::string kind, dir;
+  std::string fallback;  // why `dir` is the latest checkpoint and not the best one ("" when it is what was named)
   int64_t feature_dim = 0;
   double fps = 30.0;
   MotionAeOptions ae;
@@ -298,6 +300,9 @@ double Evaluator::fps() const { return impl_->fps; }
 bool Evaluator::hands() const { return impl_->ae.hands; }
 int64_t Evaluator::feature_dim() const { return impl_->feature_dim; }
 std::string Evaluator::checkpoint() const { return impl_->dir; }
+std::string Evaluator::source() const {
+  return impl_->fallback.empty() ? impl_->dir : impl_->dir + " (FALLBACK to latest: " + impl_->fallback + ")";
+}
 std::vector<std::string> Evaluator::classes() const { return impl_->classes; }
 
 void Evaluator::to(torch::Device device) {
@@ -503,20 +508,31 @@ std::unique_ptr<Evaluator> make_evaluator(const EvaluatorMeta& meta, MotionVae v
   return std::make_unique<Evaluator>(std::move(im));
 }
 
-std::unique_ptr<Evaluator> Evaluator::load(const std::string& path) {
+std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, bool fallback) {
   if (!fs::exists(path)) throw UserError(path + ": no such evaluator checkpoint or run directory");
-  std::string dir = path;
+  std::string dir = path, fell_back;
   if (!fs::exists(fs::join(path, "state.json"))) {
     try {
       dir = resolve_checkpoint(path, "best");
-    } catch (const UserError&) {
+    } catch (const UserError& e) {
+      // A table scores with the model it names: a best checkpoint that fails its check stops it, unless the
+      // fallback was asked for (eval.evaluators.fallback = latest), which is then warned and printed.
+      if (!fallback)
+        throw UserError(std::string(e.what()) + " (the evaluator's best checkpoint; set eval.evaluators.fallback=latest "
+                                                "to score with its latest checkpoint instead)");
       dir = resolve_checkpoint(path, "latest");
+      fell_back = std::string("best checkpoint failed: ") + e.what();
+      log::warn("eval", "evaluator {}: using the latest checkpoint {} (eval.evaluators.fallback = latest): {}", path,
+                dir, fell_back);
     }
+  } else {
+    verify_checkpoint(dir);
   }
   const auto meta = read_evaluator_meta(dir);
   auto im = std::make_unique<Impl>();
   im->kind = meta.kind;
   im->dir = dir;
+  im->fallback = fell_back;
   im->feature_dim = meta.feature_dim;
   im->fps = meta.fps;
   im->ae = meta.ae;

@@ -33,9 +33,11 @@ namespace ude2::evaluators {
 
 class Evaluator {
  public:
-  // A checkpoint directory or a run directory (its best checkpoint when it has one, else latest). UserError
-  // naming the path when it is not an evaluator checkpoint.
-  static std::unique_ptr<Evaluator> load(const std::string& path);
+  // A checkpoint directory or a run directory (its best checkpoint when it tracks one, else latest), verified.
+  // UserError naming the path when it is not an evaluator checkpoint, and naming the file when the checkpoint
+  // fails its SHA-256 check; with `fallback`, a run directory's best checkpoint that fails is replaced by its
+  // latest (a warning, and source() says so).
+  static std::unique_ptr<Evaluator> load(const std::string& path, bool fallback = false);
 
   struct Impl;
   explicit Evaluator(std::unique_ptr<Impl> impl);
@@ -69,6 +71,7 @@ class Evaluator {
   bool hands() const;                            // the motion features include the hand joints
   int64_t feature_dim() const;                   // F, the raw motion feature width
   std::string checkpoint() const;                // the checkpoint directory it was loaded from
+  std::string source() const;                    // checkpoint(), and the fallback taken to it, if any
 
   // Move the model (default CPU); inputs are moved to it and outputs come back on it.
   void to(torch::Device device);

@@ -106,12 +106,8 @@ std::string resolve_evaluator_dir(const std::string& path, const std::string& ke
   if (path.empty()) throw UserError(key + ": not set; expected the checkpoint or run directory of a motion_ae");
   if (!fs::exists(path))
     throw UserError(key + " = " + quote(path) + ": does not exist (train configs/evaluators/motion_ae.json first)");
-  if (fs::exists(fs::join(path, "state.json"))) return path;
-  try {
-    return resolve_checkpoint(path, "best");
-  } catch (const UserError&) {
-    return resolve_checkpoint(path, "latest");
-  }
+  // The model it names, verified: a corrupt best checkpoint stops here naming the file (never a silent latest).
+  return resolve_checkpoint(path, "best");
 }
 
 // The motion AE a downstream kind starts from (its statistics come with it, as buffers).
