@@ -285,7 +285,8 @@ TEST_CASE("sample.weights and sample.fast are checked and reach generation", "[f
   const auto o = synthesis_options_from(Json{{"weights", "int8"}, {"fast", false}}, "sample");
   CHECK(o.weights == "int8");
   CHECK_FALSE(o.fast);
-  // The prefix-LM architecture is not packed; generation runs through the modules.
+  // The prefix-LM architecture is not packed: an explicit int8 is refused (on 61b5dd4 it ran fp32 without a word),
+  // the default fp32 runs through the modules and says so.
   auto opts = small("own", true, false);
   opts.decoder.architecture = "prefix_lm";
   Generator g(opts);
@@ -294,5 +295,45 @@ TEST_CASE("sample.weights and sample.fast are checked and reach generation", "[f
   GenerateOptions go;
   go.length = 5;
   go.weights = "int8";
-  CHECK(g->generate(condition(1, 3), go).ids.at("torso").size(1) == 5);
+  CHECK_THAT(test::error_of([&] { g->generate(condition(1, 3), go); }),
+             Contains("sample.weights = int8: reduced weights run only in packed decoding, and here the prefix_lm "
+                      "decoder has no packed decoding"));
+  go.weights = "fp32";
+  const auto r = g->generate(condition(1, 3), go);
+  CHECK(r.ids.at("torso").size(1) == 5);
+  CHECK(r.path.label() == "modules fp32 (the prefix_lm decoder has no packed decoding)");
+}
+
+TEST_CASE("the decode path is resolved once: what runs is what was asked, or an error, or a named fallback",
+          "[fast_decode][errors]") {
+  Generator g(small("own", true, false));
+  GenerateOptions go;
+  go.length = 6;
+  const auto c = condition(1, 3);
+  CHECK(g->generate(c, go).path.label() == "packed fp32");
+  go.weights = "int8";
+  const auto packed = g->generate(c, go);
+  CHECK(packed.path.label() == "packed int8");
+  // Reduced weights where only the modules run: refused, naming what blocks them.
+  go.use_cache = false;
+  CHECK_THAT(test::error_of([&] { g->generate(c, go); }), Contains("sample.weights = int8") && Contains("no KV cache"));
+  go.use_cache = true;
+  go.fast = false;
+  CHECK_THAT(test::error_of([&] { g->generate(c, go); }), Contains("sample.fast = false"));
+  // Asked-for module paths are named as such, without a note.
+  go.weights = "fp32";
+  CHECK(g->generate(c, go).path.label() == "modules fp32");
+  go.use_cache = false;
+  CHECK(g->generate(c, go).path.label() == "recompute fp32");
+  // A non-CPU device is refused for reduced weights before anything runs (resolved without a CUDA build).
+  GenerateOptions reduced;
+  reduced.weights = "fp16";
+  CHECK_THAT(test::error_of([&] {
+               resolve_decode_path(reduced, *g->decoder, torch::Device(torch::kCUDA, 0), torch::kFloat32, 6);
+             }),
+             Contains("packed decoding runs on the CPU only, this decoder is on cuda:0"));
+  CHECK(resolve_decode_path(GenerateOptions{}, *g->decoder, torch::Device(torch::kCUDA, 0), torch::kFloat32, 6).label() ==
+        "modules fp32 (packed decoding runs on the CPU only, this decoder is on cuda:0)");
+  CHECK(resolve_decode_path(reduced, *g->decoder, torch::kCPU, torch::kFloat32, 1).label() ==
+        "modules fp32 (one token: the first pass only)");
 }

@@ -95,6 +95,20 @@ TEST_CASE("semantic-aware sampling equals Eq. 5 computed by hand on a 3-code cod
     const double z = 1 + std::exp(-3.0) + std::exp(-4.0);
     require_row(w, {1 / z, std::exp(-3.0) / z, std::exp(-4.0) / z});
   }
+  SECTION("the official cosine kernel: softmax(cos / t), a zero code at cosine 0") {
+    // Anchor code 1 = (3, 0): cos = (0, 1, 0) against (0, 0), (3, 0), (0, 4); t = 2: w ∝ (1, e^0.5, 1).
+    const auto w = semantic_weights(codes3(), torch::tensor({1}, torch::kLong), 2.0, "cosine");
+    const double z = 2 + std::exp(0.5);
+    require_row(w, {1 / z, std::exp(0.5) / z, 1 / z});
+    // Through a step: p = (0.2, 0.3, 0.5), y = 2 = (0, 4): w ∝ (1, 1, e^0.5), w * p ∝ (0.2, 0.3, 0.8243606).
+    auto o = sas(2.0);
+    o.sas_kernel = "cosine";
+    const auto d = step_distribution(logits_of({0.2, 0.3, 0.5}, -9, -9, -9), allowed(false), codes3(), v, o);
+    const double n = 0.5 + 0.5 * std::exp(0.5);
+    require_row(d, {0.2 / n, 0.3 / n, 0.5 * std::exp(0.5) / n, 0, 0, 0});
+    CHECK_THAT(test::error_of([] { semantic_weights(codes3(), torch::tensor({1}, torch::kLong), 2.0, "dot"); }),
+               Contains("kernel 'dot' is not one of l2, cosine"));
+  }
 }
 
 TEST_CASE("top-k and top-p keep the tokens they should", "[sampling]") {

@@ -47,7 +47,7 @@ struct GenerateArgs {
   int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 0;
   double seconds = 0.0, temperature = 0.0, sas_temperature = 0.0, top_p = 0.0;
   bool no_cache = false, stream = false;
-  std::string weights;
+  std::string weights, sas_kernel;
   int64_t stream_tokens = 2;
   double stream_idle = 1.0;
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
@@ -81,9 +81,15 @@ void add_options(CLI::App& app, GenerateArgs& a) {
       ->check(CLI::IsMember({"greedy", "sas", "topk", "topp"}));
   app.add_option("--temperature", a.temperature, "softmax temperature of the logits (sas, topk, topp)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true));
-  app.add_option("--sas-temperature", a.sas_temperature, "t of Eq. 5 (semantic-aware; default 2.0)")
+  app.add_option("--sas-temperature", a.sas_temperature, "t of Eq. 5 (semantic-aware; default: the checkpoint's "
+                                                         "sample.sas_temperature, 32 in the synthetic configs, 2 in "
+                                                         "the paper configs)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true));
-  app.add_option("--top-k", a.top_k, "keep the k most likely tokens (0: all; default 20)")
+  app.add_option("--sas-kernel", a.sas_kernel, "kernel of Eq. 5: l2 (the paper) or cosine (the official code); "
+                                               "default: the checkpoint's sample.sas_kernel")
+      ->check(CLI::IsMember({"l2", "cosine"}));
+  app.add_option("--top-k", a.top_k, "keep the k most likely tokens (0: all; default: the checkpoint's "
+                                     "sample.top_k: 20 in the synthetic configs, 0 (all) in the paper configs)")
       ->check(CLI::NonNegativeNumber);
   app.add_option("--top-p", a.top_p, "nucleus mass for topp (default 0.9)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true, 1.0, /*has_max=*/true));
@@ -181,6 +187,7 @@ ude2::generator::SynthesisOptions synthesis_options(const ude2::generator::Loade
   if (a.top_p > 0) o.sampling.top_p = a.top_p;
   if (a.temperature > 0) o.sampling.temperature = a.temperature;
   if (a.sas_temperature > 0) o.sampling.sas_temperature = a.sas_temperature;
+  if (!a.sas_kernel.empty()) o.sampling.sas_kernel = a.sas_kernel;
   if (a.no_cache) o.use_cache = false;
   if (!a.weights.empty()) o.weights = a.weights;
   o.num_samples = a.num;
@@ -273,6 +280,9 @@ int main(int argc, char** argv) {
       generator::StreamingSynthesis stream(model, base, domain, o);
       const auto report = cli::run_stream(stream, {args.audio_path(), args.out, args.stream_idle});
       std::cerr << cli::describe(report, model.fps);
+      std::string decode;
+      for (const auto& p : stream.decode_paths()) decode += (decode.empty() ? "" : " + ") + p;
+      std::cerr << "stream: decode " << (decode.empty() ? std::string("none (no window was generated)") : decode) << "\n";
       return 0;
     }
     const Condition condition = make_condition(args, speaker);
@@ -285,9 +295,12 @@ int main(int argc, char** argv) {
     write_outputs(result, args);
     double motion_seconds = 0;
     for (const auto& c : result.clips) motion_seconds += c.duration();
-    std::cout << fmt::format("generated {} sample(s) of {} from {} (step {}) in {:.2f} s ({}{}, {:.1f}x real time)\n",
+    std::string decode;
+    for (const auto& p : result.decode_paths) decode += (decode.empty() ? "" : " + ") + p;
+    std::cout << fmt::format("generated {} sample(s) of {} from {} (step {}) in {:.2f} s ({}{}, decode {}, {:.1f}x real "
+                             "time)\n",
                              result.clips.size(), domain, loaded.checkpoint, loaded.step, took, o.sampling.kind,
-                             result.windows.empty() ? "" : fmt::format(", {} windows", result.windows.size()),
+                             result.windows.empty() ? "" : fmt::format(", {} windows", result.windows.size()), decode,
                              took > 0 ? motion_seconds / took : 0.0);
     return 0;
   });

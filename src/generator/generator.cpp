@@ -2,11 +2,13 @@
 
 #include <algorithm>
 #include <random>
+#include <mutex>
 #include <set>
 
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "core/log.h"
 #include "generator/fast_decode.h"
 
 namespace ude2::generator {
@@ -193,6 +195,41 @@ GeneratorLosses GeneratorImpl::losses(const GeneratorOutput& out, const std::map
   return l;
 }
 
+std::string DecodePath::label() const { return engine + " " + weights + (note.empty() ? "" : " (" + note + ")"); }
+
+DecodePath resolve_decode_path(const GenerateOptions& o, const HierarchicalDecoderImpl& decoder,
+                               const torch::Device& device, torch::ScalarType memory_type, int64_t steps) {
+  // Why packed decoding cannot run here ("" when it can).
+  std::string blocked;
+  if (!o.use_cache) blocked = "no KV cache";
+  else if (!o.fast) blocked = "sample.fast = false";
+  else if (decoder.prefix_lm()) blocked = "the prefix_lm decoder has no packed decoding";
+  else if (!device.is_cpu()) blocked = "packed decoding runs on the CPU only, this decoder is on " + device.str();
+  else if (memory_type != torch::kFloat32) blocked = "packed decoding needs a float32 condition memory";
+  if (!blocked.empty() && o.weights != "fp32")
+    throw UserError("sample.weights = " + o.weights + ": reduced weights run only in packed decoding, and here " +
+                    blocked + " (use --weights fp32, or drop what blocks packed decoding)");
+  DecodePath p;
+  p.weights = o.weights;
+  if (blocked.empty() && steps <= 1) {
+    p.engine = "modules";
+    p.weights = "fp32";
+    p.note = "one token: the first pass only";
+  } else if (!blocked.empty()) {
+    p.engine = o.use_cache ? "modules" : "recompute";
+    // Asked for (no cache, fast = false) is said in the label alone; a default that could not run is warned.
+    if (o.use_cache && o.fast) {
+      p.note = blocked;
+      static std::mutex m;
+      static std::set<std::string> warned;
+      std::lock_guard<std::mutex> lock(m);
+      if (warned.insert(blocked).second)
+        log::warn("generate", "decoding through the LibTorch modules, not packed: {}", blocked);
+    }
+  }
+  return p;
+}
+
 GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
   check(go.sampling);
   const int64_t limit = options_.decoder.max_tokens;
@@ -250,8 +287,8 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
   DecoderCache cache;
   // Packed decoding takes over after the first pass (which fills the module cache).
-  const bool packed = go.use_cache && go.fast && steps > 1 && packed_decoding_supported(*decoder, dev) &&
-                      encoded.memory.scalar_type() == torch::kFloat32;
+  const DecodePath path = resolve_decode_path(go, *decoder, dev, encoded.memory.scalar_type(), steps);
+  const bool packed = path.engine == "packed";
   std::shared_ptr<PackedDecoder> packed_weights;
   if (packed) {
     const std::string key = condition.domain + "/" + go.weights;
@@ -319,6 +356,7 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   const int64_t longest = lengths.numel() ? lengths.max().item<int64_t>() : 0;
   GenerateResult result;
   result.lengths = lengths;
+  result.path = path;
   for (size_t i = 0; i < ks.size(); ++i) result.ids[ps[i]] = out[ks[i]].narrow(1, 0, std::min(longest, produced)).clone();
   return result;
 }

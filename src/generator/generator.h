@@ -120,9 +120,27 @@ struct GeneratorLosses {
   torch::Tensor semantic;                         // Eq. 4 (zero without a motion embedding)
 };
 
+// The path a generation's token steps ran, resolved once from the options, the decoder and the device (as
+// CTranslate2 resolves its compute type): printed with every generation and every table row.
+struct DecodePath {
+  std::string engine = "packed";  // packed (generator/fast_decode.h) | modules (LibTorch modules, KV cache) |
+                                  // recompute (no cache: every step re-reads the whole sequence)
+  std::string weights = "fp32";   // the token steps' weights: fp32 | fp16 | int8 (only packed runs reduced ones)
+  std::string note;               // why the engine is not the one the options asked for ("" when it is)
+  std::string label() const;      // "packed int8", "modules fp32 (prefix_lm: no packed decoding)"
+};
+
+// UserError for reduced weights (fp16 or int8: always an explicit request) where they cannot run: without the
+// cache, with fast = false, on the prefix_lm decoder, off the CPU, or on a condition memory that is not float32.
+// An implicit fallback (fast = true, the default, where packed decoding cannot run) is logged once per reason
+// and named in `note`. `steps` tokens per part are to be generated: with one, only the first pass runs.
+DecodePath resolve_decode_path(const GenerateOptions& o, const HierarchicalDecoderImpl& decoder,
+                               const torch::Device& device, torch::ScalarType memory_type, int64_t steps);
+
 struct GenerateResult {
   std::map<std::string, torch::Tensor> ids;  // part -> [B, T] motion ids; PAD after a row's end (prefix excluded)
   torch::Tensor lengths;                     // [B] int64 tokens per row (the same for every part; prefix excluded)
+  DecodePath path;                           // what ran
 };
 
 // Next-token cross-entropy of logits [B, T, V] against target [B, T], positions whose target is `pad` ignored

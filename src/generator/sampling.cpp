@@ -24,6 +24,8 @@ void check(const SamplingOptions& o) {
     throw UserError("sampling.top_p: must be in (0, 1], got " + std::to_string(o.top_p));
   if (!(o.sas_temperature > 0))
     throw UserError("sampling.sas_temperature: must be > 0, got " + std::to_string(o.sas_temperature));
+  if (o.sas_kernel != "l2" && o.sas_kernel != "cosine")
+    throw UserError("sampling.sas_kernel: " + quote(o.sas_kernel) + " is not one of l2, cosine");
 }
 
 torch::Tensor top_k_keep(const torch::Tensor& logits, int64_t k) {
@@ -81,9 +83,20 @@ double squared_distance(const T* z, const T* c, int64_t n) {
   return s;
 }
 
+template <class T>
+double dot(const T* z, const T* c, int64_t n) {
+  double s = 0;
+  for (int64_t i = 0; i < n; ++i) s += static_cast<double>(z[i]) * static_cast<double>(c[i]);
+  return s;
+}
+
 }  // namespace
 
-torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t) {
+torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t,
+                               const std::string& kernel) {
+  if (kernel != "l2" && kernel != "cosine")
+    throw UserError("semantic_weights: kernel " + quote(kernel) + " is not one of l2, cosine");
+  const bool cosine = kernel == "cosine";
   // Loops in double over the codes as stored (AVX2 for float codes): a step of the paper-scale torso (K 1024 x
   // 512) took ~1.5 ms through tensor ops (a double copy of the codebook and a [B, K, c] difference).
   const auto c = codes.detach().to(torch::kCPU).contiguous();
@@ -99,8 +112,11 @@ torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& 
       const scalar_t* z = cp + y * dim;
       double* w = out.data_ptr<double>() + r * k;
       double top = -std::numeric_limits<double>::infinity();
+      const double z_norm = cosine ? std::sqrt(dot(z, z, dim)) : 0.0;
       for (int64_t j = 0; j < k; ++j) {
-        w[j] = -std::sqrt(squared_distance(z, cp + j * dim, dim)) / t;
+        const scalar_t* cj = cp + j * dim;
+        w[j] = cosine ? dot(z, cj, dim) / std::max(z_norm * std::sqrt(dot(cj, cj, dim)), 1e-8) / t
+                      : -std::sqrt(squared_distance(z, cj, dim)) / t;
         top = std::max(top, w[j]);
       }
       double sum = 0;
@@ -128,7 +144,7 @@ torch::Tensor step_distribution(const torch::Tensor& logits, const torch::Tensor
   const auto y = p.argmax(1);                                    // [B]
   const auto ends = y == vocabulary.eos();
   const auto anchor = y.clamp_max(k - 1);                        // rows that end use any anchor; replaced below
-  const auto w = semantic_weights(codes, anchor, o.sas_temperature).to(p.device());  // [B, K]
+  const auto w = semantic_weights(codes, anchor, o.sas_temperature, o.sas_kernel).to(p.device());  // [B, K]
   auto q = torch::cat({w * p.narrow(1, 0, k), torch::zeros({p.size(0), 3}, p.options())}, 1);
   q = q / q.sum(1, true);
   auto eos_hot = torch::zeros_like(q);

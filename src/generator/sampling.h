@@ -9,6 +9,9 @@
 //                    If y is EOS (only possible where EOS is allowed) the row ends: the distribution is one-hot
 //                    on EOS. Otherwise y is a motion code with vector z_y; over the K codes of this vocabulary
 //                      d_j = ||z_y - z_j||_2,  w_j = softmax_j(-d_j / t)   (t = sas_temperature)
+//                    (sas_kernel "l2", the paper's Eq. 5; "cosine": w_j = softmax_j(cos(z_y, z_j) / t), the
+//                    official code's `semantic_aware_sampling`, a reweighting of at most e^(2/t) whatever the
+//                    codebook's scale)
 //                    and the token is drawn from normalize(w_j * p_j) over the K motion codes (specials get 0).
 //                    Forcing a motion token: when the unmasked argmax is a special token that may not come
 //                    next (SOS, PAD, or EOS where not allowed), masking first makes y the argmax over the allowed
@@ -32,9 +35,11 @@ namespace ude2::generator {
 struct SamplingOptions {
   std::string kind = "semantic_aware";  // greedy | sample | semantic_aware
   double temperature = 1.0;             // logits are divided by it (sample, semantic_aware)
-  int64_t top_k = 20;                   // keep the k most likely tokens (0: all); official evaluation 20, demo 10
+  int64_t top_k = 20;                   // keep the k most likely tokens (0: all); the official SaS ignores k
   double top_p = 1.0;                   // keep the smallest set of most likely tokens whose mass reaches p (1: all)
   double sas_temperature = 2.0;         // t of Eq. 5 (official 2.0)
+  std::string sas_kernel = "l2";        // l2: exp(-||z_y - z_j|| / t) (the paper's Eq. 5) | cosine: exp(cos / t)
+                                        // (the official code)
 };
 
 template <class V>
@@ -46,6 +51,7 @@ void describe(V& v, SamplingOptions& o) {
   unit_interval.min_exclusive = true;  // (0, 1]
   v.field("top_p", o.top_p, unit_interval);
   v.field("sas_temperature", o.sas_temperature, config::greater_than(0));
+  v.field("sas_kernel", o.sas_kernel, config::one_of({"l2", "cosine"}));
 }
 
 // UserError naming the field for values the config rules would reject (for options built in code).
@@ -57,7 +63,10 @@ torch::Tensor top_k_keep(const torch::Tensor& logits, int64_t k);
 // before them is below p (the most likely token is always kept; p >= 1: all).
 torch::Tensor top_p_keep(const torch::Tensor& logits, double p);
 // Eq. 5 weights [B, K]: w_bj = softmax_j(-||codes[anchor_b] - codes[j]||_2 / t); codes [K, c], anchor [B].
-torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t);
+// kernel "cosine": softmax_j(cos(codes[anchor_b], codes[j]) / t), the norms' product floored at 1e-8 as
+// torch's cosine_similarity does.
+torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t,
+                               const std::string& kernel = "l2");
 
 // The distribution [B, V] a step draws from (one-hot for greedy and for an SaS row that ends), from logits
 // [B, V], allowed [B, V] bool (at least one true per row) and the vocabulary's codes [K, c] (semantic_aware).

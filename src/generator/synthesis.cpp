@@ -150,13 +150,14 @@ tokenizers::PartTokens take_row(const GenerateResult& r, int64_t n) {
 }
 
 MotionClip decode_text(SynthesisModel& m, const Condition& condition, const SynthesisOptions& o, int64_t sample,
-                       tokenizers::PartTokens& tokens_out) {
+                       tokenizers::PartTokens& tokens_out, std::set<std::string>& paths) {
   const std::string domain = "text";
   GenerateOptions g = generate_options(o, derive_seed(o.seed, sample, 0));
   if (o.seconds > 0) g.length = std::max<int64_t>(1, std::llround(o.seconds * m.fps / m.frames_per_token));
   g.min_tokens = std::max<int64_t>(1, g.min_tokens);
   const auto input = m.encode(condition, domain);
   const auto r = m.generator->generate(input, g);
+  paths.insert(r.path.label());
   const int64_t n = std::max<int64_t>(1, r.lengths[0].item<int64_t>());
   auto ids = take_row(r, std::min(n, r.ids.begin()->second.size(1)));
   tokens_out = ids;
@@ -186,6 +187,7 @@ class WindowRunner {
       for (const auto& p : parts_)
         g.prefix[p] = all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens).unsqueeze(0);
     const auto r = m_.generator->generate(input, g);
+    paths_.insert(r.path.label());
 
     // Decode context + new tokens, keep the new frames.
     tokenizers::PartTokens ids;
@@ -229,6 +231,7 @@ class WindowRunner {
   }
 
   const tokenizers::PartTokens& tokens() const { return all_; }
+  const std::set<std::string>& paths() const { return paths_; }
 
  private:
   SynthesisModel& m_;
@@ -240,6 +243,7 @@ class WindowRunner {
   int64_t count_ = 0;
   tokenizers::PartTokens all_;                   // part -> ids so far [n]
   torch::Tensor last_position_, last_rotation_;  // previous output's last root position [3], rotation [3]
+  std::set<std::string> paths_;                  // the decode paths its windows ran
 };
 
 namespace {
@@ -260,7 +264,7 @@ MotionClip join_clips(const std::vector<MotionClip>& pieces) {
 
 MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std::string& domain,
                         const SynthesisOptions& o, int64_t sample, const std::vector<WindowSpan>& windows,
-                        int64_t frames, tokenizers::PartTokens& tokens_out) {
+                        int64_t frames, tokenizers::PartTokens& tokens_out, std::set<std::string>& paths) {
   WindowRunner runner(m, domain, o, sample);
   std::vector<MotionClip> pieces;
   for (size_t k = 0; k < windows.size(); ++k) {
@@ -274,6 +278,7 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
     throw std::logic_error("synthesis: assembled " + std::to_string(out.num_frames()) + " frames, expected " +
                            std::to_string(frames));
   tokens_out = runner.tokens();
+  paths.insert(runner.paths().begin(), runner.paths().end());
   return out;
 }
 
@@ -292,7 +297,7 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
       throw UserError("synthesis: a text condition needs a caption");
     for (int64_t i = 0; i < o.num_samples; ++i) {
       tokenizers::PartTokens tokens;
-      result.clips.push_back(decode_text(m, condition, o, i, tokens));
+      result.clips.push_back(decode_text(m, condition, o, i, tokens, result.decode_paths));
       result.tokens.push_back(tokens);
     }
     return result;
@@ -308,10 +313,14 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
   result.windows = plan_windows(frames, m.frames_per_token, o.window_frames, o.context_tokens, o.step_tokens);
   for (int64_t i = 0; i < o.num_samples; ++i) {
     tokenizers::PartTokens tokens;
-    result.clips.push_back(decode_audio(m, condition, domain, o, i, result.windows, frames, tokens));
+    result.clips.push_back(decode_audio(m, condition, domain, o, i, result.windows, frames, tokens, result.decode_paths));
     result.tokens.push_back(tokens);
   }
   return result;
+}
+
+std::set<std::string> StreamingSynthesis::decode_paths() const {
+  return runner_ ? runner_->paths() : std::set<std::string>{};
 }
 
 StreamingSynthesis::StreamingSynthesis(SynthesisModel& model, const Condition& base, const std::string& domain,

@@ -26,6 +26,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -54,7 +55,8 @@ struct SynthesisOptions {
   int64_t window_frames = 160;  // music, speech: frames a window spans, context included (a multiple of the
                                 // frames per token; the generator's training window)
   int64_t context_tokens = 10;  // music, speech: cap on the decoder prefix taken from the motion so far (below
-                                // the window's tokens; 10 tokens = 40 frames, the paper's 40-frame seed)
+                                // the window's tokens; 10 tokens = 40 frames). Ours: the paper gives no context,
+                                // the official code slides one token at a time over up to 40 tokens of context
   int64_t step_tokens = 0;      // music, speech: at most this many new tokens per window (0: as many as the
                                 // window holds after its context); ude2-generate --stream's latency
   double seconds = 0.0;         // > 0: this many seconds (audio: at most its duration; text: a fixed length)
@@ -117,6 +119,8 @@ struct SynthesisResult {
   std::vector<MotionClip> clips;                // one per sample, whole body on the tokenizers' skeleton
   std::vector<tokenizers::PartTokens> tokens;   // one per sample: part -> [N] motion ids of the whole clip
   std::vector<WindowSpan> windows;              // music, speech: the windows (empty for text)
+  std::set<std::string> decode_paths;           // DecodePath::label() of every generation it ran (one, unless a
+                                                // window of one token ran its first pass only)
 };
 
 // Generate `options.num_samples` clips for one condition of `domain` (text | music | speech; audio from
@@ -146,6 +150,8 @@ class StreamingSynthesis {
   std::vector<MotionClip> finish();
   int64_t samples() const { return received_; }
   int64_t frames() const { return emitted_frames_; }
+  // DecodePath::label() of every window generated so far.
+  std::set<std::string> decode_paths() const;
   // Stream sample index of the audio at output frame f (where its latency is measured from).
   int64_t sample_of_frame(int64_t f) const;
 
