@@ -218,8 +218,10 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
     c.waveform = torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1;
     for (const int threads : thread_counts) {
       ude2::runtime::set_threads(threads);
+      // The uncached run is the reference (every step re-reads the whole sequence); the cached row is compared
+      // with it, and the reference row itself says "ref".
       torch::Tensor reference;
-      for (const bool cache : {true, false}) {
+      for (const bool cache : {false, true}) {
         so.use_cache = cache;
         synthesize(m, c, "speech", so);  // warm-up
         std::vector<double> ms;
@@ -230,13 +232,13 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
           r = synthesize(m, c, "speech", so);
           ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
         }
-        if (cache) reference = r.clips[0].rotations;
-        const bool same = torch::equal(reference, r.clips[0].rotations) &&
-                          r.clips[0].num_frames() == static_cast<int64_t>(std::llround(seconds * 30));
+        const bool complete = r.clips[0].num_frames() == static_cast<int64_t>(std::llround(seconds * 30));
+        const char* same = !complete ? "NO (length)" : !cache ? "ref" : torch::equal(reference, r.clips[0].rotations) ? "yes" : "NO";
+        if (!cache) reference = r.clips[0].rotations;
         const double med = median(ms);
         std::printf("| %.0f | %zu | %s | %d | %.0f | %.0f | %.2f | %s |\n", seconds, r.windows.size(),
                     cache ? "yes" : "no", threads, med, med / static_cast<double>(r.windows.size()),
-                    seconds / (med / 1000.0), same ? "yes" : "NO");
+                    seconds / (med / 1000.0), same);
       }
     }
   }
@@ -398,6 +400,8 @@ int main(int argc, char** argv) {
       };
       std::vector<Path> paths;
       for (const auto& name : path_names) paths.push_back(name == "modules" ? Path{false, "fp32"} : Path{true, name});
+      // The modules row first: it is the reference of the "same tokens" cells.
+      std::stable_partition(paths.begin(), paths.end(), [](const Path& p) { return !p.fast; });
       for (const int threads : thread_counts) {
         ude2::runtime::set_threads(threads);
         torch::Tensor reference, reference_hands;
@@ -424,7 +428,9 @@ int main(int argc, char** argv) {
             reference_hands = r.ids.at("left_hand");
           }
           const bool complete = r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
+          // The modules row is the reference; each packed row is compared with it (never a row with itself).
           const char* same = !complete ? "NO (length)"
+                             : !path.fast ? "ref"
                              : !reference.defined() ? "-"
                              : torch::equal(reference, r.ids.at("torso")) && torch::equal(reference_hands, r.ids.at("left_hand")) ? "yes"
                                                                                                     : "no";
