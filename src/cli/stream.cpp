@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <cstring>
 #include <thread>
+#include <vector>
 
 #include <fmt/format.h>
 
@@ -123,14 +124,20 @@ class PcmReader {
   std::vector<unsigned char> pending_;
 };
 
-// Where the frames go.
+// Where the frames go. A BVH file is never written in place: the frame lines go to a file beside it
+// (F.bvh.frames-<pid>, growing as the windows come), and close() writes F.bvh atomically with the exact
+// "Frames: N" line, so the streamed file is the offline file byte for byte; an error before close() leaves no F.bvh
+// (an existing one untouched) and removes the side file.
 class FrameSink {
  public:
   explicit FrameSink(const std::string& output) : output_(output) {
     if (output_ != "-") format_ = generator::motion_format(output_);
   }
   ~FrameSink() {
-    if (file_) std::fclose(file_);
+    if (file_) {
+      std::fclose(file_);
+      std::remove(aside_.c_str());
+    }
   }
 
   void write(const MotionClip& chunk) {
@@ -144,20 +151,19 @@ class FrameSink {
     }
     const std::string text = io::format_bvh(io::clip_to_bvh(chunk));
     const auto frames_at = text.find("\nFrames:");
-    const auto lines_at = text.find('\n', text.find("Frame Time:")) + 1;
+    const auto time_at = text.find("Frame Time:");
+    const auto lines_at = text.find('\n', time_at) + 1;
     if (!started_) {
-      std::string header = text.substr(0, frames_at + 1);
-      const std::string frame_time = text.substr(text.find("Frame Time:"), lines_at - text.find("Frame Time:"));
+      header_ = text.substr(0, frames_at + 1);
+      frame_time_ = text.substr(time_at, lines_at - time_at);
       if (output_ == "-") {
-        header += frame_time;
+        put(header_ + frame_time_);
       } else {
         if (!fs::parent_dir(output_).empty()) fs::make_directories(fs::parent_dir(output_));
-        file_ = std::fopen(output_.c_str(), "wb");
-        if (!file_) throw UserError(output_ + ": " + fs::errno_message(errno));
-        count_at_ = static_cast<long>(header.size() + 8);  // "Frames: " then ten digits
-        header += "Frames: " + std::string(10, ' ') + "\n" + frame_time;
+        aside_ = output_ + ".frames-" + std::to_string(::getpid());
+        file_ = std::fopen(aside_.c_str(), "w+b");
+        if (!file_) throw UserError(aside_ + ": " + fs::errno_message(errno));
       }
-      put(header);
       started_ = true;
     }
     put(text.substr(lines_at));
@@ -165,30 +171,37 @@ class FrameSink {
     flush();
   }
 
-  // A file: the final frame count into the padded Frames: line.
+  // A file: the header with the final frame count, then the frame lines, into place in one rename.
   void close() {
     if (!file_) return;
-    const std::string count = fmt::format("{:>10}", frames_);
-    if (std::fseek(file_, count_at_, SEEK_SET) != 0 || std::fwrite(count.data(), 1, count.size(), file_) != count.size() ||
-        std::fclose(file_) != 0) {
-      file_ = nullptr;
-      throw UserError(output_ + ": " + fs::errno_message(errno));
-    }
+    fs::AtomicWriter out(output_);
+    const std::string head = header_ + fmt::format("Frames: {}\n", frames_) + frame_time_;
+    out.write(head.data(), head.size());
+    if (std::fflush(file_) != 0 || std::fseek(file_, 0, SEEK_SET) != 0)
+      throw UserError(aside_ + ": " + fs::errno_message(errno));
+    std::vector<char> buffer(1 << 16);
+    size_t n = 0;
+    while ((n = std::fread(buffer.data(), 1, buffer.size(), file_)) > 0) out.write(buffer.data(), n);
+    if (std::ferror(file_)) throw UserError(aside_ + ": " + fs::errno_message(errno));
+    out.commit();
+    std::fclose(file_);
     file_ = nullptr;
+    std::remove(aside_.c_str());
   }
 
  private:
   void put(const std::string& s) {
     std::FILE* f = file_ ? file_ : stdout;
     if (std::fwrite(s.data(), 1, s.size(), f) != s.size())
-      throw UserError((file_ ? output_ : std::string("stdout")) + ": " + fs::errno_message(errno));
+      throw UserError((file_ ? aside_ : std::string("stdout")) + ": " + fs::errno_message(errno));
   }
   void flush() { std::fflush(file_ ? file_ : stdout); }
 
   std::string output_, format_ = "bvh";
+  std::string aside_;               // the frame lines of a BVH file until close()
+  std::string header_, frame_time_;  // the first window's hierarchy + "MOTION", its "Frame Time:" line
   std::FILE* file_ = nullptr;
   bool started_ = false;
-  long count_at_ = 0;
   int64_t frames_ = 0, chunks_ = 0;
 };
 
