@@ -1,7 +1,11 @@
 #include "targets.h"
 
+#include <signal.h>
 #include <unistd.h>
 
+#include <cerrno>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <stdexcept>
@@ -21,15 +25,45 @@
 namespace ude2::fuzz {
 
 namespace {
+std::string scratch_root() { return fs::is_directory("/dev/shm") ? "/dev/shm" : "/tmp"; }
+}  // namespace
+
+int remove_stale_scratch() {
+  int removed = 0;
+  std::error_code ec;
+  const std::string prefix = "ude2-fuzz-";
+  for (const auto& e : std::filesystem::directory_iterator(scratch_root(), ec)) {
+    const std::string name = e.path().filename().string();
+    if (name.rfind(prefix, 0) != 0) continue;
+    const std::string digits = name.substr(prefix.size());
+    if (digits.empty() || digits.find_first_not_of("0123456789") != std::string::npos) continue;
+    const long pid = std::strtol(digits.c_str(), nullptr, 10);
+    if (pid <= 0 || pid == ::getpid()) continue;
+    if (::kill(static_cast<pid_t>(pid), 0) == 0 || errno == EPERM) continue;  // alive
+    std::filesystem::remove_all(e.path(), ec);
+    if (!ec) ++removed;
+  }
+  return removed;
+}
+
+namespace {
 
 using namespace ude2::io;
 
-// The parsers that read a path get the input as a file of their extension in a directory of this process.
+// This process's scratch directory, removed when it exits normally.
+void remove_own_scratch() {
+  std::error_code ec;
+  std::filesystem::remove_all(scratch_root() + "/ude2-fuzz-" + std::to_string(::getpid()), ec);
+}
+
+// The parsers that read a path get the input as a file of their extension in a directory of this process: made at
+// the first use, after the directories of dead processes (a crash, a kill) are swept, and removed at exit.
 std::string as_file(const std::string& bytes, const std::string& name) {
   static const std::string dir = [] {
-    const char* shm = "/dev/shm";
-    std::string d = std::string(fs::is_directory(shm) ? shm : "/tmp") + "/ude2-fuzz-" + std::to_string(::getpid());
+    remove_stale_scratch();
+    std::string d = scratch_root() + "/ude2-fuzz-" + std::to_string(::getpid());
     fs::make_directories(d);
+    std::atexit(remove_own_scratch);
     return d;
   }();
   const std::string path = dir + "/" + name;
@@ -101,15 +135,17 @@ const std::vector<std::string>& target_names() {
   return names;
 }
 
-void run_one(const std::string& target, const uint8_t* data, size_t size) {
+bool run_one(const std::string& target, const uint8_t* data, size_t size, std::string* refusal) {
   for (const auto& t : kTargets) {
     if (target != t.name) continue;
     try {
       t.run(std::string(reinterpret_cast<const char*>(data), size));
-    } catch (const UserError&) {
+    } catch (const UserError& e) {
       // the input's fault, reported as it should be
+      if (refusal) *refusal = e.what();
+      return false;
     }
-    return;
+    return true;
   }
   throw std::invalid_argument("fuzz target '" + target + "': unknown");
 }

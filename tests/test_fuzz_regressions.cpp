@@ -5,7 +5,18 @@
 #include <algorithm>
 #include <filesystem>
 
+#include <signal.h>
+
+#include <cerrno>
+#include <cstdlib>
+
+#include <torch/torch.h>
+
+#include "core/checkpoint.h"
 #include "core/fs.h"
+#include "helpers.h"
+#include "io/audio.h"
+#include "io/npy.h"
 #include "targets.h"
 
 using namespace ude2;
@@ -32,13 +43,71 @@ TEST_CASE("every fuzz finding kept under tests/fuzz parses or is refused as the 
   CHECK(replayed > 0);
 }
 
-TEST_CASE("the fuzz targets take well-formed inputs and refuse an unknown target", "[fuzz]") {
-  const std::string bvh = "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation "
-                          "Xrotation Yrotation\n End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 1\nFrame Time: "
-                          "0.0333\n0 0 0 0 0 0\n";
-  CHECK_NOTHROW(fuzz::run_one("bvh", reinterpret_cast<const uint8_t*>(bvh.data()), bvh.size()));
-  const std::string state = "{\"format_version\": 1, \"step\": 3}";  // incomplete: a UserError, swallowed
-  CHECK_NOTHROW(fuzz::run_one("checkpoint_state", reinterpret_cast<const uint8_t*>(state.data()), state.size()));
+TEST_CASE("the fuzz targets parse well-formed inputs of every format and refuse an unknown target", "[fuzz]") {
+  // Each input must PARSE (run_one true): a target that refused everything would otherwise pass the replay test.
+  test::TempDir dir("fuzz-well-formed");
+  const auto parses = [](const std::string& target, const std::string& bytes) {
+    std::string refusal;
+    const bool ok = fuzz::run_one(target, reinterpret_cast<const uint8_t*>(bytes.data()), bytes.size(), &refusal);
+    INFO(target << " refused a well-formed input: " << refusal);
+    CHECK(ok);
+  };
+  parses("bvh", "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation "
+                "Xrotation Yrotation\n End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 1\nFrame Time: "
+                "0.0333\n0 0 0 0 0 0\n");
+  parses("npy", io::encode_npy(torch::arange(6, torch::kFloat).view({2, 3})));
+  io::write_npz(dir.file("a.npz"), {{"poses", torch::zeros({4, 3})}, {"trans", torch::ones({4})}});
+  parses("npz", fs::read_file(dir.file("a.npz")));
+  parses("pickle", std::string("\x80\x02}X\x01\x00\x00\x00" "aK\x01s.", 14));  // {'a': 1}, protocol 2
+  io::write_wav(dir.file("a.wav"), torch::zeros({1600}), 16000);
+  parses("audio", fs::read_file(dir.file("a.wav")));
+  parses("textgrid", "File type = \"ooTextFile\"\nObject class = \"TextGrid\"\n\nxmin = 0\nxmax = 1\ntiers? <exists>\n"
+                     "size = 1\nitem []:\n    item [1]:\n        class = \"IntervalTier\"\n        name = \"words\"\n"
+                     "        xmin = 0\n        xmax = 1\n        intervals: size = 1\n        intervals [1]:\n"
+                     "            xmin = 0\n            xmax = 1\n            text = \"hello\"\n");
+  parses("config", "run.seed=3\n{\"model\": {\"kind\": \"mlp_regression\"}}");
+  parses("checkpoint_state", to_json(CheckpointState{}).dump());
+  const std::string shared = test::shared_data();
+  if (test::have_input(!shared.empty(), "../shared/data")) {
+    parses("clip_vocab", fs::read_file(shared + "/clip/bpe_simple_vocab_16e6.txt.gz"));
+    parses("clip_text", "a person walks forward, then waves with the left hand");
+  }
+  // Refusals are still refusals, with the input's fault named.
+  const std::string state = "{\"format_version\": 1, \"step\": 3}";  // incomplete
+  std::string refusal;
+  CHECK_FALSE(fuzz::run_one("checkpoint_state", reinterpret_cast<const uint8_t*>(state.data()), state.size(), &refusal));
+  CHECK_THAT(refusal, Catch::Matchers::Contains("state.json"));
   CHECK_THROWS_AS(fuzz::run_one("nope", nullptr, 0), std::invalid_argument);
   CHECK(fuzz::target_names().size() == 10);
+}
+
+TEST_CASE("the fuzz harness leaves no scratch directory behind", "[fuzz]") {
+  // On 61b5dd4 each process left /dev/shm/ude2-fuzz-<pid> (or /tmp/...). A child test process that parses an npz
+  // must remove its own at exit, and directories of dead processes are swept.
+  const std::string root = stdfs::is_directory("/dev/shm") ? "/dev/shm" : "/tmp";
+  const auto dead_dirs = [&] {
+    int n = 0;
+    for (const auto& e : stdfs::directory_iterator(root)) {
+      const std::string name = e.path().filename().string();
+      if (name.rfind("ude2-fuzz-", 0) != 0) continue;
+      const long pid = std::strtol(name.c_str() + 10, nullptr, 10);
+      if (pid > 0 && ::kill(static_cast<pid_t>(pid), 0) != 0 && errno != EPERM) ++n;
+    }
+    return n;
+  };
+  fuzz::remove_stale_scratch();
+  REQUIRE(dead_dirs() == 0);
+  const auto child = test::run_command(test::program("ude2-tests") +
+                                       " 'every fuzz finding kept under tests/fuzz parses or is refused as the input*' 2>&1");
+  INFO(child.output);
+  CHECK(child.status == 0);
+  CHECK(dead_dirs() == 0);
+  // A directory of a process that is gone (a crash, a kill -9) is swept by the next harness.
+  const auto gone = test::run_command("sh -c 'echo $$'");
+  const std::string stale = root + "/ude2-fuzz-" + gone.output.substr(0, gone.output.find('\n'));
+  fs::make_directories(stale);
+  fs::write_file_atomic(stale + "/fuzz.npz", "x");
+  CHECK(dead_dirs() == 1);
+  CHECK(fuzz::remove_stale_scratch() == 1);
+  CHECK_FALSE(stdfs::exists(stale));
 }
