@@ -145,11 +145,11 @@ if(UDE2_BUILD_TESTS)
     set_tests_properties(slow PROPERTIES LABELS "slow" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   endif()
   # The house's layering (scripts/layers.py): no folder of src/ includes a folder above it.
-  find_package(Python3 COMPONENTS Interpreter QUIET)
-  if(Python3_Interpreter_FOUND)
-    add_test(NAME layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_SOURCE_DIR}/scripts/layers.py --check)
-    set_tests_properties(layers PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
-  endif()
+  # Python is required with the tests: the layer check, the encoder export and the fixtures run under it, and an
+  # entry that vanished when it is missing would pass by not existing.
+  find_package(Python3 COMPONENTS Interpreter REQUIRED)
+  add_test(NAME layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_SOURCE_DIR}/scripts/layers.py --check)
+  set_tests_properties(layers PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
 endif()
 
 if(UDE2_BUILD_BENCH)

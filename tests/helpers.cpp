@@ -1,6 +1,9 @@
 #include "helpers.h"
 
+#include <catch2/catch.hpp>
+
 #include <array>
+#include <cstdlib>
 
 #include <sys/wait.h>
 #include <unistd.h>
@@ -140,5 +143,27 @@ std::string shared_data() {
   const std::string p = std::string(UDE2_SOURCE_DIR) + "/../shared/data";
   return stdfs::is_directory(p) ? p : std::string();
 }
+
+namespace {
+std::vector<std::string>& skips() {
+  static std::vector<std::string> s;
+  return s;
+}
+}  // namespace
+
+bool have_input(bool present, const std::string& what) {
+  if (present) return true;
+  const char* allow = std::getenv("UDE2_ALLOW_SKIP");
+  const std::string test = Catch::getResultCapture().getCurrentTestName();
+  if (allow && std::string(allow) == "1") {
+    skips().push_back(test + ": " + what);
+    SUCCEED("SKIPPED (UDE2_ALLOW_SKIP=1): " << what << " is missing");
+    return false;
+  }
+  FAIL(what << " is missing: this test needs it (CI always has it; set UDE2_ALLOW_SKIP=1 to skip explicitly)");
+  return false;
+}
+
+const std::vector<std::string>& skipped_inputs() { return skips(); }
 
 }  // namespace ude2::test

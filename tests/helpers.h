@@ -4,6 +4,7 @@
 #include <cstdint>
 #include <functional>
 #include <string>
+#include <vector>
 
 #include "motion/clip.h"
 
@@ -40,6 +41,12 @@ MotionClip random_clip(const Skeleton& s, int64_t frames, uint64_t seed, double 
                        double rotation_scale = 0.3, double step = 0.01);
 // ../shared/data, or "" when absent.
 std::string shared_data();
+// An input a test case needs (../shared/data, Python's torch, a tmpfs): true when `present`. When it is missing
+// the case FAILS naming `what`, because CI always has it; under UDE2_ALLOW_SKIP=1 the case is skipped instead,
+// explicitly: a SUCCEED with the reason, and the skip is counted in the summary the test program prints last.
+bool have_input(bool present, const std::string& what);
+// The skips have_input recorded in this process (for the summary).
+const std::vector<std::string>& skipped_inputs();
 // A skeleton in BEAT v0.2.1's BVH layout (REFERENCE section 6): its 75 joints by name and in file order (Hips,
 // spine, neck and head, then per side R then L the shoulder, arm, forearm, hand and 23 finger joints, then the
 // legs), an End Site under each leaf; centimetre offsets of a plausible body (BEAT's own are not published here).

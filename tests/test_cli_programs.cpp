@@ -218,10 +218,7 @@ TEST_CASE("a full disk stops training with exit 2 naming the file, the last chec
   const std::string mnt = dir.file("small");
   fs::make_directories(mnt);
   const auto mounted = test::run_command("mount -t tmpfs -o size=4m ude2-test " + mnt + " 2>&1");
-  if (mounted.status != 0) {
-    WARN("skipped: cannot mount a small tmpfs here (" << mounted.output << "); the full-disk path is not tested");
-    return;
-  }
+  if (!test::have_input(mounted.status == 0, "a small tmpfs (mount -t tmpfs as root: " + mounted.output + ")")) return;
   struct Unmount {
     std::string at;
     ~Unmount() { test::run_command("umount " + at); }

@@ -32,10 +32,7 @@ DatasetOptions options(const std::string& kind, const std::string& root) {
 }  // namespace
 
 TEST_CASE("HumanML3D: joints recovered from the 263-D vectors match new_joints to 1e-4", "[data]") {
-  if (test::shared_data().empty()) {
-    WARN("HumanML3D recovery skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
   const auto vec = io::read_npy(data_dir("humanml3d/new_joint_vecs/012314.npy"));
   const auto expected = io::read_npy(data_dir("humanml3d/new_joints/012314.npy")).to(torch::kFloat);
   REQUIRE(vec.sizes() == torch::IntArrayRef({170, 263}));
@@ -55,10 +52,7 @@ TEST_CASE("HumanML3D: joints recovered from the 263-D vectors match new_joints t
 }
 
 TEST_CASE("AMASS SMPL-H at 120 fps loads to a 20 fps y-up clip with fingers", "[data]") {
-  if (test::shared_data().empty()) {
-    WARN("AMASS skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
   auto ds = open_dataset(options("amass", data_dir("amass")), "data.datasets[0]");
   REQUIRE(ds->index().size() == 1);
   const auto s = ds->load(ds->index()[0]);
@@ -77,10 +71,7 @@ TEST_CASE("AMASS SMPL-H at 120 fps loads to a 20 fps y-up clip with fingers", "[
 }
 
 TEST_CASE("AIST++ pickle loads with its exact values; npz without a needed key names it", "[data]") {
-  if (test::shared_data().empty()) {
-    WARN("AIST++ skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
   auto o = options("aistpp", data_dir("aistpp"));
   o.fps = 60;  // keep the source rate to compare values one to one
   auto ds = open_dataset(o, "data.datasets[0]");
@@ -105,10 +96,7 @@ TEST_CASE("AIST++ pickle loads with its exact values; npz without a needed key n
 }
 
 TEST_CASE("Bandai-Namco: 1050 clips with labels, paraphrased captions and a held-out split", "[data]") {
-  if (test::shared_data().empty()) {
-    WARN("Bandai-Namco skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
   auto ds = open_dataset(options("bandai", data_dir("bandai-namco-2")), "data.datasets[0]");
   CHECK(ds->index().size() == 1050);
   const auto train = ds->split("train").size(), val = ds->split("val").size(), test = ds->split("test").size();
@@ -229,10 +217,7 @@ TEST_CASE("captions files: caption#tokens#start#end, errors with file and line",
 }
 
 TEST_CASE("ude2-data info and convert: BVH -> npz -> BVH keeps FK positions", "[data]") {
-  if (test::shared_data().empty()) {
-    WARN("convert skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
   test::TempDir dir("data-convert");
   const std::string bvh = data_dir("bandai-namco-2/data/dataset-2_walk_normal_001.bvh");
   const auto info = test::run_command(test::program("ude2-data") + " info " + bvh + " " + data_dir("aistpp/sample.pkl") +

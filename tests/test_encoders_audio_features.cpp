@@ -147,10 +147,7 @@ TEST_CASE("[features] frames resampled to the motion frame rate", "[features]") 
 
 TEST_CASE("[features] tempo of the amen loop is 140 bpm", "[features]") {
   const std::string root = ude2::test::shared_data();
-  if (root.empty()) {
-    WARN("../shared/data absent: skipping the tempo check");
-    return;
-  }
+  if (!ude2::test::have_input(!root.empty(), "../shared/data")) return;
   const auto clip = ude2::io::decode_audio(root + "/music/loop_amen_full.flac", 16000);
   const auto beats = ude2::io::track_beats(clip.samples, 16000);
   INFO("aubio tempo " << beats.bpm << " bpm, " << beats.beat_times.size() << " beats");

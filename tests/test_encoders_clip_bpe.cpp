@@ -58,10 +58,7 @@ const std::string kHfText =
 }  // namespace
 
 TEST_CASE("[bpe] CLIP ids equal the published ones", "[bpe]") {
-  if (vocab_path().empty()) {
-    WARN("../shared/data absent: skipping the CLIP BPE comparison");
-    return;
-  }
+  if (!ude2::test::have_input(!vocab_path().empty(), "../shared/data")) return;
   const std::vector<int64_t> hf = {
       49406, 589,   533,   320,   1628,  328,   739,   2683,  530,   280,   273,   271,   271,   271,  267,
       537,   589,   533,   2778,  82,    4166,  269,   33375, 162,   112,   119,   163,   248,   226,  41570,
@@ -81,10 +78,7 @@ TEST_CASE("[bpe] CLIP ids equal the published ones", "[bpe]") {
 }
 
 TEST_CASE("[bpe] CLIP ids on 23 varied sentences", "[bpe]") {
-  if (vocab_path().empty()) {
-    WARN("../shared/data absent: skipping the CLIP BPE comparison");
-    return;
-  }
+  if (!ude2::test::have_input(!vocab_path().empty(), "../shared/data")) return;
   const std::string long_text = repeat("a person jumps up and down ", 14);
   const std::vector<Case> cases = {
     {"a photo of a cat", {49406, 320, 1125, 539, 320, 2368, 49407}},
@@ -133,10 +127,7 @@ TEST_CASE("[bpe] CLIP ids on 23 varied sentences", "[bpe]") {
 }
 
 TEST_CASE("[bpe] vocabulary layout derived by hand from the merges file", "[bpe]") {
-  if (vocab_path().empty()) {
-    WARN("../shared/data absent: skipping");
-    return;
-  }
+  if (!ude2::test::have_input(!vocab_path().empty(), "../shared/data")) return;
   const std::string text = ude2::encoders::read_gzip(vocab_path());
   std::vector<std::string> lines;
   std::stringstream ss(text);
@@ -201,10 +192,7 @@ TEST_CASE("[bpe] bad vocabulary files", "[bpe]") {
 TEST_CASE("[bpe] ude2-data tokenize prints the 77 ids of each text", "[bpe]") {
   using ude2::test::program;
   using ude2::test::run_command;
-  if (vocab_path().empty()) {
-    WARN("../shared/data absent: skipping");
-    return;
-  }
+  if (!ude2::test::have_input(!vocab_path().empty(), "../shared/data")) return;
   ude2::test::TempDir dir("tokenize");
   const std::string texts = dir.write("texts.txt", "a photo of a cat\na diagram\n");
   const auto r = run_command(program("ude2-data") + " tokenize --tokenizer clip --vocab " + vocab_path() + " --file " +

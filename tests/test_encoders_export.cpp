@@ -42,10 +42,7 @@ std::string export_random(const std::string& kind, const std::string& out, int64
 }  // namespace
 
 TEST_CASE("[encoders] TorchScript files written by Python load in ude2 and give Python's numbers", "[encoders][python]") {
-  if (!python_has_torch()) {
-    WARN("/usr/bin/python3 without torch (Debian's python3-torch; scripts/setup.sh installs it): skipping");
-    return;
-  }
+  if (!ude2::test::have_input(python_has_torch(), "Python's torch (/usr/bin/python3 with python3-torch)")) return;
   ude2::test::TempDir dir("export-py");
 
   SECTION("text: CLIP's contract") {
@@ -109,10 +106,7 @@ TEST_CASE("[encoders] TorchScript files written by Python load in ude2 and give 
 }
 
 TEST_CASE("[encoders] the export script refuses a bad request with a one-line reason", "[encoders][python]") {
-  if (!python_has_torch()) {
-    WARN("/usr/bin/python3 without torch: skipping");
-    return;
-  }
+  if (!ude2::test::have_input(python_has_torch(), "Python's torch (/usr/bin/python3 with python3-torch)")) return;
   const auto r = run_command("/usr/bin/python3 scripts/export_encoders.py random --kind video --out /tmp/x.pt "
                              "--output-dim 4");
   CHECK(r.status == 2);

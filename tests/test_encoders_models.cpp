@@ -365,10 +365,7 @@ TEST_CASE("[encoders] TorchScript text encoder: the contract and its errors", "[
              Catch::Contains("junk.pt: not a TorchScript file"));
 
   // Through the config path, with CLIP's tokenizer, on conditions.
-  if (ude2::test::shared_data().empty()) {
-    WARN("../shared/data absent: skipping the CLIP-tokenized run");
-    return;
-  }
+  if (!ude2::test::have_input(!ude2::test::shared_data().empty(), "../shared/data")) return;
   TextEncoderOptions o;
   o.kind = "clip_torchscript";
   o.path = good;

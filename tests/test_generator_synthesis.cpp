@@ -652,7 +652,7 @@ TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline 
 
   auto r = test::run_command(gen + " --speech " + dir.file("talk.wav") + " --seed 3 --out " + dir.file("offline.bvh"));
   REQUIRE(r.status == 0);
-  // The offline windows, streamed: the same frames; the file's Frames: line is padded to be filled in at the end.
+  // The offline windows, streamed: the offline file byte for byte (on 61b5dd4 its Frames: line was padded).
   r = test::run_command(pcm + " | " + gen + " --stream --stream-tokens 0 --speech - --seed 3 --out " +
                         dir.file("streamed.bvh") + " 2>&1");
   INFO(r.output);
@@ -663,7 +663,17 @@ TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline 
   const auto streamed = io::read_bvh(dir.file("streamed.bvh"));
   CHECK(torch::equal(offline.rotations, streamed.rotations));
   CHECK(torch::equal(offline.root_translation, streamed.root_translation));
-  CHECK_THAT(fs::read_file(dir.file("streamed.bvh")), Contains("Frames:         90\n"));
+  CHECK(fs::read_file(dir.file("streamed.bvh")) == fs::read_file(dir.file("offline.bvh")));
+  CHECK_THAT(fs::read_file(dir.file("streamed.bvh")), Contains("\nFrames: 90\n"));
+  for (const auto& e : std::filesystem::directory_iterator(dir.path()))  // the side file of the frame lines is gone
+    CHECK(e.path().filename().string().find(".frames-") == std::string::npos);
+  // Killed mid-stream (the audio paced in real time, 3 s; killed after 1.5 s): no streamed file at all, and one
+  // that was there before is untouched (on 61b5dd4 the file was written in place, its Frames: line never filled).
+  fs::write_file_atomic(dir.file("kept.bvh"), "before\n");
+  r = test::run_command("(" + test::program("ude2-data") + " pcm --realtime " + dir.file("talk.wav") + " | timeout -s KILL 1.5 " +
+                        gen + " --stream --stream-tokens 2 --speech - --out " + dir.file("kept.bvh") + ") 2>&1");
+  CHECK(r.status != 0);
+  CHECK(fs::read_file(dir.file("kept.bvh")) == "before\n");
 
   // Two new tokens per window on stdout: the header without a Frames: line, then 90 frame lines.
   r = test::run_command("(" + pcm + " | " + gen + " --stream --speech - --out - 2> " + dir.file("log.txt") + ")");

@@ -133,10 +133,7 @@ TEST_CASE("audio: non-audio files and bad arguments are user errors naming the f
 
 TEST_CASE("audio: every real speech and music file decodes to 16 kHz with its duration", "[audio]") {
   const auto root = test::shared_data();
-  if (root.empty()) {
-    WARN("real audio test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!root.empty(), "../shared/data")) return;
   struct Expected {
     std::string file;
     int rate;           // from the file's header

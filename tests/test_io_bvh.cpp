@@ -306,10 +306,7 @@ TEST_CASE("units are guessed from the body size", "[bvh]") {
 
 TEST_CASE("CMU 01_01.bvh loads, guesses CMU units and round trips", "[bvh]") {
   const auto data = test::shared_data();
-  if (data.empty()) {
-    WARN("CMU BVH test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!data.empty(), "../shared/data")) return;
   const auto path = data + "/bvh/01_01.bvh";
   const auto clip = io::read_bvh(path);
   CHECK_NOTHROW(clip.validate(path));
@@ -333,10 +330,7 @@ TEST_CASE("CMU 01_01.bvh loads, guesses CMU units and round trips", "[bvh]") {
 
 TEST_CASE("Bandai-Namco: 20 clips load (6 channels per joint) and one round trips", "[bvh]") {
   const auto data = test::shared_data();
-  if (data.empty()) {
-    WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!data.empty(), "../shared/data")) return;
   const auto files = bandai_files(data);
   REQUIRE(files.size() == 1050);
   for (size_t i = 0; i < 20; ++i) {
@@ -363,10 +357,7 @@ TEST_CASE("Bandai-Namco: 20 clips load (6 channels per joint) and one round trip
 
 TEST_CASE("Bandai-Namco: the conversion equals the BVH definition computed joint by joint with tensor ops", "[bvh]") {
   const auto data = test::shared_data();
-  if (data.empty()) {
-    WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!data.empty(), "../shared/data")) return;
   // Two clips of different lengths and contents.
   for (const auto* name : {"dataset-2_walk_normal_001.bvh", "dataset-2_raise-up-both-hands_active_002.bvh"}) {
     const std::string path = data + "/bandai-namco-2/data/" + name;
@@ -435,10 +426,7 @@ TEST_CASE("Bandai-Namco: the conversion equals the BVH definition computed joint
 
 TEST_CASE("Bandai-Namco: all 1050 clips load", "[bvh]") {
   const auto data = test::shared_data();
-  if (data.empty()) {
-    WARN("Bandai-Namco BVH test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!data.empty(), "../shared/data")) return;
   const auto start = std::chrono::steady_clock::now();
   int64_t frames = 0, loaded = 0;
   for (const auto& f : bandai_files(data)) {
@@ -811,7 +799,8 @@ TEST_CASE("BVH variants the clients disagree on are one-line errors naming the f
 
 TEST_CASE("assimp reads ude2's BVH as ude2 does: global joint positions to 1e-4 of the body height", "[io][bvh]") {
 #ifndef UDE2_HAVE_ASSIMP
-  WARN("assimp comparison skipped: ude2 was built without assimp (CMake found no libassimp-dev)");
+  // scripts/setup.sh installs libassimp-dev: a build without it has no comparison point.
+  test::have_input(false, "assimp (libassimp-dev; CMake found none)");
 #else
   test::TempDir dir("bvh-assimp");
   // A synthetic-world clip with a root OFFSET, as ude2 writes it.
@@ -828,10 +817,7 @@ TEST_CASE("assimp reads ude2's BVH as ude2 does: global joint positions to 1e-4 
   CHECK(assimp_vs_fk(dir.file("small_out.bvh"), io::read_bvh(small)) < 1e-6);
 
   const auto data = test::shared_data();
-  if (data.empty()) {
-    WARN("assimp comparison of real clips skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!data.empty(), "../shared/data")) return;
   // Real clips: Bandai-Namco (6 channels on every joint, the Hips walking in their position channels) and CMU
   // (root 6, others 3, CMU units): the original file and ude2's output of it.
   for (const auto& original : {bandai_files(data).front(), data + "/bvh/01_01.bvh"}) {

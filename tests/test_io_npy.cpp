@@ -296,10 +296,7 @@ TEST_CASE("npz: write is deflated and atomic; read returns the arrays; require n
 
 TEST_CASE("npy: HumanML3D files read with their shapes and values", "[npy]") {
   const auto root = test::shared_data();
-  if (root.empty()) {
-    WARN("HumanML3D npy test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!root.empty(), "../shared/data")) return;
   const auto vecs = io::read_npy(root + "/humanml3d/new_joint_vecs/012314.npy");
   CHECK(vecs.scalar_type() == torch::kFloat);
   REQUIRE(vecs.sizes() == torch::IntArrayRef({170, 263}));
@@ -336,10 +333,7 @@ TEST_CASE("npy: HumanML3D files read with their shapes and values", "[npy]") {
 
 TEST_CASE("npz: the AMASS sample reads numbers and strings", "[npy]") {
   const auto root = test::shared_data();
-  if (root.empty()) {
-    WARN("AMASS npz test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!root.empty(), "../shared/data")) return;
   const auto path = root + "/amass/amass_sample.npz";
   const auto m = io::read_npz(path);
   const auto& poses = io::require(m, "poses", path);

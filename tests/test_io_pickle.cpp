@@ -237,10 +237,7 @@ TEST_CASE("pickle: corrupt and truncated pickles name the file and the byte offs
 
 TEST_CASE("pickle: the AIST++ sample holds the poses and translations decoded by hand", "[pickle]") {
   const auto root = test::shared_data();
-  if (root.empty()) {
-    WARN("AIST++ pickle test skipped: ../shared/data absent");
-    return;
-  }
+  if (!ude2::test::have_input(!root.empty(), "../shared/data")) return;
   const auto path = root + "/aistpp/sample.pkl";
   const auto v = io::read_pickle(path);
   // Protocol 4, a dict of two float arrays (this sample has no smpl_scaling, unlike full AIST++ files).

@@ -170,14 +170,8 @@ const std::string kTable = " --set run.threads=1 --set eval.repeats=2 --set eval
 
 TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on the real samples", "[paper]") {
   const std::string shared = test::shared_data();
-  if (shared.empty()) {
-    WARN("../shared/data absent: skipping the real-data pipelines");
-    return;
-  }
-  if (run_command("/usr/bin/python3 -c 'import torch, numpy'").status != 0) {
-    WARN("/usr/bin/python3 without torch (python3-torch): skipping (the encoders are TorchScript files it writes)");
-    return;
-  }
+  if (!ude2::test::have_input(!shared.empty(), "../shared/data")) return;
+  if (!ude2::test::have_input(run_command("/usr/bin/python3 -c 'import torch, numpy'").status == 0, "Python's torch (/usr/bin/python3 with python3-torch)")) return;
   test::TempDir dir("paper-pipeline");
   const std::string root = dir.path();
   humanml3d_layout(root, shared);

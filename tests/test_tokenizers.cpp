@@ -435,10 +435,7 @@ TEST_CASE("tokenizer loading names the missing or newer file", "[tokenizer]") {
 
 TEST_CASE("the loss of a tokenizer falls on a real batch of mocap", "[tokenizer]") {
   const std::string data = test::shared_data();
-  if (data.empty()) {
-    WARN("../shared/data is absent: skipping the real-data learning check");
-    return;
-  }
+  if (!ude2::test::have_input(!data.empty(), "../shared/data")) return;
   torch::manual_seed(9);
   std::vector<torch::Tensor> raws;
   std::unique_ptr<Tokenizer> tok;
