@@ -20,17 +20,32 @@ file and the config key):
       `frame_rate` states per second (ude2 masks state t of clip b when t >= ceil(lengths[b] * frame_rate / 16000)).
       HuBERT: 50 states/s, 1024 wide for large (768 for base).
 
+Preprocessing inside the exported module. The official UDE-2 code (networks/ude/hubert_model.py) runs
+facebook/hubert-large-ls960-ft through its Wav2Vec2Processor: each waveform it is given (one training window, or
+one generation window) is normalised to zero mean and unit variance over its own samples (the processor's
+do_normalize; (x - mean) / sqrt(var + 1e-7)), and the speech states are the last hidden states of the HuBERT
+encoder (HubertForCTC's hidden_states[-1], which is HubertModel's last_hidden_state). `hubert` exports that model by
+default and puts the same normalisation in the module, over the valid samples of each row (`lengths[b]`), padded
+samples set to 0 (the processor's padding_value), because ude2 hands the module raw waveforms. `music` does the same
+with MERT's own feature extractor (resampling to its sampling rate first, as MERT's model card does). Both read
+do_normalize, the sampling rate and whether an attention mask is passed from the model's own preprocessor config at
+export time and print what they applied; `--normalize on|off` overrides do_normalize.
+
 The music encoder. The paper uses MTR (Doh et al., a music-text joint embedding); it has no packaged release that
 loads by name, so `music` exports MERT-v1-95M (m-a-p, a public self-supervised music encoder on the same kind of
-audio) as the stand-in: it works at 24 kHz (the wrapper resamples inside), 75 states/s, 768 wide. The paper-scale
+audio) as the stand-in: it works at 24 kHz (the wrapper resamples inside, then normalises as MERT's feature
+extractor does), 75 states/s, 768 wide. The official UDE-2 code uses MTR as well (networks/ude/music_encoder.py on
+16 kHz 128-bin mel spectrograms, configs/ude/config_exp1.yaml), with weights of its own. The paper-scale
 generator config and the AIST++ MDSC evaluator config both read it from models/music.pt at 75 states/s. A user
 with MTR's own code wraps its audio tower to the contract and exports it with `module` to the same file (and sets
 output_dim / frame_rate to its values).
 
 Usage:
   python3 scripts/export_encoders.py clip   --out models/clip_text.pt [--model ViT-B/32]
-  python3 scripts/export_encoders.py hubert --out models/hubert.pt    [--model facebook/hubert-large-ll60k]
+  python3 scripts/export_encoders.py hubert --out models/hubert.pt    [--model facebook/hubert-large-ls960-ft]
+                                            [--normalize auto|on|off]
   python3 scripts/export_encoders.py music  --out models/music.pt     [--model m-a-p/MERT-v1-95M]
+                                            [--normalize auto|on|off]
   python3 scripts/export_encoders.py module --out models/x.pt --kind speech --factory pkg.mod:make --output-dim 768
       (--factory names a function returning an nn.Module that already follows the audio contract)
   python3 scripts/export_encoders.py random --out F.pt --kind text|music|speech --output-dim D [--frame-rate R]
@@ -121,27 +136,92 @@ def export_clip(args):
     _check_and_report(torch, tower, args.out, (ids,), "text", width)
 
 
+def _preprocessing(name, normalize, default_rate, trust_remote_code=False):
+    """do_normalize, sampling rate and attention-mask use of the model's own feature extractor (its preprocessor
+    config), with `normalize` ("auto", "on", "off") overriding do_normalize. Without a loadable config, "auto"
+    stops; "on" / "off" go on at `default_rate` with an attention mask, saying so."""
+    try:
+        from transformers import Wav2Vec2FeatureExtractor
+    except ImportError:
+        sys.exit("install transformers (Wav2Vec2FeatureExtractor)")
+    try:
+        fe = Wav2Vec2FeatureExtractor.from_pretrained(name, trust_remote_code=trust_remote_code)
+    except Exception as e:  # no preprocessor config: do not guess do_normalize
+        if normalize == "auto":
+            sys.exit(f"{name}: its feature extractor config did not load ({e}); pass --normalize on|off")
+        print(f"{name}: no feature extractor config ({e}); normalize {normalize}, {default_rate} Hz, attention mask")
+        return normalize == "on", default_rate, True
+    do_normalize = bool(getattr(fe, "do_normalize", False)) if normalize == "auto" else normalize == "on"
+    rate = int(getattr(fe, "sampling_rate", 16000))
+    use_mask = bool(getattr(fe, "return_attention_mask", True))
+    print(f"{name}: do_normalize {do_normalize} (preprocessor config: {getattr(fe, 'do_normalize', None)}), "
+          f"sampling rate {rate} Hz, attention mask {use_mask}")
+    return do_normalize, rate, use_mask
+
+
+def _utterance_norm(torch):
+    """Wav2Vec2FeatureExtractor's zero-mean unit-variance normalisation as a traceable module: per row over its first
+    lengths[b] samples, (x - mean) / sqrt(var + 1e-7) with the population variance, samples past lengths[b] set to 0
+    (the extractor's padding_value). Statistics in float64."""
+
+    class UtteranceNorm(torch.nn.Module):
+        def forward(self, waveform, lengths):
+            steps = torch.arange(waveform.shape[1], device=waveform.device).unsqueeze(0)
+            valid = (steps < lengths.unsqueeze(1)).to(torch.float64)
+            count = valid.sum(1, keepdim=True).clamp(min=1.0)
+            x = waveform.to(torch.float64)
+            mean = (x * valid).sum(1, keepdim=True) / count
+            var = (((x - mean) * valid) ** 2).sum(1, keepdim=True) / count
+            return ((x - mean) / torch.sqrt(var + 1e-7) * valid).to(waveform.dtype)
+
+    return UtteranceNorm()
+
+
+def _states_per_second(config, rate, fallback):
+    """Encoder states per second: the sampling rate over the product of the conv feature extractor's strides."""
+    strides = getattr(config, "conv_stride", None)
+    if not strides:
+        return fallback
+    hop = 1
+    for s in strides:
+        hop *= int(s)
+    return rate / hop
+
+
 def export_hubert(args):
     torch = _torch()
     try:
         from transformers import HubertModel
     except ImportError:
         sys.exit("install transformers (HubertModel)")
-    model = HubertModel.from_pretrained(args.model or "facebook/hubert-large-ll60k", torchscript=True).float()
+    # The official UDE-2 speech encoder (configs/ude/config_exp1.yaml); HubertModel loads the encoder of its
+    # HubertForCTC checkpoint, whose last hidden state is the official hidden_states[-1] (the CTC head is unused).
+    name = args.model or "facebook/hubert-large-ls960-ft"
+    model = HubertModel.from_pretrained(name, torchscript=True).float()
+    do_normalize, rate, use_mask = _preprocessing(name, args.normalize, 16000)
+    if rate != 16000:
+        sys.exit(f"{name}: its feature extractor expects {rate} Hz; the speech contract is 16 kHz")
 
     class Speech(torch.nn.Module):
         def __init__(self, m):
             super().__init__()
             self.m = m
+            self.norm = _utterance_norm(torch)
+            self.do_normalize = do_normalize
+            self.use_mask = use_mask
 
         def forward(self, waveform, lengths):
-            steps = torch.arange(waveform.shape[1], device=waveform.device).unsqueeze(0)
+            x = self.norm(waveform, lengths) if self.do_normalize else waveform
+            if not self.use_mask:
+                return self.m(x)[0]
+            steps = torch.arange(x.shape[1], device=x.device).unsqueeze(0)
             mask = (steps < lengths.unsqueeze(1)).long()
-            return self.m(waveform, attention_mask=mask)[0]
+            return self.m(x, attention_mask=mask)[0]
 
     wave = torch.randn(2, 32000) * 0.1
     lengths = torch.tensor([32000, 20000])
-    _check_and_report(torch, Speech(model), args.out, (wave, lengths), "speech", model.config.hidden_size, 50.0)
+    _check_and_report(torch, Speech(model), args.out, (wave, lengths), "speech", model.config.hidden_size,
+                      _states_per_second(model.config, 16000, 50.0))
 
 
 def export_music(args):
@@ -151,22 +231,37 @@ def export_music(args):
         from transformers import AutoModel
     except ImportError:
         sys.exit("install transformers and torchaudio (MERT needs trust_remote_code)")
-    model = AutoModel.from_pretrained(args.model or "m-a-p/MERT-v1-95M", trust_remote_code=True, torchscript=True).float()
+    name = args.model or "m-a-p/MERT-v1-95M"
+    model = AutoModel.from_pretrained(name, trust_remote_code=True, torchscript=True).float()
+    do_normalize, rate, use_mask = _preprocessing(name, args.normalize, 24000, trust_remote_code=True)
 
     class Music(torch.nn.Module):
         def __init__(self, m):
             super().__init__()
             self.m = m
+            self.norm = _utterance_norm(torch)
+            self.do_normalize = do_normalize
+            self.use_mask = use_mask
+            self.rate = rate
 
         def forward(self, waveform, lengths):
-            x = torchaudio.functional.resample(waveform, 16000, 24000)  # MERT-v1 is trained at 24 kHz
+            x = waveform
+            n = lengths
+            if self.rate != 16000:  # MERT-v1 works at 24 kHz: resample, then normalise as its processor would
+                x = torchaudio.functional.resample(waveform, 16000, self.rate)
+                n = (lengths * self.rate) // 16000
+            if self.do_normalize:
+                x = self.norm(x, n)
+            if not self.use_mask:
+                return self.m(x)[0]
             steps = torch.arange(x.shape[1], device=x.device).unsqueeze(0)
-            mask = (steps < (lengths.unsqueeze(1) * 3) // 2).long()
+            mask = (steps < n.unsqueeze(1)).long()
             return self.m(x, attention_mask=mask)[0]
 
     wave = torch.randn(2, 32000) * 0.1
     lengths = torch.tensor([32000, 20000])
-    _check_and_report(torch, Music(model), args.out, (wave, lengths), "music", model.config.hidden_size, 75.0)
+    _check_and_report(torch, Music(model), args.out, (wave, lengths), "music", model.config.hidden_size,
+                      _states_per_second(model.config, rate, 75.0))
 
 
 def export_module(args):
@@ -259,6 +354,10 @@ def main():
         s.add_argument("--out", required=True, help="TorchScript file to write")
         if name != "random":
             s.add_argument("--model", default=None, help="model name for the package that provides it")
+        if name in ("hubert", "music"):
+            s.add_argument("--normalize", choices=["auto", "on", "off"], default="auto",
+                           help="zero-mean unit-variance normalisation of each waveform inside the module (auto: "
+                                "the model's preprocessor config do_normalize)")
         if name == "module":
             s.add_argument("--factory", required=True, help="module:function returning an nn.Module")
         if name in ("module", "random"):
