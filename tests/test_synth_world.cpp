@@ -2,7 +2,10 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <chrono>
+#include <cstdlib>
 #include <map>
+#include <thread>
 #include <torch/torch.h>
 
 #include "core/error.h"
@@ -207,4 +210,55 @@ TEST_CASE("synth world: an error on the speech thread reaches the caller after t
              Contains(fs::join(out, "speech")) && Contains("cannot create directory"));
   CHECK(fs::exists(fs::join(out, "text/labels.jsonl")));
   CHECK(!fs::exists(fs::join(out, "README.txt")));
+}
+
+// The child of the next test: a world of music and speech written by a fresh process (fluidsynth fills its dither
+// table from rand() once per process, at its first synthesizer), one domain's thread held back by
+// UDE2_TEST_SYNTH_DELAY = "<domain>:<ms>" before each of its clips. Hidden: run only by that test.
+TEST_CASE("synth world child: music and speech, one thread slowed down", "[.synth-child]") {
+  const char* out = std::getenv("UDE2_TEST_SYNTH_OUT");
+  const char* delay = std::getenv("UDE2_TEST_SYNTH_DELAY");
+  REQUIRE(out);
+  REQUIRE(delay);
+  const std::string spec = delay;
+  const std::string slowed = spec.substr(0, spec.find(':'));
+  const int ms = std::stoi(spec.substr(spec.find(':') + 1));
+  auto o = tiny(out, 5);
+  o.domains = {"music", "speech"};
+  o.music_pieces = 1;
+  o.music_seconds = 4;
+  o.speech_clips = 6;
+  o.before_clip = [&](const std::string& d, int64_t) {
+    if (d == slowed) std::this_thread::sleep_for(std::chrono::milliseconds(ms));
+  };
+  CHECK(synth::write_synth_world(o).speech_clips == 6);
+}
+
+TEST_CASE("synth world: the speech bytes do not depend on when music starts beside them", "[synth]") {
+  // On 61b5dd4 fluidsynth's first synthesizer drew ~96,000 values from the C library's rand() while flite, on the
+  // speech thread, drew its excitation noise from the same state: the speech WAV being synthesised then changed
+  // (one or two files per world, different ones per run). Each run here starts music at another moment of the
+  // speech thread's work; every speech file must equal the one written with no music at all.
+  test::TempDir dir("synth-rand");
+  auto o = tiny(dir.file("alone"), 5);
+  o.domains = {"speech"};
+  o.speech_clips = 6;
+  synth::write_synth_world(o);
+  const auto alone = tree(dir.file("alone"));
+  int64_t compared = 0;
+  for (const std::string delay : {"music:0", "music:120", "music:300", "speech:150"}) {
+    const std::string out = dir.file("run-" + delay.substr(0, delay.find(':')) + delay.substr(delay.find(':') + 1));
+    const auto r = test::run_command("UDE2_TEST_SYNTH_OUT=" + out + " UDE2_TEST_SYNTH_DELAY=" + delay + " " +
+                                     test::program("ude2-tests") + " '[.synth-child]' 2>&1");
+    INFO(delay << ": " << r.output);
+    REQUIRE(r.status == 0);
+    for (const auto& [path, bytes] : tree(out)) {
+      if (path.rfind("speech/", 0) != 0) continue;
+      INFO(delay << ": " << path);
+      REQUIRE(alone.count(path));
+      CHECK(alone.at(path) == bytes);
+      ++compared;
+    }
+  }
+  CHECK(compared == 4 * static_cast<int64_t>(alone.size() - 1));  // every speech file but README.txt, each run
 }

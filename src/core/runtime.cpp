@@ -83,6 +83,11 @@ void set_device(const std::string& spec, const std::string& key) {
   g_device = torch::Device(torch::kCUDA, static_cast<c10::DeviceIndex>(index));
 }
 
+std::mutex& c_rand_mutex() {
+  static std::mutex m;
+  return m;
+}
+
 void seed_everything(uint64_t seed) { torch::manual_seed(seed); }
 
 std::string rng_state() {

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstdint>
+#include <mutex>
 #include <string>
 
 #include <torch/types.h>
@@ -22,6 +23,11 @@ void set_device(const std::string& spec, const std::string& key = "run.device");
 
 // Seed torch's default CPU generator.
 void seed_everything(uint64_t seed);
+// The C library's rand() has one state per process. Code that reseeds it, or calls into a library that draws from
+// it, holds this lock for the whole of that use: flite's clustergen voices draw their excitation noise from it
+// (synth/speech.cpp) and fluidsynth draws ~96,000 values for its dither table when its first synthesizer is made
+// (synth/music.cpp); without the lock, music started beside speech changed one or two speech WAVs per world.
+std::mutex& c_rand_mutex();
 
 // Torch's default CPU generator state, as bytes, and back.
 std::string rng_state();

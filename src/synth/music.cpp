@@ -10,6 +10,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "core/runtime.h"
 #include "core/fs.h"
 #include "io/audio.h"
 
@@ -477,7 +478,12 @@ std::vector<float> render(const std::string& soundfont, const GenreSpec& g, cons
   fluid_settings_setint(st, "synth.lock-memory", 0);
   fluid_settings_setint(st, "synth.dynamic-sample-loading", 1);  // load only the samples of the presets used
   fluid_settings_setnum(st, "synth.gain", 0.4);
-  std::unique_ptr<fluid_synth_t, FluidDeleter> synth_ptr(new_fluid_synth(st));
+  std::unique_ptr<fluid_synth_t, FluidDeleter> synth_ptr;
+  {
+    // The first synthesizer of the process fills fluidsynth's dither table from rand(): not while flite draws.
+    std::lock_guard<std::mutex> lock(runtime::c_rand_mutex());
+    synth_ptr.reset(new_fluid_synth(st));
+  }
   if (!synth_ptr) throw std::runtime_error("fluidsynth: cannot create a synthesizer");
   fluid_synth_t* synth = synth_ptr.get();
   const int sfont = fluid_synth_sfload(synth, soundfont.c_str(), 0);

@@ -8,6 +8,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "core/runtime.h"
 #include "io/audio.h"
 
 // flite is C; its headers define TRUE/FALSE and allocation macros, so they stay in this file.
@@ -54,11 +55,9 @@ struct Voices {
 };
 
 // flite's voices are process-wide objects whose features we change per call, and its clustergen voices draw
-// excitation noise from rand(): one lock covers initialisation, the feature changes, the reseed and synthesis.
-std::mutex& flite_mutex() {
-  static std::mutex m;
-  return m;
-}
+// excitation noise from rand(): one lock, the process's rand() lock (runtime::c_rand_mutex, which fluidsynth's
+// first synthesizer takes too), covers initialisation, the feature changes, the reseed and synthesis.
+std::mutex& flite_mutex() { return runtime::c_rand_mutex(); }
 
 const Voices& voices_locked() {
   static Voices v;

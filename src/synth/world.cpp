@@ -227,6 +227,7 @@ void write_text(const SynthOptions& o, SynthSummary& sum, const SynthProgress& p
   std::map<std::string, std::vector<std::string>> splits;
   std::vector<std::string> labels;
   for (int64_t i = 0; i < o.text_clips; ++i) {
+    if (o.before_clip) o.before_clip("text", i);
     const std::string id = fmt("%06lld", i);
     const auto prims = text_clip_primitives(o.seed, i);
     const auto gen = generate_motion(prims, mix_seed(o.seed, 11, i));
@@ -268,6 +269,7 @@ void write_music(const SynthOptions& o, SynthSummary& sum, const SynthProgress& 
   std::map<std::string, std::vector<std::string>> splits;
   std::vector<std::string> labels;
   for (int64_t i = 0; i < o.music_pieces; ++i) {
+    if (o.before_clip) o.before_clip("music", i);
     const std::string genre = genres[i % genres.size()];
     const std::string music_id = genre_code(genre) + fmt("%02lld", i);
     const std::string name = "g" + genre + "_s" + fmt("%02lld", i % 10 + 1) + "_m" + music_id + "_ch01";
@@ -319,6 +321,7 @@ void write_speech(const SynthOptions& o, SynthSummary& sum, const SynthProgress&
   const auto voices = speakers();
   std::vector<std::string> labels;
   for (int64_t i = 0; i < o.speech_clips; ++i) {
+    if (o.before_clip) o.before_clip("speech", i);
     const int speaker = static_cast<int>(i % static_cast<int64_t>(voices.size()));
     const int sentences = 1 + static_cast<int>(mix_seed(o.seed, 31, i) % static_cast<uint64_t>(std::max(1, o.speech_sentences)));
     const std::string text = make_sentences(mix_seed(o.seed, 32, i), sentences);

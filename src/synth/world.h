@@ -29,6 +29,9 @@ struct SynthOptions {
   int speech_sentences = 3;                                    // sentences per utterance (1..n, varies by clip)
   double dance_jitter_ms = 20;                                 // timing jitter of the dance's kinematic beats
   int preview_clips = 0;                                       // > 0: also write OUT/preview/ with this many per domain
+  // Not an option: called before each clip is made, with its domain and index, from the thread that makes it (the
+  // tests slow one domain's thread down with it; the bytes must not change).
+  std::function<void(const std::string& domain, int64_t index)> before_clip;
 };
 
 // UserError naming the option and the rule.
