@@ -3,6 +3,7 @@
 
 #include <catch2/catch.hpp>
 #include <cstring>
+#include <filesystem>
 #include <functional>
 #include <torch/torch.h>
 
@@ -403,4 +404,37 @@ TEST_CASE("npz text entries: 0-d unicode arrays as numpy writes a str", "[npy][i
   CHECK_THAT(test::error_of([&] { io::write_npz(dir.file("bad.npz"), {{"g", torch::ones({1})}}, {{"g", "a"}}); }),
              Contains("entry 'g' given as an array and as text"));
   CHECK_FALSE(fs::exists(dir.file("bad.npz")));
+}
+
+TEST_CASE("npz: info reads headers, not arrays; an allocation that fails is a one-line exit 2 naming the file and size",
+          "[npy][errors]") {
+  // On 61b5dd4 `ude2-data info` inflated every array: a 4.5 MB npz whose entry inflates to 1 GiB (written by Python,
+  // as a mutated archive could) asked for 1,048,576,000 bytes in one piece, and under an address-space limit ended
+  // in "internal error: ... DefaultCPUAllocator: can't allocate memory" with exit 1.
+  test::TempDir dir("npz-big");
+  const std::string script = dir.write("big.py", R"(import sys, zipfile, struct
+n = 262144000
+hdr = "{'descr': '<f4', 'fortran_order': False, 'shape': (%d,), }" % n
+hdr += " " * (64 - (10 + len(hdr) + 1) % 64) + "\n"
+with zipfile.ZipFile(sys.argv[1], "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+    with z.open("poses.npy", "w", force_zip64=True) as f:
+        f.write(b"\x93NUMPY\x01\x00" + struct.pack("<H", len(hdr)) + hdr.encode())
+        chunk = bytes(1 << 24)
+        for _ in range(n * 4 // len(chunk)): f.write(chunk)
+)");
+  const std::string big = dir.file("big.npz");
+  REQUIRE(test::run_command("/usr/bin/python3 " + script + " " + big).status == 0);
+  REQUIRE(std::filesystem::file_size(big) < 8u << 20);
+  const std::string data = test::program("ude2-data");
+  // 1.2 GB of address space: the program and LibTorch fit, a 1 GiB array does not.
+  auto r = test::run_command("(ulimit -v 1200000; " + data + " info " + big + ") 2>&1");
+  INFO(r.output);
+  CHECK(r.status == 0);
+  CHECK_THAT(r.output, Contains("1 arrays\n  poses: <f4 [262144000]"));
+  r = test::run_command("(ulimit -v 1200000; " + data + " convert " + big + " " + dir.file("out.bvh") + ") 2>&1");
+  INFO(r.output);
+  CHECK(r.status == 2);
+  // 62 pieces of 16 MiB and the 128-byte header: 1,040,187,520 bytes.
+  CHECK(r.output == "error: " + big + ": poses.npy: cannot allocate memory for this entry's 1040187520 bytes\n");
+  CHECK_FALSE(std::filesystem::exists(dir.file("out.bvh")));
 }

@@ -389,7 +389,7 @@ std::vector<std::string> npy_bytes_to_strings(const char* data, size_t size, con
   return items;
 }
 
-NpyArray decode_npy(const std::string& bytes, const std::string& where) {
+NpyHeader decode_npy_header(const std::string& bytes, const std::string& where) {
   if (bytes.size() < kMagicSize + 4 || bytes.compare(0, kMagicSize, kMagic, kMagicSize) != 0) {
     fail(where, "not a .npy file (no \\x93NUMPY magic at the start)");
   }
@@ -403,20 +403,29 @@ NpyArray decode_npy(const std::string& bytes, const std::string& where) {
   if (bytes.size() < 8 + len_size) fail(where, "truncated .npy header");
   uint64_t header_len = 0;
   for (size_t i = 0; i < len_size; ++i) header_len |= uint64_t{static_cast<unsigned char>(bytes[8 + i])} << (8 * i);
-  const size_t data_start = 8 + len_size + header_len;
-  if (data_start > bytes.size()) {
+  if (8 + len_size + header_len > bytes.size()) {
     fail(where, "truncated .npy header (needs " + std::to_string(header_len) + " bytes, file has " +
                     std::to_string(bytes.size() - 8 - len_size) + ")");
   }
-  // Versions 1 and 2 are latin-1, version 3 UTF-8; the parser only needs the ASCII subset either way.
-  const std::string header_text = bytes.substr(8 + len_size, header_len);
-  const Header h = HeaderParser(header_text, where).parse();
+  const Header parsed = HeaderParser(bytes.substr(8 + len_size, header_len), where).parse();
+  const NpyDtype dtype = parse_npy_dtype(parsed.descr, where);
+  NpyHeader h;
+  h.descr = parsed.descr;
+  h.shape = parsed.shape;
+  h.fortran_order = parsed.fortran_order;
+  h.text = dtype.is_text();
+  h.data_offset = 8 + len_size + header_len;
+  return h;
+}
+
+NpyArray decode_npy(const std::string& bytes, const std::string& where) {
+  const NpyHeader h = decode_npy_header(bytes, where);
   const NpyDtype dtype = parse_npy_dtype(h.descr, where);
   NpyArray a;
   a.descr = h.descr;
   a.shape = h.shape;
-  const char* data = bytes.data() + data_start;
-  const size_t size = bytes.size() - data_start;
+  const char* data = bytes.data() + h.data_offset;
+  const size_t size = bytes.size() - h.data_offset;
   if (dtype.is_text()) {
     a.strings = npy_bytes_to_strings(data, size, dtype, h.shape, h.fortran_order, where);
   } else {
@@ -491,37 +500,21 @@ torch::Tensor read_npy(const std::string& path) {
 
 void write_npy(const std::string& path, const torch::Tensor& tensor) { fs::write_file_atomic(path, encode_npy(tensor)); }
 
-std::map<std::string, NpyArray> read_npz_arrays(const std::string& path) {
-  if (!fs::exists(path)) fail(path, "no such file");
-  int code = 0;
-  ZipPtr z(zip_open(path.c_str(), ZIP_RDONLY, &code));
-  if (!z) fail(path, "not a readable .npz (zip) archive: " + zip_open_error(code));
-  std::map<std::string, NpyArray> out;
-  const zip_int64_t n = zip_get_num_entries(z.get(), 0);
-  for (zip_int64_t i = 0; i < n; ++i) {
-    zip_stat_t st;
-    zip_stat_init(&st);
-    if (zip_stat_index(z.get(), i, 0, &st) != 0) fail(path, "cannot read zip entry " + std::to_string(i));
-    const std::string name = st.name ? st.name : "";
-    if (!name.empty() && name.back() == '/') continue;  // a directory entry
-    const std::string where = path + ": " + name;
-    if (!(st.valid & ZIP_STAT_SIZE)) fail(where, "zip entry has no size");
-    // The header's sizes are claims: deflate expands at most 1032:1 and a stored entry not at all (a 180-byte
-    // npz claiming 2 GB took 2.26 GB). The entry is read in pieces, so memory follows the bytes that really come.
-    if (st.valid & ZIP_STAT_COMP_SIZE) {
-      const bool stored = (st.valid & ZIP_STAT_COMP_METHOD) && st.comp_method == ZIP_CM_STORE;
-      const zip_uint64_t most = stored ? st.comp_size : st.comp_size * 1032 + 1024;
-      if (st.size > most)
-        fail(where, "zip entry claims " + std::to_string(st.size) + " bytes from " + std::to_string(st.comp_size) +
-                        " compressed; expected at most " + std::to_string(most) + " (corrupt archive)");
-    }
-    zip_file_t* f = zip_fopen_index(z.get(), i, 0);
-    if (!f) fail(where, std::string("cannot open zip entry: ") + zip_strerror(z.get()));
-    std::string bytes;
-    zip_int64_t got = 0;
-    std::string ferr;
-    while (static_cast<zip_uint64_t>(bytes.size()) < st.size) {
-      const size_t piece = static_cast<size_t>(std::min<zip_uint64_t>(st.size - bytes.size(), 1u << 20));
+namespace {
+
+// The entry bytes of an open zip: at most `limit` bytes from its start (the whole entry when its size is below),
+// read in pieces so memory follows the bytes that really come. An allocation that fails is a UserError naming
+// the entry and the size it needed.
+std::string read_zip_entry(zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& where, zip_uint64_t limit) {
+  zip_file_t* f = zip_fopen_index(z, i, 0);
+  if (!f) fail(where, std::string("cannot open zip entry: ") + zip_strerror(z));
+  const zip_uint64_t want = std::min(st.size, limit);
+  std::string bytes;
+  zip_int64_t got = 0;
+  std::string ferr;
+  try {
+    while (static_cast<zip_uint64_t>(bytes.size()) < want) {
+      const size_t piece = static_cast<size_t>(std::min<zip_uint64_t>(want - bytes.size(), 1u << 20));
       const size_t at = bytes.size();
       bytes.resize(at + piece);
       got = zip_fread(f, bytes.data() + at, piece);
@@ -532,13 +525,104 @@ std::map<std::string, NpyArray> read_npz_arrays(const std::string& path) {
       bytes.resize(at + static_cast<size_t>(got));
       if (got == 0) break;
     }
-    zip_fclose(f);  // also checks the CRC of what was read
-    if (got < 0) fail(where, "cannot decompress zip entry: " + ferr);
-    if (static_cast<zip_uint64_t>(bytes.size()) != st.size) {
-      fail(where, "truncated zip entry (" + std::to_string(bytes.size()) + " of " + std::to_string(st.size) + " bytes)");
-    }
-    out[strip_npy_suffix(name)] = decode_npy(bytes, where);
+  } catch (const std::bad_alloc&) {
+    zip_fclose(f);
+    fail(where, "cannot allocate memory for this entry's " + std::to_string(st.size) + " bytes");
   }
+  zip_fclose(f);  // also checks the CRC of what was read (of a whole entry)
+  if (got < 0) fail(where, "cannot decompress zip entry: " + ferr);
+  if (static_cast<zip_uint64_t>(bytes.size()) != want)
+    fail(where, "truncated zip entry (" + std::to_string(bytes.size()) + " of " + std::to_string(st.size) + " bytes)");
+  return bytes;
+}
+
+// Every entry of an .npz, in archive order: fn(name, where, stat, index) with the archive open.
+template <class Fn>
+void for_each_npz_entry(const std::string& path, Fn&& fn) {
+  if (!fs::exists(path)) fail(path, "no such file");
+  int code = 0;
+  ZipPtr z(zip_open(path.c_str(), ZIP_RDONLY, &code));
+  if (!z) fail(path, "not a readable .npz (zip) archive: " + zip_open_error(code));
+  const zip_int64_t n = zip_get_num_entries(z.get(), 0);
+  for (zip_int64_t i = 0; i < n; ++i) {
+    zip_stat_t st;
+    zip_stat_init(&st);
+    if (zip_stat_index(z.get(), i, 0, &st) != 0) fail(path, "cannot read zip entry " + std::to_string(i));
+    const std::string name = st.name ? st.name : "";
+    if (!name.empty() && name.back() == '/') continue;  // a directory entry
+    const std::string where = path + ": " + name;
+    if (!(st.valid & ZIP_STAT_SIZE)) fail(where, "zip entry has no size");
+    // The header's sizes are claims: deflate expands at most 1032:1 and a stored entry not at all (a 180-byte
+    // npz claiming 2 GB took 2.26 GB).
+    if (st.valid & ZIP_STAT_COMP_SIZE) {
+      const bool stored = (st.valid & ZIP_STAT_COMP_METHOD) && st.comp_method == ZIP_CM_STORE;
+      const zip_uint64_t most = stored ? st.comp_size : st.comp_size * 1032 + 1024;
+      if (st.size > most)
+        fail(where, "zip entry claims " + std::to_string(st.size) + " bytes from " + std::to_string(st.comp_size) +
+                        " compressed; expected at most " + std::to_string(most) + " (corrupt archive)");
+    }
+    fn(z.get(), i, st, name, where);
+  }
+}
+
+}  // namespace
+
+std::map<std::string, NpyArray> read_npz_arrays(const std::string& path) {
+  std::map<std::string, NpyArray> out;
+  for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
+                               const std::string& where) {
+    const std::string bytes = read_zip_entry(z, i, st, where, st.size);
+    try {
+      out[strip_npy_suffix(name)] = decode_npy(bytes, where);
+    } catch (const std::bad_alloc&) {
+      fail(where, "cannot allocate memory for the array of this entry (" + std::to_string(st.size) + " bytes)");
+    } catch (const c10::Error& e) {
+      // LibTorch's allocator: "DefaultCPUAllocator: can't allocate memory: you tried to allocate N bytes".
+      const std::string what = e.what_without_backtrace();
+      if (what.find("allocate") == std::string::npos) throw;
+      fail(where, "cannot allocate memory for the array of this entry (" + std::to_string(st.size) + " bytes)");
+    }
+  });
+  return out;
+}
+
+std::map<std::string, NpyArray> read_npz_text_entries(const std::string& path, uint64_t max_bytes) {
+  std::map<std::string, NpyArray> out;
+  for (const auto& entry : read_npz_headers(path)) {
+    const std::string key = entry.first;
+    if (!entry.second.text || entry.second.bytes > max_bytes) continue;
+    for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
+                                 const std::string& where) {
+      if (strip_npy_suffix(name) == key) out[key] = decode_npy(read_zip_entry(z, i, st, where, st.size), where);
+    });
+  }
+  return out;
+}
+
+std::map<std::string, NpyHeader> read_npz_headers(const std::string& path) {
+  std::map<std::string, NpyHeader> out;
+  for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
+                               const std::string& where) {
+    // The magic, the version and the header's length first; then the header itself (at most 1 MiB; numpy writes
+    // a few hundred bytes), never the data.
+    const std::string head = read_zip_entry(z, i, st, where, kMagicSize + 6);
+    if (head.size() < kMagicSize + 4 || head.compare(0, kMagicSize, kMagic, kMagicSize) != 0)
+      fail(where, "not a .npy file (no \\x93NUMPY magic at the start)");
+    const int major = static_cast<unsigned char>(head[6]);
+    const size_t len_size = major == 1 ? 2 : 4;
+    uint64_t header_len = 0;
+    for (size_t k = 0; k < len_size && 8 + k < head.size(); ++k)
+      header_len |= uint64_t{static_cast<unsigned char>(head[8 + k])} << (8 * k);
+    if (header_len > (1u << 20)) fail(where, ".npy header of " + std::to_string(header_len) + " bytes (expected at most 1 MiB)");
+    const zip_uint64_t upto = 8 + len_size + header_len;
+    std::string bytes = read_zip_entry(z, i, st, where, upto);
+    if (bytes.size() < upto)
+      fail(where, "truncated .npy header (needs " + std::to_string(header_len) + " bytes, entry has " +
+                      std::to_string(bytes.size() - std::min<size_t>(bytes.size(), 8 + len_size)) + ")");
+    NpyHeader h = decode_npy_header(bytes, where);
+    h.bytes = st.size;
+    out[strip_npy_suffix(name)] = std::move(h);
+  });
   return out;
 }
 

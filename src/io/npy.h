@@ -77,6 +77,23 @@ std::map<std::string, torch::Tensor> read_npz(const std::string& path);
 std::map<std::string, std::vector<std::string>> read_npz_strings(const std::string& path);
 std::map<std::string, NpyArray> read_npz_arrays(const std::string& path);
 
+// What an .npy header says, without the data.
+struct NpyHeader {
+  std::string descr;           // the dtype as written
+  std::vector<int64_t> shape;  // as in the file
+  bool fortran_order = false;
+  bool text = false;           // a unicode / bytes array
+  uint64_t data_offset = 0;    // where the data starts in the .npy bytes
+  uint64_t bytes = 0;          // read_npz_headers: the entry's uncompressed size
+};
+// The header of .npy bytes (at least the header itself; the data may be absent). UserError naming `where`.
+NpyHeader decode_npy_header(const std::string& bytes, const std::string& where);
+// Every entry's header of an .npz, reading no array data (ude2-data info): a 1 MB archive that inflates to 1 GB
+// costs its headers only.
+std::map<std::string, NpyHeader> read_npz_headers(const std::string& path);
+// The text entries of an .npz of at most `max_bytes` each, decoded (larger entries and numeric ones are not read).
+std::map<std::string, NpyArray> read_npz_text_entries(const std::string& path, uint64_t max_bytes);
+
 // Write numeric arrays as a deflated .npz, atomically (temporary name + rename). Keys get ".npy" appended.
 // Entries carry a fixed time (1980-01-01), so the same arrays give the same bytes. `texts` are written as 0-d
 // unicode arrays (encode_npy_text); a key in both maps is an error.
