@@ -4,6 +4,9 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <filesystem>
+#include <map>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -163,5 +166,74 @@ TEST_CASE("[paper] the paper's evaluation configs: 20 replications, regenerated,
     const auto r = run_command(program("ude2-eval") + " --config " + path + " --skip-needs");
     CHECK(r.status == 2);
     CHECK_THAT(r.output, Catch::Contains("eval.datasets[0].root") && Catch::Contains("no such folder"));
+  }
+}
+
+TEST_CASE("no table row is scored by an evaluator that reads joints its generator does not produce",
+          "[paper][configs]") {
+  // On 61b5dd4 the HumanML3D motion AE (and through it the text-motion evaluator and the text prior) read the
+  // SMPL-H fingers while text generation decodes the torso only, its fingers at zero rotation: every Table 1 row
+  // was biased; the synthetic world's text and music tables the same way. Every eval config, synthetic and paper.
+  std::map<std::string, Json> by_out_dir;  // run.out_dir -> the config that trains it (extends followed)
+  for (const auto& e : std::filesystem::recursive_directory_iterator("configs")) {
+    if (e.path().extension() != ".json") continue;
+    const Json j = ude2::config::load(e.path().string()).json;
+    if (j.contains("run") && j["run"].contains("out_dir") && !j.contains("eval"))
+      by_out_dir[j["run"]["out_dir"].get<std::string>()] = j;
+  }
+  const auto trained = [&](const std::string& dir) -> const Json& {
+    INFO("no config under configs/ trains " << dir);
+    REQUIRE(by_out_dir.count(dir));
+    return by_out_dir.at(dir);
+  };
+  // Whether an evaluator run reads the hands: a motion AE's model.hands (default true), the others' motion AE's.
+  const auto reads_hands = [&](const std::string& dir) {
+    const Json& m = trained(dir).at("model");
+    if (m.at("kind") == "motion_ae") return m.value("hands", true);
+    const Json& ae = trained(m.at("motion_ae").get<std::string>()).at("model");
+    return ae.value("hands", true);
+  };
+  int rows = 0, tables = 0;
+  for (const auto& e : std::filesystem::recursive_directory_iterator("configs")) {
+    if (e.path().extension() != ".json") continue;
+    const Json j = ude2::config::load(e.path().string()).json;
+    if (!j.contains("eval")) continue;
+    const Json& ev = j.at("eval");
+    const std::string domain = ev.at("domain");
+    const std::string role = domain == "text" ? "text_motion" : domain == "music" ? "mdsc" : "speaker_id";
+    ++tables;
+    for (const auto& row : ev.at("rows")) {
+      if (row.at("source") != "generator" && row.at("source") != "tokenizer") continue;
+      std::set<std::string> parts;
+      for (const auto& h : trained(row.at("path")).at("model").at("generator").at("heads"))
+        if (h.at("domain") == domain) parts.insert(h.at("part").get<std::string>());
+      const bool hands = parts.count("left_hand") && parts.count("right_hand");
+      for (const std::string& which : {std::string("motion_ae"), role}) {
+        INFO(e.path().string() << ": row " << row.at("name") << " (" << domain << ": generates "
+                               << (hands ? "torso and hands" : "the torso only") << ") scored by " << which << " "
+                               << ev.at("evaluators").at(which));
+        CHECK((hands || !reads_hands(ev.at("evaluators").at(which))));
+      }
+      ++rows;
+    }
+  }
+  CHECK(tables >= 9);  // configs/eval, configs/quality/eval and the three paper datasets' tables
+  CHECK(rows > 0);
+  // The priors of the semantic loss likewise: a domain's prior reads the hands only where the domain has hand heads.
+  for (const auto& [dir, j] : by_out_dir) {
+    if (!j.contains("model") || j["model"].value("kind", "") != "generator") continue;
+    const Json& m = j.at("model");
+    for (const auto& h : m.at("generator").at("heads")) {
+      const std::string domain = h.at("domain");
+      std::set<std::string> parts;
+      for (const auto& g : m.at("generator").at("heads"))
+        if (g.at("domain") == domain) parts.insert(g.at("part").get<std::string>());
+      const bool hands = parts.count("left_hand") && parts.count("right_hand");
+      std::string prior = m.value("motion_prior", "");
+      if (m.contains("motion_priors") && m["motion_priors"].contains(domain)) prior = m["motion_priors"][domain];
+      if (prior.empty() || !by_out_dir.count(prior)) continue;  // none, or a directory a test makes
+      INFO(dir << ": the " << domain << " prior " << prior);
+      CHECK((hands || !reads_hands(prior)));
+    }
   }
 }
