@@ -87,17 +87,19 @@ for v in "${variants[@]}"; do
   j="$run/eval/report.json"
   fid=$(num "$j" fid); fid=${fid:--}
   [ "$fid" = - ] || fid=$(printf '%.4f' "$fid")
-  rows+=("$(printf '| %s | %s | %.4f | %.4f | %.5f | %.5f | %s | %.1f%% | %.1f | %s | %ss |' \
+  rows+=("$(printf '| %s | %s | %.4f | %.4f | %.5f | %.5f | %.4f / %.5f / %.5f | %s | %.1f%% | %.1f | %s | %ss |' \
     "$([ $two_stage = true ] && echo yes || echo no)" "$([ $reinit = true ] && echo yes || echo no)" \
-    "$(num "$j" mpjpe)" "$(num "$j" whole_clip_mpjpe)" "$(num "$j" mpjve)" "$(num "$j" mpjae)" "$fid" \
+    "$(num "$j" mpjpe)" "$(num "$j" whole_clip_mpjpe)" "$(num "$j" mpjve)" "$(num "$j" mpjae)" \
+    "$(num "$j" mpjpe_l1)" "$(num "$j" mpjve_l1)" "$(num "$j" mpjae_l1)" "$fid" \
     "$(awk "BEGIN {print 100 * $(num "$j" activation_rate)}")" "$(num "$j" perplexity)" "$(num "$j" step)" \
     "$(cat "$run/train_seconds")")")
 done
 
 echo
 echo "Table 4 ($name, test split, seed $seed${extra[*]:+, ${extra[*]}}): MPJPE (tiled) and whole-clip MPJPE in metres," \
-  "MPJVE m/frame, MPJAE m/frame^2, FID${motion_ae:+ in the space of $motion_ae}"
+  "MPJVE m/frame, MPJAE m/frame^2 (per-joint norms), their official F.l1_loss forms (mean absolute coordinate: the" \
+  "scale of the paper's 0.054 / 0.087 / 0.018), FID${motion_ae:+ in the space of $motion_ae}"
 echo
-echo "| Two-stage | Re-init | MPJPE | whole-clip MPJPE | MPJVE | MPJAE | FID | code activation | perplexity | best step | train time |"
-echo "|---|---|---|---|---|---|---|---|---|---|---|"
+echo "| Two-stage | Re-init | MPJPE | whole-clip MPJPE | MPJVE | MPJAE | L1 MPJPE / MPJVE / MPJAE (official) | FID | code activation | perplexity | best step | train time |"
+echo "|---|---|---|---|---|---|---|---|---|---|---|---|"
 printf '%s\n' "${rows[@]}"

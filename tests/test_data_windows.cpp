@@ -75,3 +75,40 @@ TEST_CASE("the prefetcher returns results in order and rethrows errors at their 
   }
   CHECK(p.done());
 }
+
+TEST_CASE("an every_start epoch holds every window start of every clip once, shuffled", "[windows]") {
+  // The official dataloaders' epoch: clips of 10, 4 (shorter than the window: one padded window) and 7 frames,
+  // windows of 5: 6 + 1 + 3 = 10 windows, batches of 3: 3 full batches (the last partial one is dropped).
+  WindowOptions o;
+  o.length = 5;
+  o.batch_size = 3;
+  o.epoch = "every_start";
+  o.batch_size = 1;
+  const auto all = plan_epoch({10, 4, 7}, o, 3, 0);
+  REQUIRE(all.size() == 10);
+  std::set<std::pair<int64_t, int64_t>> seen;
+  for (const auto& b : all) {
+    const auto& w = b.at(0);
+    CHECK(w.valid == (w.sample == 1 ? 4 : 5));
+    CHECK(w.begin + w.valid <= std::vector<int64_t>{10, 4, 7}[static_cast<size_t>(w.sample)]);
+    seen.insert({w.sample, w.begin});
+  }
+  CHECK(seen.size() == 10);
+  CHECK(seen.count({0, 5}) == 1);
+  CHECK(seen.count({2, 2}) == 1);
+  o.batch_size = 3;
+  CHECK(plan_epoch({10, 4, 7}, o, 3, 0).size() == 3);
+  // Seeded: the same epoch twice, another epoch in another order.
+  o.batch_size = 1;
+  const auto again = plan_epoch({10, 4, 7}, o, 3, 0), next = plan_epoch({10, 4, 7}, o, 3, 1);
+  bool same = true, differs = false;
+  for (size_t i = 0; i < all.size(); ++i) {
+    same = same && all[i][0].sample == again[i][0].sample && all[i][0].begin == again[i][0].begin;
+    differs = differs || all[i][0].sample != next[i][0].sample || all[i][0].begin != next[i][0].begin;
+  }
+  CHECK(same);
+  CHECK(differs);
+  // one_per_clip (ours): one window a clip.
+  o.epoch = "one_per_clip";
+  CHECK(plan_epoch({10, 4, 7}, o, 3, 0).size() == 3);
+}

@@ -231,6 +231,10 @@ TEST_CASE("metrics: MPJPE / MPJVE / MPJAE on a hand-made case, with a mask, stre
   CHECK(e.mpjpe == Approx(5.0 / 6));
   CHECK(e.mpjve == Approx(10.0 / 4));
   CHECK(e.mpjae == Approx(10.0 / 2));
+  // The official F.l1_loss forms: mean |component| over (t, j, xyz): (3 + 4) / 18; (7 + 7) / 12; (6 + 8) / 6.
+  CHECK(e.mpjpe_l1 == Approx(7.0 / 18));
+  CHECK(e.mpjve_l1 == Approx(14.0 / 12));
+  CHECK(e.mpjae_l1 == Approx(14.0 / 6));
   // Frame 2 invalid: positions of frames 0, 1; one difference; no second difference.
   const auto mask = torch::tensor({true, true, false}).view({1, 3});
   e = metrics::joint_errors(pred, gt, mask);

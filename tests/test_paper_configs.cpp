@@ -70,7 +70,16 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
       {"/model/encoders/text/kind", "clip_torchscript", "3.2: CLIP text encoder"},
       {"/model/encoders/speech/kind", "torchscript", "3.2: HuBERT"},
       {"/model/encoders/music/path", "models/music.pt", "3.2: MTR (MERT stands in: scripts/export_encoders.py)"},
+      // The optimiser, batch and schedule: the paper gives none; ours, each named against the official value.
+      {"/train/optimizer/kind", "adamw", "ours: the paper names no optimiser (official configs/ude/config_exp1.yaml: Adam)"},
+      {"/train/optimizer/lr", 2e-4, "ours: the paper gives no learning rate (official config_exp1.yaml: 1e-5)"},
+      {"/train/optimizer/weight_decay", 0.01, "ours: the paper gives none (official config_exp1.yaml: 1e-5)"},
+      {"/data/batch_size", 128, "ours: the paper gives no batch (official config_exp1.yaml: 32 per domain)"},
+      {"/train/schedule/kind", "cosine", "ours: the paper gives no schedule (official modules/ude/trainer.py: StepLR)"},
+      {"/train/schedule/warmup_steps", 2000, "ours: the paper gives no warm-up (official: none)"},
   };
+  // 4.2: 200 epochs on HumanML3D, then 1000 with AIST++, then 1000 with BEAT (an epoch: every clip once).
+  const std::vector<int64_t> epochs = {200, 1000, 1000};
   const std::vector<std::vector<std::pair<std::string, std::string>>> priors = {
       {{"text", "runs/humanml3d/evaluators/motion_ae"}},
       {{"text", "runs/humanml3d/evaluators/motion_ae"}, {"music", "runs/aistpp/evaluators/motion_ae"}},
@@ -89,6 +98,8 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
     CHECK(j.at("model").at("motion_priors") == expect);
     const auto needs = j.at("needs").get<std::vector<std::string>>();
     CHECK(std::find(needs.begin(), needs.end(), prior_configs[s]) != needs.end());
+    CHECK(j.at("train").at("max_epochs") == epochs[s]);  // 4.2
+    CHECK(j.at("train").at("max_steps").get<int64_t>() >= 1000000);  // a cap the epochs end first
     // 4.2: the curriculum, text -> + music -> + speech, each stage from the previous one.
     CHECK(j.at("train").at("stage") == std::vector<std::string>{"stage1_text", "stage2_music", "stage3_speech"}[s]);
     if (s > 0) CHECK(j.at("model").at("init_from") == "runs/paper/stage" + std::to_string(s) +
@@ -123,6 +134,12 @@ TEST_CASE("[paper] the paper-scale tokenizers quantise world-frame windows with 
       {"/model/quantizer/dim", 512, "4.2: embedding dimensions 512"},
       {"/model/width", 512, "REFERENCE 3: 512 channels"},
       {"/data/window/batch_size", 128, "REFERENCE 3: batch 128"},
+      {"/train/optimizer/kind", "adam", "REFERENCE 3: Adam"},
+      {"/train/optimizer/lr", 1e-4, "REFERENCE 3: lr 1e-4"},
+      {"/train/max_epochs", 500, "4.2: we train 500 epochs for VQ-VAEs"},
+      {"/data/window/epoch", "every_start",
+       "official dataloader/ude/dataloader.py: an epoch is every window start of every clip (the paper: 'epochs')"},
+      {"/train/grad_clip", 1.0, "ours: the paper gives none (official modules/vqvae/trainer.py: no clipping)"},
   };
   const std::vector<std::pair<std::string, int64_t>> configs = {
       {"configs/humanml3d/tokenizers/torso_text.json", 1024}, {"configs/aistpp/tokenizers/torso_music.json", 1024},
@@ -133,6 +150,7 @@ TEST_CASE("[paper] the paper-scale tokenizers quantise world-frame windows with 
     check_all(path, j, tokenizer);
     INFO(path);
     CHECK(j.at("model").at("quantizer").at("codebook_size") == k);  // 4.2: body parts 1024, hands 512
+    CHECK(j.at("train").at("max_steps").get<int64_t>() >= 100000000);  // a cap the 500 epochs end first
   }
   // Windows (REFERENCE 1): 40 frames for text and music, 160 for speech.
   CHECK(resolved("configs/humanml3d/tokenizers/torso_text.json").at("data").at("window").at("length") == 40);

@@ -17,17 +17,31 @@ std::vector<std::vector<Window>> plan_epoch(const std::vector<int64_t>& clip_len
   std::shuffle(order.begin(), order.end(), rng);
   std::vector<std::vector<Window>> batches;
   std::vector<Window> current;
+  const auto add = [&](const Window& w) {
+    current.push_back(w);
+    if (static_cast<int64_t>(current.size()) == o.batch_size) {
+      batches.push_back(std::move(current));
+      current.clear();
+    }
+  };
+  if (o.epoch == "every_start") {
+    // Every (clip, start) once, in one shuffled order: the official epoch.
+    std::vector<Window> all;
+    for (const int64_t i : order) {
+      const int64_t len = clip_lengths[static_cast<size_t>(i)];
+      for (int64_t b = 0; b <= std::max<int64_t>(0, len - o.length); ++b) all.push_back(Window{i, b, std::min(len, o.length)});
+    }
+    std::shuffle(all.begin(), all.end(), rng);
+    for (const auto& w : all) add(w);
+    return batches;
+  }
   for (const int64_t i : order) {
     const int64_t len = clip_lengths[static_cast<size_t>(i)];
     Window w;
     w.sample = i;
     w.valid = std::min(len, o.length);
     if (o.random_crop && len > o.length) w.begin = std::uniform_int_distribution<int64_t>(0, len - o.length)(rng);
-    current.push_back(w);
-    if (static_cast<int64_t>(current.size()) == o.batch_size) {
-      batches.push_back(std::move(current));
-      current.clear();
-    }
+    add(w);
   }
   // A last partial batch is dropped: every step sees the same batch size (the clips come back next epoch).
   return batches;

@@ -10,6 +10,7 @@
 #include <mutex>
 #include <optional>
 #include <thread>
+#include <string>
 #include <vector>
 
 #include <torch/types.h>
@@ -26,6 +27,9 @@ struct WindowOptions {
   int64_t min_length = 1;    // clips shorter than this are skipped
   int64_t prefetch = 4;      // batches prepared ahead
   int64_t workers = 1;       // background threads preparing batches
+  std::string epoch = "one_per_clip";  // what an epoch is: one_per_clip (one window of every clip, at a random
+                                       // start; ours) | every_start (every window start of every clip, once:
+                                       // the official dataloaders' epoch, len - length + 1 windows a clip)
 };
 
 template <class V>
@@ -36,6 +40,7 @@ void describe(V& v, WindowOptions& o) {
   v.field("min_length", o.min_length, config::at_least(1));
   v.field("prefetch", o.prefetch, config::in_range(0, 256));
   v.field("workers", o.workers, config::in_range(1, 64));
+  v.field("epoch", o.epoch, config::one_of({"one_per_clip", "every_start"}));
 }
 
 struct Window {

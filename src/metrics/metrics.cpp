@@ -705,7 +705,8 @@ namespace {
 
 struct ErrorSums {
   std::array<double, 3> sum{};
-  std::array<int64_t, 3> n{};
+  std::array<int64_t, 3> n{};   // joints counted (the L1 sums average over 3 n coordinates)
+  std::array<double, 3> l1{};   // sums of |component| of the same errors (the official F.l1_loss)
 };
 
 // Sums of one clip's errors: d = pred - gt [T, J, 3] and its first and second differences along T, each counted
@@ -723,21 +724,30 @@ ErrorSums clip_error_sums(const T* pred, const T* gt, const bool* valid, int64_t
     for (int64_t k = 0; k < row; k += 3) total += std::sqrt(x[k] * x[k] + x[k + 1] * x[k + 1] + x[k + 2] * x[k + 2]);
     return total;
   };
+  const auto abs_sum = [row](const double* x) {
+    double total = 0;
+    for (int64_t k = 0; k < row; ++k) total += std::abs(x[k]);
+    return total;
+  };
   for (int64_t f = 0; f < t; ++f) {
     if (!valid[f]) continue;
     s.sum[0] += norm_sum(d.data() + f * row);
+    s.l1[0] += abs_sum(d.data() + f * row);
     s.n[0] += j;
     if (f + 1 >= t || !valid[f + 1]) continue;
     s.sum[1] += norm_sum(d1.data() + f * row);
+    s.l1[1] += abs_sum(d1.data() + f * row);
     s.n[1] += j;
     if (f + 2 >= t || !valid[f + 2]) continue;
     double d2[3];
-    double total = 0;
+    double total = 0, total_l1 = 0;
     for (int64_t k = 0; k < row; k += 3) {
       for (int a = 0; a < 3; ++a) d2[a] = d1[(f + 1) * row + k + a] - d1[f * row + k + a];
       total += std::sqrt(d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]);
+      total_l1 += std::abs(d2[0]) + std::abs(d2[1]) + std::abs(d2[2]);
     }
     s.sum[2] += total;
+    s.l1[2] += total_l1;
     s.n[2] += j;
   }
   return s;
@@ -783,33 +793,37 @@ ErrorSums joint_error_sums(const torch::Tensor& pred_in, const torch::Tensor& gt
   for (const auto& c : per_clip) {
     for (int k = 0; k < 3; ++k) {
       s.sum[k] += c.sum[k];
+      s.l1[k] += c.l1[k];
       s.n[k] += c.n[k];
     }
   }
   return s;
 }
 
-JointErrors means_of(const std::array<double, 3>& sum, const std::array<int64_t, 3>& n) {
+JointErrors means_of(const std::array<double, 3>& sum, const std::array<double, 3>& l1,
+                     const std::array<int64_t, 3>& n) {
   auto m = [&](int k) { return n[k] > 0 ? sum[k] / static_cast<double>(n[k]) : 0.0; };
-  return JointErrors{m(0), m(1), m(2)};
+  auto a = [&](int k) { return n[k] > 0 ? l1[k] / static_cast<double>(3 * n[k]) : 0.0; };
+  return JointErrors{m(0), m(1), m(2), a(0), a(1), a(2)};
 }
 
 }  // namespace
 
 JointErrors joint_errors(const torch::Tensor& pred, const torch::Tensor& gt, const torch::Tensor& mask) {
   const ErrorSums s = joint_error_sums(pred, gt, mask);
-  return means_of(s.sum, s.n);
+  return means_of(s.sum, s.l1, s.n);
 }
 
 void JointErrorAccumulator::add(const torch::Tensor& pred, const torch::Tensor& gt, const torch::Tensor& mask) {
   const ErrorSums s = joint_error_sums(pred, gt, mask);
   for (int k = 0; k < 3; ++k) {
     sum_[k] += s.sum[k];
+    l1_[k] += s.l1[k];
     n_[k] += s.n[k];
   }
 }
 
-JointErrors JointErrorAccumulator::mean() const { return means_of(sum_, n_); }
+JointErrors JointErrorAccumulator::mean() const { return means_of(sum_, l1_, n_); }
 
 // ---------------------------------------------------------------------------------------------------------
 

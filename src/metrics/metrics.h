@@ -144,13 +144,18 @@ CodeUsage code_usage(const torch::Tensor& counts);
 // Reconstruction errors (Table 4)
 
 struct JointErrors {
-  double mpjpe = 0, mpjve = 0, mpjae = 0;
+  double mpjpe = 0, mpjve = 0, mpjae = 0;           // per-joint Euclidean norms (below)
+  double mpjpe_l1 = 0, mpjve_l1 = 0, mpjae_l1 = 0;  // the official code's F.l1_loss of the same errors: the mean
+                                                    // absolute coordinate, |d| averaged over (b, t, j, xyz); the
+                                                    // paper's Table 4 figures (0.054 / 0.087 / 0.018) are these
 };
 // pred, gt [B, T, J, 3] (or [T, J, 3]) joint positions in metres, predictions already re-anchored to the GT
 // first-frame root by the caller. With d = pred - gt:
 //   MPJPE = mean over valid (b, t, j) of |d[b,t,j]|                          (metres)
 //   MPJVE = mean over valid (b, t, j) of |d[b,t+1,j] - d[b,t,j]|             (metres / frame)
 //   MPJAE = mean over valid (b, t, j) of |d[b,t+2,j] - 2 d[b,t+1,j] + d[b,t,j]| (metres / frame^2)
+// and the *_l1 forms: the same three with |.| the mean of the 3 absolute components instead of the norm
+// (modules/vqvae/evaluator.py of the official code: F.l1_loss of joints, velocities, accelerations).
 // i.e. the errors of the first and second differences along T. mask [B, T] (or [T]) bool: a frame is valid
 // when true; a difference is valid when all the frames it uses are. No valid entry: that error is 0. Errors of
 // frames outside the mask are not summed at all (a NaN there does not reach the result). Clips are summed in
@@ -166,6 +171,7 @@ class JointErrorAccumulator {
 
  private:
   std::array<double, 3> sum_{};
+  std::array<double, 3> l1_{};
   std::array<int64_t, 3> n_{};
 };
 

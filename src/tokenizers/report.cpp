@@ -54,6 +54,9 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   j["mpjpe"] = r.errors.mpjpe;
   j["mpjve"] = r.errors.mpjve;
   j["mpjae"] = r.errors.mpjae;
+  j["mpjpe_l1"] = r.errors.mpjpe_l1;  // the official code's F.l1_loss figures (the paper's Table 4 scale)
+  j["mpjve_l1"] = r.errors.mpjve_l1;
+  j["mpjae_l1"] = r.errors.mpjae_l1;
   j["whole_clip_mpjpe"] = r.whole.mpjpe;
   j["whole_clip_mpjve"] = r.whole.mpjve;
   j["whole_clip_mpjae"] = r.whole.mpjae;
@@ -76,16 +79,18 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   j["code_counts"] = counts;
 
   out.markdown = "| tokenizer | step | split | clips | frames | MPJPE (m) | pose (m) | root (m) | MPJVE (m/frame) | "
-                 "MPJAE (m/frame^2) | whole-clip MPJPE (m) | whole pose (m) | whole root (m) | FID | rec L1 | "
-                 "activation | perplexity |\n"
-                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+                 "MPJAE (m/frame^2) | MPJPE / MPJVE / MPJAE L1 (official) | whole-clip MPJPE (m) | whole pose (m) | "
+                 "whole root (m) | FID | rec L1 | activation | perplexity |\n"
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.4f} | {:.4f} | {:.5f} | {:.5f} | "
-                              "{:.4f} | {:.4f} | {:.4f} | {} | {:.4f} | {:.1f}% ({}/{}) | {:.1f} |\n",
+                              "{:.4f} / {:.5f} / {:.5f} | {:.4f} | {:.4f} | {:.4f} | {} | {:.4f} | {:.1f}% ({}/{}) | "
+                              "{:.1f} |\n",
                               tokenizer->part().name, tokenizer->domain(),
                               tokenizer->options().two_stage ? "two-stage" : "single-stage",
                               tokenizer->options().quantizer.reinit.enabled ? ", re-init" : "", state.step,
                               request.split, r.clips, r.frames, r.errors.mpjpe, r.split.pose, r.split.root,
-                              r.errors.mpjve, r.errors.mpjae, r.whole.mpjpe, r.whole_split.pose, r.whole_split.root,
+                              r.errors.mpjve, r.errors.mpjae, r.errors.mpjpe_l1, r.errors.mpjve_l1, r.errors.mpjae_l1,
+                              r.whole.mpjpe, r.whole_split.pose, r.whole_split.root,
                               fid >= 0 ? fmt::format("{:.4f}", fid) : std::string("-"), r.reconstruction,
                               100.0 * r.usage.activation_rate, r.usage.active, tokenizer->codebook_size(),
                               r.usage.perplexity);
