@@ -6,6 +6,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <map>
 
 #include "core/checkpoint.h"
@@ -257,4 +258,33 @@ TEST_CASE("distributed and device mistakes exit 2 with one line", "[distributed]
   CHECK(small.status == 2);
   CHECK_THAT(small.output, Contains("a batch of 1 items cannot be split over 2 data parallel processes"));
   CHECK_FALSE(fs::exists(dir.file("small/checkpoints")));
+}
+
+TEST_CASE("the ranks take disjoint parts of every global batch: their examples add up to it", "[distributed]") {
+  // Averaged gradients hide a missing shard: each rank on the whole batch gives the mean of one process on it,
+  // so the parameters of the test above would still agree. The examples each rank's steps read, summed over the
+  // ranks (train/examples), equal the global batch only when the parts are disjoint and complete; with the test
+  // above (the same parameters as one process) this also rules out two ranks on the same half.
+  test::TempDir dir("dist-disjoint");
+  const auto examples = [](const std::string& run) {
+    std::vector<double> v;
+    std::ifstream metrics(run + "/metrics.jsonl");
+    for (std::string line; std::getline(metrics, line);) {
+      const Json j = Json::parse(line);
+      if (j.value("name", "") == "train/examples") v.push_back(j.at("value").get<double>());
+    }
+    return v;
+  };
+  for (const int batch : {32, 31}) {  // 31: parts of 15 and 16
+    const std::string run = dir.file("b" + std::to_string(batch));
+    const auto r = train("--nproc 2 " + regression(run, 20, "--set data.batch_size=" + std::to_string(batch) +
+                                                                 " --set train.log_every=10"));
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+    CHECK(examples(run) == std::vector<double>{double(batch), double(batch)});  // steps 10 and 20
+  }
+  // One process reads the whole batch.
+  const auto one = train(regression(dir.file("one"), 10, "--set data.batch_size=32 --set train.log_every=10"));
+  REQUIRE(one.status == 0);
+  CHECK(examples(dir.file("one")) == std::vector<double>{32.0});
 }

@@ -117,6 +117,7 @@ Losses TokenizerTask::step(int64_t index) {
     if (model->options().loss.trajectory > 0) losses.parts["rec_trajectory"] = l.trajectory.detach();
   }
   losses.parts["commit"] = out.commit_loss.detach();
+  losses.examples = raw.size(0);
   return losses;
 }
 

@@ -63,6 +63,7 @@ Losses RegressionTask::step(int64_t index) {
   Losses out;
   out.total = torch::mse_loss(pred, y);
   out.parts["mae"] = torch::l1_loss(pred.detach(), y);
+  out.examples = hi - lo;
   return out;
 }
 

@@ -21,6 +21,9 @@ struct ExperimentConfig;
 struct Losses {
   torch::Tensor total;
   std::map<std::string, torch::Tensor> parts;
+  int64_t examples = 0;  // the examples this rank's step read (0: not reported); the trainer logs their sum over the
+                         // ranks as train/examples, which equals the global batch only when the ranks' parts are
+                         // disjoint and complete
 };
 
 using Metrics = std::map<std::string, double>;

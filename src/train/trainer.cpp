@@ -394,6 +394,7 @@ void Trainer::throw_diverged_gradients() {
 
 void Trainer::Interval::add(const Step& s) {
   loss_sum += s.loss;
+  examples += s.losses.examples;
   for (const auto& [name, value] : s.losses.parts) {
     auto& sum = part_sums[name];
     const auto v = value.detach().to(torch::kDouble).reshape({});
@@ -423,6 +424,12 @@ void Trainer::log_interval(Interval& interval, double lr, double grad_norm, Trai
     for (const auto& kv : interval.part_sums)
       means[kv.first] = host[static_cast<int64_t>(i++)].item<double>() / interval.count / dist::world();
   }
+  // Examples per step, summed over the ranks (every rank reports alike, so every rank takes part or none).
+  if (interval.examples > 0) {
+    auto examples = torch::tensor({static_cast<double>(interval.examples)}, torch::kDouble);
+    dist::all_reduce_sum(examples);
+    metrics_.write(state_.step, state_.epoch, t.stage, "train/examples", examples.item<double>() / interval.count);
+  }
   for (const auto& [name, mean] : means) metrics_.write(state_.step, state_.epoch, t.stage, "train/" + name, mean);
   metrics_.write(state_.step, state_.epoch, t.stage, "train/lr", lr);
   metrics_.write(state_.step, state_.epoch, t.stage, "train/grad_norm", grad_norm);
@@ -436,6 +443,7 @@ void Trainer::log_interval(Interval& interval, double lr, double grad_norm, Trai
             format_losses(means), lr, interval.count / std::max(1e-9, secs), sync);
   interval.loss_sum = 0.0;
   interval.part_sums.clear();
+  interval.examples = 0;
   interval.count = 0;
 }
 

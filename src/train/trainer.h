@@ -70,6 +70,7 @@ class Trainer {
   struct Interval {
     double loss_sum = 0.0;
     std::map<std::string, torch::Tensor> part_sums;
+    int64_t examples = 0;  // this rank's examples over the interval (Losses::examples)
     int64_t count = 0;
     bool first = true;  // the first interval of this call
     std::chrono::steady_clock::time_point started;
