@@ -254,8 +254,8 @@ TEST_CASE("parallel::chunks drops to one thread while the team's other threads k
   CHECK(parallel::threads() == 2);  // two slow regions are not yet a pattern
   CHECK_FALSE(parallel::guard_serial());
   parallel::chunks(100, 10, late_worker);
-  CHECK(parallel::threads() == 1);  // the third: one thread, LibTorch's ops too
-  CHECK(at::get_num_threads() == 1);
+  CHECK(parallel::threads() == 1);  // the third: chunks() on one thread
+  CHECK(at::get_num_threads() == 2);  // LibTorch's ops keep theirs: no result depends on the load
   CHECK(parallel::guard_serial());
   int calls = 0;
   parallel::chunks(100, 10, [&](int64_t b, int64_t e) {

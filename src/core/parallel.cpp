@@ -73,12 +73,10 @@ bool guard_enabled() {
   return on;
 }
 
-// Back to the configured threads once the serial period is over.
+// Back to the team once the serial period is over.
 void maybe_restore() {
   const int restore = g_restore_threads.load(std::memory_order_relaxed);
-  if (restore > 0 && now_ns() >= g_serial_until_ns.load(std::memory_order_relaxed) &&
-      g_restore_threads.exchange(0) == restore)
-    at::set_num_threads(restore);
+  if (restore > 0 && now_ns() >= g_serial_until_ns.load(std::memory_order_relaxed)) g_restore_threads.exchange(0);
 }
 
 void run_chunk(void* data) {
@@ -97,7 +95,7 @@ void run_chunk(void* data) {
 
 }  // namespace
 
-int threads() { return gomp().ok() ? at::get_num_threads() : 1; }
+int threads() { return gomp().ok() && g_restore_threads.load(std::memory_order_relaxed) == 0 ? at::get_num_threads() : 1; }
 
 void reset_guard() {
   g_restore_threads.store(0);
@@ -129,8 +127,9 @@ void chunks(int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)
     if (g_slow_streak.fetch_add(1, std::memory_order_relaxed) + 1 >= kSlowRegions) {
       g_slow_streak.store(0, std::memory_order_relaxed);
       g_serial_until_ns.store(now_ns() + kSerialNs, std::memory_order_relaxed);
+      // chunks() alone goes serial: LibTorch's thread count is left as set, so that no op's summation order (and
+      // so no result) depends on how busy the machine was (issue 42: a seed gives the same table).
       g_restore_threads.store(static_cast<int>(t), std::memory_order_relaxed);
-      at::set_num_threads(1);
     }
   } else {
     g_slow_streak.store(0, std::memory_order_relaxed);

@@ -23,10 +23,11 @@ void chunks(int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)
 int threads();
 
 // The oversubscription guard: when the calling thread of chunks() waits for the team's other threads (more than
-// 0.5 ms and 4x its own chunk, three regions in a row: other processes hold the cores), the process drops to one
-// intra-op thread for 200 ms, LibTorch's ops included, then tries its threads again. UDE2_PARALLEL_GUARD=0 turns
-// it off. guard_serial(): it has dropped to one thread now. reset_guard(): forget what it would restore
-// (runtime::set_threads calls it, so an explicit count stands).
+// 0.5 ms and 4x its own chunk, three regions in a row: other processes hold the cores), chunks() runs on the calling
+// thread alone for 200 ms, then tries the team again. LibTorch's own thread count is never changed by it: chunks()
+// splits independent outputs (any split gives the same bits), LibTorch's reductions would not (on 61b5dd4 the guard
+// set LibTorch to one thread too, so a result could depend on the load). UDE2_PARALLEL_GUARD=0 turns it off.
+// guard_serial(): chunks() is serial now. reset_guard(): back to the team (runtime::set_threads calls it).
 bool guard_serial();
 void reset_guard();
 
