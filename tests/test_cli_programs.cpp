@@ -381,3 +381,70 @@ TEST_CASE("every config with needs reads only the runs its needs train (the curr
   CHECK(q.at("model").at("tokenizers").at("torso/text") == "runs/quality/tokenizers/torso_text");
   CHECK(q.at("model").at("tokenizers").at("torso/music") == "runs/generator/tokenizers/torso_music");
 }
+
+TEST_CASE("a seed gives the same table: a tiny curriculum twice, through the programs, 2 training processes",
+          "[cli][slow]") {
+  // A tiny world, then the quick start's own configs (extended: tiny widths and steps, no needs): the body motion
+  // AE, the torso/text tokenizer, the text-motion evaluator, stage 1 in 2 processes, Table 1. Run twice from
+  // nothing into two folders (the second while another process keeps the cores busy, as CI's parallel tests do):
+  // every number of the two tables must be equal to the last bit.
+  test::TempDir dir("cli-repro");
+  const std::string src = std::string(UDE2_SOURCE_DIR) + "/configs/";
+  const auto synth = test::run_command(test::program("ude2-data") + " synth --out " + dir.file("world") +
+                                       " --domains text --clips 120 --seed 4 2>&1");
+  REQUIRE(synth.status == 0);
+  const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + dir.file("world") + R"("}]})";
+  std::vector<std::string> tables;
+  for (const std::string run : {"a", "b"}) {
+    const std::string out = dir.file(run);
+    const auto config = [&](const std::string& name, const std::string& base, const std::string& body,
+                            const std::string& run_extra = "") {
+      return dir.write(run + "_" + name + ".json", R"({"extends": ")" + src + base + R"(", "needs": [],
+          "run": {"out_dir": ")" + out + "/" + name + R"(", "threads": 1)" + run_extra + "}, " + body + "}");
+    };
+    const std::string ae = config("ae", "evaluators/motion_ae_body.json",
+                                  R"("train": {"max_steps": 30}, "data": {"datasets": [{"kind": "synth", "root": ")" +
+                                      dir.file("world") + R"("}], "domains": ["text"]})");
+    const std::string tok = config("tok", "generator/tokenizers/torso_text.json",
+                                   R"("train": {"max_steps": 40, "validate_every": 20, "checkpoint_every": 20},
+                                      "model": {"width": 32, "refiner_channels": [16, 16, 32],
+                                                "quantizer": {"codebook_size": 64, "dim": 32}}, )" + data);
+    const std::string tm = config("tm", "evaluators/text_motion.json",
+                                  R"("train": {"max_steps": 30}, "model": {"motion_ae": ")" + out + R"(/ae"}, )" + data);
+    const std::string gen = config("gen", "stage1_text.json",
+                                   R"("train": {"max_steps": 30, "validate_every": 15, "checkpoint_every": 15},
+                                      "model": {"motion_priors": {"text": ")" + out + R"(/ae"}, "motion_prior": ")" +
+                                       out + R"(/ae", "tokenizers": {"torso/text": ")" + out + R"(/tok"},
+                                      "encoders": {"adapter": {"d": 64}},
+                                      "generator": {"transformer": {"d_model": 64, "ff_dim": 128},
+                                                    "heads": [{"part": "torso", "domain": "text", "codebook_size": 64,
+                                                               "code_dim": 32}]}}, )" + data, R"(, "nproc": 2)");
+    const std::string ev = dir.write(run + "_eval.json", R"({"extends": ")" + src + R"(eval/text.json", "needs": [],
+        "run": {"out_dir": ")" + out + R"(/eval", "threads": 1},
+        "eval": {"datasets": [{"kind": "synth", "root": ")" + dir.file("world") + R"(", "domains": ["text"]}],
+                 "evaluators": {"motion_ae": ")" + out + R"(/ae", "text_motion": ")" + out + R"(/tm"},
+                 "repeats": 3, "batch": 8, "diversity_pairs": 10, "mm_conditions": 3, "mm_samples": 3, "mm_pairs": 2,
+                 "probes": [], "figure_captions": [],
+                 "rows": [{"name": "GT", "source": "ground_truth"},
+                          {"name": "Tokenizer", "source": "tokenizer", "path": ")" + out + R"(/gen"},
+                          {"name": "Ours", "source": "generator", "path": ")" + out + R"(/gen"},
+                          {"name": "Shuffled conditions", "source": "shuffled"}]}})");
+    // The second run shares the cores with a busy loop: no result may depend on the load.
+    test::CommandResult busy;
+    if (run == "b") busy = test::run_command("(timeout 120 sh -c 'while :; do :; done' > /dev/null 2>&1 &)");
+    for (const auto& c : {ae, tok, tm, gen}) {
+      const auto r = test::run_command(test::program("ude2-train") + " --skip-needs --config " + c + " 2>&1");
+      INFO(c << ": " << r.output);
+      REQUIRE(r.status == 0);
+    }
+    const auto r = test::run_command(test::program("ude2-eval") + " --skip-needs --config " + ev + " 2>&1");
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+    Json t = Json::parse(fs::read_file(out + "/eval/table_text.json"));
+    for (auto& row : t.at("rows")) row.erase("seconds");
+    tables.push_back(t.at("rows").dump());
+    if (run == "b") test::run_command("pkill -f \"while :; do :; done\"");
+  }
+  CHECK(tables[0] == tables[1]);
+  CHECK_THAT(tables[0], Contains("\"decode\":\"packed fp32\""));
+}
