@@ -7,6 +7,7 @@
 #include "eval/tables.h"
 #include "render/video.h"
 #include "helpers.h"
+#include "trainer_fixture.h"
 #include "motion/skeleton.h"
 #include "synth/world.h"
 #include "train/options.h"
@@ -135,21 +136,6 @@ TEST_CASE("tables print every column with its interval, chance and probes; CSV a
   CHECK_THAT(eval::table_csv(t), Contains("\"Ours\",generator,\"packed int8\",0.5,"));
 }
 
-namespace {
-
-// Train one config (JSON text) in-process, as ude2-train does.
-void train_config(const std::string& json) {
-  auto doc = config::from_string(json, "test-config");
-  const auto cfg = config::parse<ExperimentConfig>(doc);
-  auto plan = plan_task(cfg, doc);
-  const auto resolved = resolved_config(cfg, plan);
-  runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
-  auto task = plan.build();
-  Trainer trainer(cfg, resolved, *task);
-  trainer.run();
-}
-
-}  // namespace
 
 TEST_CASE("the text table on a small synthetic world: ground truth far above chance, shuffled conditions near it",
           "[eval_tables][slow]") {
@@ -162,10 +148,10 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out + R"(", "domains": ["text"]}],
                               "domains": ["text"], "batch_size": 32})";
   const std::string train = R"("train": {"max_steps": 200, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
-  train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("ae") +
+  test::train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("ae") +
                R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64,
                "max_frames": 196, "min_frames": 40, "hands": false}, )" + data + "}");
-  train_config(R"({"run": {"name": "tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("tm") +
+  test::train_config(R"({"run": {"name": "tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("tm") +
                R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" + dir.file("ae") +
                R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
                "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" + data + "}");

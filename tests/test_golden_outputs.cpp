@@ -22,6 +22,7 @@
 #include "eval/tables.h"
 #include "generator/generator.h"
 #include "helpers.h"
+#include "trainer_fixture.h"
 #include "synth/world.h"
 #include "train/task.h"
 #include "train/trainer.h"
@@ -143,16 +144,6 @@ std::string world_data(const std::string& root) {
             "domains": ["text"], "batch_size": 32})";
 }
 
-void train_config(const std::string& json) {
-  auto doc = config::from_string(json, "golden-config");
-  const auto cfg = config::parse<ExperimentConfig>(doc);
-  auto plan = plan_task(cfg, doc);
-  const auto resolved = resolved_config(cfg, plan);
-  runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
-  auto task = plan.build();
-  Trainer trainer(cfg, resolved, *task);
-  trainer.run();
-}
 
 eval::EvalTable golden_table(const std::string& world, const std::string& ae, const std::string& tm) {
   auto doc = config::from_string(R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": ")" + world +
@@ -251,10 +242,10 @@ TEST_CASE("golden: write tests/data/golden anew", "[.golden-write]") {
                                 "optimizer": {"kind": "adamw", "lr": 0.001}})";
   stdfs::remove_all(golden("table/ae"));
   stdfs::remove_all(golden("table/tm"));
-  train_config(R"({"run": {"name": "golden_ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
+  test::train_config(R"({"run": {"name": "golden_ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
                golden("table/ae") + R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1,
                "heads": 2, "ff_dim": 64, "max_frames": 196, "min_frames": 40, "hands": false}, )" + world_data(so.out) + "}");
-  train_config(R"({"run": {"name": "golden_tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
+  test::train_config(R"({"run": {"name": "golden_tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
                golden("table/tm") + R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" +
                golden("table/ae") + R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
                "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" + world_data(so.out) + "}");

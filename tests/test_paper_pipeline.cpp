@@ -18,7 +18,9 @@
 
 #include <unistd.h>
 
+#include <cmath>
 #include <fstream>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -79,18 +81,32 @@ void humanml3d_layout(const std::string& root, const std::string& shared) {
     link(shared + "/humanml3d/" + f, root + "/data/HumanML3D/" + f);
 }
 
-// AIST++: the one pickle under sixteen sequence names of two genres (10 train, 2 val, 4 test), music of each
-// genre's piece.
+// AIST++: sixteen sequences of two genres (10 train, 2 val, 4 test), each a distinct crop of the real pickle (96 of
+// its 127 frames at 60 fps from frame 2k, written by Python's pickle as AIST++ ships them), music of each genre's
+// piece.
 void aistpp_layout(const std::string& root, const std::string& shared) {
   const std::string a = root + "/data/aistpp";
   fs::make_directories(a + "/wav");
+  fs::make_directories(a + "/motions");
+  const std::string crop = a + "/crop.py";
+  write(crop, R"(import pickle, sys
+src, out, k = sys.argv[1], sys.argv[2], int(sys.argv[3])
+d = pickle.load(open(src, "rb"))
+s = 2 * k
+pickle.dump({"smpl_poses": d["smpl_poses"][s:s + 96].copy(), "smpl_trans": d["smpl_trans"][s:s + 96].copy(),
+             "smpl_scaling": d.get("smpl_scaling", [1.0])}, open(out, "wb"), protocol=4)
+)");
   io::write_wav(a + "/wav/mBR0.wav", audio_piece(shared + "/music/loop_amen_full.flac", 0.0, 4.0), 16000);
   io::write_wav(a + "/wav/mPO0.wav", audio_piece(shared + "/music/hr3-caves.ogg", 20.0, 4.0), 16000);
   std::string train, val, test;
+  int crop_index = 0;
   for (int k = 1; k <= 8; ++k)
     for (const std::string g : {"BR", "PO"}) {
       const std::string name = fmt::format("g{}_sBM_cAll_d0{}_m{}0_ch0{}", g, k, g, k);
-      link(shared + "/aistpp/sample.pkl", a + "/motions/" + name + ".pkl");
+      const auto r = run_command(fmt::format("/usr/bin/python3 {} {}/aistpp/sample.pkl {}/motions/{}.pkl {}", crop, shared,
+                                             a, name, crop_index++));
+      INFO(r.output);
+      REQUIRE(r.status == 0);
       (k <= 5 ? train : k == 6 ? val : test) += name + "\n";
     }
   write(a + "/splits/crossmodal_train.txt", train);
@@ -210,10 +226,22 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
 
   // The semantic priors, one per dataset and skeleton, and the evaluators.
   train("configs/humanml3d/evaluators/motion_ae.json", kPrior);
-  train("configs/aistpp/evaluators/motion_ae.json", kPrior + " --set data.windows_per_clip=1");
+  // AIST++'s motion AE comes through its MDSC evaluator's needs, as a user runs it (no --skip-needs): tiny
+  // configs that extend the paper's, so that what a need trains is as small as the rest.
+  write(root + "/tiny/aistpp_motion_ae.json", R"({"extends": ")" + src("configs/aistpp/evaluators/motion_ae.json") +
+        R"(", "run": {"threads": 1}, "train": {"max_steps": 3, "validate_every": 3, "checkpoint_every": 3,
+        "log_every": 1, "schedule": {"warmup_steps": 1}}, "model": {"d_model": 64, "layers": 1, "ff_dim": 128,
+        "min_frames": 16, "max_frames": 64}, "data": {"batch_size": 8, "windows_per_clip": 1}})");
+  write(root + "/tiny/aistpp_mdsc.json", R"({"extends": ")" + src("configs/aistpp/evaluators/mdsc.json") +
+        R"(", "needs": ["tiny/aistpp_motion_ae.json"], "run": {"threads": 1}, "train": {"max_steps": 3,
+        "validate_every": 3, "checkpoint_every": 3, "log_every": 1, "schedule": {"warmup_steps": 1}},
+        "model": {"d": 64, "adapter_hidden": 128}, "data": {"batch_size": 8, "windows_per_clip": 1}})");
+  const auto chain = run("the MDSC evaluator through its needs", program("ude2-train") + " --config tiny/aistpp_mdsc.json");
+  CHECK_THAT(chain, Catch::Contains("training tiny/aistpp_motion_ae.json"));
+  CHECK(fs::exists(root + "/runs/aistpp/evaluators/motion_ae/checkpoints/step-00000003/state.json"));
+  CHECK(fs::exists(root + "/runs/aistpp/evaluators/mdsc/checkpoints/step-00000003/state.json"));
   train("configs/beat/evaluators/motion_ae.json", kPrior + " --set data.windows_per_clip=1");
   train("configs/humanml3d/evaluators/text_motion.json", kEvaluator);
-  train("configs/aistpp/evaluators/mdsc.json", kEvaluator + " --set data.windows_per_clip=1");
   train("configs/beat/evaluators/speaker_id.json", kEvaluator + " --set data.windows_per_clip=1");
 
   // The curriculum: each stage starts from the previous one, semantic enhancement on in all three (each domain's
@@ -241,6 +269,29 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   const auto speech = run("speech table", program("ude2-eval") + " --config " + src("configs/beat/eval/speech.json") +
                                               " --skip-needs" + kTable + " --set eval.segment_seconds=2.0");
   CHECK_THAT(speech, Catch::Contains("ID-Acc") && Catch::Contains("| Ours |"));
+  // Numbers that can fail: the ground truth against itself (FID on the full sets, the paper's protocol) is 0 up to
+  // rounding; shuffled conditions pair the same motions, so their FID and Diversity are the ground truth's; the
+  // semantic columns are fractions.
+  for (const auto& [domain, semantic] : {std::pair<std::string, std::string>{"text", "R-Top3"}, {"music", "MDSC-Acc"},
+                                         {"speech", "ID-Acc"}}) {
+    const Json t = Json::parse(fs::read_file(root + "/runs/paper/eval/" + domain + "/table_" + domain + ".json"));
+    std::map<std::string, Json> rows;
+    for (const auto& r : t.at("rows")) rows[r.at("name").get<std::string>()] = r.at("metrics");
+    INFO(domain << ": " << t.dump());
+    REQUIRE(rows.count("GT"));
+    REQUIRE(rows.count("Shuffled conditions"));
+    const double gt_fid = rows["GT"].at("FID").at("mean").get<double>();
+    CHECK(std::abs(gt_fid) < 1e-3);
+    CHECK(rows["Shuffled conditions"].at("FID").at("mean").get<double>() == Approx(gt_fid).margin(1e-9));
+    CHECK(rows["Shuffled conditions"].at("Diversity").at("mean").get<double>() ==
+          Approx(rows["GT"].at("Diversity").at("mean").get<double>()));
+    for (const auto& [name, m] : rows) {
+      const double v = m.at(semantic).at("mean").get<double>();
+      CHECK((v >= 0 && v <= 1));
+      CHECK(std::isfinite(m.at("FID").at("mean").get<double>()));
+    }
+    CHECK(rows["Ours"].at("FID").at("mean").get<double>() > gt_fid);  // generated motion is not the ground truth
+  }
 
   // Bandai-Namco's paper-mode tokenizer and Table 4's columns (whole-clip MPJPE, FID in a motion AE's space).
   const std::string bandai_sets = " --set 'data.datasets=[{\"kind\": \"bandai\", \"root\": \"" + shared +
@@ -258,4 +309,8 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   const Json t4 = Json::parse(fs::read_file(root + "/t4.json"));
   CHECK(t4.at("fid").get<double>() >= 0);
   CHECK(t4.at("whole_clip_mpjpe").get<double>() > 0);
+  // Three steps of a tiny tokenizer: an error of a body's scale, not of a wrong unit (cm) or a broken decoder.
+  CHECK(t4.at("mpjpe").get<double>() > 0);
+  CHECK(t4.at("mpjpe").get<double>() < 1.5);
+  CHECK(t4.at("mpjpe_l1").get<double>() < t4.at("mpjpe").get<double>());  // |d|_1 / 3 <= |d|_2 per joint
 }

@@ -41,6 +41,18 @@ inline RunSetup make_run(const std::string& out_dir, const std::string& extra = 
   return r;
 }
 
+// Train one whole config (JSON text) in-process, as ude2-train does with --skip-needs.
+inline TrainResult train_config(const std::string& json) {
+  auto doc = config::from_string(json, "test-config");
+  const auto cfg = config::parse<ExperimentConfig>(doc);
+  auto plan = plan_task(cfg, doc);
+  const auto resolved = resolved_config(cfg, plan);
+  runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
+  auto task = plan.build();
+  Trainer trainer(cfg, resolved, *task);
+  return trainer.run();
+}
+
 inline TrainResult train(RunSetup& r) {
   Trainer trainer(r.cfg, r.resolved, *r.task);
   return trainer.run();
