@@ -93,8 +93,9 @@ void aistpp_layout(const std::string& root, const std::string& shared) {
 src, out, k = sys.argv[1], sys.argv[2], int(sys.argv[3])
 d = pickle.load(open(src, "rb"))
 s = 2 * k
-pickle.dump({"smpl_poses": d["smpl_poses"][s:s + 96].copy(), "smpl_trans": d["smpl_trans"][s:s + 96].copy(),
-             "smpl_scaling": d.get("smpl_scaling", [1.0])}, open(out, "wb"), protocol=4)
+crop = {"smpl_poses": d["smpl_poses"][s:s + 96].copy(), "smpl_trans": d["smpl_trans"][s:s + 96].copy()}
+if "smpl_scaling" in d: crop["smpl_scaling"] = d["smpl_scaling"]
+pickle.dump(crop, open(out, "wb"), protocol=4)
 )");
   io::write_wav(a + "/wav/mBR0.wav", audio_piece(shared + "/music/loop_amen_full.flac", 0.0, 4.0), 16000);
   io::write_wav(a + "/wav/mPO0.wav", audio_piece(shared + "/music/hr3-caves.ogg", 20.0, 4.0), 16000);
