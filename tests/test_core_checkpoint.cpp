@@ -272,3 +272,31 @@ TEST_CASE("RNG state round-trips through base64", "[checkpoint]") {
   runtime::set_rng_state(runtime::base64_decode(runtime::base64_encode(saved)));
   CHECK(torch::equal(a, torch::rand({4})));
 }
+
+TEST_CASE("a checkpoint whose state.json lists no files is loaded with one warning naming it", "[checkpoint]") {
+  // An older ude2's checkpoint: model.pt without a digest. On 61b5dd4 its files were not checked, without a word.
+  test::TempDir dir("ckpt-nofiles");
+  const std::string ckpt = dir.file("old");
+  fs::make_directories(ckpt);
+  CheckpointState s;
+  s.step = 3;
+  fs::write_file_atomic(ckpt + "/state.json", to_json(s).dump());
+  fs::write_file_atomic(ckpt + "/model.pt", "weights");
+  log::add_file(dir.file("log.txt"));
+  CHECK(verify_checkpoint(ckpt).step == 3);
+  CHECK(verify_checkpoint(ckpt).step == 3);  // once per checkpoint and process
+  log::remove_files();
+  const std::string text = fs::read_file(dir.file("log.txt"));
+  const std::string line = ckpt + ": state.json lists no files (an older ude2 wrote it): its files' sizes and SHA-256 "
+                                  "are not checked";
+  CHECK(text.find(line) != std::string::npos);
+  CHECK(text.find(line) == text.rfind(line));
+  // A state alone has nothing to check: no warning.
+  const std::string bare = dir.file("bare");
+  fs::make_directories(bare);
+  fs::write_file_atomic(bare + "/state.json", to_json(s).dump());
+  log::add_file(dir.file("log2.txt"));
+  CHECK(verify_checkpoint(bare).step == 3);
+  log::remove_files();
+  CHECK(fs::read_file(dir.file("log2.txt")).find("lists no files") == std::string::npos);
+}

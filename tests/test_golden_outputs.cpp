@@ -222,8 +222,10 @@ TEST_CASE("golden: a tiny Table 1 prints its numbers", "[golden][eval_tables]") 
 
 TEST_CASE("golden: write tests/data/golden anew", "[.golden-write]") {
   const char* on = std::getenv("UDE2_GOLDEN_WRITE");
-  REQUIRE(on);
-  REQUIRE(std::string(on) == "1");
+  if (!on || std::string(on) != "1") {
+    SUCCEED("not asked: UDE2_GOLDEN_WRITE=1 writes the golden files");  // selected by the file's tag in CTest
+    return;
+  }
   fs::make_directories(golden("table"));
   Generator g{nullptr};
   const auto [first, last] = train_generator(g);

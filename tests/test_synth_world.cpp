@@ -218,8 +218,10 @@ TEST_CASE("synth world: an error on the speech thread reaches the caller after t
 TEST_CASE("synth world child: music and speech, one thread slowed down", "[.synth-child]") {
   const char* out = std::getenv("UDE2_TEST_SYNTH_OUT");
   const char* delay = std::getenv("UDE2_TEST_SYNTH_DELAY");
-  REQUIRE(out);
-  REQUIRE(delay);
+  if (!out || !delay) {
+    SUCCEED("run only as the child of the next test");  // selected by the file's tag in CTest
+    return;
+  }
   const std::string spec = delay;
   const std::string slowed = spec.substr(0, spec.find(':'));
   const int ms = std::stoi(spec.substr(spec.find(':') + 1));

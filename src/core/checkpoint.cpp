@@ -293,7 +293,13 @@ CheckpointState read_checkpoint_state(const std::string& checkpoint_dir) {
 
 CheckpointState verify_checkpoint(const std::string& checkpoint_dir) {
   CheckpointState s = read_checkpoint_state(checkpoint_dir);
-  if (s.files.empty()) {
+  // Files beside state.json that no digest covers: an older ude2's checkpoint (a state alone has nothing to check).
+  bool unlisted = false;
+  std::error_code ec;
+  if (s.files.empty())
+    for (const auto& e : stdfs::directory_iterator(checkpoint_dir, ec))
+      unlisted = unlisted || (e.is_regular_file() && e.path().filename() != "state.json");
+  if (unlisted) {
     static std::mutex m;
     static std::set<std::string> warned;
     std::lock_guard<std::mutex> lock(m);
