@@ -337,3 +337,24 @@ TEST_CASE("the decode path is resolved once: what runs is what was asked, or an 
   CHECK(resolve_decode_path(reduced, *g->decoder, torch::kCPU, torch::kFloat32, 1).label() ==
         "modules fp32 (one token: the first pass only)");
 }
+
+TEST_CASE("ude2-bench-generator compares each row with its reference row, never with itself", "[fast_decode][slow]") {
+  // On 61b5dd4 the cached-KV row's "same clip" and the modules row's "same tokens" compared a result with itself:
+  // always "yes". Now the uncached run and the modules row are the references ("ref"), the others are compared.
+  const std::string bench = test::program("ude2-bench-generator");
+  auto r = test::run_command(bench + " 1 2 1 long 2>&1");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("| 2 | 1 | no | 1 |") && Contains(" | ref |\n| 2 | 1 | yes | 1 |"));
+  CHECK(r.output.find("| yes |\n", r.output.find("| 2 | 1 | yes | 1 |")) != std::string::npos);
+  // The modules row runs first whatever the order asked, so every packed row has its reference.
+  r = test::run_command(bench + " 1 2 1 pass joint fp32,modules 2>&1");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  const auto modules = r.output.find("| joint | modules | fp32 | 1 |"), packed = r.output.find("| joint | packed | fp32 | 1 |");
+  REQUIRE(modules != std::string::npos);
+  REQUIRE(packed != std::string::npos);
+  CHECK(modules < packed);
+  CHECK(r.output.substr(modules, r.output.find('\n', modules) - modules).find("| ref |") != std::string::npos);
+  CHECK(r.output.substr(packed, r.output.find('\n', packed) - packed).find("| yes |") != std::string::npos);
+}
