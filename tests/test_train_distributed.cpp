@@ -9,6 +9,7 @@
 #include <fstream>
 #include <map>
 
+#include "cli/launch.h"
 #include "core/checkpoint.h"
 #include "core/fs.h"
 #include "helpers.h"
@@ -287,4 +288,20 @@ TEST_CASE("the ranks take disjoint parts of every global batch: their examples a
   const auto one = train(regression(dir.file("one"), 10, "--set data.batch_size=32 --set train.log_every=10"));
   REQUIRE(one.status == 0);
   CHECK(examples(dir.file("one")) == std::vector<double>{32.0});
+}
+
+TEST_CASE("one decision of how many local workers a run starts, for ude2-train and its needs", "[distributed]") {
+  const char* before = std::getenv("WORLD_SIZE");
+  const std::string saved = before ? before : "";
+  ::unsetenv("WORLD_SIZE");
+  CHECK(cli::local_workers(0, 2) == 2);  // the config's run.nproc
+  CHECK(cli::local_workers(3, 2) == 3);  // --nproc wins
+  CHECK(cli::local_workers(0, 1) == 1);  // train here
+  ::setenv("WORLD_SIZE", "2", 1);        // a rank of a job (torchrun, or --nproc's workers)
+  CHECK(cli::local_workers(0, 2) == 1);  // run.nproc means nothing inside a job
+  CHECK(cli::local_workers(1, 2) == 1);
+  CHECK_THAT(test::error_of([] { cli::local_workers(2, 1); }),
+             Contains("--nproc: WORLD_SIZE is set already (this process is a rank of a job)"));
+  if (before) ::setenv("WORLD_SIZE", saved.c_str(), 1);
+  else ::unsetenv("WORLD_SIZE");
 }

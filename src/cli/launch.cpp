@@ -49,6 +49,14 @@ int status_of(int st) { return WIFEXITED(st) ? WEXITSTATUS(st) : WIFSIGNALED(st)
 
 bool inside_job() { return std::getenv("WORLD_SIZE") != nullptr; }
 
+int local_workers(int requested, int64_t config_nproc) {
+  const bool in_job = inside_job();
+  if (requested > 1 && in_job)
+    throw UserError("--nproc: WORLD_SIZE is set already (this process is a rank of a job); use one or the other");
+  if (requested > 0) return requested;
+  return in_job ? 1 : static_cast<int>(config_nproc);
+}
+
 std::vector<std::string> without_nproc(int argc, char** argv) {
   std::vector<std::string> out;
   for (int i = 0; i < argc; ++i) {

@@ -2,6 +2,7 @@
 // LOCAL_RANK, LOCAL_WORLD_SIZE, MASTER_ADDR, MASTER_PORT in their environment), and supervise them.
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -9,6 +10,11 @@ namespace ude2::cli {
 
 // True when this process is a rank of a data parallel job (WORLD_SIZE set: torchrun, or --nproc's workers).
 bool inside_job();
+
+// How many local workers a run starts, the one decision of ude2-train and of its needs: `requested` (--nproc; 0
+// when not given), else the config's run.nproc; inside a job always 1 (this process is one rank, and run.nproc
+// means nothing there). A value <= 1 means: train in this process. UserError for --nproc > 1 inside a job.
+int local_workers(int requested, int64_t config_nproc);
 
 // The arguments without "--nproc N" / "--nproc=N".
 std::vector<std::string> without_nproc(int argc, char** argv);

@@ -103,11 +103,11 @@ void build(const ExperimentConfig& cfg, const std::string& config_path, std::vec
                 need_cfg.train.max_steps);
     else
       log::info("needs", "training {} (missing {})", path, need_cfg.run.out_dir);
-    if (need_cfg.run.nproc > 1 && !cli::inside_job()) {
+    if (const int workers = cli::local_workers(0, need_cfg.run.nproc); workers > 1) {
       // Its own workers, as "ude2-train --config PATH" would start them; its needs are built above.
-      log::info("needs", "{}: {} workers (run.nproc)", path, need_cfg.run.nproc);
-      cli::train_with_workers(static_cast<int>(need_cfg.run.nproc), path, need_cfg.run.distributed.timeout_s + 30);
-      log::info("needs", "trained {} ({} workers)", path, need_cfg.run.nproc);
+      log::info("needs", "{}: {} workers (run.nproc)", path, workers);
+      cli::train_with_workers(workers, path, need_cfg.run.distributed.timeout_s + 30);
+      log::info("needs", "trained {} ({} workers)", path, workers);
       trained.push_back(path);
       continue;
     }

@@ -43,11 +43,7 @@ int main(int argc, char** argv) {
     // Everything that can be checked without training, before anything trains (and before the workers start).
     ude2::check_inputs(e.doc);
     if (!skip_needs) ude2::check_needs(e.cfg, args.config);
-    const bool in_job = ude2::cli::inside_job();
-    if (nproc > 1 && in_job)
-      throw ude2::UserError("--nproc: WORLD_SIZE is set already (this process is a rank of a job); use one or the other");
-    // Inside a job (torchrun, or the workers below) run.nproc means nothing: this process is one rank.
-    const int workers = nproc > 0 ? nproc : in_job ? 1 : static_cast<int>(e.cfg.run.nproc);
+    const int workers = ude2::cli::local_workers(nproc, e.cfg.run.nproc);
     if (workers > 1 && !needs_only) {
       // The needs first, here, once (each with its own run.nproc), then the workers for this config alone; the
       // config was checked above, and each worker loads it again itself.
