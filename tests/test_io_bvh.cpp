@@ -833,3 +833,28 @@ TEST_CASE("assimp reads ude2's BVH as ude2 does: global joint positions to 1e-4 
   }
 #endif
 }
+
+TEST_CASE("BvhStreamWriter: chunks make the file write_bvh makes of them joined; unfinished, no file", "[io][bvh]") {
+  test::TempDir dir("bvh-stream");
+  const auto clip = synthetic_clip_with_root_offset();
+  const int64_t t = clip.num_frames();
+  REQUIRE(t >= 6);
+  io::write_bvh(dir.file("whole.bvh"), clip);
+  {
+    io::BvhStreamWriter w(dir.file("streamed.bvh"));
+    for (const auto& [b, e] : {std::pair<int64_t, int64_t>{0, 2}, {2, t - 1}, {t - 1, t}}) w.write(slice(clip, b, e));
+    CHECK_FALSE(stdfs::exists(dir.file("streamed.bvh")));  // nothing in place until the stream ends
+    CHECK(w.frames() == t);
+    w.close();
+  }
+  CHECK(fs::read_file(dir.file("streamed.bvh")) == fs::read_file(dir.file("whole.bvh")));
+  // A stream that never closes (an error, an exception): an existing file stays as it was, no side file is left.
+  fs::write_file_atomic(dir.file("kept.bvh"), "before\n");
+  {
+    io::BvhStreamWriter w(dir.file("kept.bvh"));
+    w.write(slice(clip, 0, 3));
+  }
+  CHECK(fs::read_file(dir.file("kept.bvh")) == "before\n");
+  for (const auto& e : stdfs::directory_iterator(dir.path()))
+    CHECK(e.path().filename().string().find(".frames-") == std::string::npos);
+}

@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <memory>
 #include <thread>
 #include <vector>
 
@@ -124,85 +125,35 @@ class PcmReader {
   std::vector<unsigned char> pending_;
 };
 
-// Where the frames go. A BVH file is never written in place: the frame lines go to a file beside it
-// (F.bvh.frames-<pid>, growing as the windows come), and close() writes F.bvh atomically with the exact
-// "Frames: N" line, so the streamed file is the offline file byte for byte; an error before close() leaves no F.bvh
-// (an existing one untouched) and removes the side file.
+// Where the frames go: BVH (a file or stdout, io::BvhStreamWriter) or an npz per window.
 class FrameSink {
  public:
   explicit FrameSink(const std::string& output) : output_(output) {
     if (output_ != "-") format_ = generator::motion_format(output_);
-  }
-  ~FrameSink() {
-    if (file_) {
-      std::fclose(file_);
-      std::remove(aside_.c_str());
-    }
+    if (format_ == "bvh") bvh_ = std::make_unique<io::BvhStreamWriter>(output_);
   }
 
   void write(const MotionClip& chunk) {
-    if (format_ != "bvh") {  // an npz per window (the one motion layout or SMPL-X, as the name says)
-      const auto [stem, ext] = io::split_motion_name(output_);
-      const std::string name = fmt::format("{}_{:05d}{}", stem, chunks_, ext);
-      if (!fs::parent_dir(name).empty()) fs::make_directories(fs::parent_dir(name));
-      generator::write_motion(name, chunk);
-      ++chunks_;
+    if (bvh_) {
+      bvh_->write(chunk);
       return;
     }
-    const std::string text = io::format_bvh(io::clip_to_bvh(chunk));
-    const auto frames_at = text.find("\nFrames:");
-    const auto time_at = text.find("Frame Time:");
-    const auto lines_at = text.find('\n', time_at) + 1;
-    if (!started_) {
-      header_ = text.substr(0, frames_at + 1);
-      frame_time_ = text.substr(time_at, lines_at - time_at);
-      if (output_ == "-") {
-        put(header_ + frame_time_);
-      } else {
-        if (!fs::parent_dir(output_).empty()) fs::make_directories(fs::parent_dir(output_));
-        aside_ = output_ + ".frames-" + std::to_string(::getpid());
-        file_ = std::fopen(aside_.c_str(), "w+b");
-        if (!file_) throw UserError(aside_ + ": " + fs::errno_message(errno));
-      }
-      started_ = true;
-    }
-    put(text.substr(lines_at));
-    frames_ += chunk.num_frames();
-    flush();
+    // An npz per window (the one motion layout or SMPL-X, as the name says).
+    const auto [stem, ext] = io::split_motion_name(output_);
+    const std::string name = fmt::format("{}_{:05d}{}", stem, chunks_, ext);
+    if (!fs::parent_dir(name).empty()) fs::make_directories(fs::parent_dir(name));
+    generator::write_motion(name, chunk);
+    ++chunks_;
   }
 
-  // A file: the header with the final frame count, then the frame lines, into place in one rename.
   void close() {
-    if (!file_) return;
-    fs::AtomicWriter out(output_);
-    const std::string head = header_ + fmt::format("Frames: {}\n", frames_) + frame_time_;
-    out.write(head.data(), head.size());
-    if (std::fflush(file_) != 0 || std::fseek(file_, 0, SEEK_SET) != 0)
-      throw UserError(aside_ + ": " + fs::errno_message(errno));
-    std::vector<char> buffer(1 << 16);
-    size_t n = 0;
-    while ((n = std::fread(buffer.data(), 1, buffer.size(), file_)) > 0) out.write(buffer.data(), n);
-    if (std::ferror(file_)) throw UserError(aside_ + ": " + fs::errno_message(errno));
-    out.commit();
-    std::fclose(file_);
-    file_ = nullptr;
-    std::remove(aside_.c_str());
+    if (bvh_) bvh_->close();
   }
 
  private:
-  void put(const std::string& s) {
-    std::FILE* f = file_ ? file_ : stdout;
-    if (std::fwrite(s.data(), 1, s.size(), f) != s.size())
-      throw UserError((file_ ? aside_ : std::string("stdout")) + ": " + fs::errno_message(errno));
-  }
-  void flush() { std::fflush(file_ ? file_ : stdout); }
-
   std::string output_, format_ = "bvh";
-  std::string aside_;               // the frame lines of a BVH file until close()
-  std::string header_, frame_time_;  // the first window's hierarchy + "MOTION", its "Frame Time:" line
-  std::FILE* file_ = nullptr;
-  bool started_ = false;
-  int64_t frames_ = 0, chunks_ = 0;
+  std::unique_ptr<io::BvhStreamWriter> bvh_;
+  int64_t chunks_ = 0;
 };
 
 double percentile(std::vector<double> v, double q) {

@@ -1,7 +1,11 @@
 #include "io/bvh.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <cctype>
+#include <cerrno>
+#include <cstdio>
 #include <charconv>
 #include <cmath>
 #include <string_view>
@@ -420,17 +424,25 @@ void format_joint(const BvhData& data, const std::vector<std::vector<int64_t>>& 
 
 }  // namespace
 
-std::string format_bvh(const BvhData& data, int precision) {
+std::string format_bvh_hierarchy(const BvhData& data, int precision) {
   if (data.joints.empty()) throw UserError("format_bvh: no joints, expected a skeleton");
   std::vector<std::vector<int64_t>> children(data.joints.size());
   for (size_t j = 1; j < data.joints.size(); ++j) children[data.joints[j].parent].push_back(j);
   std::string out = "HIERARCHY\n";
   format_joint(data, children, 0, 0, precision, out);
+  return out + "MOTION\n";
+}
+
+std::string format_bvh_frame_time(const BvhData& data) {
   char ft[64];
   auto r = std::to_chars(ft, ft + sizeof(ft), data.frame_time, std::chars_format::general, 10);
-  out += "MOTION\nFrames: " + std::to_string(data.num_frames) + "\nFrame Time: " + std::string(ft, r.ptr) + "\n";
+  return "Frame Time: " + std::string(ft, r.ptr) + "\n";
+}
+
+std::string format_bvh_frames(const BvhData& data, int precision) {
+  std::string out;
   const int64_t c = data.num_channels();
-  out.reserve(out.size() + data.frames.size() * (precision + 6));
+  out.reserve(data.frames.size() * (precision + 6));
   for (int64_t t = 0; t < data.num_frames; ++t) {
     for (int64_t k = 0; k < c; ++k) {
       if (k) out += ' ';
@@ -439,6 +451,62 @@ std::string format_bvh(const BvhData& data, int precision) {
     out += '\n';
   }
   return out;
+}
+
+std::string format_bvh(const BvhData& data, int precision) {
+  return format_bvh_hierarchy(data, precision) + "Frames: " + std::to_string(data.num_frames) + "\n" +
+         format_bvh_frame_time(data) + format_bvh_frames(data, precision);
+}
+
+BvhStreamWriter::BvhStreamWriter(std::string path, BvhWriteOptions options)
+    : path_(std::move(path)), options_(std::move(options)) {}
+
+BvhStreamWriter::~BvhStreamWriter() {
+  if (file_) {
+    std::fclose(file_);
+    std::remove(aside_.c_str());
+  }
+}
+
+void BvhStreamWriter::put(const std::string& s) {
+  std::FILE* f = file_ ? file_ : stdout;
+  if (std::fwrite(s.data(), 1, s.size(), f) != s.size() || std::fflush(f) != 0)
+    throw UserError((file_ ? aside_ : std::string("stdout")) + ": " + fs::errno_message(errno));
+}
+
+void BvhStreamWriter::write(const MotionClip& chunk) {
+  const BvhData data = clip_to_bvh(chunk, options_);
+  if (!started_) {
+    hierarchy_ = format_bvh_hierarchy(data, options_.precision);
+    frame_time_ = format_bvh_frame_time(data);
+    if (path_ == "-") {
+      put(hierarchy_ + frame_time_);  // a stream has no frame count
+    } else {
+      if (!fs::parent_dir(path_).empty()) fs::make_directories(fs::parent_dir(path_));
+      aside_ = path_ + ".frames-" + std::to_string(::getpid());
+      file_ = std::fopen(aside_.c_str(), "w+b");
+      if (!file_) throw UserError(aside_ + ": " + fs::errno_message(errno));
+    }
+    started_ = true;
+  }
+  put(format_bvh_frames(data, options_.precision));
+  frames_ += data.num_frames;
+}
+
+void BvhStreamWriter::close() {
+  if (!file_) return;
+  fs::AtomicWriter out(path_);
+  const std::string head = hierarchy_ + "Frames: " + std::to_string(frames_) + "\n" + frame_time_;
+  out.write(head.data(), head.size());
+  if (std::fseek(file_, 0, SEEK_SET) != 0) throw UserError(aside_ + ": " + fs::errno_message(errno));
+  std::vector<char> buffer(1 << 16);
+  size_t n = 0;
+  while ((n = std::fread(buffer.data(), 1, buffer.size(), file_)) > 0) out.write(buffer.data(), n);
+  if (std::ferror(file_)) throw UserError(aside_ + ": " + fs::errno_message(errno));
+  out.commit();
+  std::fclose(file_);
+  file_ = nullptr;
+  std::remove(aside_.c_str());
 }
 
 void write_bvh_data(const std::string& path, const BvhData& data, int precision) {

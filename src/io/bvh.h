@@ -28,6 +28,7 @@
 
 #include <array>
 #include <cstdint>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -62,8 +63,12 @@ struct BvhData {
 // Parse BVH text; `path` names the source in errors ("PATH:LINE: what, expected ...").
 BvhData parse_bvh(const std::string& text, const std::string& path);
 BvhData read_bvh_data(const std::string& path);
-// BVH text of `data` (tab-indented, values with `precision` decimals).
+// BVH text of `data` (tab-indented, values with `precision` decimals): the hierarchy through "MOTION\n", the
+// "Frames: N" line, the "Frame Time:" line and the frame lines; the pieces on their own for a stream.
 std::string format_bvh(const BvhData& data, int precision = 6);
+std::string format_bvh_hierarchy(const BvhData& data, int precision = 6);
+std::string format_bvh_frame_time(const BvhData& data);
+std::string format_bvh_frames(const BvhData& data, int precision = 6);
 // Write atomically (temporary name + rename).
 void write_bvh_data(const std::string& path, const BvhData& data, int precision = 6);
 
@@ -92,6 +97,31 @@ struct BvhWriteOptions {
 // Leaf joints that are not End Sites are written without an End Site block.
 BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options = {});
 void write_bvh(const std::string& path, const MotionClip& clip, const BvhWriteOptions& options = {});
+
+// A BVH written as its frames come, chunk after chunk of one skeleton (ude2-generate --stream). To a file: the
+// frame lines go to PATH.frames-<pid> as each chunk arrives and close() writes PATH in one rename with its exact
+// "Frames:" line, the bytes write_bvh gives for the chunks joined; destroyed without close(), it leaves no PATH (an
+// existing one as it was) and removes the side file. To "-": the hierarchy without a "Frames:" line (a stream has
+// no count), then each chunk's frame lines on stdout, flushed.
+class BvhStreamWriter {
+ public:
+  explicit BvhStreamWriter(std::string path, BvhWriteOptions options = {});
+  ~BvhStreamWriter();
+  BvhStreamWriter(const BvhStreamWriter&) = delete;
+  BvhStreamWriter& operator=(const BvhStreamWriter&) = delete;
+  void write(const MotionClip& chunk);
+  void close();
+  int64_t frames() const { return frames_; }
+
+ private:
+  void put(const std::string& s);
+  std::string path_;
+  BvhWriteOptions options_;
+  std::string aside_, hierarchy_, frame_time_;
+  std::FILE* file_ = nullptr;
+  bool started_ = false;
+  int64_t frames_ = 0;
+};
 
 // The unit guess described above, from a body size (largest extent, file units).
 double guess_metres_per_unit(double height_in_units);
