@@ -128,7 +128,7 @@ void chunks(int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)
       g_slow_streak.store(0, std::memory_order_relaxed);
       g_serial_until_ns.store(now_ns() + kSerialNs, std::memory_order_relaxed);
       // chunks() alone goes serial: LibTorch's thread count is left as set, so that no op's summation order (and
-      // so no result) depends on how busy the machine was (issue 42: a seed gives the same table).
+      // so no result) depends on how busy the machine was.
       g_restore_threads.store(static_cast<int>(t), std::memory_order_relaxed);
     }
   } else {
