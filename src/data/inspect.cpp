@@ -55,16 +55,13 @@ std::string describe_file(const std::string& path) {
     case io::FileKind::npz: {
       // The headers only (a corrupt archive may inflate to gigabytes); a small text entry (AMASS 'gender') is read
       // whole to show its first string.
-      const auto headers = io::read_npz_headers(path);
-      const auto texts = io::read_npz_text_entries(path, 1u << 16);
+      const auto headers = io::read_npz_headers(path, 1u << 16);
       std::string out = fmt::format("{}: npz, {}, {} arrays", path, size, headers.size());
       for (const auto& [k, h] : headers) {
         std::string shape = "[";
         for (size_t i = 0; i < h.shape.size(); ++i) shape += (i ? ", " : "") + std::to_string(h.shape[i]);
-        const auto t = texts.find(k);
         out += fmt::format("\n  {}: {} {}]{}", k, h.descr, shape,
-                           t != texts.end() && !t->second.strings.empty() ? " \"" + t->second.strings[0] + "\""
-                                                                          : std::string());
+                           h.strings.empty() ? std::string() : " \"" + h.strings[0] + "\"");
       }
       return out;
     }

@@ -389,7 +389,11 @@ std::vector<std::string> npy_bytes_to_strings(const char* data, size_t size, con
   return items;
 }
 
-NpyHeader decode_npy_header(const std::string& bytes, const std::string& where) {
+namespace {
+
+// Where the data of .npy `bytes` starts (the magic, the version and the header length checked; the header itself
+// need not be there yet): 8 + the length field + the header length.
+uint64_t npy_data_offset(const std::string& bytes, const std::string& where) {
   if (bytes.size() < kMagicSize + 4 || bytes.compare(0, kMagicSize, kMagic, kMagicSize) != 0) {
     fail(where, "not a .npy file (no \\x93NUMPY magic at the start)");
   }
@@ -403,7 +407,16 @@ NpyHeader decode_npy_header(const std::string& bytes, const std::string& where) 
   if (bytes.size() < 8 + len_size) fail(where, "truncated .npy header");
   uint64_t header_len = 0;
   for (size_t i = 0; i < len_size; ++i) header_len |= uint64_t{static_cast<unsigned char>(bytes[8 + i])} << (8 * i);
-  if (8 + len_size + header_len > bytes.size()) {
+  return 8 + len_size + header_len;
+}
+
+}  // namespace
+
+NpyHeader decode_npy_header(const std::string& bytes, const std::string& where) {
+  const uint64_t data_offset = npy_data_offset(bytes, where);
+  const size_t len_size = bytes[6] == 1 ? 2 : 4;
+  const uint64_t header_len = data_offset - 8 - len_size;
+  if (data_offset > bytes.size()) {
     fail(where, "truncated .npy header (needs " + std::to_string(header_len) + " bytes, file has " +
                     std::to_string(bytes.size() - 8 - len_size) + ")");
   }
@@ -414,7 +427,7 @@ NpyHeader decode_npy_header(const std::string& bytes, const std::string& where) 
   h.shape = parsed.shape;
   h.fortran_order = parsed.fortran_order;
   h.text = dtype.is_text();
-  h.data_offset = 8 + len_size + header_len;
+  h.data_offset = data_offset;
   return h;
 }
 
@@ -586,41 +599,17 @@ std::map<std::string, NpyArray> read_npz_arrays(const std::string& path) {
   return out;
 }
 
-std::map<std::string, NpyArray> read_npz_text_entries(const std::string& path, uint64_t max_bytes) {
-  std::map<std::string, NpyArray> out;
-  for (const auto& entry : read_npz_headers(path)) {
-    const std::string key = entry.first;
-    if (!entry.second.text || entry.second.bytes > max_bytes) continue;
-    for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
-                                 const std::string& where) {
-      if (strip_npy_suffix(name) == key) out[key] = decode_npy(read_zip_entry(z, i, st, where, st.size), where);
-    });
-  }
-  return out;
-}
-
-std::map<std::string, NpyHeader> read_npz_headers(const std::string& path) {
+std::map<std::string, NpyHeader> read_npz_headers(const std::string& path, uint64_t text_bytes) {
   std::map<std::string, NpyHeader> out;
   for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
                                const std::string& where) {
-    // The magic, the version and the header's length first; then the header itself (at most 1 MiB; numpy writes
-    // a few hundred bytes), never the data.
-    const std::string head = read_zip_entry(z, i, st, where, kMagicSize + 6);
-    if (head.size() < kMagicSize + 4 || head.compare(0, kMagicSize, kMagic, kMagicSize) != 0)
-      fail(where, "not a .npy file (no \\x93NUMPY magic at the start)");
-    const int major = static_cast<unsigned char>(head[6]);
-    const size_t len_size = major == 1 ? 2 : 4;
-    uint64_t header_len = 0;
-    for (size_t k = 0; k < len_size && 8 + k < head.size(); ++k)
-      header_len |= uint64_t{static_cast<unsigned char>(head[8 + k])} << (8 * k);
-    if (header_len > (1u << 20)) fail(where, ".npy header of " + std::to_string(header_len) + " bytes (expected at most 1 MiB)");
-    const zip_uint64_t upto = 8 + len_size + header_len;
-    std::string bytes = read_zip_entry(z, i, st, where, upto);
-    if (bytes.size() < upto)
-      fail(where, "truncated .npy header (needs " + std::to_string(header_len) + " bytes, entry has " +
-                      std::to_string(bytes.size() - std::min<size_t>(bytes.size(), 8 + len_size)) + ")");
-    NpyHeader h = decode_npy_header(bytes, where);
+    // The header only (at most 1 MiB; numpy writes a few hundred bytes), never the data of a numeric entry.
+    const uint64_t data_offset = npy_data_offset(read_zip_entry(z, i, st, where, kMagicSize + 6), where);
+    if (data_offset > (1u << 20) + 12)
+      fail(where, ".npy header of " + std::to_string(data_offset) + " bytes (expected at most 1 MiB)");
+    NpyHeader h = decode_npy_header(read_zip_entry(z, i, st, where, data_offset), where);
     h.bytes = st.size;
+    if (h.text && st.size <= text_bytes) h.strings = decode_npy(read_zip_entry(z, i, st, where, st.size), where).strings;
     out[strip_npy_suffix(name)] = std::move(h);
   });
   return out;

@@ -85,14 +85,13 @@ struct NpyHeader {
   bool text = false;           // a unicode / bytes array
   uint64_t data_offset = 0;    // where the data starts in the .npy bytes
   uint64_t bytes = 0;          // read_npz_headers: the entry's uncompressed size
+  std::vector<std::string> strings;  // read_npz_headers: a text entry's strings, when it is small enough
 };
 // The header of .npy bytes (at least the header itself; the data may be absent). UserError naming `where`.
 NpyHeader decode_npy_header(const std::string& bytes, const std::string& where);
-// Every entry's header of an .npz, reading no array data (ude2-data info): a 1 MB archive that inflates to 1 GB
-// costs its headers only.
-std::map<std::string, NpyHeader> read_npz_headers(const std::string& path);
-// The text entries of an .npz of at most `max_bytes` each, decoded (larger entries and numeric ones are not read).
-std::map<std::string, NpyArray> read_npz_text_entries(const std::string& path, uint64_t max_bytes);
+// Every entry's header of an .npz in one pass, reading no numeric data (ude2-data info): a 1 MB archive that
+// inflates to 1 GB costs its headers only. Text entries of at most `text_bytes` are decoded into `strings`.
+std::map<std::string, NpyHeader> read_npz_headers(const std::string& path, uint64_t text_bytes = 0);
 
 // Write numeric arrays as a deflated .npz, atomically (temporary name + rename). Keys get ".npy" appended.
 // Entries carry a fixed time (1980-01-01), so the same arrays give the same bytes. `texts` are written as 0-d
