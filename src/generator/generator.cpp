@@ -2,14 +2,11 @@
 
 #include <algorithm>
 #include <random>
-#include <mutex>
 #include <set>
 
 #include <torch/torch.h>
 
 #include "core/error.h"
-#include "core/log.h"
-#include "generator/fast_decode.h"
 
 namespace ude2::generator {
 
@@ -195,69 +192,11 @@ GeneratorLosses GeneratorImpl::losses(const GeneratorOutput& out, const std::map
   return l;
 }
 
-std::string DecodePath::label() const { return engine + " " + weights + (note.empty() ? "" : " (" + note + ")"); }
+namespace {
 
-DecodePath resolve_decode_path(const GenerateOptions& o, const HierarchicalDecoderImpl& decoder,
-                               const torch::Device& device, torch::ScalarType memory_type, int64_t steps) {
-  // Why packed decoding cannot run here ("" when it can).
-  std::string blocked;
-  if (!o.use_cache) blocked = "no KV cache";
-  else if (!o.fast) blocked = "sample.fast = false";
-  else if (decoder.prefix_lm()) blocked = "the prefix_lm decoder has no packed decoding";
-  else if (!device.is_cpu()) blocked = "packed decoding runs on the CPU only, this decoder is on " + device.str();
-  else if (memory_type != torch::kFloat32) blocked = "packed decoding needs a float32 condition memory";
-  if (!blocked.empty() && o.weights != "fp32")
-    throw UserError("sample.weights = " + o.weights + ": reduced weights run only in packed decoding, and here " +
-                    blocked + " (use --weights fp32, or drop what blocks packed decoding)");
-  DecodePath p;
-  p.weights = o.weights;
-  if (blocked.empty() && steps <= 1) {
-    p.engine = "modules";
-    p.weights = "fp32";
-    p.note = "one token: the first pass only";
-  } else if (!blocked.empty()) {
-    p.engine = o.use_cache ? "modules" : "recompute";
-    // Asked for (no cache, fast = false) is said in the label alone; a default that could not run is warned.
-    if (o.use_cache && o.fast) {
-      p.note = blocked;
-      static std::mutex m;
-      static std::set<std::string> warned;
-      std::lock_guard<std::mutex> lock(m);
-      if (warned.insert(blocked).second)
-        log::warn("generate", "decoding through the LibTorch modules, not packed: {}", blocked);
-    }
-  }
-  return p;
-}
-
-GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
-  check(go.sampling);
-  const int64_t limit = options_.decoder.max_tokens;
-  const auto ks = keys(condition.domain);
-  const auto ps = parts(condition.domain);
-  std::vector<HeadDecoder> heads;
-  for (const auto& k : ks) heads.push_back(decoder->head(k));
-
-  // The prefix: every part of the domain, [B, P] motion ids of one P.
-  int64_t p_len = 0;
-  std::map<std::string, torch::Tensor> prefix;  // key -> [B, P] int64
-  if (!go.prefix.empty()) {
-    const auto by = by_key(condition.domain, go.prefix, "generate.prefix");
-    for (size_t i = 0; i < ks.size(); ++i) {
-      const auto& t = by.at(ks[i]);
-      const std::string at = "generate.prefix[" + quote(ps[i]) + "]";
-      if (t.dim() != 2) throw UserError(at + ": expected [B, P] motion ids, got a " + std::to_string(t.dim()) + "-D tensor");
-      if (i == 0) p_len = t.size(1);
-      if (t.size(1) != p_len)
-        throw UserError(at + ": " + std::to_string(t.size(1)) + " tokens, but part " + quote(ps[0]) + " has " +
-                        std::to_string(p_len) + " (every part needs the same prefix length)");
-      const auto ids = t.to(torch::kLong);
-      const int64_t k = heads[i]->embedding->vocabulary().codebook_size;
-      if (ids.numel() > 0 && (ids.min().item<int64_t>() < 0 || ids.max().item<int64_t>() >= k))
-        throw UserError(at + ": ids must be motion codes in [0, " + std::to_string(k) + ")");
-      prefix[ks[i]] = ids;
-    }
-  }
+// Tokens per part a generation may produce after a prefix of p_len: length, or up to max_tokens and the room
+// the decoder's positions leave.
+int64_t token_budget(const GenerateOptions& go, int64_t p_len, int64_t limit) {
   if (p_len + go.length > limit)
     throw UserError("generate: prefix " + std::to_string(p_len) + " + length " + std::to_string(go.length) +
                     " tokens exceed generator.decoder.max_tokens " + std::to_string(limit));
@@ -265,7 +204,92 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
     throw UserError("generate: prefix of " + std::to_string(p_len) +
                     " tokens leaves no room under generator.decoder.max_tokens " + std::to_string(limit));
   const int64_t room = limit - p_len;
-  const int64_t steps = go.length > 0 ? go.length : (go.max_tokens > 0 ? std::min(go.max_tokens, room) : room);
+  return go.length > 0 ? go.length : (go.max_tokens > 0 ? std::min(go.max_tokens, room) : room);
+}
+
+// One head's token for each row: SOS and PAD never allowed, EOS where `eos_ok`; the sampler chain's
+// distribution; one draw per row.
+torch::Tensor choose(const HeadDecoder& head, const torch::Tensor& logits, const Sampler& sampler, bool eos_ok,
+                     std::mt19937_64& rng) {
+  const auto& v = head->embedding->vocabulary();
+  auto allowed = torch::ones({logits.size(0), v.size()}, torch::TensorOptions(torch::kBool).device(logits.device()));
+  allowed.narrow(1, v.codebook_size, 3).fill_(false);
+  if (eos_ok) allowed.select(1, v.eos()).fill_(true);
+  return draw(sampler.distribution(logits, allowed, head->embedding->codebook(), v), rng);
+}
+
+struct Steps {
+  std::vector<torch::Tensor> ids;  // per head [B, T] (PAD after a row's end)
+  torch::Tensor lengths;           // [B]
+};
+
+// The sampling loop: from the first inputs (SOS and any prefix, per head), one token per head per step, until
+// `steps` or until every row's lead part has drawn EOS (a row's tokens after its EOS are PAD).
+Steps run_steps(StepEngine& engine, const std::vector<HeadDecoder>& heads, std::vector<torch::Tensor> inputs,
+                const GenerateOptions& go, int64_t steps) {
+  const int64_t b = inputs.front().size(0);
+  const auto device = inputs.front().device();
+  const Sampler sampler(go.sampling);
+  std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
+  Steps out;
+  for (const auto& h : heads) out.ids.push_back(torch::full({b, steps}, h->embedding->vocabulary().pad(), torch::kLong));
+  auto finished = torch::zeros({b}, torch::kBool);
+  out.lengths = torch::full({b}, steps, torch::kLong);
+  int64_t produced = 0;
+  for (int64_t s = 0; s < steps; ++s) {
+    const auto logits = engine.step(inputs);
+    const bool eos_ok = go.length == 0 && s >= go.min_tokens;
+    std::vector<torch::Tensor> chosen;
+    for (size_t i = 0; i < heads.size(); ++i) chosen.push_back(choose(heads[i], logits[i], sampler, i == 0 && eos_ok, rng));
+    const auto ends = chosen[0].eq(heads[0]->embedding->vocabulary().eos()).logical_and(finished.logical_not());
+    out.lengths.masked_fill_(ends, s);
+    finished = finished.logical_or(ends);
+    for (size_t i = 0; i < heads.size(); ++i) {
+      const auto ids = chosen[i].masked_fill(finished, heads[i]->embedding->vocabulary().pad());
+      out.ids[i].select(1, s).copy_(ids);
+      inputs[i] = ids.to(device).unsqueeze(1);
+    }
+    produced = s + 1;
+    if (finished.all().item<bool>()) break;
+  }
+  const int64_t longest = out.lengths.numel() ? out.lengths.max().item<int64_t>() : 0;
+  for (auto& t : out.ids) t = t.narrow(1, 0, std::min(longest, produced)).clone();
+  return out;
+}
+
+}  // namespace
+
+std::vector<torch::Tensor> GeneratorImpl::checked_prefix(const std::string& domain,
+                                                         const std::map<std::string, torch::Tensor>& prefix) const {
+  if (prefix.empty()) return {};
+  const auto ks = keys(domain);
+  const auto ps = parts(domain);
+  const auto by = by_key(domain, prefix, "generate.prefix");
+  std::vector<torch::Tensor> out;
+  for (size_t i = 0; i < ks.size(); ++i) {
+    const auto& t = by.at(ks[i]);
+    const std::string at = "generate.prefix[" + quote(ps[i]) + "]";
+    if (t.dim() != 2) throw UserError(at + ": expected [B, P] motion ids, got a " + std::to_string(t.dim()) + "-D tensor");
+    const int64_t p_len = out.empty() ? t.size(1) : out.front().size(1);
+    if (t.size(1) != p_len)
+      throw UserError(at + ": " + std::to_string(t.size(1)) + " tokens, but part " + quote(ps[0]) + " has " +
+                      std::to_string(p_len) + " (every part needs the same prefix length)");
+    const auto ids = t.to(torch::kLong);
+    const int64_t k = decoder->head(ks[i])->embedding->vocabulary().codebook_size;
+    if (ids.numel() > 0 && (ids.min().item<int64_t>() < 0 || ids.max().item<int64_t>() >= k))
+      throw UserError(at + ": ids must be motion codes in [0, " + std::to_string(k) + ")");
+    out.push_back(ids);
+  }
+  return out;
+}
+
+GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
+  check(static_cast<const DecodeOptions&>(go));
+  const auto ks = keys(condition.domain);
+  const auto ps = parts(condition.domain);
+  const auto prefix = checked_prefix(condition.domain, go.prefix);  // per head [B, P]; empty: none
+  const int64_t p_len = prefix.empty() ? 0 : prefix.front().size(1);
+  const int64_t steps = token_budget(go, p_len, options_.decoder.max_tokens);
 
   // Eval mode for the generation, the previous mode restored however it ends.
   struct ModeGuard {
@@ -277,87 +301,24 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   torch::NoGradGuard no_grad;
   const auto encoded = encode(condition);
   const int64_t b = encoded.memory.size(0);
-  const auto dev = encoded.memory.device();
-  const auto lopt = torch::TensorOptions(torch::kLong).device(dev);
-  for (const auto& [k, t] : prefix)
-    if (t.size(0) != b)
-      throw UserError("generate.prefix: " + std::to_string(t.size(0)) + " rows for a condition batch of " +
-                      std::to_string(b));
-
-  std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
-  DecoderCache cache;
-  // Packed decoding takes over after the first pass (which fills the module cache).
-  const DecodePath path = resolve_decode_path(go, *decoder, dev, encoded.memory.scalar_type(), steps);
-  const bool packed = path.engine == "packed";
-  std::shared_ptr<PackedDecoder> packed_weights;
-  if (packed) {
-    const std::string key = condition.domain + "/" + go.weights;
-    auto& slot = packed_[key];
-    if (!slot || !slot->current(packed_sources(*decoder, ks))) slot = pack_decoder(*decoder, ks, weight_format(go.weights));
-    packed_weights = slot;
-  }
-  std::unique_ptr<PackedDecoding> fast;
-  std::vector<torch::Tensor> step_ids(ks.size());
-  std::map<std::string, torch::Tensor> history;  // key -> every input so far [B, fed] (uncached path)
-  std::map<std::string, torch::Tensor> current;  // key -> inputs of this step: SOS + prefix first, then [B, 1]
-  std::map<std::string, torch::Tensor> out;      // key -> [B, steps]
+  const auto lopt = torch::TensorOptions(torch::kLong).device(encoded.memory.device());
+  std::vector<HeadDecoder> heads;
+  std::vector<torch::Tensor> first;  // per head: SOS, then the prefix
   for (size_t i = 0; i < ks.size(); ++i) {
-    const auto& v = heads[i]->embedding->vocabulary();
-    current[ks[i]] = torch::full({b, 1}, v.sos(), lopt);
-    if (p_len > 0) current[ks[i]] = torch::cat({current[ks[i]], prefix[ks[i]].to(dev)}, 1);
-    out[ks[i]] = torch::full({b, steps}, v.pad(), torch::kLong);
+    heads.push_back(decoder->head(ks[i]));
+    first.push_back(torch::full({b, 1}, heads.back()->embedding->vocabulary().sos(), lopt));
+    if (prefix.empty()) continue;
+    if (prefix[i].size(0) != b)
+      throw UserError("generate.prefix: " + std::to_string(prefix[i].size(0)) + " rows for a condition batch of " +
+                      std::to_string(b));
+    if (p_len > 0) first.back() = torch::cat({first.back(), prefix[i].to(lopt.device())}, 1);
   }
-  auto finished = torch::zeros({b}, torch::kBool);
-  auto lengths = torch::full({b}, steps, torch::kLong);
-  int64_t produced = 0, fed = 0;  // fed: positions the decoder has read (SOS + prefix + tokens)
-  for (int64_t s = 0; s < steps; ++s) {
-    std::map<std::string, torch::Tensor> logits;
-    if (fast) {
-      for (size_t i = 0; i < ks.size(); ++i) step_ids[i] = current[ks[i]].select(1, 0);
-      const auto l = fast->step(step_ids);
-      for (size_t i = 0; i < ks.size(); ++i) logits[ks[i]] = l[i].unsqueeze(1);
-    } else if (go.use_cache) {
-      logits = decoder->decode(encoded, ks, current, fed, &cache);
-      if (packed_weights) {
-        const int64_t after = fed + current[ks[0]].size(1);  // positions read once this pass is done
-        fast = std::make_unique<PackedDecoding>(packed_weights, encoded, cache,
-                                                decoder->position_terms(encoded, after, steps - 1), steps - 1);
-        cache = DecoderCache{};
-      }
-    } else {
-      for (const auto& k : ks) history[k] = history.count(k) ? torch::cat({history[k], current[k]}, 1) : current[k];
-      logits = decoder->decode(encoded, ks, history, 0, nullptr);
-    }
-    fed += current[ks[0]].size(1);
-    std::map<std::string, torch::Tensor> chosen;
-    for (size_t i = 0; i < ks.size(); ++i) {
-      const auto& v = heads[i]->embedding->vocabulary();
-      const auto step_logits = logits[ks[i]].select(1, logits[ks[i]].size(1) - 1);  // [B, V]
-      auto allowed = torch::ones({b, v.size()}, torch::TensorOptions(torch::kBool).device(dev));
-      allowed.narrow(1, v.codebook_size, 3).fill_(false);
-      const bool eos_ok = i == 0 && go.length == 0 && s >= go.min_tokens;
-      if (eos_ok) allowed.select(1, v.eos()).fill_(true);
-      const auto dist = step_distribution(step_logits, allowed, heads[i]->embedding->codebook(), v, go.sampling);
-      chosen[ks[i]] = draw(dist, rng);
-    }
-    const auto lead_vocab = heads[0]->embedding->vocabulary();
-    const auto ends = chosen[ks[0]].eq(lead_vocab.eos()).logical_and(finished.logical_not());
-    lengths.masked_fill_(ends, s);
-    finished = finished.logical_or(ends);
-    for (size_t i = 0; i < ks.size(); ++i) {
-      const auto& v = heads[i]->embedding->vocabulary();
-      const auto ids = chosen[ks[i]].masked_fill(finished, v.pad());
-      out[ks[i]].select(1, s).copy_(ids);
-      current[ks[i]] = ids.to(dev).unsqueeze(1);
-    }
-    produced = s + 1;
-    if (finished.all().item<bool>()) break;
-  }
-  const int64_t longest = lengths.numel() ? lengths.max().item<int64_t>() : 0;
+  auto engine = make_step_engine(*decoder, encoded, ks, go, steps, packed_);
+  auto steps_out = run_steps(*engine.engine, heads, std::move(first), go, steps);
   GenerateResult result;
-  result.lengths = lengths;
-  result.path = path;
-  for (size_t i = 0; i < ks.size(); ++i) result.ids[ps[i]] = out[ks[i]].narrow(1, 0, std::min(longest, produced)).clone();
+  result.lengths = steps_out.lengths;
+  result.path = engine.path;
+  for (size_t i = 0; i < ks.size(); ++i) result.ids[ps[i]] = steps_out.ids[i];
   return result;
 }
 

@@ -29,14 +29,13 @@
 
 #include "core/config.h"
 #include "generator/condition_encoder.h"
+#include "generator/decode.h"
 #include "generator/decoder.h"
 #include "generator/layers.h"
 #include "generator/sampling.h"
 #include "generator/vocabulary.h"
 
 namespace ude2::generator {
-
-struct PackedDecoder;  // generator/fast_decode.h
 
 struct SemanticOptions {
   double weight = 1.0;                 // weight of L_sem (Eq. 4) in the total loss (0: off)
@@ -78,17 +77,10 @@ GeneratorOptions paper_scale_options();
 // Cross-field rules; UserError naming the key ("generator.heads[2].domain: ...").
 void check(const GeneratorOptions& o);
 
-struct GenerateOptions {
-  SamplingOptions sampling;  // how each step picks its tokens
-  int64_t length = 0;        // exactly this many tokens per part, EOS never allowed (music, speech: duration
-                             // * fps / downsampling); 0: until the lead part's EOS
-  int64_t max_tokens = 0;    // with length 0: at most this many (0: decoder.max_tokens)
-  int64_t min_tokens = 1;    // with length 0: EOS not allowed before this many tokens
-  bool use_cache = true;     // KV cache (false: every step re-runs the whole sequence; same tokens)
-  bool fast = true;          // with the cache on the CPU: per-token steps by packed decoding
-                             // (generator/fast_decode.h); false: through the LibTorch modules
-  std::string weights = "fp32";  // packed decoding's weights: fp32 (same function) | fp16 | int8
-  int64_t seed = 1;          // seeds the std::mt19937_64 of the draws: same seed, same tokens
+// One generation: how it decodes, and what it generates.
+struct GenerateOptions : DecodeOptions {
+  int64_t length = 0;  // exactly this many tokens per part, EOS never allowed (music, speech: duration * fps /
+                       // downsampling); 0: until the lead part's EOS (min_tokens, max_tokens)
   // Decoder seed after SOS (long generation: the previous window's last tokens): part -> [B, P] motion ids,
   // every part of the domain, the same P; empty: none. The cache is primed with SOS + prefix in one pass; the
   // result holds only the tokens generated after it, and P + length (or P + max_tokens) <= decoder.max_tokens.
@@ -97,14 +89,8 @@ struct GenerateOptions {
 
 template <class V>
 void describe(V& v, GenerateOptions& o) {
-  v.section("sampling", o.sampling);
+  describe(v, static_cast<DecodeOptions&>(o));
   v.field("length", o.length, config::in_range(0, 1 << 16));
-  v.field("max_tokens", o.max_tokens, config::in_range(0, 1 << 16));
-  v.field("min_tokens", o.min_tokens, config::in_range(0, 1 << 16));
-  v.field("use_cache", o.use_cache);
-  v.field("fast", o.fast);
-  v.field("weights", o.weights, config::one_of({"fp32", "fp16", "int8"}));
-  v.field("seed", o.seed, config::at_least(0));
 }
 
 struct GeneratorOutput {
@@ -119,23 +105,6 @@ struct GeneratorLosses {
   std::map<std::string, torch::Tensor> per_part;  // part -> next-token cross-entropy (PAD ignored)
   torch::Tensor semantic;                         // Eq. 4 (zero without a motion embedding)
 };
-
-// The path a generation's token steps ran, resolved once from the options, the decoder and the device (as
-// CTranslate2 resolves its compute type): printed with every generation and every table row.
-struct DecodePath {
-  std::string engine = "packed";  // packed (generator/fast_decode.h) | modules (LibTorch modules, KV cache) |
-                                  // recompute (no cache: every step re-reads the whole sequence)
-  std::string weights = "fp32";   // the token steps' weights: fp32 | fp16 | int8 (only packed runs reduced ones)
-  std::string note;               // why the engine is not the one the options asked for ("" when it is)
-  std::string label() const;      // "packed int8", "modules fp32 (prefix_lm: no packed decoding)"
-};
-
-// UserError for reduced weights (fp16 or int8: always an explicit request) where they cannot run: without the
-// cache, with fast = false, on the prefix_lm decoder, off the CPU, or on a condition memory that is not float32.
-// An implicit fallback (fast = true, the default, where packed decoding cannot run) is logged once per reason
-// and named in `note`. `steps` tokens per part are to be generated: with one, only the first pass runs.
-DecodePath resolve_decode_path(const GenerateOptions& o, const HierarchicalDecoderImpl& decoder,
-                               const torch::Device& device, torch::ScalarType memory_type, int64_t steps);
 
 struct GenerateResult {
   std::map<std::string, torch::Tensor> ids;  // part -> [B, T] motion ids; PAD after a row's end (prefix excluded)
@@ -179,10 +148,12 @@ class GeneratorImpl : public torch::nn::Module {
   std::vector<std::string> keys(const std::string& domain) const;
   std::map<std::string, torch::Tensor> by_key(const std::string& domain, const std::map<std::string, torch::Tensor>& by_part,
                                               const char* what) const;
+  // generate()'s prefix, checked: per head (key order) [B, P] int64 motion codes of one P; empty without one.
+  std::vector<torch::Tensor> checked_prefix(const std::string& domain,
+                                            const std::map<std::string, torch::Tensor>& prefix) const;
   GeneratorOptions options_;
   torch::nn::Linear semantic_projection_{nullptr};
-  // Packed decoders by "<domain>/<weights>", rebuilt when a weight they read has changed.
-  std::map<std::string, std::shared_ptr<PackedDecoder>> packed_;
+  PackedWeightCache packed_;  // packed decoding's weights, by format and domain
 };
 TORCH_MODULE(Generator);
 

@@ -1,8 +1,9 @@
 #include "generator/sampling.h"
 
 #include <cmath>
-#include <type_traits>
 #include <limits>
+#include <sstream>
+#include <type_traits>
 
 #include <torch/torch.h>
 
@@ -127,29 +128,130 @@ torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& 
   return out.to(codes.device());
 }
 
-torch::Tensor step_distribution(const torch::Tensor& logits, const torch::Tensor& allowed, const torch::Tensor& codes,
-                                const Vocabulary& vocabulary, const SamplingOptions& o) {
-  const int64_t v = vocabulary.size(), k = vocabulary.codebook_size;
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+std::string number(double x) {
+  std::ostringstream out;
+  out << x;
+  return out.str();
+}
+
+class Greedy : public SamplerStage {
+ public:
+  void apply(SamplerState& s) const override {
+    s.probs = torch::zeros_like(s.logits).scatter(1, s.logits.argmax(1, true), 1.0);
+  }
+  std::string name() const override { return "greedy"; }
+};
+
+class Temperature : public SamplerStage {
+ public:
+  explicit Temperature(double t) : t_(t) {}
+  void apply(SamplerState& s) const override { s.logits = s.logits / t_; }
+  std::string name() const override { return "temperature " + number(t_); }
+
+ private:
+  double t_;
+};
+
+class TopK : public SamplerStage {
+ public:
+  explicit TopK(int64_t k) : k_(k) {}
+  void apply(SamplerState& s) const override { s.keep = s.keep.logical_and(top_k_keep(s.logits, k_)); }
+  std::string name() const override { return "top-k " + std::to_string(k_); }
+
+ private:
+  int64_t k_;
+};
+
+class TopP : public SamplerStage {
+ public:
+  explicit TopP(double p) : p_(p) {}
+  void apply(SamplerState& s) const override { s.keep = s.keep.logical_and(top_p_keep(s.logits, p_)); }
+  std::string name() const override { return "top-p " + number(p_); }
+
+ private:
+  double p_;
+};
+
+class Softmax : public SamplerStage {
+ public:
+  void apply(SamplerState& s) const override {
+    s.probs = torch::softmax(s.logits.masked_fill(s.keep.logical_not(), -kInf), 1);
+  }
+  std::string name() const override { return "softmax"; }
+};
+
+// Paper Eq. 5 around y = argmax p (see the file comment of sampling.h).
+class SemanticAware : public SamplerStage {
+ public:
+  SemanticAware(double t, std::string kernel) : t_(t), kernel_(std::move(kernel)) {}
+  void apply(SamplerState& s) const override {
+    if (!s.probs.defined()) throw UserError("sampling: semantic-aware reweights a distribution; put it after softmax");
+    const auto& p = s.probs;
+    const int64_t k = s.vocabulary->codebook_size;
+    const auto y = p.argmax(1);                      // [B]
+    const auto ends = y == s.vocabulary->eos();
+    const auto anchor = y.clamp_max(k - 1);          // rows that end use any anchor; replaced below
+    const auto w = semantic_weights(*s.codes, anchor, t_, kernel_).to(p.device());  // [B, K]
+    auto q = torch::cat({w * p.narrow(1, 0, k), torch::zeros({p.size(0), 3}, p.options())}, 1);
+    q = q / q.sum(1, true);
+    auto eos_hot = torch::zeros_like(q);
+    eos_hot.select(1, s.vocabulary->eos()).fill_(1.0);
+    s.probs = torch::where(ends.unsqueeze(1), eos_hot, q);
+  }
+  std::string name() const override { return "semantic-aware " + kernel_ + " t " + number(t_); }
+
+ private:
+  double t_;
+  std::string kernel_;
+};
+
+std::vector<std::shared_ptr<const SamplerStage>> chain_of(const SamplingOptions& o) {
+  check(o);
+  if (o.kind == "greedy") return {std::make_shared<Greedy>()};
+  std::vector<std::shared_ptr<const SamplerStage>> c{std::make_shared<Temperature>(o.temperature)};
+  if (o.top_k > 0) c.push_back(std::make_shared<TopK>(o.top_k));
+  if (o.top_p < 1.0) c.push_back(std::make_shared<TopP>(o.top_p));
+  c.push_back(std::make_shared<Softmax>());
+  if (o.kind == "semantic_aware") c.push_back(std::make_shared<SemanticAware>(o.sas_temperature, o.sas_kernel));
+  return c;
+}
+
+}  // namespace
+
+Sampler::Sampler(const SamplingOptions& o) : stages_(chain_of(o)) {}
+
+Sampler::Sampler(std::vector<std::shared_ptr<const SamplerStage>> stages) : stages_(std::move(stages)) {
+  if (stages_.empty()) throw UserError("sampling: a sampler chain needs at least one stage");
+}
+
+torch::Tensor Sampler::distribution(const torch::Tensor& logits, const torch::Tensor& allowed,
+                                    const torch::Tensor& codes, const Vocabulary& vocabulary) const {
+  const int64_t v = vocabulary.size();
   if (logits.dim() != 2 || logits.size(1) != v || allowed.sizes() != logits.sizes())
     throw UserError("sampling: logits and allowed must be [B, " + std::to_string(v) + "] for this vocabulary");
-  const double inf = std::numeric_limits<double>::infinity();
-  auto masked = logits.to(torch::kDouble).masked_fill(allowed.logical_not(), -inf);
-  if (o.kind == "greedy")
-    return torch::zeros_like(masked).scatter(1, masked.argmax(1, true), 1.0);
-  masked = masked / o.temperature;
-  const auto keep = top_k_keep(masked, o.top_k).logical_and(top_p_keep(masked, o.top_p));
-  const auto p = torch::softmax(masked.masked_fill(keep.logical_not(), -inf), 1);
-  if (o.kind == "sample") return p;
-  // semantic_aware (Eq. 5)
-  const auto y = p.argmax(1);                                    // [B]
-  const auto ends = y == vocabulary.eos();
-  const auto anchor = y.clamp_max(k - 1);                        // rows that end use any anchor; replaced below
-  const auto w = semantic_weights(codes, anchor, o.sas_temperature, o.sas_kernel).to(p.device());  // [B, K]
-  auto q = torch::cat({w * p.narrow(1, 0, k), torch::zeros({p.size(0), 3}, p.options())}, 1);
-  q = q / q.sum(1, true);
-  auto eos_hot = torch::zeros_like(q);
-  eos_hot.select(1, vocabulary.eos()).fill_(1.0);
-  return torch::where(ends.unsqueeze(1), eos_hot, q);
+  SamplerState s;
+  s.logits = logits.to(torch::kDouble).masked_fill(allowed.logical_not(), -kInf);
+  s.keep = torch::ones_like(allowed, torch::kBool);
+  s.codes = &codes;
+  s.vocabulary = &vocabulary;
+  for (const auto& stage : stages_) stage->apply(s);
+  if (!s.probs.defined()) throw UserError("sampling: the chain " + describe() + " makes no distribution");
+  return s.probs;
+}
+
+std::string Sampler::describe() const {
+  std::string out;
+  for (const auto& stage : stages_) out += (out.empty() ? "" : " -> ") + stage->name();
+  return out;
+}
+
+torch::Tensor step_distribution(const torch::Tensor& logits, const torch::Tensor& allowed, const torch::Tensor& codes,
+                                const Vocabulary& vocabulary, const SamplingOptions& o) {
+  return Sampler(o).distribution(logits, allowed, codes, vocabulary);
 }
 
 torch::Tensor draw(const torch::Tensor& distribution, std::mt19937_64& rng) {

@@ -22,8 +22,10 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <random>
 #include <string>
+#include <vector>
 
 #include <torch/types.h>
 
@@ -68,8 +70,43 @@ torch::Tensor top_p_keep(const torch::Tensor& logits, double p);
 torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& anchor, double t,
                                const std::string& kernel = "l2");
 
-// The distribution [B, V] a step draws from (one-hot for greedy and for an SaS row that ends), from logits
-// [B, V], allowed [B, V] bool (at least one true per row) and the vocabulary's codes [K, c] (semantic_aware).
+// What a sampler chain's stages work on, for one head at one step.
+struct SamplerState {
+  torch::Tensor logits;                   // [B, V] double, -inf where a token may not come next; stages rescale
+  torch::Tensor keep;                     // [B, V] bool: what the filters kept so far (all true at the start)
+  torch::Tensor probs;                    // [B, V] double: the distribution, once a stage has made it
+  const torch::Tensor* codes = nullptr;   // the head's codebook [K, c] (semantic-aware)
+  const Vocabulary* vocabulary = nullptr;
+};
+
+// One stage of the chain (as llama.cpp's sampler chain): reads and writes the state.
+class SamplerStage {
+ public:
+  virtual ~SamplerStage() = default;
+  virtual void apply(SamplerState& s) const = 0;
+  virtual std::string name() const = 0;  // "top-k 20", for describe()
+};
+
+// The chain of a step: the stages in order; the last one that set `probs` gives the distribution.
+//   greedy:          greedy (one-hot on the argmax of the allowed logits)
+//   sample:          temperature -> top-k -> top-p -> softmax (top-k and top-p both measure the tempered,
+//                    allowed logits, and their kept sets intersect; a filter that keeps all is left out)
+//   semantic_aware:  the sample chain -> semantic-aware (Eq. 5 around the most likely token)
+class Sampler {
+ public:
+  explicit Sampler(const SamplingOptions& o);  // check(o), then the chain of o.kind
+  explicit Sampler(std::vector<std::shared_ptr<const SamplerStage>> stages);  // a chain of one's own
+  // The distribution [B, V] a step draws from, from logits [B, V], allowed [B, V] bool (at least one true per
+  // row) and the vocabulary's codes [K, c] (read by semantic-aware).
+  torch::Tensor distribution(const torch::Tensor& logits, const torch::Tensor& allowed, const torch::Tensor& codes,
+                             const Vocabulary& vocabulary) const;
+  std::string describe() const;  // "temperature 1 -> top-k 20 -> softmax -> semantic-aware l2 t 2"
+
+ private:
+  std::vector<std::shared_ptr<const SamplerStage>> stages_;
+};
+
+// Sampler(o).distribution(...): one step's distribution (one-hot for greedy and for an SaS row that ends).
 torch::Tensor step_distribution(const torch::Tensor& logits, const torch::Tensor& allowed, const torch::Tensor& codes,
                                 const Vocabulary& vocabulary, const SamplingOptions& o);
 // One id per row [B] int64 (CPU) from distributions [B, V] (rows need not be normalised), one uniform each.

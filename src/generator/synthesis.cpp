@@ -25,14 +25,10 @@ int64_t derive_seed(int64_t seed, int64_t sample, int64_t window) {
   return static_cast<int64_t>(((static_cast<uint64_t>(out[0]) << 32) | out[1]) >> 1);
 }
 
+// The decoding of one generation: the synthesis' own, with the seed of its sample and window.
 GenerateOptions generate_options(const SynthesisOptions& o, int64_t seed) {
   GenerateOptions g;
-  g.sampling = o.sampling;
-  g.use_cache = o.use_cache;
-  g.fast = o.fast;
-  g.weights = o.weights;
-  g.min_tokens = o.min_tokens;
-  g.max_tokens = o.max_tokens;
+  static_cast<DecodeOptions&>(g) = o;
   g.seed = seed;
   return g;
 }

@@ -43,15 +43,10 @@ namespace ude2::generator {
 // One condition (batch 1) -> the adapted states the generator reads (the trained encoders + adapters).
 using ConditionEncodeFn = std::function<ConditionInput(const Condition& condition, const std::string& domain)>;
 
-struct SynthesisOptions {
-  SamplingOptions sampling;     // how tokens are drawn (semantic-aware, t 2.0, top-k 20 by default)
+// How ude2-generate, the evaluators and the benchmark generate: the decoding (sampling semantic-aware, t 2.0,
+// top-k 20 by default; `seed` the base seed of every sample and window), and the samples and windows.
+struct SynthesisOptions : DecodeOptions {
   int64_t num_samples = 1;      // clips per condition, each with its own seeds
-  int64_t seed = 1;             // base seed
-  bool use_cache = true;        // KV cache in the decoder
-  bool fast = true;             // packed decoding of the per-token steps on the CPU (generator/fast_decode.h)
-  std::string weights = "fp32"; // its weights: fp32 (the model's function) | fp16 | int8 (docs/speed.md)
-  int64_t min_tokens = 1;       // text: EOS not before this many tokens
-  int64_t max_tokens = 0;       // text: at most this many tokens (0: the decoder's limit)
   int64_t window_frames = 160;  // music, speech: frames a window spans, context included (a multiple of the
                                 // frames per token; the generator's training window)
   int64_t context_tokens = 10;  // music, speech: cap on the decoder prefix taken from the motion so far (below
@@ -65,14 +60,8 @@ struct SynthesisOptions {
 // The keys of the checkpoint's "sample" section this reads (the sampling fields flattened).
 template <class V>
 void describe(V& v, SynthesisOptions& o) {
-  describe(v, o.sampling);
+  describe(v, static_cast<DecodeOptions&>(o));
   v.field("num_samples", o.num_samples, config::in_range(1, 100000));
-  v.field("seed", o.seed, config::at_least(0));
-  v.field("use_cache", o.use_cache);
-  v.field("fast", o.fast);
-  v.field("weights", o.weights, config::one_of({"fp32", "fp16", "int8"}));
-  v.field("min_tokens", o.min_tokens, config::in_range(0, 1 << 16));
-  v.field("max_tokens", o.max_tokens, config::in_range(0, 1 << 16));
   v.field("window_frames", o.window_frames, config::in_range(1, 1 << 20));
   v.field("context_tokens", o.context_tokens, config::in_range(0, 1 << 16));
   v.field("step_tokens", o.step_tokens, config::in_range(0, 1 << 16));
