@@ -4,8 +4,11 @@
 
 #include <algorithm>
 #include <cmath>
-#include <random>
+#include <cstdlib>
+#include <filesystem>
 #include <map>
+#include <random>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -13,6 +16,7 @@
 
 #include "core/checkpoint.h"
 #include "core/fs.h"
+#include "core/sha256.h"
 #include "generator/generator.h"
 #include "generator/synthesis.h"
 #include "generator/unified.h"
@@ -709,4 +713,91 @@ TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline 
   fails("--stream --stream-tokens 10 --speech - --out - < /dev/null", "--stream-tokens 10: must be below the 10 tokens");
   fails("--speech - --out " + dir.file("x.bvh"), "--speech -: stdin only with --stream");
   fails("--stream --speech - --out - < /dev/null", "the stream ended before any audio arrived");
+}
+
+// ---- generation outputs pinned to a commit's: tests/data/golden/generate/
+//
+// A tiny untrained generator checkpoint (the World above, written once by the case below), a 2 s speech
+// recording, and cases.txt: one ude2-generate command per line. scripts/golden_generate.sh BIN_DIR OUT_DIR ran
+// those commands with the ude2-generate of commit 61b5dd4 (before the generation engine was rebuilt) and wrote
+// SHA256SUMS of their outputs; here today's ude2-generate runs the same commands, and every output must have the
+// same digest, so the same bytes.
+
+namespace {
+
+std::string golden_generate(const std::string& name) {
+  return std::string(UDE2_SOURCE_DIR) + "/tests/data/golden/generate/" + name;
+}
+
+struct GoldenCase {
+  std::string name, args;  // args with {checkpoint}, {speech} and {out} to fill in
+};
+
+std::vector<GoldenCase> golden_cases() {
+  std::vector<GoldenCase> out;
+  std::istringstream lines(fs::read_file(golden_generate("cases.txt")));
+  for (std::string line; std::getline(lines, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    const auto bar = line.find('|');
+    REQUIRE(bar != std::string::npos);
+    out.push_back({line.substr(0, bar), line.substr(bar + 1)});
+  }
+  return out;
+}
+
+// name -> digest, from sha256sum's lines ("<64 hex>  <name>").
+std::map<std::string, std::string> golden_digests() {
+  std::map<std::string, std::string> out;
+  std::istringstream lines(fs::read_file(golden_generate("SHA256SUMS")));
+  for (std::string line; std::getline(lines, line);)
+    if (line.size() > 66) out[line.substr(66)] = line.substr(0, 64);
+  return out;
+}
+
+std::string fill(std::string s, const std::map<std::string, std::string>& values) {
+  for (const auto& [key, value] : values)
+    for (size_t at; (at = s.find("{" + key + "}")) != std::string::npos;) s.replace(at, key.size() + 2, value);
+  return s;
+}
+
+}  // namespace
+
+TEST_CASE("golden: write the generation checkpoint of tests/data/golden/generate anew",
+          "[.golden-write-checkpoint]") {
+  const char* on = std::getenv("UDE2_GOLDEN_WRITE");
+  if (!on || std::string(on) != "1") {
+    SUCCEED("not asked: UDE2_GOLDEN_WRITE=1 writes the checkpoint (then rerun scripts/golden_generate.sh)");
+    return;
+  }
+  test::TempDir dir("golden-generate");
+  World world;
+  const std::string ckpt = write_checkpoint(dir, world);
+  const std::string target = golden_generate("checkpoint");
+  std::filesystem::remove_all(target);
+  std::filesystem::copy(ckpt, target, std::filesystem::copy_options::recursive);
+  io::write_wav(golden_generate("speech.wav"), speech(2.0).waveform, 16000);
+  CHECK(fs::exists(fs::join(target, "model.pt")));
+}
+
+TEST_CASE("generation outputs are 61b5dd4's: the same BVH and npz bytes for the same seeds, on every decode path",
+          "[synthesis][golden]") {
+  if (!test::have_input(fs::exists(golden_generate("SHA256SUMS")), "tests/data/golden/generate/SHA256SUMS")) return;
+  test::TempDir dir("golden-generate-now");
+  const auto cases = golden_cases();
+  const auto digests = golden_digests();
+  REQUIRE(cases.size() >= 10);
+  REQUIRE(digests.size() == cases.size());
+  for (const auto& c : cases) {
+    const std::string out = dir.file(c.name);
+    const auto cmd = test::program("ude2-generate") + " --threads 1 " +
+                     fill(c.args, {{"checkpoint", golden_generate("checkpoint")},
+                                   {"speech", golden_generate("speech.wav")},
+                                   {"out", out}});
+    const auto r = test::run_command("(" + cmd + ") 2> " + dir.file("stderr.txt"));  // stdout may be the output
+    INFO(c.name << ": " << cmd << "\n" << r.output << fs::read_file(dir.file("stderr.txt")));
+    REQUIRE(r.status == 0);
+    REQUIRE(fs::exists(out));
+    REQUIRE(digests.count(c.name));
+    CHECK(sha256_hex(fs::read_file(out)) == digests.at(c.name));
+  }
 }
