@@ -16,7 +16,7 @@
 #include <vector>
 
 #include "core/runtime.h"
-#include "metrics/figures.h"
+#include "render/figures.h"
 #include "metrics/metrics.h"
 
 namespace {
@@ -103,9 +103,9 @@ int main(int argc, char** argv) {
       {"code counts + usage", "4,384 x 49 ids, K = 512",
        [&] { sink = metrics::code_usage(metrics::code_counts(ids, 512)).perplexity; }},
       {"Fig. 12 histogram PNG", "512 codes, 800 x 480",
-       [&] { metrics::write_activation_histogram(counts, dir + "/hist.png", "bench"); }},
+       [&] { render::write_activation_histogram(counts, dir + "/hist.png", "bench"); }},
       {"Fig. 11 similarity PNG", "10 x 10, 1000 x 720",
-       [&] { metrics::write_similarity_matrix(sim, {}, dir + "/sim.png", "bench"); }},
+       [&] { render::write_similarity_matrix(sim, {}, dir + "/sim.png", "bench"); }},
   };
 
   std::printf("| metric | scale | 1 thread (ms) | 2 threads (ms) |\n|---|---|---:|---:|\n");

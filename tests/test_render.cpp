@@ -60,7 +60,7 @@ int64_t count_near(cairo_surface_t* s, int r, int g, int b, int tolerance) {
 TEST_CASE("render: the figure is drawn where the camera sees it, limbs in their side's colours, the camera follows",
           "[render]") {
   const auto clip = walking(2.0);
-  const render::Figure figure(clip);
+  const render::Actor figure(clip);
   CHECK(figure.num_frames() == 60);
   CHECK(figure.height() == Approx(1.6).margin(0.25));  // SMPL-X's rest body
   // The look-at point follows the root along x (smoothed both ways: no lag in the middle) at half the height.
@@ -95,7 +95,7 @@ TEST_CASE("render: the figure is drawn where the camera sees it, limbs in their 
   MotionClip empty = clip;
   empty.rotations = clip.rotations.slice(0, 0, 0);
   empty.root_translation = clip.root_translation.slice(0, 0, 0);
-  CHECK_THAT(test::error_of([&] { render::Figure f(empty); }), Contains("cannot draw an empty clip"));
+  CHECK_THAT(test::error_of([&] { render::Actor f(empty); }), Contains("cannot draw an empty clip"));
 }
 
 TEST_CASE("render: an mp4 holds one H.264 stream at the clip's rate and one AAC stream of the same duration",

@@ -12,7 +12,7 @@
 #include "eval/rows.h"
 #include "eval/tables.h"
 #include "evaluators/evaluators.h"
-#include "metrics/command.h"
+#include "cli/metric_command.h"
 #include "tokenizers/report.h"
 #include "train/options.h"
 #include "train/trainer.h"
@@ -167,8 +167,8 @@ int main(int argc, char** argv) {
                         "a motion AE run or checkpoint: adds the reconstruction FID of the whole clips in its space");
   tokenizer->add_option("--set", sets, "override a key of the checkpoint's config (e.g. data.datasets)");
 
-  ude2::metrics::MetricCommandArgs metric_args;
-  auto* metric = ude2::metrics::add_metric_subcommand(app, metric_args);
+  ude2::cli::MetricCommandArgs metric_args;
+  auto* metric = ude2::cli::add_metric_subcommand(app, metric_args);
 
   return ude2::cli::run_main(app, argc, argv, [&] {
     if (!table_config.empty()) {
@@ -178,7 +178,7 @@ int main(int argc, char** argv) {
     }
     if (!metric->parsed() && !tokenizer->parsed() && !validate->parsed())
       throw ude2::UserError("expected --config FILE or a subcommand (validate, tokenizer, metric); see --help");
-    if (metric->parsed()) return ude2::metrics::run_metric_command(metric_args, std::cout);
+    if (metric->parsed()) return ude2::cli::run_metric_command(metric_args, std::cout);
     if (tokenizer->parsed()) return run_tokenizer(checkpoint, which, sets, request, motion_ae, json_out, log_level);
     return run_validate(checkpoint, which, sets, out, log_level);
   });

@@ -11,7 +11,7 @@
 #include "generator/synthesis.h"
 #include "generator/unified.h"
 #include "io/audio.h"
-#include "metrics/figures.h"
+#include "render/figures.h"
 #include "tokenizers/tokenizer.h"
 
 namespace ude2::eval {
@@ -114,7 +114,7 @@ std::vector<std::string> write_caption_figures(const EvalTableOptions& o, const 
   }
   auto tm = evaluators::Evaluator::load(o.evaluators.text_motion);
   const std::string a = fs::join(dir, "fig11_text_motion.png");
-  metrics::write_similarity_matrix(cosine_matrix(tm->embed_condition(ptrs)), captions, a,
+  render::write_similarity_matrix(cosine_matrix(tm->embed_condition(ptrs)), captions, a,
                                       "Caption similarity: text-motion alignment model");
   written.push_back(a);
   for (const auto& row : o.rows) {
@@ -126,7 +126,7 @@ std::vector<std::string> write_caption_figures(const EvalTableOptions& o, const 
     std::string slug;
     for (char c : row.name) slug += std::isalnum(static_cast<unsigned char>(c)) ? static_cast<char>(std::tolower(c)) : '_';
     const std::string p = fs::join(dir, "fig11_" + slug + ".png");
-    metrics::write_similarity_matrix(cosine_matrix(e_c), captions, p, "Caption similarity: e_c of " + row.name);
+    render::write_similarity_matrix(cosine_matrix(e_c), captions, p, "Caption similarity: e_c of " + row.name);
     written.push_back(p);
   }
   return written;

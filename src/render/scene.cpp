@@ -140,7 +140,7 @@ void capsule_path(cairo_t* cr, const std::array<double, 2>& a, double ra, const 
 
 }  // namespace
 
-Figure::Figure(const MotionClip& clip, const CameraOptions& camera) : camera_(camera) {
+Actor::Actor(const MotionClip& clip, const CameraOptions& camera) : camera_(camera) {
   clip.validate("render");
   frames_ = clip.num_frames();
   if (frames_ == 0) throw UserError("render: cannot draw an empty clip");
@@ -235,12 +235,12 @@ Figure::Figure(const MotionClip& clip, const CameraOptions& camera) : camera_(ca
   for (int64_t t = 0; t < frames_; ++t) look_at_[t] = {both[t][0], 0.5 * height_, both[t][2]};
 }
 
-Vec3 Figure::joint(int64_t t, int64_t j) const {
+Vec3 Actor::joint(int64_t t, int64_t j) const {
   const float* p = positions_.data() + (t * joints_ + j) * 3;
   return {p[0], p[1], p[2]};
 }
 
-void Figure::draw(cairo_t* cr, int64_t t, double x, double y, double w, double h) const {
+void Actor::draw(cairo_t* cr, int64_t t, double x, double y, double w, double h) const {
   t = std::clamp<int64_t>(t, 0, frames_ - 1);
   cairo_save(cr);
   cairo_rectangle(cr, x, y, w, h);

@@ -23,10 +23,10 @@ struct CameraOptions {
   double follow        = 0.12;   // per-frame smoothing of the followed root (1 = rigid, 0 = fixed camera)
 };
 
-// A clip prepared for drawing: joint positions in metres (y up), bone radii, colours and the followed root.
-class Figure {
+// The actor: a clip prepared for drawing: joint positions in metres (y up), bone radii, colours and the followed root.
+class Actor {
  public:
-  explicit Figure(const MotionClip& clip, const CameraOptions& camera = {});
+  explicit Actor(const MotionClip& clip, const CameraOptions& camera = {});
 
   int64_t num_frames() const { return frames_; }
   double fps() const { return fps_; }

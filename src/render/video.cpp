@@ -267,7 +267,7 @@ VideoStats write_video(const std::vector<VideoPanel>& panels, const std::string&
   if (panels.empty()) throw UserError(mp4_path + ": a video needs at least one clip");
   if (audio.defined() && (audio.dim() != 1 || audio_rate <= 0))
     throw UserError(mp4_path + ": audio must be [N] mono samples at a rate > 0");
-  std::vector<Figure> figures;
+  std::vector<Actor> figures;
   double duration = 0;
   for (const auto& p : panels) {
     figures.emplace_back(p.clip, options.camera);
@@ -335,12 +335,18 @@ VideoStats write_video(const std::vector<VideoPanel>& panels, const std::string&
   return write_video(panels, mp4_path, audio.samples, audio.rate, options);
 }
 
-void write_strip(const MotionClip& clip, const std::string& png_path, int frames, const std::string& caption) {
+CameraOptions strip_camera(double azimuth_deg) {
+  CameraOptions camera;
+  camera.azimuth_deg = azimuth_deg;
+  camera.distance = 3.6;
+  return camera;
+}
+
+void write_strip(const MotionClip& clip, const std::string& png_path, int frames, const std::string& caption,
+                 const CameraOptions& camera) {
   if (frames < 1) throw UserError(png_path + ": pose strip of frames = " + std::to_string(frames) + ", expected >= 1");
   if (clip.num_frames() == 0) throw UserError(png_path + ": cannot preview an empty clip");
-  CameraOptions camera;
-  camera.distance = 3.6;
-  const Figure figure(clip, camera);
+  const Actor figure(clip, camera);
   const int pw = 200, ph = 300;
   Surface surface(pw * frames, ph);
   const int64_t last = figure.num_frames() - 1;

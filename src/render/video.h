@@ -51,9 +51,11 @@ VideoStats write_video(const std::vector<VideoPanel>& panels, const std::string&
                        const std::string& audio_path, const VideoOptions& options = {});
 
 // `frames` evenly spaced frames of the whole clip (the first and the last included), shaded as in the video, in
-// a row of 200 x 300 panels, each with its time; `caption` on the first panel. UserError: frames < 1, an empty
-// clip, an unwritable path.
-void write_strip(const MotionClip& clip, const std::string& png_path, int frames = 8, const std::string& caption = "");
+// a row of 200 x 300 panels, each with its time; `caption` on the first panel; seen by `camera` (strip_camera():
+// the video's camera, closer). UserError: frames < 1, an empty clip, an unwritable path.
+CameraOptions strip_camera(double azimuth_deg = 30.0);
+void write_strip(const MotionClip& clip, const std::string& png_path, int frames = 8, const std::string& caption = "",
+                 const CameraOptions& camera = strip_camera());
 
 // A video's streams as FFmpeg reads them back: what `ffprobe` shows, for tests and `ude2-data inspect`.
 struct VideoProbe {

@@ -21,7 +21,7 @@
 #include "io/audio.h"
 #include "io/bvh.h"
 #include "io/textgrid.h"
-#include "metrics/figures.h"
+#include "render/video.h"
 #include "synth/dance.h"
 #include "synth/gesture.h"
 #include "synth/music.h"
@@ -554,7 +554,8 @@ std::vector<std::string> write_previews(const std::string& out, const std::strin
       const std::string& file = files[i * static_cast<int64_t>(files.size()) / n];
       const MotionClip clip = io::read_motion(file);
       const std::string png = fs::join(preview_dir, domain + "_" + std::filesystem::path(file).stem().string() + ".png");
-      metrics::write_pose_strip(clip, png, 8, domain == "text" ? "side" : "front");
+      // Text from the side (walks cross the strip), music and speech from the front (arms and hands face it).
+      render::write_strip(clip, png, 8, "", render::strip_camera(domain == "text" ? 90.0 : 0.0));
       written.push_back(png);
     }
   }

@@ -9,7 +9,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
-#include "metrics/figures.h"
+#include "render/figures.h"
 #include "tokenizers/evaluate.h"
 #include "tokenizers/train_task.h"
 
@@ -108,7 +108,7 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   if (!request.out_dir.empty()) {
     fs::make_directories(request.out_dir);
     const std::string png = fs::join(request.out_dir, "activation.png");
-    metrics::write_activation_histogram(
+    render::write_activation_histogram(
         counts, png,
         fmt::format("{}/{} code activation on {} ({})", tokenizer->part().name, tokenizer->domain(), request.split,
                     tokenizer->options().quantizer.reinit.enabled ? "re-init" : "no re-init"));

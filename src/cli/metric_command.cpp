@@ -1,4 +1,4 @@
-#include "metrics/command.h"
+#include "cli/metric_command.h"
 
 #include <torch/torch.h>
 
@@ -12,7 +12,9 @@
 #include "metrics/metrics.h"
 #include "io/npy.h"
 
-namespace ude2::metrics {
+namespace ude2::cli {
+
+using namespace ude2::metrics;  // the metrics this command computes
 
 namespace {
 
@@ -97,11 +99,11 @@ struct Line {
   int decimals = 4;
 };
 
-using Figure = std::function<std::vector<double>(uint64_t seed)>;
+using Measure = std::function<std::vector<double>(uint64_t seed)>;
 
-void print(std::ostream& out, const std::vector<Line>& lines, const Figure& figure, const MetricCommandArgs& args) {
+void print(std::ostream& out, const std::vector<Line>& lines, const Measure& measure, const MetricCommandArgs& args) {
   if (args.repeats <= 1) {
-    const std::vector<double> v = figure(args.seed);
+    const std::vector<double> v = measure(args.seed);
     for (size_t k = 0; k < lines.size(); ++k) {
       char buf[64];
       std::snprintf(buf, sizeof buf, "%.*f", lines[k].decimals, v[k] * lines[k].scale);
@@ -109,7 +111,7 @@ void print(std::ostream& out, const std::vector<Line>& lines, const Figure& figu
     }
     return;
   }
-  const std::vector<Repeated> r = repeat_many(figure, args.repeats, args.seed);
+  const std::vector<Repeated> r = repeat_many(measure, args.repeats, args.seed);
   for (size_t k = 0; k < lines.size(); ++k)
     out << lines[k].label << ": " << format_ci(r[k], lines[k].decimals, lines[k].scale) << " (" << args.repeats
         << " repeats)\n";
@@ -143,7 +145,7 @@ struct MetricEntry {
   std::function<void(const Inputs& in, const MetricCommandArgs& args, std::ostream& out)> run;
 };
 
-Figure constant(double v) {
+Measure constant(double v) {
   return [v](uint64_t) { return std::vector<double>{v}; };
 }
 
@@ -217,7 +219,7 @@ const std::vector<MetricEntry>& metric_table() {
        [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
          const Input a = in.get("--a", "features [C, G, D] or [N, D] with --labels");
          const int64_t pairs = args.pairs > 0 ? args.pairs : 10;
-         Figure f;
+         Measure f;
          if (in.has("--labels")) {
            a.dims(2, "features [N, D] (with --labels)");
            const Input l = labels_for(in, a);
@@ -301,7 +303,7 @@ const std::vector<MetricEntry>& metric_table() {
          if (b.t.sizes() != a.t.sizes())
            throw UserError(b.where() + ": shape " + shape_of(b.t) + ", expected the shape of --a " + shape_of(a.t));
          const JointErrors e = joint_errors(a.t, b.t);
-         const Figure f = [e](uint64_t) { return std::vector<double>{e.mpjpe, e.mpjve, e.mpjae}; };
+         const Measure f = [e](uint64_t) { return std::vector<double>{e.mpjpe, e.mpjve, e.mpjae}; };
          print(out, {{"mpjpe (m)", 1, 5}, {"mpjve (m/frame)", 1, 5}, {"mpjae (m/frame^2)", 1, 5}}, f, args);
        }},
       {"activation_rate", "--a usage counts [K]: the activation rate (%), active codes, perplexity", false,
@@ -309,7 +311,7 @@ const std::vector<MetricEntry>& metric_table() {
          const Input a = in.get("--a", "code usage counts [K]");
          a.dims(1, "code usage counts [K]");
          const CodeUsage u = code_usage(a.t);
-         const Figure f = [u](uint64_t) {
+         const Measure f = [u](uint64_t) {
            return std::vector<double>{u.activation_rate, static_cast<double>(u.active), u.perplexity};
          };
          print(out, {{"activation_rate (%)", 100, 2}, {"active codes", 1, 0}, {"perplexity", 1, 2}}, f, args);
@@ -371,4 +373,4 @@ int run_metric_command(const MetricCommandArgs& args, std::ostream& out) {
   return 0;
 }
 
-}  // namespace ude2::metrics
+}  // namespace ude2::cli

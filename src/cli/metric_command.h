@@ -14,7 +14,7 @@
 
 #include <CLI/CLI.hpp>
 
-namespace ude2::metrics {
+namespace ude2::cli {
 
 struct MetricCommandArgs {
   std::string name;      // metric name (positional)
@@ -34,4 +34,4 @@ CLI::App* add_metric_subcommand(CLI::App& app, MetricCommandArgs& args);
 // Compute and print; UserError for any bad input (the program prints it on one line and exits 2).
 int run_metric_command(const MetricCommandArgs& args, std::ostream& out);
 
-}  // namespace ude2::metrics
+}  // namespace ude2::cli

@@ -1,4 +1,4 @@
-// Figures of the paper drawn with cairo and written as PNG (atomically: encoded in memory, then
+// Plots of the paper (Fig. 11, Fig. 12) drawn with cairo and written as PNG (atomically: encoded in memory, then
 // fs::write_file_atomic). Fonts are cairo's toy "sans"; colours are fixed so figures compare across runs.
 #pragma once
 
@@ -7,19 +7,18 @@
 #include <string>
 #include <vector>
 
-#include "motion/clip.h"
 
-namespace ude2::metrics {
+namespace ude2::render {
 
-// Pixel size of a figure.
-struct FigureSize {
+// Pixel size of a plot.
+struct PlotSize {
   int width = 800;    // pixels
   int height = 480;   // pixels
 };
 
 // Default sizes (what the three-argument calls produce).
-inline constexpr FigureSize kHistogramSize{800, 480};
-inline constexpr FigureSize kSimilaritySize{1000, 720};
+inline constexpr PlotSize kHistogramSize{800, 480};
+inline constexpr PlotSize kSimilaritySize{1000, 720};
 
 // Paper Fig. 12: code activation. `counts[k]` is how often code k was used (any non-negative numbers:
 // counts or rates). The codes are sorted by usage in descending order and drawn as bars over their rank
@@ -28,7 +27,7 @@ inline constexpr FigureSize kSimilaritySize{1000, 720};
 // (80.5%)"). UserError: empty `counts`, a negative or non-finite entry, an unwritable `path`, or a size
 // below 200 x 150.
 void write_activation_histogram(const std::vector<double>& counts, const std::string& path, const std::string& title,
-                                const FigureSize& size = kHistogramSize);
+                                const PlotSize& size = kHistogramSize);
 
 // Paper Fig. 11: pairwise similarity of N embeddings as a heat map (row i, column j = sim[i][j]), rows
 // labelled "i  label" (long labels shortened with "..."), columns by index, a colour bar (viridis) on the
@@ -38,15 +37,9 @@ void write_activation_histogram(const std::vector<double>& counts, const std::st
 // an unwritable `path`, or a size below 300 x 200.
 void write_similarity_matrix(const torch::Tensor& sim, const std::vector<std::string>& labels,
                              const std::string& path, const std::string& title,
-                             const FigureSize& size = kSimilaritySize);
+                             const PlotSize& size = kSimilaritySize);
 
 // The viridis colour at t in [0, 1] (clamped), as r, g, b in [0, 1]: interpolated between nine samples.
 void viridis(double t, double& r, double& g, double& b);
 
-// A pose strip: `frames` evenly spaced frames side by side, stick figure seen from the side (`view` "side": the
-// first frame's facing points right) or from the front ("front"), left limbs blue, right red, floor ticks every
-// 0.5 m fixed in the world. UserError: frames < 1, another view, an empty clip, an unwritable path.
-void write_pose_strip(const MotionClip& clip, const std::string& png_path, int frames = 8,
-                      const std::string& view = "side");
-
-}  // namespace ude2::metrics
+}  // namespace ude2::render

@@ -1,4 +1,4 @@
-#include "metrics/figures.h"
+#include "render/figures.h"
 
 #include <cairo/cairo.h>
 
@@ -10,9 +10,8 @@
 
 #include "core/error.h"
 #include "core/fs.h"
-#include "motion/fk.h"
 
-namespace ude2::metrics {
+namespace ude2::render {
 
 namespace {
 
@@ -123,19 +122,6 @@ std::string fit_text(cairo_t* cr, const std::string& s, double font_size, double
   return t + "...";
 }
 
-// v rotated by the axis-angle vector r (Rodrigues' formula).
-std::array<double, 3> rotate_by_rotvec(const double* r, const std::array<double, 3>& v) {
-  const double angle = std::sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-  if (angle < 1e-12) return v;
-  const double k[3] = {r[0] / angle, r[1] / angle, r[2] / angle};
-  const double c = std::cos(angle), s = std::sin(angle);
-  const double kv = k[0] * v[0] + k[1] * v[1] + k[2] * v[2];
-  const double cross[3] = {k[1] * v[2] - k[2] * v[1], k[2] * v[0] - k[0] * v[2], k[0] * v[1] - k[1] * v[0]};
-  std::array<double, 3> out;
-  for (int i = 0; i < 3; ++i) out[i] = v[i] * c + cross[i] * s + k[i] * kv * (1 - c);
-  return out;
-}
-
 }  // namespace
 
 void viridis(double t, double& r, double& g, double& b) {
@@ -152,7 +138,7 @@ void viridis(double t, double& r, double& g, double& b) {
 }
 
 void write_activation_histogram(const std::vector<double>& counts, const std::string& path, const std::string& title,
-                                const FigureSize& size) {
+                                const PlotSize& size) {
   if (counts.empty()) throw UserError(file_error(path, "activation histogram: no codes (counts is empty)"));
   for (size_t k = 0; k < counts.size(); ++k)
     if (!std::isfinite(counts[k]) || counts[k] < 0)
@@ -241,7 +227,7 @@ void write_activation_histogram(const std::vector<double>& counts, const std::st
 }
 
 void write_similarity_matrix(const torch::Tensor& sim_in, const std::vector<std::string>& labels,
-                             const std::string& path, const std::string& title, const FigureSize& size) {
+                             const std::string& path, const std::string& title, const PlotSize& size) {
   if (!sim_in.defined() || sim_in.dim() != 2 || sim_in.size(0) != sim_in.size(1) || sim_in.size(0) < 1)
     throw UserError(file_error(path, "similarity matrix: expected a square [N, N] tensor with N >= 1, got " +
                                          (sim_in.defined() ? std::string(c10::str(sim_in.sizes())) : "none")));
@@ -343,87 +329,4 @@ void write_similarity_matrix(const torch::Tensor& sim_in, const std::vector<std:
   canvas.save_png(path);
 }
 
-void write_pose_strip(const MotionClip& clip, const std::string& png_path, int frames, const std::string& view) {
-  if (frames < 1) throw UserError(png_path + ": pose strip of frames = " + std::to_string(frames) + ", expected >= 1");
-  if (view != "side" && view != "front") throw UserError(png_path + ": pose strip view " + quote(view) + ", expected side or front");
-  const int64_t t_count = clip.num_frames();
-  if (t_count == 0) throw UserError(png_path + ": cannot preview an empty clip");
-  const auto joints = joint_positions(clip).to(torch::kFloat32).contiguous();
-  const float* pos = joints.data_ptr<float>();
-  const int64_t nj = clip.skeleton.num_joints();
-  const double unit = clip.skeleton.metres_per_unit;
-  // Facing of the first frame: the root's +z axis, on the floor.
-  const auto r0 = clip.rotations[0][0].to(torch::kDouble).contiguous();
-  const double* rv = r0.data_ptr<double>();
-  const auto f0 = rotate_by_rotvec(rv, {0, 0, 1});
-  const double yaw = std::atan2(f0[0], f0[2]);
-  // Screen coordinates: side view: horizontal = along the facing; front view (camera in front, looking back at
-  // the body): horizontal = towards the body's left.
-  auto project = [&](int64_t t, int64_t j, double& sx, double& sy) {
-    const double x = pos[(t * nj + j) * 3] * unit, y = pos[(t * nj + j) * 3 + 1] * unit, z = pos[(t * nj + j) * 3 + 2] * unit;
-    const double along = x * std::sin(yaw) + z * std::cos(yaw), across = x * std::cos(yaw) - z * std::sin(yaw);
-    sx = view == "side" ? along : across;  // front: the viewer sees the body's left on the right
-    sy = y;
-  };
-  const int pw = 180, ph = 260, margin = 10;
-  const double scale = 110.0;  // pixels per metre
-  Canvas canvas(pw * frames, ph);
-  cairo_t* cr = canvas.cr();
-  for (int i = 0; i < frames; ++i) {
-    const int64_t t = frames == 1 ? 0 : (t_count - 1) * i / (frames - 1);
-    double cx, cy;
-    project(t, 0, cx, cy);
-    const double ox = i * pw + pw / 2.0, oy = ph - 30.0;
-    auto X = [&](double sx) { return ox + (sx - cx) * scale; };
-    auto Y = [&](double sy) { return oy - sy * scale; };
-    // Panel frame, floor and world-fixed ticks every 0.5 m.
-    cairo_set_source_rgb(cr, 0.85, 0.85, 0.85);
-    cairo_set_line_width(cr, 1);
-    cairo_rectangle(cr, i * pw + 0.5, 0.5, pw - 1, ph - 1);
-    cairo_stroke(cr);
-    cairo_set_source_rgb(cr, 0.4, 0.4, 0.4);
-    cairo_move_to(cr, i * pw + margin, Y(0));
-    cairo_line_to(cr, (i + 1) * pw - margin, Y(0));
-    cairo_stroke(cr);
-    for (double tick = std::floor((cx - 1) * 2) / 2; tick <= cx + 1; tick += 0.5) {
-      const double px = X(tick);
-      if (px < i * pw + margin || px > (i + 1) * pw - margin) continue;
-      cairo_move_to(cr, px, Y(0));
-      cairo_line_to(cr, px, Y(0) + 6);
-      cairo_stroke(cr);
-    }
-    // Bones: left side blue, right red, the rest dark grey; fingers thin.
-    for (int64_t j = 1; j < nj; ++j) {
-      const int64_t p = clip.skeleton.parents[j];
-      const std::string& name = clip.skeleton.joints[j];
-      const bool left = name.rfind("left", 0) == 0, right = name.rfind("right", 0) == 0;
-      if (left) cairo_set_source_rgb(cr, 0.1, 0.3, 0.9);
-      else if (right) cairo_set_source_rgb(cr, 0.9, 0.15, 0.1);
-      else cairo_set_source_rgb(cr, 0.15, 0.15, 0.15);
-      bool small = false;
-      for (const char* part : {"index", "middle", "ring", "pinky", "thumb", "eye", "jaw", "_end"})
-        small = small || name.find(part) != std::string::npos;
-      cairo_set_line_width(cr, small ? 1.0 : 3.0);
-      double ax, ay, bx, by;
-      project(t, p, ax, ay);
-      project(t, j, bx, by);
-      cairo_move_to(cr, X(ax), Y(ay));
-      cairo_line_to(cr, X(bx), Y(by));
-      cairo_stroke(cr);
-    }
-    double hx, hy;
-    const int64_t head = clip.skeleton.index_of("head");
-    project(t, head >= 0 ? head : nj - 1, hx, hy);
-    cairo_set_source_rgb(cr, 0.15, 0.15, 0.15);
-    cairo_arc(cr, X(hx), Y(hy), 7, 0, 2 * M_PI);
-    cairo_stroke(cr);
-    char label[64];
-    std::snprintf(label, sizeof label, "t=%.2fs", t / clip.fps);
-    cairo_move_to(cr, i * pw + 6, ph - 8);
-    cairo_set_font_size(cr, 11);
-    cairo_show_text(cr, label);
-  }
-  canvas.save_png(png_path);
-}
-
-}  // namespace ude2::metrics
+}  // namespace ude2::render
