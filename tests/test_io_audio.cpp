@@ -10,6 +10,7 @@
 #include "core/fs.h"
 #include "helpers.h"
 #include "io/audio.h"
+#include "io/pcm_stream.h"
 
 using namespace ude2;
 using ude2::test::error_of;
@@ -180,4 +181,71 @@ TEST_CASE("audio: every real speech and music file decodes to 16 kHz with its du
   std::filesystem::copy_file(root + "/beat/2_scott_0_103_103_28s.wav", dir.file("speech.txt"));
   const auto copy = io::decode_audio(dir.file("speech.txt"));
   CHECK(copy.samples.equal(mp3.samples));
+}
+
+namespace {
+
+// The bytes of a WAV header: RIFF/WAVE, a fmt chunk (format, channels, rate, bits), a data chunk of `data_size`.
+std::string wav_header(uint16_t format, uint16_t channels, uint32_t rate, uint16_t bits, uint32_t data_size) {
+  std::string h;
+  const auto u32 = [&](uint32_t v) { for (int i = 0; i < 4; ++i) h.push_back(static_cast<char>((v >> (8 * i)) & 0xff)); };
+  const auto u16 = [&](uint16_t v) { for (int i = 0; i < 2; ++i) h.push_back(static_cast<char>((v >> (8 * i)) & 0xff)); };
+  h += "RIFF";
+  u32(36 + data_size);
+  h += "WAVEfmt ";
+  u32(16);
+  u16(format);
+  u16(channels);
+  u32(rate);
+  u32(rate * channels * bits / 8);
+  u16(static_cast<uint16_t>(channels * bits / 8));
+  u16(bits);
+  h += "data";
+  u32(data_size);
+  return h;
+}
+
+std::string s16le(const std::vector<int16_t>& v) {
+  std::string out;
+  for (const int16_t x : v) {
+    out.push_back(static_cast<char>(x & 0xff));
+    out.push_back(static_cast<char>((static_cast<uint16_t>(x) >> 8) & 0xff));
+  }
+  return out;
+}
+
+std::vector<float> read_all(const std::string& path) {
+  io::PcmStreamReader reader(path, /*idle_s=*/0.0);
+  std::vector<float> all;
+  for (auto piece = reader.next(); !piece.empty(); piece = reader.next()) all.insert(all.end(), piece.begin(), piece.end());
+  return all;
+}
+
+}  // namespace
+
+TEST_CASE("pcm stream: raw s16le, WAV with a known or an unknown data size, trailing chunks not audio", "[audio][io]") {
+  test::TempDir dir("pcm-stream");
+  const std::vector<int16_t> samples = {0, 16384, -32768, 32767, -1, 8192};
+  const std::vector<float> expected = {0.0f, 0.5f, -1.0f, 32767 / 32768.0f, -1 / 32768.0f, 0.25f};
+  fs::write_file_atomic(dir.file("raw.pcm"), s16le(samples));
+  CHECK(read_all(dir.file("raw.pcm")) == expected);
+  fs::write_file_atomic(dir.file("sized.wav"), wav_header(1, 1, 16000, 16, 12) + s16le(samples) + "LIST" + s16le({4, 0, 7, 7}));
+  CHECK(read_all(dir.file("sized.wav")) == expected);  // the LIST chunk after the data is not read as samples
+  fs::write_file_atomic(dir.file("open.wav"), wav_header(1, 1, 16000, 16, 0xFFFFFFFFu) + s16le(samples));
+  CHECK(read_all(dir.file("open.wav")) == expected);
+  // An odd byte at the end waits for its pair: a half sample is never returned.
+  fs::write_file_atomic(dir.file("odd.pcm"), s16le(samples) + "x");
+  CHECK(read_all(dir.file("odd.pcm")).size() == samples.size());
+}
+
+TEST_CASE("pcm stream: a WAV of another format, a RIFF that is not WAVE, a missing file: errors naming it",
+          "[audio][io]") {
+  test::TempDir dir("pcm-stream-bad");
+  fs::write_file_atomic(dir.file("cd.wav"), wav_header(1, 2, 44100, 16, 8) + s16le({1, 2, 3, 4}));
+  CHECK_THAT(error_of([&] { read_all(dir.file("cd.wav")); }),
+             Contains(dir.file("cd.wav") + ": WAV of 2 channel(s) at 44100 Hz, 16 bits (format 1); a stream must be "
+                                           "16 kHz mono 16-bit PCM"));
+  fs::write_file_atomic(dir.file("avi.wav"), std::string("RIFF\x10\0\0\0AVI LIST", 16));
+  CHECK_THAT(error_of([&] { read_all(dir.file("avi.wav")); }), Contains(dir.file("avi.wav") + ": a RIFF stream that is not WAVE"));
+  CHECK_THAT(error_of([&] { io::PcmStreamReader r(dir.file("none.wav")); }), Contains(dir.file("none.wav") + ": "));
 }

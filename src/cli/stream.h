@@ -1,11 +1,11 @@
 // ude2-generate --stream: audio in as it is recorded, motion frames out as they are made.
 //
-// Input: 16 kHz mono 16-bit PCM, raw (s16le) or with a WAV header, from stdin ("-"), a pipe, or a file that grows
-// (read to its end, then followed until it has not grown for `idle_s`). Output ("-": stdout): BVH text, the
-// HIERARCHY and `Frame Time:` first and a frame line per motion frame as each window is made (a stream has no
-// `Frames:` count); a FILE.bvh, the same with a `Frames:` line padded to ten digits and filled in at the end, so
-// the file is a complete BVH once the stream ends; or FILE.npz / FILE.smplx.npz: one numbered npz per window in
-// the one motion layout or SMPL-X (FILE_00000.npz, ... / FILE_00000.smplx.npz, ...).
+// Input (io::PcmStreamReader): 16 kHz mono 16-bit PCM, raw (s16le) or with a WAV header, from stdin ("-"), a
+// pipe, or a file that grows (followed until it has not grown for `idle_s`). Output (io::BvhStreamWriter for
+// BVH): "-", BVH text on stdout, the HIERARCHY and `Frame Time:` first and a frame line per motion frame as each
+// window is made (a stream has no `Frames:` count); a FILE.bvh, written once the stream ends with the bytes
+// write_bvh gives for the whole clip (the frames wait in a side file); or FILE.npz / FILE.smplx.npz: one
+// numbered npz per window in the one motion layout or SMPL-X (FILE_00000.npz, ... / FILE_00000.smplx.npz, ...).
 // Latency of a frame: from the arrival of the audio sample at the frame's time to the frame's write.
 #pragma once
 
