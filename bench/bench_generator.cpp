@@ -16,6 +16,7 @@
 // Usage: ude2-bench-generator [repetitions=5] [long seconds=10,30] [threads=1,2] [tables=both|pass|long|kernels|stream]
 //                             [streams=own,joint] [paths=modules,fp32,fp16,int8].
 // Prints Markdown tables of medians.
+#include <fmt/format.h>
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -27,6 +28,7 @@
 #include <string>
 #include <vector>
 
+#include "core/cpu.h"
 #include "core/parallel.h"
 #include "core/runtime.h"
 #include "generator/fast_decode.h"
@@ -108,10 +110,15 @@ double kv_bytes(const ude2::generator::GeneratorOptions& o, int64_t parts, int64
 void kernel_table(int reps, const std::vector<int>& thread_counts) {
   using namespace ude2::generator;
   std::printf("\nPacked linear kernels: 96 layers 1024 x 512 per pass (from memory) or one layer 96 times (from the "
-              "cache); GB/s of weights read, median of %d passes\n\n", reps);
-  std::printf("| weights | rows | threads | from memory (GB/s) | from cache (GB/s) |\n|---|---|---|---|---|\n");
+              "cache); GB/s of weights read, median of %d passes, on each instruction set the kernels can run here "
+              "(core/cpu.h; the portable path is what UDE2_FORCE_CPU_ISA=portable runs); AVX2 x: the AVX2 row's "
+              "figures over the portable row's, measured in this run\n\n", reps);
+  std::printf("| weights | rows | threads | ISA | from memory (GB/s) | from cache (GB/s) | AVX2 x (memory / cache) |\n"
+              "|---|---|---|---|---|---|---|\n");
   torch::manual_seed(5);
   const int64_t layers = 96, out = 1024, in = 512;
+  std::vector<ude2::cpu::Isa> isas{ude2::cpu::Isa::portable};
+  if (ude2::cpu::has_avx2()) isas.push_back(ude2::cpu::Isa::avx2);
   for (const auto* name : {"fp32", "fp16", "int8"}) {
     const auto format = weight_format(name);
     std::vector<PackedLinear> set;
@@ -121,20 +128,29 @@ void kernel_table(int reps, const std::vector<int>& thread_counts) {
       std::vector<float> x(static_cast<size_t>(rows * in), 0.5f), y(static_cast<size_t>(rows * out));
       for (const int threads : thread_counts) {
         ude2::runtime::set_threads(threads);
-        auto pass = [&](bool cached) {
-          const auto t0 = std::chrono::steady_clock::now();
-          for (int64_t l = 0; l < layers; ++l) set[cached ? 0 : l].apply(x.data(), rows, y.data());
-          return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        };
-        std::vector<double> mem, cache;
-        pass(false);
-        pass(true);
-        for (int r = 0; r < reps; ++r) {
-          mem.push_back(bytes / pass(false) / 1e9);
-          cache.push_back(bytes / pass(true) / 1e9);
+        double portable_mem = 0, portable_cache = 0;
+        for (const auto isa : isas) {
+          const ude2::cpu::ScopedIsa scoped(isa);
+          auto pass = [&](bool cached) {
+            const auto t0 = std::chrono::steady_clock::now();
+            for (int64_t l = 0; l < layers; ++l) set[cached ? 0 : l].apply(x.data(), rows, y.data());
+            return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+          };
+          std::vector<double> mem, cache;
+          pass(false);
+          pass(true);
+          for (int r = 0; r < reps; ++r) {
+            mem.push_back(bytes / pass(false) / 1e9);
+            cache.push_back(bytes / pass(true) / 1e9);
+          }
+          const double m = median(mem), c = median(cache);
+          if (isa == ude2::cpu::Isa::portable) portable_mem = m, portable_cache = c;
+          const std::string ratio = isa == ude2::cpu::Isa::avx2 ? fmt::format("{:.1f} / {:.1f}", m / portable_mem,
+                                                                              c / portable_cache)
+                                                                : "-";
+          std::printf("| %s | %lld | %d | %s | %.1f | %.1f | %s |\n", name, static_cast<long long>(rows), threads,
+                      ude2::cpu::isa_name(isa), m, c, ratio.c_str());
         }
-        std::printf("| %s | %lld | %d | %.1f | %.1f |\n", name, static_cast<long long>(rows), threads, median(mem),
-                    median(cache));
       }
     }
   }

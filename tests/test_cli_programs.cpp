@@ -6,6 +6,7 @@
 
 #include "core/checkpoint.h"
 #include "core/config.h"
+#include "core/cpu.h"
 #include "core/fs.h"
 #include "helpers.h"
 
@@ -36,6 +37,18 @@ TEST_CASE("every program answers --help with its options", "[cli]") {
   }
   const auto r = train("--help");
   CHECK_THAT(r.output, Contains("--set") && Contains("--print-config") && Contains("--log-level"));
+}
+
+TEST_CASE("ude2-data env says which ISA the vector kernels run; UDE2_FORCE_CPU_ISA chooses it or is refused",
+          "[cli]") {
+  const auto portable = test::run_command("UDE2_FORCE_CPU_ISA=portable " + test::program("ude2-data") + " env");
+  INFO(portable.output);
+  CHECK(portable.status == 0);
+  CHECK_THAT(portable.output, Contains("vector kernels: portable"));
+  const auto best = test::run_command(test::program("ude2-data") + " env");
+  CHECK_THAT(best.output, Contains(cpu::has_avx2() ? "vector kernels: avx2" : "vector kernels: portable"));
+  check_user_error(test::run_command("UDE2_FORCE_CPU_ISA=sse4 " + test::program("ude2-data") + " env"),
+                   "UDE2_FORCE_CPU_ISA=sse4: expected portable or avx2");
 }
 
 TEST_CASE("config mistakes exit 2 with one line naming file and key", "[cli][errors]") {

@@ -12,6 +12,7 @@
 #include <torch/torch.h>
 
 #include "core/config.h"
+#include "core/cpu.h"
 #include "core/parallel.h"
 #include "core/runtime.h"
 #include "generator/fast_decode.h"
@@ -57,6 +58,14 @@ ConditionInput condition(int64_t b, uint64_t seed) {
   return c;
 }
 
+// The instruction sets the kernels can run here: portable always, AVX2 where the CPU has it (every x86-64 CI
+// machine of this project does).
+std::vector<cpu::Isa> isas() {
+  if (!cpu::has_avx2()) WARN("no AVX2 on this CPU: only the portable kernels are tested");
+  return cpu::has_avx2() ? std::vector<cpu::Isa>{cpu::Isa::portable, cpu::Isa::avx2}
+                         : std::vector<cpu::Isa>{cpu::Isa::portable};
+}
+
 const std::vector<std::string> kKeys = {"torso/speech", "left_hand/speech", "right_hand/speech"};
 
 // Logits of the modules and of packed decoding for the same 6 steps after SOS; returns the largest absolute
@@ -95,12 +104,15 @@ double relative_logit_error(Generator& g, const ConditionInput& c, WeightFormat 
 
 }  // namespace
 
-TEST_CASE("packed linears equal LibTorch's linear: fp32 exactly up to rounding, fp16 and int8 to their precision",
-          "[fast_decode]") {
-  torch::manual_seed(11);
-  for (const int64_t in : {64, 13, 1024}) {    // 13: the portable path; 1024: int16 lanes over many products
-    for (const int64_t rows : {1, 2, 3, 5}) {  // tiles of 3 rows and the remainders
-      INFO("in " << in << ", rows " << rows);
+TEST_CASE("packed linears equal LibTorch's linear on both ISA paths: fp32 up to rounding, fp16 and int8 to their "
+          "precision", "[fast_decode]") {
+  for (const auto isa : isas())
+  for (const int64_t in : {64, 24, 13, 1024}) {  // AVX2 runs 64 and 1024 (int16 lanes over many products) in every
+                                                 // format, 24 in fp32/fp16 only (int8 wants in % 16 == 0), 13 none
+    for (const int64_t rows : {1, 2, 3, 5}) {    // tiles of 3 rows and the remainders
+      const cpu::ScopedIsa scoped(isa);
+      torch::manual_seed(11 + in + rows);
+      INFO(cpu::isa_name(isa) << ": in " << in << ", rows " << rows);
       const int64_t out = 37;                  // 9 tiles of 4 and a tail of 1
       const auto w = torch::randn({out, in}) * 0.2, b = torch::randn({out}), x = torch::randn({rows, in});
       const auto want = torch::nn::functional::linear(x, w, b);
@@ -142,11 +154,14 @@ TEST_CASE("packed linears equal LibTorch's linear: fp32 exactly up to rounding, 
   CHECK(PackedLinear(w, torch::zeros({8}), WeightFormat::int8).weight_bytes() == 8 * 16 + 8 * 4 + 8 * 4);
 }
 
-TEST_CASE("a packed step's logits: fp32 equal to the modules', fp16 and int8 within their tolerance", "[fast_decode]") {
+TEST_CASE("a packed step's logits on both ISA paths: fp32 equal to the modules', fp16 and int8 within their tolerance",
+          "[fast_decode]") {
+  for (const auto isa : isas())
   for (const std::string streams : {"own", "joint"})
     for (const bool norm_first : {true, false})
       for (const bool aligned : {false, true}) {
-        INFO(streams << (norm_first ? " pre-norm" : " post-norm") << (aligned ? " aligned" : ""));
+        INFO(cpu::isa_name(isa) << ": " << streams << (norm_first ? " pre-norm" : " post-norm") << (aligned ? " aligned" : ""));
+        const cpu::ScopedIsa scoped(isa);
         torch::manual_seed(5);
         Generator g(small(streams, norm_first, aligned));
         const auto c = condition(2, 8);
@@ -157,10 +172,13 @@ TEST_CASE("a packed step's logits: fp32 equal to the modules', fp16 and int8 wit
       }
 }
 
-TEST_CASE("packed fp32 decoding gives the modules' tokens; a changed weight is repacked", "[fast_decode]") {
+TEST_CASE("packed fp32 decoding gives the modules' tokens on both ISA paths; a changed weight is repacked",
+          "[fast_decode]") {
+  for (const auto isa : isas())
   for (const std::string streams : {"own", "joint"})
     for (const bool norm_first : {true, false}) {
-      INFO(streams << (norm_first ? " pre-norm" : " post-norm"));
+      INFO(cpu::isa_name(isa) << ": " << streams << (norm_first ? " pre-norm" : " post-norm"));
+      const cpu::ScopedIsa scoped(isa);
       torch::manual_seed(6);
       Generator g(small(streams, norm_first, true));
       const auto c = condition(2, 9);

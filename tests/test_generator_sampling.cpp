@@ -9,6 +9,7 @@
 #include <torch/torch.h>
 
 #include "core/config.h"
+#include "core/cpu.h"
 #include "generator/sampling.h"
 #include "helpers.h"
 
@@ -176,9 +177,15 @@ TEST_CASE("sampling options are checked with messages that name the key", "[samp
   CHECK_THAT(test::error_of([&] { config::parse<SamplingOptions>(bad_kind); }), Contains("kind"));
 }
 
-TEST_CASE("semantic weights of float codes (the vector path) equal the formula in double tensor ops", "[sampling]") {
-  torch::manual_seed(4);
-  for (const int64_t dim : {64, 12, 7}) {  // 8-wide, 4-wide and portable loops
+TEST_CASE("semantic weights of float codes on both ISA paths equal the formula in double tensor ops", "[sampling]") {
+  std::vector<cpu::Isa> isas{cpu::Isa::portable};
+  if (cpu::has_avx2()) isas.push_back(cpu::Isa::avx2);
+  else WARN("no AVX2 on this CPU: only the portable distances are tested");
+  for (const auto isa : isas)
+  for (const int64_t dim : {64, 12, 7}) {  // AVX2: 8-wide, 4-wide, and 7 on the portable loop
+    const cpu::ScopedIsa scoped(isa);
+    INFO(cpu::isa_name(isa) << ", dim " << dim);
+    torch::manual_seed(4);
     const auto codes = torch::randn({50, dim});
     const auto anchor = torch::tensor({3, 49, 0}, torch::kLong);
     const auto c = codes.to(torch::kDouble);
@@ -188,4 +195,41 @@ TEST_CASE("semantic weights of float codes (the vector path) equal the formula i
     CHECK(got.scalar_type() == torch::kDouble);
     CHECK(torch::allclose(got, want, 1e-12, 1e-14));
   }
+}
+
+TEST_CASE("the sampler chain: each kind's stages in order, a chain of one's own, and what a chain must do",
+          "[sampling]") {
+  SamplingOptions o;
+  o.kind = "semantic_aware";
+  o.top_k = 20;
+  o.sas_temperature = 2;
+  CHECK(Sampler(o).describe() == "temperature 1 -> top-k 20 -> softmax -> semantic-aware l2 t 2");
+  o.kind = "sample";
+  o.top_k = 0;
+  o.top_p = 0.9;
+  o.temperature = 0.7;
+  CHECK(Sampler(o).describe() == "temperature 0.7 -> top-p 0.9 -> softmax");  // a filter that keeps all is left out
+  o.kind = "greedy";
+  CHECK(Sampler(o).describe() == "greedy");
+  o.kind = "beam";
+  CHECK_THAT(test::error_of([&] { Sampler s(o); }), Contains("sampling.kind: 'beam' is not one of"));
+  // Stages of a chain of one's own, in any order the state allows: top-k 1 of the tempered logits is the argmax.
+  struct TopOne : SamplerStage {
+    void apply(SamplerState& s) const override { s.keep = s.keep.logical_and(top_k_keep(s.logits, 1)); }
+    std::string name() const override { return "top-1"; }
+  };
+  struct Uniform : SamplerStage {
+    void apply(SamplerState& s) const override { s.probs = s.keep.to(torch::kDouble) / s.keep.sum(1, true); }
+    std::string name() const override { return "uniform over kept"; }
+  };
+  const Vocabulary v{3};
+  const Sampler own({std::make_shared<TopOne>(), std::make_shared<Uniform>()});
+  CHECK(own.describe() == "top-1 -> uniform over kept");
+  require_row(own.distribution(logits_of({0.2, 0.5, 0.3}, -9, -9, -9), allowed(false), codes3(), v), {0, 1, 0, 0, 0, 0});
+  // A chain that makes no distribution, semantic-aware before softmax, no stages: errors saying so.
+  const Sampler keeps_only({std::make_shared<TopOne>()});
+  CHECK_THAT(test::error_of([&] { keeps_only.distribution(logits_of({0.2, 0.5, 0.3}, -9, -9, -9), allowed(false), codes3(), v); }),
+             Contains("the chain top-1 makes no distribution"));
+  CHECK_THAT(test::error_of([] { Sampler empty(std::vector<std::shared_ptr<const SamplerStage>>{}); }),
+             Contains("a sampler chain needs at least one stage"));
 }

@@ -26,7 +26,8 @@ namespace {
 
 using Epilogue = PackedLinear::Epilogue;
 
-bool has_avx2() { return cpu::has_avx2(); }
+// The one question every kernel asks (core/cpu.h): whether to run its AVX2 path.
+bool use_avx2() { return cpu::isa() == cpu::Isa::avx2; }
 
 inline float gelu(float x) { return 0.5f * x * (1.0f + std::erf(x * 0.70710678118654752f)); }
 
@@ -284,7 +285,7 @@ UDE2_AVX2 void attend_avx2(const float* const* q, int64_t group, const KV* k, co
 template <class W>
 float dot(const float* a, const W* b, int64_t n) {
 #ifdef UDE2_X86
-  if (has_avx2()) return dot_avx2(a, b, n);
+  if (use_avx2()) return dot_avx2(a, b, n);
 #endif
   float s = 0;
   for (int64_t i = 0; i < n; ++i) s += a[i] * to_float(b[i]);
@@ -294,7 +295,7 @@ float dot(const float* a, const W* b, int64_t n) {
 template <class W>
 void axpy(float a, const W* b, float* y, int64_t n) {
 #ifdef UDE2_X86
-  if (has_avx2()) return axpy_avx2(a, b, y, n);
+  if (use_avx2()) return axpy_avx2(a, b, y, n);
 #endif
   for (int64_t i = 0; i < n; ++i) y[i] += a * to_float(b[i]);
 }
@@ -304,7 +305,7 @@ void attend(const float* const* q, int64_t group, const KV* k, const KV* v, cons
             int64_t dh, float scale, float* const* out, std::vector<float>& p) {
   p.resize(static_cast<size_t>(group * ((len + 7) / 8 * 8)));
 #ifdef UDE2_X86
-  if (has_avx2() && dh % 8 == 0 && group <= 4) return attend_avx2(q, group, k, v, allowed, len, dh, scale, out, p.data());
+  if (use_avx2() && dh % 8 == 0 && group <= 4) return attend_avx2(q, group, k, v, allowed, len, dh, scale, out, p.data());
 #endif
   for (int64_t g = 0; g < group; ++g) {
     float top = -std::numeric_limits<float>::infinity();
@@ -324,7 +325,7 @@ void attend(const float* const* q, int64_t group, const KV* k, const KV* v, cons
 
 void to_half(const float* x, uint16_t* y, int64_t n) {
 #ifdef UDE2_X86
-  if (has_avx2()) return to_half_avx2(x, y, n);
+  if (use_avx2()) return to_half_avx2(x, y, n);
 #endif
   for (int64_t i = 0; i < n; ++i) y[i] = c10::detail::fp16_ieee_from_fp32_value(x[i]);
 }
@@ -338,7 +339,7 @@ void linear(const W* w, int64_t in, int64_t out, const float* x, int64_t rows, c
   parallel::chunks(out, grain, [&](int64_t o0, int64_t o1) {
     // Chunks start on a multiple of 4 outputs where they can, so the 4-wide tiles stay whole.
 #ifdef UDE2_X86
-    if (has_avx2() && in % 8 == 0) return block_avx2(w, in, x, rows, o0, o1, scale, bias, y, out, e);
+    if (use_avx2() && in % 8 == 0) return block_avx2(w, in, x, rows, o0, o1, scale, bias, y, out, e);
 #endif
     block_scalar(w, in, x, rows, o0, o1, scale, bias, y, out, e);
   });
@@ -445,7 +446,7 @@ void PackedLinear::apply(const float* x, int64_t rows, float* y, Epilogue e) con
   if (format_ == WeightFormat::fp32) return linear(w32_, in_, out_, x, rows, nullptr, bias_.data(), y, e);
   if (format_ == WeightFormat::fp16) return linear(w16_.data(), in_, out_, x, rows, nullptr, bias_.data(), y, e);
 #ifdef UDE2_X86
-  if (has_avx2() && in_ % 16 == 0 && in_ <= 8192) {
+  if (use_avx2() && in_ % 16 == 0 && in_ <= 8192) {
     // The activations to int16, one scale per row (14 bits: max |x| -> 16383; relative error <= 3e-5 of it).
     thread_local std::vector<int16_t> xq;
     thread_local std::vector<float> xs;

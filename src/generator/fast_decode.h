@@ -57,9 +57,8 @@ class PackedLinear {
   enum class Epilogue { store, add, gelu };  // y = Wx + b | y += Wx + b | y = gelu(Wx + b) (exact, erf)
   PackedLinear() = default;
   PackedLinear(const torch::Tensor& weight, const torch::Tensor& bias, WeightFormat format);
-  // x: rows x in() floats (row stride in()), y: rows x out() floats (row stride out()).
+  // x: rows x `in` floats (W's columns; row stride in), y: rows x out() floats (row stride out()).
   void apply(const float* x, int64_t rows, float* y, Epilogue e = Epilogue::store) const;
-  int64_t in() const { return in_; }
   int64_t out() const { return out_; }
   size_t weight_bytes() const;  // bytes of W and b read by one apply
 

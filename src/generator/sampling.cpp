@@ -74,7 +74,7 @@ template <class T>
 double squared_distance(const T* z, const T* c, int64_t n) {
 #if defined(__x86_64__)
   if constexpr (std::is_same_v<T, float>)
-    if (n % 4 == 0 && cpu::has_avx2()) return squared_distance_avx2(z, c, n);
+    if (n % 4 == 0 && cpu::isa() == cpu::Isa::avx2) return squared_distance_avx2(z, c, n);
 #endif
   double s = 0;
   for (int64_t i = 0; i < n; ++i) {
