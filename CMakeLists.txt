@@ -144,12 +144,17 @@ if(UDE2_BUILD_TESTS)
     add_test(NAME slow COMMAND ude2-tests "[slow]" --warn NoTests)
     set_tests_properties(slow PROPERTIES LABELS "slow" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   endif()
-  # The house's layering (scripts/layers.py): no folder of src/ includes a folder above it.
+  # The house's layering (scripts/layers.py): each folder of src/ includes only the folders its row of the
+  # allowed-edges table names, and docs/architecture.md's diagram is drawn from that table. The generation
+  # engine's functions stay under 60 lines (scripts/function_lengths.py).
   # Python is required with the tests: the layer check, the encoder export and the fixtures run under it, and an
   # entry that vanished when it is missing would pass by not existing.
   find_package(Python3 COMPONENTS Interpreter REQUIRED)
   add_test(NAME layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_SOURCE_DIR}/scripts/layers.py --check)
   set_tests_properties(layers PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+  add_test(NAME function_lengths COMMAND ${Python3_EXECUTABLE} ${CMAKE_SOURCE_DIR}/scripts/function_lengths.py
+           --max 60 src/generator)
+  set_tests_properties(function_lengths PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
 endif()
 
 if(UDE2_BUILD_BENCH)

@@ -6,8 +6,9 @@
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
-#include <tuple>
 #include <iostream>
+#include <map>
+#include <tuple>
 
 #include <fmt/format.h>
 #include <torch/torch.h>
@@ -44,8 +45,11 @@ std::string join(const std::vector<std::string>& v) {
 struct GenerateArgs {
   std::string checkpoint, which = "best", text, music, speech, out, render, sampling, log_level = "warn";
   std::string render_size = "640x480";
-  int64_t num = 1, seed = 1, speaker = -1, top_k = -1, threads = 0;
-  double seconds = 0.0, temperature = 0.0, sas_temperature = 0.0, top_p = 0.0;
+  int64_t num = 1, seed = 1, speaker = -1, threads = 0;
+  double seconds = 0.0;
+  // Sampling flags: read only when given (sample_override), over the checkpoint's sample section.
+  int64_t top_k = 0;
+  double temperature = 1.0, sas_temperature = 2.0, top_p = 0.9;
   bool no_cache = false, stream = false;
   std::string weights, sas_kernel;
   int64_t stream_tokens = 2;
@@ -171,30 +175,36 @@ int64_t checked_speaker(const ude2::generator::LoadedGenerator& loaded, const Ge
   return speaker;
 }
 
-// Sampling: the checkpoint's sample section, then the command line.
-ude2::generator::SynthesisOptions synthesis_options(const ude2::generator::LoadedGenerator& loaded,
-                                                    const GenerateArgs& a) {
-  auto o = ude2::generator::synthesis_options_from(loaded.config.value("sample", ude2::Json::object()),
-                                                   loaded.checkpoint + "/config.json: sample");
-  if (a.sampling == "greedy") o.sampling.kind = "greedy";
-  if (a.sampling == "sas") o.sampling.kind = "semantic_aware";
-  if (a.sampling == "topk" || a.sampling == "topp") o.sampling.kind = "sample";
-  if (a.sampling == "topp") {
-    o.sampling.top_k = 0;
-    o.sampling.top_p = a.top_p > 0 ? a.top_p : 0.9;
+// The sampling flags given on the command line, as an override of the checkpoint's "sample" section: the keys
+// its readers know (SynthesisOptions), so the one reader the configs use checks them.
+ude2::Json sample_override(const CLI::App& app, const GenerateArgs& a) {
+  ude2::Json s = ude2::Json::object();
+  if (app.count("--sampling")) {
+    const std::map<std::string, std::string> kinds = {
+        {"greedy", "greedy"}, {"sas", "semantic_aware"}, {"topk", "sample"}, {"topp", "sample"}};
+    s["kind"] = kinds.at(a.sampling);
+    if (a.sampling == "topp") s["top_k"] = 0, s["top_p"] = 0.9;  // --top-p, when given, replaces 0.9 below
   }
-  if (a.top_k >= 0) o.sampling.top_k = a.top_k;
-  if (a.top_p > 0) o.sampling.top_p = a.top_p;
-  if (a.temperature > 0) o.sampling.temperature = a.temperature;
-  if (a.sas_temperature > 0) o.sampling.sas_temperature = a.sas_temperature;
-  if (!a.sas_kernel.empty()) o.sampling.sas_kernel = a.sas_kernel;
-  if (a.no_cache) o.use_cache = false;
-  if (!a.weights.empty()) o.weights = a.weights;
-  o.num_samples = a.num;
-  o.seed = a.seed;
-  o.seconds = a.seconds;
-  ude2::generator::check(o.sampling);
-  return o;
+  if (app.count("--top-k")) s["top_k"] = a.top_k;
+  if (app.count("--top-p")) s["top_p"] = a.top_p;
+  if (app.count("--temperature")) s["temperature"] = a.temperature;
+  if (app.count("--sas-temperature")) s["sas_temperature"] = a.sas_temperature;
+  if (app.count("--sas-kernel")) s["sas_kernel"] = a.sas_kernel;
+  if (app.count("--weights")) s["weights"] = a.weights;
+  if (a.no_cache) s["use_cache"] = false;
+  s["num_samples"] = a.num;
+  s["seed"] = a.seed;
+  s["seconds"] = a.seconds;
+  return s;
+}
+
+// Sampling: the checkpoint's sample section, then the command line's override of it.
+ude2::generator::SynthesisOptions synthesis_options(const ude2::generator::LoadedGenerator& loaded,
+                                                    const CLI::App& app, const GenerateArgs& a) {
+  const auto base = ude2::generator::synthesis_options_from(loaded.config.value("sample", ude2::Json::object()),
+                                                            loaded.checkpoint + "/config.json: sample");
+  return ude2::generator::synthesis_options_from(sample_override(app, a), "the command line's sample", base,
+                                                 /*strict=*/true);
 }
 
 ude2::Condition make_condition(const GenerateArgs& a, int64_t speaker) {
@@ -258,7 +268,7 @@ int main(int argc, char** argv) {
     const std::string domain = args.domain();
     auto loaded = generator::load_generator(args.checkpoint, args.which);
     const int64_t speaker = checked_speaker(loaded, args);
-    auto o = synthesis_options(loaded, args);
+    auto o = synthesis_options(loaded, app, args);
     generator::SynthesisModel model = generator::synthesis_model(loaded);
     generator::check_output(model, domain, args.out);  // SMPL-X output needs an SMPL-X skeleton
     if (args.stream) {
@@ -299,7 +309,8 @@ int main(int argc, char** argv) {
     for (const auto& p : result.decode_paths) decode += (decode.empty() ? "" : " + ") + p;
     std::cout << fmt::format("generated {} sample(s) of {} from {} (step {}) in {:.2f} s ({}{}, decode {}, {:.1f}x real "
                              "time)\n",
-                             result.clips.size(), domain, loaded.checkpoint, loaded.step, took, o.sampling.kind,
+                             result.clips.size(), domain, loaded.checkpoint, loaded.step, took,
+                             generator::Sampler(o.sampling).describe(),
                              result.windows.empty() ? "" : fmt::format(", {} windows", result.windows.size()), decode,
                              took > 0 ? motion_seconds / took : 0.0);
     return 0;

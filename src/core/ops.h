@@ -5,7 +5,7 @@
 // transposed to [B, T, C] before the loss. The errors are not small: values from uninitialised memory, up to
 // 1e34, which is what made the built-in audio encoders' convolutions diverge ("non-finite gradient norm") and
 // the speaker-ID evaluator collapse at random. ops::gelu computes the same function and passes gelu_backward
-// contiguous tensors. tests/test_ops.cpp checks it against the contiguous reference on the case that breaks.
+// contiguous tensors. tests/test_core_ops.cpp checks it against the contiguous reference on the case that breaks.
 #pragma once
 
 #include <torch/types.h>

@@ -158,7 +158,6 @@ class MotionVaeImpl : public torch::nn::Module {
   // Training forward on normalised features: z = mu + eps * sigma in training mode, mu in eval mode.
   Output forward(const torch::Tensor& x, const torch::Tensor& mask);
 
-  int64_t feature_dim() const { return feature_dim_; }
   const MotionAeOptions& options() const { return options_; }
 
   MotionEncoder encoder{nullptr};

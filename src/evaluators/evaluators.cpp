@@ -298,7 +298,6 @@ int64_t Evaluator::dim() const { return impl_->net ? impl_->net->motion_adapter-
 int64_t Evaluator::max_frames() const { return impl_->ae.max_frames; }
 double Evaluator::fps() const { return impl_->fps; }
 bool Evaluator::hands() const { return impl_->ae.hands; }
-int64_t Evaluator::feature_dim() const { return impl_->feature_dim; }
 std::string Evaluator::checkpoint() const { return impl_->dir; }
 std::string Evaluator::source() const {
   return impl_->fallback.empty() ? impl_->dir : impl_->dir + " (FALLBACK to latest: " + impl_->fallback + ")";

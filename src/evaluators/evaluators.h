@@ -69,7 +69,6 @@ class Evaluator {
   int64_t max_frames() const;                    // longest window the motion encoder reads
   double fps() const;                            // frame rate of the training motion (audio windows use it)
   bool hands() const;                            // the motion features include the hand joints
-  int64_t feature_dim() const;                   // F, the raw motion feature width
   std::string checkpoint() const;                // the checkpoint directory it was loaded from
   std::string source() const;                    // checkpoint(), and the fallback taken to it, if any
 

@@ -39,6 +39,23 @@ ConditionEncoderImpl::ConditionEncoderImpl(const TransformerOptions& t, const Co
   if (t.norm_first) final_norm_ = register_module("final_norm", nn::LayerNorm(nn::LayerNormOptions({d})));
 }
 
+namespace {
+
+// Speaker ids [B] within the generator's num_speakers.
+void check_speaker(const torch::Tensor& speaker, int64_t b, int64_t num_speakers) {
+  if (num_speakers == 0)
+    throw UserError("condition.speaker: given, but generator.encoder.num_speakers is 0 (no speaker embedding)");
+  if (speaker.dim() != 1 || speaker.size(0) != b)
+    throw UserError("condition.speaker: expected [" + std::to_string(b) + "] speaker ids, got " + shape_of(speaker));
+  const int64_t lo = speaker.min().item<int64_t>(), hi = speaker.max().item<int64_t>();
+  if (lo < 0 || hi >= num_speakers)
+    throw UserError("condition.speaker: id " + std::to_string(lo < 0 ? lo : hi) + " is outside 0 .. " +
+                    std::to_string(num_speakers - 1) + " (generator.encoder.num_speakers " +
+                    std::to_string(num_speakers) + ")");
+}
+
+}  // namespace
+
 EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
   const int64_t d = transformer_.d_model;
   if (!in.states.defined() || in.states.dim() != 3 || in.states.size(2) != d)
@@ -55,18 +72,7 @@ EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
     throw UserError("condition.domain: " + quote(in.domain) + " is not a domain of this generator (" +
                     joined(options_.domains) + ")");
   const bool has_speaker = in.speaker.defined();
-  if (has_speaker) {
-    if (options_.num_speakers == 0)
-      throw UserError("condition.speaker: given, but generator.encoder.num_speakers is 0 (no speaker embedding)");
-    if (in.speaker.dim() != 1 || in.speaker.size(0) != b)
-      throw UserError("condition.speaker: expected [" + std::to_string(b) + "] speaker ids, got " +
-                      shape_of(in.speaker));
-    const int64_t lo = in.speaker.min().item<int64_t>(), hi = in.speaker.max().item<int64_t>();
-    if (lo < 0 || hi >= options_.num_speakers)
-      throw UserError("condition.speaker: id " + std::to_string(lo < 0 ? lo : hi) + " is outside 0 .. " +
-                      std::to_string(options_.num_speakers - 1) + " (generator.encoder.num_speakers " +
-                      std::to_string(options_.num_speakers) + ")");
-  }
+  if (has_speaker) check_speaker(in.speaker, b, options_.num_speakers);
   const int64_t aux = has_speaker ? 1 : 0;
   const int64_t used = 1 + tc + aux;
   if (used > options_.max_length)

@@ -101,6 +101,45 @@ torch::Tensor HierarchicalDecoderImpl::position_terms(const EncoderOutput& memor
   return shared;
 }
 
+namespace {
+
+// Each head's input embeddings [B, T, d] of its ids: every key given, [B, T] of one T > 0, ids in its vocabulary.
+std::vector<torch::Tensor> embed_inputs(const std::vector<HeadDecoder>& heads, const std::vector<std::string>& keys,
+                                        const std::map<std::string, torch::Tensor>& ids, int64_t b) {
+  std::vector<torch::Tensor> streams;
+  int64_t t = -1;
+  for (size_t i = 0; i < keys.size(); ++i) {
+    const auto it = ids.find(keys[i]);
+    if (it == ids.end()) throw UserError("generator.decode: no token ids for head " + quote(keys[i]));
+    const auto& v = it->second;
+    if (v.dim() != 2 || v.size(0) != b || (t >= 0 && v.size(1) != t))
+      throw UserError("generator.decode: ids of " + quote(keys[i]) + " must be [" + std::to_string(b) +
+                      ", T] with the T of the other parts");
+    t = v.size(1);
+    const int64_t size = heads[i]->embedding->vocabulary().size();
+    if (v.numel() > 0 && (v.min().item<int64_t>() < 0 || v.max().item<int64_t>() >= size))
+      throw UserError("generator.decode: ids of " + quote(keys[i]) + " must lie in 0 .. " + std::to_string(size - 1));
+    HeadDecoder head = heads[i];  // a holder copy: its module is not const
+    streams.push_back(head->embedding->forward(v.to(torch::kLong)));
+  }
+  if (t == 0) throw UserError("generator.decode: no token positions given");
+  return streams;
+}
+
+// The base decoder's input: own streams, the parts stacked along the batch (rows p * B .. p * B + B - 1 are part
+// p), each plus the position terms; joint, their sum plus the position terms.
+torch::Tensor stack_streams(std::vector<torch::Tensor> streams, const torch::Tensor& shared, bool own) {
+  if (own && streams.size() > 1) {
+    for (auto& e : streams) e = e + shared;
+    return torch::cat(streams, 0);
+  }
+  torch::Tensor x = streams.front();
+  for (size_t i = 1; i < streams.size(); ++i) x = x + streams[i];
+  return x + shared;
+}
+
+}  // namespace
+
 std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const EncoderOutput& memory,
                                                                      const std::vector<std::string>& keys,
                                                                      const std::map<std::string, torch::Tensor>& ids,
@@ -108,37 +147,15 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   if (keys.empty()) throw UserError("generator.decode: no head keys given");
   const int64_t b = memory.memory.size(0), length = memory.memory.size(1);
   std::vector<HeadDecoder> heads;
-  int64_t t = -1;
-  std::vector<torch::Tensor> streams;  // per part [B, T, d]
-  for (const auto& key : keys) {
-    heads.push_back(head(key));
-    const auto it = ids.find(key);
-    if (it == ids.end()) throw UserError("generator.decode: no token ids for head " + quote(key));
-    const auto& v = it->second;
-    if (v.dim() != 2 || v.size(0) != b || (t >= 0 && v.size(1) != t))
-      throw UserError("generator.decode: ids of " + quote(key) + " must be [" + std::to_string(b) + ", T] with the T of the other parts");
-    t = v.size(1);
-    const int64_t size = heads.back()->embedding->vocabulary().size();
-    if (v.numel() > 0 && (v.min().item<int64_t>() < 0 || v.max().item<int64_t>() >= size))
-      throw UserError("generator.decode: ids of " + quote(key) + " must lie in 0 .. " + std::to_string(size - 1));
-    streams.push_back(heads.back()->embedding->forward(v.to(torch::kLong)));
-  }
-  if (t == 0) throw UserError("generator.decode: no token positions given");
+  for (const auto& key : keys) heads.push_back(head(key));
+  std::vector<torch::Tensor> streams = embed_inputs(heads, keys, ids, b);  // per part [B, T, d]
+  const int64_t t = streams.front().size(1);
   if (start < 0 || start + t > options_.max_tokens)
     throw UserError("generator.decode: positions " + std::to_string(start) + " .. " + std::to_string(start + t - 1) +
                     " exceed generator.decoder.max_tokens " + std::to_string(options_.max_tokens));
   const torch::Tensor shared = position_terms(memory, start, t);
-  // Own streams: the parts stacked along the batch (rows p * B .. p * B + B - 1 are part p); joint: their sum.
   const int64_t n = own_streams() ? static_cast<int64_t>(streams.size()) : 1;
-  torch::Tensor x;
-  if (n > 1) {
-    for (auto& e : streams) e = e + shared;
-    x = torch::cat(streams, 0);
-  } else {
-    x = streams.front();
-    for (size_t i = 1; i < streams.size(); ++i) x = x + streams[i];
-    x = x + shared;
-  }
+  const torch::Tensor x = stack_streams(std::move(streams), shared, n > 1);
   const bool prefix = prefix_lm();
   const int64_t p = prefix ? length : 0;
   const bool fresh = !cache || cache->length == 0;

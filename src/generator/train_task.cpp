@@ -536,7 +536,6 @@ void GeneratorTask::write_samples() {
     }
   }
   fs::write_file_atomic(fs::join(dir, "index.txt"), index);
-  last_samples_ = dir;
   log::info("samples", "step {}: {} greedy samples (BVH) in {} (conditions in index.txt)", step_, written, dir);
 }
 

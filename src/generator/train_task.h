@@ -94,7 +94,6 @@ class GeneratorTask : public Task {
   // The domain of the batch at `index` of the current epoch.
   const std::string& batch_domain(int64_t index) const;
   // Directory of the samples written by the last validation ("" when none).
-  const std::string& last_samples() const { return last_samples_; }
 
   struct Data;  // items per domain (tokens, conditions, prior embeddings)
 
@@ -120,7 +119,6 @@ class GeneratorTask : public Task {
   std::vector<std::pair<size_t, std::vector<int64_t>>> plan_;  // (domain index, item indices) per step
   int64_t step_ = 0;
   uint64_t noise_seed_ = 0;  // this epoch's part of the token-corruption stream's seed (start_epoch)
-  std::string last_samples_;
 };
 
 // The planner of the "generator" model kind (the registry of kinds is cli/kinds.cpp).

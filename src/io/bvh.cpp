@@ -683,6 +683,10 @@ MotionClip read_bvh(const std::string& path, const BvhReadOptions& options) {
 
 BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options) {
   clip.validate("clip_to_bvh");
+  return validated_clip_to_bvh(clip, options);
+}
+
+BvhData validated_clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options) {
   const auto& skel = clip.skeleton;
   const int64_t nj = skel.num_joints();
   const int64_t t = clip.num_frames();
@@ -760,7 +764,8 @@ BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options) {
 }
 
 void write_bvh(const std::string& path, const MotionClip& clip, const BvhWriteOptions& options) {
-  write_bvh_data(path, clip_to_bvh(clip, options), options.precision);
+  clip.validate(path);
+  write_bvh_data(path, validated_clip_to_bvh(clip, options), options.precision);
 }
 
 }  // namespace ude2::io

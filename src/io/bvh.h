@@ -96,6 +96,9 @@ struct BvhWriteOptions {
 // clip.joint_offsets differ from the rest offset; End Site joints (skeleton.end_sites) become End Site blocks.
 // Leaf joints that are not End Sites are written without an End Site block.
 BvhData clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options = {});
+// clip_to_bvh for a clip its caller has validated (MotionClip::validate; io::write_motion validates once, at
+// its entry, naming the file).
+BvhData validated_clip_to_bvh(const MotionClip& clip, const BvhWriteOptions& options = {});
 void write_bvh(const std::string& path, const MotionClip& clip, const BvhWriteOptions& options = {});
 
 // A BVH written as its frames come, chunk after chunk of one skeleton (ude2-generate --stream). To a file: the

@@ -47,8 +47,9 @@ std::string joint_names_bytes(const Skeleton& s) {
 
 }  // namespace
 
-void write_motion_npz(const std::string& path, const MotionClip& clip, bool with_joints) {
-  clip.validate(path);
+namespace {
+
+void write_validated_motion_npz(const std::string& path, const MotionClip& clip, bool with_joints) {
   std::map<std::string, torch::Tensor> a;
   const int64_t t = clip.num_frames();
   a["trans"] = clip.root_translation.to(torch::kFloat).contiguous();
@@ -68,6 +69,13 @@ void write_motion_npz(const std::string& path, const MotionClip& clip, bool with
   }
   if (with_joints) a["joints"] = joint_positions(clip).to(torch::kFloat).contiguous();
   write_npz(path, a);
+}
+
+}  // namespace
+
+void write_motion_npz(const std::string& path, const MotionClip& clip, bool with_joints) {
+  clip.validate(path);
+  write_validated_motion_npz(path, clip, with_joints);
 }
 
 namespace {
@@ -236,8 +244,9 @@ std::vector<int64_t> smplx_joint_order(const Skeleton& skeleton, const std::stri
   return order;
 }
 
-void write_smplx_npz(const std::string& path, const MotionClip& clip) {
-  clip.validate(path);
+namespace {
+
+void write_validated_smplx_npz(const std::string& path, const MotionClip& clip) {
   const auto order = smplx_joint_order(clip.skeleton, path);
   if (clip.joint_offsets.defined())
     throw UserError(path + ": skeleton " + quote(clip.skeleton.name) + " moves its joints' offsets frame by frame "
@@ -258,6 +267,13 @@ void write_smplx_npz(const std::string& path, const MotionClip& clip) {
   a["mocap_frame_rate"] = rate;  // BEAT2 and AMASS SMPL-X
   a["mocap_framerate"] = rate;   // AMASS SMPL-H
   write_npz(path, a, {{"gender", "neutral"}, {"model", "smplx2020"}, {"surface_model_type", "smplx"}});
+}
+
+}  // namespace
+
+void write_smplx_npz(const std::string& path, const MotionClip& clip) {
+  clip.validate(path);
+  write_validated_smplx_npz(path, clip);
 }
 
 MotionClip read_motion_npz(const std::string& path, const std::string& skeleton_preset_name) {
@@ -321,12 +337,13 @@ std::pair<std::string, std::string> split_motion_name(const std::string& path) {
 
 void write_motion(const std::string& path, const MotionClip& clip, bool with_joints) {
   const std::string format = motion_format(path, "output");
+  clip.validate(path);  // once, here: the writers below take the clip as valid
   if (format == "bvh")
-    write_bvh(path, clip);
+    write_bvh_data(path, validated_clip_to_bvh(clip), BvhWriteOptions{}.precision);
   else if (format == "smplx")
-    write_smplx_npz(path, clip);
+    write_validated_smplx_npz(path, clip);
   else
-    write_motion_npz(path, clip, with_joints);
+    write_validated_motion_npz(path, clip, with_joints);
 }
 
 }  // namespace ude2::io

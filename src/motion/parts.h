@@ -76,7 +76,6 @@ class PartNormalizer {
 
   void save(const std::string& path) const;
   void load(const std::string& path);
-  const PartSpec& spec() const { return spec_; }
   RootMode mode() const { return mode_; }
 
  private:

@@ -76,7 +76,6 @@ class Tokenizer {
   int64_t factor() const { return int64_t{1} << options_.down_layers; }
   const VqVaeOptions& options() const { return options_; }
   const PartNormalizer& local_normalizer() const { return local_; }
-  const PartNormalizer& global_normalizer() const { return global_; }
 
  private:
   PartSpec part_;

@@ -69,7 +69,7 @@ class Task {
   // Called after the optimizer step (codebook re-initialisation and the like); returns metrics to log.
   virtual Metrics after_step(int64_t step) { return {}; }
   // Validation metrics; the trainer wraps it in NoGradGuard + eval() and an isolated RNG stream. A task may
-  // validate only its shard of the validation set (see shard()) and say how many items that was in
+  // validate only its shard of the validation set (its shard_) and say how many items that was in
   // validation_items(): the trainer then takes the item-weighted mean of every metric over the ranks. A task
   // that validates everything on every rank (the default weight 1 each) gets its own figures back.
   virtual Metrics validate() = 0;
@@ -77,7 +77,6 @@ class Task {
 
   // Set by the trainer before the first step; (0, 1) in a plain run.
   void set_shard(const Shard& s) { shard_ = s; }
-  const Shard& shard() const { return shard_; }
 
   // State beyond parameters, saved in state.json and extra files in the checkpoint directory.
   virtual Json state() const { return Json::object(); }

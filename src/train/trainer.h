@@ -56,7 +56,6 @@ class Trainer {
   std::vector<std::function<void(const TrainEvent&)>> on_epoch;
   std::vector<std::function<void(const TrainEvent&)>> on_validation;
 
-  const std::string& run_dir() const { return cfg_.run.out_dir; }
 
  private:
   // One optimizer step's outcome.
