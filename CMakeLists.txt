@@ -155,6 +155,9 @@ if(UDE2_BUILD_TESTS)
   add_test(NAME function_lengths COMMAND ${Python3_EXECUTABLE} ${CMAKE_SOURCE_DIR}/scripts/function_lengths.py
            --max 60 src/generator)
   set_tests_properties(function_lengths PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+  # The tree is formatted by the root .clang-format (clang-format 14, installed by scripts/setup.sh).
+  add_test(NAME format COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/format.sh --check)
+  set_tests_properties(format PROPERTIES LABELS "fast" WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
 endif()
 
 if(UDE2_BUILD_BENCH)

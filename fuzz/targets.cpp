@@ -117,12 +117,14 @@ struct Target {
   void (*run)(const std::string&);
 };
 
+// clang-format off: three targets a row
 constexpr Target kTargets[] = {
     {"bvh", bvh},          {"npy", npy},         {"npz", npz},
     {"pickle", pickle},    {"audio", audio},     {"textgrid", textgrid},
     {"config", config_file}, {"checkpoint_state", checkpoint_state}, {"clip_vocab", clip_vocab},
     {"clip_text", clip_text},
 };
+// clang-format on
 
 }  // namespace
 

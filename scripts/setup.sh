@@ -24,6 +24,8 @@ packages=(
   # tool chain: clang compiles against the precompiled LibTorch header ~3x faster than g++ (below);
   # libclang-rt-14-dev holds its sanitizer runtimes
   build-essential clang-14 libclang-rt-14-dev cmake ninja-build pkg-config git ca-certificates
+  # the formatter the tree is formatted with (scripts/format.sh, the CTest entry "format"): version 14 exactly
+  clang-format-14
   # LibTorch 1.13 and a fast BLAS (the reference BLAS is ~10x slower)
   libtorch-dev libopenblas0-pthread
   # Gloo's headers, for c10d's Gloo process group (data parallel training; the library is in libtorch)

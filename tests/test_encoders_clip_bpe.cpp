@@ -59,12 +59,14 @@ const std::string kHfText =
 
 TEST_CASE("[bpe] CLIP ids equal the published ones", "[bpe]") {
   if (!ude2::test::have_input(!vocab_path().empty(), "../shared/data")) return;
+  // clang-format off: the published ids, 15 a row
   const std::vector<int64_t> hf = {
       49406, 589,   533,   320,   1628,  328,   739,   2683,  530,   280,   273,   271,   271,   271,  267,
       537,   589,   533,   2778,  82,    4166,  269,   33375, 162,   112,   119,   163,   248,   226,  41570,
       164,   108,   249,   42891, 363,   1883,  3306,  1883,  3306,  3306,  283,   338,   285,   1883, 283,
       338,   285,   997,   518,   3473,  9696,  1535,  655,   12560, 524,   33703, 281,   3306,  269,  767,
       2770,  537,   1777,  505,   20278, 2770,  38825, 2189,  829,   631,   592,   1960,  49407};
+  // clang-format on
   std::vector<int64_t> padded = hf;  // 73 ids, then zero padding to 77
   padded.resize(77, 0);
   CHECK(clip().tokenize(kHfText) == padded);
@@ -80,6 +82,7 @@ TEST_CASE("[bpe] CLIP ids equal the published ones", "[bpe]") {
 TEST_CASE("[bpe] CLIP ids on 23 varied sentences", "[bpe]") {
   if (!ude2::test::have_input(!vocab_path().empty(), "../shared/data")) return;
   const std::string long_text = repeat("a person jumps up and down ", 14);
+  // clang-format off: one sentence and its ids a row
   const std::vector<Case> cases = {
     {"a photo of a cat", {49406, 320, 1125, 539, 320, 2368, 49407}},
     {"a photo of a dog", {49406, 320, 1125, 539, 320, 1929, 49407}},
@@ -105,6 +108,7 @@ TEST_CASE("[bpe] CLIP ids on 23 varied sentences", "[bpe]") {
     {long_text, {49406, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 705, 537, 1136, 320, 2533, 18911, 49407}},
     {"", {49406, 49407}},
   };
+  // clang-format on
   REQUIRE(cases.size() == 23);
   for (const auto& c : cases) {
     INFO("text: " << c.text);

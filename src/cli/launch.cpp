@@ -75,7 +75,7 @@ int launch_local(int nproc, const std::vector<std::string>& args, double grace_s
   const char* user_port = std::getenv("MASTER_PORT");
   const std::string port = user_port && *user_port ? user_port : std::to_string(free_port());
   std::vector<pid_t> pids;
-  struct sigaction sa {}, old_term {};
+  struct sigaction sa = {}, old_term = {};
   sa.sa_handler = on_term;
   sigemptyset(&sa.sa_mask);
   sigaction(SIGTERM, &sa, &old_term);

@@ -40,6 +40,7 @@ const std::vector<int64_t>& smpl_parents() {
 }
 
 // REFERENCE.md section 2: SMPL neutral rest offsets from the parent, metres, rows 0..23.
+// clang-format off: rows of three offsets (x, y, z) per joint
 const std::vector<float>& smpl_offsets() {
   static const std::vector<float> offsets = {
       0, 0, 0,
@@ -68,6 +69,7 @@ const std::vector<float>& smpl_offsets() {
       -0.0887537f, -0.00865157f, -0.01010708f};
   return offsets;
 }
+// clang-format on
 
 // A candidate name for the other side of `name` by one naming rule, or "" when the rule does not apply.
 std::vector<std::string> mirror_candidates(const std::string& name) {

@@ -62,12 +62,14 @@ const int kMinorScale[7] = {0, 2, 3, 5, 7, 8, 10};
 const char* const kNoteNames[12] = {"C", "C#", "D", "Eb", "E", "F", "F#", "G", "Ab", "A", "Bb", "B"};
 
 // General-MIDI drum keys (channel 10).
+// clang-format off: the General-MIDI keys packed as a table
 enum Drum : int {
   kKick = 36, kKickSoft = 35, kSideStick = 37, kSnare = 38, kClap = 39, kSnareElectric = 40,
   kTomLow = 45, kTomMid = 47, kTomHigh = 50, kClosedHat = 42, kPedalHat = 44, kOpenHat = 46, kCrash = 49,
   kRide = 51, kTambourine = 54, kCowbell = 56, kMuteConga = 62, kOpenConga = 63, kLowConga = 64,
   kMaracas = 70, kClaves = 75, kTriangle = 81,
 };
+// clang-format on
 
 // Channels: fixed roles, so the mix levels below apply to every genre.
 constexpr int kBassChannel = 0, kChordChannel = 1, kLeadChannel = 2, kPadChannel = 3, kDrumChannel = 9;
@@ -88,6 +90,7 @@ struct GenreSpec {
   double fill_chance;             // chance that the last bar of a 4-bar phrase ends in a fill
 };
 
+// clang-format off: one row per genre
 const std::vector<GenreSpec>& genre_specs() {
   static const std::vector<GenreSpec> specs = {
       {"house", 120, 128, {4}, 24, 38, 1, -1, 89, {true, false},
@@ -130,6 +133,7 @@ const std::vector<GenreSpec>& genre_specs() {
   };
   return specs;
 }
+// clang-format on
 
 // ---- score ---------------------------------------------------------------------------------------------------
 
