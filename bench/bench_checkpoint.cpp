@@ -84,8 +84,8 @@ int main(int argc, char** argv) {
   const double total = static_cast<double>(std::filesystem::file_size(fs::join(last, "model.pt")) +
                                            std::filesystem::file_size(fs::join(last, "optimizer.pt")));
   const double verify = time_s([&] { verify_checkpoint(last); }, runs);
-  std::printf("| checkpoint write (serialize, fsync, hash, rename) | %.0f MB | %.3f s | %.2f GB/s |\n", total / 1e6, write,
-              total / write / 1e9);
+  std::printf("| checkpoint write (serialize, fsync, hash, rename) | %.0f MB | %.3f s | %.2f GB/s |\n", total / 1e6,
+              write, total / write / 1e9);
   std::printf("| checkpoint verify (SHA-256 of every file, from the page cache) | %.0f MB | %.3f s | %.2f GB/s |\n",
               total / 1e6, verify, total / verify / 1e9);
   std::filesystem::remove_all(dir);

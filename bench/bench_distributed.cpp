@@ -189,8 +189,9 @@ int main(int argc, char** argv) {
   std::printf("Data parallel training steps at paper scale; median of %d repetitions of %d steps (c10d Gloo over "
               "loopback, gradient buckets of 25 MB overlapped with backward)\n\n",
               reps, steps);
-  std::printf("| model | parameters | global batch | processes x threads | step (ms) | samples/s | all-reduce wait after backward "
-              "(ms/step) | one all-reduce of all gradients (ms) | efficiency vs 1 x 1 |\n");
+  std::printf(
+      "| model | parameters | global batch | processes x threads | step (ms) | samples/s | all-reduce wait after backward "
+      "(ms/step) | one all-reduce of all gradients (ms) | efficiency vs 1 x 1 |\n");
   std::printf("|---|---|---|---|---|---|---|---|---|\n");
   int port = 29600 + static_cast<int>(::getpid() % 1000);
   for (const std::string which : {"tokenizer", "generator"}) {

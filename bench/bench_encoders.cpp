@@ -77,7 +77,8 @@ int main(int argc, char** argv) {
   TextEncoderOptions text_o;
   text_o.transformer = bench_transformer();
   std::vector<std::string> captions;
-  for (int i = 0; i < 32; ++i) captions.push_back("a person walks forward then turns around and waves with the left hand " + std::to_string(i));
+  for (int i = 0; i < 32; ++i)
+    captions.push_back("a person walks forward then turns around and waves with the left hand " + std::to_string(i));
   auto text = std::dynamic_pointer_cast<BuiltinTextEncoderImpl>(make_text_encoder(text_o, "text", captions));
   auto music = make_audio_encoder(ude2::Domain::music, music_o, "music");
   auto speech = make_audio_encoder(ude2::Domain::speech, speech_o, "speech");
@@ -94,9 +95,24 @@ int main(int argc, char** argv) {
       {"STFT power (n_fft 1024, hop 160)", [&] { power_spectrogram(wave, music_o.front_end); }},
       {"log-mel 80 (music front end)", [&] { log_mel(power_spectrogram(wave, music_o.front_end), music_o.front_end); }},
       {"log-mel 80 at 50 Hz (speech front end)", [&] { compute_features(wave, speech_o.front_end); }},
-      {"MFCC 20", [&] { AudioFrontEndOptions o = no_beat; o.features = {"mfcc"}; compute_features(wave, o); }},
-      {"chroma 12", [&] { AudioFrontEndOptions o = no_beat; o.features = {"chroma"}; compute_features(wave, o); }},
-      {"onset strength", [&] { AudioFrontEndOptions o = no_beat; o.features = {"onset"}; compute_features(wave, o); }},
+      {"MFCC 20",
+       [&] {
+         AudioFrontEndOptions o = no_beat;
+         o.features = {"mfcc"};
+         compute_features(wave, o);
+       }},
+      {"chroma 12",
+       [&] {
+         AudioFrontEndOptions o = no_beat;
+         o.features = {"chroma"};
+         compute_features(wave, o);
+       }},
+      {"onset strength",
+       [&] {
+         AudioFrontEndOptions o = no_beat;
+         o.features = {"onset"};
+         compute_features(wave, o);
+       }},
       {"beats + tempo (aubio, incl. resampling to 44.1 kHz)", [&] { ude2::io::track_beats(wave, 16000); }},
       {"music front end, all 114 channels at 30 fps", [&] { compute_features(wave, music_o.front_end); }},
       {"built-in music encoder (front end + conv + 4-layer transformer)", [&] { music->forward({&music_c}); }},

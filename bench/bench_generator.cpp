@@ -21,8 +21,8 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cstdio>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <string>
@@ -99,7 +99,8 @@ double kv_bytes(const ude2::generator::GeneratorOptions& o, int64_t parts, int64
                 bool half, bool modules) {
   const double d = static_cast<double>(o.transformer.d_model);
   const double base_rows = own ? static_cast<double>(parts) : 1.0;
-  const double base = static_cast<double>(o.decoder.base_layers), head = static_cast<double>(o.decoder.head_layers) * parts;
+  const double base = static_cast<double>(o.decoder.base_layers),
+               head = static_cast<double>(o.decoder.head_layers) * parts;
   const double cross = (modules ? base * base_rows : base) + head;
   const double self = base * base_rows + head;
   return cross * memory * d * 2 * (half ? 2 : 4) + self * length * d * 2 * 4;
@@ -112,7 +113,8 @@ void kernel_table(int reps, const std::vector<int>& thread_counts) {
   std::printf("\nPacked linear kernels: 96 layers 1024 x 512 per pass (from memory) or one layer 96 times (from the "
               "cache); GB/s of weights read, median of %d passes, on each instruction set the kernels can run here "
               "(core/cpu.h; the portable path is what UDE2_FORCE_CPU_ISA=portable runs); AVX2 x: the AVX2 row's "
-              "figures over the portable row's, measured in this run\n\n", reps);
+              "figures over the portable row's, measured in this run\n\n",
+              reps);
   std::printf("| weights | rows | threads | ISA | from memory (GB/s) | from cache (GB/s) | AVX2 x (memory / cache) |\n"
               "|---|---|---|---|---|---|---|\n");
   torch::manual_seed(5);
@@ -145,9 +147,8 @@ void kernel_table(int reps, const std::vector<int>& thread_counts) {
           }
           const double m = median(mem), c = median(cache);
           if (isa == ude2::cpu::Isa::portable) portable_mem = m, portable_cache = c;
-          const std::string ratio = isa == ude2::cpu::Isa::avx2 ? fmt::format("{:.1f} / {:.1f}", m / portable_mem,
-                                                                              c / portable_cache)
-                                                                : "-";
+          const std::string ratio =
+              isa == ude2::cpu::Isa::avx2 ? fmt::format("{:.1f} / {:.1f}", m / portable_mem, c / portable_cache) : "-";
           std::printf("| %s | %lld | %d | %s | %.1f | %.1f | %s |\n", name, static_cast<long long>(rows), threads,
                       ude2::cpu::isa_name(isa), m, c, ratio.c_str());
         }
@@ -225,7 +226,8 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
   std::printf("\nLong generation (sliding windows of %lld frames, context <= %lld tokens; generator + paper-scale "
               "tokenizers, condition states given); median of %d runs\n\n",
               static_cast<long long>(so.window_frames), static_cast<long long>(so.context_tokens), reps);
-  std::printf("| motion (s) | windows | KV cache | threads | generate (ms) | per window (ms) | real-time factor | same clip |\n");
+  std::printf(
+      "| motion (s) | windows | KV cache | threads | generate (ms) | per window (ms) | real-time factor | same clip |\n");
   std::printf("|---|---|---|---|---|---|---|---|\n");
   for (const double seconds : durations) {
     Condition c;
@@ -249,7 +251,10 @@ void long_generation_table(int reps, const std::vector<double>& durations, const
           ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
         }
         const bool complete = r.clips[0].num_frames() == static_cast<int64_t>(std::llround(seconds * 30));
-        const char* same = !complete ? "NO (length)" : !cache ? "ref" : torch::equal(reference, r.clips[0].rotations) ? "yes" : "NO";
+        const char* same = !complete                                       ? "NO (length)"
+                           : !cache                                        ? "ref"
+                           : torch::equal(reference, r.clips[0].rotations) ? "yes"
+                                                                           : "NO";
         if (!cache) reference = r.clips[0].rotations;
         const double med = median(ms);
         std::printf("| %.0f | %zu | %s | %d | %.0f | %.0f | %.2f | %s |\n", seconds, r.windows.size(),
@@ -272,9 +277,11 @@ void stream_table(int reps, const std::vector<int>& thread_counts) {
   SynthesisModel& m = paper.model;
   const double seconds = 10.0;
   const auto audio = (torch::randn({static_cast<int64_t>(seconds * 16000)}) * 0.1).contiguous();
-  std::printf("\nStreaming 10 s of speech at the paper's scale (windows of 160 frames = 40 tokens, the context the rest;"
-              " generator + paper-scale tokenizers, condition states given), 20 ms blocks at recording pace on a "
-              "virtual clock; median over %d runs of each run's median and p95\n\n", reps);
+  std::printf(
+      "\nStreaming 10 s of speech at the paper's scale (windows of 160 frames = 40 tokens, the context the rest;"
+      " generator + paper-scale tokenizers, condition states given), 20 ms blocks at recording pace on a "
+      "virtual clock; median over %d runs of each run's median and p95\n\n",
+      reps);
   std::printf("| new tokens per window | weights | threads | windows | latency median (ms) | latency p95 (ms) | "
               "compute (s) | real-time factor |\n|---|---|---|---|---|---|---|---|\n");
   for (const int threads : thread_counts) {
@@ -302,7 +309,9 @@ void stream_table(int reps, const std::vector<int>& thread_counts) {
             for (; frames < stream.frames(); ++frames)
               // The block that holds the frame's sample arrived at that block's end.
               latency.push_back((done - std::min<int64_t>((stream.sample_of_frame(frames) / block + 1) * block,
-                                                          stream.samples()) / 16000.0) * 1000.0);
+                                                          stream.samples()) /
+                                            16000.0) *
+                                1000.0);
           };
           for (int64_t at = 0; at < audio.numel(); at += block) {
             const int64_t n = std::min<int64_t>(block, audio.numel() - at);
@@ -375,7 +384,8 @@ int main(int argc, char** argv) {
     const auto copy1 = copy_bandwidth(1), copy2 = copy_bandwidth(2);
     const auto gemm1 = gemm_rate(1), gemm2 = gemm_rate(2);
     std::printf("Machine: memcpy of 256 MB, median of 5: %.1f GB/s on 1 thread, %.1f GB/s on 2; float GEMM "
-                "512 x 512 x 1024: %.1f GFLOP/s on 1 thread, %.1f on 2\n", copy1, copy2, gemm1, gemm2);
+                "512 x 512 x 1024: %.1f GFLOP/s on 1 thread, %.1f on 2\n",
+                copy1, copy2, gemm1, gemm2);
     {
       // The work a 10 s generation cannot skip: the condition encoder over its memory and, once, every decoder
       // layer's cross keys/values of it (GEMMs); then 75 steps that each read the decoder's weights.
@@ -405,8 +415,9 @@ int main(int argc, char** argv) {
                     "time (generate - encoder); roofline: the copy bandwidth above at the same thread count.\n\n",
                     params / 1e6, seconds, static_cast<long long>(tokens), static_cast<long long>(states),
                     static_cast<long long>(o.encoder.max_length), reps, static_cast<long long>(tokens));
-        std::printf("| part streams | path | weights | threads | generate 10 s (ms) | encoder (ms) | per token step (ms) | "
-                    "MB per step (weights + KV) | GB/s | roofline GB/s | real-time factor | same tokens as modules |\n");
+        std::printf(
+            "| part streams | path | weights | threads | generate 10 s (ms) | encoder (ms) | per token step (ms) | "
+            "MB per step (weights + KV) | GB/s | roofline GB/s | real-time factor | same tokens as modules |\n");
         std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
         header = true;
       }
@@ -445,11 +456,13 @@ int main(int argc, char** argv) {
           }
           const bool complete = r.ids.at("left_hand").size(1) == tokens && r.ids.at("right_hand").size(1) == tokens;
           // The modules row is the reference; each packed row is compared with it (never a row with itself).
-          const char* same = !complete ? "NO (length)"
-                             : !path.fast ? "ref"
+          const char* same = !complete              ? "NO (length)"
+                             : !path.fast           ? "ref"
                              : !reference.defined() ? "-"
-                             : torch::equal(reference, r.ids.at("torso")) && torch::equal(reference_hands, r.ids.at("left_hand")) ? "yes"
-                                                                                                    : "no";
+                             : torch::equal(reference, r.ids.at("torso")) &&
+                                     torch::equal(reference_hands, r.ids.at("left_hand"))
+                                 ? "yes"
+                                 : "no";
           const double m = median(ms), e = median(enc);
           const auto format = ude2::generator::weight_format(path.weights);
           const auto weights = ude2::generator::pack_decoder(*model->decoder, keys, format)->weight_bytes_per_step();

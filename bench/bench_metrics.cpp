@@ -16,8 +16,8 @@
 #include <vector>
 
 #include "core/runtime.h"
-#include "render/figures.h"
 #include "metrics/metrics.h"
+#include "render/figures.h"
 
 namespace {
 
@@ -110,9 +110,8 @@ int main(int argc, char** argv) {
 
   std::printf("| metric | scale | 1 thread (ms) | 2 threads (ms) |\n|---|---|---:|---:|\n");
   for (const auto& c : cases) {
-    if (!only.empty() && std::none_of(only.begin(), only.end(), [&](const std::string& w) {
-          return c.name.find(w) != std::string::npos;
-        }))
+    if (!only.empty() && std::none_of(only.begin(), only.end(),
+                                      [&](const std::string& w) { return c.name.find(w) != std::string::npos; }))
       continue;
     runtime::set_threads(1);
     const double t1 = time_ms(c.run, runs);

@@ -51,7 +51,8 @@ int main(int argc, char** argv) {
     const std::string out = "/tmp/ude2-bench-render-" + std::to_string(::getpid()) + ".mp4";
     const auto audio = torch::sin(torch::arange(441000).to(torch::kFloat) * (2 * M_PI * 220 / 44100)) * 0.2;
     std::printf("Rendering 10 s at 30 fps (300 frames), SMPL-X 55 joints, 640 x 480 per panel, x264 veryfast crf 20 "
-                "+ AAC; median of %d runs, %d LibTorch thread(s) (x264 picks its own)\n\n", reps, threads);
+                "+ AAC; median of %d runs, %d LibTorch thread(s) (x264 picks its own)\n\n",
+                reps, threads);
     std::printf("| panels | size | draw (frames/s) | encode + mux (frames/s) | end to end (frames/s) | file (kB) |\n"
                 "|---|---|---:|---:|---:|---:|\n");
     for (int panels : {1, 3}) {

@@ -59,7 +59,9 @@ int main(int argc, char** argv) {
          return wrap(torch::nn::Sequential(torch::nn::Linear(8, 64), torch::nn::GELU(), torch::nn::Linear(64, 64),
                                            torch::nn::GELU(), torch::nn::Linear(64, 1)));
        },
-       [] { return torch::randn({64, 8}); }},
+       [] {
+         return torch::randn({64, 8});
+       }},
       {"conv1d VQ encoder block (32x75x64, 512 ch)",
        [] {
          return wrap(torch::nn::Sequential(
@@ -67,13 +69,17 @@ int main(int argc, char** argv) {
              torch::nn::Conv1d(torch::nn::Conv1dOptions(512, 512, 3).padding(1)), torch::nn::LeakyReLU(),
              torch::nn::Conv1d(torch::nn::Conv1dOptions(512, 512, 4).stride(2).padding(1))));
        },
-       [] { return torch::randn({32, 75, 64}); }},
+       [] {
+         return torch::randn({32, 75, 64});
+       }},
       {"transformer layer (32x54x256, 4 heads)",
        [] {
-         return wrap(
-             torch::nn::TransformerEncoderLayer(torch::nn::TransformerEncoderLayerOptions(256, 4).dim_feedforward(1024)));
+         return wrap(torch::nn::TransformerEncoderLayer(
+             torch::nn::TransformerEncoderLayerOptions(256, 4).dim_feedforward(1024)));
        },
-       [] { return torch::randn({54, 32, 256}); }},
+       [] {
+         return torch::randn({54, 32, 256});
+       }},
   };
   std::vector<int> counts = {1, 2};
   if (cores > 2) counts.push_back(cores);

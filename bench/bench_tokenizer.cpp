@@ -82,8 +82,8 @@ void bench_row(const Shape& s, int reps, int steps) {
     for (size_t i = 0; i < s.refiner.size(); ++i) refiner += (i ? ", " : "") + std::to_string(s.refiner[i]);
   }
   std::printf("| %s | %s | %d | %.2fM | %.1f | %.1f | %.0f | %.0f | %.0f |\n",
-              s.two_stage ? "two-stage" : "single-stage", refiner.c_str(), s.threads,
-              params / 1e6, t, 1000.0 / t, frames / (t / 1000.0), frames / (e / 1000.0), frames / (d / 1000.0));
+              s.two_stage ? "two-stage" : "single-stage", refiner.c_str(), s.threads, params / 1e6, t, 1000.0 / t,
+              frames / (t / 1000.0), frames / (e / 1000.0), frames / (d / 1000.0));
   std::fflush(stdout);
 }
 
@@ -97,12 +97,14 @@ int main(int argc, char** argv) {
       "| variant | refiner channels | threads | parameters | train step (ms) | steps/s | train frames/s | "
       "encode frames/s | decode frames/s |\n|---|---|---|---|---|---|---|---|---|\n";
   std::printf("Paper-scale torso tokenizer: input 75-D, width 512, codebook 1024 x 512, window 64, batch 32; median of "
-              "%d repetitions (%d steps each)\n\n%s", reps, steps, header);
+              "%d repetitions (%d steps each)\n\n%s",
+              reps, steps, header);
   for (const bool two_stage : {true, false})
     for (const int threads : {1, 2})
       bench_row({75, 512, 3, 1024, 512, 32, two_stage, {256, 512, 1024}, threads}, reps, steps);
   std::printf("\nThe quick start's torso tokenizer: input 69-D, width 128, codebook 512 x 128, window 64, batch 16; "
-              "median of %d repetitions (%d steps each)\n\n%s", reps, 3 * steps, header);
+              "median of %d repetitions (%d steps each)\n\n%s",
+              reps, 3 * steps, header);
   for (const auto& refiner : {std::vector<int64_t>{32, 64, 128}, std::vector<int64_t>{64, 128, 256}})
     bench_row({69, 128, 2, 512, 128, 16, true, refiner, 2}, reps, 3 * steps);
   return 0;

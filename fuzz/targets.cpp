@@ -67,7 +67,8 @@ std::string as_file(const std::string& bytes, const std::string& name) {
     return d;
   }();
   const std::string path = dir + "/" + name;
-  std::ofstream(path, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  std::ofstream(path, std::ios::binary | std::ios::trunc)
+      .write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
   return path;
 }
 
@@ -93,7 +94,8 @@ void config_file(const std::string& in) {
   // The first line is a --set override, the rest the config file.
   const size_t nl = in.find('\n');
   const std::string assignment = in.substr(0, nl == std::string::npos ? in.size() : nl);
-  config::Document doc = config::load(as_file(nl == std::string::npos ? std::string("{}") : in.substr(nl + 1), "fuzz.json"));
+  config::Document doc =
+      config::load(as_file(nl == std::string::npos ? std::string("{}") : in.substr(nl + 1), "fuzz.json"));
   if (assignment.find('=') != std::string::npos) config::apply_override(doc, assignment);
   config::parse<ExperimentConfig>(doc);
 }
@@ -119,9 +121,15 @@ struct Target {
 
 // clang-format off: three targets a row
 constexpr Target kTargets[] = {
-    {"bvh", bvh},          {"npy", npy},         {"npz", npz},
-    {"pickle", pickle},    {"audio", audio},     {"textgrid", textgrid},
-    {"config", config_file}, {"checkpoint_state", checkpoint_state}, {"clip_vocab", clip_vocab},
+    {"bvh", bvh},
+    {"npy", npy},
+    {"npz", npz},
+    {"pickle", pickle},
+    {"audio", audio},
+    {"textgrid", textgrid},
+    {"config", config_file},
+    {"checkpoint_state", checkpoint_state},
+    {"clip_vocab", clip_vocab},
     {"clip_text", clip_text},
 };
 // clang-format on

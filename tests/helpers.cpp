@@ -48,10 +48,8 @@ CommandResult run_command(const std::string& command) {
   size_t n;
   while ((n = std::fread(buf, 1, sizeof buf, pipe)) > 0) r.output.append(buf, n);
   const int raw = ::pclose(pipe);
-  if (WIFEXITED(raw))
-    r.status = WEXITSTATUS(raw);
-  else if (WIFSIGNALED(raw))
-    r.status = 128 + WTERMSIG(raw);
+  if (WIFEXITED(raw)) r.status = WEXITSTATUS(raw);
+  else if (WIFSIGNALED(raw)) r.status = 128 + WTERMSIG(raw);
   return r;
 }
 
@@ -90,7 +88,9 @@ Skeleton beat_skeleton() {
     return static_cast<int64_t>(s.joints.size()) - 1;
   };
   // An End Site under a leaf joint, named as BVH writers do.
-  auto leaf = [&](int64_t j, std::array<float, 3> off) { add(s.joints[static_cast<size_t>(j)] + "_end", j, off, true); };
+  auto leaf = [&](int64_t j, std::array<float, 3> off) {
+    add(s.joints[static_cast<size_t>(j)] + "_end", j, off, true);
+  };
   const int64_t hips = add("Hips", -1, {0, 95, 0});
   int64_t p = hips;
   for (const char* n : {"Spine", "Spine1", "Spine2", "Spine3"}) p = add(n, p, {0, 10, 0});
@@ -107,8 +107,8 @@ Skeleton beat_skeleton() {
     const int64_t arm1 = add(c + "Arm1", arm, {x * 28, 0, 0});
     const int64_t hand = add(c + "Hand", arm1, {x * 25, 0, 0});
     // Middle M1-M4 (no metacarpal joint), then ring, pinky and index with a metacarpal (R, P, I), thumb T1-T4.
-    const std::array<std::pair<const char*, float>, 5> fingers = {{{"M", 0.0f}, {"R", -1.5f}, {"P", -3.0f},
-                                                                    {"I", 1.5f}, {"T", 3.0f}}};
+    const std::array<std::pair<const char*, float>, 5> fingers = {
+        {{"M", 0.0f}, {"R", -1.5f}, {"P", -3.0f}, {"I", 1.5f}, {"T", 3.0f}}};
     for (const auto& [f, z] : fingers) {
       const std::string base = c + "Hand" + f;
       const bool metacarpal = std::string(f) == "R" || std::string(f) == "P" || std::string(f) == "I";

@@ -37,8 +37,8 @@ std::string program(const std::string& name);
 std::string error_of(const std::function<void()>& f);
 // A random clip of `s`: root translation a random walk (steps N(0, step^2) per axis), rotations
 // N(0, rotation_scale^2) per axis-angle component; seeded through torch's global generator.
-MotionClip random_clip(const Skeleton& s, int64_t frames, uint64_t seed, double fps = 30.0,
-                       double rotation_scale = 0.3, double step = 0.01);
+MotionClip random_clip(const Skeleton& s, int64_t frames, uint64_t seed, double fps = 30.0, double rotation_scale = 0.3,
+                       double step = 0.01);
 // ../shared/data, or "" when absent.
 std::string shared_data();
 // An input a test case needs (../shared/data, Python's torch, a tmpfs): true when `present`. When it is missing

@@ -15,7 +15,9 @@ using Catch::Matchers::Contains;
 using Catch::Matchers::StartsWith;
 
 namespace {
-test::CommandResult train(const std::string& args) { return test::run_command(test::program("ude2-train") + " " + args); }
+test::CommandResult train(const std::string& args) {
+  return test::run_command(test::program("ude2-train") + " " + args);
+}
 
 // The one-line contract of a user error.
 void check_user_error(const test::CommandResult& r, const std::string& must_contain) {
@@ -28,8 +30,10 @@ void check_user_error(const test::CommandResult& r, const std::string& must_cont
 }  // namespace
 
 TEST_CASE("every program answers --help with its options", "[cli]") {
-  for (const auto& [prog, option] : std::vector<std::pair<std::string, std::string>>{
-           {"ude2-train", "--config"}, {"ude2-eval", "validate"}, {"ude2-generate", "--checkpoint"}, {"ude2-data", "env"}}) {
+  for (const auto& [prog, option] : std::vector<std::pair<std::string, std::string>>{{"ude2-train", "--config"},
+                                                                                     {"ude2-eval", "validate"},
+                                                                                     {"ude2-generate", "--checkpoint"},
+                                                                                     {"ude2-data", "env"}}) {
     const auto r = test::run_command(test::program(prog) + " --help");
     INFO(prog << ": " << r.output);
     CHECK(r.status == 0);
@@ -39,8 +43,7 @@ TEST_CASE("every program answers --help with its options", "[cli]") {
   CHECK_THAT(r.output, Contains("--set") && Contains("--print-config") && Contains("--log-level"));
 }
 
-TEST_CASE("ude2-data env says which ISA the vector kernels run; UDE2_FORCE_CPU_ISA chooses it or is refused",
-          "[cli]") {
+TEST_CASE("ude2-data env says which ISA the vector kernels run; UDE2_FORCE_CPU_ISA chooses it or is refused", "[cli]") {
   const auto portable = test::run_command("UDE2_FORCE_CPU_ISA=portable " + test::program("ude2-data") + " env");
   INFO(portable.output);
   CHECK(portable.status == 0);
@@ -83,13 +86,15 @@ TEST_CASE("config mistakes exit 2 with one line naming file and key", "[cli][err
   check_user_error(train("--config " + ok + " --set model.hidden=0"), "model.hidden = 0: must be in [1, 65536]");
 }
 
-TEST_CASE("a missing file, a directory and a bad number on the command line exit 2 with one short line", "[cli][errors]") {
+TEST_CASE("a missing file, a directory and a bad number on the command line exit 2 with one short line",
+          "[cli][errors]") {
   test::TempDir dir("cli-inputs");
   const std::string data = test::program("ude2-data");
-  check_user_error(test::run_command(data + " info " + dir.file("absent.bvh")), dir.file("absent.bvh") + ": no such file");
+  check_user_error(test::run_command(data + " info " + dir.file("absent.bvh")),
+                   dir.file("absent.bvh") + ": no such file");
   check_user_error(test::run_command(data + " info " + dir.path()), dir.path() + ": is a directory, expected a file");
-  const std::string generate =
-      test::program("ude2-generate") + " --checkpoint " + dir.file("run") + " --text walk --out " + dir.file("o.bvh");
+  const std::string generate = test::program("ude2-generate") + " --checkpoint " + dir.file("run") +
+                               " --text walk --out " + dir.file("o.bvh");
   for (const std::string& bad : {"-1", "nan", "inf", "1e400"}) {
     const auto r = test::run_command(generate + " --seconds " + bad);
     check_user_error(r, "--seconds");
@@ -173,28 +178,33 @@ TEST_CASE("a second trainer on a run directory in use exits 2 naming the process
   test::TempDir dir("cli-lock");
   const std::string args = "--config configs/examples/regression.json --set run.threads=1 --set train.log_every=50 "
                            "--set train.max_steps=100000000 --set train.validate_every=0 "
-                           "--set train.checkpoint_every=0 --set run.out_dir=" + dir.file("run");
+                           "--set train.checkpoint_every=0 --set run.out_dir=" +
+                           dir.file("run");
   const std::string exe = test::program("ude2-train");
-  const auto r = test::run_command(
-      exe + " " + args + " > " + dir.file("first.log") + " 2>&1 & p=$!; for i in $(seq 100); do grep -q 'Up. 50 ' " +
-      dir.file("run/train.log") + " 2>/dev/null && break; sleep 0.1; done; " + exe + " " + args +
-      " 2>&1; s=$?; kill -TERM $p; wait $p; echo \"second=$s first=$? pid=$p\"");
+  const auto r = test::run_command(exe + " " + args + " > " + dir.file("first.log") +
+                                   " 2>&1 & p=$!; for i in $(seq 100); do grep -q 'Up. 50 ' " +
+                                   dir.file("run/train.log") + " 2>/dev/null && break; sleep 0.1; done; " + exe + " " +
+                                   args + " 2>&1; s=$?; kill -TERM $p; wait $p; echo \"second=$s first=$? pid=$p\"");
   INFO(r.output);
-  const std::string pid = r.output.substr(r.output.find("pid=") + 4, r.output.find_last_not_of("\n") - r.output.find("pid=") - 3);
+  const std::string pid =
+      r.output.substr(r.output.find("pid=") + 4, r.output.find_last_not_of("\n") - r.output.find("pid=") - 3);
   CHECK_THAT(r.output, Contains("second=2 first=143"));
   CHECK_THAT(r.output, Contains("error: " + dir.file("run/.lock") + ": run directory '" + dir.file("run") +
-                                  "' is in use by process " + pid + " (ude2-train); wait for it to finish"));
+                                "' is in use by process " + pid + " (ude2-train); wait for it to finish"));
   // The second wrote nothing: the log has one start line, the first one's.
   const std::string log = fs::read_file(dir.file("run/train.log"));
   size_t starts = 0;
-  for (size_t at = log.find("model kind mlp_regression"); at != std::string::npos; at = log.find("model kind mlp_regression", at + 1)) ++starts;
+  for (size_t at = log.find("model kind mlp_regression"); at != std::string::npos;
+       at = log.find("model kind mlp_regression", at + 1))
+    ++starts;
   CHECK(starts == 1);
 }
 
 TEST_CASE("a checkpoint whose generator state is short or not base64 stops the resume with exit 2", "[cli][errors]") {
   test::TempDir dir("cli-rng");
   const std::string args = "--config configs/examples/regression.json --set run.threads=1 --set train.validate_every=0 "
-                           "--set train.checkpoint_every=0 --set run.out_dir=" + dir.file("run");
+                           "--set train.checkpoint_every=0 --set run.out_dir=" +
+                           dir.file("run");
   REQUIRE(train(args + " --set train.max_steps=20").status == 0);
   const std::string state = dir.file("run/checkpoints/step-00000020/state.json");
   const Json good = Json::parse(fs::read_file(state));
@@ -240,7 +250,8 @@ TEST_CASE("a full disk stops training with exit 2 naming the file, the last chec
   const std::string cmd = test::program("ude2-train") +
                           " --config configs/examples/regression.json --set run.threads=1 --set model.hidden=256 "
                           "--set train.validate_every=0 --set train.checkpoint_every=10 --set train.keep_last=1 "
-                          "--set run.out_dir=" + run;
+                          "--set run.out_dir=" +
+                          run;
   auto r = test::run_command(cmd + " --set train.max_steps=20");
   INFO(r.output);
   REQUIRE(r.status == 0);
@@ -299,35 +310,44 @@ TEST_CASE("a missing dataset folder, in the config or in an unfinished need, sto
           "[cli][errors]") {
   test::TempDir dir("cli-inputs");
   const std::string base = std::string(UDE2_SOURCE_DIR) + "/configs/bandai/tokenizers/torso_text.json";
-  const auto need = dir.write("need.json", "{\"extends\": \"" + base + "\", \"run\": {\"out_dir\": \"" + dir.file("need-run") +
-                                               "\"}, \"data\": {\"datasets\": [{\"kind\": \"bandai\", \"root\": \"/nope/bandai\"}]}}");
+  const auto need = dir.write(
+      "need.json", "{\"extends\": \"" + base + "\", \"run\": {\"out_dir\": \"" + dir.file("need-run") +
+                       "\"}, \"data\": {\"datasets\": [{\"kind\": \"bandai\", \"root\": \"/nope/bandai\"}]}}");
   const std::string expected = need + ": data.datasets[0].root = \"/nope/bandai\": no such folder (inputs are checked "
                                       "before anything trains)";
   check_user_error(train("--config " + need), expected);
   // As the need of another run: found before the run's other needs or the run itself start.
-  const auto top = dir.write("top.json", "{\"needs\": [\"" + need + "\"], \"run\": {\"out_dir\": \"" + dir.file("top-run") +
-                                             "\"}, \"model\": {\"kind\": \"mlp_regression\"}}");
+  const auto top = dir.write("top.json", "{\"needs\": [\"" + need + "\"], \"run\": {\"out_dir\": \"" +
+                                             dir.file("top-run") + "\"}, \"model\": {\"kind\": \"mlp_regression\"}}");
   check_user_error(train("--config " + top), expected);
   CHECK_FALSE(fs::exists(dir.file("need-run")));
   CHECK_FALSE(fs::exists(dir.file("top-run")));
   // A need's config mistake too (its train.best_metric here), before the first need trains.
-  const auto typo = dir.write("typo.json", "{\"extends\": \"" + base + "\", \"run\": {\"out_dir\": \"" + dir.file("typo-run") +
+  const auto typo = dir.write("typo.json", "{\"extends\": \"" + base + "\", \"run\": {\"out_dir\": \"" +
+                                               dir.file("typo-run") +
                                                "\"}, \"train\": {\"best_metric\": \"val_mpjpee\"}}");
-  const auto top2 = dir.write("top2.json", "{\"needs\": [\"" + typo + "\"], \"run\": {\"out_dir\": \"" + dir.file("top-run") +
-                                               "\"}, \"model\": {\"kind\": \"mlp_regression\"}}");
+  const auto top2 = dir.write("top2.json", "{\"needs\": [\"" + typo + "\"], \"run\": {\"out_dir\": \"" +
+                                               dir.file("top-run") + "\"}, \"model\": {\"kind\": \"mlp_regression\"}}");
   check_user_error(train("--config " + top2), "train.best_metric = \"val_mpjpee\"");
   check_user_error(train("--config " + top2), "(did you mean \"val_mpjpe\"?)");
   CHECK_FALSE(fs::exists(dir.file("typo-run")));
   // A synthetic world of another size than the config asks for, named with the config's file.
   REQUIRE(test::run_command(test::program("ude2-data") + " synth --out " + dir.file("world") +
-                            " --domains text --clips 5").status == 0);
-  const auto sized = dir.write("sized.json", "{\"extends\": \"" + std::string(UDE2_SOURCE_DIR) +
-                                                 "/configs/generator/tokenizers/torso_text.json\", \"run\": {\"out_dir\": \"" +
-                                                 dir.file("sized-run") + "\"}, \"data\": {\"datasets\": [{\"kind\": \"synth\", "
-                                                 "\"root\": \"" + dir.file("world") + "\", \"domains\": [\"text\"], "
-                                                 "\"world\": {\"clips\": 6}}]}}");
-  check_user_error(train("--config " + sized), sized + ": data.datasets[0].world.clips asks for 6 text clips, but the "
-                                                       "world in \"" + dir.file("world") + "\" has 5");
+                            " --domains text --clips 5")
+              .status == 0);
+  const auto sized =
+      dir.write("sized.json", "{\"extends\": \"" + std::string(UDE2_SOURCE_DIR) +
+                                  "/configs/generator/tokenizers/torso_text.json\", \"run\": {\"out_dir\": \"" +
+                                  dir.file("sized-run") +
+                                  "\"}, \"data\": {\"datasets\": [{\"kind\": \"synth\", "
+                                  "\"root\": \"" +
+                                  dir.file("world") +
+                                  "\", \"domains\": [\"text\"], "
+                                  "\"world\": {\"clips\": 6}}]}}");
+  check_user_error(train("--config " + sized), sized +
+                                                   ": data.datasets[0].world.clips asks for 6 text clips, but the "
+                                                   "world in \"" +
+                                                   dir.file("world") + "\" has 5");
   CHECK_FALSE(fs::exists(dir.file("sized-run")));
 }
 
@@ -413,7 +433,8 @@ TEST_CASE("a seed gives the same table: a tiny curriculum twice, through the pro
     const auto config = [&](const std::string& name, const std::string& base, const std::string& body,
                             const std::string& run_extra = "") {
       return dir.write(run + "_" + name + ".json", R"({"extends": ")" + src + base + R"(", "needs": [],
-          "run": {"out_dir": ")" + out + "/" + name + R"(", "threads": 1)" + run_extra + "}, " + body + "}");
+          "run": {"out_dir": ")" + out + "/" + name + R"(", "threads": 1)" +
+                                                       run_extra + "}, " + body + "}");
     };
     const std::string ae = config("ae", "evaluators/motion_ae_body.json",
                                   R"("train": {"max_steps": 30}, "data": {"datasets": [{"kind": "synth", "root": ")" +
@@ -421,26 +442,35 @@ TEST_CASE("a seed gives the same table: a tiny curriculum twice, through the pro
     const std::string tok = config("tok", "generator/tokenizers/torso_text.json",
                                    R"("train": {"max_steps": 40, "validate_every": 20, "checkpoint_every": 20},
                                       "model": {"width": 32, "refiner_channels": [16, 16, 32],
-                                                "quantizer": {"codebook_size": 64, "dim": 32}}, )" + data);
-    const std::string tm = config("tm", "evaluators/text_motion.json",
-                                  R"("train": {"max_steps": 30}, "model": {"motion_ae": ")" + out + R"(/ae"}, )" + data);
+                                                "quantizer": {"codebook_size": 64, "dim": 32}}, )" +
+                                       data);
+    const std::string tm =
+        config("tm", "evaluators/text_motion.json",
+               R"("train": {"max_steps": 30}, "model": {"motion_ae": ")" + out + R"(/ae"}, )" + data);
     const std::string gen = config("gen", "stage1_text.json",
                                    R"("train": {"max_steps": 30, "validate_every": 15, "checkpoint_every": 15},
-                                      "model": {"motion_priors": {"text": ")" + out + R"(/ae"}, "motion_prior": ")" +
-                                       out + R"(/ae", "tokenizers": {"torso/text": ")" + out + R"(/tok"},
+                                      "model": {"motion_priors": {"text": ")" +
+                                       out + R"(/ae"}, "motion_prior": ")" + out +
+                                       R"(/ae", "tokenizers": {"torso/text": ")" + out + R"(/tok"},
                                       "encoders": {"adapter": {"d": 64}},
                                       "generator": {"transformer": {"d_model": 64, "ff_dim": 128},
                                                     "heads": [{"part": "torso", "domain": "text", "codebook_size": 64,
-                                                               "code_dim": 32}]}}, )" + data, R"(, "nproc": 2)");
+                                                               "code_dim": 32}]}}, )" +
+                                       data,
+                                   R"(, "nproc": 2)");
     const std::string ev = dir.write(run + "_eval.json", R"({"extends": ")" + src + R"(eval/text.json", "needs": [],
         "run": {"out_dir": ")" + out + R"(/eval", "threads": 1},
-        "eval": {"datasets": [{"kind": "synth", "root": ")" + dir.file("world") + R"(", "domains": ["text"]}],
-                 "evaluators": {"motion_ae": ")" + out + R"(/ae", "text_motion": ")" + out + R"(/tm"},
+        "eval": {"datasets": [{"kind": "synth", "root": ")" + dir.file("world") +
+                                                             R"(", "domains": ["text"]}],
+                 "evaluators": {"motion_ae": ")" + out + R"(/ae", "text_motion": ")" +
+                                                             out + R"(/tm"},
                  "repeats": 3, "batch": 8, "diversity_pairs": 10, "mm_conditions": 3, "mm_samples": 3, "mm_pairs": 2,
                  "probes": [], "figure_captions": [],
                  "rows": [{"name": "GT", "source": "ground_truth"},
-                          {"name": "Tokenizer", "source": "tokenizer", "path": ")" + out + R"(/gen"},
-                          {"name": "Ours", "source": "generator", "path": ")" + out + R"(/gen"},
+                          {"name": "Tokenizer", "source": "tokenizer", "path": ")" +
+                                                             out + R"(/gen"},
+                          {"name": "Ours", "source": "generator", "path": ")" +
+                                                             out + R"(/gen"},
                           {"name": "Shuffled conditions", "source": "shuffled"}]}})");
     // The second run shares the cores with a busy loop: no result may depend on the load.
     test::CommandResult busy;

@@ -78,7 +78,7 @@ TEST_CASE("a process killed mid-write leaves the previous checkpoint loadable", 
   bool temporary_left = false;
   for (const auto& e : stdfs::directory_iterator(store.dir()))
     temporary_left |= e.path().filename().string().rfind(".tmp-", 0) == 0;
-  CHECK(temporary_left);  // the crash really left debris...
+  CHECK(temporary_left);                                                // the crash really left debris...
   CHECK(*store.latest() == dir.path() + "/checkpoints/step-00000010");  // ...which is never taken for a checkpoint
   CHECK(read_checkpoint_state(*store.latest()).step == 10);
   CHECK(fs::read_file(*store.latest() + "/model.pt") == "good");
@@ -96,9 +96,8 @@ TEST_CASE("a newer checkpoint format is refused with a clear message", "[checkpo
   Json j = Json::parse(fs::read_file(path + "/state.json"));
   j["format_version"] = kCheckpointFormat + 1;
   fs::write_file_atomic(path + "/state.json", j.dump());
-  CHECK_THROWS_WITH(read_checkpoint_state(path),
-                    Contains("checkpoint format version 2 was written by a newer ude2") &&
-                        Contains("reads versions up to 1"));
+  CHECK_THROWS_WITH(read_checkpoint_state(path), Contains("checkpoint format version 2 was written by a newer ude2") &&
+                                                     Contains("reads versions up to 1"));
   fs::write_file_atomic(path + "/state.json", "{not json");
   CHECK_THROWS_WITH(read_checkpoint_state(path), Contains("state.json: not a valid checkpoint state"));
 }
@@ -130,7 +129,11 @@ TEST_CASE("every counter of state.json is range-checked, naming the field", "[ch
   // A float where an integer belongs: refused by value, not cast (2e76 to int64 is undefined behaviour).
   CHECK_THAT(with("step", 2.2e76), Contains("state.json: step = 2.2e+76: expected an integer"));
   CHECK_THAT(with("epoch", 1.5), Contains("epoch = 1.5: expected an integer"));
-  CHECK(read_checkpoint_state([&] { with("step", 30.0); return path; }()).step == 30);
+  CHECK(read_checkpoint_state([&] {
+          with("step", 30.0);
+          return path;
+        }())
+            .step == 30);
 }
 
 TEST_CASE("resolve_checkpoint accepts checkpoint and run directories", "[checkpoint]") {
@@ -152,7 +155,8 @@ TEST_CASE("SHA-256 gives the FIPS 180-4 digests, in one piece or in any chunks",
   CHECK(sha256_hex(million) == "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
   for (size_t chunk : {1, 7, 63, 64, 65, 4096}) {
     Sha256 h;
-    for (size_t at = 0; at < million.size(); at += chunk) h.update(million.data() + at, std::min(chunk, million.size() - at));
+    for (size_t at = 0; at < million.size(); at += chunk)
+      h.update(million.data() + at, std::min(chunk, million.size() - at));
     CHECK(h.hex_digest() == "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
   }
   // The CPU's SHA extensions (where this machine has them) and the portable path agree on every length.
@@ -201,7 +205,8 @@ TEST_CASE("state.json vouches for every file by size and SHA-256; a flipped byte
   Json j = Json::parse(fs::read_file(path + "/state.json"));
   j["files"]["../../etc/passwd"] = {{"bytes", 1}, {"sha256", std::string(64, '0')}};
   fs::write_file_atomic(path + "/state.json", j.dump());
-  CHECK_THAT(test::error_of([&] { read_checkpoint_state(path); }), Contains("files.../../etc/passwd: expected a relative"));
+  CHECK_THAT(test::error_of([&] { read_checkpoint_state(path); }),
+             Contains("files.../../etc/passwd: expected a relative"));
 }
 
 TEST_CASE("pruning renames before it deletes; start-up removes exactly a crash's leftovers", "[checkpoint]") {
@@ -255,7 +260,8 @@ TEST_CASE("a write that fails is the system's reason, with nothing half-written"
   CHECK_THROWS_WITH(fs::write_file_atomic(dir.file("taken"), "x"),
                     Contains("taken: cannot rename the temporary file into place: ") && !Contains("Success"));
   int left = 0;
-  for (const auto& e : stdfs::directory_iterator(dir.path())) left += e.path().filename().string().find(".tmp-") != std::string::npos;
+  for (const auto& e : stdfs::directory_iterator(dir.path()))
+    left += e.path().filename().string().find(".tmp-") != std::string::npos;
   CHECK(left == 0);
 }
 

@@ -23,8 +23,10 @@ ExperimentConfig parse_file(const std::string& path, const std::vector<std::stri
 
 TEST_CASE("extends deep-merges a chain, the extending file wins", "[config]") {
   test::TempDir dir("config-extends");
-  dir.write("base/root.json", R"({"run": {"name": "root", "seed": 5}, "train": {"max_steps": 10, "optimizer": {"lr": 0.1}}})");
-  dir.write("base/mid.json", R"({"extends": "root.json", "train": {"optimizer": {"kind": "adam"}}, "needs": ["a", "b"]})");
+  dir.write("base/root.json",
+            R"({"run": {"name": "root", "seed": 5}, "train": {"max_steps": 10, "optimizer": {"lr": 0.1}}})");
+  dir.write("base/mid.json",
+            R"({"extends": "root.json", "train": {"optimizer": {"kind": "adam"}}, "needs": ["a", "b"]})");
   const auto top = dir.write("top.json", R"({"extends": "base/mid.json", "train": {"max_steps": 20}, "needs": ["c"]})");
   const auto cfg = parse_file(top);
   CHECK(cfg.run.name == "root");
@@ -33,7 +35,7 @@ TEST_CASE("extends deep-merges a chain, the extending file wins", "[config]") {
   CHECK(cfg.train.optimizer.lr == Approx(0.1));
   CHECK(cfg.train.optimizer.kind == "adam");
   CHECK(cfg.needs == std::vector<std::string>{"c"});  // arrays are replaced, not merged
-  CHECK(cfg.train.keep_last == 3);                      // untouched defaults stay
+  CHECK(cfg.train.keep_last == 3);                    // untouched defaults stay
 }
 
 TEST_CASE("extends: a missing target and a cycle are user errors naming the files", "[config]") {
@@ -84,8 +86,9 @@ TEST_CASE("wrong types and out-of-range values name key, value and rule", "[conf
   CHECK_THAT(error_of([&] { parse_file(f); }), Contains("train.keep_last = 1.5: expected an integer"));
 
   const auto c = dir.write("c.json", R"({"train": {"schedule": {"kind": "cosnie"}}})");
-  CHECK(error_of([&] { parse_file(c); }) ==
-        c + ": train.schedule.kind = \"cosnie\": must be one of \"constant\", \"cosine\", \"step\" (did you mean \"cosine\"?)");
+  CHECK(
+      error_of([&] { parse_file(c); }) ==
+      c + ": train.schedule.kind = \"cosnie\": must be one of \"constant\", \"cosine\", \"step\" (did you mean \"cosine\"?)");
 
   const auto o = dir.write("o.json", R"({"train": 3})");
   CHECK_THAT(error_of([&] { parse_file(o); }), Contains("train = 3: expected an object, got an integer"));
@@ -126,7 +129,8 @@ TEST_CASE("--set overrides any key, parsed as JSON and type-checked", "[config]"
 
 TEST_CASE("the resolved config round-trips and includes defaults", "[config]") {
   test::TempDir dir("config-roundtrip");
-  const auto p = dir.write("c.json", R"({"train": {"max_steps": 7}, "model": {"kind": "mlp_regression", "hidden": 16}})");
+  const auto p =
+      dir.write("c.json", R"({"train": {"max_steps": 7}, "model": {"kind": "mlp_regression", "hidden": 16}})");
   auto doc = config::load(p);
   const auto cfg = config::parse<ExperimentConfig>(doc);
   const auto plan = plan_task(cfg, doc);
@@ -147,8 +151,8 @@ TEST_CASE("model sections are checked by their kind", "[config]") {
   const auto unknown = dir.write("u.json", R"({"model": {"kind": "mlp_regresion"}})");
   auto doc = config::load(unknown);
   auto cfg = config::parse<ExperimentConfig>(doc);
-  CHECK_THAT(error_of([&] { plan_task(cfg, doc); }),
-             Contains("model.kind = \"mlp_regresion\": unknown model kind") && Contains("did you mean \"mlp_regression\"?"));
+  CHECK_THAT(error_of([&] { plan_task(cfg, doc); }), Contains("model.kind = \"mlp_regresion\": unknown model kind") &&
+                                                         Contains("did you mean \"mlp_regression\"?"));
 
   const auto bad = dir.write("b.json", R"({"model": {"kind": "mlp_regression", "hiden": 3}})");
   auto doc2 = config::load(bad);
@@ -185,7 +189,7 @@ TEST_CASE("a renamed key: the old name still reads, both names at once is an err
   CHECK_THAT(error_of([&] { parse_text(R"({"ff": 64, "ff_dim": 32})"); }),
              Contains("ff") && Contains("the old name of ff_dim, which is also set"));
   CHECK_THAT(error_of([&] { parse_text(R"({"ff": 0})"); }), Contains("ff_dim"));  // rules apply to the old name too
-  CHECK(config::to_json(parse_text(R"({"ff": 64})")) == Json{{"ff_dim", 64}});   // written under the new name
+  CHECK(config::to_json(parse_text(R"({"ff": 64})")) == Json{{"ff_dim", 64}});    // written under the new name
 }
 
 TEST_CASE("JSON nested deeper than 128 levels is refused before parsing, in files, --set and checkpoints",
@@ -204,15 +208,16 @@ TEST_CASE("JSON nested deeper than 128 levels is refused before parsing, in file
   const std::string objects = dir.write("objects.json", "{\"run\": " + nested(100000, "{\"a\":", "}", "1") + "}");
   CHECK_THAT(error_of([&] { config::load(objects); }), Contains("objects.json: line 1: JSON nested deeper than 128"));
   // Brackets inside strings do not count; 128 levels parse.
-  const std::string fine = dir.write("fine.json", "{\"run\": {\"name\": \"[[[[{{{{\\\"\"}, \"x\": " +
-                                                      nested(126, "[", "]", "") + "}");
+  const std::string fine =
+      dir.write("fine.json", "{\"run\": {\"name\": \"[[[[{{{{\\\"\"}, \"x\": " + nested(126, "[", "]", "") + "}");
   CHECK(config::load(fine).json["run"]["name"] == "[[[[{{{{\"");
   auto doc = config::from_string("{\"run\": {}}", "inline");
   CHECK_THAT(error_of([&] { config::apply_override(doc, "run.name=" + nested(200, "[", "]", "")); }),
              Contains("--set run.name: line 1: JSON nested deeper than 128 levels"));
   // A number beyond double (was an internal error, exit 1).
   const std::string huge = dir.write("huge.json", R"({"run": {"seed": 1e400}})");
-  CHECK_THAT(error_of([&] { config::load(huge); }), Contains("huge.json: invalid JSON: number overflow parsing '1e400'"));
+  CHECK_THAT(error_of([&] { config::load(huge); }),
+             Contains("huge.json: invalid JSON: number overflow parsing '1e400'"));
   // A checkpoint's state.json.
   fs::make_directories(dir.file("ckpt"));
   dir.write("ckpt/state.json", nested(5000, "[", "]", ""));
@@ -225,5 +230,6 @@ TEST_CASE("a config that is a device or a directory is refused before reading it
   // "extends": "/dev/zero" read until memory ran out.
   const std::string zero = dir.write("zero.json", R"({"extends": "/dev/zero"})");
   CHECK(error_of([&] { config::load(zero); }) == "/dev/zero: not a regular file; expected a JSON config file");
-  CHECK(error_of([&] { config::load(dir.path()); }) == dir.path() + ": not a regular file; expected a JSON config file");
+  CHECK(error_of([&] { config::load(dir.path()); }) ==
+        dir.path() + ": not a regular file; expected a JSON config file");
 }

@@ -185,16 +185,17 @@ TEST_CASE("BEAT: the paper's speakers only (data.datasets[].speakers), BEAT's ow
 }
 
 TEST_CASE("a dataset config pointing at a missing folder is a user error naming the key", "[data]") {
-  CHECK_THROWS_WITH(open_dataset(options("bandai", "/nonexistent/bandai"), "data.datasets[2]"),
-                    "data.datasets[2].root = \"/nonexistent/bandai\": no such folder (expected the Bandai-Namco folder)");
-  CHECK_THROWS_WITH(open_dataset(options("amass", ""), "data.datasets[0]"),
-                    Contains("data.datasets[0].root: missing"));
+  CHECK_THROWS_WITH(
+      open_dataset(options("bandai", "/nonexistent/bandai"), "data.datasets[2]"),
+      "data.datasets[2].root = \"/nonexistent/bandai\": no such folder (expected the Bandai-Namco folder)");
+  CHECK_THROWS_WITH(open_dataset(options("amass", ""), "data.datasets[0]"), Contains("data.datasets[0].root: missing"));
   test::TempDir dir("data-missing");
   const auto cfg = dir.write("c.json", R"({"data": {"datasets": [{"kind": "beat", "root": "/nonexistent/beat"}]}})");
   const auto r = test::run_command(test::program("ude2-data") + " stats --config " + cfg);
   INFO(r.output);
   CHECK(r.status == 2);
-  CHECK(r.output == "error: data.datasets[0].root = \"/nonexistent/beat\": no such folder (expected the BEAT folder)\n");
+  CHECK(r.output ==
+        "error: data.datasets[0].root = \"/nonexistent/beat\": no such folder (expected the BEAT folder)\n");
   const auto typo = dir.write("t.json", R"({"data": {"datasets": [{"kind": "beat", "rot": "x"}]}})");
   const auto r2 = test::run_command(test::program("ude2-data") + " stats --config " + typo);
   CHECK(r2.status == 2);
@@ -203,7 +204,8 @@ TEST_CASE("a dataset config pointing at a missing folder is a user error naming 
 
 TEST_CASE("captions files: caption#tokens#start#end, errors with file and line", "[data]") {
   test::TempDir dir("data-captions");
-  const auto ok = dir.write("a.txt", "a man walks forward.#a/DET man/NOUN walk/VERB#0.0#0.0\r\nhe then turns around#he/PRON#1.5#3.0\n");
+  const auto ok = dir.write(
+      "a.txt", "a man walks forward.#a/DET man/NOUN walk/VERB#0.0#0.0\r\nhe then turns around#he/PRON#1.5#3.0\n");
   const auto c = read_captions(ok);
   REQUIRE(c.size() == 2);
   CHECK(c[0].text == "a man walks forward.");
@@ -220,21 +222,25 @@ TEST_CASE("ude2-data info and convert: BVH -> npz -> BVH keeps FK positions", "[
   if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
   test::TempDir dir("data-convert");
   const std::string bvh = data_dir("bandai-namco-2/data/dataset-2_walk_normal_001.bvh");
-  const auto info = test::run_command(test::program("ude2-data") + " info " + bvh + " " + data_dir("aistpp/sample.pkl") +
-                                      " " + data_dir("music/loop_amen_full.flac") + " " + data_dir("amass/amass_sample.npz"));
+  const auto info = test::run_command(test::program("ude2-data") + " info " + bvh + " " +
+                                      data_dir("aistpp/sample.pkl") + " " + data_dir("music/loop_amen_full.flac") +
+                                      " " + data_dir("amass/amass_sample.npz"));
   INFO(info.output);
   CHECK(info.status == 0);
   CHECK_THAT(info.output, Contains("BVH") && Contains("at 30 fps") && Contains("pickle") && Contains("smpl_poses") &&
                               Contains("audio") && Contains("npz") && Contains("poses: <f8 [500, 156]"));
-  const auto to_npz = test::run_command(test::program("ude2-data") + " convert " + bvh + " " + dir.file("walk.npz") + " --joints");
+  const auto to_npz =
+      test::run_command(test::program("ude2-data") + " convert " + bvh + " " + dir.file("walk.npz") + " --joints");
   INFO(to_npz.output);
   REQUIRE(to_npz.status == 0);
-  const auto back = test::run_command(test::program("ude2-data") + " convert " + dir.file("walk.npz") + " " + dir.file("walk.bvh"));
+  const auto back =
+      test::run_command(test::program("ude2-data") + " convert " + dir.file("walk.npz") + " " + dir.file("walk.bvh"));
   REQUIRE(back.status == 0);
   const auto original = io::read_bvh(bvh);
   const auto stored = io::read_npz(dir.file("walk.npz")).at("joints");
   const auto again = io::read_bvh(dir.file("walk.bvh"));
-  const double height = (joint_positions(original).select(2, 1).max() - joint_positions(original).select(2, 1).min()).item<double>();
+  const double height =
+      (joint_positions(original).select(2, 1).max() - joint_positions(original).select(2, 1).min()).item<double>();
   CHECK((stored - joint_positions(original)).abs().max().item<double>() < 1e-4 * height);
   CHECK((joint_positions(again) - joint_positions(original)).abs().max().item<double>() < 1e-4 * height);
   const auto not_audio = dir.write("notes.txt", "just some text, not audio\n");
@@ -286,7 +292,8 @@ TEST_CASE("a synth dataset's world size: generated at that size where missing, c
   CHECK(so.music_pieces == 1);  // scaled as ude2-data synth --clips scales: 48 per 2000, at least 1
   CHECK(so.speech_clips == 1);
   synth::write_synth_world(so);
-  CHECK(fs::read_file(dir.file("small/text/texts/000003.txt")) == fs::read_file(dir.file("world/text/texts/000003.txt")));
+  CHECK(fs::read_file(dir.file("small/text/texts/000003.txt")) ==
+        fs::read_file(dir.file("world/text/texts/000003.txt")));
   // Another size asked of the world that is there: one line naming the key, both sizes and the folder.
   DatasetOptions bigger = o;
   bigger.world.clips = 40;

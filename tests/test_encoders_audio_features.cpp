@@ -77,7 +77,8 @@ TEST_CASE("[features] a pure tone lands in the right STFT bin, mel band and chro
     const auto centers = mel_band_centers(o);
     int64_t nearest = 0;
     for (size_t m = 0; m < centers.size(); ++m)
-      if (std::abs(centers[m] - hz) < std::abs(centers[static_cast<size_t>(nearest)] - hz)) nearest = static_cast<int64_t>(m);
+      if (std::abs(centers[m] - hz) < std::abs(centers[static_cast<size_t>(nearest)] - hz))
+        nearest = static_cast<int64_t>(m);
     INFO(hz << " Hz: band " << band << " nearest centre band " << nearest);
     CHECK(std::abs(band - nearest) <= 1);
   }
@@ -171,7 +172,9 @@ TEST_CASE("[features] option rules name the key", "[features]") {
   o = {};
   o.win_length = 2048;
   CHECK_THAT(ude2::test::error_of([&] { check(o, "x"); }), Catch::Contains("win_length 2048 must be <= n_fft 1024"));
-  CHECK_THAT(ude2::test::error_of([&] { power_spectrogram(torch::zeros({2, 100}), AudioFrontEndOptions{}); }),
+  CHECK_THAT(ude2::test::error_of([&] {
+               power_spectrogram(torch::zeros({2, 100}), AudioFrontEndOptions{});
+             }),
              Catch::Contains("expected a mono waveform [N], got 2 dimensions"));
   const auto doc = ude2::config::from_string(R"({"n_mels": 40, "mel_scale": "mel"})", "fe.json");
   CHECK_THAT(ude2::test::error_of([&] { ude2::config::parse<AudioFrontEndOptions>(doc); }),

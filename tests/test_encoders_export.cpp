@@ -41,7 +41,8 @@ std::string export_random(const std::string& kind, const std::string& out, int64
 
 }  // namespace
 
-TEST_CASE("[encoders] TorchScript files written by Python load in ude2 and give Python's numbers", "[encoders][python]") {
+TEST_CASE("[encoders] TorchScript files written by Python load in ude2 and give Python's numbers",
+          "[encoders][python]") {
   if (!ude2::test::have_input(python_has_torch(), "Python's torch (/usr/bin/python3 with python3-torch)")) return;
   ude2::test::TempDir dir("export-py");
 

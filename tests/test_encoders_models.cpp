@@ -56,8 +56,9 @@ TransformerOptions small_transformer() {
 }
 
 // Tiny TorchScript encoders with the contract's signatures.
-std::string save_text_module(const std::string& path, int64_t width, const std::string& body =
-                                 "def forward(self, ids):\n    return torch.embedding(self.table, ids)\n") {
+std::string save_text_module(
+    const std::string& path, int64_t width,
+    const std::string& body = "def forward(self, ids):\n    return torch.embedding(self.table, ids)\n") {
   torch::jit::Module m("TextEnc");
   m.register_parameter("table", torch::randn({49408, width}), false);
   m.define(body);
@@ -65,10 +66,10 @@ std::string save_text_module(const std::string& path, int64_t width, const std::
   return path;
 }
 
-std::string save_audio_module(const std::string& path, int64_t width, const std::string& body =
-                                  "def forward(self, waveform, lengths):\n"
-                                  "    frames = waveform.unfold(1, 320, 320)\n"
-                                  "    return torch.matmul(frames, self.proj)\n") {
+std::string save_audio_module(const std::string& path, int64_t width,
+                              const std::string& body = "def forward(self, waveform, lengths):\n"
+                                                        "    frames = waveform.unfold(1, 320, 320)\n"
+                                                        "    return torch.matmul(frames, self.proj)\n") {
   torch::jit::Module m("AudioEnc");
   m.register_parameter("proj", torch::randn({320, width}) * 0.1, false);
   m.define(body);
@@ -131,7 +132,8 @@ TEST_CASE("[encoders] built-in text encoder batches captions of different length
   // Random choice (seeded): two encoders with the same seed pick the same paraphrases, and over a few calls
   // more than one paraphrase comes up (captions of 1..5 words tell them apart by length).
   o.caption = "random";
-  Condition many = text_condition({"walks", "a walks", "a person walks", "a person walks forward", "a person walks forward slowly"});
+  Condition many =
+      text_condition({"walks", "a walks", "a person walks", "a person walks forward", "a person walks forward slowly"});
   auto r1 = make_text_encoder(o, "encoders.text", {"a person walks forward slowly"});
   auto r2 = make_text_encoder(o, "encoders.text", {"a person walks forward slowly"});
   std::set<int64_t> lengths;
@@ -209,7 +211,8 @@ TEST_CASE("[encoders] built-in music and speech encoders, speaker token, adapter
   s.num_speakers = 4;
   auto speech = make_audio_encoder(Domain::speech, s, "encoders.speech");
   speech->eval();
-  std::vector<Condition> talk = {audio_condition(Domain::speech, 1.0, 200, 2), audio_condition(Domain::speech, 0.5, 300, -1)};
+  std::vector<Condition> talk = {audio_condition(Domain::speech, 1.0, 200, 2),
+                                 audio_condition(Domain::speech, 0.5, 300, -1)};
   const auto sp = speech->forward(ptrs(talk));
   REQUIRE(sp.states.sizes() == torch::IntArrayRef({2, 51 + 1, 32}));  // 50 Hz + the speaker token
   CHECK(sp.mask[0][51].item<bool>());
@@ -349,19 +352,23 @@ TEST_CASE("[encoders] TorchScript text encoder: the contract and its errors", "[
   CHECK(error_of([&] { TorchScriptEncoderImpl(Domain::text, good, 512, 0.0, true, "encoders.text"); }) ==
         "encoders.text.path: " + good +
             ": forward returned [2, 77, 16] for a batch of 2, expected [2, 77, 512] (encoders.text.output_dim = 512)");
-  const std::string two = save_text_module(dir.file("two.pt"), 16,
-                                           "def forward(self, ids, extra):\n    return torch.embedding(self.table, ids)\n");
+  const std::string two = save_text_module(
+      dir.file("two.pt"), 16, "def forward(self, ids, extra):\n    return torch.embedding(self.table, ids)\n");
   CHECK_THAT(error_of([&] { TorchScriptEncoderImpl(Domain::text, two, 16, 0.0, true, "encoders.text"); }),
              Catch::Contains("forward takes 2 input(s) (ids: Tensor, extra: Tensor)") &&
                  Catch::Contains("needs forward(ids: Tensor[B, 77] int64) -> Tensor[B, 77, 16]"));
-  const std::string pooled = save_text_module(dir.file("pooled.pt"), 16,
-                                              "def forward(self, ids):\n    return torch.embedding(self.table, ids).mean(1)\n");
+  const std::string pooled = save_text_module(
+      dir.file("pooled.pt"), 16, "def forward(self, ids):\n    return torch.embedding(self.table, ids).mean(1)\n");
   CHECK_THAT(error_of([&] { TorchScriptEncoderImpl(Domain::text, pooled, 16, 0.0, true, "encoders.text"); }),
              Catch::Contains("forward returned [2, 16] for a batch of 2, expected [2, 77, 16]"));
-  CHECK_THAT(error_of([&] { TorchScriptEncoderImpl(Domain::text, dir.file("none.pt"), 16, 0.0, true, "encoders.text"); }),
+  CHECK_THAT(error_of([&] {
+               TorchScriptEncoderImpl(Domain::text, dir.file("none.pt"), 16, 0.0, true, "encoders.text");
+             }),
              Catch::Contains("encoders.text.path: ") && Catch::Contains("none.pt: no such file"));
   dir.write("junk.pt", "not a zip");
-  CHECK_THAT(error_of([&] { TorchScriptEncoderImpl(Domain::text, dir.file("junk.pt"), 16, 0.0, true, "encoders.text"); }),
+  CHECK_THAT(error_of([&] {
+               TorchScriptEncoderImpl(Domain::text, dir.file("junk.pt"), 16, 0.0, true, "encoders.text");
+             }),
              Catch::Contains("junk.pt: not a TorchScript file"));
 
   // Through the config path, with CLIP's tokenizer, on conditions.
@@ -387,7 +394,8 @@ TEST_CASE("[encoders] TorchScript music and speech encoders on raw waveforms", "
   s.frozen = true;
   s.num_speakers = 3;
   auto speech = make_audio_encoder(Domain::speech, s, "encoders.speech");
-  std::vector<Condition> talk = {audio_condition(Domain::speech, 1.0, 200, 1), audio_condition(Domain::speech, 0.5, 300, 0)};
+  std::vector<Condition> talk = {audio_condition(Domain::speech, 1.0, 200, 1),
+                                 audio_condition(Domain::speech, 0.5, 300, 0)};
   const auto e = speech->forward(ptrs(talk));
   REQUIRE(e.states.sizes() == torch::IntArrayRef({2, 50 + 1, 8}));  // 16000 / 320 frames + speaker token
   CHECK(e.mask.sum(1).equal(torch::tensor({51, 26}, torch::kInt64)));
@@ -412,9 +420,10 @@ TEST_CASE("[encoders] TorchScript music and speech encoders on raw waveforms", "
   CHECK_THAT(error_of([&] { make_audio_encoder(Domain::music, m, "encoders.music"); }),
              Catch::Contains("forward takes 1 input(s) (waveform: Tensor), a music encoder needs forward(waveform: "
                              "Tensor[B, N] float32, lengths: Tensor[B] int64)"));
-  const std::string flat = save_audio_module(dir.file("flat.pt"), 8,
-                                             "def forward(self, waveform, lengths):\n"
-                                             "    return torch.matmul(waveform.unfold(1, 320, 320), self.proj).flatten(1)\n");
+  const std::string flat =
+      save_audio_module(dir.file("flat.pt"), 8,
+                        "def forward(self, waveform, lengths):\n"
+                        "    return torch.matmul(waveform.unfold(1, 320, 320), self.proj).flatten(1)\n");
   m.path = flat;
   CHECK_THAT(error_of([&] { make_audio_encoder(Domain::music, m, "encoders.music"); }),
              Catch::Contains("forward returned [2, 400] for a batch of 2"));

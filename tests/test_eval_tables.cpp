@@ -4,16 +4,16 @@
 
 #include "cli/kinds.h"
 #include "core/config.h"
+#include "core/runtime.h"
 #include "eval/tables.h"
-#include "render/video.h"
 #include "helpers.h"
-#include "trainer_fixture.h"
 #include "motion/skeleton.h"
+#include "render/video.h"
 #include "synth/world.h"
 #include "train/options.h"
 #include "train/task.h"
 #include "train/trainer.h"
-#include "core/runtime.h"
+#include "trainer_fixture.h"
 
 using namespace ude2;
 using Catch::Matchers::Contains;
@@ -62,20 +62,18 @@ TEST_CASE("table options are checked with messages that name the key", "[eval_ta
   const std::string base = R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": "x"}],
     "evaluators": {"motion_ae": "a", "text_motion": "b"}, )";
   CHECK_NOTHROW(eval::check(parse_options(base + R"("rows": [{"name": "GT", "source": "ground_truth"}]}})")));
-  CHECK_THAT(error_of([&] { eval::check(parse_options(base + R"("rows": []}})")); }),
-             Contains("eval.rows: empty"));
+  CHECK_THAT(error_of([&] { eval::check(parse_options(base + R"("rows": []}})")); }), Contains("eval.rows: empty"));
   CHECK_THAT(error_of([&] {
                eval::check(parse_options(base + R"("rows": [{"name": "Ours", "source": "generator"}]}})"));
              }),
              Contains("eval.rows[0].path: missing; a generator row needs"));
   CHECK_THAT(error_of([&] {
                eval::check(parse_options(
-                   base + R"("rows": [{"name": "GT", "source": "ground_truth"}, {"name": "GT", "source": "shuffled"}]}})"));
+                   base +
+                   R"("rows": [{"name": "GT", "source": "ground_truth"}, {"name": "GT", "source": "shuffled"}]}})"));
              }),
              Contains("eval.rows[1].name = \"GT\": used by an earlier row"));
-  CHECK_THAT(error_of([&] {
-               parse_options(base + R"("rows": [{"name": "GT", "source": "groundtruth"}]}})");
-             }),
+  CHECK_THAT(error_of([&] { parse_options(base + R"("rows": [{"name": "GT", "source": "groundtruth"}]}})"); }),
              Contains("eval.rows[0].source"));
   CHECK_THAT(error_of([&] {
                eval::check(parse_options(R"({"eval": {"domain": "music", "datasets": [{"kind": "synth", "root": "x"}],
@@ -89,13 +87,14 @@ TEST_CASE("table options are checked with messages that name the key", "[eval_ta
              Contains("eval.probes[0].sign"));
 }
 
-TEST_CASE("tables print every column with its interval, chance and probes; CSV and JSON carry the same", "[eval_tables]") {
+TEST_CASE("tables print every column with its interval, chance and probes; CSV and JSON carry the same",
+          "[eval_tables]") {
   eval::EvalTable t;
   t.domain = "speech";
   t.columns = {"ID-Acc", "I2I", "FID", "Diversity", "MModality"};
   t.items = 12;
   t.chance["ID-Acc"] = 1.0 / 6;
-  eval::EvalRowResult gt{"GT", "ground_truth", {}, {}, 0};
+  eval::EvalRowResult gt{"GT", "ground_truth", {}, {}, 0, ""};
   gt.metrics["ID-Acc"] = metrics::summarize({0.9, 0.8});
   gt.metrics["I2I"] = metrics::summarize({0.5, 0.5});
   gt.metrics["FID"] = metrics::summarize({0.01, 0.03});
@@ -136,7 +135,6 @@ TEST_CASE("tables print every column with its interval, chance and probes; CSV a
   CHECK_THAT(eval::table_csv(t), Contains("\"Ours\",generator,\"packed int8\",0.5,"));
 }
 
-
 TEST_CASE("the text table on a small synthetic world: ground truth far above chance, shuffled conditions near it",
           "[eval_tables][slow]") {
   test::TempDir dir("eval_tables_world");
@@ -145,16 +143,22 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   so.domains = {"text"};
   so.text_clips = 400;  // 10% test: about 40 clips, one R-precision batch of 32 per repeat
   synth::write_synth_world(so);
-  const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out + R"(", "domains": ["text"]}],
+  const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out +
+                           R"(", "domains": ["text"]}],
                               "domains": ["text"], "batch_size": 32})";
-  const std::string train = R"("train": {"max_steps": 200, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
-  test::train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("ae") +
-               R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64,
-               "max_frames": 196, "min_frames": 40, "hands": false}, )" + data + "}");
-  test::train_config(R"({"run": {"name": "tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" + dir.file("tm") +
-               R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" + dir.file("ae") +
-               R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
-               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" + data + "}");
+  const std::string train =
+      R"("train": {"max_steps": 200, "log_every": 100, "optimizer": {"kind": "adamw", "lr": 0.001}})";
+  test::train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
+                     dir.file("ae") + R"("}, )" + train +
+                     R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64,
+               "max_frames": 196, "min_frames": 40, "hands": false}, )" +
+                     data + "}");
+  test::train_config(R"({"run": {"name": "tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
+                     dir.file("tm") + R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" +
+                     dir.file("ae") +
+                     R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
+               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" +
+                     data + "}");
 
   auto o = parse_options(R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": ")" + so.out +
                          R"(", "domains": ["text"]}], "evaluators": {"motion_ae": ")" + dir.file("ae") +
@@ -186,13 +190,13 @@ TEST_CASE("the text table on a small synthetic world: ground truth far above cha
   const auto& gt = t.rows[0].metrics;
   const auto& sh = t.rows[1].metrics;
   INFO(t.markdown);
-  CHECK(gt.at("R-Top3").mean > 3 * 3.0 / 32);      // far above chance (9.4%)
-  CHECK(sh.at("R-Top3").mean < 2 * 3.0 / 32);      // near chance
+  CHECK(gt.at("R-Top3").mean > 3 * 3.0 / 32);  // far above chance (9.4%)
+  CHECK(sh.at("R-Top3").mean < 2 * 3.0 / 32);  // near chance
   CHECK(gt.at("MM-Dist").mean < sh.at("MM-Dist").mean);
   // FID of two random 80% subsets of the same set: finite, and the same for both rows (same motions, same draws).
   CHECK(std::isfinite(gt.at("FID").mean));
   CHECK(gt.at("FID").mean == Approx(sh.at("FID").mean));
-  CHECK(gt.at("R-Top3").ci95 > 0);                 // the repeats draw other batches
+  CHECK(gt.at("R-Top3").ci95 > 0);                                    // the repeats draw other batches
   CHECK(gt.at("Diversity").mean == Approx(sh.at("Diversity").mean));  // the same motions, the same pairs
   // Performed by each item's own body again (eval.reference_skeleton, the default), "One body" is the ground
   // truth up to rounding; left on the one body, its FID rises far above the ground truth's.
@@ -235,7 +239,8 @@ TEST_CASE("full_then_crop: each whole clip is made once, as long as its input, a
     for (size_t i = 0; i < cs.size(); ++i) {
       const int64_t t = cs[i]->speaker == 0 ? 80 : rs[i]->num_frames();
       MotionClip m = walking_clip(0.0, 1.0, t);
-      m.root_translation.select(1, 0).copy_(torch::arange(t, torch::kFloat) + 1000.0f * static_cast<float>(cs[i]->speaker));
+      m.root_translation.select(1, 0).copy_(torch::arange(t, torch::kFloat) +
+                                            1000.0f * static_cast<float>(cs[i]->speaker));
       out.push_back(m);
     }
     return out;

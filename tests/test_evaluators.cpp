@@ -11,9 +11,9 @@
 #include "core/fs.h"
 #include "evaluators/evaluator_models.h"
 #include "evaluators/evaluators.h"
-#include "metrics/metrics.h"
 #include "evaluators/motion_features.h"
 #include "helpers.h"
+#include "metrics/metrics.h"
 #include "motion/rotations.h"
 #include "motion/skeleton.h"
 
@@ -325,8 +325,9 @@ TEST_CASE("Evaluator::load round trip: same embeddings; windows for long clips; 
   CHECK(error_of([&] { ev->embed_condition({}); }).find("a motion_ae evaluator has no condition encoder") !=
         std::string::npos);
   CHECK(error_of([&] { ev->centres(); }).find("has no cluster centres") != std::string::npos);
-  CHECK(error_of([&] { ev->embed_motion({test::random_clip(smplx55(), 5, 1)}); })
-            .find("values per frame; the evaluator") != std::string::npos);
+  CHECK(error_of([&] {
+          ev->embed_motion({test::random_clip(smplx55(), 5, 1)});
+        }).find("values per frame; the evaluator") != std::string::npos);
   Condition c;
   CHECK(ev->class_of(c) == -1);
 
@@ -389,7 +390,7 @@ TEST_CASE("a corrupt best evaluator stops the table naming the file; latest only
   const auto fell = Evaluator::load(tmp.file("ae"), /*fallback=*/true);
   CHECK(fell->checkpoint() == tmp.file("ae/checkpoints/step-00000020"));
   CHECK_THAT(fell->source(), Catch::Matchers::StartsWith(tmp.file("ae/checkpoints/step-00000020") +
-                                                          " (FALLBACK to latest: best checkpoint failed: " + best));
+                                                         " (FALLBACK to latest: best checkpoint failed: " + best));
 }
 
 TEST_CASE("Evaluator::load of a speaker_id checkpoint: centres, classes, condition embeddings", "[evaluators]") {

@@ -58,7 +58,9 @@ TEST_CASE("the fuzz targets parse well-formed inputs of every format and refuse 
   parses("npy", io::encode_npy(torch::arange(6, torch::kFloat).view({2, 3})));
   io::write_npz(dir.file("a.npz"), {{"poses", torch::zeros({4, 3})}, {"trans", torch::ones({4})}});
   parses("npz", fs::read_file(dir.file("a.npz")));
-  parses("pickle", std::string("\x80\x02}X\x01\x00\x00\x00" "aK\x01s.", 14));  // {'a': 1}, protocol 2
+  parses("pickle", std::string("\x80\x02}X\x01\x00\x00\x00"
+                               "aK\x01s.",
+                               14));  // {'a': 1}, protocol 2
   io::write_wav(dir.file("a.wav"), torch::zeros({1600}), 16000);
   parses("audio", fs::read_file(dir.file("a.wav")));
   parses("textgrid", "File type = \"ooTextFile\"\nObject class = \"TextGrid\"\n\nxmin = 0\nxmax = 1\ntiers? <exists>\n"
@@ -75,7 +77,8 @@ TEST_CASE("the fuzz targets parse well-formed inputs of every format and refuse 
   // Refusals are still refusals, with the input's fault named.
   const std::string state = "{\"format_version\": 1, \"step\": 3}";  // incomplete
   std::string refusal;
-  CHECK_FALSE(fuzz::run_one("checkpoint_state", reinterpret_cast<const uint8_t*>(state.data()), state.size(), &refusal));
+  CHECK_FALSE(fuzz::run_one("checkpoint_state", reinterpret_cast<const uint8_t*>(state.data()), state.size(),
+                            &refusal));
   CHECK_THAT(refusal, Catch::Matchers::Contains("state.json"));
   CHECK_THROWS_AS(fuzz::run_one("nope", nullptr, 0), std::invalid_argument);
   CHECK(fuzz::target_names().size() == 10);
@@ -97,8 +100,9 @@ TEST_CASE("the fuzz harness leaves no scratch directory behind", "[fuzz]") {
   };
   fuzz::remove_stale_scratch();
   REQUIRE(dead_dirs() == 0);
-  const auto child = test::run_command(test::program("ude2-tests") +
-                                       " 'every fuzz finding kept under tests/fuzz parses or is refused as the input*' 2>&1");
+  const auto child =
+      test::run_command(test::program("ude2-tests") +
+                        " 'every fuzz finding kept under tests/fuzz parses or is refused as the input*' 2>&1");
   INFO(child.output);
   CHECK(child.status == 0);
   CHECK(dead_dirs() == 0);

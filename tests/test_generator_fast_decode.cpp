@@ -76,12 +76,14 @@ double relative_logit_error(Generator& g, const ConditionInput& c, WeightFormat 
   const auto enc = g->encode(c);
   const int64_t b = enc.memory.size(0);
   std::map<std::string, torch::Tensor> sos;
-  for (size_t i = 0; i < kKeys.size(); ++i) sos[kKeys[i]] = torch::full({b, 1}, g->decoder->head(kKeys[i])->embedding->vocabulary().sos(), torch::kLong);
+  for (size_t i = 0; i < kKeys.size(); ++i)
+    sos[kKeys[i]] = torch::full({b, 1}, g->decoder->head(kKeys[i])->embedding->vocabulary().sos(), torch::kLong);
   DecoderCache modules, start;
   g->decoder->decode(enc, kKeys, sos, 0, &modules);
   g->decoder->decode(enc, kKeys, sos, 0, &start);
   const int64_t steps = 6;
-  PackedDecoding packed(pack_decoder(*g->decoder, kKeys, format), enc, start, g->decoder->position_terms(enc, 1, steps), steps);
+  PackedDecoding packed(pack_decoder(*g->decoder, kKeys, format), enc, start, g->decoder->position_terms(enc, 1, steps),
+                        steps);
   torch::manual_seed(3);
   double worst = 0;
   for (int64_t s = 0; s < steps; ++s) {
@@ -105,48 +107,49 @@ double relative_logit_error(Generator& g, const ConditionInput& c, WeightFormat 
 }  // namespace
 
 TEST_CASE("packed linears equal LibTorch's linear on both ISA paths: fp32 up to rounding, fp16 and int8 to their "
-          "precision", "[fast_decode]") {
+          "precision",
+          "[fast_decode]") {
   for (const auto isa : isas())
-  for (const int64_t in : {64, 24, 13, 1024}) {  // AVX2 runs 64 and 1024 (int16 lanes over many products) in every
-                                                 // format, 24 in fp32/fp16 only (int8 wants in % 16 == 0), 13 none
-    for (const int64_t rows : {1, 2, 3, 5}) {    // tiles of 3 rows and the remainders
-      const cpu::ScopedIsa scoped(isa);
-      torch::manual_seed(11 + in + rows);
-      INFO(cpu::isa_name(isa) << ": in " << in << ", rows " << rows);
-      const int64_t out = 37;                  // 9 tiles of 4 and a tail of 1
-      const auto w = torch::randn({out, in}) * 0.2, b = torch::randn({out}), x = torch::randn({rows, in});
-      const auto want = torch::nn::functional::linear(x, w, b);
-      for (const auto format : {WeightFormat::fp32, WeightFormat::fp16, WeightFormat::int8}) {
-        INFO(weight_format_name(format));
-        PackedLinear p(w, b, format);
-        auto y = torch::empty({rows, out});
-        p.apply(x.data_ptr<float>(), rows, y.data_ptr<float>());
-        // The rounded weights' own product: fp16 is exact up to fp32 summation; int8 adds the activations'
-        // 14-bit rounding (at most max|x| / 32767 per element).
-        torch::Tensor rounded = w;
-        if (format == WeightFormat::fp16) rounded = w.to(torch::kHalf).to(torch::kFloat);
-        if (format == WeightFormat::int8) {
-          const auto scale = w.abs().amax(1, true) / 127.0;
-          rounded = torch::round(w / scale).clamp(-127, 127) * scale;
+    for (const int64_t in : {64, 24, 13, 1024}) {  // AVX2 runs 64 and 1024 (int16 lanes over many products) in every
+                                                   // format, 24 in fp32/fp16 only (int8 wants in % 16 == 0), 13 none
+      for (const int64_t rows : {1, 2, 3, 5}) {    // tiles of 3 rows and the remainders
+        const cpu::ScopedIsa scoped(isa);
+        torch::manual_seed(11 + in + rows);
+        INFO(cpu::isa_name(isa) << ": in " << in << ", rows " << rows);
+        const int64_t out = 37;  // 9 tiles of 4 and a tail of 1
+        const auto w = torch::randn({out, in}) * 0.2, b = torch::randn({out}), x = torch::randn({rows, in});
+        const auto want = torch::nn::functional::linear(x, w, b);
+        for (const auto format : {WeightFormat::fp32, WeightFormat::fp16, WeightFormat::int8}) {
+          INFO(weight_format_name(format));
+          PackedLinear p(w, b, format);
+          auto y = torch::empty({rows, out});
+          p.apply(x.data_ptr<float>(), rows, y.data_ptr<float>());
+          // The rounded weights' own product: fp16 is exact up to fp32 summation; int8 adds the activations'
+          // 14-bit rounding (at most max|x| / 32767 per element).
+          torch::Tensor rounded = w;
+          if (format == WeightFormat::fp16) rounded = w.to(torch::kHalf).to(torch::kFloat);
+          if (format == WeightFormat::int8) {
+            const auto scale = w.abs().amax(1, true) / 127.0;
+            rounded = torch::round(w / scale).clamp(-127, 127) * scale;
+          }
+          const auto exact = torch::nn::functional::linear(x, rounded, b);
+          const double tol = format == WeightFormat::int8 ? 2e-3 * std::sqrt(static_cast<double>(in)) : 1e-4;
+          CHECK((y - exact).abs().max().item<double>() < tol);
+          // Against the fp32 weights: what each format costs.
+          const double err = ((y - want).abs().max() / want.abs().max()).item<double>();
+          if (format == WeightFormat::fp32) CHECK(err < 1e-6);
+          if (format == WeightFormat::fp16) CHECK(err < 2e-3);
+          if (format == WeightFormat::int8) CHECK(err < 3e-2);
+          // Fused epilogues: y += Wx + b, gelu(Wx + b).
+          auto acc = torch::ones({rows, out});
+          p.apply(x.data_ptr<float>(), rows, acc.data_ptr<float>(), PackedLinear::Epilogue::add);
+          CHECK(torch::allclose(acc, y + 1, 1e-5, 1e-5));
+          auto g = torch::empty({rows, out});
+          p.apply(x.data_ptr<float>(), rows, g.data_ptr<float>(), PackedLinear::Epilogue::gelu);
+          CHECK(torch::allclose(g, torch::gelu(y), 1e-5, 1e-5));
         }
-        const auto exact = torch::nn::functional::linear(x, rounded, b);
-        const double tol = format == WeightFormat::int8 ? 2e-3 * std::sqrt(static_cast<double>(in)) : 1e-4;
-        CHECK((y - exact).abs().max().item<double>() < tol);
-        // Against the fp32 weights: what each format costs.
-        const double err = ((y - want).abs().max() / want.abs().max()).item<double>();
-        if (format == WeightFormat::fp32) CHECK(err < 1e-6);
-        if (format == WeightFormat::fp16) CHECK(err < 2e-3);
-        if (format == WeightFormat::int8) CHECK(err < 3e-2);
-        // Fused epilogues: y += Wx + b, gelu(Wx + b).
-        auto acc = torch::ones({rows, out});
-        p.apply(x.data_ptr<float>(), rows, acc.data_ptr<float>(), PackedLinear::Epilogue::add);
-        CHECK(torch::allclose(acc, y + 1, 1e-5, 1e-5));
-        auto g = torch::empty({rows, out});
-        p.apply(x.data_ptr<float>(), rows, g.data_ptr<float>(), PackedLinear::Epilogue::gelu);
-        CHECK(torch::allclose(g, torch::gelu(y), 1e-5, 1e-5));
       }
     }
-  }
   // Bytes streamed per call: W in the format, the fp32 bias and the int8 row scales.
   const auto w = torch::randn({8, 16});
   CHECK(PackedLinear(w, torch::zeros({8}), WeightFormat::fp32).weight_bytes() == 8 * 16 * 4 + 8 * 4);
@@ -157,69 +160,71 @@ TEST_CASE("packed linears equal LibTorch's linear on both ISA paths: fp32 up to 
 TEST_CASE("a packed step's logits on both ISA paths: fp32 equal to the modules', fp16 and int8 within their tolerance",
           "[fast_decode]") {
   for (const auto isa : isas())
-  for (const std::string streams : {"own", "joint"})
-    for (const bool norm_first : {true, false})
-      for (const bool aligned : {false, true}) {
-        INFO(cpu::isa_name(isa) << ": " << streams << (norm_first ? " pre-norm" : " post-norm") << (aligned ? " aligned" : ""));
-        const cpu::ScopedIsa scoped(isa);
-        torch::manual_seed(5);
-        Generator g(small(streams, norm_first, aligned));
-        const auto c = condition(2, 8);
-        // Stated tolerances (docs/speed.md): the largest logit error over the logits' spread.
-        CHECK(relative_logit_error(g, c, WeightFormat::fp32) < 1e-5);
-        CHECK(relative_logit_error(g, c, WeightFormat::fp16) < 5e-3);
-        CHECK(relative_logit_error(g, c, WeightFormat::int8) < 5e-2);
-      }
+    for (const std::string streams : {"own", "joint"})
+      for (const bool norm_first : {true, false})
+        for (const bool aligned : {false, true}) {
+          INFO(cpu::isa_name(isa) << ": " << streams << (norm_first ? " pre-norm" : " post-norm")
+                                  << (aligned ? " aligned" : ""));
+          const cpu::ScopedIsa scoped(isa);
+          torch::manual_seed(5);
+          Generator g(small(streams, norm_first, aligned));
+          const auto c = condition(2, 8);
+          // Stated tolerances (docs/speed.md): the largest logit error over the logits' spread.
+          CHECK(relative_logit_error(g, c, WeightFormat::fp32) < 1e-5);
+          CHECK(relative_logit_error(g, c, WeightFormat::fp16) < 5e-3);
+          CHECK(relative_logit_error(g, c, WeightFormat::int8) < 5e-2);
+        }
 }
 
 TEST_CASE("packed fp32 decoding gives the modules' tokens on both ISA paths; a changed weight is repacked",
           "[fast_decode]") {
   for (const auto isa : isas())
-  for (const std::string streams : {"own", "joint"})
-    for (const bool norm_first : {true, false}) {
-      INFO(cpu::isa_name(isa) << ": " << streams << (norm_first ? " pre-norm" : " post-norm"));
-      const cpu::ScopedIsa scoped(isa);
-      torch::manual_seed(6);
-      Generator g(small(streams, norm_first, true));
-      const auto c = condition(2, 9);
-      for (const std::string kind : {"greedy", "semantic_aware"}) {
-        GenerateOptions go;
-        go.sampling.kind = kind;
-        go.sampling.top_k = 5;
-        go.seed = 4;
-        for (const int64_t length : {15, 0}) {
-          go.length = length;
-          go.max_tokens = 25;
-          go.fast = false;
-          const auto modules = g->generate(c, go);
-          go.fast = true;
-          const auto packed = g->generate(c, go);
-          CHECK(torch::equal(modules.lengths, packed.lengths));
-          for (const auto& part : {"torso", "left_hand", "right_hand"}) CHECK(torch::equal(modules.ids.at(part), packed.ids.at(part)));
+    for (const std::string streams : {"own", "joint"})
+      for (const bool norm_first : {true, false}) {
+        INFO(cpu::isa_name(isa) << ": " << streams << (norm_first ? " pre-norm" : " post-norm"));
+        const cpu::ScopedIsa scoped(isa);
+        torch::manual_seed(6);
+        Generator g(small(streams, norm_first, true));
+        const auto c = condition(2, 9);
+        for (const std::string kind : {"greedy", "semantic_aware"}) {
+          GenerateOptions go;
+          go.sampling.kind = kind;
+          go.sampling.top_k = 5;
+          go.seed = 4;
+          for (const int64_t length : {15, 0}) {
+            go.length = length;
+            go.max_tokens = 25;
+            go.fast = false;
+            const auto modules = g->generate(c, go);
+            go.fast = true;
+            const auto packed = g->generate(c, go);
+            CHECK(torch::equal(modules.lengths, packed.lengths));
+            for (const auto& part : {"torso", "left_hand", "right_hand"})
+              CHECK(torch::equal(modules.ids.at(part), packed.ids.at(part)));
+          }
         }
+        // A decoder prefix (long generation): the first pass reads SOS + prefix, the packed steps go on from it.
+        GenerateOptions go;
+        go.sampling.kind = "semantic_aware";
+        go.length = 10;
+        go.prefix = {{"torso", torch::randint(0, 13, {2, 4}, torch::kLong)},
+                     {"left_hand", torch::randint(0, 7, {2, 4}, torch::kLong)},
+                     {"right_hand", torch::randint(0, 7, {2, 4}, torch::kLong)}};
+        go.fast = false;
+        const auto modules = g->generate(c, go);
+        go.fast = true;
+        CHECK(torch::equal(g->generate(c, go).ids.at("torso"), modules.ids.at("torso")));
+        // An in-place change of a weight (an optimizer step, a checkpoint load) makes the next generation repack.
+        {
+          torch::NoGradGuard no_grad;
+          for (auto& p : g->decoder->parameters()) p.mul_(1.5);
+        }
+        go.fast = false;
+        const auto changed = g->generate(c, go);
+        go.fast = true;
+        CHECK(torch::equal(g->generate(c, go).ids.at("torso"), changed.ids.at("torso")));
+        CHECK_FALSE(torch::equal(changed.ids.at("torso"), modules.ids.at("torso")));
       }
-      // A decoder prefix (long generation): the first pass reads SOS + prefix, the packed steps go on from it.
-      GenerateOptions go;
-      go.sampling.kind = "semantic_aware";
-      go.length = 10;
-      go.prefix = {{"torso", torch::randint(0, 13, {2, 4}, torch::kLong)},
-                   {"left_hand", torch::randint(0, 7, {2, 4}, torch::kLong)},
-                   {"right_hand", torch::randint(0, 7, {2, 4}, torch::kLong)}};
-      go.fast = false;
-      const auto modules = g->generate(c, go);
-      go.fast = true;
-      CHECK(torch::equal(g->generate(c, go).ids.at("torso"), modules.ids.at("torso")));
-      // An in-place change of a weight (an optimizer step, a checkpoint load) makes the next generation repack.
-      {
-        torch::NoGradGuard no_grad;
-        for (auto& p : g->decoder->parameters()) p.mul_(1.5);
-      }
-      go.fast = false;
-      const auto changed = g->generate(c, go);
-      go.fast = true;
-      CHECK(torch::equal(g->generate(c, go).ids.at("torso"), changed.ids.at("torso")));
-      CHECK_FALSE(torch::equal(changed.ids.at("torso"), modules.ids.at("torso")));
-    }
 }
 
 TEST_CASE("packed decoding on 2 threads gives the 1-thread tokens", "[fast_decode]") {
@@ -252,9 +257,10 @@ TEST_CASE("packed decoding on 2 threads gives the 1-thread tokens", "[fast_decod
     for (int64_t i = b; i < e; ++i) ++seen[i];
   });
   CHECK(std::count(seen.begin(), seen.end(), 1) == 100);
-  CHECK_THROWS_WITH(parallel::chunks(100, 1, [](int64_t b, int64_t) {
-                      if (b > 0) throw UserError("chunk failed");
-                    }),
+  CHECK_THROWS_WITH(parallel::chunks(100, 1,
+                                     [](int64_t b, int64_t) {
+                                       if (b > 0) throw UserError("chunk failed");
+                                     }),
                     Contains("chunk failed"));
   runtime::set_threads(before);
 }
@@ -272,7 +278,7 @@ TEST_CASE("parallel::chunks drops to one thread while the team's other threads k
   CHECK(parallel::threads() == 2);  // two slow regions are not yet a pattern
   CHECK_FALSE(parallel::guard_serial());
   parallel::chunks(100, 10, late_worker);
-  CHECK(parallel::threads() == 1);  // the third: chunks() on one thread
+  CHECK(parallel::threads() == 1);    // the third: chunks() on one thread
   CHECK(at::get_num_threads() == 2);  // LibTorch's ops keep theirs: no result depends on the load
   CHECK(parallel::guard_serial());
   int calls = 0;
@@ -298,8 +304,12 @@ TEST_CASE("parallel::chunks drops to one thread while the team's other threads k
 }
 
 TEST_CASE("sample.weights and sample.fast are checked and reach generation", "[fast_decode]") {
-  CHECK_THAT(test::error_of([] { weight_format("int4"); }), Contains("sample.weights = 'int4': expected fp32, fp16 or int8"));
-  CHECK_THAT(test::error_of([] { synthesis_options_from(Json{{"weights", "bf16"}}, "sample"); }), Contains("sample.weights"));
+  CHECK_THAT(test::error_of([] { weight_format("int4"); }),
+             Contains("sample.weights = 'int4': expected fp32, fp16 or int8"));
+  CHECK_THAT(test::error_of([] {
+               synthesis_options_from(Json{{"weights", "bf16"}}, "sample");
+             }),
+             Contains("sample.weights"));
   const auto o = synthesis_options_from(Json{{"weights", "int8"}, {"fast", false}}, "sample");
   CHECK(o.weights == "int8");
   CHECK_FALSE(o.fast);
@@ -350,8 +360,9 @@ TEST_CASE("the decode path is resolved once: what runs is what was asked, or an 
                resolve_decode_path(reduced, *g->decoder, torch::Device(torch::kCUDA, 0), torch::kFloat32, 6);
              }),
              Contains("packed decoding runs on the CPU only, this decoder is on cuda:0"));
-  CHECK(resolve_decode_path(GenerateOptions{}, *g->decoder, torch::Device(torch::kCUDA, 0), torch::kFloat32, 6).label() ==
-        "modules fp32 (packed decoding runs on the CPU only, this decoder is on cuda:0)");
+  CHECK(
+      resolve_decode_path(GenerateOptions{}, *g->decoder, torch::Device(torch::kCUDA, 0), torch::kFloat32, 6).label() ==
+      "modules fp32 (packed decoding runs on the CPU only, this decoder is on cuda:0)");
   CHECK(resolve_decode_path(reduced, *g->decoder, torch::kCPU, torch::kFloat32, 1).label() ==
         "modules fp32 (one token: the first pass only)");
 }
@@ -369,7 +380,8 @@ TEST_CASE("ude2-bench-generator compares each row with its reference row, never 
   r = test::run_command(bench + " 1 2 1 pass joint fp32,modules 2>&1");
   INFO(r.output);
   REQUIRE(r.status == 0);
-  const auto modules = r.output.find("| joint | modules | fp32 | 1 |"), packed = r.output.find("| joint | packed | fp32 | 1 |");
+  const auto modules = r.output.find("| joint | modules | fp32 | 1 |"),
+             packed = r.output.find("| joint | packed | fp32 | 1 |");
   REQUIRE(modules != std::string::npos);
   REQUIRE(packed != std::string::npos);
   CHECK(modules < packed);

@@ -78,20 +78,23 @@ TEST_CASE("vocabulary: specials, wrapping, padding, teacher forcing, stripping",
   CHECK(head_key("left_hand", "speech") == "left_hand/speech");
   CHECK(as_vector(v.wrap(torch::tensor({1, 2}, torch::kLong))) == std::vector<int64_t>{5, 1, 2, 6});
   CHECK(as_vector(v.wrap(torch::tensor({1, 2}, torch::kLong), false)) == std::vector<int64_t>{5, 1, 2});
-  CHECK_THAT(test::error_of([&] { v.wrap(torch::tensor({1, 5}, torch::kLong)); }),
+  CHECK_THAT(test::error_of([&] {
+               v.wrap(torch::tensor({1, 5}, torch::kLong));
+             }),
              Contains("id 5 at position 1 is not a motion code") && Contains("K = 5"));
   const auto tf = v.teacher_forcing({torch::tensor({1, 2, 3}, torch::kLong), torch::tensor({4}, torch::kLong)});
   CHECK(as_vector(tf.input) == std::vector<int64_t>{5, 1, 2, 3, 5, 4, 7, 7});
   CHECK(as_vector(tf.target) == std::vector<int64_t>{1, 2, 3, 6, 4, 6, 7, 7});
   CHECK(as_vector(v.pad_batch({torch::tensor({1}, torch::kLong)}, 3)) == std::vector<int64_t>{1, 7, 7});
-  CHECK_THAT(test::error_of([&] { v.pad_batch({torch::tensor({1, 2}, torch::kLong)}, 1); }),
+  CHECK_THAT(test::error_of([&] {
+               v.pad_batch({torch::tensor({1, 2}, torch::kLong)}, 1);
+             }),
              Contains("more than the padded length 1"));
   CHECK(as_vector(v.strip(torch::tensor({5, 1, 7, 2, 6, 3}, torch::kLong))) == std::vector<int64_t>{1, 2});
   CHECK_THAT(test::error_of([&] { v.strip(torch::tensor({9}, torch::kLong)); }), Contains("outside the vocabulary"));
 }
 
-TEST_CASE("vocabulary: token corruption replaces motion inputs at its rate and keeps SOS, EOS and PAD",
-          "[generator]") {
+TEST_CASE("vocabulary: token corruption replaces motion inputs at its rate and keeps SOS, EOS and PAD", "[generator]") {
   const Vocabulary v{5};
   // SOS, 6 motion ids, EOS, PAD: corrupt(p = 1) redraws every motion id, never a special.
   const auto row = torch::tensor({5, 0, 1, 2, 3, 4, 0, 6, 7}, torch::kLong).view({1, 9});
@@ -102,7 +105,7 @@ TEST_CASE("vocabulary: token corruption replaces motion inputs at its rate and k
   CHECK(all[8] == 7);
   for (int i = 1; i <= 6; ++i) CHECK(v.is_motion(all[static_cast<size_t>(i)]));
   std::mt19937_64 rng0(1);
-  CHECK(as_vector(v.corrupt(row, 0.0, rng0)) == as_vector(row));  // p = 0: unchanged
+  CHECK(as_vector(v.corrupt(row, 0.0, rng0)) == as_vector(row));             // p = 0: unchanged
   CHECK(as_vector(row) == std::vector<int64_t>{5, 0, 1, 2, 3, 4, 0, 6, 7});  // the input is not touched
   // The same stream gives the same corruption.
   std::mt19937_64 a(9), b(9);
@@ -180,7 +183,9 @@ TEST_CASE("condition encoder: layout, masks, pads that change nothing, input err
   bad = c;
   bad.mask = torch::ones({2, 3}, torch::kBool);
   CHECK_THAT(test::error_of([&] { g->encoder->forward(bad); }), Contains("condition.mask"));
-  CHECK_THAT(test::error_of([&] { g->set_codebook("torso", "speech", torch::zeros({8, 5})); }),
+  CHECK_THAT(test::error_of([&] {
+               g->set_codebook("torso", "speech", torch::zeros({8, 5}));
+             }),
              Contains("'torso/speech': codebook must be [8, 4]"));
   CHECK_THAT(test::error_of([&] { g->parts("text"); }), Contains("no heads for domain 'text'"));
 }
@@ -205,7 +210,8 @@ TEST_CASE("generator options: describe round trip, paper scale, cross-field rule
   CHECK_THAT(test::error_of([&] { check(o); }), Contains("generator.heads[1]: a second head for 'torso/text'"));
   o = tiny({{"torso", "text", 8, 4}});
   o.transformer.heads = 5;
-  CHECK_THAT(test::error_of([&] { Generator bad(o); }), Contains("generator.transformer.heads: 5 must divide d_model 32"));
+  CHECK_THAT(test::error_of([&] { Generator bad(o); }),
+             Contains("generator.transformer.heads: 5 must divide d_model 32"));
   o = tiny({});
   CHECK_THAT(test::error_of([&] { check(o); }), Contains("generator.heads: at least one"));
 }
@@ -273,7 +279,7 @@ TEST_CASE("a head added by options trains without touching the other domain's he
     both->losses(out, {{"torso", tf.target}}).total.backward();
     opt.step();
   }
-  CHECK(unchanged(both, text_head));      // bit-identical
+  CHECK(unchanged(both, text_head));  // bit-identical
   CHECK(unchanged(both, text_modality));
   CHECK_FALSE(unchanged(both, music_head));
   CHECK_FALSE(unchanged(both, snapshot(text_only, "decoder.base.")));  // the shared base decoder did train
@@ -305,7 +311,9 @@ TEST_CASE("semantic enhancement term: e_c from the aggregation token or the mean
   REQUIRE(e_c.sizes() == torch::IntArrayRef({2, 6}));
   CHECK(l.semantic.item<double>() == Approx(semantic_loss(e_c, e_m).item<double>()));
   CHECK(l.total.item<double>() == Approx(l.token.item<double>() + 0.5 * l.semantic.item<double>()));
-  CHECK_THAT(test::error_of([&] { g->losses(out, {{"torso", tf.target}}, torch::randn({2, 5})); }),
+  CHECK_THAT(test::error_of([&] {
+               g->losses(out, {{"torso", tf.target}}, torch::randn({2, 5}));
+             }),
              Contains("motion embedding must be [2, 6]"));
   o.semantic.source = "mean";
   o.semantic.motion_dim = 0;
@@ -325,10 +333,10 @@ TEST_CASE("time-aligned condition: hand-computed overlap weights, options and in
   };
   CHECK(is(w[0][0], {0.25, 0.5, 0.25, 0, 0}));  // token 0 = [0, 1): a quarter of state 0, all of 1, ...
   CHECK(is(w[0][1], {0, 0, 0.25, 0.5, 0.25}));
-  CHECK(is(w[0][2], {0, 0, 0, 0, 1}));          // only the second half of state 4 reaches token 2
-  CHECK(is(w[0][3], {0, 0, 0, 0, 1}));          // past the states: the last one
+  CHECK(is(w[0][2], {0, 0, 0, 0, 1}));  // only the second half of state 4 reaches token 2
+  CHECK(is(w[0][3], {0, 0, 0, 0, 1}));  // past the states: the last one
   CHECK(is(w[1][0], {0.25, 0.5, 0.25, 0, 0}));
-  CHECK(is(w[1][1], {0, 0, 1, 0, 0}));          // masked states 3, 4 excluded, the rest renormalised
+  CHECK(is(w[1][1], {0, 0, 1, 0, 0}));  // masked states 3, 4 excluded, the rest renormalised
   CHECK(is(w[1][3], {0, 0, 1, 0, 0}));
   CHECK(torch::allclose(alignment_weights(mask, 2.0, 1, 2), w.narrow(1, 1, 2)));  // positions from `start`
   // Half a state per token: state j covers tokens [2j - 1, 2j + 1).
@@ -344,9 +352,12 @@ TEST_CASE("time-aligned condition: hand-computed overlap weights, options and in
   o.decoder.aligned_domains = {"music"};
   Generator g(o);
   auto c = condition(2, 6, "music", 3);
-  const auto tf = g->vocabulary("torso", "music").teacher_forcing({torch::tensor({1, 2}, torch::kLong),
-                                                                   torch::tensor({3, 4}, torch::kLong)}, false);
-  CHECK_THAT(test::error_of([&] { g->forward(c, {{"torso", tf.input}}); }),
+  const auto tf =
+      g->vocabulary("torso", "music")
+          .teacher_forcing({torch::tensor({1, 2}, torch::kLong), torch::tensor({3, 4}, torch::kLong)}, false);
+  CHECK_THAT(test::error_of([&] {
+               g->forward(c, {{"torso", tf.input}});
+             }),
              Contains("generator.decoder.aligned_domains: 'music' conditions have no frame rate"));
   c.frame_rate = 15.0;
   CHECK(g->encode(c).states_per_token == Approx(2.0));  // 15 states/s over token_rate 7.5
@@ -410,8 +421,11 @@ TEST_CASE("part streams: 'own' conditions each part on its own past tokens only 
     for (const std::string streams : {"own", "joint"}) {
       INFO("part streams " << streams);
       torch::manual_seed(5);
-      auto o = tiny({{"torso", "text", 8, 4}, {"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4},
-                     {"right_hand", "speech", 6, 4}}, arch);
+      auto o = tiny({{"torso", "text", 8, 4},
+                     {"torso", "speech", 8, 4},
+                     {"left_hand", "speech", 6, 4},
+                     {"right_hand", "speech", 6, 4}},
+                    arch);
       o.decoder.part_streams = streams;
       Generator g(o);
       g->eval();
@@ -483,7 +497,8 @@ TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same
         std::map<std::string, torch::Tensor> step;
         for (const auto& k : keys) step[k] = ids[k].narrow(1, s, 1);
         const auto got = g->decoder->decode(enc, keys, step, s, &cache);
-        for (const auto& k : keys) REQUIRE(torch::allclose(got.at(k).select(1, 0), full.at(k).select(1, s), 1e-5, 1e-5));
+        for (const auto& k : keys)
+          REQUIRE(torch::allclose(got.at(k).select(1, 0), full.at(k).select(1, s), 1e-5, 1e-5));
       }
       CHECK_THAT(test::error_of([&] { g->decoder->decode(enc, keys, ids, 3, &cache); }),
                  Contains("does not follow the cached positions"));

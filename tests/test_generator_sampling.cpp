@@ -182,19 +182,19 @@ TEST_CASE("semantic weights of float codes on both ISA paths equal the formula i
   if (cpu::has_avx2()) isas.push_back(cpu::Isa::avx2);
   else WARN("no AVX2 on this CPU: only the portable distances are tested");
   for (const auto isa : isas)
-  for (const int64_t dim : {64, 12, 7}) {  // AVX2: 8-wide, 4-wide, and 7 on the portable loop
-    const cpu::ScopedIsa scoped(isa);
-    INFO(cpu::isa_name(isa) << ", dim " << dim);
-    torch::manual_seed(4);
-    const auto codes = torch::randn({50, dim});
-    const auto anchor = torch::tensor({3, 49, 0}, torch::kLong);
-    const auto c = codes.to(torch::kDouble);
-    const auto z = c.index_select(0, anchor);
-    const auto want = torch::softmax(-(z.unsqueeze(1) - c.unsqueeze(0)).pow(2).sum(-1).sqrt() / 2.0, -1);
-    const auto got = ude2::generator::semantic_weights(codes, anchor, 2.0);
-    CHECK(got.scalar_type() == torch::kDouble);
-    CHECK(torch::allclose(got, want, 1e-12, 1e-14));
-  }
+    for (const int64_t dim : {64, 12, 7}) {  // AVX2: 8-wide, 4-wide, and 7 on the portable loop
+      const cpu::ScopedIsa scoped(isa);
+      INFO(cpu::isa_name(isa) << ", dim " << dim);
+      torch::manual_seed(4);
+      const auto codes = torch::randn({50, dim});
+      const auto anchor = torch::tensor({3, 49, 0}, torch::kLong);
+      const auto c = codes.to(torch::kDouble);
+      const auto z = c.index_select(0, anchor);
+      const auto want = torch::softmax(-(z.unsqueeze(1) - c.unsqueeze(0)).pow(2).sum(-1).sqrt() / 2.0, -1);
+      const auto got = ude2::generator::semantic_weights(codes, anchor, 2.0);
+      CHECK(got.scalar_type() == torch::kDouble);
+      CHECK(torch::allclose(got, want, 1e-12, 1e-14));
+    }
 }
 
 TEST_CASE("the sampler chain: each kind's stages in order, a chain of one's own, and what a chain must do",
@@ -225,10 +225,13 @@ TEST_CASE("the sampler chain: each kind's stages in order, a chain of one's own,
   const Vocabulary v{3};
   const Sampler own({std::make_shared<TopOne>(), std::make_shared<Uniform>()});
   CHECK(own.describe() == "top-1 -> uniform over kept");
-  require_row(own.distribution(logits_of({0.2, 0.5, 0.3}, -9, -9, -9), allowed(false), codes3(), v), {0, 1, 0, 0, 0, 0});
+  require_row(own.distribution(logits_of({0.2, 0.5, 0.3}, -9, -9, -9), allowed(false), codes3(), v),
+              {0, 1, 0, 0, 0, 0});
   // A chain that makes no distribution, semantic-aware before softmax, no stages: errors saying so.
   const Sampler keeps_only({std::make_shared<TopOne>()});
-  CHECK_THAT(test::error_of([&] { keeps_only.distribution(logits_of({0.2, 0.5, 0.3}, -9, -9, -9), allowed(false), codes3(), v); }),
+  CHECK_THAT(test::error_of([&] {
+               keeps_only.distribution(logits_of({0.2, 0.5, 0.3}, -9, -9, -9), allowed(false), codes3(), v);
+             }),
              Contains("the chain top-1 makes no distribution"));
   CHECK_THAT(test::error_of([] { Sampler empty(std::vector<std::shared_ptr<const SamplerStage>>{}); }),
              Contains("a sampler chain needs at least one stage"));

@@ -20,16 +20,16 @@
 #include "generator/generator.h"
 #include "generator/synthesis.h"
 #include "generator/unified.h"
-#include "io/audio.h"
 #include "helpers.h"
+#include "io/audio.h"
 #include "io/bvh.h"
 #include "io/motion_file.h"
-#include "render/video.h"
 #include "io/npy.h"
 #include "motion/fk.h"
 #include "motion/parts.h"
 #include "motion/rotations.h"
 #include "motion/skeleton.h"
+#include "render/video.h"
 
 using namespace ude2;
 using namespace ude2::generator;
@@ -135,14 +135,18 @@ Condition speech(double seconds, int64_t speaker = 1) {
 }
 
 double max_step(const torch::Tensor& trans, int64_t begin, int64_t end) {
-  return (trans.narrow(0, begin + 1, end - begin - 1) - trans.narrow(0, begin, end - begin - 1)).norm(2, 1).max().item<double>();
+  return (trans.narrow(0, begin + 1, end - begin - 1) - trans.narrow(0, begin, end - begin - 1))
+      .norm(2, 1)
+      .max()
+      .item<double>();
 }
 
 }  // namespace
 
 TEST_CASE("a decoder prefix: cached == uncached, it changes what follows, its length is checked", "[synthesis]") {
   torch::manual_seed(9);
-  Generator g(tiny_generator({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}}));
+  Generator g(
+      tiny_generator({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}}));
   ConditionInput c;
   c.states = torch::randn({2, 5, kWidth});
   c.mask = torch::ones({2, 5}, torch::kBool);
@@ -207,15 +211,19 @@ TEST_CASE("a decoder prefix: cached == uncached, it changes what follows, its le
   auto special = prefix;
   special["torso"] = torch::full({2, 5}, 8, torch::kLong);  // SOS is not a motion code
   go.prefix = special;
-  CHECK_THAT(test::error_of([&] { g->generate(c, go); }), Contains("generate.prefix['torso']: ids must be motion codes in [0, 8)"));
+  CHECK_THAT(test::error_of([&] { g->generate(c, go); }),
+             Contains("generate.prefix['torso']: ids must be motion codes in [0, 8)"));
 }
 
 TEST_CASE("windows of a long clip: the context inside the window, capped, the last one shorter", "[synthesis]") {
   // 600 frames = 150 tokens, windows of 40 tokens: 40 from SOS, then 10 context + 30 new, the last 20 new.
   const auto w = plan_windows(600, 4, 160, 10);
   REQUIRE(w.size() == 5);
-  const int64_t expected[5][5] = {
-      {0, 0, 160, 0, 40}, {120, 160, 280, 10, 30}, {240, 280, 400, 10, 30}, {360, 400, 520, 10, 30}, {480, 520, 600, 10, 20}};
+  const int64_t expected[5][5] = {{0, 0, 160, 0, 40},
+                                  {120, 160, 280, 10, 30},
+                                  {240, 280, 400, 10, 30},
+                                  {360, 400, 520, 10, 30},
+                                  {480, 520, 600, 10, 20}};
   for (size_t i = 0; i < w.size(); ++i) {
     INFO("window " << i);
     CHECK(w[i].context_begin == expected[i][0]);
@@ -288,11 +296,15 @@ TEST_CASE("20 s of speech: exact length, overlapping windows, a continuous root,
     // the largest inside the windows.
     double largest = 0;
     for (int64_t t = r.windows[k - 1].begin + 1; t < r.windows[k].end; ++t)
-      if (t != s) largest = std::max(largest, std::abs(std::remainder(heading_of(clip.rotations[t][0]) - heading_of(clip.rotations[t - 1][0]), 2 * M_PI)));
-    CHECK(std::abs(std::remainder(heading_of(clip.rotations[s][0]) - heading_of(clip.rotations[s - 1][0]), 2 * M_PI)) <= largest + 1e-4);
+      if (t != s)
+        largest =
+            std::max(largest, std::abs(std::remainder(
+                                  heading_of(clip.rotations[t][0]) - heading_of(clip.rotations[t - 1][0]), 2 * M_PI)));
+    CHECK(std::abs(std::remainder(heading_of(clip.rotations[s][0]) - heading_of(clip.rotations[s - 1][0]), 2 * M_PI)) <=
+          largest + 1e-4);
   }
   // The first window starts standing on the floor above the origin.
-  CHECK(trans[0][1].item<double>() == Approx(standing_height(world.skeleton) ).margin(0.5));
+  CHECK(trans[0][1].item<double>() == Approx(standing_height(world.skeleton)).margin(0.5));
 
   // The same seed gives the same clip; another seed another; sample 0 of two is sample 0 of one.
   const auto again = synthesize(world.model, cond, "speech", o);
@@ -316,7 +328,8 @@ TEST_CASE("20 s of speech: exact length, overlapping windows, a continuous root,
   CHECK(synthesize(world.model, cond, "speech", o).clips[0].num_frames() == 105);
   CHECK_THAT(test::error_of([&] { synthesize(world.model, Condition{}, "speech", o); }),
              Contains("a speech condition needs a waveform"));
-  CHECK_THAT(test::error_of([&] { synthesize(world.model, cond, "music", o); }), Contains("no heads for domain 'music'"));
+  CHECK_THAT(test::error_of([&] { synthesize(world.model, cond, "music", o); }),
+             Contains("no heads for domain 'music'"));
 }
 
 TEST_CASE("every window is encoded from its own audio, never looked up by the clip's file", "[synthesis]") {
@@ -376,9 +389,13 @@ TEST_CASE("sampling options from a checkpoint's sample section; output files", "
   CHECK(o.sampling.sas_temperature == 2.0);
   CHECK(o.window_frames == 80);
   CHECK(o.context_tokens == 10);
-  CHECK_THAT(test::error_of([] { synthesis_options_from({{"kind", "beam"}}, "config.json: sample"); }),
+  CHECK_THAT(test::error_of([] {
+               synthesis_options_from({{"kind", "beam"}}, "config.json: sample");
+             }),
              Contains("kind"));
-  CHECK_THAT(test::error_of([] { synthesis_options_from({{"context_tokens", -1}}, "config.json: sample"); }),
+  CHECK_THAT(test::error_of([] {
+               synthesis_options_from({{"context_tokens", -1}}, "config.json: sample");
+             }),
              Contains("context_tokens"));
 
   CHECK(numbered_paths("out/a.bvh", 1) == std::vector<std::string>{"out/a.bvh"});
@@ -410,7 +427,8 @@ TEST_CASE("sampling options from a checkpoint's sample section; output files", "
   REQUIRE(back.skeleton.num_joints() == 55);
   std::vector<int64_t> order;
   for (const auto& name : clip.skeleton.joints) order.push_back(back.skeleton.require(name));
-  CHECK(torch::allclose(joint_positions(back).index_select(1, torch::tensor(order)), joint_positions(clip), 1e-3, 1e-3));
+  CHECK(torch::allclose(joint_positions(back).index_select(1, torch::tensor(order)), joint_positions(clip), 1e-3,
+                        1e-3));
 
   // SMPL-X output is checked against the tokenizers' skeleton before anything is generated.
   tokenizers::TokenizerSet smpl_set;
@@ -512,8 +530,8 @@ TEST_CASE("ude2-generate: BVH, npz and PNG from speech and text; a bad speaker o
   for (const auto* name : {"out/talk_000.bvh", "out/talk_001.bvh", "out/talk_000.png", "out/talk_001.png"})
     CHECK(fs::exists(dir.file(name)));
   // A video with the speech muxed in: as many frames as the motion, the audio as long as the video.
-  r = test::run_command(gen + " --speech " + dir.file("talk.wav") + " --out " + dir.file("out/one.bvh") +
-                        " --render " + dir.file("out/one.mp4") + " --render-size 160x120");
+  r = test::run_command(gen + " --speech " + dir.file("talk.wav") + " --out " + dir.file("out/one.bvh") + " --render " +
+                        dir.file("out/one.mp4") + " --render-size 160x120");
   INFO(r.output);
   REQUIRE(r.status == 0);
   CHECK_THAT(r.output, Contains("one.mp4 (H.264 160x120, 90 frames at 30 fps, with the speech as AAC"));
@@ -579,11 +597,15 @@ TEST_CASE("ude2-generate F.npz, then ude2-data convert F.npz F.bvh: the BVH ude2
   };
   const auto direct_pos = joint_positions(direct).to(torch::kDouble);
   const double position_error =
-      (joint_positions(from_npz).to(torch::kDouble).index_select(1, index_in(from_npz)) - direct_pos).abs().max().item<double>();
+      (joint_positions(from_npz).to(torch::kDouble).index_select(1, index_in(from_npz)) - direct_pos)
+          .abs()
+          .max()
+          .item<double>();
   const double rotation_error = (rot(from_npz) - rot(direct)).abs().max().item<double>();
   const bool same_bytes = fs::read_file(dir.file("talk.bvh")) == fs::read_file(dir.file("converted.bvh"));
-  WARN("ude2-generate .npz -> ude2-data convert -> .bvh vs ude2-generate .bvh: FK max error " << position_error
-       << " m, rotation matrices " << rotation_error << "; the files are " << (same_bytes ? "byte-identical" : "different bytes"));
+  WARN("ude2-generate .npz -> ude2-data convert -> .bvh vs ude2-generate .bvh: FK max error "
+       << position_error << " m, rotation matrices " << rotation_error << "; the files are "
+       << (same_bytes ? "byte-identical" : "different bytes"));
   CHECK(position_error < 1e-5);
   CHECK(rotation_error < 1e-5);
   CHECK(same_bytes);  // the clip in the npz is the clip generated: the same float32 values, the same text
@@ -637,9 +659,11 @@ TEST_CASE("streaming: audio in pieces of any size gives the offline clip of the 
   }
   // Errors: text, several samples, nothing received.
   SynthesisOptions o;
-  CHECK_THAT(test::error_of([&] { StreamingSynthesis(world.model, cond, "text", o); }), Contains("only music and speech"));
+  CHECK_THAT(test::error_of([&] { StreamingSynthesis(world.model, cond, "text", o); }),
+             Contains("only music and speech"));
   o.num_samples = 2;
-  CHECK_THAT(test::error_of([&] { StreamingSynthesis(world.model, cond, "speech", o); }), Contains("one sample at a time"));
+  CHECK_THAT(test::error_of([&] { StreamingSynthesis(world.model, cond, "speech", o); }),
+             Contains("one sample at a time"));
   o.num_samples = 1;
   StreamingSynthesis empty(world.model, cond, "speech", o);
   CHECK_THAT(test::error_of([&] { empty.finish(); }), Contains("ended before any audio arrived"));
@@ -674,8 +698,9 @@ TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline 
   // Killed mid-stream (the audio paced in real time, 3 s; killed after 1.5 s): no streamed file at all, and one
   // that was there before is untouched (on 61b5dd4 the file was written in place, its Frames: line never filled).
   fs::write_file_atomic(dir.file("kept.bvh"), "before\n");
-  r = test::run_command("(" + test::program("ude2-data") + " pcm --realtime " + dir.file("talk.wav") + " | timeout -s KILL 1.5 " +
-                        gen + " --stream --stream-tokens 2 --speech - --out " + dir.file("kept.bvh") + ") 2>&1");
+  r = test::run_command("(" + test::program("ude2-data") + " pcm --realtime " + dir.file("talk.wav") +
+                        " | timeout -s KILL 1.5 " + gen + " --stream --stream-tokens 2 --speech - --out " +
+                        dir.file("kept.bvh") + ") 2>&1");
   CHECK(r.status != 0);
   CHECK(fs::read_file(dir.file("kept.bvh")) == "before\n");
 
@@ -710,7 +735,8 @@ TEST_CASE("ude2-generate --stream: PCM from a pipe, BVH frames out; the offline 
         "WAV of 1 channel(s) at 44100 Hz, 16 bits (format 1); a stream must be 16 kHz mono 16-bit PCM");
   fails("--stream --text 'a walk' --out -", "--stream: only --music or --speech");
   fails("--stream --speech - --num 2 --out -", "--stream: one sample at a time");
-  fails("--stream --stream-tokens 10 --speech - --out - < /dev/null", "--stream-tokens 10: must be below the 10 tokens");
+  fails("--stream --stream-tokens 10 --speech - --out - < /dev/null",
+        "--stream-tokens 10: must be below the 10 tokens");
   fails("--speech - --out " + dir.file("x.bvh"), "--speech -: stdin only with --stream");
   fails("--stream --speech - --out - < /dev/null", "the stream ended before any audio arrived");
 }
@@ -762,8 +788,7 @@ std::string fill(std::string s, const std::map<std::string, std::string>& values
 
 }  // namespace
 
-TEST_CASE("golden: write the generation checkpoint of tests/data/golden/generate anew",
-          "[.golden-write-checkpoint]") {
+TEST_CASE("golden: write the generation checkpoint of tests/data/golden/generate anew", "[.golden-write-checkpoint]") {
   const char* on = std::getenv("UDE2_GOLDEN_WRITE");
   if (!on || std::string(on) != "1") {
     SUCCEED("not asked: UDE2_GOLDEN_WRITE=1 writes the checkpoint (then rerun scripts/golden_generate.sh)");
@@ -789,10 +814,10 @@ TEST_CASE("generation outputs are 61b5dd4's: the same BVH and npz bytes for the 
   REQUIRE(digests.size() == cases.size());
   for (const auto& c : cases) {
     const std::string out = dir.file(c.name);
-    const auto cmd = test::program("ude2-generate") + " --threads 1 " +
-                     fill(c.args, {{"checkpoint", golden_generate("checkpoint")},
-                                   {"speech", golden_generate("speech.wav")},
-                                   {"out", out}});
+    const auto cmd =
+        test::program("ude2-generate") + " --threads 1 " +
+        fill(c.args,
+             {{"checkpoint", golden_generate("checkpoint")}, {"speech", golden_generate("speech.wav")}, {"out", out}});
     const auto r = test::run_command("(" + cmd + ") 2> " + dir.file("stderr.txt"));  // stdout may be the output
     INFO(c.name << ": " << cmd << "\n" << r.output << fs::read_file(dir.file("stderr.txt")));
     REQUIRE(r.status == 0);

@@ -8,6 +8,7 @@
 #include <torch/torch.h>
 
 #include "cli/kinds.h"
+#include "cli/needs.h"
 #include "core/config.h"
 #include "core/fs.h"
 #include "core/runtime.h"
@@ -16,7 +17,6 @@
 #include "helpers.h"
 #include "motion/skeleton.h"
 #include "tokenizers/tokenizer.h"
-#include "cli/needs.h"
 #include "train/trainer.h"
 
 using namespace ude2;
@@ -39,7 +39,8 @@ tokenizers::VqVaeOptions tiny_vqvae() {
 // A torso tokenizer of `domain` fitted on `clips`, saved as a tokenizer directory.
 void write_tokenizer(const std::string& dir, const std::string& domain, const std::vector<MotionClip>& clips) {
   const Skeleton s = smplx55();
-  tokenizers::Tokenizer tok(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0},
+  tokenizers::Tokenizer tok(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true,
+                                     0},
                             domain, s, 30.0, tiny_vqvae());
   std::vector<torch::Tensor> raw;
   for (const auto& c : clips) raw.push_back(tok.raw_input(c));
@@ -110,7 +111,8 @@ Json tiny_config(const World& w, const std::string& out_dir, bool music) {
   j["run"]["out_dir"] = out_dir;
   j["model"]["tokenizers"] = {{"torso/text", w.text_tokenizer}};
   if (music) {
-    j["model"]["generator"]["heads"].push_back({{"part", "torso"}, {"domain", "music"}, {"codebook_size", 64}, {"code_dim", 16}});
+    j["model"]["generator"]["heads"].push_back(
+        {{"part", "torso"}, {"domain", "music"}, {"codebook_size", 64}, {"code_dim", 16}});
     j["model"]["tokenizers"]["torso/music"] = w.music_tokenizer;
   }
   return j;
@@ -155,7 +157,8 @@ bool same(const std::map<std::string, torch::Tensor>& a, const std::map<std::str
 
 }  // namespace
 
-TEST_CASE("a tiny generator's token loss falls and it writes samples and a self-contained checkpoint", "[generator_train]") {
+TEST_CASE("a tiny generator's token loss falls and it writes samples and a self-contained checkpoint",
+          "[generator_train]") {
   test::TempDir dir("generator_train_loss");
   const World w = make_world(dir);
   Run r = make_run(w, tiny_config(w, dir.file("run"), false));
@@ -163,8 +166,8 @@ TEST_CASE("a tiny generator's token loss falls and it writes samples and a self-
   Trainer trainer(r.cfg, r.resolved, *r.task);
   const auto res = trainer.run();
   INFO("first " << res.first_loss << " last " << res.last_loss);
-  CHECK(res.first_loss > 3.0);                    // about ln(67) at the start
-  CHECK(res.last_loss < 0.8 * res.first_loss);    // it learns the training tokens
+  CHECK(res.first_loss > 3.0);                  // about ln(67) at the start
+  CHECK(res.last_loss < 0.8 * res.first_loss);  // it learns the training tokens
   CHECK(res.last_validation.count("val_loss_text"));
   CHECK(res.last_validation.at("val_acc") > 0.0);
   CHECK(std::isfinite(res.last_validation.at("val_loss")));
@@ -283,7 +286,8 @@ TEST_CASE("load_generator round-trips a trained generator and refuses other chec
              Contains("a checkpoint of model kind 'mlp_regression', not a generator"));
 }
 
-TEST_CASE("data.input_noise corrupts the training inputs, the same tokens for the same seed and step", "[generator_train]") {
+TEST_CASE("data.input_noise corrupts the training inputs, the same tokens for the same seed and step",
+          "[generator_train]") {
   test::TempDir dir("generator_train_noise");
   const World w = make_world(dir);
   // Dropout and the semantic term are off in the tiny config and the caption is the first, so a step's loss is a
@@ -292,7 +296,7 @@ TEST_CASE("data.input_noise corrupts the training inputs, the same tokens for th
     Json j = tiny_config(w, dir.file("run"), false);
     j["data"]["input_noise"] = noise;
     j["model"]["encoders"]["text"]["caption"] = "first";  // no caption draw between the steps
-    Run r = make_run(w, j);  // the same seed: the same initial weights
+    Run r = make_run(w, j);                               // the same seed: the same initial weights
     r.task->start_epoch(0, 5);
     std::vector<double> out;
     for (int k = 0; k < 2; ++k) out.push_back(r.task->step(0).total.item<double>());  // no optimiser step between
@@ -302,8 +306,8 @@ TEST_CASE("data.input_noise corrupts the training inputs, the same tokens for th
   };
   const auto clean = first_losses(0.0), noisy = first_losses(0.9);
   CHECK(clean[0] == clean[1]);
-  CHECK(noisy[0] == noisy[1]);                              // the same step corrupts the same tokens
-  CHECK(std::abs(noisy[0] - clean[0]) > 1e-6);              // and it does corrupt them
+  CHECK(noisy[0] == noisy[1]);                               // the same step corrupts the same tokens
+  CHECK(std::abs(noisy[0] - clean[0]) > 1e-6);               // and it does corrupt them
   CHECK(std::abs(noisy[2] - first_losses(0.9)[2]) < 1e-12);  // a rerun draws the same stream
 }
 
@@ -324,7 +328,8 @@ TEST_CASE("generator config errors name the key", "[generator_train]") {
   j = tiny_config(w, "unused", true);
   j["data"]["domains"] = Json::parse(R"([{"domain": "music"}])");
   j["model"]["tokenizers"].erase("torso/music");
-  CHECK_THAT(plan_error(j), Contains("model.tokenizers: no tokenizer for head 'torso/music' (model.generator.heads[1])"));
+  CHECK_THAT(plan_error(j),
+             Contains("model.tokenizers: no tokenizer for head 'torso/music' (model.generator.heads[1])"));
   j = tiny_config(w, "unused", false);
   j["model"]["tokenizers"]["left_hand/speech"] = "x";
   CHECK_THAT(plan_error(j), Contains("model.tokenizers.left_hand/speech: no head 'left_hand/speech'"));
@@ -383,6 +388,8 @@ TEST_CASE("needs: a missing needed run is trained first, a finished one is not r
   const std::string b = reg("cycle_b", {"cycle_a.json"});
   CHECK_THAT(test::error_of([&] { build_needs(config::parse<ExperimentConfig>(config::load(b)), b); }),
              Contains("needs: cycle: " + b + " -> cycle_a.json -> cycle_b.json"));
-  CHECK_THAT(test::error_of([&] { build_needs(config::parse<ExperimentConfig>(config::load(reg("lost", {"none.json"}))), "lost.json"); }),
+  CHECK_THAT(test::error_of([&] {
+               build_needs(config::parse<ExperimentConfig>(config::load(reg("lost", {"none.json"}))), "lost.json");
+             }),
              Contains("needs: 'none.json': no such config file"));
 }

@@ -22,10 +22,10 @@
 #include "eval/tables.h"
 #include "generator/generator.h"
 #include "helpers.h"
-#include "trainer_fixture.h"
 #include "synth/world.h"
 #include "train/task.h"
 #include "train/trainer.h"
+#include "trainer_fixture.h"
 
 using namespace ude2;
 using namespace ude2::generator;
@@ -118,8 +118,7 @@ Json tokens_json(const GenerateResult& r) {
 std::vector<double> first_logits(Generator& g) {
   torch::NoGradGuard ng;
   std::map<std::string, torch::Tensor> input;
-  for (const auto& p : kParts)
-    input[p] = torch::full({2, 1}, g->vocabulary(p, "speech").sos(), torch::kLong);
+  for (const auto& p : kParts) input[p] = torch::full({2, 1}, g->vocabulary(p, "speech").sos(), torch::kLong);
   std::vector<double> out;
   for (const auto& p : kParts) {
     const auto l = g->forward(golden_condition(), input).logits.at(p).to(torch::kDouble).contiguous();
@@ -143,7 +142,6 @@ std::string world_data(const std::string& root) {
   return R"("data": {"datasets": [{"kind": "synth", "root": ")" + root + R"(", "domains": ["text"]}],
             "domains": ["text"], "batch_size": 32})";
 }
-
 
 eval::EvalTable golden_table(const std::string& world, const std::string& ae, const std::string& tm) {
   auto doc = config::from_string(R"({"eval": {"domain": "text", "datasets": [{"kind": "synth", "root": ")" + world +
@@ -181,7 +179,8 @@ TEST_CASE("golden: a tiny trained generator generates its tokens and first-step 
   const auto logits = first_logits(g);
   const auto expected = want.at("first_logits").get<std::vector<double>>();
   REQUIRE(logits.size() == expected.size());
-  for (size_t i = 0; i < logits.size(); ++i) check_close(logits[i], expected[i], "first-step logit " + std::to_string(i));
+  for (size_t i = 0; i < logits.size(); ++i)
+    check_close(logits[i], expected[i], "first-step logit " + std::to_string(i));
   // The same tokens on every decode path of fp32 (the packed path, the modules with the cache, recompute).
   const auto c = golden_condition();
   for (const auto& [name, cache, fast] : std::vector<std::tuple<std::string, bool, bool>>{
@@ -245,12 +244,16 @@ TEST_CASE("golden: write tests/data/golden anew", "[.golden-write]") {
   stdfs::remove_all(golden("table/ae"));
   stdfs::remove_all(golden("table/tm"));
   test::train_config(R"({"run": {"name": "golden_ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
-               golden("table/ae") + R"("}, )" + train + R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1,
-               "heads": 2, "ff_dim": 64, "max_frames": 196, "min_frames": 40, "hands": false}, )" + world_data(so.out) + "}");
+                     golden("table/ae") + R"("}, )" + train +
+                     R"(, "model": {"kind": "motion_ae", "d_model": 32, "layers": 1,
+               "heads": 2, "ff_dim": 64, "max_frames": 196, "min_frames": 40, "hands": false}, )" +
+                     world_data(so.out) + "}");
   test::train_config(R"({"run": {"name": "golden_tm", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
-               golden("table/tm") + R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" +
-               golden("table/ae") + R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
-               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" + world_data(so.out) + "}");
+                     golden("table/tm") + R"("}, )" + train + R"(, "model": {"kind": "text_motion", "motion_ae": ")" +
+                     golden("table/ae") +
+                     R"(", "d": 32, "adapter_hidden": 64, "text": {"kind": "builtin", "max_words": 24,
+               "transformer": {"d_model": 32, "layers": 1, "heads": 2, "ff_dim": 64}}}, )" +
+                     world_data(so.out) + "}");
   // Only the checkpoints are golden: the logs and metrics of the runs are not kept.
   for (const std::string run : {"table/ae", "table/tm"})
     for (const auto& e : stdfs::directory_iterator(golden(run)))
@@ -258,7 +261,8 @@ TEST_CASE("golden: write tests/data/golden anew", "[.golden-write]") {
   const auto t = golden_table(so.out, golden("table/ae"), golden("table/tm"));
   Json table;
   for (const auto& row : t.rows)
-    for (const auto& c : kColumns) table[row.name][c] = {{"mean", row.metrics.at(c).mean}, {"ci95", row.metrics.at(c).ci95}};
+    for (const auto& c : kColumns)
+      table[row.name][c] = {{"mean", row.metrics.at(c).mean}, {"ci95", row.metrics.at(c).ci95}};
   fs::write_file_atomic(golden("table.json"), table.dump(1) + "\n");
   CHECK(last < first);
 }

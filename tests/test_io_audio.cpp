@@ -53,9 +53,10 @@ TEST_CASE("audio: PCM16/24/32 and float stereo WAVs at 44.1 kHz decode to 16 kHz
   const auto left = sine(440, 44100, n, 0.5);
   const auto right = sine(440, 44100, n, 0.3);
   const auto stereo = torch::stack({left, right});
-  const std::vector<std::pair<io::WavEncoding, const char*>> encodings = {
-      {io::WavEncoding::pcm16, "16 bit"}, {io::WavEncoding::pcm24, "24 bit"},
-      {io::WavEncoding::pcm32, "32 bit"}, {io::WavEncoding::float32, "float"}};
+  const std::vector<std::pair<io::WavEncoding, const char*>> encodings = {{io::WavEncoding::pcm16, "16 bit"},
+                                                                          {io::WavEncoding::pcm24, "24 bit"},
+                                                                          {io::WavEncoding::pcm32, "32 bit"},
+                                                                          {io::WavEncoding::float32, "float"}};
   for (const auto& [enc, name] : encodings) {
     INFO(name);
     const auto p = dir.file(std::string("s-") + name + ".wav");
@@ -119,7 +120,9 @@ TEST_CASE("audio: non-audio files and bad arguments are user errors naming the f
   CHECK_THAT(error_of([&] { io::decode_audio(dir.file("missing.flac")); }), Contains("missing.flac: no such file"));
   CHECK_THAT(error_of([&] { io::decode_audio(dir.path()); }), Contains(": is a directory"));
   CHECK_THAT(error_of([&] { io::decode_audio(txt, 0); }), Contains("target sample rate must be > 0"));
-  CHECK_THAT(error_of([&] { io::write_wav(dir.file("x.wav"), torch::zeros({2, 2, 2}), 16000); }),
+  CHECK_THAT(error_of([&] {
+               io::write_wav(dir.file("x.wav"), torch::zeros({2, 2, 2}), 16000);
+             }),
              Contains("x.wav: samples must be [N] or [channels, N]"));
   CHECK_THAT(error_of([&] { io::write_wav(dir.file("no/such/dir/x.wav"), torch::zeros({4}), 16000); }),
              Contains("x.wav: cannot write"));
@@ -137,9 +140,9 @@ TEST_CASE("audio: every real speech and music file decodes to 16 kHz with its du
   if (!ude2::test::have_input(!root.empty(), "../shared/data")) return;
   struct Expected {
     std::string file;
-    int rate;           // from the file's header
+    int rate;  // from the file's header
     int channels;
-    double duration;    // seconds at the original rate
+    double duration;  // seconds at the original rate
     double tolerance;
   };
   // Durations from the headers, decoded by hand: WAV data size / (channels * bytes per sample) / rate;
@@ -188,8 +191,12 @@ namespace {
 // The bytes of a WAV header: RIFF/WAVE, a fmt chunk (format, channels, rate, bits), a data chunk of `data_size`.
 std::string wav_header(uint16_t format, uint16_t channels, uint32_t rate, uint16_t bits, uint32_t data_size) {
   std::string h;
-  const auto u32 = [&](uint32_t v) { for (int i = 0; i < 4; ++i) h.push_back(static_cast<char>((v >> (8 * i)) & 0xff)); };
-  const auto u16 = [&](uint16_t v) { for (int i = 0; i < 2; ++i) h.push_back(static_cast<char>((v >> (8 * i)) & 0xff)); };
+  const auto u32 = [&](uint32_t v) {
+    for (int i = 0; i < 4; ++i) h.push_back(static_cast<char>((v >> (8 * i)) & 0xff));
+  };
+  const auto u16 = [&](uint16_t v) {
+    for (int i = 0; i < 2; ++i) h.push_back(static_cast<char>((v >> (8 * i)) & 0xff));
+  };
   h += "RIFF";
   u32(36 + data_size);
   h += "WAVEfmt ";
@@ -217,7 +224,8 @@ std::string s16le(const std::vector<int16_t>& v) {
 std::vector<float> read_all(const std::string& path) {
   io::PcmStreamReader reader(path, /*idle_s=*/0.0);
   std::vector<float> all;
-  for (auto piece = reader.next(); !piece.empty(); piece = reader.next()) all.insert(all.end(), piece.begin(), piece.end());
+  for (auto piece = reader.next(); !piece.empty(); piece = reader.next())
+    all.insert(all.end(), piece.begin(), piece.end());
   return all;
 }
 
@@ -229,7 +237,8 @@ TEST_CASE("pcm stream: raw s16le, WAV with a known or an unknown data size, trai
   const std::vector<float> expected = {0.0f, 0.5f, -1.0f, 32767 / 32768.0f, -1 / 32768.0f, 0.25f};
   fs::write_file_atomic(dir.file("raw.pcm"), s16le(samples));
   CHECK(read_all(dir.file("raw.pcm")) == expected);
-  fs::write_file_atomic(dir.file("sized.wav"), wav_header(1, 1, 16000, 16, 12) + s16le(samples) + "LIST" + s16le({4, 0, 7, 7}));
+  fs::write_file_atomic(dir.file("sized.wav"),
+                        wav_header(1, 1, 16000, 16, 12) + s16le(samples) + "LIST" + s16le({4, 0, 7, 7}));
   CHECK(read_all(dir.file("sized.wav")) == expected);  // the LIST chunk after the data is not read as samples
   fs::write_file_atomic(dir.file("open.wav"), wav_header(1, 1, 16000, 16, 0xFFFFFFFFu) + s16le(samples));
   CHECK(read_all(dir.file("open.wav")) == expected);
@@ -246,6 +255,7 @@ TEST_CASE("pcm stream: a WAV of another format, a RIFF that is not WAVE, a missi
              Contains(dir.file("cd.wav") + ": WAV of 2 channel(s) at 44100 Hz, 16 bits (format 1); a stream must be "
                                            "16 kHz mono 16-bit PCM"));
   fs::write_file_atomic(dir.file("avi.wav"), std::string("RIFF\x10\0\0\0AVI LIST", 16));
-  CHECK_THAT(error_of([&] { read_all(dir.file("avi.wav")); }), Contains(dir.file("avi.wav") + ": a RIFF stream that is not WAVE"));
+  CHECK_THAT(error_of([&] { read_all(dir.file("avi.wav")); }),
+             Contains(dir.file("avi.wav") + ": a RIFF stream that is not WAVE"));
   CHECK_THAT(error_of([&] { io::PcmStreamReader r(dir.file("none.wav")); }), Contains(dir.file("none.wav") + ": "));
 }

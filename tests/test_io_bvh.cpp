@@ -75,7 +75,8 @@ torch::Tensor positions_by_name(const MotionClip& c, const std::vector<std::stri
 double relative_fk_error(const MotionClip& a, const MotionClip& b) {
   auto pa = joint_positions(a);
   auto pb = positions_by_name(b, a.skeleton.joints);
-  const double size = (std::get<0>(pa.amax(1, false).max(0)) - std::get<0>(pa.amin(1, false).min(0))).max().item<double>();
+  const double size =
+      (std::get<0>(pa.amax(1, false).max(0)) - std::get<0>(pa.amin(1, false).min(0))).max().item<double>();
   return max_abs(pa, pb) / std::max(size, 1e-12);
 }
 
@@ -202,7 +203,7 @@ TEST_CASE("write then read preserves FK; the writer is atomic and uses the reque
   smpl.root_translation = torch::randn({5, 3});
   smpl.rotations = torch::randn({5, 24, 3});
   smpl.rotations[0][3] = torch::tensor({0.0f, 3.14159265f, 0.0f});  // a half turn
-  smpl.rotations[1][5] = torch::tensor({0.0f, 0.0f, 1.5707963f});  // 90 degrees
+  smpl.rotations[1][5] = torch::tensor({0.0f, 0.0f, 1.5707963f});   // 90 degrees
   const auto out = dir.file("smpl.bvh");
   io::write_bvh(out, smpl);
   io::BvhReadOptions units;
@@ -280,7 +281,7 @@ TEST_CASE("BVH errors are user errors naming file and line", "[bvh]") {
   extra.push_back("1 2 3");
   p = dir.write("extra_short.bvh", join(extra));
   CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":24: a line of 3 values after the 2 frames declared by Frames:, "
-                                              "expected frames of 9 values or the end of file"));
+                                                  "expected frames of 9 values or the end of file"));
   extra.back() = "end";
   p = dir.write("extra_text.bvh", join(extra));
   CHECK_THROWS_WITH(io::read_bvh(p), Contains(p + ":24: frame 5 value 1 'end' is not a number"));
@@ -375,8 +376,8 @@ TEST_CASE("Bandai-Namco: the conversion equals the BVH definition computed joint
     for (int64_t j = 0; j < nj; ++j) {
       const auto& bj = raw.joints[j];
       torch::Tensor r = torch::eye(3, torch::kDouble).expand({t, 3, 3});
-      torch::Tensor off = torch::tensor(std::vector<double>(bj.offset.begin(), bj.offset.end()), torch::kDouble)
-                              .expand({t, 3}).clone();
+      torch::Tensor off =
+          torch::tensor(std::vector<double>(bj.offset.begin(), bj.offset.end()), torch::kDouble).expand({t, 3}).clone();
       for (size_t k = 0; k < bj.channels.size(); ++k) {
         const auto ch = static_cast<int>(bj.channels[k]);
         const auto v = frames.select(1, starts[j] + static_cast<int64_t>(k));
@@ -444,8 +445,10 @@ TEST_CASE("Bandai-Namco: all 1050 clips load", "[bvh]") {
 TEST_CASE("joints nested deeper than 256 levels are an error naming the line, not a stack overflow", "[bvh][errors]") {
   test::TempDir dir("bvh-deep");
   const auto write = [&](const std::string& name, int depth) {
-    std::string s = "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n";
-    for (int i = 0; i < depth; ++i) s += "JOINT j" + std::to_string(i) + "\n{\nOFFSET 0 1 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n";
+    std::string s =
+        "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n";
+    for (int i = 0; i < depth; ++i)
+      s += "JOINT j" + std::to_string(i) + "\n{\nOFFSET 0 1 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n";
     s += "End Site\n{\nOFFSET 0 1 0\n}\n";
     for (int i = 0; i < depth; ++i) s += "}\n";
     s += "}\nMOTION\nFrames: 1\nFrame Time: 0.033333\n";
@@ -527,7 +530,8 @@ io::BvhData with_channels(const io::BvhData& data,
 }
 
 std::string replace_all(std::string s, const std::string& from, const std::string& to) {
-  for (size_t at = s.find(from); at != std::string::npos; at = s.find(from, at + to.size())) s.replace(at, from.size(), to);
+  for (size_t at = s.find(from); at != std::string::npos; at = s.find(from, at + to.size()))
+    s.replace(at, from.size(), to);
   return s;
 }
 
@@ -553,7 +557,8 @@ AssimpMotion assimp_motion(const std::string& path) {
   }
   const aiAnimation* anim = scene->mAnimations[0];
   std::map<std::string, const aiNodeAnim*> channels;
-  for (unsigned c = 0; c < anim->mNumChannels; ++c) channels[anim->mChannels[c]->mNodeName.C_Str()] = anim->mChannels[c];
+  for (unsigned c = 0; c < anim->mNumChannels; ++c)
+    channels[anim->mChannels[c]->mNodeName.C_Str()] = anim->mChannels[c];
   m.frames = std::llround(anim->mDuration) + 1;
   m.ticks_per_second = anim->mTicksPerSecond;
   // The nodes parents first, each with its parent's slot and its animation channel (or none).
@@ -586,7 +591,8 @@ AssimpMotion assimp_motion(const std::string& path) {
       const auto& s = slots[k];
       aiMatrix4x4 local = s.node->mTransformation;
       if (s.channel)
-        local = aiMatrix4x4(aiVector3D(1, 1, 1), key_at(s.channel->mRotationKeys, s.channel->mNumRotationKeys, f).mValue,
+        local = aiMatrix4x4(aiVector3D(1, 1, 1),
+                            key_at(s.channel->mRotationKeys, s.channel->mNumRotationKeys, f).mValue,
                             key_at(s.channel->mPositionKeys, s.channel->mNumPositionKeys, f).mValue);
       global[k] = s.parent < 0 ? local : global[s.parent] * local;
       s.out->push_back({global[k].a4, global[k].b4, global[k].c4});
@@ -632,8 +638,8 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
   const std::string text = fs::read_file(dir.file("canonical.bvh"));
   const auto canonical = io::read_bvh(dir.file("canonical.bvh"));
   const auto data = io::parse_bvh(text, "canonical.bvh");
-  const std::string frame_time = text.substr(text.find("Frame Time:"), text.find('\n', text.find("Frame Time:")) -
-                                                                            text.find("Frame Time:"));
+  const std::string frame_time =
+      text.substr(text.find("Frame Time:"), text.find('\n', text.find("Frame Time:")) - text.find("Frame Time:"));
   const std::string time_value = frame_time.substr(std::string("Frame Time: ").size());
   const std::string frames_line = "Frames: " + std::to_string(clip.num_frames());
 
@@ -660,13 +666,12 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
     std::string line;
     std::stringstream lines(text);
     while (std::getline(lines, line)) {
-      const bool brace = line.find_first_not_of('\t') != std::string::npos && line.substr(line.find_first_not_of('\t')) == "{";
+      const bool brace = line.find_first_not_of('\t') != std::string::npos &&
+                         line.substr(line.find_first_not_of('\t')) == "{";
       const bool named = !out.empty() && (out.back().find("ROOT ") != std::string::npos ||
                                           out.back().find("JOINT ") != std::string::npos);
-      if (brace && named)
-        out.back() += " {";
-      else
-        out.push_back(line);
+      if (brace && named) out.back() += " {";
+      else out.push_back(line);
     }
     std::string joined;
     for (const auto& l : out) joined += l + "\n";
@@ -674,23 +679,33 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
     variants.push_back({"brace_on_name_line", joined, true});
   }
   variants.push_back({"frame_time_glued", replace_all(text, frame_time, "Frame Time:" + time_value), false});
-  variants.push_back({"frame_time_spaced", replace_all(text, frame_time, "Frame   Time:   " + time_value + "  "), true});
+  variants.push_back({"frame_time_spaced", replace_all(text, frame_time, "Frame   Time:   " + time_value + "  "),
+                      true});
   variants.push_back({"frame_time_tabs", replace_all(text, frame_time, "Frame\tTime:\t" + time_value), true});
   variants.push_back({"frames_glued", replace_all(text, frames_line, "Frames:" + std::to_string(clip.num_frames())),
                       false});
   const auto is_position = [](io::BvhChannel c) { return static_cast<int>(c) < 3; };
   // Rotations before positions, and positions between rotations, on every joint with both.
-  variants.push_back({"rotations_first", io::format_bvh(with_channels(data, [&](const io::BvhJoint& j, size_t) {
-                        std::vector<io::BvhChannel> c;
-                        for (auto ch : j.channels) if (!is_position(ch)) c.push_back(ch);
-                        for (auto ch : j.channels) if (is_position(ch)) c.push_back(ch);
-                        return c;
-                      })), true});
-  variants.push_back({"interleaved", io::format_bvh(with_channels(data, [&](const io::BvhJoint& j, size_t) {
-                        if (j.channels.size() != 6) return j.channels;
-                        return std::vector<io::BvhChannel>{j.channels[3], j.channels[0], j.channels[4],
-                                                           j.channels[1], j.channels[5], j.channels[2]};
-                      })), true});
+  variants.push_back({"rotations_first",
+                      io::format_bvh(with_channels(data,
+                                                   [&](const io::BvhJoint& j, size_t) {
+                                                     std::vector<io::BvhChannel> c;
+                                                     for (auto ch : j.channels)
+                                                       if (!is_position(ch)) c.push_back(ch);
+                                                     for (auto ch : j.channels)
+                                                       if (is_position(ch)) c.push_back(ch);
+                                                     return c;
+                                                   })),
+                      true});
+  variants.push_back({"interleaved",
+                      io::format_bvh(with_channels(data,
+                                                   [&](const io::BvhJoint& j, size_t) {
+                                                     if (j.channels.size() != 6) return j.channels;
+                                                     return std::vector<io::BvhChannel>{j.channels[3], j.channels[0],
+                                                                                        j.channels[4], j.channels[1],
+                                                                                        j.channels[5], j.channels[2]};
+                                                   })),
+                      true});
   // Other rotation orders (the same rotations as other Euler angles), XYZ with the positions after them.
   for (const char* order : {"XYZ", "YZX", "ZYX", "XZY"}) {
     io::BvhWriteOptions w;
@@ -699,8 +714,10 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
     if (std::string(order) == "XYZ")
       d = with_channels(d, [&](const io::BvhJoint& j, size_t) {
         std::vector<io::BvhChannel> c;
-        for (auto ch : j.channels) if (!is_position(ch)) c.push_back(ch);
-        for (auto ch : j.channels) if (is_position(ch)) c.push_back(ch);
+        for (auto ch : j.channels)
+          if (!is_position(ch)) c.push_back(ch);
+        for (auto ch : j.channels)
+          if (is_position(ch)) c.push_back(ch);
         return c;
       });
     variants.push_back({std::string("order_") + order, io::format_bvh(d), true});
@@ -739,7 +756,8 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
   REQUIRE(still_data.joints[0].channels.size() == 6);
   const auto rotation_only = with_channels(still_data, [&](const io::BvhJoint& j, size_t) {
     std::vector<io::BvhChannel> c;
-    for (auto ch : j.channels) if (!is_position(ch)) c.push_back(ch);
+    for (auto ch : j.channels)
+      if (!is_position(ch)) c.push_back(ch);
     return c;
   });
   const std::string path = dir.file("rotation_only.bvh");

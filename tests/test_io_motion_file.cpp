@@ -79,10 +79,8 @@ TEST_CASE("the one motion npz: BVH -> npz -> BVH keeps every rotation and FK pos
   io::write_bvh(dir.file("synthetic.bvh"), synthetic_clip());
   inputs.emplace_back("synthetic", dir.file("synthetic.bvh"));
   const auto data = test::shared_data();
-  if (data.empty())
-    WARN("Bandai-Namco part of the npz round trip skipped: ../shared/data absent");
-  else
-    inputs.emplace_back("bandai", first_bandai(data));
+  if (data.empty()) WARN("Bandai-Namco part of the npz round trip skipped: ../shared/data absent");
+  else inputs.emplace_back("bandai", first_bandai(data));
   for (const auto& [label, bvh] : inputs) {
     INFO(label << ": " << bvh);
     const auto a = io::read_bvh(bvh);
@@ -170,9 +168,9 @@ TEST_CASE("SMPL-X npz: the BEAT2 / AMASS layout, read back with smplx55 to 1e-5"
   io::write_motion(dir.file("walk_cm.smplx.npz"), from_bvh);
   const auto back = io::read_motion(dir.file("walk_cm.smplx.npz"));
   const auto d = compare(clip, back);
-  WARN("BVH (cm) -> SMPL-X npz -> smplx55: rotation matrices max error " << d.rotation << ", trans max error "
-                                                                         << (back.root_translation - clip.root_translation).abs().max().item<double>()
-                                                                         << " m");
+  WARN("BVH (cm) -> SMPL-X npz -> smplx55: rotation matrices max error "
+       << d.rotation << ", trans max error "
+       << (back.root_translation - clip.root_translation).abs().max().item<double>() << " m");
   CHECK(d.rotation < 1e-5);
   CHECK((back.root_translation - clip.root_translation).abs().max().item<double>() < 1e-5);
 }
@@ -225,7 +223,8 @@ TEST_CASE("the old ude2-generate npz: read with --skeleton, else a one-line erro
   CHECK(torch::equal(back.root_translation, clip.root_translation));
   CHECK(back.fps == clip.fps);
   CHECK_THAT(test::error_of([&] { io::read_motion(path, "smpl24"); }),
-             Contains(path + ": rotations_axis_angle [6, 55, 3]: expected [T, 24, 3] (the joints of --skeleton smpl24)"));
+             Contains(path +
+                      ": rotations_axis_angle [6, 55, 3]: expected [T, 24, 3] (the joints of --skeleton smpl24)"));
 }
 
 TEST_CASE("motion npz: wrong keys and shapes are one-line errors naming the file and key", "[io]") {
@@ -236,10 +235,8 @@ TEST_CASE("motion npz: wrong keys and shapes are one-line errors naming the file
   auto arrays = io::read_npz(good);
   const auto variant = [&](const std::string& name, const std::string& key, const torch::Tensor& value) {
     auto a = arrays;
-    if (value.defined())
-      a[key] = value;
-    else
-      a.erase(key);
+    if (value.defined()) a[key] = value;
+    else a.erase(key);
     const std::string p = dir.file(name + ".npz");
     io::write_npz(p, a);
     return p;
@@ -256,8 +253,8 @@ TEST_CASE("motion npz: wrong keys and shapes are one-line errors naming the file
   p = variant("names", "joint_names", torch::zeros({3}, torch::kUInt8));
   CHECK_THAT(test::error_of([&] { io::read_motion(p); }), Contains(p + ": ") && Contains("parents for"));
   // AMASS-like: no skeleton and not 55 joints.
-  std::map<std::string, torch::Tensor> amass{{"poses", torch::zeros({5, 156})}, {"trans", torch::zeros({5, 3})},
-                                             {"mocap_framerate", torch::tensor(120.0)}};
+  std::map<std::string, torch::Tensor> amass{
+      {"poses", torch::zeros({5, 156})}, {"trans", torch::zeros({5, 3})}, {"mocap_framerate", torch::tensor(120.0)}};
   p = dir.file("amass.npz");
   io::write_npz(p, amass);
   CHECK_THAT(test::error_of([&] { io::read_motion(p); }),
@@ -321,9 +318,11 @@ TEST_CASE("ude2-data convert: BVH to SMPL-X; a bad output or an old npz exits 2 
         dir.file("bad.bvh"));
 
   CHECK_THAT(test::error_of([&] { convert_motion(dir.file("in.bvh"), dir.file("bad.fbx"), false, "", 0); }),
-             Contains("output " + dir.file("bad.fbx") + ": unknown extension '.fbx' (expected .bvh, .npz or .smplx.npz)"));
+             Contains("output " + dir.file("bad.fbx") +
+                      ": unknown extension '.fbx' (expected .bvh, .npz or .smplx.npz)"));
   CHECK_THAT(test::error_of([&] { convert_motion(dir.file("in.bvh"), dir.file("bad.bvh"), true, "", 0); }),
-             Contains("--joints: FK joints go into the one motion npz layout (OUT.npz), not into " + dir.file("bad.bvh")));
+             Contains("--joints: FK joints go into the one motion npz layout (OUT.npz), not into " +
+                      dir.file("bad.bvh")));
   CHECK_FALSE(fs::exists(dir.file("bad.fbx")));
   CHECK_FALSE(fs::exists(dir.file("bad.bvh")));
   convert_motion(dir.file("old.npz"), dir.file("new.npz"), true, "smplx55", 0);

@@ -170,8 +170,8 @@ TEST_CASE("npy: unicode and bytes arrays are strings; object arrays are refused"
   CHECK(g.strings == std::vector<std::string>{"female"});
 
   // ['ab', 'c\u00e9'] as '>U2': shorter items are NUL-padded; non-ASCII comes out as UTF-8.
-  auto u = io::decode_npy(npy(">U2", false, "(2,)", bytes({0, 0, 0, 'a', 0, 0, 0, 'b', 0, 0, 0, 'c', 0, 0, 0, 0xE9})),
-                          "t");
+  auto u =
+      io::decode_npy(npy(">U2", false, "(2,)", bytes({0, 0, 0, 'a', 0, 0, 0, 'b', 0, 0, 0, 'c', 0, 0, 0, 0xE9})), "t");
   CHECK(u.strings == std::vector<std::string>{"ab", "c\xC3\xA9"});
   auto s = io::decode_npy(npy("|S3", false, "(2,)", std::string("abcx\0\0", 6)), "t");
   CHECK(s.strings == std::vector<std::string>{"abc", "x"});
@@ -181,7 +181,8 @@ TEST_CASE("npy: unicode and bytes arrays are strings; object arrays are refused"
   // Zero-width strings take no bytes of the file: 128 bytes of '|S0' with shape (1e8,) became 3.3 GB.
   CHECK(error_of([] { io::decode_npy(npy("|S0", false, "(100000000,)", ""), "s0.npy"); }) ==
         "s0.npy: dtype '|S0' has zero bytes per item; expected strings of at least one character");
-  CHECK_THAT(error_of([] { io::decode_npy(npy("<U0", false, "(7,)", ""), "u0.npy"); }), Contains("'<U0' has zero bytes"));
+  CHECK_THAT(error_of([] { io::decode_npy(npy("<U0", false, "(7,)", ""), "u0.npy"); }),
+             Contains("'<U0' has zero bytes"));
   test::TempDir dir("npy-text");
   const auto p = dir.file("g.npy");
   fs::write_file_atomic(p, npy("<U6", false, "()", female));
@@ -208,8 +209,8 @@ TEST_CASE("npy: corrupt files name the file and the problem", "[npy]") {
   std::string structured = npy("<f4", false, "(1,)", std::string(4, '\0'));
   const auto at = structured.find("'<f4'");
   structured.replace(at, 5, "[('x', '<f4')]");
-  CHECK_THAT(error_of([&] { io::decode_npy(structured, "s.npy"); }), Contains("s.npy: bad .npy header") &&
-                                                                          Contains("structured dtypes"));
+  CHECK_THAT(error_of([&] { io::decode_npy(structured, "s.npy"); }),
+             Contains("s.npy: bad .npy header") && Contains("structured dtypes"));
   std::string header_cut = npy("<f4", false, "(1,)", "").substr(0, 30);
   CHECK_THAT(error_of([&] { io::decode_npy(header_cut, "h.npy"); }), Contains("h.npy: truncated .npy header"));
   CHECK_THAT(error_of([&] { io::read_npy(dir.file("missing.npy")); }), Contains("missing.npy: no such file"));
@@ -228,8 +229,8 @@ TEST_CASE("npy: write then read gives the same tensor for every supported type",
       torch::randint(-100, 100, {6}, torch::kInt8),
       torch::randint(0, 255, {6}, torch::kUInt8),
       torch::tensor({true, false, true}),
-      torch::tensor(2.5),                  // 0-d
-      torch::randn({5, 4}).t(),            // not contiguous: written in C order of its logical layout
+      torch::tensor(2.5),        // 0-d
+      torch::randn({5, 4}).t(),  // not contiguous: written in C order of its logical layout
       torch::zeros({0, 2}),
   };
   for (size_t i = 0; i < cases.size(); ++i) {
@@ -391,7 +392,8 @@ TEST_CASE("npz: an entry whose header claims more bytes than its data can hold i
 TEST_CASE("npz text entries: 0-d unicode arrays as numpy writes a str", "[npy][io]") {
   test::TempDir dir("npz-text");
   const std::string p = dir.file("t.npz");
-  io::write_npz(p, {{"x", torch::ones({2})}}, {{"gender", "neutral"}, {"empty", ""}, {"name", "Zo\xc3\xab \xe2\x82\xac"}});
+  io::write_npz(p, {{"x", torch::ones({2})}},
+                {{"gender", "neutral"}, {"empty", ""}, {"name", "Zo\xc3\xab \xe2\x82\xac"}});
   const auto a = io::read_npz_arrays(p);
   CHECK(a.at("gender").descr == "<U7");
   CHECK(a.at("gender").strings == std::vector<std::string>{"neutral"});
@@ -399,9 +401,13 @@ TEST_CASE("npz text entries: 0-d unicode arrays as numpy writes a str", "[npy][i
   CHECK(a.at("empty").strings == std::vector<std::string>{""});
   CHECK(a.at("name").descr == "<U5");
   CHECK(a.at("name").strings == std::vector<std::string>{"Zo\xc3\xab \xe2\x82\xac"});
-  CHECK_THAT(test::error_of([&] { io::write_npz(dir.file("bad.npz"), {}, {{"g", "a\xff"}}); }),
+  CHECK_THAT(test::error_of([&] {
+               io::write_npz(dir.file("bad.npz"), {}, {{"g", "a\xff"}});
+             }),
              Contains(dir.file("bad.npz") + ": g: text is not UTF-8 (byte 1)"));
-  CHECK_THAT(test::error_of([&] { io::write_npz(dir.file("bad.npz"), {{"g", torch::ones({1})}}, {{"g", "a"}}); }),
+  CHECK_THAT(test::error_of([&] {
+               io::write_npz(dir.file("bad.npz"), {{"g", torch::ones({1})}}, {{"g", "a"}});
+             }),
              Contains("entry 'g' given as an array and as text"));
   CHECK_FALSE(fs::exists(dir.file("bad.npz")));
 }

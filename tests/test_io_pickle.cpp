@@ -42,8 +42,8 @@ std::string ndarray(const std::string& multiarray, const std::vector<int>& shape
   p += kMark + binint1(1) + kMark;
   for (int d : shape) p += binint1(d);
   p += kTuple;
-  p += short_binunicode("numpy") + short_binunicode("dtype") + kStackGlobal + short_binunicode(dtype_name) +
-       kNewFalse + kNewTrue + kTuple3 + kReduce;
+  p += short_binunicode("numpy") + short_binunicode("dtype") + kStackGlobal + short_binunicode(dtype_name) + kNewFalse +
+       kNewTrue + kTuple3 + kReduce;
   p += kMark + binint1(3) + short_binunicode(order) + kNone + kNone + kNone + "J" + u32(0xFFFFFFFF) + "J" +
        u32(0xFFFFFFFF) + binint1(0) + kTuple + kBuild;
   p += (fortran ? kNewTrue : kNewFalse) + binbytes(raw) + kTuple + kBuild;
@@ -64,8 +64,8 @@ TEST_CASE("pickle: plain data through the protocol 2 opcodes", "[pickle]") {
   //  't3': (1, 2, 3), 't0': (), 'b': b'abc', 'a': L, 'c': L} where L = [9] is one list stored in the memo.
   std::string p = op({0x80, 2}) + kEmptyDict + op({'q', 0}) + kMark;
   p += binunicode("ints") + kEmptyList + kMark + binint1(7) + op({'M', 0x00, 0x01}) + "J" + u32(0xFFFFFFFE);
-  p += op({0x8a, 5, 0, 0, 0, 0, 1});         // LONG1 2**32
-  p += op({0x8a, 1, 0xFF});                  // LONG1 -1
+  p += op({0x8a, 5, 0, 0, 0, 0, 1});            // LONG1 2**32
+  p += op({0x8a, 1, 0xFF});                     // LONG1 -1
   p += op({0x8b}) + u32(2) + op({0x00, 0x80});  // LONG4 -32768
   p += kAppends;
   p += binunicode("f") + op({'G', 0x3F, 0xF8, 0, 0, 0, 0, 0, 0});
@@ -75,9 +75,9 @@ TEST_CASE("pickle: plain data through the protocol 2 opcodes", "[pickle]") {
   p += binunicode("t0") + ")";
   p += binunicode("b") + short_binbytes("abc");
   p += kSetItems;
-  p += binunicode("a") + kEmptyList + op({'q', 1}) + kSetItem;  // d['a'] = L (memo 1)
-  p += binunicode("c") + op({'h', 1}) + kSetItem;                // d['c'] = the same L
-  p += op({'h', 1}) + binint1(9) + kAppend + "0";                // L.append(9); POP
+  p += binunicode("a") + kEmptyList + op({'q', 1}) + kSetItem;                // d['a'] = L (memo 1)
+  p += binunicode("c") + op({'h', 1}) + kSetItem;                             // d['c'] = the same L
+  p += op({'h', 1}) + binint1(9) + kAppend + "0";                             // L.append(9); POP
   p += binunicode("f") + op({'G', 0x40, 0x04, 0, 0, 0, 0, 0, 0}) + kSetItem;  // d['f'] = 2.5 replaces 1.5
   p += kStop;
 
@@ -116,7 +116,7 @@ TEST_CASE("pickle: protocol 4/5 opcodes (FRAME, MEMOIZE, unicode and bytes width
   std::string body = kEmptyDict + kMemoize + kMark;
   body += short_binunicode("long") + binunicode8("w\xC3\xB6rd");  // UTF-8 stays UTF-8
   body += short_binunicode("b8") + op({0x8e}) + u64(2) + "hi";
-  body += short_binunicode("ba") + op({0x96}) + u64(1) + "z";     // BYTEARRAY8
+  body += short_binunicode("ba") + op({0x96}) + u64(1) + "z";  // BYTEARRAY8
   body += short_binunicode("set") + op({0x8f}) + kMemoize + kMark + binint1(4) + binint1(5) + op({0x90});
   body += short_binunicode("frozen") + kMark + binint1(6) + op({0x91});
   body += short_binunicode("again") + op({'h', 1});  // memo 0 is the dict, memo 1 the set
@@ -131,7 +131,9 @@ TEST_CASE("pickle: protocol 4/5 opcodes (FRAME, MEMOIZE, unicode and bytes width
   CHECK(v.find("frozen")->as_items()[0].as_int() == 6);
   CHECK(v.find("again")->as_items().size() == 2);
 
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 6}) + kNone + kStop, "p6.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 6}) + kNone + kStop, "p6.pkl");
+             }),
              Contains("p6.pkl: byte 0: unsupported pickle protocol 6"));
 }
 
@@ -142,13 +144,12 @@ TEST_CASE("pickle: numpy arrays, numpy 1 and numpy 2 names, byte orders, Fortran
   p += short_binunicode("a") +
        ndarray("numpy.core.multiarray", {2, 3}, "f4", "<", false, raw_le<float>({1, 2, 3, 4, 5, 6}));
   // Column-major 1, 3, 2, 4, each big-endian.
-  p += short_binunicode("f") +
-       ndarray("numpy._core.multiarray", {2, 2}, "i2", ">", true, op({0, 1, 0, 3, 0, 2, 0, 4}));
-  p += short_binunicode("s") + short_binunicode("numpy.core.multiarray") + short_binunicode("scalar") +
-       kStackGlobal + short_binunicode("numpy") + short_binunicode("dtype") + kStackGlobal +
-       short_binunicode("f8") + kNewFalse + kNewTrue + kTuple3 + kReduce + kMark + binint1(3) +
-       short_binunicode("<") + kNone + kNone + kNone + "J" + u32(0xFFFFFFFF) + "J" + u32(0xFFFFFFFF) +
-       binint1(0) + kTuple + kBuild + short_binbytes(raw_le<double>({0.25})) + kTuple2 + kReduce;
+  p += short_binunicode("f") + ndarray("numpy._core.multiarray", {2, 2}, "i2", ">", true, op({0, 1, 0, 3, 0, 2, 0, 4}));
+  p += short_binunicode("s") + short_binunicode("numpy.core.multiarray") + short_binunicode("scalar") + kStackGlobal +
+       short_binunicode("numpy") + short_binunicode("dtype") + kStackGlobal + short_binunicode("f8") + kNewFalse +
+       kNewTrue + kTuple3 + kReduce + kMark + binint1(3) + short_binunicode("<") + kNone + kNone + kNone + "J" +
+       u32(0xFFFFFFFF) + "J" + u32(0xFFFFFFFF) + binint1(0) + kTuple + kBuild + short_binbytes(raw_le<double>({0.25})) +
+       kTuple2 + kReduce;
   std::string u3;
   for (char c : std::string("ab\0xyz", 6)) u3 += std::string(1, c) + std::string(3, '\0');
   p += short_binunicode("u") + ndarray("numpy.core.multiarray", {2}, "U3", "<", false, u3);
@@ -177,8 +178,8 @@ TEST_CASE("pickle: numpy arrays, numpy 1 and numpy 2 names, byte orders, Fortran
   obj = obj.substr(0, at) + kEmptyList + kTuple + kBuild + kStop;
   CHECK_THAT(error_of([&] { io::parse_pickle(obj, "obj.pkl"); }), Contains("obj.pkl: byte") && Contains("object"));
   // Wrong data size for the shape.
-  const std::string short_data =
-      op({0x80, 4}) + ndarray("numpy.core.multiarray", {4}, "f8", "<", false, std::string(16, '\0')) + kStop;
+  const std::string short_data = op({0x80, 4}) +
+                                 ndarray("numpy.core.multiarray", {4}, "f8", "<", false, std::string(16, '\0')) + kStop;
   CHECK_THAT(error_of([&] { io::parse_pickle(short_data, "short.pkl"); }),
              Contains("short.pkl: byte") && Contains("needs 32 bytes, found 16"));
 }
@@ -206,29 +207,49 @@ TEST_CASE("pickle: a hostile pickle is refused by name and nothing runs", "[pick
   const std::string fake = op({0x80, 2}) + "cnumpy.core.multiarray.os\nsystem\n" + kStop;
   CHECK_THAT(error_of([&] { io::parse_pickle(fake, "fake.pkl"); }), Contains("refusing global"));
   // Object creation and persistent ids are refused too.
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + kNone + kEmptyList + op({0x81}) + kStop, "n.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + kNone + kEmptyList + op({0x81}) + kStop, "n.pkl");
+             }),
              Contains("n.pkl: byte 4: refusing NEWOBJ"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + kNone + "Q" + kStop, "t.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + kNone + "Q" + kStop, "t.pkl");
+             }),
              Contains("persistent ids"));
   CHECK(!fs::exists(marker));
 }
 
 TEST_CASE("pickle: corrupt and truncated pickles name the file and the byte offset", "[pickle]") {
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2, 0xFF}), "u.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2, 0xFF}), "u.pkl");
+             }),
              Contains("u.pkl: byte 2: corrupt pickle: unknown opcode 0xff"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + kNone, "nostop.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + kNone, "nostop.pkl");
+             }),
              Contains("nostop.pkl: byte 3: truncated pickle: the data ends before STOP"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + binbytes("abcdef").substr(0, 7), "tb.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + binbytes("abcdef").substr(0, 7), "tb.pkl");
+             }),
              Contains("tb.pkl: byte 2: truncated pickle: opcode BINBYTES needs 6 more bytes at byte 7, only 2 left"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + kTuple2 + kStop, "under.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + kTuple2 + kStop, "under.pkl");
+             }),
              Contains("under.pkl: byte 2: corrupt pickle: stack underflow (opcode TUPLE2)"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + kAppends + kStop, "mark.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + kAppends + kStop, "mark.pkl");
+             }),
              Contains("mark.pkl: byte 2: corrupt pickle: no MARK"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2, 'h', 7}) + kStop, "memo.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2, 'h', 7}) + kStop, "memo.pkl");
+             }),
              Contains("memo.pkl: byte 2: corrupt pickle: memo entry 7 was never stored"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + kNone + binint1(1) + kAppend + kStop, "app.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + kNone + binint1(1) + kAppend + kStop, "app.pkl");
+             }),
              Contains("app.pkl: byte 5: corrupt pickle: cannot append to a None"));
-  CHECK_THAT(error_of([] { io::parse_pickle(op({0x80, 2}) + "cos\nsys", "line.pkl"); }),
+  CHECK_THAT(error_of([] {
+               io::parse_pickle(op({0x80, 2}) + "cos\nsys", "line.pkl");
+             }),
              Contains("line.pkl: byte 2: truncated pickle: opcode GLOBAL has no terminating newline"));
   test::TempDir dir("pickle-empty");
   CHECK_THAT(error_of([&] { io::read_pickle(dir.write("empty.pkl", "")); }), Contains("empty.pkl: byte 0: truncated"));

@@ -1,10 +1,10 @@
-#include <catch2/catch.hpp>
 #include <array>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <torch/torch.h>
 
-#include "metrics/metrics.h"
 #include "helpers.h"
+#include "metrics/metrics.h"
 
 using namespace ude2;
 using Catch::Matchers::Contains;
@@ -94,9 +94,13 @@ TEST_CASE("metrics: R-precision: 100% aligned, chance when random, hand-made bat
 
   // The last partial batch is dropped; too few pairs or mismatched shapes are errors.
   CHECK(metrics::r_precision(torch::randn({70, 3}), torch::randn({70, 3})).samples == 64);
-  CHECK_THAT(error_of([&] { metrics::r_precision(torch::randn({20, 3}), torch::randn({20, 3})); }),
+  CHECK_THAT(error_of([&] {
+               metrics::r_precision(torch::randn({20, 3}), torch::randn({20, 3}));
+             }),
              Contains("needs at least 32"));
-  CHECK_THAT(error_of([&] { metrics::r_precision(torch::randn({40, 3}), torch::randn({40, 4})); }),
+  CHECK_THAT(error_of([&] {
+               metrics::r_precision(torch::randn({40, 3}), torch::randn({40, 4}));
+             }),
              Contains("same shape"));
 }
 
@@ -183,8 +187,9 @@ TEST_CASE("metrics: accuracy, I2I, retrieval and Simi on constructed clusters", 
   CHECK(metrics::i2i(z, longs({3, 3, 7, 7})) == Approx(1 / inter2));  // any label values
   // Given centres, a third one at (0, 10): inter is the mean distance to the two other centres.
   const auto centres = rows({{0, 0}, {10, 0}, {0, 10}});
-  const double inter3 = ((9 + std::sqrt(101.0)) / 2 + (11 + std::sqrt(101.0)) / 2 + (std::sqrt(101.0) + std::sqrt(181.0)) / 2 +
-                         (std::sqrt(101.0) + std::sqrt(221.0)) / 2) / 4;
+  const double inter3 = ((9 + std::sqrt(101.0)) / 2 + (11 + std::sqrt(101.0)) / 2 +
+                         (std::sqrt(101.0) + std::sqrt(181.0)) / 2 + (std::sqrt(101.0) + std::sqrt(221.0)) / 2) /
+                        4;
   CHECK(metrics::i2i(z, lab, centres) == Approx(1 / inter3));
   CHECK(metrics::nearest_centre_accuracy(z, centres, lab) == 1.0);
   CHECK(metrics::nearest_centre_accuracy(z, centres, longs({0, 2, 1, 1})) == 0.75);
@@ -258,7 +263,9 @@ TEST_CASE("metrics: MPJPE / MPJVE / MPJAE on a hand-made case, with a mask, stre
   CHECK(acc.mean().mpjae == Approx(all.mpjae));
   CHECK(acc.positions() == torch::cat({m1, m2}).sum().item<int64_t>() * 5);
 
-  CHECK_THAT(error_of([&] { metrics::joint_errors(torch::zeros({2, 3}), torch::zeros({2, 3})); }),
+  CHECK_THAT(error_of([&] {
+               metrics::joint_errors(torch::zeros({2, 3}), torch::zeros({2, 3}));
+             }),
              Contains("expected [B, T, J, 3]"));
   CHECK_THAT(error_of([&] { metrics::joint_errors(pred, gt, torch::ones({3}, torch::kBool)); }),
              Contains("[B, T] = [1, 3]"));
@@ -335,8 +342,10 @@ TEST_CASE("metrics: FID equals its float64 definition (general eigenvalues of S1
 TEST_CASE("metrics: MPJPE / MPJVE / MPJAE equal their tensor definition, batched or clip by clip, any threads",
           "[metrics]") {
   torch::manual_seed(22);
-  for (const auto& [t, dtype] : {std::pair<int64_t, torch::Dtype>{9, torch::kFloat}, {9, torch::kDouble},
-                                 {2, torch::kFloat}, {1, torch::kDouble}}) {
+  for (const auto& [t, dtype] : {std::pair<int64_t, torch::Dtype>{9, torch::kFloat},
+                                 {9, torch::kDouble},
+                                 {2, torch::kFloat},
+                                 {1, torch::kDouble}}) {
     INFO("T " << t << ", dtype " << dtype);
     const auto gt = torch::randn({6, t, 4, 3}, dtype);
     const auto pred = gt + 0.1 * torch::randn({6, t, 4, 3}, dtype);
@@ -417,7 +426,12 @@ TEST_CASE("metrics: repetitions give mean +- 1.96 sd / sqrt(R)", "[metrics]") {
   CHECK(metrics::format_ci(r) == "2.50 \u00b1 1.10");
   CHECK(metrics::format_ci(metrics::summarize({0.5448, 0.5448}), 2, 100) == "54.48 \u00b1 0.00");
   std::vector<uint64_t> seeds;
-  r = metrics::repeat([&](uint64_t s) { seeds.push_back(s); return static_cast<double>(s); }, 20, 100);
+  r = metrics::repeat(
+      [&](uint64_t s) {
+        seeds.push_back(s);
+        return static_cast<double>(s);
+      },
+      20, 100);
   CHECK(seeds.front() == 100);
   CHECK(seeds.back() == 119);
   CHECK(r.mean == Approx(109.5));

@@ -32,11 +32,10 @@ MotionClip random_clip(const Skeleton& s, int64_t frames, double fps, uint64_t s
 Skeleton symmetric_body() {
   Skeleton s;
   s.name = "sym8";
-  s.joints = {"pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "spine", "left_shoulder",
-              "right_shoulder"};
+  s.joints = {"pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "spine", "left_shoulder", "right_shoulder"};
   s.parents = {-1, 0, 0, 1, 2, 0, 5, 5};
-  s.offsets = torch::tensor({0.0f, 0.0f, 0.0f, 0.1f, -0.1f, 0.02f, -0.1f, -0.1f, 0.02f, 0.01f, -0.4f, 0.03f,
-                             -0.01f, -0.4f, 0.03f, 0.0f, 0.3f, -0.02f, 0.2f, 0.1f, 0.01f, -0.2f, 0.1f, 0.01f})
+  s.offsets = torch::tensor({0.0f,   0.0f,  0.0f,  0.1f, -0.1f, 0.02f,  -0.1f, -0.1f, 0.02f, 0.01f, -0.4f, 0.03f,
+                             -0.01f, -0.4f, 0.03f, 0.0f, 0.3f,  -0.02f, 0.2f,  0.1f,  0.01f, -0.2f, 0.1f,  0.01f})
                   .view({8, 3});
   return s;
 }
@@ -104,7 +103,7 @@ TEST_CASE("resample: arbitrary ratios slerp rotations and lerp translation", "[c
     c.rotations[k][5][2] = 0.1f * k;
     c.root_translation[k][0] = static_cast<float>(k);
   }
-  auto r = resample(c, 20);  // source step 1.5 frames
+  auto r = resample(c, 20);      // source step 1.5 frames
   REQUIRE(r.num_frames() == 7);  // floor(9 * 20 / 30) + 1
   for (int64_t k = 0; k < 7; ++k) {
     CHECK(r.rotations[k][5][2].item<float>() == Approx(0.15 * k).margin(1e-5));
@@ -189,11 +188,12 @@ TEST_CASE("fold_root_motion moves the hips' position channels into the root, kee
   CHECK(torch::equal(fold_root_motion(c).root_translation, c.root_translation));
 }
 
-TEST_CASE("retarget keeps the rotations, takes the target's offsets and scales the root by the height ratio", "[clip]") {
+TEST_CASE("retarget keeps the rotations, takes the target's offsets and scales the root by the height ratio",
+          "[clip]") {
   const Skeleton s = symmetric_body();  // the knees lie 0.1 + 0.4 = 0.5 below the pelvis
   Skeleton big = s;
   big.name = "sym8_big";
-  big.offsets = s.offsets * 1.5;       // 0.75 below
+  big.offsets = s.offsets * 1.5;  // 0.75 below
   MotionClip c = random_clip(s, 6, 30, 11);
   const MotionClip r = retarget(c, big);
   CHECK(r.skeleton.name == "sym8_big");

@@ -62,7 +62,8 @@ TEST_CASE("part features invert exactly back into a clip", "[parts]") {
 
   PartSpec bad{"torso", {"pelvis", "tail"}, true, 0};
   CHECK_THROWS_WITH(part_features(clip, bad, RootMode::offsets), Contains("joint 'tail' is not in skeleton 'smplx55'"));
-  CHECK_THROWS_WITH(apply_part_features(rebuilt, parts[1], torch::zeros({20, 44}), RootMode::offsets, torch::zeros({3})),
+  CHECK_THROWS_WITH(apply_part_features(rebuilt, parts[1], torch::zeros({20, 44}), RootMode::offsets,
+                                        torch::zeros({3})),
                     Contains("expected [20, 45]"));
 }
 
@@ -103,7 +104,8 @@ TEST_CASE("normaliser: standardises, PCA keeps low-rank hands, save/load round t
   PartNormalizer wrong(hand, RootMode::offsets);
   hand.pca_components = 7;
   PartNormalizer seven(hand, RootMode::offsets);
-  CHECK_THROWS_WITH(seven.load(dir.file("left_hand.pt")), Contains("stats have 12 dimensions") && Contains("expects 7"));
+  CHECK_THROWS_WITH(seven.load(dir.file("left_hand.pt")),
+                    Contains("stats have 12 dimensions") && Contains("expects 7"));
   CHECK_THROWS_WITH(wrong.load(dir.file("absent.pt")), Contains("absent.pt: no such file"));
 }
 
@@ -127,8 +129,8 @@ TEST_CASE("BEAT's BVH skeleton gets hand parts by joint name: the 18 finger join
   CHECK(parts[2].joints.size() == 18);
   CHECK(parts[2].joints.front() == "RHandM1");
   const auto& torso = parts[0].joints;
-  CHECK(torso.size() == 75 - 2 * 23);  // every joint but the fingers (tips included)
-  CHECK(std::find(torso.begin(), torso.end(), "LHand") != torso.end());    // the wrist stays in the torso
+  CHECK(torso.size() == 75 - 2 * 23);                                    // every joint but the fingers (tips included)
+  CHECK(std::find(torso.begin(), torso.end(), "LHand") != torso.end());  // the wrist stays in the torso
   CHECK(std::find(torso.begin(), torso.end(), "LHandM4") == torso.end());  // a finger tip is in no part
   CHECK(std::find(torso.begin(), torso.end(), "HeadEnd") != torso.end());
   // The hands' features invert into the clip like SMPL-X's.
@@ -145,8 +147,8 @@ TEST_CASE("a skeleton with too few finger joints stays one torso part", "[parts]
   // CMU's layout: LeftHand -> LeftFingerBase -> LeftHandIndex1 (a tip) and LThumb (a tip): one finger joint a hand.
   Skeleton s;
   s.name = "cmu_like";
-  s.joints = {"Hips", "LeftHand", "LeftFingerBase", "LeftHandIndex1", "LThumb", "RightHand", "RightFingerBase",
-              "RightHandIndex1", "RThumb"};
+  s.joints = {"Hips",      "LeftHand",        "LeftFingerBase",  "LeftHandIndex1", "LThumb",
+              "RightHand", "RightFingerBase", "RightHandIndex1", "RThumb"};
   s.parents = {-1, 0, 1, 2, 1, 0, 5, 6, 5};
   s.offsets = torch::ones({9, 3});
   const auto parts = default_parts(s);

@@ -143,11 +143,11 @@ TEST_CASE("Euler angles in all six orders equal products of elementary matrices 
   // "ZXY" (BVH "Zrotation Xrotation Yrotation") is R = Rz Rx Ry: hand-computed for 90 degrees each.
   auto m = euler_to_matrix(torch::tensor({kPi / 2, kPi / 2, 0.0}, torch::kDouble), "ZXY");
   // Rz(90) Rx(90) maps y -> z (Rx) -> z (Rz keeps z).
-  CHECK(max_abs(m.matmul(torch::tensor({0.0, 1.0, 0.0}, torch::kDouble)), torch::tensor({0.0, 0.0, 1.0}, torch::kDouble)) <
-        1e-12);
+  CHECK(max_abs(m.matmul(torch::tensor({0.0, 1.0, 0.0}, torch::kDouble)),
+                torch::tensor({0.0, 0.0, 1.0}, torch::kDouble)) < 1e-12);
   // and x -> x (Rx) -> y (Rz).
-  CHECK(max_abs(m.matmul(torch::tensor({1.0, 0.0, 0.0}, torch::kDouble)), torch::tensor({0.0, 1.0, 0.0}, torch::kDouble)) <
-        1e-12);
+  CHECK(max_abs(m.matmul(torch::tensor({1.0, 0.0, 0.0}, torch::kDouble)),
+                torch::tensor({0.0, 1.0, 0.0}, torch::kDouble)) < 1e-12);
 }
 
 TEST_CASE("Euler order errors name the order", "[rotations]") {

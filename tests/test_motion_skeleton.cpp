@@ -37,8 +37,8 @@ TEST_CASE("smpl24: REFERENCE.md joints, parents and offsets", "[skeleton]") {
   CHECK(s.joints[0] == "pelvis");
   CHECK(s.joints[15] == "head");
   CHECK(s.joints[23] == "right_hand");
-  CHECK(s.parents == std::vector<int64_t>{-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19,
-                                          20, 21});
+  CHECK(s.parents ==
+        std::vector<int64_t>{-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21});
   CHECK(s.offsets.sizes() == torch::IntArrayRef({24, 3}));
   CHECK(s.offsets.scalar_type() == torch::kFloat32);
   CHECK(s.offsets[1][0].item<float>() == 0.05858135f);
@@ -125,7 +125,7 @@ TEST_CASE("mirror_pairs match left/right by name in the usual spellings", "[skel
 
   Skeleton b;
   b.name = "names";
-  b.joints = {"joint_Root", "Hips", "LHipJoint", "RHipJoint", "LeftUpLeg", "RightUpLeg", "Hand_L", "Hand_R",
+  b.joints = {"joint_Root", "Hips",       "LHipJoint", "RHipJoint", "LeftUpLeg",  "RightUpLeg", "Hand_L",   "Hand_R",
               "Hand_L_end", "Hand_R_end", "lShoulder", "rShoulder", "LowerArm_L", "LowerArm_R", "Lonely_L", "Head"};
   b.parents = {-1, 0, 1, 1, 2, 3, 1, 1, 6, 7, 1, 1, 1, 1, 1, 1};
   b.offsets = torch::zeros({16, 3});

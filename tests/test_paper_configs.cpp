@@ -30,7 +30,7 @@ Json resolved(const std::string& path) {
 struct Expect {
   const char* pointer;  // JSON pointer into the resolved config
   Json value;
-  const char* source;   // where the paper says so
+  const char* source;  // where the paper says so
 };
 
 void check_all(const std::string& path, const Json& j, const std::vector<Expect>& table) {
@@ -57,7 +57,8 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
       {"/model/generator/decoder/base_layers", 6, "4.2: a 6-layer base decoder"},
       {"/model/generator/decoder/head_layers", 2, "4.2: 2-layer head decoders"},
       {"/model/generator/decoder/architecture", "cross_attention", "3.2: an encoder-decoder transformer"},
-      {"/model/generator/decoder/part_streams", "own", "3.2 Eq. 3: each part on its own past tokens X_{b,p,<i} and C_p"},
+      {"/model/generator/decoder/part_streams", "own",
+       "3.2 Eq. 3: each part on its own past tokens X_{b,p,<i} and C_p"},
       {"/model/generator/decoder/aligned_domains", Json::array(), "ours (time-aligned input): off"},
       {"/model/generator/semantic/source", "mean", "3.2 Eq. 4: e_c is the temporal average of the encoder states"},
       {"/model/generator/semantic/motion_dim", 0, "3.2 Eq. 4: e_c and e_m both 1 x d, no projection"},
@@ -71,7 +72,8 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
       {"/model/encoders/speech/kind", "torchscript", "3.2: HuBERT"},
       {"/model/encoders/music/path", "models/music.pt", "3.2: MTR (MERT stands in: scripts/export_encoders.py)"},
       // The optimiser, batch and schedule: the paper gives none; ours, each named against the official value.
-      {"/train/optimizer/kind", "adamw", "ours: the paper names no optimiser (official configs/ude/config_exp1.yaml: Adam)"},
+      {"/train/optimizer/kind", "adamw",
+       "ours: the paper names no optimiser (official configs/ude/config_exp1.yaml: Adam)"},
       {"/train/optimizer/lr", 2e-4, "ours: the paper gives no learning rate (official config_exp1.yaml: 1e-5)"},
       {"/train/optimizer/weight_decay", 0.01, "ours: the paper gives none (official config_exp1.yaml: 1e-5)"},
       {"/data/batch_size", 128, "ours: the paper gives no batch (official config_exp1.yaml: 32 per domain)"},
@@ -83,7 +85,8 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
   const std::vector<std::vector<std::pair<std::string, std::string>>> priors = {
       {{"text", "runs/humanml3d/evaluators/motion_ae"}},
       {{"text", "runs/humanml3d/evaluators/motion_ae"}, {"music", "runs/aistpp/evaluators/motion_ae"}},
-      {{"text", "runs/humanml3d/evaluators/motion_ae"}, {"music", "runs/aistpp/evaluators/motion_ae"},
+      {{"text", "runs/humanml3d/evaluators/motion_ae"},
+       {"music", "runs/aistpp/evaluators/motion_ae"},
        {"speech", "runs/beat/evaluators/motion_ae"}}};
   const std::vector<std::string> prior_configs = {"configs/humanml3d/evaluators/motion_ae.json",
                                                   "configs/aistpp/evaluators/motion_ae.json",
@@ -98,12 +101,13 @@ TEST_CASE("[paper] the paper-scale generator stages resolve to the paper's value
     CHECK(j.at("model").at("motion_priors") == expect);
     const auto needs = j.at("needs").get<std::vector<std::string>>();
     CHECK(std::find(needs.begin(), needs.end(), prior_configs[s]) != needs.end());
-    CHECK(j.at("train").at("max_epochs") == epochs[s]);  // 4.2
+    CHECK(j.at("train").at("max_epochs") == epochs[s]);              // 4.2
     CHECK(j.at("train").at("max_steps").get<int64_t>() >= 1000000);  // a cap the epochs end first
     // 4.2: the curriculum, text -> + music -> + speech, each stage from the previous one.
     CHECK(j.at("train").at("stage") == std::vector<std::string>{"stage1_text", "stage2_music", "stage3_speech"}[s]);
-    if (s > 0) CHECK(j.at("model").at("init_from") == "runs/paper/stage" + std::to_string(s) +
-                                                        (s == 1 ? "_humanml3d" : "_aistpp"));
+    if (s > 0)
+      CHECK(j.at("model").at("init_from") ==
+            "runs/paper/stage" + std::to_string(s) + (s == 1 ? "_humanml3d" : "_aistpp"));
   }
   // Each prior embeds into the generator's width (e_c and e_m of one width).
   for (const auto& c : prior_configs) {
@@ -142,14 +146,17 @@ TEST_CASE("[paper] the paper-scale tokenizers quantise world-frame windows with 
       {"/train/grad_clip", 1.0, "ours: the paper gives none (official modules/vqvae/trainer.py: no clipping)"},
   };
   const std::vector<std::pair<std::string, int64_t>> configs = {
-      {"configs/humanml3d/tokenizers/torso_text.json", 1024}, {"configs/aistpp/tokenizers/torso_music.json", 1024},
-      {"configs/beat/tokenizers/torso_speech.json", 1024},    {"configs/beat/tokenizers/left_hand_speech.json", 512},
-      {"configs/beat/tokenizers/right_hand_speech.json", 512}, {"configs/bandai/tokenizers/torso_text_paper.json", 1024}};
+      {"configs/humanml3d/tokenizers/torso_text.json", 1024},
+      {"configs/aistpp/tokenizers/torso_music.json", 1024},
+      {"configs/beat/tokenizers/torso_speech.json", 1024},
+      {"configs/beat/tokenizers/left_hand_speech.json", 512},
+      {"configs/beat/tokenizers/right_hand_speech.json", 512},
+      {"configs/bandai/tokenizers/torso_text_paper.json", 1024}};
   for (const auto& [path, k] : configs) {
     const Json j = resolved(path);
     check_all(path, j, tokenizer);
     INFO(path);
-    CHECK(j.at("model").at("quantizer").at("codebook_size") == k);  // 4.2: body parts 1024, hands 512
+    CHECK(j.at("model").at("quantizer").at("codebook_size") == k);     // 4.2: body parts 1024, hands 512
     CHECK(j.at("train").at("max_steps").get<int64_t>() >= 100000000);  // a cap the 500 epochs end first
   }
   // Windows (REFERENCE 1): 40 frames for text and music, 160 for speech.
@@ -159,8 +166,8 @@ TEST_CASE("[paper] the paper-scale tokenizers quantise world-frame windows with 
 
 TEST_CASE("[paper] the paper's evaluation configs: 20 replications, regenerated, full sets, whole clips cropped",
           "[paper]") {
-  for (const std::string path : {"configs/humanml3d/eval/text.json", "configs/aistpp/eval/music.json",
-                                 "configs/beat/eval/speech.json"}) {
+  for (const std::string path :
+       {"configs/humanml3d/eval/text.json", "configs/aistpp/eval/music.json", "configs/beat/eval/speech.json"}) {
     INFO(path);
     const Json j = ude2::config::load(path).json;
     const Json& e = j.at("eval");
@@ -169,7 +176,7 @@ TEST_CASE("[paper] the paper's evaluation configs: 20 replications, regenerated,
     CHECK(e.at("fid_fraction") == 1.0);   // FID on the full sets
     CHECK(e.at("diversity_pairs") == 300);
     CHECK(e.at("reference_skeleton") == false);  // ours (retargeting rows before scoring): off
-    CHECK(e.at("mm_conditions") == 100);  // 4.3 MM (all three tables): 100 conditions x 30 samples, 10 pairs
+    CHECK(e.at("mm_conditions") == 100);         // 4.3 MM (all three tables): 100 conditions x 30 samples, 10 pairs
     CHECK(e.at("mm_samples") == 30);
     CHECK(e.at("mm_pairs") == 10);
     if (e.at("domain") != "text") {

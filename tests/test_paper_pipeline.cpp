@@ -64,8 +64,8 @@ torch::Tensor audio_piece(const std::string& file, double from, double seconds) 
 void humanml3d_layout(const std::string& root, const std::string& shared) {
   link(shared + "/amass/amass_sample.npz", root + "/data/amass/Sample/amass_sample.npz");
   std::string index = "source_path,start_frame,end_frame,new_name\n";
-  const std::vector<std::string> captions = {"a person walks forward", "a person waves the left hand",
-                                             "a person turns around", "a person jumps up and down",
+  const std::vector<std::string> captions = {"a person walks forward",    "a person waves the left hand",
+                                             "a person turns around",     "a person jumps up and down",
                                              "someone walks in a circle", "a man raises both arms"};
   for (int i = 0; i < 27; ++i) {
     const std::string id = fmt::format("{:06d}", i);
@@ -104,8 +104,8 @@ pickle.dump(crop, open(out, "wb"), protocol=4)
   for (int k = 1; k <= 8; ++k)
     for (const std::string g : {"BR", "PO"}) {
       const std::string name = fmt::format("g{}_sBM_cAll_d0{}_m{}0_ch0{}", g, k, g, k);
-      const auto r = run_command(fmt::format("/usr/bin/python3 {} {}/aistpp/sample.pkl {}/motions/{}.pkl {}", crop, shared,
-                                             a, name, crop_index++));
+      const auto r = run_command(fmt::format("/usr/bin/python3 {} {}/aistpp/sample.pkl {}/motions/{}.pkl {}", crop,
+                                             shared, a, name, crop_index++));
       INFO(r.output);
       REQUIRE(r.status == 0);
       (k <= 5 ? train : k == 6 ? val : test) += name + "\n";
@@ -121,8 +121,8 @@ pickle.dump(crop, open(out, "wb"), protocol=4)
 void beat_layout(const std::string& root, const std::string& shared) {
   const std::string b = root + "/data/beat";
   fs::make_directories(b);
-  const std::vector<std::pair<int, std::string>> speakers = {{2, "scott"}, {4, "lawrence"}, {6, "carla"},
-                                                             {8, "catherine"}, {3, "solomon"}};
+  const std::vector<std::pair<int, std::string>> speakers = {
+      {2, "scott"}, {4, "lawrence"}, {6, "carla"}, {8, "catherine"}, {3, "solomon"}};
   std::string script;
   std::getline(std::ifstream(shared + "/beat/beat_words.txt"), script);
   std::vector<std::string> words;
@@ -139,12 +139,14 @@ void beat_layout(const std::string& root, const std::string& shared) {
     for (int k = 1; k < 60 && (train < 2 || (test < 1 && id <= 4) || (val < 1 && id == 2)); ++k) {
       const std::string stem = fmt::format("{}_{}_0_{}_{}", id, name, k, k);
       const std::string s = assign_split(stem, split);
-      if ((s == "train" && train >= 2) || (s == "test" && (test >= 1 || id > 4)) || (s == "val" && (val >= 1 || id != 2)))
+      if ((s == "train" && train >= 2) || (s == "test" && (test >= 1 || id > 4)) ||
+          (s == "val" && (val >= 1 || id != 2)))
         continue;
       (s == "train" ? train : s == "test" ? test : val) += 1;
       const std::string wav = piece % 2 == 0 ? "2_scott_0_2_2.wav" : "2_scott_0_1_1.wav";
       io::write_wav(b + "/" + stem + ".wav", audio_piece(shared + "/beat/" + wav, 8.0 * (piece / 2), 8.0), 16000);
-      io::write_bvh(b + "/" + stem + ".bvh", test::random_clip(skeleton, 960, static_cast<uint64_t>(10 + piece), 120.0, 0.15, 0.002));
+      io::write_bvh(b + "/" + stem + ".bvh",
+                    test::random_clip(skeleton, 960, static_cast<uint64_t>(10 + piece), 120.0, 0.15, 0.002));
       io::TextGrid tg;
       tg.xmax = 8.0;
       io::TextGridTier tier;
@@ -166,14 +168,16 @@ std::string steps(int n) {
                      " --set train.checkpoint_every={0} --set train.log_every=1 --set train.schedule.warmup_steps=1",
                      n);
 }
-const std::string kTokenizer = steps(3) +
+const std::string kTokenizer =
+    steps(3) +
     " --set model.width=32 --set model.res_blocks=1 --set 'model.refiner_channels=[16,32,64]'"
     " --set model.quantizer.usage_window=3 --set model.quantizer.reinit.every=2 --set data.window.batch_size=8";
-const std::string kPrior = steps(3) +
-    " --set model.d_model=64 --set model.layers=1 --set model.ff_dim=128 --set model.min_frames=16"
-    " --set model.max_frames=64 --set data.batch_size=8";
+const std::string kPrior =
+    steps(3) + " --set model.d_model=64 --set model.layers=1 --set model.ff_dim=128 --set model.min_frames=16"
+               " --set model.max_frames=64 --set data.batch_size=8";
 const std::string kEvaluator = steps(3) + " --set model.d=64 --set model.adapter_hidden=128 --set data.batch_size=8";
-const std::string kGenerator = steps(2) +
+const std::string kGenerator =
+    steps(2) +
     " --set train.max_epochs=0 --set model.generator.transformer.d_model=64 --set model.generator.transformer.heads=4"
     " --set model.generator.transformer.ff_dim=128 --set model.generator.encoder.layers=1"
     " --set model.generator.decoder.base_layers=1 --set model.generator.decoder.head_layers=1"
@@ -188,7 +192,9 @@ const std::string kTable = " --set run.threads=1 --set eval.repeats=2 --set eval
 TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on the real samples", "[paper]") {
   const std::string shared = test::shared_data();
   if (!ude2::test::have_input(!shared.empty(), "../shared/data")) return;
-  if (!ude2::test::have_input(run_command("/usr/bin/python3 -c 'import torch, numpy'").status == 0, "Python's torch (/usr/bin/python3 with python3-torch)")) return;
+  if (!ude2::test::have_input(run_command("/usr/bin/python3 -c 'import torch, numpy'").status == 0,
+                              "Python's torch (/usr/bin/python3 with python3-torch)"))
+    return;
   test::TempDir dir("paper-pipeline");
   const std::string root = dir.path();
   humanml3d_layout(root, shared);
@@ -197,9 +203,12 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   link(shared + "/clip/bpe_simple_vocab_16e6.txt.gz", root + "/data/clip/bpe_simple_vocab_16e6.txt.gz");
   for (const auto& [kind, file, dim, rate] :
        {std::tuple<const char*, const char*, int, double>{"text", "clip_text.pt", 512, 50.0},
-        {"music", "music.pt", 768, 75.0}, {"speech", "hubert.pt", 1024, 50.0}}) {
-    const auto r = run_command(fmt::format("/usr/bin/python3 scripts/export_encoders.py random --kind {} --out '{}/models/{}' "
-                                           "--output-dim {} --frame-rate {}", kind, root, file, dim, rate));
+        {"music", "music.pt", 768, 75.0},
+        {"speech", "hubert.pt", 1024, 50.0}}) {
+    const auto r =
+        run_command(fmt::format("/usr/bin/python3 scripts/export_encoders.py random --kind {} --out '{}/models/{}' "
+                                "--output-dim {} --frame-rate {}",
+                                kind, root, file, dim, rate));
     INFO(r.output);
     REQUIRE(r.status == 0);
   }
@@ -221,23 +230,26 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   for (const char* part : {"torso", "left_hand", "right_hand"})
     train(std::string("configs/beat/tokenizers/") + part + "_speech.json", kTokenizer);
   // The hand tokenizers read BEAT's finger joints from its BVH (18 per hand, 12 PCA components).
-  const Json hand =
-      Json::parse(fs::read_file(root + "/runs/beat/tokenizers/left_hand_speech/checkpoints/step-00000003/tokenizer.json"));
+  const Json hand = Json::parse(
+      fs::read_file(root + "/runs/beat/tokenizers/left_hand_speech/checkpoints/step-00000003/tokenizer.json"));
   CHECK(hand.at("part").at("joints").size() == 18);
 
   // The semantic priors, one per dataset and skeleton, and the evaluators.
   train("configs/humanml3d/evaluators/motion_ae.json", kPrior);
   // AIST++'s motion AE comes through its MDSC evaluator's needs, as a user runs it (no --skip-needs): tiny
   // configs that extend the paper's, so that what a need trains is as small as the rest.
-  write(root + "/tiny/aistpp_motion_ae.json", R"({"extends": ")" + src("configs/aistpp/evaluators/motion_ae.json") +
-        R"(", "run": {"threads": 1}, "train": {"max_steps": 3, "validate_every": 3, "checkpoint_every": 3,
+  write(root + "/tiny/aistpp_motion_ae.json",
+        R"({"extends": ")" + src("configs/aistpp/evaluators/motion_ae.json") +
+            R"(", "run": {"threads": 1}, "train": {"max_steps": 3, "validate_every": 3, "checkpoint_every": 3,
         "log_every": 1, "schedule": {"warmup_steps": 1}}, "model": {"d_model": 64, "layers": 1, "ff_dim": 128,
         "min_frames": 16, "max_frames": 64}, "data": {"batch_size": 8, "windows_per_clip": 1}})");
-  write(root + "/tiny/aistpp_mdsc.json", R"({"extends": ")" + src("configs/aistpp/evaluators/mdsc.json") +
-        R"(", "needs": ["tiny/aistpp_motion_ae.json"], "run": {"threads": 1}, "train": {"max_steps": 3,
+  write(root + "/tiny/aistpp_mdsc.json",
+        R"({"extends": ")" + src("configs/aistpp/evaluators/mdsc.json") +
+            R"(", "needs": ["tiny/aistpp_motion_ae.json"], "run": {"threads": 1}, "train": {"max_steps": 3,
         "validate_every": 3, "checkpoint_every": 3, "log_every": 1, "schedule": {"warmup_steps": 1}},
         "model": {"d": 64, "adapter_hidden": 128}, "data": {"batch_size": 8, "windows_per_clip": 1}})");
-  const auto chain = run("the MDSC evaluator through its needs", program("ude2-train") + " --config tiny/aistpp_mdsc.json");
+  const auto chain =
+      run("the MDSC evaluator through its needs", program("ude2-train") + " --config tiny/aistpp_mdsc.json");
   CHECK_THAT(chain, Catch::Contains("training tiny/aistpp_motion_ae.json"));
   CHECK(fs::exists(root + "/runs/aistpp/evaluators/motion_ae/checkpoints/step-00000003/state.json"));
   CHECK(fs::exists(root + "/runs/aistpp/evaluators/mdsc/checkpoints/step-00000003/state.json"));
@@ -273,8 +285,8 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   // Numbers that can fail: the ground truth against itself (FID on the full sets, the paper's protocol) is 0 up to
   // rounding; shuffled conditions pair the same motions, so their FID and Diversity are the ground truth's; the
   // semantic columns are fractions.
-  for (const auto& [domain, semantic] : {std::pair<std::string, std::string>{"text", "R-Top3"}, {"music", "MDSC-Acc"},
-                                         {"speech", "ID-Acc"}}) {
+  for (const auto& [domain, semantic] :
+       {std::pair<std::string, std::string>{"text", "R-Top3"}, {"music", "MDSC-Acc"}, {"speech", "ID-Acc"}}) {
     const Json t = Json::parse(fs::read_file(root + "/runs/paper/eval/" + domain + "/table_" + domain + ".json"));
     std::map<std::string, Json> rows;
     for (const auto& r : t.at("rows")) rows[r.at("name").get<std::string>()] = r.at("metrics");
@@ -300,12 +312,15 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
                                   "\"test_fraction\": 0.3, \"seed\": 1}}]'";
   train("configs/bandai/tokenizers/torso_text_paper.json", kTokenizer + bandai_sets);
   train("configs/bandai/evaluators/motion_ae.json", kPrior + bandai_sets + " --set run.out_dir=runs/bandai/motion_ae");
-  const auto table4 = run("Table 4 row", program("ude2-eval") + " tokenizer --checkpoint runs/bandai/tokenizers/torso_text_paper"
-                                             " --which best --split test --motion-ae runs/bandai/motion_ae --json t4.json");
+  const auto table4 =
+      run("Table 4 row", program("ude2-eval") +
+                             " tokenizer --checkpoint runs/bandai/tokenizers/torso_text_paper"
+                             " --which best --split test --motion-ae runs/bandai/motion_ae --json t4.json");
   CHECK_THAT(table4, Catch::Contains("whole-clip MPJPE (m)") && Catch::Contains("| FID |"));
   // What ran, for a reader of the CI log (the figures of a few steps of tiny models mean nothing).
   const std::string record = std::string(UDE2_BIN_DIR) + "/../test-tmp/paper-pipeline-tables.md";
-  fs::write_file_atomic(record, "# Text\n" + text + "\n# Music\n" + music + "\n# Speech\n" + speech + "\n# Table 4 row\n" + table4);
+  fs::write_file_atomic(record, "# Text\n" + text + "\n# Music\n" + music + "\n# Speech\n" + speech +
+                                    "\n# Table 4 row\n" + table4);
   WARN("the tables of the tiny pipeline are in " << record);
   const Json t4 = Json::parse(fs::read_file(root + "/t4.json"));
   CHECK(t4.at("fid").get<double>() >= 0);

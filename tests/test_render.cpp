@@ -73,8 +73,10 @@ TEST_CASE("render: the figure is drawn where the camera sees it, limbs in their 
   // both sides cover some hundreds of pixels of a 320 x 240 frame.
   int64_t blue = 0, red = 0;
   for (double k : {0.6, 0.75, 0.9, 1.0}) {
-    blue += count_near(s, static_cast<int>(0.30 * 255 * k), static_cast<int>(0.50 * 255 * k), static_cast<int>(0.86 * 255 * k), 12);
-    red += count_near(s, static_cast<int>(0.86 * 255 * k), static_cast<int>(0.36 * 255 * k), static_cast<int>(0.30 * 255 * k), 12);
+    blue += count_near(s, static_cast<int>(0.30 * 255 * k), static_cast<int>(0.50 * 255 * k),
+                       static_cast<int>(0.86 * 255 * k), 12);
+    red += count_near(s, static_cast<int>(0.86 * 255 * k), static_cast<int>(0.36 * 255 * k),
+                      static_cast<int>(0.30 * 255 * k), 12);
   }
   CHECK(blue > 200);
   CHECK(red > 200);
@@ -107,7 +109,8 @@ TEST_CASE("render: an mp4 holds one H.264 stream at the clip's rate and one AAC 
   render::VideoOptions o;
   o.width = 320;
   o.height = 240;
-  const auto stats = render::write_video({{clip, "GT", "a person walks forward"}}, dir.file("walk.mp4"), tone, 16000, o);
+  const auto stats =
+      render::write_video({{clip, "GT", "a person walks forward"}}, dir.file("walk.mp4"), tone, 16000, o);
   CHECK(stats.frames == 60);
   CHECK(stats.audio);
   CHECK(stats.duration == Approx(2.0));
@@ -154,9 +157,13 @@ TEST_CASE("render: bad options, no clips and unwritable paths are one-line error
   o.preset = "veryfast";
   CHECK_THAT(test::error_of([&] { render::write_video({}, dir.file("a.mp4"), "", o); }),
              Contains("a.mp4: a video needs at least one clip"));
-  CHECK_THAT(test::error_of([&] { render::write_video({{clip, "", ""}}, "/proc/nope/a.mp4", "", o); }),
+  CHECK_THAT(test::error_of([&] {
+               render::write_video({{clip, "", ""}}, "/proc/nope/a.mp4", "", o);
+             }),
              Contains("/proc/nope"));
-  CHECK_THAT(test::error_of([&] { render::write_video({{clip, "", ""}}, dir.file("b.mp4"), dir.file("none.wav"), o); }),
+  CHECK_THAT(test::error_of([&] {
+               render::write_video({{clip, "", ""}}, dir.file("b.mp4"), dir.file("none.wav"), o);
+             }),
              Contains("none.wav"));
   CHECK_FALSE(fs::exists(dir.file("a.mp4")));
   CHECK_FALSE(fs::exists(dir.file("b.mp4")));
@@ -204,7 +211,8 @@ TEST_CASE("ude2-data render: BVH and npz to mp4 and png, side by side with audio
   fails(dir.file("a.bvh") + " --out " + dir.file("bad.gif"), "expected FILE.mp4 (video) or FILE.png (pose strip)");
   fails(dir.file("a.bvh") + " --compare " + dir.file("b.bvh") + " --out " + dir.file("bad.png"), "only in a video");
   fails(dir.file("a.bvh") + " --labels x,y --out " + dir.file("bad.mp4"), "2 labels for 1 clips");
-  fails(dir.file("a.bvh") + " --audio " + dir.file("none.wav") + " --out " + dir.file("bad.mp4"), "none.wav: no such file");
+  fails(dir.file("a.bvh") + " --audio " + dir.file("none.wav") + " --out " + dir.file("bad.mp4"),
+        "none.wav: no such file");
   fails(dir.file("a.bvh") + " --size 100x99 --out " + dir.file("bad.mp4"), "expected even sizes");
   fails(dir.file("a.bvh") + " --size big --out " + dir.file("bad.mp4"), "--size big: expected WIDTHxHEIGHT");
   fails(dir.file("none.bvh") + " --out " + dir.file("bad.mp4"), "none.bvh");

@@ -5,8 +5,8 @@
 #include <torch/torch.h>
 
 #include "core/fs.h"
-#include "render/figures.h"
 #include "helpers.h"
+#include "render/figures.h"
 
 using namespace ude2;
 using Catch::Matchers::Contains;
@@ -70,7 +70,9 @@ TEST_CASE("figures: activation histogram decodes with its size, bars sorted and 
   // Nothing is written when the input is wrong, and the message says why.
   const std::string bad = dir.file("bad.png");
   CHECK_THAT(error_of([&] { render::write_activation_histogram({}, bad, "t"); }), Contains("counts is empty"));
-  CHECK_THAT(error_of([&] { render::write_activation_histogram({1, -2}, bad, "t"); }),
+  CHECK_THAT(error_of([&] {
+               render::write_activation_histogram({1, -2}, bad, "t");
+             }),
              Contains("counts[1] = -2") && Contains(">= 0"));
   CHECK_THAT(error_of([&] { render::write_activation_histogram({1}, bad, "t", {100, 100}); }), Contains("minimum"));
   CHECK(!fs::exists(bad));
@@ -97,8 +99,9 @@ TEST_CASE("figures: similarity matrix heat map with colour bar", "[figures]") {
   test::TempDir dir("eval-figures-sim");
   const std::string path = dir.file("sim.png");
   auto sim = torch::tensor({1.0, 0.2, -0.5, 0.2, 1.0, 0.3, -0.5, 0.3, 1.0}).reshape({3, 3});
-  render::write_similarity_matrix(sim, {"a person walks forward quickly", "a person walks backward quickly", "a person runs"},
-                                path, "text embeddings");
+  render::write_similarity_matrix(
+      sim, {"a person walks forward quickly", "a person walks backward quickly", "a person runs"}, path,
+      "text embeddings");
   const Image im = decode(path);
   CHECK(im.width == render::kSimilaritySize.width);
   CHECK(im.height == render::kSimilaritySize.height);
@@ -108,7 +111,7 @@ TEST_CASE("figures: similarity matrix heat map with colour bar", "[figures]") {
     top += near_colour(px, 253, 231, 37, 2);
     bottom += near_colour(px, 68, 1, 84, 2);
   }
-  CHECK(top > 3 * 10000);    // three diagonal cells of well over 100 x 100 px
+  CHECK(top > 3 * 10000);     // three diagonal cells of well over 100 x 100 px
   CHECK(bottom > 2 * 10000);  // two off-diagonal cells
 
   double r, g, b;
@@ -119,9 +122,13 @@ TEST_CASE("figures: similarity matrix heat map with colour bar", "[figures]") {
   render::viridis(1 / 16.0, r, g, b);  // halfway between the first two samples
   CHECK(g == Approx(23 / 255.0));
 
-  CHECK_THAT(error_of([&] { render::write_similarity_matrix(torch::zeros({2, 3}), {}, path, "t"); }),
+  CHECK_THAT(error_of([&] {
+               render::write_similarity_matrix(torch::zeros({2, 3}), {}, path, "t");
+             }),
              Contains("square [N, N]"));
-  CHECK_THAT(error_of([&] { render::write_similarity_matrix(torch::zeros({2, 2}), {"x"}, path, "t"); }),
+  CHECK_THAT(error_of([&] {
+               render::write_similarity_matrix(torch::zeros({2, 2}), {"x"}, path, "t");
+             }),
              Contains("1 labels for 2 rows"));
   auto nan = torch::zeros({2, 2});
   nan[0][1] = NAN;

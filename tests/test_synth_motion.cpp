@@ -149,7 +149,8 @@ TEST_CASE("synth motion: forward moves along the facing, backward against it; si
   CHECK(turned(trn) < -1.0);
 }
 
-TEST_CASE("synth motion: a left-hand wave or raise moves the left wrist more than the right, and vice versa", "[synth]") {
+TEST_CASE("synth motion: a left-hand wave or raise moves the left wrist more than the right, and vice versa",
+          "[synth]") {
   for (Action a : {Action::wave, Action::raise_hand}) {
     for (uint64_t seed : {1, 2}) {
       const auto l = frames_of(generate_motion({prim(a, Direction::none, Side::left)}, seed).clip);
@@ -186,10 +187,12 @@ TEST_CASE("synth motion: no joint below the floor, and no foot skating while wal
     std::vector<double> stance, pelvis;
     for (int64_t t = 0; t + 1 < f.t; ++t) {
       const int64_t foot = f.x(t, 10, 1) <= f.x(t, 11, 1) ? 10 : 11;
-      stance.push_back(std::hypot(f.x(t + 1, foot, 0) - f.x(t, foot, 0), f.x(t + 1, foot, 2) - f.x(t, foot, 2)) * f.fps);
+      stance.push_back(std::hypot(f.x(t + 1, foot, 0) - f.x(t, foot, 0), f.x(t + 1, foot, 2) - f.x(t, foot, 2)) *
+                       f.fps);
       pelvis.push_back(std::hypot(f.x(t + 1, 0, 0) - f.x(t, 0, 0), f.x(t + 1, 0, 2) - f.x(t, 0, 2)) * f.fps);
     }
-    INFO(direction_name(d) << ": median stance-foot speed " << median(stance) << " m/s, pelvis " << median(pelvis) << " m/s");
+    INFO(direction_name(d) << ": median stance-foot speed " << median(stance) << " m/s, pelvis " << median(pelvis)
+                           << " m/s");
     CHECK(median(stance) < 0.05);
     CHECK(median(pelvis) > 0.2);
   }
@@ -199,7 +202,8 @@ TEST_CASE("synth motion: transitions between primitives have no pops; seeds vary
   const std::vector<std::vector<Primitive>> seqs = {
       {prim(Action::walk, Direction::forward), prim(Action::wave, Direction::none, Side::right), prim(Action::squat)},
       {prim(Action::jump, Direction::forward), prim(Action::turn, Direction::left), prim(Action::bow)},
-      {prim(Action::sit_down), prim(Action::raise_hand, Direction::none, Side::both), prim(Action::walk, Direction::backward)}};
+      {prim(Action::sit_down), prim(Action::raise_hand, Direction::none, Side::both),
+       prim(Action::walk, Direction::backward)}};
   for (size_t i = 0; i < seqs.size(); ++i) {
     const auto g = generate_motion(seqs[i], 30 + i);
     const auto f = frames_of(g.clip);
@@ -241,8 +245,8 @@ TEST_CASE("synth dance: kinematic beats (minima of mean joint speed) land on the
       for (double b : piece.beat_times) best = std::min(best, std::fabs(t / 30.0 - b));
       dist.push_back(best);
     }
-    INFO(genre << ": " << dist.size() << " kinematic beats for " << piece.beat_times.size() << " music beats, median distance "
-               << median(dist) * 1000 << " ms");
+    INFO(genre << ": " << dist.size() << " kinematic beats for " << piece.beat_times.size()
+               << " music beats, median distance " << median(dist) * 1000 << " ms");
     CHECK(dist.size() >= piece.beat_times.size() / 2);
     CHECK(median(dist) < 0.08);
   }
@@ -262,9 +266,11 @@ TEST_CASE("synth gestures: strokes follow emphasised words; speakers' styles dif
     const auto f = frames_of(g.clip);
     // Rest posture, unchanged by the heading: wrist heights above the pelvis, the wrists' horizontal distance,
     // the head's horizontal offset from the pelvis and its height.
-    auto horizontal = [&](int64_t a, int64_t b) { return std::hypot(f.x(0, a, 0) - f.x(0, b, 0), f.x(0, a, 2) - f.x(0, b, 2)); };
-    posture[speaker] = {f.x(0, 20, 1) - f.x(0, 0, 1), f.x(0, 21, 1) - f.x(0, 0, 1), horizontal(20, 21), horizontal(15, 0),
-                        f.x(0, 15, 1) - f.x(0, 0, 1)};
+    auto horizontal = [&](int64_t a, int64_t b) {
+      return std::hypot(f.x(0, a, 0) - f.x(0, b, 0), f.x(0, a, 2) - f.x(0, b, 2));
+    };
+    posture[speaker] = {f.x(0, 20, 1) - f.x(0, 0, 1), f.x(0, 21, 1) - f.x(0, 0, 1), horizontal(20, 21),
+                        horizontal(15, 0), f.x(0, 15, 1) - f.x(0, 0, 1)};
     const auto sl = joint_speed(f, 20), sr = joint_speed(f, 21);
     std::vector<double> speed(f.t);
     for (int64_t t = 0; t < f.t; ++t) speed[t] = std::max(sl[t], sr[t]);
@@ -272,7 +278,8 @@ TEST_CASE("synth gestures: strokes follow emphasised words; speakers' styles dif
     for (double w : g.stroke_words) {
       // The speed peak nearest the word start, within [-0.4, +0.2] s.
       int64_t best = -1;
-      for (int64_t t = std::max<int64_t>(1, std::llround((w - 0.4) * 30)); t < std::min<int64_t>(f.t - 1, std::llround((w + 0.2) * 30)); ++t)
+      for (int64_t t = std::max<int64_t>(1, std::llround((w - 0.4) * 30));
+           t < std::min<int64_t>(f.t - 1, std::llround((w + 0.2) * 30)); ++t)
         if (speed[t] >= speed[t - 1] && speed[t] >= speed[t + 1] && (best < 0 || speed[t] > speed[best])) best = t;
       if (best >= 0) dist.push_back(std::fabs(best / 30.0 - w));
     }

@@ -130,24 +130,25 @@ TEST_CASE("music: tempo follows each genre's range and varies with the seed", "[
 TEST_CASE("music: aubio finds each genre's composed tempo and beats", "[music][slow]") {
   std::printf("\n%-8s %6s %6s %6s %9s %9s %6s\n", "genre", "bpm", "aubio", "ratio", "beats", "median_ms", "level");
   for (uint64_t seed : {7, 21, 1234})
-  for (const auto& genre : synth::music_genres()) {
-    const auto p = synth::compose_music(genre, seed, 25.0);
-    const auto track = io::track_beats(p.audio, p.sample_rate);
-    const double bpm = track.bpm;
-    const auto& detected = track.beat_times;
-    const double ratio = bpm / p.bpm;
-    // aubio may lock on the beat, twice it or half it; beats are compared at the level it chose.
-    const bool doubled = std::fabs(ratio - 2.0) <= 0.1;
-    std::vector<double> grid = p.beat_times;
-    if (doubled)
-      for (double t : p.beat_times) grid.push_back(t + 30.0 / p.bpm);
-    const double dist = median_distance(detected, grid, 3.0);
-    std::printf("%-8s %6.1f %6.1f %6.3f %9zu %9.1f %6s\n", genre.c_str(), p.bpm, bpm, ratio, detected.size(),
-                dist * 1000, doubled ? "x2" : (std::fabs(ratio - 0.5) <= 0.025 ? "x0.5" : "x1"));
-    INFO(genre << " seed " << seed << ": composed " << p.bpm << " bpm, aubio " << bpm << " bpm, median beat distance " << dist * 1000 << " ms");
-    const bool tempo_ok = std::fabs(ratio - 1.0) <= 0.05 || doubled || std::fabs(ratio - 0.5) <= 0.025;
-    CHECK(tempo_ok);
-    CHECK(detected.size() >= 10);
-    CHECK(dist < 0.070);
-  }
+    for (const auto& genre : synth::music_genres()) {
+      const auto p = synth::compose_music(genre, seed, 25.0);
+      const auto track = io::track_beats(p.audio, p.sample_rate);
+      const double bpm = track.bpm;
+      const auto& detected = track.beat_times;
+      const double ratio = bpm / p.bpm;
+      // aubio may lock on the beat, twice it or half it; beats are compared at the level it chose.
+      const bool doubled = std::fabs(ratio - 2.0) <= 0.1;
+      std::vector<double> grid = p.beat_times;
+      if (doubled)
+        for (double t : p.beat_times) grid.push_back(t + 30.0 / p.bpm);
+      const double dist = median_distance(detected, grid, 3.0);
+      std::printf("%-8s %6.1f %6.1f %6.3f %9zu %9.1f %6s\n", genre.c_str(), p.bpm, bpm, ratio, detected.size(),
+                  dist * 1000, doubled ? "x2" : (std::fabs(ratio - 0.5) <= 0.025 ? "x0.5" : "x1"));
+      INFO(genre << " seed " << seed << ": composed " << p.bpm << " bpm, aubio " << bpm << " bpm, median beat distance "
+                 << dist * 1000 << " ms");
+      const bool tempo_ok = std::fabs(ratio - 1.0) <= 0.05 || doubled || std::fabs(ratio - 0.5) <= 0.025;
+      CHECK(tempo_ok);
+      CHECK(detected.size() >= 10);
+      CHECK(dist < 0.070);
+    }
 }

@@ -66,7 +66,7 @@ TEST_CASE("speech: a three-word text gives three timed words inside the audio", 
   CHECK(clip.duration > 0.8);
   CHECK(clip.duration < 4.0);
   check_word_timings(clip);
-  CHECK(clip.words[0].start > 0.0);  // flite starts with a short pause
+  CHECK(clip.words[0].start > 0.0);       // flite starts with a short pause
   CHECK(clip.words[2].emphasis >= 0.85);  // sentence-final
   test::TempDir dir("synth-speech-wav");
   io::write_wav(dir.file("hello.wav"), clip.audio, clip.sample_rate);
@@ -125,7 +125,8 @@ TEST_CASE("speech: energy is in the words, pauses are quiet", "[speech]") {
       // Gaps of 60 ms or more between words are pauses; keep 15 ms off their edges (segment boundaries are
       // frame-quantised).
       if (w.start - previous_end >= 0.06) {
-        in_pauses += power(clip.audio, clip.sample_rate, previous_end + 0.015, w.start - 0.015) * (w.start - previous_end);
+        in_pauses += power(clip.audio, clip.sample_rate, previous_end + 0.015, w.start - 0.015) *
+                     (w.start - previous_end);
         in_pauses_time += w.start - previous_end;
         ++pauses;
       }
@@ -140,7 +141,8 @@ TEST_CASE("speech: energy is in the words, pauses are quiet", "[speech]") {
 
 TEST_CASE("speech: each speaker has a measurably different pitch", "[speech]") {
   const auto table = synth::speakers();
-  const std::string text = "We should paint a golden picture by the sea, don't you think? The storm was really strange.";
+  const std::string text =
+      "We should paint a golden picture by the sea, don't you think? The storm was really strange.";
   std::vector<double> pitch;
   std::printf("\n%-7s %-5s %8s %8s %6s\n", "speaker", "voice", "target", "median", "rate");
   for (const auto& s : table) {

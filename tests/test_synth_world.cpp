@@ -1,9 +1,9 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
-#include <filesystem>
 #include <chrono>
 #include <cstdlib>
+#include <filesystem>
 #include <map>
 #include <thread>
 #include <torch/torch.h>
@@ -40,7 +40,6 @@ synth::SynthOptions tiny(const std::string& out, uint64_t seed) {
   return o;
 }
 
-
 }  // namespace
 
 TEST_CASE("synth world: captions are paraphrases with paired modifiers", "[synth]") {
@@ -55,7 +54,8 @@ TEST_CASE("synth world: captions are paraphrases with paired modifiers", "[synth
   for (const auto& c : caps) {
     INFO(c);
     CHECK((c.find("back") != std::string::npos || c.find("reverse") != std::string::npos));
-    CHECK((c.find("quick") != std::string::npos || c.find("fast") != std::string::npos || c.find("rapid") != std::string::npos));
+    CHECK((c.find("quick") != std::string::npos || c.find("fast") != std::string::npos ||
+           c.find("rapid") != std::string::npos));
   }
   synth::Primitive wave;
   wave.action = synth::Action::wave;
@@ -133,7 +133,8 @@ TEST_CASE("synth world: a tiny world is deterministic, loads through the real lo
   const auto am = open_dataset(music, "test");
   REQUIRE(am->index().size() == 2);
   const auto refs = am->index();
-  const auto house = std::find_if(refs.begin(), refs.end(), [](const SampleRef& r) { return r.name == "ghouse_s01_mHO00_ch01"; });
+  const auto house =
+      std::find_if(refs.begin(), refs.end(), [](const SampleRef& r) { return r.name == "ghouse_s01_mHO00_ch01"; });
   REQUIRE(house != refs.end());
   const auto m = am->load(*house);
   CHECK(m.condition.genre == "house");
@@ -157,7 +158,8 @@ TEST_CASE("synth world: a tiny world is deterministic, loads through the real lo
 }
 
 TEST_CASE("synth world: speech written beside text and music gives the bytes of each domain written alone, with "
-          "progress for every clip", "[synth][slow]") {
+          "progress for every clip",
+          "[synth][slow]") {
   test::TempDir dir("synth-concurrent");
   const std::string all = dir.file("all"), text_music = dir.file("tm"), speech = dir.file("s");
   std::map<std::string, int64_t> last;
@@ -198,7 +200,8 @@ TEST_CASE("synth world: speech written beside text and music gives the bytes of 
   CHECK(compared == static_cast<int64_t>(t_tm.size() + t_s.size()) - 2);
 }
 
-TEST_CASE("synth world: an error on the speech thread reaches the caller after the other domains are written", "[synth]") {
+TEST_CASE("synth world: an error on the speech thread reaches the caller after the other domains are written",
+          "[synth]") {
   test::TempDir dir("synth-speech-error");
   const std::string out = dir.file("w");
   fs::make_directories(out);

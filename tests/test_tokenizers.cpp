@@ -102,8 +102,7 @@ TEST_CASE("codebook start: the first training batch (data) or U(-1/K, 1/K) kept 
   CHECK_THAT(test::error_of([&] { config::parse<QuantizerOptions>(bad); }), Contains("init") && Contains("kmeans"));
 }
 
-TEST_CASE("the paper's refiner outputs the global poses; ours adds its output to the sub-optimal ones",
-          "[vqvae]") {
+TEST_CASE("the paper's refiner outputs the global poses; ours adds its output to the sub-optimal ones", "[vqvae]") {
   torch::manual_seed(8);
   for (const bool residual : {true, false}) {
     INFO("refiner_residual " << residual);
@@ -114,15 +113,12 @@ TEST_CASE("the paper's refiner outputs the global poses; ours adds its output to
     torch::NoGradGuard no_grad;
     const auto out = model->forward(torch::randn({2, 16, 9}));
     // The residual refiner starts as the identity on the sub-optimal global poses; the paper's does not.
-    if (residual)
-      CHECK(torch::allclose(out.output, out.subglobal));
-    else
-      CHECK_FALSE(torch::allclose(out.output, out.subglobal, 1e-3, 1e-3));
+    if (residual) CHECK(torch::allclose(out.output, out.subglobal));
+    else CHECK_FALSE(torch::allclose(out.output, out.subglobal, 1e-3, 1e-3));
   }
 }
 
-TEST_CASE("loss.trajectory adds its weight times the L1 of the root-translation channels; 0 adds nothing",
-          "[vqvae]") {
+TEST_CASE("loss.trajectory adds its weight times the L1 of the root-translation channels; 0 adds nothing", "[vqvae]") {
   torch::manual_seed(9);
   auto o = tiny_vqvae(9, true);
   VqVae model(o);
@@ -136,8 +132,8 @@ TEST_CASE("loss.trajectory adds its weight times the L1 of the root-translation 
   CHECK(off.trajectory.item<double>() == 0);
   // By hand: the mean |output - target| over the 3 translation channels of the 16 + 10 real frames.
   const auto m = mask.to(torch::kFloat).unsqueeze(-1);
-  const double by_hand =
-      ((out.output.narrow(-1, 0, 3) - x_global.narrow(-1, 0, 3)).abs() * m).sum().item<double>() / (26.0 * 3);
+  const double by_hand = ((out.output.narrow(-1, 0, 3) - x_global.narrow(-1, 0, 3)).abs() * m).sum().item<double>() /
+                         (26.0 * 3);
   VqVaeOptions weighted = o;
   weighted.loss.trajectory = 2.5;
   VqVae with(weighted);
@@ -280,7 +276,8 @@ TEST_CASE("the reverse R sums decoded offsets into window-relative translation",
   Tokenizer plain(PartSpec{"torso", s.joints, true, 0}, "text", s, 30.0, world);
   plain.fit_normalizers({plain.raw_input(clip)});
   const auto fw = plain.features(clip);
-  CHECK(torch::allclose(plain.local_normalizer().denormalize(fw.local).narrow(1, 0, 3).cumsum(0), relative, 1e-4, 1e-4));
+  CHECK(torch::allclose(plain.local_normalizer().denormalize(fw.local).narrow(1, 0, 3).cumsum(0), relative, 1e-4,
+                        1e-4));
   CHECK(fw.anchor[3].item<double>() == 0.0);
   CHECK(torch::allclose(plain.raw_output(fw.global, fw.anchor), raw, 1e-4, 1e-4));
 }
@@ -292,9 +289,12 @@ TEST_CASE("canonical facing: a clip turned about +y gives the same features and 
   tok.fit_normalizers({tok.raw_input(clip)});
   // The same motion facing 1.2 rad further left: translation and root orientation turned about +y.
   const double a = 1.2;
-  const auto r = torch::tensor({std::cos(a), 0.0, std::sin(a), 0.0, 1.0, 0.0, -std::sin(a), 0.0, std::cos(a)}, torch::kDouble).view({3, 3});
+  const auto r =
+      torch::tensor({std::cos(a), 0.0, std::sin(a), 0.0, 1.0, 0.0, -std::sin(a), 0.0, std::cos(a)}, torch::kDouble)
+          .view({3, 3});
   MotionClip turned = clip;
-  turned.root_translation = torch::matmul(clip.root_translation.to(torch::kDouble), r.t()).to(clip.root_translation.dtype());
+  turned.root_translation =
+      torch::matmul(clip.root_translation.to(torch::kDouble), r.t()).to(clip.root_translation.dtype());
   turned.rotations = clip.rotations.clone();
   turned.rotations.select(1, 0).copy_(
       matrix_to_axis_angle(torch::matmul(r, axis_angle_to_matrix(clip.rotations.select(1, 0).to(torch::kDouble))))
@@ -316,11 +316,12 @@ TEST_CASE("tokenizer save/load gives identical tokens and decodes", "[tokenizer]
   test::TempDir dir("tokenizer_roundtrip");
   Skeleton s = smplx55();
   const auto clip = random_clip(s, 50, 8);
-  auto torso = std::make_unique<Tokenizer>(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0},
-                                           "speech", s, 30.0, tiny_vqvae(0, true));
+  auto torso = std::make_unique<Tokenizer>(
+      PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0}, "speech", s, 30.0,
+      tiny_vqvae(0, true));
   auto hand = std::make_unique<Tokenizer>(
-      PartSpec{"left_hand", std::vector<std::string>(s.joints.begin() + 25, s.joints.begin() + 40), false, 12}, "speech",
-      s, 30.0, tiny_vqvae(0, true));
+      PartSpec{"left_hand", std::vector<std::string>(s.joints.begin() + 25, s.joints.begin() + 40), false, 12},
+      "speech", s, 30.0, tiny_vqvae(0, true));
   CHECK_FALSE(hand->options().two_stage);  // a part without a root is single-stage
   CHECK(hand->options().input_dim == 12);  // PCA components
   torso->fit_normalizers({torso->raw_input(clip)});
@@ -391,8 +392,8 @@ TEST_CASE("an EMA tokenizer saves its trained codebook and EMA state, and loads 
   const auto clip = random_clip(s, 48, 3);
   auto o = tiny_vqvae(0, true);
   o.quantizer.ema = true;
-  Tokenizer torso(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0},
-                  "text", s, 30.0, o);
+  Tokenizer torso(PartSpec{"torso", std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22), true, 0}, "text",
+                  s, 30.0, o);
   torso.fit_normalizers({torso.raw_input(clip)});
   // Two training passes: the first initialises the codebook from the batch, the second moves it by EMA.
   const auto w = torso.features(torso.raw_input(clip).unsqueeze(0));
@@ -439,8 +440,8 @@ TEST_CASE("the loss of a tokenizer falls on a real batch of mocap", "[tokenizer]
   torch::manual_seed(9);
   std::vector<torch::Tensor> raws;
   std::unique_ptr<Tokenizer> tok;
-  for (const char* name : {"walk_normal_001", "raise-up-both-hands_active_001", "run_youthful_002",
-                           "wave-left-hand_feminine_003"}) {
+  for (const char* name :
+       {"walk_normal_001", "raise-up-both-hands_active_001", "run_youthful_002", "wave-left-hand_feminine_003"}) {
     const auto clip = fold_root_motion(io::read_bvh(data + "/bandai-namco-2/data/dataset-2_" + name + ".bvh"));
     if (!tok) {
       auto parts = default_parts(clip.skeleton);

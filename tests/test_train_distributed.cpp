@@ -19,7 +19,9 @@ using Catch::Matchers::Contains;
 
 namespace {
 
-test::CommandResult train(const std::string& args) { return test::run_command(test::program("ude2-train") + " " + args); }
+test::CommandResult train(const std::string& args) {
+  return test::run_command(test::program("ude2-train") + " " + args);
+}
 
 // Every tensor of a saved module (parameters and buffers), by dotted name.
 void read_all(torch::serialize::InputArchive& a, const std::string& prefix, std::map<std::string, torch::Tensor>& out) {
@@ -113,8 +115,8 @@ TEST_CASE("run.nproc starts the workers from the config, for the run and for eac
                             "\"checkpoint_every\": 0, \"schedule\": {\"kind\": \"constant\", \"warmup_steps\": 0}}";
   // The run section: its directory under dir, and two workers of one thread each when `workers`.
   const auto run = [&](const std::string& out, bool workers) {
-    return "\"run\": {\"out_dir\": \"" + dir.file(out) + "\", \"threads\": 1" +
-           (workers ? ", \"nproc\": 2" : "") + "}, ";
+    return "\"run\": {\"out_dir\": \"" + dir.file(out) + "\", \"threads\": 1" + (workers ? ", \"nproc\": 2" : "") +
+           "}, ";
   };
   const auto needs = [](const std::string& need) { return "\"needs\": [\"" + need + "\"], "; };
   // A need of two workers and a run of one: the need trains first with its own workers, then the run here.
@@ -199,7 +201,8 @@ TEST_CASE("a tokenizer trains alike on 1 and 2 ranks: data init, usage counts an
       "--set data.window.length=32 --set data.window.batch_size=8 --set model.width=32 --set model.res_blocks=1 "
       "--set model.refiner_channels=[16,32,64] --set model.quantizer.codebook_size=32 --set model.quantizer.dim=16 "
       "--set model.quantizer.usage_window=4 --set model.quantizer.reinit.every=8 "
-      "--set 'data.datasets=[{\"kind\":\"synth\",\"root\":\"" + dir.file("world") + "\"}]' ";
+      "--set 'data.datasets=[{\"kind\":\"synth\",\"root\":\"" +
+      dir.file("world") + "\"}]' ";
   const auto one = train(cfg + "--set run.out_dir=" + dir.file("one"));
   INFO(one.output);
   REQUIRE(one.status == 0);
@@ -209,7 +212,8 @@ TEST_CASE("a tokenizer trains alike on 1 and 2 ranks: data init, usage counts an
   const auto [diff, n] = max_difference(final_model(dir.file("one")), final_model(dir.file("two")));
   INFO("max |difference| " << diff << " over " << n << " tensors");
   CHECK(n > 20);
-  CHECK(diff < 1e-4);  // measured 1.6e-6 (24 steps, the codebook drawn from data, re-initialisation due at steps 8, 16, 24)
+  CHECK(diff <
+        1e-4);  // measured 1.6e-6 (24 steps, the codebook drawn from data, re-initialisation due at steps 8, 16, 24)
 }
 
 TEST_CASE("a rank that dies or hangs ends the job on every rank within the timeout", "[distributed]") {
@@ -219,11 +223,11 @@ TEST_CASE("a rank that dies or hangs ends the job on every rank within the timeo
     const std::string args = regression(dir.file(how), 100000000, "--set run.distributed.timeout_s=10");
     const std::string env = "WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 MASTER_PORT=$((20000 + $$ % 20000)) ";
     const std::string script =
-        env + "RANK=0 " + test::program("ude2-train") +
-        " " + args + " > " + dir.file(how + "0.log") + " 2>&1 & p0=$!; " + env + "RANK=1 " +
-        test::program("ude2-train") + " " + args + " > " + dir.file(how + "1.log") + " 2>&1 & p1=$!; " +
-        "for i in $(seq 100); do grep -q 'Up. 100 ' " + dir.file(how + "0.log") + " && break; sleep 0.1; done; " +
-        "start=$(date +%s.%N); kill -" + (how == "kill" ? "KILL" : "STOP") + " $p1; wait $p0; s=$?; " +
+        env + "RANK=0 " + test::program("ude2-train") + " " + args + " > " + dir.file(how + "0.log") +
+        " 2>&1 & p0=$!; " + env + "RANK=1 " + test::program("ude2-train") + " " + args + " > " +
+        dir.file(how + "1.log") + " 2>&1 & p1=$!; " + "for i in $(seq 100); do grep -q 'Up. 100 ' " +
+        dir.file(how + "0.log") + " && break; sleep 0.1; done; " + "start=$(date +%s.%N); kill -" +
+        (how == "kill" ? "KILL" : "STOP") + " $p1; wait $p0; s=$?; " +
         "end=$(date +%s.%N); kill -KILL $p1 2>/dev/null; wait $p1 2>/dev/null; " +
         "echo status=$s seconds=$(awk \"BEGIN { print $end - $start }\")";
     return test::run_command(script);
@@ -249,7 +253,8 @@ TEST_CASE("distributed and device mistakes exit 2 with one line", "[distributed]
   };
   one_line(train(regression(dir.file("cuda"), 10, "--set run.device=cuda")), "run.device = 'cuda': this LibTorch");
   one_line(train(regression(dir.file("cuda"), 10, "--set run.device=gpu")), "expected cpu, cuda or cuda:N");
-  one_line(test::run_command("WORLD_SIZE=2 RANK=2 " + test::program("ude2-train") + " " + regression(dir.file("e"), 10)),
+  one_line(test::run_command("WORLD_SIZE=2 RANK=2 " + test::program("ude2-train") + " " +
+                             regression(dir.file("e"), 10)),
            "RANK = '2': expected an integer in [0, 1]");
   one_line(test::run_command("WORLD_SIZE=2 " + test::program("ude2-train") + " " + regression(dir.file("e"), 10)),
            "RANK: not set");
@@ -278,8 +283,9 @@ TEST_CASE("the ranks take disjoint parts of every global batch: their examples a
   };
   for (const int batch : {32, 31}) {  // 31: parts of 15 and 16
     const std::string run = dir.file("b" + std::to_string(batch));
-    const auto r = train("--nproc 2 " + regression(run, 20, "--set data.batch_size=" + std::to_string(batch) +
-                                                                 " --set train.log_every=10"));
+    const auto r =
+        train("--nproc 2 " +
+              regression(run, 20, "--set data.batch_size=" + std::to_string(batch) + " --set train.log_every=10"));
     INFO(r.output);
     REQUIRE(r.status == 0);
     CHECK(examples(run) == std::vector<double>{double(batch), double(batch)});  // steps 10 and 20

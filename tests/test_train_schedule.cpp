@@ -17,10 +17,10 @@ TEST_CASE("cosine decays from the peak to min_lr_ratio", "[schedule]") {
   o.kind = "cosine";
   o.warmup_steps = 10;
   o.min_lr_ratio = 0.1;
-  CHECK(lr_factor(o, 4, 110) == Approx(0.5));         // warm-up: (4+1)/10
-  CHECK(lr_factor(o, 10, 110) == Approx(1.0));        // peak right after warm-up
+  CHECK(lr_factor(o, 4, 110) == Approx(0.5));               // warm-up: (4+1)/10
+  CHECK(lr_factor(o, 10, 110) == Approx(1.0));              // peak right after warm-up
   CHECK(lr_factor(o, 60, 110) == Approx(0.1 + 0.9 * 0.5));  // half way: cos = 0
-  CHECK(lr_factor(o, 110, 110) == Approx(0.1));       // the end
+  CHECK(lr_factor(o, 110, 110) == Approx(0.1));             // the end
 }
 
 TEST_CASE("step schedule multiplies by gamma every step_size steps", "[schedule]") {

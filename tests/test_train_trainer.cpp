@@ -207,7 +207,9 @@ TEST_CASE("keep_last prunes old checkpoints but keeps the best", "[trainer]") {
 TEST_CASE("best_metric must be a metric the validation reports, checked before any work", "[trainer]") {
   test::TempDir dir("trainer-best-missing");
   // Planning the config refuses it: before a model is built, not after the training at the first validation.
-  CHECK_THAT(test::error_of([&] { test::make_run(dir.file("run"), R"({"train": {"max_steps": 5, "best_metric": "val_mes"}})"); }),
+  CHECK_THAT(test::error_of([&] {
+               test::make_run(dir.file("run"), R"({"train": {"max_steps": 5, "best_metric": "val_mes"}})");
+             }),
              Contains("train.best_metric = \"val_mes\": validation of model kind 'mlp_regression' reports val_mse, "
                       "val_mae, val_r2 (did you mean \"val_mse\"?)"));
   CHECK_FALSE(fs::exists(dir.file("run")));
@@ -237,7 +239,8 @@ TEST_CASE("a corrupt latest checkpoint is reported and the newest valid one resu
     Trainer trainer(strict.cfg, strict.resolved, *strict.task);
     trainer.fallback = false;
     CHECK_THAT(test::error_of([&] { trainer.run(); }),
-               Contains(latest + "/model.pt: SHA-256") && Contains("(--no-fallback: the older checkpoints are not tried)"));
+               Contains(latest + "/model.pt: SHA-256") &&
+                   Contains("(--no-fallback: the older checkpoints are not tried)"));
   }
   auto again = test::make_run(dir.file("run"), cfg);
   const auto r = test::train(again);
@@ -256,11 +259,13 @@ TEST_CASE("a corrupt checkpoint skipped on resume is moved aside and never count
   // keep_last = 1 after a fallback: on 61b5dd4 the corrupt step 40 stayed the newest, so pruning after the resumed
   // run deleted the good step 35 it had just written and kept the corrupt one.
   test::TempDir dir("trainer-aside");
-  auto first = test::make_run(dir.file("run"), R"({"train": {"max_steps": 40, "checkpoint_every": 10, "keep_last": 2}})");
+  auto first =
+      test::make_run(dir.file("run"), R"({"train": {"max_steps": 40, "checkpoint_every": 10, "keep_last": 2}})");
   test::train(first);
   const std::string corrupt = dir.file("run/checkpoints/step-00000040");
   flip_bytes(corrupt + "/model.pt", 20);
-  auto again = test::make_run(dir.file("run"), R"({"train": {"max_steps": 35, "checkpoint_every": 10, "keep_last": 1}})");
+  auto again =
+      test::make_run(dir.file("run"), R"({"train": {"max_steps": 35, "checkpoint_every": 10, "keep_last": 1}})");
   const auto r = test::train(again);
   CHECK(r.resumed_from == 30);
   CheckpointStore store(dir.file("run"));

@@ -20,10 +20,10 @@ namespace ude2::cli {
 int run_main(CLI::App& app, int argc, char** argv, const std::function<int()>& body);
 
 struct ConfigArgs {
-  std::string config;               // --config FILE
-  std::vector<std::string> sets;    // --set KEY=VALUE, repeatable
-  bool print_config = false;        // --print-config
-  std::string log_level;            // --log-level (overrides run.log_level)
+  std::string config;             // --config FILE
+  std::vector<std::string> sets;  // --set KEY=VALUE, repeatable
+  bool print_config = false;      // --print-config
+  std::string log_level;          // --log-level (overrides run.log_level)
 };
 
 void add_config_options(CLI::App& app, ConfigArgs& args, bool config_required = true);

@@ -8,9 +8,9 @@
 #include <filesystem>
 #include <iostream>
 #include <iterator>
-#include <sstream>
 #include <map>
 #include <memory>
+#include <sstream>
 #include <thread>
 #include <tuple>
 
@@ -22,13 +22,13 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
-#include "io/audio.h"
+#include "core/progress.h"
 #include "core/runtime.h"
 #include "data/dataset.h"
 #include "data/inspect.h"
 #include "encoders/clip_bpe.h"
 #include "encoders/word_tokenizer.h"
-#include "core/progress.h"
+#include "io/audio.h"
 #include "io/motion_file.h"
 #include "render/video.h"
 #include "synth/world.h"
@@ -51,11 +51,12 @@ struct Env : Command {
   void run() override {
     const int n = ude2::runtime::set_threads(threads);
     const auto isa = ude2::cpu::isa();
-    std::cout << "ude2 " << UDE2_VERSION << "\nintra-op threads: " << n << "\nvector kernels: "
-              << ude2::cpu::isa_name(isa)
+    std::cout << "ude2 " << UDE2_VERSION << "\nintra-op threads: " << n
+              << "\nvector kernels: " << ude2::cpu::isa_name(isa)
               << (ude2::cpu::has_avx2() ? "" : " (this CPU has no AVX2, FMA and F16C)")
               << " (UDE2_FORCE_CPU_ISA=portable|avx2 chooses)\n"
-              << at::get_parallel_info() << "\n" << at::show_config() << "\n";
+              << at::get_parallel_info() << "\n"
+              << at::show_config() << "\n";
   }
 };
 
@@ -79,13 +80,15 @@ struct Convert : Command {
     app = parent.add_subcommand("convert", "convert motion between BVH, ude2's motion npz and SMPL-X npz");
     app->add_option("input", in, "input motion, by content: BVH, ude2's npz, SMPL-X / AMASS npz, AIST++ pickle")
         ->required();
-    app->add_option("output", out, "output motion, by name: F.bvh, F.npz (ude2's motion npz) or F.smplx.npz "
-                                   "(SMPL-X in the BEAT2 / AMASS layout, y-up; smplx55 joints only)")
+    app->add_option("output", out,
+                    "output motion, by name: F.bvh, F.npz (ude2's motion npz) or F.smplx.npz "
+                    "(SMPL-X in the BEAT2 / AMASS layout, y-up; smplx55 joints only)")
         ->required();
     app->add_flag("--joints", joints, "F.npz output: also store FK joint positions [T, J, 3] as 'joints'");
-    app->add_option("--skeleton", skeleton, "skeleton preset of an npz input without one (smpl24, smplx55): "
-                                            "AMASS-like poses (165 columns default to smplx55) or ude2-generate's old "
-                                            "layout");
+    app->add_option("--skeleton", skeleton,
+                    "skeleton preset of an npz input without one (smpl24, smplx55): "
+                    "AMASS-like poses (165 columns default to smplx55) or ude2-generate's old "
+                    "layout");
     app->add_option("--fps", fps, "resample to this frame rate");
   }
   void run() override {
@@ -103,9 +106,11 @@ struct Synth : Command {
     app = parent.add_subcommand("synth", "generate the synthetic world: paired text, music and speech motion data");
     app->add_option("--out", so.out, "output folder")->required();
     app->add_option("--domains", domains, "comma-separated: text, music, speech");
-    app->add_option("--clips", clips, fmt::format("text clips (default {}; music pieces and speech clips scale with "
-                                                  "it, as {} and {} do with {})", defaults.text_clips,
-                                                  defaults.music_pieces, defaults.speech_clips, defaults.text_clips));
+    app->add_option("--clips", clips,
+                    fmt::format("text clips (default {}; music pieces and speech clips scale with "
+                                "it, as {} and {} do with {})",
+                                defaults.text_clips, defaults.music_pieces, defaults.speech_clips,
+                                defaults.text_clips));
     app->add_option("--music-pieces", music_pieces, "music pieces (overrides the scaling of --clips)")
         ->check(CLI::NonNegativeNumber);
     app->add_option("--speech-clips", speech_clips, "speech clips (overrides the scaling of --clips)")
@@ -174,8 +179,9 @@ struct Tokenize : Command {
     app = parent.add_subcommand("tokenize", "print the token ids of texts, one text per line (CLIP: the 77 ids)");
     app->add_option("--tokenizer", kind, "clip (BPE, 77 ids) or words (a word vocabulary; needs --vocab)")
         ->check(CLI::IsMember({"clip", "words"}));
-    app->add_option("--vocab", vocab, "clip: bpe_simple_vocab_16e6.txt.gz (default: found under data/clip or "
-                                      "../shared/data/clip); words: the vocabulary file");
+    app->add_option("--vocab", vocab,
+                    "clip: bpe_simple_vocab_16e6.txt.gz (default: found under data/clip or "
+                    "../shared/data/clip); words: the vocabulary file");
     app->add_option("--file", file, "read the texts from this file, one per line ('-': standard input)");
     app->add_option("texts", texts, "texts to tokenize");
   }
@@ -252,8 +258,9 @@ struct Render : Command {
         ->delimiter(',');
     app->add_option("--caption", caption, "text on every panel (default without --compare: the file name)");
     app->add_option("--size", size, "pixels per panel, WIDTHxHEIGHT (default 640x480)");
-    app->add_option("--skeleton", skeleton, "skeleton preset of an npz input without one (smpl24, smplx55): "
-                                            "AMASS-like poses or ude2-generate's old layout");
+    app->add_option("--skeleton", skeleton,
+                    "skeleton preset of an npz input without one (smpl24, smplx55): "
+                    "AMASS-like poses or ude2-generate's old layout");
   }
   void run() override;
   // --out's extension (".mp4" or ".png"), the other options checked against it.
@@ -300,7 +307,8 @@ void Render::run() {
   std::cout << fmt::format("wrote {} (H.264 {}x{}, {} panel(s), {} frames, {:.2f} s{}; drawn at {:.0f} frames/s, "
                            "encoded at {:.0f} frames/s)\n",
                            out, vo.width * static_cast<int>(panels.size()), vo.height, panels.size(), st.frames,
-                           st.duration, st.audio ? ", with AAC audio" : "", st.frames / std::max(1e-9, st.render_seconds),
+                           st.duration, st.audio ? ", with AAC audio" : "",
+                           st.frames / std::max(1e-9, st.render_seconds),
                            st.frames / std::max(1e-9, st.encode_seconds));
 }
 

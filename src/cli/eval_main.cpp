@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 
 #include "cli/common.h"
+#include "cli/metric_command.h"
 #include "cli/needs.h"
 #include "core/checkpoint.h"
 #include "core/fs.h"
@@ -12,7 +13,6 @@
 #include "eval/rows.h"
 #include "eval/tables.h"
 #include "evaluators/evaluators.h"
-#include "cli/metric_command.h"
 #include "tokenizers/report.h"
 #include "train/options.h"
 #include "train/trainer.h"
@@ -117,12 +117,12 @@ int run_table(const std::string& config_path, const std::vector<std::string>& se
   }
   ude2::runtime::set_threads(cfg.run.threads);
   ude2::runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
-  const auto table = ude2::eval::evaluate_table(cfg.eval, ude2::eval::row_source, [](const std::string& line) {
-    ude2::log::info("eval", "{}", line);
-  });
+  const auto table = ude2::eval::evaluate_table(cfg.eval, ude2::eval::row_source,
+                                                [](const std::string& line) { ude2::log::info("eval", "{}", line); });
   std::cout << table.markdown;
   write_table_files(cfg, table);
-  for (const auto& f : ude2::eval::write_caption_figures(cfg.eval, cfg.run.out_dir)) std::cout << "figure: " << f << "\n";
+  for (const auto& f : ude2::eval::write_caption_figures(cfg.eval, cfg.run.out_dir))
+    std::cout << "figure: " << f << "\n";
   for (const auto& v : table.videos) std::cout << "video: " << v << "\n";
   return 0;
 }
@@ -140,8 +140,9 @@ int main(int argc, char** argv) {
   app.add_option("--set", table_sets, "with --config: override a key of it (eval.repeats=5)");
   bool skip_needs = false;
   int64_t videos = -1;
-  app.add_option("--videos", videos, "with --config: side-by-side mp4s of N test items, every row (GT first) with "
-                                     "the item's audio, into run.out_dir/videos (eval.videos)")
+  app.add_option("--videos", videos,
+                 "with --config: side-by-side mp4s of N test items, every row (GT first) with "
+                 "the item's audio, into run.out_dir/videos (eval.videos)")
       ->check(CLI::Range(int64_t{0}, int64_t{1000}));
   app.add_flag("--skip-needs", skip_needs, "with --config: neither check nor train its \"needs\" (the runs are yours)");
 
@@ -149,15 +150,18 @@ int main(int argc, char** argv) {
   std::string checkpoint, which = "latest", out;
   std::vector<std::string> sets;
   validate->add_option("--checkpoint", checkpoint, "checkpoint directory, or a run directory")->required();
-  validate->add_option("--which", which, "in a run directory: latest or best")->check(CLI::IsMember({"latest", "best"}));
+  validate->add_option("--which", which, "in a run directory: latest or best")
+      ->check(CLI::IsMember({"latest", "best"}));
   validate->add_option("--set", sets, "override a key of the checkpoint's config");
   validate->add_option("--out", out, "also write the metrics as JSON to this file");
 
-  auto* tokenizer = app.add_subcommand("tokenizer", "reconstruction errors and code activation of a tokenizer (Table 4, Fig. 12)");
+  auto* tokenizer =
+      app.add_subcommand("tokenizer", "reconstruction errors and code activation of a tokenizer (Table 4, Fig. 12)");
   ude2::tokenizers::TokenizerEvalRequest request;
   std::string json_out, motion_ae;
   tokenizer->add_option("--checkpoint", checkpoint, "tokenizer checkpoint directory, or its run directory")->required();
-  tokenizer->add_option("--which", which, "in a run directory: latest or best")->check(CLI::IsMember({"latest", "best"}));
+  tokenizer->add_option("--which", which, "in a run directory: latest or best")
+      ->check(CLI::IsMember({"latest", "best"}));
   tokenizer->add_option("--split", request.split, "train, val or test (default test)");
   tokenizer->add_option("--window", request.window, "tile length in frames (default: the training window)");
   tokenizer->add_option("--max-clips", request.max_clips, "evaluate at most this many clips");

@@ -71,51 +71,63 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--num", a.num, "samples per condition (N > 1 writes FILE_000.ext, FILE_001.ext, ...)")
       ->check(CLI::Range(int64_t{1}, int64_t{1000}));
   app.add_option("--seed", a.seed, "sampling seed (same seed, same motion)")->check(CLI::NonNegativeNumber);
-  app.add_option("--out", a.out, "output file: FILE.bvh (Blender imports it), FILE.npz (ude2's motion npz with the FK "
-                                 "joints) or FILE.smplx.npz (SMPL-X as BEAT2 / AMASS, y-up; SMPL-X generators only)")
+  app.add_option("--out", a.out,
+                 "output file: FILE.bvh (Blender imports it), FILE.npz (ude2's motion npz with the FK "
+                 "joints) or FILE.smplx.npz (SMPL-X as BEAT2 / AMASS, y-up; SMPL-X generators only)")
       ->required();
-  app.add_option("--render", a.render, "also write a video (FILE.mp4: H.264 with the condition's audio) or a strip "
-                                       "of poses (FILE.png); numbered like --out");
+  app.add_option("--render", a.render,
+                 "also write a video (FILE.mp4: H.264 with the condition's audio) or a strip "
+                 "of poses (FILE.png); numbered like --out");
   app.add_option("--render-size", a.render_size, "--render FILE.mp4: WIDTHxHEIGHT (default 640x480)");
-  app.add_option("--seconds", a.seconds, "seconds of motion (audio: at most its length, default all of it; text: "
-                                         "a fixed length instead of stopping at EOS)")
+  app.add_option("--seconds", a.seconds,
+                 "seconds of motion (audio: at most its length, default all of it; text: "
+                 "a fixed length instead of stopping at EOS)")
       ->check(ude2::cli::finite_number(0));
-  app.add_option("--sampling", a.sampling, "greedy, sas (semantic-aware, Eq. 5), topk or topp (default: the "
-                                           "checkpoint's sample section, else sas)")
+  app.add_option("--sampling", a.sampling,
+                 "greedy, sas (semantic-aware, Eq. 5), topk or topp (default: the "
+                 "checkpoint's sample section, else sas)")
       ->check(CLI::IsMember({"greedy", "sas", "topk", "topp"}));
   app.add_option("--temperature", a.temperature, "softmax temperature of the logits (sas, topk, topp)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true));
-  app.add_option("--sas-temperature", a.sas_temperature, "t of Eq. 5 (semantic-aware; default: the checkpoint's "
-                                                         "sample.sas_temperature, 32 in the synthetic configs, 2 in "
-                                                         "the paper configs)")
+  app.add_option("--sas-temperature", a.sas_temperature,
+                 "t of Eq. 5 (semantic-aware; default: the checkpoint's "
+                 "sample.sas_temperature, 32 in the synthetic configs, 2 in "
+                 "the paper configs)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true));
-  app.add_option("--sas-kernel", a.sas_kernel, "kernel of Eq. 5: l2 (the paper) or cosine (the official code); "
-                                               "default: the checkpoint's sample.sas_kernel")
+  app.add_option("--sas-kernel", a.sas_kernel,
+                 "kernel of Eq. 5: l2 (the paper) or cosine (the official code); "
+                 "default: the checkpoint's sample.sas_kernel")
       ->check(CLI::IsMember({"l2", "cosine"}));
-  app.add_option("--top-k", a.top_k, "keep the k most likely tokens (0: all; default: the checkpoint's "
-                                     "sample.top_k: 20 in the synthetic configs, 0 (all) in the paper configs)")
+  app.add_option("--top-k", a.top_k,
+                 "keep the k most likely tokens (0: all; default: the checkpoint's "
+                 "sample.top_k: 20 in the synthetic configs, 0 (all) in the paper configs)")
       ->check(CLI::NonNegativeNumber);
   app.add_option("--top-p", a.top_p, "nucleus mass for topp (default 0.9)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true, 1.0, /*has_max=*/true));
   app.add_flag("--no-cache", a.no_cache, "decode without the KV cache (slower; the same motion)");
-  app.add_option("--weights", a.weights, "decoder weights of the token steps: fp32 (the model as trained), fp16 or "
-                                         "int8 (faster; docs/speed.md gives their effect on the metrics)")
+  app.add_option("--weights", a.weights,
+                 "decoder weights of the token steps: fp32 (the model as trained), fp16 or "
+                 "int8 (faster; docs/speed.md gives their effect on the metrics)")
       ->check(CLI::IsMember({"fp32", "fp16", "int8"}));
-  app.add_flag("--stream", a.stream, "music/speech as it is recorded: 16 kHz mono 16-bit PCM (raw or WAV) from "
-                                     "--speech/--music - (stdin) or a growing file; frames leave as they are made "
-                                     "(--out - : BVH frame lines on stdout; FILE.bvh; FILE.npz: one per window)");
-  app.add_option("--stream-tokens", a.stream_tokens, "--stream: new tokens per window (the latency: each waits for "
-                                                     "this many tokens of audio; default 2; 0: the offline windows, "
-                                                     "the motion of the same command without --stream)")
+  app.add_flag("--stream", a.stream,
+               "music/speech as it is recorded: 16 kHz mono 16-bit PCM (raw or WAV) from "
+               "--speech/--music - (stdin) or a growing file; frames leave as they are made "
+               "(--out - : BVH frame lines on stdout; FILE.bvh; FILE.npz: one per window)");
+  app.add_option("--stream-tokens", a.stream_tokens,
+                 "--stream: new tokens per window (the latency: each waits for "
+                 "this many tokens of audio; default 2; 0: the offline windows, "
+                 "the motion of the same command without --stream)")
       ->check(CLI::Range(int64_t{0}, int64_t{1 << 16}));
-  app.add_option("--stream-idle", a.stream_idle, "--stream from a file: it has ended once it has not grown for this "
-                                                 "many seconds (default 1)")
+  app.add_option("--stream-idle", a.stream_idle,
+                 "--stream from a file: it has ended once it has not grown for this "
+                 "many seconds (default 1)")
       ->check(ude2::cli::finite_number(0));
   // With packed decoding the token steps share LibTorch's thread pool: on 2 cores the paper-scale model generated
   // 10 s of speech in 2055 ms on 1 thread and 1302 ms on 2 (ude2-bench-generator, fp32); the synthetic world's
   // took 0.20 s either way. So all cores is the default.
-  app.add_option("--threads", a.threads, "intra-op threads (default 0: all cores; the token steps split their weights "
-                                         "over them)")
+  app.add_option("--threads", a.threads,
+                 "intra-op threads (default 0: all cores; the token steps split their weights "
+                 "over them)")
       ->check(CLI::NonNegativeNumber);
   app.add_option("--log-level", a.log_level, "trace, debug, info, warn, error");
 }
@@ -143,7 +155,8 @@ void check_inputs(const GenerateArgs& a) {
       throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
     return;
   }
-  if (audio == "-") throw UserError(std::string(!a.music.empty() ? "--music" : "--speech") + " -: stdin only with --stream");
+  if (audio == "-")
+    throw UserError(std::string(!a.music.empty() ? "--music" : "--speech") + " -: stdin only with --stream");
   if (a.out == "-") throw UserError("--out -: stdout only with --stream");
   ude2::generator::motion_format(a.out);
   if (!a.render.empty() && render_kind(a.render).empty())
@@ -160,8 +173,8 @@ int64_t checked_speaker(const ude2::generator::LoadedGenerator& loaded, const Ge
   using ude2::UserError;
   const std::string domain = a.domain();
   if (std::find(loaded.domains.begin(), loaded.domains.end(), domain) == loaded.domains.end())
-    throw UserError(loaded.checkpoint + ": the generator has no heads for " + ude2::quote(domain) +
-                    " (it generates " + join(loaded.domains) + ")");
+    throw UserError(loaded.checkpoint + ": the generator has no heads for " + ude2::quote(domain) + " (it generates " +
+                    join(loaded.domains) + ")");
   const int64_t speakers = loaded.options.generator.encoder.num_speakers;
   int64_t speaker = a.speaker;
   if (domain == "speech" && speakers > 0) {
@@ -199,8 +212,8 @@ ude2::Json sample_override(const CLI::App& app, const GenerateArgs& a) {
 }
 
 // Sampling: the checkpoint's sample section, then the command line's override of it.
-ude2::generator::SynthesisOptions synthesis_options(const ude2::generator::LoadedGenerator& loaded,
-                                                    const CLI::App& app, const GenerateArgs& a) {
+ude2::generator::SynthesisOptions synthesis_options(const ude2::generator::LoadedGenerator& loaded, const CLI::App& app,
+                                                    const GenerateArgs& a) {
   const auto base = ude2::generator::synthesis_options_from(loaded.config.value("sample", ude2::Json::object()),
                                                             loaded.checkpoint + "/config.json: sample");
   return ude2::generator::synthesis_options_from(sample_override(app, a), "the command line's sample", base,
@@ -292,7 +305,8 @@ int main(int argc, char** argv) {
       std::cerr << cli::describe(report, model.fps);
       std::string decode;
       for (const auto& p : stream.decode_paths()) decode += (decode.empty() ? "" : " + ") + p;
-      std::cerr << "stream: decode " << (decode.empty() ? std::string("none (no window was generated)") : decode) << "\n";
+      std::cerr << "stream: decode " << (decode.empty() ? std::string("none (no window was generated)") : decode)
+                << "\n";
       return 0;
     }
     const Condition condition = make_condition(args, speaker);
@@ -307,12 +321,12 @@ int main(int argc, char** argv) {
     for (const auto& c : result.clips) motion_seconds += c.duration();
     std::string decode;
     for (const auto& p : result.decode_paths) decode += (decode.empty() ? "" : " + ") + p;
-    std::cout << fmt::format("generated {} sample(s) of {} from {} (step {}) in {:.2f} s ({}{}, decode {}, {:.1f}x real "
-                             "time)\n",
-                             result.clips.size(), domain, loaded.checkpoint, loaded.step, took,
-                             generator::Sampler(o.sampling).describe(),
-                             result.windows.empty() ? "" : fmt::format(", {} windows", result.windows.size()), decode,
-                             took > 0 ? motion_seconds / took : 0.0);
+    std::cout << fmt::format(
+        "generated {} sample(s) of {} from {} (step {}) in {:.2f} s ({}{}, decode {}, {:.1f}x real "
+        "time)\n",
+        result.clips.size(), domain, loaded.checkpoint, loaded.step, took, generator::Sampler(o.sampling).describe(),
+        result.windows.empty() ? "" : fmt::format(", {} windows", result.windows.size()), decode,
+        took > 0 ? motion_seconds / took : 0.0);
     return 0;
   });
 }

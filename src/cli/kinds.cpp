@@ -74,8 +74,8 @@ TaskPlan plan_task(const ExperimentConfig& cfg, const config::Document& doc) {
   std::string hint;
   const std::string close = config::closest_match(kind, task_kinds());
   if (!close.empty()) hint = " (did you mean \"" + close + "\"?)";
-  throw UserError(doc.sources.of("model.kind") + ": model.kind = \"" + kind + "\": unknown model kind; expected one of " +
-                  kinds_list() + hint);
+  throw UserError(doc.sources.of("model.kind") + ": model.kind = \"" + kind +
+                  "\": unknown model kind; expected one of " + kinds_list() + hint);
 }
 
 }  // namespace ude2

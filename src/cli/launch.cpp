@@ -134,12 +134,11 @@ int launch_local(int nproc, const std::vector<std::string>& args, double grace_s
         first_failure = code;
         const bool stopped = code == 128 + SIGINT || code == 128 + SIGTERM;  // asked to stop: they all are
         if (running > 0 && !stopped) {
-          std::cerr << "error: ude2-train --nproc: rank " << r << " exited with status " << code
-                    << "; waiting up to " << grace_s << " s for the other ranks\n";
+          std::cerr << "error: ude2-train --nproc: rank " << r << " exited with status " << code << "; waiting up to "
+                    << grace_s << " s for the other ranks\n";
         }
         if (running > 0) {
-          deadline = std::chrono::steady_clock::now() +
-                     std::chrono::milliseconds(static_cast<int64_t>(grace_s * 1000));
+          deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(static_cast<int64_t>(grace_s * 1000));
         }
       }
     }
@@ -151,8 +150,8 @@ int launch_local(int nproc, const std::vector<std::string>& args, double grace_s
 void train_with_workers(int nproc, const std::string& config_path, double grace_s) {
   const int code = launch_local(nproc, {"ude2-train", "--config", config_path, "--skip-needs"}, grace_s);
   if (code == 0) return;
-  const std::string what = config_path + ": its " + std::to_string(nproc) + " workers (run.nproc) stopped with status " +
-                           std::to_string(code);
+  const std::string what = config_path + ": its " + std::to_string(nproc) +
+                           " workers (run.nproc) stopped with status " + std::to_string(code);
   if (code == kExitUser) throw UserError(what);
   if (code == kExitDiverged) throw DivergedError(what);
   if (code == kExitDistributed) throw DistributedError(what);

@@ -9,8 +9,8 @@
 #include <ostream>
 
 #include "core/error.h"
-#include "metrics/metrics.h"
 #include "io/npy.h"
+#include "metrics/metrics.h"
 
 namespace ude2::cli {
 
@@ -87,8 +87,8 @@ Input labels_for(const Inputs& in, const Input& x) {
   Input l = in.get("--labels", "integer labels [N]");
   l.dims(1, "[N] = [" + std::to_string(x.t.size(0)) + "] integer labels");
   same_rows(x, l);
-  if (l.t.is_floating_point()) throw UserError(l.where() + ": labels must be integers, got " +
-                                               std::string(c10::toString(l.t.scalar_type())));
+  if (l.t.is_floating_point())
+    throw UserError(l.where() + ": labels must be integers, got " + std::string(c10::toString(l.t.scalar_type())));
   return l;
 }
 
@@ -161,21 +161,23 @@ void run_r_precision(const Inputs& in, const MetricCommandArgs& args, std::ostre
                     std::to_string(args.batch));
   const int64_t batch = args.batch;
   if (matching_only) {
-    print(out, {{"matching_score"}},
-          [&](uint64_t s) { return std::vector<double>{r_precision(a.t, b.t, batch, s).matching_score}; }, args);
+    print(
+        out, {{"matching_score"}},
+        [&](uint64_t s) { return std::vector<double>{r_precision(a.t, b.t, batch, s).matching_score}; }, args);
     return;
   }
   std::vector<Line> lines;
   for (int k = 1; k <= 5; ++k) lines.push_back({"r_precision top-" + std::to_string(k) + " (%)", 100, 2});
   lines.push_back({"matching_score"});
-  print(out, lines,
-        [&](uint64_t s) {
-          const RPrecision r = r_precision(a.t, b.t, batch, s);
-          std::vector<double> v(r.top.begin(), r.top.end());
-          v.push_back(r.matching_score);
-          return v;
-        },
-        args);
+  print(
+      out, lines,
+      [&](uint64_t s) {
+        const RPrecision r = r_precision(a.t, b.t, batch, s);
+        std::vector<double> v(r.top.begin(), r.top.end());
+        v.push_back(r.matching_score);
+        return v;
+      },
+      args);
 }
 
 void run_class_accuracy(const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
@@ -213,7 +215,8 @@ const std::vector<MetricEntry>& metric_table() {
          if (a.t.size(0) < pairs)
            throw UserError(a.where() + ": " + std::to_string(a.t.size(0)) + " samples, diversity needs at least " +
                            std::to_string(pairs) + " (or a smaller --pairs)");
-         print(out, {{"diversity"}}, [&](uint64_t s) { return std::vector<double>{diversity(a.t, pairs, s)}; }, args);
+         print(
+             out, {{"diversity"}}, [&](uint64_t s) { return std::vector<double>{diversity(a.t, pairs, s)}; }, args);
        }},
       {"multimodality", "--a [C, G, D], or --a [N, D] --labels [N]  (--pairs, default 10)", true,
        [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
@@ -236,9 +239,13 @@ const std::vector<MetricEntry>& metric_table() {
        }},
       {"r_precision", "--a text [N, D]  --b motion [N, D]  (--batch, default 32): top-1..5 (%) and the matching score",
        true,
-       [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) { run_r_precision(in, args, out, false); }},
+       [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
+         run_r_precision(in, args, out, false);
+       }},
       {"matching_score", "as r_precision: the matching score only", true,
-       [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) { run_r_precision(in, args, out, true); }},
+       [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
+         run_r_precision(in, args, out, true);
+       }},
       {"bas", "--a joints [T, J, 3] or [N, T, J, 3]  --b music beats [K] or [N, K] (frames, or seconds with --fps)",
        false,
        [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
@@ -298,7 +305,8 @@ const std::vector<MetricEntry>& metric_table() {
        false, run_class_accuracy},
       {"mpjpe", "--a pred [B, T, J, 3]  --b gt (same shape), metres: MPJPE, MPJVE, MPJAE", false,
        [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
-         const Input a = in.get("--a", "predicted joints [B, T, J, 3]"), b = in.get("--b", "ground-truth joints [B, T, J, 3]");
+         const Input a = in.get("--a", "predicted joints [B, T, J, 3]"),
+                     b = in.get("--b", "ground-truth joints [B, T, J, 3]");
          a.dims(4, "predicted joint positions [B, T, J, 3] (metres)", 3);
          if (b.t.sizes() != a.t.sizes())
            throw UserError(b.where() + ": shape " + shape_of(b.t) + ", expected the shape of --a " + shape_of(a.t));
@@ -349,7 +357,8 @@ CLI::App* add_metric_subcommand(CLI::App& app, MetricCommandArgs& args) {
 
 int run_metric_command(const MetricCommandArgs& args, std::ostream& out) {
   const auto& table = metric_table();
-  const auto entry = std::find_if(table.begin(), table.end(), [&](const MetricEntry& m) { return args.name == m.name; });
+  const auto entry =
+      std::find_if(table.begin(), table.end(), [&](const MetricEntry& m) { return args.name == m.name; });
   if (entry == table.end()) {
     std::string best;
     size_t best_d = std::string::npos;
@@ -357,8 +366,8 @@ int run_metric_command(const MetricCommandArgs& args, std::ostream& out) {
       const size_t d = edit_distance(args.name, n);
       if (d < best_d) best_d = d, best = n;
     }
-    throw UserError("unknown metric " + quote(args.name) + " (did you mean " + quote(best) + "?); known: " +
-                    join_names());
+    throw UserError("unknown metric " + quote(args.name) + " (did you mean " + quote(best) +
+                    "?); known: " + join_names());
   }
   if (args.repeats < 1) throw UserError("--repeats: must be >= 1, got " + std::to_string(args.repeats));
   if (args.pairs < 0) throw UserError("--pairs: must be >= 1, got " + std::to_string(args.pairs));

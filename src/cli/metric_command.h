@@ -17,14 +17,14 @@
 namespace ude2::cli {
 
 struct MetricCommandArgs {
-  std::string name;      // metric name (positional)
-  std::string a, b;      // --a, --b: .npy files
-  std::string labels;    // --labels: .npy integer labels
-  double fps = 0;        // --fps: music beats in --b are seconds at this frame rate (bas); 0: frame indices
-  int repeats = 1;       // --repeats: repetitions with seeds seed, seed+1, ... (random metrics only)
-  uint64_t seed = 0;     // --seed: first seed
-  int64_t pairs = 0;     // --pairs: pairs of diversity (default 300) / multimodality (default 10)
-  int64_t batch = 32;    // --batch: R-precision batch size (1 true + batch-1 others)
+  std::string name;    // metric name (positional)
+  std::string a, b;    // --a, --b: .npy files
+  std::string labels;  // --labels: .npy integer labels
+  double fps = 0;      // --fps: music beats in --b are seconds at this frame rate (bas); 0: frame indices
+  int repeats = 1;     // --repeats: repetitions with seeds seed, seed+1, ... (random metrics only)
+  uint64_t seed = 0;   // --seed: first seed
+  int64_t pairs = 0;   // --pairs: pairs of diversity (default 300) / multimodality (default 10)
+  int64_t batch = 32;  // --batch: R-precision batch size (1 true + batch-1 others)
 };
 
 // The names `metric` accepts.

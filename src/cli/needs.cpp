@@ -1,5 +1,5 @@
-#include "cli/kinds.h"
 #include "cli/needs.h"
+#include "cli/kinds.h"
 
 #include <filesystem>
 
@@ -101,8 +101,7 @@ void build(const ExperimentConfig& cfg, const std::string& config_path, std::vec
     if (partial)
       log::info("needs", "training {} (unfinished {}: step {} of {})", path, need_cfg.run.out_dir, state.step,
                 need_cfg.train.max_steps);
-    else
-      log::info("needs", "training {} (missing {})", path, need_cfg.run.out_dir);
+    else log::info("needs", "training {} (missing {})", path, need_cfg.run.out_dir);
     if (const int workers = cli::local_workers(0, need_cfg.run.nproc); workers > 1) {
       // Its own workers, as "ude2-train --config PATH" would start them; its needs are built above.
       log::info("needs", "{}: {} workers (run.nproc)", path, workers);

@@ -75,8 +75,8 @@ StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& i
     // Each new frame's latency: from the arrival of the sample at its time.
     for (; r.frames < stream.frames(); ++r.frames) {
       const int64_t s = std::min(stream.sample_of_frame(r.frames), stream.samples() - 1);
-      const auto it = std::upper_bound(arrivals.begin(), arrivals.end(), s,
-                                       [](int64_t v, const auto& a) { return v < a.first; });
+      const auto it =
+          std::upper_bound(arrivals.begin(), arrivals.end(), s, [](int64_t v, const auto& a) { return v < a.first; });
       const auto arrived = it == arrivals.end() ? arrivals.back().second : it->second;
       r.latency_ms.push_back(std::chrono::duration<double, std::milli>(now - arrived).count());
     }
@@ -104,12 +104,13 @@ StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& i
 
 std::string describe(const StreamReport& r, double fps) {
   const double audio_s = r.samples / static_cast<double>(io::kAudioRate);
-  return fmt::format("stream: {:.2f} s of audio, {} frames ({:.2f} s at {:g} fps) in {} windows, {:.2f} s wall\n"
-                     "stream: latency from a sample's arrival to its frame: median {:.0f} ms, p95 {:.0f} ms, max {:.0f} ms\n"
-                     "stream: generation {:.2f} s: real-time factor {:.2f}\n",
-                     audio_s, r.frames, r.frames / fps, fps, r.windows, r.wall_s, percentile(r.latency_ms, 0.5),
-                     percentile(r.latency_ms, 0.95), percentile(r.latency_ms, 1.0), r.compute_s,
-                     r.compute_s > 0 ? audio_s / r.compute_s : 0.0);
+  return fmt::format(
+      "stream: {:.2f} s of audio, {} frames ({:.2f} s at {:g} fps) in {} windows, {:.2f} s wall\n"
+      "stream: latency from a sample's arrival to its frame: median {:.0f} ms, p95 {:.0f} ms, max {:.0f} ms\n"
+      "stream: generation {:.2f} s: real-time factor {:.2f}\n",
+      audio_s, r.frames, r.frames / fps, fps, r.windows, r.wall_s, percentile(r.latency_ms, 0.5),
+      percentile(r.latency_ms, 0.95), percentile(r.latency_ms, 1.0), r.compute_s,
+      r.compute_s > 0 ? audio_s / r.compute_s : 0.0);
 }
 
 }  // namespace ude2::cli

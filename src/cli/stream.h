@@ -18,9 +18,9 @@
 namespace ude2::cli {
 
 struct StreamIo {
-  std::string input;   // "-" (stdin) or a path
-  std::string output;  // "-" (BVH on stdout), FILE.bvh, FILE.npz or FILE.smplx.npz
-  double idle_s = 1.0; // a growing file has ended once it has not grown for this long
+  std::string input;    // "-" (stdin) or a path
+  std::string output;   // "-" (BVH on stdout), FILE.bvh, FILE.npz or FILE.smplx.npz
+  double idle_s = 1.0;  // a growing file has ended once it has not grown for this long
 };
 
 struct StreamReport {

@@ -3,19 +3,20 @@
 
 #include "cli/common.h"
 #include "cli/launch.h"
+#include "cli/needs.h"
 #include "core/log.h"
 #include "core/runtime.h"
-#include "cli/needs.h"
 #include "train/distributed.h"
 #include "train/trainer.h"
 
 int main(int argc, char** argv) {
-  CLI::App app{"ude2-train: train a model (tokenizer, evaluator, generator, ...) from a JSON config.\n"
-               "Re-running the same command in the same run directory resumes from the last checkpoint.\n"
-               "Data parallel: --nproc N starts N local workers; under torchrun (or srun/mpirun with RANK, WORLD_SIZE,\n"
-               "MASTER_ADDR, MASTER_PORT set) each process joins the job itself.\n"
-               "Exit status: 0 done, 1 internal error, 2 user error, 3 non-finite loss, 4 another rank died or hung,\n"
-               "130/143 interrupted."};
+  CLI::App app{
+      "ude2-train: train a model (tokenizer, evaluator, generator, ...) from a JSON config.\n"
+      "Re-running the same command in the same run directory resumes from the last checkpoint.\n"
+      "Data parallel: --nproc N starts N local workers; under torchrun (or srun/mpirun with RANK, WORLD_SIZE,\n"
+      "MASTER_ADDR, MASTER_PORT set) each process joins the job itself.\n"
+      "Exit status: 0 done, 1 internal error, 2 user error, 3 non-finite loss, 4 another rank died or hung,\n"
+      "130/143 interrupted."};
   app.set_help_all_flag("--help-all");
   ude2::cli::ConfigArgs args;
   ude2::cli::add_config_options(app, args);
@@ -67,7 +68,8 @@ int main(int argc, char** argv) {
       std::cout << "\n";
       return 0;
     }
-    if (!trained.empty()) ude2::runtime::seed_everything(static_cast<uint64_t>(e.cfg.run.seed));  // as if nothing ran before
+    if (!trained.empty())
+      ude2::runtime::seed_everything(static_cast<uint64_t>(e.cfg.run.seed));  // as if nothing ran before
     auto task = e.plan.build();
     ude2::Trainer trainer(e.cfg, e.resolved, *task);
     trainer.fallback = !no_fallback;

@@ -49,12 +49,14 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
   CheckpointState s;
   try {
     const auto integer = [&](const char* key) { return config::json_int(j.at(key), where + ": " + key); };
-    s.format_version = static_cast<int>(config::json_int(j.at("format_version"), where + ": format_version", 0, 1 << 30));
+    s.format_version =
+        static_cast<int>(config::json_int(j.at("format_version"), where + ": format_version", 0, 1 << 30));
     if (s.format_version > kCheckpointFormat)
       throw UserError(where + ": checkpoint format version " + std::to_string(s.format_version) +
                       " was written by a newer ude2; this build reads versions up to " +
                       std::to_string(kCheckpointFormat) + " (forward compatibility is not guaranteed)");
-    if (s.format_version < 1) throw UserError(where + ": invalid checkpoint format version " + std::to_string(s.format_version));
+    if (s.format_version < 1)
+      throw UserError(where + ": invalid checkpoint format version " + std::to_string(s.format_version));
     s.step = integer("step");
     s.epoch = integer("epoch");
     s.step_in_epoch = integer("step_in_epoch");
@@ -73,10 +75,10 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
         CheckpointState::FileDigest fd;
         fd.bytes = static_cast<uint64_t>(config::json_int(d.at("bytes"), where + ": files." + name + ".bytes", 0));
         fd.sha256 = d.at("sha256").get<std::string>();
-        const bool hex = fd.sha256.size() == 64 &&
-                         fd.sha256.find_first_not_of("0123456789abcdef") == std::string::npos;
+        const bool hex = fd.sha256.size() == 64 && fd.sha256.find_first_not_of("0123456789abcdef") == std::string::npos;
         if (!hex || name.empty() || name[0] == '/' || name.find("..") != std::string::npos)
-          throw UserError(where + ": files." + name + ": expected a relative file name and 64 hex digits of SHA-256 "
+          throw UserError(where + ": files." + name +
+                          ": expected a relative file name and 64 hex digits of SHA-256 "
                           "(corrupt checkpoint state)");
         s.files[name] = fd;
       }
@@ -216,7 +218,8 @@ std::string CheckpointStore::move_aside(const std::string& checkpoint_dir) {
   const std::string target = fs::join(dir_, "corrupt-" + name + "-" + std::to_string(::getpid()));
   std::error_code ec;
   stdfs::rename(checkpoint_dir, target, ec);
-  if (ec) throw UserError(checkpoint_dir + ": cannot move the corrupt checkpoint aside to " + target + ": " + ec.message());
+  if (ec)
+    throw UserError(checkpoint_dir + ": cannot move the corrupt checkpoint aside to " + target + ": " + ec.message());
   fs::sync_directory(dir_);
   log::warn("ckpt", "moved the corrupt checkpoint {} aside to {}", checkpoint_dir, target);
   return target;
@@ -304,8 +307,10 @@ CheckpointState verify_checkpoint(const std::string& checkpoint_dir) {
     static std::set<std::string> warned;
     std::lock_guard<std::mutex> lock(m);
     if (warned.insert(stdfs::absolute(checkpoint_dir).lexically_normal().string()).second)
-      log::warn("ckpt", "{}: state.json lists no files (an older ude2 wrote it): its files' sizes and SHA-256 "
-                "are not checked", checkpoint_dir);
+      log::warn("ckpt",
+                "{}: state.json lists no files (an older ude2 wrote it): its files' sizes and SHA-256 "
+                "are not checked",
+                checkpoint_dir);
   }
   for (const auto& [name, want] : s.files) {
     const std::string path = fs::join(checkpoint_dir, name);

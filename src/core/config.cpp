@@ -53,7 +53,8 @@ std::string join_path(const std::string& prefix, const std::string& key) {
 void record_sources(const Json& j, const std::string& path, const std::string& source, Sources& sources) {
   if (!path.empty()) sources.set(path, source);
   if (j.is_object())
-    for (auto it = j.begin(); it != j.end(); ++it) record_sources(it.value(), join_path(path, it.key()), source, sources);
+    for (auto it = j.begin(); it != j.end(); ++it)
+      record_sources(it.value(), join_path(path, it.key()), source, sources);
 }
 
 Json parse_json_text(const std::string& text, const std::string& name) {
@@ -64,12 +65,9 @@ Json parse_json_text(const std::string& text, const std::string& name) {
   for (const char c : text) {
     if (c == '\n') ++line;
     if (in_string) {
-      if (escaped)
-        escaped = false;
-      else if (c == '\\')
-        escaped = true;
-      else if (c == '"')
-        in_string = false;
+      if (escaped) escaped = false;
+      else if (c == '\\') escaped = true;
+      else if (c == '"') in_string = false;
       continue;
     }
     if (c == '"') {
@@ -126,9 +124,10 @@ void load_into(const std::string& path, Document& doc, std::vector<std::string>&
     for (const auto& parent : parents) {
       const std::string target = (stdfs::path(path).parent_path() / parent).lexically_normal().string();
       if (!fs::exists(target))
-        throw UserError(path + ": extends: file " + quote(target) + " does not exist (paths are relative to " +
-                        quote(stdfs::path(path).parent_path().string().empty() ? "." : stdfs::path(path).parent_path().string()) +
-                        ")");
+        throw UserError(
+            path + ": extends: file " + quote(target) + " does not exist (paths are relative to " +
+            quote(stdfs::path(path).parent_path().string().empty() ? "." : stdfs::path(path).parent_path().string()) +
+            ")");
       load_into(target, doc, stack);
     }
     j.erase("extends");
@@ -148,8 +147,7 @@ void deep_merge(Json& base, const Json& over) {
   for (auto it = over.begin(); it != over.end(); ++it) {
     if (base.contains(it.key()) && base[it.key()].is_object() && it.value().is_object())
       deep_merge(base[it.key()], it.value());
-    else
-      base[it.key()] = it.value();
+    else base[it.key()] = it.value();
   }
 }
 
@@ -198,7 +196,8 @@ int64_t json_int(const Json& v, const std::string& what, int64_t lo, int64_t hi)
   return out;
 }
 
-int64_t json_int(const Json& object, const char* key, int64_t fallback, const std::string& what, int64_t lo, int64_t hi) {
+int64_t json_int(const Json& object, const char* key, int64_t fallback, const std::string& what, int64_t lo,
+                 int64_t hi) {
   if (!object.is_object() || !object.contains(key)) return fallback;
   return json_int(object.at(key), what, lo, hi);
 }
@@ -209,7 +208,8 @@ void apply_override(Document& doc, const std::string& assignment) {
   } catch (const Json::type_error& e) {
     const std::string what = e.what();
     const size_t at = what.find("at index ");
-    throw UserError("--set: not valid UTF-8 (byte " + (at == std::string::npos ? std::string("?") : what.substr(at + 9, what.find(':', at) - at - 9)) +
+    throw UserError("--set: not valid UTF-8 (byte " +
+                    (at == std::string::npos ? std::string("?") : what.substr(at + 9, what.find(':', at) - at - 9)) +
                     " of the assignment); a config value is UTF-8 text");
   }
   const size_t eq = assignment.find('=');
@@ -308,7 +308,8 @@ void Reader::renamed(const char* old_key, const char* new_key) {
   known_.insert(old_key);
   if (!object_ || !object_->contains(old_key)) return;
   if (object_->contains(new_key))
-    fail(old_key, (*object_)[old_key], std::string("the old name of ") + join(new_key) + ", which is also set; keep one");
+    fail(old_key, (*object_)[old_key],
+         std::string("the old name of ") + join(new_key) + ", which is also set; keep one");
   renamed_[new_key] = old_key;
   // Once per file and key: a table loads the same checkpoint for several rows.
   static std::mutex mutex;

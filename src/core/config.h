@@ -69,10 +69,10 @@ void deep_merge(Json& base, const Json& over);
 
 // A value rule checked when a field is read; its text is what an error says is allowed.
 struct Rule {
-  std::optional<double> min;            // lower bound
-  std::optional<double> max;            // upper bound
-  bool min_exclusive = false;           // min itself is not allowed
-  std::vector<std::string> one_of;      // allowed strings (empty: any)
+  std::optional<double> min;        // lower bound
+  std::optional<double> max;        // upper bound
+  bool min_exclusive = false;       // min itself is not allowed
+  std::vector<std::string> one_of;  // allowed strings (empty: any)
   std::string describe() const;
 };
 Rule at_least(double v);

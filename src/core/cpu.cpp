@@ -60,7 +60,8 @@ Isa isa() { return static_cast<Isa>(current().load(std::memory_order_relaxed)); 
 const char* isa_name(Isa isa) { return isa == Isa::avx2 ? "avx2" : "portable"; }
 
 Isa force_isa(Isa isa) {
-  if (isa == Isa::avx2 && !has_avx2()) throw UserError("cpu: AVX2 kernels asked for, but this CPU has no AVX2, FMA and F16C");
+  if (isa == Isa::avx2 && !has_avx2())
+    throw UserError("cpu: AVX2 kernels asked for, but this CPU has no AVX2, FMA and F16C");
   return static_cast<Isa>(current().exchange(static_cast<int>(isa)));
 }
 

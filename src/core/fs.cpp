@@ -46,7 +46,8 @@ std::string read_file(const std::string& path) {
 
 std::string errno_message(int err) {
   std::string m = std::strerror(err);
-  if (!m.empty() && m[0] >= 'A' && m[0] <= 'Z' && !(m.size() > 1 && m[1] >= 'A' && m[1] <= 'Z')) m[0] = static_cast<char>(m[0] - 'A' + 'a');
+  if (!m.empty() && m[0] >= 'A' && m[0] <= 'Z' && !(m.size() > 1 && m[1] >= 'A' && m[1] <= 'Z'))
+    m[0] = static_cast<char>(m[0] - 'A' + 'a');
   return m;
 }
 
@@ -67,7 +68,8 @@ int write_all(int fd, const char* p, size_t n) {
 }
 }  // namespace
 
-AtomicWriter::AtomicWriter(std::string path) : path_(std::move(path)), tmp_(path_ + ".tmp-" + std::to_string(::getpid())) {
+AtomicWriter::AtomicWriter(std::string path)
+    : path_(std::move(path)), tmp_(path_ + ".tmp-" + std::to_string(::getpid())) {
   fd_ = ::open(tmp_.c_str(), O_CREAT | O_TRUNC | O_WRONLY | O_CLOEXEC, 0644);
   if (fd_ < 0) throw UserError(file_error(path_, "cannot write: " + errno_message(errno)));
 }

@@ -95,7 +95,9 @@ void run_chunk(void* data) {
 
 }  // namespace
 
-int threads() { return gomp().ok() && g_restore_threads.load(std::memory_order_relaxed) == 0 ? at::get_num_threads() : 1; }
+int threads() {
+  return gomp().ok() && g_restore_threads.load(std::memory_order_relaxed) == 0 ? at::get_num_threads() : 1;
+}
 
 void reset_guard() {
   g_restore_threads.store(0);

@@ -76,10 +76,8 @@ void Progress::finish(const std::string& note) {
   if (finished_ || silent_) return;
   finished_ = true;
   if (start_done_ < 0) return;
-  if (interactive_)
-    std::fprintf(stream_, "\r\033[K%s\n", line(note).c_str());
-  else
-    std::fprintf(stream_, "%s\n", line(note).c_str());
+  if (interactive_) std::fprintf(stream_, "\r\033[K%s\n", line(note).c_str());
+  else std::fprintf(stream_, "%s\n", line(note).c_str());
   std::fflush(stream_);
 }
 

@@ -131,8 +131,7 @@ bool use_sha_ni() {
 bool sha256_uses_cpu_extensions() { return use_sha_ni(); }
 void sha256_force_portable(bool on) { g_force_portable = on; }
 
-Sha256::Sha256()
-    : h_{0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c, 0x1f83d9ab, 0x5be0cd19} {}
+Sha256::Sha256() : h_{0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c, 0x1f83d9ab, 0x5be0cd19} {}
 
 void Sha256::blocks(const uint8_t* p, size_t n) {
 #ifdef UDE2_SHA_NI

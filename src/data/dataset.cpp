@@ -127,9 +127,13 @@ std::vector<Caption> bandai_captions(const std::string& content, const std::stri
       {"normal", {"a person", "someone", "a man"}},
       {"youthful", {"a young person", "a youthful person", "a kid"}},
   };
-  static const std::map<std::string, std::string> kManner = {
-      {"feminine", " in a feminine way"}, {"masculine", " in a masculine way"}, {"active", " energetically"},
-      {"elderly", " slowly"}, {"exhausted", " wearily"}, {"youthful", " playfully"}, {"normal", ""}};
+  static const std::map<std::string, std::string> kManner = {{"feminine", " in a feminine way"},
+                                                             {"masculine", " in a masculine way"},
+                                                             {"active", " energetically"},
+                                                             {"elderly", " slowly"},
+                                                             {"exhausted", " wearily"},
+                                                             {"youthful", " playfully"},
+                                                             {"normal", ""}};
   std::vector<std::string> verbs = {spaced(content) + "s"};
   if (auto it = kVerbs.find(content); it != kVerbs.end()) verbs = it->second;
   std::vector<std::string> who = {"a " + spaced(style) + " person", "someone", "a person"};

@@ -21,10 +21,10 @@ std::string domain_name(Domain d);
 Domain parse_domain(const std::string& name, const std::string& where);
 
 struct Caption {
-  std::string text;      // the caption
-  std::string tokens;    // HumanML3D's "word/POS" tokens ("" when absent)
-  double start = 0.0;    // seconds into the clip this caption covers
-  double end = 0.0;      // end in seconds (0: to the end of the clip)
+  std::string text;    // the caption
+  std::string tokens;  // HumanML3D's "word/POS" tokens ("" when absent)
+  double start = 0.0;  // seconds into the clip this caption covers
+  double end = 0.0;    // end in seconds (0: to the end of the clip)
 };
 
 struct Word {
@@ -54,28 +54,28 @@ Condition crop_condition(const Condition& c, double fps, int64_t begin, int64_t 
 
 struct Sample {
   std::string name;
-  std::string split;      // train, val, test
-  MotionClip clip;        // rotations + root translation (empty for HumanML3D's vector route)
+  std::string split;  // train, val, test
+  MotionClip clip;    // rotations + root translation (empty for HumanML3D's vector route)
   Condition condition;
-  torch::Tensor features; // the source's own feature vectors when it has them (HumanML3D 263-D) [T, D]
-  torch::Tensor joints;   // joint positions [T, J, 3] when the source gives them (HumanML3D)
+  torch::Tensor features;  // the source's own feature vectors when it has them (HumanML3D 263-D) [T, D]
+  torch::Tensor joints;    // joint positions [T, J, 3] when the source gives them (HumanML3D)
 };
 
 struct SampleRef {
-  std::string name;             // unique within the dataset (mirrored copies get an "M" prefix)
-  std::string split;            // train, val, test
+  std::string name;   // unique within the dataset (mirrored copies get an "M" prefix)
+  std::string split;  // train, val, test
   Domain domain = Domain::text;
-  std::string motion_path;      // motion file
-  std::string audio_path;       // audio file ("" for text)
-  std::string text_path;        // captions file
-  std::string align_path;       // word alignment (TextGrid)
-  std::string label_path;       // label file (Bandai-Namco json)
-  int64_t begin = 0;            // crop of the source motion, in target-fps frames
-  int64_t end = -1;             // -1: to the end
-  bool mirror = false;          // load mirrored (left <-> right)
+  std::string motion_path;  // motion file
+  std::string audio_path;   // audio file ("" for text)
+  std::string text_path;    // captions file
+  std::string align_path;   // word alignment (TextGrid)
+  std::string label_path;   // label file (Bandai-Namco json)
+  int64_t begin = 0;        // crop of the source motion, in target-fps frames
+  int64_t end = -1;         // -1: to the end
+  bool mirror = false;      // load mirrored (left <-> right)
   int64_t speaker = -1;
   std::string genre, content, style;
-  int64_t source = 0;           // which of the query's datasets it comes from (data/split.h)
+  int64_t source = 0;  // which of the query's datasets it comes from (data/split.h)
 };
 
 struct SplitOptions {
@@ -94,20 +94,20 @@ struct WorldSize {
 };
 
 struct DatasetOptions {
-  std::string kind;                   // humanml3d, amass, aistpp, beat, bandai, synth (generated when missing)
-  std::string root;                   // dataset folder
-  std::vector<std::string> domains;   // synth: which domains to read (text, music, speech)
-  double fps = 0.0;                   // target frame rate (0: the kind's default)
-  int64_t max_clips = 0;              // read at most this many clips per split (0: all)
-  bool load_audio = true;             // decode audio into Condition::waveform
-  bool mirror = true;                 // humanml3d/amass: include the mirrored "M" copies listed in index.csv
-  std::string skeleton;               // amass/aistpp/beat npz: skeleton preset (default per kind)
-  std::string index;                  // amass: HumanML3D's index.csv (crops and names; "" = every npz whole)
-  std::string texts;                  // amass: HumanML3D's texts/ folder of captions
-  std::string splits;                 // amass: folder with HumanML3D's train/val/test.txt
-  std::vector<int64_t> speakers;      // beat: keep only these speaker ids (the first field of the file name;
-                                      // empty: all; the paper trains on 2, 4, 6, 8)
-  WorldSize world;                    // synth: the world's size (all zero: the default world, whatever is there)
+  std::string kind;                  // humanml3d, amass, aistpp, beat, bandai, synth (generated when missing)
+  std::string root;                  // dataset folder
+  std::vector<std::string> domains;  // synth: which domains to read (text, music, speech)
+  double fps = 0.0;                  // target frame rate (0: the kind's default)
+  int64_t max_clips = 0;             // read at most this many clips per split (0: all)
+  bool load_audio = true;            // decode audio into Condition::waveform
+  bool mirror = true;                // humanml3d/amass: include the mirrored "M" copies listed in index.csv
+  std::string skeleton;              // amass/aistpp/beat npz: skeleton preset (default per kind)
+  std::string index;                 // amass: HumanML3D's index.csv (crops and names; "" = every npz whole)
+  std::string texts;                 // amass: HumanML3D's texts/ folder of captions
+  std::string splits;                // amass: folder with HumanML3D's train/val/test.txt
+  std::vector<int64_t> speakers;     // beat: keep only these speaker ids (the first field of the file name;
+                                     // empty: all; the paper trains on 2, 4, 6, 8)
+  WorldSize world;                   // synth: the world's size (all zero: the default world, whatever is there)
   SplitOptions split;
 };
 

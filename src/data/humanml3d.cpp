@@ -17,8 +17,8 @@ torch::Tensor quaternion_rotate(const torch::Tensor& q, const torch::Tensor& v) 
 torch::Tensor humanml3d_recover_joints(const torch::Tensor& vectors, int64_t joints) {
   const int64_t needed = 4 + (joints - 1) * 3;
   if (vectors.dim() != 2 || vectors.size(1) < needed)
-    throw UserError("HumanML3D vectors of shape " + c10::str(vectors.sizes()) + ": expected [T, >= " +
-                    std::to_string(needed) + "] for " + std::to_string(joints) + " joints");
+    throw UserError("HumanML3D vectors of shape " + c10::str(vectors.sizes()) +
+                    ": expected [T, >= " + std::to_string(needed) + "] for " + std::to_string(joints) + " joints");
   const auto data = vectors.to(torch::kFloat);
   const int64_t t = data.size(0);
   // Root heading: the angle before frame i is the sum of the velocities of frames < i.

@@ -11,8 +11,8 @@
 #include "core/fs.h"
 #include "data/dataset.h"
 #include "io/audio.h"
-#include "io/motion_file.h"
 #include "io/bvh.h"
+#include "io/motion_file.h"
 #include "io/npy.h"
 #include "io/pickle.h"
 #include "io/textgrid.h"
@@ -22,13 +22,16 @@ namespace ude2 {
 
 namespace {
 
-std::string shape_of(const torch::Tensor& t) { return c10::str(t.sizes()) + " " + std::string(c10::toString(t.scalar_type())); }
+std::string shape_of(const torch::Tensor& t) {
+  return c10::str(t.sizes()) + " " + std::string(c10::toString(t.scalar_type()));
+}
 
 std::string describe_clip(const MotionClip& c) {
   const auto pos = joint_positions(c);
   const auto height = (pos.select(2, 1).max() - pos.select(2, 1).min()).item<double>();
-  return fmt::format("{} joints, {} frames at {:g} fps ({:.2f} s), {:g} m per unit, body extent {:.3f} m", c.skeleton.num_joints(),
-                     c.num_frames(), c.fps, c.duration(), c.skeleton.metres_per_unit, height * c.skeleton.metres_per_unit);
+  return fmt::format("{} joints, {} frames at {:g} fps ({:.2f} s), {:g} m per unit, body extent {:.3f} m",
+                     c.skeleton.num_joints(), c.num_frames(), c.fps, c.duration(), c.skeleton.metres_per_unit,
+                     height * c.skeleton.metres_per_unit);
 }
 
 }  // namespace
@@ -72,7 +75,8 @@ std::string describe_file(const std::string& path) {
         for (const auto& key : v.keys()) {
           const auto* item = v.find(key);
           out += "\n  " + key + ": " +
-                 (item->kind() == io::PickleValue::Kind::ndarray ? shape_of(item->as_tensor()) : std::string(item->kind_name()));
+                 (item->kind() == io::PickleValue::Kind::ndarray ? shape_of(item->as_tensor())
+                                                                 : std::string(item->kind_name()));
         }
       }
       return out;
@@ -115,8 +119,9 @@ std::string dataset_stats(const config::Document& doc) {
     auto& o = sets[i];
     o.load_audio = false;  // durations come from the motion; audio decode is not needed for counts
     auto ds = open_dataset(o, where);
-    out += fmt::format("## {} ({}, {})\n\n| split | clips | frames | hours | mean s | labels |\n|---|---|---|---|---|---|\n",
-                       where, o.kind, o.root);
+    out += fmt::format(
+        "## {} ({}, {})\n\n| split | clips | frames | hours | mean s | labels |\n|---|---|---|---|---|---|\n", where,
+        o.kind, o.root);
     for (const std::string split : {"train", "val", "test"}) {
       const auto refs = ds->split(split);
       int64_t frames = 0;

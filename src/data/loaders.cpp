@@ -12,9 +12,9 @@
 #include "core/log.h"
 #include "data/dataset.h"
 #include "data/humanml3d.h"
-#include "io/motion_file.h"
 #include "io/audio.h"
 #include "io/bvh.h"
+#include "io/motion_file.h"
 #include "io/npy.h"
 #include "io/pickle.h"
 #include "io/textgrid.h"
@@ -120,7 +120,8 @@ class HumanML3DDataset : public Dataset {
       throw UserError(o.root + ": no new_joint_vecs/ (or motions/) folder (is this HumanML3D?)");
     fps_ = o.fps > 0 ? o.fps : npz_ ? 30.0 : 20.0;
     if (!npz_ && o.fps > 0 && o.fps != 20.0)
-      throw UserError(where + ".fps = " + std::to_string(o.fps) + ": HumanML3D vectors are 20 fps and cannot be resampled");
+      throw UserError(where + ".fps = " + std::to_string(o.fps) +
+                      ": HumanML3D vectors are 20 fps and cannot be resampled");
     int64_t missing = 0;
     for (const std::string split : {"train", "val", "test"}) {
       const std::string list = fs::join(o.root, split + ".txt");
@@ -219,8 +220,7 @@ class AmassDataset : public Dataset {
         trim = static_cast<int64_t>(3 * fps_);
       else if (p.find("TotalCapture") != std::string::npos || p.find("MPI_Limits") != std::string::npos)
         trim = static_cast<int64_t>(1 * fps_);
-      else if (p.find("Transitions_mocap") != std::string::npos)
-        trim = static_cast<int64_t>(0.5 * fps_);
+      else if (p.find("Transitions_mocap") != std::string::npos) trim = static_cast<int64_t>(0.5 * fps_);
       clip = slice(clip, std::min(trim, clip.num_frames()), clip.num_frames());
     }
     const int64_t end = r.end < 0 ? clip.num_frames() : std::min(r.end, clip.num_frames());
@@ -252,7 +252,9 @@ class AmassDataset : public Dataset {
       std::vector<std::string> cols;
       std::stringstream ss(lines[i]);
       for (std::string c; std::getline(ss, c, ',');) cols.push_back(c);
-      if (cols.size() != 4) throw UserError(o_.index + ":" + std::to_string(i + 1) + ": expected 4 columns, got " + std::to_string(cols.size()));
+      if (cols.size() != 4)
+        throw UserError(o_.index + ":" + std::to_string(i + 1) + ": expected 4 columns, got " +
+                        std::to_string(cols.size()));
       std::string src = cols[0];
       if (src.rfind("./", 0) == 0) src = src.substr(2);
       if (src.rfind("pose_data/", 0) == 0) src = src.substr(10);
@@ -286,8 +288,10 @@ class AmassDataset : public Dataset {
         index_.push_back(r);
       }
     }
-    if (absent > 0) log::info("data", "amass: {} index.csv rows point at npz files not under {} (skipped)", absent, o_.root);
-    if (index_.empty()) throw UserError(where + ".index = \"" + o_.index + "\": none of its clips exist under " + o_.root);
+    if (absent > 0)
+      log::info("data", "amass: {} index.csv rows point at npz files not under {} (skipped)", absent, o_.root);
+    if (index_.empty())
+      throw UserError(where + ".index = \"" + o_.index + "\": none of its clips exist under " + o_.root);
   }
 
   DatasetOptions o_;
@@ -299,11 +303,12 @@ class AmassDataset : public Dataset {
 // gBR -> break, ... (AIST++'s ten street-dance genres).
 std::string aist_genre(const std::string& name) {
   static const std::map<std::string, std::string> kGenres = {
-      {"gBR", "break"}, {"gPO", "pop"},    {"gLO", "lock"},  {"gMH", "middle_hiphop"}, {"gLH", "la_hiphop"},
-      {"gHO", "house"}, {"gWA", "waack"},  {"gKR", "krump"}, {"gJS", "street_jazz"},   {"gJB", "ballet_jazz"}};
+      {"gBR", "break"}, {"gPO", "pop"},   {"gLO", "lock"},  {"gMH", "middle_hiphop"}, {"gLH", "la_hiphop"},
+      {"gHO", "house"}, {"gWA", "waack"}, {"gKR", "krump"}, {"gJS", "street_jazz"},   {"gJB", "ballet_jazz"}};
   const std::string code = name.substr(0, 3);
   auto it = kGenres.find(code);
-  return it != kGenres.end() ? it->second : (name.size() > 1 && name[0] == 'g' ? name.substr(1, name.find('_') - 1) : "");
+  return it != kGenres.end() ? it->second
+                             : (name.size() > 1 && name[0] == 'g' ? name.substr(1, name.find('_') - 1) : "");
 }
 
 class AistDataset : public Dataset {
@@ -374,9 +379,10 @@ class AistDataset : public Dataset {
         scaling = t.numel() > 0 ? t.reshape({-1})[0].item<double>() : 1.0;
       }
     }
-    if (poses.dim() != 2 || poses.size(1) != 72 || trans.dim() != 2 || trans.size(1) != 3 || trans.size(0) != poses.size(0))
-      throw UserError(r.motion_path + ": smpl_poses " + c10::str(poses.sizes()) + " / smpl_trans " + c10::str(trans.sizes()) +
-                      ": expected [T, 72] and [T, 3]");
+    if (poses.dim() != 2 || poses.size(1) != 72 || trans.dim() != 2 || trans.size(1) != 3 ||
+        trans.size(0) != poses.size(0))
+      throw UserError(r.motion_path + ": smpl_poses " + c10::str(poses.sizes()) + " / smpl_trans " +
+                      c10::str(trans.sizes()) + ": expected [T, 72] and [T, 3]");
     if (!(scaling > 0)) throw UserError(r.motion_path + ": smpl_scaling must be > 0");
     // AIST++ stores the translation of a body scaled by smpl_scaling: divide it out to get metres.
     MotionClip clip = smpl_clip(poses, trans.to(torch::kFloat) / scaling, src_fps, skeleton_preset("smpl24"), -1);
@@ -422,18 +428,16 @@ class BeatDataset : public Dataset {
       r.speaker = std::stoll(m[1].str());
       if (!o.speakers.empty() && std::find(o.speakers.begin(), o.speakers.end(), r.speaker) == o.speakers.end())
         continue;
-      if (fs::exists(base + ".bvh"))
-        r.motion_path = base + ".bvh";
-      else if (fs::exists(base + ".npz"))
-        r.motion_path = base + ".npz";
-      else
-        continue;  // speech without motion (BEAT ships some): not a training pair
+      if (fs::exists(base + ".bvh")) r.motion_path = base + ".bvh";
+      else if (fs::exists(base + ".npz")) r.motion_path = base + ".npz";
+      else continue;  // speech without motion (BEAT ships some): not a training pair
       if (fs::exists(base + ".TextGrid")) r.align_path = base + ".TextGrid";
       r.split = assign_split(r.name, o.split);
       index_.push_back(r);
     }
     if (index_.empty())
-      throw UserError(where + ".root = \"" + o.root + "\": no BEAT pairs (SPEAKER_NAME_*.wav with a .bvh or .npz beside it)" +
+      throw UserError(where + ".root = \"" + o.root +
+                      "\": no BEAT pairs (SPEAKER_NAME_*.wav with a .bvh or .npz beside it)" +
                       (o.speakers.empty() ? std::string() : " of the speakers in " + where + ".speakers"));
     cap_splits(index_, o.max_clips);
   }
@@ -466,7 +470,8 @@ class BeatDataset : public Dataset {
     s.condition.audio_path = r.audio_path;
     if (o_.load_audio) s.condition.waveform = load_waveform(r.audio_path);
     if (!r.align_path.empty()) {
-      for (const auto& w : io::words(io::read_textgrid(r.align_path))) s.condition.words.push_back({w.text, w.xmin, w.xmax});
+      for (const auto& w : io::words(io::read_textgrid(r.align_path)))
+        s.condition.words.push_back({w.text, w.xmin, w.xmax});
     }
     return s;
   }
@@ -559,8 +564,10 @@ class SynthDataset : public Dataset {
         so.out = o.root;
         so.domains = domains;
         set_world_size(so, o.world);
-        log::info("data", "synth: {} is missing; generating the synthetic world there ({} text clips, {} music pieces, "
-                  "{} speech clips, seed 1)", o.root, so.text_clips, so.music_pieces, so.speech_clips);
+        log::info("data",
+                  "synth: {} is missing; generating the synthetic world there ({} text clips, {} music pieces, "
+                  "{} speech clips, seed 1)",
+                  o.root, so.text_clips, so.music_pieces, so.speech_clips);
         synth::write_synth_world(so);
       }
     }
@@ -570,7 +577,8 @@ class SynthDataset : public Dataset {
       sub.root = fs::join(o.root, d);
       sub.kind = d == "text" ? "humanml3d" : d == "music" ? "aistpp" : "beat";
       if (!fs::is_directory(sub.root))
-        throw UserError(where + ".root = \"" + o.root + "\": has no " + d + "/ folder (regenerate it with ude2-data synth)");
+        throw UserError(where + ".root = \"" + o.root + "\": has no " + d +
+                        "/ folder (regenerate it with ude2-data synth)");
       parts_.push_back(open_dataset(sub, where));
       for (const auto& r : parts_.back()->index()) {
         index_.push_back(r);
@@ -583,7 +591,8 @@ class SynthDataset : public Dataset {
   Sample load(const SampleRef& r) const override {
     // Each domain has its own folder and loader.
     const auto it = owner_.find(r.domain);
-    if (it == owner_.end()) throw UserError("synth: no " + domain_name(r.domain) + " clips loaded (clip " + quote(r.name) + ")");
+    if (it == owner_.end())
+      throw UserError("synth: no " + domain_name(r.domain) + " clips loaded (clip " + quote(r.name) + ")");
     return parts_[it->second]->load(r);
   }
 

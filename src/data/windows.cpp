@@ -29,7 +29,8 @@ std::vector<std::vector<Window>> plan_epoch(const std::vector<int64_t>& clip_len
     std::vector<Window> all;
     for (const int64_t i : order) {
       const int64_t len = clip_lengths[static_cast<size_t>(i)];
-      for (int64_t b = 0; b <= std::max<int64_t>(0, len - o.length); ++b) all.push_back(Window{i, b, std::min(len, o.length)});
+      for (int64_t b = 0; b <= std::max<int64_t>(0, len - o.length); ++b)
+        all.push_back(Window{i, b, std::min(len, o.length)});
     }
     std::shuffle(all.begin(), all.end(), rng);
     for (const auto& w : all) add(w);
@@ -56,9 +57,10 @@ ClipBatch make_clip_batch(const std::vector<MotionClip>& clips, const std::vecto
     if (w.valid < length) {
       const auto last = torch::tensor({w.valid - 1}, torch::kLong);
       const int64_t pad = length - w.valid;
-      c.root_translation = torch::cat({c.root_translation, c.root_translation.index_select(0, last).expand({pad, 3})}, 0);
-      c.rotations = torch::cat(
-          {c.rotations, c.rotations.index_select(0, last).expand({pad, c.rotations.size(1), 3})}, 0);
+      c.root_translation =
+          torch::cat({c.root_translation, c.root_translation.index_select(0, last).expand({pad, 3})}, 0);
+      c.rotations =
+          torch::cat({c.rotations, c.rotations.index_select(0, last).expand({pad, c.rotations.size(1), 3})}, 0);
       if (c.joint_offsets.defined())
         c.joint_offsets = torch::cat(
             {c.joint_offsets, c.joint_offsets.index_select(0, last).expand({pad, c.joint_offsets.size(1), 3})}, 0);

@@ -9,8 +9,8 @@
 #include <map>
 #include <mutex>
 #include <optional>
-#include <thread>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <torch/types.h>
@@ -21,12 +21,12 @@
 namespace ude2 {
 
 struct WindowOptions {
-  int64_t length = 64;       // frames per window
-  int64_t batch_size = 32;   // windows per batch
-  bool random_crop = true;   // random start per epoch (false: start of the clip)
-  int64_t min_length = 1;    // clips shorter than this are skipped
-  int64_t prefetch = 4;      // batches prepared ahead
-  int64_t workers = 1;       // background threads preparing batches
+  int64_t length = 64;                 // frames per window
+  int64_t batch_size = 32;             // windows per batch
+  bool random_crop = true;             // random start per epoch (false: start of the clip)
+  int64_t min_length = 1;              // clips shorter than this are skipped
+  int64_t prefetch = 4;                // batches prepared ahead
+  int64_t workers = 1;                 // background threads preparing batches
   std::string epoch = "one_per_clip";  // what an epoch is: one_per_clip (one window of every clip, at a random
                                        // start; ours) | every_start (every window start of every clip, once:
                                        // the official dataloaders' epoch, len - length + 1 windows a clip)
@@ -120,10 +120,8 @@ class Prefetcher {
       }
       {
         std::lock_guard<std::mutex> lock(mu_);
-        if (error)
-          errors_[job] = error;
-        else
-          ready_.emplace(job, std::move(*result));
+        if (error) errors_[job] = error;
+        else ready_.emplace(job, std::move(*result));
       }
       cv_.notify_all();
     }

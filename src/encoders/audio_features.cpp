@@ -11,10 +11,10 @@ namespace ude2::encoders {
 namespace {
 
 constexpr double kSlaneyHzPerMel = 200.0 / 3.0;
-constexpr double kSlaneyLogHz = 1000.0;  // where the scale turns logarithmic
+constexpr double kSlaneyLogHz = 1000.0;                           // where the scale turns logarithmic
 constexpr double kSlaneyLogMel = kSlaneyLogHz / kSlaneyHzPerMel;  // 15
 const double kSlaneyLogStep = std::log(6.4) / 27.0;
-constexpr double kAmin = 1e-10;        // power floor of the dB conversion
+constexpr double kAmin = 1e-10;  // power floor of the dB conversion
 
 double f_max_of(const AudioFrontEndOptions& o) { return o.f_max > 0 ? o.f_max : o.sample_rate / 2.0; }
 int64_t win_of(const AudioFrontEndOptions& o) { return o.win_length > 0 ? o.win_length : o.n_fft; }
@@ -36,14 +36,18 @@ void require_mono(const torch::Tensor& wave, const char* what) {
 
 void check(const AudioFrontEndOptions& o, const std::string& where) {
   auto fail = [&](const std::string& what) { throw UserError(where + ": " + what); };
-  if (win_of(o) > o.n_fft) fail("win_length " + std::to_string(o.win_length) + " must be <= n_fft " + std::to_string(o.n_fft));
+  if (win_of(o) > o.n_fft)
+    fail("win_length " + std::to_string(o.win_length) + " must be <= n_fft " + std::to_string(o.n_fft));
   if (f_max_of(o) > o.sample_rate / 2.0)
-    fail("f_max " + std::to_string(o.f_max) + " Hz is above the Nyquist frequency " + std::to_string(o.sample_rate / 2) + " Hz");
-  if (o.f_min >= f_max_of(o)) fail("f_min " + std::to_string(o.f_min) + " Hz must be below f_max " + std::to_string(f_max_of(o)) + " Hz");
+    fail("f_max " + std::to_string(o.f_max) + " Hz is above the Nyquist frequency " +
+         std::to_string(o.sample_rate / 2) + " Hz");
+  if (o.f_min >= f_max_of(o))
+    fail("f_min " + std::to_string(o.f_min) + " Hz must be below f_max " + std::to_string(f_max_of(o)) + " Hz");
   if (has(o, "mfcc") && o.n_mfcc > o.n_mels)
     fail("n_mfcc " + std::to_string(o.n_mfcc) + " must be <= n_mels " + std::to_string(o.n_mels));
   if (o.features.empty()) fail("features is empty; choose from log_mel, mfcc, chroma, onset, beat");
-  if (o.mel_scale != "slaney" && o.mel_scale != "htk") fail("mel_scale " + quote(o.mel_scale) + ": expected slaney or htk");
+  if (o.mel_scale != "slaney" && o.mel_scale != "htk")
+    fail("mel_scale " + quote(o.mel_scale) + ": expected slaney or htk");
 }
 
 double stft_fps(const AudioFrontEndOptions& o) { return static_cast<double>(o.sample_rate) / o.hop_length; }
@@ -164,7 +168,8 @@ torch::Tensor onset_strength(const torch::Tensor& log_mel_db, const AudioFrontEn
 }
 
 torch::Tensor resample_frames(const torch::Tensor& frames, double from_fps, double to_fps) {
-  if (frames.dim() != 2) throw UserError("resample_frames: expected frames [T, C], got " + std::to_string(frames.dim()) + " dimensions");
+  if (frames.dim() != 2)
+    throw UserError("resample_frames: expected frames [T, C], got " + std::to_string(frames.dim()) + " dimensions");
   if (!(from_fps > 0) || !(to_fps > 0)) throw UserError("resample_frames: frame rates must be > 0");
   const int64_t t = frames.size(0);
   const auto out_t = static_cast<int64_t>(std::llround(static_cast<double>(t) * to_fps / from_fps));
@@ -187,8 +192,8 @@ AudioFeatures compute_features(const torch::Tensor& wave, const AudioFrontEndOpt
   AudioFeatures out;
   out.fps = o.fps > 0 ? o.fps : in_fps;
   const int64_t frames = power.size(1);
-  const auto out_frames =
-      o.fps > 0 ? static_cast<int64_t>(std::llround(static_cast<double>(frames) * o.fps / in_fps)) : frames;
+  const auto out_frames = o.fps > 0 ? static_cast<int64_t>(std::llround(static_cast<double>(frames) * o.fps / in_fps))
+                                    : frames;
   io::BeatTrack beats;
   if (has(o, "beat")) {
     beats = io::track_beats(wave, o.sample_rate);

@@ -33,15 +33,15 @@ namespace ude2::encoders {
 
 struct AudioFrontEndOptions {
   int64_t sample_rate = io::kAudioRate;  // rate of the input waveform (Condition::waveform)
-  int64_t n_fft = 1024;          // FFT size
-  int64_t win_length = 0;        // Hann window length (0: n_fft)
-  int64_t hop_length = 160;      // samples between STFT frames (160 at 16 kHz: 100 frames/s)
-  int64_t n_mels = 80;           // mel bands
-  double f_min = 0.0;            // lowest mel frequency (Hz)
-  double f_max = 0.0;            // highest mel frequency (Hz; 0: sample_rate / 2)
-  std::string mel_scale = "slaney";  // slaney (area-normalised, librosa) or htk (peak 1, torchaudio)
-  int64_t n_mfcc = 20;           // MFCC coefficients kept
-  double fps = 30.0;             // output frame rate: features are resampled to it (0: keep sample_rate / hop_length)
+  int64_t n_fft = 1024;                  // FFT size
+  int64_t win_length = 0;                // Hann window length (0: n_fft)
+  int64_t hop_length = 160;              // samples between STFT frames (160 at 16 kHz: 100 frames/s)
+  int64_t n_mels = 80;                   // mel bands
+  double f_min = 0.0;                    // lowest mel frequency (Hz)
+  double f_max = 0.0;                    // highest mel frequency (Hz; 0: sample_rate / 2)
+  std::string mel_scale = "slaney";      // slaney (area-normalised, librosa) or htk (peak 1, torchaudio)
+  int64_t n_mfcc = 20;                   // MFCC coefficients kept
+  double fps = 30.0;  // output frame rate: features are resampled to it (0: keep sample_rate / hop_length)
   std::vector<std::string> features = {"log_mel", "mfcc", "chroma", "onset", "beat"};  // channels, in this order
 };
 
@@ -93,10 +93,10 @@ torch::Tensor onset_strength(const torch::Tensor& log_mel_db, const AudioFrontEn
 torch::Tensor resample_frames(const torch::Tensor& frames, double from_fps, double to_fps);
 
 struct AudioFeatures {
-  torch::Tensor frames;             // [T, C] float32 at `fps`, channels as options.features lists them
-  double fps = 0;                   // frame rate of `frames`
-  double bpm = 0;                   // tempo (when "beat" is among the features, else 0)
-  std::vector<double> beat_times;   // seconds (idem)
+  torch::Tensor frames;            // [T, C] float32 at `fps`, channels as options.features lists them
+  double fps = 0;                  // frame rate of `frames`
+  double bpm = 0;                  // tempo (when "beat" is among the features, else 0)
+  std::vector<double> beat_times;  // seconds (idem)
 };
 // All listed features of a mono waveform [N] at options.sample_rate.
 AudioFeatures compute_features(const torch::Tensor& wave, const AudioFrontEndOptions& o);

@@ -149,14 +149,14 @@ struct Entity {
   bool legacy;  // also recognised without the ';' (HTML5's legacy entities)
 };
 const Entity kEntities[] = {
-    {"amp", '&', true},      {"lt", '<', true},       {"gt", '>', true},        {"quot", '"', true},
-    {"apos", '\'', false},   {"nbsp", 0xA0, true},    {"copy", 0xA9, true},     {"reg", 0xAE, true},
-    {"deg", 0xB0, true},     {"times", 0xD7, true},   {"divide", 0xF7, true},   {"eacute", 0xE9, true},
-    {"egrave", 0xE8, true},  {"aacute", 0xE1, true},  {"agrave", 0xE0, true},   {"ouml", 0xF6, true},
-    {"uuml", 0xFC, true},    {"auml", 0xE4, true},    {"szlig", 0xDF, true},    {"ccedil", 0xE7, true},
+    {"amp", '&', true},        {"lt", '<', true},        {"gt", '>', true},        {"quot", '"', true},
+    {"apos", '\'', false},     {"nbsp", 0xA0, true},     {"copy", 0xA9, true},     {"reg", 0xAE, true},
+    {"deg", 0xB0, true},       {"times", 0xD7, true},    {"divide", 0xF7, true},   {"eacute", 0xE9, true},
+    {"egrave", 0xE8, true},    {"aacute", 0xE1, true},   {"agrave", 0xE0, true},   {"ouml", 0xF6, true},
+    {"uuml", 0xFC, true},      {"auml", 0xE4, true},     {"szlig", 0xDF, true},    {"ccedil", 0xE7, true},
     {"hellip", 0x2026, false}, {"mdash", 0x2014, false}, {"ndash", 0x2013, false}, {"lsquo", 0x2018, false},
-    {"rsquo", 0x2019, false}, {"ldquo", 0x201C, false}, {"rdquo", 0x201D, false}, {"euro", 0x20AC, false},
-    {"trade", 0x2122, false}, {"bull", 0x2022, false},
+    {"rsquo", 0x2019, false},  {"ldquo", 0x201C, false}, {"rdquo", 0x201D, false}, {"euro", 0x20AC, false},
+    {"trade", 0x2122, false},  {"bull", 0x2022, false},
 };
 
 bool is_ascii_alnum(uint32_t c) { return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z'); }
@@ -179,7 +179,8 @@ std::vector<uint32_t> html_unescape(const std::vector<uint32_t>& in) {
       if (hex) ++j;
       const size_t digits_start = j;
       uint64_t num = 0;
-      while (j < n && (hex ? std::isxdigit(static_cast<int>(in[j] < 128 ? in[j] : 0)) != 0 : (in[j] >= '0' && in[j] <= '9'))) {
+      while (j < n &&
+             (hex ? std::isxdigit(static_cast<int>(in[j] < 128 ? in[j] : 0)) != 0 : (in[j] >= '0' && in[j] <= '9'))) {
         const uint32_t c = in[j];
         const uint64_t d = c <= '9' ? c - '0' : (c | 0x20) - 'a' + 10;
         num = std::min<uint64_t>(num * (hex ? 16 : 10) + d, 0x7FFFFFFF);
@@ -254,10 +255,10 @@ std::string read_gzip(const std::string& path) {
   if (gz[2] != 8) fail("gzip compression method " + std::to_string(static_cast<int>(gz[2])) + " is not deflate");
   const auto flags = static_cast<unsigned char>(gz[3]);
   size_t pos = 10;
-  if (flags & 0x04) pos += 2 + read_le(gz, pos, 2);                          // FEXTRA
-  if (flags & 0x08) pos = gz.find('\0', pos) + 1;                            // FNAME
-  if (flags & 0x10 && pos != 0) pos = gz.find('\0', pos) + 1;                // FCOMMENT
-  if (flags & 0x02 && pos != 0) pos += 2;                                    // FHCRC
+  if (flags & 0x04) pos += 2 + read_le(gz, pos, 2);            // FEXTRA
+  if (flags & 0x08) pos = gz.find('\0', pos) + 1;              // FNAME
+  if (flags & 0x10 && pos != 0) pos = gz.find('\0', pos) + 1;  // FCOMMENT
+  if (flags & 0x02 && pos != 0) pos += 2;                      // FHCRC
   if (pos == 0 || pos + 8 > gz.size()) fail("truncated gzip header");
   const uint32_t crc = read_le(gz, gz.size() - 8, 4);
   const uint32_t size = read_le(gz, gz.size() - 4, 4);
@@ -271,16 +272,16 @@ std::string read_gzip(const std::string& path) {
   const std::string name = "x";
   std::string zip;
   auto entry_fields = [&] {
-    put_le(zip, 20, 2);  // version needed: 2.0 (deflate)
-    put_le(zip, 0, 2);   // flags
-    put_le(zip, 8, 2);   // method: deflate
-    put_le(zip, 0, 2);   // time
+    put_le(zip, 20, 2);    // version needed: 2.0 (deflate)
+    put_le(zip, 0, 2);     // flags
+    put_le(zip, 8, 2);     // method: deflate
+    put_le(zip, 0, 2);     // time
     put_le(zip, 0x21, 2);  // date: 1980-01-01
     put_le(zip, crc, 4);
     put_le(zip, compressed, 4);
     put_le(zip, size, 4);
     put_le(zip, static_cast<uint32_t>(name.size()), 2);
-    put_le(zip, 0, 2);   // extra length
+    put_le(zip, 0, 2);  // extra length
   };
   put_le(zip, 0x04034B50, 4);
   entry_fields();

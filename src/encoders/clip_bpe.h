@@ -62,11 +62,11 @@ class ClipTokenizer {
   std::vector<int64_t> bpe(const std::string& piece) const;
 
   std::string path_;
-  std::string byte_to_unicode_[256];                 // byte -> its printable stand-in (UTF-8)
+  std::string byte_to_unicode_[256];                       // byte -> its printable stand-in (UTF-8)
   std::unordered_map<uint32_t, uint8_t> unicode_to_byte_;  // and back (code point -> byte)
-  std::vector<std::string> vocab_;                  // id -> token
-  std::unordered_map<std::string, int64_t> ids_;    // token -> id
-  std::unordered_map<std::string, int32_t> ranks_;  // "left right" -> merge rank
+  std::vector<std::string> vocab_;                         // id -> token
+  std::unordered_map<std::string, int64_t> ids_;           // token -> id
+  std::unordered_map<std::string, int32_t> ranks_;         // "left right" -> merge rank
   mutable std::mutex cache_mutex_;
   mutable std::unordered_map<std::string, std::vector<int64_t>> cache_;  // piece -> ids
 };

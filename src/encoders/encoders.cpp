@@ -68,7 +68,8 @@ void check(const EncodersOptions& o, const std::string& where) {
     throw UserError(where + ".text.max_words " + std::to_string(o.text.max_words) + " exceeds transformer.max_length " +
                     std::to_string(o.text.transformer.max_length));
   }
-  for (const auto& [name, a] : {std::pair<std::string, const AudioEncoderOptions*>{"music", &o.music}, {"speech", &o.speech}}) {
+  for (const auto& [name, a] :
+       {std::pair<std::string, const AudioEncoderOptions*>{"music", &o.music}, {"speech", &o.speech}}) {
     const std::string at = where + "." + name;
     if (a->kind == "torchscript" && a->path.empty())
       throw UserError(at + ".path: required when kind is torchscript (the exported encoder)");
@@ -148,7 +149,8 @@ WaveBatch batch_waveforms(const std::vector<const Condition*>& batch) {
     waves.push_back(w.to(torch::kFloat32));
     longest = std::max(longest, w.size(0));
   }
-  WaveBatch out{torch::zeros({static_cast<int64_t>(batch.size()), longest}), torch::zeros({static_cast<int64_t>(batch.size())}, torch::kInt64)};
+  WaveBatch out{torch::zeros({static_cast<int64_t>(batch.size()), longest}),
+                torch::zeros({static_cast<int64_t>(batch.size())}, torch::kInt64)};
   for (size_t b = 0; b < waves.size(); ++b) {
     out.waveform[static_cast<int64_t>(b)].narrow(0, 0, waves[b].size(0)).copy_(waves[b]);
     out.lengths[static_cast<int64_t>(b)] = waves[b].size(0);
@@ -158,15 +160,16 @@ WaveBatch batch_waveforms(const std::vector<const Condition*>& batch) {
 
 namespace {
 // Append a speaker token (embedding of the condition's speaker; masked when unknown) to encoded states.
-EncodedCondition append_speaker(EncodedCondition e, torch::nn::Embedding& table, const std::vector<const Condition*>& batch,
-                                int64_t num_speakers) {
+EncodedCondition append_speaker(EncodedCondition e, torch::nn::Embedding& table,
+                                const std::vector<const Condition*>& batch, int64_t num_speakers) {
   const auto b = static_cast<int64_t>(batch.size());
   auto ids = torch::zeros({b}, torch::kInt64);
   auto known = torch::zeros({b, 1}, torch::kBool);
   for (int64_t i = 0; i < b; ++i) {
     const int64_t s = batch[static_cast<size_t>(i)]->speaker;
     if (s >= num_speakers) {
-      throw UserError("speaker id " + std::to_string(s) + " is out of range: num_speakers is " + std::to_string(num_speakers));
+      throw UserError("speaker id " + std::to_string(s) + " is out of range: num_speakers is " +
+                      std::to_string(num_speakers));
     }
     ids[i] = std::max<int64_t>(s, 0);
     known[i][0] = s >= 0;
@@ -210,14 +213,16 @@ void BuiltinTextEncoderImpl::save_assets(const std::string& dir) const { tokeniz
 
 // ----- built-in audio
 
-BuiltinAudioEncoderImpl::BuiltinAudioEncoderImpl(Domain domain, const AudioEncoderOptions& o) : domain_(domain), options_(o) {
+BuiltinAudioEncoderImpl::BuiltinAudioEncoderImpl(Domain domain, const AudioEncoderOptions& o)
+    : domain_(domain), options_(o) {
   const std::string where = domain_name(domain);
   check(o.front_end, where + ".front_end");
   validate_transformer(o.transformer, where);
   if (!o.cache.empty()) cache_ = std::make_unique<FeatureCache>(o.cache);
   const int64_t c = feature_channels(o.front_end), d = o.transformer.d_model, k = o.conv_kernel;
   if (k % 2 == 0) {
-    throw UserError(where + ".conv_kernel: " + std::to_string(k) + " is even; an odd kernel keeps the states aligned "
+    throw UserError(where + ".conv_kernel: " + std::to_string(k) +
+                    " is even; an odd kernel keeps the states aligned "
                     "with the frames");
   }
   if (o.normalize_input) {
@@ -240,15 +245,16 @@ torch::Tensor BuiltinAudioEncoderImpl::features(const Condition& c) {
   auto compute = [&] {
     torch::Tensor wave = c.waveform;
     if (!wave.defined() || wave.numel() == 0) {
-      if (c.audio_path.empty()) throw UserError(domain_name(domain_) + " condition has neither a waveform nor an audio file");
+      if (c.audio_path.empty())
+        throw UserError(domain_name(domain_) + " condition has neither a waveform nor an audio file");
       wave = io::decode_audio(c.audio_path, static_cast<int>(options_.front_end.sample_rate)).samples;
     }
     return compute_features(wave, options_.front_end);
   };
   if (cache_ && !c.audio_path.empty() && fs::exists(c.audio_path))
     return cache_->get(c.audio_path, options_.front_end, compute).frames;
-  const bool memo =
-      options_.memory_cache_mb > 0 && c.audio_path.empty() && c.waveform.defined() && c.waveform.numel() > 0;
+  const bool memo = options_.memory_cache_mb > 0 && c.audio_path.empty() && c.waveform.defined() &&
+                    c.waveform.numel() > 0;
   if (!memo) return compute().frames;
   const auto wave = c.waveform.to(torch::kCPU, torch::kFloat32).contiguous();
   const std::string key = content_hash(std::string(static_cast<const char*>(wave.data_ptr()),
@@ -346,7 +352,8 @@ TorchScriptEncoderImpl::TorchScriptEncoderImpl(Domain domain, const std::string&
     : domain_(domain), path_(path), where_(where), output_dim_(output_dim), frame_rate_(frame_rate), frozen_(frozen),
       clip_(std::move(clip)) {
   const std::string at = where_ + ".path: " + path_;
-  if (!fs::exists(path_)) throw UserError(at + ": no such file (a TorchScript encoder, see scripts/export_encoders.py)");
+  if (!fs::exists(path_))
+    throw UserError(at + ": no such file (a TorchScript encoder, see scripts/export_encoders.py)");
   try {
     module_ = torch::jit::load(path_);
   } catch (const c10::Error& e) {
@@ -355,11 +362,13 @@ TorchScriptEncoderImpl::TorchScriptEncoderImpl(Domain domain, const std::string&
     throw UserError(at + ": not a TorchScript file torch::jit::load can read (" + msg + ")");
   }
   const bool text = domain_ == Domain::text;
-  const std::string contract = text ? "forward(ids: Tensor[B, 77] int64) -> Tensor[B, 77, " + std::to_string(output_dim_) + "]"
-                                    : "forward(waveform: Tensor[B, N] float32, lengths: Tensor[B] int64) -> Tensor[B, T', " +
-                                          std::to_string(output_dim_) + "]";
+  const std::string contract =
+      text ? "forward(ids: Tensor[B, 77] int64) -> Tensor[B, 77, " + std::to_string(output_dim_) + "]"
+           : "forward(waveform: Tensor[B, N] float32, lengths: Tensor[B] int64) -> Tensor[B, T', " +
+                 std::to_string(output_dim_) + "]";
   auto method = module_.find_method("forward");
-  if (!method) throw UserError(at + ": has no forward method; a " + domain_name(domain_) + " encoder needs " + contract);
+  if (!method)
+    throw UserError(at + ": has no forward method; a " + domain_name(domain_) + " encoder needs " + contract);
   const auto& schema = method->function().getSchema();
   const auto& args = schema.arguments();
   const size_t want = text ? 1 : 2;
@@ -371,13 +380,13 @@ TorchScriptEncoderImpl::TorchScriptEncoderImpl(Domain domain, const std::string&
   }
   for (size_t i = 1; i < args.size(); ++i) {
     if (args[i].type()->kind() != c10::TypeKind::TensorType) {
-      throw UserError(at + ": forward input " + args[i].name() + " is " + args[i].type()->str() + ", expected Tensor; needs " +
-                      contract);
+      throw UserError(at + ": forward input " + args[i].name() + " is " + args[i].type()->str() +
+                      ", expected Tensor; needs " + contract);
     }
   }
   if (schema.returns().size() != 1 || schema.returns()[0].type()->kind() != c10::TypeKind::TensorType) {
-    throw UserError(at + ": forward must return one Tensor, it returns " + schema.returns()[0].type()->str() + "; needs " +
-                    contract);
+    throw UserError(at + ": forward must return one Tensor, it returns " + schema.returns()[0].type()->str() +
+                    "; needs " + contract);
   }
   if (frozen_) {
     module_.eval();
@@ -423,7 +432,8 @@ torch::Tensor TorchScriptEncoderImpl::run(const std::vector<torch::jit::IValue>&
     msg = msg.substr(0, msg.find('\n'));
     throw UserError(where_ + ".path: " + path_ + ": forward failed on the " + what + " batch (" + msg + ")");
   }
-  if (!out.isTensor()) throw UserError(where_ + ".path: " + path_ + ": forward returned " + out.tagKind() + ", expected a Tensor");
+  if (!out.isTensor())
+    throw UserError(where_ + ".path: " + path_ + ": forward returned " + out.tagKind() + ", expected a Tensor");
   return out.toTensor();
 }
 
@@ -432,7 +442,8 @@ EncodedCondition TorchScriptEncoderImpl::encode_ids(const torch::Tensor& ids) {
   if (frozen_) no_grad.emplace();
   auto states = run({ids}, "input");
   if (states.dim() != 3 || states.size(0) != ids.size(0) || states.size(2) != output_dim_)
-    throw UserError(where_ + ".path: " + path_ + ": forward returned " + shape_of(states) + " for ids " + shape_of(ids));
+    throw UserError(where_ + ".path: " + path_ + ": forward returned " + shape_of(states) + " for ids " +
+                    shape_of(ids));
   // Valid up to and including the end of text (CLIP's causal mask).
   const auto eot = (ids == ClipTokenizer::kEndOfText).to(torch::kInt64).argmax(1, /*keepdim=*/true);
   const auto t = torch::arange(states.size(1), ids.options()).unsqueeze(0);
@@ -444,9 +455,11 @@ EncodedCondition TorchScriptEncoderImpl::encode_waveforms(const torch::Tensor& w
   if (frozen_) no_grad.emplace();
   auto states = run({waveform, lengths}, "input");
   if (states.dim() != 3 || states.size(0) != waveform.size(0) || states.size(2) != output_dim_)
-    throw UserError(where_ + ".path: " + path_ + ": forward returned " + shape_of(states) + " for waveform " + shape_of(waveform));
+    throw UserError(where_ + ".path: " + path_ + ": forward returned " + shape_of(states) + " for waveform " +
+                    shape_of(waveform));
   const int64_t t = states.size(1);
-  const auto valid = torch::ceil(lengths.to(torch::kFloat64) * (frame_rate_ / io::kAudioRate)).to(torch::kInt64).clamp(1, t);
+  const auto valid =
+      torch::ceil(lengths.to(torch::kFloat64) * (frame_rate_ / io::kAudioRate)).to(torch::kInt64).clamp(1, t);
   const auto mask = torch::arange(t, torch::kInt64).unsqueeze(0) < valid.unsqueeze(1);
   return {states.to(torch::kFloat32), mask.to(states.device())};
 }
@@ -513,8 +526,9 @@ void TorchScriptEncoderImpl::set_output_cache(const std::string& dir) {
   fs::make_directories(dir);
   cache_dir_ = dir;
   // The encoder's identity: its file's bytes and the contract parameters the states depend on.
-  module_hash_ = content_hash(fs::read_file(path_) + "|" + std::to_string(output_dim_) + "|" +
-                              fmt::format("{}", frame_rate_)).substr(0, 16);
+  module_hash_ =
+      content_hash(fs::read_file(path_) + "|" + std::to_string(output_dim_) + "|" + fmt::format("{}", frame_rate_))
+          .substr(0, 16);
 }
 
 void TorchScriptEncoderImpl::set_caption_choice(const std::string& choice, int64_t seed) {
@@ -545,7 +559,8 @@ ConditionEncoder make_text_encoder(const TextEncoderOptions& o, const std::strin
     words = WordTokenizer::build(training_captions, o.words);
     if (!o.vocab.empty()) words.save(o.vocab);
   } else {
-    throw UserError(where + ".vocab: " + (o.vocab.empty() ? std::string("not set") : quote(o.vocab) + " does not exist") +
+    throw UserError(where +
+                    ".vocab: " + (o.vocab.empty() ? std::string("not set") : quote(o.vocab) + " does not exist") +
                     " and no training captions were given to build the word vocabulary from");
   }
   return std::make_shared<BuiltinTextEncoderImpl>(o, std::move(words));

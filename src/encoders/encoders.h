@@ -51,12 +51,12 @@ struct EncodedCondition {
 };
 
 struct TransformerOptions {
-  int64_t d_model = 256;     // width of the built-in encoder (its output c')
-  int64_t layers = 4;        // transformer encoder layers
-  int64_t heads = 4;         // attention heads
-  int64_t ff_dim = 1024;        // feed-forward width
-  double dropout = 0.1;      // dropout in the layers
-  int64_t max_length = 1024; // longest sequence (learned positions)
+  int64_t d_model = 256;      // width of the built-in encoder (its output c')
+  int64_t layers = 4;         // transformer encoder layers
+  int64_t heads = 4;          // attention heads
+  int64_t ff_dim = 1024;      // feed-forward width
+  double dropout = 0.1;       // dropout in the layers
+  int64_t max_length = 1024;  // longest sequence (learned positions)
 };
 
 template <class V>
@@ -71,17 +71,17 @@ void describe(V& v, TransformerOptions& o) {
 }
 
 struct TextEncoderOptions {
-  std::string kind = "builtin";   // builtin (word tokenizer + transformer) or clip_torchscript
-  std::string path;               // clip_torchscript: the TorchScript file
-  std::string vocab;              // builtin: word vocabulary file (built from the training captions when missing);
-                                  // clip_torchscript: the BPE merges ("" = default_clip_vocab())
-  int64_t output_dim = 512;       // clip_torchscript: width c' the file returns (ViT-B/32: 512)
-  int64_t max_words = 64;         // builtin: words per caption kept (with start/end)
-  std::string caption = "random"; // which paraphrase: random (seeded) or first
-  int64_t seed = 1;               // seed of the random caption choice
-  bool frozen = false;            // no gradients into the encoder (TorchScript encoders are usually frozen)
-  WordVocabOptions words;         // builtin: vocabulary rules
-  TransformerOptions transformer; // builtin: the encoder
+  std::string kind = "builtin";    // builtin (word tokenizer + transformer) or clip_torchscript
+  std::string path;                // clip_torchscript: the TorchScript file
+  std::string vocab;               // builtin: word vocabulary file (built from the training captions when missing);
+                                   // clip_torchscript: the BPE merges ("" = default_clip_vocab())
+  int64_t output_dim = 512;        // clip_torchscript: width c' the file returns (ViT-B/32: 512)
+  int64_t max_words = 64;          // builtin: words per caption kept (with start/end)
+  std::string caption = "random";  // which paraphrase: random (seeded) or first
+  int64_t seed = 1;                // seed of the random caption choice
+  bool frozen = false;             // no gradients into the encoder (TorchScript encoders are usually frozen)
+  WordVocabOptions words;          // builtin: vocabulary rules
+  TransformerOptions transformer;  // builtin: the encoder
 };
 
 template <class V>
@@ -105,24 +105,24 @@ void describe(V& v, TextEncoderOptions& o) {
 }
 
 struct AudioEncoderOptions {
-  std::string kind = "builtin";   // builtin or torchscript
-  std::string path;               // torchscript: the TorchScript file
-  int64_t output_dim = 768;       // torchscript: width c' the file returns (HuBERT base 768, large 1024)
-  double frame_rate = 50.0;       // torchscript: states per second the file returns (HuBERT: 50)
-  bool frozen = false;            // no gradients into the encoder
-  int64_t num_speakers = 0;       // speech: append a learned speaker token (0: none)
-  int64_t conv_kernel = 3;        // builtin: kernel of the two input convolutions
-  int64_t conv_stride = 1;        // builtin: stride of the second convolution: states at frame rate / stride (the
-                                  // transformers after it cost about 1/stride as much)
-  std::string cache;              // folder of the front-end feature cache, and of a frozen TorchScript encoder's
-                                  // outputs ("" = no cache)
-  bool normalize_input = true;    // builtin: standardise each front-end channel by running statistics of the
-                                  // training frames (log-mel dB and MFCC are in the hundreds; unscaled they made
-                                  // the convolutions' gradients blow up)
-  int64_t memory_cache_mb = 1024; // builtin: keep the features of waveforms without a file (training windows) in
-                                  // memory, keyed by a hash of the samples (0 = recompute every time)
-  AudioFrontEndOptions front_end; // builtin: features
-  TransformerOptions transformer; // builtin: the encoder
+  std::string kind = "builtin";    // builtin or torchscript
+  std::string path;                // torchscript: the TorchScript file
+  int64_t output_dim = 768;        // torchscript: width c' the file returns (HuBERT base 768, large 1024)
+  double frame_rate = 50.0;        // torchscript: states per second the file returns (HuBERT: 50)
+  bool frozen = false;             // no gradients into the encoder
+  int64_t num_speakers = 0;        // speech: append a learned speaker token (0: none)
+  int64_t conv_kernel = 3;         // builtin: kernel of the two input convolutions
+  int64_t conv_stride = 1;         // builtin: stride of the second convolution: states at frame rate / stride (the
+                                   // transformers after it cost about 1/stride as much)
+  std::string cache;               // folder of the front-end feature cache, and of a frozen TorchScript encoder's
+                                   // outputs ("" = no cache)
+  bool normalize_input = true;     // builtin: standardise each front-end channel by running statistics of the
+                                   // training frames (log-mel dB and MFCC are in the hundreds; unscaled they made
+                                   // the convolutions' gradients blow up)
+  int64_t memory_cache_mb = 1024;  // builtin: keep the features of waveforms without a file (training windows) in
+                                   // memory, keyed by a hash of the samples (0 = recompute every time)
+  AudioFrontEndOptions front_end;  // builtin: features
+  TransformerOptions transformer;  // builtin: the encoder
 };
 
 template <class V>

@@ -4,8 +4,8 @@
 #include <filesystem>
 #include <map>
 #include <mutex>
-#include <tuple>
 #include <torch/torch.h>
+#include <tuple>
 
 #include "core/config.h"
 #include "core/error.h"

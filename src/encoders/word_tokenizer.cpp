@@ -35,8 +35,10 @@ std::vector<std::string> WordTokenizer::split(const std::string& text) {
 }
 
 WordTokenizer WordTokenizer::build(const std::vector<std::string>& captions, const WordVocabOptions& options) {
-  if (options.min_count < 1) throw UserError("word vocabulary: min_count must be >= 1, got " + std::to_string(options.min_count));
-  if (options.max_size < 0) throw UserError("word vocabulary: max_size must be >= 0, got " + std::to_string(options.max_size));
+  if (options.min_count < 1)
+    throw UserError("word vocabulary: min_count must be >= 1, got " + std::to_string(options.min_count));
+  if (options.max_size < 0)
+    throw UserError("word vocabulary: max_size must be >= 0, got " + std::to_string(options.max_size));
   std::map<std::string, int64_t> counts;
   for (const auto& c : captions)
     for (const auto& w : split(c)) ++counts[w];
@@ -82,7 +84,9 @@ WordTokenizer WordTokenizer::load(const std::string& path) {
         ok = false;
       }
     }
-    if (!ok) throw UserError(file_error(path, "line " + std::to_string(number) + " " + quote(line) + ": expected \"word<TAB>count\""));
+    if (!ok)
+      throw UserError(file_error(path, "line " + std::to_string(number) + " " + quote(line) +
+                                           ": expected \"word<TAB>count\""));
     if (!t.ids_.emplace(word, kSpecials + static_cast<int64_t>(t.words_.size())).second)
       throw UserError(file_error(path, "line " + std::to_string(number) + ": word " + quote(word) + " appears twice"));
     t.words_.push_back(word);
@@ -127,7 +131,8 @@ WordTokenizer::Batch WordTokenizer::encode_batch(const std::vector<std::string>&
 const std::string& WordTokenizer::word(int64_t id) const {
   static const std::string specials[kSpecials] = {"<pad>", "<unk>", "<bos>", "<eos>"};
   if (id >= 0 && id < kSpecials) return specials[id];
-  if (id < 0 || id >= size()) throw UserError("word id " + std::to_string(id) + " is out of range 0.." + std::to_string(size() - 1));
+  if (id < 0 || id >= size())
+    throw UserError("word id " + std::to_string(id) + " is out of range 0.." + std::to_string(size() - 1));
   return words_[static_cast<size_t>(id - kSpecials)];
 }
 

@@ -49,8 +49,8 @@ class WordTokenizer {
   int64_t id(const std::string& word) const;  // kUnk when absent
 
  private:
-  std::vector<std::string> words_;   // id - kSpecials -> word
-  std::vector<int64_t> counts_;      // training count of each word
+  std::vector<std::string> words_;  // id - kSpecials -> word
+  std::vector<int64_t> counts_;     // training count of each word
   std::unordered_map<std::string, int64_t> ids_;
 };
 

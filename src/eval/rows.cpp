@@ -37,8 +37,7 @@ tokenizers::TokenizerSet load_tokenizers(const std::string& path) {
 // the clip's first root position and heading).
 MotionSource tokenizer_source(const std::string& path, const std::string& domain) {
   auto set = std::make_shared<tokenizers::TokenizerSet>(load_tokenizers(path));
-  return [set, domain](const std::vector<const Condition*>&, const std::vector<const MotionClip*>& ref,
-                       uint64_t) {
+  return [set, domain](const std::vector<const Condition*>&, const std::vector<const MotionClip*>& ref, uint64_t) {
     std::vector<MotionClip> out;
     for (const auto* c : ref) {
       if (!c) throw UserError("eval: a tokenizer row needs ground-truth clips to reconstruct");
@@ -56,7 +55,7 @@ RowSource generator_source(const EvalRowOptions& row, const std::string& domain)
   auto loaded = std::make_shared<generator::LoadedGenerator>(generator::load_generator(row.path));
   const std::string where = "eval.rows[" + row.name + "].sample";
   auto base = generator::synthesis_options_from(loaded->config.value("sample", Json::object()),
-                                                      loaded->checkpoint + "/config.json: sample");
+                                                loaded->checkpoint + "/config.json: sample");
   const auto options = generator::synthesis_options_from(row.sample, where, base);
   auto model = std::make_shared<generator::SynthesisModel>(generator::synthesis_model(*loaded));
   auto decode = std::make_shared<DecodeLog>();
@@ -85,7 +84,8 @@ RowSource generator_source(const EvalRowOptions& row, const std::string& domain)
 
 // Cosine similarity [N, N] of the rows of x [N, D].
 torch::Tensor cosine_matrix(const torch::Tensor& x) {
-  const auto n = torch::nn::functional::normalize(x.to(torch::kFloat), torch::nn::functional::NormalizeFuncOptions().dim(1));
+  const auto n =
+      torch::nn::functional::normalize(x.to(torch::kFloat), torch::nn::functional::NormalizeFuncOptions().dim(1));
   return torch::matmul(n, n.t());
 }
 
@@ -115,7 +115,7 @@ std::vector<std::string> write_caption_figures(const EvalTableOptions& o, const 
   auto tm = evaluators::Evaluator::load(o.evaluators.text_motion);
   const std::string a = fs::join(dir, "fig11_text_motion.png");
   render::write_similarity_matrix(cosine_matrix(tm->embed_condition(ptrs)), captions, a,
-                                      "Caption similarity: text-motion alignment model");
+                                  "Caption similarity: text-motion alignment model");
   written.push_back(a);
   for (const auto& row : o.rows) {
     if (row.source != "generator") continue;
@@ -124,7 +124,8 @@ std::vector<std::string> write_caption_figures(const EvalTableOptions& o, const 
     const auto input = g.model->encode(ptrs, "text", 0);
     const auto e_c = g.model->generator->condition_embedding(g.model->generator->encoder->forward(input));
     std::string slug;
-    for (char c : row.name) slug += std::isalnum(static_cast<unsigned char>(c)) ? static_cast<char>(std::tolower(c)) : '_';
+    for (char c : row.name)
+      slug += std::isalnum(static_cast<unsigned char>(c)) ? static_cast<char>(std::tolower(c)) : '_';
     const std::string p = fs::join(dir, "fig11_" + slug + ".png");
     render::write_similarity_matrix(cosine_matrix(e_c), captions, p, "Caption similarity: e_c of " + row.name);
     written.push_back(p);

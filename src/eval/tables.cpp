@@ -17,16 +17,15 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
-#include "evaluators/evaluators.h"
-#include "motion/rotations.h"
 #include "data/split.h"
+#include "evaluators/evaluators.h"
 #include "io/audio.h"
+#include "motion/rotations.h"
 #include "render/video.h"
 
 namespace ude2::eval {
 
 namespace {
-
 
 uint64_t mix(uint64_t a, uint64_t b) {
   uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x7F4A7C159E3779B9ull + (a << 6) + (a >> 2));
@@ -76,7 +75,9 @@ evaluators::Evaluator& need(const std::unique_ptr<evaluators::Evaluator>& e, con
 
 void check(const EvalTableOptions& o, const std::string& where) {
   if (o.datasets.empty()) throw UserError(where + ".datasets: empty; expected at least one dataset");
-  if (o.rows.empty()) throw UserError(where + ".rows: empty; expected at least one row (e.g. {\"name\": \"GT\", \"source\": \"ground_truth\"})");
+  if (o.rows.empty())
+    throw UserError(where +
+                    ".rows: empty; expected at least one row (e.g. {\"name\": \"GT\", \"source\": \"ground_truth\"})");
   std::set<std::string> names;
   for (size_t i = 0; i < o.rows.size(); ++i) {
     const auto& r = o.rows[i];
@@ -94,7 +95,8 @@ void check(const EvalTableOptions& o, const std::string& where) {
     throw UserError(where + ".evaluators.mdsc: missing; the music table needs the MDSC model");
   if (o.domain == "speech" && o.evaluators.speaker_id.empty())
     throw UserError(where + ".evaluators.speaker_id: missing; the speech table needs the speaker-ID model");
-  if (!o.probes.empty() && o.domain != "text") throw UserError(where + ".probes: only the text table has prompts to probe");
+  if (!o.probes.empty() && o.domain != "text")
+    throw UserError(where + ".probes: only the text table has prompts to probe");
 }
 
 std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<EvalItem>* wholes) {
@@ -107,8 +109,9 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<Eva
   q.domains = {domain};
   q.workers = o.load_workers;
   using Loaded = std::pair<Sample, int64_t>;  // the clip and the index of its dataset
-  std::vector<Loaded> loaded =
-      load_split<Loaded>(q, [](Sample&& s, const SampleRef& ref) { return Loaded{std::move(s), ref.source}; });
+  std::vector<Loaded> loaded = load_split<Loaded>(q, [](Sample&& s, const SampleRef& ref) {
+    return Loaded{std::move(s), ref.source};
+  });
   for (auto& [s, source] : loaded) {
     const std::string where = "eval.datasets[" + std::to_string(source) + "]";
     if (s.clip.num_frames() == 0)
@@ -135,7 +138,8 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<Eva
                        crop_condition(s.condition, fps, begin, end), whole, begin});
     }
   }
-  if (o.max_items > 0 && static_cast<int64_t>(items.size()) > o.max_items) items.resize(static_cast<size_t>(o.max_items));
+  if (o.max_items > 0 && static_cast<int64_t>(items.size()) > o.max_items)
+    items.resize(static_cast<size_t>(o.max_items));
   if (items.size() < 2)
     throw UserError("eval: the " + o.split + " split has " + std::to_string(items.size()) + " " + o.domain +
                     " items; expected at least 2");
@@ -143,9 +147,9 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<Eva
 }
 
 MotionSource full_then_crop(MotionSource whole_source, const std::vector<EvalItem>& items,
-                         const std::vector<EvalItem>& wholes) {
-  return [whole_source, &items, &wholes](const std::vector<const Condition*>& cs, const std::vector<const MotionClip*>& rs,
-                                         uint64_t seed) {
+                            const std::vector<EvalItem>& wholes) {
+  return [whole_source, &items, &wholes](const std::vector<const Condition*>& cs,
+                                         const std::vector<const MotionClip*>& rs, uint64_t seed) {
     (void)rs;
     std::map<int64_t, size_t> slot;  // whole index -> position in the batch of whole clips
     std::vector<const Condition*> whole_cs;
@@ -178,7 +182,7 @@ double forward_displacement(const MotionClip& clip) {
   const int64_t t = clip.num_frames();
   if (t < 2) return 0.0;
   const auto r0 = axis_angle_to_matrix(clip.rotations[0][0].to(torch::kDouble));  // [3, 3]
-  auto facing = r0.index({torch::indexing::Slice(), 2}).clone();                 // R * +z
+  auto facing = r0.index({torch::indexing::Slice(), 2}).clone();                  // R * +z
   facing[1] = 0;
   const double norm = facing.norm().item<double>();
   if (norm < 1e-8) return 0.0;
@@ -242,8 +246,9 @@ std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
   if (d == Domain::text) t->dm = evaluators::Evaluator::load(o.evaluators.text_motion, fallback);
   if (d == Domain::music) t->dm = evaluators::Evaluator::load(o.evaluators.mdsc, fallback);
   if (d == Domain::speech) t->dm = evaluators::Evaluator::load(o.evaluators.speaker_id, fallback);
-  evaluators::Evaluator& dm =
-      need(t->dm, d == Domain::text ? "text_motion" : d == Domain::music ? "mdsc" : "speaker_id");
+  evaluators::Evaluator& dm = need(t->dm, d == Domain::text    ? "text_motion"
+                                          : d == Domain::music ? "mdsc"
+                                                               : "speaker_id");
   for (const auto& it : t->items) {
     t->gt.push_back(it.motion);
     t->conditions.push_back(&it.condition);
@@ -307,7 +312,8 @@ RowMotion make_row_motion(const EvalTableOptions& o, const TableSet& t, const Ev
   for (int64_t s = 0; s < s_count; ++s) {
     auto clips = m.source(t.conditions, t.reference, static_cast<uint64_t>(row.seed + s));
     if (static_cast<int64_t>(clips.size()) != t.n)
-      throw std::logic_error(fmt::format("eval row {}: source gave {} clips for {} conditions", row.name, clips.size(), t.n));
+      throw std::logic_error(fmt::format("eval row {}: source gave {} clips for {} conditions", row.name, clips.size(),
+                                         t.n));
     m.sets.push_back(std::move(clips));
   }
   return m;
@@ -366,14 +372,16 @@ Column mmodality_column() {
           }};
 }
 Column i2i_column() {
-  return {"I2I", false, {}, [](const Repeat& r) -> std::optional<double> { return metrics::i2i(r.z, r.y, r.t.centres); }};
+  return {
+      "I2I", false, {}, [](const Repeat& r) -> std::optional<double> { return metrics::i2i(r.z, r.y, r.t.centres); }};
 }
 Column class_accuracy_column(const std::string& name) {
-  return {name, true,
-          [](const EvalTableOptions&, const TableSet& t) -> std::optional<double> {
-            return 1.0 / static_cast<double>(t.centres.size(0));
-          },
-          [](const Repeat& r) -> std::optional<double> { return metrics::nearest_centre_accuracy(r.z, r.t.centres, r.y); }};
+  return {
+      name, true,
+      [](const EvalTableOptions&, const TableSet& t) -> std::optional<double> {
+        return 1.0 / static_cast<double>(t.centres.size(0));
+      },
+      [](const Repeat& r) -> std::optional<double> { return metrics::nearest_centre_accuracy(r.z, r.t.centres, r.y); }};
 }
 
 const std::vector<Column>& columns_of(Domain domain) {
@@ -386,7 +394,9 @@ const std::vector<Column>& columns_of(Domain domain) {
                    },
                    [k](const Repeat& r) -> std::optional<double> { return r.r_precision().top[k - 1]; }});
     c.push_back(fid_column());
-    c.push_back({"MM-Dist", false, {}, [](const Repeat& r) -> std::optional<double> { return r.r_precision().matching_score; }});
+    c.push_back({"MM-Dist", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   return r.r_precision().matching_score;
+                 }});
     c.push_back(diversity_column());
     c.push_back(mmodality_column());
     return c;
@@ -433,8 +443,8 @@ const std::vector<Column>& columns_of(Domain domain) {
 }
 
 // Every column's values over the repeats of one row.
-std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, const TableSet& t,
-                                                     const RowMotion& m, const EvalRowOptions& row) {
+std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, const TableSet& t, const RowMotion& m,
+                                                     const EvalRowOptions& row) {
   const auto pair_t = torch::tensor(m.pair, torch::kLong);
   const torch::Tensor paired_cond = t.cond_emb.index_select(0, pair_t);
   const torch::Tensor paired_labels = t.labels.defined() ? t.labels.index_select(0, pair_t) : torch::Tensor();
@@ -488,7 +498,8 @@ std::map<std::string, double> row_probes(const EvalTableOptions& o, const TableS
       int64_t count = 0;
       for (int64_t i = 0; i < t.n; ++i) {
         const auto& caps = t.items[static_cast<size_t>(i)].condition.captions;
-        if (std::none_of(caps.begin(), caps.end(), [&](const Caption& c) { return c.text.find(p.match) != std::string::npos; }))
+        if (std::none_of(caps.begin(), caps.end(),
+                         [&](const Caption& c) { return c.text.find(p.match) != std::string::npos; }))
           continue;
         sum += forward_displacement(m.sets[0][static_cast<size_t>(i)]);
         ++count;
@@ -554,11 +565,9 @@ std::string write_item_video(const EvalTableOptions& o, const TableSet& t, int64
   vo.width = 400;
   vo.height = 300;
   const std::string path = fs::join(o.videos_dir, fmt::format("{}_{:02d}_{}.mp4", o.domain, k,
-                                                               file_safe(t.items[static_cast<size_t>(item)].name)));
-  if (c.waveform.defined() && c.waveform.numel() > 0)
-    render::write_video(panels, path, c.waveform, io::kAudioRate, vo);
-  else
-    render::write_video(panels, path, torch::Tensor(), 0, vo);
+                                                              file_safe(t.items[static_cast<size_t>(item)].name)));
+  if (c.waveform.defined() && c.waveform.numel() > 0) render::write_video(panels, path, c.waveform, io::kAudioRate, vo);
+  else render::write_video(panels, path, torch::Tensor(), 0, vo);
   return path;
 }
 
@@ -602,7 +611,7 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
       const auto at = std::find(m.pair.begin(), m.pair.end(), video_items[k]) - m.pair.begin();
       video_clips[k].push_back(m.sets[0][static_cast<size_t>(at)]);
     }
-    EvalRowResult result{row.name, row.source, {}, {}, 0};
+    EvalRowResult result{row.name, row.source, {}, {}, 0, ""};
     for (const auto& [k, v] : score_row(o, *t, m, row)) result.metrics[k] = metrics::summarize(v);
     result.probes = row_probes(o, *t, m, row);
     if (m.decode) result.decode = m.decode->joined();
@@ -627,10 +636,12 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
 
 std::string table_markdown(const EvalTable& t) {
   std::ostringstream s;
-  const char* title = t.domain == "text" ? "Table 1 (text-to-motion)" : t.domain == "music" ? "Table 2 (music-to-dance)"
-                                                                                           : "Table 3 (speech-to-gesture)";
-  const int64_t repeats = t.rows.empty() || t.rows[0].metrics.empty() ? 0
-                            : static_cast<int64_t>(t.rows[0].metrics.begin()->second.values.size());
+  const char* title = t.domain == "text"    ? "Table 1 (text-to-motion)"
+                      : t.domain == "music" ? "Table 2 (music-to-dance)"
+                                            : "Table 3 (speech-to-gesture)";
+  const int64_t repeats = t.rows.empty() || t.rows[0].metrics.empty()
+                              ? 0
+                              : static_cast<int64_t>(t.rows[0].metrics.begin()->second.values.size());
   bool decoded = false;  // a Decode column when a row generated (the path its token steps ran)
   for (const auto& r : t.rows) decoded = decoded || !r.decode.empty();
   s << "### " << title << ": " << t.items << " items, mean ± 1.96 sd / sqrt(" << repeats << ")\n\n| Method |";
@@ -671,7 +682,8 @@ std::string table_markdown(const EvalTable& t) {
   if (probes) {
     s << "\n| Method | prompt | displacement along the first frame's facing (m) |\n|---|---|---|\n";
     for (const auto& r : t.rows)
-      for (const auto& [text, d] : r.probes) s << "| " << r.name << " | " << text << " | " << fmt::format("{:+.3f}", d) << " |\n";
+      for (const auto& [text, d] : r.probes)
+        s << "| " << r.name << " | " << text << " | " << fmt::format("{:+.3f}", d) << " |\n";
   }
   return s.str();
 }

@@ -40,11 +40,11 @@
 namespace ude2::eval {
 
 struct EvalRowOptions {
-  std::string name;            // row label ("GT", "Ours", "Ours w/o SaS", ...)
-  std::string source;          // ground_truth | shuffled | tokenizer | generator
-  std::string path;            // tokenizer: a tokenizer set / run / generator checkpoint; generator: its run or checkpoint
+  std::string name;    // row label ("GT", "Ours", "Ours w/o SaS", ...)
+  std::string source;  // ground_truth | shuffled | tokenizer | generator
+  std::string path;    // tokenizer: a tokenizer set / run / generator checkpoint; generator: its run or checkpoint
   Json sample = Json::object();  // generator: overrides of the checkpoint's "sample" section (e.g. {"kind": "topk"})
-  int64_t seed = 1;            // generator: the first sampling seed
+  int64_t seed = 1;              // generator: the first sampling seed
 };
 
 template <class V>
@@ -57,10 +57,10 @@ void describe(V& v, EvalRowOptions& o) {
 }
 
 struct EvaluatorPaths {
-  std::string motion_ae;   // FID / Diversity / MultiModality space
-  std::string text_motion; // text: R-precision, matching score
-  std::string mdsc;        // music: MDSC
-  std::string speaker_id;  // speech: ID consistency
+  std::string motion_ae;          // FID / Diversity / MultiModality space
+  std::string text_motion;        // text: R-precision, matching score
+  std::string mdsc;               // music: MDSC
+  std::string speaker_id;         // speech: ID consistency
   std::string fallback = "none";  // a run directory's best checkpoint that fails its check: none (exit 2 naming
                                   // the file) | latest (the latest checkpoint instead, warned and printed with
                                   // the table)
@@ -76,10 +76,10 @@ void describe(V& v, EvaluatorPaths& o) {
 }
 
 struct ProbeOptions {
-  std::string text;     // a prompt ("a person walks forward")
-  double sign = 0;      // expected direction of travel along the first frame's facing (+1, -1; 0: report only)
-  std::string match;    // the reference: ground-truth and tokenizer rows report the mean over the test items with
-                        // a caption containing this phrase ("walks forward"; "" = generator rows only)
+  std::string text;   // a prompt ("a person walks forward")
+  double sign = 0;    // expected direction of travel along the first frame's facing (+1, -1; 0: report only)
+  std::string match;  // the reference: ground-truth and tokenizer rows report the mean over the test items with
+                      // a caption containing this phrase ("walks forward"; "" = generator rows only)
 };
 
 template <class V>
@@ -90,26 +90,26 @@ void describe(V& v, ProbeOptions& o) {
 }
 
 struct EvalTableOptions {
-  std::string domain = "text";         // which table
+  std::string domain = "text";  // which table
   std::vector<DatasetOptions> datasets;
-  std::string split = "test";          // the conditions evaluated
-  int64_t max_items = 0;               // at most this many items (clips or segments; 0: all)
-  double segment_seconds = 5.0;        // music / speech: segment length (0: whole clips)
-  std::string protocol = "segments";   // music / speech: segments (each on its own) | full_then_crop (the paper)
+  std::string split = "test";         // the conditions evaluated
+  int64_t max_items = 0;              // at most this many items (clips or segments; 0: all)
+  double segment_seconds = 5.0;       // music / speech: segment length (0: whole clips)
+  std::string protocol = "segments";  // music / speech: segments (each on its own) | full_then_crop (the paper)
   EvaluatorPaths evaluators;
   std::vector<EvalRowOptions> rows;
-  int64_t repeats = 20;                // R
-  int64_t batch = 32;                  // R-precision batch (1 true + batch-1 others)
-  int64_t diversity_pairs = 300;       // Diversity pairs (capped by the items)
-  int64_t sample_repeats = 1;          // generator rows: sample sets with different seeds (the paper: = repeats,
-                                       // every replication regenerates; costs sample_repeats x the generation)
-  double fid_fraction = 0.8;           // FID of each replication on this random share of both sets (1: the full
-                                       // sets, the paper's; its spread then comes from regeneration only)
-  int64_t mm_conditions = 0;           // MultiModality: conditions (0: off)
-  int64_t mm_samples = 10;             // ... samples per condition
-  int64_t mm_pairs = 10;               // ... pairs per condition
-  std::vector<ProbeOptions> probes;    // text: prompts whose direction of travel is checked per generator row
-  int64_t probe_samples = 8;           // samples per probe
+  int64_t repeats = 20;                      // R
+  int64_t batch = 32;                        // R-precision batch (1 true + batch-1 others)
+  int64_t diversity_pairs = 300;             // Diversity pairs (capped by the items)
+  int64_t sample_repeats = 1;                // generator rows: sample sets with different seeds (the paper: = repeats,
+                                             // every replication regenerates; costs sample_repeats x the generation)
+  double fid_fraction = 0.8;                 // FID of each replication on this random share of both sets (1: the full
+                                             // sets, the paper's; its spread then comes from regeneration only)
+  int64_t mm_conditions = 0;                 // MultiModality: conditions (0: off)
+  int64_t mm_samples = 10;                   // ... samples per condition
+  int64_t mm_pairs = 10;                     // ... pairs per condition
+  std::vector<ProbeOptions> probes;          // text: prompts whose direction of travel is checked per generator row
+  int64_t probe_samples = 8;                 // samples per probe
   std::vector<std::string> figure_captions;  // text: Fig. 11, cosine similarity of these captions' embeddings
   int64_t load_workers = 2;
   // Tokenizer and generator rows are performed by the body of the item's ground-truth clip (retarget(): rotations
@@ -168,9 +168,8 @@ std::vector<EvalItem> load_eval_items(const EvalTableOptions& o, std::vector<Eva
 
 // Motion for a row: `conditions` -> one clip per condition, drawn with `seed`. `reference` holds the ground-truth
 // clip of each condition (a tokenizer row reconstructs them; a generator row may use their length).
-using MotionSource = std::function<std::vector<MotionClip>(const std::vector<const Condition*>& conditions,
-                                                           const std::vector<const MotionClip*>& reference,
-                                                           uint64_t seed)>;
+using MotionSource = std::function<std::vector<MotionClip>(
+    const std::vector<const Condition*>& conditions, const std::vector<const MotionClip*>& reference, uint64_t seed)>;
 // eval.protocol "full_then_crop": a source for the first k items (k <= items.size(); the conditions and references
 // it is called with are those items' own) that runs `whole_source` once on the whole clips the items were cut from
 // (EvalItem::whole into `wholes`) and crops each item's segment out of its whole clip's motion (clamped where the
@@ -191,7 +190,8 @@ class DecodeLog {
 // What a factory makes of a row: its motion, and for a generator row the log of its decode paths.
 struct RowSource {
   RowSource(MotionSource produce) : produce(std::move(produce)) {}  // NOLINT: a plain source converts
-  RowSource(MotionSource produce, std::shared_ptr<DecodeLog> decode) : produce(std::move(produce)), decode(std::move(decode)) {}
+  RowSource(MotionSource produce, std::shared_ptr<DecodeLog> decode)
+      : produce(std::move(produce)), decode(std::move(decode)) {}
   MotionSource produce;
   std::shared_ptr<DecodeLog> decode;  // null for rows that decode nothing
 };
@@ -210,9 +210,9 @@ struct EvalTable {
   std::vector<std::string> columns;  // in print order
   std::vector<EvalRowResult> rows;
   int64_t items = 0;
-  std::map<std::string, double> chance;  // column -> chance level (where one exists)
+  std::map<std::string, double> chance;           // column -> chance level (where one exists)
   std::map<std::string, std::string> evaluators;  // kind -> the checkpoint it loaded (and any fallback taken)
-  std::vector<std::string> videos;       // eval.videos: the files written
+  std::vector<std::string> videos;                // eval.videos: the files written
   std::string markdown;
   std::string csv;
   Json json;

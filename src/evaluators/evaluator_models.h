@@ -23,7 +23,7 @@ struct MotionAeOptions {
   int64_t d_model = 256;           // transformer width = width of mu (the embedding)
   int64_t layers = 4;              // encoder layers (the decoder has as many)
   int64_t heads = 4;               // attention heads
-  int64_t ff_dim = 1024;              // feed-forward width
+  int64_t ff_dim = 1024;           // feed-forward width
   double dropout = 0.1;            // dropout in the transformer layers
   int64_t max_frames = 196;        // longest window the encoder reads
   int64_t min_frames = 40;         // shortest training window (lengths drawn uniformly in [min, max])
@@ -48,18 +48,18 @@ void describe(V& v, MotionAeOptions& o) {
 
 // text_motion (Appendix A): the Table 6 variants are tune_encoder/tune_decoder = false/false, false/true, true/true.
 struct TextMotionOptions {
-  std::string kind = "text_motion";        // model kind
-  std::string motion_ae;                   // checkpoint or run directory of the motion AE it starts from
-  bool tune_encoder = true;                // train the motion encoder E_m (else frozen)
-  bool tune_decoder = true;                // train the motion decoder D_m (else frozen)
-  double tuned_lr = 0.1;                   // learning-rate multiplier of the tuned E_m / D_m
-  int64_t d = 256;                         // width of the shared space
-  int64_t adapter_hidden = 512;            // hidden width of both adapters (0: one Linear)
-  double tau = 0.1;                        // InfoNCE temperature
-  double false_negative_threshold = 0.85;  // captions at least this similar are not negatives of each other
+  std::string kind = "text_motion";          // model kind
+  std::string motion_ae;                     // checkpoint or run directory of the motion AE it starts from
+  bool tune_encoder = true;                  // train the motion encoder E_m (else frozen)
+  bool tune_decoder = true;                  // train the motion decoder D_m (else frozen)
+  double tuned_lr = 0.1;                     // learning-rate multiplier of the tuned E_m / D_m
+  int64_t d = 256;                           // width of the shared space
+  int64_t adapter_hidden = 512;              // hidden width of both adapters (0: one Linear)
+  double tau = 0.1;                          // InfoNCE temperature
+  double false_negative_threshold = 0.85;    // captions at least this similar are not negatives of each other
   std::string caption_similarity = "words";  // words: cosine of word counts; encoder: of the text encoder's states
-  double recon_weight = 1.0;               // weight of the reconstruction of the motion from its aligned embedding
-  encoders::TextEncoderOptions text;       // the text encoder (builtin trains; a CLIP TorchScript is frozen)
+  double recon_weight = 1.0;                 // weight of the reconstruction of the motion from its aligned embedding
+  encoders::TextEncoderOptions text;         // the text encoder (builtin trains; a CLIP TorchScript is frozen)
 };
 
 template <class V>
@@ -80,17 +80,17 @@ void describe(V& v, TextMotionOptions& o) {
 
 // mdsc (genres of music) and speaker_id (speaker ids of speech).
 struct ClusterModelOptions {
-  std::string kind = "mdsc";        // mdsc or speaker_id
-  std::string motion_ae;            // checkpoint or run directory of the motion AE (its encoder is the dance encoder)
-  bool tune_encoder = false;        // train the motion encoder (the paper freezes it)
-  double tuned_lr = 0.1;            // learning-rate multiplier of a tuned motion encoder
-  int64_t d = 128;                  // width of the shared space
-  int64_t adapter_hidden = 256;     // hidden width of both adapters (0: one Linear)
-  double margin = 1.0;              // clustering: distance to the other centres below which it is pushed away
-  double cluster_weight = 1.0;      // weight of the clustering loss
-  double ce_weight = 1.0;           // weight of the cross-entropy over classes (logits = -distance to centres)
-  double pair_weight = 0.0;         // optional InfoNCE between paired audio and motion (0: off, the paper's loss)
-  double tau = 0.1;                 // its temperature
+  std::string kind = "mdsc";     // mdsc or speaker_id
+  std::string motion_ae;         // checkpoint or run directory of the motion AE (its encoder is the dance encoder)
+  bool tune_encoder = false;     // train the motion encoder (the paper freezes it)
+  double tuned_lr = 0.1;         // learning-rate multiplier of a tuned motion encoder
+  int64_t d = 128;               // width of the shared space
+  int64_t adapter_hidden = 256;  // hidden width of both adapters (0: one Linear)
+  double margin = 1.0;           // clustering: distance to the other centres below which it is pushed away
+  double cluster_weight = 1.0;   // weight of the clustering loss
+  double ce_weight = 1.0;        // weight of the cross-entropy over classes (logits = -distance to centres)
+  double pair_weight = 0.0;      // optional InfoNCE between paired audio and motion (0: off, the paper's loss)
+  double tau = 0.1;              // its temperature
   encoders::AudioEncoderOptions audio;  // the music (mdsc) or speech (speaker_id) encoder
 };
 
@@ -152,8 +152,8 @@ class MotionVaeImpl : public torch::nn::Module {
   void set_statistics(const torch::Tensor& mean, const torch::Tensor& stddev);
 
   struct Output {
-    torch::Tensor mu, logvar, z;    // [B, d]
-    torch::Tensor reconstruction;   // [B, T, F] normalised
+    torch::Tensor mu, logvar, z;   // [B, d]
+    torch::Tensor reconstruction;  // [B, T, F] normalised
   };
   // Training forward on normalised features: z = mu + eps * sigma in training mode, mu in eval mode.
   Output forward(const torch::Tensor& x, const torch::Tensor& mask);

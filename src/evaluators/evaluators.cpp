@@ -10,8 +10,8 @@
 #include "core/checkpoint.h"
 #include "core/config.h"
 #include "core/error.h"
-#include "core/log.h"
 #include "core/fs.h"
+#include "core/log.h"
 #include "evaluators/evaluator_models.h"
 #include "evaluators/motion_features.h"
 #include "io/audio.h"
@@ -53,9 +53,10 @@ MotionDecoderImpl::MotionDecoderImpl(int64_t feature_dim, const MotionAeOptions&
   queries = register_buffer("queries", pe);
   latent = register_module("latent", torch::nn::Linear(o.d_model, o.d_model));
   decoder = register_module(
-      "decoder", torch::nn::TransformerDecoder(torch::nn::TransformerDecoderOptions(
-                     torch::nn::TransformerDecoderLayerOptions(o.d_model, o.heads).dim_feedforward(o.ff_dim).dropout(o.dropout),
-                     o.layers)));
+      "decoder",
+      torch::nn::TransformerDecoder(torch::nn::TransformerDecoderOptions(
+          torch::nn::TransformerDecoderLayerOptions(o.d_model, o.heads).dim_feedforward(o.ff_dim).dropout(o.dropout),
+          o.layers)));
   output = register_module("output", torch::nn::Linear(o.d_model, feature_dim));
 }
 
@@ -79,8 +80,10 @@ MotionVaeImpl::MotionVaeImpl(int64_t feature_dim, const MotionAeOptions& o) : fe
 
 torch::Tensor MotionVaeImpl::normalize(const torch::Tensor& raw) const {
   if (raw.size(-1) != feature_dim_)
-    throw UserError("motion features have " + std::to_string(raw.size(-1)) + " values per frame; the evaluator was "
-                    "trained on " + std::to_string(feature_dim_) + " (another skeleton, or hands on/off)");
+    throw UserError("motion features have " + std::to_string(raw.size(-1)) +
+                    " values per frame; the evaluator was "
+                    "trained on " +
+                    std::to_string(feature_dim_) + " (another skeleton, or hands on/off)");
   return (raw.to(feature_mean.device()) - feature_mean) / feature_std;
 }
 
@@ -144,7 +147,10 @@ torch::Tensor info_nce(const torch::Tensor& a, const torch::Tensor& b, double ta
   const int64_t n = a.size(0);
   const auto target = torch::arange(n, torch::TensorOptions().dtype(torch::kLong).device(a.device()));
   if (exclude.defined()) {
-    auto ex = exclude.to(a.device()).to(torch::kBool).logical_and(torch::eye(n, torch::TensorOptions().dtype(torch::kBool).device(a.device())).logical_not());
+    auto ex =
+        exclude.to(a.device())
+            .to(torch::kBool)
+            .logical_and(torch::eye(n, torch::TensorOptions().dtype(torch::kBool).device(a.device())).logical_not());
     logits = logits.masked_fill(ex, -1e9);
   }
   return 0.5 * (torch::nn::functional::cross_entropy(logits, target) +
@@ -194,7 +200,7 @@ ClusterLosses cluster_losses(const torch::Tensor& z, const torch::Tensor& centre
   auto dist = torch::sqrt(sq.clamp_min(1e-12));
   const auto y = labels.to(z.device()).to(torch::kLong);
   auto own = torch::nn::functional::one_hot(y, c).to(torch::kBool);
-  auto pull = sq.masked_select(own);                                     // [B]
+  auto pull = sq.masked_select(own);                                    // [B]
   auto push = torch::relu(margin - dist).pow(2).masked_fill(own, 0.0);  // [B, C]
   auto clustering = (pull + push.sum(1) / std::max<int64_t>(1, c - 1)).mean();
   auto logits = -dist;
@@ -238,7 +244,8 @@ struct Evaluator::Impl {
   }
 
   torch::Tensor finish(torch::Tensor e) const {
-    if (kind == "text_motion") e = torch::nn::functional::normalize(e, torch::nn::functional::NormalizeFuncOptions().dim(1));
+    if (kind == "text_motion")
+      e = torch::nn::functional::normalize(e, torch::nn::functional::NormalizeFuncOptions().dim(1));
     return e;
   }
 
@@ -253,8 +260,9 @@ struct Evaluator::Impl {
     std::vector<Piece> pieces;
     for (size_t i = 0; i < seqs.size(); ++i) {
       if (seqs[i].size(-1) != feature_dim)
-        throw UserError("motion features have " + std::to_string(seqs[i].size(-1)) + " values per frame; the evaluator " +
-                        dir + " was trained on " + std::to_string(feature_dim) + " (another skeleton, or hands on/off)");
+        throw UserError("motion features have " + std::to_string(seqs[i].size(-1)) +
+                        " values per frame; the evaluator " + dir + " was trained on " + std::to_string(feature_dim) +
+                        " (another skeleton, or hands on/off)");
       for (const auto& [b, l] : windows(std::max<int64_t>(1, seqs[i].size(0)))) pieces.push_back({i, b, l});
     }
     const int64_t d = net ? net->motion_adapter->out_dim() : ae.d_model;
@@ -332,7 +340,7 @@ torch::Tensor Evaluator::embed_condition(const std::vector<const Condition*>& co
   auto& im = *impl_;
   if (!im.net)
     throw UserError(im.dir + ": embed_condition: a motion_ae evaluator has no condition encoder (use a text_motion, "
-                    "mdsc or speaker_id checkpoint)");
+                             "mdsc or speaker_id checkpoint)");
   torch::NoGradGuard no_grad;
   im.net->eval();
   const int64_t d = dim();
@@ -340,7 +348,8 @@ torch::Tensor Evaluator::embed_condition(const std::vector<const Condition*>& co
   if (im.kind == "text_motion") {
     for (size_t i0 = 0; i0 < conditions.size(); i0 += static_cast<size_t>(im.batch)) {
       const size_t i1 = std::min(conditions.size(), i0 + static_cast<size_t>(im.batch));
-      std::vector<const Condition*> chunk(conditions.begin() + static_cast<long>(i0), conditions.begin() + static_cast<long>(i1));
+      std::vector<const Condition*> chunk(conditions.begin() + static_cast<long>(i0),
+                                          conditions.begin() + static_cast<long>(i1));
       auto e = im.finish(im.net->embed_condition(chunk, std::max<int64_t>(0, caption))).to(torch::kCPU);
       out.narrow(0, static_cast<int64_t>(i0), e.size(0)).copy_(e);
     }
@@ -389,7 +398,8 @@ torch::Tensor Evaluator::embed_condition(const std::vector<const Condition*>& co
 
 torch::Tensor Evaluator::centres() const {
   if (!impl_->net || !impl_->net->centres.defined())
-    throw UserError(impl_->dir + ": centres: a " + impl_->kind + " evaluator has no cluster centres (mdsc and "
+    throw UserError(impl_->dir + ": centres: a " + impl_->kind +
+                    " evaluator has no cluster centres (mdsc and "
                     "speaker_id have)");
   return impl_->net->centres.detach().clone();
 }
@@ -404,7 +414,9 @@ int64_t Evaluator::class_of(const Condition& c) const {
   return it == cl.end() ? -1 : static_cast<int64_t>(it - cl.begin());
 }
 
-MotionPrior MotionPrior::load(const std::string& path) { return MotionPrior(std::shared_ptr<Evaluator>(Evaluator::load(path))); }
+MotionPrior MotionPrior::load(const std::string& path) {
+  return MotionPrior(std::shared_ptr<Evaluator>(Evaluator::load(path)));
+}
 
 }  // namespace ude2::evaluators
 
@@ -428,7 +440,7 @@ EvaluatorMeta read_evaluator_meta(const std::string& dir) {
   const std::string path = fs::join(dir, "evaluator.json");
   if (!fs::exists(path))
     throw UserError(dir + ": not an evaluator checkpoint (no evaluator.json; expected a checkpoint or run directory of "
-                    "model kind motion_ae, text_motion, mdsc or speaker_id)");
+                          "model kind motion_ae, text_motion, mdsc or speaker_id)");
   const Json j = config::parse_json(fs::read_file(path), path);
   EvaluatorMeta m;
   try {
@@ -473,7 +485,8 @@ ClusterModelOptions cluster_options(const Json& model, const std::string& where)
   ClusterModelOptions o;
   // The audio section's defaults depend on the kind.
   const std::string kind = model.is_object() && model.contains("kind") && model["kind"].is_string()
-                               ? model["kind"].get<std::string>() : "mdsc";
+                               ? model["kind"].get<std::string>()
+                               : "mdsc";
   o.audio = kind == "speaker_id" ? encoders::default_speech_options() : encoders::default_music_options();
   config::Sources src;
   src.root = where;
@@ -517,8 +530,9 @@ std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, bool fallbac
       // A table scores with the model it names: a best checkpoint that fails its check stops it, unless the
       // fallback was asked for (eval.evaluators.fallback = latest), which is then warned and printed.
       if (!fallback)
-        throw UserError(std::string(e.what()) + " (the evaluator's best checkpoint; set eval.evaluators.fallback=latest "
-                                                "to score with its latest checkpoint instead)");
+        throw UserError(std::string(e.what()) +
+                        " (the evaluator's best checkpoint; set eval.evaluators.fallback=latest "
+                        "to score with its latest checkpoint instead)");
       dir = resolve_checkpoint(path, "latest");
       fell_back = std::string("best checkpoint failed: ") + e.what();
       log::warn("eval", "evaluator {}: using the latest checkpoint {} (eval.evaluators.fallback = latest): {}", path,
@@ -544,7 +558,8 @@ std::unique_ptr<Evaluator> Evaluator::load(const std::string& path, bool fallbac
     im->net = make_align_net(meta.kind, im->vae, text, meta.model, 0);
   } else if (meta.kind == "mdsc" || meta.kind == "speaker_id") {
     const auto o = cluster_options(meta.model, fs::join(dir, "evaluator.json"));
-    auto audio = encoders::make_audio_encoder(meta.kind == "mdsc" ? Domain::music : Domain::speech, o.audio, "model.audio");
+    auto audio =
+        encoders::make_audio_encoder(meta.kind == "mdsc" ? Domain::music : Domain::speech, o.audio, "model.audio");
     im->net = make_align_net(meta.kind, im->vae, audio, meta.model, static_cast<int64_t>(meta.classes.size()));
   } else if (meta.kind != "motion_ae") {
     throw UserError(fs::join(dir, "evaluator.json") + ": kind " + quote(meta.kind) +

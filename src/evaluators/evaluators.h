@@ -45,8 +45,8 @@ class Evaluator {
   Evaluator(const Evaluator&) = delete;
   Evaluator& operator=(const Evaluator&) = delete;
 
-  std::string kind() const;   // motion_ae | text_motion | mdsc | speaker_id
-  int64_t dim() const;        // embedding width
+  std::string kind() const;  // motion_ae | text_motion | mdsc | speaker_id
+  int64_t dim() const;       // embedding width
 
   // [N, dim] embeddings, eval mode, no grad, batched internally; a clip longer than max_frames() is embedded as
   // the mean over consecutive windows (see above). Clips of any skeleton whose motion features have the width
@@ -63,14 +63,14 @@ class Evaluator {
   // speaker_id: speech; motion_ae: UserError. [N, dim].
   torch::Tensor embed_condition(const std::vector<const Condition*>& conditions, int64_t caption = 0);
 
-  torch::Tensor centres() const;                 // mdsc / speaker_id: [C, dim] learned centres (else UserError)
-  std::vector<std::string> classes() const;      // genre names / speaker ids as strings, in centre order
-  int64_t class_of(const Condition& c) const;    // the condition's class index, -1 when unknown (or no classes)
-  int64_t max_frames() const;                    // longest window the motion encoder reads
-  double fps() const;                            // frame rate of the training motion (audio windows use it)
-  bool hands() const;                            // the motion features include the hand joints
-  std::string checkpoint() const;                // the checkpoint directory it was loaded from
-  std::string source() const;                    // checkpoint(), and the fallback taken to it, if any
+  torch::Tensor centres() const;               // mdsc / speaker_id: [C, dim] learned centres (else UserError)
+  std::vector<std::string> classes() const;    // genre names / speaker ids as strings, in centre order
+  int64_t class_of(const Condition& c) const;  // the condition's class index, -1 when unknown (or no classes)
+  int64_t max_frames() const;                  // longest window the motion encoder reads
+  double fps() const;                          // frame rate of the training motion (audio windows use it)
+  bool hands() const;                          // the motion features include the hand joints
+  std::string checkpoint() const;              // the checkpoint directory it was loaded from
+  std::string source() const;                  // checkpoint(), and the fallback taken to it, if any
 
   // Move the model (default CPU); inputs are moved to it and outputs come back on it.
   void to(torch::Device device);

@@ -36,7 +36,8 @@ MotionFeatureJoints motion_feature_joints(const Skeleton& skeleton, bool hands) 
       return out;
     }
   }
-  throw UserError("motion features: skeleton " + quote(skeleton.name) + " has no joint with two children (no heading joint)");
+  throw UserError("motion features: skeleton " + quote(skeleton.name) +
+                  " has no joint with two children (no heading joint)");
 }
 
 int64_t motion_feature_dim(const Skeleton& skeleton, bool hands) {
@@ -73,7 +74,7 @@ torch::Tensor motion_features(const MotionClip& clip, bool hands) {
   const auto idx = torch::tensor(sel.joints, torch::kLong);
   const auto pos = fk.positions.index_select(1, idx) * clip.skeleton.metres_per_unit;  // [T, K, 3]
   const int64_t h = sel.heading;
-  const auto head_rot = fk.rotations.select(1, sel.joints[static_cast<size_t>(h)]);   // [T, 3, 3]
+  const auto head_rot = fk.rotations.select(1, sel.joints[static_cast<size_t>(h)]);                       // [T, 3, 3]
   const auto yaw = torch::atan2(head_rot.select(1, 0).select(1, 2), head_rot.select(1, 2).select(1, 2));  // [T]
   const double fps = clip.fps;
   const auto root = pos.select(1, h);  // [T, 3]

@@ -22,14 +22,14 @@
 #include "data/windows.h"
 #include "evaluators/evaluator_models.h"
 #include "evaluators/evaluators.h"
-#include "metrics/metrics.h"
 #include "evaluators/motion_features.h"
+#include "evaluators/train_tasks.h"
 #include "io/audio.h"
+#include "metrics/metrics.h"
 #include "train/data_parallel.h"
 #include "train/distributed.h"
 #include "train/options.h"
 #include "train/task.h"
-#include "evaluators/train_tasks.h"
 
 namespace ude2::evaluators {
 
@@ -61,7 +61,7 @@ struct Clip {
   Condition condition;
   torch::Tensor features;  // raw motion features [T, F]
   double fps = 30.0;
-  int64_t label = -1;      // class index (clustering kinds)
+  int64_t label = -1;  // class index (clustering kinds)
 };
 
 struct Crop {
@@ -81,7 +81,7 @@ std::vector<Clip> load_clips(const EvaluatorDataOptions& d, const std::string& s
   auto loaded = load_split<Loaded>(q, [hands](Sample&& s, const SampleRef& ref) {
     if (s.clip.num_frames() == 0 || !s.clip.rotations.defined())
       throw UserError(ref.motion_path + ": no joint rotations (the evaluator features need rotations; for "
-                      "HumanML3D use the amass kind with HumanML3D's index.csv)");
+                                        "HumanML3D use the amass kind with HumanML3D's index.csv)");
     Clip c;
     c.name = s.name;
     c.condition = std::move(s.condition);
@@ -160,7 +160,8 @@ class EvaluatorTask : public Task {
     }
     epoch_.clear();
     const auto bs = static_cast<size_t>(data_.batch_size);
-    for (size_t b = 0; b + bs <= crops.size(); b += bs) epoch_.emplace_back(crops.begin() + static_cast<long>(b), crops.begin() + static_cast<long>(b + bs));
+    for (size_t b = 0; b + bs <= crops.size(); b += bs)
+      epoch_.emplace_back(crops.begin() + static_cast<long>(b), crops.begin() + static_cast<long>(b + bs));
     if (epoch_.empty() && crops.size() >= 2) epoch_.push_back(crops);
     if (epoch_.empty()) throw UserError("data: fewer than 2 training clips; an evaluator needs at least a batch of 2");
   }
@@ -259,7 +260,8 @@ class MotionAeTask : public EvaluatorTask {
     meta_.fps = train_[0].fps;
     vae_ = MotionVae(meta_.feature_dim, o);
     // Mean / std over every training frame, accumulated per clip in double (no copy of the whole set).
-    auto sum = torch::zeros({meta_.feature_dim}, torch::kDouble), sq = torch::zeros({meta_.feature_dim}, torch::kDouble);
+    auto sum = torch::zeros({meta_.feature_dim}, torch::kDouble),
+         sq = torch::zeros({meta_.feature_dim}, torch::kDouble);
     double n = 0;
     for (const auto& c : train_) {
       const auto f = c.features.to(torch::kDouble);
@@ -290,7 +292,8 @@ class MotionAeTask : public EvaluatorTask {
       crops.push_back({i, 0, std::min(meta_.ae.max_frames, clips[static_cast<size_t>(i)].features.size(0)), 0});
     double rec = 0, kl = 0, frames = 0;
     for (size_t b0 = 0; b0 < crops.size(); b0 += 64) {
-      std::vector<Crop> chunk(crops.begin() + static_cast<long>(b0), crops.begin() + static_cast<long>(std::min(crops.size(), b0 + 64)));
+      std::vector<Crop> chunk(crops.begin() + static_cast<long>(b0),
+                              crops.begin() + static_cast<long>(std::min(crops.size(), b0 + 64)));
       const auto [x, mask] = batch(chunk, clips);
       const auto out = vae_->forward(x, mask);
       const double n = mask.sum().item<double>();
@@ -320,14 +323,17 @@ class TextMotionTask : public EvaluatorTask {
       for (const auto& cap : c.condition.captions) captions.push_back(cap.text);
     }
     for (const auto& c : val_)
-      if (c.condition.captions.empty()) throw UserError("text_motion: validation clip " + quote(c.name) + " has no caption");
+      if (c.condition.captions.empty())
+        throw UserError("text_motion: validation clip " + quote(c.name) + " has no caption");
     check_width();
     auto text = encoders::make_text_encoder(options_.text, "model.text", captions);
     net_ = make_align_net("text_motion", vae_, text, meta_.model, 0);
     net_->set_frozen(!options_.tune_encoder, !options_.tune_decoder);
     std::vector<torch::Tensor> tuned;
-    for (auto& p : vae_->encoder->parameters()) options_.tune_encoder ? tuned.push_back(p) : (void)p.requires_grad_(false);
-    for (auto& p : vae_->decoder->parameters()) options_.tune_decoder ? tuned.push_back(p) : (void)p.requires_grad_(false);
+    for (auto& p : vae_->encoder->parameters())
+      options_.tune_encoder ? tuned.push_back(p) : (void)p.requires_grad_(false);
+    for (auto& p : vae_->decoder->parameters())
+      options_.tune_decoder ? tuned.push_back(p) : (void)p.requires_grad_(false);
     if (text->frozen())
       for (auto& p : text->parameters()) p.requires_grad_(false);
     prepare_tuning(tuned, options_.tuned_lr);
@@ -379,8 +385,7 @@ class TextMotionTask : public EvaluatorTask {
     const auto rec = masked_mse(net_->reconstruct(zm, mask), x, mask);
     const auto n = static_cast<int64_t>(global.size());
     const auto masked = (exclude.sum() - n).to(torch::kDouble) / static_cast<double>(n);
-    return {nce + options_.recon_weight * rec,
-            {{"nce", nce.detach()}, {"recon", rec.detach()}, {"false_neg", masked}}};
+    return {nce + options_.recon_weight * rec, {{"nce", nce.detach()}, {"recon", rec.detach()}, {"false_neg", masked}}};
   }
 
   Metrics validate() override {
@@ -401,8 +406,10 @@ class TextMotionTask : public EvaluatorTask {
     const auto text = evaluator_->embed_condition(conds, 0);
     Metrics m;
     if (motion.size(0) < 32) {
-      log::warn("eval", "text_motion: {} validation clips, fewer than the 32 of an R-precision batch; R-precision "
-                "is not measured", motion.size(0));
+      log::warn("eval",
+                "text_motion: {} validation clips, fewer than the 32 of an R-precision batch; R-precision "
+                "is not measured",
+                motion.size(0));
       return {{"val_r_top1", 0}, {"val_r_top3", 0}};
     }
     const auto r = metrics::r_precision(text, motion, 32, 0);
@@ -434,7 +441,8 @@ class ClusterTask : public EvaluatorTask {
     meta_.model = model_json;
     const bool speaker = kind_ == "speaker_id";
     if (speaker && !meta_.ae.hands)
-      throw UserError("model.motion_ae = " + quote(options_.motion_ae) + ": a motion AE without hands; speaker_id "
+      throw UserError("model.motion_ae = " + quote(options_.motion_ae) +
+                      ": a motion AE without hands; speaker_id "
                       "reads the hands (train the motion AE with model.hands true)");
     train_ = load_clips(data_, "train", data_.max_train_clips, true, meta_.ae.hands);
     val_ = load_clips(data_, "val", data_.max_val_clips, true, meta_.ae.hands);
@@ -452,15 +460,15 @@ class ClusterTask : public EvaluatorTask {
     }
     if (speaker)
       for (int64_t s : speakers) meta_.classes.push_back(std::to_string(s));
-    else
-      meta_.classes.assign(genres.begin(), genres.end());
+    else meta_.classes.assign(genres.begin(), genres.end());
     if (meta_.classes.size() < 2)
       throw UserError(std::string("data: ") + std::to_string(meta_.classes.size()) + (speaker ? " speaker" : " genre") +
                       " label(s) in the training clips; " + kind_ + " needs at least 2 classes");
     auto label_all = [&](std::vector<Clip>& clips) {
       std::vector<Clip> kept;
       for (auto& c : clips) {
-        const std::string name = speaker ? (c.condition.speaker >= 0 ? std::to_string(c.condition.speaker) : "") : c.condition.genre;
+        const std::string name = speaker ? (c.condition.speaker >= 0 ? std::to_string(c.condition.speaker) : "")
+                                         : c.condition.genre;
         const auto it = std::find(meta_.classes.begin(), meta_.classes.end(), name);
         if (it == meta_.classes.end()) continue;  // a class the training split lacks
         c.label = it - meta_.classes.begin();
@@ -476,7 +484,8 @@ class ClusterTask : public EvaluatorTask {
     net_ = make_align_net(kind_, vae_, audio, meta_.model, static_cast<int64_t>(meta_.classes.size()));
     net_->set_frozen(!options_.tune_encoder, true);
     std::vector<torch::Tensor> tuned;
-    for (auto& p : vae_->encoder->parameters()) options_.tune_encoder ? tuned.push_back(p) : (void)p.requires_grad_(false);
+    for (auto& p : vae_->encoder->parameters())
+      options_.tune_encoder ? tuned.push_back(p) : (void)p.requires_grad_(false);
     for (auto& p : vae_->decoder->parameters()) p.requires_grad_(false);  // unused here
     if (audio->frozen())
       for (auto& p : audio->parameters()) p.requires_grad_(false);
@@ -508,7 +517,8 @@ class ClusterTask : public EvaluatorTask {
     const auto za = net_->embed_condition(ptrs);
     const auto lm = cluster_losses(zm, net_->centres, y, options_.margin);
     const auto la = cluster_losses(za, net_->centres, y, options_.margin);
-    auto total = options_.cluster_weight * (lm.clustering + la.clustering) + options_.ce_weight * (lm.cross_entropy + la.cross_entropy);
+    auto total = options_.cluster_weight * (lm.clustering + la.clustering) +
+                 options_.ce_weight * (lm.cross_entropy + la.cross_entropy);
     Losses out;
     if (options_.pair_weight > 0) {
       // The pairs of the whole global batch (see gather_batch_rows).
@@ -585,7 +595,8 @@ void check_ae(const MotionAeOptions& o, const config::Document& doc) {
     throw UserError(doc.sources.of("model.heads") + ": model.heads = " + std::to_string(o.heads) +
                     ": must divide model.d_model = " + std::to_string(o.d_model));
   if (o.d_model % 2 != 0)
-    throw UserError(doc.sources.of("model.d_model") + ": model.d_model = " + std::to_string(o.d_model) + ": must be even");
+    throw UserError(doc.sources.of("model.d_model") + ": model.d_model = " + std::to_string(o.d_model) +
+                    ": must be even");
   if (o.min_frames > o.max_frames)
     throw UserError(doc.sources.of("model.min_frames") + ": model.min_frames = " + std::to_string(o.min_frames) +
                     ": must be at most model.max_frames = " + std::to_string(o.max_frames));
@@ -600,7 +611,7 @@ void check_transformer(const encoders::TransformerOptions& t, const std::string&
 void require_motion_ae(const std::string& motion_ae, const config::Document& doc) {
   if (motion_ae.empty())
     throw UserError(doc.sources.of("model") + ": model.motion_ae: not set; expected the motion_ae run or checkpoint "
-                    "directory to start from (and its config in \"needs\")");
+                                              "directory to start from (and its config in \"needs\")");
 }
 
 }  // namespace
@@ -650,8 +661,8 @@ TaskPlan plan_cluster(const ExperimentConfig& cfg, const config::Document& doc) 
         require_datasets(d.datasets.size(), doc);
         require_motion_ae(m.motion_ae, doc);
         if (m.audio.num_speakers > 0)
-          throw UserError(doc.sources.of("model.audio.num_speakers") + ": model.audio.num_speakers = " +
-                          std::to_string(m.audio.num_speakers) +
+          throw UserError(doc.sources.of("model.audio.num_speakers") +
+                          ": model.audio.num_speakers = " + std::to_string(m.audio.num_speakers) +
                           ": must be 0 (a speaker token would give the label away)");
         if (m.audio.kind == "builtin") check_transformer(m.audio.transformer, "model.audio.transformer", doc);
         default_domains(d, {m.kind == "mdsc" ? "music" : "speech"});

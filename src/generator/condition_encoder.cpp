@@ -76,9 +76,9 @@ EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
   const int64_t aux = has_speaker ? 1 : 0;
   const int64_t used = 1 + tc + aux;
   if (used > options_.max_length)
-    throw UserError("condition.states: 1 aggregation + " + std::to_string(tc) + " condition + " +
-                    std::to_string(aux) + " auxiliary tokens = " + std::to_string(used) +
-                    " exceed generator.encoder.max_length " + std::to_string(options_.max_length));
+    throw UserError("condition.states: 1 aggregation + " + std::to_string(tc) + " condition + " + std::to_string(aux) +
+                    " auxiliary tokens = " + std::to_string(used) + " exceed generator.encoder.max_length " +
+                    std::to_string(options_.max_length));
   const int64_t length = options_.fixed_length ? options_.max_length : used;
 
   const auto states = in.states.to(aggregation_.dtype());

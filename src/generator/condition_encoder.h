@@ -29,12 +29,12 @@
 namespace ude2::generator {
 
 struct ConditionEncoderOptions {
-  int64_t layers = 4;            // N: transformer encoder layers (paper 8; 0 leaves embeddings + norm)
-  int64_t max_length = 256;      // L: positions of [aggregation | condition | auxiliary] (positional table)
-  bool fixed_length = true;      // pad every batch to L (paper); false: to the batch's longest sequence
-  bool mask_padding = true;      // pads masked out of attention (true) or attended (false, official code)
+  int64_t layers = 4;        // N: transformer encoder layers (paper 8; 0 leaves embeddings + norm)
+  int64_t max_length = 256;  // L: positions of [aggregation | condition | auxiliary] (positional table)
+  bool fixed_length = true;  // pad every batch to L (paper); false: to the batch's longest sequence
+  bool mask_padding = true;  // pads masked out of attention (true) or attended (false, official code)
   std::vector<std::string> domains = {"text", "music", "speech"};  // one modality embedding per domain
-  int64_t num_speakers = 0;      // > 0: a speaker id embedding, appended as an auxiliary token (paper b.3)
+  int64_t num_speakers = 0;  // > 0: a speaker id embedding, appended as an auxiliary token (paper b.3)
 };
 
 template <class V>
@@ -49,20 +49,20 @@ void describe(V& v, ConditionEncoderOptions& o) {
 
 // One batch of conditions of one domain, as the encoders' adapters give them.
 struct ConditionInput {
-  torch::Tensor states;  // [B, Tc, d] adapted condition states
-  torch::Tensor mask;    // [B, Tc] bool, true = a real state (undefined: all real)
-  std::string domain;    // text | music | speech | any domain of the options
-  torch::Tensor speaker; // [B] int64 speaker ids in [0, num_speakers) (undefined: no auxiliary token)
-  double frame_rate = 0; // states per second when state t is the condition around t / frame_rate s (audio; the
-                         // encoder's frame_rate()); 0: the states do not follow time (text)
+  torch::Tensor states;   // [B, Tc, d] adapted condition states
+  torch::Tensor mask;     // [B, Tc] bool, true = a real state (undefined: all real)
+  std::string domain;     // text | music | speech | any domain of the options
+  torch::Tensor speaker;  // [B] int64 speaker ids in [0, num_speakers) (undefined: no auxiliary token)
+  double frame_rate = 0;  // states per second when state t is the condition around t / frame_rate s (audio; the
+                          // encoder's frame_rate()); 0: the states do not follow time (text)
 };
 
 struct EncoderOutput {
-  torch::Tensor memory;     // [B, L, d] encoder states
-  torch::Tensor mask;       // [B, L] bool: positions the decoders may attend (real ones; all with !mask_padding)
-  torch::Tensor real;       // [B, L] bool: aggregation, real condition states and auxiliary tokens
-  torch::Tensor aggregate;  // [B, d] state of the aggregation token (e_c of the official code)
-  torch::Tensor mean;       // [B, d] mean state over the real condition positions (e_c of the paper, Eq. 4)
+  torch::Tensor memory;          // [B, L, d] encoder states
+  torch::Tensor mask;            // [B, L] bool: positions the decoders may attend (real ones; all with !mask_padding)
+  torch::Tensor real;            // [B, L] bool: aggregation, real condition states and auxiliary tokens
+  torch::Tensor aggregate;       // [B, d] state of the aggregation token (e_c of the official code)
+  torch::Tensor mean;            // [B, d] mean state over the real condition positions (e_c of the paper, Eq. 4)
   int64_t condition_length = 0;  // Tc: the condition states sit at memory positions 1 .. Tc
   double states_per_token = 0;   // > 0: the decoder adds each token's time-aligned condition states (set by the
                                  // Generator for decoder.aligned_domains: frame_rate / decoder.token_rate)

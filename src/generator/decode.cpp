@@ -39,10 +39,12 @@ void warn_once(const std::string& reason) {
   static std::mutex m;
   static std::set<std::string> warned;
   std::lock_guard<std::mutex> lock(m);
-  if (warned.insert(reason).second) log::warn("generate", "decoding through the LibTorch modules, not packed: {}", reason);
+  if (warned.insert(reason).second)
+    log::warn("generate", "decoding through the LibTorch modules, not packed: {}", reason);
 }
 
-std::map<std::string, torch::Tensor> by_key(const std::vector<std::string>& keys, const std::vector<torch::Tensor>& ids) {
+std::map<std::string, torch::Tensor> by_key(const std::vector<std::string>& keys,
+                                            const std::vector<torch::Tensor>& ids) {
   std::map<std::string, torch::Tensor> out;
   for (size_t i = 0; i < keys.size(); ++i) out[keys[i]] = ids[i];
   return out;
@@ -161,7 +163,8 @@ std::shared_ptr<const PackedDecoder> PackedWeightCache::get(HierarchicalDecoderI
   std::string name = weights;
   for (const auto& k : keys) name += " " + k;
   auto& slot = packed_[name];
-  if (!slot || !slot->current(packed_sources(decoder, keys))) slot = pack_decoder(decoder, keys, weight_format(weights));
+  if (!slot || !slot->current(packed_sources(decoder, keys)))
+    slot = pack_decoder(decoder, keys, weight_format(weights));
   return slot;
 }
 

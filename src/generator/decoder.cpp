@@ -19,10 +19,10 @@ TokenEmbeddingImpl::TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model)
 torch::Tensor TokenEmbeddingImpl::forward(const torch::Tensor& ids) {
   const int64_t k = vocabulary_.codebook_size;
   const auto is_motion = ids < k;
-  const auto motion = project_(codebook_.index_select(0, ids.clamp_max(k - 1).reshape({-1})))
-                          .view({ids.size(0), ids.size(1), -1});
-  const auto special = specials_.index_select(0, (ids - k).clamp_min(0).reshape({-1}))
-                           .view({ids.size(0), ids.size(1), -1});
+  const auto motion =
+      project_(codebook_.index_select(0, ids.clamp_max(k - 1).reshape({-1}))).view({ids.size(0), ids.size(1), -1});
+  const auto special =
+      specials_.index_select(0, (ids - k).clamp_min(0).reshape({-1})).view({ids.size(0), ids.size(1), -1});
   return torch::where(is_motion.unsqueeze(2), motion, special);
 }
 
@@ -30,7 +30,8 @@ void TokenEmbeddingImpl::set_codebook(const torch::Tensor& codes) {
   if (!codes.defined() || codes.sizes() != codebook_.sizes())
     throw UserError("generator head " + quote(key_) + ": codebook must be [" + std::to_string(codebook_.size(0)) +
                     ", " + std::to_string(codebook_.size(1)) + "] (codebook_size, code_dim), got " +
-                    (codes.defined() ? std::to_string(codes.size(0)) + (codes.dim() > 1 ? " x " + std::to_string(codes.size(1)) : "")
+                    (codes.defined() ? std::to_string(codes.size(0)) +
+                                           (codes.dim() > 1 ? " x " + std::to_string(codes.size(1)) : "")
                                      : std::string("none")));
   torch::NoGradGuard no_grad;
   codebook_.copy_(codes.detach().to(codebook_.options()));
@@ -51,13 +52,15 @@ torch::Tensor alignment_weights(const torch::Tensor& mask, double states_per_tok
   if (!(states_per_token > 0)) throw UserError("alignment_weights: states_per_token must be > 0");
   const int64_t b = mask.size(0), tc = mask.size(1);
   const auto opts = torch::TensorOptions(torch::kFloat64).device(mask.device());
-  const auto pos = torch::arange(start, start + t, opts).view({1, t, 1});           // token i covers [i, i + 1)
+  const auto pos = torch::arange(start, start + t, opts).view({1, t, 1});  // token i covers [i, i + 1)
   const auto centre = torch::arange(0, tc, opts).view({1, 1, tc}) / states_per_token;
   const double half = 0.5 / states_per_token;
-  auto w = (torch::minimum(pos + 1.0, centre + half) - torch::maximum(pos, centre - half)).clamp_min(0.0)
-               .expand({b, t, tc}) * mask.view({b, 1, tc}).to(torch::kFloat64);
+  auto w = (torch::minimum(pos + 1.0, centre + half) - torch::maximum(pos, centre - half))
+               .clamp_min(0.0)
+               .expand({b, t, tc}) *
+           mask.view({b, 1, tc}).to(torch::kFloat64);
   const auto sum = w.sum(2, /*keepdim=*/true);
-  const auto last = (mask.to(torch::kLong).sum(1) - 1).clamp_min(0);                 // [B]
+  const auto last = (mask.to(torch::kLong).sum(1) - 1).clamp_min(0);  // [B]
   const auto fallback = torch::nn::functional::one_hot(last, tc).to(torch::kFloat64).view({b, 1, tc});
   w = torch::where(sum > 0, w / sum.clamp_min(1e-12), fallback.expand({b, t, tc}));
   return w.to(torch::kFloat32);
@@ -96,7 +99,8 @@ torch::Tensor HierarchicalDecoderImpl::position_terms(const EncoderOutput& memor
     const int64_t tc = memory.condition_length;
     const auto states = memory.memory.narrow(1, 1, tc);
     const auto w = alignment_weights(memory.real.narrow(1, 1, tc), memory.states_per_token, start, t);
-    shared = shared + aligned_(torch::bmm(w.to(states.dtype()), states)) + aligned_global_(memory.aggregate).unsqueeze(1);
+    shared = shared + aligned_(torch::bmm(w.to(states.dtype()), states)) +
+             aligned_global_(memory.aggregate).unsqueeze(1);
   }
   return shared;
 }
@@ -172,8 +176,8 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   if (prefix && fresh) h = torch::cat({base_memory.to(x.dtype()), x}, 1);
   const int64_t k_len = q_start + h.size(1);
   const auto allowed = attention_mask(q_start, h.size(1), k_len, p, prefix ? base_mask : torch::Tensor(), x.device());
-  const auto head_allowed =
-      n > 1 && prefix ? attention_mask(q_start, h.size(1), k_len, p, memory.mask, x.device()) : allowed;
+  const auto head_allowed = n > 1 && prefix ? attention_mask(q_start, h.size(1), k_len, p, memory.mask, x.device())
+                                            : allowed;
   const auto memory_allowed = memory.mask.view({b, 1, 1, length});
   const auto base_memory_allowed = n > 1 ? base_mask.view({n * b, 1, 1, length}) : memory_allowed;
   if (cache && fresh) {

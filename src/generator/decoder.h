@@ -135,9 +135,9 @@ TORCH_MODULE(HeadDecoder);
 
 // What decoding keeps between steps (see the file comment).
 struct DecoderCache {
-  int64_t length = 0;                                     // positions already in the cache (prefix included)
-  std::vector<LayerCache> base;                           // one per base layer
-  std::map<std::string, std::vector<LayerCache>> heads;   // head key -> one per head layer
+  int64_t length = 0;                                    // positions already in the cache (prefix included)
+  std::vector<LayerCache> base;                          // one per base layer
+  std::map<std::string, std::vector<LayerCache>> heads;  // head key -> one per head layer
 };
 
 class HierarchicalDecoderImpl : public torch::nn::Module {
@@ -167,7 +167,7 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
  private:
   TransformerOptions transformer_;
   DecoderOptions options_;
-  torch::Tensor positions_;  // [max_tokens, d]
+  torch::Tensor positions_;                    // [max_tokens, d]
   torch::nn::Linear aligned_{nullptr};         // d -> d, with aligned_domains only: the token's span
   torch::nn::Linear aligned_global_{nullptr};  // d -> d, idem: the aggregation token's state
   torch::nn::ModuleList base_{nullptr};

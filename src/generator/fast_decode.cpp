@@ -173,9 +173,9 @@ UDE2_AVX2 float quantize_i16_avx2(const float* x, int64_t n, int16_t* q) {
   const float scale = m > 0 ? m / 16383.0f : 1.0f;
   const __m256 inv = _mm256_set1_ps(1.0f / scale);
   for (int64_t i = 0; i < n; i += 16) {
-    const __m256i a = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(x + i), inv));      // round to nearest even
+    const __m256i a = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(x + i), inv));  // round to nearest even
     const __m256i b = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(x + i + 8), inv));
-    const __m256i packed = _mm256_permute4x64_epi64(_mm256_packs_epi32(a, b), 0xD8);    // undo the lane interleave
+    const __m256i packed = _mm256_permute4x64_epi64(_mm256_packs_epi32(a, b), 0xD8);  // undo the lane interleave
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(q + i), packed);
   }
   return scale;
@@ -206,7 +206,8 @@ UDE2_AVX2 void axpy_avx2(float a, const W* b, float* y, int64_t n) {
 UDE2_AVX2 void to_half_avx2(const float* x, uint16_t* y, int64_t n) {
   int64_t i = 0;
   for (; i + 8 <= n; i += 8)
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(y + i), _mm256_cvtps_ph(_mm256_loadu_ps(x + i), _MM_FROUND_TO_NEAREST_INT));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(y + i),
+                     _mm256_cvtps_ph(_mm256_loadu_ps(x + i), _MM_FROUND_TO_NEAREST_INT));
   for (; i < n; ++i) y[i] = c10::detail::fp16_ieee_from_fp32_value(x[i]);
 }
 
@@ -276,7 +277,8 @@ UDE2_AVX2 void attend_avx2(const float* const* q, int64_t group, const KV* k, co
     for (int64_t c = 0; c < dh; c += 8) {
       const __m256 vv = load8(vm + c);
       for (int64_t g = 0; g < group; ++g)
-        _mm256_storeu_ps(out[g] + c, _mm256_fmadd_ps(_mm256_set1_ps(p[g * stride + m]), vv, _mm256_loadu_ps(out[g] + c)));
+        _mm256_storeu_ps(out[g] + c,
+                         _mm256_fmadd_ps(_mm256_set1_ps(p[g * stride + m]), vv, _mm256_loadu_ps(out[g] + c)));
     }
   }
 }
@@ -305,7 +307,8 @@ void attend(const float* const* q, int64_t group, const KV* k, const KV* v, cons
             int64_t dh, float scale, float* const* out, std::vector<float>& p) {
   p.resize(static_cast<size_t>(group * ((len + 7) / 8 * 8)));
 #ifdef UDE2_X86
-  if (use_avx2() && dh % 8 == 0 && group <= 4) return attend_avx2(q, group, k, v, allowed, len, dh, scale, out, p.data());
+  if (use_avx2() && dh % 8 == 0 && group <= 4)
+    return attend_avx2(q, group, k, v, allowed, len, dh, scale, out, p.data());
 #endif
   for (int64_t g = 0; g < group; ++g) {
     float top = -std::numeric_limits<float>::infinity();
@@ -337,7 +340,7 @@ void linear(const W* w, int64_t in, int64_t out, const float* x, int64_t rows, c
   // Chunks of at least 64 kB of weights: a parallel region costs a few microseconds.
   const int64_t grain = std::max<int64_t>(4, static_cast<int64_t>((64 << 10) / std::max<size_t>(bytes_per_row, 1)));
   parallel::chunks(out, grain, [&](int64_t o0, int64_t o1) {
-    // Chunks start on a multiple of 4 outputs where they can, so the 4-wide tiles stay whole.
+  // Chunks start on a multiple of 4 outputs where they can, so the 4-wide tiles stay whole.
 #ifdef UDE2_X86
     if (use_avx2() && in % 8 == 0) return block_avx2(w, in, x, rows, o0, o1, scale, bias, y, out, e);
 #endif
@@ -427,7 +430,7 @@ PackedLinear::PackedLinear(const torch::Tensor& weight, const torch::Tensor& bia
     w16_.resize(static_cast<size_t>(h.numel()));
     std::memcpy(w16_.data(), h.data_ptr<at::Half>(), w16_.size() * sizeof(uint16_t));
   } else {
-    const auto scale = w.abs().amax(1) / 127.0;                                          // [out]
+    const auto scale = w.abs().amax(1) / 127.0;  // [out]
     const auto safe = torch::where(scale > 0, scale, torch::ones_like(scale));
     const auto q = torch::round(w / safe.unsqueeze(1)).clamp(-127, 127).to(torch::kInt8).contiguous();
     w8_.assign(q.data_ptr<int8_t>(), q.data_ptr<int8_t>() + q.numel());
@@ -552,8 +555,8 @@ PackedDecoding::LayerState PackedDecoding::take(const LayerCache& cache, int64_t
   const auto v = cache.self.v.to(torch::kFloat32).contiguous();
   if (k.size(0) != rows || k.size(2) != length_)
     throw std::logic_error("packed decoding: the module cache has " + std::to_string(k.size(0)) + " rows of " +
-                        std::to_string(k.size(2)) + " positions, expected " + std::to_string(rows) + " of " +
-                        std::to_string(length_));
+                           std::to_string(k.size(2)) + " positions, expected " + std::to_string(rows) + " of " +
+                           std::to_string(length_));
   for (int64_t r = 0; r < rows * h; ++r) {
     std::memcpy(s.k.data() + r * capacity_ * dh, k.data_ptr<float>() + r * length_ * dh, sizeof(float) * length_ * dh);
     std::memcpy(s.v.data() + r * capacity_ * dh, v.data_ptr<float>() + r * length_ * dh, sizeof(float) * length_ * dh);
@@ -582,7 +585,8 @@ PackedDecoding::PackedDecoding(std::shared_ptr<const PackedDecoder> weights, con
   b_ = memory.memory.size(0);
   d_ = w.d_model;
   memory_length_ = memory.memory.size(1);
-  const PackedLayer* any = !w.base.empty() ? &w.base.front() : (!w.heads.front().layers.empty() ? &w.heads.front().layers.front() : nullptr);
+  const PackedLayer* any =
+      !w.base.empty() ? &w.base.front() : (!w.heads.front().layers.empty() ? &w.heads.front().layers.front() : nullptr);
   heads_ = any ? any->heads : 1;
   dh_ = d_ / heads_;
   length_ = cache.length;
@@ -661,7 +665,7 @@ void PackedDecoding::cross_attention(LayerState& state, int64_t rows) {
     for (int64_t ij = begin; ij < end; ++ij) {
       const int64_t i = ij / h, j = ij % h;
       const uint8_t* allowed = memory_allowed_.data() + i * len;
-      const int64_t off = ij * len * dh;  // [B, H, L, dh]
+      const int64_t off = ij * len * dh;           // [B, H, L, dh]
       for (int64_t g0 = 0; g0 < group; g0 += 4) {  // up to 4 queries share each load of a key/value row
         const int64_t n = std::min<int64_t>(4, group - g0);
         for (int64_t g = 0; g < n; ++g) {
@@ -670,8 +674,7 @@ void PackedDecoding::cross_attention(LayerState& state, int64_t rows) {
         }
         if (half_memory_)
           attend(q.data(), n, state.ck16.data() + off, state.cv16.data() + off, allowed, len, dh, scale, out.data(), p);
-        else
-          attend(q.data(), n, state.ck.data() + off, state.cv.data() + off, allowed, len, dh, scale, out.data(), p);
+        else attend(q.data(), n, state.ck.data() + off, state.cv.data() + off, allowed, len, dh, scale, out.data(), p);
       }
     }
   });
@@ -766,4 +769,3 @@ std::vector<torch::Tensor> PackedDecoding::step(const std::vector<torch::Tensor>
 }
 
 }  // namespace ude2::generator
-

@@ -65,11 +65,11 @@ class PackedLinear {
  private:
   int64_t in_ = 0, out_ = 0;
   WeightFormat format_ = WeightFormat::fp32;
-  torch::Tensor keep_;           // fp32: the parameter (contiguous), read in place
+  torch::Tensor keep_;  // fp32: the parameter (contiguous), read in place
   const float* w32_ = nullptr;
-  std::vector<uint16_t> w16_;    // fp16 bits
+  std::vector<uint16_t> w16_;  // fp16 bits
   std::vector<int8_t> w8_;
-  std::vector<float> scale_;     // int8: per output row
+  std::vector<float> scale_;  // int8: per output row
   std::vector<float> bias_;
 };
 
@@ -82,8 +82,8 @@ struct PackedLayer {
   bool norm_first = true;
   bool cross = true;
   int64_t heads = 1;
-  PackedLinear q, k, v, o;       // self-attention
-  PackedLinear cq, co;           // cross-attention queries and output (its keys/values come from the memory)
+  PackedLinear q, k, v, o;  // self-attention
+  PackedLinear cq, co;      // cross-attention queries and output (its keys/values come from the memory)
   PackedLinear ff_in, ff_out;
   PackedNorm norm1, norm2, norm3;
   size_t weight_bytes() const;
@@ -92,11 +92,11 @@ struct PackedLayer {
 struct PackedHead {
   std::string key;
   int64_t codebook_size = 0;
-  torch::Tensor table;           // [K + 3, d] fp32: projected codebook, then SOS, EOS, PAD
+  torch::Tensor table;  // [K + 3, d] fp32: projected codebook, then SOS, EOS, PAD
   std::vector<PackedLayer> layers;
   bool final_norm = false;
   PackedNorm norm;
-  PackedLinear output;           // d -> K + 3
+  PackedLinear output;  // d -> K + 3
 };
 
 // The packed weights of one domain's heads (and the base decoder), in one format.
@@ -141,9 +141,9 @@ class PackedDecoding {
 
  private:
   struct LayerState {
-    std::vector<float> k, v;          // self: [rows, H, capacity, dh]
-    std::vector<float> ck, cv;        // cross, fp32: [B, H, L, dh]
-    std::vector<uint16_t> ck16, cv16; // cross, fp16
+    std::vector<float> k, v;           // self: [rows, H, capacity, dh]
+    std::vector<float> ck, cv;         // cross, fp32: [B, H, L, dh]
+    std::vector<uint16_t> ck16, cv16;  // cross, fp16
   };
   void run_layer(const PackedLayer& layer, LayerState& state, float* x, int64_t rows);
   void self_attention(LayerState& state, int64_t rows);

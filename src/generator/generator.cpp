@@ -69,7 +69,8 @@ void check(const GeneratorOptions& o) {
     if (!domains.count(d))
       throw UserError("generator.decoder.aligned_domains[" + std::to_string(i) + "]: " + quote(d) +
                       " is not in generator.encoder.domains");
-    if (!aligned.insert(d).second) throw UserError("generator.decoder.aligned_domains: " + quote(d) + " is listed twice");
+    if (!aligned.insert(d).second)
+      throw UserError("generator.decoder.aligned_domains: " + quote(d) + " is listed twice");
   }
 }
 
@@ -78,9 +79,8 @@ torch::Tensor token_loss(const torch::Tensor& logits, const torch::Tensor& targe
     throw UserError("token_loss: expected logits [B, T, V] and target [B, T] of the same B and T");
   const auto flat_target = target.reshape({-1}).to(torch::kLong);
   if ((flat_target != pad).sum().item<int64_t>() == 0) return logits.sum() * 0.0;
-  return torch::nn::functional::cross_entropy(
-      logits.reshape({-1, logits.size(2)}), flat_target,
-      torch::nn::functional::CrossEntropyFuncOptions().ignore_index(pad));
+  return torch::nn::functional::cross_entropy(logits.reshape({-1, logits.size(2)}), flat_target,
+                                              torch::nn::functional::CrossEntropyFuncOptions().ignore_index(pad));
 }
 
 GeneratorImpl::GeneratorImpl(GeneratorOptions options) : options_(std::move(options)) {
@@ -120,7 +120,8 @@ std::map<std::string, torch::Tensor> GeneratorImpl::by_key(const std::string& do
   const auto ps = parts(domain);
   for (const auto& p : ps) {
     const auto it = by_part.find(p);
-    if (it == by_part.end()) throw UserError(std::string(what) + ": no ids for part " + quote(p) + " of " + quote(domain));
+    if (it == by_part.end())
+      throw UserError(std::string(what) + ": no ids for part " + quote(p) + " of " + quote(domain));
     out[head_key(p, domain)] = it->second;
   }
   for (const auto& [p, _] : by_part)
@@ -232,7 +233,8 @@ Steps run_steps(StepEngine& engine, const std::vector<HeadDecoder>& heads, std::
   const Sampler sampler(go.sampling);
   std::mt19937_64 rng(static_cast<uint64_t>(go.seed));
   Steps out;
-  for (const auto& h : heads) out.ids.push_back(torch::full({b, steps}, h->embedding->vocabulary().pad(), torch::kLong));
+  for (const auto& h : heads)
+    out.ids.push_back(torch::full({b, steps}, h->embedding->vocabulary().pad(), torch::kLong));
   auto finished = torch::zeros({b}, torch::kBool);
   out.lengths = torch::full({b}, steps, torch::kLong);
   int64_t produced = 0;
@@ -240,7 +242,8 @@ Steps run_steps(StepEngine& engine, const std::vector<HeadDecoder>& heads, std::
     const auto logits = engine.step(inputs);
     const bool eos_ok = go.length == 0 && s >= go.min_tokens;
     std::vector<torch::Tensor> chosen;
-    for (size_t i = 0; i < heads.size(); ++i) chosen.push_back(choose(heads[i], logits[i], sampler, i == 0 && eos_ok, rng));
+    for (size_t i = 0; i < heads.size(); ++i)
+      chosen.push_back(choose(heads[i], logits[i], sampler, i == 0 && eos_ok, rng));
     const auto ends = chosen[0].eq(heads[0]->embedding->vocabulary().eos()).logical_and(finished.logical_not());
     out.lengths.masked_fill_(ends, s);
     finished = finished.logical_or(ends);
@@ -269,7 +272,8 @@ std::vector<torch::Tensor> GeneratorImpl::checked_prefix(const std::string& doma
   for (size_t i = 0; i < ks.size(); ++i) {
     const auto& t = by.at(ks[i]);
     const std::string at = "generate.prefix[" + quote(ps[i]) + "]";
-    if (t.dim() != 2) throw UserError(at + ": expected [B, P] motion ids, got a " + std::to_string(t.dim()) + "-D tensor");
+    if (t.dim() != 2)
+      throw UserError(at + ": expected [B, P] motion ids, got a " + std::to_string(t.dim()) + "-D tensor");
     const int64_t p_len = out.empty() ? t.size(1) : out.front().size(1);
     if (t.size(1) != p_len)
       throw UserError(at + ": " + std::to_string(t.size(1)) + " tokens, but part " + quote(ps[0]) + " has " +

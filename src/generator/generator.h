@@ -54,11 +54,11 @@ void describe(V& v, SemanticOptions& o) {
 std::vector<HeadOptions> synthetic_heads();
 
 struct GeneratorOptions {
-  TransformerOptions transformer;            // d, heads, FF, dropout, pre/post-norm (encoder and decoders)
-  ConditionEncoderOptions encoder;           // condition encoder
-  DecoderOptions decoder;                    // base decoder, head depth, architecture
+  TransformerOptions transformer;                      // d, heads, FF, dropout, pre/post-norm (encoder and decoders)
+  ConditionEncoderOptions encoder;                     // condition encoder
+  DecoderOptions decoder;                              // base decoder, head depth, architecture
   std::vector<HeadOptions> heads = synthetic_heads();  // one head decoder per (part, domain)
-  SemanticOptions semantic;                  // semantic enhancement loss
+  SemanticOptions semantic;                            // semantic enhancement loss
 };
 
 template <class V>
@@ -146,7 +146,8 @@ class GeneratorImpl : public torch::nn::Module {
 
  private:
   std::vector<std::string> keys(const std::string& domain) const;
-  std::map<std::string, torch::Tensor> by_key(const std::string& domain, const std::map<std::string, torch::Tensor>& by_part,
+  std::map<std::string, torch::Tensor> by_key(const std::string& domain,
+                                              const std::map<std::string, torch::Tensor>& by_part,
                                               const char* what) const;
   // generate()'s prefix, checked: per head (key order) [B, P] int64 motion codes of one P; empty without one.
   std::vector<torch::Tensor> checked_prefix(const std::string& domain,

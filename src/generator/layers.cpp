@@ -27,11 +27,11 @@ torch::Tensor AttentionImpl::split(const torch::Tensor& x) const {
 KeyValue AttentionImpl::project(const torch::Tensor& x) { return {split(k_(x)), split(v_(x))}; }
 
 torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const KeyValue& kv, const torch::Tensor& allowed) {
-  const auto q = split(q_(x));                                                      // [B, H, Tq, dh]
+  const auto q = split(q_(x));  // [B, H, Tq, dh]
   auto scores = torch::matmul(q, kv.k.transpose(-2, -1)) / std::sqrt(static_cast<double>(head_dim_));
   if (allowed.defined()) scores = scores.masked_fill(allowed.logical_not(), -std::numeric_limits<float>::infinity());
   const auto weights = dropout_(torch::softmax(scores, -1));
-  const auto out = torch::matmul(weights, kv.v);                                    // [B, H, Tq, dh]
+  const auto out = torch::matmul(weights, kv.v);  // [B, H, Tq, dh]
   return o_(out.transpose(1, 2).reshape({x.size(0), x.size(1), heads_ * head_dim_}));
 }
 
@@ -117,19 +117,18 @@ torch::Tensor DecoderLayerImpl::forward(const torch::Tensor& x, const torch::Ten
 torch::Tensor attention_mask(int64_t q_start, int64_t q_len, int64_t k_len, int64_t prefix_len,
                              const torch::Tensor& prefix_allowed, torch::Device device) {
   const auto opts = torch::TensorOptions().dtype(torch::kLong).device(device);
-  const auto i = torch::arange(q_start, q_start + q_len, opts).unsqueeze(1);  // [q, 1]
-  const auto j = torch::arange(0, k_len, opts).unsqueeze(0);                  // [1, k]
+  const auto i = torch::arange(q_start, q_start + q_len, opts).unsqueeze(1);           // [q, 1]
+  const auto j = torch::arange(0, k_len, opts).unsqueeze(0);                           // [1, k]
   auto token_ok = (j >= prefix_len).logical_and(i >= prefix_len).logical_and(j <= i);  // [q, k]
   if (prefix_len == 0) return token_ok.unsqueeze(0).unsqueeze(0);
-  auto prefix_ok = (j < prefix_len).expand({q_len, k_len}).unsqueeze(0);      // [1, q, k]
+  auto prefix_ok = (j < prefix_len).expand({q_len, k_len}).unsqueeze(0);  // [1, q, k]
   if (prefix_allowed.defined()) {
     // Key j < P takes prefix_allowed[b, j]; token keys are padded with false (the token rule covers them).
     auto real = prefix_allowed.to(device, torch::kBool);
     if (k_len > prefix_len)
       real = torch::cat({real, torch::zeros({real.size(0), k_len - prefix_len}, real.options())}, 1);
-    else
-      real = real.narrow(1, 0, k_len);
-    prefix_ok = prefix_ok.logical_and(real.unsqueeze(1));                     // [B, q, k]
+    else real = real.narrow(1, 0, k_len);
+    prefix_ok = prefix_ok.logical_and(real.unsqueeze(1));  // [B, q, k]
   }
   return prefix_ok.logical_or(token_ok.unsqueeze(0)).unsqueeze(1);
 }

@@ -56,7 +56,8 @@ __attribute__((target("avx2,fma"))) double squared_distance_avx2(const float* z,
   int64_t i = 0;
   for (; i + 8 <= n; i += 8) {
     const __m256d a0 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i)), _mm256_cvtps_pd(_mm_loadu_ps(c + i)));
-    const __m256d a1 = _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i + 4)), _mm256_cvtps_pd(_mm_loadu_ps(c + i + 4)));
+    const __m256d a1 =
+        _mm256_sub_pd(_mm256_cvtps_pd(_mm_loadu_ps(z + i + 4)), _mm256_cvtps_pd(_mm_loadu_ps(c + i + 4)));
     s0 = _mm256_fmadd_pd(a0, a0, s0);
     s1 = _mm256_fmadd_pd(a1, a1, s1);
   }
@@ -109,7 +110,8 @@ torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& 
     const scalar_t* cp = c.data_ptr<scalar_t>();
     for (int64_t r = 0; r < b; ++r) {
       const int64_t y = a.data_ptr<int64_t>()[r];
-      if (y < 0 || y >= k) throw UserError("semantic_weights: anchor " + std::to_string(y) + " outside [0, " + std::to_string(k) + ")");
+      if (y < 0 || y >= k)
+        throw UserError("semantic_weights: anchor " + std::to_string(y) + " outside [0, " + std::to_string(k) + ")");
       const scalar_t* z = cp + y * dim;
       double* w = out.data_ptr<double>() + r * k;
       double top = -std::numeric_limits<double>::infinity();
@@ -192,9 +194,9 @@ class SemanticAware : public SamplerStage {
     if (!s.probs.defined()) throw UserError("sampling: semantic-aware reweights a distribution; put it after softmax");
     const auto& p = s.probs;
     const int64_t k = s.vocabulary->codebook_size;
-    const auto y = p.argmax(1);                      // [B]
+    const auto y = p.argmax(1);  // [B]
     const auto ends = y == s.vocabulary->eos();
-    const auto anchor = y.clamp_max(k - 1);          // rows that end use any anchor; replaced below
+    const auto anchor = y.clamp_max(k - 1);  // rows that end use any anchor; replaced below
     const auto w = semantic_weights(*s.codes, anchor, t_, kernel_).to(p.device());  // [B, K]
     auto q = torch::cat({w * p.narrow(1, 0, k), torch::zeros({p.size(0), 3}, p.options())}, 1);
     q = q / q.sum(1, true);

@@ -72,10 +72,10 @@ torch::Tensor semantic_weights(const torch::Tensor& codes, const torch::Tensor& 
 
 // What a sampler chain's stages work on, for one head at one step.
 struct SamplerState {
-  torch::Tensor logits;                   // [B, V] double, -inf where a token may not come next; stages rescale
-  torch::Tensor keep;                     // [B, V] bool: what the filters kept so far (all true at the start)
-  torch::Tensor probs;                    // [B, V] double: the distribution, once a stage has made it
-  const torch::Tensor* codes = nullptr;   // the head's codebook [K, c] (semantic-aware)
+  torch::Tensor logits;                  // [B, V] double, -inf where a token may not come next; stages rescale
+  torch::Tensor keep;                    // [B, V] bool: what the filters kept so far (all true at the start)
+  torch::Tensor probs;                   // [B, V] double: the distribution, once a stage has made it
+  const torch::Tensor* codes = nullptr;  // the head's codebook [K, c] (semantic-aware)
   const Vocabulary* vocabulary = nullptr;
 };
 
@@ -94,7 +94,7 @@ class SamplerStage {
 //   semantic_aware:  the sample chain -> semantic-aware (Eq. 5 around the most likely token)
 class Sampler {
  public:
-  explicit Sampler(const SamplingOptions& o);  // check(o), then the chain of o.kind
+  explicit Sampler(const SamplingOptions& o);                                 // check(o), then the chain of o.kind
   explicit Sampler(std::vector<std::shared_ptr<const SamplerStage>> stages);  // a chain of one's own
   // The distribution [B, V] a step draws from, from logits [B, V], allowed [B, V] bool (at least one true per
   // row) and the vocabulary's codes [K, c] (read by semantic-aware).

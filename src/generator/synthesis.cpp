@@ -36,7 +36,7 @@ GenerateOptions generate_options(const SynthesisOptions& o, int64_t seed) {
 // Yaw about +y of root rotations [T, 3] (axis-angle): the heading of the rotated +z axis.
 torch::Tensor heading(const torch::Tensor& root_rotations) {
   const auto m = axis_angle_to_matrix(root_rotations.to(torch::kDouble));  // [T, 3, 3]
-  const auto forward = m.select(-1, 2);                                     // R e_z
+  const auto forward = m.select(-1, 2);                                    // R e_z
   return torch::atan2(forward.select(-1, 0), forward.select(-1, 2));
 }
 
@@ -196,8 +196,7 @@ class WindowRunner {
     }
     const int64_t span = (w.context_tokens + w.new_tokens) * m_.frames_per_token;
     const auto skeleton = m_.tokenizers->at(parts_[0], domain_).skeleton();
-    const auto start = k == 0 ? torch::tensor({0.0, standing_height(skeleton), 0.0}, torch::kFloat)
-                              : torch::zeros({3});
+    const auto start = k == 0 ? torch::tensor({0.0, standing_height(skeleton), 0.0}, torch::kFloat) : torch::zeros({3});
     auto clip = m_.tokenizers->decode(ids, domain_, span, start);
     const int64_t keep_from = w.context_tokens * m_.frames_per_token;
     const int64_t keep = w.end - w.begin;
@@ -309,7 +308,8 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
   result.windows = plan_windows(frames, m.frames_per_token, o.window_frames, o.context_tokens, o.step_tokens);
   for (int64_t i = 0; i < o.num_samples; ++i) {
     tokenizers::PartTokens tokens;
-    result.clips.push_back(decode_audio(m, condition, domain, o, i, result.windows, frames, tokens, result.decode_paths));
+    result.clips.push_back(decode_audio(m, condition, domain, o, i, result.windows, frames, tokens,
+                                        result.decode_paths));
     result.tokens.push_back(tokens);
   }
   return result;
@@ -351,7 +351,8 @@ std::vector<MotionClip> StreamingSynthesis::finish() {
   if (finished_) return {};
   finished_ = true;
   if (received_ == 0) throw UserError("streaming: the stream ended before any audio arrived");
-  const int64_t frames = std::max<int64_t>(1, std::llround(received_ / static_cast<double>(io::kAudioRate) * model_.fps));
+  const int64_t frames =
+      std::max<int64_t>(1, std::llround(received_ / static_cast<double>(io::kAudioRate) * model_.fps));
   const int64_t tokens = (frames + model_.frames_per_token - 1) / model_.frames_per_token;
   return run_ready(frames, tokens);
 }
@@ -360,8 +361,8 @@ std::vector<MotionClip> StreamingSynthesis::run_ready(int64_t frames, int64_t to
   std::vector<MotionClip> out;
   const int64_t f = model_.frames_per_token;
   while (total_tokens < 0 || next_token_ < total_tokens) {
-    const auto w = next_window(next_token_, f, per_window_, options_.context_tokens, options_.step_tokens, frames,
-                               total_tokens);
+    const auto w =
+        next_window(next_token_, f, per_window_, options_.context_tokens, options_.step_tokens, frames, total_tokens);
     const int64_t new_end_frame = w.begin + w.new_tokens * f;
     // crop_condition's sample range over the whole stream, which must have arrived (or the stream ended).
     const int64_t s_end = std::llround(new_end_frame / model_.fps * io::kAudioRate);

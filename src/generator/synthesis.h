@@ -91,11 +91,11 @@ SynthesisModel synthesis_model(LoadedGenerator& g);
 
 // One window of a long generation, in frames of the output clip.
 struct WindowSpan {
-  int64_t context_begin = 0;  // first frame of its context (= begin for the first window)
-  int64_t begin = 0;          // first new frame
-  int64_t end = 0;            // one past its last new frame (the last window ends at the clip's end)
-  int64_t context_tokens = 0; // tokens of its decoder prefix
-  int64_t new_tokens = 0;     // tokens it generates
+  int64_t context_begin = 0;   // first frame of its context (= begin for the first window)
+  int64_t begin = 0;           // first new frame
+  int64_t end = 0;             // one past its last new frame (the last window ends at the clip's end)
+  int64_t context_tokens = 0;  // tokens of its decoder prefix
+  int64_t new_tokens = 0;      // tokens it generates
 };
 
 // The windows of a clip of `frames` frames (see the file comment), each adding at most step_tokens new tokens
@@ -105,11 +105,11 @@ std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, i
                                      int64_t context_tokens, int64_t step_tokens = 0);
 
 struct SynthesisResult {
-  std::vector<MotionClip> clips;                // one per sample, whole body on the tokenizers' skeleton
-  std::vector<tokenizers::PartTokens> tokens;   // one per sample: part -> [N] motion ids of the whole clip
-  std::vector<WindowSpan> windows;              // music, speech: the windows (empty for text)
-  std::set<std::string> decode_paths;           // DecodePath::label() of every generation it ran (one, unless a
-                                                // window of one token ran its first pass only)
+  std::vector<MotionClip> clips;               // one per sample, whole body on the tokenizers' skeleton
+  std::vector<tokenizers::PartTokens> tokens;  // one per sample: part -> [N] motion ids of the whole clip
+  std::vector<WindowSpan> windows;             // music, speech: the windows (empty for text)
+  std::set<std::string> decode_paths;          // DecodePath::label() of every generation it ran (one, unless a
+                                               // window of one token ran its first pass only)
 };
 
 // Generate `options.num_samples` clips for one condition of `domain` (text | music | speech; audio from

@@ -34,7 +34,8 @@ void check(const UnifiedOptions& m, const GeneratorDataOptions& d) {
     const std::string at = "data.domains[" + std::to_string(i) + "].domain";
     const auto& name = d.domains[i].domain;
     if (std::find(domains.begin(), domains.end(), name) == domains.end())
-      throw UserError(at + ": " + quote(name) + " has no heads in model.generator.heads (domains with heads: " + list + ")");
+      throw UserError(at + ": " + quote(name) + " has no heads in model.generator.heads (domains with heads: " + list +
+                      ")");
     if (!seen.insert(name).second) throw UserError(at + ": " + quote(name) + " is listed twice");
   }
   if (!m.tokenizers.is_object()) throw UserError("model.tokenizers: expected an object {\"part/domain\": DIR, ...}");
@@ -51,14 +52,14 @@ void check(const UnifiedOptions& m, const GeneratorDataOptions& d) {
   for (auto it = m.tokenizers.begin(); it != m.tokenizers.end(); ++it)
     if (!keys.count(it.key()))
       throw UserError("model.tokenizers." + it.key() + ": no head " + quote(it.key()) + " in model.generator.heads");
-  if (!m.motion_priors.is_object())
-    throw UserError("model.motion_priors: expected an object {\"domain\": DIR, ...}");
+  if (!m.motion_priors.is_object()) throw UserError("model.motion_priors: expected an object {\"domain\": DIR, ...}");
   for (auto it = m.motion_priors.begin(); it != m.motion_priors.end(); ++it) {
     if (std::find(domains.begin(), domains.end(), it.key()) == domains.end())
       throw UserError("model.motion_priors." + it.key() + ": " + quote(it.key()) +
                       " has no heads in model.generator.heads (domains with heads: " + list + ")");
     if (!it.value().is_string() || it.value().get<std::string>().empty())
-      throw UserError("model.motion_priors." + it.key() + ": expected a motion AE run or checkpoint directory (a string)");
+      throw UserError("model.motion_priors." + it.key() +
+                      ": expected a motion AE run or checkpoint directory (a string)");
   }
 }
 
@@ -68,10 +69,10 @@ namespace {
 
 struct Item {
   std::string name;
-  Condition condition;                        // text: captions; audio: the window's waveform (no file)
-  std::map<std::string, torch::Tensor> ids;   // part -> [T'] motion ids
+  Condition condition;                       // text: captions; audio: the window's waveform (no file)
+  std::map<std::string, torch::Tensor> ids;  // part -> [T'] motion ids
   int64_t frames = 0;
-  torch::Tensor anchor;                       // [3] first-frame root translation
+  torch::Tensor anchor;  // [3] first-frame root translation
 };
 
 struct DomainItems {
@@ -84,12 +85,9 @@ struct DomainItems {
 
 std::string describe_condition(const Condition& c) {
   switch (c.domain) {
-    case Domain::text:
-      return c.captions.empty() ? std::string() : c.captions.front().text;
-    case Domain::music:
-      return "genre " + c.genre;
-    case Domain::speech:
-      return "speaker " + std::to_string(c.speaker);
+    case Domain::text: return c.captions.empty() ? std::string() : c.captions.front().text;
+    case Domain::music: return "genre " + c.genre;
+    case Domain::speech: return "speaker " + std::to_string(c.speaker);
   }
   return "";
 }
@@ -206,11 +204,12 @@ void GeneratorTask::load_tokenizers() {
     }
     auto tok = tokenizers::Tokenizer::load(ckpt);
     if (tok->part().name != h.part || tok->domain() != h.domain)
-      throw UserError(at + ": " + ckpt + " is the tokenizer of " + tok->part().name + "/" + tok->domain() + ", not " + key);
+      throw UserError(at + ": " + ckpt + " is the tokenizer of " + tok->part().name + "/" + tok->domain() + ", not " +
+                      key);
     const std::string hat = "model.generator.heads[" + std::to_string(i) + "]";
     if (tok->codebook_size() != h.codebook_size)
-      throw UserError(hat + ".codebook_size: " + std::to_string(h.codebook_size) + ", but the tokenizer " + ckpt + " has " +
-                      std::to_string(tok->codebook_size()) + " codes");
+      throw UserError(hat + ".codebook_size: " + std::to_string(h.codebook_size) + ", but the tokenizer " + ckpt +
+                      " has " + std::to_string(tok->codebook_size()) + " codes");
     if (tok->options().quantizer.dim != h.code_dim)
       throw UserError(hat + ".code_dim: " + std::to_string(h.code_dim) + ", but the tokenizer " + ckpt + " has " +
                       std::to_string(tok->options().quantizer.dim) + "-D codes");
@@ -221,10 +220,12 @@ void GeneratorTask::load_tokenizers() {
   const auto& lead = tokenizers_->at(heads.front().part, heads.front().domain);
   const int64_t factor = lead.factor();
   const auto& decoder = model_options_.generator.decoder;
-  if (!decoder.aligned_domains.empty() && std::abs(decoder.token_rate - lead.fps() / static_cast<double>(factor)) > 1e-6)
-    throw UserError("model.generator.decoder.token_rate: " + fmt::format("{}", decoder.token_rate) + ", but the tokenizers give " +
-                    fmt::format("{} fps / {} frames per token = {}", lead.fps(), factor, lead.fps() / static_cast<double>(factor)) +
-                    " tokens per second");
+  if (!decoder.aligned_domains.empty() &&
+      std::abs(decoder.token_rate - lead.fps() / static_cast<double>(factor)) > 1e-6)
+    throw UserError(
+        "model.generator.decoder.token_rate: " + fmt::format("{}", decoder.token_rate) + ", but the tokenizers give " +
+        fmt::format("{} fps / {} frames per token = {}", lead.fps(), factor, lead.fps() / static_cast<double>(factor)) +
+        " tokens per second");
 }
 
 // Every domain's items of both splits, cut and tokenized once (and their clips kept for the prior).
@@ -245,16 +246,19 @@ void GeneratorTask::load_data() {
       throw UserError("data.domains[" + std::to_string(i) + "]: no training clips of domain " + quote(dom.domain) +
                       " of at least " + std::to_string(data_.min_frames) + " frames in data.datasets");
     if (dom.windows && data_.window / factor + 1 > model_options_.generator.decoder.max_tokens)
-      throw UserError("data.window: " + std::to_string(data_.window) + " frames give more tokens than "
-                      "model.generator.decoder.max_tokens " + std::to_string(model_options_.generator.decoder.max_tokens));
+      throw UserError("data.window: " + std::to_string(data_.window) +
+                      " frames give more tokens than "
+                      "model.generator.decoder.max_tokens " +
+                      std::to_string(model_options_.generator.decoder.max_tokens));
     log::info("data", "generator {}: {} training {} and {} validation {} (weight {})", dom.domain, dom.train.size(),
               dom.windows ? "windows" : "clips", dom.val.size(), dom.windows ? "windows" : "clips", dom.weight);
     items_->domains.push_back(std::move(dom));
   }
   if (data_.text_max_frames / factor + 2 > model_options_.generator.decoder.max_tokens)
-    throw UserError("data.text_max_frames: " + std::to_string(data_.text_max_frames) + " frames give more tokens than "
-                    "model.generator.decoder.max_tokens " + std::to_string(model_options_.generator.decoder.max_tokens));
-
+    throw UserError("data.text_max_frames: " + std::to_string(data_.text_max_frames) +
+                    " frames give more tokens than "
+                    "model.generator.decoder.max_tokens " +
+                    std::to_string(model_options_.generator.decoder.max_tokens));
 }
 
 // The model: the word vocabulary of the previous stage (ids must keep their meaning) or of the captions, the
@@ -269,7 +273,8 @@ void GeneratorTask::build_model() {
       throw UserError("model.init_from: " + std::string(e.what()));
     }
     const std::string words = fs::join(init_ckpt, "assets/text/words.txt");
-    if (model_options_.encoders.text.kind == "builtin" && model_options_.encoders.text.vocab.empty() && fs::exists(words))
+    if (model_options_.encoders.text.kind == "builtin" && model_options_.encoders.text.vocab.empty() &&
+        fs::exists(words))
       model_options_.encoders.text.vocab = words;
   }
   std::vector<std::string> captions;
@@ -299,7 +304,6 @@ void GeneratorTask::build_model() {
   for (const auto& h : heads)
     model_->generator->set_codebook(h.part, h.domain,
                                     tokenizers_->at(h.part, h.domain).model()->quantizer()->codebook().detach());
-
 }
 
 // e_m of every item, once (the priors are frozen): each domain by its own prior, each prior loaded once.
@@ -311,11 +315,12 @@ void GeneratorTask::embed_priors() {
     auto& dom = items_->domains[i];
     const std::string path = motion_prior_of(model_options_, dom.domain);
     if (path.empty()) {
-      if (sem.weight > 0) log::info("data", "generator {}: no motion prior, the semantic enhancement term is off", dom.domain);
+      if (sem.weight > 0)
+        log::info("data", "generator {}: no motion prior, the semantic enhancement term is off", dom.domain);
       continue;
     }
     const std::string key = model_options_.motion_priors.contains(dom.domain) ? "model.motion_priors." + dom.domain
-                                                                             : std::string("model.motion_prior");
+                                                                              : std::string("model.motion_prior");
     if (!priors.count(path)) {
       auto prior = evaluators::MotionPrior::load(path);
       if (prior.dim() != expect)
@@ -340,7 +345,8 @@ void GeneratorTask::embed_priors() {
     };
     dom.train_prior = embed_all(items_->train_clips[i]);
     dom.val_prior = embed_all(items_->val_clips[i]);
-    log::info("data", "generator {}: motion prior {}: e_m ({}-D) of every item computed", dom.domain, path, prior.dim());
+    log::info("data", "generator {}: motion prior {}: e_m ({}-D) of every item computed", dom.domain, path,
+              prior.dim());
   }
 }
 
@@ -469,9 +475,10 @@ Metrics GeneratorTask::teacher_forced_metrics() {
         const int64_t pad = model_->generator->vocabulary(part, dom.domain).pad();
         const auto flat = logits.reshape({-1, logits.size(2)});
         const auto real = target != pad;
-        ce += torch::nn::functional::cross_entropy(
-                  flat, target, torch::nn::functional::CrossEntropyFuncOptions().ignore_index(pad).reduction(torch::kSum))
-                  .item<double>();
+        ce +=
+            torch::nn::functional::cross_entropy(
+                flat, target, torch::nn::functional::CrossEntropyFuncOptions().ignore_index(pad).reduction(torch::kSum))
+                .item<double>();
         correct += ((flat.argmax(1) == target) & real).sum().item<double>();
         tokens += real.sum().item<double>();
       }
@@ -503,7 +510,8 @@ void GeneratorTask::write_samples() {
   for (const auto& dom : items_->domains) {
     const auto& items = dom.val.empty() ? dom.train : dom.val;
     std::vector<int64_t> rows;
-    for (int64_t r = 0; r < std::min<int64_t>(data_.samples, static_cast<int64_t>(items.size())); ++r) rows.push_back(r);
+    for (int64_t r = 0; r < std::min<int64_t>(data_.samples, static_cast<int64_t>(items.size())); ++r)
+      rows.push_back(r);
     if (rows.empty()) continue;
     std::vector<const Condition*> conds;
     for (const auto r : rows) conds.push_back(&items[static_cast<size_t>(r)].condition);

@@ -44,10 +44,12 @@ UnifiedModelImpl::UnifiedModelImpl(const UnifiedOptions& options, const std::vec
   for (const auto& domain : domains_) {
     const std::string where = "model.encoders." + domain;
     const Domain kind = parse_domain(domain, "model.generator.heads (domain " + quote(domain) + ")");
-    encoders::ConditionEncoder enc = kind == Domain::text
-                                         ? encoders::make_text_encoder(options_.encoders.text, where, training_captions)
-                                         : encoders::make_audio_encoder(
-                                               kind, kind == Domain::music ? options_.encoders.music : options_.encoders.speech, where);
+    encoders::ConditionEncoder enc =
+        kind == Domain::text
+            ? encoders::make_text_encoder(options_.encoders.text, where, training_captions)
+            : encoders::make_audio_encoder(kind,
+                                           kind == Domain::music ? options_.encoders.music : options_.encoders.speech,
+                                           where);
     auto adapted = encoders::AdaptedEncoder(enc, options_.encoders.adapter);
     encoders_.emplace(domain, register_module("encoder_" + domain, adapted));
   }
@@ -127,9 +129,11 @@ LoadedGenerator load_generator(const std::string& path, const std::string& which
     throw UserError(ckpt + ": a checkpoint of model kind " + quote(state.kind.empty() ? "unknown" : state.kind) +
                     ", not a generator (model.kind generator)");
   const std::string config_path = fs::join(ckpt, "config.json");
-  if (!fs::exists(config_path)) throw UserError(config_path + ": no such file (the generator checkpoint is incomplete)");
+  if (!fs::exists(config_path))
+    throw UserError(config_path + ": no such file (the generator checkpoint is incomplete)");
   const std::string tok_dir = fs::join(ckpt, "tokenizers");
-  if (!fs::exists(tok_dir)) throw UserError(tok_dir + ": no such directory (the generator checkpoint lacks its tokenizers)");
+  if (!fs::exists(tok_dir))
+    throw UserError(tok_dir + ": no such directory (the generator checkpoint lacks its tokenizers)");
   LoadedGenerator g;
   const auto doc = config::from_string(fs::read_file(config_path), config_path);
   g.config = doc.json;

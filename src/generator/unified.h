@@ -105,8 +105,8 @@ LoadedGenerator load_generator(const std::string& checkpoint_or_run_dir, const s
 // names of `to` that got nothing (new heads, encoders) and those of `from` whose shape differs.
 struct TransferReport {
   std::vector<std::string> loaded;
-  std::vector<std::string> fresh;      // in `to` only
-  std::vector<std::string> mismatched; // same name, other shape (left as initialised)
+  std::vector<std::string> fresh;       // in `to` only
+  std::vector<std::string> mismatched;  // same name, other shape (left as initialised)
 };
 TransferReport transfer_by_name(torch::nn::Module& from, torch::nn::Module& to);
 

@@ -16,14 +16,16 @@ namespace ude2::io {
 inline constexpr int kAudioRate = 16000;
 
 struct AudioClip {
-  torch::Tensor samples;       // [N] float32, mono (channels averaged), nominally in [-1, 1], at `rate`
-  int rate = 0;                // sample rate of `samples` (the requested target rate)
-  int original_rate = 0;       // sample rate of the file
-  int channels = 0;            // channels in the file
-  int64_t original_frames = 0; // frames decoded from the file, at original_rate
-  std::string format;          // what libsndfile found, e.g. "WAV (Microsoft) / Signed 16 bit PCM"
+  torch::Tensor samples;        // [N] float32, mono (channels averaged), nominally in [-1, 1], at `rate`
+  int rate = 0;                 // sample rate of `samples` (the requested target rate)
+  int original_rate = 0;        // sample rate of the file
+  int channels = 0;             // channels in the file
+  int64_t original_frames = 0;  // frames decoded from the file, at original_rate
+  std::string format;           // what libsndfile found, e.g. "WAV (Microsoft) / Signed 16 bit PCM"
   double duration() const { return rate > 0 ? static_cast<double>(samples.size(0)) / rate : 0.0; }
-  double original_duration() const { return original_rate > 0 ? static_cast<double>(original_frames) / original_rate : 0.0; }
+  double original_duration() const {
+    return original_rate > 0 ? static_cast<double>(original_frames) / original_rate : 0.0;
+  }
 };
 
 // Decode `path`, downmix by averaging channels, resample to `target_rate` with libsamplerate

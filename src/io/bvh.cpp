@@ -5,9 +5,9 @@
 #include <algorithm>
 #include <cctype>
 #include <cerrno>
-#include <cstdio>
 #include <charconv>
 #include <cmath>
+#include <cstdio>
 #include <string_view>
 
 #include "core/error.h"
@@ -156,7 +156,8 @@ class Parser {
   // Consume the remainder of the current line (after "Frame Time: t").
   void end_line() {
     while (pos_ < text_.size() && text_[pos_] != '\n') {
-      if (!is_space(text_[pos_])) fail("unexpected " + quote(rest_of_line()) + " after Frame Time, expected a new line");
+      if (!is_space(text_[pos_]))
+        fail("unexpected " + quote(rest_of_line()) + " after Frame Time, expected a new line");
       ++pos_;
     }
     if (pos_ < text_.size()) {
@@ -385,8 +386,10 @@ BvhData parse_bvh(const std::string& file_text, const std::string& path) {
     if (extra++ == 0) first_extra = line;
   }
   if (extra > 0)
-    log::warn("bvh", "{}: {} frame line(s) after the {} declared by Frames: (from line {}) ignored, as assimp and "
-              "Blender do", path, extra, data.num_frames, first_extra);
+    log::warn("bvh",
+              "{}: {} frame line(s) after the {} declared by Frames: (from line {}) ignored, as assimp and "
+              "Blender do",
+              path, extra, data.num_frames, first_extra);
   return data;
 }
 
@@ -642,8 +645,7 @@ MotionClip bvh_to_clip(const BvhData& data, const std::string& name, const BvhRe
   // The root is left out of the body size: some files (Bandai-Namco) keep a static root on the floor at the origin
   // while the hips walk away from it, which would make the "body" as large as the walk.
   if (nj > 2) sample_pos = sample_pos.narrow(1, 1, nj - 1);
-  const double height =
-      (std::get<0>(sample_pos.max(1)) - std::get<0>(sample_pos.min(1))).max().item<double>();
+  const double height = (std::get<0>(sample_pos.max(1)) - std::get<0>(sample_pos.min(1))).max().item<double>();
   skel.metres_per_unit = options.metres_per_unit > 0 ? options.metres_per_unit : guess_metres_per_unit(height);
 
   if (local_offsets.defined()) {

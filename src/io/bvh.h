@@ -42,18 +42,18 @@ enum class BvhChannel : uint8_t { x_position, y_position, z_position, x_rotation
 const char* channel_name(BvhChannel c);
 
 struct BvhJoint {
-  std::string name;                 // as in the file; End Sites get "<parent>_end"
-  int64_t parent = -1;              // index into BvhData::joints, -1 for the root
-  std::array<double, 3> offset{};   // OFFSET, file units
+  std::string name;                  // as in the file; End Sites get "<parent>_end"
+  int64_t parent = -1;               // index into BvhData::joints, -1 for the root
+  std::array<double, 3> offset{};    // OFFSET, file units
   std::vector<BvhChannel> channels;  // CHANNELS in file order (empty for End Sites)
-  bool end_site = false;            // an "End Site" block
+  bool end_site = false;             // an "End Site" block
 };
 
 struct BvhData {
   std::vector<BvhJoint> joints;  // in file order: parents before children
   double frame_time = 1.0 / 30;  // seconds per frame
   int64_t num_frames = 0;
-  std::vector<double> frames;    // [num_frames, num_channels()] row-major, as written (degrees, file units)
+  std::vector<double> frames;  // [num_frames, num_channels()] row-major, as written (degrees, file units)
 
   int64_t num_channels() const;
   // Column of joint j's first channel in a frame row.
@@ -77,8 +77,8 @@ void write_bvh_data(const std::string& path, const BvhData& data, int precision 
 std::string rotation_order(const BvhJoint& joint);
 
 struct BvhReadOptions {
-  double metres_per_unit = 0.0;   // scale of the file's units; 0: guess from the body size (see above)
-  bool keep_end_sites = true;     // keep End Sites as flagged leaf joints
+  double metres_per_unit = 0.0;    // scale of the file's units; 0: guess from the body size (see above)
+  bool keep_end_sites = true;      // keep End Sites as flagged leaf joints
   double offset_tolerance = 1e-4;  // non-root position channels within this * height of OFFSET are constant
 };
 

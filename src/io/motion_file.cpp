@@ -83,8 +83,7 @@ namespace {
 // The one number an npz entry holds (fps, metres_per_unit); UserError naming the file and key otherwise.
 double scalar_of(const std::map<std::string, torch::Tensor>& a, const std::string& key, const std::string& path) {
   const auto& v = require(a, key, path);
-  if (v.numel() != 1)
-    throw UserError(path + ": " + key + " " + c10::str(v.sizes()) + ": expected one number");
+  if (v.numel() != 1) throw UserError(path + ": " + key + " " + c10::str(v.sizes()) + ": expected one number");
   return v.to(torch::kDouble).reshape({-1})[0].item<double>();
 }
 
@@ -145,10 +144,11 @@ MotionClip read_ude2_npz(const std::map<std::string, torch::Tensor>& a, const st
 MotionClip read_old_generate_npz(const std::map<std::string, torch::Tensor>& a, const std::string& path,
                                  const std::string& preset) {
   if (preset.empty())
-    throw UserError(path + ": the npz layout ude2-generate wrote before the one motion npz (rotations_axis_angle, "
+    throw UserError(path +
+                    ": the npz layout ude2-generate wrote before the one motion npz (rotations_axis_angle, "
                     "root_translation; no skeleton offsets): read it with --skeleton PRESET (the generator's "
-                    "skeleton, smplx55 in the synthetic world), e.g. ude2-data convert " + path +
-                    " NEW.npz --skeleton smplx55");
+                    "skeleton, smplx55 in the synthetic world), e.g. ude2-data convert " +
+                    path + " NEW.npz --skeleton smplx55");
   MotionClip c;
   c.skeleton = skeleton_preset(preset);
   const int64_t j = c.skeleton.num_joints();
@@ -162,7 +162,8 @@ MotionClip read_old_generate_npz(const std::map<std::string, torch::Tensor>& a, 
     const auto parents = a.at("parents").to(torch::kLong).contiguous().reshape({-1});
     if (std::vector<int64_t>(parents.data_ptr<int64_t>(), parents.data_ptr<int64_t>() + parents.numel()) !=
         c.skeleton.parents)
-      throw UserError(path + ": parents differ from the " + preset + " preset's, expected the skeleton the file was "
+      throw UserError(path + ": parents differ from the " + preset +
+                      " preset's, expected the skeleton the file was "
                       "generated with as --skeleton");
   }
   c.fps = scalar_of(a, "fps", path);
@@ -219,9 +220,7 @@ MotionClip read_smpl_family_npz(const std::map<std::string, torch::Tensor>& a, c
 
 std::vector<int64_t> smplx_joint_order(const Skeleton& skeleton, const std::string& where) {
   const Skeleton ref = smplx55();
-  const auto expected = [&] {
-    return where + ": skeleton " + quote(skeleton.name) + " is not SMPL-X (";
-  };
+  const auto expected = [&] { return where + ": skeleton " + quote(skeleton.name) + " is not SMPL-X ("; };
   const std::string rule = "), expected the 55 joints of the smplx55 preset by name and parent (pelvis, left_hip, "
                            "..., right_thumb3); SMPL-X output does not retarget other skeletons";
   std::vector<int64_t> order;
@@ -249,7 +248,8 @@ namespace {
 void write_validated_smplx_npz(const std::string& path, const MotionClip& clip) {
   const auto order = smplx_joint_order(clip.skeleton, path);
   if (clip.joint_offsets.defined())
-    throw UserError(path + ": skeleton " + quote(clip.skeleton.name) + " moves its joints' offsets frame by frame "
+    throw UserError(path + ": skeleton " + quote(clip.skeleton.name) +
+                    " moves its joints' offsets frame by frame "
                     "(BVH position channels below the root), expected rotations only: SMPL-X holds the joint "
                     "rotations and the root translation");
   const int64_t t = clip.num_frames();
@@ -258,8 +258,9 @@ void write_validated_smplx_npz(const std::string& path, const MotionClip& clip) 
                    .index_select(1, torch::tensor(order, torch::kLong))
                    .reshape({t, 3 * static_cast<int64_t>(order.size())})
                    .contiguous();
-  a["trans"] = (clip.root_translation.to(torch::kDouble) * clip.skeleton.metres_per_unit).to(torch::kFloat).contiguous();
-  a["betas"] = torch::zeros({300}, torch::kFloat);  // BEAT2's 300 shape coefficients: the mean shape
+  a["trans"] =
+      (clip.root_translation.to(torch::kDouble) * clip.skeleton.metres_per_unit).to(torch::kFloat).contiguous();
+  a["betas"] = torch::zeros({300}, torch::kFloat);           // BEAT2's 300 shape coefficients: the mean shape
   a["expressions"] = torch::zeros({t, 100}, torch::kFloat);  // BEAT2's 100 face expression coefficients
   // A whole frame rate as an integer, as BEAT2 and AMASS store it (the Blender add-on reads it with int()).
   const torch::Tensor rate = clip.fps == std::round(clip.fps) ? torch::tensor(static_cast<int64_t>(clip.fps))
@@ -279,12 +280,10 @@ void write_smplx_npz(const std::string& path, const MotionClip& clip) {
 MotionClip read_motion_npz(const std::string& path, const std::string& skeleton_preset_name) {
   const auto a = read_npz(path);
   MotionClip c;
-  if (a.count("parents") && a.count("offsets") && a.count("joint_names"))
-    c = read_ude2_npz(a, path);
+  if (a.count("parents") && a.count("offsets") && a.count("joint_names")) c = read_ude2_npz(a, path);
   else if (a.count("rotations_axis_angle") && a.count("root_translation"))
     c = read_old_generate_npz(a, path, skeleton_preset_name);
-  else
-    c = read_smpl_family_npz(a, path, skeleton_preset_name);
+  else c = read_smpl_family_npz(a, path, skeleton_preset_name);
   c.validate(path);
   return c;
 }
@@ -338,12 +337,9 @@ std::pair<std::string, std::string> split_motion_name(const std::string& path) {
 void write_motion(const std::string& path, const MotionClip& clip, bool with_joints) {
   const std::string format = motion_format(path, "output");
   clip.validate(path);  // once, here: the writers below take the clip as valid
-  if (format == "bvh")
-    write_bvh_data(path, validated_clip_to_bvh(clip), BvhWriteOptions{}.precision);
-  else if (format == "smplx")
-    write_validated_smplx_npz(path, clip);
-  else
-    write_validated_motion_npz(path, clip, with_joints);
+  if (format == "bvh") write_bvh_data(path, validated_clip_to_bvh(clip), BvhWriteOptions{}.precision);
+  else if (format == "smplx") write_validated_smplx_npz(path, clip);
+  else write_validated_motion_npz(path, clip, with_joints);
 }
 
 }  // namespace ude2::io

@@ -12,8 +12,8 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
-#include "io/utf8.h"
 #include "core/fs.h"
+#include "io/utf8.h"
 
 namespace ude2::io {
 
@@ -68,8 +68,8 @@ void check_data_size(size_t size, int64_t count, int64_t item_size, const std::v
                     " bytes, found " + std::to_string(size));
   }
   if (size > expected) {
-    fail(where, "array data has " + std::to_string(size - expected) + " bytes more than shape " +
-                    shape_string(shape) + " needs (" + std::to_string(expected) + "): corrupt file?");
+    fail(where, "array data has " + std::to_string(size - expected) + " bytes more than shape " + shape_string(shape) +
+                    " needs (" + std::to_string(expected) + "): corrupt file?");
   }
 }
 
@@ -96,7 +96,6 @@ std::vector<int64_t> reversed(std::vector<int64_t> v) {
   std::reverse(v.begin(), v.end());
   return v;
 }
-
 
 // ---- the header: a Python dict literal such as {'descr': '<f4', 'fortran_order': False, 'shape': (3, 4), }
 
@@ -263,8 +262,10 @@ NpyDtype parse_npy_dtype(const std::string& descr, const std::string& where) {
   const std::string digits = descr.substr(i);
   if (digits.empty() || digits.size() > 9 ||
       !std::all_of(digits.begin(), digits.end(), [](char c) { return std::isdigit(static_cast<unsigned char>(c)); })) {
-    if (d.kind == 'O') fail(where, "object arrays (dtype '" + descr + "') are pickled Python objects and are not "
-                                   "read; save the array with a numeric or string dtype");
+    if (d.kind == 'O')
+      fail(where, "object arrays (dtype '" + descr +
+                      "') are pickled Python objects and are not "
+                      "read; save the array with a numeric or string dtype");
     fail(where, "bad dtype '" + descr + "' (expected e.g. '<f4', '<i8', '|b1', '<U6')");
   }
   const int64_t n = std::stoll(digits);
@@ -288,14 +289,15 @@ NpyDtype parse_npy_dtype(const std::string& descr, const std::string& where) {
     case 'S':
       // A zero-width string holds nothing, and its items take no bytes of the file: 128 bytes of '|S0' with
       // shape (1e8,) became 3.3 GB of empty strings.
-      if (n == 0) fail(where, "dtype '" + descr + "' has zero bytes per item; expected strings of at least one character");
+      if (n == 0)
+        fail(where, "dtype '" + descr + "' has zero bytes per item; expected strings of at least one character");
       d.item_size = d.kind == 'U' ? 4 * n : n;
       break;
     case 'O':
-      fail(where, "object arrays (dtype '" + descr + "') are pickled Python objects and are not read; save the "
-                  "array with a numeric or string dtype");
-    case 'c':
-      fail(where, "complex dtype '" + descr + "' is not supported");
+      fail(where, "object arrays (dtype '" + descr +
+                      "') are pickled Python objects and are not read; save the "
+                      "array with a numeric or string dtype");
+    case 'c': fail(where, "complex dtype '" + descr + "' is not supported");
     default:
       fail(where, "unsupported dtype '" + descr + "' (expected bool, int, uint, float or unicode/bytes strings)");
   }
@@ -309,17 +311,15 @@ NpyDtype parse_npy_dtype(const std::string& descr, const std::string& where) {
 
 torch::ScalarType npy_torch_type(const NpyDtype& d, const std::string& where) {
   switch (d.kind) {
-    case 'b':
-      return torch::kBool;
+    case 'b': return torch::kBool;
     case 'i':
-      return d.item_size == 1 ? torch::kInt8 : d.item_size == 2 ? torch::kInt16 : d.item_size == 4 ? torch::kInt32
-                                                                                                  : torch::kInt64;
-    case 'u':
-      return d.item_size == 1 ? torch::kUInt8 : d.item_size == 2 ? torch::kInt32 : torch::kInt64;
-    case 'f':
-      return d.item_size == 2 ? torch::kHalf : d.item_size == 4 ? torch::kFloat : torch::kDouble;
-    default:
-      fail(where, "text array has no tensor type; read it as strings");
+      return d.item_size == 1   ? torch::kInt8
+             : d.item_size == 2 ? torch::kInt16
+             : d.item_size == 4 ? torch::kInt32
+                                : torch::kInt64;
+    case 'u': return d.item_size == 1 ? torch::kUInt8 : d.item_size == 2 ? torch::kInt32 : torch::kInt64;
+    case 'f': return d.item_size == 2 ? torch::kHalf : d.item_size == 4 ? torch::kFloat : torch::kDouble;
+    default: fail(where, "text array has no tensor type; read it as strings");
   }
 }
 
@@ -336,8 +336,7 @@ torch::Tensor npy_bytes_to_tensor(const char* data, size_t size, const NpyDtype&
   if (dtype.kind == 'u' && dtype.item_size == 2) raw_type = torch::kInt16;
   if (dtype.kind == 'u' && dtype.item_size == 4) raw_type = torch::kInt32;
   const auto layout_shape = fortran_order ? reversed(shape) : shape;
-  torch::Tensor t =
-      torch::from_blob(buf.data(), layout_shape, torch::TensorOptions().dtype(raw_type)).clone();
+  torch::Tensor t = torch::from_blob(buf.data(), layout_shape, torch::TensorOptions().dtype(raw_type)).clone();
   if (dtype.kind == 'b') t = t.ne(0);
   if (dtype.kind == 'u' && dtype.item_size == 2) t = t.to(torch::kInt32).bitwise_and(0xFFFF);
   if (dtype.kind == 'u' && dtype.item_size == 4) t = t.to(torch::kInt64).bitwise_and(int64_t{0xFFFFFFFF});
@@ -487,7 +486,8 @@ std::string encode_npy_text(const std::string& utf8, const std::string& where) {
       if ((c & 0xC0) != 0x80) fail(where, "text is not UTF-8 (byte " + std::to_string(i + k) + ")");
       cp = (cp << 6) | (c & 0x3F);
     }
-    if (cp == 0 || cp > 0x10FFFF) fail(where, "text holds code point " + std::to_string(cp) + ", expected 1 to 0x10FFFF");
+    if (cp == 0 || cp > 0x10FFFF)
+      fail(where, "text holds code point " + std::to_string(cp) + ", expected 1 to 0x10FFFF");
     points.push_back(cp);
     i += static_cast<size_t>(extra) + 1;
   }
@@ -511,14 +511,17 @@ torch::Tensor read_npy(const std::string& path) {
   return a.tensor;
 }
 
-void write_npy(const std::string& path, const torch::Tensor& tensor) { fs::write_file_atomic(path, encode_npy(tensor)); }
+void write_npy(const std::string& path, const torch::Tensor& tensor) {
+  fs::write_file_atomic(path, encode_npy(tensor));
+}
 
 namespace {
 
 // The entry bytes of an open zip: at most `limit` bytes from its start (the whole entry when its size is below),
 // read in pieces so memory follows the bytes that really come. An allocation that fails is a UserError naming
 // the entry and the size it needed.
-std::string read_zip_entry(zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& where, zip_uint64_t limit) {
+std::string read_zip_entry(zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& where,
+                           zip_uint64_t limit) {
   zip_file_t* f = zip_fopen_index(z, i, 0);
   if (!f) fail(where, std::string("cannot open zip entry: ") + zip_strerror(z));
   const zip_uint64_t want = std::min(st.size, limit);
@@ -609,7 +612,8 @@ std::map<std::string, NpyHeader> read_npz_headers(const std::string& path, uint6
       fail(where, ".npy header of " + std::to_string(data_offset) + " bytes (expected at most 1 MiB)");
     NpyHeader h = decode_npy_header(read_zip_entry(z, i, st, where, data_offset), where);
     h.bytes = st.size;
-    if (h.text && st.size <= text_bytes) h.strings = decode_npy(read_zip_entry(z, i, st, where, st.size), where).strings;
+    if (h.text && st.size <= text_bytes)
+      h.strings = decode_npy(read_zip_entry(z, i, st, where, st.size), where).strings;
     out[strip_npy_suffix(name)] = std::move(h);
   });
   return out;
@@ -658,7 +662,8 @@ void write_npz(const std::string& path, const std::map<std::string, torch::Tenso
     const std::string& b = kv.second;
     zip_source_t* src = zip_source_buffer(z.get(), b.data(), b.size(), 0);
     if (!src) fail(path, std::string("cannot add entry '") + kv.first + "': " + zip_strerror(z.get()));
-    const zip_int64_t idx = zip_file_add(z.get(), (kv.first + ".npy").c_str(), src, ZIP_FL_OVERWRITE | ZIP_FL_ENC_UTF_8);
+    const zip_int64_t idx =
+        zip_file_add(z.get(), (kv.first + ".npy").c_str(), src, ZIP_FL_OVERWRITE | ZIP_FL_ENC_UTF_8);
     if (idx < 0) {
       zip_source_free(src);
       fail(path, "cannot add entry '" + kv.first + "': " + zip_strerror(z.get()));

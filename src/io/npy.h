@@ -48,9 +48,9 @@ std::vector<std::string> npy_bytes_to_strings(const char* data, size_t size, con
 
 // An array that is either numeric (`tensor` defined) or text (`strings`, flattened in C order).
 struct NpyArray {
-  std::string descr;             // the dtype as written in the header ("<f4", "<U6")
-  std::vector<int64_t> shape;    // as in the file; {} for a 0-d array
-  torch::Tensor tensor;          // numeric arrays: contiguous, C order, shape == `shape`
+  std::string descr;                 // the dtype as written in the header ("<f4", "<U6")
+  std::vector<int64_t> shape;        // as in the file; {} for a 0-d array
+  torch::Tensor tensor;              // numeric arrays: contiguous, C order, shape == `shape`
   std::vector<std::string> strings;  // text arrays: prod(shape) strings (1 for a 0-d array)
   bool is_text() const { return !tensor.defined(); }
 };
@@ -82,9 +82,9 @@ struct NpyHeader {
   std::string descr;           // the dtype as written
   std::vector<int64_t> shape;  // as in the file
   bool fortran_order = false;
-  bool text = false;           // a unicode / bytes array
-  uint64_t data_offset = 0;    // where the data starts in the .npy bytes
-  uint64_t bytes = 0;          // read_npz_headers: the entry's uncompressed size
+  bool text = false;                 // a unicode / bytes array
+  uint64_t data_offset = 0;          // where the data starts in the .npy bytes
+  uint64_t bytes = 0;                // read_npz_headers: the entry's uncompressed size
   std::vector<std::string> strings;  // read_npz_headers: a text entry's strings, when it is small enough
 };
 // The header of .npy bytes (at least the header itself; the data may be absent). UserError naming `where`.
@@ -102,7 +102,6 @@ void write_npz(const std::string& path, const std::map<std::string, torch::Tenso
 // The entry `key` of an npz read from `path`; UserError naming the file, the key and the keys present.
 const torch::Tensor& require(const std::map<std::string, torch::Tensor>& arrays, const std::string& key,
                              const std::string& path);
-const NpyArray& require(const std::map<std::string, NpyArray>& arrays, const std::string& key,
-                        const std::string& path);
+const NpyArray& require(const std::map<std::string, NpyArray>& arrays, const std::string& key, const std::string& path);
 
 }  // namespace ude2::io

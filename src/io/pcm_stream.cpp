@@ -20,7 +20,9 @@ namespace ude2::io {
 
 namespace {
 
-uint32_t le32(const unsigned char* p) { return p[0] | (p[1] << 8) | (p[2] << 16) | (static_cast<uint32_t>(p[3]) << 24); }
+uint32_t le32(const unsigned char* p) {
+  return p[0] | (p[1] << 8) | (p[2] << 16) | (static_cast<uint32_t>(p[3]) << 24);
+}
 uint16_t le16(const unsigned char* p) { return static_cast<uint16_t>(p[0] | (p[1] << 8)); }
 
 }  // namespace
@@ -62,8 +64,7 @@ std::vector<float> PcmStreamReader::next() {
     std::vector<float> out;
     const size_t usable = std::min(pending_.size(), static_cast<size_t>(data_left_)) / 2 * 2;
     out.reserve(usable / 2);
-    for (size_t i = 0; i < usable; i += 2)
-      out.push_back(static_cast<int16_t>(le16(pending_.data() + i)) / 32768.0f);
+    for (size_t i = 0; i < usable; i += 2) out.push_back(static_cast<int16_t>(le16(pending_.data() + i)) / 32768.0f);
     pending_.erase(pending_.begin(), pending_.begin() + static_cast<std::ptrdiff_t>(usable));
     data_left_ -= usable;
     if (data_left_ == 0) pending_.clear();  // past the WAV's data chunk: trailing chunks are not audio

@@ -33,19 +33,33 @@ struct Node;
 using NodePtr = std::shared_ptr<Node>;
 
 struct Node {
-  enum class Type { none, boolean, integer, floating, string, bytes, list, tuple, dict, ndarray, strings, global,
-                    dtype, pending_array };
+  enum class Type {
+    none,
+    boolean,
+    integer,
+    floating,
+    string,
+    bytes,
+    list,
+    tuple,
+    dict,
+    ndarray,
+    strings,
+    global,
+    dtype,
+    pending_array
+  };
   Type type = Type::none;
   bool b = false;
   int64_t i = 0;
   double f = 0;
-  std::string s;                   // string, bytes; dtype: its name ("f8"); global: "module.name"
-  std::vector<NodePtr> items;      // list, tuple; dict: key, value, key, value, ...
-  torch::Tensor tensor;            // ndarray
-  std::vector<std::string> strs;   // a text ndarray, flattened
-  bool zero_dim = false;           // strings: came from a 0-d array (becomes a plain string)
-  Global global = Global::ndarray; // global
-  char byte_order = '=';           // dtype (set by its BUILD)
+  std::string s;                    // string, bytes; dtype: its name ("f8"); global: "module.name"
+  std::vector<NodePtr> items;       // list, tuple; dict: key, value, key, value, ...
+  torch::Tensor tensor;             // ndarray
+  std::vector<std::string> strs;    // a text ndarray, flattened
+  bool zero_dim = false;            // strings: came from a 0-d array (becomes a plain string)
+  Global global = Global::ndarray;  // global
+  char byte_order = '=';            // dtype (set by its BUILD)
 
   Node() = default;
   Node(const Node&) = delete;
@@ -437,8 +451,7 @@ class Unpickler {
         if (!utf8_to_latin1(a[0]->s, &n->s)) corrupt("_codecs.encode: text is not latin-1");
         return n;
       }
-      case Global::ndarray:
-        break;
+      case Global::ndarray: break;
     }
     corrupt("numpy.ndarray cannot be called directly");
   }
@@ -688,11 +701,9 @@ class Unpickler {
         fail_at(op_pos_, "persistent ids (e.g. torch.save files) are not supported; this reader takes data pickles");
       case 0x82:
       case 0x83:
-      case 0x84:
-        fail_at(op_pos_, "extension registry codes are not supported");
+      case 0x84: fail_at(op_pos_, "extension registry codes are not supported");
       case 0x97:
-      case 0x98:
-        fail_at(op_pos_, "out-of-band buffers (pickle protocol 5 buffer_callback) are not supported");
+      case 0x98: fail_at(op_pos_, "out-of-band buffers (pickle protocol 5 buffer_callback) are not supported");
       case 0x81:
       case 0x92:
       case 'i':
@@ -870,8 +881,8 @@ const PickleValue& require(const PickleValue& root, const std::string& key, cons
   if (const PickleValue* v = root.find(key)) return *v;
   std::string present;
   for (const auto& k : root.keys()) present += (present.empty() ? "" : ", ") + k;
-  throw UserError(path + ": no key '" + key + "' in the pickled dict (keys present: " +
-                  (present.empty() ? "(none)" : present) + ")");
+  throw UserError(path + ": no key '" + key +
+                  "' in the pickled dict (keys present: " + (present.empty() ? "(none)" : present) + ")");
 }
 
 }  // namespace ude2::io

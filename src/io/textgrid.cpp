@@ -7,8 +7,8 @@
 #include <cstdlib>
 
 #include "core/error.h"
-#include "io/utf8.h"
 #include "core/fs.h"
+#include "io/utf8.h"
 
 namespace ude2::io {
 
@@ -17,7 +17,6 @@ namespace {
 [[noreturn]] void fail(const std::string& path, int line, const std::string& what) {
   throw UserError(path + ": line " + std::to_string(line) + ": " + what);
 }
-
 
 // Praat writes UTF-16 (with a BOM) whenever a label is not ASCII; everything else here works on UTF-8.
 std::string to_utf8(const std::string& bytes, const std::string& path) {
@@ -161,8 +160,8 @@ class Parser {
     const Token file_type = next();
     if (file_type.kind != Token::Kind::string ||
         (file_type.text != "ooTextFile" && file_type.text != "ooTextFile short")) {
-      fail(path_, file_type.line, "not a Praat TextGrid text file (expected File type = \"ooTextFile\", found " +
-                                      describe(file_type) + ")");
+      fail(path_, file_type.line,
+           "not a Praat TextGrid text file (expected File type = \"ooTextFile\", found " + describe(file_type) + ")");
     }
     const Token cls = next();
     if (cls.kind != Token::Kind::string || cls.text != "TextGrid") {
@@ -179,8 +178,8 @@ class Parser {
     for (int64_t t = 0; t < n_tiers; ++t) tg.tiers.push_back(tier(t + 1));
     const Token rest = next();
     if (rest.kind != Token::Kind::end) {
-      fail(path_, rest.line, "unexpected " + describe(rest) + " after the last of " + std::to_string(n_tiers) +
-                                 " tiers");
+      fail(path_, rest.line,
+           "unexpected " + describe(rest) + " after the last of " + std::to_string(n_tiers) + " tiers");
     }
     return tg;
   }
@@ -222,17 +221,17 @@ class Parser {
     const Token cls = next();
     const std::string where = "tier " + std::to_string(index);
     if (cls.kind != Token::Kind::string || (cls.text != "IntervalTier" && cls.text != "TextTier")) {
-      fail(path_, cls.line, "expected the class of " + where + " (\"IntervalTier\" or \"TextTier\"), found " +
-                                describe(cls));
+      fail(path_, cls.line,
+           "expected the class of " + where + " (\"IntervalTier\" or \"TextTier\"), found " + describe(cls));
     }
     tier.kind = cls.text == "IntervalTier" ? TextGridTier::Kind::interval : TextGridTier::Kind::point;
     tier.name = string("the name of " + where);
     const std::string in = where + " '" + tier.name + "'";
     tier.xmin = number("xmin of " + in);
     tier.xmax = number("xmax of " + in);
-    const int64_t n = count("the number of " + std::string(tier.kind == TextGridTier::Kind::interval ? "intervals"
-                                                                                                     : "points") +
-                            " of " + in);
+    const int64_t n = count("the number of " +
+                            std::string(tier.kind == TextGridTier::Kind::interval ? "intervals" : "points") + " of " +
+                            in);
     for (int64_t k = 0; k < n; ++k) {
       const std::string item = std::to_string(k + 1) + " of " + in;
       if (tier.kind == TextGridTier::Kind::interval) {
@@ -240,8 +239,9 @@ class Parser {
         iv.xmin = number("xmin of interval " + item);
         iv.xmax = number("xmax of interval " + item);
         if (iv.xmax < iv.xmin) {
-          fail(path_, last_line_, "interval " + item + " ends before it starts (xmin " + std::to_string(iv.xmin) +
-                                      " > xmax " + std::to_string(iv.xmax) + ")");
+          fail(path_, last_line_,
+               "interval " + item + " ends before it starts (xmin " + std::to_string(iv.xmin) + " > xmax " +
+                   std::to_string(iv.xmax) + ")");
         }
         iv.text = string("text of interval " + item);
         tier.intervals.push_back(std::move(iv));

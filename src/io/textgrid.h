@@ -15,7 +15,7 @@ struct TextGridInterval {
 };
 
 struct TextGridPoint {
-  double time = 0;   // seconds
+  double time = 0;  // seconds
   std::string mark;
 };
 

@@ -274,9 +274,8 @@ GaussianStats feature_stats(const torch::Tensor& t, const char* fn, const char* 
     x = x.to(torch::kCPU, torch::kDouble);
   x = x.contiguous();
   GaussianStats g;
-  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "gaussian_stats", [&] {
-    g = stats_of(x.data_ptr<scalar_t>(), x.size(0), x.size(1), fn, name);
-  });
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "gaussian_stats",
+                             [&] { g = stats_of(x.data_ptr<scalar_t>(), x.size(0), x.size(1), fn, name); });
   return g;
 }
 
@@ -294,8 +293,8 @@ torch::Tensor sqrtm_psd(const torch::Tensor& s) {
 }
 
 double frechet_distance(const GaussianStats& a, const GaussianStats& b) {
-  if (!a.mu.defined() || !b.mu.defined() || a.mu.dim() != 1 || a.mu.sizes() != b.mu.sizes() ||
-      a.sigma.dim() != 2 || a.sigma.size(0) != a.mu.size(0) || a.sigma.sizes() != b.sigma.sizes())
+  if (!a.mu.defined() || !b.mu.defined() || a.mu.dim() != 1 || a.mu.sizes() != b.mu.sizes() || a.sigma.dim() != 2 ||
+      a.sigma.size(0) != a.mu.size(0) || a.sigma.sizes() != b.sigma.sizes())
     throw UserError("frechet_distance: mismatched statistics: mu " + shape_of(a.mu) + " / " + shape_of(b.mu) +
                     ", sigma " + shape_of(a.sigma) + " / " + shape_of(b.sigma));
   const torch::Tensor mu1 = as_double(a.mu), mu2 = as_double(b.mu);
@@ -339,8 +338,8 @@ double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed
     throw UserError("multimodality: features have shape " + shape_of(features) +
                     ", expected [C, G, D] (G generations per condition)");
   if (features.size(0) < 1 || features.size(1) < pairs)
-    throw UserError("multimodality: features " + shape_of(features) + " need C >= 1 conditions and G >= " +
-                    std::to_string(pairs) + " generations each");
+    throw UserError("multimodality: features " + shape_of(features) +
+                    " need C >= 1 conditions and G >= " + std::to_string(pairs) + " generations each");
   const torch::Tensor x = plain_values(features);
   std::mt19937_64 rng(seed);
   const auto first = sample_distinct(x.size(1), pairs, rng);
@@ -357,8 +356,7 @@ double multimodality(const torch::Tensor& features, int64_t pairs, uint64_t seed
   return mean_pair_distance(x, rows_a, rows_b);  // rows of [C * G, D]
 }
 
-double multimodality_grouped(const torch::Tensor& features, const torch::Tensor& labels, int64_t pairs,
-                             uint64_t seed) {
+double multimodality_grouped(const torch::Tensor& features, const torch::Tensor& labels, int64_t pairs, uint64_t seed) {
   if (pairs < 1) throw UserError("multimodality: pairs must be >= 1, got " + std::to_string(pairs));
   const torch::Tensor x = features_in_place(features, "multimodality", "features");
   const torch::Tensor l = labels_arg(labels, x.size(0), "multimodality");
@@ -396,8 +394,8 @@ RPrecision r_precision(const torch::Tensor& text, const torch::Tensor& motion, i
   const auto idx = index_tensor(order);
   const torch::Tensor tb = t.index_select(0, idx).view({nb, batch, d});
   const torch::Tensor mb = m.index_select(0, idx).view({nb, batch, d});
-  const torch::Tensor dist = euclidean(tb, mb);  // [nb, batch, batch]
-  const torch::Tensor true_d = dist.diagonal(0, 1, 2);                                     // [nb, batch]
+  const torch::Tensor dist = euclidean(tb, mb);         // [nb, batch, batch]
+  const torch::Tensor true_d = dist.diagonal(0, 1, 2);  // [nb, batch]
   // Rank of the true partner: the others at a distance <= the true one (the diagonal itself excluded).
   const torch::Tensor rank = (dist <= true_d.unsqueeze(-1)).sum(-1) - 1;  // [nb, batch]
   RPrecision r;
@@ -662,7 +660,8 @@ double mean_pair_cosine(const torch::Tensor& a_in, const torch::Tensor& b_in) {
 torch::Tensor code_counts(const torch::Tensor& ids, int64_t codebook_size) {
   if (codebook_size < 1) throw UserError("code_counts: codebook size must be >= 1");
   if (!ids.defined() || ids.is_floating_point())
-    throw UserError("code_counts: ids must be an integer tensor, got " + (ids.defined() ? std::string(c10::toString(ids.scalar_type())) : "none"));
+    throw UserError("code_counts: ids must be an integer tensor, got " +
+                    (ids.defined() ? std::string(c10::toString(ids.scalar_type())) : "none"));
   const torch::Tensor flat = ids.detach().to(torch::kCPU, torch::kLong).contiguous().reshape({-1});
   // One plain loop for the range check and the counts (four tensor ops and their thread teams before).
   const int64_t n = flat.numel();
@@ -705,8 +704,8 @@ namespace {
 
 struct ErrorSums {
   std::array<double, 3> sum{};
-  std::array<int64_t, 3> n{};   // joints counted (the L1 sums average over 3 n coordinates)
-  std::array<double, 3> l1{};   // sums of |component| of the same errors (the official F.l1_loss)
+  std::array<int64_t, 3> n{};  // joints counted (the L1 sums average over 3 n coordinates)
+  std::array<double, 3> l1{};  // sums of |component| of the same errors (the official F.l1_loss)
 };
 
 // Sums of one clip's errors: d = pred - gt [T, J, 3] and its first and second differences along T, each counted
@@ -754,8 +753,7 @@ ErrorSums clip_error_sums(const T* pred, const T* gt, const bool* valid, int64_t
 }
 
 ErrorSums joint_error_sums(const torch::Tensor& pred_in, const torch::Tensor& gt_in, const torch::Tensor& mask_in) {
-  if (!pred_in.defined() || !gt_in.defined() || (pred_in.dim() != 3 && pred_in.dim() != 4) ||
-      pred_in.size(-1) != 3)
+  if (!pred_in.defined() || !gt_in.defined() || (pred_in.dim() != 3 && pred_in.dim() != 4) || pred_in.size(-1) != 3)
     throw UserError("joint_errors: pred has shape " + shape_of(pred_in) + ", expected [B, T, J, 3] or [T, J, 3]");
   same_shape(pred_in, gt_in, "joint_errors", "pred", "gt");
   const bool single = pred_in.dim() == 3;

@@ -11,11 +11,11 @@ namespace ude2 {
 
 struct MotionClip {
   Skeleton skeleton;
-  double fps = 30.0;                 // frames per second
-  torch::Tensor root_translation;    // [T, 3] float32, root (joint 0) position, in skeleton units
-  torch::Tensor rotations;           // [T, J, 3] float32, local joint rotations, axis-angle (radians)
-  torch::Tensor joint_offsets;       // [T, J, 3] float32 per-frame local offsets (BVH position channels on
-                                     // non-root joints); undefined when skeleton.offsets hold for every frame
+  double fps = 30.0;               // frames per second
+  torch::Tensor root_translation;  // [T, 3] float32, root (joint 0) position, in skeleton units
+  torch::Tensor rotations;         // [T, J, 3] float32, local joint rotations, axis-angle (radians)
+  torch::Tensor joint_offsets;     // [T, J, 3] float32 per-frame local offsets (BVH position channels on
+                                   // non-root joints); undefined when skeleton.offsets hold for every frame
 
   int64_t num_frames() const { return root_translation.defined() ? root_translation.size(0) : 0; }
   double duration() const { return fps > 0 ? num_frames() / fps : 0.0; }

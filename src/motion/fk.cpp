@@ -13,9 +13,7 @@ namespace ude2 {
 
 namespace {
 
-torch::Tensor index_tensor(const std::vector<int64_t>& v) {
-  return torch::tensor(v, torch::kLong);
-}
+torch::Tensor index_tensor(const std::vector<int64_t>& v) { return torch::tensor(v, torch::kLong); }
 
 // Frames per parallel task (a frame of 25 joints takes well under a microsecond): a clip of a few hundred frames
 // stays on one thread.
@@ -95,11 +93,11 @@ FkResult forward_kinematics(const Skeleton& skeleton, const torch::Tensor& local
 
   if (plain_rotations(local_rotmats) && plain_rotations(root_translation) &&
       (!joint_offsets.defined() || plain_rotations(joint_offsets))) {
-    TORCH_CHECK(static_cast<int64_t>(skeleton.parents.size()) == n, "forward_kinematics: ",
-                skeleton.parents.size(), " parents for ", n, " joints");
+    TORCH_CHECK(static_cast<int64_t>(skeleton.parents.size()) == n, "forward_kinematics: ", skeleton.parents.size(),
+                " parents for ", n, " joints");
     for (int64_t j = 1; j < n; ++j)
-      TORCH_CHECK(skeleton.parents[j] >= 0 && skeleton.parents[j] < j, "forward_kinematics: joint ", j,
-                  " has parent ", skeleton.parents[j], ", expected a joint before it");
+      TORCH_CHECK(skeleton.parents[j] >= 0 && skeleton.parents[j] < j, "forward_kinematics: joint ", j, " has parent ",
+                  skeleton.parents[j], ", expected a joint before it");
     const int64_t frames = c10::multiply_integers(lead);
     const auto rot = local_rotmats.contiguous().view({frames, n, 3, 3});
     const auto root = root_translation.to(dtype).expand(trans_sizes).contiguous().view({frames, 3});
@@ -131,10 +129,10 @@ FkResult forward_kinematics(const Skeleton& skeleton, const torch::Tensor& local
     if (js.empty()) continue;
     auto idx = index_tensor(js).to(local_rotmats.device());
     auto pidx = index_tensor(level_parents[d]).to(local_rotmats.device());
-    auto parent_rot = global_rot.index_select(joint_dim, pidx);             // [..., k, 3, 3]
-    auto parent_pos = global_pos.index_select(joint_dim, pidx);             // [..., k, 3]
-    auto local = local_rotmats.index_select(joint_dim, idx);                // [..., k, 3, 3]
-    auto off = offsets.index_select(joint_dim, idx);                        // [..., k, 3]
+    auto parent_rot = global_rot.index_select(joint_dim, pidx);  // [..., k, 3, 3]
+    auto parent_pos = global_pos.index_select(joint_dim, pidx);  // [..., k, 3]
+    auto local = local_rotmats.index_select(joint_dim, idx);     // [..., k, 3, 3]
+    auto off = offsets.index_select(joint_dim, idx);             // [..., k, 3]
     global_rot.index_copy_(joint_dim, idx, matmul3(parent_rot, local));
     global_pos.index_copy_(joint_dim, idx, parent_pos + matvec3(parent_rot, off));
   }

@@ -15,7 +15,8 @@ std::vector<int64_t> joint_indices(const Skeleton& s, const PartSpec& spec) {
   std::vector<int64_t> idx;
   for (const auto& j : spec.joints) {
     const int64_t i = s.index_of(j);
-    if (i < 0) throw UserError("part " + quote(spec.name) + ": joint " + quote(j) + " is not in skeleton " + quote(s.name));
+    if (i < 0)
+      throw UserError("part " + quote(spec.name) + ": joint " + quote(j) + " is not in skeleton " + quote(s.name));
     idx.push_back(i);
   }
   return idx;
@@ -65,7 +66,7 @@ std::vector<PartSpec> default_parts(const Skeleton& skeleton) {
       const int64_t p = skeleton.parents[static_cast<size_t>(j)];
       if (p >= 0 && (p == l || p == r || hand[static_cast<size_t>(p)] != 0))  // parents come first
         hand[static_cast<size_t>(j)] = hand[static_cast<size_t>(p)] != 0 ? std::abs(hand[static_cast<size_t>(p)])
-                                                                          : (p == l ? 1 : 2);
+                                                                         : (p == l ? 1 : 2);
     }
     for (int64_t j = 0; j < skeleton.num_joints(); ++j)
       if (hand[static_cast<size_t>(j)] != 0 && (!channels(j) || tip(j))) hand[static_cast<size_t>(j)] = -1;
@@ -174,7 +175,9 @@ torch::Tensor PartNormalizer::normalize(const torch::Tensor& raw) const {
   auto x = raw.to(torch::kFloat);
   if (pca_basis_.defined()) {
     const int64_t root_cols = spec_.root ? 3 : 0;
-    x = torch::cat({x.narrow(-1, 0, root_cols), (x.narrow(-1, root_cols, x.size(-1) - root_cols) - pca_mean_).matmul(pca_basis_)}, -1);
+    x = torch::cat({x.narrow(-1, 0, root_cols),
+                    (x.narrow(-1, root_cols, x.size(-1) - root_cols) - pca_mean_).matmul(pca_basis_)},
+                   -1);
   }
   return (x - mean_) / std_;
 }
@@ -184,7 +187,9 @@ torch::Tensor PartNormalizer::denormalize(const torch::Tensor& normalized) const
   auto x = normalized.to(torch::kFloat) * std_ + mean_;
   if (pca_basis_.defined()) {
     const int64_t root_cols = spec_.root ? 3 : 0;
-    x = torch::cat({x.narrow(-1, 0, root_cols), x.narrow(-1, root_cols, x.size(-1) - root_cols).matmul(pca_basis_.t()) + pca_mean_}, -1);
+    x = torch::cat({x.narrow(-1, 0, root_cols),
+                    x.narrow(-1, root_cols, x.size(-1) - root_cols).matmul(pca_basis_.t()) + pca_mean_},
+                   -1);
   }
   return x;
 }
@@ -203,7 +208,8 @@ void PartNormalizer::save(const std::string& path) const {
 }
 
 void PartNormalizer::load(const std::string& path) {
-  if (!fs::exists(path)) throw UserError(path + ": no such file (expected the normalisation stats of part " + quote(spec_.name) + ")");
+  if (!fs::exists(path))
+    throw UserError(path + ": no such file (expected the normalisation stats of part " + quote(spec_.name) + ")");
   torch::serialize::InputArchive ar;
   try {
     ar.load_from(path);

@@ -18,10 +18,10 @@
 namespace ude2 {
 
 struct PartSpec {
-  std::string name;                  // torso, left_hand, right_hand, ...
-  std::vector<std::string> joints;   // joints whose local rotations the part carries
-  bool root = false;                 // carries the root translation (the torso does)
-  int64_t pca_components = 0;        // > 0: rotations reduced to this many PCA components
+  std::string name;                 // torso, left_hand, right_hand, ...
+  std::vector<std::string> joints;  // joints whose local rotations the part carries
+  bool root = false;                // carries the root translation (the torso does)
+  int64_t pca_components = 0;       // > 0: rotations reduced to this many PCA components
 };
 
 template <class V>

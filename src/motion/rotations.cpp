@@ -13,9 +13,7 @@ namespace ude2 {
 
 namespace {
 
-torch::Tensor normalized(const torch::Tensor& v) {
-  return v / v.norm(2, -1, true).clamp_min(1e-12);
-}
+torch::Tensor normalized(const torch::Tensor& v) { return v / v.norm(2, -1, true).clamp_min(1e-12); }
 
 // Element (r, c) of a [..., 3, 3] batch.
 torch::Tensor at(const torch::Tensor& m, int64_t r, int64_t c) { return m.select(-2, r).select(-1, c); }
@@ -136,8 +134,7 @@ void axis_angle_to_matrix(const T* v, T* r) {
 
 template <typename T>
 void matrix_to_quaternion(const T* m, T* q) {
-  const T m00 = m[0], m01 = m[1], m02 = m[2], m10 = m[3], m11 = m[4], m12 = m[5], m20 = m[6], m21 = m[7],
-          m22 = m[8];
+  const T m00 = m[0], m01 = m[1], m02 = m[2], m10 = m[3], m11 = m[4], m12 = m[5], m20 = m[6], m21 = m[7], m22 = m[8];
   const T t[4] = {T(1) + m00 + m11 + m22, T(1) + m00 - m11 - m22, T(1) - m00 + m11 - m22, T(1) - m00 - m11 + m22};
   int best = 0;  // the first largest t_i, as argmax
   for (int i = 1; i < 4; ++i)
@@ -298,9 +295,9 @@ torch::Tensor quaternion_to_matrix(const torch::Tensor& quaternion) {
   TORCH_CHECK(quaternion.size(-1) == 4, "quaternion_to_matrix: expected [..., 4], got ", quaternion.sizes());
   auto q = normalized(quaternion);
   auto w = q.select(-1, 0), x = q.select(-1, 1), y = q.select(-1, 2), z = q.select(-1, 3);
-  return matrix_of({1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                    2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                    2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)});
+  return matrix_of({1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z),
+                    1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x),
+                    1 - 2 * (x * x + y * y)});
 }
 
 torch::Tensor matrix_to_quaternion(const torch::Tensor& matrix) {
@@ -318,9 +315,9 @@ torch::Tensor matrix_to_quaternion(const torch::Tensor& matrix) {
   auto c1 = torch::stack({m21 - m12, t1, m01 + m10, m02 + m20}, -1);
   auto c2 = torch::stack({m02 - m20, m01 + m10, t2, m12 + m21}, -1);
   auto c3 = torch::stack({m10 - m01, m02 + m20, m12 + m21, t3}, -1);
-  auto t = torch::stack({t0, t1, t2, t3}, -1);                                      // [..., 4]
+  auto t = torch::stack({t0, t1, t2, t3}, -1);                                                    // [..., 4]
   auto cands = torch::stack({c0, c1, c2, c3}, -2) / (2 * t.clamp_min(0.1).sqrt()).unsqueeze(-1);  // [..., 4, 4]
-  auto best = t.argmax(-1, true).unsqueeze(-1);                                     // [..., 1, 1]
+  auto best = t.argmax(-1, true).unsqueeze(-1);                                                   // [..., 1, 1]
   auto sizes = cands.sizes().vec();
   sizes[sizes.size() - 2] = 1;
   auto q = cands.gather(-2, best.expand(sizes)).squeeze(-2);

@@ -65,16 +65,23 @@ bool plain_rotations(const torch::Tensor& t);
 // One rotation at a time on plain arrays (row-major 3x3 matrices), float or double: the formulas of the tensor
 // functions above, for loops that convert thousands of small rotations (BVH reading, forward kinematics).
 namespace rot3 {
-template <typename T> void axis_angle_to_matrix(const T* axis_angle, T* matrix);
-template <typename T> void matrix_to_quaternion(const T* matrix, T* quaternion);
-template <typename T> void quaternion_to_axis_angle(const T* quaternion, T* axis_angle);
-template <typename T> void matrix_to_axis_angle(const T* matrix, T* axis_angle);
+template <typename T>
+void axis_angle_to_matrix(const T* axis_angle, T* matrix);
+template <typename T>
+void matrix_to_quaternion(const T* matrix, T* quaternion);
+template <typename T>
+void quaternion_to_axis_angle(const T* quaternion, T* axis_angle);
+template <typename T>
+void matrix_to_axis_angle(const T* matrix, T* axis_angle);
 // `axes`: the order's axes (0 = x, 1 = y, 2 = z), e.g. {2, 0, 1} for "ZXY"; angles in radians.
-template <typename T> void euler_to_matrix(const T* angles, const std::array<int, 3>& axes, T* matrix);
+template <typename T>
+void euler_to_matrix(const T* angles, const std::array<int, 3>& axes, T* matrix);
 // c = a b (c may not alias a or b).
-template <typename T> void matmul(const T* a, const T* b, T* c);
+template <typename T>
+void matmul(const T* a, const T* b, T* c);
 // out = m v (out may not alias v).
-template <typename T> void matvec(const T* m, const T* v, T* out);
+template <typename T>
+void matvec(const T* m, const T* v, T* out);
 }  // namespace rot3
 
 // The axes of an Euler order ("ZXY" -> {2, 0, 1}); UserError for a bad order.

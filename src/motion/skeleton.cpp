@@ -26,15 +26,15 @@ Skeleton make(const std::string& name, std::vector<std::string> joints, std::vec
 
 const std::vector<std::string>& smpl_names() {
   static const std::vector<std::string> names = {
-      "pelvis",         "left_hip",       "right_hip",   "spine1",      "left_knee",  "right_knee",
-      "spine2",         "left_ankle",     "right_ankle", "spine3",      "left_foot",  "right_foot",
-      "neck",           "left_collar",    "right_collar", "head",       "left_shoulder", "right_shoulder",
-      "left_elbow",     "right_elbow",    "left_wrist",  "right_wrist", "left_hand",  "right_hand"};
+      "pelvis",     "left_hip",    "right_hip",    "spine1",      "left_knee",     "right_knee",
+      "spine2",     "left_ankle",  "right_ankle",  "spine3",      "left_foot",     "right_foot",
+      "neck",       "left_collar", "right_collar", "head",        "left_shoulder", "right_shoulder",
+      "left_elbow", "right_elbow", "left_wrist",   "right_wrist", "left_hand",     "right_hand"};
   return names;
 }
 
 const std::vector<int64_t>& smpl_parents() {
-  static const std::vector<int64_t> parents = {-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8,
+  static const std::vector<int64_t> parents = {-1, 0, 0, 0,  1,  2,  3,  4,  5,  6,  7,  8,
                                                9,  9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21};
   return parents;
 }
@@ -42,31 +42,78 @@ const std::vector<int64_t>& smpl_parents() {
 // REFERENCE.md section 2: SMPL neutral rest offsets from the parent, metres, rows 0..23.
 // clang-format off: rows of three offsets (x, y, z) per joint
 const std::vector<float>& smpl_offsets() {
-  static const std::vector<float> offsets = {
-      0, 0, 0,
-      0.05858135f, -0.08228004f, -0.01766408f,
-      -0.06030973f, -0.09051332f, -0.01354254f,
-      0.00443945f, 0.12440352f, -0.03838522f,
-      0.04345142f, -0.38646945f, 0.008037f,
-      -0.04325663f, -0.38368791f, -0.00484304f,
-      0.00448844f, 0.1379564f, 0.02682033f,
-      -0.01479032f, -0.42687458f, -0.037428f,
-      0.01905555f, -0.4200455f, -0.03456167f,
-      -0.00226458f, 0.05603239f, 0.00285505f,
-      0.04105436f, -0.06028581f, 0.12204243f,
-      -0.03483987f, -0.06210566f, 0.13032329f,
-      -0.0133902f, 0.21163553f, -0.03346758f,
-      0.07170245f, 0.11399969f, -0.01889817f,
-      -0.08295366f, 0.11247234f, -0.02370739f,
-      0.01011321f, 0.08893734f, 0.05040987f,
-      0.12292141f, 0.04520509f, -0.019046f,
-      -0.11322832f, 0.04685326f, -0.00847207f,
-      0.2553319f, -0.01564902f, -0.02294649f,
-      -0.26012748f, -0.01436928f, -0.03126873f,
-      0.26570925f, 0.01269811f, -0.00737473f,
-      -0.26910836f, 0.00679372f, -0.00602676f,
-      0.08669055f, -0.01063603f, -0.01559429f,
-      -0.0887537f, -0.00865157f, -0.01010708f};
+  static const std::vector<float> offsets = {0,
+                                             0,
+                                             0,
+                                             0.05858135f,
+                                             -0.08228004f,
+                                             -0.01766408f,
+                                             -0.06030973f,
+                                             -0.09051332f,
+                                             -0.01354254f,
+                                             0.00443945f,
+                                             0.12440352f,
+                                             -0.03838522f,
+                                             0.04345142f,
+                                             -0.38646945f,
+                                             0.008037f,
+                                             -0.04325663f,
+                                             -0.38368791f,
+                                             -0.00484304f,
+                                             0.00448844f,
+                                             0.1379564f,
+                                             0.02682033f,
+                                             -0.01479032f,
+                                             -0.42687458f,
+                                             -0.037428f,
+                                             0.01905555f,
+                                             -0.4200455f,
+                                             -0.03456167f,
+                                             -0.00226458f,
+                                             0.05603239f,
+                                             0.00285505f,
+                                             0.04105436f,
+                                             -0.06028581f,
+                                             0.12204243f,
+                                             -0.03483987f,
+                                             -0.06210566f,
+                                             0.13032329f,
+                                             -0.0133902f,
+                                             0.21163553f,
+                                             -0.03346758f,
+                                             0.07170245f,
+                                             0.11399969f,
+                                             -0.01889817f,
+                                             -0.08295366f,
+                                             0.11247234f,
+                                             -0.02370739f,
+                                             0.01011321f,
+                                             0.08893734f,
+                                             0.05040987f,
+                                             0.12292141f,
+                                             0.04520509f,
+                                             -0.019046f,
+                                             -0.11322832f,
+                                             0.04685326f,
+                                             -0.00847207f,
+                                             0.2553319f,
+                                             -0.01564902f,
+                                             -0.02294649f,
+                                             -0.26012748f,
+                                             -0.01436928f,
+                                             -0.03126873f,
+                                             0.26570925f,
+                                             0.01269811f,
+                                             -0.00737473f,
+                                             -0.26910836f,
+                                             0.00679372f,
+                                             -0.00602676f,
+                                             0.08669055f,
+                                             -0.01063603f,
+                                             -0.01559429f,
+                                             -0.0887537f,
+                                             -0.00865157f,
+                                             -0.01010708f};
   return offsets;
 }
 // clang-format on
@@ -155,8 +202,7 @@ void Skeleton::validate() const {
       throw UserError(where(*this) + ": joint name " + quote(joints[j]) + " appears twice, expected unique names");
     if (j > 0 && (parents[j] < 0 || parents[j] >= j))
       throw UserError(where(*this) + ": joint " + std::to_string(j) + " " + quote(joints[j]) + " has parent " +
-                      std::to_string(parents[j]) + ", expected a parent before it (0.." + std::to_string(j - 1) +
-                      ")");
+                      std::to_string(parents[j]) + ", expected a parent before it (0.." + std::to_string(j - 1) + ")");
   }
 }
 
@@ -186,10 +232,8 @@ Skeleton smplx55() {
     float len2, len3;  // second and third phalanx lengths along x
   };
   const Finger fingers[] = {
-      {"index", {0.088f, -0.005f, 0.025f}, 0.035f, 0.025f},
-      {"middle", {0.094f, -0.004f, 0.003f}, 0.036f, 0.027f},
-      {"pinky", {0.075f, -0.010f, -0.035f}, 0.022f, 0.019f},
-      {"ring", {0.088f, -0.008f, -0.017f}, 0.032f, 0.026f},
+      {"index", {0.088f, -0.005f, 0.025f}, 0.035f, 0.025f},  {"middle", {0.094f, -0.004f, 0.003f}, 0.036f, 0.027f},
+      {"pinky", {0.075f, -0.010f, -0.035f}, 0.022f, 0.019f}, {"ring", {0.088f, -0.008f, -0.017f}, 0.032f, 0.026f},
       {"thumb", {0.028f, -0.015f, 0.028f}, 0.032f, 0.030f},
   };
   for (const char* side : {"left", "right"}) {

@@ -9,12 +9,12 @@
 namespace ude2 {
 
 struct Skeleton {
-  std::string name;                  // "smpl24", "smplx55", or the BVH file's stem
-  std::vector<std::string> joints;   // joint names, parents before children
-  std::vector<int64_t> parents;      // parent index per joint, -1 for the root
-  torch::Tensor offsets;             // [J, 3] float32 rest offset of each joint from its parent, in file units
-  double metres_per_unit = 1.0;      // scale of the units to metres (BVH in cm: 0.01)
-  std::vector<bool> end_sites;       // per joint: true for a BVH "End Site" leaf (no channels); empty = none
+  std::string name;                 // "smpl24", "smplx55", or the BVH file's stem
+  std::vector<std::string> joints;  // joint names, parents before children
+  std::vector<int64_t> parents;     // parent index per joint, -1 for the root
+  torch::Tensor offsets;            // [J, 3] float32 rest offset of each joint from its parent, in file units
+  double metres_per_unit = 1.0;     // scale of the units to metres (BVH in cm: 0.01)
+  std::vector<bool> end_sites;      // per joint: true for a BVH "End Site" leaf (no channels); empty = none
 
   // True when joint j is a BVH End Site (always false when end_sites is empty).
   bool is_end_site(int64_t j) const { return !end_sites.empty() && end_sites[static_cast<size_t>(j)]; }

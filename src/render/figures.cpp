@@ -126,8 +126,8 @@ std::string fit_text(cairo_t* cr, const std::string& s, double font_size, double
 
 void viridis(double t, double& r, double& g, double& b) {
   // Nine evenly spaced samples of matplotlib's viridis (#440154 ... #FDE725).
-  static const double samples[9][3] = {{68, 1, 84},    {71, 45, 123},  {59, 82, 139},  {44, 114, 142}, {33, 145, 140},
-                                       {40, 174, 128}, {94, 201, 98},  {173, 220, 48}, {253, 231, 37}};
+  static const double samples[9][3] = {{68, 1, 84},    {71, 45, 123}, {59, 82, 139},  {44, 114, 142}, {33, 145, 140},
+                                       {40, 174, 128}, {94, 201, 98}, {173, 220, 48}, {253, 231, 37}};
   if (!std::isfinite(t)) t = 0;
   t = std::clamp(t, 0.0, 1.0) * 8;
   const int i = std::min(7, static_cast<int>(t));
@@ -142,8 +142,8 @@ void write_activation_histogram(const std::vector<double>& counts, const std::st
   if (counts.empty()) throw UserError(file_error(path, "activation histogram: no codes (counts is empty)"));
   for (size_t k = 0; k < counts.size(); ++k)
     if (!std::isfinite(counts[k]) || counts[k] < 0)
-      throw UserError(file_error(path, "activation histogram: counts[" + std::to_string(k) + "] = " +
-                                           std::to_string(counts[k]) + ", expected a finite number >= 0"));
+      throw UserError(file_error(path, "activation histogram: counts[" + std::to_string(k) +
+                                           "] = " + std::to_string(counts[k]) + ", expected a finite number >= 0"));
   if (size.width < 200 || size.height < 150)
     throw UserError(file_error(path, "activation histogram: size " + std::to_string(size.width) + "x" +
                                          std::to_string(size.height) + " is below the minimum 200x150"));
@@ -175,7 +175,8 @@ void write_activation_histogram(const std::vector<double>& counts, const std::st
   // Light grid at the decades.
   cairo_set_line_width(cr, 1);
   cairo_set_source_rgb(cr, 0.88, 0.88, 0.88);
-  for (int k = k_lo + 1; k < k_hi; ++k) line(cr, x0, std::round(Y(std::pow(10.0, k))) + 0.5, x1, std::round(Y(std::pow(10.0, k))) + 0.5);
+  for (int k = k_lo + 1; k < k_hi; ++k)
+    line(cr, x0, std::round(Y(std::pow(10.0, k))) + 0.5, x1, std::round(Y(std::pow(10.0, k))) + 0.5);
 
   // Bars, one per code, from the bottom of the axis to its usage.
   cairo_set_source_rgb(cr, 0.16, 0.38, 0.67);
@@ -215,7 +216,8 @@ void write_activation_histogram(const std::vector<double>& counts, const std::st
   }
 
   // Labels, title, legend.
-  text(cr, "code rank (sorted by activation, descending)", (x0 + x1) / 2, size.height - font * 1.0, font, Align::center);
+  text(cr, "code rank (sorted by activation, descending)", (x0 + x1) / 2, size.height - font * 1.0, font,
+       Align::center);
   text_vertical(cr, "activation count (log scale)", font * 1.3, (y0 + y1) / 2, font);
   text(cr, title, (x0 + x1) / 2, top - font * 1.0, font * 1.2, Align::center);
   char legend[96];

@@ -7,13 +7,12 @@
 #include <string>
 #include <vector>
 
-
 namespace ude2::render {
 
 // Pixel size of a plot.
 struct PlotSize {
-  int width = 800;    // pixels
-  int height = 480;   // pixels
+  int width = 800;   // pixels
+  int height = 480;  // pixels
 };
 
 // Default sizes (what the three-argument calls produce).
@@ -35,9 +34,8 @@ void write_activation_histogram(const std::vector<double>& counts, const std::st
 // Cell values are printed inside the cells when N <= 12. UserError: `sim` not [N, N] with N >= 1,
 // non-finite entries, labels.size() != N (an empty `labels` is allowed: rows get their index only),
 // an unwritable `path`, or a size below 300 x 200.
-void write_similarity_matrix(const torch::Tensor& sim, const std::vector<std::string>& labels,
-                             const std::string& path, const std::string& title,
-                             const PlotSize& size = kSimilaritySize);
+void write_similarity_matrix(const torch::Tensor& sim, const std::vector<std::string>& labels, const std::string& path,
+                             const std::string& title, const PlotSize& size = kSimilaritySize);
 
 // The viridis colour at t in [0, 1] (clamped), as r, g, b in [0, 1]: interpolated between nine samples.
 void viridis(double t, double& r, double& g, double& b);

@@ -57,8 +57,7 @@ int side_of(const std::string& name) {
 double body_radius(const std::string& child) {
   const std::string c = lower(child);
   if (has(c, "neck")) return 0.05;
-  if (has(c, "spine") || has(c, "chest") || has(c, "torso") || has(c, "abdomen") || has(c, "pelvis") ||
-      has(c, "hips"))
+  if (has(c, "spine") || has(c, "chest") || has(c, "torso") || has(c, "abdomen") || has(c, "pelvis") || has(c, "hips"))
     return 0.1;
   if (has(c, "collar") || has(c, "clavicle") || has(c, "shoulder")) return 0.05;
   if (has(c, "elbow") || has(c, "forearm") || has(c, "lowerarm")) return 0.045;
@@ -271,15 +270,16 @@ void Actor::draw(cairo_t* cr, int64_t t, double x, double y, double w, double h)
   const double cx0 = std::floor(target[0]), cz0 = std::floor(target[2]);
   const auto far = fogged({0.74, 0.75, 0.74}, 30);
   cairo_set_source_rgb(cr, far[0], far[1], far[2]);
-  fill_polygon(cr, cam, {{cx0 - 80, 0, cz0 - 80}, {cx0 + 80, 0, cz0 - 80}, {cx0 + 80, 0, cz0 + 80}, {cx0 - 80, 0, cz0 + 80}});
+  fill_polygon(cr, cam,
+               {{cx0 - 80, 0, cz0 - 80}, {cx0 + 80, 0, cz0 - 80}, {cx0 + 80, 0, cz0 + 80}, {cx0 - 80, 0, cz0 + 80}});
   const int reach = 9;
   for (int i = -reach; i < reach; ++i) {
     for (int k = -reach; k < reach; ++k) {
       const double x0 = cx0 + i, z0 = cz0 + k;
       const bool dark = (static_cast<int64_t>(std::floor(x0)) + static_cast<int64_t>(std::floor(z0))) % 2 != 0;
       const double depth = cam.view({x0 + 0.5, 0, z0 + 0.5})[2];
-      const auto c = fogged(dark ? std::array<double, 3>{0.66, 0.68, 0.68} : std::array<double, 3>{0.80, 0.81, 0.80},
-                            depth);
+      const auto c =
+          fogged(dark ? std::array<double, 3>{0.66, 0.68, 0.68} : std::array<double, 3>{0.80, 0.81, 0.80}, depth);
       cairo_set_source_rgb(cr, c[0], c[1], c[2]);
       fill_polygon(cr, cam, {{x0, 0, z0}, {x0 + 1, 0, z0}, {x0 + 1, 0, z0 + 1}, {x0, 0, z0 + 1}});
     }
@@ -364,7 +364,8 @@ void Actor::draw(cairo_t* cr, int64_t t, double x, double y, double w, double h)
       if (v[2] <= Camera::kNear) continue;
       const auto c = cam.screen(v);
       const double r = head_radius_ * cam.focal / v[2];
-      cairo_pattern_t* g = cairo_pattern_create_radial(c[0] + lx * 0.4 * r, c[1] + ly * 0.4 * r, 0.1 * r, c[0], c[1], r);
+      cairo_pattern_t* g =
+          cairo_pattern_create_radial(c[0] + lx * 0.4 * r, c[1] + ly * 0.4 * r, 0.1 * r, c[0], c[1], r);
       cairo_pattern_add_color_stop_rgb(g, 0, 0.98, 0.90, 0.80);
       cairo_pattern_add_color_stop_rgb(g, 1, 0.58, 0.48, 0.40);
       cairo_arc(cr, c[0], c[1], r, 0, 2 * kPi);

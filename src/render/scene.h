@@ -16,11 +16,11 @@ namespace ude2::render {
 using Vec3 = std::array<double, 3>;
 
 struct CameraOptions {
-  double azimuth_deg   = 30.0;   // camera direction around the vertical, from the +z side (SMPL faces +z)
-  double elevation_deg = 12.0;   // camera height angle above the horizon
-  double distance      = 4.2;    // metres from the look-at point, scaled by the body height / 1.7 m
-  double fov_deg       = 40.0;   // vertical field of view
-  double follow        = 0.12;   // per-frame smoothing of the followed root (1 = rigid, 0 = fixed camera)
+  double azimuth_deg = 30.0;    // camera direction around the vertical, from the +z side (SMPL faces +z)
+  double elevation_deg = 12.0;  // camera height angle above the horizon
+  double distance = 4.2;        // metres from the look-at point, scaled by the body height / 1.7 m
+  double fov_deg = 40.0;        // vertical field of view
+  double follow = 0.12;         // per-frame smoothing of the followed root (1 = rigid, 0 = fixed camera)
 };
 
 // The actor: a clip prepared for drawing: joint positions in metres (y up), bone radii, colours and the followed root.
@@ -43,7 +43,7 @@ class Actor {
  private:
   struct Bone {
     int64_t parent, child;
-    double radius;             // metres
+    double radius;  // metres
     std::array<double, 3> rgb;
   };
   std::vector<Bone> bones_;

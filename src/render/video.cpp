@@ -65,8 +65,8 @@ class Mp4Writer {
     rc = avformat_write_header(format_, &opts);
     av_dict_free(&opts);
     if (rc < 0) fail("cannot write the mp4 header", rc);
-    scaler_ = sws_getContext(width, height, AV_PIX_FMT_BGR0, width, height, AV_PIX_FMT_YUV420P, SWS_BILINEAR,
-                             nullptr, nullptr, nullptr);
+    scaler_ = sws_getContext(width, height, AV_PIX_FMT_BGR0, width, height, AV_PIX_FMT_YUV420P, SWS_BILINEAR, nullptr,
+                             nullptr, nullptr);
     if (!scaler_) fail("cannot set up the colour conversion", 0);
   }
 
@@ -253,11 +253,13 @@ void validate(const VideoOptions& o) {
     throw UserError("video size " + std::to_string(o.width) + "x" + std::to_string(o.height) +
                     ": expected even sizes of at least 16 (H.264 4:2:0)");
   if (o.crf < 0 || o.crf > 51) throw UserError("video crf " + std::to_string(o.crf) + ": expected 0-51");
-  if (!(o.fps >= 0) || o.fps > 240) throw UserError("video fps " + std::to_string(o.fps) + ": expected 0 (the clip's) to 240");
-  static const char* presets[] = {"ultrafast", "superfast", "veryfast", "faster", "fast",
+  if (!(o.fps >= 0) || o.fps > 240)
+    throw UserError("video fps " + std::to_string(o.fps) + ": expected 0 (the clip's) to 240");
+  static const char* presets[] = {"ultrafast", "superfast", "veryfast", "faster",  "fast",
                                   "medium",    "slow",      "slower",   "veryslow"};
   if (std::none_of(std::begin(presets), std::end(presets), [&](const char* p) { return o.preset == p; }))
-    throw UserError("video preset " + quote(o.preset) + ": expected one of ultrafast, superfast, veryfast, faster, "
+    throw UserError("video preset " + quote(o.preset) +
+                    ": expected one of ultrafast, superfast, veryfast, faster, "
                     "fast, medium, slow, slower, veryslow");
 }
 

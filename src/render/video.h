@@ -14,9 +14,9 @@
 namespace ude2::render {
 
 struct VideoOptions {
-  int width  = 640;                 // pixels per panel (even)
+  int width = 640;                  // pixels per panel (even)
   int height = 480;                 // pixels (even)
-  int crf    = 20;                  // x264 constant rate factor: lower is better and larger (0-51)
+  int crf = 20;                     // x264 constant rate factor: lower is better and larger (0-51)
   std::string preset = "veryfast";  // x264 speed preset (ultrafast ... veryslow)
   double fps = 0;                   // video frame rate; 0: the first panel's clip rate
   CameraOptions camera;             // per panel; each camera follows its own root
@@ -63,7 +63,7 @@ struct VideoProbe {
   std::string video_codec, audio_codec;  // e.g. "h264", "aac"
   int width = 0, height = 0;
   double fps = 0;
-  int64_t video_frames = 0;              // packets counted in the file
+  int64_t video_frames = 0;                       // packets counted in the file
   double video_duration = 0, audio_duration = 0;  // seconds, from the streams' packets
   int audio_rate = 0;
 };

@@ -62,62 +62,125 @@ void move_key(const std::string& move, int p, int b, int beats_per_bar, double s
   const int s = p;                        // the side that moves on this beat (0 left, 1 right)
   if (move == "jack" || move == "jack_arms") {
     q.spine_bend += p == 0 ? 0.35 * size : -0.05;
-    for (int i = 0; i < 2; ++i) { q.knee[i] += p == 0 ? 0.45 * size : 0.1; q.hip_flex[i] += p == 0 ? 0.3 * size : 0.05; q.ankle[i] += p == 0 ? 0.3 * size : 0.05; }
+    for (int i = 0; i < 2; ++i) {
+      q.knee[i] += p == 0 ? 0.45 * size : 0.1;
+      q.hip_flex[i] += p == 0 ? 0.3 * size : 0.05;
+      q.ankle[i] += p == 0 ? 0.3 * size : 0.05;
+    }
     q.head_pitch += p == 0 ? 0.25 * size : -0.1;
     if (move == "jack_arms")
-      for (int i = 0; i < 2; ++i) { q.arm_down[i] = p == 0 ? 0.9 : 0.2 - 0.4 * size; q.elbow[i] = 1.2; set_hand(q, i, HandShape::open); }
+      for (int i = 0; i < 2; ++i) {
+        q.arm_down[i] = p == 0 ? 0.9 : 0.2 - 0.4 * size;
+        q.elbow[i] = 1.2;
+        set_hand(q, i, HandShape::open);
+      }
   } else if (move == "side_step" || move == "side_basic" || move == "step_touch") {
     k.x += 0.22 * size * sg;
-    q.hip_abd[s] += 0.25 * size; q.knee[s] += 0.25; q.knee[1 - s] += 0.15;
-    q.pelvis_roll += 0.08 * sg * size; q.arm_down[s] -= 0.3 * size; q.elbow[s] += 0.5;
+    q.hip_abd[s] += 0.25 * size;
+    q.knee[s] += 0.25;
+    q.knee[1 - s] += 0.15;
+    q.pelvis_roll += 0.08 * sg * size;
+    q.arm_down[s] -= 0.3 * size;
+    q.elbow[s] += 0.5;
     q.spine_side -= 0.08 * sg * size;
   } else if (move == "bounce" || move == "skank") {
-    for (int i = 0; i < 2; ++i) { q.knee[i] += p == 0 ? 0.55 * size : 0.1; q.hip_flex[i] += p == 0 ? 0.3 * size : 0.05; q.ankle[i] += p == 0 ? 0.3 * size : 0.0; }
+    for (int i = 0; i < 2; ++i) {
+      q.knee[i] += p == 0 ? 0.55 * size : 0.1;
+      q.hip_flex[i] += p == 0 ? 0.3 * size : 0.05;
+      q.ankle[i] += p == 0 ? 0.3 * size : 0.0;
+    }
     q.spine_bend += p == 0 ? 0.2 * size : 0.0;
     q.head_pitch += p == 0 ? 0.25 * size : -0.05;
     if (move == "skank")
-      for (int i = 0; i < 2; ++i) { q.arm_fwd[i] = (i == s ? 0.9 : -0.3) * size; q.elbow[i] = 1.3; q.wrist_flex[i] = 0.5; }
+      for (int i = 0; i < 2; ++i) {
+        q.arm_fwd[i] = (i == s ? 0.9 : -0.3) * size;
+        q.elbow[i] = 1.3;
+        q.wrist_flex[i] = 0.5;
+      }
   } else if (move == "arm_pump" || move == "pump") {
-    for (int i = 0; i < 2; ++i) { q.knee[i] += p == 0 ? 0.35 * size : 0.1; q.hip_flex[i] += p == 0 ? 0.2 * size : 0.05; q.ankle[i] += p == 0 ? 0.2 * size : 0.0; }
     for (int i = 0; i < 2; ++i) {
-      q.arm_down[i] = p == 0 ? -0.6 * size : 0.8; q.arm_fwd[i] = 0.5; q.elbow[i] = p == 0 ? 0.3 : 1.6;
+      q.knee[i] += p == 0 ? 0.35 * size : 0.1;
+      q.hip_flex[i] += p == 0 ? 0.2 * size : 0.05;
+      q.ankle[i] += p == 0 ? 0.2 * size : 0.0;
+    }
+    for (int i = 0; i < 2; ++i) {
+      q.arm_down[i] = p == 0 ? -0.6 * size : 0.8;
+      q.arm_fwd[i] = 0.5;
+      q.elbow[i] = p == 0 ? 0.3 : 1.6;
       set_hand(q, i, HandShape::fist);
     }
   } else if (move == "head_nod" || move == "headbang") {
     const double big = move == "headbang" ? 1.6 : 1.0;
-    q.neck_pitch += (p == 0 ? 0.35 : -0.15) * size * big; q.head_pitch += (p == 0 ? 0.35 : -0.2) * size * big;
+    q.neck_pitch += (p == 0 ? 0.35 : -0.15) * size * big;
+    q.head_pitch += (p == 0 ? 0.35 : -0.2) * size * big;
     q.spine_bend += (p == 0 ? 0.25 : 0.0) * size * big;
     for (int i = 0; i < 2; ++i) q.knee[i] += p == 0 ? 0.3 * size : 0.08;
   } else if (move == "air_guitar") {
-    q.arm_down[0] = 0.6; q.arm_fwd[0] = 1.0; q.elbow[0] = 1.4;
-    q.arm_down[1] = 1.0 + 0.4 * sg * size; q.arm_fwd[1] = 0.6; q.elbow[1] = 1.5 - 0.5 * sg;
-    set_hand(q, 0, HandShape::fist); set_hand(q, 1, HandShape::fist);
-    q.spine_bend += p == 0 ? 0.3 * size : -0.1; q.head_pitch += p == 0 ? 0.3 * size : -0.1;
+    q.arm_down[0] = 0.6;
+    q.arm_fwd[0] = 1.0;
+    q.elbow[0] = 1.4;
+    q.arm_down[1] = 1.0 + 0.4 * sg * size;
+    q.arm_fwd[1] = 0.6;
+    q.elbow[1] = 1.5 - 0.5 * sg;
+    set_hand(q, 0, HandShape::fist);
+    set_hand(q, 1, HandShape::fist);
+    q.spine_bend += p == 0 ? 0.3 * size : -0.1;
+    q.head_pitch += p == 0 ? 0.3 * size : -0.1;
     for (int i = 0; i < 2; ++i) q.knee[i] += 0.2 + (p == 0 ? 0.25 * size : 0.0);
   } else if (move == "stomp") {
-    q.hip_flex[s] += 0.8 * size; q.knee[s] += 1.2 * size; q.knee[1 - s] += 0.15;
-    q.spine_bend += 0.15; q.arm_down[s] = 0.9; q.elbow[s] = 1.3; q.elbow[1 - s] = 0.6;
-    set_hand(q, 0, HandShape::fist); set_hand(q, 1, HandShape::fist);
+    q.hip_flex[s] += 0.8 * size;
+    q.knee[s] += 1.2 * size;
+    q.knee[1 - s] += 0.15;
+    q.spine_bend += 0.15;
+    q.arm_down[s] = 0.9;
+    q.elbow[s] = 1.3;
+    q.elbow[1 - s] = 0.6;
+    set_hand(q, 0, HandShape::fist);
+    set_hand(q, 1, HandShape::fist);
   } else if (move == "punch") {
-    q.arm_down[s] = 1.45; q.arm_fwd[s] = 1.5 * std::min(size, 1.1); q.elbow[s] = 0.05;
-    q.arm_down[1 - s] = 1.2; q.arm_fwd[1 - s] = 0.6; q.elbow[1 - s] = 1.8;
+    q.arm_down[s] = 1.45;
+    q.arm_fwd[s] = 1.5 * std::min(size, 1.1);
+    q.elbow[s] = 0.05;
+    q.arm_down[1 - s] = 1.2;
+    q.arm_fwd[1 - s] = 0.6;
+    q.elbow[1 - s] = 1.8;
     q.spine_twist += 0.3 * sg * size;
-    for (int i = 0; i < 2; ++i) { q.knee[i] += 0.3; set_hand(q, i, HandShape::fist); }
+    for (int i = 0; i < 2; ++i) {
+      q.knee[i] += 0.3;
+      set_hand(q, i, HandShape::fist);
+    }
   } else if (move == "basic_step") {
     // Salsa basic: forward on 1, back on 5; the hips follow the stepping leg.
     const int phase = b % 4;
     k.z += phase == 0 ? 0.18 * size : phase == 2 ? -0.18 * size : 0.0;
-    q.hip_flex[s] += 0.35 * size; q.knee[s] += 0.35;
-    q.pelvis_roll += 0.12 * sg * size; q.spine_side -= 0.1 * sg * size;
-    for (int i = 0; i < 2; ++i) { q.arm_down[i] = 1.0; q.arm_fwd[i] = 0.5; q.elbow[i] = 1.5 + 0.2 * sg; }
+    q.hip_flex[s] += 0.35 * size;
+    q.knee[s] += 0.35;
+    q.pelvis_roll += 0.12 * sg * size;
+    q.spine_side -= 0.1 * sg * size;
+    for (int i = 0; i < 2; ++i) {
+      q.arm_down[i] = 1.0;
+      q.arm_fwd[i] = 0.5;
+      q.elbow[i] = 1.5 + 0.2 * sg;
+    }
   } else if (move == "hip_sway") {
-    q.pelvis_roll += 0.18 * sg * size; q.spine_side -= 0.2 * sg * size;
-    q.knee[s] += 0.35; q.knee[1 - s] += 0.05;
-    for (int i = 0; i < 2; ++i) { q.arm_down[i] = 0.8; q.elbow[i] = 1.3; set_hand(q, i, HandShape::open); }
+    q.pelvis_roll += 0.18 * sg * size;
+    q.spine_side -= 0.2 * sg * size;
+    q.knee[s] += 0.35;
+    q.knee[1 - s] += 0.05;
+    for (int i = 0; i < 2; ++i) {
+      q.arm_down[i] = 0.8;
+      q.elbow[i] = 1.3;
+      set_hand(q, i, HandShape::open);
+    }
     q.arm_down[s] = 0.3;
   } else if (move == "arm_swing") {
-    for (int i = 0; i < 2; ++i) { q.arm_fwd[i] = (i == s ? 1.0 : -0.5) * size; q.elbow[i] = 0.6; q.knee[i] += 0.2; }
-    q.pelvis_roll += 0.06 * sg; q.head_pitch += 0.1 * sg;
+    for (int i = 0; i < 2; ++i) {
+      q.arm_fwd[i] = (i == s ? 1.0 : -0.5) * size;
+      q.elbow[i] = 0.6;
+      q.knee[i] += 0.2;
+    }
+    q.pelvis_roll += 0.06 * sg;
+    q.head_pitch += 0.1 * sg;
   } else if (move == "box_step" || move == "turn" || move == "sway") {
     // Waltz: a step on the downbeat, rise on 2, close on 3; arms held as in a closed frame.
     const double step = (b == 0 ? 0.3 : b == 1 ? 0.12 : 0.0) * size;
@@ -126,26 +189,45 @@ void move_key(const std::string& move, int p, int b, int beats_per_bar, double s
       k.x += (b == 1 ? 0.18 : 0.0) * sg * size;
     }
     if (move == "turn") k.h += b == 0 ? 0.5 * size : 0.2;
-    q.hip_flex[s] += step; q.knee[s] += step;
+    q.hip_flex[s] += step;
+    q.knee[s] += step;
     for (int i = 0; i < 2; ++i) q.ankle[i] -= b == 1 ? 0.25 * size : 0.0;  // rise onto the toes on 2
     q.spine_side += (move == "sway" ? 0.15 : 0.06) * sg * size;
-    q.arm_down[0] = 0.3; q.arm_fwd[0] = 0.6; q.elbow[0] = 1.4; q.arm_down[1] = 0.6; q.arm_fwd[1] = 0.5; q.elbow[1] = 0.9;
+    q.arm_down[0] = 0.3;
+    q.arm_fwd[0] = 0.6;
+    q.elbow[0] = 1.4;
+    q.arm_down[1] = 0.6;
+    q.arm_fwd[1] = 0.5;
+    q.elbow[1] = 0.9;
     q.head_yaw += 0.2 * sg;
   } else if (move == "plie") {
     const double d = b == 0 ? 1.0 : p == 0 ? 0.6 : 0.1;
     for (int i = 0; i < 2; ++i) {
-      q.hip_abd[i] += 0.35 + 0.2 * d * size; q.knee[i] += 0.9 * d * size; q.hip_flex[i] += 0.5 * d * size;
-      q.ankle[i] += 0.4 * d * size; q.arm_down[i] = 0.6 - 0.3 * d; q.arm_fwd[i] = 0.4 + 0.4 * d; q.elbow[i] = 0.5;
+      q.hip_abd[i] += 0.35 + 0.2 * d * size;
+      q.knee[i] += 0.9 * d * size;
+      q.hip_flex[i] += 0.5 * d * size;
+      q.ankle[i] += 0.4 * d * size;
+      q.arm_down[i] = 0.6 - 0.3 * d;
+      q.arm_fwd[i] = 0.4 + 0.4 * d;
+      q.elbow[i] = 0.5;
       set_hand(q, i, HandShape::open);
     }
   } else if (move == "arm_arc" || move == "releve") {
     const double up = p == 0 ? 1.0 : 0.0;
-    q.arm_down[s] = 1.2 - 2.5 * up * size; q.arm_fwd[s] = 0.6; q.elbow[s] = 0.4;
-    q.arm_down[1 - s] = 0.2; q.arm_fwd[1 - s] = 0.2; q.elbow[1 - s] = 0.3;
-    q.spine_side += 0.12 * sg; q.head_pitch -= 0.15 * up;
+    q.arm_down[s] = 1.2 - 2.5 * up * size;
+    q.arm_fwd[s] = 0.6;
+    q.elbow[s] = 0.4;
+    q.arm_down[1 - s] = 0.2;
+    q.arm_fwd[1 - s] = 0.2;
+    q.elbow[1 - s] = 0.3;
+    q.spine_side += 0.12 * sg;
+    q.head_pitch -= 0.15 * up;
     for (int i = 0; i < 2; ++i) set_hand(q, i, HandShape::open);
     if (move == "releve")
-      for (int i = 0; i < 2; ++i) { q.ankle[i] -= 0.6 * up * size; q.hip_abd[i] += 0.15; }
+      for (int i = 0; i < 2; ++i) {
+        q.ankle[i] -= 0.6 * up * size;
+        q.hip_abd[i] += 0.15;
+      }
   }
   (void)beats_per_bar;
 }
@@ -168,7 +250,10 @@ Dance make_dance(const MusicPiece& piece, uint64_t seed, double jitter_ms) {
   const double size_scale = 0.85 + 0.3 * uniform01(rng);  // this dancer's movement size
 
   Pose base;
-  for (int i = 0; i < 2; ++i) { base.elbow[i] = 0.3; set_hand(base, i, HandShape::relaxed); }
+  for (int i = 0; i < 2; ++i) {
+    base.elbow[i] = 0.3;
+    set_hand(base, i, HandShape::relaxed);
+  }
   const PoseNoise noise(rng, 0.01);
 
   // One move per two bars, drawn from the genre's vocabulary.

@@ -61,16 +61,21 @@ const std::vector<GestureStyle>& gesture_styles() {
       v[i].description = text;
     };
     // speaker, rest arm down / forward / elbow (left, right), rest hand shape, lean, side lean, head pitch/yaw/roll
-    auto posture = [&](int i, double down_l, double down_r, double fwd_l, double fwd_r, double elbow_l,
-                       double elbow_r, HandShape shape, double lean, double side, double pitch, double yaw,
-                       double roll) {
+    auto posture = [&](int i, double down_l, double down_r, double fwd_l, double fwd_r, double elbow_l, double elbow_r,
+                       HandShape shape, double lean, double side, double pitch, double yaw, double roll) {
       GestureStyle& g = v[i];
-      g.rest_arm_down[0] = down_l; g.rest_arm_down[1] = down_r;
-      g.rest_arm_fwd[0] = fwd_l; g.rest_arm_fwd[1] = fwd_r;
-      g.rest_elbow[0] = elbow_l; g.rest_elbow[1] = elbow_r;
+      g.rest_arm_down[0] = down_l;
+      g.rest_arm_down[1] = down_r;
+      g.rest_arm_fwd[0] = fwd_l;
+      g.rest_arm_fwd[1] = fwd_r;
+      g.rest_elbow[0] = elbow_l;
+      g.rest_elbow[1] = elbow_r;
       g.rest_shape = shape;
-      g.lean = lean; g.side_lean = side;
-      g.head_pitch = pitch; g.head_yaw = yaw; g.head_roll = roll;
+      g.lean = lean;
+      g.side_lean = side;
+      g.head_pitch = pitch;
+      g.head_yaw = yaw;
+      g.head_roll = roll;
     };
     set(0, 0.70, 0.85, 0.10, HandShape::relaxed, HandShape::open, 0.32, 0.70, 0.50, 0.08, 0.10, 0.02,
         "calm, right-handed, relaxed hands, moderate nods; arms hang at the sides, head level");
@@ -142,16 +147,22 @@ Gestures make_gestures(const SpeechClip& speech, uint64_t seed) {
     for (int s = 0; s < 2; ++s) {
       const bool active = hand == 2 || hand == s;
       if (!active) continue;
-      prep.arm_fwd[s] = 0.55 + 0.35 * a; prep.elbow[s] = 1.45 + 0.3 * a; prep.arm_down[s] = 1.15 - 0.15 * a;
+      prep.arm_fwd[s] = 0.55 + 0.35 * a;
+      prep.elbow[s] = 1.45 + 0.3 * a;
+      prep.arm_down[s] = 1.15 - 0.15 * a;
       prep.wrist_flex[s] = -0.35 * a;
-      hit.arm_fwd[s] = 0.45 + 0.05 * a; hit.elbow[s] = 1.05 - 0.1 * a; hit.arm_down[s] = 1.22;
+      hit.arm_fwd[s] = 0.45 + 0.05 * a;
+      hit.elbow[s] = 1.05 - 0.1 * a;
+      hit.arm_down[s] = 1.22;
       hit.wrist_flex[s] = 0.3 * a;
       set_hand(prep, s, shape);
       set_hand(hit, s, shape);
     }
     const double lean = hand == 2 ? 0.0 : hand == 1 ? -1.0 : 1.0;
-    prep.spine_twist = 0.06 * lean * a; hit.spine_twist = 0.1 * lean * a;
-    prep.head_pitch = -0.3 * st.nod; hit.head_pitch = st.nod * (0.6 + 0.4 * w.emphasis);
+    prep.spine_twist = 0.06 * lean * a;
+    hit.spine_twist = 0.1 * lean * a;
+    prep.head_pitch = -0.3 * st.nod;
+    hit.head_pitch = st.nod * (0.6 + 0.4 * w.emphasis);
     hit.spine_bend = 0.05 * a;
     if (!raised && t0 - keys.back().first > 0.5) keys.push_back({std::max(keys.back().first + 0.1, t0 - 0.45), ready});
     keys.push_back({t0, prep});

@@ -112,11 +112,31 @@ Pose lerp(const Pose& a, const Pose& b, double w) {
 void set_hand(Pose& p, int side, HandShape shape, double w) {
   double c[5], spread;
   switch (shape) {
-    case HandShape::open: c[0] = c[1] = c[2] = c[3] = 0.05; c[4] = 0.0; spread = 0.22; break;
-    case HandShape::fist: c[0] = c[1] = c[2] = c[3] = 1.5; c[4] = 1.0; spread = 0.0; break;
-    case HandShape::point: c[0] = 0.05; c[1] = c[2] = c[3] = 1.5; c[4] = 0.9; spread = 0.0; break;
+    case HandShape::open:
+      c[0] = c[1] = c[2] = c[3] = 0.05;
+      c[4] = 0.0;
+      spread = 0.22;
+      break;
+    case HandShape::fist:
+      c[0] = c[1] = c[2] = c[3] = 1.5;
+      c[4] = 1.0;
+      spread = 0.0;
+      break;
+    case HandShape::point:
+      c[0] = 0.05;
+      c[1] = c[2] = c[3] = 1.5;
+      c[4] = 0.9;
+      spread = 0.0;
+      break;
     case HandShape::relaxed:
-    default: c[0] = 0.35; c[1] = 0.42; c[2] = 0.55; c[3] = 0.48; c[4] = 0.25; spread = 0.06; break;
+    default:
+      c[0] = 0.35;
+      c[1] = 0.42;
+      c[2] = 0.55;
+      c[3] = 0.48;
+      c[4] = 0.25;
+      spread = 0.06;
+      break;
   }
   for (int f = 0; f < 5; ++f) p.curl[side][f] += w * (c[f] - p.curl[side][f]);
   p.spread[side] += w * (spread - p.spread[side]);
@@ -296,7 +316,7 @@ MotionClip assemble_clip(const Track& track, const Skeleton& skeleton, double he
 PoseNoise::PoseNoise(std::mt19937_64& rng, double scale) {
   terms_.resize(kPoseDims);
   for (auto& t : terms_) {
-    t = {scale * uniform(rng, 0.3, 1.0), uniform(rng, 0.1, 0.5), uniform(rng, 0, 2 * kPi),
+    t = {scale * uniform(rng, 0.3, 1.0),       uniform(rng, 0.1, 0.5), uniform(rng, 0, 2 * kPi),
          0.5 * scale * uniform(rng, 0.3, 1.0), uniform(rng, 0.5, 1.3), uniform(rng, 0, 2 * kPi)};
   }
 }
@@ -356,17 +376,17 @@ std::string style_name(Style s) {
   }
 }
 std::vector<Action> all_actions() {
-  return {Action::idle,  Action::walk,  Action::run,      Action::jump,  Action::turn,
-          Action::wave,  Action::raise_hand, Action::kick, Action::squat, Action::sit_down,
-          Action::crawl, Action::bow,   Action::dance,    Action::gesture};
+  return {Action::idle, Action::walk,  Action::run,      Action::jump,  Action::turn, Action::wave,  Action::raise_hand,
+          Action::kick, Action::squat, Action::sit_down, Action::crawl, Action::bow,  Action::dance, Action::gesture};
 }
 
 std::vector<Direction> directions_for(Action a) {
   switch (a) {
     case Action::walk:
-      return {Direction::forward, Direction::backward, Direction::left, Direction::right, Direction::clockwise,
-              Direction::counterclockwise};
-    case Action::run: return {Direction::forward, Direction::backward, Direction::clockwise, Direction::counterclockwise};
+      return {Direction::forward, Direction::backward,  Direction::left,
+              Direction::right,   Direction::clockwise, Direction::counterclockwise};
+    case Action::run:
+      return {Direction::forward, Direction::backward, Direction::clockwise, Direction::counterclockwise};
     case Action::jump: return {Direction::none, Direction::forward, Direction::backward};
     case Action::turn: return {Direction::left, Direction::right};
     case Action::crawl: return {Direction::forward};
@@ -387,9 +407,9 @@ std::vector<Side> sides_for(Action a) {
 Primitive random_primitive(std::mt19937_64& rng) {
   // Locomotion and hand actions are drawn more often: they carry the paired modifiers.
   static const std::vector<std::pair<Action, int>> weights = {
-      {Action::walk, 8}, {Action::run, 4},  {Action::jump, 3},  {Action::turn, 3},  {Action::wave, 4},
-      {Action::raise_hand, 4}, {Action::kick, 3}, {Action::squat, 2}, {Action::sit_down, 2}, {Action::crawl, 1},
-      {Action::bow, 2},  {Action::dance, 2}, {Action::gesture, 2}, {Action::idle, 1}};
+      {Action::walk, 8},       {Action::run, 4},   {Action::jump, 3},    {Action::turn, 3},     {Action::wave, 4},
+      {Action::raise_hand, 4}, {Action::kick, 3},  {Action::squat, 2},   {Action::sit_down, 2}, {Action::crawl, 1},
+      {Action::bow, 2},        {Action::dance, 2}, {Action::gesture, 2}, {Action::idle, 1}};
   int total = 0;
   for (const auto& w : weights) total += w.second;
   int pick = static_cast<int>(rng() % static_cast<uint64_t>(total));
@@ -408,8 +428,11 @@ Primitive random_primitive(std::mt19937_64& rng) {
   const uint64_t sp = rng() % 5;
   p.speed = sp == 0 ? Speed::slow : sp == 1 ? Speed::fast : Speed::normal;
   const uint64_t st = rng() % 10;
-  p.style = st == 0 ? Style::energetic : st == 1 ? Style::tired : st == 2 ? Style::elderly : st == 3 ? Style::happy
-                                                                                                    : Style::neutral;
+  p.style = st == 0   ? Style::energetic
+            : st == 1 ? Style::tired
+            : st == 2 ? Style::elderly
+            : st == 3 ? Style::happy
+                      : Style::neutral;
   p.amplitude = uniform(rng, 0.85, 1.15);
   return p;
 }
@@ -433,15 +456,37 @@ Ctx make_ctx(const Primitive& p, std::mt19937_64& rng) {
     set_hand(b, s, HandShape::relaxed);
   }
   switch (p.style) {
-    case Style::energetic: c.tempo *= 1.2; c.amp *= 1.3; b.spine_bend = -0.05; b.head_pitch = -0.08; break;
-    case Style::tired:
-      c.tempo *= 0.8; c.amp *= 0.75; b.spine_bend = 0.25; b.head_pitch = 0.3;
-      b.arm_down[0] = b.arm_down[1] = 1.42; break;
-    case Style::elderly:
-      c.tempo *= 0.7; c.amp *= 0.6; b.spine_bend = 0.4; b.neck_pitch = -0.15; b.head_pitch = 0.1;
-      for (int s = 0; s < 2; ++s) { b.knee[s] = 0.15; b.hip_flex[s] = 0.1; b.elbow[s] = 0.35; }
+    case Style::energetic:
+      c.tempo *= 1.2;
+      c.amp *= 1.3;
+      b.spine_bend = -0.05;
+      b.head_pitch = -0.08;
       break;
-    case Style::happy: c.tempo *= 1.1; c.amp *= 1.1; b.head_pitch = -0.12; b.spine_bend = -0.03; break;
+    case Style::tired:
+      c.tempo *= 0.8;
+      c.amp *= 0.75;
+      b.spine_bend = 0.25;
+      b.head_pitch = 0.3;
+      b.arm_down[0] = b.arm_down[1] = 1.42;
+      break;
+    case Style::elderly:
+      c.tempo *= 0.7;
+      c.amp *= 0.6;
+      b.spine_bend = 0.4;
+      b.neck_pitch = -0.15;
+      b.head_pitch = 0.1;
+      for (int s = 0; s < 2; ++s) {
+        b.knee[s] = 0.15;
+        b.hip_flex[s] = 0.1;
+        b.elbow[s] = 0.35;
+      }
+      break;
+    case Style::happy:
+      c.tempo *= 1.1;
+      c.amp *= 1.1;
+      b.head_pitch = -0.12;
+      b.spine_bend = -0.03;
+      break;
     default: break;
   }
   return c;
@@ -535,17 +580,29 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
     case Action::jump: {
       Pose stand = c.base, crouch = c.base, push = c.base, land = c.base;
       for (int s = 0; s < 2; ++s) {
-        crouch.hip_flex[s] = 0.75 * a; crouch.knee[s] = 1.4 * a; crouch.ankle[s] = 0.6 * a;
-        crouch.arm_fwd[s] = -0.5; crouch.elbow[s] = 0.3;
-        push.hip_flex[s] = 0.05; push.knee[s] = 0.05; push.ankle[s] = -0.4;
-        push.arm_fwd[s] = 1.3 * a; push.elbow[s] = 0.3;
-        land.hip_flex[s] = 0.6 * a; land.knee[s] = 1.1 * a; land.ankle[s] = 0.5 * a; land.arm_fwd[s] = 0.6;
+        crouch.hip_flex[s] = 0.75 * a;
+        crouch.knee[s] = 1.4 * a;
+        crouch.ankle[s] = 0.6 * a;
+        crouch.arm_fwd[s] = -0.5;
+        crouch.elbow[s] = 0.3;
+        push.hip_flex[s] = 0.05;
+        push.knee[s] = 0.05;
+        push.ankle[s] = -0.4;
+        push.arm_fwd[s] = 1.3 * a;
+        push.elbow[s] = 0.3;
+        land.hip_flex[s] = 0.6 * a;
+        land.knee[s] = 1.1 * a;
+        land.ankle[s] = 0.5 * a;
+        land.arm_fwd[s] = 0.6;
       }
-      crouch.spine_bend = 0.4 * a; land.spine_bend = 0.3 * a;
+      crouch.spine_bend = 0.4 * a;
+      land.spine_bend = 0.3 * a;
       const double s = D / 2.0;
       keys = {{0, stand}, {0.55 * s, crouch}, {0.8 * s, push}, {1.25 * s, push}, {1.4 * s, land}, {1.95 * s, stand}};
       const double h = 0.3 * a, t_up = 0.8 * s, t_down = 1.3 * s;
-      const double dir = prim.direction == Direction::forward ? 1.0 : prim.direction == Direction::backward ? -0.6 : 0.0;
+      const double dir = prim.direction == Direction::forward    ? 1.0
+                         : prim.direction == Direction::backward ? -0.6
+                                                                 : 0.0;
       for (int64_t f = 0; f < frames; ++f) {
         const double t = f / kMotionFps;
         Pose q = key_pose(t);
@@ -559,10 +616,15 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
     case Action::kick: {
       const int s = prim.side == Side::left ? 0 : 1;
       Pose stand = c.base, chamber = c.base, extend = c.base;
-      chamber.hip_flex[s] = 1.0 * a; chamber.knee[s] = 1.5;
-      extend.hip_flex[s] = 1.35 * a; extend.knee[s] = 0.05; extend.ankle[s] = -0.4;
+      chamber.hip_flex[s] = 1.0 * a;
+      chamber.knee[s] = 1.5;
+      extend.hip_flex[s] = 1.35 * a;
+      extend.knee[s] = 0.05;
+      extend.ankle[s] = -0.4;
       for (Pose* q : {&chamber, &extend}) {
-        q->spine_bend = -0.2; q->arm_down[0] = q->arm_down[1] = 0.9; q->elbow[0] = q->elbow[1] = 0.8;
+        q->spine_bend = -0.2;
+        q->arm_down[0] = q->arm_down[1] = 0.9;
+        q->elbow[0] = q->elbow[1] = 0.8;
         q->hip_abd[1 - s] = 0.05;
       }
       const double s1 = D / 1.6;
@@ -572,16 +634,26 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
     case Action::bow: {
       Pose stand = c.base, down = c.base;
       const double pitch = 0.45 * a, bend = 0.55 * a;
-      down.pelvis_pitch = pitch; down.spine_bend = c.base.spine_bend + bend; down.head_pitch = 0.3;
-      for (int s = 0; s < 2; ++s) { down.hip_flex[s] = c.base.hip_flex[s] + pitch; down.arm_fwd[s] = 0.25; }
+      down.pelvis_pitch = pitch;
+      down.spine_bend = c.base.spine_bend + bend;
+      down.head_pitch = 0.3;
+      for (int s = 0; s < 2; ++s) {
+        down.hip_flex[s] = c.base.hip_flex[s] + pitch;
+        down.arm_fwd[s] = 0.25;
+      }
       keys = {{0.15 * D, stand}, {0.42 * D, down}, {0.62 * D, down}, {0.92 * D, stand}};
       break;
     }
     case Action::sit_down: {
       Pose stand = c.base, sit = c.base;
       for (int s = 0; s < 2; ++s) {
-        sit.hip_flex[s] = 1.5; sit.knee[s] = 1.5; sit.ankle[s] = 0.0; sit.hip_abd[s] = 0.08;
-        sit.arm_fwd[s] = 0.5; sit.elbow[s] = 0.9; sit.wrist_flex[s] = 0.2;
+        sit.hip_flex[s] = 1.5;
+        sit.knee[s] = 1.5;
+        sit.ankle[s] = 0.0;
+        sit.hip_abd[s] = 0.08;
+        sit.arm_fwd[s] = 0.5;
+        sit.elbow[s] = 0.9;
+        sit.wrist_flex[s] = 0.2;
       }
       sit.spine_bend = c.base.spine_bend + 0.15;
       keys = {{0.1 * D, stand}, {0.3 * D, lerp(stand, sit, 0.3)}, {0.6 * D, sit}, {D, sit}};
@@ -612,7 +684,10 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
                    prim.direction == Direction::left);
         if (run) {
           q.spine_bend += 0.15;
-          for (int s = 0; s < 2; ++s) { q.elbow[s] += 1.2; set_hand(q, s, HandShape::fist, 0.7); }
+          for (int s = 0; s < 2; ++s) {
+            q.elbow[s] += 1.2;
+            set_hand(q, s, HandShape::fist, 0.7);
+          }
           lift = 0.04 * ramp * std::max(0.0, -std::cos(2 * phase));
         }
         loco = 1;
@@ -634,16 +709,23 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
           if (!use_side[s]) continue;
           Pose up = q;
           if (prim.action == Action::wave) {
-            up.arm_down[s] = -0.35 * a; up.arm_fwd[s] = 0.35; up.elbow[s] = 0.1;
+            up.arm_down[s] = -0.35 * a;
+            up.arm_fwd[s] = 0.35;
+            up.elbow[s] = 0.1;
             up.elbow_up[s] = 1.25 + 0.4 * a * std::sin(2 * kPi * 2.0 * c.tempo * t + phase0);
             up.wrist_side[s] = 0.2 * std::sin(2 * kPi * 2.0 * c.tempo * t + phase0);
           } else {
-            up.arm_down[s] = -1.35 * std::min(a, 1.15); up.arm_fwd[s] = 0.15; up.elbow[s] = 0.05;
+            up.arm_down[s] = -1.35 * std::min(a, 1.15);
+            up.arm_fwd[s] = 0.15;
+            up.elbow[s] = 0.05;
           }
           set_hand(up, s, HandShape::open);
           const Pose mixed = lerp(q, up, e);
-          q.arm_down[s] = mixed.arm_down[s]; q.arm_fwd[s] = mixed.arm_fwd[s]; q.elbow[s] = mixed.elbow[s];
-          q.elbow_up[s] = mixed.elbow_up[s]; q.wrist_side[s] = mixed.wrist_side[s];
+          q.arm_down[s] = mixed.arm_down[s];
+          q.arm_fwd[s] = mixed.arm_fwd[s];
+          q.elbow[s] = mixed.elbow[s];
+          q.elbow_up[s] = mixed.elbow_up[s];
+          q.wrist_side[s] = mixed.wrist_side[s];
           for (int k = 0; k < 5; ++k) q.curl[s][k] = mixed.curl[s][k];
           q.spread[s] = mixed.spread[s];
         }
@@ -654,8 +736,11 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
         const double u = 0.5 - 0.5 * std::cos(2 * kPi * squats * t / D);
         const double hip = 1.3 * std::min(a, 1.15) * u, knee = 1.9 * std::min(a, 1.15) * u;
         for (int s = 0; s < 2; ++s) {
-          q.hip_flex[s] += hip; q.knee[s] += knee; q.ankle[s] += knee - hip;
-          q.arm_fwd[s] += 1.4 * u; q.elbow[s] += 0.1 * u;
+          q.hip_flex[s] += hip;
+          q.knee[s] += knee;
+          q.ankle[s] += knee - hip;
+          q.arm_fwd[s] += 1.4 * u;
+          q.elbow[s] += 0.1 * u;
         }
         q.spine_bend += 0.45 * u;
         break;
@@ -663,13 +748,18 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
       case Action::crawl: {
         const double phase = phase0 + 2 * kPi * 0.7 * c.tempo * t;
         q = c.base;
-        q.pelvis_pitch = 1.4; q.spine_bend = -0.15; q.neck_pitch = -0.4; q.head_pitch = -0.5;
+        q.pelvis_pitch = 1.4;
+        q.spine_bend = -0.15;
+        q.neck_pitch = -0.4;
+        q.head_pitch = -0.5;
         for (int s = 0; s < 2; ++s) {
           const double ph = phase + (s == 0 ? 0.0 : kPi);
           q.hip_flex[s] = 1.45 + 0.25 * a * std::sin(ph);
           q.knee[s] = 1.45 + 0.2 * std::max(0.0, std::cos(ph));
           q.ankle[s] = -0.3;
-          q.arm_down[s] = 1.35; q.arm_fwd[s] = 1.45 + 0.25 * a * std::sin(ph + kPi); q.elbow[s] = 0.1;
+          q.arm_down[s] = 1.35;
+          q.arm_fwd[s] = 1.45 + 0.25 * a * std::sin(ph + kPi);
+          q.elbow[s] = 0.1;
           set_hand(q, s, HandShape::open);
         }
         vz = 0.35 * c.tempo * a * smoothstep(t / 0.5) * smoothstep((D - t) / 0.5);
@@ -679,9 +769,12 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
         const double beat = 2 * kPi * 1.9 * c.tempo * t + phase0;
         const double bounce = 0.5 - 0.5 * std::cos(beat);
         for (int s = 0; s < 2; ++s) {
-          q.knee[s] += 0.35 * a * bounce; q.hip_flex[s] += 0.18 * a * bounce; q.ankle[s] += 0.17 * a * bounce;
+          q.knee[s] += 0.35 * a * bounce;
+          q.hip_flex[s] += 0.18 * a * bounce;
+          q.ankle[s] += 0.17 * a * bounce;
           const double arm = std::sin(beat / 2 + (s == 0 ? 0.0 : kPi));
-          q.arm_down[s] = 0.6 - 0.9 * a * arm; q.elbow[s] = 0.9 + 0.3 * arm;
+          q.arm_down[s] = 0.6 - 0.9 * a * arm;
+          q.elbow[s] = 0.9 + 0.3 * arm;
           set_hand(q, s, HandShape::fist, 0.6);
         }
         q.pelvis_roll += 0.08 * a * std::sin(beat / 2);
@@ -695,8 +788,10 @@ Track primitive_track(const Primitive& prim, std::mt19937_64& rng) {
         for (int s = 0; s < 2; ++s) {
           if (!use_side[s]) continue;
           const double stroke = std::pow(0.5 - 0.5 * std::cos(beat + s), 2.0);
-          q.arm_fwd[s] += e * (0.6 + 0.35 * a * stroke); q.elbow[s] += e * (1.1 + 0.3 * a * stroke);
-          q.arm_down[s] -= e * 0.15; q.wrist_flex[s] -= e * 0.3 * stroke;
+          q.arm_fwd[s] += e * (0.6 + 0.35 * a * stroke);
+          q.elbow[s] += e * (1.1 + 0.3 * a * stroke);
+          q.arm_down[s] -= e * 0.15;
+          q.wrist_flex[s] -= e * 0.3 * stroke;
           set_hand(q, s, (static_cast<int>(t * 1.4 * c.tempo) % 3 == 2) ? HandShape::point : HandShape::open, e * 0.8);
         }
         q.head_pitch += 0.08 * std::sin(beat);

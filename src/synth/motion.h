@@ -44,19 +44,19 @@ struct Pose {
   double pelvis_pitch = 0, pelvis_roll = 0, pelvis_yaw = 0;  // whole body, relative to the heading
   double spine_bend = 0, spine_side = 0, spine_twist = 0;    // forward bend, lean to the left, twist to the left
   double neck_pitch = 0, head_pitch = 0, head_yaw = 0, head_roll = 0;  // pitch > 0 looks down
-  double hip_flex[2] = {0, 0};    // thigh forward
-  double hip_abd[2] = {0, 0};     // thigh out to the side
-  double knee[2] = {0, 0};        // knee bend
-  double ankle[2] = {0, 0};       // toes up
-  double collar_up[2] = {0, 0};   // shoulder shrug
+  double hip_flex[2] = {0, 0};                                         // thigh forward
+  double hip_abd[2] = {0, 0};                                          // thigh out to the side
+  double knee[2] = {0, 0};                                             // knee bend
+  double ankle[2] = {0, 0};                                            // toes up
+  double collar_up[2] = {0, 0};                                        // shoulder shrug
   double arm_down[2] = {1.3, 1.3};  // upper arm lowered from the T-pose (about 75 degrees: arms at the sides)
-  double arm_fwd[2] = {0, 0};     // upper arm swung forward
-  double elbow[2] = {0, 0};       // forearm bent forward
-  double elbow_up[2] = {0, 0};    // forearm bent upward in the arm's plane (waving)
-  double wrist_flex[2] = {0, 0};  // hand bent towards the palm
-  double wrist_side[2] = {0, 0};  // hand bent sideways
+  double arm_fwd[2] = {0, 0};       // upper arm swung forward
+  double elbow[2] = {0, 0};         // forearm bent forward
+  double elbow_up[2] = {0, 0};      // forearm bent upward in the arm's plane (waving)
+  double wrist_flex[2] = {0, 0};    // hand bent towards the palm
+  double wrist_side[2] = {0, 0};    // hand bent sideways
   double curl[2][5] = {{0.3, 0.3, 0.3, 0.3, 0.2}, {0.3, 0.3, 0.3, 0.3, 0.2}};  // index middle pinky ring thumb
-  double spread[2] = {0.05, 0.05};  // fingers spread apart
+  double spread[2] = {0.05, 0.05};                                             // fingers spread apart
 };
 constexpr int kPoseDims = static_cast<int>(sizeof(Pose) / sizeof(double));
 

@@ -10,8 +10,8 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
-#include "core/runtime.h"
 #include "core/fs.h"
+#include "core/runtime.h"
 #include "io/audio.h"
 
 namespace ude2::synth {
@@ -52,8 +52,8 @@ const std::vector<int> kDominant7 = {0, 4, 7, 10};
 const std::vector<int> kPower = {0, 7, 12};
 
 struct Chord {
-  int root;                   // semitones above the key's tonic
-  std::vector<int> intervals; // chord tones above the root
+  int root;                    // semitones above the key's tonic
+  std::vector<int> intervals;  // chord tones above the root
 };
 using Progression = std::vector<Chord>;
 
@@ -64,10 +64,28 @@ const char* const kNoteNames[12] = {"C", "C#", "D", "Eb", "E", "F", "F#", "G", "
 // General-MIDI drum keys (channel 10).
 // clang-format off: the General-MIDI keys packed as a table
 enum Drum : int {
-  kKick = 36, kKickSoft = 35, kSideStick = 37, kSnare = 38, kClap = 39, kSnareElectric = 40,
-  kTomLow = 45, kTomMid = 47, kTomHigh = 50, kClosedHat = 42, kPedalHat = 44, kOpenHat = 46, kCrash = 49,
-  kRide = 51, kTambourine = 54, kCowbell = 56, kMuteConga = 62, kOpenConga = 63, kLowConga = 64,
-  kMaracas = 70, kClaves = 75, kTriangle = 81,
+  kKick = 36,
+  kKickSoft = 35,
+  kSideStick = 37,
+  kSnare = 38,
+  kClap = 39,
+  kSnareElectric = 40,
+  kTomLow = 45,
+  kTomMid = 47,
+  kTomHigh = 50,
+  kClosedHat = 42,
+  kPedalHat = 44,
+  kOpenHat = 46,
+  kCrash = 49,
+  kRide = 51,
+  kTambourine = 54,
+  kCowbell = 56,
+  kMuteConga = 62,
+  kOpenConga = 63,
+  kLowConga = 64,
+  kMaracas = 70,
+  kClaves = 75,
+  kTriangle = 81,
 };
 // clang-format on
 
@@ -76,60 +94,149 @@ constexpr int kBassChannel = 0, kChordChannel = 1, kLeadChannel = 2, kPadChannel
 
 struct GenreSpec {
   std::string name;
-  double bpm_lo, bpm_hi;          // tempo range, drawn uniformly per piece
-  std::vector<int> meters;        // beats per bar, drawn per piece
-  int drum_kit;                   // GM drum-kit preset (bank 128); -1: no drum kit
-  int bass_program;               // GM programs (0-based); -1: part absent
+  double bpm_lo, bpm_hi;    // tempo range, drawn uniformly per piece
+  std::vector<int> meters;  // beats per bar, drawn per piece
+  int drum_kit;             // GM drum-kit preset (bank 128); -1: no drum kit
+  int bass_program;         // GM programs (0-based); -1: part absent
   int chord_program;
   int lead_program;
   int pad_program;
-  std::vector<bool> modes;        // allowed modes, true = minor
+  std::vector<bool> modes;  // allowed modes, true = minor
   std::vector<Progression> progressions;
   std::vector<int> bars_per_chord;
-  double swing;                   // 0.5 straight; the second 16th of each 8th moves to swing * half a beat
-  double fill_chance;             // chance that the last bar of a 4-bar phrase ends in a fill
+  double swing;        // 0.5 straight; the second 16th of each 8th moves to swing * half a beat
+  double fill_chance;  // chance that the last bar of a 4-bar phrase ends in a fill
 };
 
 // clang-format off: one row per genre
 const std::vector<GenreSpec>& genre_specs() {
   static const std::vector<GenreSpec> specs = {
-      {"house", 120, 128, {4}, 24, 38, 1, -1, 89, {true, false},
+      {"house",
+       120,
+       128,
+       {4},
+       24,
+       38,
+       1,
+       -1,
+       89,
+       {true, false},
        {{{0, kMinor7}, {8, kMajor7}, {3, kMajor7}, {10, kDominant7}},
         {{0, kMinor7}, {5, kMinor7}, {8, kMajor7}, {7, kMinor7}},
         {{0, kMajor7}, {9, kMinor7}, {2, kMinor7}, {7, kDominant7}}},
-       {1, 2}, 0.5, 0.5},
-      {"hiphop", 85, 98, {4}, 25, 33, 4, 11, -1, {true},
+       {1, 2},
+       0.5,
+       0.5},
+      {"hiphop",
+       85,
+       98,
+       {4},
+       25,
+       33,
+       4,
+       11,
+       -1,
+       {true},
        {{{0, kMinor7}, {8, kMajor7}, {5, kMinor7}, {7, kMinor7}},
         {{0, kMinor7}, {5, kDominant7}},
         {{2, kMinor7}, {7, kDominant7}, {0, kMajor7}, {0, kMajor7}}},
-       {1, 2}, 0.62, 0.4},
-      {"waltz", 84, 100, {3}, 48, 45, 45, 40, 48, {false, true},
+       {1, 2},
+       0.62,
+       0.4},
+      {"waltz",
+       84,
+       100,
+       {3},
+       48,
+       45,
+       45,
+       40,
+       48,
+       {false, true},
        {{{0, kMajorTriad}, {5, kMajorTriad}, {7, kDominant7}, {0, kMajorTriad}},
         {{0, kMajorTriad}, {9, kMinorTriad}, {2, kMinorTriad}, {7, kDominant7}},
         {{0, kMinorTriad}, {5, kMinorTriad}, {7, kDominant7}, {0, kMinorTriad}}},
-       {1, 2}, 0.5, 0.0},
-      {"rock", 110, 140, {4}, 16, 34, 30, 29, -1, {false, true},
+       {1, 2},
+       0.5,
+       0.0},
+      {"rock",
+       110,
+       140,
+       {4},
+       16,
+       34,
+       30,
+       29,
+       -1,
+       {false, true},
        {{{0, kPower}, {7, kPower}, {9, kPower}, {5, kPower}},
         {{0, kPower}, {10, kPower}, {5, kPower}, {0, kPower}},
         {{0, kPower}, {8, kPower}, {10, kPower}, {0, kPower}}},
-       {1, 2}, 0.5, 0.7},
-      {"salsa", 90, 110, {4}, 0, 32, 0, 61, -1, {false, true},
+       {1, 2},
+       0.5,
+       0.7},
+      {"salsa",
+       90,
+       110,
+       {4},
+       0,
+       32,
+       0,
+       61,
+       -1,
+       {false, true},
        {{{0, kMajorTriad}, {5, kMajorTriad}, {7, kDominant7}, {5, kMajorTriad}},
         {{2, kMinor7}, {7, kDominant7}, {0, kMajor7}, {0, kMajor7}},
         {{0, kMinorTriad}, {5, kMinorTriad}, {7, kDominant7}, {0, kMinorTriad}}},
-       {1}, 0.5, 0.5},
-      {"techno", 128, 140, {4}, 24, 39, -1, 81, 90, {true},
+       {1},
+       0.5,
+       0.5},
+      {"techno",
+       128,
+       140,
+       {4},
+       24,
+       39,
+       -1,
+       81,
+       90,
+       {true},
        {{{0, kMinorTriad}}, {{0, kMinorTriad}, {8, kMajorTriad}}, {{0, kMinorTriad}, {5, kMinorTriad}}},
-       {2, 4}, 0.5, 0.4},
-      {"reggae", 70, 90, {4}, 0, 33, 27, -1, 16, {false, true},
-       {{{0, kMajorTriad}, {5, kMajorTriad}}, {{0, kMajorTriad}, {7, kMajorTriad}, {5, kMajorTriad}, {7, kMajorTriad}},
+       {2, 4},
+       0.5,
+       0.4},
+      {"reggae",
+       70,
+       90,
+       {4},
+       0,
+       33,
+       27,
+       -1,
+       16,
+       {false, true},
+       {{{0, kMajorTriad}, {5, kMajorTriad}},
+        {{0, kMajorTriad}, {7, kMajorTriad}, {5, kMajorTriad}, {7, kMajorTriad}},
         {{0, kMinorTriad}, {10, kMajorTriad}}},
-       {1, 2}, 0.56, 0.5},
-      {"ballet", 60, 80, {4, 3}, -1, -1, 0, 0, 48, {false, true},
+       {1, 2},
+       0.56,
+       0.5},
+      {"ballet",
+       60,
+       80,
+       {4, 3},
+       -1,
+       -1,
+       0,
+       0,
+       48,
+       {false, true},
        {{{0, kMajorTriad}, {9, kMinorTriad}, {5, kMajorTriad}, {7, kDominant7}},
         {{0, kMajorTriad}, {5, kMajorTriad}, {0, kMajorTriad}, {7, kDominant7}},
         {{9, kMinorTriad}, {5, kMajorTriad}, {0, kMajorTriad}, {7, kMajorTriad}}},
-       {1}, 0.5, 0.0},
+       {1},
+       0.5,
+       0.0},
   };
   return specs;
 }
@@ -189,16 +296,16 @@ class Score {
 
 // Everything a bar's patterns need.
 struct Bar {
-  int index;             // bar number
-  double start;          // beat position of the bar's first beat
-  int beats;             // beats per bar
-  Chord chord;           // the chord of this bar
-  int tonic;             // MIDI pitch class of the key
+  int index;     // bar number
+  double start;  // beat position of the bar's first beat
+  int beats;     // beats per bar
+  Chord chord;   // the chord of this bar
+  int tonic;     // MIDI pitch class of the key
   bool minor;
-  bool fill;             // ends in a fill
-  bool phrase_start;     // first bar of a 4-bar phrase
-  int variant;           // per-piece pattern variant
-  int section;           // 0 verse-like, 1 chorus-like (alternates every 8 bars)
+  bool fill;          // ends in a fill
+  bool phrase_start;  // first bar of a 4-bar phrase
+  int variant;        // per-piece pattern variant
+  int section;        // 0 verse-like, 1 chorus-like (alternates every 8 bars)
 };
 
 int jitter(Rng& rng, int velocity, int spread = 6) { return velocity + rng.below(2 * spread + 1) - spread; }
@@ -298,9 +405,11 @@ void play_house(Score& s, const GenreSpec& g, const Bar& b, Rng& r) {
   }
   s.hit(kClap, t + 1, jitter(r, 100));
   s.hit(kClap, t + 3, jitter(r, 100));
-  if (b.fill) for (int i = 0; i < 4; ++i) s.hit(kSnare, t + 3 + i * 0.25, 70 + 12 * i);
+  if (b.fill)
+    for (int i = 0; i < 4; ++i) s.hit(kSnare, t + 3 + i * 0.25, 70 + 12 * i);
   const int bass = bass_key(b, 36);
-  for (int i = 0; i < 4; ++i) s.note(kBassChannel, bass + (b.variant == 0 || i % 2 == 0 ? 0 : 12), t + i + 0.5, 0.4, jitter(r, 100));
+  for (int i = 0; i < 4; ++i)
+    s.note(kBassChannel, bass + (b.variant == 0 || i % 2 == 0 ? 0 : 12), t + i + 0.5, 0.4, jitter(r, 100));
   const auto keys = voice_chord(b.chord, b.tonic, 60);
   const double stabs[2][3] = {{0.5, 1.75, 2.5}, {0.0, 1.5, 3.0}};
   for (double p : stabs[b.section]) play_chord(s, kChordChannel, keys, t + p, 0.4, 84, r);
@@ -314,8 +423,10 @@ void play_hiphop(Score& s, const GenreSpec&, const Bar& b, Rng& r, Melody& melod
   s.hit(kSnare, t + 1, jitter(r, 118, 3));
   s.hit(kSnare, t + 3, jitter(r, 118, 3));
   const double step = b.variant == 2 ? 0.25 : 0.5;
-  for (double p = 0; p < 4; p += step) if (!(b.fill && p >= 3)) s.hit(kClosedHat, t + p, jitter(r, std::fmod(p, 1.0) == 0 ? 80 : 60));
-  if (b.fill) for (int i = 0; i < 4; ++i) s.hit(i % 2 ? kSnare : kKick, t + 3 + i * 0.25, 90 + 8 * i);
+  for (double p = 0; p < 4; p += step)
+    if (!(b.fill && p >= 3)) s.hit(kClosedHat, t + p, jitter(r, std::fmod(p, 1.0) == 0 ? 80 : 60));
+  if (b.fill)
+    for (int i = 0; i < 4; ++i) s.hit(i % 2 ? kSnare : kKick, t + 3 + i * 0.25, 90 + 8 * i);
   const int bass = bass_key(b, 31);
   for (double p : kicks[b.variant % 2]) s.note(kBassChannel, bass, t + p, 0.45, jitter(r, 104));
   const auto keys = voice_chord(b.chord, b.tonic, 57);
@@ -345,7 +456,8 @@ void play_rock(Score& s, const GenreSpec&, const Bar& b, Rng& r, Melody& melody)
   for (double p : kicks[b.variant % 2]) s.hit(kKick, t + p, jitter(r, 122, 3));
   const int beats_played = b.fill ? 2 : 4;
   for (int i = 1; i < beats_played; i += 2) s.hit(kSnare, t + i, jitter(r, 122, 3));
-  for (double p = 0; p < beats_played; p += 0.5) s.hit(b.section == 1 ? kRide : kClosedHat, t + p, jitter(r, std::fmod(p, 1.0) == 0 ? 90 : 70));
+  for (double p = 0; p < beats_played; p += 0.5)
+    s.hit(b.section == 1 ? kRide : kClosedHat, t + p, jitter(r, std::fmod(p, 1.0) == 0 ? 90 : 70));
   if (b.fill) drum_fill(s, b, r, 2);
   const auto keys = voice_chord(b.chord, b.tonic, 40);
   const int bass = bass_key(b, 28);
@@ -372,7 +484,8 @@ void play_salsa(Score& s, const GenreSpec&, const Bar& b, Rng& r, Melody& melody
   s.hit(kOpenConga, t + 3.5, jitter(r, 100));
   s.hit(kLowConga, t + 2.5, jitter(r, 90));
   for (double p = 0; p < 4; p += 0.5) s.hit(kMaracas, t + p, jitter(r, 55));
-  if (b.fill) for (int i = 0; i < 4; ++i) s.hit(i < 2 ? kOpenConga : kLowConga, t + 3 + i * 0.25, 95 + 5 * i);
+  if (b.fill)
+    for (int i = 0; i < 4; ++i) s.hit(i < 2 ? kOpenConga : kLowConga, t + 3 + i * 0.25, 95 + 5 * i);
   // Anticipated bass: the "and" of 2 and beat 4.
   const int bass = bass_key(b, 33);
   s.note(kBassChannel, bass, t + 1.5, 1.4, jitter(r, 108));
@@ -381,7 +494,9 @@ void play_salsa(Score& s, const GenreSpec&, const Bar& b, Rng& r, Melody& melody
   const auto keys = voice_chord(b.chord, b.tonic, 62);
   const double montuno[5] = {0, 1, 1.5, 2.5, 3.5};
   for (int i = 0; i < 5; ++i) {
-    if (i % 2 == 0) s.note(kChordChannel, keys[0], t + montuno[i], 0.4, jitter(r, 90)), s.note(kChordChannel, keys[0] + 12, t + montuno[i], 0.4, jitter(r, 90));
+    if (i % 2 == 0)
+      s.note(kChordChannel, keys[0], t + montuno[i], 0.4, jitter(r, 90)),
+          s.note(kChordChannel, keys[0] + 12, t + montuno[i], 0.4, jitter(r, 90));
     else play_chord(s, kChordChannel, keys, t + montuno[i], 0.4, 82, r);
   }
   if (b.section == 1) melody.play(s, kLeadChannel, b, r, 82);
@@ -399,25 +514,30 @@ void play_techno(Score& s, const GenreSpec& g, const Bar& b, Rng& r, Melody&) {
   }
   if (b.variant != 0 || b.section == 1) s.hit(kClap, t + 1, jitter(r, 94)), s.hit(kClap, t + 3, jitter(r, 94));
   s.hit(kSideStick, t + 2.75, jitter(r, 70));
-  if (b.fill) for (int i = 0; i < 4; ++i) s.hit(kSnareElectric, t + 3 + i * 0.25, 70 + 14 * i);
+  if (b.fill)
+    for (int i = 0; i < 4; ++i) s.hit(kSnareElectric, t + 3 + i * 0.25, 70 + 14 * i);
   // Rolling bass on the off-16ths, leaving the beat to the kick.
   const int bass = bass_key(b, 33);
   for (int i = 0; i < 4; ++i)
     for (double p : {0.25, 0.5, 0.75}) s.note(kBassChannel, bass + (p == 0.5 ? 12 : 0), t + i + p, 0.2, jitter(r, 90));
   const auto keys = voice_chord(b.chord, b.tonic, 60);
   if (b.section == 1 && g.lead_program >= 0)
-    for (int i = 0; i < 16; ++i) s.note(kLeadChannel, keys[i % keys.size()] + ((i / 3) % 2) * 12, t + i * 0.25, 0.2, jitter(r, 58));
+    for (int i = 0; i < 16; ++i)
+      s.note(kLeadChannel, keys[i % keys.size()] + ((i / 3) % 2) * 12, t + i * 0.25, 0.2, jitter(r, 58));
   if (g.pad_program >= 0) play_chord(s, kPadChannel, voice_chord(b.chord, b.tonic, 48), t, 4, 48, r);
 }
 
 void play_reggae(Score& s, const GenreSpec&, const Bar& b, Rng& r, Melody&) {
   const double t = b.start;
   // Steppers (kick on every beat) or rockers (1 and 3); the rim shot marks beat 3 as in the one drop.
-  for (int i = 0; i < 4; ++i) if (b.variant != 1 || i % 2 == 0) s.hit(kKick, t + i, jitter(r, 122, 3));
+  for (int i = 0; i < 4; ++i)
+    if (b.variant != 1 || i % 2 == 0) s.hit(kKick, t + i, jitter(r, 122, 3));
   s.hit(kSideStick, t + 2, jitter(r, 112, 3));
   if (b.variant == 1) s.hit(kSnare, t + 1, 70), s.hit(kSnare, t + 3, 70);
-  for (double p = 0; p < 4; p += 0.5) if (!(b.fill && p >= 3)) s.hit(kClosedHat, t + p, jitter(r, std::fmod(p, 1.0) == 0 ? 72 : 56));
-  if (b.fill) for (int i = 0; i < 4; ++i) s.hit(i % 2 ? kTomMid : kSnare, t + 3 + i * 0.25, 86 + 8 * i);
+  for (double p = 0; p < 4; p += 0.5)
+    if (!(b.fill && p >= 3)) s.hit(kClosedHat, t + p, jitter(r, std::fmod(p, 1.0) == 0 ? 72 : 56));
+  if (b.fill)
+    for (int i = 0; i < 4; ++i) s.hit(i % 2 ? kTomMid : kSnare, t + 3 + i * 0.25, 86 + 8 * i);
   // The skank on the off-beats, the organ bubble on the off-16ths.
   const auto keys = voice_chord(b.chord, b.tonic, 60);
   for (int i = 0; i < 4; ++i) play_chord(s, kChordChannel, keys, t + i + 0.5, 0.2, 92, r);
@@ -551,7 +671,8 @@ std::vector<std::string> music_genres() {
 std::string default_soundfont() {
   const std::string path = "/usr/share/sounds/sf2/FluidR3_GM.sf2";
   if (!fs::exists(path))
-    throw UserError(file_error(path, "General-MIDI SoundFont not found; install the Debian package fluid-soundfont-gm"));
+    throw UserError(file_error(path,
+                               "General-MIDI SoundFont not found; install the Debian package fluid-soundfont-gm"));
   return path;
 }
 

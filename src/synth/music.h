@@ -14,18 +14,18 @@
 namespace ude2::synth {
 
 struct MusicPiece {
-  std::string genre;                  // one of music_genres()
-  uint64_t seed = 0;                  // the seed it was composed from
-  double bpm = 0;                     // beats per minute, constant through the piece
-  int beats_per_bar = 4;              // 4, or 3 for the waltz (and some ballet pieces)
-  double duration = 0;                // seconds; audio.size(0) == round(duration * sample_rate)
-  std::string key;                    // e.g. "A minor"
-  std::vector<double> beat_times;     // seconds, every beat in [0, duration); beat 0 is at 0
-  std::vector<double> downbeat_times; // seconds, the first beat of each bar (a subset of beat_times)
-  std::vector<double> accents;        // one per beat, 0..1: phrase starts (every 4 bars) 1, other downbeats
-                                      // 0.85, beats of a drum fill 0.9, backbeats 0.6, other beats 0.4
-  std::vector<int> fill_bars;         // bars (0-based) that end in a drum fill
-  torch::Tensor audio;                // [N] float32 mono, peak-normalised to 0.9
+  std::string genre;                   // one of music_genres()
+  uint64_t seed = 0;                   // the seed it was composed from
+  double bpm = 0;                      // beats per minute, constant through the piece
+  int beats_per_bar = 4;               // 4, or 3 for the waltz (and some ballet pieces)
+  double duration = 0;                 // seconds; audio.size(0) == round(duration * sample_rate)
+  std::string key;                     // e.g. "A minor"
+  std::vector<double> beat_times;      // seconds, every beat in [0, duration); beat 0 is at 0
+  std::vector<double> downbeat_times;  // seconds, the first beat of each bar (a subset of beat_times)
+  std::vector<double> accents;         // one per beat, 0..1: phrase starts (every 4 bars) 1, other downbeats
+                                       // 0.85, beats of a drum fill 0.9, backbeats 0.6, other beats 0.4
+  std::vector<int> fill_bars;          // bars (0-based) that end in a drum fill
+  torch::Tensor audio;                 // [N] float32 mono, peak-normalised to 0.9
   int sample_rate = io::kAudioRate;
 };
 

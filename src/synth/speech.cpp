@@ -118,11 +118,12 @@ MarkedText strip_marks(const std::string& text) {
 
 bool is_function_word(const std::string& w) {
   static const char* const words[] = {
-      "a", "an", "the", "and", "or", "but", "so", "of", "to", "in", "on", "at", "by", "for", "with", "from",
-      "up", "as", "is", "are", "was", "were", "be", "been", "am", "it", "its", "i", "you", "we", "they", "he",
-      "she", "me", "us", "them", "my", "your", "our", "their", "his", "her", "this", "that", "these", "those",
-      "do", "did", "does", "have", "has", "had", "will", "would", "can", "could", "then", "than", "if", "when",
-      "there", "here", "what", "who", "why", "how", "not", "no", "just", "very", "into", "about", "all",
+      "a",     "an",    "the",  "and",   "or",   "but",   "so",    "of",   "to",    "in",   "on",   "at",   "by",
+      "for",   "with",  "from", "up",    "as",   "is",    "are",   "was",  "were",  "be",   "been", "am",   "it",
+      "its",   "i",     "you",  "we",    "they", "he",    "she",   "me",   "us",    "them", "my",   "your", "our",
+      "their", "his",   "her",  "this",  "that", "these", "those", "do",   "did",   "does", "have", "has",  "had",
+      "will",  "would", "can",  "could", "then", "than",  "if",    "when", "there", "here", "what", "who",  "why",
+      "how",   "not",   "no",   "just",  "very", "into",  "about", "all",
   };
   for (const char* f : words)
     if (w == f) return true;
@@ -175,7 +176,8 @@ SpeechClip synthesize_speech(const std::string& text, int speaker) {
     wave_rate = cst_wave_sample_rate(wave);
     const int n = cst_wave_num_samples(wave), channels = std::max(1, cst_wave_num_channels(wave));
     audio.resize(static_cast<size_t>(n));
-    for (int i = 0; i < n; ++i) audio[static_cast<size_t>(i)] = wave->samples[static_cast<size_t>(i) * channels] / 32768.0f;
+    for (int i = 0; i < n; ++i)
+      audio[static_cast<size_t>(i)] = wave->samples[static_cast<size_t>(i) * channels] / 32768.0f;
 
     // Words, their tokens (to find the marks again) and their segments.
     size_t next_token = 0;
@@ -244,7 +246,8 @@ SpeechClip synthesize_speech(const std::string& text, int speaker) {
 }
 
 double estimate_pitch(const torch::Tensor& audio, int rate) {
-  if (audio.dim() != 1) throw UserError("pitch estimation: expected mono audio [N], got " + std::to_string(audio.dim()) + " dimensions");
+  if (audio.dim() != 1)
+    throw UserError("pitch estimation: expected mono audio [N], got " + std::to_string(audio.dim()) + " dimensions");
   if (rate <= 0) throw UserError("pitch estimation: sample rate " + std::to_string(rate) + " must be > 0");
   const auto x = audio.to(torch::kFloat32).contiguous();
   const float* s = x.data_ptr<float>();
@@ -302,19 +305,20 @@ std::string make_sentences(uint64_t seed, int count) {
   auto pick = [&](const std::vector<std::string>& v) { return v[next() % v.size()]; };
   auto chance = [&](int percent) { return static_cast<int>(next() % 100) < percent; };
 
-  const std::vector<std::string> people = {"my sister", "the teacher", "our neighbour", "the captain", "my friend",
-                                           "the old man", "the children", "everyone", "the doctor", "my brother"};
-  const std::vector<std::string> nouns = {"garden", "river", "window", "letter", "mountain", "kitchen", "story",
-                                          "market", "bridge", "picture", "journey", "question", "music", "storm"};
-  const std::vector<std::string> adjectives = {"beautiful", "strange", "enormous", "quiet", "terrible", "perfect",
-                                               "golden", "simple", "dangerous", "wonderful", "broken", "bright"};
-  const std::vector<std::string> verbs_past = {"found", "painted", "opened", "crossed", "remembered", "finished",
+  const std::vector<std::string> people = {"my sister",   "the teacher",  "our neighbour", "the captain", "my friend",
+                                           "the old man", "the children", "everyone",      "the doctor",  "my brother"};
+  const std::vector<std::string> nouns = {"garden", "river",  "window",  "letter",  "mountain", "kitchen", "story",
+                                          "market", "bridge", "picture", "journey", "question", "music",   "storm"};
+  const std::vector<std::string> adjectives = {"beautiful", "strange", "enormous",  "quiet",     "terrible", "perfect",
+                                               "golden",    "simple",  "dangerous", "wonderful", "broken",   "bright"};
+  const std::vector<std::string> verbs_past = {"found",   "painted", "opened",    "crossed",  "remembered", "finished",
                                                "carried", "noticed", "described", "followed", "visited"};
   const std::vector<std::string> verbs = {"build", "open", "paint", "cross", "find", "explain", "carry", "visit"};
-  const std::vector<std::string> times = {"Yesterday", "Last summer", "This morning", "Every winter",
-                                          "Later that night", "On Sunday", "Years ago"};
-  const std::vector<std::string> places = {"near the station", "by the sea", "in the city", "behind the house",
-                                           "at the top of the hill", "under the old tree"};
+  const std::vector<std::string> times = {"Yesterday",        "Last summer", "This morning", "Every winter",
+                                          "Later that night", "On Sunday",   "Years ago"};
+  const std::vector<std::string> places = {
+      "near the station",       "by the sea",        "in the city", "behind the house",
+      "at the top of the hill", "under the old tree"};
   const std::vector<std::string> adverbs = {"really", "completely", "almost", "truly", "suddenly", "clearly"};
   const std::vector<std::string> interjections = {"Well", "Honestly", "Look", "Oh", "Listen", "Right"};
 
@@ -329,15 +333,13 @@ std::string make_sentences(uint64_t seed, int count) {
             pick(nouns) + " " + pick(places) + ".";
         break;
       case 1:
-        s = "I think the " + pick(nouns) + " is " + maybe_mark(pick(adjectives)) + ", but the " + pick(nouns) +
-            " is " + pick(adjectives) + ".";
+        s = "I think the " + pick(nouns) + " is " + maybe_mark(pick(adjectives)) + ", but the " + pick(nouns) + " is " +
+            pick(adjectives) + ".";
         break;
       case 2:
         s = "Do you know why " + pick(people) + " " + pick(verbs_past) + " the " + maybe_mark(pick(nouns)) + "?";
         break;
-      case 3:
-        s = pick(interjections) + "! That was " + pick(adverbs) + " " + maybe_mark(pick(adjectives)) + ".";
-        break;
+      case 3: s = pick(interjections) + "! That was " + pick(adverbs) + " " + maybe_mark(pick(adjectives)) + "."; break;
       case 4:
         s = "First we " + pick(verbs) + " the " + pick(nouns) + "; then we " + pick(verbs) + " the " +
             maybe_mark(pick(nouns)) + ".";

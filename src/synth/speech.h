@@ -13,19 +13,19 @@
 namespace ude2::synth {
 
 struct SpokenWord {
-  std::string text;       // the word as flite normalised it (lower case; numbers spelled out)
-  double start = 0;       // seconds: the start of the word's first segment (the previous word's end unless a
-                          // pause lies between them)
-  double end = 0;         // seconds: the end of the word's last segment
-  double emphasis = 0;    // 0..1: function words 0.2, content words 0.5, +0.15 where flite predicts a pitch
-                          // accent; at least 0.7 before a pause, 0.85 sentence-final; *marked* words 1
+  std::string text;           // the word as flite normalised it (lower case; numbers spelled out)
+  double start = 0;           // seconds: the start of the word's first segment (the previous word's end unless a
+                              // pause lies between them)
+  double end = 0;             // seconds: the end of the word's last segment
+  double emphasis = 0;        // 0..1: function words 0.2, content words 0.5, +0.15 where flite predicts a pitch
+                              // accent; at least 0.7 before a pause, 0.85 sentence-final; *marked* words 1
   bool before_pause = false;  // a "pau" segment follows the word (punctuation, or the end of the text)
 };
 
 struct SpeechClip {
-  int speaker = 0;                // index into speakers()
-  std::string text;               // the text as given (with any *emphasis* marks)
-  torch::Tensor audio;            // [N] float32 mono in [-1, 1]
+  int speaker = 0;      // index into speakers()
+  std::string text;     // the text as given (with any *emphasis* marks)
+  torch::Tensor audio;  // [N] float32 mono in [-1, 1]
   int sample_rate = io::kAudioRate;
   std::vector<SpokenWord> words;  // in order, non-overlapping, inside [0, duration]
   double duration = 0;            // seconds, audio.size(0) / sample_rate

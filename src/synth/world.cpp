@@ -17,9 +17,9 @@
 
 #include "core/error.h"
 #include "core/fs.h"
-#include "io/motion_file.h"
 #include "io/audio.h"
 #include "io/bvh.h"
+#include "io/motion_file.h"
 #include "io/textgrid.h"
 #include "render/video.h"
 #include "synth/dance.h"
@@ -30,7 +30,6 @@
 namespace ude2::synth {
 
 namespace {
-
 
 // SplitMix64: independent seeds per (world seed, stream, index).
 uint64_t mix_seed(uint64_t seed, uint64_t stream, uint64_t index) {
@@ -56,8 +55,8 @@ double round3(double x) { return std::round(x * 1000.0) / 1000.0; }
 // ---------------------------------------------------------------- captions
 
 const std::vector<std::string>& subjects() {
-  static const std::vector<std::string> s = {"a person", "someone", "the man", "a woman", "the person",
-                                             "a man",    "the woman", "a figure"};
+  static const std::vector<std::string> s = {"a person",   "someone", "the man",   "a woman",
+                                             "the person", "a man",   "the woman", "a figure"};
   return s;
 }
 
@@ -68,7 +67,12 @@ std::vector<std::string> verbs(const Primitive& p) {
       if (p.direction == Direction::backward)
         return {"walks", "steps", std::string("takes a few ") + (fast ? "quick " : slow ? "slow " : "") + "steps back"};
       if (p.direction == Direction::forward)
-        return {"walks", "strolls", std::string("takes a few ") + (fast ? "quick " : slow ? "slow " : "") + "steps forward"};
+        return {"walks", "strolls",
+                std::string("takes a few ") +
+                    (fast   ? "quick "
+                     : slow ? "slow "
+                            : "") +
+                    "steps forward"};
       return {"walks", "is walking", "strolls"};
     case Action::run: return {"runs", "jogs", "is running"};
     case Action::jump: return {"jumps", "leaps", "hops"};
@@ -102,7 +106,8 @@ std::vector<std::string> direction_phrases(const Primitive& p) {
     case Direction::right:
       if (p.action == Action::turn) return {"to the right", "to their right", "right"};
       return {"to the right", "sideways to the right", "rightward"};
-    case Direction::clockwise: return {"in a clockwise circle", "around in a circle clockwise", "clockwise in a circle"};
+    case Direction::clockwise:
+      return {"in a clockwise circle", "around in a circle clockwise", "clockwise in a circle"};
     case Direction::counterclockwise:
       return {"in a counterclockwise circle", "around in a circle counterclockwise", "counterclockwise in a circle"};
     default:
@@ -114,7 +119,8 @@ std::vector<std::string> direction_phrases(const Primitive& p) {
 std::vector<std::string> side_phrases(const Primitive& p) {
   if (p.action == Action::raise_hand || p.side == Side::none) return {""};
   const std::string s = side_name(p.side);
-  if (p.action == Action::kick) return {"with the " + s + " leg", "with their " + s + " foot", "using the " + s + " leg"};
+  if (p.action == Action::kick)
+    return {"with the " + s + " leg", "with their " + s + " foot", "using the " + s + " leg"};
   if (p.side == Side::both) return {"with both hands", "using both hands", "with both arms"};
   return {"with the " + s + " hand", "with their " + s + " hand", "using the " + s + " hand"};
 }
@@ -168,7 +174,8 @@ std::string tokens_of(const std::string& caption) {
     word.clear();
   };
   for (char ch : caption) {
-    if (std::isalpha(static_cast<unsigned char>(ch))) word += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+    if (std::isalpha(static_cast<unsigned char>(ch)))
+      word += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
     else flush();
   }
   flush();
@@ -189,9 +196,10 @@ Direction opposite(Direction d) {
 Side opposite(Side s) { return s == Side::left ? Side::right : s == Side::right ? Side::left : s; }
 
 nlohmann::json primitive_json(const Primitive& p, double start, double end) {
-  return {{"action", action_name(p.action)}, {"direction", direction_name(p.direction)}, {"speed", speed_name(p.speed)},
-          {"side", side_name(p.side)}, {"style", style_name(p.style)}, {"amplitude", round3(p.amplitude)},
-          {"start", round3(start)}, {"end", round3(end)}};
+  return {{"action", action_name(p.action)}, {"direction", direction_name(p.direction)},
+          {"speed", speed_name(p.speed)},    {"side", side_name(p.side)},
+          {"style", style_name(p.style)},    {"amplitude", round3(p.amplitude)},
+          {"start", round3(start)},          {"end", round3(end)}};
 }
 
 std::string split_of(int64_t i) { return i % 10 == 8 ? "val" : i % 10 == 9 ? "test" : "train"; }
@@ -245,7 +253,8 @@ void write_text(const SynthOptions& o, SynthSummary& sum, const SynthProgress& p
     j["frames"] = gen.clip.num_frames();
     j["duration"] = round3(gen.clip.duration());
     j["primitives"] = nlohmann::json::array();
-    for (size_t k = 0; k < prims.size(); ++k) j["primitives"].push_back(primitive_json(prims[k], gen.spans[k].first, gen.spans[k].second));
+    for (size_t k = 0; k < prims.size(); ++k)
+      j["primitives"].push_back(primitive_json(prims[k], gen.spans[k].first, gen.spans[k].second));
     j["captions"] = captions;
     const int64_t partner = i % 2 == 1 ? i - 1 : i + 1;
     j["pair"] = partner < o.text_clips && is_flipped_pair(o.seed, std::max(i, partner)) ? fmt("%06lld", partner) : "";
@@ -255,7 +264,8 @@ void write_text(const SynthOptions& o, SynthSummary& sum, const SynthProgress& p
     sum.files += 2;
     notify(progress, "text", i + 1, o.text_clips);
   }
-  for (const std::string s : {"train", "val", "test"}) fs::write_file_atomic(fs::join(root, s + ".txt"), join_lines(splits[s]));
+  for (const std::string s : {"train", "val", "test"})
+    fs::write_file_atomic(fs::join(root, s + ".txt"), join_lines(splits[s]));
   fs::write_file_atomic(fs::join(root, "labels.jsonl"), join_lines(labels));
   sum.files += 4;
 }
@@ -323,12 +333,14 @@ void write_speech(const SynthOptions& o, SynthSummary& sum, const SynthProgress&
   for (int64_t i = 0; i < o.speech_clips; ++i) {
     if (o.before_clip) o.before_clip("speech", i);
     const int speaker = static_cast<int>(i % static_cast<int64_t>(voices.size()));
-    const int sentences = 1 + static_cast<int>(mix_seed(o.seed, 31, i) % static_cast<uint64_t>(std::max(1, o.speech_sentences)));
+    const int sentences =
+        1 + static_cast<int>(mix_seed(o.seed, 31, i) % static_cast<uint64_t>(std::max(1, o.speech_sentences)));
     const std::string text = make_sentences(mix_seed(o.seed, 32, i), sentences);
     const SpeechClip speech = synthesize_speech(text, speaker);
     const Gestures g = make_gestures(speech, mix_seed(o.seed, 33, i));
     const std::string n = std::to_string(i);
-    const std::string name = std::to_string(speaker) + "_" + speaker_names()[speaker % speaker_names().size()] + "_0_" + n + "_" + n;
+    const std::string name = std::to_string(speaker) + "_" + speaker_names()[speaker % speaker_names().size()] + "_0_" +
+                             n + "_" + n;
     const std::string base = fs::join(root, name);
     io::write_bvh(base + ".bvh", g.clip);
     io::write_wav(base + ".wav", speech.audio, speech.sample_rate);
@@ -358,8 +370,11 @@ void write_speech(const SynthOptions& o, SynthSummary& sum, const SynthProgress&
     j["duration"] = round3(speech.duration);
     j["words"] = nlohmann::json::array();
     for (const auto& w : speech.words)
-      j["words"].push_back({{"text", w.text}, {"start", round3(w.start)}, {"end", round3(w.end)},
-                            {"emphasis", round3(w.emphasis)}, {"before_pause", w.before_pause}});
+      j["words"].push_back({{"text", w.text},
+                            {"start", round3(w.start)},
+                            {"end", round3(w.end)},
+                            {"emphasis", round3(w.emphasis)},
+                            {"before_pause", w.before_pause}});
     std::vector<double> strokes;
     for (double s : g.stroke_times) strokes.push_back(round3(s));
     j["stroke_times"] = strokes;
@@ -553,7 +568,8 @@ std::vector<std::string> write_previews(const std::string& out, const std::strin
     for (int64_t i = 0; i < n; ++i) {
       const std::string& file = files[i * static_cast<int64_t>(files.size()) / n];
       const MotionClip clip = io::read_motion(file);
-      const std::string png = fs::join(preview_dir, domain + "_" + std::filesystem::path(file).stem().string() + ".png");
+      const std::string png =
+          fs::join(preview_dir, domain + "_" + std::filesystem::path(file).stem().string() + ".png");
       // Text from the side (walks cross the strip), music and speech from the front (arms and hands face it).
       render::write_strip(clip, png, 8, "", render::strip_camera(domain == "text" ? 90.0 : 0.0));
       written.push_back(png);

@@ -19,16 +19,16 @@
 namespace ude2::synth {
 
 struct SynthOptions {
-  std::string out;                                             // output folder (created)
+  std::string out;                                                 // output folder (created)
   std::vector<std::string> domains = {"text", "music", "speech"};  // which domains to write
-  int64_t text_clips = 2000;                                   // text: motion clips (1-3 primitives each)
-  int64_t music_pieces = 48;                                   // music: pieces (genres in turn) with a dance each
-  int64_t speech_clips = 384;                                  // speech: utterances (speakers in turn)
-  uint64_t seed = 1;                                           // everything is drawn from this
-  double music_seconds = 20;                                   // duration of each music piece
-  int speech_sentences = 3;                                    // sentences per utterance (1..n, varies by clip)
-  double dance_jitter_ms = 20;                                 // timing jitter of the dance's kinematic beats
-  int preview_clips = 0;                                       // > 0: also write OUT/preview/ with this many per domain
+  int64_t text_clips = 2000;                                       // text: motion clips (1-3 primitives each)
+  int64_t music_pieces = 48;                                       // music: pieces (genres in turn) with a dance each
+  int64_t speech_clips = 384;                                      // speech: utterances (speakers in turn)
+  uint64_t seed = 1;                                               // everything is drawn from this
+  double music_seconds = 20;                                       // duration of each music piece
+  int speech_sentences = 3;                                        // sentences per utterance (1..n, varies by clip)
+  double dance_jitter_ms = 20;                                     // timing jitter of the dance's kinematic beats
+  int preview_clips = 0;  // > 0: also write OUT/preview/ with this many per domain
   // Not an option: called before each clip is made, with its domain and index, from the thread that makes it (the
   // tests slow one domain's thread down with it; the bytes must not change).
   std::function<void(const std::string& domain, int64_t index)> before_clip;
@@ -42,10 +42,10 @@ void check(const SynthOptions& o);
 void set_sizes(SynthOptions& o, int64_t clips, int64_t music_pieces, int64_t speech_clips);
 
 struct SynthSummary {
-  int64_t text_clips = 0, music_pieces = 0, speech_clips = 0;  // clips written per domain
+  int64_t text_clips = 0, music_pieces = 0, speech_clips = 0;      // clips written per domain
   double text_seconds = 0, music_seconds = 0, speech_seconds = 0;  // motion written per domain
-  int64_t files = 0;                                           // files written
-  std::vector<std::string> previews;                           // preview PNGs written
+  int64_t files = 0;                                               // files written
+  std::vector<std::string> previews;                               // preview PNGs written
 };
 
 // progress(domain, done, total) after each clip.

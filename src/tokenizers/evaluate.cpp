@@ -22,8 +22,11 @@ class SplitAccumulator {
     const auto rel_p = full_pred.index_select(2, part) - root_p.unsqueeze(2);
     const auto rel_g = full_gt.index_select(2, part) - root_g.unsqueeze(2);
     pose_ += ((rel_p - rel_g).to(torch::kDouble).norm(2, -1) * m.unsqueeze(-1)).sum().item<double>();
-    const auto per_joint = ((full_pred.index_select(2, part) - full_gt.index_select(2, part)).to(torch::kDouble)
-                                .norm(2, -1) * m.unsqueeze(-1)).sum(torch::IntArrayRef{0, 1}).contiguous();
+    const auto per_joint =
+        ((full_pred.index_select(2, part) - full_gt.index_select(2, part)).to(torch::kDouble).norm(2, -1) *
+         m.unsqueeze(-1))
+            .sum(torch::IntArrayRef{0, 1})
+            .contiguous();
     for (size_t j = 0; j < joint_sum_.size(); ++j) joint_sum_[j] += per_joint[static_cast<int64_t>(j)].item<double>();
     frames_ += m.sum().item<double>();
   }

@@ -25,17 +25,17 @@ struct ErrorSplit {
 };
 
 struct TokenizerReport {
-  metrics::JointErrors errors;    // tiled: metres, metres/frame, metres/frame^2
-  metrics::JointErrors whole;     // whole clips, one anchor each
-  ErrorSplit split, whole_split;  // tiled and whole-clip MPJPE split into trajectory and pose
-  std::vector<std::string> joint_names;  // the part's joints
-  std::vector<double> joint_mpjpe;       // tiled MPJPE of each, metres
+  metrics::JointErrors errors;              // tiled: metres, metres/frame, metres/frame^2
+  metrics::JointErrors whole;               // whole clips, one anchor each
+  ErrorSplit split, whole_split;            // tiled and whole-clip MPJPE split into trajectory and pose
+  std::vector<std::string> joint_names;     // the part's joints
+  std::vector<double> joint_mpjpe;          // tiled MPJPE of each, metres
   std::vector<MotionClip> reconstructions;  // whole-clip reconstructions (with keep_reconstructions only)
-  double reconstruction = 0;   // L1 of the normalised global representation (the a3 term of Eq. 2)
-  metrics::CodeUsage usage;       // codes used by the set's tokens
-  torch::Tensor counts;        // [K] token counts over the set
+  double reconstruction = 0;                // L1 of the normalised global representation (the a3 term of Eq. 2)
+  metrics::CodeUsage usage;                 // codes used by the set's tokens
+  torch::Tensor counts;                     // [K] token counts over the set
   int64_t clips = 0;
-  int64_t frames = 0;          // valid frames evaluated
+  int64_t frames = 0;  // valid frames evaluated
 };
 
 // `window` <= 0 uses the tokenizer's training-free default of 64 frames; `batch_size` tiles per forward.

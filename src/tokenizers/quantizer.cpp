@@ -121,8 +121,9 @@ QuantizerOutput QuantizerImpl::forward(const torch::Tensor& z, const torch::Tens
   auto codes = lookup(ids);
   if (is_training()) {
     record(keep.defined() ? ids.index({keep}) : ids);
-    if (options_.ema) ema_update(keep.defined() ? flat.detach().index({keep}) : flat.detach(),
-                                 keep.defined() ? ids.index({keep}) : ids);
+    if (options_.ema)
+      ema_update(keep.defined() ? flat.detach().index({keep}) : flat.detach(),
+                 keep.defined() ? ids.index({keep}) : ids);
     if (options_.ema) codes = lookup(ids);
   }
 

@@ -111,12 +111,12 @@ class QuantizerImpl : public torch::nn::Module {
   void ema_update(const torch::Tensor& flat, const torch::Tensor& ids);
 
   QuantizerOptions options_;
-  torch::Tensor codebook_;      // [K, D] parameter (buffer with EMA)
-  torch::Tensor ema_size_;      // [K] EMA cluster sizes
-  torch::Tensor ema_sum_;       // [K, D] EMA sums of assigned vectors
-  torch::Tensor usage_;         // [W, K] per-step counts (ring buffer)
-  torch::Tensor usage_pos_;     // [1] int64 current ring slot
-  torch::Tensor initialised_;   // [1] int64: 1 once the codebook was initialised from data (init "data" only)
+  torch::Tensor codebook_;     // [K, D] parameter (buffer with EMA)
+  torch::Tensor ema_size_;     // [K] EMA cluster sizes
+  torch::Tensor ema_sum_;      // [K, D] EMA sums of assigned vectors
+  torch::Tensor usage_;        // [W, K] per-step counts (ring buffer)
+  torch::Tensor usage_pos_;    // [1] int64 current ring slot
+  torch::Tensor initialised_;  // [1] int64: 1 once the codebook was initialised from data (init "data" only)
 };
 TORCH_MODULE(Quantizer);
 

@@ -25,17 +25,19 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
   auto tokenizer = Tokenizer::load(checkpoint);
   const auto state = read_checkpoint_state(checkpoint);
   const auto clips = load_split_clips(data, request.split, request.max_clips);
-  if (clips.empty()) throw UserError("split " + quote(request.split) + " of data.datasets has no clips of domain " +
-                                     quote(data.domain));
+  if (clips.empty())
+    throw UserError("split " + quote(request.split) + " of data.datasets has no clips of domain " + quote(data.domain));
   const int64_t window = request.window > 0 ? request.window : data.window.length;
   const auto t0 = std::chrono::steady_clock::now();
-  const auto r = evaluate_tokenizer(*tokenizer, clips, window, data.window.batch_size, static_cast<bool>(request.embed));
+  const auto r =
+      evaluate_tokenizer(*tokenizer, clips, window, data.window.batch_size, static_cast<bool>(request.embed));
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   // FID of the whole-clip reconstructions against the ground truth in the motion AE's space (needs 2+ clips).
   double fid = -1;
   if (request.embed) {
-    if (clips.size() < 2) throw UserError("--motion-ae: reconstruction FID needs at least 2 clips, the split has " +
-                                          std::to_string(clips.size()));
+    if (clips.size() < 2)
+      throw UserError("--motion-ae: reconstruction FID needs at least 2 clips, the split has " +
+                      std::to_string(clips.size()));
     fid = metrics::fid(request.embed(clips).to(torch::kDouble), request.embed(r.reconstructions).to(torch::kDouble));
   }
 
@@ -82,18 +84,17 @@ TokenizerEvalResult evaluate_checkpoint(const std::string& checkpoint, const con
                  "MPJAE (m/frame^2) | MPJPE / MPJVE / MPJAE L1 (official) | whole-clip MPJPE (m) | whole pose (m) | "
                  "whole root (m) | FID | rec L1 | activation | perplexity |\n"
                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
-  out.markdown += fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.4f} | {:.4f} | {:.5f} | {:.5f} | "
-                              "{:.4f} / {:.5f} / {:.5f} | {:.4f} | {:.4f} | {:.4f} | {} | {:.4f} | {:.1f}% ({}/{}) | "
-                              "{:.1f} |\n",
-                              tokenizer->part().name, tokenizer->domain(),
-                              tokenizer->options().two_stage ? "two-stage" : "single-stage",
-                              tokenizer->options().quantizer.reinit.enabled ? ", re-init" : "", state.step,
-                              request.split, r.clips, r.frames, r.errors.mpjpe, r.split.pose, r.split.root,
-                              r.errors.mpjve, r.errors.mpjae, r.errors.mpjpe_l1, r.errors.mpjve_l1, r.errors.mpjae_l1,
-                              r.whole.mpjpe, r.whole_split.pose, r.whole_split.root,
-                              fid >= 0 ? fmt::format("{:.4f}", fid) : std::string("-"), r.reconstruction,
-                              100.0 * r.usage.activation_rate, r.usage.active, tokenizer->codebook_size(),
-                              r.usage.perplexity);
+  out.markdown +=
+      fmt::format("| {}/{} ({}{}) | {} | {} | {} | {} | {:.4f} | {:.4f} | {:.4f} | {:.5f} | {:.5f} | "
+                  "{:.4f} / {:.5f} / {:.5f} | {:.4f} | {:.4f} | {:.4f} | {} | {:.4f} | {:.1f}% ({}/{}) | "
+                  "{:.1f} |\n",
+                  tokenizer->part().name, tokenizer->domain(),
+                  tokenizer->options().two_stage ? "two-stage" : "single-stage",
+                  tokenizer->options().quantizer.reinit.enabled ? ", re-init" : "", state.step, request.split, r.clips,
+                  r.frames, r.errors.mpjpe, r.split.pose, r.split.root, r.errors.mpjve, r.errors.mpjae,
+                  r.errors.mpjpe_l1, r.errors.mpjve_l1, r.errors.mpjae_l1, r.whole.mpjpe, r.whole_split.pose,
+                  r.whole_split.root, fid >= 0 ? fmt::format("{:.4f}", fid) : std::string("-"), r.reconstruction,
+                  100.0 * r.usage.activation_rate, r.usage.active, tokenizer->codebook_size(), r.usage.perplexity);
   // The five joints with the largest tiled MPJPE: where a tokenizer loses most.
   std::vector<size_t> order(r.joint_names.size());
   for (size_t k = 0; k < order.size(); ++k) order[k] = k;

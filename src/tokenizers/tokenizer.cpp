@@ -124,13 +124,16 @@ torch::Tensor Tokenizer::canonical(const torch::Tensor& raw, torch::Tensor& anch
     yaw = torch::atan2(facing.narrow(-1, 0, 1), facing.narrow(-1, 2, 1)).to(raw.scalar_type());
     auto root = rot.narrow(-1, root_column_ - 3, 3);
     turn(relative, root, -yaw.squeeze(-1));
-    rot = torch::cat({rot.narrow(-1, 0, root_column_ - 3), root, rot.narrow(-1, root_column_, d - 3 - root_column_)}, -1);
+    rot =
+        torch::cat({rot.narrow(-1, 0, root_column_ - 3), root, rot.narrow(-1, root_column_, d - 3 - root_column_)}, -1);
   }
   anchor = torch::cat({first, yaw}, -1);
   return torch::cat({relative, rot}, -1);
 }
 
-torch::Tensor Tokenizer::raw_input(const MotionClip& clip) const { return part_features(clip, part_, RootMode::global); }
+torch::Tensor Tokenizer::raw_input(const MotionClip& clip) const {
+  return part_features(clip, part_, RootMode::global);
+}
 
 PartWindow Tokenizer::features(const torch::Tensor& raw) const {
   const int64_t d = part_feature_dim(part_);
@@ -179,7 +182,7 @@ void Tokenizer::fit_normalizers(const std::vector<torch::Tensor>& raw_windows) {
     auto off = torch::zeros_like(trans);
     if (t > 1) off.narrow(0, 1, t - 1).copy_(trans.narrow(0, 1, t - 1) - trans.narrow(0, 0, t - 1));
     local.push_back(local_.mode() == RootMode::offsets ? torch::cat({off, global.back().narrow(1, 3, d - 3)}, 1)
-                                                        : global.back());
+                                                       : global.back());
   }
   local_.fit(local);
   global_.fit(part_.root ? global : local);
@@ -198,8 +201,10 @@ torch::Tensor Tokenizer::raw_output(const torch::Tensor& output, const torch::Te
   if (part_.root) {
     const auto a = anchor.reshape({-1}).to(raw.dtype());
     if (a.numel() != 3 && a.numel() != 4)
-      throw UserError("tokenizer " + part_.name + "/" + domain_ + ": an anchor has 3 values (position) or 4 (position, "
-                      "yaw), got " + std::to_string(a.numel()));
+      throw UserError("tokenizer " + part_.name + "/" + domain_ +
+                      ": an anchor has 3 values (position) or 4 (position, "
+                      "yaw), got " +
+                      std::to_string(a.numel()));
     raw = raw.clone();
     if (root_column_ >= 0 && a.numel() == 4) {
       auto trans = raw.narrow(-1, 0, 3), root = raw.narrow(-1, root_column_, 3);  // views into raw
@@ -329,8 +334,7 @@ void TokenizerSet::save(const std::string& dir) const {
     if (!e.source_dir.empty() && std::filesystem::exists(e.source_dir) &&
         std::filesystem::absolute(e.source_dir) != std::filesystem::absolute(to))
       copy_tokenizer_files(e.source_dir, to);
-    else if (e.source_dir.empty())
-      e.tokenizer->save(to);
+    else if (e.source_dir.empty()) e.tokenizer->save(to);
     j["entries"].push_back({{"part", key.first}, {"domain", key.second}, {"dir", sub}});
   }
   fs::write_file_atomic(fs::join(dir, "tokenizers.json"), j.dump(2) + "\n");

@@ -61,8 +61,8 @@ class Tokenizer {
   // Decode ids [T'] into `frames` frames (-1: T' * factor) of normalised output [frames, C].
   torch::Tensor decode(const torch::Tensor& ids, int64_t frames = -1);
 
-  void save(const std::string& dir) const;  // tokenizer.json + normalisers + model.pt
-  void save_meta(const std::string& dir) const;  // tokenizer.json + normalisers (the trainer writes model.pt)
+  void save(const std::string& dir) const;        // tokenizer.json + normalisers + model.pt
+  void save_meta(const std::string& dir) const;   // tokenizer.json + normalisers (the trainer writes model.pt)
   void load_normalizers(const std::string& dir);  // the normalisers of a tokenizer directory
   // A tokenizer directory (a set entry or a training checkpoint); UserError naming the file otherwise.
   static std::unique_ptr<Tokenizer> load(const std::string& dir);

@@ -17,7 +17,8 @@ void describe(V& v, TokenizerModelOptions& o) {
   describe(v, o.vqvae);
 }
 
-std::vector<MotionClip> load_split_clips(const TokenizerDataOptions& data, const std::string& split, int64_t max_clips) {
+std::vector<MotionClip> load_split_clips(const TokenizerDataOptions& data, const std::string& split,
+                                         int64_t max_clips) {
   SplitQuery q;
   q.datasets = data.datasets;
   q.split = split;
@@ -29,7 +30,7 @@ std::vector<MotionClip> load_split_clips(const TokenizerDataOptions& data, const
   auto loaded = load_split<Loaded>(q, [](Sample&& s, const SampleRef& ref) {
     if (s.clip.num_frames() == 0 || !s.clip.rotations.defined())
       throw UserError(ref.motion_path + ": no joint rotations (a tokenizer needs rotations; for HumanML3D use the "
-                      "amass kind with HumanML3D's index.csv)");
+                                        "amass kind with HumanML3D's index.csv)");
     return Loaded{std::move(s.clip), ref.motion_path};
   });
   std::vector<MotionClip> clips;
@@ -74,12 +75,15 @@ TokenizerTask::TokenizerTask(VqVaeOptions model, TokenizerDataOptions data, uint
     for (const auto& w : batch) raw.push_back(train_raw_[static_cast<size_t>(w.sample)].narrow(0, w.begin, w.valid));
   tokenizer_->fit_normalizers(raw);
   epoch_ = windows;  // steps_per_epoch() is asked before the first start_epoch
-  log::info("data", "tokenizer {}/{}: {} training clips ({} frames, {:.1f} min), {} validation clips, {} features -> {}",
+  log::info("data",
+            "tokenizer {}/{}: {} training clips ({} frames, {:.1f} min), {} validation clips, {} features -> {}",
             part.name, data_.domain, train_.size(), frames, frames / train_[0].fps / 60.0, val_.size(),
             part_feature_dim(part), tokenizer_->local_normalizer().dim());
 }
 
-void TokenizerTask::start_epoch(int64_t epoch, uint64_t seed) { epoch_ = plan_epoch(lengths_, data_.window, seed, epoch); }
+void TokenizerTask::start_epoch(int64_t epoch, uint64_t seed) {
+  epoch_ = plan_epoch(lengths_, data_.window, seed, epoch);
+}
 
 torch::Tensor TokenizerTask::batch_raw(const std::vector<Window>& windows, torch::Tensor& mask) const {
   const int64_t length = data_.window.length;
@@ -129,9 +133,10 @@ Metrics TokenizerTask::after_step(int64_t step) {
     std::mt19937_64 rng(seed_ * 7919ULL + static_cast<uint64_t>(step));
     const auto before = metrics::code_usage(q->window_counts());
     const auto moved = q->reinitialize(rng);
-    log::info("vq", "step {} : re-initialised {} of {} codes (active over the last {} steps: {:.1f}%, perplexity {:.1f})",
-              step, moved.size(), q->options().codebook_size, q->options().usage_window,
-              100.0 * before.activation_rate, before.perplexity);
+    log::info("vq",
+              "step {} : re-initialised {} of {} codes (active over the last {} steps: {:.1f}%, perplexity {:.1f})",
+              step, moved.size(), q->options().codebook_size, q->options().usage_window, 100.0 * before.activation_rate,
+              before.perplexity);
     m["reinit_codes"] = static_cast<double>(moved.size());
     m["window_activation"] = before.activation_rate;
   }
@@ -147,13 +152,16 @@ Metrics TokenizerTask::validate() {
   val_clips_ = hi - lo;
   // A rank with no clip of its own (fewer clips than ranks) measures one and counts for none.
   const std::vector<MotionClip> clips(all.begin() + (hi > lo ? lo : 0), all.begin() + (hi > lo ? hi : 1));
-  const auto report =
-      evaluate_tokenizer(*tokenizer_, clips, data_.val_window > 0 ? data_.val_window : data_.window.length,
-                         data_.window.batch_size);
+  const auto report = evaluate_tokenizer(*tokenizer_, clips,
+                                         data_.val_window > 0 ? data_.val_window : data_.window.length,
+                                         data_.window.batch_size);
   const auto window = metrics::code_usage(tokenizer_->model()->quantizer()->window_counts());
-  return {{"val_mpjpe", report.errors.mpjpe},       {"val_mpjve", report.errors.mpjve},
-          {"val_mpjae", report.errors.mpjae},       {"val_rec", report.reconstruction},
-          {"val_activation", report.usage.activation_rate}, {"val_perplexity", report.usage.perplexity},
+  return {{"val_mpjpe", report.errors.mpjpe},
+          {"val_mpjve", report.errors.mpjve},
+          {"val_mpjae", report.errors.mpjae},
+          {"val_rec", report.reconstruction},
+          {"val_activation", report.usage.activation_rate},
+          {"val_perplexity", report.usage.perplexity},
           {"train_activation", window.activation_rate}};
 }
 
@@ -167,7 +175,7 @@ TaskPlan plan_vqvae(const ExperimentConfig& cfg, const config::Document& doc) {
       [seed](const TokenizerModelOptions& m, const TokenizerDataOptions& d, const Json&) {
         return std::make_unique<TokenizerTask>(m.vqvae, d, seed);
       });
-  plan.metrics = {"val_mpjpe",      "val_mpjve",       "val_mpjae",       "val_rec",
+  plan.metrics = {"val_mpjpe",      "val_mpjve",      "val_mpjae",       "val_rec",
                   "val_activation", "val_perplexity", "train_activation"};
   return plan;
 }

@@ -55,10 +55,8 @@ UNet1dImpl::UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<in
   for (int64_t i = 0; i < levels_; ++i) {
     const int64_t in = i == 0 ? in_channels : channels[i - 1];
     nn::Sequential s;
-    if (i == 0)
-      s->push_back(conv(in, channels[i], 3, 1, 1));
-    else
-      s->push_back(conv(in, channels[i], 4, 2, 1));
+    if (i == 0) s->push_back(conv(in, channels[i], 3, 1, 1));
+    else s->push_back(conv(in, channels[i], 4, 2, 1));
     s->push_back(lrelu());
     s->push_back(conv(channels[i], channels[i], 3, 1, 1));
     s->push_back(lrelu());

@@ -47,19 +47,19 @@ void describe(V& v, LossWeights& o) {
 }
 
 struct VqVaeOptions {
-  int64_t input_dim = 75;                           // C: normalised features per frame
-  int64_t width = 512;                              // channels of encoder and decoder
-  int64_t down_layers = 2;                          // stride-2 stages: temporal factor 2^down_layers (4x)
-  int64_t res_blocks = 3;                           // ResBlocks in the local decoder
-  bool two_stage = true;                            // the paper's two-stage decoder (needs a root part)
-  bool canonical_facing = true;                     // turn each window about +y so its first frame faces +z
-                                                    // (tokenizer.h); false: the paper's world-frame windows
+  int64_t input_dim = 75;                                    // C: normalised features per frame
+  int64_t width = 512;                                       // channels of encoder and decoder
+  int64_t down_layers = 2;                                   // stride-2 stages: temporal factor 2^down_layers (4x)
+  int64_t res_blocks = 3;                                    // ResBlocks in the local decoder
+  bool two_stage = true;                                     // the paper's two-stage decoder (needs a root part)
+  bool canonical_facing = true;                              // turn each window about +y so its first frame faces +z
+                                                             // (tokenizer.h); false: the paper's world-frame windows
   std::vector<int64_t> refiner_channels = {256, 512, 1024};  // D_g U-Net widths, one per level
-  bool refiner_residual = true;                     // D_g's output is added to the sub-optimal global poses and
-                                                    // starts as zero (ours); false: D_g outputs the global poses
-                                                    // (the paper)
-  QuantizerOptions quantizer;                       // codebook
-  LossWeights loss;                                 // Eq. 2 alphas
+  bool refiner_residual = true;  // D_g's output is added to the sub-optimal global poses and
+                                 // starts as zero (ours); false: D_g outputs the global poses
+                                 // (the paper)
+  QuantizerOptions quantizer;    // codebook
+  LossWeights loss;              // Eq. 2 alphas
 };
 
 template <class V>
@@ -111,12 +111,12 @@ struct RootStats {
 };
 
 struct VqVaeOutput {
-  torch::Tensor local;       // [B, T, C] D_l's output (offset representation when two-stage)
-  torch::Tensor subglobal;   // [B, T, C] R(local) (two-stage only)
-  torch::Tensor output;      // [B, T, C] the final reconstruction (global representation)
-  torch::Tensor ids;         // [B, T / factor (rounded up)] token ids
-  torch::Tensor vq_loss;     // quantizer loss (codebook + commitment)
-  torch::Tensor commit_loss; // the commitment term alone
+  torch::Tensor local;        // [B, T, C] D_l's output (offset representation when two-stage)
+  torch::Tensor subglobal;    // [B, T, C] R(local) (two-stage only)
+  torch::Tensor output;       // [B, T, C] the final reconstruction (global representation)
+  torch::Tensor ids;          // [B, T / factor (rounded up)] token ids
+  torch::Tensor vq_loss;      // quantizer loss (codebook + commitment)
+  torch::Tensor commit_loss;  // the commitment term alone
 };
 
 struct VqVaeLosses {
@@ -135,7 +135,7 @@ class VqVaeImpl : public torch::nn::Module {
   VqVaeLosses losses(const VqVaeOutput& out, const torch::Tensor& x_local, const torch::Tensor& x_global,
                      const torch::Tensor& mask = {}) const;
 
-  torch::Tensor encode(const torch::Tensor& x_local);                  // [B, T, C] -> ids [B, T']
+  torch::Tensor encode(const torch::Tensor& x_local);                   // [B, T, C] -> ids [B, T']
   torch::Tensor decode(const torch::Tensor& ids, int64_t frames = -1);  // ids -> [B, frames, C] (-1: T' * factor)
 
   void set_root_stats(RootStats stats);

@@ -59,13 +59,12 @@ int parse_int(const char* name, const char* value, int lo, int hi) {
   errno = 0;
   const long v = std::strtol(value, &end, 10);
   if (errno != 0 || end == value || *end != '\0' || v < lo || v > hi)
-    throw UserError(fmt::format("environment variable {} = '{}': expected an integer in [{}, {}]", name, value, lo, hi));
+    throw UserError(fmt::format("environment variable {} = '{}': expected an integer in [{}, {}]", name, value, lo,
+                                hi));
   return static_cast<int>(v);
 }
 
-bool is_loopback(const std::string& addr) {
-  return addr == "localhost" || addr.rfind("127.", 0) == 0 || addr == "::1";
-}
+bool is_loopback(const std::string& addr) { return addr == "localhost" || addr.rfind("127.", 0) == 0 || addr == "::1"; }
 
 }  // namespace
 
@@ -75,7 +74,8 @@ std::optional<Env> env_from_environment() {
   Env e;
   e.world = parse_int("WORLD_SIZE", world, 1, 65536);
   const char* rank = std::getenv("RANK");
-  if (rank == nullptr) throw UserError("environment variable RANK: not set (WORLD_SIZE is); expected the process's rank");
+  if (rank == nullptr)
+    throw UserError("environment variable RANK: not set (WORLD_SIZE is); expected the process's rank");
   e.rank = parse_int("RANK", rank, 0, e.world - 1);
   if (const char* local = std::getenv("LOCAL_RANK")) e.local_rank = parse_int("LOCAL_RANK", local, 0, 65535);
   if (const char* addr = std::getenv("MASTER_ADDR"); addr && *addr) e.master_addr = addr;
@@ -116,12 +116,11 @@ void init(const Env& env, std::chrono::milliseconds timeout) {
         o->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1"));
       else if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname && *ifname)
         o->devices.push_back(c10d::ProcessGroupGloo::createDeviceForInterface(ifname));
-      else
-        o->devices.push_back(c10d::ProcessGroupGloo::createDefaultDevice());
+      else o->devices.push_back(c10d::ProcessGroupGloo::createDefaultDevice());
       // One worker thread: the collectives run in issue order, and the cores stay with the compute.
       o->threads = 1;
-      g->group = c10::make_intrusive<c10d::ProcessGroupGloo>(
-          c10::make_intrusive<c10d::PrefixStore>("ude2", g->store), env.rank, env.world, o);
+      g->group = c10::make_intrusive<c10d::ProcessGroupGloo>(c10::make_intrusive<c10d::PrefixStore>("ude2", g->store),
+                                                             env.rank, env.world, o);
     }
   } catch (const std::exception& e) {
     const std::string m = e.what();

@@ -43,10 +43,10 @@ void init(const Env& env, std::chrono::milliseconds timeout);
 // Leave it (also done at exit); safe to call when never joined.
 void shutdown();
 
-bool active();     // joined a job of world > 1
-int rank();        // 0 when not active
-int world();       // 1 when not active
-bool is_main();    // rank 0: the one that writes logs, metrics, samples and checkpoints
+bool active();        // joined a job of world > 1
+int rank();           // 0 when not active
+int world();          // 1 when not active
+bool is_main();       // rank 0: the one that writes logs, metrics, samples and checkpoints
 std::string where();  // "rank 1 of 2" (for messages)
 
 // Collectives (in place; identities in a world of one). Every rank must call them in the same order.

@@ -29,12 +29,12 @@ struct RunOptions {
 };
 
 struct OptimizerOptions {
-  std::string kind = "adamw";   // adam or adamw
-  double lr = 2e-4;             // peak learning rate
-  double weight_decay = 0.0;    // decoupled for adamw, L2 for adam
-  double beta1 = 0.9;           // Adam beta_1
-  double beta2 = 0.999;         // Adam beta_2
-  double eps = 1e-8;            // Adam epsilon
+  std::string kind = "adamw";  // adam or adamw
+  double lr = 2e-4;            // peak learning rate
+  double weight_decay = 0.0;   // decoupled for adamw, L2 for adam
+  double beta1 = 0.9;          // Adam beta_1
+  double beta2 = 0.999;        // Adam beta_2
+  double eps = 1e-8;           // Adam epsilon
 };
 
 struct ScheduleOptions {
@@ -48,16 +48,16 @@ struct ScheduleOptions {
 struct TrainOptions {
   OptimizerOptions optimizer;
   ScheduleOptions schedule;
-  int64_t max_steps = 1000;         // optimizer steps in total (resume continues up to this)
-  int64_t max_epochs = 0;           // stop after this many epochs as well (0: no epoch limit)
-  double grad_clip = 0.0;           // clip the global gradient norm to this (0: off)
-  int64_t log_every = 50;           // log averaged losses every N steps
-  int64_t validate_every = 0;       // validate every N steps (0: only at the end)
-  int64_t checkpoint_every = 0;     // checkpoint every N steps (0: only at the end)
-  int64_t keep_last = 3;            // keep the newest N checkpoints (plus the best)
-  std::string best_metric;          // validation metric that picks the best checkpoint ("": none)
-  std::string best_mode = "min";    // min or max: which direction is better
-  std::string stage;                // curriculum stage name written into checkpoints and metrics
+  int64_t max_steps = 1000;       // optimizer steps in total (resume continues up to this)
+  int64_t max_epochs = 0;         // stop after this many epochs as well (0: no epoch limit)
+  double grad_clip = 0.0;         // clip the global gradient norm to this (0: off)
+  int64_t log_every = 50;         // log averaged losses every N steps
+  int64_t validate_every = 0;     // validate every N steps (0: only at the end)
+  int64_t checkpoint_every = 0;   // checkpoint every N steps (0: only at the end)
+  int64_t keep_last = 3;          // keep the newest N checkpoints (plus the best)
+  std::string best_metric;        // validation metric that picks the best checkpoint ("": none)
+  std::string best_mode = "min";  // min or max: which direction is better
+  std::string stage;              // curriculum stage name written into checkpoints and metrics
 };
 
 // The whole config file. `model` and `data` are parsed by the model kind named in model.kind.

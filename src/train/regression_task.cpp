@@ -20,9 +20,7 @@ RegressionTask::RegressionTask(RegressionModelOptions model, RegressionDataOptio
   std::mt19937_64 rng(static_cast<uint64_t>(data_.seed));
   const auto w1 = gaussian(rng, data_.in_dim, 1, 1.0 / std::sqrt(static_cast<double>(data_.in_dim)));
   const auto w2 = gaussian(rng, data_.in_dim, 1, 1.0 / std::sqrt(static_cast<double>(data_.in_dim)));
-  auto target = [&](const torch::Tensor& x) {
-    return torch::sin(2.0 * x.matmul(w1)) + 0.5 * x.matmul(w2).pow(2);
-  };
+  auto target = [&](const torch::Tensor& x) { return torch::sin(2.0 * x.matmul(w1)) + 0.5 * x.matmul(w2).pow(2); };
   x_train_ = gaussian(rng, data_.train_size, data_.in_dim);
   y_train_ = target(x_train_) + gaussian(rng, data_.train_size, 1, data_.noise);
   x_val_ = gaussian(rng, data_.val_size, data_.in_dim);
@@ -40,7 +38,9 @@ RegressionTask::RegressionTask(RegressionModelOptions model, RegressionDataOptio
   order_ = torch::arange(data_.train_size);
 }
 
-int64_t RegressionTask::steps_per_epoch() const { return data_.train_size / std::min(data_.batch_size, data_.train_size); }
+int64_t RegressionTask::steps_per_epoch() const {
+  return data_.train_size / std::min(data_.batch_size, data_.train_size);
+}
 
 void RegressionTask::start_epoch(int64_t epoch, uint64_t seed) {
   std::mt19937_64 rng(seed * 1000003ULL + static_cast<uint64_t>(epoch));

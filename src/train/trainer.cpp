@@ -28,10 +28,8 @@ void diff_into(const Json& a, const Json& b, const std::string& path, std::vecto
   if (a.is_object() && b.is_object()) {
     for (auto it = a.begin(); it != a.end(); ++it) {
       const std::string p = path.empty() ? it.key() : path + "." + it.key();
-      if (!b.contains(it.key()))
-        out.push_back(p + ": removed");
-      else
-        diff_into(it.value(), b[it.key()], p, out, limit);
+      if (!b.contains(it.key())) out.push_back(p + ": removed");
+      else diff_into(it.value(), b[it.key()], p, out, limit);
       if (out.size() >= limit) return;
     }
     for (auto it = b.begin(); it != b.end(); ++it)
@@ -41,7 +39,9 @@ void diff_into(const Json& a, const Json& b, const std::string& path, std::vecto
   if (a != b) out.push_back(path + ": " + a.dump() + " -> " + b.dump());
 }
 
-std::string signal_name(int sig) { return sig == SIGINT ? "SIGINT" : sig == SIGTERM ? "SIGTERM" : "signal " + std::to_string(sig); }
+std::string signal_name(int sig) {
+  return sig == SIGINT ? "SIGINT" : sig == SIGTERM ? "SIGTERM" : "signal " + std::to_string(sig);
+}
 
 std::string format_losses(const std::map<std::string, double>& means) {
   std::string out;
@@ -84,7 +84,8 @@ Trainer::Trainer(ExperimentConfig cfg, Json resolved, Task& task)
   task_.set_shard(Shard{dist::rank(), dist::world()});
   task_.module().to(runtime::device());
   build_optimizer();
-  if (dist::active()) sync_ = std::make_unique<GradientSync>(task_.trainable_parameters(), cfg_.run.distributed.bucket_mb);
+  if (dist::active())
+    sync_ = std::make_unique<GradientSync>(task_.trainable_parameters(), cfg_.run.distributed.bucket_mb);
 }
 
 Trainer::~Trainer() { log::remove_files(); }
@@ -137,15 +138,16 @@ void Trainer::resume(const std::string& checkpoint) {
                       std::to_string(runtime::rng_state().size()) + " expected)");
     }
   };
-  if (r == 0)
-    restore(state_.rng, "rng");
+  if (r == 0) restore(state_.rng, "rng");
   else if (r < state_.world_size && static_cast<size_t>(r - 1) < state_.rank_rngs.size())
     restore(state_.rank_rngs[static_cast<size_t>(r - 1)], "rank_rngs[" + std::to_string(r - 1) + "]");
   else
     runtime::seed_everything(rank_seed(static_cast<uint64_t>(cfg_.run.seed), r) + static_cast<uint64_t>(state_.step));
   if (state_.world_size != dist::world())
-    log::info("train", "checkpoint written by {} process(es), resumed by {}: the data order is the same; ranks "
-              "without a saved stream start fresh ones", state_.world_size, dist::world());
+    log::info("train",
+              "checkpoint written by {} process(es), resumed by {}: the data order is the same; ranks "
+              "without a saved stream start fresh ones",
+              state_.world_size, dist::world());
   const Json saved = read_checkpoint_config(checkpoint);
   for (const auto& d : json_differences(saved, resolved_)) log::warn("train", "config differs from checkpoint: {}", d);
   metrics_.truncate_after(state_.step);
@@ -221,8 +223,8 @@ Metrics Trainer::validate() {
       throw UserError("train.best_metric = '" + best + "': validation of model kind '" + task_.kind() +
                       "' reports: " + names);
     }
-    const bool better = state_.best_step < 0 ||
-                        (cfg_.train.best_mode == "min" ? it->second < state_.best_value : it->second > state_.best_value);
+    const bool better = state_.best_step < 0 || (cfg_.train.best_mode == "min" ? it->second < state_.best_value
+                                                                               : it->second > state_.best_value);
     if (better && std::isfinite(it->second)) {
       state_.best_metric = best;
       state_.best_value = it->second;
@@ -246,8 +248,7 @@ std::optional<std::string> Trainer::checkpoint_to_resume(std::vector<std::string
     try {
       verify_checkpoint(*it);
     } catch (const UserError& e) {
-      if (!fallback)
-        throw UserError(std::string(e.what()) + " (--no-fallback: the older checkpoints are not tried)");
+      if (!fallback) throw UserError(std::string(e.what()) + " (--no-fallback: the older checkpoints are not tried)");
       log::warn("ckpt", "skipping a corrupt checkpoint: {}", e.what());
       skipped.push_back(stdfs::path(*it).filename().string());
       corrupt.push_back(*it);
@@ -262,8 +263,8 @@ std::optional<std::string> Trainer::checkpoint_to_resume(std::vector<std::string
   }
   if (!skipped.empty())
     throw UserError(fmt::format("run.out_dir = {}: every checkpoint is corrupt ({} of them, newest {}); move "
-                                "{}/checkpoints away to train afresh", quote(cfg_.run.out_dir), skipped.size(),
-                                skipped.front(), cfg_.run.out_dir));
+                                "{}/checkpoints away to train afresh",
+                                quote(cfg_.run.out_dir), skipped.size(), skipped.front(), cfg_.run.out_dir));
   return std::nullopt;
 }
 
@@ -310,13 +311,15 @@ int64_t Trainer::start(TrainResult& result) {
   const int64_t horizon = schedule_horizon(cfg_.train, per_epoch);
   log::info("train", "{}: model kind {}, {} parameters, {} steps/epoch, steps {} -> {}{}", cfg_.run.name, task_.kind(),
             parameters, per_epoch, state_.step, horizon,
-            horizon < cfg_.train.max_steps ? fmt::format(" (train.max_epochs {}; the schedule's horizon)",
-                                                         cfg_.train.max_epochs)
-                                           : std::string());
+            horizon < cfg_.train.max_steps
+                ? fmt::format(" (train.max_epochs {}; the schedule's horizon)", cfg_.train.max_epochs)
+                : std::string());
   if (sync_)
-    log::info("dist", "data parallel over {} processes: every global batch split in {}, gradients averaged in {} "
-              "bucket(s) of up to {:g} MB ({:.1f} MB per step)", dist::world(), dist::world(), sync_->buckets(),
-              cfg_.run.distributed.bucket_mb, sync_->bytes() / 1048576.0);
+    log::info("dist",
+              "data parallel over {} processes: every global batch split in {}, gradients averaged in {} "
+              "bucket(s) of up to {:g} MB ({:.1f} MB per step)",
+              dist::world(), dist::world(), sync_->buckets(), cfg_.run.distributed.bucket_mb,
+              sync_->bytes() / 1048576.0);
   return per_epoch;
 }
 
@@ -467,10 +470,8 @@ void Trainer::finish(const Interval& interval, bool validated_now, TrainResult& 
   }
   if (!validated_now) result.last_validation = validate();
   // Decided on what every rank knows alike (not on the filesystem, which rank 0 may be writing to just now).
-  if (last_saved_step_ != state_.step)
-    result.last_checkpoint = save("final");
-  else
-    result.last_checkpoint = dist::is_main() ? store_.latest().value_or("") : std::string();
+  if (last_saved_step_ != state_.step) result.last_checkpoint = save("final");
+  else result.last_checkpoint = dist::is_main() ? store_.latest().value_or("") : std::string();
   result.steps = state_.step;
   // No rank leaves before rank 0's final checkpoint is in place (a later stage reads it at once).
   dist::barrier();

@@ -24,13 +24,13 @@ class GradientSync;
 class Progress;
 
 struct TrainResult {
-  int64_t steps = 0;              // optimizer steps done in total (including before a resume)
-  int64_t steps_this_run = 0;     // steps done by this call
-  int64_t resumed_from = -1;      // step of the checkpoint resumed from (-1: fresh start)
-  double first_loss = 0.0;        // mean loss over the first logging interval of this call
-  double last_loss = 0.0;         // mean loss over the last logging interval
-  Metrics last_validation;        // metrics of the final validation
-  std::string last_checkpoint;    // path of the final checkpoint
+  int64_t steps = 0;            // optimizer steps done in total (including before a resume)
+  int64_t steps_this_run = 0;   // steps done by this call
+  int64_t resumed_from = -1;    // step of the checkpoint resumed from (-1: fresh start)
+  double first_loss = 0.0;      // mean loss over the first logging interval of this call
+  double last_loss = 0.0;       // mean loss over the last logging interval
+  Metrics last_validation;      // metrics of the final validation
+  std::string last_checkpoint;  // path of the final checkpoint
 };
 
 struct TrainEvent {
@@ -55,7 +55,6 @@ class Trainer {
   std::vector<std::function<void(const TrainEvent&)>> on_step;
   std::vector<std::function<void(const TrainEvent&)>> on_epoch;
   std::vector<std::function<void(const TrainEvent&)>> on_validation;
-
 
  private:
   // One optimizer step's outcome.
@@ -104,10 +103,9 @@ class Trainer {
   MetricsLog metrics_;
   CheckpointState state_;
   int64_t last_saved_step_ = -1;
-  std::unique_ptr<GradientSync> sync_;  // data parallel runs only
+  std::unique_ptr<GradientSync> sync_;       // data parallel runs only
   std::unique_ptr<fs::ExclusiveLock> lock_;  // rank 0 owns the run directory while it trains
 };
-
 
 // Differences between two JSON documents as dotted paths ("train.max_steps: 100 -> 200"), at most `limit`.
 std::vector<std::string> json_differences(const Json& a, const Json& b, size_t limit = 10);
