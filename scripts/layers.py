@@ -26,8 +26,9 @@ ALLOWED = {
     "core": ((), "errors, config, logging, checkpoints, fs, threads, progress, runtime: the bottom, it includes "
                  "no other folder"),
     "motion": (("core",), "skeletons, clips, rotations, forward kinematics, body parts; core's errors and config"),
-    "io": (("core", "motion"), "file formats: BVH, npy/npz, pickle, audio (decode, resample, beats), TextGrid, motion "
-                               "files; BVH and the motion files read and write MotionClips (motion)"),
+    "io": (("core", "motion"), "file formats: BVH, npy/npz, pickle and torch.save files, audio (decode, resample, "
+                               "beats), TextGrid, motion files; BVH and the motion files read and write MotionClips "
+                               "(motion)"),
     "train": (("core",), "the Trainer, its options, schedules, data parallelism, the Task interface and plan_kind; "
                          "models and data reach it through Task, so core only"),
     "metrics": (("core",), "the paper's metrics, pure functions of tensors (no file, no figure, no command); core's "

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <functional>
 #include <memory>
 #include <torch/torch.h>
 
@@ -552,13 +553,14 @@ std::string read_zip_entry(zip_t* z, zip_int64_t i, const zip_stat_t& st, const 
   return bytes;
 }
 
-// Every entry of an .npz, in archive order: fn(name, where, stat, index) with the archive open.
+// Every entry of a zip archive (`kind`: what the file should be, for the message), in archive order:
+// fn(zip, index, stat, name, where) with the archive open.
 template <class Fn>
-void for_each_npz_entry(const std::string& path, Fn&& fn) {
+void for_each_zip_entry(const std::string& path, const std::string& kind, Fn&& fn) {
   if (!fs::exists(path)) fail(path, "no such file");
   int code = 0;
   ZipPtr z(zip_open(path.c_str(), ZIP_RDONLY, &code));
-  if (!z) fail(path, "not a readable .npz (zip) archive: " + zip_open_error(code));
+  if (!z) fail(path, "not a readable " + kind + " (zip) archive: " + zip_open_error(code));
   const zip_int64_t n = zip_get_num_entries(z.get(), 0);
   for (zip_int64_t i = 0; i < n; ++i) {
     zip_stat_t st;
@@ -583,39 +585,52 @@ void for_each_npz_entry(const std::string& path, Fn&& fn) {
 
 }  // namespace
 
+std::map<std::string, std::string> read_zip_entries(const std::string& path, const std::string& kind,
+                                                    const std::function<bool(const std::string&)>& wanted) {
+  std::map<std::string, std::string> out;
+  for_each_zip_entry(path, kind,
+                     [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
+                         const std::string& where) {
+                       if (wanted(name)) out[name] = read_zip_entry(z, i, st, where, st.size);
+                     });
+  return out;
+}
+
 std::map<std::string, NpyArray> read_npz_arrays(const std::string& path) {
   std::map<std::string, NpyArray> out;
-  for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
-                               const std::string& where) {
-    const std::string bytes = read_zip_entry(z, i, st, where, st.size);
-    try {
-      out[strip_npy_suffix(name)] = decode_npy(bytes, where);
-    } catch (const std::bad_alloc&) {
-      fail(where, "cannot allocate memory for the array of this entry (" + std::to_string(st.size) + " bytes)");
-    } catch (const c10::Error& e) {
-      // LibTorch's allocator: "DefaultCPUAllocator: can't allocate memory: you tried to allocate N bytes".
-      const std::string what = e.what_without_backtrace();
-      if (what.find("allocate") == std::string::npos) throw;
-      fail(where, "cannot allocate memory for the array of this entry (" + std::to_string(st.size) + " bytes)");
-    }
-  });
+  for_each_zip_entry(
+      path, ".npz",
+      [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name, const std::string& where) {
+        const std::string bytes = read_zip_entry(z, i, st, where, st.size);
+        try {
+          out[strip_npy_suffix(name)] = decode_npy(bytes, where);
+        } catch (const std::bad_alloc&) {
+          fail(where, "cannot allocate memory for the array of this entry (" + std::to_string(st.size) + " bytes)");
+        } catch (const c10::Error& e) {
+          // LibTorch's allocator: "DefaultCPUAllocator: can't allocate memory: you tried to allocate N bytes".
+          const std::string what = e.what_without_backtrace();
+          if (what.find("allocate") == std::string::npos) throw;
+          fail(where, "cannot allocate memory for the array of this entry (" + std::to_string(st.size) + " bytes)");
+        }
+      });
   return out;
 }
 
 std::map<std::string, NpyHeader> read_npz_headers(const std::string& path, uint64_t text_bytes) {
   std::map<std::string, NpyHeader> out;
-  for_each_npz_entry(path, [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name,
-                               const std::string& where) {
-    // The header only (at most 1 MiB; numpy writes a few hundred bytes), never the data of a numeric entry.
-    const uint64_t data_offset = npy_data_offset(read_zip_entry(z, i, st, where, kMagicSize + 6), where);
-    if (data_offset > (1u << 20) + 12)
-      fail(where, ".npy header of " + std::to_string(data_offset) + " bytes (expected at most 1 MiB)");
-    NpyHeader h = decode_npy_header(read_zip_entry(z, i, st, where, data_offset), where);
-    h.bytes = st.size;
-    if (h.text && st.size <= text_bytes)
-      h.strings = decode_npy(read_zip_entry(z, i, st, where, st.size), where).strings;
-    out[strip_npy_suffix(name)] = std::move(h);
-  });
+  for_each_zip_entry(
+      path, ".npz",
+      [&](zip_t* z, zip_int64_t i, const zip_stat_t& st, const std::string& name, const std::string& where) {
+        // The header only (at most 1 MiB; numpy writes a few hundred bytes), never the data of a numeric entry.
+        const uint64_t data_offset = npy_data_offset(read_zip_entry(z, i, st, where, kMagicSize + 6), where);
+        if (data_offset > (1u << 20) + 12)
+          fail(where, ".npy header of " + std::to_string(data_offset) + " bytes (expected at most 1 MiB)");
+        NpyHeader h = decode_npy_header(read_zip_entry(z, i, st, where, data_offset), where);
+        h.bytes = st.size;
+        if (h.text && st.size <= text_bytes)
+          h.strings = decode_npy(read_zip_entry(z, i, st, where, st.size), where).strings;
+        out[strip_npy_suffix(name)] = std::move(h);
+      });
   return out;
 }
 

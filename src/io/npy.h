@@ -15,6 +15,7 @@
 #include <torch/types.h>
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <string>
 #include <vector>
@@ -76,6 +77,12 @@ void write_npy(const std::string& path, const torch::Tensor& tensor);
 std::map<std::string, torch::Tensor> read_npz(const std::string& path);
 std::map<std::string, std::vector<std::string>> read_npz_strings(const std::string& path);
 std::map<std::string, NpyArray> read_npz_arrays(const std::string& path);
+
+// The entries of a zip archive whose names `wanted` accepts, name -> bytes, each read whole (its CRC checked,
+// sizes bounded as for .npz). UserError naming the file ("PATH: not a readable KIND (zip) archive: ...") or the
+// entry. torch.save files are zip archives too (io/torch_file.h).
+std::map<std::string, std::string> read_zip_entries(const std::string& path, const std::string& kind,
+                                                    const std::function<bool(const std::string&)>& wanted);
 
 // What an .npy header says, without the data.
 struct NpyHeader {

@@ -14,7 +14,40 @@ namespace ude2::io {
 namespace {
 
 // The few callables a data pickle may name. They are interpreted here; nothing is imported or called.
-enum class Global { reconstruct, ndarray, dtype, scalar, codecs_encode };
+// torch.save files (parse_torch_pickle) may also name the tensor rebuilders, OrderedDict and the storage types.
+enum class Global {
+  reconstruct,
+  ndarray,
+  dtype,
+  scalar,
+  codecs_encode,
+  rebuild_tensor,
+  rebuild_parameter,
+  ordered_dict,
+  storage_type
+};
+
+// torch.<Name>Storage -> its element type.
+bool torch_storage_type(const std::string& name, torch::ScalarType* out) {
+  static const std::pair<const char*, torch::ScalarType> types[] = {
+      {"FloatStorage", torch::kFloat32},     {"DoubleStorage", torch::kFloat64}, {"HalfStorage", torch::kFloat16},
+      {"BFloat16Storage", torch::kBFloat16}, {"LongStorage", torch::kInt64},     {"IntStorage", torch::kInt32},
+      {"ShortStorage", torch::kInt16},       {"CharStorage", torch::kInt8},      {"ByteStorage", torch::kUInt8},
+      {"BoolStorage", torch::kBool}};
+  for (const auto& [n, t] : types)
+    if (name == n) return *out = t, true;
+  return false;
+}
+
+bool lookup_torch_global(const std::string& module, const std::string& name, Global* out) {
+  torch::ScalarType t;
+  if (module == "torch._utils" && name == "_rebuild_tensor_v2") *out = Global::rebuild_tensor;
+  else if (module == "torch._utils" && name == "_rebuild_parameter") *out = Global::rebuild_parameter;
+  else if (module == "collections" && name == "OrderedDict") *out = Global::ordered_dict;
+  else if (module == "torch" && torch_storage_type(name, &t)) *out = Global::storage_type;
+  else return false;
+  return true;
+}
 
 bool lookup_global(const std::string& module, const std::string& name, Global* out) {
   const bool multiarray = module == "numpy.core.multiarray" || module == "numpy._core.multiarray";
@@ -47,7 +80,8 @@ struct Node {
     strings,
     global,
     dtype,
-    pending_array
+    pending_array,
+    storage  // torch.save: a storage named by a persistent id (tensor: its flat elements)
   };
   Type type = Type::none;
   bool b = false;
@@ -101,6 +135,7 @@ const char* node_type_name(Node::Type t) {
     case Node::Type::global: return "global";
     case Node::Type::dtype: return "dtype";
     case Node::Type::pending_array: return "ndarray (without state)";
+    case Node::Type::storage: return "torch storage";
   }
   return "?";
 }
@@ -200,7 +235,9 @@ bool utf8_to_latin1(const std::string& s, std::string* out) {
 
 class Unpickler {
  public:
-  Unpickler(const std::string& bytes, const std::string& name) : b_(bytes), name_(name) {}
+  Unpickler(const std::string& bytes, const std::string& name, const TorchStorageLoader* torch = nullptr,
+            size_t start = 0)
+      : b_(bytes), name_(name), torch_(torch), pos_(start) {}
   // A pickle may hold cycles (a list that contains itself through the memo, as Python writes a recursive
   // structure): shared_ptr alone would leak them. Every node made is known here; at the end each one's
   // children are cut, so every cycle is broken and nothing is released recursively.
@@ -228,6 +265,8 @@ class Unpickler {
     if (!marks_.empty()) fail_at(op_pos_, "corrupt pickle: STOP inside an unclosed MARK");
     return convert(*stack_.back(), 0);
   }
+  // Where the pickle ended: the byte after its STOP (after run()).
+  size_t end() const { return pos_; }
 
  private:
   [[noreturn]] void fail_at(size_t offset, const std::string& what) const {
@@ -359,9 +398,10 @@ class Unpickler {
 
   void push_global(const std::string& module, const std::string& name) {
     Global g;
-    if (!lookup_global(module, name, &g)) {
-      fail_at(op_pos_, "refusing global '" + module + "." + name +
-                           "': only numpy arrays and plain data are read from pickles (nothing in a pickle is run)");
+    if (!lookup_global(module, name, &g) && !(torch_ && lookup_torch_global(module, name, &g))) {
+      fail_at(op_pos_, "refusing global '" + module + "." + name + "': only " +
+                           (torch_ ? "tensors, state dicts" : "numpy arrays") +
+                           " and plain data are read from pickles (nothing in a pickle is run)");
     }
     auto n = make(Node::Type::global);
     n->global = g;
@@ -451,12 +491,72 @@ class Unpickler {
         if (!utf8_to_latin1(a[0]->s, &n->s)) corrupt("_codecs.encode: text is not latin-1");
         return n;
       }
+      case Global::rebuild_tensor: return rebuild_tensor(a);
+      case Global::rebuild_parameter: {
+        // _rebuild_parameter(data, requires_grad, backward_hooks): the tensor itself.
+        if (a.empty() || a[0]->type != Node::Type::ndarray) corrupt("_rebuild_parameter expects a tensor");
+        return a[0];
+      }
+      case Global::ordered_dict: {
+        if (!a.empty()) corrupt("OrderedDict is rebuilt empty, then filled by SETITEMS");
+        return make(Node::Type::dict);
+      }
+      case Global::storage_type: corrupt("a torch storage type is not called");
       case Global::ndarray: break;
     }
     corrupt("numpy.ndarray cannot be called directly");
   }
 
+  // ---- torch.save: storages by persistent id, tensors as views of them
+
+  // ('storage', torch.<T>Storage, key, location, numel[, view metadata]) -> the storage the loader gives.
+  NodePtr storage(const Node& pid) {
+    const auto& p = pid.items;
+    if (pid.type != Node::Type::tuple || p.size() < 5 || p[0]->type != Node::Type::string || p[0]->s != "storage" ||
+        p[1]->type != Node::Type::global || p[1]->global != Global::storage_type || p[2]->type != Node::Type::string ||
+        p[4]->type != Node::Type::integer || p[4]->i < 0) {
+      corrupt("a persistent id must be ('storage', torch.<T>Storage, key, location, numel)");
+    }
+    if (p.size() > 5 && p[5]->type != Node::Type::none)
+      corrupt("storage views (legacy view metadata) are not supported");
+    torch::ScalarType type;
+    torch_storage_type(p[1]->s.substr(p[1]->s.rfind('.') + 1), &type);
+    auto n = make(Node::Type::storage);
+    n->s = p[2]->s;
+    n->tensor = (*torch_)(p[2]->s, type, p[4]->i);
+    if (!n->tensor.defined() || n->tensor.dim() != 1 || n->tensor.numel() != p[4]->i || n->tensor.scalar_type() != type)
+      corrupt("storage " + quote(p[2]->s) + " could not be loaded with " + std::to_string(p[4]->i) + " elements");
+    return n;
+  }
+
+  // _rebuild_tensor_v2(storage, offset, size, stride, requires_grad, hooks[, metadata]): the elements the view
+  // reads, copied (contiguous); UserError for a view outside its storage.
+  NodePtr rebuild_tensor(const std::vector<NodePtr>& a) {
+    if (a.size() < 4 || a[0]->type != Node::Type::storage || a[1]->type != Node::Type::integer)
+      corrupt("_rebuild_tensor_v2 expects (storage, offset, size, stride, ...)");
+    bool ok_size = false, ok_stride = false;
+    const auto size = shape_of(*a[2], &ok_size);
+    const auto stride = shape_of(*a[3], &ok_stride);
+    if (!ok_size || !ok_stride || size.size() != stride.size())
+      corrupt("_rebuild_tensor_v2: size and stride must be tuples of non-negative ints of one length");
+    const int64_t numel = a[0]->tensor.numel(), offset = a[1]->i;
+    int64_t last = offset, count = 1;
+    for (size_t d = 0; d < size.size(); ++d) {
+      count *= size[d];
+      if (size[d] > 0) last += (size[d] - 1) * stride[d];
+    }
+    if (offset < 0 || (count > 0 && last >= numel))
+      corrupt("tensor of size " + std::string(c10::str(c10::IntArrayRef(size))) + " at offset " +
+              std::to_string(offset) + " reads past its storage " + quote(a[0]->s) + " of " + std::to_string(numel) +
+              " elements");
+    auto n = make(Node::Type::ndarray);
+    n->tensor = a[0]->tensor.as_strided(size, stride, offset).contiguous().clone();
+    return n;
+  }
+
   void build(Node& target, const Node& state) {
+    if (torch_ && target.type == Node::Type::dict && state.type == Node::Type::dict) return;  // a state dict's
+    // attributes (_metadata: the modules' versions) are not data
     if (target.type == Node::Type::dtype) {
       // (version, byteorder, subarray, names, fields, elsize, alignment, flags[, metadata])
       if (state.type != Node::Type::tuple || state.items.size() < 4 || state.items[1]->type != Node::Type::string ||
@@ -696,9 +796,14 @@ class Unpickler {
       case '0': pop(); break;
       case '1': pop_mark(); break;
       case '2': push(top()); break;
-      case 'P':
-      case 'Q':
-        fail_at(op_pos_, "persistent ids (e.g. torch.save files) are not supported; this reader takes data pickles");
+      case 'Q': {
+        if (!torch_)
+          fail_at(op_pos_, "persistent ids (e.g. torch.save files) are not supported; this reader takes data pickles");
+        auto pid = pop();
+        push(storage(*pid));
+        break;
+      }
+      case 'P': fail_at(op_pos_, "text persistent ids (PERSID) are not supported; torch.save writes binary ones");
       case 0x82:
       case 0x83:
       case 0x84: fail_at(op_pos_, "extension registry codes are not supported");
@@ -780,6 +885,7 @@ class Unpickler {
       case Node::Type::global:
       case Node::Type::dtype:
       case Node::Type::pending_array:
+      case Node::Type::storage:
         fail_at(op_pos_, std::string("pickle holds a bare ") + node_type_name(n.type) + ", which is not data");
     }
     return v;
@@ -787,6 +893,7 @@ class Unpickler {
 
   const std::string& b_;
   const std::string& name_;
+  const TorchStorageLoader* torch_ = nullptr;  // torch.save pickles: persistent ids name storages
   size_t pos_ = 0;
   size_t op_pos_ = 0;
   mutable size_t converted_ = 0;  // values made by convert()
@@ -871,6 +978,14 @@ std::vector<std::string> PickleValue::keys() const {
 }
 
 PickleValue parse_pickle(const std::string& bytes, const std::string& name) { return Unpickler(bytes, name).run(); }
+
+PickleValue parse_torch_pickle(const std::string& bytes, const std::string& name, const TorchStorageLoader& load,
+                               size_t start, size_t* end) {
+  Unpickler u(bytes, name, &load, start);
+  auto v = u.run();
+  if (end) *end = u.end();
+  return v;
+}
 
 PickleValue read_pickle(const std::string& path) { return parse_pickle(fs::read_file(path), path); }
 

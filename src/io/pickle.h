@@ -16,6 +16,7 @@
 #include <torch/types.h>
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <utility>
 #include <variant>
@@ -71,6 +72,16 @@ struct PickleValue {
 PickleValue read_pickle(const std::string& path);
 // Decode pickle bytes; `name` (the file path) starts every error message.
 PickleValue parse_pickle(const std::string& bytes, const std::string& name);
+
+// torch.save pickles (io/torch_file.h reads the files): the same reader with the tensor rebuilders
+// (torch._utils._rebuild_tensor_v2, _rebuild_parameter), collections.OrderedDict and torch.<T>Storage types allowed,
+// and binary persistent ids ('storage', torch.<T>Storage, key, location, numel) resolved by `load`, which returns
+// the storage's flat elements [numel] of that type. Tensors become contiguous copies of their views (bounds
+// checked); a state dict's attributes (_metadata) are dropped. The pickle starts at byte `start` of `bytes`, and
+// `end` (when given) receives the byte after its STOP.
+using TorchStorageLoader = std::function<torch::Tensor(const std::string& key, torch::ScalarType type, int64_t numel)>;
+PickleValue parse_torch_pickle(const std::string& bytes, const std::string& name, const TorchStorageLoader& load,
+                               size_t start = 0, size_t* end = nullptr);
 
 // The entry `key` of the dict `root` read from `path`; UserError naming the file, the key and the keys present.
 const PickleValue& require(const PickleValue& root, const std::string& key, const std::string& path);
