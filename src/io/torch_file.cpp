@@ -64,6 +64,11 @@ PickleValue read_legacy_format(const std::string& path, const std::string& bytes
   // it ends and what it needs, the second reads it with the storages.
   std::map<std::string, std::pair<torch::ScalarType, int64_t>> wanted;
   const TorchStorageLoader note = [&](const std::string& key, torch::ScalarType type, int64_t n) {
+    // A count the file cannot hold is refused before anything is allocated for it.
+    if (static_cast<uint64_t>(n) > bytes.size() / torch::elementSize(type))
+      throw UserError(path + ": storage " + quote(key) + " claims " + std::to_string(n) + " elements of " +
+                      std::string(c10::toString(type)) + ", more than the file's " + std::to_string(bytes.size()) +
+                      " bytes hold");
     wanted[key] = {type, n};
     return torch::empty({n}, torch::TensorOptions(type));
   };
