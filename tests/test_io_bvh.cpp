@@ -686,17 +686,15 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
                       false});
   const auto is_position = [](io::BvhChannel c) { return static_cast<int>(c) < 3; };
   // Rotations before positions, and positions between rotations, on every joint with both.
-  variants.push_back({"rotations_first",
-                      io::format_bvh(with_channels(data,
-                                                   [&](const io::BvhJoint& j, size_t) {
-                                                     std::vector<io::BvhChannel> c;
-                                                     for (auto ch : j.channels)
-                                                       if (!is_position(ch)) c.push_back(ch);
-                                                     for (auto ch : j.channels)
-                                                       if (is_position(ch)) c.push_back(ch);
-                                                     return c;
-                                                   })),
-                      true});
+  const auto rotations_first = [&](const io::BvhJoint& j, size_t) {
+    std::vector<io::BvhChannel> c;
+    for (auto ch : j.channels)
+      if (!is_position(ch)) c.push_back(ch);
+    for (auto ch : j.channels)
+      if (is_position(ch)) c.push_back(ch);
+    return c;
+  };
+  variants.push_back({"rotations_first", io::format_bvh(with_channels(data, rotations_first)), true});
   variants.push_back({"interleaved",
                       io::format_bvh(with_channels(data,
                                                    [&](const io::BvhJoint& j, size_t) {
@@ -711,15 +709,7 @@ TEST_CASE("BVH variants that assimp and Blender read load as the canonical file"
     io::BvhWriteOptions w;
     w.rotation_order = order;
     auto d = io::clip_to_bvh(clip, w);
-    if (std::string(order) == "XYZ")
-      d = with_channels(d, [&](const io::BvhJoint& j, size_t) {
-        std::vector<io::BvhChannel> c;
-        for (auto ch : j.channels)
-          if (!is_position(ch)) c.push_back(ch);
-        for (auto ch : j.channels)
-          if (is_position(ch)) c.push_back(ch);
-        return c;
-      });
+    if (std::string(order) == "XYZ") d = with_channels(d, rotations_first);
     variants.push_back({std::string("order_") + order, io::format_bvh(d), true});
   }
 
