@@ -26,6 +26,8 @@ find_package(Torch REQUIRED)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(CLI11 REQUIRED)
+# The official UDE-2 configs are YAML (ude2-data import-official).
+find_package(yaml-cpp REQUIRED)
 find_package(Threads REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SNDFILE REQUIRED IMPORTED_TARGET sndfile)
@@ -62,7 +64,7 @@ if(UDE2_FUZZ)
   target_compile_definitions(ude2-fuzz PUBLIC JSON_DIAGNOSTICS=1 UDE2_VERSION="${PROJECT_VERSION}")
   target_compile_options(ude2-fuzz PUBLIC ${UDE2_FUZZ_FLAGS} -fsanitize=fuzzer-no-link)
   target_link_libraries(ude2-fuzz PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads
-    PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO)
+    PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO yaml-cpp)
   target_link_options(ude2-fuzz PUBLIC -fsanitize=address,undefined)
   target_precompile_headers(ude2-fuzz PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
   foreach(t bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text)
@@ -88,7 +90,7 @@ if(UDE2_NCCL)
 endif()
 target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog CLI11::CLI11 Threads::Threads
   PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO PkgConfig::CAIRO
-  PkgConfig::FLUIDSYNTH PkgConfig::FFMPEG ${UDE2_FLITE_LIBS})
+  PkgConfig::FLUIDSYNTH PkgConfig::FFMPEG yaml-cpp ${UDE2_FLITE_LIBS})
 # LibTorch headers cost ~20 s per translation unit: compile them once.
 target_precompile_headers(ude2 PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
 

@@ -30,8 +30,8 @@ packages=(
   libtorch-dev libopenblas0-pthread
   # Gloo's headers, for c10d's Gloo process group (data parallel training; the library is in libtorch)
   libgloo-dev
-  # config, logging, command lines, tests
-  nlohmann-json3-dev libspdlog-dev libfmt-dev libcli11-dev catch2
+  # config, logging, command lines, tests; YAML for the official UDE-2 configs (ude2-data import-official)
+  nlohmann-json3-dev libspdlog-dev libfmt-dev libcli11-dev catch2 libyaml-cpp-dev
   # audio decode and resampling, beats/onsets, npz, figures
   libsndfile1-dev libsamplerate0-dev libaubio-dev libzip-dev libcairo2-dev
   # videos: H.264 + AAC in mp4 through FFmpeg's libraries (libavcodec59 links libx264)

@@ -30,6 +30,7 @@
 #include "encoders/word_tokenizer.h"
 #include "io/audio.h"
 #include "io/motion_file.h"
+#include "official/import.h"
 #include "render/video.h"
 #include "synth/world.h"
 
@@ -312,6 +313,37 @@ void Render::run() {
                            st.frames / std::max(1e-9, st.encode_seconds));
 }
 
+struct ImportOfficial : Command {
+  ude2::official::ImportOptions o;
+  explicit ImportOfficial(CLI::App& parent) {
+    app = parent.add_subcommand("import-official",
+                                "turn the released UDE-2 model (zixiangzhou916/UDE-2's pretrained_models/) into ude2 "
+                                "checkpoints: every tensor mapped by name, its shape checked (docs/official.md)");
+    app->add_option("--from", o.from, "the released pretrained_models folder")->required();
+    app->add_option("--config", o.config, "the official model config (configs/ude/config_exp1.yaml)")->required();
+    app->add_option("--out", o.out, "a new directory for the ude2 checkpoints")->required();
+    app->add_option("--smplx-model", o.smplx_model,
+                    "SMPLX_NEUTRAL.npz: MANO's hand PCA (hands_components/mean l, r), so the hand tokenizers write "
+                    "finger rotations; without it they work on PCA coefficients");
+  }
+  void run() override {
+    ude2::runtime::set_threads(0);
+    const auto report = ude2::official::import_official(o);
+    int64_t tensors = 0, values = 0;
+    for (const auto& f : report.files) {
+      std::string left;
+      for (const auto& k : f.left_out) left += (left.empty() ? "" : ", ") + k;
+      std::cout << fmt::format("{:<22} {:>4} tensors {:>11} values  {}{}\n", f.what, f.tensors, f.values, f.path,
+                               left.empty() ? "" : "  (not weights: " + left + ")");
+      tensors += f.tensors;
+      values += f.values;
+    }
+    std::cout << fmt::format("wrote {} ({} networks, {} tensors, {} values; hands as {})\n", report.out,
+                             report.files.size(), tensors, values,
+                             report.hands_as_rotations ? "finger rotations (MANO PCA)" : "MANO PCA coefficients");
+  }
+};
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -326,6 +358,7 @@ int main(int argc, char** argv) {
   commands.push_back(std::make_unique<Tokenize>(app));
   commands.push_back(std::make_unique<Pcm>(app));
   commands.push_back(std::make_unique<Render>(app));
+  commands.push_back(std::make_unique<ImportOfficial>(app));
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
   return ude2::cli::run_main(app, argc, argv, [&] {

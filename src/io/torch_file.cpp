@@ -121,7 +121,11 @@ PickleValue read_torch_file(const std::string& path) {
 }
 
 std::map<std::string, torch::Tensor> read_state_dict(const std::string& path, const std::string& key) {
-  const auto root = read_torch_file(path);
+  return state_dict_of(read_torch_file(path), key, path);
+}
+
+std::map<std::string, torch::Tensor> state_dict_of(const PickleValue& root, const std::string& key,
+                                                   const std::string& path) {
   const PickleValue* dict = &root;
   if (!key.empty()) {
     dict = root.find(key);

@@ -24,5 +24,8 @@ PickleValue read_torch_file(const std::string& path);
 // object itself; "model" for {"model": state_dict, "epoch": ...}), nested dicts joined with '.'. Non-tensor
 // entries are left out. UserError naming the file and the key when it is absent or not a dict.
 std::map<std::string, torch::Tensor> read_state_dict(const std::string& path, const std::string& key = "");
+// The same for an object read_torch_file returned (one read for several dicts of one file); `path` names it.
+std::map<std::string, torch::Tensor> state_dict_of(const PickleValue& object, const std::string& key,
+                                                   const std::string& path);
 
 }  // namespace ude2::io

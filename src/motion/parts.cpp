@@ -166,12 +166,37 @@ void PartNormalizer::fit(const std::vector<torch::Tensor>& features) {
   }
 }
 
+void PartNormalizer::set(torch::Tensor mean, torch::Tensor stddev, torch::Tensor pca_mean, torch::Tensor pca_basis) {
+  const int64_t r = part_feature_dim(spec_) - (spec_.root ? 3 : 0);
+  if (mean.numel() != dim() || stddev.numel() != dim())
+    throw UserError("part " + quote(spec_.name) + ": statistics of " + std::to_string(mean.numel()) + " and " +
+                    std::to_string(stddev.numel()) + " values, expected " + std::to_string(dim()));
+  if (pca_basis.defined() && (spec_.pca_components == 0 || pca_basis.dim() != 2 || pca_basis.size(0) != r ||
+                              pca_basis.size(1) != spec_.pca_components || pca_mean.numel() != r))
+    throw UserError("part " + quote(spec_.name) + ": a PCA basis of shape " + c10::str(pca_basis.sizes()) +
+                    ", expected [" + std::to_string(r) + ", " + std::to_string(spec_.pca_components) +
+                    "] with a mean of " + std::to_string(r));
+  mean_ = mean.reshape({-1}).to(torch::kFloat).clone();
+  std_ = stddev.reshape({-1}).to(torch::kFloat).clone();
+  pca_mean_ = pca_basis.defined() ? pca_mean.reshape({-1}).to(torch::kFloat).clone() : torch::Tensor();
+  pca_basis_ = pca_basis.defined() ? pca_basis.to(torch::kFloat).contiguous() : torch::Tensor();
+  explained_ = 1.0;
+}
+
+void PartNormalizer::require_basis() const {
+  if (spec_.pca_components > 0 && !pca_basis_.defined())
+    throw UserError("part " + quote(spec_.name) + ": its features are " + std::to_string(spec_.pca_components) +
+                    " PCA coefficients without a basis (an official hand tokenizer imported without an SMPL-X model "
+                    "file: MANO's hands_components turn them into rotations; give --smplx-model SMPLX_NEUTRAL.npz)");
+}
+
 int64_t PartNormalizer::dim() const {
   return spec_.pca_components > 0 ? (spec_.root ? 3 : 0) + spec_.pca_components : part_feature_dim(spec_);
 }
 
 torch::Tensor PartNormalizer::normalize(const torch::Tensor& raw) const {
   if (!fitted()) throw std::logic_error("PartNormalizer::normalize before fit/load");
+  require_basis();
   auto x = raw.to(torch::kFloat);
   if (pca_basis_.defined()) {
     const int64_t root_cols = spec_.root ? 3 : 0;
@@ -184,6 +209,7 @@ torch::Tensor PartNormalizer::normalize(const torch::Tensor& raw) const {
 
 torch::Tensor PartNormalizer::denormalize(const torch::Tensor& normalized) const {
   if (!fitted()) throw std::logic_error("PartNormalizer::denormalize before fit/load");
+  require_basis();
   auto x = normalized.to(torch::kFloat) * std_ + mean_;
   if (pca_basis_.defined()) {
     const int64_t root_cols = spec_.root ? 3 : 0;
@@ -220,10 +246,8 @@ void PartNormalizer::load(const std::string& path) {
     ar.read("explained", explained);
     mode_ = mode.item<int64_t>() == 0 ? RootMode::offsets : RootMode::global;
     explained_ = explained.item<double>();
-    if (spec_.pca_components > 0) {
-      ar.read("pca_mean", pca_mean_);
-      ar.read("pca_basis", pca_basis_);
-    }
+    // A PCA part without a basis (PartNormalizer::set) saved none.
+    if (spec_.pca_components > 0 && ar.try_read("pca_basis", pca_basis_)) ar.read("pca_mean", pca_mean_);
   } catch (const c10::Error& e) {
     throw UserError(path + ": cannot read normalisation stats: " + e.what_without_backtrace());
   }

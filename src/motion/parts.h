@@ -63,6 +63,11 @@ class PartNormalizer {
 
   // Fit on raw feature matrices of the training split (rows = frames).
   void fit(const std::vector<torch::Tensor>& features);
+  // Given statistics instead of fitted ones ([dim()] each; pca_mean [R] and pca_basis [R, K] with PCA), e.g. the
+  // identity of the official tokenizers' un-normalised features and MANO's hand PCA. A PCA part given no basis
+  // works on its PCA coefficients only: normalize / denormalize then refuse rotations in one line.
+  void set(torch::Tensor mean, torch::Tensor stddev, torch::Tensor pca_mean = {}, torch::Tensor pca_basis = {});
+  bool has_pca_basis() const { return pca_basis_.defined(); }
   bool fitted() const { return mean_.defined(); }
   // Raw [.., D] -> normalised [.., dim()] and back (exact without PCA; the PCA projection with it).
   torch::Tensor normalize(const torch::Tensor& raw) const;
@@ -79,6 +84,8 @@ class PartNormalizer {
   RootMode mode() const { return mode_; }
 
  private:
+  void require_basis() const;
+
   PartSpec spec_;
   RootMode mode_ = RootMode::offsets;
   torch::Tensor pca_mean_, pca_basis_;  // [R], [R, K] over the rotation block

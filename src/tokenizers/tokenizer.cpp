@@ -252,6 +252,11 @@ void Tokenizer::save_meta(const std::string& dir) const {
   global_.save(fs::join(dir, "normalizer_global.pt"));
 }
 
+void Tokenizer::set_identity_normalizers(const torch::Tensor& pca_mean, const torch::Tensor& pca_basis) {
+  local_.set(torch::zeros({local_.dim()}), torch::ones({local_.dim()}), pca_mean, pca_basis);
+  global_.set(torch::zeros({global_.dim()}), torch::ones({global_.dim()}), pca_mean, pca_basis);
+}
+
 void Tokenizer::load_normalizers(const std::string& dir) {
   local_.load(fs::join(dir, "normalizer_local.pt"));
   global_.load(fs::join(dir, "normalizer_global.pt"));

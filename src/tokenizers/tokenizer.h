@@ -64,6 +64,10 @@ class Tokenizer {
   void save(const std::string& dir) const;        // tokenizer.json + normalisers + model.pt
   void save_meta(const std::string& dir) const;   // tokenizer.json + normalisers (the trainer writes model.pt)
   void load_normalizers(const std::string& dir);  // the normalisers of a tokenizer directory
+  // The official tokenizers' un-normalised features: mean 0, std 1 in both representations, with the hands' PCA
+  // basis [R, K] and mean [R] when given (MANO's, from an SMPL-X model file; without one the hands stay PCA
+  // coefficients, PartNormalizer::set).
+  void set_identity_normalizers(const torch::Tensor& pca_mean = {}, const torch::Tensor& pca_basis = {});
   // A tokenizer directory (a set entry or a training checkpoint); UserError naming the file otherwise.
   static std::unique_ptr<Tokenizer> load(const std::string& dir);
 

@@ -9,18 +9,6 @@ namespace ude2::tokenizers {
 namespace nn = torch::nn;
 
 namespace {
-nn::Conv1d conv(int64_t in, int64_t out, int64_t kernel, int64_t stride, int64_t padding) {
-  nn::Conv1d c(nn::Conv1dOptions(in, out, kernel).stride(stride).padding(padding));
-  // Xavier-normal weights and zero bias (the official tokenizer's initialisation).
-  nn::init::xavier_normal_(c->weight);
-  nn::init::zeros_(c->bias);
-  return c;
-}
-nn::LeakyReLU lrelu() { return nn::LeakyReLU(nn::LeakyReLUOptions().negative_slope(0.2)); }
-nn::Upsample upsample2() {
-  return nn::Upsample(nn::UpsampleOptions().scale_factor(std::vector<double>{2.0}).mode(torch::kNearest));
-}
-
 // Mean absolute error over valid frames ([B, T] mask) and channels.
 torch::Tensor masked_l1(const torch::Tensor& a, const torch::Tensor& b, const torch::Tensor& mask) {
   auto e = (a - b).abs().mean(-1);  // [B, T]
@@ -38,15 +26,6 @@ torch::Tensor pad_to_multiple(const torch::Tensor& x, int64_t factor) {
   return torch::cat({x, last}, 1);
 }
 
-ResBlockImpl::ResBlockImpl(int64_t channels) {
-  conv1_ = register_module("conv1", conv(channels, channels, 3, 1, 1));
-  conv2_ = register_module("conv2", conv(channels, channels, 3, 1, 1));
-}
-
-torch::Tensor ResBlockImpl::forward(const torch::Tensor& x) {
-  return x + conv2_->forward(torch::leaky_relu(conv1_->forward(x), 0.2));
-}
-
 UNet1dImpl::UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<int64_t> channels, bool zero_head)
     : levels_(static_cast<int64_t>(channels.size())) {
   if (channels.empty()) throw UserError("model.refiner_channels: empty; expected one width per U-Net level");
@@ -55,22 +34,22 @@ UNet1dImpl::UNet1dImpl(int64_t in_channels, int64_t out_channels, std::vector<in
   for (int64_t i = 0; i < levels_; ++i) {
     const int64_t in = i == 0 ? in_channels : channels[i - 1];
     nn::Sequential s;
-    if (i == 0) s->push_back(conv(in, channels[i], 3, 1, 1));
-    else s->push_back(conv(in, channels[i], 4, 2, 1));
-    s->push_back(lrelu());
-    s->push_back(conv(channels[i], channels[i], 3, 1, 1));
-    s->push_back(lrelu());
+    if (i == 0) s->push_back(conv1d(in, channels[i], 3, 1, 1));
+    else s->push_back(conv1d(in, channels[i], 4, 2, 1));
+    s->push_back(leaky_relu02());
+    s->push_back(conv1d(channels[i], channels[i], 3, 1, 1));
+    s->push_back(leaky_relu02());
     down_->push_back(s);
   }
   for (int64_t i = levels_ - 1; i >= 1; --i) {
     nn::Sequential s;
-    s->push_back(conv(channels[i] + channels[i - 1], channels[i - 1], 3, 1, 1));
-    s->push_back(lrelu());
-    s->push_back(conv(channels[i - 1], channels[i - 1], 3, 1, 1));
-    s->push_back(lrelu());
+    s->push_back(conv1d(channels[i] + channels[i - 1], channels[i - 1], 3, 1, 1));
+    s->push_back(leaky_relu02());
+    s->push_back(conv1d(channels[i - 1], channels[i - 1], 3, 1, 1));
+    s->push_back(leaky_relu02());
     up_->push_back(s);
   }
-  head_ = register_module("head", conv(channels[0], out_channels, 3, 1, 1));
+  head_ = register_module("head", conv1d(channels[0], out_channels, 3, 1, 1));
   // A residual refiner starts as the identity on the sub-optimal global poses (its output is added to them).
   if (zero_head) nn::init::zeros_(head_->weight);
 }
@@ -91,44 +70,63 @@ torch::Tensor UNet1dImpl::forward(const torch::Tensor& x) {
 }
 
 VqVaeImpl::VqVaeImpl(VqVaeOptions options) : options_(std::move(options)) {
+  if (options_.architecture == "seqvq") build_seqvq();
+  else build_ude2();
+  offsets_mean_ = register_buffer("offsets_mean", torch::zeros({3}));
+  offsets_std_ = register_buffer("offsets_std", torch::ones({3}));
+  global_mean_ = register_buffer("global_mean", torch::zeros({3}));
+  global_std_ = register_buffer("global_std", torch::ones({3}));
+}
+
+void VqVaeImpl::build_ude2() {
   const int64_t c = options_.input_dim, w = options_.width, d = options_.quantizer.dim;
   encoder_ = nn::Sequential();
   int64_t in = c;
   for (int64_t i = 0; i < options_.down_layers; ++i) {
-    encoder_->push_back(conv(in, w, 4, 2, 1));
-    encoder_->push_back(lrelu());
+    encoder_->push_back(conv1d(in, w, 4, 2, 1));
+    encoder_->push_back(leaky_relu02());
     encoder_->push_back(ResBlock(w));
     in = w;
   }
   if (options_.down_layers == 0) {
-    encoder_->push_back(conv(in, w, 3, 1, 1));
-    encoder_->push_back(lrelu());
+    encoder_->push_back(conv1d(in, w, 3, 1, 1));
+    encoder_->push_back(leaky_relu02());
   }
-  encoder_->push_back(conv(w, d, 3, 1, 1));
+  encoder_->push_back(conv1d(w, d, 3, 1, 1));
   register_module("encoder", encoder_);
 
   quantizer_ = register_module("quantizer", Quantizer(options_.quantizer));
 
   decoder_ = nn::Sequential();
-  decoder_->push_back(conv(d, w, 3, 1, 1));
-  decoder_->push_back(lrelu());
+  decoder_->push_back(conv1d(d, w, 3, 1, 1));
+  decoder_->push_back(leaky_relu02());
   for (int64_t i = 0; i < options_.res_blocks; ++i) decoder_->push_back(ResBlock(w));
   for (int64_t i = 0; i < options_.down_layers; ++i) {
     decoder_->push_back(upsample2());
-    decoder_->push_back(conv(w, w, 3, 1, 1));
-    decoder_->push_back(lrelu());
+    decoder_->push_back(conv1d(w, w, 3, 1, 1));
+    decoder_->push_back(leaky_relu02());
   }
-  decoder_->push_back(conv(w, c, 3, 1, 1));
+  decoder_->push_back(conv1d(w, c, 3, 1, 1));
   register_module("decoder", decoder_);
 
   if (options_.two_stage) {
     if (c < 3) throw UserError("model.two_stage: the part has no root translation (fewer than 3 features)");
     refiner_ = register_module("refiner", UNet1d(2 * c, c, options_.refiner_channels, options_.refiner_residual));
   }
-  offsets_mean_ = register_buffer("offsets_mean", torch::zeros({3}));
-  offsets_std_ = register_buffer("offsets_std", torch::ones({3}));
-  global_mean_ = register_buffer("global_mean", torch::zeros({3}));
-  global_std_ = register_buffer("global_std", torch::ones({3}));
+}
+
+void VqVaeImpl::build_seqvq() {
+  const int64_t c = options_.input_dim, d = options_.quantizer.dim;
+  const auto& o = options_.seqvq;
+  check_seqvq(o, c, d, options_.down_layers);
+  if (options_.two_stage != (o.decoder != "v1"))
+    throw UserError(std::string("model.two_stage: ") + (options_.two_stage ? "true" : "false") +
+                    " with model.seqvq.decoder " + o.decoder + "; v2 and v3 are two-stage, v1 is not");
+  encoder_ = register_module("encoder", seqvq_encoder(c, o));
+  quantizer_ = register_module("quantizer", Quantizer(options_.quantizer));
+  decoder_ = register_module("decoder", seqvq_local_decoder(d, o));
+  if (o.decoder == "v2") seq_unet_ = register_module("refiner", SeqUNet(2 * c, c, o.unet_channels));
+  if (o.decoder == "v3") seq_transformer_ = register_module("refiner", SeqTransformerRefiner(c, d, o));
 }
 
 void VqVaeImpl::set_root_stats(RootStats stats) {
@@ -156,7 +154,14 @@ torch::Tensor VqVaeImpl::reverse(const torch::Tensor& local) const {
 VqVaeOutput VqVaeImpl::decode_latent(const torch::Tensor& q, int64_t frames) {
   VqVaeOutput out;
   auto local = decoder_->forward(q).permute({0, 2, 1});  // [B, Tp, C]
-  if (options_.two_stage) {
+  if (options_.architecture == "seqvq" && options_.two_stage) {
+    auto sub = seqvq_subglobal(local);
+    auto refined = seq_unet_ ? seq_unet_->forward(torch::cat({local, sub}, 2).permute({0, 2, 1})).permute({0, 2, 1})
+                             : seq_transformer_->forward(sub);
+    out.local = local.narrow(1, 0, frames);
+    out.subglobal = sub.narrow(1, 0, frames);
+    out.output = refined.narrow(1, 0, frames);
+  } else if (options_.two_stage) {
     // The U-Net needs a multiple of its own factor; the decoded length is a multiple of the VQ factor.
     auto padded = pad_to_multiple(local, std::max(refiner_->factor(), int64_t{1}));
     auto sub = reverse(padded);

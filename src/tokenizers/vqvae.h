@@ -8,11 +8,15 @@
 // refiner_residual).
 // Single-stage (two_stage = false, and every part without a root): encoder and D_l on one representation.
 //
+// model.architecture = "seqvq": the official code's networks in place of these (seqvq.h: its encoder, decoders
+// V1-V3, U-Net and transformer refiners, on un-normalised features); the released tokenizers are imported as such.
+//
 // Inputs are normalised features [B, T, C]. Any length T: the input is padded at the end by repeating its last
 // frame up to a multiple of the temporal factor (2^down_layers), and decoded outputs are cropped back to T.
 #pragma once
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include <torch/nn/module.h>
@@ -23,7 +27,9 @@
 #include <torch/types.h>
 
 #include "core/config.h"
+#include "tokenizers/conv_blocks.h"
 #include "tokenizers/quantizer.h"
+#include "tokenizers/seqvq.h"
 
 namespace ude2::tokenizers {
 
@@ -47,6 +53,8 @@ void describe(V& v, LossWeights& o) {
 }
 
 struct VqVaeOptions {
+  std::string architecture = "ude2";                         // ude2 (below) | seqvq: the official code's networks
+                                                             // (seqvq.h; widths in `seqvq`, the released tokenizers)
   int64_t input_dim = 75;                                    // C: normalised features per frame
   int64_t width = 512;                                       // channels of encoder and decoder
   int64_t down_layers = 2;                                   // stride-2 stages: temporal factor 2^down_layers (4x)
@@ -60,10 +68,12 @@ struct VqVaeOptions {
                                  // (the paper)
   QuantizerOptions quantizer;    // codebook
   LossWeights loss;              // Eq. 2 alphas
+  SeqVqOptions seqvq;            // architecture seqvq: its widths (`width` and `res_blocks` are then unused)
 };
 
 template <class V>
 void describe(V& v, VqVaeOptions& o) {
+  v.field("architecture", o.architecture, config::one_of({"ude2", "seqvq"}));
   v.field("width", o.width, config::in_range(1, 8192));
   v.field("down_layers", o.down_layers, config::in_range(0, 6));
   v.field("res_blocks", o.res_blocks, config::in_range(0, 16));
@@ -73,18 +83,8 @@ void describe(V& v, VqVaeOptions& o) {
   v.field("refiner_residual", o.refiner_residual);
   v.section("quantizer", o.quantizer);
   v.section("loss", o.loss);
+  v.section("seqvq", o.seqvq);
 }
-
-// conv3 -> LeakyReLU(0.2) -> conv3, plus the input.
-class ResBlockImpl : public torch::nn::Module {
- public:
-  explicit ResBlockImpl(int64_t channels);
-  torch::Tensor forward(const torch::Tensor& x);
-
- private:
-  torch::nn::Conv1d conv1_{nullptr}, conv2_{nullptr};
-};
-TORCH_MODULE(ResBlock);
 
 // 1D U-Net: one level per entry of `channels` (the first at full rate, each next after a stride-2 conv), mirrored
 // back up with nearest upsampling and skip concatenation. Input and output [B, C, T] with T a multiple of
@@ -145,6 +145,8 @@ class VqVaeImpl : public torch::nn::Module {
   Quantizer& quantizer() { return quantizer_; }
 
  private:
+  void build_ude2();
+  void build_seqvq();
   torch::Tensor encode_latent(const torch::Tensor& x);  // [B, T, C] (T multiple of factor) -> [B, D, T']
   VqVaeOutput decode_latent(const torch::Tensor& q, int64_t frames);
   torch::Tensor reverse(const torch::Tensor& local) const;  // R: [B, T, C] offsets -> sub-optimal global
@@ -152,7 +154,9 @@ class VqVaeImpl : public torch::nn::Module {
   VqVaeOptions options_;
   torch::nn::Sequential encoder_{nullptr}, decoder_{nullptr};
   Quantizer quantizer_{nullptr};
-  UNet1d refiner_{nullptr};
+  UNet1d refiner_{nullptr};                                              // ude2's D_g
+  SeqUNet seq_unet_{nullptr};                                            // seqvq v2's D_g
+  SeqTransformerRefiner seq_transformer_{nullptr};                       // seqvq v3's D_g
   torch::Tensor offsets_mean_, offsets_std_, global_mean_, global_std_;  // buffers [3]
 };
 TORCH_MODULE(VqVae);

@@ -1,0 +1,239 @@
+#!/usr/bin/python3
+"""Fixtures that prove ude2's import of the released UDE-2 model equal to the official code.
+
+  /usr/bin/python3 scripts/official_fixtures.py --official CHECKOUT --out tests/data/official [--seed 1]
+
+CHECKOUT is a checkout of github.com/zixiangzhou916/UDE-2 (its Python files are enough). This script imports the
+official modules from there (none of that code enters ude2), builds them at small widths with random weights,
+saves them in the released folder layout (OUT/pretrained_models/...) with a config of config_exp1.yaml's shape
+(OUT/config.yaml), and records what the official code computes on fixed random inputs (OUT/cases/*.npy, listed in
+OUT/cases.json). The CTest entry "official_equivalence" imports OUT with `ude2-data import-official` and requires
+ude2 to compute the same. Nothing of these values is written in ude2's code: run this again with another --seed
+or other widths and the test must still pass.
+
+Tokenizers (networks/ude/seqvq.py, demo.py):
+  encode: VQEncoderV1 on demo.py's motion_preprocess (root offsets, off[0] = 0) then Quantizer.map2index;
+  decode: Quantizer.get_codebook_entry then VQDecoderV1/V2/V3 (demo.py's decode_tokens without the +3 of its ids);
+  demo: decode then apply_inverse_translation (t2m, a2m) or decode_tokens_long(seg_len 40, step 128) then
+        apply_inverse_translation (s2m), on a long random token sequence.
+The U-Net of VQDecoderV2 is fixed at [256, 512, 1024] in the official code; the config carries a key
+`unet_channels` (which the official constructors ignore as an unknown keyword) and this script rebuilds
+`convs_2` with the official UNet class at those widths, so the fixtures stay small.
+"""
+import argparse
+import json
+import os
+import sys
+import types
+
+import numpy as np
+import torch
+
+# Kept small: the fixtures are committed. Each entry is the config_exp1.yaml section it stands for.
+WIDTHS = {
+    "code": 16,          # e_dim and the encoder's last channel
+    "codes_body": 40,    # n_e of the torso codebooks (1024 released)
+    "codes_hand": 24,    # n_e of the hand codebooks (512 released)
+    "enc": [12, 16],     # VQEncoderV1 channels ([512, 512] released)
+    "dec_body": [20, 20, 75],  # VQDecoderV2/V3 channels ([1024, 1024, 75] released)
+    "dec_hand": [16, 12, 12],  # VQDecoderV1 channels ([512, 256, 12] released)
+    "unet": [8, 12, 16],       # VQDecoderV2's UNet ([256, 512, 1024] in the official code)
+    "v3_ffn": 24,              # VQDecoderV3 hidden_dims (2048 released)
+}
+
+
+def import_official(checkout):
+    """The official modules, imported from the checkout (tqdm, a progress bar demo.py imports, stubbed)."""
+    if not os.path.isfile(os.path.join(checkout, "networks", "ude", "seqvq.py")):
+        sys.exit(f"error: {checkout}: not a checkout of zixiangzhou916/UDE-2 (no networks/ude/seqvq.py)")
+    sys.path.insert(0, os.path.abspath(checkout))
+    if "tqdm" not in sys.modules:
+        stub = types.ModuleType("tqdm")
+        stub.tqdm = lambda x, **kwargs: x
+        sys.modules["tqdm"] = stub
+    os.chdir(checkout)  # demo.py and the networks package import by paths relative to the checkout
+    import demo
+    import networks.ude.seqvq as seqvq
+    return demo, seqvq
+
+
+def tokenizer_config(part):
+    w = WIDTHS
+    hand = part != "body"
+    enc = {"arch_path": ".ude.seqvq", "arch_name": "VQEncoderV1", "input_size": 12 if hand else 75,
+           "channels": list(w["enc"]), "n_down": 2, "hidden_dim": 1024 if hand else 2048, "num_layers": 2,
+           "num_heads": 4, "dropout": 0.1, "activation": "gelu"}
+    quant = {"arch_path": ".ude.seqvq", "arch_name": "Quantizer", "n_e": w["codes_hand" if hand else "codes_body"],
+             "e_dim": w["code"], "beta": 1.0}
+    return enc, quant
+
+
+def decoder_config(version, part):
+    w = WIDTHS
+    dec = {"arch_path": ".ude.seqvq", "arch_name": "VQDecoder" + version.upper(), "input_size": w["code"],
+           "channels": list(w["dec_hand"] if part != "body" else w["dec_body"]), "n_resblk": 3, "n_up": 2,
+           "activation": "gelu"}
+    if version == "v2":
+        dec["unet_channels"] = list(w["unet"])
+    if version == "v3":
+        dec.update({"hidden_dims": w["v3_ffn"], "num_layers": 2, "num_heads": 4, "dropout": 0.1})
+    return dec
+
+
+TOKENIZERS = [  # (domain, part, decoder version, released file)
+    ("t2m", "body", "v2", "vqvae/t2m/vqvae_best.pth"),
+    ("a2m", "body", "v2", "vqvae/a2m/vqvae_best.pth"),
+    ("s2m", "body", "v3", "vqvae/s2m/vqvae_body_best.pth"),
+    ("s2m", "left", "v1", "vqvae/s2m/vqvae_left_best.pth"),
+    ("s2m", "right", "v1", "vqvae/s2m/vqvae_right_best.pth"),
+]
+
+
+def build_tokenizer(seqvq, confs):
+    models = {}
+    for key, conf in confs.items():
+        models[key] = getattr(seqvq, conf["arch_name"])(**conf)
+    if "unet_channels" in confs["vqdecoder"]:
+        out = confs["vqdecoder"]["channels"][-1]
+        models["vqdecoder"].convs_2 = seqvq.UNet(inp_channel=out * 2, out_channel=out,
+                                                 channels=confs["vqdecoder"]["unet_channels"])
+    for m in models.values():
+        m.eval()
+    return models
+
+
+def random_motion(gen, frames, features):
+    if features == 12:
+        return torch.randn(1, frames, features, generator=gen) * 0.8
+    trans = torch.cumsum(torch.randn(1, frames, 3, generator=gen) * 0.03, dim=1) + torch.tensor([0.2, 0.9, -0.1])
+    pose = torch.randn(1, frames, features - 3, generator=gen) * 0.4
+    return torch.cat([trans, pose], dim=-1)
+
+
+def write_tokenizers(demo, seqvq, out, gen, cases):
+    host = demo.DEMO.__new__(demo.DEMO)  # the demo's methods on our models, without its setup
+    host.device = torch.device("cpu")
+    host.models = {}
+    config = {}
+    files = {}
+    file_models = {}
+    for domain, part, version, rel in TOKENIZERS:
+        enc, quant = tokenizer_config(part)
+        confs = {"vqencoder": enc, "vqdecoder": decoder_config(version, part), "quantizer": quant}
+        config.setdefault(domain, {})[part] = confs
+        models = build_tokenizer(seqvq, confs)
+        with torch.no_grad():  # a codebook spread like the encoder's outputs, so codes are not all one
+            models["quantizer"].embedding.weight.normal_(0.0, 1.0, generator=gen)
+        for key, m in models.items():
+            host.models[f"{domain}_{part}_{key}"] = m
+        # copies: the optimizer step of training_state must not move the weights the outputs were recorded with
+        files.setdefault(rel, {}).update({f"{part}_{k}": {n: t.clone() for n, t in m.state_dict().items()}
+                                          for k, m in models.items()})
+        file_models.setdefault(rel, []).extend(models.values())
+        record_tokenizer(host, domain, part, confs, out, gen, cases)
+    for rel, state in files.items():
+        path = os.path.join(out, "pretrained_models", rel)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        # The optimizer state in two of the files (one per format), to keep the fixtures small.
+        state.update(training_state(file_models[rel], with_optimizer=rel.endswith(("t2m/vqvae_best.pth",
+                                                                                   "left_best.pth"))))
+        # t2m in torch's legacy format, the others in the zip format: the importer reads both
+        torch.save(state, path, _use_new_zipfile_serialization=not rel.startswith("vqvae/t2m"))
+    write_bad_files(out)
+    return config
+
+
+def training_state(models, with_optimizer):
+    """What modules/vqvae/trainer.py saves beside the weights: the optimizer ("opt"), epoch, global step."""
+    if not with_optimizer:
+        return {"epoch": 7, "global_step": 1234}
+    params = [p for m in models for p in m.parameters()]
+    opt = torch.optim.Adam(params, lr=1e-4)
+    loss = sum((p.float() ** 2).sum() for p in params)
+    loss.backward()
+    opt.step()
+    opt.zero_grad()
+    return {"opt": opt.state_dict(), "epoch": 7, "global_step": 1234}
+
+
+def write_bad_files(out):
+    """Released files broken in the ways the importer must refuse (ude2's tests/test_official_import.cpp)."""
+    src = os.path.join(out, "pretrained_models", "vqvae", "s2m", "vqvae_left_best.pth")
+    bad = os.path.join(out, "bad")
+    os.makedirs(bad, exist_ok=True)
+    state = torch.load(src)
+    renamed = dict(state)
+    renamed["left_vqdecoder"] = {(k + "_renamed" if k == "main.0.weight" else k): v
+                                 for k, v in state["left_vqdecoder"].items()}
+    torch.save(renamed, os.path.join(bad, "renamed.pth"))
+    shaped = dict(state)
+    shaped["left_quantizer"] = {"embedding.weight": state["left_quantizer"]["embedding.weight"][:-1].clone()}
+    torch.save(shaped, os.path.join(bad, "wrong_shape.pth"))
+    dropped = dict(state)
+    dropped["left_vqencoder"] = {k: v for k, v in state["left_vqencoder"].items() if k != "main.2.model.2.bias"}
+    torch.save(dropped, os.path.join(bad, "missing.pth"))
+
+
+def save(out, name, array):
+    os.makedirs(os.path.join(out, "cases"), exist_ok=True)
+    np.save(os.path.join(out, "cases", name + ".npy"), np.ascontiguousarray(array))
+    return "cases/" + name + ".npy"
+
+
+@torch.no_grad()
+def record_tokenizer(host, domain, part, confs, out, gen, cases):
+    features = confs["vqencoder"]["input_size"]
+    n_e = confs["quantizer"]["n_e"]
+    name = f"{domain}_{part}"
+    motion = random_motion(gen, 48, features)
+    inp = host.motion_preprocess(motion)["inp"]
+    latent = host.models[f"{name}_vqencoder"](inp)
+    codes = host.models[f"{name}_quantizer"].map2index(latent).reshape(1, -1)
+    decoded = host.decode_tokens(tokens=codes + 3, cat_name=domain, part_name=part)
+    case = {"kind": "tokenizer", "domain": domain, "part": part, "features": features,
+            "motion": save(out, name + "_motion", motion[0].numpy()),
+            "codes": save(out, name + "_codes", codes[0].numpy().astype(np.int64)),
+            "decoded": save(out, name + "_decoded", decoded[0].numpy())}
+    long_tokens = torch.randint(0, n_e, (1, 100), generator=gen)
+    if domain == "s2m":
+        long_motion = host.decode_tokens_long(tokens=long_tokens + 3, seg_len=40, step_size=32 * 4,
+                                              cat_name=domain, part_name=part)
+        case["demo_schedule"] = "decode_tokens_long 40 128"
+    else:
+        long_motion = host.decode_tokens(tokens=long_tokens + 3, cat_name=domain, part_name=part)
+        case["demo_schedule"] = "decode_tokens"
+    demo_motion = host.apply_inverse_translation(inp_motion=long_motion, init_trans=torch.zeros(1, 1, 3))
+    case["demo_tokens"] = save(out, name + "_demo_tokens", long_tokens[0].numpy().astype(np.int64))
+    case["demo_motion"] = save(out, name + "_demo_motion", demo_motion[0].numpy())
+    cases.append(case)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
+    ap.add_argument("--out", required=True, help="the fixture folder (tests/data/official)")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    out = os.path.abspath(args.out)
+    torch.manual_seed(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    demo, seqvq = import_official(args.official)
+    import yaml
+
+    os.makedirs(out, exist_ok=True)
+    cases = []
+    vqvae = write_tokenizers(demo, seqvq, out, gen, cases)
+    checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
+                   for d in ("t2m", "a2m", "s2m")}
+    config = {"model": {"vqvae": vqvae}, "eval": {"checkpoints": {"vqvae": checkpoints}}}
+    with open(os.path.join(out, "config.yaml"), "w") as f:
+        f.write("# config_exp1.yaml's shape at the widths of scripts/official_fixtures.py (seed %d)\n" % args.seed)
+        yaml.safe_dump(config, f, sort_keys=False)
+    with open(os.path.join(out, "cases.json"), "w") as f:
+        json.dump({"seed": args.seed, "torch": torch.__version__, "cases": cases}, f, indent=1)
+        f.write("\n")
+    print(f"official_fixtures: {len(cases)} cases in {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,436 @@
+#include "official/import.h"
+
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <regex>
+#include <set>
+#include <unistd.h>
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+#include "core/fs.h"
+#include "core/log.h"
+#include "core/sha256.h"
+#include "io/npy.h"
+#include "io/torch_file.h"
+#include "io/yaml.h"
+#include "motion/parts.h"
+#include "motion/skeleton.h"
+#include "tokenizers/tokenizer.h"
+
+namespace ude2::official {
+
+namespace {
+
+// ---- the YAML config ----------------------------------------------------------------------------------------
+
+struct Config {
+  Json root;
+  std::string path;
+};
+
+// The value at a dotted key path; UserError naming the file, the path and the keys that are there.
+const Json& at(const Config& c, const std::string& dotted) {
+  const Json* j = &c.root;
+  std::string walked;
+  size_t start = 0;
+  while (start <= dotted.size()) {
+    const size_t dot = dotted.find('.', start);
+    const std::string key = dotted.substr(start, dot == std::string::npos ? std::string::npos : dot - start);
+    const std::string here = walked.empty() ? key : walked + "." + key;
+    if (!j->is_object() || !j->contains(key)) {
+      std::string keys;
+      if (j->is_object())
+        for (const auto& [k, v] : j->items()) keys += (keys.empty() ? "" : ", ") + k;
+      throw UserError(c.path + ": " + here + ": missing" +
+                      (j->is_object() ? " (" + (walked.empty() ? std::string("top level") : walked) +
+                                            " has: " + (keys.empty() ? "nothing" : keys) + ")"
+                                      : " (" + walked + " is not a mapping)"));
+    }
+    j = &(*j)[key];
+    walked = here;
+    if (dot == std::string::npos) break;
+    start = dot + 1;
+  }
+  return *j;
+}
+
+void allow_only(const Config& c, const std::string& where, const std::set<std::string>& allowed) {
+  const Json& j = at(c, where);
+  if (!j.is_object()) throw UserError(c.path + ": " + where + ": expected a mapping");
+  for (const auto& [k, v] : j.items()) {
+    if (allowed.count(k)) continue;
+    std::string list;
+    for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
+    throw UserError(c.path + ": " + where + "." + k + ": unknown key (allowed: " + list + ")");
+  }
+}
+
+int64_t int_at(const Config& c, const std::string& where, int64_t lo = 1, int64_t hi = int64_t{1} << 30) {
+  return config::json_int(at(c, where), c.path + ": " + where, lo, hi);
+}
+
+std::vector<int64_t> ints_at(const Config& c, const std::string& where) {
+  const Json& j = at(c, where);
+  if (!j.is_array() || j.empty()) throw UserError(c.path + ": " + where + ": expected a list of widths");
+  std::vector<int64_t> out;
+  for (size_t i = 0; i < j.size(); ++i)
+    out.push_back(config::json_int(j[i], c.path + ": " + where + "[" + std::to_string(i) + "]", 1, 1 << 20));
+  return out;
+}
+
+std::string string_at(const Config& c, const std::string& where) {
+  const Json& j = at(c, where);
+  if (!j.is_string()) throw UserError(c.path + ": " + where + ": expected a string");
+  return j.get<std::string>();
+}
+
+void expect_name(const Config& c, const std::string& where, const std::set<std::string>& names) {
+  const std::string name = string_at(c, where);
+  if (names.count(name)) return;
+  std::string list;
+  for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+  throw UserError(c.path + ": " + where + ": " + quote(name) + " is not a network ude2 imports (expected " + list +
+                  ")");
+}
+
+tokenizers::VqVaeOptions seqvq_options_of(const Config& c, const std::string& where) {
+  const std::string enc = where + ".vqencoder", dec = where + ".vqdecoder", quant = where + ".quantizer";
+  allow_only(c, where, {"vqencoder", "vqdecoder", "quantizer"});
+  // The official VQEncoderV1 takes hidden_dim, num_layers, num_heads, dropout and activation and uses none.
+  allow_only(c, enc,
+             {"arch_path", "arch_name", "input_size", "channels", "n_down", "hidden_dim", "num_layers", "num_heads",
+              "dropout", "activation"});
+  allow_only(c, dec,
+             {"arch_path", "arch_name", "input_size", "channels", "n_resblk", "n_up", "hidden_dims", "num_layers",
+              "num_heads", "dropout", "activation", "unet_channels"});
+  allow_only(c, quant, {"arch_path", "arch_name", "n_e", "e_dim", "beta"});
+  expect_name(c, enc + ".arch_name", {"VQEncoderV1"});
+  expect_name(c, dec + ".arch_name", {"VQDecoderV1", "VQDecoderV2", "VQDecoderV3"});
+  expect_name(c, quant + ".arch_name", {"Quantizer"});
+
+  tokenizers::VqVaeOptions o;
+  o.architecture = "seqvq";
+  o.canonical_facing = false;
+  o.input_dim = int_at(c, enc + ".input_size");
+  o.quantizer.codebook_size = int_at(c, quant + ".n_e", 2);
+  o.quantizer.dim = int_at(c, quant + ".e_dim");
+  const Json& beta = at(c, quant + ".beta");
+  if (!beta.is_number() || beta.get<double>() < 0)
+    throw UserError(c.path + ": " + quant + ".beta = " + beta.dump() + ": expected a number >= 0");
+  o.quantizer.commit_beta = beta.get<double>();
+  o.quantizer.init = "uniform";
+  auto& s = o.seqvq;
+  s.encoder_channels = ints_at(c, enc + ".channels");
+  o.down_layers = int_at(c, enc + ".n_down", 0, 6);
+  if (o.down_layers != static_cast<int64_t>(s.encoder_channels.size()))
+    throw UserError(c.path + ": " + enc + ".n_down: " + std::to_string(o.down_layers) + " with " +
+                    std::to_string(s.encoder_channels.size()) + " channels; the official encoder asserts they match");
+  const std::string arch = string_at(c, dec + ".arch_name");
+  s.decoder = arch == "VQDecoderV1" ? "v1" : arch == "VQDecoderV2" ? "v2" : "v3";
+  s.decoder_channels = ints_at(c, dec + ".channels");
+  s.decoder_res_blocks = int_at(c, dec + ".n_resblk", 0, 16);
+  const int64_t up = int_at(c, dec + ".n_up", 0, 6);
+  if (up + 1 != static_cast<int64_t>(s.decoder_channels.size()))
+    throw UserError(c.path + ": " + dec + ".n_up: " + std::to_string(up) + " with " +
+                    std::to_string(s.decoder_channels.size()) + " channels; the official decoder asserts n_up + 1");
+  if (up != o.down_layers)
+    throw UserError(c.path + ": " + dec + ".n_up: " + std::to_string(up) + " up stages against " +
+                    std::to_string(o.down_layers) + " down stages; ude2 decodes tokens to frames by one factor");
+  const int64_t dec_in = int_at(c, dec + ".input_size");
+  if (dec_in != o.quantizer.dim)
+    throw UserError(c.path + ": " + dec + ".input_size: " + std::to_string(dec_in) + ", expected the code width " +
+                    quant + ".e_dim (" + std::to_string(o.quantizer.dim) + ")");
+  if (at(c, dec).contains("unet_channels")) s.unet_channels = ints_at(c, dec + ".unet_channels");
+  if (s.decoder == "v3") {
+    s.transformer_ffn = int_at(c, dec + ".hidden_dims");
+    s.transformer_layers = int_at(c, dec + ".num_layers", 1, 64);
+    s.transformer_heads = int_at(c, dec + ".num_heads", 1, 64);
+    if (string_at(c, dec + ".activation") != "gelu")
+      throw UserError(c.path + ": " + dec + ".activation: " + quote(string_at(c, dec + ".activation")) +
+                      "; the transformer of VQDecoderV3 is imported with gelu");
+  }
+  o.two_stage = s.decoder != "v1";
+  try {
+    tokenizers::check_seqvq(s, o.input_dim, o.quantizer.dim, o.down_layers);
+  } catch (const UserError& e) {
+    throw UserError(c.path + ": " + where + ": " + e.what());
+  }
+  return o;
+}
+
+// ---- tensor names ---------------------------------------------------------------------------------------------
+
+// (official prefix within a module's state dict, ude2 prefix) per module and decoder version.
+std::vector<std::pair<std::string, std::string>> prefixes(const std::string& module, const std::string& decoder) {
+  if (module == "vqencoder") return {{"main.", "encoder."}};
+  if (module == "quantizer") return {{"embedding.weight", "quantizer.codebook"}};
+  if (decoder == "v1") return {{"main.", "decoder."}};
+  if (decoder == "v2") return {{"convs.", "decoder."}, {"convs_2.", "refiner."}};
+  return {{"convs.", "decoder."},
+          {"s2g_linear.", "refiner.s2g_linear."},
+          {"transformer.", "refiner.transformer."},
+          {"position_encoding.", "refiner.position_encoding."},
+          {"final.", "refiner.final."}};
+}
+
+bool starts_with(const std::string& s, const std::string& p) { return s.compare(0, p.size(), p) == 0; }
+
+// Tensors of ude2's VQ-VAE that the official modules do not have: usage counters and the root statistics (the
+// identity for the official, un-normalised features).
+bool ude2_only(const std::string& name) {
+  static const std::set<std::string> names = {"quantizer.usage",    "quantizer.usage_pos", "quantizer.initialised",
+                                              "quantizer.ema_size", "quantizer.ema_sum",   "offsets_mean",
+                                              "offsets_std",        "global_mean",         "global_std"};
+  return names.count(name) > 0;
+}
+
+}  // namespace
+
+std::string tokenizer_tensor_name(const std::string& module, const std::string& key, const std::string& decoder) {
+  // ResBlock's Sequential "model" (conv, LeakyReLU, conv) is conv1 and conv2 here.
+  static const std::regex first("(^|\\.)model\\.0\\."), second("(^|\\.)model\\.2\\.");
+  for (const auto& [from, to] : prefixes(module, decoder)) {
+    if (!starts_with(key, from)) continue;
+    std::string rest = key.substr(from.size());
+    rest = std::regex_replace(std::regex_replace(rest, first, "$1conv1."), second, "$1conv2.");
+    return to + rest;
+  }
+  return "";
+}
+
+std::string official_tensor_name(const std::string& ude2_name, const std::string& decoder, std::string& module) {
+  for (const char* m : {"vqencoder", "vqdecoder", "quantizer"}) {
+    for (const auto& [from, to] : prefixes(m, decoder)) {
+      if (!starts_with(ude2_name, to)) continue;
+      std::string rest = ude2_name.substr(to.size());
+      rest = std::regex_replace(rest, std::regex("(^|\\.)conv1\\."), "$1model.0.");
+      rest = std::regex_replace(rest, std::regex("(^|\\.)conv2\\."), "$1model.2.");
+      module = m;
+      return from + rest;
+    }
+  }
+  module.clear();
+  return "";
+}
+
+tokenizers::VqVaeOptions seqvq_options(const Json& section, const std::string& where) {
+  Config c{Json{{"section", section}}, where};
+  return seqvq_options_of(c, "section");
+}
+
+namespace {
+
+// ---- files --------------------------------------------------------------------------------------------------
+
+// A released path of the config ("pretrained_models/vqvae/t2m/vqvae_best.pth") under --from.
+std::string released_path(const std::string& from, const std::string& path) {
+  const std::string prefix = "pretrained_models/";
+  return fs::join(from, starts_with(path, prefix) ? path.substr(prefix.size()) : path);
+}
+
+struct LoadedFile {
+  io::PickleValue object;
+  std::string sha256;
+  std::set<std::string> used;  // top-level entries taken as weights
+};
+
+LoadedFile& load_file(std::map<std::string, LoadedFile>& cache, const std::string& path) {
+  auto it = cache.find(path);
+  if (it != cache.end()) return it->second;
+  if (!fs::exists(path)) throw UserError(path + ": no such file (a released checkpoint the config names)");
+  LoadedFile f;
+  f.object = io::read_torch_file(path);
+  if (f.object.kind() != io::PickleValue::Kind::dict)
+    throw UserError(path + ": holds a " + std::string(f.object.kind_name()) + ", expected a dict of state dicts");
+  f.sha256 = sha256_file(path);
+  return cache.emplace(path, std::move(f)).first->second;
+}
+
+// Every parameter and buffer of a module by name.
+std::map<std::string, torch::Tensor> tensors_of(const torch::nn::Module& m) {
+  std::map<std::string, torch::Tensor> out;
+  for (const auto& p : m.named_parameters(true)) out[p.key()] = p.value();
+  for (const auto& b : m.named_buffers(true)) out[b.key()] = b.value();
+  return out;
+}
+
+// Copy one official module's state dict (entry `entry` of the file) into the ude2 model; returns the tensors and
+// values copied and marks the ude2 names it filled.
+std::pair<int64_t, int64_t> copy_module(const std::string& path, const io::PickleValue& object,
+                                        const std::string& entry, const std::string& module, const std::string& decoder,
+                                        std::map<std::string, torch::Tensor>& target, std::set<std::string>& filled) {
+  const auto state = io::state_dict_of(object, entry, path);
+  int64_t tensors = 0, values = 0;
+  torch::NoGradGuard no_grad;
+  for (const auto& [key, tensor] : state) {
+    const std::string name = tokenizer_tensor_name(module, key, decoder);
+    auto it = name.empty() ? target.end() : target.find(name);
+    if (it == target.end())
+      throw UserError(path + ": " + entry + "." + key + ": no such tensor in the config's " + decoder +
+                      " tokenizer (an extra or renamed tensor)");
+    if (tensor.sizes() != it->second.sizes())
+      throw UserError(path + ": " + entry + "." + key + ": shape " + c10::str(tensor.sizes()) +
+                      ", the config's tokenizer expects " + c10::str(it->second.sizes()));
+    if (!tensor.is_floating_point())
+      throw UserError(path + ": " + entry + "." + key + ": " + std::string(c10::toString(tensor.scalar_type())) +
+                      " values, expected floating point");
+    it->second.copy_(tensor.to(it->second.scalar_type()));
+    filled.insert(name);
+    ++tensors;
+    values += tensor.numel();
+  }
+  return {tensors, values};
+}
+
+struct Hands {
+  torch::Tensor left_mean, left_basis, right_mean, right_basis;  // [45], [45, 12]
+};
+
+Hands read_mano(const std::string& path, int64_t components) {
+  const auto arrays = io::read_npz(path);
+  Hands h;
+  auto basis = [&](const char* key) {
+    const auto& c = io::require(arrays, key, path);
+    if (c.dim() != 2 || c.size(1) != 45 || c.size(0) < components)
+      throw UserError(path + ": " + key + ": shape " + c10::str(c.sizes()) +
+                      ", expected [>= " + std::to_string(components) + ", 45] (MANO's PCA components, one per row)");
+    return c.narrow(0, 0, components).t().to(torch::kFloat).contiguous();
+  };
+  auto mean = [&](const char* key) {
+    const auto& m = io::require(arrays, key, path);
+    if (m.numel() != 45) throw UserError(path + ": " + key + ": " + std::to_string(m.numel()) + " values, expected 45");
+    return m.reshape({45}).to(torch::kFloat);
+  };
+  h.left_basis = basis("hands_componentsl");
+  h.right_basis = basis("hands_componentsr");
+  h.left_mean = mean("hands_meanl");
+  h.right_mean = mean("hands_meanr");
+  return h;
+}
+
+const std::map<std::string, std::string>& domains() {
+  static const std::map<std::string, std::string> d = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
+  return d;
+}
+
+PartSpec part_spec(const std::string& part, const std::string& where, Skeleton& skeleton) {
+  if (part == "body") {
+    skeleton = smpl24();
+    return default_parts(skeleton).at(0);
+  }
+  if (part == "left" || part == "right") {
+    skeleton = smplx55();
+    const auto parts = default_parts(skeleton);
+    return parts.at(part == "left" ? 1 : 2);
+  }
+  throw UserError(where + ": part " + quote(part) + " is not one ude2 imports (expected body, left, right)");
+}
+
+ImportedFile import_tokenizer(const Config& c, const std::string& from, const std::string& task,
+                              const std::string& part, std::map<std::string, LoadedFile>& files, const Hands* hands,
+                              tokenizers::TokenizerSet& set) {
+  const std::string where = "model.vqvae." + task + "." + part;
+  auto options = seqvq_options_of(c, where);
+  const std::string path = released_path(from, string_at(c, "eval.checkpoints.vqvae." + task + "." + part));
+  Skeleton skeleton;
+  PartSpec spec = part_spec(part, c.path + ": " + where, skeleton);
+  const int64_t expected = spec.pca_components > 0 ? spec.pca_components : part_feature_dim(spec);
+  if (options.input_dim != expected)
+    throw UserError(c.path + ": " + where + ".vqencoder.input_size: " + std::to_string(options.input_dim) +
+                    ", expected " + std::to_string(expected) + " for the official " + part + " features");
+  auto tok = std::make_unique<tokenizers::Tokenizer>(spec, domains().at(task), skeleton, 30.0, options);
+  if (spec.pca_components > 0 && hands)
+    tok->set_identity_normalizers(part == "left" ? hands->left_mean : hands->right_mean,
+                                  part == "left" ? hands->left_basis : hands->right_basis);
+  else tok->set_identity_normalizers();
+
+  LoadedFile& file = load_file(files, path);
+  auto target = tensors_of(*tok->model());
+  std::set<std::string> filled;
+  ImportedFile report{"tokenizer " + task + "/" + part, path, file.sha256, 0, 0, {}};
+  for (const char* module : {"vqencoder", "vqdecoder", "quantizer"}) {
+    const std::string entry = part + "_" + module;
+    auto [n, v] = copy_module(path, file.object, entry, module, options.seqvq.decoder, target, filled);
+    report.tensors += n;
+    report.values += v;
+    file.used.insert(entry);
+  }
+  for (const auto& [name, t] : target) {
+    if (filled.count(name) || ude2_only(name)) continue;
+    std::string module;
+    const std::string official = official_tensor_name(name, options.seqvq.decoder, module);
+    throw UserError(path + ": " + part + "_" + module + "." + official + ": missing (the config's " +
+                    options.seqvq.decoder + " tokenizer has it)");
+  }
+  tok->model()->eval();
+  set.add(std::move(tok));
+  return report;
+}
+
+std::vector<std::string> keys_of(const Json& j) {
+  std::vector<std::string> out;
+  if (j.is_object())
+    for (const auto& [k, v] : j.items()) out.push_back(k);
+  return out;
+}
+
+}  // namespace
+
+ImportReport import_official(const ImportOptions& options) {
+  if (options.from.empty() || !fs::is_directory(options.from))
+    throw UserError(options.from + ": not a directory (--from: the released pretrained_models folder)");
+  if (fs::exists(options.out))
+    throw UserError(options.out + ": exists; import-official writes a new directory (--out)");
+  Config c{io::read_yaml_file(options.config), options.config};
+  if (!c.root.is_object()) throw UserError(options.config + ": expected a mapping at the top level");
+  std::unique_ptr<Hands> hands;
+  if (!options.smplx_model.empty()) hands = std::make_unique<Hands>(read_mano(options.smplx_model, 12));
+
+  ImportReport report;
+  report.out = options.out;
+  report.hands_as_rotations = hands != nullptr;
+  std::map<std::string, LoadedFile> files;
+  tokenizers::TokenizerSet set;
+  for (const auto& task : keys_of(at(c, "model.vqvae"))) {
+    if (!domains().count(task))
+      throw UserError(options.config + ": model.vqvae." + task + ": unknown task (expected t2m, a2m, s2m)");
+    for (const auto& part : keys_of(at(c, "model.vqvae." + task)))
+      report.files.push_back(import_tokenizer(c, options.from, task, part, files, hands.get(), set));
+  }
+  for (auto& f : report.files) {
+    const auto& loaded = files.at(f.path);
+    for (const auto& k : loaded.object.keys())
+      if (!loaded.used.count(k)) f.left_out.push_back(k);
+  }
+
+  const std::string partial = options.out + ".partial-" + std::to_string(::getpid());
+  std::filesystem::remove_all(partial);
+  try {
+    set.save(fs::join(partial, "tokenizers"));
+    Json j;
+    j["format"] = 1;
+    j["from"] = options.from;
+    j["config"] = options.config;
+    j["hands"] = hands ? "rotations (MANO PCA from " + options.smplx_model + ")" : "MANO PCA coefficients";
+    j["files"] = Json::array();
+    for (const auto& f : report.files)
+      j["files"].push_back({{"what", f.what},
+                            {"path", f.path},
+                            {"sha256", f.sha256},
+                            {"tensors", f.tensors},
+                            {"values", f.values},
+                            {"not_weights", f.left_out}});
+    fs::write_file_atomic(fs::join(partial, "import.json"), j.dump(2) + "\n");
+    std::filesystem::rename(partial, options.out);
+  } catch (...) {
+    std::error_code ec;
+    std::filesystem::remove_all(partial, ec);
+    throw;
+  }
+  return report;
+}
+
+}  // namespace ude2::official

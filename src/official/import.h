@@ -1,0 +1,64 @@
+// The released UDE-2 model (github.com/zixiangzhou916/UDE-2, `pretrained_models/`) as ude2 checkpoints:
+// `ude2-data import-official --from PRETRAINED_DIR --config config_exp1.yaml --out DIR`.
+//
+// The config (YAML, read through io/yaml.h) gives every network's architecture (model.vqvae.<task>.<part>.
+// {vqencoder, vqdecoder, quantizer}) and the released files (eval.checkpoints.vqvae.<task>.<part>, paths under
+// `pretrained_models/`, taken relative to PRETRAINED_DIR). The .pth files are read by io/torch_file.h, never by
+// running their pickles. Every tensor is mapped by name onto the ude2 module the config describes and its shape
+// checked: a missing, extra or mis-shaped tensor is a UserError naming the file and the key. Entries of a file
+// that are not weights (the optimizer state "opt", "epoch", "global_step") are listed in DIR/import.json, not
+// imported. Tasks become ude2 domains (t2m text, a2m music, s2m speech), parts ude2 parts (body torso, left
+// left_hand, right right_hand).
+//
+// DIR/tokenizers is a tokenizer set (tokenizers/tokenizer.h) of the official tokenizers: model.architecture
+// "seqvq", un-normalised features, no canonical facing. The torso is SMPL's 24 joints (the official 75 channels:
+// root translation, then 24 axis-angles); the hands are 12 MANO PCA coefficients, which become SMPL-X finger
+// rotations through the SMPL-X model file's hands_components / hands_mean (`smplx_model`, the official code's
+// flat_hand_mean = False); without it the hand tokenizers are imported and work on coefficients only.
+//
+// DIR is written under a temporary name and renamed when everything has been imported.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+#include "tokenizers/vqvae.h"
+
+namespace ude2::official {
+
+struct ImportOptions {
+  std::string from;         // the released pretrained_models folder
+  std::string config;       // the official model config (configs/ude/config_exp1.yaml)
+  std::string out;          // the directory to write (must not exist)
+  std::string smplx_model;  // SMPLX_NEUTRAL.npz (optional): MANO's hand PCA for the hand tokenizers
+};
+
+struct ImportedFile {
+  std::string what;                   // e.g. "tokenizer s2m/body"
+  std::string path;                   // the .pth file
+  std::string sha256;                 // of the file
+  int64_t tensors = 0;                // tensors imported
+  int64_t values = 0;                 // their elements
+  std::vector<std::string> left_out;  // top-level entries that are not weights ("opt", "epoch", ...)
+};
+
+struct ImportReport {
+  std::string out;
+  std::vector<ImportedFile> files;
+  bool hands_as_rotations = false;  // an SMPL-X model file gave the hands' PCA basis
+};
+
+// Import everything the config names. UserError (exit 2) for anything missing, extra, mis-shaped or unreadable.
+ImportReport import_official(const ImportOptions& options);
+
+// The ude2 options of one official tokenizer section (model.vqvae.<task>.<part>); `where` is its key path.
+tokenizers::VqVaeOptions seqvq_options(const Json& section, const std::string& where);
+
+// The ude2 name of an official tokenizer tensor (the key inside "<part>_vqencoder" / "_vqdecoder" /
+// "_quantizer"), and back; "" when the name has no counterpart.
+std::string tokenizer_tensor_name(const std::string& module, const std::string& key, const std::string& decoder);
+std::string official_tensor_name(const std::string& ude2_name, const std::string& decoder, std::string& module);
+
+}  // namespace ude2::official

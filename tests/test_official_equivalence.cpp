@@ -1,0 +1,81 @@
+// The released UDE-2 model through ude2 equals the official code: the fixtures in tests/data/official were written
+// by scripts/official_fixtures.py, which built the official modules (imported from a checkout of
+// zixiangzhou916/UDE-2) at small widths with random weights, saved them in the released layout and recorded their
+// outputs. Here ude2 imports that folder as a user would and must compute the same: equal codes, and motion
+// within 1e-5 of each output's spread. Nothing of the fixtures is written below: the cases come from cases.json.
+#include <catch2/catch.hpp>
+
+#include <torch/torch.h>
+
+#include "core/config.h"
+#include "core/fs.h"
+#include "helpers.h"
+#include "io/npy.h"
+#include "official/import.h"
+#include "tokenizers/tokenizer.h"
+
+using namespace ude2;
+
+namespace {
+
+const std::string kFixtures = std::string(UDE2_SOURCE_DIR) + "/tests/data/official";
+
+torch::Tensor load(const Json& c, const char* key) {
+  return io::read_npy(fs::join(kFixtures, c.at(key).get<std::string>()));
+}
+
+// The largest difference, and the bound it must stay under: 1e-5 of the reference's spread (max - min), at
+// least 1e-5.
+void require_close(const torch::Tensor& ours, const torch::Tensor& official, const std::string& what) {
+  INFO(what << ": ours " << ours.sizes() << ", official " << official.sizes());
+  REQUIRE(ours.sizes() == official.sizes());
+  const double diff = (ours.to(torch::kDouble) - official.to(torch::kDouble)).abs().max().item<double>();
+  const double spread = (official.max() - official.min()).item<double>();
+  const double bound = 1e-5 * std::max(1.0, spread);
+  INFO(what << ": largest difference " << diff << ", bound " << bound << " (spread " << spread << ")");
+  CHECK(diff <= bound);
+  WARN(what << ": largest difference " << diff << " (spread " << spread << ")");
+}
+
+}  // namespace
+
+TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-decode as the official code does",
+          "[official][tokenizer]") {
+  REQUIRE(fs::exists(fs::join(kFixtures, "cases.json")));
+  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  test::TempDir dir("official-equivalence");
+  official::ImportOptions o;
+  o.from = fs::join(kFixtures, "pretrained_models");
+  o.config = fs::join(kFixtures, "config.yaml");
+  o.out = dir.file("imported");
+  const auto report = official::import_official(o);
+  CHECK(report.files.size() == 5);
+  auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
+  const std::map<std::string, std::string> domain = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
+  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  int compared = 0;
+  for (const auto& c : cases.at("cases")) {
+    if (c.at("kind") != "tokenizer") continue;
+    const std::string name = c.at("domain").get<std::string>() + "/" + c.at("part").get<std::string>();
+    auto& tok = set.at(part.at(c.at("part")), domain.at(c.at("domain")));
+    auto& model = tok.model();
+    const bool root = c.at("part") == "body";
+    const auto motion = load(c, "motion");
+    torch::NoGradGuard no_grad;
+    // The body through ude2's own representation (root offsets from the raw translation); the hands are MANO PCA
+    // coefficients, the encoder's input as they are.
+    const auto input = root ? tok.features(motion).local : motion;
+    const auto codes = model->encode(input.unsqueeze(0)).squeeze(0);
+    const auto official_codes = load(c, "codes");
+    INFO(name << " codes: ours " << codes << " official " << official_codes);
+    CHECK(torch::equal(codes, official_codes));
+    require_close(tok.decode(official_codes), load(c, "decoded"), name + " decode");
+    const auto tokens = load(c, "demo_tokens");
+    const auto decoded = c.at("demo_schedule") == "decode_tokens" ? model->decode(tokens.unsqueeze(0)).squeeze(0)
+                                                                  : tokenizers::seqvq_decode_long(*model, tokens, root);
+    require_close(tokenizers::seqvq_at_origin(decoded, root), load(c, "demo_motion"),
+                  name + " demo (" + c.at("demo_schedule").get<std::string>() + ")");
+    ++compared;
+  }
+  CHECK(compared == 5);
+}
