@@ -163,7 +163,7 @@ def write_bad_files(out):
     os.makedirs(bad, exist_ok=True)
     state = torch.load(src)
     renamed = dict(state)
-    renamed["left_vqdecoder"] = {(k + "_renamed" if k == "main.0.weight" else k): v
+    renamed["left_vqdecoder"] = {(k + "_renamed" if k == "main.0.model.0.weight" else k): v
                                  for k, v in state["left_vqdecoder"].items()}
     torch.save(renamed, os.path.join(bad, "renamed.pth"))
     shaped = dict(state)

@@ -1,0 +1,219 @@
+// ude2-data import-official (official/import.h): what it refuses, in one line naming the file and the key, and
+// that nothing is left half-written; the tensor-name mapping; MANO's hand PCA from a (made-up) SMPL-X model file.
+// The released-layout folder is the fixture scripts/official_fixtures.py wrote (tests/data/official), with its
+// broken variants (bad/).
+#include <catch2/catch.hpp>
+
+#include <filesystem>
+#include <fstream>
+
+#include <torch/torch.h>
+
+#include "core/error.h"
+#include "core/fs.h"
+#include "helpers.h"
+#include "io/npy.h"
+#include "motion/parts.h"
+#include "motion/skeleton.h"
+#include "official/import.h"
+#include "tokenizers/tokenizer.h"
+
+using namespace ude2;
+using Catch::Matchers::Contains;
+
+namespace {
+
+const std::string kFixtures = std::string(UDE2_SOURCE_DIR) + "/tests/data/official";
+
+// A writable copy of the fixture folder (pretrained_models/ and config.yaml) in `dir`.
+official::ImportOptions copy_fixtures(const test::TempDir& dir) {
+  std::filesystem::copy(fs::join(kFixtures, "pretrained_models"), dir.file("pretrained_models"),
+                        std::filesystem::copy_options::recursive);
+  std::filesystem::copy_file(fs::join(kFixtures, "config.yaml"), dir.file("config.yaml"));
+  official::ImportOptions o;
+  o.from = dir.file("pretrained_models");
+  o.config = dir.file("config.yaml");
+  o.out = dir.file("out");
+  return o;
+}
+
+void replace_released(const official::ImportOptions& o, const std::string& bad) {
+  std::filesystem::copy_file(fs::join(kFixtures, "bad/" + bad), fs::join(o.from, "vqvae/s2m/vqvae_left_best.pth"),
+                             std::filesystem::copy_options::overwrite_existing);
+}
+
+// The import fails with a message containing `expected`, in one line, and leaves no output behind.
+void check_refused(const official::ImportOptions& o, const std::string& expected) {
+  const std::string message = test::error_of([&] { official::import_official(o); });
+  INFO(message);
+  CHECK_THAT(message, Contains(expected));
+  CHECK(message.find('\n') == std::string::npos);
+  CHECK_FALSE(fs::exists(o.out));
+  for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(o.out).parent_path()))
+    CHECK(e.path().filename().string().find(".partial-") == std::string::npos);
+}
+
+std::string edited_config(const std::string& path, const std::string& from, const std::string& to) {
+  std::string text = fs::read_file(path);
+  const auto at = text.find(from);
+  REQUIRE(at != std::string::npos);
+  text.replace(at, from.size(), to);
+  return text;
+}
+
+}  // namespace
+
+TEST_CASE("import-official refuses a truncated, renamed, mis-shaped or incomplete released file",
+          "[official][errors]") {
+  test::TempDir dir("official-bad-files");
+  auto o = copy_fixtures(dir);
+  const std::string left = fs::join(o.from, "vqvae/s2m/vqvae_left_best.pth");
+  SECTION("truncated") {
+    const auto bytes = fs::read_file(left);
+    fs::write_file_atomic(left, bytes.substr(0, bytes.size() / 2));
+    check_refused(o, left + ":");
+  }
+  SECTION("a renamed tensor") {
+    replace_released(o, "renamed.pth");
+    check_refused(o,
+                  left + ": left_vqdecoder.main.0.model.0.weight_renamed: no such tensor in the config's v1 tokenizer");
+  }
+  SECTION("a wrong shape") {
+    replace_released(o, "wrong_shape.pth");
+    check_refused(o,
+                  left + ": left_quantizer.embedding.weight: shape [23, 16], the config's tokenizer expects [24, 16]");
+  }
+  SECTION("a missing tensor") {
+    replace_released(o, "missing.pth");
+    check_refused(o, left + ": left_vqencoder.main.2.model.2.bias: missing (the config's v1 tokenizer has it)");
+  }
+  SECTION("a missing file") {
+    std::filesystem::remove(left);
+    check_refused(o, left + ": no such file (a released checkpoint the config names)");
+  }
+}
+
+TEST_CASE("import-official refuses a config with a missing, unknown or wrong key", "[official][errors]") {
+  test::TempDir dir("official-bad-config");
+  auto o = copy_fixtures(dir);
+  SECTION("a missing key") {
+    fs::write_file_atomic(o.config, edited_config(o.config, "          n_resblk: 3\n", ""));
+    check_refused(o, o.config + ": model.vqvae.t2m.body.vqdecoder.n_resblk: missing (model.vqvae.t2m.body.vqdecoder "
+                                "has: ");
+  }
+  SECTION("an unknown key") {
+    fs::write_file_atomic(o.config, edited_config(o.config, "          n_resblk: 3\n",
+                                                  "          n_resblk: 3\n          n_blocks: 2\n"));
+    check_refused(o, "model.vqvae.t2m.body.vqdecoder.n_blocks: unknown key (allowed: ");
+  }
+  SECTION("a network ude2 does not import") {
+    fs::write_file_atomic(o.config, edited_config(o.config, "VQDecoderV2", "VQDecoderV4"));
+    check_refused(o, "model.vqvae.t2m.body.vqdecoder.arch_name: 'VQDecoderV4' is not a network ude2 imports");
+  }
+  SECTION("widths that do not chain") {
+    fs::write_file_atomic(o.config, edited_config(o.config, "          n_down: 2\n", "          n_down: 3\n"));
+    check_refused(o, "model.vqvae.t2m.body.vqencoder.n_down: 3 with 2 channels");
+  }
+  SECTION("no checkpoint path") {
+    fs::write_file_atomic(o.config,
+                          edited_config(o.config, "        body: pretrained_models/vqvae/t2m/vqvae_best.pth\n", ""));
+    check_refused(o, "eval.checkpoints.vqvae.t2m.body: missing");
+  }
+  SECTION("not YAML") {
+    fs::write_file_atomic(o.config, "model: [1, 2\n");
+    check_refused(o, o.config + ":2:1: not valid YAML");
+  }
+  SECTION("an existing output") {
+    fs::make_directories(o.out);
+    const std::string message = test::error_of([&] { official::import_official(o); });
+    CHECK_THAT(message, Contains(o.out + ": exists; import-official writes a new directory"));
+  }
+}
+
+TEST_CASE("ude2-data import-official exits 2 with one line and writes nothing", "[official][errors][cli]") {
+  test::TempDir dir("official-cli");
+  auto o = copy_fixtures(dir);
+  replace_released(o, "wrong_shape.pth");
+  const auto r = test::run_command(test::program("ude2-data") + " import-official --from " + o.from + " --config " +
+                                   o.config + " --out " + o.out + " 2>&1");
+  INFO(r.output);
+  CHECK(r.status == 2);
+  CHECK_THAT(r.output, Contains("left_quantizer.embedding.weight: shape [23, 16]"));
+  CHECK(std::count(r.output.begin(), r.output.end(), '\n') == 1);
+  CHECK_FALSE(fs::exists(o.out));
+}
+
+TEST_CASE("official tensor names map onto ude2's and back", "[official]") {
+  const std::vector<std::tuple<std::string, std::string, std::string, std::string>> cases = {
+      {"vqencoder", "main.0.weight", "v2", "encoder.0.weight"},
+      {"vqencoder", "main.2.model.0.bias", "v2", "encoder.2.conv1.bias"},
+      {"vqencoder", "main.5.model.2.weight", "v1", "encoder.5.conv2.weight"},
+      {"vqdecoder", "main.3.model.0.weight", "v1", "decoder.3.conv1.weight"},
+      {"vqdecoder", "convs.0.weight", "v2", "decoder.0.weight"},
+      {"vqdecoder", "convs_2.down_layer1.2.model.2.bias", "v2", "refiner.down_layer1.2.conv2.bias"},
+      {"vqdecoder", "convs_2.up_res_1.model.0.weight", "v2", "refiner.up_res_1.conv1.weight"},
+      {"vqdecoder", "transformer.layers.1.self_attn.in_proj_weight", "v3",
+       "refiner.transformer.layers.1.self_attn.in_proj_weight"},
+      {"vqdecoder", "position_encoding.pe", "v3", "refiner.position_encoding.pe"},
+      {"vqdecoder", "s2g_linear.weight", "v3", "refiner.s2g_linear.weight"},
+      {"quantizer", "embedding.weight", "v1", "quantizer.codebook"},
+  };
+  for (const auto& [module, key, decoder, ude2_name] : cases) {
+    INFO(module << " " << key);
+    CHECK(official::tokenizer_tensor_name(module, key, decoder) == ude2_name);
+    std::string back_module;
+    CHECK(official::official_tensor_name(ude2_name, decoder, back_module) == key);
+    CHECK(back_module == module);
+  }
+  CHECK(official::tokenizer_tensor_name("vqdecoder", "convs_2.inp_layer.weight", "v3") == "");
+  CHECK(official::tokenizer_tensor_name("vqdecoder", "main.0.weight", "v2") == "");
+}
+
+TEST_CASE("the hands become finger rotations through MANO's PCA from an SMPL-X model file", "[official][tokenizer]") {
+  test::TempDir dir("official-mano");
+  auto o = copy_fixtures(dir);
+  // A made-up SMPLX_NEUTRAL.npz of the real layout: orthonormal 45 x 45 components (one per row), a mean pose.
+  torch::manual_seed(3);
+  const auto ql = std::get<0>(torch::linalg::qr(torch::randn({45, 45}, torch::kDouble))).t().contiguous();
+  const auto qr = std::get<0>(torch::linalg::qr(torch::randn({45, 45}, torch::kDouble))).t().contiguous();
+  const auto ml = torch::randn({45}, torch::kDouble) * 0.1, mr = torch::randn({45}, torch::kDouble) * 0.1;
+  o.smplx_model = dir.file("SMPLX_NEUTRAL.npz");
+  io::write_npz(o.smplx_model, {{"hands_componentsl", ql},
+                                {"hands_componentsr", qr},
+                                {"hands_meanl", ml},
+                                {"hands_meanr", mr},
+                                {"shapedirs", torch::zeros({4, 3})}});
+  const auto report = official::import_official(o);
+  CHECK(report.hands_as_rotations);
+  auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
+  auto& left = set.at("left_hand", "speech");
+  const auto clip = test::random_clip(smplx55(), 16, 5);
+  const auto raw = part_features(clip, left.part(), RootMode::global);  // [16, 45] finger axis-angles
+  // The official hand features: coefficients c with pose = c @ components[:12] + mean (flat_hand_mean = False).
+  const auto expected = (raw.to(torch::kDouble) - ml).matmul(ql.narrow(0, 0, 12).t());
+  const auto features = left.features(clip).local;
+  CHECK(features.sizes() == torch::IntArrayRef({16, 12}));
+  CHECK(torch::allclose(features.to(torch::kDouble), expected, 1e-5, 1e-5));
+  // And back: a decoded window writes rotations c @ components[:12] + mean into the clip's fingers.
+  const auto out = left.decode(left.encode(clip));
+  auto written = clip;
+  left.apply(written, out, torch::zeros({4}));
+  const auto rotations = part_features(written, left.part(), RootMode::global).to(torch::kDouble);
+  CHECK(torch::allclose(rotations, out.to(torch::kDouble).matmul(ql.narrow(0, 0, 12)) + ml, 1e-4, 1e-5));
+
+  SECTION("without the model file the hands stay coefficients, and a clip is refused in one line") {
+    test::TempDir plain("official-no-mano");
+    auto p = copy_fixtures(plain);
+    official::import_official(p);
+    auto coefficients = tokenizers::TokenizerSet::load(fs::join(p.out, "tokenizers"));
+    const std::string message = test::error_of([&] { coefficients.at("right_hand", "speech").features(clip); });
+    CHECK_THAT(message, Contains("part 'right_hand': its features are 12 PCA coefficients without a basis") &&
+                            Contains("give --smplx-model SMPLX_NEUTRAL.npz"));
+  }
+  SECTION("a model file without the hand components is refused") {
+    io::write_npz(o.smplx_model, {{"hands_componentsl", ql}, {"hands_meanl", ml}});
+    o.out = dir.file("out2");
+    CHECK_THAT(test::error_of([&] { official::import_official(o); }),
+               Contains(o.smplx_model) && Contains("hands_componentsr"));
+  }
+}
