@@ -39,6 +39,18 @@ WIDTHS = {
     "dec_hand": [16, 12, 12],  # VQDecoderV1 channels ([512, 256, 12] released)
     "unet": [8, 12, 16],       # VQDecoderV2's UNet ([256, 512, 1024] in the official code)
     "v3_ffn": 24,              # VQDecoderV3 hidden_dims (2048 released)
+    "d": 32,                   # the generator's d_model / d_latent (512 released)
+    "enc_inner": 48,           # EncoderModel d_inner (1024)
+    "enc_layers": 2,           # EncoderModel n_layers (8)
+    "heads": 4,                # n_head of the encoder and the GPT (8)
+    "max_seq": 40,             # EncoderModel max_seq_length (128)
+    "positions": 96,           # CrossCondGPTBase n_positions (1024)
+    "block": 48,               # block_size: the causal mask's size (160)
+    "base_layers": 2,          # CrossCondGPTBase n_layers (6)
+    "head_layers": 1,          # CrossCondGPTHead n_layers (2)
+    "d_text": 10, "d_audio": 12, "d_speech": 14,  # the pretrained encoders' widths (512, 256, 1024)
+    "speech_frames": 24,       # feature frames of the speech stand-in (HuBERT: 50 per second)
+    "music_frames": 20,        # feature frames of the music stand-in
 }
 
 
@@ -140,7 +152,7 @@ def write_tokenizers(demo, seqvq, out, gen, cases):
         # t2m in torch's legacy format, the others in the zip format: the importer reads both
         torch.save(state, path, _use_new_zipfile_serialization=not rel.startswith("vqvae/t2m"))
     write_bad_files(out)
-    return config
+    return config, host
 
 
 def training_state(models, with_optimizer):
@@ -148,11 +160,15 @@ def training_state(models, with_optimizer):
     if not with_optimizer:
         return {"epoch": 7, "global_step": 1234}
     params = [p for m in models for p in m.parameters()]
+    before = [p.detach().clone() for p in params]
     opt = torch.optim.Adam(params, lr=1e-4)
     loss = sum((p.float() ** 2).sum() for p in params)
     loss.backward()
     opt.step()
     opt.zero_grad()
+    with torch.no_grad():  # the step only fills the optimizer's state; the weights stay those recorded
+        for p, b in zip(params, before):
+            p.copy_(b)
     return {"opt": opt.state_dict(), "epoch": 7, "global_step": 1234}
 
 
@@ -208,6 +224,99 @@ def record_tokenizer(host, domain, part, confs, out, gen, cases):
     cases.append(case)
 
 
+def ude_config():
+    """model.ude of config_exp1.yaml at the fixture's widths (pretrained encoders left out: stand-ins below)."""
+    w = WIDTHS
+    d = w["d"]
+    head = {"arch_path": ".ude.cross_cond_gpt", "arch_name": "CrossCondGPTHead", "d_model": d, "d_latent": d,
+            "n_tokens": w["codes_body"] + 3, "n_positions": w["positions"], "drop": 0.1, "block_size": w["block"],
+            "attn_pdrop": 0.1, "resid_pdrop": 0.1, "n_layers": w["head_layers"], "n_head": w["heads"]}
+    return {
+        "arch_name": "UDEModel", "arch_path": ".ude.ude_model", "d_embed": w["code"], "trainable": [],
+        "encoder": {"arch_path": ".ude.cond_transformer", "arch_name": "EncoderModel", "max_seq_length": w["max_seq"],
+                    "d_audio": w["d_audio"], "d_text": w["d_text"], "d_speech": w["d_speech"], "d_word": 8,
+                    "n_emo": 8, "n_ids": 30, "d_model": d, "d_inner": w["enc_inner"], "n_head": w["heads"],
+                    "n_layers": w["enc_layers"], "dropout": 0.1},
+        "decoder": {"d_model": d, "d_latent": d, "n_mlp": 1, "l_latent": 1},
+        "gpt": {"arch_name": "CrossCondGPT", "arch_path": ".ude.cross_cond_gpt",
+                "gpt_base": {"arch_name": "CrossCondGPTBase", "arch_path": ".ude.cross_cond_gpt",
+                             "d_ids_model": w["code"], "d_cond_model": d, "d_latent": d,
+                             "n_tokens": w["codes_body"] * 3 + w["codes_hand"] * 2 + 1,
+                             "n_positions": w["positions"], "drop": 0.1, "block_size": w["block"],
+                             "attn_pdrop": 0.1, "resid_pdrop": 0.1, "n_layers": w["base_layers"], "n_head": w["heads"]},
+                "gpt_head": {"t2m": {"body": dict(head)}, "a2m": {"body": dict(head)},
+                             "s2m": {"body": dict(head), "left": dict(head), "right": dict(head)}}},
+    }
+
+
+def build_generator(host, out, gen):
+    """UDEModel at small widths, its quantizers those of the tokenizers; saved as ude2_best.pth's layout."""
+    import networks.ude.ude_model as ude_model
+    conf = ude_config()
+    model = ude_model.UDEModel(conf)
+    with torch.no_grad():  # learned vectors of a trained model's scale rather than N(0, 1) everywhere
+        for name, p in model.named_parameters():
+            if name.endswith("_token") or name.endswith("pad_embedding"):
+                p.mul_(0.2)
+        # The hand heads have the torso's n_tokens (1027 released) for 512 hand codes: rows past the hand codes
+        # name no code (the official loop would index past the codebook if one won). Zeroed, so none wins.
+        for part in ("left", "right"):
+            model.decoder.heads["s2m_" + part].head.weight[WIDTHS["codes_hand"] + 3:] = 0.0
+    for name, m in host.models.items():
+        if name.endswith("_quantizer"):
+            model.setup_quantizer(quantizer=m, name="_".join(name.split("_")[:2]))
+    model.eval()
+    path = os.path.join(out, "pretrained_models", "ude2", "ude2_best.pth")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    torch.save({"model": model.state_dict(), "epoch": 1000}, path)
+    return model, conf
+
+
+@torch.no_grad()
+def record_generator(model, out, gen, cases):
+    """Teacher-forced logits of every head: SOS and random codes after it, on random pretrained features."""
+    w = WIDTHS
+    sos = model.special_token_embedding(torch.tensor([model.sos_id])).view(1, 1, -1)
+    inputs = {
+        "t2m": {"features": torch.randn(1, 77, w["d_text"], generator=gen), "valid": 9},
+        "a2m": {"features": torch.randn(1, w["music_frames"], w["d_audio"], generator=gen)},
+        "s2m": {"features": torch.randn(1, w["speech_frames"], w["d_speech"], generator=gen),
+                "emotion": 3, "speaker": 11},
+    }
+    for task, parts in (("t2m", ["body"]), ("a2m", ["body"]), ("s2m", ["body", "left", "right"])):
+        x = inputs[task]
+        if task == "t2m":
+            mask = torch.zeros(1, 77, dtype=torch.bool)
+            mask[:, :x["valid"]] = True
+            glob, seq, cond_mask = model.encoder.encode_text(t_seq=x["features"], t_mask=mask)
+        elif task == "a2m":
+            mask = torch.ones(1, x["features"].size(1), dtype=torch.bool)
+            glob, seq, cond_mask = model.encoder.encode_audio(a_seq=x["features"], a_mask=mask)
+        else:
+            mask = torch.ones(1, x["features"].size(1), dtype=torch.bool)
+            glob, seq, cond_mask = model.encoder.encode_speech(
+                s_seq=x["features"], emo=torch.tensor([x["emotion"]]), ids=torch.tensor([x["speaker"]]), s_mask=None)
+        cond = torch.cat([model.style_proj(glob), seq], dim=1)
+        case = {"kind": "generator_logits", "domain": task,
+                "features": save(out, task + "_features", x["features"][0].numpy()),
+                "mask": save(out, task + "_mask", mask[0].numpy().astype(np.int64)),
+                "aggregate": save(out, task + "_aggregate", glob[0, 0].numpy()),
+                "memory": save(out, task + "_memory", cond[0].numpy())}
+        for key in ("emotion", "speaker"):
+            if key in x:
+                case[key] = x[key]
+        case["parts"] = {}
+        for part in parts:
+            n_codes = w["codes_hand" if part != "body" else "codes_body"]
+            codes = torch.randint(0, n_codes, (1, 12), generator=gen)
+            quantizer = model.quantizers[task + "_" + part]
+            embeds = torch.cat([sos, quantizer.get_codebook_entry(codes)], dim=1)
+            logits = model.decoder(embeds, cond=cond, cond_mask=cond_mask, type=task, part=part)
+            case["parts"][part] = {"codes": save(out, f"{task}_{part}_tf_codes", codes[0].numpy().astype(np.int64)),
+                                   "logits": save(out, f"{task}_{part}_tf_logits", logits[0].numpy())}
+        cases.append(case)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
@@ -222,10 +331,13 @@ def main():
 
     os.makedirs(out, exist_ok=True)
     cases = []
-    vqvae = write_tokenizers(demo, seqvq, out, gen, cases)
+    vqvae, host = write_tokenizers(demo, seqvq, out, gen, cases)
+    model, ude = build_generator(host, out, gen)
+    record_generator(model, out, gen, cases)
     checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
                    for d in ("t2m", "a2m", "s2m")}
-    config = {"model": {"vqvae": vqvae}, "eval": {"checkpoints": {"vqvae": checkpoints}}}
+    config = {"model": {"vqvae": vqvae, "ude": ude},
+              "eval": {"checkpoints": {"vqvae": checkpoints, "ude": "pretrained_models/ude2/ude2_best.pth"}}}
     with open(os.path.join(out, "config.yaml"), "w") as f:
         f.write("# config_exp1.yaml's shape at the widths of scripts/official_fixtures.py (seed %d)\n" % args.seed)
         yaml.safe_dump(config, f, sort_keys=False)

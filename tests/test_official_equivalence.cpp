@@ -9,6 +9,7 @@
 
 #include "core/config.h"
 #include "core/fs.h"
+#include "generator/generator.h"
 #include "helpers.h"
 #include "io/npy.h"
 #include "official/import.h"
@@ -49,7 +50,7 @@ TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-deco
   o.config = fs::join(kFixtures, "config.yaml");
   o.out = dir.file("imported");
   const auto report = official::import_official(o);
-  CHECK(report.files.size() == 5);
+  CHECK(report.files.size() == 6);
   auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
   const std::map<std::string, std::string> domain = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
   const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
@@ -76,6 +77,54 @@ TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-deco
     require_close(tokenizers::seqvq_at_origin(decoded, root), load(c, "demo_motion"),
                   name + " demo (" + c.at("demo_schedule").get<std::string>() + ")");
     ++compared;
+  }
+  CHECK(compared == 5);
+}
+
+TEST_CASE("the official generator imported by ude2 encodes conditions and predicts logits as the official code does",
+          "[official][generator]") {
+  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  test::TempDir dir("official-generator");
+  official::ImportOptions o;
+  o.from = fs::join(kFixtures, "pretrained_models");
+  o.config = fs::join(kFixtures, "config.yaml");
+  o.out = dir.file("imported");
+  const auto report = official::import_official(o);
+  auto gen = official::load_imported_generator(fs::join(o.out, "generator"));
+  CHECK(gen->options().decoder.architecture == "official_gpt");
+  CHECK(gen->options().encoder.architecture == "official");
+  const std::map<std::string, std::string> domain = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
+  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  int compared = 0;
+  torch::NoGradGuard no_grad;
+  for (const auto& c : cases.at("cases")) {
+    if (c.at("kind") != "generator_logits") continue;
+    const std::string task = c.at("domain");
+    generator::ConditionInput in;
+    in.states = load(c, "features").unsqueeze(0);
+    in.mask = load(c, "mask").to(torch::kBool).unsqueeze(0);
+    in.domain = domain.at(task);
+    if (c.contains("speaker")) in.speaker = torch::tensor({c.at("speaker").get<int64_t>()});
+    if (c.contains("emotion")) in.emotion = torch::tensor({c.at("emotion").get<int64_t>()});
+    const auto encoded = gen->encode(in);
+    require_close(encoded.memory.squeeze(0), load(c, "memory"), task + " condition memory");
+    require_close(encoded.aggregate.squeeze(0), load(c, "aggregate"), task + " aggregation state");
+    std::map<std::string, torch::Tensor> ids;
+    for (const auto& [p, pc] : c.at("parts").items()) {
+      const auto codes = io::read_npy(fs::join(kFixtures, pc.at("codes").get<std::string>()));
+      const int64_t k = gen->vocabulary(part.at(p), in.domain).codebook_size;
+      ids[part.at(p)] = torch::cat({torch::full({1}, k, torch::kLong), codes}).unsqueeze(0);  // SOS, codes
+    }
+    const auto out = gen->forward(in, ids);
+    for (const auto& [p, pc] : c.at("parts").items()) {
+      const auto official = io::read_npy(fs::join(kFixtures, pc.at("logits").get<std::string>()));  // [T, n_tokens]
+      const auto ours = out.logits.at(part.at(p)).squeeze(0);                                       // [T, K + 3]
+      const int64_t k = ours.size(1) - 3;
+      // The official rows: SOS, EOS, PAD, then the codes.
+      const auto reordered = torch::cat({official.narrow(1, 3, k), official.narrow(1, 0, 3)}, 1);
+      require_close(ours, reordered, task + "/" + p + " teacher-forced logits");
+      ++compared;
+    }
   }
   CHECK(compared == 5);
 }

@@ -338,6 +338,9 @@ struct ImportOfficial : Command {
       tensors += f.tensors;
       values += f.values;
     }
+    if (!report.not_imported.empty())
+      std::cout << fmt::format("{} official tensors ude2 does not run are listed in {}/import.json (not_imported)\n",
+                               report.not_imported.size(), report.out);
     std::cout << fmt::format("wrote {} ({} networks, {} tensors, {} values; hands as {})\n", report.out,
                              report.files.size(), tensors, values,
                              report.hands_as_rotations ? "finger rotations (MANO PCA)" : "MANO PCA coefficients");

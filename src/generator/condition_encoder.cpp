@@ -27,6 +27,10 @@ std::string joined(const std::vector<std::string>& v) {
 
 ConditionEncoderImpl::ConditionEncoderImpl(const TransformerOptions& t, const ConditionEncoderOptions& o)
     : transformer_(t), options_(o) {
+  if (official()) {
+    build_official();
+    return;
+  }
   const int64_t d = t.d_model;
   aggregation_ = register_parameter("aggregation", torch::randn({d}) * 0.02);
   pad_ = register_parameter("pad", torch::randn({d}) * 0.02);
@@ -56,7 +60,111 @@ void check_speaker(const torch::Tensor& speaker, int64_t b, int64_t num_speakers
 
 }  // namespace
 
+void ConditionEncoderImpl::build_official() {
+  const int64_t d = transformer_.d_model;
+  const auto& o = options_.official;
+  auto token = [&](const std::string& name) { tokens_[name] = register_parameter(name, torch::randn({d})); };
+  for (const char* name :
+       {"a_token", "t_token", "s_token", "id_token", "emo_token", "agg_t_token", "agg_a_token", "agg_s_token"})
+    token(name);
+  pad_embedding_ = register_parameter("pad_embedding", torch::randn({1, d}));
+  // PositionalEncoding(d, max_len 5000) of cond_transformer.py, in float32 as there.
+  const auto pos = torch::arange(5000, torch::kFloat).unsqueeze(1);
+  const auto two_i = torch::arange(0, d, 2, torch::kFloat);
+  const auto rate = torch::pow(10000.0, two_i / static_cast<float>(d));
+  auto pe = torch::zeros({5000, d});
+  pe.slice(1, 0, d, 2).copy_(torch::sin(pos / rate));
+  pe.slice(1, 1, d, 2).copy_(torch::cos(pos / rate).narrow(1, 0, d / 2));
+  auto position_enc = register_module("position_enc", std::make_shared<nn::Module>());
+  sinusoid_ = position_enc->register_buffer("positional_encoding", pe);
+  if (o.num_emotions > 0) emo_emb_ = register_module("emo_emb", nn::Embedding(o.num_emotions, d));
+  if (options_.num_speakers > 0) id_emb_ = register_module("id_emb", nn::Embedding(options_.num_speakers, d));
+  a_proj_ = register_module("a_proj", nn::Linear(nn::LinearOptions(o.d_audio, d).bias(false)));
+  t_proj_ = register_module("t_proj", nn::Linear(nn::LinearOptions(o.d_text, d).bias(false)));
+  s_proj_ = register_module(
+      "s_proj", nn::Sequential(nn::Conv1d(nn::Conv1dOptions(o.d_speech, o.speech_hidden, 4).stride(2).padding(1)),
+                               nn::LeakyReLU(nn::LeakyReLUOptions().negative_slope(0.2)),
+                               nn::Conv1d(nn::Conv1dOptions(o.speech_hidden, d, 4).stride(2).padding(1))));
+  style_proj_ = register_module("style_proj", nn::Linear(d, d));
+  TransformerOptions post = transformer_;
+  post.norm_first = false;  // nn.TransformerEncoderLayer's default layout
+  post.ff_dim = o.ff_dim;
+  layers_ = register_module("layers", nn::ModuleList());
+  for (int64_t i = 0; i < options_.layers; ++i) layers_->push_back(EncoderLayer(post));
+}
+
+std::pair<torch::Tensor, torch::Tensor> ConditionEncoderImpl::official_sequence(const ConditionInput& in, int64_t& tc) {
+  const int64_t d = transformer_.d_model, b = in.states.size(0);
+  const auto dev = in.states.device();
+  const auto bool_opts = torch::TensorOptions(torch::kBool).device(dev);
+  const auto& o = options_.official;
+  const int64_t width = in.domain == "text" ? o.d_text : in.domain == "music" ? o.d_audio : o.d_speech;
+  if (in.domain != "text" && in.domain != "music" && in.domain != "speech")
+    throw UserError("condition.domain: " + quote(in.domain) +
+                    " is not one of the official encoder's (text, music, speech)");
+  if (in.states.size(2) != width)
+    throw UserError("condition.states: expected [B, T, " + std::to_string(width) + "] " + in.domain +
+                    " features (generator.encoder.official), got " + shape_of(in.states));
+  auto add = [&](const char* name) { return tokens_.at(name).view({1, 1, d}); };
+  const auto states = in.states.to(pad_embedding_.dtype());
+  std::vector<torch::Tensor> pieces, masks;
+  const char* agg = in.domain == "text" ? "agg_t_token" : in.domain == "music" ? "agg_a_token" : "agg_s_token";
+  pieces.push_back(add(agg).expand({b, 1, d}));
+  masks.push_back(torch::ones({b, 1}, bool_opts));
+  if (in.domain == "speech") {
+    const auto s = s_proj_->forward(states.permute({0, 2, 1})).permute({0, 2, 1});
+    pieces.push_back(s + add("s_token"));
+    masks.push_back(torch::ones({b, s.size(1)}, bool_opts));  // the official encoder ignores the speech mask
+    if (in.emotion.defined()) {
+      if (emo_emb_.is_empty())
+        throw UserError("condition.emotion: given, but generator.encoder.official.num_emotions is 0");
+      pieces.push_back(emo_emb_(in.emotion.to(torch::kLong).view({b, 1})) + add("emo_token"));
+      masks.push_back(torch::ones({b, 1}, bool_opts));
+    }
+    if (in.speaker.defined()) {
+      check_speaker(in.speaker, b, options_.num_speakers);
+      pieces.push_back(id_emb_(in.speaker.to(torch::kLong).view({b, 1})) + add("id_token"));
+      masks.push_back(torch::ones({b, 1}, bool_opts));
+    }
+  } else {
+    const auto projected = (in.domain == "text" ? t_proj_ : a_proj_)->forward(states);
+    pieces.push_back(projected + add(in.domain == "text" ? "t_token" : "a_token"));
+    masks.push_back(in.mask.defined() ? in.mask.to(torch::kBool) : torch::ones({b, projected.size(1)}, bool_opts));
+  }
+  tc = pieces[1].size(1);
+  int64_t used = 0;
+  for (const auto& p : pieces) used += p.size(1);
+  if (used < options_.max_length) {
+    pieces.push_back(pad_embedding_.view({1, 1, d}).expand({b, options_.max_length - used, d}));
+    masks.push_back(torch::zeros({b, options_.max_length - used}, bool_opts));
+  }
+  return {torch::cat(pieces, 1), torch::cat(masks, 1)};
+}
+
+EncoderOutput ConditionEncoderImpl::forward_official(const ConditionInput& in) {
+  if (!in.states.defined() || in.states.dim() != 3)
+    throw UserError("condition.states: expected [B, T, features], got " + shape_of(in.states));
+  int64_t tc = 0;
+  auto [x, mask] = official_sequence(in, tc);
+  const int64_t b = x.size(0), length = x.size(1);
+  if (length > sinusoid_.size(0))
+    throw UserError("condition.states: " + std::to_string(length) + " positions exceed the official encoder's 5000");
+  x = x + sinusoid_.narrow(0, 0, length).unsqueeze(0);
+  const auto allowed = mask.view({b, 1, 1, length});
+  for (const auto& layer : *layers_) x = layer->as<EncoderLayer>()->forward(x, allowed);
+  EncoderOutput out;
+  out.aggregate = x.select(1, 0);
+  out.memory = torch::cat({style_proj_(x.narrow(1, 0, 1)), x.narrow(1, 1, length - 1)}, 1);
+  out.mask = mask;
+  out.real = mask;
+  out.condition_length = tc;
+  const auto w = mask.narrow(1, 1, tc).to(x.dtype()).unsqueeze(2);
+  out.mean = (x.narrow(1, 1, tc) * w).sum(1) / w.sum(1).clamp_min(1.0);
+  return out;
+}
+
 EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
+  if (official()) return forward_official(in);
   const int64_t d = transformer_.d_model;
   if (!in.states.defined() || in.states.dim() != 3 || in.states.size(2) != d)
     throw UserError("condition.states: expected [B, Tc, " + std::to_string(d) + "] (d_model " + std::to_string(d) +

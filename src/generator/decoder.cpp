@@ -8,21 +8,27 @@ namespace ude2::generator {
 
 namespace nn = torch::nn;
 
-TokenEmbeddingImpl::TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model)
-    : key_(head.key()), vocabulary_{head.codebook_size} {
+TokenEmbeddingImpl::TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model, bool specials_in_code_space)
+    : key_(head.key()), vocabulary_{head.codebook_size}, specials_in_code_space_(specials_in_code_space) {
   // Until a tokenizer's codebook is copied in, random codes of unit scale stand in (tests, benchmarks).
   codebook_ = register_buffer("codebook", torch::randn({head.codebook_size, head.code_dim}));
-  specials_ = register_parameter("specials", torch::randn({3, d_model}) * 0.02);
+  specials_ =
+      register_parameter("specials", torch::randn({3, specials_in_code_space ? head.code_dim : d_model}) * 0.02);
   project_ = register_module("project", nn::Linear(head.code_dim, d_model));
 }
 
 torch::Tensor TokenEmbeddingImpl::forward(const torch::Tensor& ids) {
   const int64_t k = vocabulary_.codebook_size;
   const auto is_motion = ids < k;
+  const auto flat_special = (ids - k).clamp_min(0).reshape({-1});
+  if (specials_in_code_space_) {
+    const auto codes = codebook_.index_select(0, ids.clamp_max(k - 1).reshape({-1}));
+    const auto inputs = torch::where(is_motion.reshape({-1, 1}), codes, specials_.index_select(0, flat_special));
+    return project_(inputs).view({ids.size(0), ids.size(1), -1});
+  }
   const auto motion =
       project_(codebook_.index_select(0, ids.clamp_max(k - 1).reshape({-1}))).view({ids.size(0), ids.size(1), -1});
-  const auto special =
-      specials_.index_select(0, (ids - k).clamp_min(0).reshape({-1})).view({ids.size(0), ids.size(1), -1});
+  const auto special = specials_.index_select(0, flat_special).view({ids.size(0), ids.size(1), -1});
   return torch::where(is_motion.unsqueeze(2), motion, special);
 }
 
@@ -38,12 +44,13 @@ void TokenEmbeddingImpl::set_codebook(const torch::Tensor& codes) {
 }
 
 HeadDecoderImpl::HeadDecoderImpl(const HeadOptions& head, const TransformerOptions& t, const DecoderOptions& o) {
-  embedding = register_module("embedding", TokenEmbedding(head, t.d_model));
+  const bool official = o.architecture == "official_gpt";
+  embedding = register_module("embedding", TokenEmbedding(head, t.d_model, official));
   layers = register_module("layers", nn::ModuleList());
-  const bool cross = o.architecture != "prefix_lm";
+  const bool cross = o.architecture == "cross_attention";
   for (int64_t i = 0; i < o.head_layers; ++i) layers->push_back(DecoderLayer(t, cross));
   if (t.norm_first) final_norm = register_module("final_norm", nn::LayerNorm(nn::LayerNormOptions({t.d_model})));
-  output = register_module("output", nn::Linear(t.d_model, head.codebook_size + 3));
+  output = register_module("output", nn::Linear(nn::LinearOptions(t.d_model, head.codebook_size + 3).bias(!official)));
 }
 
 torch::Tensor alignment_weights(const torch::Tensor& mask, double states_per_token, int64_t start, int64_t t) {
@@ -74,8 +81,9 @@ HierarchicalDecoderImpl::HierarchicalDecoderImpl(const TransformerOptions& t, co
     aligned_ = register_module("aligned", nn::Linear(t.d_model, t.d_model));
     aligned_global_ = register_module("aligned_global", nn::Linear(t.d_model, t.d_model));
   }
+  if (official()) cond_emb_ = register_module("cond_emb", nn::Linear(t.d_model, t.d_model));
   base_ = register_module("base", nn::ModuleList());
-  const bool cross = o.architecture != "prefix_lm";
+  const bool cross = o.architecture == "cross_attention";
   for (int64_t i = 0; i < o.base_layers; ++i) base_->push_back(DecoderLayer(t, cross));
   for (const auto& h : heads)
     heads_.emplace(h.key(), register_module("head_" + h.part + "_" + h.domain, HeadDecoder(h, t, o)));
@@ -91,8 +99,15 @@ HeadDecoder HierarchicalDecoderImpl::head(const std::string& key) const {
   return it->second;
 }
 
+torch::Tensor HierarchicalDecoderImpl::prefix_states(const EncoderOutput& memory) {
+  if (!official()) return memory.memory;
+  const int64_t length = memory.memory.size(1);
+  return cond_emb_(memory.memory) + positions_.narrow(0, 0, length).unsqueeze(0);
+}
+
 torch::Tensor HierarchicalDecoderImpl::position_terms(const EncoderOutput& memory, int64_t start, int64_t t) {
-  torch::Tensor shared = positions_.narrow(0, start, t).unsqueeze(0);
+  const int64_t offset = official() ? memory.memory.size(1) : 0;  // official_gpt: tokens follow the prefix
+  torch::Tensor shared = positions_.narrow(0, offset + start, t).unsqueeze(0);
   if (memory.states_per_token > 0) {
     if (aligned_.is_empty())
       throw UserError("generator.decode: a time-aligned condition, but generator.decoder.aligned_domains is empty");
@@ -154,9 +169,11 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   for (const auto& key : keys) heads.push_back(head(key));
   std::vector<torch::Tensor> streams = embed_inputs(heads, keys, ids, b);  // per part [B, T, d]
   const int64_t t = streams.front().size(1);
-  if (start < 0 || start + t > options_.max_tokens)
-    throw UserError("generator.decode: positions " + std::to_string(start) + " .. " + std::to_string(start + t - 1) +
-                    " exceed generator.decoder.max_tokens " + std::to_string(options_.max_tokens));
+  const int64_t offset = official() ? length : 0;  // official_gpt's table holds the prefix's positions too
+  if (start < 0 || offset + start + t > options_.max_tokens)
+    throw UserError("generator.decode: positions " + std::to_string(offset + start) + " .. " +
+                    std::to_string(offset + start + t - 1) + " exceed generator.decoder.max_tokens " +
+                    std::to_string(options_.max_tokens));
   const torch::Tensor shared = position_terms(memory, start, t);
   const int64_t n = own_streams() ? static_cast<int64_t>(streams.size()) : 1;
   const torch::Tensor x = stack_streams(std::move(streams), shared, n > 1);
@@ -166,7 +183,8 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
   // The prefix-LM base decoder's memory, one copy per stream: only a fresh pass reads it (cached steps reuse the
   // prefix's states), so cached steps do not pay for the copy. Cross-attention layers project the memory once
   // and repeat its keys/values for the streams.
-  const auto base_memory = n > 1 && fresh && prefix_lm() ? memory.memory.repeat({n, 1, 1}) : memory.memory;
+  const auto prefix_input = prefix && fresh ? prefix_states(memory) : memory.memory;
+  const auto base_memory = n > 1 && fresh && prefix ? prefix_input.repeat({n, 1, 1}) : prefix_input;
   const int64_t memory_copies = prefix_lm() ? 1 : n;
   const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
   if (fresh ? start != 0 : cache->length != p + start)

@@ -20,6 +20,13 @@
 // (architecture "prefix_lm", the official code's GPT): no cross-attention; the memory is prefixed to the
 // token sequence, prefix positions attend to the real prefix, tokens to the real prefix and causally to tokens.
 //
+// Official form (architecture "official_gpt", the released model's CrossCondGPT, networks/ude/cross_cond_gpt.py):
+// the prefix-LM form with the official code's inputs. The prefix is cond_emb(memory) (a Linear) plus positions
+// 0 .. L-1 of the one learned table, token position i takes position L + i of it; a token's input is a Linear
+// (the official ids_emb, one copy per head) of its code vector or of one of three learned special vectors in
+// code space (the official special_token_embedding); the feed-forward is GELU at transformer.ff_dim (4 d there);
+// every head runs its layers over the prefix too, then a final LayerNorm and a bias-free Linear to its K + 3 ids.
+//
 // Time-aligned condition (decoder.aligned_domains; not in the paper, off by default). Music and speech states
 // follow the motion in time, but cross-attention must find, from the content alone, which states belong to the
 // token it predicts; with 48 pieces to learn from, it never did (the dances' BAS stayed below that of the ground
@@ -73,7 +80,8 @@ void describe(V& v, HeadOptions& o) {
 }
 
 struct DecoderOptions {
-  std::string architecture = "cross_attention";  // cross_attention (paper) | prefix_lm (official code)
+  std::string architecture = "cross_attention";  // cross_attention (paper) | prefix_lm (ours: the official GPT's
+                                                 // masks) | official_gpt (the released model, file comment)
   int64_t base_layers = 3;                       // N: shared base decoder layers (paper 6)
   int64_t head_layers = 1;                       // M: layers of each head decoder (paper 2)
   int64_t max_tokens = 256;                      // longest token sequence, SOS included (positional table)
@@ -87,7 +95,7 @@ struct DecoderOptions {
 
 template <class V>
 void describe(V& v, DecoderOptions& o) {
-  v.field("architecture", o.architecture, config::one_of({"cross_attention", "prefix_lm"}));
+  v.field("architecture", o.architecture, config::one_of({"cross_attention", "prefix_lm", "official_gpt"}));
   v.field("base_layers", o.base_layers, config::in_range(0, 64));
   v.field("head_layers", o.head_layers, config::in_range(0, 64));
   v.field("max_tokens", o.max_tokens, config::in_range(2, 1 << 16));
@@ -105,7 +113,9 @@ torch::Tensor alignment_weights(const torch::Tensor& mask, double states_per_tok
 // Motion-token input embedding of one vocabulary.
 class TokenEmbeddingImpl : public torch::nn::Module {
  public:
-  TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model);
+  // specials_in_code_space: SOS/EOS/PAD are code-width vectors that go through the same Linear as the codes
+  // (the official code); otherwise they are learned d-wide inputs.
+  TokenEmbeddingImpl(const HeadOptions& head, int64_t d_model, bool specials_in_code_space = false);
   // ids [B, T] in [0, K + 3) -> [B, T, d].
   torch::Tensor forward(const torch::Tensor& ids);
   // Copy the tokenizer's codebook [K, c] in (UserError naming the head for another shape).
@@ -117,7 +127,8 @@ class TokenEmbeddingImpl : public torch::nn::Module {
   std::string key_;
   Vocabulary vocabulary_;
   torch::Tensor codebook_;  // [K, c] buffer: frozen, saved with the model
-  torch::Tensor specials_;  // [3, d] SOS, EOS, PAD
+  torch::Tensor specials_;  // [3, d] SOS, EOS, PAD ([3, c] in code space)
+  bool specials_in_code_space_ = false;
   torch::nn::Linear project_{nullptr};
 };
 TORCH_MODULE(TokenEmbedding);
@@ -161,7 +172,10 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   DecoderLayer base_layer(size_t i) const { return DecoderLayer(base_->ptr<DecoderLayerImpl>(i)); }
   bool has_head(const std::string& key) const { return heads_.count(key) > 0; }
   const DecoderOptions& options() const { return options_; }
-  bool prefix_lm() const { return options_.architecture == "prefix_lm"; }
+  bool prefix_lm() const { return options_.architecture != "cross_attention"; }  // prefix_lm or official_gpt
+  bool official() const { return options_.architecture == "official_gpt"; }
+  // The prefix the base decoder reads (prefix-LM forms): the memory, or cond_emb(memory) + positions 0 .. L-1.
+  torch::Tensor prefix_states(const EncoderOutput& memory);
   bool own_streams() const { return options_.part_streams == "own"; }
 
  private:
@@ -170,6 +184,7 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   torch::Tensor positions_;                    // [max_tokens, d]
   torch::nn::Linear aligned_{nullptr};         // d -> d, with aligned_domains only: the token's span
   torch::nn::Linear aligned_global_{nullptr};  // d -> d, idem: the aggregation token's state
+  torch::nn::Linear cond_emb_{nullptr};        // d -> d, official_gpt only
   torch::nn::ModuleList base_{nullptr};
   std::map<std::string, HeadDecoder> heads_;  // registered as "head_<part>_<domain>"
 };

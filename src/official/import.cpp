@@ -1,6 +1,7 @@
 #include "official/import.h"
 
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <memory>
 #include <regex>
@@ -9,6 +10,7 @@
 
 #include <torch/torch.h>
 
+#include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
@@ -377,6 +379,273 @@ std::vector<std::string> keys_of(const Json& j) {
   return out;
 }
 
+// ---- the generator ------------------------------------------------------------------------------------------
+
+const std::map<std::string, std::string>& parts() {
+  static const std::map<std::string, std::string> p = {
+      {"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  return p;
+}
+
+// Equal integers at two keys, or a UserError naming both.
+int64_t same(const Config& c, const std::string& a, const std::string& b) {
+  const int64_t x = int_at(c, a), y = int_at(c, b);
+  if (x != y)
+    throw UserError(c.path + ": " + b + ": " + std::to_string(y) + " differs from " + a + " (" + std::to_string(x) +
+                    "); ude2's generator has one width and one head count for these");
+  return x;
+}
+
+generator::GeneratorOptions generator_options_of(const Config& c) {
+  const std::string u = "model.ude", enc = u + ".encoder", base = u + ".gpt.gpt_base";
+  allow_only(c, u,
+             {"arch_name", "arch_path", "d_embed", "trainable", "pretrained", "encoder", "decoder", "gpt",
+              "print_model"});
+  expect_name(c, u + ".arch_name", {"UDEModel"});
+  expect_name(c, enc + ".arch_name", {"EncoderModel"});
+  expect_name(c, u + ".gpt.arch_name", {"CrossCondGPT"});
+  expect_name(c, base + ".arch_name", {"CrossCondGPTBase"});
+  allow_only(c, enc,
+             {"arch_path", "arch_name", "max_seq_length", "d_audio", "d_text", "d_speech", "d_word", "n_emo", "n_ids",
+              "d_model", "d_inner", "n_head", "n_layers", "dropout"});
+  allow_only(c, base,
+             {"arch_name", "arch_path", "d_ids_model", "d_cond_model", "d_latent", "n_tokens", "n_positions", "drop",
+              "block_size", "attn_pdrop", "resid_pdrop", "n_layers", "n_head"});
+  if (at(c, u).contains("trainable") && !at(c, u + ".trainable").empty())
+    throw UserError(c.path + ": " + u + ".trainable: " + at(c, u + ".trainable").dump() +
+                    "; pretrained encoders trained with the model are not imported (expected [])");
+  generator::GeneratorOptions o;
+  const int64_t d = int_at(c, base + ".d_latent");
+  same(c, base + ".d_latent", base + ".d_cond_model");
+  same(c, base + ".d_latent", enc + ".d_model");
+  same(c, base + ".d_latent", u + ".decoder.d_model");
+  same(c, base + ".d_latent", u + ".decoder.d_latent");
+  o.transformer.d_model = d;
+  o.transformer.heads = same(c, base + ".n_head", enc + ".n_head");
+  o.transformer.ff_dim = 4 * d;  // the GPT blocks' MLP
+  o.transformer.norm_first = true;
+  const Json& drop = at(c, base + ".drop");
+  o.transformer.dropout = drop.is_number() ? drop.get<double>() : 0.1;
+  o.encoder.architecture = "official";
+  o.encoder.layers = int_at(c, enc + ".n_layers", 0, 64);
+  o.encoder.max_length = int_at(c, enc + ".max_seq_length", 2);
+  o.encoder.fixed_length = true;
+  o.encoder.mask_padding = true;
+  o.encoder.domains = {"text", "music", "speech"};
+  o.encoder.num_speakers = int_at(c, enc + ".n_ids", 0);
+  o.encoder.official.d_text = int_at(c, enc + ".d_text");
+  o.encoder.official.d_audio = int_at(c, enc + ".d_audio");
+  o.encoder.official.d_speech = int_at(c, enc + ".d_speech");
+  o.encoder.official.num_emotions = int_at(c, enc + ".n_emo", 0);
+  o.encoder.official.ff_dim = int_at(c, enc + ".d_inner");
+  o.decoder.architecture = "official_gpt";
+  o.decoder.base_layers = int_at(c, base + ".n_layers", 0, 64);
+  o.decoder.max_tokens = int_at(c, base + ".n_positions", 2);
+  o.decoder.part_streams = "own";
+  o.semantic.source = "aggregation";
+  const int64_t code = same(c, u + ".d_embed", base + ".d_ids_model");
+  o.heads.clear();
+  int64_t head_layers = -1;
+  for (const auto& task : keys_of(at(c, u + ".gpt.gpt_head"))) {
+    if (!domains().count(task))
+      throw UserError(c.path + ": " + u + ".gpt.gpt_head." + task + ": unknown task (expected t2m, a2m, s2m)");
+    for (const auto& part : keys_of(at(c, u + ".gpt.gpt_head." + task))) {
+      const std::string h = u + ".gpt.gpt_head." + task + "." + part;
+      allow_only(c, h,
+                 {"arch_path", "arch_name", "d_model", "d_latent", "n_tokens", "n_positions", "drop", "block_size",
+                  "attn_pdrop", "resid_pdrop", "n_layers", "n_head"});
+      expect_name(c, h + ".arch_name", {"CrossCondGPTHead"});
+      if (!parts().count(part)) throw UserError(c.path + ": " + h + ": unknown part (expected body, left, right)");
+      same(c, base + ".d_latent", h + ".d_latent");
+      same(c, base + ".n_head", h + ".n_head");
+      const int64_t layers = int_at(c, h + ".n_layers", 0, 64);
+      if (head_layers >= 0 && layers != head_layers)
+        throw UserError(c.path + ": " + h + ".n_layers: " + std::to_string(layers) + ", another head has " +
+                        std::to_string(head_layers) + "; ude2's heads have one depth");
+      head_layers = layers;
+      generator::HeadOptions head;
+      head.part = parts().at(part);
+      head.domain = domains().at(task);
+      head.codebook_size = int_at(c, "model.vqvae." + task + "." + part + ".quantizer.n_e", 2);
+      head.code_dim = int_at(c, "model.vqvae." + task + "." + part + ".quantizer.e_dim");
+      if (head.code_dim != code)
+        throw UserError(c.path + ": model.vqvae." + task + "." + part +
+                        ".quantizer.e_dim: " + std::to_string(head.code_dim) + ", expected " + u + ".d_embed (" +
+                        std::to_string(code) + "): the GPT reads code vectors through one ids_emb");
+      const int64_t rows = int_at(c, h + ".n_tokens", 4);
+      if (rows < head.codebook_size + 3)
+        throw UserError(c.path + ": " + h + ".n_tokens: " + std::to_string(rows) + " cannot hold the " +
+                        std::to_string(head.codebook_size) + " codes and 3 special tokens of its tokenizer");
+      o.heads.push_back(head);
+    }
+  }
+  o.decoder.head_layers = std::max<int64_t>(head_layers, 0);
+  generator::check(o);
+  return o;
+}
+
+// Official sub-names of one GPT block -> ude2's DecoderLayer names.
+std::string block_name(const std::string& rest) {
+  static const std::vector<std::pair<std::string, std::string>> map = {{"ln1.", "norm1."},
+                                                                       {"ln2.", "norm3."},
+                                                                       {"attn.key.", "self_attention.k."},
+                                                                       {"attn.query.", "self_attention.q."},
+                                                                       {"attn.value.", "self_attention.v."},
+                                                                       {"attn.proj.", "self_attention.o."},
+                                                                       {"mlp.0.", "ff.expand."},
+                                                                       {"mlp.2.", "ff.project."}};
+  for (const auto& [from, to] : map)
+    if (starts_with(rest, from)) return to + rest.substr(from.size());
+  return "";
+}
+
+struct GeneratorImport {
+  std::string path;
+  std::map<std::string, torch::Tensor> target;  // the ude2 generator's tensors by name
+  std::set<std::string> filled;
+  std::vector<std::string> not_imported;
+  int64_t tensors = 0, values = 0;
+
+  void assign(const std::string& name, const torch::Tensor& value, const std::string& key) {
+    auto it = target.find(name);
+    if (it == target.end())
+      throw UserError(path + ": model." + key +
+                      ": no such tensor in the config's generator (an extra or renamed tensor)");
+    if (value.sizes() != it->second.sizes())
+      throw UserError(path + ": model." + key + ": shape " + c10::str(value.sizes()) +
+                      ", the config's generator expects " + c10::str(it->second.sizes()) + " (" + name + ")");
+    torch::NoGradGuard no_grad;
+    it->second.copy_(value.to(it->second.scalar_type()));
+    filled.insert(name);
+  }
+};
+
+// One head's rows: ude2 orders a head's vocabulary codes first, then SOS, EOS, PAD; the official code specials
+// first, then codes. Rows past K + 3 name no code of this head.
+torch::Tensor head_rows(const torch::Tensor& w, int64_t k, const std::string& key, GeneratorImport& g) {
+  if (w.dim() != 2 || w.size(0) < k + 3)
+    throw UserError(g.path + ": model." + key + ": shape " + c10::str(w.sizes()) + ", expected at least " +
+                    std::to_string(k + 3) + " rows");
+  if (w.size(0) > k + 3)
+    g.not_imported.push_back("model." + key + " rows " + std::to_string(k + 3) + ".." + std::to_string(w.size(0) - 1) +
+                             " (past the head's " + std::to_string(k) + " codes and 3 specials)");
+  return torch::cat({w.narrow(0, 3, k), w.narrow(0, 0, 3)}, 0);
+}
+
+void map_generator_tensor(const std::string& key, const torch::Tensor& t, const generator::GeneratorOptions& o,
+                          GeneratorImport& g) {
+  auto heads_with = [&](const std::function<void(const std::string& prefix)>& f) {
+    for (const auto& h : o.heads) f("decoder.head_" + h.part + "_" + h.domain + ".");
+  };
+  static const std::set<std::string> unused = {"encoder.m_proj.weight", "encoder.w_proj.weight", "encoder.m_token",
+                                               "encoder.w_token"};
+  if (unused.count(key) || starts_with(key, "style.")) {
+    g.not_imported.push_back("model." + key + " (not used by the official forward)");
+    return;
+  }
+  if (key == "special_token_embedding.weight")
+    return heads_with([&](const std::string& p) { g.assign(p + "embedding.specials", t, key); });
+  if (starts_with(key, "style_proj.")) return g.assign("encoder." + key, t, key);
+  if (key == "decoder.base.pos_emb") return g.assign("decoder.positions", t.reshape({t.size(-2), t.size(-1)}), key);
+  if (starts_with(key, "decoder.base.ids_emb."))
+    return heads_with([&](const std::string& p) { g.assign(p + "embedding.project." + key.substr(21), t, key); });
+  if (starts_with(key, "decoder.base.cond_emb.")) return g.assign("decoder.cond_emb." + key.substr(22), t, key);
+  static const std::regex base_block("^decoder\\.base\\.blocks\\.([0-9]+)\\.(.*)$");
+  static const std::regex head_block("^decoder\\.heads\\.([a-z0-9]+)_([a-z]+)\\.(.*)$");
+  static const std::regex enc_layer("^encoder\\.transformer\\.layers\\.([0-9]+)\\.(.*)$");
+  std::smatch m;
+  auto block = [&](const std::string& prefix, const std::string& rest) {
+    if (rest == "attn.mask") {
+      g.not_imported.push_back("model." + key + " (the causal mask; ude2 builds its own)");
+      return;
+    }
+    const std::string name = block_name(rest);
+    if (name.empty()) throw UserError(g.path + ": model." + key + ": no such tensor in the config's generator");
+    g.assign(prefix + name, t, key);
+  };
+  if (std::regex_match(key, m, base_block)) return block("decoder.base." + m[1].str() + ".", m[2].str());
+  if (std::regex_match(key, m, head_block)) {
+    const std::string task = m[1].str(), part = m[2].str(), rest = m[3].str();
+    if (!domains().count(task) || !parts().count(part))
+      throw UserError(g.path + ": model." + key + ": a head the config does not have");
+    const std::string prefix = "decoder.head_" + parts().at(part) + "_" + domains().at(task) + ".";
+    static const std::regex head_layer("^blocks\\.([0-9]+)\\.(.*)$");
+    std::smatch hm;
+    if (std::regex_match(rest, hm, head_layer)) return block(prefix + "layers." + hm[1].str() + ".", hm[2].str());
+    if (starts_with(rest, "ln_f.")) return g.assign(prefix + "final_norm." + rest.substr(5), t, key);
+    if (rest == "head.weight") {
+      int64_t k = 0;
+      for (const auto& h : o.heads)
+        if (h.part == parts().at(part) && h.domain == domains().at(task)) k = h.codebook_size;
+      return g.assign(prefix + "output.weight", head_rows(t, k, key, g), key);
+    }
+    throw UserError(g.path + ": model." + key + ": no such tensor in the config's generator");
+  }
+  if (std::regex_match(key, m, enc_layer)) {
+    const std::string prefix = "encoder.layers." + m[1].str() + ".", rest = m[2].str();
+    if (rest == "self_attn.in_proj_weight" || rest == "self_attn.in_proj_bias") {
+      const std::string what = rest == "self_attn.in_proj_weight" ? "weight" : "bias";
+      const int64_t dm = o.transformer.d_model;
+      if (t.size(0) != 3 * dm)
+        throw UserError(g.path + ": model." + key + ": shape " + c10::str(t.sizes()) + ", expected " +
+                        std::to_string(3 * dm) + " rows (query, key, value)");
+      const char* qkv[] = {"q", "k", "v"};
+      for (int i = 0; i < 3; ++i) g.assign(prefix + "attention." + qkv[i] + "." + what, t.narrow(0, i * dm, dm), key);
+      return;
+    }
+    static const std::vector<std::pair<std::string, std::string>> map = {{"self_attn.out_proj.", "attention.o."},
+                                                                         {"linear1.", "ff.expand."},
+                                                                         {"linear2.", "ff.project."},
+                                                                         {"norm1.", "norm1."},
+                                                                         {"norm2.", "norm2."}};
+    for (const auto& [from, to] : map)
+      if (starts_with(rest, from)) return g.assign(prefix + to + rest.substr(from.size()), t, key);
+    throw UserError(g.path + ": model." + key + ": no such tensor in the config's generator");
+  }
+  if (starts_with(key, "encoder.")) return g.assign(key, t, key);  // the official encoder's own names
+  throw UserError(g.path + ": model." + key +
+                  ": no such tensor in the config's generator (an extra or renamed tensor)");
+}
+
+ImportedFile import_generator(const Config& c, const std::string& from, std::map<std::string, LoadedFile>& files,
+                              tokenizers::TokenizerSet& tokenizers, const std::string& dir,
+                              std::vector<std::string>& not_imported) {
+  const auto options = generator_options_of(c);
+  const std::string path = released_path(from, string_at(c, "eval.checkpoints.ude"));
+  LoadedFile& file = load_file(files, path);
+  const auto state = io::state_dict_of(file.object, "model", path);
+  file.used.insert("model");
+  generator::Generator gen(options);
+  GeneratorImport g;
+  g.path = path;
+  g.target = tensors_of(*gen);
+  for (const auto& [key, t] : state) {
+    if (!t.is_floating_point())
+      throw UserError(path + ": model." + key + ": " + std::string(c10::toString(t.scalar_type())) +
+                      " values, expected floating point");
+    map_generator_tensor(key, t, options, g);
+    ++g.tensors;
+    g.values += t.numel();
+  }
+  for (const auto& h : options.heads) {
+    auto& tok = tokenizers.at(h.part, h.domain);
+    gen->set_codebook(h.part, h.domain, tok.model()->quantizer()->codebook().detach());
+    g.filled.insert("decoder.head_" + h.part + "_" + h.domain + ".embedding.codebook");
+  }
+  for (const auto& [name, t] : g.target)
+    if (!g.filled.count(name))
+      throw UserError(path + ": model: no tensor for the generator's " + name + " (a missing tensor)");
+  gen->eval();
+  fs::make_directories(dir);
+  Json j;
+  j["format"] = 1;
+  j["generator"] = config::to_json(options);
+  fs::write_file_atomic(fs::join(dir, "generator.json"), j.dump(2) + "\n");
+  save_module(*gen, fs::join(dir, "model.pt"));
+  not_imported.insert(not_imported.end(), g.not_imported.begin(), g.not_imported.end());
+  return ImportedFile{"generator", path, file.sha256, g.tensors, g.values, {}};
+}
+
 }  // namespace
 
 ImportReport import_official(const ImportOptions& options) {
@@ -400,15 +669,17 @@ ImportReport import_official(const ImportOptions& options) {
     for (const auto& part : keys_of(at(c, "model.vqvae." + task)))
       report.files.push_back(import_tokenizer(c, options.from, task, part, files, hands.get(), set));
   }
-  for (auto& f : report.files) {
-    const auto& loaded = files.at(f.path);
-    for (const auto& k : loaded.object.keys())
-      if (!loaded.used.count(k)) f.left_out.push_back(k);
-  }
-
   const std::string partial = options.out + ".partial-" + std::to_string(::getpid());
   std::filesystem::remove_all(partial);
   try {
+    if (at(c, "model").contains("ude"))
+      report.files.push_back(import_generator(c, options.from, files, set, fs::join(partial, "generator"),
+                                              report.not_imported));
+    for (auto& f : report.files) {
+      const auto& loaded = files.at(f.path);
+      for (const auto& k : loaded.object.keys())
+        if (!loaded.used.count(k)) f.left_out.push_back(k);
+    }
     set.save(fs::join(partial, "tokenizers"));
     Json j;
     j["format"] = 1;
@@ -423,6 +694,7 @@ ImportReport import_official(const ImportOptions& options) {
                             {"tensors", f.tensors},
                             {"values", f.values},
                             {"not_weights", f.left_out}});
+    j["not_imported"] = report.not_imported;
     fs::write_file_atomic(fs::join(partial, "import.json"), j.dump(2) + "\n");
     std::filesystem::rename(partial, options.out);
   } catch (...) {
@@ -431,6 +703,21 @@ ImportReport import_official(const ImportOptions& options) {
     throw;
   }
   return report;
+}
+
+generator::Generator load_imported_generator(const std::string& dir) {
+  const std::string index = fs::join(dir, "generator.json");
+  if (!fs::exists(index)) throw UserError(index + ": no such file (expected a generator import-official wrote)");
+  const Json j = config::parse_json(fs::read_file(index), index);
+  if (!j.is_object() || !j.contains("generator")) throw UserError(index + ": generator: missing");
+  config::Document doc;
+  doc.json = j["generator"];
+  doc.sources.root = index;
+  const auto o = config::parse<generator::GeneratorOptions>(doc);
+  generator::Generator gen(o);
+  load_module(*gen, fs::join(dir, "model.pt"));
+  gen->eval();
+  return gen;
 }
 
 }  // namespace ude2::official

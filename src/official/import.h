@@ -16,6 +16,12 @@
 // rotations through the SMPL-X model file's hands_components / hands_mean (`smplx_model`, the official code's
 // flat_hand_mean = False); without it the hand tokenizers are imported and work on coefficients only.
 //
+// DIR/generator holds the generator (model.ude, eval.checkpoints.ude: UDEModel's encoder, CrossCondGPT, style_proj
+// and special_token_embedding) as ude2's Generator with encoder.architecture "official" and decoder.architecture
+// "official_gpt": generator.json (its options) and model.pt; the codebooks come from the tokenizers. The official
+// tensors ude2 does not run (the encoder's m_proj, w_proj, m_token, w_token, UDEModel's style MLP, the GPT's causal
+// mask buffers, which ude2 rebuilds, and head rows past a hand codebook's K + 3) are listed in import.json.
+//
 // DIR is written under a temporary name and renamed when everything has been imported.
 #pragma once
 
@@ -24,6 +30,7 @@
 #include <vector>
 
 #include "core/config.h"
+#include "generator/generator.h"
 #include "tokenizers/vqvae.h"
 
 namespace ude2::official {
@@ -47,11 +54,15 @@ struct ImportedFile {
 struct ImportReport {
   std::string out;
   std::vector<ImportedFile> files;
-  bool hands_as_rotations = false;  // an SMPL-X model file gave the hands' PCA basis
+  bool hands_as_rotations = false;        // an SMPL-X model file gave the hands' PCA basis
+  std::vector<std::string> not_imported;  // official tensors ude2 does not run, with why
 };
 
 // Import everything the config names. UserError (exit 2) for anything missing, extra, mis-shaped or unreadable.
 ImportReport import_official(const ImportOptions& options);
+
+// The Generator of DIR/generator (generator.json + model.pt), in eval mode. UserError naming the file otherwise.
+generator::Generator load_imported_generator(const std::string& dir);
 
 // The ude2 options of one official tokenizer section (model.vqvae.<task>.<part>); `where` is its key path.
 tokenizers::VqVaeOptions seqvq_options(const Json& section, const std::string& where);

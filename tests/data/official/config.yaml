@@ -171,6 +171,117 @@ model:
           n_e: 24
           e_dim: 16
           beta: 1.0
+  ude:
+    arch_name: UDEModel
+    arch_path: .ude.ude_model
+    d_embed: 16
+    trainable: []
+    encoder:
+      arch_path: .ude.cond_transformer
+      arch_name: EncoderModel
+      max_seq_length: 40
+      d_audio: 12
+      d_text: 10
+      d_speech: 14
+      d_word: 8
+      n_emo: 8
+      n_ids: 30
+      d_model: 32
+      d_inner: 48
+      n_head: 4
+      n_layers: 2
+      dropout: 0.1
+    decoder:
+      d_model: 32
+      d_latent: 32
+      n_mlp: 1
+      l_latent: 1
+    gpt:
+      arch_name: CrossCondGPT
+      arch_path: .ude.cross_cond_gpt
+      gpt_base:
+        arch_name: CrossCondGPTBase
+        arch_path: .ude.cross_cond_gpt
+        d_ids_model: 16
+        d_cond_model: 32
+        d_latent: 32
+        n_tokens: 169
+        n_positions: 96
+        drop: 0.1
+        block_size: 48
+        attn_pdrop: 0.1
+        resid_pdrop: 0.1
+        n_layers: 2
+        n_head: 4
+      gpt_head:
+        t2m:
+          body:
+            arch_path: .ude.cross_cond_gpt
+            arch_name: CrossCondGPTHead
+            d_model: 32
+            d_latent: 32
+            n_tokens: 43
+            n_positions: 96
+            drop: 0.1
+            block_size: 48
+            attn_pdrop: 0.1
+            resid_pdrop: 0.1
+            n_layers: 1
+            n_head: 4
+        a2m:
+          body:
+            arch_path: .ude.cross_cond_gpt
+            arch_name: CrossCondGPTHead
+            d_model: 32
+            d_latent: 32
+            n_tokens: 43
+            n_positions: 96
+            drop: 0.1
+            block_size: 48
+            attn_pdrop: 0.1
+            resid_pdrop: 0.1
+            n_layers: 1
+            n_head: 4
+        s2m:
+          body:
+            arch_path: .ude.cross_cond_gpt
+            arch_name: CrossCondGPTHead
+            d_model: 32
+            d_latent: 32
+            n_tokens: 43
+            n_positions: 96
+            drop: 0.1
+            block_size: 48
+            attn_pdrop: 0.1
+            resid_pdrop: 0.1
+            n_layers: 1
+            n_head: 4
+          left:
+            arch_path: .ude.cross_cond_gpt
+            arch_name: CrossCondGPTHead
+            d_model: 32
+            d_latent: 32
+            n_tokens: 43
+            n_positions: 96
+            drop: 0.1
+            block_size: 48
+            attn_pdrop: 0.1
+            resid_pdrop: 0.1
+            n_layers: 1
+            n_head: 4
+          right:
+            arch_path: .ude.cross_cond_gpt
+            arch_name: CrossCondGPTHead
+            d_model: 32
+            d_latent: 32
+            n_tokens: 43
+            n_positions: 96
+            drop: 0.1
+            block_size: 48
+            attn_pdrop: 0.1
+            resid_pdrop: 0.1
+            n_layers: 1
+            n_head: 4
 eval:
   checkpoints:
     vqvae:
@@ -182,3 +293,4 @@ eval:
         body: pretrained_models/vqvae/s2m/vqvae_body_best.pth
         left: pretrained_models/vqvae/s2m/vqvae_left_best.pth
         right: pretrained_models/vqvae/s2m/vqvae_right_best.pth
+    ude: pretrained_models/ude2/ude2_best.pth
