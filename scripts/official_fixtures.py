@@ -317,6 +317,47 @@ def record_generator(model, out, gen, cases):
         cases.append(case)
 
 
+def write_manifest(seqvq, official, out):
+    """The released files' tensors (names, shapes, dtypes) from the official modules built at config_exp1.yaml's
+    sizes, without weights: OUT/full/manifest.json, and the sections of config_exp1.yaml the importer reads
+    (OUT/full/config_exp1.yaml). `ude2-data import-official --manifest` imports it with random weights."""
+    import yaml
+    import networks.ude.ude_model as ude_model
+    with open(os.path.join(official, "configs", "ude", "config_exp1.yaml")) as f:
+        opt = yaml.safe_load(f)
+    files = {}
+    for task, parts in opt["model"]["vqvae"].items():
+        for part, confs in parts.items():
+            rel = opt["eval"]["checkpoints"]["vqvae"][task][part].replace("pretrained_models/", "", 1)
+            for key, conf in confs.items():
+                m = getattr(seqvq, conf["arch_name"])(**conf)
+                files.setdefault(rel, {})[f"{part}_{key}"] = describe_state(m.state_dict())
+    ude = dict(opt["model"]["ude"])
+    ude.pop("pretrained", None)  # CLIP, MTR and HuBERT are exported on their own (scripts/export_encoders.py)
+    model = ude_model.UDEModel(ude)
+    rel = opt["eval"]["checkpoints"]["ude"].replace("pretrained_models/", "", 1)
+    files[rel] = {"model": describe_state(model.state_dict())}
+    full = os.path.join(out, "full")
+    os.makedirs(full, exist_ok=True)
+    with open(os.path.join(full, "manifest.json"), "w") as f:
+        json.dump({"format": 1, "built_from": "configs/ude/config_exp1.yaml of the official code",
+                   "torch": torch.__version__, "files": files}, f, indent=1, sort_keys=True)
+        f.write("\n")
+    keep = {"model": {"vqvae": opt["model"]["vqvae"], "ude": opt["model"]["ude"]},
+            "eval": {"checkpoints": {"vqvae": opt["eval"]["checkpoints"]["vqvae"],
+                                     "ude": opt["eval"]["checkpoints"]["ude"]}}}
+    with open(os.path.join(full, "config_exp1.yaml"), "w") as f:
+        f.write("# model and eval.checkpoints of the official configs/ude/config_exp1.yaml (what the importer reads)\n")
+        yaml.safe_dump(keep, f, sort_keys=False)
+    return sum(len(t) for e in files.values() for t in e.values())
+
+
+def describe_state(state):
+    """name -> "float32[512, 75, 4]": the dtype and the shape."""
+    return {k: "%s[%s]" % (str(v.dtype).replace("torch.", ""), ", ".join(str(n) for n in v.shape))
+            for k, v in state.items()}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
@@ -324,6 +365,7 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     out = os.path.abspath(args.out)
+    official = os.path.abspath(args.official)
     torch.manual_seed(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
     demo, seqvq = import_official(args.official)
@@ -344,7 +386,8 @@ def main():
     with open(os.path.join(out, "cases.json"), "w") as f:
         json.dump({"seed": args.seed, "torch": torch.__version__, "cases": cases}, f, indent=1)
         f.write("\n")
-    print(f"official_fixtures: {len(cases)} cases in {out}")
+    tensors = write_manifest(seqvq, official, out)
+    print(f"official_fixtures: {len(cases)} cases in {out}; a manifest of {tensors} full-size tensors in {out}/full")
 
 
 if __name__ == "__main__":

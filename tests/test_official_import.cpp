@@ -217,3 +217,48 @@ TEST_CASE("the hands become finger rotations through MANO's PCA from an SMPL-X m
                Contains(o.smplx_model) && Contains("hands_componentsr"));
   }
 }
+
+TEST_CASE("the full-size manifest of the released files imports (config_exp1's sizes, random weights)", "[official]") {
+  test::TempDir dir("official-manifest");
+  official::ImportOptions o;
+  o.manifest = fs::join(kFixtures, "full/manifest.json");
+  o.config = fs::join(kFixtures, "full/config_exp1.yaml");
+  o.out = dir.file("out");
+  const auto report = official::import_official(o);
+  REQUIRE(report.files.size() == 6);
+  int64_t tensors = 0, values = 0;
+  for (const auto& f : report.files) {
+    tensors += f.tensors;
+    values += f.values;
+  }
+  CHECK(tensors == 652);                    // every tensor of the manifest read and mapped
+  CHECK(values > 200'000'000);              // the released sizes: 220M values
+  CHECK(report.not_imported.size() == 24);  // 16 causal masks, 2 hand heads' extra rows, 6 unused
+  auto gen = official::load_imported_generator(fs::join(o.out, "generator"));
+  const auto& opt = gen->options();
+  CHECK(opt.transformer.d_model == 512);
+  CHECK(opt.transformer.heads == 8);
+  CHECK(opt.transformer.ff_dim == 2048);
+  CHECK(opt.encoder.layers == 8);
+  CHECK(opt.encoder.max_length == 128);
+  CHECK(opt.encoder.official.ff_dim == 1024);
+  CHECK(opt.encoder.official.d_speech == 1024);
+  CHECK(opt.encoder.num_speakers == 30);
+  CHECK(opt.decoder.base_layers == 6);
+  CHECK(opt.decoder.head_layers == 2);
+  CHECK(opt.decoder.max_tokens == 1024);
+  CHECK(opt.heads.size() == 5);
+  CHECK(gen->vocabulary("left_hand", "speech").codebook_size == 512);
+  CHECK(gen->vocabulary("torso", "text").codebook_size == 1024);
+  SECTION("a manifest whose tensor has another shape is refused like a file") {
+    auto text = fs::read_file(o.manifest);
+    const std::string from = "\"decoder.base.cond_emb.weight\": \"float32[512, 512]\"";
+    REQUIRE(text.find(from) != std::string::npos);
+    text.replace(text.find(from), from.size(), "\"decoder.base.cond_emb.weight\": \"float32[512, 256]\"");
+    o.manifest = dir.write("bad_manifest.json", text);
+    o.out = dir.file("out2");
+    CHECK_THAT(test::error_of([&] { official::import_official(o); }),
+               Contains("ude2/ude2_best.pth: model.decoder.base.cond_emb.weight: shape [512, 256], the config's "
+                        "generator expects [512, 512]"));
+  }
+}

@@ -319,7 +319,12 @@ struct ImportOfficial : Command {
     app = parent.add_subcommand("import-official",
                                 "turn the released UDE-2 model (zixiangzhou916/UDE-2's pretrained_models/) into ude2 "
                                 "checkpoints: every tensor mapped by name, its shape checked (docs/official.md)");
-    app->add_option("--from", o.from, "the released pretrained_models folder")->required();
+    auto* from = app->add_option("--from", o.from, "the released pretrained_models folder");
+    auto* manifest = app->add_option("--manifest", o.manifest,
+                                     "instead of --from: the released files' tensor names and shapes (JSON, "
+                                     "tests/data/official/full/manifest.json), imported with random weights");
+    from->excludes(manifest);
+    app->add_option("--seed", o.seed, "--manifest: the seed of the random weights (default 1)");
     app->add_option("--config", o.config, "the official model config (configs/ude/config_exp1.yaml)")->required();
     app->add_option("--out", o.out, "a new directory for the ude2 checkpoints")->required();
     app->add_option("--smplx-model", o.smplx_model,
@@ -328,6 +333,8 @@ struct ImportOfficial : Command {
   }
   void run() override {
     ude2::runtime::set_threads(0);
+    if (o.from.empty() && o.manifest.empty())
+      throw ude2::UserError("import-official: give --from PRETRAINED_DIR (or --manifest F for random weights)");
     const auto report = ude2::official::import_official(o);
     int64_t tensors = 0, values = 0;
     for (const auto& f : report.files) {

@@ -6,6 +6,7 @@
 #include <memory>
 #include <regex>
 #include <set>
+#include <sstream>
 #include <unistd.h>
 
 #include <torch/torch.h>
@@ -227,10 +228,10 @@ namespace {
 
 // ---- files --------------------------------------------------------------------------------------------------
 
-// A released path of the config ("pretrained_models/vqvae/t2m/vqvae_best.pth") under --from.
-std::string released_path(const std::string& from, const std::string& path) {
+// A released path of the config ("pretrained_models/vqvae/t2m/vqvae_best.pth") relative to the released folder.
+std::string released_relative(const std::string& path) {
   const std::string prefix = "pretrained_models/";
-  return fs::join(from, starts_with(path, prefix) ? path.substr(prefix.size()) : path);
+  return starts_with(path, prefix) ? path.substr(prefix.size()) : path;
 }
 
 struct LoadedFile {
@@ -239,11 +240,68 @@ struct LoadedFile {
   std::set<std::string> used;  // top-level entries taken as weights
 };
 
-LoadedFile& load_file(std::map<std::string, LoadedFile>& cache, const std::string& path) {
+// Where the released files come from: the folder, or a manifest of their tensors (random weights).
+struct Source {
+  std::string from;
+  Json manifest;
+  std::string manifest_path;
+  uint64_t seed = 1;
+  std::string path_of(const std::string& config_path) const {
+    const std::string rel = released_relative(config_path);
+    return manifest_path.empty() ? fs::join(from, rel) : manifest_path + ":" + rel;
+  }
+};
+
+// "float32[512, 75, 4]" -> a tensor of that shape: N(0, 0.02) (N(0, 1) for a codebook, ones for a norm's weight),
+// seeded by the seed and the name, so every import of a manifest writes the same model.
+torch::Tensor manifest_tensor(const std::string& spec, const std::string& name, const std::string& where,
+                              uint64_t seed) {
+  static const std::regex form("^(float32|float64|float16)\\[([0-9, ]*)\\]$");
+  std::smatch m;
+  if (!std::regex_match(spec, m, form))
+    throw UserError(where + ": " + name + ": " + quote(spec) +
+                    ", expected a float dtype and a shape, e.g. float32[512, 75]");
+  std::vector<int64_t> shape;
+  std::stringstream dims(m[2].str());
+  for (std::string d; std::getline(dims, d, ',');)
+    if (d.find_first_not_of(' ') != std::string::npos) shape.push_back(std::stoll(d));
+  torch::Generator gen = at::detail::createCPUGenerator(seed ^ std::hash<std::string>{}(name));
+  if (std::regex_search(name, std::regex("(^|\\.)(ln[0-9a-z_]*|norm[0-9]*)\\.weight$"))) return torch::ones(shape);
+  const double scale = std::regex_search(name, std::regex("quantizer\\.embedding\\.weight$")) ? 1.0 : 0.02;
+  return at::normal(0.0, scale, shape, gen);
+}
+
+io::PickleValue manifest_object(const Source& src, const std::string& rel, const std::string& where) {
+  const Json& files = src.manifest.at("files");
+  if (!files.contains(rel))
+    throw UserError(where + ": not in the manifest (its files: " + [&] {
+      std::string k;
+      for (const auto& [f, v] : files.items()) k += (k.empty() ? "" : ", ") + f;
+      return k;
+    }() + ")");
+  io::PickleDict top;
+  for (const auto& [entry, tensors] : files.at(rel).items()) {
+    io::PickleDict dict;
+    for (const auto& [name, spec] : tensors.items())
+      dict.items.emplace_back(io::PickleValue{name},
+                              io::PickleValue{
+                                  manifest_tensor(spec.get<std::string>(), entry + "." + name, where, src.seed)});
+    top.items.emplace_back(io::PickleValue{entry}, io::PickleValue{std::move(dict)});
+  }
+  return io::PickleValue{std::move(top)};
+}
+
+LoadedFile& load_file(std::map<std::string, LoadedFile>& cache, const Source& src, const std::string& config_path) {
+  const std::string path = src.path_of(config_path);
   auto it = cache.find(path);
   if (it != cache.end()) return it->second;
-  if (!fs::exists(path)) throw UserError(path + ": no such file (a released checkpoint the config names)");
   LoadedFile f;
+  if (!src.manifest_path.empty()) {
+    f.object = manifest_object(src, released_relative(config_path), path);
+    f.sha256 = "(random weights of the manifest's shapes, seed " + std::to_string(src.seed) + ")";
+    return cache.emplace(path, std::move(f)).first->second;
+  }
+  if (!fs::exists(path)) throw UserError(path + ": no such file (a released checkpoint the config names)");
   f.object = io::read_torch_file(path);
   if (f.object.kind() != io::PickleValue::Kind::dict)
     throw UserError(path + ": holds a " + std::string(f.object.kind_name()) + ", expected a dict of state dicts");
@@ -331,12 +389,13 @@ PartSpec part_spec(const std::string& part, const std::string& where, Skeleton& 
   throw UserError(where + ": part " + quote(part) + " is not one ude2 imports (expected body, left, right)");
 }
 
-ImportedFile import_tokenizer(const Config& c, const std::string& from, const std::string& task,
-                              const std::string& part, std::map<std::string, LoadedFile>& files, const Hands* hands,
+ImportedFile import_tokenizer(const Config& c, const Source& src, const std::string& task, const std::string& part,
+                              std::map<std::string, LoadedFile>& files, const Hands* hands,
                               tokenizers::TokenizerSet& set) {
   const std::string where = "model.vqvae." + task + "." + part;
   auto options = seqvq_options_of(c, where);
-  const std::string path = released_path(from, string_at(c, "eval.checkpoints.vqvae." + task + "." + part));
+  const std::string config_path = string_at(c, "eval.checkpoints.vqvae." + task + "." + part);
+  const std::string path = src.path_of(config_path);
   Skeleton skeleton;
   PartSpec spec = part_spec(part, c.path + ": " + where, skeleton);
   const int64_t expected = spec.pca_components > 0 ? spec.pca_components : part_feature_dim(spec);
@@ -349,7 +408,7 @@ ImportedFile import_tokenizer(const Config& c, const std::string& from, const st
                                   part == "left" ? hands->left_basis : hands->right_basis);
   else tok->set_identity_normalizers();
 
-  LoadedFile& file = load_file(files, path);
+  LoadedFile& file = load_file(files, src, config_path);
   auto target = tensors_of(*tok->model());
   std::set<std::string> filled;
   ImportedFile report{"tokenizer " + task + "/" + part, path, file.sha256, 0, 0, {}};
@@ -607,12 +666,13 @@ void map_generator_tensor(const std::string& key, const torch::Tensor& t, const 
                   ": no such tensor in the config's generator (an extra or renamed tensor)");
 }
 
-ImportedFile import_generator(const Config& c, const std::string& from, std::map<std::string, LoadedFile>& files,
+ImportedFile import_generator(const Config& c, const Source& src, std::map<std::string, LoadedFile>& files,
                               tokenizers::TokenizerSet& tokenizers, const std::string& dir,
                               std::vector<std::string>& not_imported) {
   const auto options = generator_options_of(c);
-  const std::string path = released_path(from, string_at(c, "eval.checkpoints.ude"));
-  LoadedFile& file = load_file(files, path);
+  const std::string config_path = string_at(c, "eval.checkpoints.ude");
+  const std::string path = src.path_of(config_path);
+  LoadedFile& file = load_file(files, src, config_path);
   const auto state = io::state_dict_of(file.object, "model", path);
   file.used.insert("model");
   generator::Generator gen(options);
@@ -649,8 +709,18 @@ ImportedFile import_generator(const Config& c, const std::string& from, std::map
 }  // namespace
 
 ImportReport import_official(const ImportOptions& options) {
-  if (options.from.empty() || !fs::is_directory(options.from))
+  Source src;
+  src.from = options.from;
+  src.seed = options.seed;
+  if (!options.manifest.empty()) {
+    src.manifest_path = options.manifest;
+    src.manifest = config::parse_json(fs::read_file(options.manifest), options.manifest);
+    if (!src.manifest.is_object() || !src.manifest.contains("files") || !src.manifest["files"].is_object())
+      throw UserError(options.manifest + ": files: missing; expected {\"files\": {released path: {entry: {tensor: "
+                                         "\"float32[shape]\"}}}}");
+  } else if (options.from.empty() || !fs::is_directory(options.from)) {
     throw UserError(options.from + ": not a directory (--from: the released pretrained_models folder)");
+  }
   if (fs::exists(options.out))
     throw UserError(options.out + ": exists; import-official writes a new directory (--out)");
   Config c{io::read_yaml_file(options.config), options.config};
@@ -667,14 +737,13 @@ ImportReport import_official(const ImportOptions& options) {
     if (!domains().count(task))
       throw UserError(options.config + ": model.vqvae." + task + ": unknown task (expected t2m, a2m, s2m)");
     for (const auto& part : keys_of(at(c, "model.vqvae." + task)))
-      report.files.push_back(import_tokenizer(c, options.from, task, part, files, hands.get(), set));
+      report.files.push_back(import_tokenizer(c, src, task, part, files, hands.get(), set));
   }
   const std::string partial = options.out + ".partial-" + std::to_string(::getpid());
   std::filesystem::remove_all(partial);
   try {
     if (at(c, "model").contains("ude"))
-      report.files.push_back(import_generator(c, options.from, files, set, fs::join(partial, "generator"),
-                                              report.not_imported));
+      report.files.push_back(import_generator(c, src, files, set, fs::join(partial, "generator"), report.not_imported));
     for (auto& f : report.files) {
       const auto& loaded = files.at(f.path);
       for (const auto& k : loaded.object.keys())
@@ -683,7 +752,7 @@ ImportReport import_official(const ImportOptions& options) {
     set.save(fs::join(partial, "tokenizers"));
     Json j;
     j["format"] = 1;
-    j["from"] = options.from;
+    j["from"] = options.manifest.empty() ? options.from : "manifest " + options.manifest;
     j["config"] = options.config;
     j["hands"] = hands ? "rotations (MANO PCA from " + options.smplx_model + ")" : "MANO PCA coefficients";
     j["files"] = Json::array();

@@ -40,6 +40,9 @@ struct ImportOptions {
   std::string config;       // the official model config (configs/ude/config_exp1.yaml)
   std::string out;          // the directory to write (must not exist)
   std::string smplx_model;  // SMPLX_NEUTRAL.npz (optional): MANO's hand PCA for the hand tokenizers
+  std::string manifest;     // instead of the released files: their tensor names, dtypes and shapes (JSON written by
+                            // scripts/official_fixtures.py), imported with random weights (seeded by `seed`)
+  uint64_t seed = 1;        // manifest: the random weights' seed
 };
 
 struct ImportedFile {
