@@ -54,9 +54,9 @@ ALLOWED = {
                   "the unified generator, sampling, synthesis, its kind; encodes conditions (data, encoders), decodes "
                   "tokens (tokenizers) into clips and files (motion, io), trains (train) against the motion AE "
                   "prior (evaluators)"),
-    "official": (("core", "motion", "io", "tokenizers"),
+    "official": (("core", "motion", "io", "tokenizers", "generator"),
                  "the released UDE-2 model imported: reads its YAML config and .pth files (io), maps their tensors "
-                 "onto ude2's modules (tokenizers) on SMPL / SMPL-X skeletons (motion)"),
+                 "onto ude2's modules (tokenizers, generator) on SMPL / SMPL-X skeletons (motion)"),
     "eval": (("core", "motion", "io", "metrics", "render", "data", "tokenizers", "evaluators", "generator"),
              "the paper's tables; produces rows (generator, tokenizers) on the test split (data, io, motion), "
              "scores them (evaluators, metrics), draws Fig. 11 and videos (render)"),

@@ -12,6 +12,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "helpers.h"
+#include "io/audio.h"
 #include "io/npy.h"
 #include "motion/parts.h"
 #include "motion/skeleton.h"
@@ -208,7 +209,7 @@ TEST_CASE("the hands become finger rotations through MANO's PCA from an SMPL-X m
     auto coefficients = tokenizers::TokenizerSet::load(fs::join(p.out, "tokenizers"));
     const std::string message = test::error_of([&] { coefficients.at("right_hand", "speech").features(clip); });
     CHECK_THAT(message, Contains("part 'right_hand': its features are 12 PCA coefficients without a basis") &&
-                            Contains("give --smplx-model SMPLX_NEUTRAL.npz"));
+                            Contains("import-official --smplx-model SMPLX_NEUTRAL.npz"));
   }
   SECTION("a model file without the hand components is refused") {
     io::write_npz(o.smplx_model, {{"hands_componentsl", ql}, {"hands_meanl", ml}});
@@ -260,5 +261,57 @@ TEST_CASE("the full-size manifest of the released files imports (config_exp1's s
     CHECK_THAT(test::error_of([&] { official::import_official(o); }),
                Contains("ude2/ude2_best.pth: model.decoder.base.cond_emb.weight: shape [512, 256], the config's "
                         "generator expects [512, 512]"));
+  }
+}
+
+TEST_CASE("with the pretrained encoders as TorchScript files the import is a generator run ude2-generate loads",
+          "[official][cli]") {
+  if (!test::have_input(test::run_command("/usr/bin/python3 -c 'import torch'").status == 0,
+                        "Python's torch (/usr/bin/python3 with python3-torch)"))
+    return;
+  test::TempDir dir("official-run");
+  auto o = copy_fixtures(dir);
+  // Random modules of ude2's encoder contracts at the fixture's widths (config.yaml: d_text 10, d_audio 12,
+  // d_speech 14), written by Python as a user's exports would be.
+  for (const auto& [kind, width] :
+       std::vector<std::pair<std::string, int>>{{"text", 10}, {"music", 12}, {"speech", 14}}) {
+    const auto r = test::run_command("/usr/bin/python3 scripts/export_encoders.py random --kind " + kind +
+                                     " --output-dim " + std::to_string(width) + " --frame-rate 50 --out " +
+                                     dir.file(kind + ".pt"));
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+  }
+  SECTION("without them: no run, and one line saying which files are missing") {
+    const auto report = official::import_official(o);
+    CHECK(report.checkpoint.empty());
+    CHECK_THAT(report.no_checkpoint_reason, Contains("--music-encoder, --speech-encoder, --text-encoder"));
+  }
+  SECTION("with them") {
+    o.text_encoder = dir.file("text.pt");
+    o.music_encoder = dir.file("music.pt");
+    o.speech_encoder = dir.file("speech.pt");
+    const auto report = official::import_official(o);
+    REQUIRE_FALSE(report.checkpoint.empty());
+    CHECK(fs::exists(fs::join(report.checkpoint, "tokenizers/tokenizers.json")));
+    const auto wave = torch::sin(torch::arange(16000 * 3, torch::kFloat) * (2 * M_PI * 220 / 16000)) * 0.3;
+    io::write_wav(dir.file("speech.wav"), wave, 16000);
+    const std::string generate = test::program("ude2-generate") + " --checkpoint " + o.out + " --speech " +
+                                 dir.file("speech.wav") + " --speaker 11 --sampling greedy --seconds 2 ";
+    const auto bvh = test::run_command(generate + "--out " + dir.file("s.bvh") + " 2>&1");
+    INFO(bvh.output);
+    CHECK(bvh.status == 0);
+    CHECK(fs::exists(dir.file("s.bvh")));
+    CHECK_THAT(bvh.output, Contains("greedy"));
+    const auto text = test::run_command(test::program("ude2-generate") + " --checkpoint " + o.out +
+                                        " --text 'a person waves' --sampling greedy --out " + dir.file("t.npz") +
+                                        " 2>&1");
+    INFO(text.output);
+    CHECK(text.status == 0);
+    // The hand tokenizers were imported without an SMPL-X model file: the hands stay at rest, and one line says why.
+    CHECK_THAT(bvh.output, Contains("left at rest: its tokens are 12 MANO PCA coefficients") &&
+                               Contains("--smplx-model SMPLX_NEUTRAL.npz"));
+    const auto hands = test::run_command(generate + "--out " + dir.file("s.smplx.npz") + " 2>&1");
+    CHECK(hands.status == 0);
+    CHECK(fs::exists(dir.file("s.smplx.npz")));
   }
 }

@@ -325,6 +325,11 @@ struct ImportOfficial : Command {
                                      "tests/data/official/full/manifest.json), imported with random weights");
     from->excludes(manifest);
     app->add_option("--seed", o.seed, "--manifest: the seed of the random weights (default 1)");
+    app->add_option("--text-encoder", o.text_encoder, "CLIP ViT-B/32's text tower as TorchScript (export_encoders.py)");
+    app->add_option("--music-encoder", o.music_encoder, "the music encoder (MTR) as TorchScript");
+    app->add_option("--speech-encoder", o.speech_encoder, "HuBERT-large (ls960-ft) as TorchScript");
+    app->add_option("--music-frame-rate", o.music_frame_rate, "states per second of --music-encoder (default 50)");
+    app->add_option("--speech-frame-rate", o.speech_frame_rate, "states per second of --speech-encoder (default 50)");
     app->add_option("--config", o.config, "the official model config (configs/ude/config_exp1.yaml)")->required();
     app->add_option("--out", o.out, "a new directory for the ude2 checkpoints")->required();
     app->add_option("--smplx-model", o.smplx_model,
@@ -348,6 +353,9 @@ struct ImportOfficial : Command {
     if (!report.not_imported.empty())
       std::cout << fmt::format("{} official tensors ude2 does not run are listed in {}/import.json (not_imported)\n",
                                report.not_imported.size(), report.out);
+    if (!report.checkpoint.empty())
+      std::cout << "generator run: " << report.checkpoint << " (ude2-generate --checkpoint " << report.out << ")\n";
+    else if (!report.no_checkpoint_reason.empty()) std::cout << report.no_checkpoint_reason << "\n";
     std::cout << fmt::format("wrote {} ({} networks, {} tensors, {} values; hands as {})\n", report.out,
                              report.files.size(), tensors, values,
                              report.hands_as_rotations ? "finger rotations (MANO PCA)" : "MANO PCA coefficients");

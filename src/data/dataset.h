@@ -39,6 +39,7 @@ struct Condition {
   std::string audio_path;         // music / speech: the audio file
   torch::Tensor waveform;         // [N] float32 mono at 16 kHz (filled when audio is loaded)
   int64_t speaker = -1;           // speech: speaker id
+  int64_t emotion = -1;           // speech: emotion id (BEAT's 8; read by the official condition encoder)
   std::vector<Word> words;        // speech: word timings
   std::string genre;              // music: genre label
   std::string content;            // Bandai-Namco: content label (walk, wave-left-hand, ...)

@@ -84,7 +84,8 @@ void check(const EncodersOptions& o, const std::string& where) {
 
 // ----- adapter
 
-AdapterImpl::AdapterImpl(int64_t in_dim, const AdapterOptions& o) : options_(o) {
+AdapterImpl::AdapterImpl(int64_t in_dim, const AdapterOptions& o) : options_(o), in_dim_(in_dim) {
+  if (o.kind == "none") return;
   first = register_module("first", torch::nn::Linear(in_dim, o.hidden > 0 ? o.hidden : o.d));
   if (o.hidden > 0) second = register_module("second", torch::nn::Linear(o.hidden, o.d));
   dropout = register_module("dropout", torch::nn::Dropout(o.dropout));
@@ -92,6 +93,7 @@ AdapterImpl::AdapterImpl(int64_t in_dim, const AdapterOptions& o) : options_(o) 
 }
 
 torch::Tensor AdapterImpl::forward(const torch::Tensor& states) {
+  if (options_.kind == "none") return states;
   torch::Tensor h;
   if (second) h = second(dropout(ops::gelu(first(states))));
   else h = first(dropout(states));

@@ -147,14 +147,17 @@ AudioEncoderOptions default_music_options();   // 30 fps log-mel 80 + MFCC 20 + 
 AudioEncoderOptions default_speech_options();  // 50 Hz log-mel 80 (n_fft 512, window 400, hop 320)
 
 struct AdapterOptions {
-  int64_t d = 512;         // output width (the generator's d)
-  int64_t hidden = 0;      // 0: one Linear; > 0: Linear -> GELU -> Linear with this hidden width
-  double dropout = 0.0;    // dropout before the output layer
-  bool layer_norm = true;  // LayerNorm on the output
+  std::string kind = "linear";  // linear (below) | none: the states as the encoder gives them (the official
+                                // condition encoder projects them itself; generator.encoder.architecture official)
+  int64_t d = 512;              // output width (the generator's d)
+  int64_t hidden = 0;           // 0: one Linear; > 0: Linear -> GELU -> Linear with this hidden width
+  double dropout = 0.0;         // dropout before the output layer
+  bool layer_norm = true;       // LayerNorm on the output
 };
 
 template <class V>
 void describe(V& v, AdapterOptions& o) {
+  v.field("kind", o.kind, config::one_of({"linear", "none"}));
   v.field("d", o.d, config::in_range(1, 65536));
   v.field("hidden", o.hidden, config::at_least(0));
   v.field("dropout", o.dropout, config::in_range(0, 0.9));
@@ -205,11 +208,12 @@ using ConditionEncoder = std::shared_ptr<ConditionEncoderImpl>;
 class AdapterImpl : public torch::nn::Module {
  public:
   AdapterImpl(int64_t in_dim, const AdapterOptions& o);
-  torch::Tensor forward(const torch::Tensor& states);  // [B, T', c'] -> [B, T', d]
-  int64_t out_dim() const { return options_.d; }
+  torch::Tensor forward(const torch::Tensor& states);  // [B, T', c'] -> [B, T', d] (kind none: as given)
+  int64_t out_dim() const { return options_.kind == "none" ? in_dim_ : options_.d; }
 
  private:
   AdapterOptions options_;
+  int64_t in_dim_ = 0;
   torch::nn::Linear first{nullptr}, second{nullptr};
   torch::nn::Dropout dropout{nullptr};
   torch::nn::LayerNorm norm{nullptr};

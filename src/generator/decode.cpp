@@ -29,7 +29,7 @@ std::string packed_blocked(const DecodeOptions& o, const HierarchicalDecoderImpl
                            torch::ScalarType memory_type) {
   if (!o.use_cache) return "no KV cache";
   if (!o.fast) return "sample.fast = false";
-  if (decoder.prefix_lm()) return "the prefix_lm decoder has no packed decoding";
+  if (decoder.prefix_lm()) return "the " + decoder.options().architecture + " decoder has no packed decoding";
   if (!device.is_cpu()) return "packed decoding runs on the CPU only, this decoder is on " + device.str();
   if (memory_type != torch::kFloat32) return "packed decoding needs a float32 condition memory";
   return "";

@@ -293,7 +293,6 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   const auto ps = parts(condition.domain);
   const auto prefix = checked_prefix(condition.domain, go.prefix);  // per head [B, P]; empty: none
   const int64_t p_len = prefix.empty() ? 0 : prefix.front().size(1);
-  const int64_t steps = token_budget(go, p_len, options_.decoder.max_tokens);
 
   // Eval mode for the generation, the previous mode restored however it ends.
   struct ModeGuard {
@@ -304,6 +303,9 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   eval();
   torch::NoGradGuard no_grad;
   const auto encoded = encode(condition);
+  // official_gpt's one position table holds the condition's positions before the tokens'.
+  const int64_t prefix_positions = decoder->official() ? encoded.memory.size(1) : 0;
+  const int64_t steps = token_budget(go, p_len, options_.decoder.max_tokens - prefix_positions);
   const int64_t b = encoded.memory.size(0);
   const auto lopt = torch::TensorOptions(torch::kLong).device(encoded.memory.device());
   std::vector<HeadDecoder> heads;

@@ -36,7 +36,12 @@ std::string joined(const std::vector<std::string>& names) {
 UnifiedModelImpl::UnifiedModelImpl(const UnifiedOptions& options, const std::vector<std::string>& training_captions)
     : options_(options), domains_(head_domains(options.generator)) {
   const int64_t d = options_.generator.transformer.d_model;
-  if (options_.encoders.adapter.d != d)
+  const bool official = options_.generator.encoder.architecture == "official";
+  if (official != (options_.encoders.adapter.kind == "none"))
+    throw UserError("model.encoders.adapter.kind: " + quote(options_.encoders.adapter.kind) +
+                    (official ? "; the official condition encoder projects the encoders' states itself (expected none)"
+                              : "; none is for generator.encoder.architecture official (expected linear)"));
+  if (!official && options_.encoders.adapter.d != d)
     throw UserError("model.encoders.adapter.d: " + std::to_string(options_.encoders.adapter.d) +
                     " must equal model.generator.transformer.d_model " + std::to_string(d) +
                     " (the adapters feed the condition encoder)");
@@ -88,6 +93,20 @@ ConditionInput UnifiedModelImpl::encode(const std::vector<const Condition*>& bat
       ids[static_cast<int64_t>(i)] = s;
     }
     in.speaker = ids.to(e.states.device());
+  }
+  // The official encoder's emotion token: when every condition of the batch has an emotion.
+  const bool emotions = std::all_of(batch.begin(), batch.end(), [](const Condition* c) { return c->emotion >= 0; });
+  if (domain == "speech" && options_.generator.encoder.architecture == "official" && emotions) {
+    const int64_t n = options_.generator.encoder.official.num_emotions;
+    auto ids = torch::empty({static_cast<int64_t>(batch.size())}, torch::kLong);
+    for (size_t i = 0; i < batch.size(); ++i) {
+      if (batch[i]->emotion >= n)
+        throw UserError("generator.encode: emotion id " + std::to_string(batch[i]->emotion) + " of condition " +
+                        std::to_string(i) + " is outside [0, " + std::to_string(n) +
+                        ") (model.generator.encoder.official.num_emotions)");
+      ids[static_cast<int64_t>(i)] = batch[i]->emotion;
+    }
+    in.emotion = ids.to(e.states.device());
   }
   return in;
 }

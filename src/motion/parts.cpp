@@ -14,6 +14,10 @@ namespace {
 std::vector<int64_t> joint_indices(const Skeleton& s, const PartSpec& spec) {
   std::vector<int64_t> idx;
   for (const auto& j : spec.joints) {
+    if (j.empty()) {  // a placeholder channel (PartSpec::joints)
+      idx.push_back(-1);
+      continue;
+    }
     const int64_t i = s.index_of(j);
     if (i < 0)
       throw UserError("part " + quote(spec.name) + ": joint " + quote(j) + " is not in skeleton " + quote(s.name));
@@ -108,10 +112,26 @@ torch::Tensor offsets_to_translation(const torch::Tensor& offsets, const torch::
   return torch::cumsum(offsets, 0) + anchor.reshape({1, 3}).to(offsets.dtype());
 }
 
+namespace {
+// The part's joints that the skeleton has (placeholders left out): their positions in the part and in the skeleton.
+std::pair<torch::Tensor, torch::Tensor> present_joints(const Skeleton& s, const PartSpec& spec) {
+  std::vector<int64_t> in_part, in_skeleton;
+  const auto idx = joint_indices(s, spec);
+  for (size_t k = 0; k < idx.size(); ++k)
+    if (idx[k] >= 0) {
+      in_part.push_back(static_cast<int64_t>(k));
+      in_skeleton.push_back(idx[k]);
+    }
+  return {torch::tensor(in_part, torch::kLong), torch::tensor(in_skeleton, torch::kLong)};
+}
+}  // namespace
+
 torch::Tensor part_features(const MotionClip& clip, const PartSpec& spec, RootMode mode) {
-  const auto idx = torch::tensor(joint_indices(clip.skeleton, spec), torch::kLong);
-  const int64_t t = clip.num_frames();
-  auto rot = clip.rotations.index_select(1, idx).reshape({t, -1}).to(torch::kFloat);
+  const auto [in_part, idx] = present_joints(clip.skeleton, spec);
+  const int64_t t = clip.num_frames(), joints = static_cast<int64_t>(spec.joints.size());
+  auto rot = torch::zeros({t, joints, 3}, torch::kFloat);
+  rot.index_copy_(1, in_part, clip.rotations.index_select(1, idx).to(torch::kFloat));
+  rot = rot.reshape({t, -1});
   if (!spec.root) return rot;
   const auto trans = clip.root_translation.to(torch::kFloat);
   return torch::cat({mode == RootMode::offsets ? translation_to_offsets(trans) : trans, rot}, 1);
@@ -123,7 +143,7 @@ void apply_part_features(MotionClip& clip, const PartSpec& spec, const torch::Te
   if (features.dim() != 2 || features.size(0) != t || features.size(1) != part_feature_dim(spec))
     throw UserError("part " + quote(spec.name) + ": features of shape " + c10::str(features.sizes()) + ", expected [" +
                     std::to_string(t) + ", " + std::to_string(part_feature_dim(spec)) + "]");
-  const auto idx = torch::tensor(joint_indices(clip.skeleton, spec), torch::kLong);
+  const auto [in_part, idx] = present_joints(clip.skeleton, spec);
   auto f = features.to(clip.rotations.dtype());
   int64_t col = 0;
   if (spec.root) {
@@ -132,7 +152,7 @@ void apply_part_features(MotionClip& clip, const PartSpec& spec, const torch::Te
     col = 3;
   }
   clip.rotations = clip.rotations.clone();
-  clip.rotations.index_copy_(1, idx, f.slice(1, col).reshape({t, -1, 3}));
+  clip.rotations.index_copy_(1, idx, f.slice(1, col).reshape({t, -1, 3}).index_select(1, in_part));
 }
 
 void PartNormalizer::fit(const std::vector<torch::Tensor>& features) {
@@ -185,9 +205,10 @@ void PartNormalizer::set(torch::Tensor mean, torch::Tensor stddev, torch::Tensor
 
 void PartNormalizer::require_basis() const {
   if (spec_.pca_components > 0 && !pca_basis_.defined())
-    throw UserError("part " + quote(spec_.name) + ": its features are " + std::to_string(spec_.pca_components) +
-                    " PCA coefficients without a basis (an official hand tokenizer imported without an SMPL-X model "
-                    "file: MANO's hands_components turn them into rotations; give --smplx-model SMPLX_NEUTRAL.npz)");
+    throw UserError(
+        "part " + quote(spec_.name) + ": its features are " + std::to_string(spec_.pca_components) +
+        " PCA coefficients without a basis (an official hand tokenizer imported without an SMPL-X model "
+        "file: MANO's hands_components turn them into rotations: ude2-data import-official --smplx-model SMPLX_NEUTRAL.npz)");
 }
 
 int64_t PartNormalizer::dim() const {

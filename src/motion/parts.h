@@ -19,7 +19,9 @@ namespace ude2 {
 
 struct PartSpec {
   std::string name;                 // torso, left_hand, right_hand, ...
-  std::vector<std::string> joints;  // joints whose local rotations the part carries
+  std::vector<std::string> joints;  // joints whose local rotations the part carries; "" is a placeholder channel,
+                                    // read as the identity and written nowhere (the official speech torso's two
+                                    // SMPL hand joints, which SMPL-X does not have)
   bool root = false;                // carries the root translation (the torso does)
   int64_t pca_components = 0;       // > 0: rotations reduced to this many PCA components
 };

@@ -16,6 +16,7 @@
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/sha256.h"
+#include "generator/unified.h"
 #include "io/npy.h"
 #include "io/torch_file.h"
 #include "io/yaml.h"
@@ -376,10 +377,19 @@ const std::map<std::string, std::string>& domains() {
   return d;
 }
 
-PartSpec part_spec(const std::string& part, const std::string& where, Skeleton& skeleton) {
+// The official parts on ude2 skeletons: the torso's 24 axis-angles are SMPL's joints; text and music on SMPL
+// (smpl24), speech on SMPL-X (smplx55) with the hands, where SMPL's two hand joints (22, 23) are placeholders, as
+// the official renderer drops them when it poses SMPL-X.
+PartSpec part_spec(const std::string& task, const std::string& part, const std::string& where, Skeleton& skeleton) {
   if (part == "body") {
     skeleton = smpl24();
-    return default_parts(skeleton).at(0);
+    PartSpec torso = default_parts(skeleton).at(0);
+    if (task == "s2m") {
+      skeleton = smplx55();
+      torso.joints.resize(22);
+      torso.joints.insert(torso.joints.end(), {"", ""});
+    }
+    return torso;
   }
   if (part == "left" || part == "right") {
     skeleton = smplx55();
@@ -397,7 +407,7 @@ ImportedFile import_tokenizer(const Config& c, const Source& src, const std::str
   const std::string config_path = string_at(c, "eval.checkpoints.vqvae." + task + "." + part);
   const std::string path = src.path_of(config_path);
   Skeleton skeleton;
-  PartSpec spec = part_spec(part, c.path + ": " + where, skeleton);
+  PartSpec spec = part_spec(task, part, c.path + ": " + where, skeleton);
   const int64_t expected = spec.pca_components > 0 ? spec.pca_components : part_feature_dim(spec);
   if (options.input_dim != expected)
     throw UserError(c.path + ": " + where + ".vqencoder.input_size: " + std::to_string(options.input_dim) +
@@ -706,6 +716,68 @@ ImportedFile import_generator(const Config& c, const Source& src, std::map<std::
   return ImportedFile{"generator", path, file.sha256, g.tensors, g.values, {}};
 }
 
+// The generator run: a UnifiedModel of the official generator with the user's TorchScript encoders (adapter none),
+// its tokenizers hard-linked from DIR/tokenizers. "" when an encoder file is missing (the reason in `why`).
+std::string write_generator_run(const ImportOptions& options, const std::string& dir, std::string& why) {
+  auto gen = load_imported_generator(fs::join(dir, "generator"));
+  generator::UnifiedOptions u;
+  u.generator = gen->options();
+  u.encoders.adapter.kind = "none";
+  u.encoders.adapter.d = u.generator.transformer.d_model;
+  const auto& official = u.generator.encoder.official;
+  std::vector<std::string> missing;
+  for (const auto& domain : generator::head_domains(u.generator)) {
+    if (domain == "text") {
+      if (options.text_encoder.empty()) missing.push_back("--text-encoder");
+      u.encoders.text.kind = "clip_torchscript";
+      u.encoders.text.path = options.text_encoder;
+      u.encoders.text.output_dim = official.d_text;
+      u.encoders.text.frozen = true;
+      u.encoders.text.caption = "first";
+    } else {
+      const bool music = domain == "music";
+      auto& a = music ? u.encoders.music : u.encoders.speech;
+      a.kind = "torchscript";
+      a.path = music ? options.music_encoder : options.speech_encoder;
+      if (a.path.empty()) missing.push_back(music ? "--music-encoder" : "--speech-encoder");
+      a.output_dim = music ? official.d_audio : official.d_speech;
+      a.frame_rate = music ? options.music_frame_rate : options.speech_frame_rate;
+      a.frozen = true;
+    }
+  }
+  if (!missing.empty()) {
+    std::string list;
+    for (const auto& m : missing) list += (list.empty() ? "" : ", ") + m;
+    why = "no generator run: give the pretrained encoders as TorchScript files (" + list +
+          "; scripts/export_encoders.py writes them)";
+    return "";
+  }
+  generator::UnifiedModel model(u);
+  const auto moved = generator::transfer_by_name(*gen, *model->generator);
+  if (!moved.fresh.empty() || !moved.mismatched.empty())
+    throw std::logic_error("import-official: the generator run does not hold the imported generator");
+  model->eval();
+  CheckpointState state;
+  state.kind = "generator";
+  state.reason = "import-official";
+  Json config = {{"model", config::to_json(u)}};
+  CheckpointStore store(dir);
+  return store.save(state, config, [&](const std::string& ckpt) {
+    save_module(*model, fs::join(ckpt, "model.pt"));
+    const std::string from = fs::join(dir, "tokenizers"), to = fs::join(ckpt, "tokenizers");
+    for (const auto& e : std::filesystem::recursive_directory_iterator(from)) {
+      const auto target = std::filesystem::path(to) / std::filesystem::relative(e.path(), from);
+      if (e.is_directory()) std::filesystem::create_directories(target);
+      else {
+        std::filesystem::create_directories(target.parent_path());
+        std::error_code ec;
+        std::filesystem::create_hard_link(e.path(), target, ec);
+        if (ec) std::filesystem::copy_file(e.path(), target);  // another file system: a copy
+      }
+    }
+  });
+}
+
 }  // namespace
 
 ImportReport import_official(const ImportOptions& options) {
@@ -750,6 +822,10 @@ ImportReport import_official(const ImportOptions& options) {
         if (!loaded.used.count(k)) f.left_out.push_back(k);
     }
     set.save(fs::join(partial, "tokenizers"));
+    if (fs::exists(fs::join(partial, "generator"))) {
+      const std::string ckpt = write_generator_run(options, partial, report.no_checkpoint_reason);
+      if (!ckpt.empty()) report.checkpoint = fs::join(options.out, std::filesystem::relative(ckpt, partial).string());
+    }
     Json j;
     j["format"] = 1;
     j["from"] = options.manifest.empty() ? options.from : "manifest " + options.manifest;

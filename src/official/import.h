@@ -43,6 +43,13 @@ struct ImportOptions {
   std::string manifest;     // instead of the released files: their tensor names, dtypes and shapes (JSON written by
                             // scripts/official_fixtures.py), imported with random weights (seeded by `seed`)
   uint64_t seed = 1;        // manifest: the random weights' seed
+  // The pretrained encoders as TorchScript files of ude2's contracts (encoders/encoders.h; written by
+  // scripts/export_encoders.py: CLIP ViT-B/32's text tower, MTR, HuBERT-large ls960-ft). With one for every
+  // domain of the generator's heads, DIR is also a ude2 generator run (DIR/checkpoints/step-00000000) that
+  // ude2-generate and ude2-eval load.
+  std::string text_encoder, music_encoder, speech_encoder;
+  double music_frame_rate = 50.0;   // states per second of the music encoder's file
+  double speech_frame_rate = 50.0;  // of the speech encoder's (HuBERT: 50)
 };
 
 struct ImportedFile {
@@ -59,6 +66,8 @@ struct ImportReport {
   std::vector<ImportedFile> files;
   bool hands_as_rotations = false;        // an SMPL-X model file gave the hands' PCA basis
   std::vector<std::string> not_imported;  // official tensors ude2 does not run, with why
+  std::string checkpoint;                 // the generator run's checkpoint ("" without the encoders' files)
+  std::string no_checkpoint_reason;       // why there is none
 };
 
 // Import everything the config names. UserError (exit 2) for anything missing, extra, mis-shaped or unreadable.

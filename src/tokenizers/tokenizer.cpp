@@ -1,6 +1,7 @@
 #include "tokenizers/tokenizer.h"
 
 #include <filesystem>
+#include <mutex>
 
 #include <torch/torch.h>
 
@@ -8,6 +9,7 @@
 #include "core/config.h"
 #include "core/error.h"
 #include "core/fs.h"
+#include "core/log.h"
 #include "motion/rotations.h"
 
 namespace ude2::tokenizers {
@@ -407,6 +409,20 @@ MotionClip TokenizerSet::decode(const PartTokens& ids, const std::string& domain
     if (tok.skeleton().num_joints() != clip.skeleton.num_joints())
       throw UserError("tokenizer set: part " + quote(part) + " has another skeleton than part " +
                       quote(first->part().name));
+    if (tok.part().pca_components > 0 && !tok.local_normalizer().has_pca_basis()) {
+      // An official hand tokenizer imported without MANO's basis: its coefficients cannot become rotations.
+      static std::once_flag once;
+      const std::string name = part;
+      const int64_t k = tok.part().pca_components;
+      std::call_once(once, [&] {
+        log::warn("tokenizers",
+                  "the {} (and any other such part) left at rest: its tokens are {} MANO PCA coefficients and the "
+                  "import had no SMPL-X model file (ude2-data import-official --smplx-model SMPLX_NEUTRAL.npz gives "
+                  "their basis)",
+                  name, k);
+      });
+      continue;
+    }
     tok.apply(clip, tok.decode(t, n), anchor.defined() ? anchor : torch::zeros({3}));
   }
   return clip;
