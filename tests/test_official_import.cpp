@@ -296,7 +296,7 @@ TEST_CASE("with the pretrained encoders as TorchScript files the import is a gen
     const auto wave = torch::sin(torch::arange(16000 * 3, torch::kFloat) * (2 * M_PI * 220 / 16000)) * 0.3;
     io::write_wav(dir.file("speech.wav"), wave, 16000);
     const std::string generate = test::program("ude2-generate") + " --checkpoint " + o.out + " --speech " +
-                                 dir.file("speech.wav") + " --speaker 11 --sampling greedy --seconds 2 ";
+                                 dir.file("speech.wav") + " --speaker 11 --emotion 0 --sampling greedy --seconds 2 ";
     const auto bvh = test::run_command(generate + "--out " + dir.file("s.bvh") + " 2>&1");
     INFO(bvh.output);
     CHECK(bvh.status == 0);
@@ -310,6 +310,11 @@ TEST_CASE("with the pretrained encoders as TorchScript files the import is a gen
     // The hand tokenizers were imported without an SMPL-X model file: the hands stay at rest, and one line says why.
     CHECK_THAT(bvh.output, Contains("left at rest: its tokens are 12 MANO PCA coefficients") &&
                                Contains("--smplx-model SMPLX_NEUTRAL.npz"));
+    const auto emotion = test::run_command(test::program("ude2-generate") + " --checkpoint " + o.out + " --speech " +
+                                           dir.file("speech.wav") + " --emotion 8 --out " + dir.file("e.bvh") +
+                                           " 2>&1");
+    CHECK(emotion.status == 2);
+    CHECK_THAT(emotion.output, Contains("--emotion 8: the generator has 8 emotions"));
     const auto hands = test::run_command(generate + "--out " + dir.file("s.smplx.npz") + " 2>&1");
     CHECK(hands.status == 0);
     CHECK(fs::exists(dir.file("s.smplx.npz")));

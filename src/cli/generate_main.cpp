@@ -45,7 +45,7 @@ std::string join(const std::vector<std::string>& v) {
 struct GenerateArgs {
   std::string checkpoint, which = "best", text, music, speech, out, render, sampling, log_level = "warn";
   std::string render_size = "640x480";
-  int64_t num = 1, seed = 1, speaker = -1, threads = 0;
+  int64_t num = 1, seed = 1, speaker = -1, emotion = -1, threads = 0;
   double seconds = 0.0;
   // Sampling flags: read only when given (sample_override), over the checkpoint's sample section.
   int64_t top_k = 0;
@@ -68,6 +68,9 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   t->excludes(m)->excludes(s);
   m->excludes(s);
   app.add_option("--speaker", a.speaker, "speaker id for speech (one of the trained speakers; default 0)");
+  app.add_option("--emotion", a.emotion,
+                 "emotion id for speech, a generator with the official condition encoder only (BEAT's 8: 0 neutral, 1 "
+                 "happiness, 2 anger, 3 sadness, 4 contempt, 5 surprise, 6 fear, 7 disgust; default none)");
   app.add_option("--num", a.num, "samples per condition (N > 1 writes FILE_000.ext, FILE_001.ext, ...)")
       ->check(CLI::Range(int64_t{1}, int64_t{1000}));
   app.add_option("--seed", a.seed, "sampling seed (same seed, same motion)")->check(CLI::NonNegativeNumber);
@@ -166,6 +169,8 @@ void check_inputs(const GenerateArgs& a) {
     throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
   if (a.speaker >= 0 && a.speech.empty())
     throw UserError("--speaker " + std::to_string(a.speaker) + ": only with --speech");
+  if (a.emotion >= 0 && a.speech.empty())
+    throw UserError("--emotion " + std::to_string(a.emotion) + ": only with --speech");
 }
 
 // The speaker id a speech generation uses (0 by default), checked against the generator's speakers; -1 otherwise.
@@ -185,6 +190,12 @@ int64_t checked_speaker(const ude2::generator::LoadedGenerator& loaded, const Ge
   } else if (speaker >= 0) {
     throw UserError("--speaker " + std::to_string(speaker) + ": the generator was trained without speaker ids");
   }
+  const auto& encoder = loaded.options.generator.encoder;
+  if (a.emotion >= 0 && (encoder.architecture != "official" || a.emotion >= encoder.official.num_emotions))
+    throw UserError("--emotion " + std::to_string(a.emotion) + ": " +
+                    (encoder.architecture != "official"
+                         ? std::string("the generator has no emotion token (the official condition encoder has)")
+                         : "the generator has " + std::to_string(encoder.official.num_emotions) + " emotions"));
   return speaker;
 }
 
@@ -231,6 +242,7 @@ ude2::Condition make_condition(const GenerateArgs& a, int64_t speaker) {
   c.audio_path = a.audio_path();
   c.waveform = ude2::io::decode_audio(c.audio_path, ude2::io::kAudioRate).samples;
   c.speaker = speaker;
+  c.emotion = a.emotion;
   if (c.waveform.size(0) == 0) throw ude2::UserError(c.audio_path + ": no audio samples");
   return c;
 }
@@ -298,6 +310,7 @@ int main(int argc, char** argv) {
       Condition base;
       base.domain = parse_domain(domain, "--" + domain);
       base.speaker = speaker;
+      base.emotion = args.emotion;
       torch::NoGradGuard no_grad;
       loaded.model->eval();
       generator::StreamingSynthesis stream(model, base, domain, o);
