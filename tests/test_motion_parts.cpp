@@ -155,3 +155,23 @@ TEST_CASE("a skeleton with too few finger joints stays one torso part", "[parts]
   REQUIRE(parts.size() == 1);
   CHECK(parts[0].joints.size() == 9);
 }
+
+TEST_CASE("a placeholder joint (\"\") is read as the identity and written nowhere", "[parts]") {
+  const Skeleton s = smpl24();
+  auto clip = test::random_clip(s, 4, 3);
+  PartSpec spec{"torso", {"pelvis", "", "left_hip"}, true, 0};
+  spec.joints[0] = s.joints[0];
+  spec.joints[2] = s.joints[1];
+  const auto f = part_features(clip, spec, RootMode::global);
+  REQUIRE(f.sizes() == torch::IntArrayRef({4, 12}));
+  CHECK(torch::equal(f.narrow(1, 6, 3), torch::zeros({4, 3})));
+  CHECK(torch::allclose(f.narrow(1, 9, 3), clip.rotations.select(1, 1).to(torch::kFloat)));
+  auto written = clip;
+  auto g = f.clone();
+  g.narrow(1, 6, 3).fill_(1.0);  // the placeholder's values go nowhere
+  g.narrow(1, 9, 3).fill_(0.25);
+  apply_part_features(written, spec, g, RootMode::global, torch::zeros({3}));
+  CHECK(torch::allclose(written.rotations.select(1, 1).to(torch::kFloat), torch::full({4, 3}, 0.25f)));
+  for (int64_t j = 2; j < s.num_joints(); ++j)
+    CHECK(torch::equal(written.rotations.select(1, j), clip.rotations.select(1, j)));
+}

@@ -467,3 +467,84 @@ TEST_CASE("the loss of a tokenizer falls on a real batch of mocap", "[tokenizer]
   INFO("reconstruction L1 " << first << " -> " << last);
   CHECK(last < 0.6 * first);
 }
+
+namespace {
+VqVaeOptions tiny_seqvq(int64_t features, const std::string& decoder) {
+  VqVaeOptions o;
+  o.architecture = "seqvq";
+  o.input_dim = features;
+  o.canonical_facing = false;
+  o.two_stage = decoder != "v1";
+  o.quantizer = small_quantizer(32, 16);
+  o.seqvq.encoder_channels = {24, 16};
+  o.seqvq.decoder = decoder;
+  o.seqvq.decoder_channels = {24, 20, features};
+  o.seqvq.decoder_res_blocks = 1;
+  o.seqvq.unet_channels = {8, 12, 16};
+  o.seqvq.transformer_ffn = 32;
+  o.seqvq.transformer_heads = 4;
+  o.seqvq.position_table = 64;
+  return o;
+}
+}  // namespace
+
+TEST_CASE("the official seqvq tokenizers (V1, V2, V3) learn: their reconstruction loss falls", "[vqvae][tokenizer]") {
+  for (const std::string decoder : {"v1", "v2", "v3"}) {
+    INFO("decoder " << decoder);
+    torch::manual_seed(4);
+    const int64_t c = decoder == "v1" ? 12 : 15;
+    VqVae model(tiny_seqvq(c, decoder));
+    // Smooth windows: a root walk (offsets) and slowly varying rotations, the kind of signal motion is.
+    const auto t = torch::linspace(0, 6.28, 32).view({1, 32, 1});
+    const auto phase = torch::rand({8, 1, c}) * 6.28;
+    auto x = torch::sin(t + phase) * 0.5;
+    if (decoder != "v1") x.narrow(2, 0, 3).mul_(0.05);
+    torch::optim::Adam opt(model->parameters(), torch::optim::AdamOptions(3e-3));
+    double first = 0, last = 0;
+    for (int step = 0; step < 60; ++step) {
+      const auto out = model->forward(x);
+      auto target = x;
+      if (decoder != "v1") target = torch::cat({seqvq_subglobal(x), x.narrow(2, 3, c - 3)}, 2).narrow(2, 0, c);
+      const auto l = model->losses(out, x, target);
+      opt.zero_grad();
+      l.total.backward();
+      opt.step();
+      (step == 0 ? first : last) = l.rec_global.item<double>();
+    }
+    CHECK(last < 0.6 * first);
+  }
+}
+
+TEST_CASE("seqvq widths that do not chain are refused naming the key", "[vqvae][errors]") {
+  auto o = tiny_seqvq(15, "v2");
+  o.seqvq.encoder_channels = {24, 12};
+  CHECK_THAT(test::error_of([&] { VqVae m(o); }),
+             Contains("model.seqvq.encoder_channels: the last width of [24, 12] is the code width and must equal "
+                      "model.quantizer.dim (16)"));
+  o = tiny_seqvq(15, "v2");
+  o.seqvq.decoder_channels = {24, 15};
+  CHECK_THAT(test::error_of([&] { VqVae m(o); }),
+             Contains("model.seqvq.decoder_channels: [24, 15] has 2 widths; expected model.down_layers + 1 (3)"));
+  o = tiny_seqvq(15, "v2");
+  o.seqvq.unet_channels = {8, 12};
+  CHECK_THAT(test::error_of([&] { VqVae m(o); }), Contains("model.seqvq.unet_channels: [8, 12]; the official U-Net has "
+                                                           "three levels"));
+  o = tiny_seqvq(15, "v3");
+  o.two_stage = false;
+  CHECK_THAT(test::error_of([&] { VqVae m(o); }),
+             Contains("model.two_stage: false with model.seqvq.decoder v3; v2 and v3 are two-stage, v1 is not"));
+  o = tiny_seqvq(2, "v1");
+  o.seqvq.decoder = "v2";
+  o.two_stage = true;
+  CHECK_THAT(test::error_of([&] { VqVae m(o); }), Contains("model.seqvq.decoder: v2 decodes a root translation"));
+}
+
+TEST_CASE("the official sub-global poses start at the origin and sum the offsets after the first", "[vqvae]") {
+  // Offsets (1, 0, 0), (2, 0, 0), (3, 0, 0): sg = 0, 2, 5 (the first offset is dropped), rotations unchanged.
+  auto local = torch::zeros({1, 3, 5});
+  local.select(2, 0).copy_(torch::tensor({1.0f, 2.0f, 3.0f}).view({1, 3}));
+  local.select(2, 4).fill_(0.7f);
+  const auto sg = seqvq_subglobal(local);
+  CHECK(torch::equal(sg.select(2, 0), torch::tensor({0.0f, 2.0f, 5.0f}).view({1, 3})));
+  CHECK(torch::equal(sg.select(2, 4), local.select(2, 4)));
+}
