@@ -358,6 +358,108 @@ def describe_state(state):
             for k, v in state.items()}
 
 
+STAND_IN_HOPS = {"music": 2560, "speech": 1280}  # samples per state: 6.25 and 12.5 states per second
+
+
+def write_stand_in_encoders(out, gen):
+    """Stand-ins for MTR and HuBERT as TorchScript files of ude2's audio contract (forward(waveform [B, N],
+    lengths [B]) -> [B, N // hop, width]), the file a user gives ude2 and what the official loop calls here as its
+    audio and speech encoders. Frames of `hop` samples through a random Linear and tanh."""
+
+    class StandIn(torch.nn.Module):
+        def __init__(self, hop, width):
+            super().__init__()
+            self.hop = hop
+            self.proj = torch.nn.Linear(hop, width)
+
+        def forward(self, waveform: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+            n = waveform.size(1) // self.hop
+            frames = waveform[:, : n * self.hop].reshape(waveform.size(0), n, self.hop)
+            return torch.tanh(self.proj(frames * 4.0))
+
+    class TextStandIn(torch.nn.Module):  # ude2's text contract: forward(ids [B, 77]) -> [B, 77, width]
+        def __init__(self, width):
+            super().__init__()
+            self.table = torch.nn.Embedding(97, width)
+
+        def forward(self, ids: torch.Tensor) -> torch.Tensor:
+            return self.table(ids % 97)
+
+    text = torch.jit.script(TextStandIn(WIDTHS["d_text"]).eval())
+    os.makedirs(os.path.join(out, "encoders"), exist_ok=True)
+    text.save(os.path.join(out, "encoders", "text.pt"))
+    modules = {}
+    for kind, width in (("music", WIDTHS["d_audio"]), ("speech", WIDTHS["d_speech"])):
+        m = StandIn(STAND_IN_HOPS[kind], width)
+        with torch.no_grad():
+            m.proj.weight.normal_(0.0, 1.0 / STAND_IN_HOPS[kind] ** 0.5, generator=gen)
+        scripted = torch.jit.script(m.eval())
+        path = os.path.join(out, "encoders", kind + ".pt")
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        scripted.save(path)
+        modules[kind] = torch.jit.load(path)  # the official loop calls the very file ude2 loads
+    return modules
+
+
+class OfficialCall(torch.nn.Module):
+    """The official code's call of a pretrained audio encoder: (audio, mask) -> (states, mask)."""
+
+    def __init__(self, scripted):
+        super().__init__()
+        self.scripted = scripted
+
+    def forward(self, audio, mask=None):
+        states = self.scripted(audio, torch.full((audio.size(0),), audio.size(1), dtype=torch.long))
+        return states, torch.ones(states.size(0), states.size(1), dtype=torch.bool)
+
+
+def test_audio(gen, seconds):
+    """A waveform with some structure: two drifting tones, their amplitude beating, and noise."""
+    t = torch.arange(int(seconds * 16000)) / 16000.0
+    wave = 0.3 * torch.sin(2 * np.pi * (180 + 40 * t) * t) * (0.6 + 0.4 * torch.sin(2 * np.pi * 1.7 * t))
+    wave += 0.2 * torch.sin(2 * np.pi * 523 * t) + 0.05 * torch.randn(t.shape, generator=gen)
+    return wave.float()
+
+
+@torch.no_grad()
+def record_greedy(model, encoders, out, gen, cases):
+    """The official loops, greedy (topk 1), on the stand-in encoders: a2m and s2m, as demo.py calls them."""
+    model.pretrained_models = torch.nn.ModuleDict({"audio_encoder": OfficialCall(encoders["music"]),
+                                                   "speech_encoder": OfficialCall(encoders["speech"])})
+    for task, seconds in (("a2m", 7.0), ("s2m", 6.5)):
+        wave = test_audio(gen, seconds)
+        wav_path = os.path.join(out, "cases", task + "_audio.wav")
+        write_wav(wav_path, wave)
+        audio = wave.unsqueeze(0)
+        max_num_tokens = int(audio.size(-1) * 30 / 16000) // 4
+        sos = torch.tensor(model.sos_id).view(1, 1).long()
+        case = {"kind": "greedy", "domain": task, "audio": "cases/" + task + "_audio.wav", "parts": {}}
+        for part in (["body"] if task == "a2m" else ["body", "left", "right"]):
+            if task == "a2m":
+                tokens = model.generate_audio_to_motion(audio=audio, tokens=sos, max_num_tokens=max_num_tokens,
+                                                        topk=1, sas=False, temperature=1.0, block_size=160,
+                                                        task="a2m", part=part)
+            else:
+                tokens = model.generate_speech_to_motion(audio=audio, emotion=torch.tensor([3]),
+                                                         speaker_id=torch.tensor([11]), tokens=sos,
+                                                         max_num_tokens=max_num_tokens, topk=1, sas=False,
+                                                         temperature=1.0, block_size=160, task="s2m", part=part)
+            codes = tokens[0] - 3  # ude2's motion ids
+            case["parts"][part] = save(out, f"{task}_{part}_greedy", codes.numpy().astype(np.int64))
+        case.update({"speaker": 11, "emotion": 3} if task == "s2m" else {})
+        cases.append(case)
+
+
+def write_wav(path, wave):
+    import wave as wavefile
+    pcm = (wave.clamp(-1, 1) * 32767).round().short().numpy().tobytes()
+    with wavefile.open(path, "wb") as f:
+        f.setnchannels(1)
+        f.setsampwidth(2)
+        f.setframerate(16000)
+        f.writeframes(pcm)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
@@ -376,6 +478,8 @@ def main():
     vqvae, host = write_tokenizers(demo, seqvq, out, gen, cases)
     model, ude = build_generator(host, out, gen)
     record_generator(model, out, gen, cases)
+    encoders = write_stand_in_encoders(out, gen)
+    record_greedy(model, encoders, out, gen, cases)
     checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
                    for d in ("t2m", "a2m", "s2m")}
     config = {"model": {"vqvae": vqvae, "ude": ude},

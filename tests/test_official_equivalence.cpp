@@ -128,3 +128,45 @@ TEST_CASE("the official generator imported by ude2 encodes conditions and predic
   }
   CHECK(compared == 5);
 }
+
+TEST_CASE("ude2-generate on the official schedule draws the official loop's greedy tokens",
+          "[official][generator][cli]") {
+  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  test::TempDir dir("official-greedy");
+  // The stand-in encoders are the TorchScript files the official loop called (scripts/official_fixtures.py).
+  const std::string import = test::program("ude2-data") + " import-official --from " + kFixtures +
+                             "/pretrained_models --config " + kFixtures + "/config.yaml --out " + dir.file("m") +
+                             " --text-encoder " + kFixtures + "/encoders/text.pt --music-encoder " + kFixtures +
+                             "/encoders/music.pt --speech-encoder " + kFixtures +
+                             "/encoders/speech.pt --music-frame-rate 6.25 --speech-frame-rate 12.5";
+  const auto imported = test::run_command(import + " 2>&1");
+  INFO(imported.output);
+  REQUIRE(imported.status == 0);
+  const std::map<std::string, std::string> domain = {{"a2m", "music"}, {"s2m", "speech"}};
+  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  int compared = 0;
+  for (const auto& c : cases.at("cases")) {
+    if (c.at("kind") != "greedy") continue;
+    const std::string task = c.at("domain");
+    std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + domain.at(task) +
+                          " " + fs::join(kFixtures, c.at("audio").get<std::string>()) +
+                          " --sampling greedy --schedule official --threads 1 --tokens-out " +
+                          dir.file(task + ".json") + " --out " + dir.file(task + ".bvh");
+    if (c.contains("speaker"))
+      command += " --speaker " + std::to_string(c.at("speaker").get<int64_t>()) + " --emotion " +
+                 std::to_string(c.at("emotion").get<int64_t>());
+    const auto r = test::run_command(command + " 2>&1");
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+    const Json ours = config::parse_json(fs::read_file(dir.file(task + ".json")), task + ".json");
+    for (const auto& [p, file] : c.at("parts").items()) {
+      const auto official = io::read_npy(fs::join(kFixtures, file.get<std::string>()));
+      const auto mine = torch::tensor(ours.at("samples").at(0).at(part.at(p)).get<std::vector<int64_t>>());
+      INFO(task << "/" << p << ": " << mine.numel() << " tokens, official " << official.numel());
+      CHECK(torch::equal(mine, official));
+      WARN(task << "/" << p << ": " << mine.numel() << " greedy tokens, equal: " << torch::equal(mine, official));
+      ++compared;
+    }
+  }
+  CHECK(compared == 4);
+}

@@ -51,7 +51,7 @@ struct GenerateArgs {
   int64_t top_k = 0;
   double temperature = 1.0, sas_temperature = 2.0, top_p = 0.9;
   bool no_cache = false, stream = false;
-  std::string weights, sas_kernel;
+  std::string weights, sas_kernel, schedule, tokens_out;
   int64_t stream_tokens = 2;
   double stream_idle = 1.0;
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
@@ -108,6 +108,13 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--top-p", a.top_p, "nucleus mass for topp (default 0.9)")
       ->check(ude2::cli::finite_number(0, /*exclusive=*/true, 1.0, /*has_max=*/true));
   app.add_flag("--no-cache", a.no_cache, "decode without the KV cache (slower; the same motion)");
+  app.add_option("--schedule", a.schedule,
+                 "windows (ours: windows with context, the KV cache) or official (the official code's loops: text to "
+                 "the first special token, at most 54; music and speech 40 tokens, then one per step over a sliding "
+                 "window; docs/official.md); default: the checkpoint's sample.schedule")
+      ->check(CLI::IsMember({"windows", "official"}));
+  app.add_option("--tokens-out", a.tokens_out,
+                 "also write the generated tokens: JSON {\"samples\": [{part: [ids]}]} (motion codes, 0-based)");
   app.add_option("--weights", a.weights,
                  "decoder weights of the token steps: fp32 (the model as trained), fp16 or "
                  "int8 (faster; docs/speed.md gives their effect on the metrics)")
@@ -169,6 +176,7 @@ void check_inputs(const GenerateArgs& a) {
     throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
   if (a.speaker >= 0 && a.speech.empty())
     throw UserError("--speaker " + std::to_string(a.speaker) + ": only with --speech");
+  if (!a.tokens_out.empty() && a.stream) throw UserError("--tokens-out: not with --stream");
   if (a.emotion >= 0 && a.speech.empty())
     throw UserError("--emotion " + std::to_string(a.emotion) + ": only with --speech");
 }
@@ -216,6 +224,7 @@ ude2::Json sample_override(const CLI::App& app, const GenerateArgs& a) {
   if (app.count("--sas-kernel")) s["sas_kernel"] = a.sas_kernel;
   if (app.count("--weights")) s["weights"] = a.weights;
   if (a.no_cache) s["use_cache"] = false;
+  if (app.count("--schedule")) s["schedule"] = a.schedule;
   s["num_samples"] = a.num;
   s["seed"] = a.seed;
   s["seconds"] = a.seconds;
@@ -296,6 +305,9 @@ int main(int argc, char** argv) {
     auto o = synthesis_options(loaded, app, args);
     generator::SynthesisModel model = generator::synthesis_model(loaded);
     generator::check_output(model, domain, args.out);  // SMPL-X output needs an SMPL-X skeleton
+    if (args.stream && o.schedule == "official")
+      throw UserError("--stream: the official schedule re-encodes a whole window per token and has no stream form "
+                      "(sample.schedule official; use --schedule windows)");
     if (args.stream) {
       // Windows of the generator's length whose context is everything but the new tokens.
       const int64_t per_window = o.window_frames / std::max<int64_t>(1, model.frames_per_token);
@@ -330,6 +342,19 @@ int main(int argc, char** argv) {
     const auto result = generator::synthesize(model, condition, domain, o);
     const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     write_outputs(result, args);
+    if (!args.tokens_out.empty()) {
+      Json j{{"samples", Json::array()}};
+      for (const auto& sample : result.tokens) {
+        Json parts = Json::object();
+        for (const auto& [part, ids] : sample) {
+          const auto c = ids.to(torch::kLong).contiguous();
+          parts[part] = std::vector<int64_t>(c.data_ptr<int64_t>(), c.data_ptr<int64_t>() + c.numel());
+        }
+        j["samples"].push_back(parts);
+      }
+      fs::write_file_atomic(args.tokens_out, j.dump() + "\n");
+      std::cout << "wrote " << args.tokens_out << " (tokens)\n";
+    }
     double motion_seconds = 0;
     for (const auto& c : result.clips) motion_seconds += c.duration();
     std::string decode;

@@ -211,10 +211,10 @@ int64_t token_budget(const GenerateOptions& go, int64_t p_len, int64_t limit) {
 // One head's token for each row: SOS and PAD never allowed, EOS where `eos_ok`; the sampler chain's
 // distribution; one draw per row.
 torch::Tensor choose(const HeadDecoder& head, const torch::Tensor& logits, const Sampler& sampler, bool eos_ok,
-                     std::mt19937_64& rng) {
+                     bool any_special, std::mt19937_64& rng) {
   const auto& v = head->embedding->vocabulary();
   auto allowed = torch::ones({logits.size(0), v.size()}, torch::TensorOptions(torch::kBool).device(logits.device()));
-  allowed.narrow(1, v.codebook_size, 3).fill_(false);
+  allowed.narrow(1, v.codebook_size, 3).fill_(eos_ok && any_special);
   if (eos_ok) allowed.select(1, v.eos()).fill_(true);
   return draw(sampler.distribution(logits, allowed, head->embedding->codebook(), v), rng);
 }
@@ -243,8 +243,10 @@ Steps run_steps(StepEngine& engine, const std::vector<HeadDecoder>& heads, std::
     const bool eos_ok = go.length == 0 && s >= go.min_tokens;
     std::vector<torch::Tensor> chosen;
     for (size_t i = 0; i < heads.size(); ++i)
-      chosen.push_back(choose(heads[i], logits[i], sampler, i == 0 && eos_ok, rng));
-    const auto ends = chosen[0].eq(heads[0]->embedding->vocabulary().eos()).logical_and(finished.logical_not());
+      chosen.push_back(choose(heads[i], logits[i], sampler, i == 0 && eos_ok, go.stop_on_special, rng));
+    const auto& lead = heads[0]->embedding->vocabulary();
+    const auto drawn_end = go.stop_on_special ? chosen[0].ge(lead.codebook_size) : chosen[0].eq(lead.eos());
+    const auto ends = drawn_end.logical_and(finished.logical_not());
     out.lengths.masked_fill_(ends, s);
     finished = finished.logical_or(ends);
     for (size_t i = 0; i < heads.size(); ++i) {
@@ -293,6 +295,7 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   const auto ps = parts(condition.domain);
   const auto prefix = checked_prefix(condition.domain, go.prefix);  // per head [B, P]; empty: none
   const int64_t p_len = prefix.empty() ? 0 : prefix.front().size(1);
+  if (!go.sos && p_len == 0) throw UserError("generate: without SOS the decoder needs a prefix to start from");
 
   // Eval mode for the generation, the previous mode restored however it ends.
   struct ModeGuard {
@@ -312,7 +315,7 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
   std::vector<torch::Tensor> first;  // per head: SOS, then the prefix
   for (size_t i = 0; i < ks.size(); ++i) {
     heads.push_back(decoder->head(ks[i]));
-    first.push_back(torch::full({b, 1}, heads.back()->embedding->vocabulary().sos(), lopt));
+    first.push_back(torch::full({b, go.sos ? 1 : 0}, heads.back()->embedding->vocabulary().sos(), lopt));
     if (prefix.empty()) continue;
     if (prefix[i].size(0) != b)
       throw UserError("generate.prefix: " + std::to_string(prefix[i].size(0)) + " rows for a condition batch of " +

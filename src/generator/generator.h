@@ -85,6 +85,10 @@ struct GenerateOptions : DecodeOptions {
   // every part of the domain, the same P; empty: none. The cache is primed with SOS + prefix in one pass; the
   // result holds only the tokens generated after it, and P + length (or P + max_tokens) <= decoder.max_tokens.
   std::map<std::string, torch::Tensor> prefix;
+  bool sos = true;               // false: the prefix alone starts the decoder's sequence, no SOS before it (the
+                                 // official loop's sliding window); needs a prefix
+  bool stop_on_special = false;  // once EOS may end a row, any special token of the lead part does, SOS and PAD too
+                                 // (the official text loop stops at the first special token it draws)
 };
 
 template <class V>

@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "generator/official_loop.h"
 #include "generator/unified.h"
 #include "io/audio.h"
 #include "io/motion_file.h"
@@ -14,9 +15,6 @@
 
 namespace ude2::generator {
 
-namespace {
-
-// A seed for (sample, window) of a run seeded with `seed`: the same on every platform (seed_seq is specified).
 int64_t derive_seed(int64_t seed, int64_t sample, int64_t window) {
   std::seed_seq seq{static_cast<uint32_t>(seed & 0xffffffff), static_cast<uint32_t>(seed >> 32),
                     static_cast<uint32_t>(sample), static_cast<uint32_t>(window)};
@@ -24,6 +22,8 @@ int64_t derive_seed(int64_t seed, int64_t sample, int64_t window) {
   seq.generate(out, out + 2);
   return static_cast<int64_t>(((static_cast<uint64_t>(out[0]) << 32) | out[1]) >> 1);
 }
+
+namespace {
 
 // The decoding of one generation: the synthesis' own, with the seed of its sample and window.
 GenerateOptions generate_options(const SynthesisOptions& o, int64_t seed) {
@@ -284,6 +284,7 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
   check_model(m);
   check(o.sampling);
   if (o.num_samples < 1) throw UserError("sample.num_samples: must be >= 1");
+  if (o.schedule == "official") return official_synthesize(m, condition, domain, o);
   const auto parts = m.generator->parts(domain);  // UserError for a domain without heads
   for (const auto& p : parts) m.tokenizers->at(p, domain);
   SynthesisResult result;

@@ -46,15 +46,18 @@ using ConditionEncodeFn = std::function<ConditionInput(const Condition& conditio
 // How ude2-generate, the evaluators and the benchmark generate: the decoding (sampling semantic-aware, t 2.0,
 // top-k 20 by default; `seed` the base seed of every sample and window), and the samples and windows.
 struct SynthesisOptions : DecodeOptions {
-  int64_t num_samples = 1;      // clips per condition, each with its own seeds
-  int64_t window_frames = 160;  // music, speech: frames a window spans, context included (a multiple of the
-                                // frames per token; the generator's training window)
-  int64_t context_tokens = 10;  // music, speech: cap on the decoder prefix taken from the motion so far (below
-                                // the window's tokens; 10 tokens = 40 frames). Ours: the paper gives no context,
-                                // the official code slides one token at a time over up to 40 tokens of context
-  int64_t step_tokens = 0;      // music, speech: at most this many new tokens per window (0: as many as the
-                                // window holds after its context); ude2-generate --stream's latency
-  double seconds = 0.0;         // > 0: this many seconds (audio: at most its duration; text: a fixed length)
+  int64_t num_samples = 1;           // clips per condition, each with its own seeds
+  int64_t window_frames = 160;       // music, speech: frames a window spans, context included (a multiple of the
+                                     // frames per token; the generator's training window)
+  int64_t context_tokens = 10;       // music, speech: cap on the decoder prefix taken from the motion so far (below
+                                     // the window's tokens; 10 tokens = 40 frames). Ours: the paper gives no context,
+                                     // the official code slides one token at a time over up to 40 tokens of context
+  int64_t step_tokens = 0;           // music, speech: at most this many new tokens per window (0: as many as the
+                                     // window holds after its context); ude2-generate --stream's latency
+  double seconds = 0.0;              // > 0: this many seconds (audio: at most its duration; text: a fixed length)
+  std::string schedule = "windows";  // windows (above; ours) | official: the official code's loops
+                                     // (generator/official_loop.h: text from SOS to at most 54 tokens; music and
+                                     // speech 40 tokens, then one per step over a sliding window)
 };
 
 // The keys of the checkpoint's "sample" section this reads (the sampling fields flattened).
@@ -66,6 +69,7 @@ void describe(V& v, SynthesisOptions& o) {
   v.field("context_tokens", o.context_tokens, config::in_range(0, 1 << 16));
   v.field("step_tokens", o.step_tokens, config::in_range(0, 1 << 16));
   v.field("seconds", o.seconds, config::at_least(0));
+  v.field("schedule", o.schedule, config::one_of({"windows", "official"}));
 }
 
 // `base` with the keys of a "sample" section that SynthesisOptions knows (type and range checked, errors name
@@ -103,6 +107,9 @@ struct WindowSpan {
 // that leaves a window no new token.
 std::vector<WindowSpan> plan_windows(int64_t frames, int64_t frames_per_token, int64_t window_frames,
                                      int64_t context_tokens, int64_t step_tokens = 0);
+
+// A seed for (sample, window) of a run seeded with `seed`: the same on every platform (seed_seq is specified).
+int64_t derive_seed(int64_t seed, int64_t sample, int64_t window);
 
 struct SynthesisResult {
   std::vector<MotionClip> clips;               // one per sample, whole body on the tokenizers' skeleton
