@@ -72,6 +72,8 @@ model:
   CHECK(j["model"]["list"][0] == "x");
   CHECK(j["model"]["list"][1]["y"] == 1);
   CHECK(io::parse_yaml("", "empty.yaml").is_null());
+  // A repeated key keeps its last value, as PyYAML does (the official config_exp1.yaml repeats one).
+  CHECK(io::parse_yaml("a: 1\nb: 2\na: 3\n", "dup.yaml")["a"] == 3);
 }
 
 TEST_CASE("YAML errors name the file, line and column, in one line", "[io][yaml][errors]") {
@@ -79,8 +81,6 @@ TEST_CASE("YAML errors name the file, line and column, in one line", "[io][yaml]
              Contains("bad.yaml:") && Contains("not valid YAML"));
   CHECK_THAT(test::error_of([] { io::parse_yaml("a: 1\n  b: 2\n", "indent.yaml"); }),
              Contains("indent.yaml:2:") && Contains("not valid YAML"));
-  CHECK_THAT(test::error_of([] { io::parse_yaml("a: 1\na: 2\n", "dup.yaml"); }),
-             Contains("dup.yaml:2:1") && Contains("duplicate key 'a'"));
   CHECK_THAT(test::error_of([] { io::parse_yaml("? [1, 2]\n: x\n", "key.yaml"); }),
              Contains("key.yaml:") && Contains("a mapping key must be a scalar"));
   CHECK_THAT(test::error_of([] { io::parse_yaml("a: 1\n---\nb: 2\n", "two.yaml"); }),

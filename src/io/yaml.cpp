@@ -9,6 +9,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include "core/error.h"
+#include "core/log.h"
 
 namespace ude2::io {
 namespace {
@@ -65,7 +66,11 @@ Json to_json(const YAML::Node& node, const std::string& name) {
           throw UserError(where(name, kv.first.Mark()) + ": a mapping key must be a scalar (a name), got a " +
                           (kv.first.IsMap() ? "mapping" : "sequence"));
         const std::string& key = kv.first.Scalar();
-        if (out.contains(key)) throw UserError(where(name, kv.first.Mark()) + ": duplicate key '" + key + "'");
+        // PyYAML, which wrote and reads the official configs, keeps the last of repeated keys (config_exp1.yaml
+        // repeats attention_ndim); so does this, saying so.
+        if (out.contains(key))
+          log::warn("yaml", "{}: key '{}' repeated; its last value is kept, as PyYAML does",
+                    where(name, kv.first.Mark()), key);
         out[key] = to_json(kv.second, name);
       }
       return out;

@@ -1,7 +1,8 @@
 // YAML files (the official UDE-2 configs: configs/ude/config_exp1.yaml, configs/vqvae/*/config_vqvae.yaml) read
 // through yaml-cpp into the JSON value every config of ude2 is, so the typed readers of core/config.h apply to
 // them. Plain scalars take YAML 1.2's core schema (null, ~ and empty; true/false; integers, decimal, 0x and 0o;
-// floats, .inf and .nan); quoted scalars stay strings. Anchors and aliases resolve; mapping keys must be scalars.
+// floats, .inf and .nan); quoted scalars stay strings. Anchors and aliases resolve; mapping keys must be scalars; a
+// repeated key keeps its last value, as PyYAML does (with a warning naming the line).
 #pragma once
 
 #include <string>
