@@ -422,7 +422,7 @@ def test_audio(gen, seconds):
 
 
 @torch.no_grad()
-def record_greedy(model, encoders, out, gen, cases):
+def record_greedy(model, host, encoders, out, gen, cases):
     """The official loops, greedy (topk 1), on the stand-in encoders: a2m and s2m, as demo.py calls them."""
     model.pretrained_models = torch.nn.ModuleDict({"audio_encoder": OfficialCall(encoders["music"]),
                                                    "speech_encoder": OfficialCall(encoders["speech"])})
@@ -446,6 +446,15 @@ def record_greedy(model, encoders, out, gen, cases):
                                                          temperature=1.0, block_size=160, task="s2m", part=part)
             codes = tokens[0] - 3  # ude2's motion ids
             case["parts"][part] = save(out, f"{task}_{part}_greedy", codes.numpy().astype(np.int64))
+            # demo.py's "pred" of this part: decoded, then its torso at the origin
+            if task == "s2m":
+                motion = host.decode_tokens_long(tokens=tokens, seg_len=40, step_size=32 * 4, cat_name=task,
+                                                 part_name=part)
+            else:
+                motion = host.decode_tokens(tokens=tokens, cat_name=task, part_name=part)
+            motion = host.apply_inverse_translation(inp_motion=motion, init_trans=torch.zeros(1, 1, 3))
+            case.setdefault("demo_pred", {})[part] = save(out, f"{task}_{part}_demo_pred",
+                                                          motion.permute(0, 2, 1).numpy())
         case.update({"speaker": 11, "emotion": 3} if task == "s2m" else {})
         cases.append(case)
 
@@ -479,7 +488,7 @@ def main():
     model, ude = build_generator(host, out, gen)
     record_generator(model, out, gen, cases)
     encoders = write_stand_in_encoders(out, gen)
-    record_greedy(model, encoders, out, gen, cases)
+    record_greedy(model, host, encoders, out, gen, cases)
     checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
                    for d in ("t2m", "a2m", "s2m")}
     config = {"model": {"vqvae": vqvae, "ude": ude},

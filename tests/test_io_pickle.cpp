@@ -321,3 +321,51 @@ TEST_CASE("a pickle nested 200,000 deep or expanding through shared objects is a
   REQUIRE(v.as_items().size() == 2);
   CHECK(v.as_items()[0].as_items()[1].as_items().size() == 2);
 }
+
+namespace {
+io::PickleValue sample_value() {
+  io::PickleDict inner;
+  inner.items.emplace_back(io::PickleValue{std::string("body")},
+                           io::PickleValue{torch::arange(12, torch::kFloat).view({1, 3, 4}) * 0.5});
+  inner.items.emplace_back(io::PickleValue{std::string("ids")}, io::PickleValue{torch::tensor({3, -2}, torch::kLong)});
+  io::PickleList list;
+  list.items = {io::PickleValue{int64_t{1}}, io::PickleValue{std::string("a")}, io::PickleValue{}};
+  io::PickleDict d;
+  d.items.emplace_back(io::PickleValue{std::string("pred")}, io::PickleValue{std::move(inner)});
+  d.items.emplace_back(io::PickleValue{std::string("caption")}, io::PickleValue{std::string("2_scott_0_1_1")});
+  d.items.emplace_back(io::PickleValue{std::string("n")}, io::PickleValue{int64_t{1} << 40});
+  d.items.emplace_back(io::PickleValue{std::string("f")}, io::PickleValue{-1.25});
+  d.items.emplace_back(io::PickleValue{std::string("flag")}, io::PickleValue{true});
+  d.items.emplace_back(io::PickleValue{std::string("list")}, io::PickleValue{std::move(list)});
+  return io::PickleValue{std::move(d)};
+}
+}  // namespace
+
+TEST_CASE("pickle writer: what it writes reads back, in ude2 and in numpy (an object .npy as np.save writes)",
+          "[pickle]") {
+  const auto value = sample_value();
+  const auto back = io::parse_pickle(io::encode_pickle(value), "written.pkl");
+  CHECK(back.find("caption")->as_string() == "2_scott_0_1_1");
+  CHECK(back.find("n")->as_int() == (int64_t{1} << 40));
+  CHECK(back.find("f")->as_double() == -1.25);
+  CHECK(back.find("flag")->as_bool());
+  CHECK(back.find("list")->as_items().size() == 3);
+  CHECK(torch::equal(back.find("pred")->find("body")->as_tensor(),
+                     torch::arange(12, torch::kFloat).view({1, 3, 4}) * 0.5));
+  CHECK(torch::equal(back.find("pred")->find("ids")->as_tensor(), torch::tensor({3, -2}, torch::kLong)));
+
+  if (!test::have_input(test::run_command("/usr/bin/python3 -c 'import numpy'").status == 0, "Python's numpy")) return;
+  test::TempDir dir("pickle-writer");
+  const std::string path = dir.file("demo.npy");
+  io::write_npy_object(path, value);
+  const auto r = test::run_command(
+      "/usr/bin/python3 -c \"import numpy as np; d = np.load('" + path +
+      "', allow_pickle=True).item(); b = d['pred']['body']; print(type(d).__name__, b.dtype, b.shape, float(b.sum()), "
+      "d['pred']['ids'].tolist(), d['caption'], d['n'], d['f'], d['flag'], d['list'])\"");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output,
+             Contains("dict float32 (1, 3, 4) 33.0 [3, -2] 2_scott_0_1_1 1099511627776 -1.25 True [1, 'a', None]"));
+  CHECK_THAT(test::error_of([] { io::encode_pickle(io::PickleValue{torch::zeros({2}, torch::kHalf)}); }),
+             Contains("a tensor of Half has no numpy form here"));
+}

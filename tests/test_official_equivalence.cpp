@@ -5,6 +5,8 @@
 // within 1e-5 of each output's spread. Nothing of the fixtures is written below: the cases come from cases.json.
 #include <catch2/catch.hpp>
 
+#include <sstream>
+
 #include <torch/torch.h>
 
 #include "core/config.h"
@@ -16,6 +18,7 @@
 #include "tokenizers/tokenizer.h"
 
 using namespace ude2;
+using Catch::Matchers::Contains;
 
 namespace {
 
@@ -151,7 +154,8 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
     std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + domain.at(task) +
                           " " + fs::join(kFixtures, c.at("audio").get<std::string>()) +
                           " --sampling greedy --schedule official --threads 1 --tokens-out " +
-                          dir.file(task + ".json") + " --out " + dir.file(task + ".bvh");
+                          dir.file(task + ".json") + " --demo-npy " + dir.file(task + ".npy") + " --out " +
+                          dir.file(task + ".bvh");
     if (c.contains("speaker"))
       command += " --speaker " + std::to_string(c.at("speaker").get<int64_t>()) + " --emotion " +
                  std::to_string(c.at("emotion").get<int64_t>());
@@ -167,6 +171,28 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
       WARN(task << "/" << p << ": " << mine.numel() << " greedy tokens, equal: " << torch::equal(mine, official));
       ++compared;
     }
+    // demo.py's npy: the same keys, and each part's "pred" as the official demo computed it.
+    std::string check = "import numpy as np; d = np.load('" + dir.file(task + ".npy") +
+                        "', allow_pickle=True).item(); print(sorted(d), d['caption'], d['audio'].shape)";
+    for (const auto& [p, file] : c.at("demo_pred").items())
+      check += "; r = np.load('" + fs::join(kFixtures, file.get<std::string>()) + "'); o = d['pred']['" + p +
+               "']; print('" + p + "', o.shape == r.shape, float(abs(o - r).max()), float(r.max() - r.min()))";
+    const auto py = test::run_command("/usr/bin/python3 -c \"" + check + "\"");
+    INFO(py.output);
+    REQUIRE(py.status == 0);
+    CHECK_THAT(py.output, Contains("['audio', 'caption', 'pred'] " + task + "_audio (1, 1, "));
+    std::istringstream lines(py.output);
+    for (std::string line; std::getline(lines, line);) {
+      std::istringstream in(line);
+      std::string name, same;
+      double diff = 0, spread = 0;
+      if (!(in >> name >> same >> diff >> spread) || (name != "body" && name != "left" && name != "right")) continue;
+      INFO(task << "/" << name << " demo pred: largest difference " << diff << " (spread " << spread << ")");
+      CHECK(same == "True");
+      CHECK(diff <= 1e-5 * std::max(1.0, spread));
+      WARN(task << "/" << name << " demo pred: largest difference " << diff << " (spread " << spread << ")");
+      ++compared;
+    }
   }
-  CHECK(compared == 4);
+  CHECK(compared == 8);  // 4 token sequences, 4 demo preds
 }

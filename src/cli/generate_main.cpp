@@ -23,6 +23,7 @@
 #include "generator/synthesis.h"
 #include "generator/unified.h"
 #include "io/audio.h"
+#include "io/pickle.h"
 #include "render/video.h"
 
 namespace {
@@ -51,7 +52,7 @@ struct GenerateArgs {
   int64_t top_k = 0;
   double temperature = 1.0, sas_temperature = 2.0, top_p = 0.9;
   bool no_cache = false, stream = false;
-  std::string weights, sas_kernel, schedule, tokens_out;
+  std::string weights, sas_kernel, schedule, tokens_out, demo_npy;
   int64_t stream_tokens = 2;
   double stream_idle = 1.0;
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
@@ -113,6 +114,9 @@ void add_options(CLI::App& app, GenerateArgs& a) {
                  "the first special token, at most 54; music and speech 40 tokens, then one per step over a sliding "
                  "window; docs/official.md); default: the checkpoint's sample.schedule")
       ->check(CLI::IsMember({"windows", "official"}));
+  app.add_option("--demo-npy", a.demo_npy,
+                 "with --schedule official: also write demo.py's output, FILE.npy (a pickled dict: pred (body, left, "
+                 "right as [1, C, T]), audio [1, 1, N], caption; np.load(F, allow_pickle=True).item())");
   app.add_option("--tokens-out", a.tokens_out,
                  "also write the generated tokens: JSON {\"samples\": [{part: [ids]}]} (motion codes, 0-based)");
   app.add_option("--weights", a.weights,
@@ -177,6 +181,8 @@ void check_inputs(const GenerateArgs& a) {
   if (a.speaker >= 0 && a.speech.empty())
     throw UserError("--speaker " + std::to_string(a.speaker) + ": only with --speech");
   if (!a.tokens_out.empty() && a.stream) throw UserError("--tokens-out: not with --stream");
+  if (!a.demo_npy.empty() && (a.num != 1 || a.stream))
+    throw UserError("--demo-npy: one sample (--num 1), not with --stream");
   if (a.emotion >= 0 && a.speech.empty())
     throw UserError("--emotion " + std::to_string(a.emotion) + ": only with --speech");
 }
@@ -254,6 +260,40 @@ ude2::Condition make_condition(const GenerateArgs& a, int64_t speaker) {
   c.emotion = a.emotion;
   if (c.waveform.size(0) == 0) throw ude2::UserError(c.audio_path + ": no audio samples");
   return c;
+}
+
+// demo.py's npy of the first sample: {"pred": {"body": [1, C, T], ...}, "audio": [1, 1, N], "caption": ...} (text:
+// the caption in a list, no audio).
+void write_demo_npy(const ude2::generator::SynthesisResult& result, const ude2::Condition& condition,
+                    const GenerateArgs& a) {
+  using namespace ude2;
+  if (result.features.empty())
+    throw UserError("--demo-npy: demo.py's outputs come from the official schedule (--schedule official)");
+  const std::map<std::string, std::string> names = {{"torso", "body"}, {"left_hand", "left"}, {"right_hand", "right"}};
+  io::PickleDict pred;
+  for (const char* official : {"body", "left", "right"})
+    for (const auto& [part, f] : result.features.front())
+      if (names.count(part) && names.at(part) == official)
+        pred.items.emplace_back(io::PickleValue{std::string(official)},
+                                io::PickleValue{f.t().unsqueeze(0).contiguous().to(torch::kFloat)});
+  io::PickleDict dict;
+  dict.items.emplace_back(io::PickleValue{std::string("pred")}, io::PickleValue{std::move(pred)});
+  if (a.domain() == "text") {
+    io::PickleList caption;
+    caption.items.push_back(io::PickleValue{a.text});
+    dict.items.emplace_back(io::PickleValue{std::string("caption")}, io::PickleValue{std::move(caption)});
+  } else {
+    dict.items.emplace_back(io::PickleValue{std::string("audio")},
+                            io::PickleValue{condition.waveform.to(torch::kFloat).view({1, 1, -1}).contiguous()});
+    dict.items.emplace_back(io::PickleValue{std::string("caption")},
+                            io::PickleValue{[&] {  // os.path.split(f)[1].split(".")[0], as demo.py names it
+                              const std::string name = std::filesystem::path(a.audio_path()).filename().string();
+                              return name.substr(0, name.find('.'));
+                            }()});
+  }
+  io::write_npy_object(a.demo_npy, io::PickleValue{std::move(dict)});
+  std::cout << "wrote " << a.demo_npy << " (demo.py's dict: pred, " << (a.domain() == "text" ? "" : "audio, ")
+            << "caption)\n";
 }
 
 // Each sample as --out (numbered when --num > 1) and its video or pose strip as --render; a line per file.
@@ -342,6 +382,7 @@ int main(int argc, char** argv) {
     const auto result = generator::synthesize(model, condition, domain, o);
     const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     write_outputs(result, args);
+    if (!args.demo_npy.empty()) write_demo_npy(result, condition, args);
     if (!args.tokens_out.empty()) {
       Json j{{"samples", Json::array()}};
       for (const auto& sample : result.tokens) {

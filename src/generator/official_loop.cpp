@@ -6,7 +6,6 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
-#include "core/log.h"
 #include "io/audio.h"
 
 namespace ude2::generator {
@@ -82,9 +81,9 @@ tokenizers::PartTokens audio_tokens(SynthesisModel& m, const Condition& c, const
   return out;
 }
 
-// demo.py's decoding of every part onto one clip (the first tokenizer's skeleton).
-MotionClip decode_parts(SynthesisModel& m, const tokenizers::PartTokens& tokens, const std::string& domain) {
-  std::map<std::string, torch::Tensor> outputs;
+// demo.py's decoding of every part (`outputs`: its features) onto one clip (the first tokenizer's skeleton).
+MotionClip decode_parts(SynthesisModel& m, const tokenizers::PartTokens& tokens, const std::string& domain,
+                        std::map<std::string, torch::Tensor>& outputs) {
   int64_t frames = -1;
   tokenizers::Tokenizer* first = nullptr;
   for (const auto& [part, ids] : tokens) {
@@ -107,11 +106,8 @@ MotionClip decode_parts(SynthesisModel& m, const tokenizers::PartTokens& tokens,
   clip.rotations = torch::zeros({frames, clip.skeleton.num_joints(), 3});
   for (const auto& [part, out] : outputs) {
     auto& tok = m.tokenizers->at(part, domain);
-    if (tok.part().pca_components > 0 && !tok.local_normalizer().has_pca_basis()) {
-      log::warn("generate",
-                "the {} stays at rest: its tokens are MANO PCA coefficients and the import had no SMPL-X "
-                "model file (ude2-data import-official --smplx-model SMPLX_NEUTRAL.npz)",
-                part);
+    if (!tok.writes_rotations()) {
+      tokenizers::warn_left_at_rest(tok);
       continue;
     }
     tok.apply(clip, out, torch::zeros({3}));
@@ -141,8 +137,10 @@ SynthesisResult official_synthesize(SynthesisModel& m, const Condition& c, const
   for (int64_t i = 0; i < o.num_samples; ++i) {
     const auto tokens = domain == "text" ? text_tokens(m, cond, o, i, result.decode_paths)
                                          : audio_tokens(m, cond, domain, o, i, result.decode_paths);
-    result.clips.push_back(decode_parts(m, tokens, domain));
+    std::map<std::string, torch::Tensor> features;
+    result.clips.push_back(decode_parts(m, tokens, domain, features));
     result.tokens.push_back(tokens);
+    result.features.push_back(std::move(features));
   }
   return result;
 }

@@ -25,6 +25,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <memory>
 #include <set>
 #include <string>
@@ -117,6 +118,9 @@ struct SynthesisResult {
   std::vector<WindowSpan> windows;             // music, speech: the windows (empty for text)
   std::set<std::string> decode_paths;          // DecodePath::label() of every generation it ran (one, unless a
                                                // window of one token ran its first pass only)
+  // schedule "official": one per sample, part -> its decoded features [T, C] as demo.py saves them (the torso's
+  // 75 un-normalised values at the origin, a hand's 12 MANO PCA coefficients)
+  std::vector<std::map<std::string, torch::Tensor>> features;
 };
 
 // Generate `options.num_samples` clips for one condition of `domain` (text | music | speech; audio from

@@ -447,6 +447,8 @@ NpyArray decode_npy(const std::string& bytes, const std::string& where) {
   return a;
 }
 
+std::string npy_object_header() { return build_header("|O", {}); }
+
 std::string encode_npy(const torch::Tensor& tensor) {
   torch::Tensor t = tensor.detach().to(torch::kCPU);
   if (t.scalar_type() == torch::kBFloat16) t = t.to(torch::kFloat);

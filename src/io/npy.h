@@ -65,6 +65,9 @@ std::string encode_npy(const torch::Tensor& tensor);
 std::string encode_npy_text(const std::string& utf8, const std::string& where);
 
 // Read a numeric .npy file; a text array is a UserError (use read_npy_array).
+// The header of a 0-d object array's .npy (np.save of a dict; its pickle follows, io::write_npy_object).
+std::string npy_object_header();
+
 torch::Tensor read_npy(const std::string& path);
 // Read any supported .npy file (numeric or text).
 NpyArray read_npy_array(const std::string& path);

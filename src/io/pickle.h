@@ -87,3 +87,17 @@ PickleValue parse_torch_pickle(const std::string& bytes, const std::string& name
 const PickleValue& require(const PickleValue& root, const std::string& key, const std::string& path);
 
 }  // namespace ude2::io
+
+namespace ude2::io {
+
+// A pickle (protocol 3, what numpy's np.save writes inside an object .npy) of plain data: None, bool, int,
+// float, str, bytes, list, tuple, dict and ndarrays (torch tensors of bool, int32, int64, float32 or float64,
+// written as numpy arrays: numpy.core.multiarray._reconstruct and the array's state, C order). UserError for
+// another tensor type.
+std::string encode_pickle(const PickleValue& value);
+
+// The .npy np.save writes for a Python object such as a dict (demo.py's outputs): a 0-d array of dtype object
+// whose element is `value`; np.load(path, allow_pickle=True).item() gives it back. Written atomically.
+void write_npy_object(const std::string& path, const PickleValue& value);
+
+}  // namespace ude2::io

@@ -760,7 +760,11 @@ std::string write_generator_run(const ImportOptions& options, const std::string&
   CheckpointState state;
   state.kind = "generator";
   state.reason = "import-official";
-  Json config = {{"model", config::to_json(u)}};
+  // Sampling as demo.py runs by default: SaS with the cosine kernel at t 2 over all codes (its top-k 10 is never
+  // applied), on the official schedule. ude2-generate's flags override it (--sampling greedy, --schedule windows).
+  Json sample = {{"kind", "semantic_aware"}, {"sas_kernel", "cosine"}, {"sas_temperature", 2.0}, {"top_k", 0},
+                 {"schedule", "official"},   {"window_frames", 160}};
+  Json config = {{"model", config::to_json(u)}, {"sample", sample}};
   CheckpointStore store(dir);
   return store.save(state, config, [&](const std::string& ckpt) {
     save_module(*model, fs::join(ckpt, "model.pt"));

@@ -254,6 +254,20 @@ void Tokenizer::save_meta(const std::string& dir) const {
   global_.save(fs::join(dir, "normalizer_global.pt"));
 }
 
+bool Tokenizer::writes_rotations() const { return part_.pca_components == 0 || local_.has_pca_basis(); }
+
+void warn_left_at_rest(const Tokenizer& tok) {
+  // An official hand tokenizer imported without MANO's basis: its coefficients cannot become rotations.
+  static std::once_flag once;
+  std::call_once(once, [&] {
+    log::warn("tokenizers",
+              "the {} (and any other such part) left at rest: its tokens are {} MANO PCA coefficients and the "
+              "import had no SMPL-X model file (ude2-data import-official --smplx-model SMPLX_NEUTRAL.npz gives "
+              "their basis)",
+              tok.part().name, tok.part().pca_components);
+  });
+}
+
 void Tokenizer::set_identity_normalizers(const torch::Tensor& pca_mean, const torch::Tensor& pca_basis) {
   local_.set(torch::zeros({local_.dim()}), torch::ones({local_.dim()}), pca_mean, pca_basis);
   global_.set(torch::zeros({global_.dim()}), torch::ones({global_.dim()}), pca_mean, pca_basis);
@@ -409,18 +423,8 @@ MotionClip TokenizerSet::decode(const PartTokens& ids, const std::string& domain
     if (tok.skeleton().num_joints() != clip.skeleton.num_joints())
       throw UserError("tokenizer set: part " + quote(part) + " has another skeleton than part " +
                       quote(first->part().name));
-    if (tok.part().pca_components > 0 && !tok.local_normalizer().has_pca_basis()) {
-      // An official hand tokenizer imported without MANO's basis: its coefficients cannot become rotations.
-      static std::once_flag once;
-      const std::string name = part;
-      const int64_t k = tok.part().pca_components;
-      std::call_once(once, [&] {
-        log::warn("tokenizers",
-                  "the {} (and any other such part) left at rest: its tokens are {} MANO PCA coefficients and the "
-                  "import had no SMPL-X model file (ude2-data import-official --smplx-model SMPLX_NEUTRAL.npz gives "
-                  "their basis)",
-                  name, k);
-      });
+    if (!tok.writes_rotations()) {
+      warn_left_at_rest(tok);
       continue;
     }
     tok.apply(clip, tok.decode(t, n), anchor.defined() ? anchor : torch::zeros({3}));

@@ -68,6 +68,8 @@ class Tokenizer {
   // basis [R, K] and mean [R] when given (MANO's, from an SMPL-X model file; without one the hands stay PCA
   // coefficients, PartNormalizer::set).
   void set_identity_normalizers(const torch::Tensor& pca_mean = {}, const torch::Tensor& pca_basis = {});
+  // False for PCA coefficients without a basis (an official hand tokenizer imported without an SMPL-X model file).
+  bool writes_rotations() const;
   // A tokenizer directory (a set entry or a training checkpoint); UserError naming the file otherwise.
   static std::unique_ptr<Tokenizer> load(const std::string& dir);
 
@@ -95,6 +97,9 @@ class Tokenizer {
   // translation and root orientation turned by minus the first frame's yaw; anchor [..., 4] as in PartWindow.
   torch::Tensor canonical(const torch::Tensor& raw, torch::Tensor& anchor) const;
 };
+
+// One warning per process that a part whose tokenizer does not write rotations is left at rest, and why.
+void warn_left_at_rest(const Tokenizer& tokenizer);
 
 // Token ids of every part of one clip.
 using PartTokens = std::map<std::string, torch::Tensor>;
