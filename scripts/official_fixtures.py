@@ -457,6 +457,34 @@ def record_greedy(model, host, encoders, out, gen, cases):
                                                           motion.permute(0, 2, 1).numpy())
         case.update({"speaker": 11, "emotion": 3} if task == "s2m" else {})
         cases.append(case)
+        cases.append(record_teacher_forced(model, task, audio, out, gen))
+
+
+@torch.no_grad()
+def record_teacher_forced(model, task, audio, out, gen):
+    """The logits of given tokens after SOS over the first window (160 frames' audio), every position."""
+    block = audio[:, : int(160 * 16000 / 30)]
+    if task == "a2m":
+        emb, mask = model.pretrained_models["audio_encoder"](block, mask=None)
+        glob, seq, cond_mask = model.encoder.encode_audio(a_seq=emb, a_mask=mask)
+    else:
+        emb, _ = model.pretrained_models["speech_encoder"](block, mask=None)
+        glob, seq, cond_mask = model.encoder.encode_speech(s_seq=emb, emo=torch.tensor([3]), ids=torch.tensor([11]),
+                                                           s_mask=None)
+    cond = torch.cat([model.style_proj(glob), seq], dim=1)
+    sos = model.special_token_embedding(torch.tensor([model.sos_id])).view(1, 1, -1)
+    case = {"kind": "teacher_forced", "domain": task, "audio": "cases/" + task + "_audio.wav", "tokens": {},
+            "logits": {}}
+    if task == "s2m":
+        case.update({"speaker": 11, "emotion": 3})
+    for part in (["body"] if task == "a2m" else ["body", "left", "right"]):
+        n_codes = WIDTHS["codes_hand" if part != "body" else "codes_body"]
+        codes = torch.randint(0, n_codes, (1, 39), generator=gen)
+        embeds = torch.cat([sos, model.quantizers[task + "_" + part].get_codebook_entry(codes)], dim=1)
+        logits = model.decoder(embeds, cond=cond, cond_mask=cond_mask, type=task, part=part)
+        case["tokens"][part] = codes[0].tolist()
+        case["logits"][part] = save(out, f"{task}_{part}_cli_logits", logits[0].numpy())
+    return case
 
 
 def write_wav(path, wave):

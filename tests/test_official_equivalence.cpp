@@ -196,3 +196,45 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
   }
   CHECK(compared == 8);  // 4 token sequences, 4 demo preds
 }
+
+TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's over the first window",
+          "[official][generator][cli]") {
+  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  test::TempDir dir("official-teacher-forced");
+  const auto imported = test::run_command(
+      test::program("ude2-data") + " import-official --from " + kFixtures + "/pretrained_models --config " + kFixtures +
+      "/config.yaml --out " + dir.file("m") + " --text-encoder " + kFixtures + "/encoders/text.pt --music-encoder " +
+      kFixtures + "/encoders/music.pt --speech-encoder " + kFixtures +
+      "/encoders/speech.pt --music-frame-rate 6.25 --speech-frame-rate 12.5 2>&1");
+  INFO(imported.output);
+  REQUIRE(imported.status == 0);
+  const std::map<std::string, std::string> domain = {{"a2m", "music"}, {"s2m", "speech"}};
+  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  int compared = 0;
+  for (const auto& c : cases.at("cases")) {
+    if (c.at("kind") != "teacher_forced") continue;
+    const std::string task = c.at("domain");
+    Json tokens = Json::object();
+    for (const auto& [p, ids] : c.at("tokens").items()) tokens[part.at(p)] = ids;
+    const std::string in = dir.write(task + "_tokens.json", tokens.dump());
+    std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + domain.at(task) +
+                          " " + fs::join(kFixtures, c.at("audio").get<std::string>()) + " --tokens-in " + in +
+                          " --logits-out " + dir.file(task + "_logits.npz");
+    if (c.contains("speaker"))
+      command += " --speaker " + std::to_string(c.at("speaker").get<int64_t>()) + " --emotion " +
+                 std::to_string(c.at("emotion").get<int64_t>());
+    const auto r = test::run_command(command + " 2>&1");
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+    const auto ours = io::read_npz(dir.file(task + "_logits.npz"));
+    for (const auto& [p, file] : c.at("logits").items()) {
+      const auto official = io::read_npy(fs::join(kFixtures, file.get<std::string>()));  // [T, n_tokens]
+      const auto& mine = ours.at(part.at(p));                                            // [T, K + 3]
+      const int64_t k = mine.size(1) - 3;
+      require_close(mine, torch::cat({official.narrow(1, 3, k), official.narrow(1, 0, 3)}, 1),
+                    task + "/" + p + " teacher-forced logits through ude2-generate");
+      ++compared;
+    }
+  }
+  CHECK(compared == 4);
+}

@@ -23,6 +23,7 @@
 #include "generator/synthesis.h"
 #include "generator/unified.h"
 #include "io/audio.h"
+#include "io/npy.h"
 #include "io/pickle.h"
 #include "render/video.h"
 
@@ -52,7 +53,7 @@ struct GenerateArgs {
   int64_t top_k = 0;
   double temperature = 1.0, sas_temperature = 2.0, top_p = 0.9;
   bool no_cache = false, stream = false;
-  std::string weights, sas_kernel, schedule, tokens_out, demo_npy;
+  std::string weights, sas_kernel, schedule, tokens_out, demo_npy, tokens_in, logits_out;
   int64_t stream_tokens = 2;
   double stream_idle = 1.0;
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
@@ -77,8 +78,8 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--seed", a.seed, "sampling seed (same seed, same motion)")->check(CLI::NonNegativeNumber);
   app.add_option("--out", a.out,
                  "output file: FILE.bvh (Blender imports it), FILE.npz (ude2's motion npz with the FK "
-                 "joints) or FILE.smplx.npz (SMPL-X as BEAT2 / AMASS, y-up; SMPL-X generators only)")
-      ->required();
+                 "joints) or FILE.smplx.npz (SMPL-X as BEAT2 / AMASS, y-up; SMPL-X generators only); required but "
+                 "with --logits-out");
   app.add_option("--render", a.render,
                  "also write a video (FILE.mp4: H.264 with the condition's audio) or a strip "
                  "of poses (FILE.png); numbered like --out");
@@ -117,6 +118,13 @@ void add_options(CLI::App& app, GenerateArgs& a) {
   app.add_option("--demo-npy", a.demo_npy,
                  "with --schedule official: also write demo.py's output, FILE.npy (a pickled dict: pred (body, left, "
                  "right as [1, C, T]), audio [1, 1, N], caption; np.load(F, allow_pickle=True).item())");
+  app.add_option(
+      "--tokens-in", a.tokens_in,
+      "teacher forcing: JSON {part: [ids]} (or --tokens-out's file: its first sample), the motion codes after "
+      "SOS over the first window (sample.window_frames of audio; the text)");
+  app.add_option("--logits-out", a.logits_out,
+                 "with --tokens-in: FILE.npz of the decoder's logits at every position, [positions, K + 3] per part "
+                 "(rows: SOS, then each given code; columns: the codes 0 .. K-1, then SOS, EOS, PAD); no motion");
   app.add_option("--tokens-out", a.tokens_out,
                  "also write the generated tokens: JSON {\"samples\": [{part: [ids]}]} (motion codes, 0-based)");
   app.add_option("--weights", a.weights,
@@ -158,6 +166,18 @@ void check_inputs(const GenerateArgs& a) {
   using ude2::UserError;
   if (a.text.empty() && a.music.empty() && a.speech.empty())
     throw UserError("one condition is required: --text, --music or --speech");
+  if (a.tokens_in.empty() != a.logits_out.empty())
+    throw UserError(a.tokens_in.empty() ? "--logits-out: needs --tokens-in (the tokens to teacher-force)"
+                                        : "--tokens-in: needs --logits-out (where the logits go)");
+  if (!a.logits_out.empty()) {
+    if (a.stream || a.num != 1 || !a.out.empty() || !a.render.empty())
+      throw UserError("--logits-out: teacher forcing writes logits only (no --out, --render, --stream or --num)");
+    if (!ude2::fs::exists(a.tokens_in)) throw UserError("--tokens-in " + a.tokens_in + ": no such file");
+    if (!a.audio_path().empty() && !ude2::fs::exists(a.audio_path()))
+      throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + a.audio_path() + ": no such file");
+    return;
+  }
+  if (a.out.empty()) throw UserError("--out: required (the motion file to write)");
   const std::string audio = a.audio_path();
   if (a.stream) {
     if (!a.text.empty()) throw UserError("--stream: only --music or --speech (text has no stream)");
@@ -262,6 +282,41 @@ ude2::Condition make_condition(const GenerateArgs& a, int64_t speaker) {
   return c;
 }
 
+// Teacher forcing (--tokens-in, --logits-out): the logits of SOS and the given codes of every part, over the first
+// window's condition.
+void write_teacher_forced(ude2::generator::SynthesisModel& model, const ude2::generator::SynthesisOptions& o,
+                          ude2::Condition condition, const std::string& domain, const GenerateArgs& a) {
+  using namespace ude2;
+  Json j = config::parse_json(fs::read_file(a.tokens_in), a.tokens_in);
+  if (j.is_object() && j.contains("samples") && j["samples"].is_array() && !j["samples"].empty()) j = j["samples"][0];
+  if (!j.is_object()) throw UserError(a.tokens_in + ": expected {part: [motion ids]}");
+  if (domain != "text") {
+    const auto n = std::min<int64_t>(condition.waveform.size(0),
+                                     static_cast<int64_t>(o.window_frames * io::kAudioRate / model.fps));
+    condition.waveform = condition.waveform.narrow(0, 0, n).clone();
+    condition.audio_path.clear();
+  }
+  std::map<std::string, torch::Tensor> ids;
+  for (const auto& part : model.generator->parts(domain)) {
+    if (!j.contains(part) || !j[part].is_array())
+      throw UserError(a.tokens_in + ": " + part + ": missing; expected the motion ids of every part of " + domain);
+    const auto v = model.generator->vocabulary(part, domain);
+    std::vector<int64_t> row{v.sos()};
+    for (size_t i = 0; i < j[part].size(); ++i) {
+      const int64_t id = config::json_int(j[part][i], a.tokens_in + ": " + part + "[" + std::to_string(i) + "]", 0,
+                                          v.codebook_size - 1);
+      row.push_back(id);
+    }
+    ids[part] = torch::tensor(row, torch::kLong).unsqueeze(0);
+  }
+  const auto out = model.generator->forward(model.encode(condition, domain), ids);
+  std::map<std::string, torch::Tensor> arrays;
+  for (const auto& [part, logits] : out.logits) arrays[part] = logits.squeeze(0).to(torch::kFloat).contiguous();
+  io::write_npz(a.logits_out, arrays);
+  std::cout << "wrote " << a.logits_out << " (teacher-forced logits of " << arrays.size()
+            << " part(s), [positions, K + 3]: codes, then SOS, EOS, PAD)\n";
+}
+
 // demo.py's npy of the first sample: {"pred": {"body": [1, C, T], ...}, "audio": [1, 1, N], "caption": ...} (text:
 // the caption in a list, no audio).
 void write_demo_npy(const ude2::generator::SynthesisResult& result, const ude2::Condition& condition,
@@ -344,7 +399,7 @@ int main(int argc, char** argv) {
     const int64_t speaker = checked_speaker(loaded, args);
     auto o = synthesis_options(loaded, app, args);
     generator::SynthesisModel model = generator::synthesis_model(loaded);
-    generator::check_output(model, domain, args.out);  // SMPL-X output needs an SMPL-X skeleton
+    if (args.logits_out.empty()) generator::check_output(model, domain, args.out);  // SMPL-X output needs SMPL-X
     if (args.stream && o.schedule == "official")
       throw UserError("--stream: the official schedule re-encodes a whole window per token and has no stream form "
                       "(sample.schedule official; use --schedule windows)");
@@ -378,6 +433,10 @@ int main(int argc, char** argv) {
 
     torch::NoGradGuard no_grad;
     loaded.model->eval();
+    if (!args.logits_out.empty()) {
+      write_teacher_forced(model, o, condition, domain, args);
+      return 0;
+    }
     const auto t0 = std::chrono::steady_clock::now();
     const auto result = generator::synthesize(model, condition, domain, o);
     const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
