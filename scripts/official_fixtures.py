@@ -497,6 +497,32 @@ def write_wav(path, wave):
         f.writeframes(pcm)
 
 
+@torch.no_grad()
+def record_sas(model, out, gen):
+    """The SaS distribution of one step (Quantizer.semantic_aware_sampling, as sample_one_token calls it at
+    temperature 2), captured where the official code hands it to torch.multinomial."""
+    logits = torch.randn(1, 1, WIDTHS["codes_body"] + 3, generator=gen) * 2.0
+    logits[..., :3] = -10.0  # a motion code is the most likely token (a special one skips SaS there)
+    idx_out = torch.topk(torch.softmax(logits, dim=-1), k=1, dim=-1)[1]
+    captured = {}
+    multinomial = torch.multinomial
+
+    def spy(prob, num_samples, replacement=False):
+        captured["prob"] = prob.clone()
+        return multinomial(prob, num_samples, replacement=replacement)
+
+    torch.multinomial = spy
+    try:
+        model.quantizers["t2m_body"].semantic_aware_sampling(idx_out.squeeze(dim=-1) - 3, logits=logits[..., 3:].clone(),
+                                                             K=10, temperature=2.0)
+    finally:
+        torch.multinomial = multinomial
+    prob = captured["prob"][0]
+    return {"kind": "sas", "domain": "t2m", "part": "body", "temperature": 2.0,
+            "logits": save(out, "t2m_body_sas_logits", logits[0, 0].numpy()),
+            "weights": save(out, "t2m_body_sas_weights", (prob / prob.sum()).numpy())}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
@@ -517,6 +543,7 @@ def main():
     record_generator(model, out, gen, cases)
     encoders = write_stand_in_encoders(out, gen)
     record_greedy(model, host, encoders, out, gen, cases)
+    cases.append(record_sas(model, out, gen))
     checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
                    for d in ("t2m", "a2m", "s2m")}
     config = {"model": {"vqvae": vqvae, "ude": ude},

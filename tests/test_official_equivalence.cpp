@@ -12,6 +12,7 @@
 #include "core/config.h"
 #include "core/fs.h"
 #include "generator/generator.h"
+#include "generator/sampling.h"
 #include "helpers.h"
 #include "io/npy.h"
 #include "official/import.h"
@@ -237,4 +238,37 @@ TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's ov
     }
   }
   CHECK(compared == 4);
+}
+
+TEST_CASE("semantic-aware sampling with the cosine kernel gives the official step's distribution",
+          "[official][sampling]") {
+  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  test::TempDir dir("official-sas");
+  official::ImportOptions o;
+  o.from = fs::join(kFixtures, "pretrained_models");
+  o.config = fs::join(kFixtures, "config.yaml");
+  o.out = dir.file("imported");
+  official::import_official(o);
+  auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
+  int compared = 0;
+  for (const auto& c : cases.at("cases")) {
+    if (c.at("kind") != "sas") continue;
+    const auto official_logits = load(c, "logits");  // [K + 3]: SOS, EOS, PAD, then the codes
+    const int64_t k = official_logits.size(0) - 3;
+    const auto logits = torch::cat({official_logits.narrow(0, 3, k), official_logits.narrow(0, 0, 3)}).unsqueeze(0);
+    generator::SamplingOptions s;
+    s.kind = "semantic_aware";
+    s.sas_kernel = "cosine";
+    s.sas_temperature = c.at("temperature").get<double>();
+    s.top_k = 0;  // the official SaS draws over all codes
+    auto allowed = torch::ones({1, k + 3}, torch::kBool);
+    allowed.narrow(1, k, 3).fill_(false);
+    const auto codes = set.at("torso", "text").model()->quantizer()->codebook().detach();
+    const auto dist = generator::step_distribution(logits, allowed, codes, generator::Vocabulary{k}, s);
+    const auto ours = (dist.narrow(1, 0, k) / dist.narrow(1, 0, k).sum()).squeeze(0).to(torch::kFloat);
+    require_close(ours, load(c, "weights"), "SaS (cosine, t 2) distribution of one step");
+    CHECK(dist.narrow(1, k, 3).sum().item<double>() == 0.0);
+    ++compared;
+  }
+  CHECK(compared == 1);
 }
