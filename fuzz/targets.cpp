@@ -20,6 +20,8 @@
 #include "io/npy.h"
 #include "io/pickle.h"
 #include "io/textgrid.h"
+#include "io/torch_file.h"
+#include "io/yaml.h"
 #include "train/options.h"
 
 namespace ude2::fuzz {
@@ -105,6 +107,10 @@ void checkpoint_state(const std::string& in) {
   state_from_json(j, "state.json");
 }
 
+void yaml(const std::string& in) { parse_yaml(in, "fuzz.yaml"); }
+
+void torch_file(const std::string& in) { read_torch_file(as_file(in, "fuzz.pth")); }
+
 void clip_vocab(const std::string& in) { encoders::ClipTokenizer tokenizer(as_file(in, "vocab.txt.gz")); }
 
 void clip_text(const std::string& in) {
@@ -131,6 +137,8 @@ constexpr Target kTargets[] = {
     {"checkpoint_state", checkpoint_state},
     {"clip_vocab", clip_vocab},
     {"clip_text", clip_text},
+    {"yaml", yaml},
+    {"torch_file", torch_file},
 };
 // clang-format on
 

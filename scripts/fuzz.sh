@@ -15,7 +15,7 @@ case "$seconds" in
   '' | *[!0-9]*) echo "error: fuzz.sh: expected the seconds per target, e.g. bash scripts/fuzz.sh 600" >&2; exit 2 ;;
 esac
 shift
-all=(bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text)
+all=(bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text yaml torch_file)
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=("${all[@]}")
 for t in "${targets[@]}"; do
@@ -117,6 +117,13 @@ TEXTGRID
  "files": {"model.pt": {"bytes": 280854, "sha256": "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"}}}
 JSON
       seed checkpoint_state "$tmp/state.json" $(pick 8 runs state.json) ;;
+    yaml) seed yaml tests/data/official/config.yaml tests/data/official/full/config_exp1.yaml ;;
+    torch_file)
+      tmp=$out/seeds/torch_file
+      mkdir -p "$tmp"
+      # Small torch.save files of both formats (tests/fixtures/torch_files.py), when Python's torch is at hand.
+      /usr/bin/python3 tests/fixtures/torch_files.py "$tmp" > /dev/null 2>&1 || true
+      seed torch_file $(pick 12 "$tmp" '*.pt*') ;;
     clip_vocab)
       tmp=$out/seeds/clip_vocab
       mkdir -p "$tmp"

@@ -69,6 +69,8 @@ TEST_CASE("the fuzz targets parse well-formed inputs of every format and refuse 
                      "            xmin = 0\n            xmax = 1\n            text = \"hello\"\n");
   parses("config", "run.seed=3\n{\"model\": {\"kind\": \"mlp_regression\"}}");
   parses("checkpoint_state", to_json(CheckpointState{}).dump());
+  parses("yaml", "model:\n  vqvae:\n    t2m: {body: [1, 2.5, x]}\n");
+  parses("torch_file", fs::read_file(std::string(UDE2_SOURCE_DIR) + "/tests/data/official/bad/missing.pth"));
   const std::string shared = test::shared_data();
   if (test::have_input(!shared.empty(), "../shared/data")) {
     parses("clip_vocab", fs::read_file(shared + "/clip/bpe_simple_vocab_16e6.txt.gz"));
@@ -81,7 +83,7 @@ TEST_CASE("the fuzz targets parse well-formed inputs of every format and refuse 
                             &refusal));
   CHECK_THAT(refusal, Catch::Matchers::Contains("state.json"));
   CHECK_THROWS_AS(fuzz::run_one("nope", nullptr, 0), std::invalid_argument);
-  CHECK(fuzz::target_names().size() == 10);
+  CHECK(fuzz::target_names().size() == 12);
 }
 
 TEST_CASE("the fuzz harness leaves no scratch directory behind", "[fuzz]") {

@@ -2,6 +2,7 @@
 // the one-line errors naming file, line and column.
 #include <catch2/catch.hpp>
 
+#include <chrono>
 #include <cmath>
 
 #include "core/error.h"
@@ -89,4 +90,19 @@ TEST_CASE("YAML errors name the file, line and column, in one line", "[io][yaml]
              Contains("/nonexistent/c.yaml: cannot open the YAML file"));
   for (const auto& message : {test::error_of([] { io::parse_yaml("a: [1, 2\n", "x.yaml"); })})
     CHECK(message.find('\n') == std::string::npos);
+}
+
+TEST_CASE("YAML that makes yaml-cpp loop is refused in one line, within seconds", "[io][yaml][errors]") {
+  // yaml-cpp 0.7 never returns on a ',' outside any flow collection (a fuzzing finding); the parse is contained.
+  for (const char* text : {", 1\n", "- 1\n, 2\n"}) {
+    INFO(text);
+    const auto t0 = std::chrono::steady_clock::now();
+    CHECK_THAT(test::error_of([&] { io::parse_yaml(text, "loop.yaml"); }),
+               Contains("loop.yaml: not valid YAML: yaml-cpp did not finish parsing it"));
+    CHECK(std::chrono::steady_clock::now() - t0 < std::chrono::seconds(8));
+  }
+  // NaN and infinities survive the hand-over from the parsing process.
+  const Json j = io::parse_yaml("a: .nan\nb: -.inf\n", "special.yaml");
+  CHECK(std::isnan(j["a"].get<double>()));
+  CHECK(std::isinf(j["b"].get<double>()));
 }
