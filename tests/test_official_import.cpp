@@ -293,6 +293,14 @@ TEST_CASE("with the pretrained encoders as TorchScript files the import is a gen
     const auto report = official::import_official(o);
     REQUIRE_FALSE(report.checkpoint.empty());
     CHECK(fs::exists(fs::join(report.checkpoint, "tokenizers/tokenizers.json")));
+    // Every option of the imported model, through the trainer's own reader.
+    const auto printed = test::run_command(test::program("ude2-train") + " --config " +
+                                           fs::join(o.out, "finetune.json") + " --print-config 2>&1");
+    INFO(printed.output);
+    CHECK(printed.status == 0);
+    CHECK_THAT(printed.output, Contains("\"architecture\": \"official_gpt\"") &&
+                                   Contains("\"architecture\": \"official\"") && Contains("\"kind\": \"none\"") &&
+                                   Contains("\"schedule\": \"official\"") && Contains("\"sas_kernel\": \"cosine\""));
     const auto wave = torch::sin(torch::arange(16000 * 3, torch::kFloat) * (2 * M_PI * 220 / 16000)) * 0.3;
     io::write_wav(dir.file("speech.wav"), wave, 16000);
     const std::string generate = test::program("ude2-generate") + " --checkpoint " + o.out + " --speech " +

@@ -354,7 +354,8 @@ struct ImportOfficial : Command {
       std::cout << fmt::format("{} official tensors ude2 does not run are listed in {}/import.json (not_imported)\n",
                                report.not_imported.size(), report.out);
     if (!report.checkpoint.empty())
-      std::cout << "generator run: " << report.checkpoint << " (ude2-generate --checkpoint " << report.out << ")\n";
+      std::cout << "generator run: " << report.checkpoint << " (ude2-generate --checkpoint " << report.out
+                << "; ude2-train --config " << report.out << "/finetune.json continues it)\n";
     else if (!report.no_checkpoint_reason.empty()) std::cout << report.no_checkpoint_reason << "\n";
     std::cout << fmt::format("wrote {} ({} networks, {} tensors, {} values; hands as {})\n", report.out,
                              report.files.size(), tensors, values,

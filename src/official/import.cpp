@@ -765,6 +765,17 @@ std::string write_generator_run(const ImportOptions& options, const std::string&
   Json sample = {{"kind", "semantic_aware"}, {"sas_kernel", "cosine"}, {"sas_temperature", 2.0}, {"top_k", 0},
                  {"schedule", "official"},   {"window_frames", 160}};
   Json config = {{"model", config::to_json(u)}, {"sample", sample}};
+  // A run config that continues from the import (ude2-train --config DIR/finetune.json; --print-config shows every
+  // option of the imported model): the data section is an example, BEAT under data/beat, for the user to edit.
+  Json finetune = config;
+  finetune["run"] = {{"name", "official_finetune"}, {"out_dir", "runs/official_finetune"}};
+  finetune["model"]["init_from"] = options.out;
+  for (const auto& h : u.generator.heads)
+    finetune["model"]["tokenizers"][h.part + "/" + h.domain] =
+        fs::join(fs::join(options.out, "tokenizers"), h.part + "_" + h.domain);
+  finetune["data"] = {{"datasets", Json::array({{{"kind", "beat"}, {"root", "data/beat"}, {"fps", 30}}})},
+                      {"domains", Json::array({{{"domain", "speech"}, {"weight", 1.0}}})}};
+  fs::write_file_atomic(fs::join(dir, "finetune.json"), finetune.dump(2) + "\n");
   CheckpointStore store(dir);
   return store.save(state, config, [&](const std::string& ckpt) {
     save_module(*model, fs::join(ckpt, "model.pt"));
