@@ -25,6 +25,9 @@ import types
 import numpy as np
 import torch
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from official_fixtures import OfficialCall, write_wav  # noqa: E402  (the same official call of an encoder)
+
 
 def load_official(checkout):
     sys.path.insert(0, os.path.abspath(checkout))
@@ -50,16 +53,6 @@ class StandInHubert(torch.nn.Module):
     def forward(self, waveform: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         n = waveform.size(1) // 320
         return torch.tanh(self.proj(waveform[:, : n * 320].reshape(waveform.size(0), n, 320) * 4.0))
-
-
-class OfficialCall(torch.nn.Module):
-    def __init__(self, scripted):
-        super().__init__()
-        self.scripted = scripted
-
-    def forward(self, audio, mask=None):
-        states = self.scripted(audio, torch.full((audio.size(0),), audio.size(1), dtype=torch.long))
-        return states, torch.ones(states.size(0), states.size(1), dtype=torch.bool)
 
 
 def build_released(demo, seqvq, ude_model, opt, work):
@@ -111,15 +104,6 @@ def official_speech(host, audio):
         host.apply_inverse_translation(inp_motion=motion, init_trans=torch.zeros(1, 1, 3))
         tokens[part] = (pred[0] - 3).tolist()
     return tokens
-
-
-def write_wav(path, wave):
-    import wave as wavefile
-    with wavefile.open(path, "wb") as f:
-        f.setnchannels(1)
-        f.setsampwidth(2)
-        f.setframerate(16000)
-        f.writeframes((wave.clamp(-1, 1) * 32767).round().short().numpy().tobytes())
 
 
 def main():

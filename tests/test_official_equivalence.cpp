@@ -25,6 +25,21 @@ namespace {
 
 const std::string kFixtures = std::string(UDE2_SOURCE_DIR) + "/tests/data/official";
 
+const std::map<std::string, std::string> kDomain = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
+const std::map<std::string, std::string> kPart = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+
+// `ude2-data import-official` of the fixtures into dir/m, with the stand-in encoders the official loop called.
+std::string import_with_encoders(const test::TempDir& dir) {
+  const std::string enc = kFixtures + "/encoders/";
+  const auto r = test::run_command(
+      test::program("ude2-data") + " import-official --from " + kFixtures + "/pretrained_models --config " + kFixtures +
+      "/config.yaml --out " + dir.file("m") + " --text-encoder " + enc + "text.pt --music-encoder " + enc +
+      "music.pt --speech-encoder " + enc + "speech.pt --music-frame-rate 6.25 --speech-frame-rate 12.5 2>&1");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  return dir.file("m");
+}
+
 torch::Tensor load(const Json& c, const char* key) {
   return io::read_npy(fs::join(kFixtures, c.at(key).get<std::string>()));
 }
@@ -56,13 +71,11 @@ TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-deco
   const auto report = official::import_official(o);
   CHECK(report.files.size() == 6);
   auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
-  const std::map<std::string, std::string> domain = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
-  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
   int compared = 0;
   for (const auto& c : cases.at("cases")) {
     if (c.at("kind") != "tokenizer") continue;
     const std::string name = c.at("domain").get<std::string>() + "/" + c.at("part").get<std::string>();
-    auto& tok = set.at(part.at(c.at("part")), domain.at(c.at("domain")));
+    auto& tok = set.at(kPart.at(c.at("part")), kDomain.at(c.at("domain")));
     auto& model = tok.model();
     const bool root = c.at("part") == "body";
     const auto motion = load(c, "motion");
@@ -97,8 +110,6 @@ TEST_CASE("the official generator imported by ude2 encodes conditions and predic
   auto gen = official::load_imported_generator(fs::join(o.out, "generator"));
   CHECK(gen->options().decoder.architecture == "official_gpt");
   CHECK(gen->options().encoder.architecture == "official");
-  const std::map<std::string, std::string> domain = {{"t2m", "text"}, {"a2m", "music"}, {"s2m", "speech"}};
-  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
   int compared = 0;
   torch::NoGradGuard no_grad;
   for (const auto& c : cases.at("cases")) {
@@ -107,7 +118,7 @@ TEST_CASE("the official generator imported by ude2 encodes conditions and predic
     generator::ConditionInput in;
     in.states = load(c, "features").unsqueeze(0);
     in.mask = load(c, "mask").to(torch::kBool).unsqueeze(0);
-    in.domain = domain.at(task);
+    in.domain = kDomain.at(task);
     if (c.contains("speaker")) in.speaker = torch::tensor({c.at("speaker").get<int64_t>()});
     if (c.contains("emotion")) in.emotion = torch::tensor({c.at("emotion").get<int64_t>()});
     const auto encoded = gen->encode(in);
@@ -116,13 +127,13 @@ TEST_CASE("the official generator imported by ude2 encodes conditions and predic
     std::map<std::string, torch::Tensor> ids;
     for (const auto& [p, pc] : c.at("parts").items()) {
       const auto codes = io::read_npy(fs::join(kFixtures, pc.at("codes").get<std::string>()));
-      const int64_t k = gen->vocabulary(part.at(p), in.domain).codebook_size;
-      ids[part.at(p)] = torch::cat({torch::full({1}, k, torch::kLong), codes}).unsqueeze(0);  // SOS, codes
+      const int64_t k = gen->vocabulary(kPart.at(p), in.domain).codebook_size;
+      ids[kPart.at(p)] = torch::cat({torch::full({1}, k, torch::kLong), codes}).unsqueeze(0);  // SOS, codes
     }
     const auto out = gen->forward(in, ids);
     for (const auto& [p, pc] : c.at("parts").items()) {
       const auto official = io::read_npy(fs::join(kFixtures, pc.at("logits").get<std::string>()));  // [T, n_tokens]
-      const auto ours = out.logits.at(part.at(p)).squeeze(0);                                       // [T, K + 3]
+      const auto ours = out.logits.at(kPart.at(p)).squeeze(0);                                      // [T, K + 3]
       const int64_t k = ours.size(1) - 3;
       // The official rows: SOS, EOS, PAD, then the codes.
       const auto reordered = torch::cat({official.narrow(1, 3, k), official.narrow(1, 0, 3)}, 1);
@@ -137,22 +148,12 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
           "[official][generator][cli]") {
   const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
   test::TempDir dir("official-greedy");
-  // The stand-in encoders are the TorchScript files the official loop called (scripts/official_fixtures.py).
-  const std::string import = test::program("ude2-data") + " import-official --from " + kFixtures +
-                             "/pretrained_models --config " + kFixtures + "/config.yaml --out " + dir.file("m") +
-                             " --text-encoder " + kFixtures + "/encoders/text.pt --music-encoder " + kFixtures +
-                             "/encoders/music.pt --speech-encoder " + kFixtures +
-                             "/encoders/speech.pt --music-frame-rate 6.25 --speech-frame-rate 12.5";
-  const auto imported = test::run_command(import + " 2>&1");
-  INFO(imported.output);
-  REQUIRE(imported.status == 0);
-  const std::map<std::string, std::string> domain = {{"a2m", "music"}, {"s2m", "speech"}};
-  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  import_with_encoders(dir);
   int compared = 0;
   for (const auto& c : cases.at("cases")) {
     if (c.at("kind") != "greedy") continue;
     const std::string task = c.at("domain");
-    std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + domain.at(task) +
+    std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + kDomain.at(task) +
                           " " + fs::join(kFixtures, c.at("audio").get<std::string>()) +
                           " --sampling greedy --schedule official --threads 1 --tokens-out " +
                           dir.file(task + ".json") + " --demo-npy " + dir.file(task + ".npy") + " --out " +
@@ -166,7 +167,7 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
     const Json ours = config::parse_json(fs::read_file(dir.file(task + ".json")), task + ".json");
     for (const auto& [p, file] : c.at("parts").items()) {
       const auto official = io::read_npy(fs::join(kFixtures, file.get<std::string>()));
-      const auto mine = torch::tensor(ours.at("samples").at(0).at(part.at(p)).get<std::vector<int64_t>>());
+      const auto mine = torch::tensor(ours.at("samples").at(0).at(kPart.at(p)).get<std::vector<int64_t>>());
       INFO(task << "/" << p << ": " << mine.numel() << " tokens, official " << official.numel());
       CHECK(torch::equal(mine, official));
       WARN(task << "/" << p << ": " << mine.numel() << " greedy tokens, equal: " << torch::equal(mine, official));
@@ -202,23 +203,15 @@ TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's ov
           "[official][generator][cli]") {
   const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
   test::TempDir dir("official-teacher-forced");
-  const auto imported = test::run_command(
-      test::program("ude2-data") + " import-official --from " + kFixtures + "/pretrained_models --config " + kFixtures +
-      "/config.yaml --out " + dir.file("m") + " --text-encoder " + kFixtures + "/encoders/text.pt --music-encoder " +
-      kFixtures + "/encoders/music.pt --speech-encoder " + kFixtures +
-      "/encoders/speech.pt --music-frame-rate 6.25 --speech-frame-rate 12.5 2>&1");
-  INFO(imported.output);
-  REQUIRE(imported.status == 0);
-  const std::map<std::string, std::string> domain = {{"a2m", "music"}, {"s2m", "speech"}};
-  const std::map<std::string, std::string> part = {{"body", "torso"}, {"left", "left_hand"}, {"right", "right_hand"}};
+  import_with_encoders(dir);
   int compared = 0;
   for (const auto& c : cases.at("cases")) {
     if (c.at("kind") != "teacher_forced") continue;
     const std::string task = c.at("domain");
     Json tokens = Json::object();
-    for (const auto& [p, ids] : c.at("tokens").items()) tokens[part.at(p)] = ids;
+    for (const auto& [p, ids] : c.at("tokens").items()) tokens[kPart.at(p)] = ids;
     const std::string in = dir.write(task + "_tokens.json", tokens.dump());
-    std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + domain.at(task) +
+    std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + kDomain.at(task) +
                           " " + fs::join(kFixtures, c.at("audio").get<std::string>()) + " --tokens-in " + in +
                           " --logits-out " + dir.file(task + "_logits.npz");
     if (c.contains("speaker"))
@@ -230,7 +223,7 @@ TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's ov
     const auto ours = io::read_npz(dir.file(task + "_logits.npz"));
     for (const auto& [p, file] : c.at("logits").items()) {
       const auto official = io::read_npy(fs::join(kFixtures, file.get<std::string>()));  // [T, n_tokens]
-      const auto& mine = ours.at(part.at(p));                                            // [T, K + 3]
+      const auto& mine = ours.at(kPart.at(p));                                           // [T, K + 3]
       const int64_t k = mine.size(1) - 3;
       require_close(mine, torch::cat({official.narrow(1, 3, k), official.narrow(1, 0, 3)}, 1),
                     task + "/" + p + " teacher-forced logits through ude2-generate");

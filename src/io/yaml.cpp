@@ -98,7 +98,7 @@ Json parse_here(const std::string& text, const std::string& name, std::vector<st
   return to_json(docs.front(), name, warnings);
 }
 
-constexpr unsigned kParseSeconds = 4;
+constexpr unsigned kParseSeconds = 2;
 
 }  // namespace
 
