@@ -535,3 +535,51 @@ TEST_CASE("the KV cache gives the uncached path's logits and tokens for the same
     }
   }
 }
+
+TEST_CASE("own streams over one prefix: the prefix runs once and each part gets its logits decoded alone; the top "
+          "layer's rows asked for",
+          "[generator][kvcache]") {
+  for (const std::string arch : {"prefix_lm", "official_gpt", "cross_attention"}) {
+    INFO("architecture " << arch);
+    torch::manual_seed(13);
+    auto o = tiny({{"torso", "speech", 8, 4}, {"left_hand", "speech", 6, 4}, {"right_hand", "speech", 6, 4}}, arch);
+    o.decoder.part_streams = "own";
+    o.decoder.base_layers = 2;
+    o.decoder.head_layers = 2;
+    Generator g(o);
+    g->eval();
+    torch::NoGradGuard no_grad;
+    const auto enc = g->encode(condition(2, 5, "speech", 3, true));
+    torch::manual_seed(4);
+    const std::vector<std::string> keys = {"torso/speech", "left_hand/speech", "right_hand/speech"};
+    std::map<std::string, torch::Tensor> ids = {{"torso/speech", torch::randint(0, 11, {2, 6}, torch::kLong)},
+                                                {"left_hand/speech", torch::randint(0, 9, {2, 6}, torch::kLong)},
+                                                {"right_hand/speech", torch::randint(0, 9, {2, 6}, torch::kLong)}};
+    const auto together = g->decoder->decode(enc, keys, ids, 0, nullptr);
+    for (const auto& k : keys) {
+      INFO("head " << k);
+      // Alone, the part's stream reads the prefix in the same pass as its tokens (no sharing).
+      const auto alone = g->decoder->decode(enc, {k}, {{k, ids.at(k)}}, 0, nullptr).at(k);
+      REQUIRE(together.at(k).sizes() == alone.sizes());
+      CHECK((together.at(k) - alone).abs().max().item<double>() < 1e-5);
+    }
+    // outputs = 2: the last two rows, computed only there in the heads' top layers; through the cache too.
+    const auto last_two = g->decoder->decode(enc, keys, ids, 0, nullptr, 2);
+    DecoderCache cache;
+    std::map<std::string, torch::Tensor> first, rest;
+    for (const auto& k : keys) {
+      first[k] = ids.at(k).narrow(1, 0, 4);
+      rest[k] = ids.at(k).narrow(1, 4, 2);
+    }
+    const auto cached_first = g->decoder->decode(enc, keys, first, 0, &cache, 1);
+    const auto cached_rest = g->decoder->decode(enc, keys, rest, 4, &cache, 2);
+    for (const auto& k : keys) {
+      INFO("head " << k);
+      REQUIRE(last_two.at(k).size(1) == 2);
+      CHECK((last_two.at(k) - together.at(k).narrow(1, 4, 2)).abs().max().item<double>() < 1e-5);
+      REQUIRE(cached_first.at(k).size(1) == 1);
+      CHECK((cached_first.at(k).select(1, 0) - together.at(k).select(1, 3)).abs().max().item<double>() < 1e-5);
+      CHECK((cached_rest.at(k) - together.at(k).narrow(1, 4, 2)).abs().max().item<double>() < 1e-5);
+    }
+  }
+}

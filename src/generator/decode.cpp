@@ -71,7 +71,7 @@ class RecomputeEngine : public StepEngine {
       auto& h = history_[keys_[i]];
       h = h.defined() ? torch::cat({h, ids[i]}, 1) : ids[i];
     }
-    return last_positions(keys_, decoder_.decode(encoded_, keys_, history_, 0, nullptr));
+    return last_positions(keys_, decoder_.decode(encoded_, keys_, history_, 0, nullptr, 1));
   }
 
  private:
@@ -87,7 +87,7 @@ class ModuleEngine : public StepEngine {
   ModuleEngine(HierarchicalDecoderImpl& decoder, const EncoderOutput& encoded, std::vector<std::string> keys)
       : decoder_(decoder), encoded_(encoded), keys_(std::move(keys)) {}
   std::vector<torch::Tensor> step(const std::vector<torch::Tensor>& ids) override {
-    const auto logits = decoder_.decode(encoded_, keys_, by_key(keys_, ids), fed_, &cache_);
+    const auto logits = decoder_.decode(encoded_, keys_, by_key(keys_, ids), fed_, &cache_, 1);
     fed_ += ids.front().size(1);
     return last_positions(keys_, logits);
   }

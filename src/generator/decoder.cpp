@@ -159,10 +159,9 @@ torch::Tensor stack_streams(std::vector<torch::Tensor> streams, const torch::Ten
 
 }  // namespace
 
-std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const EncoderOutput& memory,
-                                                                     const std::vector<std::string>& keys,
-                                                                     const std::map<std::string, torch::Tensor>& ids,
-                                                                     int64_t start, DecoderCache* cache) {
+std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(
+    const EncoderOutput& memory, const std::vector<std::string>& keys, const std::map<std::string, torch::Tensor>& ids,
+    int64_t start, DecoderCache* cache, int64_t outputs) {
   if (keys.empty()) throw UserError("generator.decode: no head keys given");
   const int64_t b = memory.memory.size(0), length = memory.memory.size(1);
   std::vector<HeadDecoder> heads;
@@ -174,50 +173,74 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(const Encod
     throw UserError("generator.decode: positions " + std::to_string(offset + start) + " .. " +
                     std::to_string(offset + start + t - 1) + " exceed generator.decoder.max_tokens " +
                     std::to_string(options_.max_tokens));
-  const torch::Tensor shared = position_terms(memory, start, t);
   const int64_t n = own_streams() ? static_cast<int64_t>(streams.size()) : 1;
-  const torch::Tensor x = stack_streams(std::move(streams), shared, n > 1);
-  const bool prefix = prefix_lm();
-  const int64_t p = prefix ? length : 0;
+  const torch::Tensor x = stack_streams(std::move(streams), position_terms(memory, start, t), n > 1);
+  const int64_t p = prefix_lm() ? length : 0;
   const bool fresh = !cache || cache->length == 0;
-  // The prefix-LM base decoder's memory, one copy per stream: only a fresh pass reads it (cached steps reuse the
-  // prefix's states), so cached steps do not pay for the copy. Cross-attention layers project the memory once
-  // and repeat its keys/values for the streams.
-  const auto prefix_input = prefix && fresh ? prefix_states(memory) : memory.memory;
-  const auto base_memory = n > 1 && fresh && prefix ? prefix_input.repeat({n, 1, 1}) : prefix_input;
-  const int64_t memory_copies = prefix_lm() ? 1 : n;
-  const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
   if (fresh ? start != 0 : cache->length != p + start)
     throw UserError("generator.decode: start " + std::to_string(start) + " does not follow the cached positions");
-  torch::Tensor h = x;
-  int64_t q_start = fresh ? 0 : cache->length;
-  if (prefix && fresh) h = torch::cat({base_memory.to(x.dtype()), x}, 1);
-  const int64_t k_len = q_start + h.size(1);
-  const auto allowed = attention_mask(q_start, h.size(1), k_len, p, prefix ? base_mask : torch::Tensor(), x.device());
-  const auto head_allowed = n > 1 && prefix ? attention_mask(q_start, h.size(1), k_len, p, memory.mask, x.device())
-                                            : allowed;
-  const auto memory_allowed = memory.mask.view({b, 1, 1, length});
-  const auto base_memory_allowed = n > 1 ? base_mask.view({n * b, 1, 1, length}) : memory_allowed;
   if (cache && fresh) {
     cache->base.assign(base_->size(), LayerCache{});
     for (size_t i = 0; i < keys.size(); ++i) cache->heads[keys[i]].assign(heads[i]->layers->size(), LayerCache{});
   }
-  for (size_t l = 0; l < base_->size(); ++l)
-    h = base_[l]->as<DecoderLayer>()->forward(h, allowed, cache ? &cache->base[l] : nullptr, base_memory,
-                                              base_memory_allowed, memory_copies);
+  const int64_t q_start = fresh ? 0 : cache->length;
+  const torch::Tensor h = run_base(memory, x, n, q_start, cache);
+  const int64_t k_len = q_start + h.size(1);
+  const auto head_allowed =
+      attention_mask(q_start, h.size(1), k_len, p, prefix_lm() ? memory.mask : torch::Tensor(), x.device());
+  const auto memory_allowed = memory.mask.view({b, 1, 1, length});
+  const int64_t rows = outputs < 0 ? t : std::min(outputs, t);
   std::map<std::string, torch::Tensor> logits;
   for (size_t i = 0; i < keys.size(); ++i) {
     auto hk = n > 1 ? h.narrow(0, static_cast<int64_t>(i) * b, b) : h;
     auto& layers = heads[i]->layers;
-    for (size_t l = 0; l < layers->size(); ++l)
+    for (size_t l = 0; l < layers->size(); ++l) {
+      const bool top = l + 1 == layers->size();  // nobody reads the top layer's other rows: only `rows` queries
       hk = layers[l]->as<DecoderLayer>()->forward(hk, head_allowed, cache ? &cache->heads[keys[i]][l] : nullptr,
-                                                  memory.memory, memory_allowed);
-    hk = hk.narrow(1, hk.size(1) - t, t);
+                                                  memory.memory, memory_allowed, 1, top ? rows : -1);
+    }
+    hk = hk.narrow(1, hk.size(1) - rows, rows);
     if (!heads[i]->final_norm.is_empty()) hk = heads[i]->final_norm(hk);
     logits[keys[i]] = heads[i]->output(hk);
   }
   if (cache) cache->length = k_len;
   return logits;
+}
+
+torch::Tensor HierarchicalDecoderImpl::run_base(const EncoderOutput& memory, const torch::Tensor& x, int64_t n,
+                                                int64_t q_start, DecoderCache* cache) {
+  const bool prefix = prefix_lm(), fresh = q_start == 0;
+  const int64_t b = memory.memory.size(0), p = prefix ? memory.memory.size(1) : 0;
+  const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
+  const auto memory_allowed = base_mask.view({n * b, 1, 1, memory.memory.size(1)});
+  std::vector<LayerCache> local;
+  if (!cache && prefix && fresh && n > 1) local.assign(base_->size(), LayerCache{});
+  const auto layer_cache = [&](size_t l) { return cache ? &cache->base[l] : local.empty() ? nullptr : &local[l]; };
+  if (prefix && fresh && n > 1) {
+    // Own streams over one prefix: the prefix attends to itself alone, so its rows are the same in every stream.
+    // They run once, their keys/values are repeated for the streams, then the streams' tokens run after them.
+    torch::Tensor hp = prefix_states(memory).to(x.dtype());
+    const auto prefix_allowed = attention_mask(0, p, p, p, memory.mask, x.device());
+    for (size_t l = 0; l < base_->size(); ++l)
+      hp = base_[l]->as<DecoderLayer>()->forward(hp, prefix_allowed, layer_cache(l), memory.memory, memory_allowed);
+    for (size_t l = 0; l < base_->size(); ++l) {
+      auto& kv = layer_cache(l)->self;
+      kv = {kv.k.repeat({n, 1, 1, 1}), kv.v.repeat({n, 1, 1, 1})};
+    }
+    torch::Tensor h = x;
+    const auto allowed = attention_mask(p, x.size(1), p + x.size(1), p, base_mask, x.device());
+    for (size_t l = 0; l < base_->size(); ++l)
+      h = base_[l]->as<DecoderLayer>()->forward(h, allowed, layer_cache(l), memory.memory, memory_allowed);
+    return torch::cat({hp.repeat({n, 1, 1}), h}, 1);
+  }
+  // Cross-attention layers project the memory once and repeat its keys/values for the streams.
+  torch::Tensor h = prefix && fresh ? torch::cat({prefix_states(memory).to(x.dtype()), x}, 1) : x;
+  const auto allowed =
+      attention_mask(q_start, h.size(1), q_start + h.size(1), p, prefix ? base_mask : torch::Tensor(), x.device());
+  for (size_t l = 0; l < base_->size(); ++l)
+    h = base_[l]->as<DecoderLayer>()->forward(h, allowed, layer_cache(l), memory.memory, memory_allowed,
+                                              prefix ? 1 : n);
+  return h;
 }
 
 }  // namespace ude2::generator

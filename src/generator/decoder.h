@@ -40,7 +40,10 @@
 //
 // Caching. decode() takes the new positions only when given a DecoderCache: self-attention keys/values are
 // appended per layer, cross-attention keys/values of the memory computed once per layer; the prefix (prefix-LM)
-// runs once at the first call.
+// runs once at the first call. With own part streams the prefix-LM prefix runs through the base decoder once,
+// not once per part: it attends only to itself, so its rows are the same in every stream (the official loop
+// computes them for each part; the results agree to rounding, docs/speed.md). A head's top layer computes only
+// the rows whose logits are asked for (a step engine: the last).
 #pragma once
 
 #include <cstdint>
@@ -158,10 +161,12 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   // Logits per head key [B, T, K + 3] for the token positions start .. start + T - 1, from ids per head key
   // [B, T] (every key of `keys`, the parts of one domain). cache null: start must be 0 and ids the whole
   // sequence; otherwise the cache holds positions 0 .. start - 1 (cache->length counts the prefix too) and is
-  // extended. UserError for missing keys, mismatched shapes, ids outside a vocabulary or too many tokens.
+  // extended. outputs >= 0: the logits of the last `outputs` positions only ([B, outputs, K + 3]; a step engine
+  // reads the last one), and the heads' top layers compute only those rows. UserError for missing keys,
+  // mismatched shapes, ids outside a vocabulary or too many tokens.
   std::map<std::string, torch::Tensor> decode(const EncoderOutput& memory, const std::vector<std::string>& keys,
                                               const std::map<std::string, torch::Tensor>& ids, int64_t start,
-                                              DecoderCache* cache);
+                                              DecoderCache* cache, int64_t outputs = -1);
 
   // What every part's stream adds at token positions start .. start + t - 1, [1 or B, t, d]: the learned
   // positions and, for a time-aligned condition, its states over each token's span (see the file comment).
@@ -179,6 +184,11 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   bool own_streams() const { return options_.part_streams == "own"; }
 
  private:
+  // The base decoder over x [n * B, T, d] (n own streams stacked, or one) from position q_start (0: a fresh
+  // pass, which runs the prefix-LM prefix first; once for all streams, its keys/values repeated for each).
+  // Returns the new rows [n * B, P + T or T, d] (the prefix's rows first on a fresh prefix-LM pass).
+  torch::Tensor run_base(const EncoderOutput& memory, const torch::Tensor& x, int64_t n, int64_t q_start,
+                         DecoderCache* cache);
   TransformerOptions transformer_;
   DecoderOptions options_;
   torch::Tensor positions_;                    // [max_tokens, d]

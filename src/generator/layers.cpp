@@ -73,7 +73,8 @@ DecoderLayerImpl::DecoderLayerImpl(const TransformerOptions& o, bool cross_atten
   dropout_ = register_module("dropout", nn::Dropout(o.dropout));
 }
 
-torch::Tensor DecoderLayerImpl::self_block(const torch::Tensor& h, const torch::Tensor& allowed, LayerCache* cache) {
+torch::Tensor DecoderLayerImpl::self_block(const torch::Tensor& h, const torch::Tensor& allowed, LayerCache* cache,
+                                           int64_t q) {
   KeyValue kv = self_->project(h);
   if (cache) {
     if (cache->self.k.defined()) {
@@ -84,7 +85,7 @@ torch::Tensor DecoderLayerImpl::self_block(const torch::Tensor& h, const torch::
     }
     kv = cache->self;
   }
-  return self_(h, kv, allowed);
+  return self_(q == h.size(1) ? h : h.narrow(1, h.size(1) - q, q), kv, allowed);
 }
 
 torch::Tensor DecoderLayerImpl::cross_block(const torch::Tensor& h, LayerCache* cache, const torch::Tensor& memory,
@@ -102,14 +103,20 @@ torch::Tensor DecoderLayerImpl::cross_block(const torch::Tensor& h, LayerCache* 
 
 torch::Tensor DecoderLayerImpl::forward(const torch::Tensor& x, const torch::Tensor& self_allowed, LayerCache* cache,
                                         const torch::Tensor& memory, const torch::Tensor& memory_allowed,
-                                        int64_t memory_copies) {
+                                        int64_t memory_copies, int64_t query_rows) {
+  const int64_t t = x.size(1);
+  TORCH_CHECK(query_rows <= t, "DecoderLayer: query_rows ", query_rows, " exceeds the ", t, " positions given");
+  const int64_t q = query_rows < 0 ? t : query_rows;
+  const auto last = [&](const torch::Tensor& a) { return q == t ? a : a.narrow(1, t - q, q); };
+  auto allowed = self_allowed;
+  if (q != t && allowed.defined() && allowed.size(2) == t) allowed = allowed.narrow(2, t - q, q);
   const bool cross = !cross_.is_empty();
   if (norm_first_) {
-    auto y = x + dropout_(self_block(norm1_(x), self_allowed, cache));
+    auto y = last(x) + dropout_(self_block(norm1_(x), allowed, cache, q));
     if (cross) y = y + dropout_(cross_block(norm2_(y), cache, memory, memory_allowed, memory_copies));
     return y + dropout_(ff_(norm3_(y)));
   }
-  auto y = norm1_(x + dropout_(self_block(x, self_allowed, cache)));
+  auto y = norm1_(last(x) + dropout_(self_block(x, allowed, cache, q)));
   if (cross) y = norm2_(y + dropout_(cross_block(y, cache, memory, memory_allowed, memory_copies)));
   return norm3_(y + dropout_(ff_(y)));
 }

@@ -115,9 +115,12 @@ class DecoderLayerImpl : public torch::nn::Module {
   // and whose cross keys/values are computed once. memory [B, L, d] and memory_allowed [B, 1, 1, L]: the
   // condition (ignored without cross-attention). memory_copies > 1 (own part streams): x's batch is that many
   // copies of memory's B rows, stacked (memory_allowed already is); the cross keys/values are projected once and
-  // repeated rather than projected for each copy.
+  // repeated rather than projected for each copy. query_rows >= 0: only x's last query_rows positions are
+  // computed and returned ([B, query_rows, d]); every position still gives its keys/values (the last layer of a
+  // stack, whose earlier rows nobody reads). self_allowed may have T rows or query_rows rows.
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& self_allowed, LayerCache* cache,
-                        const torch::Tensor& memory, const torch::Tensor& memory_allowed, int64_t memory_copies = 1);
+                        const torch::Tensor& memory, const torch::Tensor& memory_allowed, int64_t memory_copies = 1,
+                        int64_t query_rows = -1);
   bool has_cross_attention() const { return !cross_.is_empty(); }
   // The parts (read by the packed decoding path, generator/fast_decode.h).
   bool norm_first() const { return norm_first_; }
@@ -129,7 +132,8 @@ class DecoderLayerImpl : public torch::nn::Module {
   const torch::nn::LayerNorm& norm3() const { return norm3_; }
 
  private:
-  torch::Tensor self_block(const torch::Tensor& h, const torch::Tensor& allowed, LayerCache* cache);
+  // Self-attention of h's last q rows over all of h's keys/values (and the cached ones).
+  torch::Tensor self_block(const torch::Tensor& h, const torch::Tensor& allowed, LayerCache* cache, int64_t q);
   torch::Tensor cross_block(const torch::Tensor& h, LayerCache* cache, const torch::Tensor& memory,
                             const torch::Tensor& memory_allowed, int64_t memory_copies);
   bool norm_first_;
