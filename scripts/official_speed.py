@@ -35,6 +35,11 @@ def load_official(checkout):
         stub = types.ModuleType("tqdm")
         stub.tqdm = lambda x, **kwargs: x
         sys.modules["tqdm"] = stub
+    # ude2's programs then run from the checkout: they find the CLIP vocabulary beside this project, not there.
+    vocab = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data", "clip",
+                         "bpe_simple_vocab_16e6.txt.gz")
+    if os.path.exists(vocab):
+        os.environ.setdefault("UDE2_CLIP_VOCAB", os.path.abspath(vocab))
     os.chdir(checkout)
     import yaml
     import demo

@@ -159,6 +159,15 @@ TEST_CASE("condition encoder: layout, masks, pads that change nothing, input err
   c2.states[1].narrow(0, 2, 2).fill_(50.0);
   const auto out2 = g->encoder->forward(c2);
   CHECK(torch::allclose(out2.memory, out.memory, 1e-5, 1e-6));
+  // Out of training the pads that no row may attend (positions 6 .. 15 here) are left out of the layers: the
+  // attended rows are those of the training-mode pass (dropout 0) over every position, the pads keep their input.
+  REQUIRE(as_vector(columns_in_use(out.mask)) == std::vector<int64_t>{0, 1, 2, 3, 4, 5});
+  CHECK_FALSE(columns_in_use(torch::ones({2, 3}, torch::kBool)).defined());
+  g->train();
+  const auto all_rows = g->encoder->forward(c);
+  g->eval();
+  CHECK((all_rows.memory.narrow(1, 0, 6) - out.memory.narrow(1, 0, 6)).abs().max().item<double>() < 1e-5);
+  CHECK_FALSE(torch::allclose(all_rows.memory.narrow(1, 6, 10), out.memory.narrow(1, 6, 10)));
   // Another domain's modality embedding changes the memory.
   GeneratorOptions two = tiny({{"torso", "speech", 8, 4}, {"torso", "music", 8, 4}});
   Generator g2(two);
@@ -556,6 +565,13 @@ TEST_CASE("own streams over one prefix: the prefix runs once and each part gets 
                                                 {"left_hand/speech", torch::randint(0, 9, {2, 6}, torch::kLong)},
                                                 {"right_hand/speech", torch::randint(0, 9, {2, 6}, torch::kLong)}};
     const auto together = g->decoder->decode(enc, keys, ids, 0, nullptr);
+    // Out of training a prefix-LM prefix leaves out the memory's pads (no row may attend them): the training-mode
+    // pass (dropout 0) over every position gives the same logits.
+    if (arch != "cross_attention") REQUIRE(columns_in_use(enc.mask).defined());
+    g->train();
+    const auto every_position = g->decoder->decode(enc, keys, ids, 0, nullptr);
+    g->eval();
+    for (const auto& k : keys) CHECK((every_position.at(k) - together.at(k)).abs().max().item<double>() < 1e-5);
     for (const auto& k : keys) {
       INFO("head " << k);
       // Alone, the part's stream reads the prefix in the same pass as its tokens (no sharing).

@@ -122,7 +122,11 @@ TEST_CASE("the official generator imported by ude2 encodes conditions and predic
     if (c.contains("speaker")) in.speaker = torch::tensor({c.at("speaker").get<int64_t>()});
     if (c.contains("emotion")) in.emotion = torch::tensor({c.at("emotion").get<int64_t>()});
     const auto encoded = gen->encode(in);
-    require_close(encoded.memory.squeeze(0), load(c, "memory"), task + " condition memory");
+    // The rows the decoder reads: out of training the encoder leaves out the pads that no query may attend.
+    const auto read = encoded.mask.squeeze(0).nonzero().view({-1});
+    CHECK(read.size(0) < encoded.mask.size(1));  // the official encoder pads to max_length
+    require_close(encoded.memory.squeeze(0).index_select(0, read), load(c, "memory").index_select(0, read),
+                  task + " condition memory (" + std::to_string(read.size(0)) + " rows read)");
     require_close(encoded.aggregate.squeeze(0), load(c, "aggregate"), task + " aggregation state");
     std::map<std::string, torch::Tensor> ids;
     for (const auto& [p, pc] : c.at("parts").items()) {

@@ -93,6 +93,27 @@ void ConditionEncoderImpl::build_official() {
   for (int64_t i = 0; i < options_.layers; ++i) layers_->push_back(EncoderLayer(post));
 }
 
+namespace {
+
+// The encoder layers over x [B, L, d], attending the keys where `allowed` [B, L] is true (undefined: all). Out of
+// training the positions that no row may attend are left out: no allowed query reads them, so the other rows come
+// out the same, and those rows keep their input (the official encoder pads every sequence to max_length).
+torch::Tensor run_layers(nn::ModuleListImpl& layers, torch::Tensor x, const torch::Tensor& allowed, bool training) {
+  const int64_t b = x.size(0);
+  const auto used = training ? torch::Tensor() : columns_in_use(allowed);
+  if (used.defined()) {
+    auto kept = x.index_select(1, used);
+    const auto mask = allowed.index_select(1, used).view({b, 1, 1, used.size(0)});
+    for (const auto& layer : layers) kept = layer->as<EncoderLayer>()->forward(kept, mask);
+    return x.index_copy(1, used, kept);
+  }
+  const auto mask = allowed.defined() ? allowed.view({b, 1, 1, x.size(1)}) : torch::Tensor();
+  for (const auto& layer : layers) x = layer->as<EncoderLayer>()->forward(x, mask);
+  return x;
+}
+
+}  // namespace
+
 std::pair<torch::Tensor, torch::Tensor> ConditionEncoderImpl::official_sequence(const ConditionInput& in, int64_t& tc) {
   const int64_t d = transformer_.d_model, b = in.states.size(0);
   const auto dev = in.states.device();
@@ -150,8 +171,7 @@ EncoderOutput ConditionEncoderImpl::forward_official(const ConditionInput& in) {
   if (length > sinusoid_.size(0))
     throw UserError("condition.states: " + std::to_string(length) + " positions exceed the official encoder's 5000");
   x = x + sinusoid_.narrow(0, 0, length).unsqueeze(0);
-  const auto allowed = mask.view({b, 1, 1, length});
-  for (const auto& layer : *layers_) x = layer->as<EncoderLayer>()->forward(x, allowed);
+  x = run_layers(*layers_, x, mask, is_training());
   EncoderOutput out;
   out.aggregate = x.select(1, 0);
   out.memory = torch::cat({style_proj_(x.narrow(1, 0, 1)), x.narrow(1, 1, length - 1)}, 1);
@@ -204,8 +224,7 @@ EncoderOutput ConditionEncoderImpl::forward(const ConditionInput& in) {
   }
   auto x = torch::cat(pieces, 1) + it->second.view({1, 1, d}) + positions_.narrow(0, 0, length).unsqueeze(0);
   const auto real = torch::cat(real_pieces, 1);
-  const auto allowed = options_.mask_padding ? real.view({b, 1, 1, length}) : torch::Tensor();
-  for (const auto& layer : *layers_) x = layer->as<EncoderLayer>()->forward(x, allowed);
+  x = run_layers(*layers_, x, options_.mask_padding ? real : torch::Tensor(), is_training());
   if (!final_norm_.is_empty()) x = final_norm_(x);
 
   EncoderOutput out;

@@ -159,6 +159,17 @@ torch::Tensor stack_streams(std::vector<torch::Tensor> streams, const torch::Ten
 
 }  // namespace
 
+HierarchicalDecoderImpl::Prefix HierarchicalDecoderImpl::prefix_of(const EncoderOutput& memory, bool fresh) {
+  Prefix pre;
+  if (!prefix_lm()) return pre;
+  pre.mask = memory.mask;
+  const auto used = is_training() ? torch::Tensor() : columns_in_use(memory.mask);
+  if (used.defined()) pre.mask = memory.mask.index_select(1, used);
+  pre.length = pre.mask.size(1);
+  if (fresh) pre.states = used.defined() ? prefix_states(memory).index_select(1, used) : prefix_states(memory);
+  return pre;
+}
+
 std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(
     const EncoderOutput& memory, const std::vector<std::string>& keys, const std::map<std::string, torch::Tensor>& ids,
     int64_t start, DecoderCache* cache, int64_t outputs) {
@@ -175,19 +186,18 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(
                     std::to_string(options_.max_tokens));
   const int64_t n = own_streams() ? static_cast<int64_t>(streams.size()) : 1;
   const torch::Tensor x = stack_streams(std::move(streams), position_terms(memory, start, t), n > 1);
-  const int64_t p = prefix_lm() ? length : 0;
   const bool fresh = !cache || cache->length == 0;
-  if (fresh ? start != 0 : cache->length != p + start)
+  const Prefix pre = prefix_of(memory, fresh);
+  if (fresh ? start != 0 : cache->length != pre.length + start)
     throw UserError("generator.decode: start " + std::to_string(start) + " does not follow the cached positions");
   if (cache && fresh) {
     cache->base.assign(base_->size(), LayerCache{});
     for (size_t i = 0; i < keys.size(); ++i) cache->heads[keys[i]].assign(heads[i]->layers->size(), LayerCache{});
   }
   const int64_t q_start = fresh ? 0 : cache->length;
-  const torch::Tensor h = run_base(memory, x, n, q_start, cache);
+  const torch::Tensor h = run_base(memory, pre, x, n, q_start, cache);
   const int64_t k_len = q_start + h.size(1);
-  const auto head_allowed =
-      attention_mask(q_start, h.size(1), k_len, p, prefix_lm() ? memory.mask : torch::Tensor(), x.device());
+  const auto head_allowed = attention_mask(q_start, h.size(1), k_len, pre.length, pre.mask, x.device());
   const auto memory_allowed = memory.mask.view({b, 1, 1, length});
   const int64_t rows = outputs < 0 ? t : std::min(outputs, t);
   std::map<std::string, torch::Tensor> logits;
@@ -207,20 +217,20 @@ std::map<std::string, torch::Tensor> HierarchicalDecoderImpl::decode(
   return logits;
 }
 
-torch::Tensor HierarchicalDecoderImpl::run_base(const EncoderOutput& memory, const torch::Tensor& x, int64_t n,
-                                                int64_t q_start, DecoderCache* cache) {
+torch::Tensor HierarchicalDecoderImpl::run_base(const EncoderOutput& memory, const Prefix& pre, const torch::Tensor& x,
+                                                int64_t n, int64_t q_start, DecoderCache* cache) {
   const bool prefix = prefix_lm(), fresh = q_start == 0;
-  const int64_t b = memory.memory.size(0), p = prefix ? memory.memory.size(1) : 0;
-  const auto base_mask = n > 1 ? memory.mask.repeat({n, 1}) : memory.mask;
-  const auto memory_allowed = base_mask.view({n * b, 1, 1, memory.memory.size(1)});
+  const int64_t b = memory.memory.size(0), p = pre.length;
+  const auto memory_allowed = (n > 1 ? memory.mask.repeat({n, 1}) : memory.mask).view({n * b, 1, 1, -1});
+  const auto base_mask = prefix && n > 1 ? pre.mask.repeat({n, 1}) : pre.mask;
   std::vector<LayerCache> local;
   if (!cache && prefix && fresh && n > 1) local.assign(base_->size(), LayerCache{});
   const auto layer_cache = [&](size_t l) { return cache ? &cache->base[l] : local.empty() ? nullptr : &local[l]; };
   if (prefix && fresh && n > 1) {
     // Own streams over one prefix: the prefix attends to itself alone, so its rows are the same in every stream.
     // They run once, their keys/values are repeated for the streams, then the streams' tokens run after them.
-    torch::Tensor hp = prefix_states(memory).to(x.dtype());
-    const auto prefix_allowed = attention_mask(0, p, p, p, memory.mask, x.device());
+    torch::Tensor hp = pre.states.to(x.dtype());
+    const auto prefix_allowed = attention_mask(0, p, p, p, pre.mask, x.device());
     for (size_t l = 0; l < base_->size(); ++l)
       hp = base_[l]->as<DecoderLayer>()->forward(hp, prefix_allowed, layer_cache(l), memory.memory, memory_allowed);
     for (size_t l = 0; l < base_->size(); ++l) {
@@ -234,9 +244,8 @@ torch::Tensor HierarchicalDecoderImpl::run_base(const EncoderOutput& memory, con
     return torch::cat({hp.repeat({n, 1, 1}), h}, 1);
   }
   // Cross-attention layers project the memory once and repeat its keys/values for the streams.
-  torch::Tensor h = prefix && fresh ? torch::cat({prefix_states(memory).to(x.dtype()), x}, 1) : x;
-  const auto allowed =
-      attention_mask(q_start, h.size(1), q_start + h.size(1), p, prefix ? base_mask : torch::Tensor(), x.device());
+  torch::Tensor h = prefix && fresh ? torch::cat({pre.states.to(x.dtype()), x}, 1) : x;
+  const auto allowed = attention_mask(q_start, h.size(1), q_start + h.size(1), p, base_mask, x.device());
   for (size_t l = 0; l < base_->size(); ++l)
     h = base_[l]->as<DecoderLayer>()->forward(h, allowed, layer_cache(l), memory.memory, memory_allowed,
                                               prefix ? 1 : n);

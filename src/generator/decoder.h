@@ -187,8 +187,17 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   // The base decoder over x [n * B, T, d] (n own streams stacked, or one) from position q_start (0: a fresh
   // pass, which runs the prefix-LM prefix first; once for all streams, its keys/values repeated for each).
   // Returns the new rows [n * B, P + T or T, d] (the prefix's rows first on a fresh prefix-LM pass).
-  torch::Tensor run_base(const EncoderOutput& memory, const torch::Tensor& x, int64_t n, int64_t q_start,
-                         DecoderCache* cache);
+  // The prefix the decoder attends (prefix-LM forms): out of training, only the memory positions that some row
+  // may attend (the official encoder pads its memory to max_length; the pads are masked for every query, so
+  // leaving them out changes no output). states only on a fresh pass.
+  struct Prefix {
+    torch::Tensor states;  // [B, P, d]
+    torch::Tensor mask;    // [B, P] (undefined for the cross-attention form)
+    int64_t length = 0;    // P (0 for the cross-attention form)
+  };
+  Prefix prefix_of(const EncoderOutput& memory, bool fresh);
+  torch::Tensor run_base(const EncoderOutput& memory, const Prefix& prefix, const torch::Tensor& x, int64_t n,
+                         int64_t q_start, DecoderCache* cache);
   TransformerOptions transformer_;
   DecoderOptions options_;
   torch::Tensor positions_;                    // [max_tokens, d]

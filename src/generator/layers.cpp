@@ -121,6 +121,13 @@ torch::Tensor DecoderLayerImpl::forward(const torch::Tensor& x, const torch::Ten
   return norm3_(y + dropout_(ff_(y)));
 }
 
+torch::Tensor columns_in_use(const torch::Tensor& mask) {
+  if (!mask.defined()) return {};
+  const auto any = mask.to(torch::kBool).any(0);
+  if (any.all().item<bool>()) return {};
+  return any.nonzero().view({-1});
+}
+
 torch::Tensor attention_mask(int64_t q_start, int64_t q_len, int64_t k_len, int64_t prefix_len,
                              const torch::Tensor& prefix_allowed, torch::Device device) {
   const auto opts = torch::TensorOptions().dtype(torch::kLong).device(device);

@@ -144,6 +144,11 @@ class DecoderLayerImpl : public torch::nn::Module {
 };
 TORCH_MODULE(DecoderLayer);
 
+// The columns of mask [B, L] (bool) that some row allows, as indices [n] (int64), or an undefined tensor when
+// every column is allowed somewhere: the only positions a masked attention reads. Rows of a sequence outside
+// them change no allowed query's output, so an inference pass may leave them out.
+torch::Tensor columns_in_use(const torch::Tensor& mask);
+
 // Which keys each query may attend to, for a sequence [prefix (P positions) | tokens] of which the queries are
 // the absolute positions q_start .. q_start + q_len - 1 and the keys 0 .. k_len - 1:
 //   a prefix key j < P: allowed when prefix_allowed[b, j] (bool [B, P]; undefined: always);
