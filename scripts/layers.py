@@ -54,9 +54,10 @@ ALLOWED = {
                   "the unified generator, sampling, synthesis, its kind; encodes conditions (data, encoders), decodes "
                   "tokens (tokenizers) into clips and files (motion, io), trains (train) against the motion AE "
                   "prior (evaluators)"),
-    "official": (("core", "motion", "io", "tokenizers", "generator"),
+    "official": (("core", "motion", "io", "tokenizers", "evaluators", "generator"),
                  "the released UDE-2 model imported: reads its YAML config and .pth files (io), maps their tensors "
-                 "onto ude2's modules (tokenizers, generator) on SMPL / SMPL-X skeletons (motion)"),
+                 "onto ude2's modules (tokenizers, the motion prior of evaluators, generator) on SMPL / SMPL-X "
+                 "skeletons (motion)"),
     "eval": (("core", "motion", "io", "metrics", "render", "data", "tokenizers", "evaluators", "generator"),
              "the paper's tables; produces rows (generator, tokenizers) on the test split (data, io, motion), "
              "scores them (evaluators, metrics), draws Fig. 11 and videos (render)"),

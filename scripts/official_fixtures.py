@@ -337,17 +337,24 @@ def write_manifest(seqvq, official, out):
     model = ude_model.UDEModel(ude)
     rel = opt["eval"]["checkpoints"]["ude"].replace("pretrained_models/", "", 1)
     files[rel] = {"model": describe_state(model.state_dict())}
+    import networks.perception.motion_vae.model as vae_model
+    prior = opt["model"]["perception"]["all"]
+    rel = opt["train"]["checkpoints"]["perception"]["all"].replace("pretrained_models/", "", 1)
+    files[rel] = {"encoder": describe_state(vae_model.MotionEncoderV1(**prior).state_dict())}
     full = os.path.join(out, "full")
     os.makedirs(full, exist_ok=True)
     with open(os.path.join(full, "manifest.json"), "w") as f:
         json.dump({"format": 1, "built_from": "configs/ude/config_exp1.yaml of the official code",
                    "torch": torch.__version__, "files": files}, f, indent=1, sort_keys=True)
         f.write("\n")
-    keep = {"model": {"vqvae": opt["model"]["vqvae"], "ude": opt["model"]["ude"]},
+    keep = {"model": {"vqvae": opt["model"]["vqvae"], "ude": opt["model"]["ude"],
+                      "perception": opt["model"]["perception"]},
+            "train": {"checkpoints": {"perception": opt["train"]["checkpoints"]["perception"]}},
             "eval": {"checkpoints": {"vqvae": opt["eval"]["checkpoints"]["vqvae"],
                                      "ude": opt["eval"]["checkpoints"]["ude"]}}}
     with open(os.path.join(full, "config_exp1.yaml"), "w") as f:
-        f.write("# model and eval.checkpoints of the official configs/ude/config_exp1.yaml (what the importer reads)\n")
+        f.write("# model, train.checkpoints.perception and eval.checkpoints of the official configs/ude/config_exp1.yaml"
+                " (what the importer reads)\n")
         yaml.safe_dump(keep, f, sort_keys=False)
     return sum(len(t) for e in files.values() for t in e.values())
 
@@ -523,6 +530,43 @@ def record_sas(model, out, gen):
             "weights": save(out, "t2m_body_sas_weights", (prob / prob.sum()).numpy())}
 
 
+PRIOR = {"arch_path": ".perception.motion_vae.model", "arch_name": "MotionEncoderV1", "d_input": 75,
+         "d_model": 32, "d_inner": 48, "n_head": 4, "n_layer": 2, "dropout": 0.1, "activation": "gelu"}
+
+
+@torch.no_grad()
+def record_prior(out, seed):
+    """The motion VAE prior (networks/perception/motion_vae/model.py) at small widths, saved as the released
+    perception/motionvae_best.pth ({"encoder", "decoder", "epoch"}, as modules/ude/trainer.py reads "encoder"), and
+    its mu and log sigma^2 on two padded sequences of random body vectors. Its own RNG, so the other fixtures stay
+    as they were."""
+    import networks.perception.motion_vae.model as vae_model
+    with torch.random.fork_rng():
+        torch.manual_seed(seed + 101)
+        encoder = vae_model.MotionEncoderV1(**PRIOR).eval()
+        decoder = vae_model.MotionDecoderV1(**PRIOR).eval()
+        gen = torch.Generator().manual_seed(seed + 102)
+        x = torch.randn(2, 37, 75, generator=gen)
+    lengths = [37, 25]
+    mask = torch.zeros(2, 37, dtype=torch.bool)
+    for i, n in enumerate(lengths):
+        mask[i, :n] = True
+        x[i, n:] = 0.0
+    path = os.path.join(out, "pretrained_models", "perception", "motionvae_best.pth")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    state = {"encoder": encoder.state_dict(), "decoder": decoder.state_dict(), "epoch": 3}
+    torch.save(state, path)
+    renamed = dict(state)
+    renamed["encoder"] = {(k.replace("linear1", "linear_1") if k.startswith("encoder.layers.1.linear1.") else k): v
+                          for k, v in state["encoder"].items()}
+    torch.save(renamed, os.path.join(out, "bad", "prior_renamed.pth"))
+    dist = encoder(x, mask)
+    return {"kind": "prior", "features": save(out, "prior_features", x.numpy()),
+            "mask": save(out, "prior_mask", mask.numpy().astype(np.uint8)),
+            "mu": save(out, "prior_mu", dist.loc[:, 0].numpy()),
+            "logvar": save(out, "prior_logvar", (2.0 * dist.scale.log())[:, 0].numpy())}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
@@ -544,9 +588,11 @@ def main():
     encoders = write_stand_in_encoders(out, gen)
     record_greedy(model, host, encoders, out, gen, cases)
     cases.append(record_sas(model, out, gen))
+    cases.append(record_prior(out, args.seed))
     checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
                    for d in ("t2m", "a2m", "s2m")}
-    config = {"model": {"vqvae": vqvae, "ude": ude},
+    config = {"model": {"vqvae": vqvae, "ude": ude, "perception": {"all": PRIOR}},
+              "train": {"checkpoints": {"perception": {"all": "pretrained_models/perception/motionvae_best.pth"}}},
               "eval": {"checkpoints": {"vqvae": checkpoints, "ude": "pretrained_models/ude2/ude2_best.pth"}}}
     with open(os.path.join(out, "config.yaml"), "w") as f:
         f.write("# config_exp1.yaml's shape at the widths of scripts/official_fixtures.py (seed %d)\n" % args.seed)

@@ -11,6 +11,7 @@
 
 #include "core/config.h"
 #include "core/fs.h"
+#include "evaluators/evaluators.h"
 #include "generator/generator.h"
 #include "generator/sampling.h"
 #include "helpers.h"
@@ -69,7 +70,7 @@ TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-deco
   o.config = fs::join(kFixtures, "config.yaml");
   o.out = dir.file("imported");
   const auto report = official::import_official(o);
-  CHECK(report.files.size() == 6);
+  CHECK(report.files.size() == 7);  // 5 tokenizers, the generator, the motion prior
   auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
   int compared = 0;
   for (const auto& c : cases.at("cases")) {
@@ -268,4 +269,45 @@ TEST_CASE("semantic-aware sampling with the cosine kernel gives the official ste
     ++compared;
   }
   CHECK(compared == 1);
+}
+
+TEST_CASE("the released motion prior imported by ude2 embeds motion as the official encoder does",
+          "[official][evaluator]") {
+  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  test::TempDir dir("official-prior");
+  official::ImportOptions o;
+  o.from = fs::join(kFixtures, "pretrained_models");
+  o.config = fs::join(kFixtures, "config.yaml");
+  o.out = dir.file("imported");
+  const auto report = official::import_official(o);
+  REQUIRE(report.prior == fs::join(o.out, "prior"));
+  auto prior = evaluators::MotionPrior::load(report.prior);
+  CHECK(prior.evaluator().kind() == "motion_ae");
+  int compared = 0;
+  for (const auto& c : cases.at("cases")) {
+    if (c.at("kind") != "prior") continue;
+    const auto features = load(c, "features");  // [B, T, 75]
+    const auto mask = load(c, "mask").to(torch::kBool);
+    REQUIRE(prior.dim() == load(c, "mu").size(1));
+    require_close(prior.embed_features(features, mask), load(c, "mu"), "motion prior mu (two padded sequences)");
+    ++compared;
+  }
+  CHECK(compared == 1);
+  // The official body vector of a clip: root translation, then SMPL's 24 axis-angles; on SMPL-X SMPL's two hand
+  // joints read as the identity; a skeleton without SMPL's joints is refused in one line.
+  MotionClip clip;
+  clip.skeleton = smplx55();
+  clip.fps = 30;
+  torch::manual_seed(3);
+  clip.rotations = torch::randn({4, clip.skeleton.num_joints(), 3}) * 0.3;
+  clip.root_translation = torch::randn({4, 3});
+  const auto body = prior.features(clip);
+  REQUIRE(body.sizes() == torch::IntArrayRef({4, 75}));
+  CHECK(torch::equal(body.narrow(1, 0, 3), clip.root_translation));
+  CHECK(torch::allclose(body.narrow(1, 3, 66), clip.rotations.narrow(1, 0, 22).reshape({4, 66})));
+  CHECK(torch::equal(body.narrow(1, 69, 6), torch::zeros({4, 6})));
+  CHECK(prior.embed_motion({clip}).size(1) == prior.dim());
+  MotionClip other = clip;
+  other.skeleton.joints[3] = "chest";
+  CHECK_THAT(test::error_of([&] { prior.features(other); }), Contains("has no joint 'spine1'"));
 }

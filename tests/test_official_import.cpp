@@ -9,8 +9,10 @@
 
 #include <torch/torch.h>
 
+#include "core/checkpoint.h"
 #include "core/error.h"
 #include "core/fs.h"
+#include "evaluators/evaluator_models.h"
 #include "helpers.h"
 #include "io/audio.h"
 #include "io/npy.h"
@@ -87,6 +89,12 @@ TEST_CASE("import-official refuses a truncated, renamed, mis-shaped or incomplet
   SECTION("a missing tensor") {
     replace_released(o, "missing.pth");
     check_refused(o, left + ": left_vqencoder.main.2.model.2.bias: missing (the config's v1 tokenizer has it)");
+  }
+  SECTION("a renamed tensor of the motion prior") {
+    const std::string prior = fs::join(o.from, "perception/motionvae_best.pth");
+    std::filesystem::copy_file(fs::join(kFixtures, "bad/prior_renamed.pth"), prior,
+                               std::filesystem::copy_options::overwrite_existing);
+    check_refused(o, prior + ": encoder.encoder.layers.1.linear_1.bias: no such tensor in the config's motion prior");
   }
   SECTION("a missing file") {
     std::filesystem::remove(left);
@@ -226,15 +234,22 @@ TEST_CASE("the full-size manifest of the released files imports (config_exp1's s
   o.config = fs::join(kFixtures, "full/config_exp1.yaml");
   o.out = dir.file("out");
   const auto report = official::import_official(o);
-  REQUIRE(report.files.size() == 6);
+  REQUIRE(report.files.size() == 7);
   int64_t tensors = 0, values = 0;
   for (const auto& f : report.files) {
     tensors += f.tensors;
     values += f.values;
   }
-  CHECK(tensors == 652);                    // every tensor of the manifest read and mapped
+  CHECK(tensors == 729);                    // every tensor of the manifest read and mapped
   CHECK(values > 200'000'000);              // the released sizes: 220M values
   CHECK(report.not_imported.size() == 24);  // 16 causal masks, 2 hand heads' extra rows, 6 unused
+  // The motion prior: the released MotionEncoderV1 (6 layers, 512 wide, FF 768) as an evaluator of kind motion_ae.
+  const auto prior = evaluators::read_evaluator_meta(resolve_checkpoint(report.prior));
+  CHECK(prior.ae.architecture == "official");
+  CHECK(prior.ae.d_model == 512);
+  CHECK(prior.ae.layers == 6);
+  CHECK(prior.ae.ff_dim == 768);
+  CHECK(prior.feature_dim == 75);
   auto gen = official::load_imported_generator(fs::join(o.out, "generator"));
   const auto& opt = gen->options();
   CHECK(opt.transformer.d_model == 512);
@@ -301,6 +316,9 @@ TEST_CASE("with the pretrained encoders as TorchScript files the import is a gen
     CHECK_THAT(printed.output, Contains("\"architecture\": \"official_gpt\"") &&
                                    Contains("\"architecture\": \"official\"") && Contains("\"kind\": \"none\"") &&
                                    Contains("\"schedule\": \"official\"") && Contains("\"sas_kernel\": \"cosine\""));
+    // The semantic term reads the released prior (32 wide in the fixtures).
+    CHECK_THAT(printed.output,
+               Contains("\"motion_prior\": \"" + fs::join(o.out, "prior") + "\"") && Contains("\"motion_dim\": 32"));
     const auto wave = torch::sin(torch::arange(16000 * 3, torch::kFloat) * (2 * M_PI * 220 / 16000)) * 0.3;
     io::write_wav(dir.file("speech.wav"), wave, 16000);
     const std::string generate = test::program("ude2-generate") + " --checkpoint " + o.out + " --speech " +

@@ -353,6 +353,8 @@ struct ImportOfficial : Command {
     if (!report.not_imported.empty())
       std::cout << fmt::format("{} official tensors ude2 does not run are listed in {}/import.json (not_imported)\n",
                                report.not_imported.size(), report.out);
+    if (!report.prior.empty())
+      std::cout << "motion prior: " << report.prior << " (model.motion_prior: the semantic term's e_m)\n";
     if (!report.checkpoint.empty())
       std::cout << "generator run: " << report.checkpoint << " (ude2-generate --checkpoint " << report.out
                 << "; ude2-train --config " << report.out << "/finetune.json continues it)\n";

@@ -29,6 +29,10 @@ struct MotionAeOptions {
   int64_t min_frames = 40;         // shortest training window (lengths drawn uniformly in [min, max])
   double kl_weight = 1e-4;         // weight of the KL term
   bool hands = true;               // features include the hand joints (needs a skeleton with hand parts)
+  // ude2 (ACTOR-style, below) | official: the released UDE-2 prior (perception/motionvae_best.pth, the official
+  // MotionEncoderV1), an encoder only, over the official body vector (official_body_features), imported by
+  // ude2-data import-official; it embeds (the semantic term's e_m) and is not trained here.
+  std::string architecture = "ude2";
 };
 
 template <class V>
@@ -44,6 +48,7 @@ void describe(V& v, MotionAeOptions& o) {
   v.field("min_frames", o.min_frames, config::in_range(1, 10000));
   v.field("kl_weight", o.kl_weight, config::at_least(0));
   v.field("hands", o.hands);
+  v.field("architecture", o.architecture, config::one_of({"ude2", "official"}));
 }
 
 // text_motion (Appendix A): the Table 6 variants are tune_encoder/tune_decoder = false/false, false/true, true/true.
@@ -113,7 +118,10 @@ void describe(V& v, ClusterModelOptions& o) {
 // ----- the motion VAE (ACTOR, paper [22])
 
 // Learned mu and sigma tokens prepended to the projected frames, transformer encoder with a padding mask;
-// the outputs at the two tokens give mu and log sigma^2.
+// the outputs at the two tokens give mu and log sigma^2. Architecture "official" (networks/perception/
+// motion_vae/model.py: MotionEncoderV1): the same tokens and input Linear, then the sinusoidal table (1000 rows,
+// imported) added to [mu, sigma, frames], post-norm GELU layers with no final norm and no output Linear: mu and
+// log sigma^2 are the outputs at the two tokens themselves.
 class MotionEncoderImpl : public torch::nn::Module {
  public:
   MotionEncoderImpl(int64_t feature_dim, const MotionAeOptions& o);
@@ -127,6 +135,8 @@ class MotionEncoderImpl : public torch::nn::Module {
   torch::nn::Linear input{nullptr}, to_mu{nullptr}, to_logvar{nullptr};
   torch::Tensor tokens;  // [2, d]
   encoders::SequenceEncoder encoder{nullptr};
+  torch::Tensor sinusoid;                 // official: [1000, d] buffer
+  torch::nn::ModuleList layers{nullptr};  // official: TransformerEncoderLayer (post-norm, GELU)
 };
 TORCH_MODULE(MotionEncoder);
 
@@ -161,7 +171,7 @@ class MotionVaeImpl : public torch::nn::Module {
   const MotionAeOptions& options() const { return options_; }
 
   MotionEncoder encoder{nullptr};
-  MotionDecoder decoder{nullptr};
+  MotionDecoder decoder{nullptr};  // none for the official architecture (an encoder only)
 
  private:
   int64_t feature_dim_;

@@ -20,9 +20,21 @@ namespace ude2::evaluators {
 
 // ---------------------------------------------------------------------------------------------- motion VAE
 
+constexpr int64_t kOfficialPositions = 1000;  // the official PositionalEncoding's max_len
+
 MotionEncoderImpl::MotionEncoderImpl(int64_t feature_dim, const MotionAeOptions& o) {
   input = register_module("input", torch::nn::Linear(feature_dim, o.d_model));
   tokens = register_parameter("tokens", torch::randn({2, o.d_model}) * 0.02);
+  if (o.architecture == "official") {
+    sinusoid = register_buffer("sinusoid", torch::zeros({kOfficialPositions, o.d_model}));
+    layers = register_module("layers", torch::nn::ModuleList());
+    for (int64_t i = 0; i < o.layers; ++i)
+      layers->push_back(torch::nn::TransformerEncoderLayer(torch::nn::TransformerEncoderLayerOptions(o.d_model, o.heads)
+                                                               .dim_feedforward(o.ff_dim)
+                                                               .dropout(o.dropout)
+                                                               .activation(torch::kGELU)));
+    return;
+  }
   encoders::TransformerOptions t;
   t.d_model = o.d_model;
   t.layers = o.layers;
@@ -39,6 +51,15 @@ MotionEncoderImpl::Output MotionEncoderImpl::forward(const torch::Tensor& x, con
   const int64_t b = x.size(0);
   auto h = torch::cat({tokens.unsqueeze(0).expand({b, 2, tokens.size(1)}), input(x)}, 1);
   auto m = torch::cat({torch::ones({b, 2}, mask.options()), mask}, 1);
+  if (layers) {
+    if (h.size(1) > sinusoid.size(0))
+      throw UserError("motion prior: " + std::to_string(h.size(1) - 2) + " frames exceed the official encoder's " +
+                      std::to_string(sinusoid.size(0) - 2));
+    h = (h + sinusoid.narrow(0, 0, h.size(1)).unsqueeze(0)).transpose(0, 1);  // [T + 2, B, d]
+    const auto padding = m.logical_not();
+    for (const auto& layer : *layers) h = layer->as<torch::nn::TransformerEncoderLayer>()->forward(h, {}, padding);
+    return {h.select(0, 0), h.select(0, 1)};
+  }
   auto out = encoder(h, m);
   return {to_mu(out.select(1, 0)), to_logvar(out.select(1, 1))};
 }
@@ -73,7 +94,7 @@ torch::Tensor MotionDecoderImpl::forward(const torch::Tensor& z, const torch::Te
 
 MotionVaeImpl::MotionVaeImpl(int64_t feature_dim, const MotionAeOptions& o) : feature_dim_(feature_dim), options_(o) {
   encoder = register_module("encoder", MotionEncoder(feature_dim, o));
-  decoder = register_module("decoder", MotionDecoder(feature_dim, o));
+  if (o.architecture != "official") decoder = register_module("decoder", MotionDecoder(feature_dim, o));
   feature_mean = register_buffer("feature_mean", torch::zeros({feature_dim}));
   feature_std = register_buffer("feature_std", torch::ones({feature_dim}));
 }
@@ -94,6 +115,8 @@ void MotionVaeImpl::set_statistics(const torch::Tensor& mean, const torch::Tenso
 }
 
 MotionVaeImpl::Output MotionVaeImpl::forward(const torch::Tensor& x, const torch::Tensor& mask) {
+  if (!decoder)
+    throw UserError("the official motion prior is an encoder only: it embeds motion, it is not trained here");
   auto e = encoder(x, mask);
   auto z = e.mu;
   if (is_training()) z = e.mu + torch::randn_like(e.mu) * torch::exp(0.5 * e.logvar);
@@ -317,12 +340,14 @@ void Evaluator::to(torch::Device device) {
   impl_->module().to(device);
 }
 
-torch::Tensor Evaluator::features(const MotionClip& clip) const { return motion_features(clip, impl_->ae.hands); }
+torch::Tensor Evaluator::features(const MotionClip& clip) const {
+  return impl_->ae.architecture == "official" ? official_body_features(clip) : motion_features(clip, impl_->ae.hands);
+}
 
 torch::Tensor Evaluator::embed_motion(const std::vector<MotionClip>& clips) {
   std::vector<torch::Tensor> seqs;
   seqs.reserve(clips.size());
-  for (const auto& c : clips) seqs.push_back(motion_features(c, impl_->ae.hands));
+  for (const auto& c : clips) seqs.push_back(features(c));
   return impl_->embed_sequences(seqs);
 }
 

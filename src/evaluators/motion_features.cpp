@@ -97,4 +97,17 @@ torch::Tensor motion_features(const MotionClip& clip, bool hands) {
   return out.to(torch::kFloat).contiguous();
 }
 
+torch::Tensor official_body_features(const MotionClip& clip) {
+  static const PartSpec smpl_torso = default_parts(smpl24()).at(0);
+  PartSpec spec = smpl_torso;
+  for (size_t i = 0; i < spec.joints.size(); ++i) {
+    if (clip.skeleton.index_of(spec.joints[i]) >= 0) continue;
+    if (i < 22)
+      throw UserError("official motion prior: skeleton " + quote(clip.skeleton.name) + " has no joint " +
+                      quote(spec.joints[i]) + " (the official body vector is SMPL's 24 joints)");
+    spec.joints[i] = "";  // SMPL's hand joints on SMPL-X: the identity
+  }
+  return part_features(clip, spec, RootMode::global).to(torch::kFloat);
+}
+
 }  // namespace ude2::evaluators

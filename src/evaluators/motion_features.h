@@ -43,4 +43,11 @@ int64_t motion_feature_dim(const Skeleton& skeleton, bool hands);
 // [T, F] float32 features of a clip (layout above). UserError for an empty clip.
 torch::Tensor motion_features(const MotionClip& clip, bool hands);
 
+// The official UDE-2 body vector [T, 75] (the released motion prior's input, the official data's "body"): the
+// root translation, then the axis-angles of SMPL's 24 joints (pelvis .. right_hand), un-normalised, as the
+// clip's skeleton holds them. A skeleton without SMPL's two hand joints (SMPL-X) reads those as the identity, as
+// the official speech data (and ude2's import of its tokenizer) does. UserError naming the skeleton and the
+// joint when one of the other 22 is missing.
+torch::Tensor official_body_features(const MotionClip& clip);
+
 }  // namespace ude2::evaluators

@@ -116,6 +116,10 @@ MotionVae load_motion_ae(const std::string& path, const std::string& key, Evalua
   const auto m = read_evaluator_meta(dir);
   if (m.kind != "motion_ae")
     throw UserError(key + " = " + quote(path) + ": a " + m.kind + " checkpoint; expected a motion_ae");
+  if (m.ae.architecture == "official")
+    throw UserError(key + " = " + quote(path) +
+                    ": the official motion prior (an encoder only, over the official body "
+                    "vector); the evaluators train from a motion_ae of ude2's architecture");
   MotionVae vae(m.feature_dim, m.ae);
   load_module(*vae, fs::join(dir, "model.pt"));
   meta.ae = m.ae;

@@ -16,6 +16,7 @@
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/sha256.h"
+#include "evaluators/evaluator_models.h"
 #include "generator/unified.h"
 #include "io/npy.h"
 #include "io/torch_file.h"
@@ -716,9 +717,111 @@ ImportedFile import_generator(const Config& c, const Source& src, std::map<std::
   return ImportedFile{"generator", path, file.sha256, g.tensors, g.values, {}};
 }
 
+// ---- the motion prior ---------------------------------------------------------------------------------------
+
+// model.perception.all (the official MotionEncoderV1) as ude2's motion VAE, architecture "official".
+evaluators::MotionAeOptions prior_options_of(const Config& c) {
+  const std::string w = "model.perception.all";
+  allow_only(c, w,
+             {"arch_path", "arch_name", "d_input", "d_model", "d_inner", "n_head", "n_layer", "dropout", "activation"});
+  expect_name(c, w + ".arch_name", {"MotionEncoderV1"});
+  if (at(c, w).contains("activation") && string_at(c, w + ".activation") != "gelu")
+    throw UserError(c.path + ": " + w + ".activation: " + quote(string_at(c, w + ".activation")) +
+                    ", expected gelu (the released prior's)");
+  if (int_at(c, w + ".d_input") != 75)
+    throw UserError(c.path + ": " + w + ".d_input: " + std::to_string(int_at(c, w + ".d_input")) +
+                    ", expected 75 (the official body vector: root translation and SMPL's 24 axis-angles)");
+  evaluators::MotionAeOptions o;
+  o.architecture = "official";
+  o.d_model = int_at(c, w + ".d_model");
+  o.ff_dim = int_at(c, w + ".d_inner");
+  o.heads = int_at(c, w + ".n_head");
+  o.layers = int_at(c, w + ".n_layer");
+  if (o.d_model % o.heads != 0)
+    throw UserError(c.path + ": " + w + ".n_head: " + std::to_string(o.heads) + " does not divide d_model " +
+                    std::to_string(o.d_model));
+  o.hands = false;
+  o.max_frames = 998;  // the official positional table's 1000 rows, less the mu and sigma tokens
+  o.min_frames = 1;
+  return o;
+}
+
+// The ude2 name of one tensor of the prior's state dict ("" for none).
+std::string prior_tensor_name(const std::string& key) {
+  if (key == "position_enc.positional_encoding") return "encoder.sinusoid";
+  if (starts_with(key, "linear.")) return "encoder.input." + key.substr(7);
+  if (starts_with(key, "encoder.layers.")) return "encoder.layers." + key.substr(15);
+  return "";
+}
+
+// train.checkpoints.perception.all (its entry "encoder") as DIR/prior: an evaluator run of kind motion_ae that
+// MotionPrior::load reads (model.motion_prior of a training config).
+ImportedFile import_prior(const Config& c, const Source& src, std::map<std::string, LoadedFile>& files,
+                          const std::string& dir, std::vector<std::string>& not_imported) {
+  const auto o = prior_options_of(c);
+  const std::string config_path = string_at(c, "train.checkpoints.perception.all");
+  const std::string path = src.path_of(config_path);
+  LoadedFile& file = load_file(files, src, config_path);
+  const auto state = io::state_dict_of(file.object, "encoder", path);
+  file.used.insert("encoder");
+  if (file.object.find("decoder")) {
+    file.used.insert("decoder");
+    not_imported.push_back(path + ": decoder (the prior's VAE decoder: the semantic term reads its encoder only)");
+  }
+  evaluators::MotionVae vae(75, o);
+  auto target = tensors_of(*vae);
+  std::set<std::string> filled = {"feature_mean", "feature_std"};  // identity: the official features are raw
+  ImportedFile report{"motion prior (perception/all)", path, file.sha256, 0, 0, {}};
+  torch::NoGradGuard no_grad;
+  for (const auto& [key, t] : state) {
+    if (!t.is_floating_point())
+      throw UserError(path + ": encoder." + key + ": " + std::string(c10::toString(t.scalar_type())) +
+                      " values, expected floating point");
+    const bool token = key == "mu" || key == "sigma";
+    const std::string name = token ? "encoder.tokens" : prior_tensor_name(key);
+    auto it = name.empty() ? target.end() : target.find(name);
+    if (it == target.end())
+      throw UserError(path + ": encoder." + key +
+                      ": no such tensor in the config's motion prior (an extra or "
+                      "renamed tensor)");
+    auto dest = token ? it->second[key == "mu" ? 0 : 1] : it->second;
+    if (t.sizes() != dest.sizes())
+      throw UserError(path + ": encoder." + key + ": shape " + c10::str(t.sizes()) +
+                      ", the config's motion prior expects " + c10::str(dest.sizes()));
+    dest.copy_(t.to(dest.scalar_type()));
+    filled.insert(token ? name + "." + key : name);
+    ++report.tensors;
+    report.values += t.numel();
+  }
+  for (const auto& [name, t] : target) {
+    const bool done = name == "encoder.tokens" ? filled.count(name + ".mu") && filled.count(name + ".sigma")
+                                               : filled.count(name) > 0;
+    if (!done)
+      throw UserError(path + ": encoder: no tensor for the prior's " + name +
+                      " (a missing tensor: mu, sigma, linear, "
+                      "position_enc and encoder.layers are expected)");
+  }
+  vae->eval();
+  evaluators::EvaluatorMeta meta;
+  meta.kind = "motion_ae";
+  meta.feature_dim = 75;
+  meta.fps = 30.0;
+  meta.ae = o;
+  CheckpointState st;
+  st.kind = "motion_ae";
+  st.reason = "import-official";
+  CheckpointStore store(dir);
+  store.save(st, Json{{"model", config::to_json(o)}}, [&](const std::string& ckpt) {
+    evaluators::write_evaluator_meta(ckpt, meta);
+    save_module(*vae, fs::join(ckpt, "model.pt"));
+  });
+  return report;
+}
+
 // The generator run: a UnifiedModel of the official generator with the user's TorchScript encoders (adapter none),
 // its tokenizers hard-linked from DIR/tokenizers. "" when an encoder file is missing (the reason in `why`).
-std::string write_generator_run(const ImportOptions& options, const std::string& dir, std::string& why) {
+std::string write_generator_run(const ImportOptions& options, const std::string& dir, int64_t prior_dim,
+                                std::string& why) {
   auto gen = load_imported_generator(fs::join(dir, "generator"));
   generator::UnifiedOptions u;
   u.generator = gen->options();
@@ -773,6 +876,10 @@ std::string write_generator_run(const ImportOptions& options, const std::string&
   for (const auto& h : u.generator.heads)
     finetune["model"]["tokenizers"][h.part + "/" + h.domain] =
         fs::join(fs::join(options.out, "tokenizers"), h.part + "_" + h.domain);
+  if (fs::exists(fs::join(dir, "prior"))) {  // the semantic term with the released prior, as the official training
+    finetune["model"]["motion_prior"] = fs::join(options.out, "prior");
+    finetune["model"]["generator"]["semantic"]["motion_dim"] = prior_dim;
+  }
   finetune["data"] = {{"datasets", Json::array({{{"kind", "beat"}, {"root", "data/beat"}, {"fps", 30}}})},
                       {"domains", Json::array({{{"domain", "speech"}, {"weight", 1.0}}})}};
   fs::write_file_atomic(fs::join(dir, "finetune.json"), finetune.dump(2) + "\n");
@@ -831,6 +938,12 @@ ImportReport import_official(const ImportOptions& options) {
   try {
     if (at(c, "model").contains("ude"))
       report.files.push_back(import_generator(c, src, files, set, fs::join(partial, "generator"), report.not_imported));
+    int64_t prior_dim = 0;
+    if (at(c, "model").contains("perception")) {
+      report.files.push_back(import_prior(c, src, files, fs::join(partial, "prior"), report.not_imported));
+      prior_dim = prior_options_of(c).d_model;
+      report.prior = fs::join(options.out, "prior");
+    }
     for (auto& f : report.files) {
       const auto& loaded = files.at(f.path);
       for (const auto& k : loaded.object.keys())
@@ -838,7 +951,7 @@ ImportReport import_official(const ImportOptions& options) {
     }
     set.save(fs::join(partial, "tokenizers"));
     if (fs::exists(fs::join(partial, "generator"))) {
-      const std::string ckpt = write_generator_run(options, partial, report.no_checkpoint_reason);
+      const std::string ckpt = write_generator_run(options, partial, prior_dim, report.no_checkpoint_reason);
       if (!ckpt.empty()) report.checkpoint = fs::join(options.out, std::filesystem::relative(ckpt, partial).string());
     }
     Json j;

@@ -22,6 +22,10 @@
 // tensors ude2 does not run (the encoder's m_proj, w_proj, m_token, w_token, UDEModel's style MLP, the GPT's causal
 // mask buffers, which ude2 rebuilds, and head rows past a hand codebook's K + 3) are listed in import.json.
 //
+// DIR/prior (model.perception.all, train.checkpoints.perception.all: the official MotionEncoderV1, the entry
+// "encoder") is the semantic prior as an evaluator run of kind motion_ae, architecture "official" (evaluators/
+// evaluator_models.h), over the official body vector; DIR/finetune.json names it as model.motion_prior.
+//
 // DIR is written under a temporary name and renamed when everything has been imported.
 #pragma once
 
@@ -66,6 +70,7 @@ struct ImportReport {
   std::vector<ImportedFile> files;
   bool hands_as_rotations = false;        // an SMPL-X model file gave the hands' PCA basis
   std::vector<std::string> not_imported;  // official tensors ude2 does not run, with why
+  std::string prior;                      // the motion prior's evaluator run ("" when the config names none)
   std::string checkpoint;                 // the generator run's checkpoint ("" without the encoders' files)
   std::string no_checkpoint_reason;       // why there is none
 };

@@ -282,6 +282,21 @@ model:
             resid_pdrop: 0.1
             n_layers: 1
             n_head: 4
+  perception:
+    all:
+      arch_path: .perception.motion_vae.model
+      arch_name: MotionEncoderV1
+      d_input: 75
+      d_model: 32
+      d_inner: 48
+      n_head: 4
+      n_layer: 2
+      dropout: 0.1
+      activation: gelu
+train:
+  checkpoints:
+    perception:
+      all: pretrained_models/perception/motionvae_best.pth
 eval:
   checkpoints:
     vqvae:

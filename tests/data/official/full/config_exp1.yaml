@@ -1,4 +1,4 @@
-# model and eval.checkpoints of the official configs/ude/config_exp1.yaml (what the importer reads)
+# model, train.checkpoints.perception and eval.checkpoints of the official configs/ude/config_exp1.yaml (what the importer reads)
 model:
   vqvae:
     t2m:
@@ -306,6 +306,21 @@ model:
             n_layers: 2
             n_head: 8
     print_model: false
+  perception:
+    all:
+      arch_path: .perception.motion_vae.model
+      arch_name: MotionEncoderV1
+      d_input: 75
+      d_model: 512
+      d_inner: 768
+      n_head: 8
+      n_layer: 6
+      dropout: 0.1
+      activation: gelu
+train:
+  checkpoints:
+    perception:
+      all: pretrained_models/perception/motionvae_best.pth
 eval:
   checkpoints:
     vqvae:
