@@ -23,6 +23,7 @@ The U-Net of VQDecoderV2 is fixed at [256, 512, 1024] in the official code; the 
 import argparse
 import json
 import os
+import re
 import sys
 import types
 
@@ -530,6 +531,75 @@ def record_sas(model, out, gen):
             "weights": save(out, "t2m_body_sas_weights", (prob / prob.sum()).numpy())}
 
 
+def clip_ids(caption, vocab_path):
+    """CLIP's tokenize of a caption of lowercase ASCII words ([1, 77]: SOT, the BPE of each word, EOT, zeros).
+    For such a caption CLIP's ftfy, whitespace clean-up and regex split are the identity and a split on spaces,
+    so Python's standard library does it; other captions are refused."""
+    import gzip
+    if not re.fullmatch(r"[a-z]+( [a-z]+)*", caption):
+        raise SystemExit(f"official_fixtures: caption {caption!r}: lowercase ASCII words only")
+    byte_chars = list(range(ord("!"), ord("~") + 1)) + list(range(0xA1, 0xAC + 1)) + list(range(0xAE, 0xFF + 1))
+    chars, n = list(byte_chars), 0
+    for b in range(256):
+        if b not in byte_chars:
+            byte_chars.append(b)
+            chars.append(256 + n)
+            n += 1
+    alphabet = [chr(c) for c in chars]
+    merges = gzip.open(vocab_path).read().decode("utf-8").split("\n")[1:49152 - 256 - 2 + 1]
+    merges = [tuple(m.split()) for m in merges]
+    vocab = alphabet + [a + "</w>" for a in alphabet] + ["".join(m) for m in merges]
+    vocab += ["<|startoftext|>", "<|endoftext|>"]
+    index = {v: i for i, v in enumerate(vocab)}
+    rank = {m: i for i, m in enumerate(merges)}
+    ids = [index["<|startoftext|>"]]
+    for word in caption.split(" "):
+        parts = list(word[:-1]) + [word[-1] + "</w>"]
+        while len(parts) > 1:
+            pairs = [(rank.get((a, b), 1 << 30), i) for i, (a, b) in enumerate(zip(parts, parts[1:]))]
+            best, i = min(pairs)
+            if best == 1 << 30:
+                break
+            parts = parts[:i] + [parts[i] + parts[i + 1]] + parts[i + 2:]
+        ids += [index[p] for p in parts]
+    ids.append(index["<|endoftext|>"])
+    return torch.tensor([ids + [0] * (77 - len(ids))], dtype=torch.long)
+
+
+class OfficialTextCall(torch.nn.Module):
+    """The official CLIP wrapper's call (networks/ude/clip_model.py, CLIP.forward, mask_padded): text -> (states
+    zeroed past the end of text, pooled, mask [B, 1, 77]), over the stand-in text file ude2 loads."""
+
+    def __init__(self, scripted, vocab_path):
+        super().__init__()
+        self.scripted = scripted
+        self.vocab_path = vocab_path
+
+    def forward(self, text, mask=None, return_pooler=True):
+        ids = torch.cat([clip_ids(t, self.vocab_path) for t in text])
+        eot = (ids == 49407).long().argmax(1, keepdim=True)
+        valid = torch.arange(77).unsqueeze(0) <= eot
+        states = self.scripted(ids) * valid.unsqueeze(-1).float()
+        return states, states[:, 0], valid.unsqueeze(1)
+
+
+@torch.no_grad()
+def record_text_greedy(model, host, out, vocab_path):
+    """The official text loop, greedy, as demo.py calls it (54 tokens at most), on the stand-in text file; and
+    demo.py's pred of its tokens."""
+    text = torch.jit.load(os.path.join(out, "encoders", "text.pt"))
+    model.pretrained_models = torch.nn.ModuleDict({"text_encoder": OfficialTextCall(text, vocab_path)})
+    caption = "the person kicks with the left leg"  # 11 tokens before EOS with these random weights
+    tokens = model.generate_text_to_motion([caption], max_num_tokens=54, topk=1, sas=False, temperature=1.0,
+                                           task="t2m", part="body")
+    motion = host.decode_tokens(tokens=tokens, cat_name="t2m", part_name="body")
+    motion = host.apply_inverse_translation(inp_motion=motion, init_trans=torch.zeros(1, 1, 3))
+    return {"kind": "greedy_text", "domain": "t2m", "caption": caption,
+            "ids": clip_ids(caption, vocab_path)[0].tolist(),
+            "parts": {"body": save(out, "t2m_body_greedy", (tokens[0] - 3).numpy().astype(np.int64))},
+            "demo_pred": {"body": save(out, "t2m_body_demo_pred", motion.permute(0, 2, 1).numpy())}}
+
+
 PRIOR = {"arch_path": ".perception.motion_vae.model", "arch_name": "MotionEncoderV1", "d_input": 75,
          "d_model": 32, "d_inner": 48, "n_head": 4, "n_layer": 2, "dropout": 0.1, "activation": "gelu"}
 
@@ -572,6 +642,9 @@ def main():
     ap.add_argument("--official", required=True, help="a checkout of zixiangzhou916/UDE-2")
     ap.add_argument("--out", required=True, help="the fixture folder (tests/data/official)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--clip-vocab", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..",
+                                                         "shared", "data", "clip", "bpe_simple_vocab_16e6.txt.gz"),
+                    help="CLIP's BPE merges (../shared/data/clip by default)")
     args = ap.parse_args()
     out = os.path.abspath(args.out)
     official = os.path.abspath(args.official)
@@ -589,6 +662,7 @@ def main():
     record_greedy(model, host, encoders, out, gen, cases)
     cases.append(record_sas(model, out, gen))
     cases.append(record_prior(out, args.seed))
+    cases.append(record_text_greedy(model, host, out, os.path.abspath(args.clip_vocab)))
     checkpoints = {d: {p: "pretrained_models/" + rel for dd, p, _, rel in TOKENIZERS if dd == d}
                    for d in ("t2m", "a2m", "s2m")}
     config = {"model": {"vqvae": vqvae, "ude": ude, "perception": {"all": PRIOR}},

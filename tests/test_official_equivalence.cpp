@@ -11,6 +11,7 @@
 
 #include "core/config.h"
 #include "core/fs.h"
+#include "encoders/clip_bpe.h"
 #include "evaluators/evaluators.h"
 #include "generator/generator.h"
 #include "generator/sampling.h"
@@ -156,11 +157,17 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
   import_with_encoders(dir);
   int compared = 0;
   for (const auto& c : cases.at("cases")) {
-    if (c.at("kind") != "greedy") continue;
+    if (c.at("kind") != "greedy" && c.at("kind") != "greedy_text") continue;
     const std::string task = c.at("domain");
+    const bool text = c.at("kind") == "greedy_text";
+    if (text) {  // the fixture's Python BPE and ude2's give the same CLIP ids
+      const encoders::ClipTokenizer clip(encoders::default_clip_vocab());
+      CHECK(clip.tokenize(c.at("caption").get<std::string>()) == c.at("ids").get<std::vector<int64_t>>());
+    }
+    const std::string input = text ? "'" + c.at("caption").get<std::string>() + "'"
+                                   : fs::join(kFixtures, c.at("audio").get<std::string>());
     std::string command = test::program("ude2-generate") + " --checkpoint " + dir.file("m") + " --" + kDomain.at(task) +
-                          " " + fs::join(kFixtures, c.at("audio").get<std::string>()) +
-                          " --sampling greedy --schedule official --threads 1 --tokens-out " +
+                          " " + input + " --sampling greedy --schedule official --threads 1 --tokens-out " +
                           dir.file(task + ".json") + " --demo-npy " + dir.file(task + ".npy") + " --out " +
                           dir.file(task + ".bvh");
     if (c.contains("speaker"))
@@ -180,14 +187,17 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
     }
     // demo.py's npy: the same keys, and each part's "pred" as the official demo computed it.
     std::string check = "import numpy as np; d = np.load('" + dir.file(task + ".npy") +
-                        "', allow_pickle=True).item(); print(sorted(d), d['caption'], d['audio'].shape)";
+                        "', allow_pickle=True).item(); print(sorted(d), d['caption'], " +
+                        (text ? std::string("'no audio'") : std::string("d['audio'].shape")) + ")";
     for (const auto& [p, file] : c.at("demo_pred").items())
       check += "; r = np.load('" + fs::join(kFixtures, file.get<std::string>()) + "'); o = d['pred']['" + p +
                "']; print('" + p + "', o.shape == r.shape, float(abs(o - r).max()), float(r.max() - r.min()))";
     const auto py = test::run_command("/usr/bin/python3 -c \"" + check + "\"");
     INFO(py.output);
     REQUIRE(py.status == 0);
-    CHECK_THAT(py.output, Contains("['audio', 'caption', 'pred'] " + task + "_audio (1, 1, "));
+    if (text)
+      CHECK_THAT(py.output, Contains("['caption', 'pred'] ['" + c.at("caption").get<std::string>() + "'] no audio"));
+    else CHECK_THAT(py.output, Contains("['audio', 'caption', 'pred'] " + task + "_audio (1, 1, "));
     std::istringstream lines(py.output);
     for (std::string line; std::getline(lines, line);) {
       std::istringstream in(line);
@@ -201,7 +211,7 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
       ++compared;
     }
   }
-  CHECK(compared == 8);  // 4 token sequences, 4 demo preds
+  CHECK(compared == 10);  // 5 token sequences (t2m, a2m, s2m x 3), 5 demo preds
 }
 
 TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's over the first window",
