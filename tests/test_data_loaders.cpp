@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "core/config.h"
 #include "core/fs.h"
 #include "data/dataset.h"
 #include "data/humanml3d.h"
@@ -49,6 +50,109 @@ TEST_CASE("HumanML3D: joints recovered from the 263-D vectors match new_joints t
   CHECK(s.features.size(1) == 263);
   CHECK(torch::allclose(s.joints, expected, 1e-4, 1e-4));
   CHECK_THROWS_WITH(humanml3d_recover_joints(torch::zeros({5, 10})), Contains("expected [T, >= 67]"));
+}
+
+TEST_CASE("HumanML3D: the 263-D vectors of joint positions equal HumanML3D's process_file", "[data]") {
+  // Fixtures by scripts/humanml3d_fixtures.py, HumanML3D's own code run on three inputs (tests/data/humanml3d).
+  const std::string dir = std::string(UDE2_SOURCE_DIR) + "/tests/data/humanml3d";
+  const Json cases = config::parse_json(fs::read_file(fs::join(dir, "cases.json")), "cases.json");
+  const auto target =
+      humanml3d_target_offsets(io::read_npy(fs::join(dir, cases.at("target_frame").get<std::string>())));
+  // The blocks of the layout, for the report.
+  const std::vector<std::pair<std::string, std::pair<int64_t, int64_t>>> blocks = {
+      {"root angular velocity", {0, 1}}, {"root linear velocity", {1, 3}},
+      {"root height", {3, 4}},           {"positions", {4, 67}},
+      {"6D rotations", {67, 193}},       {"velocities", {193, 259}},
+      {"foot contacts", {259, 263}}};
+  int compared = 0;
+  for (const auto& c : cases.at("cases")) {
+    const std::string name = c.at("name");
+    const auto joints = io::read_npy(fs::join(dir, c.at("joints").get<std::string>()));
+    const auto expected = io::read_npy(fs::join(dir, c.at("vectors").get<std::string>()));
+    const auto ours = humanml3d_features(joints, target, cases.at("feet_threshold").get<double>());
+    REQUIRE(ours.sizes() == expected.sizes());
+    // Within 1e-5 of each block's spread (at least 1e-5), as the other equivalence tests: the reference computes
+    // its quaternions in float32 (ude2 rounds to float32 where it does, but sums in its own order).
+    for (const auto& [what, range] : blocks) {
+      const auto ref = expected.slice(1, range.first, range.second);
+      const double diff = (ours.slice(1, range.first, range.second) - ref).abs().max().item<double>();
+      const double spread = (ref.max() - ref.min()).item<double>();
+      INFO(name << ", " << what << ": largest difference " << diff << " (spread " << spread << ")");
+      CHECK(diff <= 1e-5 * std::max(1.0, spread));
+      WARN(name << ", " << what << ": largest difference " << diff << " (spread " << spread << ")");
+    }
+    ++compared;
+  }
+  CHECK(compared == 3);
+  CHECK_THAT(test::error_of([&] {
+               humanml3d_features(torch::zeros({1, 22, 3}), target);
+             }),
+             Contains("expected [T >= 2, 22, 3]"));
+  CHECK_THAT(test::error_of([&] { humanml3d_features(torch::zeros({5, 24, 3}), target); }), Contains("[5, 24, 3]"));
+  CHECK_THAT(test::error_of([&] { humanml3d_target_offsets(torch::zeros({21, 3})); }), Contains("expected [22, 3]"));
+
+  // The released sample, new_joints -> new_joint_vecs: new_joints were recovered from the vectors with the smoothed
+  // root rotation, so computing the vectors again smooths a second time. HumanML3D's own code gives the same
+  // difference there (0.013 at most, in the 6D rotations): it is a property of the representation, not of ude2.
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
+  const auto sample = io::read_npy(data_dir("humanml3d/new_joints/012314.npy"));
+  const auto vectors = io::read_npy(data_dir("humanml3d/new_joint_vecs/012314.npy"));
+  const auto again = humanml3d_features(sample, humanml3d_target_offsets(sample[0]));
+  REQUIRE(again.size(0) == vectors.size(0) - 1);
+  const auto diff = (again - vectors.narrow(0, 0, again.size(0))).abs();
+  WARN("new_joints -> new_joint_vecs: largest difference " << diff.max().item<double>() << ", root height "
+                                                           << diff.slice(1, 3, 4).max().item<double>());
+  CHECK(diff.slice(1, 3, 4).max().item<double>() < 1e-5);  // the root height is not rotated
+  CHECK(diff.max().item<double>() < 0.02);
+}
+
+TEST_CASE("ude2-data humanml3d-vectors: an AMASS file's 263-D vectors, as the AMASS loader's clip gives them",
+          "[data][cli]") {
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
+  test::TempDir dir("humanml3d-vectors");
+  const std::string target = data_dir("humanml3d/new_joints/012314.npy");
+  const std::string base = test::program("ude2-data") + " humanml3d-vectors ";
+  const auto r = test::run_command(base + data_dir("amass/amass_sample.npz") + " " + dir.file("v.npy") +
+                                   " --skeleton smplx55 --z-up --target " + target + " 2>&1");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("83 x 263 HumanML3D vectors at 20 fps (500 frames at 120 fps in)"));
+  const auto v = io::read_npy(dir.file("v.npy"));
+  REQUIRE(v.sizes() == torch::IntArrayRef({83, 263}));
+  CHECK(v.select(1, 3).min().item<double>() > 0.5);  // a standing root height, in metres
+  CHECK(v.select(1, 3).max().item<double>() < 1.2);
+  // The AMASS loader turns z-up to y-up another way (a half turn about y from HumanML3D's): frame 0 faces +z
+  // either way, so the vectors agree.
+  auto ds = open_dataset(options("amass", data_dir("amass")), "data.datasets[0]");
+  const auto loaded =
+      humanml3d_clip_features(ds->load(ds->index()[0]).clip, humanml3d_target_offsets(io::read_npy(target)[0]));
+  REQUIRE(loaded.sizes() == v.sizes());
+  const auto diff = (loaded - v).abs();
+  CHECK(diff.slice(1, 0, 67).max().item<double>() < 1e-4);     // root, positions
+  CHECK(diff.slice(1, 193, 263).max().item<double>() < 1e-4);  // velocities, contacts
+  // HumanML3D's 6D rotations come from the rotation between a bone's rest direction and its direction: where a
+  // bone points nearly against its rest direction that rotation is ill-conditioned, and inputs equal up to
+  // rounding give other values there (in float64 here, one of them flips sign). Nearly all agree.
+  const double agree = diff.slice(1, 67, 193).lt(1e-4).to(torch::kDouble).mean().item<double>();
+  WARN("6D rotations within 1e-4: " << agree * 100 << "%, largest difference "
+                                    << diff.slice(1, 67, 193).max().item<double>());
+  CHECK(agree > 0.95);
+  CHECK(diff.slice(1, 67, 193).max().item<double>() < 5e-3);  // no flipped rotation on this clip
+  // Bad input: one line, exit 2, nothing written.
+  const auto bad_target = test::run_command(base + data_dir("amass/amass_sample.npz") + " " + dir.file("w.npy") +
+                                            " --skeleton smpl24 --target " +
+                                            data_dir("humanml3d/new_joint_vecs/012314.npy") + " 2>&1");
+  CHECK(bad_target.status == 2);
+  CHECK_THAT(bad_target.output, Contains("shape [170, 263], expected [T, 22, 3] (a HumanML3D new_joints file)"));
+  const auto bvh =
+      test::run_command(base + data_dir("bvh/01_01.bvh") + " " + dir.file("w.npy") + " --target " + target + " 2>&1");
+  CHECK(bvh.status == 2);
+  CHECK_THAT(bvh.output, Contains("has no joint 'pelvis' (the t2m chain is SMPL's first 22 joints)"));
+  const auto name = test::run_command(base + data_dir("amass/amass_sample.npz") + " " + dir.file("w.txt") +
+                                      " --skeleton smpl24 --target " + target + " 2>&1");
+  CHECK(name.status == 2);
+  CHECK_THAT(name.output, Contains("expected a .npy file name"));
+  CHECK_FALSE(fs::exists(dir.file("w.npy")));
 }
 
 TEST_CASE("AMASS SMPL-H at 120 fps loads to a 20 fps y-up clip with fingers", "[data]") {

@@ -25,11 +25,13 @@
 #include "core/progress.h"
 #include "core/runtime.h"
 #include "data/dataset.h"
+#include "data/humanml3d.h"
 #include "data/inspect.h"
 #include "encoders/clip_bpe.h"
 #include "encoders/word_tokenizer.h"
 #include "io/audio.h"
 #include "io/motion_file.h"
+#include "io/npy.h"
 #include "official/import.h"
 #include "render/video.h"
 #include "synth/world.h"
@@ -313,6 +315,44 @@ void Render::run() {
                            st.frames / std::max(1e-9, st.encode_seconds));
 }
 
+struct Humanml3dVectors : Command {
+  std::string in, out, target, skeleton;
+  double feet = 0.002;
+  bool z_up = false;
+  explicit Humanml3dVectors(CLI::App& parent) {
+    app = parent.add_subcommand("humanml3d-vectors",
+                                "HumanML3D's 263-D vectors of a motion, as its motion_representation computes them "
+                                "(the input of the field's text-motion evaluators)");
+    app->add_option("input", in,
+                    "motion whose first 22 joints are SMPL's by name: ude2's npz, SMPL-X / AMASS npz, AIST++ "
+                    "pickle, BVH")
+        ->required();
+    app->add_option("output", out, "F.npy: [T - 1, 263] float32, at 20 fps")->required();
+    app->add_option("--target", target,
+                    "a processed HumanML3D clip's joints, [T, 22, 3]: its frame 0 gives the target bone lengths "
+                    "(HumanML3D uses new_joints/000021.npy; every new_joints file has the same lengths)")
+        ->required();
+    app->add_option("--skeleton", skeleton, "skeleton preset of an npz input without one (smpl24, smplx55)");
+    app->add_option("--feet-threshold", feet, "foot contact below this squared displacement per frame (m^2)")
+        ->check(CLI::PositiveNumber);
+    app->add_flag("--z-up", z_up, "the motion is z-up (an AMASS file): turned to y-up as HumanML3D turns AMASS");
+  }
+  void run() override {
+    ude2::runtime::set_threads(1);
+    if (out.size() < 4 || out.compare(out.size() - 4, 4, ".npy") != 0)
+      throw ude2::UserError("output " + ude2::quote(out) + ": expected a .npy file name");
+    const auto joints = ude2::io::read_npy(target);
+    if (joints.dim() != 3 || joints.size(1) != 22 || joints.size(2) != 3 || joints.size(0) == 0)
+      throw ude2::UserError("--target " + target + ": shape " + c10::str(joints.sizes()) +
+                            ", expected [T, 22, 3] (a HumanML3D new_joints file)");
+    const auto clip = ude2::io::read_motion(in, skeleton);
+    const auto v = ude2::humanml3d_clip_features(clip, ude2::humanml3d_target_offsets(joints[0]), feet, z_up);
+    ude2::io::write_npy(out, v);
+    std::cout << in << " -> " << out << ": " << v.size(0) << " x 263 HumanML3D vectors at 20 fps (" << clip.num_frames()
+              << " frames at " << clip.fps << " fps in)\n";
+  }
+};
+
 struct ImportOfficial : Command {
   ude2::official::ImportOptions o;
   explicit ImportOfficial(CLI::App& parent) {
@@ -379,6 +419,7 @@ int main(int argc, char** argv) {
   commands.push_back(std::make_unique<Tokenize>(app));
   commands.push_back(std::make_unique<Pcm>(app));
   commands.push_back(std::make_unique<Render>(app));
+  commands.push_back(std::make_unique<Humanml3dVectors>(app));
   commands.push_back(std::make_unique<ImportOfficial>(app));
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
