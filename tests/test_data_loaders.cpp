@@ -147,7 +147,7 @@ TEST_CASE("ude2-data humanml3d-vectors: an AMASS file's 263-D vectors, as the AM
   const auto bvh =
       test::run_command(base + data_dir("bvh/01_01.bvh") + " " + dir.file("w.npy") + " --target " + target + " 2>&1");
   CHECK(bvh.status == 2);
-  CHECK_THAT(bvh.output, Contains("has no joint 'pelvis' (the t2m chain is SMPL's first 22 joints)"));
+  CHECK_THAT(bvh.output, Contains("has no joint 'pelvis' (SMPL's first 22 joints are read)"));
   const auto name = test::run_command(base + data_dir("amass/amass_sample.npz") + " " + dir.file("w.txt") +
                                       " --skeleton smpl24 --target " + target + " 2>&1");
   CHECK(name.status == 2);

@@ -7,7 +7,9 @@
 
 #include "core/config.h"
 #include "core/fs.h"
+#include "data/humanml3d.h"
 #include "helpers.h"
+#include "io/motion_file.h"
 #include "io/npy.h"
 #include "metrics/dance_features.h"
 
@@ -74,4 +76,50 @@ TEST_CASE("Bailando's FID_k, FID_g and diversities of fixed feature sets, as its
   }
   CHECK(mean_pairwise_distance(torch::tensor({{0.0, 0.0}, {3.0, 4.0}, {0.0, 4.0}})) == Approx((5.0 + 4.0 + 3.0) / 3));
   CHECK_THAT(test::error_of([&] { mean_pairwise_distance(torch::zeros({1, 3})); }), Contains("expected [N >= 2, D]"));
+}
+
+TEST_CASE("ude2-data bailando-features and ude2-eval metric bailando: AIST++ motions to FID_k and FID_g",
+          "[metrics][cli]") {
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
+  test::TempDir dir("bailando-cli");
+  const std::string sample = test::shared_data() + "/aistpp/sample.pkl";
+  // Four versions of the AIST++ sample: as it is and through other frame rates (resampled back to 60 fps).
+  std::vector<std::string> files = {sample};
+  for (const char* fps : {"30", "20", "45"}) {
+    const auto r = test::run_command(test::program("ude2-data") + " convert " + sample + " " +
+                                     dir.file(std::string("s") + fps + ".npz") + " --fps " + fps + " 2>&1");
+    REQUIRE(r.status == 0);
+    files.push_back(dir.file(std::string("s") + fps + ".npz"));
+  }
+  const auto gt = test::run_command(test::program("ude2-data") + " bailando-features " + dir.file("gt.npy") + " " +
+                                    files[0] + " " + files[1] + " 2>&1");
+  INFO(gt.output);
+  REQUIRE(gt.status == 0);
+  CHECK_THAT(gt.output, Contains("2 x 104 Bailando features"));
+  const auto gen = test::run_command(test::program("ude2-data") + " bailando-features " + dir.file("gen.npy") + " " +
+                                     files[2] + " " + files[3] + " 2>&1");
+  REQUIRE(gen.status == 0);
+  const auto features = io::read_npy(dir.file("gt.npy"));
+  REQUIRE(features.sizes() == torch::IntArrayRef({2, 104}));
+  CHECK(torch::isfinite(features).all().item<bool>());
+  // The first row is the sample's features, computed here from its joints.
+  const auto clip = io::read_motion(sample);
+  const auto p = bailando_positions(smpl_joint_positions(clip, 24, 60.0, "sample"));
+  CHECK(torch::allclose(features[0], torch::cat({bailando_kinetic_features(p), bailando_manual_features(p)}), 1e-6,
+                        1e-6));
+  const auto m = test::run_command(test::program("ude2-eval") + " metric bailando --a " + dir.file("gt.npy") + " --b " +
+                                   dir.file("gen.npy") + " 2>&1");
+  INFO(m.output);
+  REQUIRE(m.status == 0);
+  CHECK_THAT(m.output,
+             Contains("fid_k: ") && Contains("fid_g: ") && Contains("div_k: ") && Contains("div_g (ground truth): "));
+  // Bad input: one line, exit 2.
+  const auto bvh = test::run_command(test::program("ude2-data") + " bailando-features " + dir.file("b.npy") + " " +
+                                     test::shared_data() + "/bvh/01_01.bvh 2>&1");
+  CHECK(bvh.status == 2);
+  CHECK_THAT(bvh.output, Contains("01_01.bvh: skeleton '01_01' has no joint 'pelvis'"));
+  const auto one = test::run_command(test::program("ude2-eval") + " metric bailando --a " + dir.file("gt.npy") +
+                                     " --b " + dir.file("gt.npy").substr(0, 0) + dir.file("none.npy") + " 2>&1");
+  CHECK(one.status == 2);
+  CHECK_FALSE(fs::exists(dir.file("b.npy")));
 }

@@ -32,6 +32,7 @@
 #include "io/audio.h"
 #include "io/motion_file.h"
 #include "io/npy.h"
+#include "metrics/dance_features.h"
 #include "official/import.h"
 #include "render/video.h"
 #include "synth/world.h"
@@ -353,6 +354,35 @@ struct Humanml3dVectors : Command {
   }
 };
 
+struct BailandoFeatures : Command {
+  std::string out, skeleton;
+  std::vector<std::string> in;
+  explicit BailandoFeatures(CLI::App& parent) {
+    app = parent.add_subcommand("bailando-features",
+                                "AIST++'s kinetic and geometric features of motions, as Bailando computes them (the "
+                                "input of ude2-eval metric bailando: FID_k, FID_g, Div_k, Div_g)");
+    app->add_option("output", out, "F.npy: [N, 104] float32, one row per motion: 72 kinetic, then 32 geometric")
+        ->required();
+    app->add_option("motions", in, "motions with SMPL's 24 joints (AIST++ pickles, ude2's npz, BVH), y up")->required();
+    app->add_option("--skeleton", skeleton, "skeleton preset of an npz input without one (smpl24)");
+  }
+  void run() override {
+    ude2::runtime::set_threads(1);
+    if (out.size() < 4 || out.compare(out.size() - 4, 4, ".npy") != 0)
+      throw ude2::UserError("output " + ude2::quote(out) + ": expected a .npy file name");
+    std::vector<torch::Tensor> rows;
+    for (const auto& path : in) {
+      const auto clip = ude2::io::read_motion(path, skeleton);
+      const auto p = ude2::metrics::bailando_positions(ude2::smpl_joint_positions(clip, 24, 60.0, path));
+      rows.push_back(torch::cat({ude2::metrics::bailando_kinetic_features(p),
+                                 ude2::metrics::bailando_manual_features(p)}));
+    }
+    ude2::io::write_npy(out, torch::stack(rows));
+    std::cout << "wrote " << out << ": " << rows.size() << " x 104 Bailando features (SMPL's 24 joints at 60 fps, "
+              << "the first 1200 frames from a zero start)\n";
+  }
+};
+
 struct ImportOfficial : Command {
   ude2::official::ImportOptions o;
   explicit ImportOfficial(CLI::App& parent) {
@@ -420,6 +450,7 @@ int main(int argc, char** argv) {
   commands.push_back(std::make_unique<Pcm>(app));
   commands.push_back(std::make_unique<Render>(app));
   commands.push_back(std::make_unique<Humanml3dVectors>(app));
+  commands.push_back(std::make_unique<BailandoFeatures>(app));
   commands.push_back(std::make_unique<ImportOfficial>(app));
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");

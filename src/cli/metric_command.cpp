@@ -9,7 +9,9 @@
 #include <ostream>
 
 #include "core/error.h"
+#include "core/log.h"
 #include "io/npy.h"
+#include "metrics/dance_features.h"
 #include "metrics/metrics.h"
 
 namespace ude2::cli {
@@ -199,6 +201,27 @@ void run_class_accuracy(const Inputs& in, const MetricCommandArgs& args, std::os
 
 const std::vector<MetricEntry>& metric_table() {
   static const std::vector<MetricEntry> table = {
+      {"bailando", "--a ground truth [N, 104]  --b generated [M, 104] (ude2-data bailando-features)", false,
+       [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
+         const char* what = "Bailando features [N, 104] (72 kinetic, 32 geometric; ude2-data bailando-features)";
+         const Input a = in.get("--a", what), b = in.get("--b", what);
+         a.dims(2, what, 104);
+         b.dims(2, what, 104);
+         for (const Input* x : {&a, &b})
+           if (x->t.size(0) < 2) throw UserError(x->where() + ": 1 motion; FID and diversity need at least 2");
+         const int64_t flat = (a.t.to(torch::kDouble).std(0, false) == 0).sum().item<int64_t>();
+         if (flat > 0)  // Bailando divides each feature by the ground truth's std + 1e-10
+           ude2::log::warn("metric",
+                           "{}: {} of the 104 features do not vary over the ground truth; Bailando's "
+                           "normalisation divides them by 1e-10, and FID and Div grow with them",
+                           a.where(), flat);
+         const auto q = ude2::metrics::bailando_quality(a.t.narrow(1, 0, 72), a.t.narrow(1, 72, 32),
+                                                        b.t.narrow(1, 0, 72), b.t.narrow(1, 72, 32));
+         print(
+             out, {{"fid_k"}, {"fid_g"}, {"div_k"}, {"div_g"}, {"div_k (ground truth)"}, {"div_g (ground truth)"}},
+             [q](uint64_t) { return std::vector<double>{q.fid_k, q.fid_g, q.div_k, q.div_g, q.div_k_gt, q.div_g_gt}; },
+             args);
+       }},
       {"fid", "--a [N, D]  --b [M, D]", false,
        [](const Inputs& in, const MetricCommandArgs& args, std::ostream& out) {
          const Input a = in.get("--a", "features [N, D]"), b = in.get("--b", "features [M, D]");

@@ -244,23 +244,25 @@ torch::Tensor humanml3d_features(const torch::Tensor& joints, const torch::Tenso
       .to(torch::kFloat);
 }
 
-torch::Tensor humanml3d_clip_features(const MotionClip& clip, const torch::Tensor& target_offsets,
-                                      double feet_threshold, bool z_up) {
-  static const std::vector<std::string> smpl = [] {
-    const auto s = smpl24();
-    return std::vector<std::string>(s.joints.begin(), s.joints.begin() + 22);
-  }();
+torch::Tensor smpl_joint_positions(const MotionClip& clip, int64_t joints, double fps, const std::string& what) {
+  const auto smpl = smpl24();
   std::vector<int64_t> index;
-  for (const auto& name : smpl) {
+  for (int64_t i = 0; i < joints; ++i) {
+    const auto& name = smpl.joints[static_cast<size_t>(i)];
     const int64_t j = clip.skeleton.index_of(name);
     if (j < 0)
-      throw UserError("HumanML3D features: skeleton " + quote(clip.skeleton.name) + " has no joint " + quote(name) +
-                      " (the t2m chain is SMPL's first 22 joints)");
+      throw UserError(what + ": skeleton " + quote(clip.skeleton.name) + " has no joint " + quote(name) +
+                      " (SMPL's first " + std::to_string(joints) + " joints are read)");
     index.push_back(j);
   }
-  const MotionClip c = std::abs(clip.fps - 20.0) > 1e-9 ? resample(clip, 20.0) : clip;
-  auto positions = (joint_positions(c).to(torch::kDouble) * c.skeleton.metres_per_unit)
-                       .index_select(1, torch::tensor(index, torch::kLong));
+  const MotionClip c = std::abs(clip.fps - fps) > 1e-9 ? resample(clip, fps) : clip;
+  return (joint_positions(c).to(torch::kDouble) * c.skeleton.metres_per_unit)
+      .index_select(1, torch::tensor(index, torch::kLong));
+}
+
+torch::Tensor humanml3d_clip_features(const MotionClip& clip, const torch::Tensor& target_offsets,
+                                      double feet_threshold, bool z_up) {
+  auto positions = smpl_joint_positions(clip, 22, 20.0, "HumanML3D features");
   if (z_up) positions = torch::stack({-positions.select(2, 0), positions.select(2, 2), positions.select(2, 1)}, 2);
   return humanml3d_features(positions, target_offsets, feet_threshold);
 }

@@ -3,6 +3,8 @@
 
 #include <torch/types.h>
 
+#include <string>
+
 #include "motion/clip.h"
 
 namespace ude2 {
@@ -32,8 +34,13 @@ torch::Tensor quaternion_rotate(const torch::Tensor& q, const torch::Tensor& v);
 torch::Tensor humanml3d_features(const torch::Tensor& joints, const torch::Tensor& target_offsets,
                                  double feet_threshold = 0.002);
 
+// SMPL's first `joints` joints of a clip (by smpl24's names), resampled to `fps`, by forward kinematics, in
+// metres [T, joints, 3]: the input of the field's joint-position metrics. UserError naming the skeleton and the
+// joint when one is missing (SMPL-X has no joints named like SMPL's two hand joints 22 and 23).
+torch::Tensor smpl_joint_positions(const MotionClip& clip, int64_t joints, double fps, const std::string& what);
+
 // The 263-D vectors of a clip (SMPL / SMPL-X, or any skeleton whose first 22 joints are SMPL's by name):
-// resampled to HumanML3D's 20 fps, the 22 joints' positions by forward kinematics in metres (y up; `z_up`: the
+// smpl_joint_positions at HumanML3D's 20 fps (y up; `z_up`: the
 // clip is z-up, as AMASS files are, and its positions become (-x, z, y), as HumanML3D's raw_pose_processing turns
 // AMASS), then humanml3d_features. UserError naming the skeleton and the joint when one is missing.
 torch::Tensor humanml3d_clip_features(const MotionClip& clip, const torch::Tensor& target_offsets,
