@@ -276,9 +276,13 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   const auto text = run("text table", program("ude2-eval") + " --config " + src("configs/humanml3d/eval/text.json") +
                                           " --skip-needs" + kTable + " --set eval.batch=4");
   CHECK_THAT(text, Catch::Contains("R-Top3") && Catch::Contains("| Ours |"));
+  // With AIST++'s standard FID_k and FID_g beside the paper's columns (ours, off in the paper config).
   const auto music = run("music table", program("ude2-eval") + " --config " + src("configs/aistpp/eval/music.json") +
-                                            " --skip-needs" + kTable + " --set eval.segment_seconds=1.0");
-  CHECK_THAT(music, Catch::Contains("BAS") && Catch::Contains("MDSC-Acc") && Catch::Contains("| Ours |"));
+                                            " --skip-needs" + kTable +
+                                            " --set eval.segment_seconds=1.0 --set eval.bailando_metrics=true");
+  CHECK_THAT(music, Catch::Contains("BAS") && Catch::Contains("MDSC-Acc") && Catch::Contains("| Ours |") &&
+                        Catch::Contains("FID_k") && Catch::Contains("Div_g") &&
+                        Catch::Contains("bailando kinetic and geometric features"));
   const auto speech = run("speech table", program("ude2-eval") + " --config " + src("configs/beat/eval/speech.json") +
                                               " --skip-needs" + kTable + " --set eval.segment_seconds=2.0");
   CHECK_THAT(speech, Catch::Contains("ID-Acc") && Catch::Contains("| Ours |"));
@@ -298,6 +302,21 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
     CHECK(rows["Shuffled conditions"].at("FID").at("mean").get<double>() == Approx(gt_fid).margin(1e-9));
     CHECK(rows["Shuffled conditions"].at("Diversity").at("mean").get<double>() ==
           Approx(rows["GT"].at("Diversity").at("mean").get<double>()));
+    if (domain == "music") {  // Bailando's: the ground truth against itself is 0; shuffled pairs the same motions
+      CHECK(std::abs(rows["GT"].at("FID_k").at("mean").get<double>()) < 1e-3);
+      CHECK(std::abs(rows["GT"].at("FID_g").at("mean").get<double>()) < 1e-3);
+      CHECK(rows["Shuffled conditions"].at("Div_k").at("mean").get<double>() ==
+            Approx(rows["GT"].at("Div_k").at("mean").get<double>()));
+      CHECK(rows["Ours"].at("FID_k").at("mean").get<double>() > 0);
+      WARN("Table 2 with Bailando's metrics on the AIST++ sample: FID_k GT "
+           << rows["GT"].at("FID_k").at("mean").get<double>() << ", Tokenizer "
+           << rows["Tokenizer"].at("FID_k").at("mean").get<double>() << ", Ours "
+           << rows["Ours"].at("FID_k").at("mean").get<double>() << "; FID_g GT "
+           << rows["GT"].at("FID_g").at("mean").get<double>() << ", Ours "
+           << rows["Ours"].at("FID_g").at("mean").get<double>() << "; Div_k GT "
+           << rows["GT"].at("Div_k").at("mean").get<double>() << ", Ours "
+           << rows["Ours"].at("Div_k").at("mean").get<double>());
+    }
     for (const auto& [name, m] : rows) {
       const double v = m.at(semantic).at("mean").get<double>();
       CHECK((v >= 0 && v <= 1));

@@ -17,9 +17,11 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "data/humanml3d.h"
 #include "data/split.h"
 #include "evaluators/evaluators.h"
 #include "io/audio.h"
+#include "metrics/dance_features.h"
 #include "motion/rotations.h"
 #include "render/video.h"
 
@@ -75,6 +77,9 @@ evaluators::Evaluator& need(const std::unique_ptr<evaluators::Evaluator>& e, con
 
 void check(const EvalTableOptions& o, const std::string& where) {
   if (o.datasets.empty()) throw UserError(where + ".datasets: empty; expected at least one dataset");
+  if (o.bailando_metrics && o.domain != "music")
+    throw UserError(where + ".bailando_metrics: true for the " + o.domain +
+                    " table; Bailando's FID_k and FID_g are AIST++'s (the music table)");
   if (o.rows.empty())
     throw UserError(where +
                     ".rows: empty; expected at least one row (e.g. {\"name\": \"GT\", \"source\": \"ground_truth\"})");
@@ -208,6 +213,7 @@ struct TableSet {
   std::vector<const MotionClip*> reference;
   torch::Tensor gt_ae, cond_emb, labels, centres;
   std::vector<std::vector<int64_t>> beats;  // music: per item, frame indices
+  torch::Tensor gt_kinetic, gt_manual;      // music with bailando_metrics: [N, 72], [N, 32]
 };
 
 std::vector<std::vector<int64_t>> item_beats(const TableSet& t) {
@@ -228,6 +234,17 @@ std::vector<std::vector<int64_t>> item_beats(const TableSet& t) {
     beats.push_back(std::move(b));
   }
   return beats;
+}
+
+// Bailando's kinetic [N, 72] and geometric [N, 32] features of a motion set.
+std::pair<torch::Tensor, torch::Tensor> bailando_features(const std::vector<MotionClip>& clips) {
+  std::vector<torch::Tensor> k, g;
+  for (const auto& c : clips) {
+    const auto p = metrics::bailando_positions(smpl_joint_positions(c, 24, 60.0, "eval.bailando_metrics"));
+    k.push_back(metrics::bailando_kinetic_features(p));
+    g.push_back(metrics::bailando_manual_features(p));
+  }
+  return {torch::stack(k), torch::stack(g)};
 }
 
 std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
@@ -265,6 +282,18 @@ std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
     t->centres = dm.centres();
   }
   if (d == Domain::music) t->beats = item_beats(*t);
+  if (o.bailando_metrics) {
+    std::tie(t->gt_kinetic, t->gt_manual) = bailando_features(t->gt);
+    const auto flat = [](const torch::Tensor& f) {
+      return f.size(0) < 2 ? f.size(1) : (f.to(torch::kDouble).std(0, false) == 0).sum().item<int64_t>();
+    };
+    const int64_t k = flat(t->gt_kinetic), g = flat(t->gt_manual);
+    if (k + g > 0)  // Bailando divides each feature by the ground truth's std + 1e-10
+      log::warn("eval",
+                "eval.bailando_metrics: {} kinetic and {} geometric features do not vary over the {} ground-"
+                "truth items; Bailando's normalisation divides them by 1e-10, and FID_k / FID_g grow with them",
+                k, g, t->n);
+  }
   return t;
 }
 
@@ -325,6 +354,7 @@ RowMotion make_row_motion(const EvalTableOptions& o, const TableSet& t, const Ev
 struct SetEmb {
   torch::Tensor ae, dm;
   std::vector<torch::Tensor> joints;  // music: FK joints per clip (BAS)
+  torch::Tensor kinetic, manual;      // music with bailando_metrics
 };
 
 // What one repeat of one row hands the columns: the set of this repeat, its random subsets and seed, and the
@@ -343,6 +373,11 @@ struct Repeat {
   const metrics::RPrecision& r_precision() const {
     if (!rp) rp = metrics::r_precision(paired_cond, e.dm, o.batch, seed);
     return *rp;
+  }
+  mutable std::optional<metrics::DanceQuality> dance;  // bailando_metrics: once per repeat, read by four columns
+  const metrics::DanceQuality& bailando() const {
+    if (!dance) dance = metrics::bailando_quality(t.gt_kinetic, t.gt_manual, e.kinetic, e.manual);
+    return *dance;
   }
 };
 
@@ -442,6 +477,19 @@ const std::vector<Column>& columns_of(Domain domain) {
   return speech;
 }
 
+// The domain's columns, and with eval.bailando_metrics (music) Bailando's four after them.
+std::vector<Column> columns_for(const EvalTableOptions& o, Domain domain) {
+  auto c = columns_of(domain);
+  if (!o.bailando_metrics) return c;
+  using Q = metrics::DanceQuality;
+  for (const auto& [name, field] : std::vector<std::pair<std::string, double Q::*>>{
+           {"FID_k", &Q::fid_k}, {"FID_g", &Q::fid_g}, {"Div_k", &Q::div_k}, {"Div_g", &Q::div_g}}) {
+    const auto member = field;
+    c.push_back({name, false, {}, [member](const Repeat& r) -> std::optional<double> { return r.bailando().*member; }});
+  }
+  return c;
+}
+
 // Every column's values over the repeats of one row.
 std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, const TableSet& t, const RowMotion& m,
                                                      const EvalRowOptions& row) {
@@ -450,9 +498,10 @@ std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, 
   const torch::Tensor paired_labels = t.labels.defined() ? t.labels.index_select(0, pair_t) : torch::Tensor();
   std::vector<SetEmb> emb;
   for (const auto& s : m.sets) {
-    SetEmb e{t.ae->embed_motion(s), t.dm->embed_motion(s), {}};
+    SetEmb e{t.ae->embed_motion(s), t.dm->embed_motion(s), {}, {}, {}};
     if (t.domain == Domain::music)
       for (const auto& c : s) e.joints.push_back(joint_positions(c));
+    if (o.bailando_metrics) std::tie(e.kinetic, e.manual) = bailando_features(s);
     emb.push_back(std::move(e));
   }
   // MultiModality: mm_samples generations for each of the first mm_conditions conditions.
@@ -469,7 +518,7 @@ std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, 
   std::map<std::string, std::vector<double>> values;
   for (int64_t i = 0; i < o.repeats; ++i) {
     const uint64_t seed = mix(static_cast<uint64_t>(o.repeats), static_cast<uint64_t>(i) + 1);
-    Repeat r{o, t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, seed, {}, {}, {}, {}, {}, {}};
+    Repeat r{o, t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, seed, {}, {}, {}, {}, {}, {}, {}};
     r.sub = subset(t.n, 0.8, 2, seed);
     r.fid_a = subset(t.n, o.fid_fraction, 2, seed);
     r.fid_b = subset(t.n, o.fid_fraction, 2, mix(seed, 1));
@@ -477,7 +526,7 @@ std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, 
       r.z = r.e.dm.index_select(0, r.sub);
       r.y = paired_labels.index_select(0, r.sub);
     }
-    for (const auto& c : columns_of(t.domain))
+    for (const auto& c : columns_for(o, t.domain))
       if (const auto v = c.value(r)) values[c.name].push_back(*v);
   }
   return values;
@@ -597,7 +646,9 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
   table.items = t->n;
   table.evaluators["motion_ae"] = t->ae->source();
   table.evaluators[t->dm->kind()] = t->dm->source();
-  for (const auto& c : columns_of(t->domain)) {
+  if (o.bailando_metrics)
+    table.evaluators["bailando"] = "kinetic and geometric features of SMPL's 24 joints at 60 fps (Bailando's code)";
+  for (const auto& c : columns_for(o, t->domain)) {
     table.columns.push_back(c.name);
     if (c.chance)
       if (const auto v = c.chance(o, *t)) table.chance[c.name] = *v;

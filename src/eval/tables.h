@@ -121,6 +121,9 @@ struct EvalTableOptions {
   // GT first, with the item's music or speech, into videos_dir (ude2-eval: run.out_dir/videos). 0: none.
   int64_t videos = 0;
   std::string videos_dir;  // not a config key: the program sets it
+  // Music (ours, not the paper's Table 2): also AIST++'s standard FID_k, FID_g, Div_k and Div_g, Bailando's
+  // kinetic and geometric features of SMPL's 24 joints at 60 fps (metrics/dance_features.h), on the full sets.
+  bool bailando_metrics = false;
 };
 
 template <class V>
@@ -147,6 +150,7 @@ void describe(V& v, EvalTableOptions& o) {
   v.field("load_workers", o.load_workers, config::in_range(1, 64));
   v.field("reference_skeleton", o.reference_skeleton);
   v.field("videos", o.videos, config::in_range(0, 1000));
+  v.field("bailando_metrics", o.bailando_metrics);
 }
 
 // UserError naming the key: no rows, a row without a path where it needs one, a missing evaluator the domain
