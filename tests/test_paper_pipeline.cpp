@@ -308,14 +308,12 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
       CHECK(rows["Shuffled conditions"].at("Div_k").at("mean").get<double>() ==
             Approx(rows["GT"].at("Div_k").at("mean").get<double>()));
       CHECK(rows["Ours"].at("FID_k").at("mean").get<double>() > 0);
-      WARN("Table 2 with Bailando's metrics on the AIST++ sample: FID_k GT "
-           << rows["GT"].at("FID_k").at("mean").get<double>() << ", Tokenizer "
-           << rows["Tokenizer"].at("FID_k").at("mean").get<double>() << ", Ours "
-           << rows["Ours"].at("FID_k").at("mean").get<double>() << "; FID_g GT "
-           << rows["GT"].at("FID_g").at("mean").get<double>() << ", Ours "
-           << rows["Ours"].at("FID_g").at("mean").get<double>() << "; Div_k GT "
-           << rows["GT"].at("Div_k").at("mean").get<double>() << ", Ours "
-           << rows["Ours"].at("Div_k").at("mean").get<double>());
+      for (const char* name : {"GT", "Tokenizer", "Ours"})
+        WARN("Table 2 with Bailando's metrics on the AIST++ sample, "
+             << name << ": FID_k " << rows[name].at("FID_k").at("mean").get<double>() << ", FID_g "
+             << rows[name].at("FID_g").at("mean").get<double>() << ", Div_k "
+             << rows[name].at("Div_k").at("mean").get<double>() << ", Div_g "
+             << rows[name].at("Div_g").at("mean").get<double>());
     }
     for (const auto& [name, m] : rows) {
       const double v = m.at(semantic).at("mean").get<double>();
