@@ -9,9 +9,11 @@
 
 #include "core/config.h"
 #include "core/fs.h"
+#include "core/sha256.h"
 #include "evaluators/t2m_matching.h"
 #include "helpers.h"
 #include "io/npy.h"
+#include "motion/skeleton.h"
 
 using namespace ude2;
 using namespace ude2::evaluators;
@@ -133,4 +135,48 @@ TEST_CASE("t2m evaluator inputs: parts of speech, VIP words, unknown words, and 
                model->embed_motion(torch::zeros({1, 8, 263}), torch::tensor({3}));
              }),
              Contains("fewer than 4 frames"));
+}
+
+TEST_CASE("import-t2m-evaluator writes an evaluator directory that scores clips and captions", "[evaluator][t2m]") {
+  if (!ude2::test::have_input(!test::shared_data().empty(), "../shared/data")) return;
+  test::TempDir dir("t2m-import");
+  T2mImportOptions o;
+  o.checkpoint = fs::join(kFixtures, "finest.tar");
+  o.glove = fs::join(kFixtures, "glove");
+  o.mean = fs::join(kFixtures, "mean.npy");
+  o.std = fs::join(kFixtures, "std.npy");
+  o.target = test::shared_data() + "/humanml3d/new_joints/012314.npy";
+  o.out = dir.file("t2m");
+  CHECK_THAT(import_t2m_evaluator(o), Contains("wrote " + o.out) && Contains("18 GloVe words"));
+  const Json j = config::parse_json(fs::read_file(fs::join(o.out, "evaluator.json")), "evaluator.json");
+  CHECK(j.at("files").at("checkpoint").at("sha256").get<std::string>() == sha256_file(o.checkpoint));
+  CHECK_THAT(test::error_of([&] { import_t2m_evaluator(o); }), Contains(": exists"));
+  auto e = T2mEvaluator::load(o.out);
+  CHECK_THAT(e.describe(), Contains("finest.tar sha256 " + sha256_file(o.checkpoint)));
+  // A clip of SMPL's skeleton and a tagged caption land in the 12-D space of the fixture's evaluator.
+  MotionClip clip;
+  clip.skeleton = smpl24();
+  clip.fps = 20;
+  torch::manual_seed(2);
+  clip.rotations = torch::randn({30, 24, 3}) * 0.2;
+  clip.root_translation = torch::zeros({30, 3});
+  clip.root_translation.select(1, 1).fill_(0.9);
+  const auto m = e.embed_clips({clip, clip});
+  REQUIRE(m.sizes() == torch::IntArrayRef({2, 12}));
+  CHECK(torch::allclose(m[0], m[1]));
+  Condition c;
+  c.captions.push_back({"a person walks", "a/DET person/NOUN walks/VERB", 0, 0});
+  CHECK(e.embed_captions({&c}).sizes() == torch::IntArrayRef({1, 12}));
+  Condition untagged;
+  untagged.captions.push_back({"a person walks", "", 0, 0});
+  CHECK_THAT(test::error_of([&] { e.embed_captions({&untagged}); }),
+             Contains("caption 'a person walks' has no word/POS tokens"));
+  MotionClip short_clip = clip;
+  short_clip.rotations = clip.rotations.narrow(0, 0, 3).clone();
+  short_clip.root_translation = clip.root_translation.narrow(0, 0, 3).clone();
+  CHECK_THAT(test::error_of([&] { e.embed_clips({short_clip}); }), Contains("shorter than 4 vectors at 20 fps"));
+  o.out = dir.file("t2m2");
+  o.target = fs::join(kFixtures, "mean.npy");
+  CHECK_THAT(test::error_of([&] { import_t2m_evaluator(o); }), Contains("expected [T, 22, 3] (a new_joints file)"));
+  CHECK_FALSE(fs::exists(o.out));
 }

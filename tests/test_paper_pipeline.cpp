@@ -59,6 +59,27 @@ torch::Tensor audio_piece(const std::string& file, double from, double seconds) 
   return torch::cat({a, a, a}).narrow(0, s0, n).contiguous();
 }
 
+// A caption's HumanML3D tokens ("a/DET person/NOUN ..."), as HumanML3D's texts carry them (the t2m evaluator reads
+// the parts of speech).
+std::string tagged(const std::string& caption) {
+  static const std::map<std::string, std::string> pos = {
+      {"a", "DET"},      {"the", "DET"},     {"both", "DET"},   {"person", "NOUN"},  {"man", "NOUN"},
+      {"hand", "NOUN"},  {"circle", "NOUN"}, {"arms", "NOUN"},  {"someone", "PRON"}, {"walks", "VERB"},
+      {"waves", "VERB"}, {"turns", "VERB"},  {"jumps", "VERB"}, {"raises", "VERB"},  {"forward", "ADV"},
+      {"around", "ADV"}, {"up", "ADV"},      {"down", "ADV"},   {"left", "ADJ"},     {"and", "CCONJ"},
+      {"in", "ADP"}};
+  std::string out, word;
+  for (char ch : caption + " ") {
+    if (ch != ' ') {
+      word += ch;
+      continue;
+    }
+    out += (out.empty() ? "" : " ") + word + "/" + pos.at(word);
+    word.clear();
+  }
+  return out;
+}
+
 // The HumanML3D layout over the AMASS sample: 27 crops of 40 frames (20 fps) named as HumanML3D's ids 000000 ..
 // 000026, so HumanML3D's own split lists put 5 in test, 2 in val and 20 in train (and their mirrors "M...").
 void humanml3d_layout(const std::string& root, const std::string& shared) {
@@ -73,8 +94,9 @@ void humanml3d_layout(const std::string& root, const std::string& shared) {
     index += fmt::format("./pose_data/Sample/amass_sample.npy,{},{},{}.npy\n", start, start + 40, id);
     const auto& c = captions[static_cast<size_t>(i) % captions.size()];
     const auto& d = captions[static_cast<size_t>(i + 1) % captions.size()];
-    write(root + "/data/HumanML3D/texts/" + id + ".txt", c + "#" + c + "#0.0#0.0\n" + d + "#" + d + "#0.0#0.0\n");
-    write(root + "/data/HumanML3D/texts/M" + id + ".txt", c + "#" + c + "#0.0#0.0\n");
+    write(root + "/data/HumanML3D/texts/" + id + ".txt",
+          c + "#" + tagged(c) + "#0.0#0.0\n" + d + "#" + tagged(d) + "#0.0#0.0\n");
+    write(root + "/data/HumanML3D/texts/M" + id + ".txt", c + "#" + tagged(c) + "#0.0#0.0\n");
   }
   write(root + "/data/HumanML3D/index.csv", index);
   for (const char* f : {"train.txt", "val.txt", "test.txt", "all.txt", "Mean.npy", "Std.npy"})
@@ -273,9 +295,19 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
   CHECK(fs::exists(root + "/runs/paper/stage3_beat/checkpoints/step-00000002/tokenizers/tokenizers.json"));
 
   // The three tables.
+  // With the field's HumanML3D evaluator beside ude2's (ours, off in the paper config): the fixtures' small
+  // released-layout evaluator, imported as a user imports the released one.
+  const std::string t2m = src("tests/data/t2m_evaluator");
+  run("t2m evaluator import", program("ude2-data") + " import-t2m-evaluator --checkpoint " + t2m +
+                                  "/finest.tar --glove " + t2m + "/glove --mean " + t2m + "/mean.npy --std " + t2m +
+                                  "/std.npy --target " + shared + "/humanml3d/new_joints/012314.npy --out " + root +
+                                  "/t2m_evaluator");
   const auto text = run("text table", program("ude2-eval") + " --config " + src("configs/humanml3d/eval/text.json") +
-                                          " --skip-needs" + kTable + " --set eval.batch=4");
-  CHECK_THAT(text, Catch::Contains("R-Top3") && Catch::Contains("| Ours |"));
+                                          " --skip-needs" + kTable +
+                                          " --set eval.batch=4 --set eval.t2m_evaluator=" + root + "/t2m_evaluator");
+  CHECK_THAT(text, Catch::Contains("R-Top3") && Catch::Contains("| Ours |") && Catch::Contains("R-Top1 (T2M)") &&
+                       Catch::Contains("FID (T2M)") && Catch::Contains("MM-Dist (T2M)") &&
+                       Catch::Contains("finest.tar sha256"));
   // With AIST++'s standard FID_k and FID_g beside the paper's columns (ours, off in the paper config).
   const auto music = run("music table", program("ude2-eval") + " --config " + src("configs/aistpp/eval/music.json") +
                                             " --skip-needs" + kTable +
@@ -302,6 +334,16 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
     CHECK(rows["Shuffled conditions"].at("FID").at("mean").get<double>() == Approx(gt_fid).margin(1e-9));
     CHECK(rows["Shuffled conditions"].at("Diversity").at("mean").get<double>() ==
           Approx(rows["GT"].at("Diversity").at("mean").get<double>()));
+    if (domain == "text") {  // the t2m evaluator's: the ground truth against itself is 0, shuffled the GT's
+      CHECK(std::abs(rows["GT"].at("FID (T2M)").at("mean").get<double>()) < 1e-3);
+      CHECK(rows["Shuffled conditions"].at("Diversity (T2M)").at("mean").get<double>() ==
+            Approx(rows["GT"].at("Diversity (T2M)").at("mean").get<double>()));
+      for (const char* name : {"GT", "Tokenizer", "Ours"})
+        WARN("Table 1 with the t2m evaluator on the HumanML3D layout, "
+             << name << ": R-Top1 (T2M) " << rows[name].at("R-Top1 (T2M)").at("mean").get<double>() << ", FID (T2M) "
+             << rows[name].at("FID (T2M)").at("mean").get<double>() << ", MM-Dist (T2M) "
+             << rows[name].at("MM-Dist (T2M)").at("mean").get<double>());
+    }
     if (domain == "music") {  // Bailando's: the ground truth against itself is 0; shuffled pairs the same motions
       CHECK(std::abs(rows["GT"].at("FID_k").at("mean").get<double>()) < 1e-3);
       CHECK(std::abs(rows["GT"].at("FID_g").at("mean").get<double>()) < 1e-3);

@@ -29,6 +29,7 @@
 #include "data/inspect.h"
 #include "encoders/clip_bpe.h"
 #include "encoders/word_tokenizer.h"
+#include "evaluators/t2m_matching.h"
 #include "io/audio.h"
 #include "io/motion_file.h"
 #include "io/npy.h"
@@ -383,6 +384,23 @@ struct BailandoFeatures : Command {
   }
 };
 
+struct ImportT2mEvaluator : Command {
+  ude2::evaluators::T2mImportOptions o;
+  explicit ImportT2mEvaluator(CLI::App& parent) {
+    app = parent.add_subcommand("import-t2m-evaluator",
+                                "the field's HumanML3D evaluator (Guo et al. 2022) as an evaluator directory for "
+                                "ude2-eval (eval.t2m_evaluator), from its released files");
+    app->add_option("--checkpoint", o.checkpoint, "t2m/text_mot_match/model/finest.tar")->required();
+    app->add_option("--glove", o.glove, "the folder of our_vab_data.npy, our_vab_words.pkl, our_vab_idx.pkl")
+        ->required();
+    app->add_option("--mean", o.mean, "the evaluator's mean.npy (t2m/Comp_v6_KLD01/meta)")->required();
+    app->add_option("--std", o.std, "the evaluator's std.npy")->required();
+    app->add_option("--target", o.target, "a HumanML3D new_joints file (HumanML3D uses 000021.npy)")->required();
+    app->add_option("--out", o.out, "the directory to write (must not exist)")->required();
+  }
+  void run() override { std::cout << ude2::evaluators::import_t2m_evaluator(o) << "\n"; }
+};
+
 struct ImportOfficial : Command {
   ude2::official::ImportOptions o;
   explicit ImportOfficial(CLI::App& parent) {
@@ -452,6 +470,7 @@ int main(int argc, char** argv) {
   commands.push_back(std::make_unique<Humanml3dVectors>(app));
   commands.push_back(std::make_unique<BailandoFeatures>(app));
   commands.push_back(std::make_unique<ImportOfficial>(app));
+  commands.push_back(std::make_unique<ImportT2mEvaluator>(app));
   std::string log_level = "warn";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
   return ude2::cli::run_main(app, argc, argv, [&] {

@@ -20,6 +20,7 @@
 #include "data/humanml3d.h"
 #include "data/split.h"
 #include "evaluators/evaluators.h"
+#include "evaluators/t2m_matching.h"
 #include "io/audio.h"
 #include "metrics/dance_features.h"
 #include "motion/rotations.h"
@@ -77,6 +78,8 @@ evaluators::Evaluator& need(const std::unique_ptr<evaluators::Evaluator>& e, con
 
 void check(const EvalTableOptions& o, const std::string& where) {
   if (o.datasets.empty()) throw UserError(where + ".datasets: empty; expected at least one dataset");
+  if (!o.t2m_evaluator.empty() && o.domain != "text")
+    throw UserError(where + ".t2m_evaluator: set for the " + o.domain + " table; the t2m evaluator scores text");
   if (o.bailando_metrics && o.domain != "music")
     throw UserError(where + ".bailando_metrics: true for the " + o.domain +
                     " table; Bailando's FID_k and FID_g are AIST++'s (the music table)");
@@ -212,8 +215,10 @@ struct TableSet {
   std::vector<const Condition*> conditions;
   std::vector<const MotionClip*> reference;
   torch::Tensor gt_ae, cond_emb, labels, centres;
-  std::vector<std::vector<int64_t>> beats;  // music: per item, frame indices
-  torch::Tensor gt_kinetic, gt_manual;      // music with bailando_metrics: [N, 72], [N, 32]
+  std::vector<std::vector<int64_t>> beats;        // music: per item, frame indices
+  torch::Tensor gt_kinetic, gt_manual;            // music with bailando_metrics: [N, 72], [N, 32]
+  std::unique_ptr<evaluators::T2mEvaluator> t2m;  // text with t2m_evaluator
+  torch::Tensor gt_t2m, cond_t2m;                 // its motion and caption embeddings of the items
 };
 
 std::vector<std::vector<int64_t>> item_beats(const TableSet& t) {
@@ -282,6 +287,11 @@ std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
     t->centres = dm.centres();
   }
   if (d == Domain::music) t->beats = item_beats(*t);
+  if (!o.t2m_evaluator.empty()) {
+    t->t2m = std::make_unique<evaluators::T2mEvaluator>(evaluators::T2mEvaluator::load(o.t2m_evaluator));
+    t->gt_t2m = t->t2m->embed_clips(t->gt);
+    t->cond_t2m = t->t2m->embed_captions(t->conditions);
+  }
   if (o.bailando_metrics) {
     std::tie(t->gt_kinetic, t->gt_manual) = bailando_features(t->gt);
     const auto flat = [](const torch::Tensor& f) {
@@ -355,6 +365,7 @@ struct SetEmb {
   torch::Tensor ae, dm;
   std::vector<torch::Tensor> joints;  // music: FK joints per clip (BAS)
   torch::Tensor kinetic, manual;      // music with bailando_metrics
+  torch::Tensor t2m;                  // text with t2m_evaluator
 };
 
 // What one repeat of one row hands the columns: the set of this repeat, its random subsets and seed, and the
@@ -374,6 +385,12 @@ struct Repeat {
     if (!rp) rp = metrics::r_precision(paired_cond, e.dm, o.batch, seed);
     return *rp;
   }
+  mutable std::optional<metrics::RPrecision> rp_t2m;  // t2m_evaluator: the same in its space
+  const metrics::RPrecision& r_precision_t2m() const {
+    if (!rp_t2m) rp_t2m = metrics::r_precision(t.cond_t2m.index_select(0, pair_index()), e.t2m, o.batch, seed);
+    return *rp_t2m;
+  }
+  torch::Tensor pair_index() const { return torch::tensor(pair, torch::kLong); }
   mutable std::optional<metrics::DanceQuality> dance;  // bailando_metrics: once per repeat, read by four columns
   const metrics::DanceQuality& bailando() const {
     if (!dance) dance = metrics::bailando_quality(t.gt_kinetic, t.gt_manual, e.kinetic, e.manual);
@@ -480,6 +497,23 @@ const std::vector<Column>& columns_of(Domain domain) {
 // The domain's columns, and with eval.bailando_metrics (music) Bailando's four after them.
 std::vector<Column> columns_for(const EvalTableOptions& o, Domain domain) {
   auto c = columns_of(domain);
+  if (!o.t2m_evaluator.empty()) {
+    for (int k = 1; k <= 3; ++k)
+      c.push_back({fmt::format("R-Top{} (T2M)", k), true,
+                   [k](const EvalTableOptions& opt, const TableSet&) -> std::optional<double> {
+                     return std::min(1.0, static_cast<double>(k) / static_cast<double>(opt.batch));
+                   },
+                   [k](const Repeat& r) -> std::optional<double> { return r.r_precision_t2m().top[k - 1]; }});
+    c.push_back({"FID (T2M)", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   return metrics::fid(r.e.t2m.index_select(0, r.fid_a), r.t.gt_t2m.index_select(0, r.fid_b));
+                 }});
+    c.push_back({"MM-Dist (T2M)", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   return r.r_precision_t2m().matching_score;
+                 }});
+    c.push_back({"Diversity (T2M)", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   return metrics::diversity(r.e.t2m, std::min(r.o.diversity_pairs, r.t.n), r.seed);
+                 }});
+  }
   if (!o.bailando_metrics) return c;
   using Q = metrics::DanceQuality;
   for (const auto& [name, field] : std::vector<std::pair<std::string, double Q::*>>{
@@ -498,7 +532,8 @@ std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, 
   const torch::Tensor paired_labels = t.labels.defined() ? t.labels.index_select(0, pair_t) : torch::Tensor();
   std::vector<SetEmb> emb;
   for (const auto& s : m.sets) {
-    SetEmb e{t.ae->embed_motion(s), t.dm->embed_motion(s), {}, {}, {}};
+    SetEmb e{t.ae->embed_motion(s), t.dm->embed_motion(s), {}, {}, {}, {}};
+    if (t.t2m) e.t2m = t.t2m->embed_clips(s);
     if (t.domain == Domain::music)
       for (const auto& c : s) e.joints.push_back(joint_positions(c));
     if (o.bailando_metrics) std::tie(e.kinetic, e.manual) = bailando_features(s);
@@ -518,7 +553,8 @@ std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, 
   std::map<std::string, std::vector<double>> values;
   for (int64_t i = 0; i < o.repeats; ++i) {
     const uint64_t seed = mix(static_cast<uint64_t>(o.repeats), static_cast<uint64_t>(i) + 1);
-    Repeat r{o, t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, seed, {}, {}, {}, {}, {}, {}, {}};
+    Repeat r{o,  t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, seed, {}, {}, {}, {}, {}, {},
+             {}, {}};
     r.sub = subset(t.n, 0.8, 2, seed);
     r.fid_a = subset(t.n, o.fid_fraction, 2, seed);
     r.fid_b = subset(t.n, o.fid_fraction, 2, mix(seed, 1));
@@ -646,6 +682,7 @@ EvalTable evaluate_table(const EvalTableOptions& o, const SourceFactory& factory
   table.items = t->n;
   table.evaluators["motion_ae"] = t->ae->source();
   table.evaluators[t->dm->kind()] = t->dm->source();
+  if (t->t2m) table.evaluators["t2m"] = t->t2m->describe();
   if (o.bailando_metrics)
     table.evaluators["bailando"] = "kinetic and geometric features of SMPL's 24 joints at 60 fps (Bailando's code)";
   for (const auto& c : columns_for(o, t->domain)) {

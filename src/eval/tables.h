@@ -124,6 +124,9 @@ struct EvalTableOptions {
   // Music (ours, not the paper's Table 2): also AIST++'s standard FID_k, FID_g, Div_k and Div_g, Bailando's
   // kinetic and geometric features of SMPL's 24 joints at 60 fps (metrics/dance_features.h), on the full sets.
   bool bailando_metrics = false;
+  // Text (ours, not the paper's Table 1): an evaluator directory of the field's HumanML3D evaluator (ude2-data
+  // import-t2m-evaluator); its R-Top1-3, FID, MM-Dist and Diversity are added as columns "... (T2M)".
+  std::string t2m_evaluator;
 };
 
 template <class V>
@@ -151,6 +154,7 @@ void describe(V& v, EvalTableOptions& o) {
   v.field("reference_skeleton", o.reference_skeleton);
   v.field("videos", o.videos, config::in_range(0, 1000));
   v.field("bailando_metrics", o.bailando_metrics);
+  v.field("t2m_evaluator", o.t2m_evaluator);
 }
 
 // UserError naming the key: no rows, a row without a path where it needs one, a missing evaluator the domain

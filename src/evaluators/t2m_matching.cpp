@@ -1,6 +1,9 @@
 #include "evaluators/t2m_matching.h"
 
+#include <unistd.h>
+
 #include <algorithm>
+#include <filesystem>
 #include <set>
 
 #include <torch/nn/modules/activation.h>
@@ -8,8 +11,12 @@
 #include <torch/nn/utils/rnn.h>
 #include <torch/torch.h>
 
+#include "core/checkpoint.h"
+#include "core/config.h"
 #include "core/error.h"
 #include "core/fs.h"
+#include "core/sha256.h"
+#include "data/humanml3d.h"
 #include "io/npy.h"
 #include "io/pickle.h"
 #include "io/torch_file.h"
@@ -246,6 +253,149 @@ T2mMatching load_t2m_matching(const std::string& path, std::vector<std::string>*
     if (!filled.count(name)) throw UserError(path + ": " + name + ": missing (the t2m evaluator has it)");
   model->eval();
   return model;
+}
+
+std::string import_t2m_evaluator(const T2mImportOptions& o) {
+  for (const auto& [key, value] : std::vector<std::pair<std::string, std::string>>{{"--checkpoint", o.checkpoint},
+                                                                                   {"--glove", o.glove},
+                                                                                   {"--mean", o.mean},
+                                                                                   {"--std", o.std},
+                                                                                   {"--target", o.target},
+                                                                                   {"--out", o.out}})
+    if (value.empty()) throw UserError(key + ": required");
+  if (fs::exists(o.out)) throw UserError(o.out + ": exists; import-t2m-evaluator writes a new directory (--out)");
+  std::vector<std::string> left_out;
+  auto model = load_t2m_matching(o.checkpoint, &left_out);
+  const auto glove = GloveVectors::load(o.glove);
+  if (glove.width() != model->sizes().word)
+    throw UserError(o.glove + ": " + std::to_string(glove.width()) + "-D word vectors, but " + o.checkpoint +
+                    " reads " + std::to_string(model->sizes().word));
+  model->set_statistics(io::read_npy(o.mean), io::read_npy(o.std));
+  const auto joints = io::read_npy(o.target);
+  if (joints.dim() != 3 || joints.size(1) != 22 || joints.size(2) != 3 || joints.size(0) == 0)
+    throw UserError(o.target + ": shape " + c10::str(joints.sizes()) + ", expected [T, 22, 3] (a new_joints file)");
+  const std::string partial = o.out + ".partial-" + std::to_string(::getpid());
+  std::filesystem::remove_all(partial);
+  try {
+    fs::make_directories(fs::join(partial, "glove"));
+    save_module(*model, fs::join(partial, "model.pt"));
+    io::write_npy(fs::join(partial, "target.npy"), humanml3d_target_offsets(joints[0]).to(torch::kFloat));
+    Json files = Json::object();
+    for (const auto& [role, path] : std::vector<std::pair<std::string, std::string>>{
+             {"checkpoint", o.checkpoint}, {"mean", o.mean}, {"std", o.std}, {"target", o.target}})
+      files[role] = {{"path", path}, {"sha256", sha256_file(path)}};
+    for (const char* f : {"our_vab_data.npy", "our_vab_words.pkl", "our_vab_idx.pkl"}) {
+      std::filesystem::copy_file(fs::join(o.glove, f), fs::join(partial, std::string("glove/") + f));
+      files[std::string("glove/") + f] = {{"path", fs::join(o.glove, f)},
+                                          {"sha256", sha256_file(fs::join(o.glove, f))}};
+    }
+    const auto& z = model->sizes();
+    Json j = {{"format", 1},
+              {"kind", "t2m_matching"},
+              {"files", files},
+              {"not_weights", left_out},
+              {"sizes",
+               {{"dim_pose", z.dim_pose},
+                {"movement_hidden", z.movement_hidden},
+                {"movement_latent", z.movement_latent},
+                {"word", z.word},
+                {"pos", z.pos},
+                {"text_hidden", z.text_hidden},
+                {"motion_hidden", z.motion_hidden},
+                {"embedding", z.embedding}}}};
+    fs::write_file_atomic(fs::join(partial, "evaluator.json"), j.dump(2) + "\n");
+    std::filesystem::rename(partial, o.out);
+  } catch (...) {
+    std::error_code ec;
+    std::filesystem::remove_all(partial, ec);
+    throw;
+  }
+  return "wrote " + o.out + ": the t2m text-motion matching evaluator (" + std::to_string(glove.size()) +
+         " GloVe words; checkpoint sha256 " + sha256_file(o.checkpoint).substr(0, 12) + ")";
+}
+
+T2mEvaluator T2mEvaluator::load(const std::string& dir) {
+  const std::string index = fs::join(dir, "evaluator.json");
+  if (!fs::exists(index))
+    throw UserError(dir + ": not a t2m evaluator directory (no evaluator.json; ude2-data import-t2m-evaluator "
+                          "writes one)");
+  const Json j = config::parse_json(fs::read_file(index), index);
+  if (!j.is_object() || j.value("kind", "") != "t2m_matching")
+    throw UserError(index + ": kind: expected \"t2m_matching\"");
+  T2mEvaluator e;
+  e.dir_ = dir;
+  T2mMatchingSizes sizes;  // as import read them from the checkpoint's shapes
+  try {
+    e.files_ = "finest.tar sha256 " + j.at("files").at("checkpoint").at("sha256").get<std::string>();
+    const auto& z = j.at("sizes");
+    sizes.dim_pose = z.at("dim_pose").get<int64_t>();
+    sizes.movement_hidden = z.at("movement_hidden").get<int64_t>();
+    sizes.movement_latent = z.at("movement_latent").get<int64_t>();
+    sizes.word = z.at("word").get<int64_t>();
+    sizes.pos = z.at("pos").get<int64_t>();
+    sizes.text_hidden = z.at("text_hidden").get<int64_t>();
+    sizes.motion_hidden = z.at("motion_hidden").get<int64_t>();
+    sizes.embedding = z.at("embedding").get<int64_t>();
+  } catch (const Json::exception& ex) {
+    throw UserError(index + ": " + ex.what());
+  }
+  e.glove_ = GloveVectors::load(fs::join(dir, "glove"));
+  e.model_ = T2mMatching(sizes);
+  load_module(*e.model_, fs::join(dir, "model.pt"));
+  e.model_->eval();
+  e.target_ = io::read_npy(fs::join(dir, "target.npy"));
+  return e;
+}
+
+torch::Tensor T2mEvaluator::embed_clips(const std::vector<MotionClip>& clips) {
+  const auto& s = model_->sizes();
+  std::vector<torch::Tensor> vectors;
+  std::vector<int64_t> lengths;
+  for (const auto& c : clips) {
+    const auto v = humanml3d_clip_features(c, target_);
+    const int64_t n = std::min<int64_t>(v.size(0), s.max_motion_length) / s.unit_length * s.unit_length;
+    if (n < s.unit_length)
+      throw UserError("t2m evaluator: a clip of " + std::to_string(c.num_frames()) + " frames at " +
+                      std::to_string(c.fps) + " fps is shorter than " + std::to_string(s.unit_length) +
+                      " vectors at 20 fps");
+    vectors.push_back(v.narrow(0, 0, n));
+    lengths.push_back(n);
+  }
+  const int64_t longest = *std::max_element(lengths.begin(), lengths.end());
+  auto batch = torch::zeros({static_cast<int64_t>(clips.size()), longest, s.dim_pose});
+  for (size_t i = 0; i < vectors.size(); ++i) batch[static_cast<int64_t>(i)].narrow(0, 0, lengths[i]).copy_(vectors[i]);
+  torch::NoGradGuard no_grad;
+  return model_->embed_motion(batch, torch::tensor(lengths, torch::kLong));
+}
+
+torch::Tensor T2mEvaluator::embed_captions(const std::vector<const Condition*>& conditions) {
+  std::vector<torch::Tensor> words, pos;
+  std::vector<int64_t> lengths;
+  for (const Condition* c : conditions) {
+    if (c->captions.empty() || c->captions[0].tokens.empty())
+      throw UserError("t2m evaluator: caption " + quote(c->captions.empty() ? std::string() : c->captions[0].text) +
+                      " has no word/POS tokens (HumanML3D's texts carry them)");
+    std::vector<std::string> tokens;
+    std::string cur;
+    for (char ch : c->captions[0].tokens + " ") {
+      if (ch == ' ') {
+        if (!cur.empty()) tokens.push_back(cur);
+        cur.clear();
+      } else {
+        cur += ch;
+      }
+    }
+    const auto in = t2m_text_input(tokens, glove_, model_->sizes());
+    words.push_back(in.words);
+    pos.push_back(in.pos);
+    lengths.push_back(in.length);
+  }
+  torch::NoGradGuard no_grad;
+  return model_->embed_text(torch::stack(words), torch::stack(pos), torch::tensor(lengths, torch::kLong));
+}
+
+std::string T2mEvaluator::describe() const {
+  return "t2m text-motion matching (Guo et al. 2022) " + dir_ + ", " + files_;
 }
 
 }  // namespace ude2::evaluators

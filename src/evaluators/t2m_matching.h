@@ -29,6 +29,9 @@
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
+#include "data/dataset.h"
+#include "motion/clip.h"
+
 namespace ude2::evaluators {
 
 struct T2mMatchingSizes {
@@ -107,6 +110,43 @@ class T2mMatchingImpl : public torch::nn::Module {
   torch::Tensor mean_, std_;  // [dim_pose] buffers
 };
 TORCH_MODULE(T2mMatching);
+
+// ----- the evaluator as ude2-eval uses it: an evaluator directory
+
+// `ude2-data import-t2m-evaluator`: the released files of the evaluator, copied into `out` (written under a
+// temporary name, renamed when complete): model.pt (the three encoders and the statistics), glove/ (the three
+// GloVe files), target.npy (HumanML3D's target skeleton offsets, from frame 0 of a new_joints file) and
+// evaluator.json (its kind, sizes, and the source files with their SHA-256).
+struct T2mImportOptions {
+  std::string checkpoint;  // t2m/text_mot_match/model/finest.tar
+  std::string glove;       // the folder of our_vab_data.npy, our_vab_words.pkl, our_vab_idx.pkl
+  std::string mean, std;   // the evaluator's statistics (t2m/Comp_v6_KLD01/meta/mean.npy, std.npy)
+  std::string target;      // a HumanML3D new_joints file (HumanML3D uses 000021.npy)
+  std::string out;
+};
+// The one-line summary; UserError (exit 2) naming the file for anything missing or malformed.
+std::string import_t2m_evaluator(const T2mImportOptions& o);
+
+// A loaded evaluator directory: motion and caption embeddings in its 512-D space (eval mode, no grad).
+class T2mEvaluator {
+ public:
+  static T2mEvaluator load(const std::string& dir);  // UserError naming the file otherwise
+  // Clips -> their HumanML3D vectors (humanml3d_clip_features with the directory's target), each cut to at
+  // most max_motion_length frames and to a multiple of unit_length (the first frames: the protocol's crop
+  // without its random variation), -> [N, 512]. UserError for a clip of fewer than unit_length + 1 frames.
+  torch::Tensor embed_clips(const std::vector<MotionClip>& clips);
+  // The first caption's "word/POS" tokens of each condition -> [N, 512]. UserError naming the caption when it
+  // has no tokens (HumanML3D's texts carry them; other captions cannot be scored by this evaluator).
+  torch::Tensor embed_captions(const std::vector<const Condition*>& conditions);
+  // "t2m text-motion matching (Guo et al. 2022), DIR, finest.tar sha256 ..." for the tables.
+  std::string describe() const;
+
+ private:
+  T2mMatching model_{nullptr};
+  GloveVectors glove_;
+  torch::Tensor target_;
+  std::string dir_, files_;
+};
 
 // The released checkpoint (finest.tar: the state dicts movement_encoder, text_encoder, motion_encoder; its other
 // entries, epoch and the optimizers, are not weights) as a T2mMatching, in eval mode, its sizes read from the
