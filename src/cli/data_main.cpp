@@ -317,6 +317,12 @@ void Render::run() {
                            st.frames / std::max(1e-9, st.encode_seconds));
 }
 
+// An output file name that ends in .npy (checked before anything is read), else a UserError naming it.
+void require_npy_name(const std::string& out) {
+  if (out.size() < 4 || out.compare(out.size() - 4, 4, ".npy") != 0)
+    throw ude2::UserError("output " + ude2::quote(out) + ": expected a .npy file name");
+}
+
 struct Humanml3dVectors : Command {
   std::string in, out, target, skeleton;
   double feet = 0.002;
@@ -341,8 +347,7 @@ struct Humanml3dVectors : Command {
   }
   void run() override {
     ude2::runtime::set_threads(1);
-    if (out.size() < 4 || out.compare(out.size() - 4, 4, ".npy") != 0)
-      throw ude2::UserError("output " + ude2::quote(out) + ": expected a .npy file name");
+    require_npy_name(out);
     const auto joints = ude2::io::read_npy(target);
     if (joints.dim() != 3 || joints.size(1) != 22 || joints.size(2) != 3 || joints.size(0) == 0)
       throw ude2::UserError("--target " + target + ": shape " + c10::str(joints.sizes()) +
@@ -369,8 +374,7 @@ struct BailandoFeatures : Command {
   }
   void run() override {
     ude2::runtime::set_threads(1);
-    if (out.size() < 4 || out.compare(out.size() - 4, 4, ".npy") != 0)
-      throw ude2::UserError("output " + ude2::quote(out) + ": expected a .npy file name");
+    require_npy_name(out);
     std::vector<torch::Tensor> rows;
     for (const auto& path : in) {
       const auto clip = ude2::io::read_motion(path, skeleton);
