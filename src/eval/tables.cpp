@@ -494,7 +494,8 @@ const std::vector<Column>& columns_of(Domain domain) {
   return speech;
 }
 
-// The domain's columns, and with eval.bailando_metrics (music) Bailando's four after them.
+// The domain's columns, then the field's: the t2m evaluator's six (text, eval.t2m_evaluator) and Bailando's four
+// (music, eval.bailando_metrics).
 std::vector<Column> columns_for(const EvalTableOptions& o, Domain domain) {
   auto c = columns_of(domain);
   if (!o.t2m_evaluator.empty()) {
