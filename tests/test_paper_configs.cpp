@@ -194,6 +194,25 @@ TEST_CASE("[paper] the paper's evaluation configs: 20 replications, regenerated,
   }
 }
 
+TEST_CASE("the paper's evaluation configs with the field's standard evaluators beside ude2's", "[paper]") {
+  // Ours, in their own files: the paper configs leave both keys off.
+  CHECK(ude2::config::load("configs/humanml3d/eval/text.json").json.at("eval").value("t2m_evaluator", "") == "");
+  CHECK(ude2::config::load("configs/aistpp/eval/music.json").json.at("eval").value("bailando_metrics", false) == false);
+  const Json text = ude2::config::load("configs/humanml3d/eval/text_standard.json").json;
+  CHECK(text.at("eval").at("t2m_evaluator") == "evaluators/t2m");
+  CHECK(text.at("eval").at("repeats") == 20);  // everything else is the paper config's
+  const Json music = ude2::config::load("configs/aistpp/eval/music_standard.json").json;
+  CHECK(music.at("eval").at("bailando_metrics") == true);
+  CHECK(music.at("eval").at("protocol") == "full_then_crop");
+  for (const std::string path :
+       {"configs/humanml3d/eval/text_standard.json", "configs/aistpp/eval/music_standard.json"}) {
+    INFO(path);
+    const auto r = run_command(program("ude2-eval") + " --config " + path + " --skip-needs");
+    CHECK(r.status == 2);  // every key accepted; it stops at the first thing this checkout lacks, the dataset
+    CHECK_THAT(r.output, Catch::Contains("eval.datasets[0].root") && Catch::Contains("no such folder"));
+  }
+}
+
 TEST_CASE("no table row is scored by an evaluator that reads joints its generator does not produce",
           "[paper][configs]") {
   // On 61b5dd4 the HumanML3D motion AE (and through it the text-motion evaluator and the text prior) read the

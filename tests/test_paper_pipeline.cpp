@@ -336,6 +336,8 @@ TEST_CASE("[paper] every real pipeline runs the paper configs from nothing on th
           Approx(rows["GT"].at("Diversity").at("mean").get<double>()));
     if (domain == "text") {  // the t2m evaluator's: the ground truth against itself is 0, shuffled the GT's
       CHECK(std::abs(rows["GT"].at("FID (T2M)").at("mean").get<double>()) < 1e-3);
+      CHECK(rows["Ours"].contains("MModality (T2M)"));  // generator rows only
+      CHECK_FALSE(rows["GT"].contains("MModality (T2M)"));
       CHECK(rows["Shuffled conditions"].at("Diversity (T2M)").at("mean").get<double>() ==
             Approx(rows["GT"].at("Diversity (T2M)").at("mean").get<double>()));
       for (const char* name : {"GT", "Tokenizer", "Ours"})

@@ -376,7 +376,8 @@ struct Repeat {
   const SetEmb& e;
   const std::vector<int64_t>& pair;
   const torch::Tensor& paired_cond;
-  const torch::Tensor& mm;  // [C, G, D] MultiModality embeddings (undefined: not a generator row)
+  const torch::Tensor& mm;      // [C, G, D] MultiModality embeddings (undefined: not a generator row)
+  const torch::Tensor& mm_t2m;  // the same in the t2m evaluator's space (undefined without it)
   uint64_t seed = 0;
   torch::Tensor sub, fid_a, fid_b;  // random 80% of the items; FID's fractions of the two sets
   torch::Tensor z, y;               // music / speech: the domain model's motion embeddings and paired labels on `sub`
@@ -494,7 +495,7 @@ const std::vector<Column>& columns_of(Domain domain) {
   return speech;
 }
 
-// The domain's columns, then the field's: the t2m evaluator's six (text, eval.t2m_evaluator) and Bailando's four
+// The domain's columns, then the field's: the t2m evaluator's seven (text, eval.t2m_evaluator) and Bailando's four
 // (music, eval.bailando_metrics).
 std::vector<Column> columns_for(const EvalTableOptions& o, Domain domain) {
   auto c = columns_of(domain);
@@ -513,6 +514,10 @@ std::vector<Column> columns_for(const EvalTableOptions& o, Domain domain) {
                  }});
     c.push_back({"Diversity (T2M)", false, {}, [](const Repeat& r) -> std::optional<double> {
                    return metrics::diversity(r.e.t2m, std::min(r.o.diversity_pairs, r.t.n), r.seed);
+                 }});
+    c.push_back({"MModality (T2M)", false, {}, [](const Repeat& r) -> std::optional<double> {
+                   if (!r.mm_t2m.defined()) return std::nullopt;
+                   return metrics::multimodality(r.mm_t2m, std::min(r.o.mm_pairs, r.o.mm_samples), r.seed);
                  }});
   }
   if (!o.bailando_metrics) return c;
@@ -541,21 +546,26 @@ std::map<std::string, std::vector<double>> score_row(const EvalTableOptions& o, 
     emb.push_back(std::move(e));
   }
   // MultiModality: mm_samples generations for each of the first mm_conditions conditions.
-  torch::Tensor mm;
+  torch::Tensor mm, mm_t2m;
   if (row.source == "generator" && o.mm_conditions > 0) {
     const int64_t c = std::min(o.mm_conditions, t.n);
     std::vector<const Condition*> cs(t.conditions.begin(), t.conditions.begin() + c);
     std::vector<const MotionClip*> rs(t.reference.begin(), t.reference.begin() + c);
-    std::vector<torch::Tensor> per_sample;
-    for (int64_t g = 0; g < o.mm_samples; ++g)
-      per_sample.push_back(t.ae->embed_motion(m.source(cs, rs, static_cast<uint64_t>(row.seed + 1000 + g))));
+    std::vector<torch::Tensor> per_sample, per_sample_t2m;
+    for (int64_t g = 0; g < o.mm_samples; ++g) {
+      const auto clips = m.source(cs, rs, static_cast<uint64_t>(row.seed + 1000 + g));
+      per_sample.push_back(t.ae->embed_motion(clips));
+      if (t.t2m) per_sample_t2m.push_back(t.t2m->embed_clips(clips));
+    }
     mm = torch::stack(per_sample, 1);  // [C, G, D]
+    if (t.t2m) mm_t2m = torch::stack(per_sample_t2m, 1);
   }
   std::map<std::string, std::vector<double>> values;
   for (int64_t i = 0; i < o.repeats; ++i) {
     const uint64_t seed = mix(static_cast<uint64_t>(o.repeats), static_cast<uint64_t>(i) + 1);
-    Repeat r{o,  t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, seed, {}, {}, {}, {}, {}, {},
-             {}, {}};
+    Repeat r{
+        o,  t, emb[static_cast<size_t>(i) % emb.size()], m.pair, paired_cond, mm, mm_t2m, seed, {}, {}, {}, {}, {}, {},
+        {}, {}};
     r.sub = subset(t.n, 0.8, 2, seed);
     r.fid_a = subset(t.n, o.fid_fraction, 2, seed);
     r.fid_b = subset(t.n, o.fid_fraction, 2, mix(seed, 1));

@@ -125,7 +125,7 @@ struct EvalTableOptions {
   // kinetic and geometric features of SMPL's 24 joints at 60 fps (metrics/dance_features.h), on the full sets.
   bool bailando_metrics = false;
   // Text (ours, not the paper's Table 1): an evaluator directory of the field's HumanML3D evaluator (ude2-data
-  // import-t2m-evaluator); its R-Top1-3, FID, MM-Dist and Diversity are added as columns "... (T2M)".
+  // import-t2m-evaluator); its R-Top1-3, FID, MM-Dist, Diversity and MModality are added as columns "... (T2M)".
   std::string t2m_evaluator;
 };
 
