@@ -164,6 +164,9 @@ TEST_CASE("import-t2m-evaluator writes an evaluator directory that scores clips 
   const auto m = e.embed_clips({clip, clip});
   REQUIRE(m.sizes() == torch::IntArrayRef({2, 12}));
   CHECK(torch::allclose(m[0], m[1]));
+  const auto many = e.embed_clips(std::vector<MotionClip>(130, clip));  // three batches of at most 64
+  REQUIRE(many.sizes() == torch::IntArrayRef({130, 12}));
+  CHECK(torch::allclose(many, m[0].expand({130, 12}), 1e-5, 1e-6));
   Condition c;
   c.captions.push_back({"a person walks", "a/DET person/NOUN walks/VERB", 0, 0});
   CHECK(e.embed_captions({&c}).sizes() == torch::IntArrayRef({1, 12}));

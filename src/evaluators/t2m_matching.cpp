@@ -348,6 +348,15 @@ T2mEvaluator T2mEvaluator::load(const std::string& dir) {
 }
 
 torch::Tensor T2mEvaluator::embed_clips(const std::vector<MotionClip>& clips) {
+  constexpr size_t kBatch = 64;  // a test set of thousands of clips, a batch at a time
+  if (clips.size() > kBatch) {
+    std::vector<torch::Tensor> parts;
+    for (size_t i = 0; i < clips.size(); i += kBatch)
+      parts.push_back(
+          embed_clips(std::vector<MotionClip>(clips.begin() + static_cast<long>(i),
+                                              clips.begin() + static_cast<long>(std::min(clips.size(), i + kBatch)))));
+    return torch::cat(parts);
+  }
   const auto& s = model_->sizes();
   std::vector<torch::Tensor> vectors;
   std::vector<int64_t> lengths;
