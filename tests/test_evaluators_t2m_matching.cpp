@@ -180,6 +180,7 @@ TEST_CASE("import-t2m-evaluator writes an evaluator directory that scores clips 
   CHECK_THAT(test::error_of([&] { e.embed_clips({short_clip}); }), Contains("shorter than 4 vectors at 20 fps"));
   o.out = dir.file("t2m2");
   o.target = fs::join(kFixtures, "mean.npy");
-  CHECK_THAT(test::error_of([&] { import_t2m_evaluator(o); }), Contains("expected [T, 22, 3] (a new_joints file)"));
+  CHECK_THAT(test::error_of([&] { import_t2m_evaluator(o); }),
+             Contains("--target " + o.target + ": shape [263], expected [T, 22, 3] (a HumanML3D new_joints file)"));
   CHECK_FALSE(fs::exists(o.out));
 }

@@ -42,6 +42,18 @@ std::string import_with_encoders(const test::TempDir& dir) {
   return dir.file("m");
 }
 
+// The fixtures' cases (scripts/official_fixtures.py).
+Json fixture_cases() { return config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json"); }
+
+// Import options of the fixtures' released folder into dir/imported (no encoders).
+official::ImportOptions fixture_options(const test::TempDir& dir) {
+  official::ImportOptions o;
+  o.from = fs::join(kFixtures, "pretrained_models");
+  o.config = fs::join(kFixtures, "config.yaml");
+  o.out = dir.file("imported");
+  return o;
+}
+
 torch::Tensor load(const Json& c, const char* key) {
   return io::read_npy(fs::join(kFixtures, c.at(key).get<std::string>()));
 }
@@ -64,12 +76,9 @@ void require_close(const torch::Tensor& ours, const torch::Tensor& official, con
 TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-decode as the official code does",
           "[official][tokenizer]") {
   REQUIRE(fs::exists(fs::join(kFixtures, "cases.json")));
-  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  const Json cases = fixture_cases();
   test::TempDir dir("official-equivalence");
-  official::ImportOptions o;
-  o.from = fs::join(kFixtures, "pretrained_models");
-  o.config = fs::join(kFixtures, "config.yaml");
-  o.out = dir.file("imported");
+  const official::ImportOptions o = fixture_options(dir);
   const auto report = official::import_official(o);
   CHECK(report.files.size() == 7);  // 5 tokenizers, the generator, the motion prior
   auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
@@ -102,12 +111,9 @@ TEST_CASE("the official tokenizers imported by ude2 encode, decode and long-deco
 
 TEST_CASE("the official generator imported by ude2 encodes conditions and predicts logits as the official code does",
           "[official][generator]") {
-  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  const Json cases = fixture_cases();
   test::TempDir dir("official-generator");
-  official::ImportOptions o;
-  o.from = fs::join(kFixtures, "pretrained_models");
-  o.config = fs::join(kFixtures, "config.yaml");
-  o.out = dir.file("imported");
+  const official::ImportOptions o = fixture_options(dir);
   const auto report = official::import_official(o);
   auto gen = official::load_imported_generator(fs::join(o.out, "generator"));
   CHECK(gen->options().decoder.architecture == "official_gpt");
@@ -152,7 +158,7 @@ TEST_CASE("the official generator imported by ude2 encodes conditions and predic
 
 TEST_CASE("ude2-generate on the official schedule draws the official loop's greedy tokens",
           "[official][generator][cli]") {
-  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  const Json cases = fixture_cases();
   test::TempDir dir("official-greedy");
   import_with_encoders(dir);
   int compared = 0;
@@ -216,7 +222,7 @@ TEST_CASE("ude2-generate on the official schedule draws the official loop's gree
 
 TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's over the first window",
           "[official][generator][cli]") {
-  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  const Json cases = fixture_cases();
   test::TempDir dir("official-teacher-forced");
   import_with_encoders(dir);
   int compared = 0;
@@ -250,12 +256,9 @@ TEST_CASE("ude2-generate's teacher-forced logits equal the official decoder's ov
 
 TEST_CASE("semantic-aware sampling with the cosine kernel gives the official step's distribution",
           "[official][sampling]") {
-  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  const Json cases = fixture_cases();
   test::TempDir dir("official-sas");
-  official::ImportOptions o;
-  o.from = fs::join(kFixtures, "pretrained_models");
-  o.config = fs::join(kFixtures, "config.yaml");
-  o.out = dir.file("imported");
+  const official::ImportOptions o = fixture_options(dir);
   official::import_official(o);
   auto set = tokenizers::TokenizerSet::load(fs::join(o.out, "tokenizers"));
   int compared = 0;
@@ -283,12 +286,9 @@ TEST_CASE("semantic-aware sampling with the cosine kernel gives the official ste
 
 TEST_CASE("the released motion prior imported by ude2 embeds motion as the official encoder does",
           "[official][evaluator]") {
-  const Json cases = config::parse_json(fs::read_file(fs::join(kFixtures, "cases.json")), "cases.json");
+  const Json cases = fixture_cases();
   test::TempDir dir("official-prior");
-  official::ImportOptions o;
-  o.from = fs::join(kFixtures, "pretrained_models");
-  o.config = fs::join(kFixtures, "config.yaml");
-  o.out = dir.file("imported");
+  const official::ImportOptions o = fixture_options(dir);
   const auto report = official::import_official(o);
   REQUIRE(report.prior == fs::join(o.out, "prior"));
   auto prior = evaluators::MotionPrior::load(report.prior);

@@ -348,12 +348,9 @@ struct Humanml3dVectors : Command {
   void run() override {
     ude2::runtime::set_threads(1);
     require_npy_name(out);
-    const auto joints = ude2::io::read_npy(target);
-    if (joints.dim() != 3 || joints.size(1) != 22 || joints.size(2) != 3 || joints.size(0) == 0)
-      throw ude2::UserError("--target " + target + ": shape " + c10::str(joints.sizes()) +
-                            ", expected [T, 22, 3] (a HumanML3D new_joints file)");
+    const auto offsets = ude2::humanml3d_target_offsets_of_file(target, "--target");
     const auto clip = ude2::io::read_motion(in, skeleton);
-    const auto v = ude2::humanml3d_clip_features(clip, ude2::humanml3d_target_offsets(joints[0]), feet, z_up);
+    const auto v = ude2::humanml3d_clip_features(clip, offsets, feet, z_up);
     ude2::io::write_npy(out, v);
     std::cout << in << " -> " << out << ": " << v.size(0) << " x 263 HumanML3D vectors at 20 fps (" << clip.num_frames()
               << " frames at " << clip.fps << " fps in)\n";

@@ -209,8 +209,8 @@ const std::vector<MetricEntry>& metric_table() {
          b.dims(2, what, 104);
          for (const Input* x : {&a, &b})
            if (x->t.size(0) < 2) throw UserError(x->where() + ": 1 motion; FID and diversity need at least 2");
-         const int64_t flat = (a.t.to(torch::kDouble).std(0, false) == 0).sum().item<int64_t>();
-         if (flat > 0)  // Bailando divides each feature by the ground truth's std + 1e-10
+         const int64_t flat = ude2::metrics::constant_columns(a.t);
+         if (flat > 0)
            ude2::log::warn("metric",
                            "{}: {} of the 104 features do not vary over the ground truth; Bailando's "
                            "normalisation divides them by 1e-10, and FID and Div grow with them",

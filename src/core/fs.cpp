@@ -154,6 +154,21 @@ void make_directories(const std::string& path) {
   if (ec && !stdfs::is_directory(path)) throw UserError(file_error(path, "cannot create directory: " + ec.message()));
 }
 
+void write_directory_atomic(const std::string& path, const std::function<void(const std::string& tmp)>& write) {
+  const std::string tmp = path + ".partial-" + std::to_string(::getpid());
+  std::error_code ec;
+  stdfs::remove_all(tmp, ec);
+  make_directories(tmp);
+  try {
+    write(tmp);
+    stdfs::rename(tmp, path, ec);
+    if (ec) throw UserError(file_error(path, "cannot move the written directory into place: " + ec.message()));
+  } catch (...) {
+    stdfs::remove_all(tmp, ec);
+    throw;
+  }
+}
+
 std::string parent_dir(const std::string& path) { return stdfs::path(path).parent_path().string(); }
 
 std::string join(const std::string& a, const std::string& b) {

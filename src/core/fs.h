@@ -1,6 +1,7 @@
 // File helpers: reading with user-facing errors, and atomic writes (temporary name + rename).
 #pragma once
 
+#include <functional>
 #include <string>
 
 namespace ude2::fs {
@@ -37,6 +38,11 @@ class AtomicWriter {
 
 // Write `bytes` to `path` atomically (AtomicWriter).
 void write_file_atomic(const std::string& path, const std::string& bytes);
+
+// Write the directory `path` through `write`, which is handed a temporary sibling (`path`.partial-<pid>, created
+// empty), then rename it into place: `path` appears complete or not at all. On an exception the temporary is
+// removed and the exception passes on. `path` must not exist (a UserError naming it when the rename fails).
+void write_directory_atomic(const std::string& path, const std::function<void(const std::string& tmp)>& write);
 
 // Append one line (a '\n' is added) with one write(2). On a failure (a full disk) the file is cut back to its
 // length before the call, so no half line stays, and a UserError names the path and the reason.

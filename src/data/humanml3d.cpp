@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "io/npy.h"
 #include "motion/skeleton.h"
 
 namespace ude2 {
@@ -191,6 +192,14 @@ torch::Tensor humanml3d_target_offsets(const torch::Tensor& frame) {
   const auto p = parents();
   for (int64_t i = 1; i < 22; ++i) offsets[i] *= (j[i] - j[p[static_cast<size_t>(i)]]).norm();
   return offsets;
+}
+
+torch::Tensor humanml3d_target_offsets_of_file(const std::string& path, const std::string& what) {
+  const auto joints = io::read_npy(path);
+  if (joints.dim() != 3 || joints.size(1) != 22 || joints.size(2) != 3 || joints.size(0) == 0)
+    throw UserError(what + " " + path + ": shape " + c10::str(joints.sizes()) +
+                    ", expected [T, 22, 3] (a HumanML3D new_joints file)");
+  return humanml3d_target_offsets(joints[0]);
 }
 
 torch::Tensor humanml3d_features(const torch::Tensor& joints, const torch::Tensor& target_offsets,

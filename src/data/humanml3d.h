@@ -30,7 +30,8 @@ torch::Tensor quaternion_rotate(const torch::Tensor& q, const torch::Tensor& v);
 //   layout: root angular velocity about y (asin of the y component of r[t+1] r[t]^-1), root linear velocity
 //   (x, z of r[t+1] (p0[t+1] - p0[t])), root height, joints 1..21 relative to the root (x, z) and turned by the root
 //   rotation (63), their 6D rotations (126), joint velocities turned by the root rotation (66), foot contacts (4).
-// Computed in float64. UserError for another shape or fewer than 2 frames.
+// Computed in float64, and in float32 where HumanML3D's quaternion helpers compute (their rounding kept).
+// UserError for another shape or fewer than 2 frames.
 torch::Tensor humanml3d_features(const torch::Tensor& joints, const torch::Tensor& target_offsets,
                                  double feet_threshold = 0.002);
 
@@ -40,9 +41,9 @@ torch::Tensor humanml3d_features(const torch::Tensor& joints, const torch::Tenso
 torch::Tensor smpl_joint_positions(const MotionClip& clip, int64_t joints, double fps, const std::string& what);
 
 // The 263-D vectors of a clip (SMPL / SMPL-X, or any skeleton whose first 22 joints are SMPL's by name):
-// smpl_joint_positions at HumanML3D's 20 fps (y up; `z_up`: the
-// clip is z-up, as AMASS files are, and its positions become (-x, z, y), as HumanML3D's raw_pose_processing turns
-// AMASS), then humanml3d_features. UserError naming the skeleton and the joint when one is missing.
+// smpl_joint_positions at HumanML3D's 20 fps, y up (`z_up`: the clip is z-up, as AMASS files are, and its positions
+// become (-x, z, y), as HumanML3D's raw_pose_processing turns AMASS), then humanml3d_features. UserError naming
+// the skeleton and the joint when one is missing.
 torch::Tensor humanml3d_clip_features(const MotionClip& clip, const torch::Tensor& target_offsets,
                                       double feet_threshold = 0.002, bool z_up = false);
 
@@ -50,5 +51,8 @@ torch::Tensor humanml3d_clip_features(const MotionClip& clip, const torch::Tenso
 // its distance to its parent (HumanML3D takes frame 0 of its clip 000021; every processed HumanML3D clip, a
 // `new_joints` file, has those bone lengths).
 torch::Tensor humanml3d_target_offsets(const torch::Tensor& frame);
+// The same from frame 0 of a new_joints file [T, 22, 3]; UserError "<what> <path>: shape ..., expected ..." for
+// another shape (`what` names the option that gave it, e.g. "--target").
+torch::Tensor humanml3d_target_offsets_of_file(const std::string& path, const std::string& what);
 
 }  // namespace ude2

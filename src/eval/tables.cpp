@@ -294,11 +294,8 @@ std::unique_ptr<TableSet> load_table_set(const EvalTableOptions& o) {
   }
   if (o.bailando_metrics) {
     std::tie(t->gt_kinetic, t->gt_manual) = bailando_features(t->gt);
-    const auto flat = [](const torch::Tensor& f) {
-      return f.size(0) < 2 ? f.size(1) : (f.to(torch::kDouble).std(0, false) == 0).sum().item<int64_t>();
-    };
-    const int64_t k = flat(t->gt_kinetic), g = flat(t->gt_manual);
-    if (k + g > 0)  // Bailando divides each feature by the ground truth's std + 1e-10
+    const int64_t k = metrics::constant_columns(t->gt_kinetic), g = metrics::constant_columns(t->gt_manual);
+    if (k + g > 0)
       log::warn("eval",
                 "eval.bailando_metrics: {} kinetic and {} geometric features do not vary over the {} ground-"
                 "truth items; Bailando's normalisation divides them by 1e-10, and FID_k / FID_g grow with them",

@@ -1,7 +1,5 @@
 #include "evaluators/t2m_matching.h"
 
-#include <unistd.h>
-
 #include <algorithm>
 #include <filesystem>
 #include <set>
@@ -271,47 +269,31 @@ std::string import_t2m_evaluator(const T2mImportOptions& o) {
     throw UserError(o.glove + ": " + std::to_string(glove.width()) + "-D word vectors, but " + o.checkpoint +
                     " reads " + std::to_string(model->sizes().word));
   model->set_statistics(io::read_npy(o.mean), io::read_npy(o.std));
-  const auto joints = io::read_npy(o.target);
-  if (joints.dim() != 3 || joints.size(1) != 22 || joints.size(2) != 3 || joints.size(0) == 0)
-    throw UserError(o.target + ": shape " + c10::str(joints.sizes()) + ", expected [T, 22, 3] (a new_joints file)");
-  const std::string partial = o.out + ".partial-" + std::to_string(::getpid());
-  std::filesystem::remove_all(partial);
-  try {
+  const auto target = humanml3d_target_offsets_of_file(o.target, "--target");
+  const std::string checkpoint_sha = sha256_file(o.checkpoint);
+  fs::write_directory_atomic(o.out, [&](const std::string& partial) {
     fs::make_directories(fs::join(partial, "glove"));
     save_module(*model, fs::join(partial, "model.pt"));
-    io::write_npy(fs::join(partial, "target.npy"), humanml3d_target_offsets(joints[0]).to(torch::kFloat));
+    io::write_npy(fs::join(partial, "target.npy"), target.to(torch::kFloat));
     Json files = Json::object();
-    for (const auto& [role, path] : std::vector<std::pair<std::string, std::string>>{
-             {"checkpoint", o.checkpoint}, {"mean", o.mean}, {"std", o.std}, {"target", o.target}})
+    files["checkpoint"] = {{"path", o.checkpoint}, {"sha256", checkpoint_sha}};
+    for (const auto& [role, path] :
+         std::vector<std::pair<std::string, std::string>>{{"mean", o.mean}, {"std", o.std}, {"target", o.target}})
       files[role] = {{"path", path}, {"sha256", sha256_file(path)}};
     for (const char* f : {"our_vab_data.npy", "our_vab_words.pkl", "our_vab_idx.pkl"}) {
       std::filesystem::copy_file(fs::join(o.glove, f), fs::join(partial, std::string("glove/") + f));
       files[std::string("glove/") + f] = {{"path", fs::join(o.glove, f)},
                                           {"sha256", sha256_file(fs::join(o.glove, f))}};
     }
-    const auto& z = model->sizes();
     Json j = {{"format", 1},
               {"kind", "t2m_matching"},
               {"files", files},
               {"not_weights", left_out},
-              {"sizes",
-               {{"dim_pose", z.dim_pose},
-                {"movement_hidden", z.movement_hidden},
-                {"movement_latent", z.movement_latent},
-                {"word", z.word},
-                {"pos", z.pos},
-                {"text_hidden", z.text_hidden},
-                {"motion_hidden", z.motion_hidden},
-                {"embedding", z.embedding}}}};
+              {"sizes", config::to_json(model->sizes())}};
     fs::write_file_atomic(fs::join(partial, "evaluator.json"), j.dump(2) + "\n");
-    std::filesystem::rename(partial, o.out);
-  } catch (...) {
-    std::error_code ec;
-    std::filesystem::remove_all(partial, ec);
-    throw;
-  }
+  });
   return "wrote " + o.out + ": the t2m text-motion matching evaluator (" + std::to_string(glove.size()) +
-         " GloVe words; checkpoint sha256 " + sha256_file(o.checkpoint).substr(0, 12) + ")";
+         " GloVe words; checkpoint sha256 " + checkpoint_sha.substr(0, 12) + ")";
 }
 
 T2mEvaluator T2mEvaluator::load(const std::string& dir) {
@@ -327,15 +309,11 @@ T2mEvaluator T2mEvaluator::load(const std::string& dir) {
   T2mMatchingSizes sizes;  // as import read them from the checkpoint's shapes
   try {
     e.files_ = "finest.tar sha256 " + j.at("files").at("checkpoint").at("sha256").get<std::string>();
-    const auto& z = j.at("sizes");
-    sizes.dim_pose = z.at("dim_pose").get<int64_t>();
-    sizes.movement_hidden = z.at("movement_hidden").get<int64_t>();
-    sizes.movement_latent = z.at("movement_latent").get<int64_t>();
-    sizes.word = z.at("word").get<int64_t>();
-    sizes.pos = z.at("pos").get<int64_t>();
-    sizes.text_hidden = z.at("text_hidden").get<int64_t>();
-    sizes.motion_hidden = z.at("motion_hidden").get<int64_t>();
-    sizes.embedding = z.at("embedding").get<int64_t>();
+    config::Sources src;
+    src.root = index;
+    config::Reader r(&j.at("sizes"), "sizes", &src);
+    evaluators::describe(r, sizes);
+    r.finish();
   } catch (const Json::exception& ex) {
     throw UserError(index + ": " + ex.what());
   }

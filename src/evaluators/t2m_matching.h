@@ -29,6 +29,7 @@
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
+#include "core/config.h"
 #include "data/dataset.h"
 #include "motion/clip.h"
 
@@ -47,6 +48,22 @@ struct T2mMatchingSizes {
   int64_t max_text_len = 20;        // tokens kept between sos and eos
   int64_t max_motion_length = 196;  // frames (the protocol's crop)
 };
+
+template <class V>
+void describe(V& v, T2mMatchingSizes& o) {
+  const auto width = config::in_range(1, 1 << 16);
+  v.field("dim_pose", o.dim_pose, width);
+  v.field("movement_hidden", o.movement_hidden, width);
+  v.field("movement_latent", o.movement_latent, width);
+  v.field("word", o.word, width);
+  v.field("pos", o.pos, width);
+  v.field("text_hidden", o.text_hidden, width);
+  v.field("motion_hidden", o.motion_hidden, width);
+  v.field("embedding", o.embedding, width);
+  v.field("unit_length", o.unit_length, width);
+  v.field("max_text_len", o.max_text_len, width);
+  v.field("max_motion_length", o.max_motion_length, width);
+}
 
 // The 15 tags in the evaluator's order (VERB .. OTHER), and the tag a token gets: its VIP list's for a word of one,
 // else its own (OTHER for one not in the list).

@@ -162,6 +162,11 @@ torch::Tensor bailando_manual_features(const torch::Tensor& positions) {
   return torch::stack(r, 1).to(torch::kFloat).mean(0);
 }
 
+int64_t constant_columns(const torch::Tensor& features) {
+  if (features.size(0) < 2) return features.size(1);
+  return (features.to(torch::kDouble).std(0, /*unbiased=*/false) == 0).sum().item<int64_t>();
+}
+
 double mean_pairwise_distance(const torch::Tensor& features) {
   if (features.dim() != 2 || features.size(0) < 2)
     throw UserError("mean pairwise distance: features of shape " + c10::str(features.sizes()) +

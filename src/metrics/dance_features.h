@@ -35,6 +35,10 @@ struct DanceQuality {
 DanceQuality bailando_quality(const torch::Tensor& gt_kinetic, const torch::Tensor& gt_manual,
                               const torch::Tensor& kinetic, const torch::Tensor& manual);
 
+// The columns of features [N, D] that do not vary over the rows (population std 0; all of them when N < 2).
+// Bailando's normalisation divides those by 1e-10, so FID and Div grow with them: the callers warn.
+int64_t constant_columns(const torch::Tensor& features);
+
 // The mean Euclidean distance over all pairs of rows of [N, D] (N >= 2): Bailando's calculate_avg_distance.
 double mean_pairwise_distance(const torch::Tensor& features);
 

@@ -7,7 +7,6 @@
 #include <regex>
 #include <set>
 #include <sstream>
-#include <unistd.h>
 
 #include <torch/torch.h>
 
@@ -309,6 +308,18 @@ LoadedFile& load_file(std::map<std::string, LoadedFile>& cache, const Source& sr
     throw UserError(path + ": holds a " + std::string(f.object.kind_name()) + ", expected a dict of state dicts");
   f.sha256 = sha256_file(path);
   return cache.emplace(path, std::move(f)).first->second;
+}
+
+// The state dict `entry` of the released file that the config names at `key`, marked as used; `path` gets the
+// file's path (for errors), `loaded` the file (its other entries, its SHA-256).
+std::map<std::string, torch::Tensor> released_state(const Config& c, const Source& src,
+                                                    std::map<std::string, LoadedFile>& files, const std::string& key,
+                                                    const std::string& entry, std::string& path, LoadedFile*& loaded) {
+  const std::string config_path = string_at(c, key);
+  path = src.path_of(config_path);
+  loaded = &load_file(files, src, config_path);
+  loaded->used.insert(entry);
+  return io::state_dict_of(loaded->object, entry, path);
 }
 
 // Every parameter and buffer of a module by name.
@@ -681,11 +692,9 @@ ImportedFile import_generator(const Config& c, const Source& src, std::map<std::
                               tokenizers::TokenizerSet& tokenizers, const std::string& dir,
                               std::vector<std::string>& not_imported) {
   const auto options = generator_options_of(c);
-  const std::string config_path = string_at(c, "eval.checkpoints.ude");
-  const std::string path = src.path_of(config_path);
-  LoadedFile& file = load_file(files, src, config_path);
-  const auto state = io::state_dict_of(file.object, "model", path);
-  file.used.insert("model");
+  std::string path;
+  LoadedFile* file = nullptr;
+  const auto state = released_state(c, src, files, "eval.checkpoints.ude", "model", path, file);
   generator::Generator gen(options);
   GeneratorImport g;
   g.path = path;
@@ -714,7 +723,7 @@ ImportedFile import_generator(const Config& c, const Source& src, std::map<std::
   fs::write_file_atomic(fs::join(dir, "generator.json"), j.dump(2) + "\n");
   save_module(*gen, fs::join(dir, "model.pt"));
   not_imported.insert(not_imported.end(), g.not_imported.begin(), g.not_imported.end());
-  return ImportedFile{"generator", path, file.sha256, g.tensors, g.values, {}};
+  return ImportedFile{"generator", path, file->sha256, g.tensors, g.values, {}};
 }
 
 // ---- the motion prior ---------------------------------------------------------------------------------------
@@ -759,19 +768,17 @@ std::string prior_tensor_name(const std::string& key) {
 ImportedFile import_prior(const Config& c, const Source& src, std::map<std::string, LoadedFile>& files,
                           const std::string& dir, std::vector<std::string>& not_imported) {
   const auto o = prior_options_of(c);
-  const std::string config_path = string_at(c, "train.checkpoints.perception.all");
-  const std::string path = src.path_of(config_path);
-  LoadedFile& file = load_file(files, src, config_path);
-  const auto state = io::state_dict_of(file.object, "encoder", path);
-  file.used.insert("encoder");
-  if (file.object.find("decoder")) {
-    file.used.insert("decoder");
+  std::string path;
+  LoadedFile* file = nullptr;
+  const auto state = released_state(c, src, files, "train.checkpoints.perception.all", "encoder", path, file);
+  if (file->object.find("decoder")) {
+    file->used.insert("decoder");
     not_imported.push_back(path + ": decoder (the prior's VAE decoder: the semantic term reads its encoder only)");
   }
   evaluators::MotionVae vae(75, o);
   auto target = tensors_of(*vae);
   std::set<std::string> filled = {"feature_mean", "feature_std"};  // identity: the official features are raw
-  ImportedFile report{"motion prior (perception/all)", path, file.sha256, 0, 0, {}};
+  ImportedFile report{"motion prior (perception/all)", path, file->sha256, 0, 0, {}};
   torch::NoGradGuard no_grad;
   for (const auto& [key, t] : state) {
     if (!t.is_floating_point())
@@ -933,9 +940,7 @@ ImportReport import_official(const ImportOptions& options) {
     for (const auto& part : keys_of(at(c, "model.vqvae." + task)))
       report.files.push_back(import_tokenizer(c, src, task, part, files, hands.get(), set));
   }
-  const std::string partial = options.out + ".partial-" + std::to_string(::getpid());
-  std::filesystem::remove_all(partial);
-  try {
+  fs::write_directory_atomic(options.out, [&](const std::string& partial) {
     if (at(c, "model").contains("ude"))
       report.files.push_back(import_generator(c, src, files, set, fs::join(partial, "generator"), report.not_imported));
     int64_t prior_dim = 0;
@@ -969,12 +974,7 @@ ImportReport import_official(const ImportOptions& options) {
                             {"not_weights", f.left_out}});
     j["not_imported"] = report.not_imported;
     fs::write_file_atomic(fs::join(partial, "import.json"), j.dump(2) + "\n");
-    std::filesystem::rename(partial, options.out);
-  } catch (...) {
-    std::error_code ec;
-    std::filesystem::remove_all(partial, ec);
-    throw;
-  }
+  });
   return report;
 }
 
