@@ -95,11 +95,18 @@ target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spd
 # LibTorch headers cost ~20 s per translation unit: compile them once.
 target_precompile_headers(ude2 PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
 
-foreach(prog train eval generate data)
+foreach(prog train eval generate data serve)
   add_executable(ude2-${prog} src/cli/${prog}_main.cpp)
   target_link_libraries(ude2-${prog} PRIVATE ude2)
   target_precompile_headers(ude2-${prog} REUSE_FROM ude2)
 endforeach()
+# ude2-serve finds its page (web/) and three.js (tests/web/node_modules/three, npm) in the source tree when it is not
+# installed; installed, both lie in share/ude2/web.
+target_compile_definitions(ude2-serve PRIVATE UDE2_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+install(TARGETS ude2-train ude2-eval ude2-generate ude2-data ude2-serve RUNTIME DESTINATION bin)
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/web/ DESTINATION share/ude2/web)
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/tests/web/node_modules/three/build ${CMAKE_SOURCE_DIR}/tests/web/node_modules/three/examples
+        DESTINATION share/ude2/web/vendor/three OPTIONAL FILES_MATCHING PATTERN "*.js")
 
 if(UDE2_BUILD_TESTS)
   enable_testing()

@@ -61,9 +61,13 @@ ALLOWED = {
     "eval": (("core", "motion", "io", "metrics", "render", "data", "tokenizers", "evaluators", "generator"),
              "the paper's tables; produces rows (generator, tokenizers) on the test split (data, io, motion), "
              "scores them (evaluators, metrics), draws Fig. 11 and videos (render)"),
+    "serve": (("core", "motion", "io", "render", "data", "generator"),
+              "ude2-serve's requests, jobs and server (HTTP, WebSocket): runs the generator (generator) on requests' "
+              "conditions (data, io's audio), writes the jobs' files and videos (io, render), sends frames as "
+              "quaternions (motion)"),
     "cli": (("core", "io", "train", "metrics", "render", "synth", "data", "encoders", "tokenizers", "evaluators",
-             "generator", "official", "eval"),
-            "what the programs share (experiments, the table of kinds, needs, streaming) and the four mains; "
+             "generator", "official", "eval", "serve"),
+            "what the programs share (experiments, the table of kinds, needs, streaming) and the five mains; "
             "reaches every folder but motion"),
 }
 

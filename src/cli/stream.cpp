@@ -51,20 +51,13 @@ class FrameSink {
   int64_t chunks_ = 0;
 };
 
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  const auto i = static_cast<size_t>(std::min<double>(v.size() - 1, std::floor(q * (v.size() - 1) + 0.5)));
-  return v[i];
-}
-
 }  // namespace
 
 StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& io) {
   io::PcmStreamReader reader(io.input, io.idle_s);
   FrameSink sink(io.output);
   StreamReport r;
-  std::vector<std::pair<int64_t, Clock::time_point>> arrivals;  // (samples received so far, when)
+  generator::ArrivalLog arrivals;
   Clock::time_point first{};
   auto emit = [&](const std::vector<MotionClip>& chunks) {
     for (const auto& c : chunks) {
@@ -75,10 +68,7 @@ StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& i
     // Each new frame's latency: from the arrival of the sample at its time.
     for (; r.frames < stream.frames(); ++r.frames) {
       const int64_t s = std::min(stream.sample_of_frame(r.frames), stream.samples() - 1);
-      const auto it =
-          std::upper_bound(arrivals.begin(), arrivals.end(), s, [](int64_t v, const auto& a) { return v < a.first; });
-      const auto arrived = it == arrivals.end() ? arrivals.back().second : it->second;
-      r.latency_ms.push_back(std::chrono::duration<double, std::milli>(now - arrived).count());
+      r.latency_ms.push_back(arrivals.latency_ms(s, now));
     }
   };
   for (;;) {
@@ -86,7 +76,7 @@ StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& i
     if (samples.empty()) break;
     const auto now = Clock::now();
     if (arrivals.empty()) first = now;
-    arrivals.emplace_back(stream.samples() + static_cast<int64_t>(samples.size()), now);
+    arrivals.arrived(stream.samples() + static_cast<int64_t>(samples.size()), now);
     const auto t0 = Clock::now();
     auto chunks = stream.push(samples.data(), static_cast<int64_t>(samples.size()));
     r.compute_s += std::chrono::duration<double>(Clock::now() - t0).count();
@@ -108,8 +98,8 @@ std::string describe(const StreamReport& r, double fps) {
       "stream: {:.2f} s of audio, {} frames ({:.2f} s at {:g} fps) in {} windows, {:.2f} s wall\n"
       "stream: latency from a sample's arrival to its frame: median {:.0f} ms, p95 {:.0f} ms, max {:.0f} ms\n"
       "stream: generation {:.2f} s: real-time factor {:.2f}\n",
-      audio_s, r.frames, r.frames / fps, fps, r.windows, r.wall_s, percentile(r.latency_ms, 0.5),
-      percentile(r.latency_ms, 0.95), percentile(r.latency_ms, 1.0), r.compute_s,
+      audio_s, r.frames, r.frames / fps, fps, r.windows, r.wall_s, generator::nearest_rank(r.latency_ms, 0.5),
+      generator::nearest_rank(r.latency_ms, 0.95), generator::nearest_rank(r.latency_ms, 1.0), r.compute_s,
       r.compute_s > 0 ? audio_s / r.compute_s : 0.0);
 }
 

@@ -283,6 +283,8 @@ MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std
     // The audio of the frames this window's context and new tokens cover.
     const int64_t new_end_frame = w.begin + w.new_tokens * m.frames_per_token;
     pieces.push_back(runner.run(crop_condition(condition, m.fps, w.context_begin, new_end_frame), w));
+    if (o.progress)
+      o.progress((static_cast<double>(sample) + static_cast<double>(k + 1) / windows.size()) / o.num_samples);
   }
   MotionClip out = join_clips(pieces);
   if (out.num_frames() != frames)
@@ -311,6 +313,7 @@ SynthesisResult synthesize(SynthesisModel& m, const Condition& condition, const 
       tokenizers::PartTokens tokens;
       result.clips.push_back(decode_text(m, condition, o, i, tokens, result.decode_paths));
       result.tokens.push_back(tokens);
+      if (o.progress) o.progress(static_cast<double>(i + 1) / o.num_samples);
     }
     return result;
   }
@@ -417,6 +420,21 @@ std::vector<std::string> numbered_paths(const std::string& path, int64_t n) {
 }
 
 std::string motion_format(const std::string& path) { return io::motion_format(path, "--out"); }
+
+double ArrivalLog::latency_ms(int64_t s, Clock::time_point now) const {
+  if (arrivals_.empty()) return 0;
+  const auto it =
+      std::upper_bound(arrivals_.begin(), arrivals_.end(), s, [](int64_t v, const auto& a) { return v < a.first; });
+  const auto arrived = it == arrivals_.end() ? arrivals_.back().second : it->second;
+  return std::chrono::duration<double, std::milli>(now - arrived).count();
+}
+
+double nearest_rank(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const auto i = static_cast<size_t>(std::min<double>(v.size() - 1, std::floor(q * (v.size() - 1) + 0.5)));
+  return v[i];
+}
 
 void check_output(SynthesisModel& model, const std::string& domain, const std::string& path) {
   if (path == "-" || motion_format(path) != "smplx" || !model.tokenizers) return;

@@ -23,6 +23,7 @@
 // the same clips and sample i does not depend on how many samples are asked for.
 #pragma once
 
+#include <chrono>
 #include <cstdint>
 #include <functional>
 #include <map>
@@ -60,6 +61,9 @@ struct SynthesisOptions : DecodeOptions {
   std::string schedule = "windows";  // windows (above; ours) | official: the official code's loops
                                      // (generator/official_loop.h: text from SOS to at most 54 tokens; music and
                                      // speech 40 tokens, then one per step over a sliding window)
+  // Called as the work goes on with the share done, in (0, 1]: after each text sample, after each window of an
+  // audio sample (the windows schedule). What it throws ends the generation (ude2-serve cancels a job so).
+  std::function<void(double)> progress;
 };
 
 // The keys of the checkpoint's "sample" section this reads (the sampling fields flattened).
@@ -178,6 +182,24 @@ class StreamingSynthesis {
   int64_t next_token_ = 0, emitted_frames_ = 0;
   bool finished_ = false;
 };
+
+// When a stream's audio arrived, for the latency of its frames (ude2-generate --stream, ude2-serve's stream): from
+// the arrival of the sample at a frame's time to the moment the frame leaves.
+class ArrivalLog {
+ public:
+  using Clock = std::chrono::steady_clock;
+  // `total` samples of the stream have arrived by `when` (totals grow).
+  void arrived(int64_t total, Clock::time_point when) { arrivals_.emplace_back(total, when); }
+  bool empty() const { return arrivals_.empty(); }
+  // Milliseconds from the arrival of stream sample `s` (the last arrival when it came after) to `now`.
+  double latency_ms(int64_t s, Clock::time_point now) const;
+
+ private:
+  std::vector<std::pair<int64_t, Clock::time_point>> arrivals_;
+};
+
+// The q-quantile of `v` by nearest rank (q 0.5: the median, 1: the max); 0 for none.
+double nearest_rank(std::vector<double> v, double q);
 
 // Output files of ude2-generate.
 // "out.bvh" with n == 1 -> {"out.bvh"}; n > 1 -> {"out_000.bvh", "out_001.bvh", ...} (the number goes before
