@@ -58,7 +58,8 @@ if(UDE2_FUZZ)
   # program per target, each its own libFuzzer main.
   file(GLOB UDE2_FUZZ_LIB_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/core/*.cpp ${CMAKE_SOURCE_DIR}/src/io/*.cpp
        ${CMAKE_SOURCE_DIR}/src/motion/*.cpp)
-  list(APPEND UDE2_FUZZ_LIB_SOURCES ${CMAKE_SOURCE_DIR}/src/encoders/clip_bpe.cpp ${CMAKE_SOURCE_DIR}/fuzz/targets.cpp)
+  list(APPEND UDE2_FUZZ_LIB_SOURCES ${CMAKE_SOURCE_DIR}/src/encoders/clip_bpe.cpp ${CMAKE_SOURCE_DIR}/src/serve/request.cpp
+       ${CMAKE_SOURCE_DIR}/fuzz/targets.cpp)
   set(UDE2_FUZZ_FLAGS -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g)
   add_library(ude2-fuzz STATIC ${UDE2_FUZZ_LIB_SOURCES})
   target_include_directories(ude2-fuzz PUBLIC ${CMAKE_SOURCE_DIR}/src ${CMAKE_SOURCE_DIR}/fuzz)
@@ -68,7 +69,8 @@ if(UDE2_FUZZ)
     PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO yaml-cpp TinyGLTF::TinyGLTF)
   target_link_options(ude2-fuzz PUBLIC -fsanitize=address,undefined)
   target_precompile_headers(ude2-fuzz PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
-  foreach(t bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text yaml torch_file gltf)
+  foreach(t bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text yaml torch_file gltf
+          serve_request)
     add_executable(fuzz-${t} ${CMAKE_SOURCE_DIR}/fuzz/fuzz_main.cpp)
     target_compile_definitions(fuzz-${t} PRIVATE UDE2_FUZZ_TARGET="${t}")
     target_link_libraries(fuzz-${t} PRIVATE ude2-fuzz)

@@ -23,6 +23,7 @@
 #include "io/textgrid.h"
 #include "io/torch_file.h"
 #include "io/yaml.h"
+#include "serve/request.h"
 #include "train/options.h"
 
 namespace ude2::fuzz {
@@ -114,6 +115,18 @@ void torch_file(const std::string& in) { read_torch_file(as_file(in, "fuzz.pth")
 
 void gltf(const std::string& in) { read_gltf(as_file(in, "fuzz.glb")); }
 
+void serve_request(const std::string& in) {
+  // The first line is the Content-Type, the rest the body of POST /v1/generate. A refusal (HttpError, a 4xx) is
+  // the expected outcome of a bad request.
+  const size_t nl = in.find('\n');
+  try {
+    serve::parse_generate_request(in.substr(0, nl), nl == std::string::npos ? "" : in.substr(nl + 1), {});
+  } catch (const serve::HttpError& e) {
+    if (e.status < 400 || e.status >= 500) throw;
+    throw UserError(e.what());
+  }
+}
+
 void clip_vocab(const std::string& in) { encoders::ClipTokenizer tokenizer(as_file(in, "vocab.txt.gz")); }
 
 void clip_text(const std::string& in) {
@@ -143,6 +156,7 @@ constexpr Target kTargets[] = {
     {"yaml", yaml},
     {"torch_file", torch_file},
     {"gltf", gltf},
+    {"serve_request", serve_request},
 };
 // clang-format on
 

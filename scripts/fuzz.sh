@@ -15,7 +15,7 @@ case "$seconds" in
   '' | *[!0-9]*) echo "error: fuzz.sh: expected the seconds per target, e.g. bash scripts/fuzz.sh 600" >&2; exit 2 ;;
 esac
 shift
-all=(bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text yaml torch_file gltf)
+all=(bvh npy npz pickle audio textgrid config checkpoint_state clip_vocab clip_text yaml torch_file gltf serve_request)
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=("${all[@]}")
 for t in "${targets[@]}"; do
@@ -134,6 +134,15 @@ JSON
         build/bin/ude2-data convert "$f" "$tmp/$(basename "$f" .bvh).gltf" --fps 5 > /dev/null 2>&1 || true
       done
       seed gltf $(pick 4 "$tmp" '*.gl*') ;;
+    serve_request)
+      tmp=$out/seeds/serve_request
+      mkdir -p "$tmp"
+      # line 1 is the Content-Type, the rest the body of POST /v1/generate
+      printf 'application/json\n{"text": "a person waves", "seconds": 3, "num": 2, "sampling": {"kind": "topp", "temperature": 0.8}, "formats": ["bvh", "glb"]}' > "$tmp/text.txt"
+      printf 'application/json\n{"modality": "music", "audio_base64": "UklGRiQAAABXQVZFZm10IBAAAAABAAEAgD4AAAB9AAACABAAZGF0YQAAAAA="}' > "$tmp/b64.txt"
+      { printf 'multipart/form-data; boundary=xYz\n--xYz\r\nContent-Disposition: form-data; name="request"\r\n\r\n{"speaker": 1}\r\n--xYz\r\nContent-Disposition: form-data; name="audio"; filename="a.wav"\r\nContent-Type: audio/wav\r\n\r\n'
+        head -c 400 tests/data/golden/generate/speech.wav; printf '\r\n--xYz--\r\n'; } > "$tmp/multipart.txt"
+      seed serve_request "$tmp"/*.txt ;;
     clip_vocab)
       tmp=$out/seeds/clip_vocab
       mkdir -p "$tmp"

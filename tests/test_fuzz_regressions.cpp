@@ -93,7 +93,10 @@ TEST_CASE("the fuzz targets parse well-formed inputs of every format and refuse 
                             &refusal));
   CHECK_THAT(refusal, Catch::Matchers::Contains("state.json"));
   CHECK_THROWS_AS(fuzz::run_one("nope", nullptr, 0), std::invalid_argument);
-  CHECK(fuzz::target_names().size() == 13);
+  parses("serve_request", "application/json\n{\"text\": \"a person waves\", \"formats\": [\"glb\"]}");
+  CHECK_FALSE(fuzz::run_one("serve_request", reinterpret_cast<const uint8_t*>("text/plain\nx"), 12, &refusal));
+  CHECK_THAT(refusal, Catch::Matchers::Contains("expected application/json or multipart/form-data"));
+  CHECK(fuzz::target_names().size() == 14);
 }
 
 TEST_CASE("the fuzz harness leaves no scratch directory behind", "[fuzz]") {

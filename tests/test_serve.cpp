@@ -193,6 +193,12 @@ TEST_CASE("ude2-serve: the models, a text job and an uploaded WAV's job to their
   CHECK(a["modality"] == "speech");
   CHECK(a["files"][0]["frames"] == 60);  // 2 s at 30 fps
   CHECK(s.get(a["audio"]).body == fs::read_file(kSpeech));
+  // One byte range, as <audio> asks when it seeks.
+  const auto part = s.get(a["audio"], {{"Range", "bytes=4-11"}});
+  CHECK(part.status == 206);
+  CHECK(part.body == fs::read_file(kSpeech).substr(4, 8));
+  CHECK(s.get(a["audio"], {{"Range", "bytes=-4"}}).body == fs::read_file(kSpeech).substr(64040));
+  CHECK(s.get(a["audio"], {{"Range", "bytes=99999999-"}}).status == 416);
 
   // The page and its modules, served by the binary.
   const auto page = s.get("/");
@@ -694,4 +700,39 @@ TEST_CASE("ude2-serve under a bounded load: concurrent jobs and streams, every r
   CHECK(h["jobs"]["done"] == accepted.load());
   CHECK(h["jobs"]["refused"] == refused.load());
   CHECK(h["streams"]["open"] == 0);
+}
+
+TEST_CASE("ude2-serve's page in headless Chromium: a caption to a figure and a BVH; the microphone streams while the "
+          "WAV plays",
+          "[serve]") {
+  if (!test::have_input(fs::exists("tests/web/node_modules/puppeteer-core") && fs::exists("/usr/bin/chromium") &&
+                            test::run_command("node --version").status == 0,
+                        "Node, tests/web/node_modules and Debian's chromium (scripts/setup.sh)"))
+    return;
+  Running s;
+  // The screenshots stay as the test's artifacts.
+  const std::string out = std::string(UDE2_BIN_DIR) + "/../test-artifacts/serve-page";
+  std::filesystem::remove_all(out);
+  fs::make_directories(out);
+  // The fake microphone plays 6 s of speech once (PCM16, which Chromium's file capture reads).
+  test::TempDir dir("serve-page");
+  const std::string shared = test::shared_data();
+  const std::string source = !shared.empty() ? shared + "/beat/2_scott_0_2_2.wav" : std::string(kSpeech);
+  auto audio = io::decode_audio(source, io::kAudioRate).samples;
+  audio = audio.narrow(0, 0, std::min<int64_t>(audio.size(0), 6 * io::kAudioRate)).contiguous();
+  io::write_wav(dir.file("mic.wav"), audio, io::kAudioRate);
+  const auto r = test::run_command(fmt::format("node tests/web/serve_page.mjs http://127.0.0.1:{}/ {} --wav {} --text "
+                                               "'a person waves' 2>&1",
+                                               s.port(), out, dir.file("mic.wav")));
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("text:") && Contains("mic: first frame after"));
+  // The BVH the page's download link gave, read by ude2 as a user's tool would.
+  const auto clip = io::read_bvh(out + "/text.bvh");
+  CHECK(clip.num_frames() > 0);
+  CHECK(clip.skeleton.num_joints() == Json::parse(s.get("/v1/models").body)["models"][0]["skeleton"]["joints"]);
+  const Json result = Json::parse(fs::read_file(out + "/result.json"));
+  INFO(result.dump());
+  for (const char* png : {"text.png", "empty.png", "mic.png"}) CHECK(fs::exists(out + "/" + png));
+  CHECK(result["mic"]["frames"].get<int64_t>() > 0);
 }

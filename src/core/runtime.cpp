@@ -48,6 +48,16 @@ extern "C" void on_stop_signal(int sig) {
 
 bool freed_memory_kept() { return g_kept; }
 
+namespace {
+int g_threads = 0;  // what set_threads chose (0: never called)
+}  // namespace
+
+void use_threads_here() {
+  // LibTorch's OpenMP thread count is a per-thread setting (omp_set_num_threads): a thread started later runs
+  // with OpenMP's default, all cores, unless it is told again.
+  if (g_threads > 0) at::set_num_threads(g_threads);
+}
+
 int set_threads(int64_t requested) {
   int n = static_cast<int>(requested);
   if (n <= 0) n = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
@@ -61,6 +71,7 @@ int set_threads(int64_t requested) {
   }
   parallel::reset_guard();
   at::set_num_threads(n);
+  g_threads = n;
   // OpenBLAS (libopenblas0-pthread) keeps its own thread pool beside LibTorch's OpenMP one. With both at 2 on 2
   // cores, libgomp's spinning workers and OpenBLAS's fight for the cores: the generator's music stage ran at
   // 0.5 steps/s with 2 threads against 0.8 with 1. With OpenBLAS single-threaded under LibTorch's 2 it ran at 0.9

@@ -14,6 +14,9 @@ namespace ude2::runtime {
 // thread (its pool and OpenMP's fight for the cores otherwise; see runtime.cpp) unless OPENBLAS_NUM_THREADS
 // is set. Returns the intra-op count now in effect.
 int set_threads(int64_t requested);
+// In a thread started after set_threads (a server's worker, a connection): the same intra-op thread count, which
+// OpenMP keeps per thread.
+void use_threads_here();
 
 // Whether the C library keeps freed memory for reuse instead of returning it to the kernel (set when the program
 // starts; UDE2_MALLOC=glibc leaves glibc's defaults): see runtime.cpp. Allocation-heavy code (the condition

@@ -27,6 +27,7 @@ tcp::socket connect(asio::io_context& ioc, const std::string& host, int port) {
   const auto endpoints = resolver.resolve(host, std::to_string(port), ec);
   if (!ec) asio::connect(sock, endpoints, ec);
   if (ec) throw UserError(host + ":" + std::to_string(port) + ": cannot connect: " + ec.message());
+  sock.set_option(tcp::no_delay(true), ec);  // small messages go out at once (see the server's)
   return sock;
 }
 

@@ -10,6 +10,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "core/runtime.h"
 #include "data/dataset.h"
 #include "io/audio.h"
 #include "render/video.h"
@@ -341,6 +342,7 @@ bool JobQueue::drain(double timeout_s) {
 }
 
 void JobQueue::work() {
+  runtime::use_threads_here();
   for (;;) {
     std::shared_ptr<Job> job;
     {

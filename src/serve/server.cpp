@@ -23,6 +23,7 @@
 #include "core/error.h"
 #include "core/fs.h"
 #include "core/log.h"
+#include "core/runtime.h"
 #include "data/dataset.h"
 #include "generator/synthesis.h"
 #include "io/audio.h"
@@ -218,7 +219,8 @@ struct Server::Impl {
   void refuse(tcp::socket sock);
   Response handle(const Request& req, bool& auth_cookie);
   void authorize(const Request& req, const std::string& path, const std::string& query, bool& set_cookie) const;
-  Response file_response(const std::string& path, bool attachment) const;
+  // A file, whole or the one byte range `range` asks for (the Range header; "" for all of it).
+  Response file_response(const std::string& path, bool attachment, const std::string& range = "") const;
   void stream(tcp::socket sock, Request req);
   Json health();
   void begin_drain();
@@ -266,6 +268,10 @@ void Server::Impl::refuse(tcp::socket sock) {
 
 void Server::Impl::session(tcp::socket sock) {
   const int fd = sock.native_handle();
+  // Frames are small messages written one after another: without TCP_NODELAY, Nagle's algorithm holds each behind
+  // the ACK of the one before (40 ms of delayed ACK on Linux), which showed as 42 ms on the stream's p95.
+  boost::system::error_code nodelay;
+  sock.set_option(tcp::no_delay(true), nodelay);
   struct Release {
     Impl& s;
     int fd;
@@ -347,14 +353,44 @@ void Server::Impl::authorize(const Request& req, const std::string& path, const 
   throw HttpError(401, "a bearer token is required (Authorization: Bearer TOKEN, or open /?token=TOKEN)", "token");
 }
 
-Response Server::Impl::file_response(const std::string& path, bool attachment) const {
-  if (!fs::exists(path)) throw HttpError(404, "not found");
+Response Server::Impl::file_response(const std::string& path, bool attachment, const std::string& range) const {
+  if (!fs::exists(path) || fs::is_directory(path)) throw HttpError(404, "not found");
   Response r{http::status::ok, 11};
   r.set(http::field::content_type, content_type(path));
+  r.set(http::field::accept_ranges, "bytes");
   if (attachment)
     r.set(http::field::content_disposition,
           "attachment; filename=\"" + std::filesystem::path(path).filename().string() + "\"");
-  r.body() = fs::read_file(path);
+  std::string body = fs::read_file(path);
+  // One byte range (bytes=A-B, A-, -N), as <audio> and <video> ask when they seek.
+  if (range.rfind("bytes=", 0) == 0 && range.find(',') == std::string::npos) {
+    const std::string spec = range.substr(6);
+    const auto dash = spec.find('-');
+    const auto digits = [](const std::string& v) {
+      return !v.empty() && v.size() < 16 && v.find_first_not_of("0123456789") == std::string::npos;
+    };
+    const std::string a = dash == std::string::npos ? "" : spec.substr(0, dash),
+                      b = dash == std::string::npos ? "" : spec.substr(dash + 1);
+    const auto size = static_cast<int64_t>(body.size());
+    int64_t first = -1, last = size - 1;
+    if (digits(a)) {
+      first = static_cast<int64_t>(std::stoll(a));
+      if (digits(b)) last = std::min<int64_t>(last, std::stoll(b));
+      else if (!b.empty()) first = -1;
+    } else if (a.empty() && digits(b)) {
+      first = std::max<int64_t>(0, size - static_cast<int64_t>(std::stoll(b)));
+    }
+    if (first < 0 || first > last) {
+      r.result(http::status::range_not_satisfiable);
+      r.set(http::field::content_range, "bytes */" + std::to_string(size));
+      r.body().clear();
+      return r;
+    }
+    r.result(http::status::partial_content);
+    r.set(http::field::content_range, fmt::format("bytes {}-{}/{}", first, last, size));
+    body = body.substr(static_cast<size_t>(first), static_cast<size_t>(last - first + 1));
+  }
+  r.body() = std::move(body);
   return r;
 }
 
@@ -428,7 +464,7 @@ Response Server::Impl::handle(const Request& req, bool& set_cookie) {
     } else if (seg.size() == 5 && seg[0] == "v1" && seg[1] == "jobs" && seg[3] == "files") {
       only({http::verb::get, http::verb::head});
       if (!safe_name(seg[2]) || !safe_name(seg[4])) throw HttpError(404, "not found");
-      r = file_response(jobs.file(seg[2], seg[4]), true);
+      r = file_response(jobs.file(seg[2], seg[4]), true, std::string(req[http::field::range]));
     } else if (path == "/v1/stream") {
       throw HttpError(426, "/v1/stream: a WebSocket (Connection: Upgrade, Upgrade: websocket)");
     } else {
@@ -450,6 +486,7 @@ Response Server::Impl::handle(const Request& req, bool& set_cookie) {
 // ---- the stream
 
 void Server::Impl::stream(tcp::socket sock, Request req) {
+  runtime::use_threads_here();
   const int fd = sock.native_handle();
   websocket::stream<tcp::socket> ws(std::move(sock));
   beast::error_code ec;
