@@ -30,6 +30,8 @@ find_package(CLI11 REQUIRED)
 find_package(yaml-cpp REQUIRED)
 find_package(TinyGLTF REQUIRED)  # Debian builds it as a shared library (README.Debian)
 find_package(Threads REQUIRED)
+# ude2-serve: HTTP/1.1 and WebSocket on Boost.Beast (header-only, with Asio).
+find_package(Boost 1.74 REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SNDFILE REQUIRED IMPORTED_TARGET sndfile)
 pkg_check_modules(SAMPLERATE REQUIRED IMPORTED_TARGET samplerate)
@@ -93,7 +95,7 @@ if(UDE2_NCCL)
 endif()
 target_link_libraries(ude2 PUBLIC torch nlohmann_json::nlohmann_json spdlog::spdlog CLI11::CLI11 Threads::Threads
   PkgConfig::SNDFILE PkgConfig::SAMPLERATE PkgConfig::LIBZIP PkgConfig::AUBIO PkgConfig::CAIRO
-  PkgConfig::FLUIDSYNTH PkgConfig::FFMPEG yaml-cpp TinyGLTF::TinyGLTF ${UDE2_FLITE_LIBS})
+  PkgConfig::FLUIDSYNTH PkgConfig::FFMPEG yaml-cpp TinyGLTF::TinyGLTF Boost::headers ${UDE2_FLITE_LIBS})
 # LibTorch headers cost ~20 s per translation unit: compile them once.
 target_precompile_headers(ude2 PUBLIC <torch/torch.h> <nlohmann/json.hpp> <spdlog/spdlog.h>)
 

@@ -38,6 +38,8 @@ packages=(
   libavformat-dev libavcodec-dev libswscale-dev libavutil-dev
   # glTF 2.0 motion files (.glb, .gltf: io/gltf.h)
   libtinygltf-dev
+  # ude2-serve: HTTP/1.1 and WebSocket (Boost.Beast and Asio, header-only in Boost 1.74)
+  libboost-dev
   # the synthetic world's audio: General MIDI synthesis and speech synthesis
   fluidsynth libfluidsynth-dev fluid-soundfont-gm flite flite1-dev
   # benchmarks: assimp's BVH importer is the comparison point for BVH loading
@@ -45,8 +47,9 @@ packages=(
   # tests: scripts/export_encoders.py writes TorchScript encoders with Debian's PyTorch (the same LibTorch 1.13),
   # proving the file contract across the language boundary
   python3-torch
-  # tests of the glTF files as users open them: the Khronos validator under Node, three.js in headless chromium
-  # (tests/web; its npm packages below); Blender converts ude2's glTF to binary FBX (scripts/blender_fbx.py)
+  # tests of the glTF files and of ude2-serve's page as users open them: the Khronos validator under Node, three.js
+  # in headless chromium (tests/web; its npm packages below, three.js also served by ude2-serve); Blender converts
+  # ude2's glTF to binary FBX (scripts/blender_fbx.py)
   chromium blender
 )
 # Node and npm: Debian's, unless a Node is already installed (a nodesource Node carries its own npm and conflicts

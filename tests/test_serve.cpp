@@ -14,6 +14,8 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <random>
+#include <set>
 #include <thread>
 
 #include <fmt/format.h>
@@ -735,4 +737,56 @@ TEST_CASE("ude2-serve's page in headless Chromium: a caption to a figure and a B
   INFO(result.dump());
   for (const char* png : {"text.png", "empty.png", "mic.png"}) CHECK(fs::exists(out + "/" + png));
   CHECK(result["mic"]["frames"].get<int64_t>() > 0);
+}
+
+TEST_CASE("ude2-serve against fuzzed requests: mutated headers and bodies get an HTTP answer or a close, never a crash",
+          "[serve]") {
+  serve::ServeLimits limits;
+  limits.read_timeout_s = 0.3;  // a request cut short is answered 408 (or dropped) quickly
+  Running s(limits);
+  const std::string body = R"({"text": "a person waves", "seconds": 1, "formats": ["bvh"]})";
+  const std::vector<std::string> seeds = {
+      "POST /v1/generate HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: " +
+          std::to_string(body.size()) + "\r\nConnection: close\r\n\r\n" + body,
+      "GET /v1/models HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+      "POST /v1/generate HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b0undary\r\n"
+      "Transfer-Encoding: chunked\r\nConnection: close\r\n\r\n10\r\n--b0undary\r\nCont\r\n0\r\n\r\n",
+      "GET /v1/stream HTTP/1.1\r\nHost: x\r\nConnection: Upgrade\r\nUpgrade: websocket\r\nSec-WebSocket-Version: "
+      "13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n\x81\x05hello",
+  };
+  std::mt19937 rng(7);
+  int answered = 0, closed = 0;
+  std::set<int> statuses;
+  for (int i = 0; i < 240; ++i) {
+    std::string r = seeds[static_cast<size_t>(i) % seeds.size()];
+    const int edits = 1 + static_cast<int>(rng() % 6);
+    for (int e = 0; e < edits && !r.empty(); ++e) {
+      const size_t at = rng() % r.size();
+      switch (rng() % 4) {
+        case 0: r[at] = static_cast<char>(rng() % 256); break;      // a byte changed
+        case 1: r.erase(at, 1 + rng() % 8); break;                  // bytes lost
+        case 2: r.insert(at, r.substr(at, 1 + rng() % 40)); break;  // bytes repeated (a header twice, ...)
+        default: r.resize(at); break;                               // cut short
+      }
+    }
+    const std::string a = serve::raw_exchange("127.0.0.1", s.port(), r, 1.5);
+    if (a.empty()) {
+      ++closed;
+      continue;
+    }
+    INFO(r);
+    INFO(a.substr(0, 200));
+    REQUIRE(a.rfind("HTTP/1.1 ", 0) == 0);
+    const int status = std::stoi(a.substr(9, 3));
+    statuses.insert(status);
+    CHECK((status < 300 || (status >= 400 && status < 500) || status == 503));
+    if (status >= 400) CHECK_THAT(a, Contains("{\"error\":"));
+    ++answered;
+  }
+  std::string seen;
+  for (int st : statuses) seen += std::to_string(st) + " ";
+  WARN(fmt::format("fuzzed requests: 240 sent, {} answered (statuses {}), {} closed unanswered", answered, seen,
+                   closed));
+  CHECK(answered > 120);
+  CHECK(s.get("/v1/health").json()["status"] == "ok");
 }

@@ -178,7 +178,7 @@ GenerateRequest read_json(const Json& j, const ServeLimits& limits) {
 std::string error_json(const HttpError& e) {
   Json j{{"error", std::string(e.what())}, {"status", e.status}};
   if (!e.limit.empty()) j["limit"] = e.limit;
-  return j.dump();
+  return j.dump(-1, ' ', false, Json::error_handler_t::replace);  // a message may quote a client's bytes
 }
 
 std::vector<FormPart> parse_multipart(const std::string& content_type, const std::string& body) {

@@ -53,7 +53,7 @@ Response json_response(int status, const Json& body) {
   Response r{static_cast<http::status>(status), 11};
   r.set(http::field::content_type, "application/json");
   r.set(http::field::cache_control, "no-store");
-  r.body() = body.dump() + "\n";
+  r.body() = body.dump(-1, ' ', false, Json::error_handler_t::replace) + "\n";  // bytes a client sent may be in it
   return r;
 }
 
@@ -208,7 +208,7 @@ struct Server::Impl {
       for (auto& [fd, e] : open)
         if (!e.timed_out && now >= e.deadline) {
           e.timed_out = true;
-          ::shutdown(fd, SHUT_RDWR);
+          ::shutdown(fd, SHUT_RD);  // the read ends; the 408 can still be written
         }
     }
   }
@@ -246,8 +246,15 @@ void Server::Impl::accept() {
         open[sock.native_handle()] = Open{};
       }
     }
-    if (over) std::thread([this, s = std::move(sock)]() mutable { refuse(std::move(s)); }).detach();
-    else std::thread([this, s = std::move(sock)]() mutable { session(std::move(s)); }).detach();
+    // A connection's thread ends with its connection; nothing it throws may end the server.
+    std::thread([this, over, s = std::move(sock)]() mutable {
+      try {
+        if (over) refuse(std::move(s));
+        else session(std::move(s));
+      } catch (const std::exception& e) {
+        log::error("serve", "a connection ended on an internal error: {}", e.what());
+      }
+    }).detach();
     accept();
   });
 }
@@ -308,7 +315,7 @@ void Server::Impl::session(tcp::socket sock) {
       refusal = HttpError(431, "the request's headers are over 16384 bytes", "header_bytes");
     else if (ec) refusal = HttpError(400, "not an HTTP/1.1 request: " + ec.message());
     if (refusal) {
-      if (!timed_out || !draining) {  // a timed-out client may still read its 408
+      {  // a timed-out client may still read its 408
         Response r = error_response(*refusal);
         r.keep_alive(false);
         r.prepare_payload();
@@ -498,6 +505,12 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
       if (target.substr(0, q) != "/v1/stream")
         throw HttpError(404, target.substr(0, q) + ": no WebSocket here (/v1/stream)");
       authorize(req, target.substr(0, q), q == std::string::npos ? "" : target.substr(q + 1), cookie);
+      // What Beast's accept would refuse with a plain-text answer, refused here as JSON.
+      if (req.method() != http::verb::get) throw HttpError(405, "/v1/stream: the upgrade is a GET");
+      if (req[http::field::sec_websocket_version] != "13")
+        throw HttpError(426, "/v1/stream: Sec-WebSocket-Version must be 13");
+      if (req[http::field::sec_websocket_key].size() != 24)
+        throw HttpError(400, "/v1/stream: Sec-WebSocket-Key must be 16 bytes in base64");
     } catch (const HttpError& e) {
       Response r = error_response(e);
       r.keep_alive(false);
@@ -512,7 +525,7 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
   if (ec) return;
   auto send_json = [&](const Json& j) {
     ws.text(true);
-    ws.write(asio::buffer(j.dump()), ec);
+    ws.write(asio::buffer(j.dump(-1, ' ', false, Json::error_handler_t::replace)), ec);
     return !ec;
   };
   auto fail = [&](const HttpError& e, websocket::close_code code) {
