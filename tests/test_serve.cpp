@@ -790,3 +790,43 @@ TEST_CASE("ude2-serve against fuzzed requests: mutated headers and bodies get an
   CHECK(answered > 120);
   CHECK(s.get("/v1/health").json()["status"] == "ok");
 }
+
+TEST_CASE("ude2-serve from Python's standard library (scripts/serve_client.py, docs/serve.md): a job and a stream",
+          "[serve]") {
+  Running s;
+  test::TempDir dir("serve-python");
+  const std::string client = "/usr/bin/python3 scripts/serve_client.py http://127.0.0.1:" + std::to_string(s.port());
+  auto r = test::run_command(client + " --text 'a person waves' --seconds 2 --out " + dir.path());
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("sample_000.bvh: bvh, 60 frames") && Contains("sample_000.glb: glb, 60 frames"));
+  CHECK(io::read_bvh(dir.file("sample_000.bvh")).num_frames() == 60);
+  r = test::run_command(client + " --stream " + kSpeech + " --json " + dir.file("frames.json"));
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  CHECK_THAT(r.output, Contains("stream: ") && Contains(" frames in "));
+  // Python's reading of the binary layout gives the frames the C++ client reads.
+  const Json frames = Json::parse(fs::read_file(dir.file("frames.json")));
+  serve::StreamClient c("127.0.0.1", s.port());
+  c.send_text(R"({"type": "start", "modality": "speech", "seed": 1})");
+  REQUIRE(c.read()->json["type"] == "skeleton");
+  const auto pcm = speech_pcm();
+  c.send_pcm(pcm.data(), pcm.size());
+  c.send_text(R"({"type": "end"})");
+  size_t n = 0;
+  double worst = 0;
+  while (auto m = c.read()) {
+    if (!m->binary) continue;
+    REQUIRE(n < frames["frames"].size());
+    const Json& f = frames["frames"][n++];
+    CHECK(f["index"] == m->frame.index);
+    for (size_t k = 0; k < m->frame.quaternions.size(); ++k)
+      worst = std::max(worst, std::abs(f["quaternions"][k].get<double>() - m->frame.quaternions[k]));
+  }
+  CHECK(n == frames["frames"].size());
+  CHECK(n == 60);
+  CHECK(worst == 0.0);
+  r = test::run_command(client + " --checkpoint nope --text x");
+  CHECK(r.status == 1);
+  CHECK_THAT(r.output, Contains("checkpoint 'nope': not loaded (loaded: golden)"));
+}
