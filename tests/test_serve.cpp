@@ -217,11 +217,16 @@ TEST_CASE("ude2-serve: the models, a text job and an uploaded WAV's job to their
   CHECK(health["status"] == "ok");
 }
 
-TEST_CASE("ude2-serve: a queued job cancelled at once, a running one at its next sample, a finished one deleted",
+TEST_CASE("ude2-serve: a queued job cancelled at once, a running one at its next window, a finished one deleted or "
+          "expired",
           "[serve]") {
-  Running s;
-  // 8 samples of 12 s (the golden decoder's 96 tokens) keep the one worker busy well past the cancel.
-  const auto long_job = s.post(R"({"text": "a person runs", "seconds": 12, "num": 8})");
+  serve::ServeLimits limits;
+  limits.job_ttl_s = 1.0;
+  Running s(limits);
+  // 8 samples of 60 s of speech (400 windows) keep the one worker busy well past the cancel.
+  test::TempDir audio("serve-cancel");
+  io::write_wav(audio.file("long.wav"), 0.1f * torch::sin(torch::arange(60 * io::kAudioRate) * 0.05), io::kAudioRate);
+  const auto long_job = s.post(multipart(R"({"num": 8})", fs::read_file(audio.file("long.wav"))), kMultipart);
   const auto queued = s.post(R"({"text": "a person waves"})");
   REQUIRE(long_job.status == 202);
   REQUIRE(queued.status == 202);
@@ -240,13 +245,25 @@ TEST_CASE("ude2-serve: a queued job cancelled at once, a running one at its next
   const auto quick = s.post(R"({"text": "a person waves", "seconds": 1})");
   const std::string c = quick.json()["id"];
   REQUIRE(s.wait(c)["status"] == "done");
-  REQUIRE(fs::exists(s.dir.file("jobs/" + c)));
-  CHECK(serve::http_request("127.0.0.1", s.port(), "DELETE", "/v1/jobs/" + c).json()["status"] == "deleted");
-  CHECK_FALSE(fs::exists(s.dir.file("jobs/" + c)));
-  CHECK(s.get("/v1/jobs/" + c).status == 404);
+  // A finished job expires limits.job_ttl_s after it ended, files and all.
+  const auto expiring = s.post(R"({"text": "a person waves", "seconds": 1})");
+  const std::string e = expiring.json()["id"];
+  REQUIRE(s.wait(e)["status"] == "done");
+  CHECK(s.get("/v1/jobs/" + e).json()["expires_in_s"].get<double>() <= 1.0);
+  std::this_thread::sleep_for(std::chrono::milliseconds(1800));
+  CHECK(s.get("/v1/jobs/" + e).status == 404);
+  CHECK_FALSE(fs::exists(s.dir.file("jobs/" + e)));
+  CHECK_FALSE(fs::exists(s.dir.file("jobs/" + c)));  // c expired too: deleting it below is a 404
+  const auto again = s.post(R"({"text": "a person waves", "seconds": 1})");
+  const std::string c2 = again.json()["id"];
+  REQUIRE(s.wait(c2)["status"] == "done");
+  REQUIRE(fs::exists(s.dir.file("jobs/" + c2)));
+  CHECK(serve::http_request("127.0.0.1", s.port(), "DELETE", "/v1/jobs/" + c2).json()["status"] == "deleted");
+  CHECK_FALSE(fs::exists(s.dir.file("jobs/" + c2)));
+  CHECK(s.get("/v1/jobs/" + c2).status == 404);
   const Json counts = s.get("/v1/health").json()["jobs"];
   CHECK(counts["cancelled"] == 2);
-  CHECK(counts["done"] == 1);
+  CHECK(counts["done"] == 3);
 }
 
 TEST_CASE("ude2-serve: 25 kinds of bad request, each a 4xx with one JSON error naming the limit; the server up",

@@ -93,9 +93,11 @@ ModelSet::ModelSet(const std::vector<std::string>& checkpoints) {
   for (const auto& spec : checkpoints) {
     const auto eq = spec.find('=');
     std::string dir = eq == std::string::npos ? spec : spec.substr(eq + 1);
-    std::string name = eq == std::string::npos ? std::filesystem::path(dir).lexically_normal().filename().string()
-                                               : spec.substr(0, eq);
-    if (name.empty() || name == ".") name = std::filesystem::path(dir).lexically_normal().parent_path().filename();
+    // Unnamed: the run directory's name (runs/stage3_speech, or runs/stage3_speech/checkpoints/step-00000400).
+    auto path = std::filesystem::path(dir).lexically_normal();
+    if (path.filename().empty()) path = path.parent_path();
+    if (path.parent_path().filename() == "checkpoints") path = path.parent_path().parent_path();
+    std::string name = eq == std::string::npos ? path.filename().string() : spec.substr(0, eq);
     if (!safe_name(name))
       throw UserError("--checkpoint " + spec + ": the name " + quote(name) +
                       " is not 1-128 of [A-Za-z0-9._-] (give one: NAME=DIR)");

@@ -178,9 +178,11 @@ struct Server::Impl {
   // Open connections by socket, each with the deadline of the read it waits in (the reaper shuts a socket down
   // when its deadline passes: Asio's blocking reads ignore SO_RCVTIMEO).
   struct Open {
+    int64_t id = 0;  // which connection: a closed socket's number is soon another's
     Clock::time_point deadline = Clock::time_point::max();
     bool timed_out = false, stream = false;
   };
+  int64_t connections = 0;  // accepted so far (the ids)
   std::mutex mutex;
   std::condition_variable changed;
   std::map<int, Open> open;
@@ -243,7 +245,7 @@ void Server::Impl::accept() {
         }
         ++refusing;
       } else {
-        open[sock.native_handle()] = Open{};
+        open[sock.native_handle()] = Open{++connections};
       }
     }
     // A connection's thread ends with its connection; nothing it throws may end the server.
@@ -282,12 +284,17 @@ void Server::Impl::session(tcp::socket sock) {
   struct Release {
     Impl& s;
     int fd;
-    ~Release() {
+    int64_t id;
+    ~Release() {  // the socket may be closed (and its number taken) already: erase only this connection's entry
       std::lock_guard<std::mutex> lock(s.mutex);
-      s.open.erase(fd);
+      const auto it = s.open.find(fd);
+      if (it != s.open.end() && it->second.id == id) s.open.erase(it);
       s.changed.notify_all();
     }
-  } release{*this, fd};
+  } release{*this, fd, [&] {
+              std::lock_guard<std::mutex> lock(mutex);
+              return open[fd].id;
+            }()};
   beast::flat_buffer buffer;
   for (;;) {
     http::request_parser<http::string_body> parser;
