@@ -13,10 +13,6 @@
 #include <optional>
 #include <thread>
 
-#include <boost/asio.hpp>
-#include <boost/beast/core.hpp>
-#include <boost/beast/http.hpp>
-#include <boost/beast/websocket.hpp>
 #include <fmt/format.h>
 #include <torch/torch.h>
 
@@ -28,14 +24,10 @@
 #include "generator/synthesis.h"
 #include "io/audio.h"
 #include "motion/rotations.h"
+#include "serve/beast.h"
 
 namespace ude2::serve {
 
-namespace asio = boost::asio;
-namespace beast = boost::beast;
-namespace http = beast::http;
-namespace websocket = beast::websocket;
-using tcp = asio::ip::tcp;
 using Clock = std::chrono::steady_clock;
 using Request = http::request<http::string_body>;
 using Response = http::response<http::string_body>;
