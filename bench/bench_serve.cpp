@@ -11,8 +11,10 @@
 // Load: `requests` POST /v1/generate at once (text, 4 s each) against a queue of `queue` jobs and one worker, while
 // `streams` streams ask for max_streams 2 slots at real-time pace; then: accepted, refused (503, by limit), done,
 // the streams served and refused, the wall time and the process's peak memory.
+// The jobs are text (4 s, BVH + GLB) or, with jobs=speech, 4 samples of the WAV (BVH): a speech job's windows let a job
+// yield to the streams (limits.streams_first, 0 or 1: the default 1) where a text job is one pass per sample.
 // Usage: ude2-bench-serve CHECKPOINT WAV [repetitions=3] [stream_tokens=2] [chunk_ms=100] [requests=24] [streams=3]
-//                         [queue=8] [threads=2]
+//                         [queue=8] [threads=2] [jobs=text|speech] [streams_first=1]
 #include <fmt/format.h>
 #include <torch/torch.h>
 
@@ -55,7 +57,7 @@ int64_t status_kb(const char* key) {
 }
 
 struct LiveRun {
-  double median_ms = 0, p95_ms = 0, rtf = 0;
+  double median_ms = 0, p95_ms = 0, max_ms = 0, rtf = 0;
   double server_median_ms = 0, server_p95_ms = 0;
   int64_t frames = 0, windows = 0, expected_frames = 0;
 };
@@ -148,6 +150,7 @@ LiveRun over_ws(int port, const std::vector<int16_t>& pcm, int64_t stream_tokens
   LiveRun r;
   r.median_ms = generator::nearest_rank(latency, 0.5);
   r.p95_ms = generator::nearest_rank(latency, 0.95);
+  r.max_ms = generator::nearest_rank(latency, 1.0);
   r.frames = static_cast<int64_t>(latency.size());
   r.windows = windows;
   if (end.is_object()) {
@@ -171,6 +174,8 @@ int main(int argc, char** argv) {
   const std::string checkpoint = argv[1], wav = argv[2];
   const int64_t reps = arg(3, 3), stream_tokens = arg(4, 2), chunk_ms = arg(5, 100), requests = arg(6, 24),
                 streams = arg(7, 3), queue = arg(8, 8), threads = arg(9, 2);
+  const std::string job_kind = argc > 10 ? argv[10] : "text";
+  const bool streams_first = arg(11, 1) != 0;
   log::init("warn");
   runtime::set_threads(threads);
   const auto w = io::decode_audio(wav, io::kAudioRate).samples.contiguous();
@@ -179,8 +184,9 @@ int main(int argc, char** argv) {
     pcm[i] = static_cast<int16_t>(std::clamp<long>(std::lround(w.data_ptr<float>()[i] * 32768.0f), -32768, 32767));
   const int64_t chunk = chunk_ms * io::kAudioRate / 1000;
 
-  serve::ModelSet models({"bench=" + checkpoint});
+  serve::ModelSet models({"bench=" + checkpoint}, streams_first);
   serve::ServeLimits limits;
+  limits.streams_first = streams_first;
   limits.queue = queue;
   limits.max_streams = 2;
   const std::string work = fmt::format("/tmp/ude2-bench-serve-{}", ::getpid());
@@ -226,17 +232,24 @@ int main(int argc, char** argv) {
               med(n, &LiveRun::median_ms) - med(d, &LiveRun::median_ms));
 
   // ---- load
+  const std::string wav_base64 = runtime::base64_encode(fs::read_file(wav));
   const int64_t rss0 = status_kb("VmRSS:");
   std::atomic<int> accepted{0}, refused{0}, other{0}, served{0}, stream_refused{0};
   std::vector<std::string> ids(static_cast<size_t>(requests));
   std::vector<std::thread> threads_;
-  std::vector<double> stream_p95(static_cast<size_t>(streams), -1);
+  std::vector<double> stream_p95(static_cast<size_t>(streams), -1), stream_max(static_cast<size_t>(streams), -1);
   const auto t0 = Clock::now();
   for (int64_t i = 0; i < requests; ++i)
     threads_.emplace_back([&, i] {
-      const auto a = serve::http_request(
-          "127.0.0.1", port, "POST", "/v1/generate",
-          Json{{"text", "a person walks and waves"}, {"seconds", 4}, {"seed", i}, {"formats", {"bvh", "glb"}}}.dump());
+      const Json request =
+          job_kind == "speech"
+              ? Json{{"modality", "speech"},
+                     {"audio_base64", wav_base64},
+                     {"seed", i},
+                     {"num", 4},
+                     {"formats", {"bvh"}}}
+              : Json{{"text", "a person walks and waves"}, {"seconds", 4}, {"seed", i}, {"formats", {"bvh", "glb"}}};
+      const auto a = serve::http_request("127.0.0.1", port, "POST", "/v1/generate", request.dump());
       if (a.status == 202) ++accepted, ids[static_cast<size_t>(i)] = a.json()["id"];
       else if (a.status == 503) ++refused;
       else ++other;
@@ -247,6 +260,7 @@ int main(int argc, char** argv) {
         const auto r = over_ws(port, pcm, stream_tokens, chunk, "bench");
         ++served;
         stream_p95[static_cast<size_t>(k)] = r.p95_ms;
+        stream_max[static_cast<size_t>(k)] = r.max_ms;
       } catch (const std::exception&) {
         ++stream_refused;
       }
@@ -271,16 +285,18 @@ int main(int argc, char** argv) {
   }
   const double wall = std::chrono::duration<double>(Clock::now() - t0).count();
   std::string p95s;
-  for (double p : stream_p95)
-    if (p >= 0) p95s += (p95s.empty() ? "" : ", ") + fmt::format("{:.0f}", p);
+  for (size_t k = 0; k < stream_p95.size(); ++k)
+    if (stream_p95[k] >= 0)
+      p95s += (p95s.empty() ? "" : ", ") + fmt::format("{:.0f} / {:.0f}", stream_p95[k], stream_max[k]);
   std::printf("| load | figure |\n|---|---|\n");
-  std::printf("| generate requests at once | %lld (queue %lld, 1 worker) |\n", (long long)requests, (long long)queue);
+  std::printf("| generate requests at once | %lld %s jobs (queue %lld, 1 worker; streams_first %d) |\n",
+              (long long)requests, job_kind.c_str(), (long long)queue, streams_first ? 1 : 0);
   std::printf("| accepted (202) / refused (503, limit queue) / other | %d / %d / %d |\n", accepted.load(),
               refused.load(), other.load());
   std::printf("| accepted jobs done / lost | %d / %d |\n", done, lost);
   std::printf("| streams at once (max_streams 2): served / refused | %d / %d |\n", served.load(),
               stream_refused.load());
-  std::printf("| served streams' client p95 latency under the load (ms) | %s |\n", p95s.c_str());
+  std::printf("| served streams' client latency p95 / max under the load (ms) | %s |\n", p95s.c_str());
   std::printf("| wall time (s) | %.1f |\n", wall);
   std::printf("| resident memory before / after / peak (MB) | %lld / %lld / %lld |\n", (long long)rss0 / 1024,
               (long long)status_kb("VmRSS:") / 1024, (long long)status_kb("VmHWM:") / 1024);

@@ -157,6 +157,32 @@ TEST_CASE("requests: JSON and multipart parsed and checked against the limits", 
   CHECK_FALSE(serve::safe_name(".hidden"));
 }
 
+TEST_CASE("ModelLock: a job yields to a waiting stream at its next window, unless streams_first is off", "[serve]") {
+  for (const bool first : {true, false}) {
+    INFO("streams_first " << first);
+    serve::ModelLock lock;
+    lock.streams_first = first;
+    std::mutex m;
+    std::vector<std::string> events;
+    auto note = [&](const char* e) {
+      std::lock_guard<std::mutex> g(m);
+      events.push_back(e);
+    };
+    auto job = lock.job();
+    std::thread stream([&] {
+      auto held = lock.stream();
+      note("stream window");
+    });
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));  // the stream is waiting
+    lock.yield(job);
+    note("job's next window");
+    job.unlock();
+    stream.join();
+    CHECK(events == (first ? std::vector<std::string>{"stream window", "job's next window"}
+                           : std::vector<std::string>{"job's next window", "stream window"}));
+  }
+}
+
 TEST_CASE("ude2-serve: the models, a text job and an uploaded WAV's job to their files, the page's files", "[serve]") {
   Running s;
   const auto models = s.get("/v1/models");

@@ -109,7 +109,7 @@ int main(int argc, char** argv) {
     const bool own_work_dir = work_dir.empty();
     if (own_work_dir) work_dir = fmt::format("/tmp/ude2-serve-{}", ::getpid());
     runtime::set_threads(threads);
-    serve::ModelSet models(checkpoints);
+    serve::ModelSet models(checkpoints, o.limits.streams_first);
     int status = 0;
     {
       serve::JobQueue jobs(models, o.limits, work_dir);

@@ -44,6 +44,20 @@ double seconds_since(Clock::time_point t) { return std::chrono::duration<double>
 
 // ---- models
 
+std::unique_lock<std::mutex> ModelLock::stream() {
+  ++waiting_;
+  std::unique_lock<std::mutex> held(mutex_);
+  --waiting_;
+  done_.notify_all();
+  return held;
+}
+
+void ModelLock::yield(std::unique_lock<std::mutex>& held) {
+  if (!streams_first || waiting_ == 0) return;
+  // Unlocked while waiting: each waiting stream takes its window, then the job goes on.
+  done_.wait(held, [&] { return waiting_ == 0; });
+}
+
 Json ServedModel::describe() const {
   Json formats = Json::array();
   for (const auto& [f, ext] : job_formats()) {
@@ -89,7 +103,7 @@ int64_t ServedModel::speaker(const std::string& modality, int64_t asked) const {
   return std::max<int64_t>(0, asked);
 }
 
-ModelSet::ModelSet(const std::vector<std::string>& checkpoints) {
+ModelSet::ModelSet(const std::vector<std::string>& checkpoints, bool streams_first) {
   for (const auto& spec : checkpoints) {
     const auto eq = spec.find('=');
     std::string dir = eq == std::string::npos ? spec : spec.substr(eq + 1);
@@ -108,6 +122,7 @@ ModelSet::ModelSet(const std::vector<std::string>& checkpoints) {
     m->loaded = generator::load_generator(dir);
     m->loaded.model->eval();
     m->model = generator::synthesis_model(m->loaded);
+    m->lock.streams_first = streams_first;
     m->options = generator::synthesis_options_from(m->loaded.config.value("sample", Json::object()),
                                                    m->loaded.checkpoint + "/config.json: sample");
     models_.push_back(std::move(m));
@@ -388,15 +403,17 @@ void JobQueue::run(Job& job) {
   auto& m = *job.model;
   const auto& r = job.request;
   auto o = request_options(m, r.sampling, r.seed, r.num, r.seconds);
-  auto report = [&](double share) {
-    if (job.cancel) throw Cancelled{};
-    std::lock_guard<std::mutex> lock(mutex_);
-    job.progress = 0.8 * share;
-  };
-  o.progress = report;
   generator::SynthesisResult result;
   {
-    std::lock_guard<std::mutex> lock(m.mutex);
+    auto held = m.lock.job();
+    o.progress = [&](double share) {
+      if (job.cancel) throw Cancelled{};
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        job.progress = 0.8 * share;
+      }
+      m.lock.yield(held);  // a stream's next window first
+    };
     if (job.cancel) throw Cancelled{};
     torch::NoGradGuard no_grad;
     result = generator::synthesize(m.model, job.condition, r.modality, o);

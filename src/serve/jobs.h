@@ -23,13 +23,30 @@
 
 namespace ude2::serve {
 
-// A loaded checkpoint. Generation on one model runs one at a time (`mutex`: a job's generation, a stream's window).
+// Who generates on a model, one at a time: a stream's window, or a job between two of its windows (or samples).
+// With `streams_first`, a job yields to the streams waiting at each window, so a stream waits for at most one of
+// the job's windows instead of its whole generation; otherwise the mutex decides (first come, mostly).
+class ModelLock {
+ public:
+  std::unique_lock<std::mutex> stream();
+  std::unique_lock<std::mutex> job() { return std::unique_lock<std::mutex>(mutex_); }
+  // A job holding `held` between windows: lets the waiting streams go first (with streams_first).
+  void yield(std::unique_lock<std::mutex>& held);
+  bool streams_first = true;
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable done_;
+  std::atomic<int> waiting_{0};
+};
+
+// A loaded checkpoint.
 struct ServedModel {
   std::string name;  // what requests call it
   generator::LoadedGenerator loaded;
   generator::SynthesisModel model;      // refers to `loaded`
   generator::SynthesisOptions options;  // the checkpoint's sample section
-  std::mutex mutex;
+  ModelLock lock;
   // {name, step, domains, speakers, skeleton: {name, joints, fps}, formats}
   Json describe() const;
   // The skeleton its domain's clips are on (the tokenizers').
@@ -44,7 +61,8 @@ class ModelSet {
  public:
   // "NAME=DIR" or "DIR" (named after the run directory); UserError for a duplicate name or a checkpoint that fails
   // to load.
-  explicit ModelSet(const std::vector<std::string>& checkpoints);
+  // `streams_first`: each model's ModelLock policy (limits.streams_first).
+  explicit ModelSet(const std::vector<std::string>& checkpoints, bool streams_first = true);
   // `name` ("" = the first); HttpError 404 naming the loaded ones otherwise.
   ServedModel& find(const std::string& name);
   Json describe() const;

@@ -30,6 +30,7 @@ struct ServeLimits {
   int64_t jobs_kept = 1000;             // finished jobs remembered (the oldest go first, files and all)
   double read_timeout_s = 15.0;         // a request's headers and body, a stream's next message
   double drain_timeout_s = 60.0;        // SIGTERM: how long running jobs and streams may take to finish
+  bool streams_first = true;            // a job on a model yields to its streams at each window (ModelLock)
 };
 
 template <class V>
@@ -49,6 +50,7 @@ void describe(V& v, ServeLimits& l) {
   v.field("jobs_kept", l.jobs_kept, config::in_range(1, 1000000));
   v.field("read_timeout_s", l.read_timeout_s, config::greater_than(0));
   v.field("drain_timeout_s", l.drain_timeout_s, config::at_least(0));
+  v.field("streams_first", l.streams_first);
 }
 
 // A refusal: the HTTP status, one line, and the limit's key when a limit refused it.

@@ -617,7 +617,7 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
     const Skeleton& skeleton = m.skeleton(r.modality);
     std::unique_ptr<generator::StreamingSynthesis> synth;
     {
-      std::lock_guard<std::mutex> lock(m.mutex);
+      const auto held = m.lock.stream();
       synth = std::make_unique<generator::StreamingSynthesis>(m.model, base, r.modality, options);
     }
     if (!send_json(skeleton_message(skeleton, m.model.fps))) return;
@@ -693,7 +693,7 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
       const auto t0 = Clock::now();
       std::vector<MotionClip> chunks;
       {
-        std::lock_guard<std::mutex> lock(m.mutex);
+        const auto held = m.lock.stream();
         torch::NoGradGuard no_grad;
         chunks = synth->push(pcm.data(), static_cast<int64_t>(pcm.size()));
       }
@@ -704,7 +704,7 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
     const auto t0 = Clock::now();
     std::vector<MotionClip> chunks;
     {
-      std::lock_guard<std::mutex> lock(m.mutex);
+      const auto held = m.lock.stream();
       torch::NoGradGuard no_grad;
       chunks = synth->finish();
     }
