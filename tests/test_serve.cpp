@@ -5,7 +5,9 @@
 // job, a bounded load, and the page in Debian's headless Chromium (tests/web/serve_page.mjs).
 #include <catch2/catch.hpp>
 
+#include <fcntl.h>
 #include <signal.h>
+#include <spawn.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -616,21 +618,26 @@ TEST_CASE("ude2-serve's stream: the frames of ude2-generate --stream on the same
 
 TEST_CASE("ude2-serve: SIGTERM lets the running job finish, refuses new work, and exits 0", "[serve]") {
   test::TempDir dir("serve-term");
-  const pid_t pid = fork();
-  if (pid == 0) {
-    const std::string log = dir.file("log");
-    freopen(log.c_str(), "w", stdout);
-    dup2(fileno(stdout), 2);
-    execl(test::program("ude2-serve").c_str(), "ude2-serve", "--checkpoint", kCheckpoint, "--listen", "127.0.0.1:0",
-          "--threads", "1", "--work-dir", dir.file("jobs").c_str(), static_cast<char*>(nullptr));
-    _exit(127);
-  }
+  // posix_spawn, not fork + freopen: this process has threads, and only exec is safe in a forked child of one.
+  const std::string log = dir.file("log"), program = test::program("ude2-serve"), work = dir.file("jobs");
+  posix_spawn_file_actions_t io;
+  posix_spawn_file_actions_init(&io);
+  posix_spawn_file_actions_addopen(&io, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_adddup2(&io, 1, 2);
+  std::vector<std::string> args = {"ude2-serve", "--checkpoint", kCheckpoint, "--listen", "127.0.0.1:0", "--threads",
+                                   "1",          "--work-dir",   work};
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  pid_t pid = 0;
+  REQUIRE(posix_spawn(&pid, program.c_str(), &io, nullptr, argv.data(), environ) == 0);
+  posix_spawn_file_actions_destroy(&io);
   int port = 0;
   for (int i = 0; i < 600 && port == 0; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    const std::string log = fs::exists(dir.file("log")) ? fs::read_file(dir.file("log")) : "";
-    const auto at = log.find("http://127.0.0.1:");
-    if (at != std::string::npos && log.find('/', at + 17) != std::string::npos) port = std::stoi(log.substr(at + 17));
+    const std::string text = fs::exists(log) ? fs::read_file(log) : "";
+    const auto at = text.find("http://127.0.0.1:");
+    if (at != std::string::npos && text.find('/', at + 17) != std::string::npos) port = std::stoi(text.substr(at + 17));
   }
   REQUIRE(port > 0);
   const auto job = serve::http_request("127.0.0.1", port, "POST", "/v1/generate",
@@ -644,9 +651,9 @@ TEST_CASE("ude2-serve: SIGTERM lets the running job finish, refuses new work, an
   waitpid(pid, &status, 0);
   CHECK(WIFEXITED(status));
   CHECK(WEXITSTATUS(status) == 0);
-  const std::string log = fs::read_file(dir.file("log"));
-  CHECK_THAT(log, Contains("draining"));
-  CHECK_THAT(log, Contains("stopped (1 jobs done, 0 failed, 0 cancelled"));
+  const std::string printed = fs::read_file(log);
+  CHECK_THAT(printed, Contains("draining"));
+  CHECK_THAT(printed, Contains("stopped (1 jobs done, 0 failed, 0 cancelled"));
 }
 
 TEST_CASE("ude2-serve under a bounded load: concurrent jobs and streams, every refusal a clean 503, nothing lost",
@@ -675,14 +682,17 @@ TEST_CASE("ude2-serve under a bounded load: concurrent jobs and streams, every r
     clients.push_back(std::make_unique<serve::StreamClient>("127.0.0.1", s.port()));
     clients.back()->send_text(R"({"type": "start", "modality": "speech"})");
   }
+  // Every client's first answer before any audio flows, so no stream can end (and free its slot) before the third
+  // one has been refused.
   std::atomic<int> streamed{0}, stream_refused{0};
+  std::vector<serve::StreamClient*> served;
   for (auto& c : clients) {
-    threads.emplace_back([&, k = c.get()] {
-      const auto first = k->read();
-      if (!first || first->json["type"] != "skeleton") {
-        if (first && first->json["limit"] == "max_streams") ++stream_refused;
-        return;
-      }
+    const auto first = c->read();
+    if (first && first->json["type"] == "skeleton") served.push_back(c.get());
+    else if (first && first->json["limit"] == "max_streams") ++stream_refused;
+  }
+  for (auto* k : served) {
+    threads.emplace_back([&, k] {
       std::thread send([&] {
         for (size_t at = 0; at < pcm.size(); at += 3200)
           k->send_pcm(pcm.data() + at, std::min<size_t>(3200, pcm.size() - at));
