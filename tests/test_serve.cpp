@@ -757,8 +757,8 @@ TEST_CASE("ude2-serve under a bounded load: concurrent jobs and streams, every r
   CHECK(h["streams"]["open"] == 0);
 }
 
-TEST_CASE("ude2-serve's page in headless Chromium: a caption to a figure and a BVH; the microphone streams while the "
-          "WAV plays",
+TEST_CASE("ude2-serve's page in headless Chromium: a caption to a figure and a BVH; an upload's motion on its audio's "
+          "clock; the microphone streams while the WAV plays",
           "[serve]") {
   if (!test::have_input(fs::exists("tests/web/node_modules/puppeteer-core") && fs::exists("/usr/bin/chromium") &&
                             test::run_command("node --version").status == 0,
@@ -781,7 +781,8 @@ TEST_CASE("ude2-serve's page in headless Chromium: a caption to a figure and a B
                                                s.port(), out, dir.file("mic.wav")));
   INFO(r.output);
   REQUIRE(r.status == 0);
-  CHECK_THAT(r.output, Contains("text:") && Contains("mic: first frame after"));
+  CHECK_THAT(r.output, Contains("text:") && Contains("audio: the speech job's motion follows its audio") &&
+                           Contains("mic: first frame after"));
   // The BVH the page's download link gave, read by ude2 as a user's tool would.
   const auto clip = io::read_bvh(out + "/text.bvh");
   CHECK(clip.num_frames() > 0);

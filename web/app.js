@@ -28,6 +28,8 @@ const ude2 = (window.ude2 = {
   renderedFrames: 0,       // renderer.render calls
   seek,
   hideFigures,
+  // The motion's clock beside the <audio> element's, read in one go (the test of their sync).
+  clock: () => ({ t: clock.t, audio: audio.currentTime, paused: audio.paused, src: Boolean(audio.src) }),
 });
 
 function setState(s) { ude2.state = s; document.body.dataset.state = s; }

@@ -4,6 +4,8 @@
 //  text: types the caption, generates, waits for the samples, poses them mid-clip and screenshots OUTDIR/text.png,
 //        then the empty scene (OUTDIR/empty.png); enough of the canvas must differ. Saves sample 0's BVH download as
 //        OUTDIR/text.bvh and checks its HIERARCHY, Frames: count and motion lines.
+//  audio (with --wav): uploads F.wav as a speech job, plays it, and requires the motion's clock to follow the
+//        <audio> element's within 100 ms over ten reads and after a seek of the audio.
 //  mic (with --wav): a second browser whose fake microphone plays F.wav once; streams it to /v1/stream from the
 //        page's microphone button, requires the first frame before the WAV has finished playing, screenshots
 //        OUTDIR/mic.png while streaming, stops, and requires the end message with frames and windows.
@@ -170,6 +172,53 @@ async function textStep(result) {
   }
 }
 
+// An uploaded recording: generate a speech job from the WAV, play it, and require the motion's clock to follow the
+// <audio> element's (what keeps the gestures on the words).
+async function audioStep(result) {
+  const browser = await launch();
+  try {
+    const page = await openPage(browser);
+    await chooseModel(page, "speech");
+    const input = await page.$("#audio-file");
+    await input.uploadFile(wav);
+    await page.$eval("#num", (el) => { el.value = "1"; });
+    await page.click("#generate");
+    await waitFor(page, 'ude2.state === "ready"', jobTimeout, "the speech job's sample");
+    await waitFor(page, "ude2.clock().src", 10000, "the job's audio in the <audio> element");
+    // Play from the start (the page plays on load; seek makes it deterministic), then read both clocks.
+    await page.evaluate(() => { ude2.seek(0); return document.getElementById("audio").play(); });
+    await waitFor(page, "ude2.clock().audio > 1.0", 20000, "the audio playing past 1 s");
+    const gaps = [];
+    for (let k = 0; k < 10; ++k) {
+      await sleep(100);
+      // After an animation frame, the clock the figures were posed at and the audio's.
+      const c = await page.evaluate(() => new Promise((ok) => requestAnimationFrame(() => ok(ude2.clock()))));
+      gaps.push(Math.abs(c.t - c.audio));
+    }
+    // The user drags the audio's own slider back to 0.5 s: the figures follow it there.
+    const back = await page.evaluate(() => new Promise((ok) => {
+      const a = document.getElementById("audio");
+      a.addEventListener("seeked", () => requestAnimationFrame(() => requestAnimationFrame(() => ok(ude2.clock()))),
+                         { once: true });
+      a.currentTime = 0.5;
+    }));
+    gaps.push(Math.abs(back.t - back.audio));
+    if (!(back.t < 1.0)) throw new Error(`after the audio was moved to 0.5 s the motion is at ${back.t.toFixed(2)} s`);
+    const worst = Math.max(...gaps);
+    const c = await page.evaluate(() => ude2.clock());
+    Object.assign(result, { worst_gap_s: worst, audio_at_s: c.audio, job: await page.evaluate(() => ude2.job.id) });
+    if (c.paused) throw new Error("the audio stopped before the check ended");
+    // One animation frame of drift at most (the clock reads currentTime once per frame).
+    if (!(worst < 0.1)) throw new Error(`the motion's clock is ${worst.toFixed(3)} s away from the audio's`);
+    return `audio: the speech job's motion follows its audio: ${(1000 * worst).toFixed(0)} ms apart at most ` +
+           `over 10 reads and a seek back to 0.5 s (audio at ${c.audio.toFixed(2)} s)`;
+  } finally {
+    await browser.close();
+  }
+}
+
+const sleep = (ms) => new Promise((ok) => setTimeout(ok, ms));
+
 // Seconds of audio in a PCM WAV (its fmt byte rate and data size).
 function wavSeconds(file) {
   const b = fs.readFileSync(file);
@@ -242,7 +291,7 @@ async function micStep(result) {
 }
 
 const steps = [["text", textStep]];
-if (wav) steps.push(["mic", micStep]);
+if (wav) steps.push(["audio", audioStep], ["mic", micStep]);
 const results = {};
 let ok = true;
 for (const [name, step] of steps) {
