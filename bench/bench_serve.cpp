@@ -115,7 +115,7 @@ LiveRun over_ws(int port, const std::vector<int16_t>& pcm, int64_t stream_tokens
   const auto sk = c.read();
   if (!sk || sk->json.value("type", "") != "skeleton") throw std::runtime_error("stream refused: " + sk->json.dump());
   const double fps = sk->json["fps"];
-  std::vector<std::pair<int64_t, Clock::time_point>> sent;  // (samples sent so far, when)
+  generator::ArrivalLog sent;  // when each chunk left the client
   std::mutex mutex;
   std::vector<double> latency;
   Json end;
@@ -125,9 +125,7 @@ LiveRun over_ws(int port, const std::vector<int16_t>& pcm, int64_t stream_tokens
       if (m->binary) {
         const auto s = static_cast<int64_t>(std::llround(m->frame.index / fps * io::kAudioRate));
         std::lock_guard<std::mutex> lock(mutex);
-        auto it = std::upper_bound(sent.begin(), sent.end(), s, [](int64_t v, const auto& a) { return v < a.first; });
-        const auto when = it == sent.end() ? sent.back().second : it->second;
-        latency.push_back(std::chrono::duration<double, std::milli>(m->frame.received - when).count());
+        latency.push_back(sent.latency_ms(s, m->frame.received));
       } else if (m->json["type"] == "window") {
         ++windows;
       } else if (m->json["type"] == "end") {
@@ -141,7 +139,7 @@ LiveRun over_ws(int port, const std::vector<int16_t>& pcm, int64_t stream_tokens
     const size_t n = std::min<size_t>(static_cast<size_t>(chunk), pcm.size() - at);
     {
       std::lock_guard<std::mutex> lock(mutex);
-      sent.emplace_back(static_cast<int64_t>(at + n), Clock::now());
+      sent.arrived(static_cast<int64_t>(at + n), Clock::now());
     }
     c.send_pcm(pcm.data() + at, n);
   }

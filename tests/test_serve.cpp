@@ -600,6 +600,14 @@ TEST_CASE("ude2-serve's stream: the frames of ude2-generate --stream on the same
              Contains("expected music or speech"));
   CHECK_THAT(refused([](auto& k) { k.send_text(R"({"type": "start", "modality": "speech", "checkpoint": "x"})"); }),
              Contains("not loaded"));
+  CHECK_THAT(refused([](auto& k) {
+               k.send_text(R"({"type": "start", "modality": "speech", "sampling": {"kind": "x"}})");
+             }),
+             Contains("sampling.kind: expected greedy, sas, topk or topp"));
+  CHECK_THAT(refused([](auto& k) {
+               k.send_text(R"({"type": "start", "modality": "speech", "sampling": {"schedule": "official"}})");
+             }),
+             Contains("the official schedule") && Contains("has no stream form"));
 
   // A client that vanishes mid-stream frees its slot: the next one streams.
   {
@@ -610,8 +618,8 @@ TEST_CASE("ude2-serve's stream: the frames of ude2-generate --stream on the same
     gone.drop();
   }
   CHECK(settle());
-  serve::StreamClient next("127.0.0.1", s.port());
-  next.send_text(R"({"type": "start", "modality": "speech"})");
+  serve::StreamClient next("127.0.0.1", s.port());  // the sampling names of a job's request (sas, ...) here too
+  next.send_text(R"({"type": "start", "modality": "speech", "sampling": {"kind": "sas", "top_k": 10}})");
   CHECK(next.read()->json["type"] == "skeleton");
   next.close();
 }

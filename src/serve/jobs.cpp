@@ -13,6 +13,7 @@
 #include "core/runtime.h"
 #include "data/dataset.h"
 #include "io/audio.h"
+#include "io/motion_file.h"
 #include "render/video.h"
 
 namespace ude2::serve {
@@ -62,9 +63,11 @@ Json ServedModel::describe() const {
   Json formats = Json::array();
   for (const auto& [f, ext] : job_formats()) {
     if (f == "smplx") {
-      bool all = true;
-      for (const auto& d : loaded.domains) all = all && skeleton(d).index_of("jaw") >= 0;
-      if (!all) continue;
+      try {  // SMPL-X files need the SMPL-X joints on every domain's skeleton
+        for (const auto& d : loaded.domains) io::smplx_joint_order(skeleton(d), name);
+      } catch (const UserError&) {
+        continue;
+      }
     }
     formats.push_back(f);
   }
@@ -203,10 +206,8 @@ Json JobQueue::submit(GenerateRequest r) {
   auto& m = *job->model;
   m.require(r.modality);
   job->speaker = m.speaker(r.modality, r.speaker);
-  for (const auto& f : r.formats)
-    if (f == "smplx" && m.skeleton(r.modality).index_of("jaw") < 0)
-      throw HttpError(400, "formats: smplx: model " + quote(m.name) + "'s skeleton " +
-                               quote(m.skeleton(r.modality).name) + " is not SMPL-X");
+  for (const auto& f : r.formats)  // UserError, a 400: "formats: smplx: model 'x': skeleton 'smpl24' is not SMPL-X ..."
+    if (f == "smplx") io::smplx_joint_order(m.skeleton(r.modality), "formats: smplx: model " + quote(m.name));
   request_options(m, r.sampling, r.seed, r.num, r.seconds);  // a bad sampling value is refused now
   // Text of a fixed length is one pass: it must fit the decoder's positions (audio slides windows over any length).
   const int64_t max_tokens = m.loaded.options.generator.decoder.max_tokens;

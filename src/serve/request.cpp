@@ -69,7 +69,9 @@ std::string string(const Json& v, const std::string& key) {
   return v.get<std::string>();
 }
 
-Json read_sampling(const Json& s) {
+}  // namespace
+
+Json parse_sampling(const Json& s) {
   if (!s.is_object()) bad("sampling", "expected an object");
   const std::map<std::string, std::string> kinds = {
       {"greedy", "greedy"}, {"sas", "semantic_aware"}, {"topk", "sample"}, {"topp", "sample"}};
@@ -91,12 +93,18 @@ Json read_sampling(const Json& s) {
       const double x = number(v, where);
       if (x <= 0 || x > 1) bad(where, "expected a number in (0, 1]");
       out[key] = x;
+    } else if (key == "schedule") {
+      const std::string k = string(v, where);
+      if (k != "windows" && k != "official") bad(where, "expected windows or official, got " + quote(k));
+      out[key] = k;
     } else {
-      bad(where, "unknown key (known: kind, temperature, sas_temperature, top_k, top_p)");
+      bad(where, "unknown key (known: kind, temperature, sas_temperature, top_k, top_p, schedule)");
     }
   }
   return out;
 }
+
+namespace {
 
 std::vector<std::string> read_formats(const Json& v) {
   if (!v.is_array() || v.empty()) bad("formats", "expected a non-empty array of format names");
@@ -160,7 +168,7 @@ GenerateRequest read_json(const Json& j, const ServeLimits& limits) {
     } else if (key == "speaker") {
       r.speaker = integer(v, key, 0, 1 << 20);
     } else if (key == "sampling") {
-      r.sampling = read_sampling(v);
+      r.sampling = parse_sampling(v);
     } else if (key == "formats") {
       r.formats = read_formats(v);
     } else {
@@ -175,10 +183,14 @@ GenerateRequest read_json(const Json& j, const ServeLimits& limits) {
 
 }  // namespace
 
-std::string error_json(const HttpError& e) {
+Json error_object(const HttpError& e) {
   Json j{{"error", std::string(e.what())}, {"status", e.status}};
   if (!e.limit.empty()) j["limit"] = e.limit;
-  return j.dump(-1, ' ', false, Json::error_handler_t::replace);  // a message may quote a client's bytes
+  return j;
+}
+
+std::string error_json(const HttpError& e) {
+  return error_object(e).dump(-1, ' ', false, Json::error_handler_t::replace);  // a message may quote a client's bytes
 }
 
 std::vector<FormPart> parse_multipart(const std::string& content_type, const std::string& body) {

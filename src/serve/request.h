@@ -61,8 +61,14 @@ struct HttpError : std::runtime_error {
   std::string limit;
 };
 
-// {"error": message, "status": N[, "limit": key]}, one line.
+// {"error": message, "status": N[, "limit": key]}; error_json: that object on one line, a client's invalid UTF-8 in
+// the message replaced.
+Json error_object(const HttpError& e);
 std::string error_json(const HttpError& e);
+
+// A request's "sampling" object as the sample-section keys it means (kind sas -> semantic_aware, topp -> sample with
+// top_k 0, top_p 0.9, ...), checked key by key: HttpError 400 naming sampling.KEY. Jobs and streams read it alike.
+Json parse_sampling(const Json& sampling);
 
 // One part of a multipart/form-data body.
 struct FormPart {

@@ -50,7 +50,7 @@ Response json_response(int status, const Json& body) {
 }
 
 Response error_response(const HttpError& e) {
-  Response r = json_response(e.status, Json::parse(error_json(e)));
+  Response r = json_response(e.status, error_object(e));
   if (e.status == 503) r.set(http::field::retry_after, "1");
   if (e.status == 401) r.set(http::field::www_authenticate, "Bearer");
   return r;
@@ -211,7 +211,7 @@ struct Server::Impl {
   void accept();
   void session(tcp::socket sock);
   void refuse(tcp::socket sock);
-  Response handle(const Request& req, bool& auth_cookie);
+  Response handle(const Request& req);
   void authorize(const Request& req, const std::string& path, const std::string& query, bool& set_cookie) const;
   // A file, whole or the one byte range `range` asks for (the Range header; "" for all of it).
   Response file_response(const std::string& path, bool attachment, const std::string& range = "") const;
@@ -327,8 +327,7 @@ void Server::Impl::session(tcp::socket sock) {
       stream(std::move(sock), std::move(req));
       return;
     }
-    bool cookie = false;
-    Response res = handle(req, cookie);
+    Response res = handle(req);
     res.keep_alive(req.keep_alive() && !draining);
     res.prepare_payload();
     http::write(sock, res, ec);
@@ -421,7 +420,7 @@ Json Server::Impl::health() {
       {"limits", config::to_json(o.limits)}};
 }
 
-Response Server::Impl::handle(const Request& req, bool& set_cookie) {
+Response Server::Impl::handle(const Request& req) {
   const std::string target(req.target());
   const auto q = target.find('?');
   const std::string path = target.substr(0, q), query = q == std::string::npos ? "" : target.substr(q + 1);
@@ -431,6 +430,7 @@ Response Server::Impl::handle(const Request& req, bool& set_cookie) {
       throw HttpError(405, std::string(req.method_string()) + " " + path + ": method not allowed");
   };
   try {
+    bool set_cookie = false;
     authorize(req, path, query, set_cookie);
     const auto seg = segments(path);
     Response r;
@@ -528,7 +528,7 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
     return !ec;
   };
   auto fail = [&](const HttpError& e, websocket::close_code code) {
-    Json j = Json::parse(error_json(e));
+    Json j = error_object(e);
     j["type"] = "error";
     send_json(j);
     ws.close(code, ec);
@@ -562,7 +562,7 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
       else if (key == "seed" && v.is_number_integer() && v.get<int64_t>() >= 0) r.seed = v.get<int64_t>();
       else if (key == "stream_tokens" && v.is_number_integer() && v.get<int64_t>() >= 0)
         stream_tokens = v.get<int64_t>();
-      else if (key == "sampling" && v.is_object()) r.sampling = v;
+      else if (key == "sampling") r.sampling = parse_sampling(v);
       else throw HttpError(400, "start: " + key + ": unknown key or a bad value (" + v.dump().substr(0, 80) + ")");
     }
     if (r.modality != "music" && r.modality != "speech")
@@ -572,8 +572,10 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
     Condition base;
     base.domain = parse_domain(r.modality, "modality");
     base.speaker = m.speaker(r.modality, r.speaker);
-    auto options = request_options(m, r.sampling.empty() ? Json::object() : r.sampling, r.seed, 1, 0);
-    if (options.schedule == "official") options.schedule = "windows";
+    auto options = request_options(m, r.sampling, r.seed, 1, 0);
+    if (options.schedule == "official")
+      throw HttpError(400, "start: the official schedule re-encodes a whole window per token and has no stream form "
+                           "(the checkpoint's sample.schedule; ask for \"sampling\": {\"schedule\": \"windows\"})");
     const int64_t per_window = options.window_frames / std::max<int64_t>(1, m.model.frames_per_token);
     if (stream_tokens >= per_window)
       throw HttpError(400, fmt::format("start: stream_tokens {}: must be below the {} tokens of a window",
