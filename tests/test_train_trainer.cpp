@@ -3,6 +3,7 @@
 #include <csignal>
 #include <filesystem>
 #include <fstream>
+#include <map>
 
 #include "core/checkpoint.h"
 #include "core/fs.h"
@@ -61,6 +62,46 @@ TEST_CASE("N steps + resume + N steps equals 2N uninterrupted steps", "[trainer]
   auto other = test::make_run(dir.file("other"), R"({"run": {"seed": 4}, "train": {"max_steps": 40}})");
   test::train(other);
   CHECK_FALSE(torch::equal(test::flat_parameters(*whole.task), test::flat_parameters(*other.task)));
+}
+
+namespace {
+// (step, name) -> how many rows of metrics.jsonl carry them.
+std::map<std::pair<int64_t, std::string>, int> metric_rows(const std::string& path) {
+  std::map<std::pair<int64_t, std::string>, int> rows;
+  std::ifstream in(path);
+  for (std::string line; std::getline(in, line);) {
+    const auto j = Json::parse(line);
+    ++rows[{j["step"].get<int64_t>(), j["name"].get<std::string>()}];
+  }
+  return rows;
+}
+}  // namespace
+
+TEST_CASE("running a finished run's command again logs its last validation once, and reports it", "[trainer]") {
+  test::TempDir dir("trainer-rerun");
+  // The last step is validated and checkpointed by the loop (as a run killed after its last checkpoint leaves it).
+  const std::string extra = R"({"train": {"max_steps": 20, "validate_every": 10, "checkpoint_every": 10}})";
+  auto first = test::make_run(dir.file("run"), extra);
+  const auto r1 = test::train(first);
+  const auto before = metric_rows(dir.file("run/metrics.jsonl"));
+  CHECK(before.at({20, "val/val_mse"}) == 1);
+  CHECK(read_checkpoint_state(r1.last_checkpoint).validated_step == 20);
+
+  auto again = test::make_run(dir.file("run"), extra);
+  const auto r2 = test::train(again);
+  CHECK(r2.resumed_from == 20);
+  CHECK(r2.steps_this_run == 0);
+  CHECK(metric_rows(dir.file("run/metrics.jsonl")) == before);
+  REQUIRE(r2.last_validation.count("val_mse") == 1);
+  CHECK(r2.last_validation.at("val_mse") == r1.last_validation.at("val_mse"));
+
+  // A checkpoint at an unvalidated step (a stop between validations): the resumed run validates its end and logs it.
+  const std::string longer = R"({"train": {"max_steps": 25, "validate_every": 10, "checkpoint_every": 10}})";
+  auto third = test::make_run(dir.file("run"), longer);
+  test::train(third);
+  const auto after = metric_rows(dir.file("run/metrics.jsonl"));
+  CHECK(after.at({20, "val/val_mse"}) == 1);
+  CHECK(after.at({25, "val/val_mse"}) == 1);
 }
 
 TEST_CASE("SIGTERM saves a checkpoint, and resuming it gives the uninterrupted result", "[trainer]") {

@@ -35,6 +35,7 @@ Json to_json(const CheckpointState& s) {
   j["best_metric"] = s.best_metric;
   j["best_value"] = s.best_value;
   j["best_step"] = s.best_step;
+  j["validated_step"] = s.validated_step;
   j["reason"] = s.reason;
   j["task"] = s.task;
   if (!s.files.empty()) {
@@ -68,6 +69,8 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
     s.best_metric = j.at("best_metric").get<std::string>();
     s.best_value = j.at("best_value").is_number() ? j.at("best_value").get<double>() : 0.0;
     s.best_step = integer("best_step");
+    // Absent in checkpoints of an older ude2: no validation is known to have been logged.
+    s.validated_step = config::json_int(j, "validated_step", -1, where + ": validated_step");
     s.reason = j.value("reason", "");
     s.task = j.value("task", Json::object());
     if (j.contains("files")) {
@@ -97,6 +100,7 @@ CheckpointState state_from_json(const Json& j, const std::string& where) {
   range("epoch", s.epoch, 0, s.step);
   range("step_in_epoch", s.step_in_epoch, 0, s.step);
   range("best_step", s.best_step, -1, s.step);
+  range("validated_step", s.validated_step, -1, s.step);
   range("world_size", s.world_size, 1, 65536);
   if (static_cast<int64_t>(s.rank_rngs.size()) != s.world_size - 1)
     throw UserError(where + ": rank_rngs: " + std::to_string(s.rank_rngs.size()) + " generator states for world_size " +

@@ -39,6 +39,7 @@ struct CheckpointState {
   std::string best_metric;                 // metric tracked for the best checkpoint ("" for none)
   double best_value = 0.0;                 // its best value so far (valid when best_step >= 0)
   int64_t best_step = -1;                  // step of the best checkpoint (-1: none yet)
+  int64_t validated_step = -1;             // step of the last validation (its rows are in metrics.jsonl)
   std::string reason;                      // why it was written: periodic, final, SIGINT, ...
   Json task = Json::object();              // task-specific state
   struct FileDigest {

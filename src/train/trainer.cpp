@@ -208,10 +208,14 @@ Metrics Trainer::validate() {
     size_t i = 0;
     for (auto& kv : m) kv.second = a[static_cast<int64_t>(i++)] / std::max(1.0, a[static_cast<int64_t>(v.size() - 1)]);
   }
+  // A run resumed from a checkpoint of a validated step (its last step, when the command is run again after it
+  // ended or was killed before it exited) validates that step again for its result but does not log it twice.
+  const bool logged = state_.validated_step == state_.step;
+  state_.validated_step = state_.step;
   std::string line;
   for (const auto& [name, value] : m) {
     line += fmt::format(" : {} {:.5g}", name, value);
-    metrics_.write(state_.step, state_.epoch, cfg_.train.stage, "val/" + name, value);
+    if (!logged) metrics_.write(state_.step, state_.epoch, cfg_.train.stage, "val/" + name, value);
   }
   const auto& best = cfg_.train.best_metric;
   bool new_best = false;
