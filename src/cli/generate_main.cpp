@@ -15,6 +15,7 @@
 #include <torch/torch.h>
 
 #include "cli/common.h"
+#include "cli/compose.h"
 #include "cli/stream.h"
 #include "core/error.h"
 #include "core/fs.h"
@@ -59,6 +60,7 @@ struct GenerateArgs {
   std::string retarget;  // a rig (BVH / glTF file or preset) the samples are performed by before they are written
   int64_t stream_tokens = 2;
   double stream_idle = 1.0;
+  ude2::cli::ComposeArgs compose;  // --part, --timeline, --edit (cli/compose.h)
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
   std::string audio_path() const { return !music.empty() ? music : speech; }
 };
@@ -163,6 +165,7 @@ void add_options(CLI::App& app, GenerateArgs& a) {
                  "intra-op threads (default 0: all cores; the token steps split their weights "
                  "over them)")
       ->check(CLI::NonNegativeNumber);
+  ude2::cli::add_compose_options(app, a.compose);
   app.add_option("--log-level", a.log_level, "trace, debug, info, warn, error");
 }
 
@@ -176,8 +179,27 @@ ude2::render::VideoOptions video_options(const GenerateArgs& a) {
 // The inputs, checked before anything is loaded or written.
 void check_inputs(const GenerateArgs& a) {
   using ude2::UserError;
-  if (a.text.empty() && a.music.empty() && a.speech.empty())
-    throw UserError("one condition is required: --text, --music or --speech");
+  const bool has_condition = !a.text.empty() || !a.music.empty() || !a.speech.empty();
+  if (a.compose.any()) {
+    ude2::cli::check_compose_args(a.compose, has_condition);
+    if (a.stream || a.num != 1 || !a.tokens_in.empty() || !a.logits_out.empty() || !a.demo_npy.empty() ||
+        !a.tokens_out.empty())
+      throw UserError("--part, --timeline, --edit: one sample (--num 1); no --stream, --tokens-in, --logits-out, "
+                      "--tokens-out or --demo-npy");
+    if (a.schedule == "official") throw UserError("--part, --timeline, --edit: the windows schedule only");
+    if (a.compose.parts.empty() && a.seconds > 0)
+      throw UserError("--seconds: only with --part (a timeline's spans and an edit's input set the length)");
+    if (!has_condition) {
+      if (a.out.empty()) throw UserError("--out: required (the motion file to write)");
+      ude2::generator::motion_format(a.out);
+      if (!a.retarget.empty()) ude2::RigRetarget{a.retarget};
+      if (!a.render.empty() && render_kind(a.render).empty())
+        throw UserError("--render " + a.render + ": expected a .mp4 (video) or .png (pose strip) file");
+      if (render_kind(a.render) == ".mp4") ude2::render::validate(video_options(a));
+      return;
+    }
+  }
+  if (!has_condition) throw UserError("one condition is required: --text, --music or --speech");
   if (a.tokens_in.empty() != a.logits_out.empty())
     throw UserError(a.tokens_in.empty() ? "--logits-out: needs --tokens-in (the tokens to teacher-force)"
                                         : "--tokens-in: needs --logits-out (where the logits go)");
@@ -400,6 +422,50 @@ void write_outputs(const ude2::generator::SynthesisResult& result, const Generat
   }
 }
 
+// --part, --timeline, --edit: one motion (cli/compose.h) as --out, its video with the composition's audio as --render.
+int write_composition(ude2::generator::SynthesisModel& model, ude2::generator::LoadedGenerator& loaded,
+                      const ude2::generator::SynthesisOptions& o, const GenerateArgs& a, int64_t speaker) {
+  using namespace ude2;
+  generator::ComposeOptions co;
+  static_cast<generator::SynthesisOptions&>(co) = o;
+  co.couple = !a.compose.no_couple;
+  co.blend_seconds = a.compose.blend;
+  co.infill = a.compose.infill;
+  const bool has_condition = !a.text.empty() || !a.music.empty() || !a.speech.empty();
+  const Condition condition = has_condition ? make_condition(a, speaker) : Condition{};
+  torch::NoGradGuard no_grad;
+  loaded.model->eval();
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto run =
+      cli::run_compose(model, loaded, a.compose, co, condition, has_condition ? a.domain() : "", a.seconds, speaker);
+  const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const auto rig = a.retarget.empty() ? std::optional<RigRetarget>() : std::optional<RigRetarget>(a.retarget);
+  const auto clip = rig ? (*rig)(run.result.clip) : run.result.clip;
+  if (!fs::parent_dir(a.out).empty()) fs::make_directories(fs::parent_dir(a.out));
+  generator::write_motion(a.out, clip, {a.text, ""});
+  std::cout << fmt::format("wrote {} ({}: {} frames, {:.2f} s at {:g} fps)\n", a.out, generator::motion_format(a.out),
+                           clip.num_frames(), clip.duration(), clip.fps);
+  if (!a.render.empty()) {
+    if (render_kind(a.render) == ".png") {
+      render::write_strip(clip, a.render, 8, run.summary);
+      std::cout << fmt::format("wrote {} (pose strip)\n", a.render);
+    } else {
+      const auto vo = video_options(a);
+      const auto stats = run.audio.defined()
+                             ? render::write_video({{clip, "", run.summary}}, a.render, run.audio, io::kAudioRate, vo)
+                             : render::write_video({{clip, "", run.summary}}, a.render, "", vo);
+      std::cout << fmt::format("wrote {} (H.264 {}x{}, {} frames{})\n", a.render, vo.width, vo.height, stats.frames,
+                               stats.audio ? ", with the composition's audio as AAC" : "");
+    }
+  }
+  std::string decode;
+  for (const auto& p : run.result.decode_paths) decode += (decode.empty() ? "" : " + ") + p;
+  std::cout << fmt::format("{}\ngenerated {:.2f} s of motion from {} (step {}) in {:.2f} s ({}, decode {})\n",
+                           run.summary, clip.duration(), loaded.checkpoint, loaded.step, took,
+                           generator::Sampler(o.sampling).describe(), decode);
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -414,10 +480,13 @@ int main(int argc, char** argv) {
     runtime::set_threads(args.threads);
     const std::string domain = args.domain();
     auto loaded = generator::load_generator(args.checkpoint, args.which);
-    const int64_t speaker = checked_speaker(loaded, args);
+    const bool signals_named = !args.compose.parts.empty() || !args.compose.timeline.empty();
+    const int64_t speaker = signals_named ? args.speaker : checked_speaker(loaded, args);
     auto o = synthesis_options(loaded, app, args);
     generator::SynthesisModel model = generator::synthesis_model(loaded);
-    if (args.logits_out.empty()) generator::check_output(model, domain, args.out);  // SMPL-X output needs SMPL-X
+    if (args.logits_out.empty() && !signals_named)
+      generator::check_output(model, domain, args.out);  // SMPL-X output needs SMPL-X
+    if (args.compose.any()) return write_composition(model, loaded, o, args, speaker);
     if (args.stream && o.schedule == "official")
       throw UserError("--stream: the official schedule re-encodes a whole window per token and has no stream form "
                       "(sample.schedule official; use --schedule windows)");

@@ -82,6 +82,7 @@ HierarchicalDecoderImpl::HierarchicalDecoderImpl(const TransformerOptions& t, co
     aligned_global_ = register_module("aligned_global", nn::Linear(t.d_model, t.d_model));
   }
   if (official()) cond_emb_ = register_module("cond_emb", nn::Linear(t.d_model, t.d_model));
+  if (o.infill) infill_type_ = register_parameter("infill", torch::randn({t.d_model}) * 0.02);
   base_ = register_module("base", nn::ModuleList());
   const bool cross = o.architecture == "cross_attention";
   for (int64_t i = 0; i < o.base_layers; ++i) base_->push_back(DecoderLayer(t, cross));
@@ -118,6 +119,46 @@ torch::Tensor HierarchicalDecoderImpl::position_terms(const EncoderOutput& memor
              aligned_global_(memory.aggregate).unsqueeze(1);
   }
   return shared;
+}
+
+EncoderOutput HierarchicalDecoderImpl::with_suffix(const EncoderOutput& memory, const std::vector<std::string>& keys,
+                                                   const std::map<std::string, torch::Tensor>& ids, int64_t start,
+                                                   const torch::Tensor& valid) {
+  if (!infill_type_.defined())
+    throw UserError("in-betweening: this generator was not trained to see the motion after a gap "
+                    "(generator.decoder.infill is off; train with it and data.infill_share > 0)");
+  if (official()) throw UserError("generator.decoder.infill: not with the official_gpt architecture");
+  const int64_t b = memory.memory.size(0);
+  torch::Tensor sum;
+  int64_t s = -1;
+  for (const auto& key : keys) {
+    const auto it = ids.find(key);
+    if (it == ids.end()) throw UserError("in-betweening: no kept ids for head " + quote(key));
+    const auto& t = it->second;
+    if (t.dim() != 2 || t.size(0) != b || (s >= 0 && t.size(1) != s))
+      throw UserError("in-betweening: kept ids of head " + quote(key) + " must be [" + std::to_string(b) +
+                      ", S] with one S for every head");
+    s = t.size(1);
+    const int64_t k = head(key)->embedding->vocabulary().codebook_size;
+    const auto codes = t.to(memory.memory.device(), torch::kLong).clamp(0, k - 1);  // invalid rows are masked
+    const auto e = head(key)->embedding->forward(codes);
+    sum = sum.defined() ? sum + e : e;
+  }
+  if (s <= 0) throw UserError("in-betweening: no kept tokens");
+  if (start < 0 || start + s > options_.max_tokens)
+    throw UserError("in-betweening: kept tokens at positions " + std::to_string(start) + " .. " +
+                    std::to_string(start + s - 1) + " are past generator.decoder.max_tokens " +
+                    std::to_string(options_.max_tokens));
+  const auto rows = sum + position_terms(memory, start, s) + infill_type_.view({1, 1, -1});
+  const auto keep = valid.defined() ? valid.to(memory.mask.device(), torch::kBool)
+                                    : torch::ones({b, s}, memory.mask.options().dtype(torch::kBool));
+  if (keep.dim() != 2 || keep.size(0) != b || keep.size(1) != s)
+    throw UserError("in-betweening: valid must be [" + std::to_string(b) + ", " + std::to_string(s) + "]");
+  EncoderOutput out = memory;
+  out.memory = torch::cat({memory.memory, rows.to(memory.memory.dtype())}, 1);
+  out.mask = torch::cat({memory.mask, keep}, 1);
+  out.real = torch::cat({memory.real, keep}, 1);
+  return out;
 }
 
 namespace {

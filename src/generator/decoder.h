@@ -94,6 +94,9 @@ struct DecoderOptions {
   std::string part_streams = "joint";            // joint: every part reads the sum of all parts' tokens (ours;
                                                  // checkpoints from before the option) | own: each part reads
                                                  // its own past tokens (paper Eq. 3)
+  bool infill = false;                           // ours (in-betweening, docs/compose.md): the memory may carry
+                                                 // the motion kept after the tokens to generate (with_suffix);
+                                                 // adds one learned type vector. Off in the paper configs
 };
 
 template <class V>
@@ -105,6 +108,7 @@ void describe(V& v, DecoderOptions& o) {
   v.field("aligned_domains", o.aligned_domains);
   v.field("token_rate", o.token_rate, config::greater_than(0));
   v.field("part_streams", o.part_streams, config::one_of({"own", "joint"}));
+  v.field("infill", o.infill);
 }
 
 // Weights [B, T, Tc] of the condition states for token positions start .. start + T - 1 (rows sum to 1): state
@@ -172,6 +176,17 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   // positions and, for a time-aligned condition, its states over each token's span (see the file comment).
   torch::Tensor position_terms(const EncoderOutput& memory, int64_t start, int64_t t);
 
+  // In-betweening (decoder.infill): `memory` with the kept motion after the tokens to generate appended to it, so
+  // that every token attends to what it must lead into (cross-attention; the prefix-LM forms read it as prefix).
+  // ids per head key of `keys` [B, S] motion codes at token positions start .. start + S - 1 (token 0 is the
+  // first after SOS), `valid` [B, S] bool the ones that are kept (undefined: all). A row's kept token is
+  //   sum over the keys of embed(ids) + position_terms(start + i) + the learned infill type vector,
+  // appended as a memory row that the mask admits where `valid`; the condition states, their alignment and the
+  // aggregation are untouched. UserError without decoder.infill, for the official_gpt form, or shapes that differ.
+  EncoderOutput with_suffix(const EncoderOutput& memory, const std::vector<std::string>& keys,
+                            const std::map<std::string, torch::Tensor>& ids, int64_t start,
+                            const torch::Tensor& valid = {});
+
   HeadDecoder head(const std::string& key) const;  // UserError listing the keys for an unknown one
   size_t num_base_layers() const { return base_->size(); }
   DecoderLayer base_layer(size_t i) const { return DecoderLayer(base_->ptr<DecoderLayerImpl>(i)); }
@@ -204,6 +219,7 @@ class HierarchicalDecoderImpl : public torch::nn::Module {
   torch::nn::Linear aligned_{nullptr};         // d -> d, with aligned_domains only: the token's span
   torch::nn::Linear aligned_global_{nullptr};  // d -> d, idem: the aggregation token's state
   torch::nn::Linear cond_emb_{nullptr};        // d -> d, official_gpt only
+  torch::Tensor infill_type_;                  // [d], decoder.infill only: marks a kept suffix's memory rows
   torch::nn::ModuleList base_{nullptr};
   std::map<std::string, HeadDecoder> heads_;  // registered as "head_<part>_<domain>"
 };

@@ -72,6 +72,8 @@ void check(const GeneratorOptions& o) {
     if (!aligned.insert(d).second)
       throw UserError("generator.decoder.aligned_domains: " + quote(d) + " is listed twice");
   }
+  if (o.decoder.infill && o.decoder.architecture == "official_gpt")
+    throw UserError("generator.decoder.infill: not with architecture official_gpt (its positions follow the memory)");
 }
 
 torch::Tensor token_loss(const torch::Tensor& logits, const torch::Tensor& target, int64_t pad) {
@@ -162,13 +164,19 @@ EncoderOutput GeneratorImpl::encode_for_generation(const ConditionInput& conditi
 }
 
 GeneratorOutput GeneratorImpl::forward(const ConditionInput& condition,
-                                       const std::map<std::string, torch::Tensor>& input) {
+                                       const std::map<std::string, torch::Tensor>& input,
+                                       const std::map<std::string, torch::Tensor>& suffix,
+                                       const torch::Tensor& suffix_valid) {
   GeneratorOutput out;
   out.domain = condition.domain;
   const auto ids = by_key(condition.domain, input, "generator.forward");  // checks the domain first
   out.encoder = encode(condition);
   const auto ks = keys(condition.domain);
-  const auto logits = decoder->decode(out.encoder, ks, ids, 0, nullptr);
+  auto memory = out.encoder;
+  if (!suffix.empty())
+    memory = decoder->with_suffix(out.encoder, ks, by_key(condition.domain, suffix, "generator.forward suffix"), 0,
+                                  suffix_valid);
+  const auto logits = decoder->decode(memory, ks, ids, 0, nullptr);
   for (const auto& p : parts(condition.domain)) out.logits[p] = logits.at(head_key(p, condition.domain));
   return out;
 }
@@ -237,8 +245,9 @@ struct Steps {
 
 // The sampling loop: from the first inputs (SOS and any prefix, per head), one token per head per step, until
 // `steps` or until every row's lead part has drawn EOS (a row's tokens after its EOS are PAD).
+// forced[i]: head i's kept tokens [B, steps] (-1: drawn) or undefined.
 Steps run_steps(StepEngine& engine, const std::vector<HeadDecoder>& heads, std::vector<torch::Tensor> inputs,
-                const GenerateOptions& go, int64_t steps) {
+                const GenerateOptions& go, int64_t steps, const std::vector<torch::Tensor>& forced) {
   const int64_t b = inputs.front().size(0);
   const auto device = inputs.front().device();
   const Sampler sampler(go.sampling);
@@ -253,8 +262,13 @@ Steps run_steps(StepEngine& engine, const std::vector<HeadDecoder>& heads, std::
     const auto logits = engine.step(inputs);
     const bool eos_ok = go.length == 0 && s >= go.min_tokens;
     std::vector<torch::Tensor> chosen;
-    for (size_t i = 0; i < heads.size(); ++i)
+    for (size_t i = 0; i < heads.size(); ++i) {
       chosen.push_back(choose(heads[i], logits[i], sampler, i == 0 && eos_ok, go.stop_on_special, rng));
+      if (forced[i].defined()) {
+        const auto kept = forced[i].select(1, s);
+        chosen.back() = torch::where(kept >= 0, kept, chosen.back().to(torch::kCPU).to(torch::kLong));
+      }
+    }
     const auto& lead = heads[0]->embedding->vocabulary();
     const auto drawn_end = go.stop_on_special ? chosen[0].ge(lead.codebook_size) : chosen[0].eq(lead.eos());
     const auto ends = drawn_end.logical_and(finished.logical_not());
@@ -333,8 +347,30 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
                       std::to_string(b));
     if (p_len > 0) first.back() = torch::cat({first.back(), prefix[i].to(lopt.device())}, 1);
   }
-  auto engine = make_step_engine(*decoder, encoded, ks, go, steps, packed_);
-  auto steps_out = run_steps(*engine.engine, heads, std::move(first), go, steps);
+  std::vector<torch::Tensor> forced(ks.size());
+  for (const auto& [part, t] : go.forced) {
+    const auto at = std::find(ps.begin(), ps.end(), part);
+    if (at == ps.end())
+      throw UserError("generate.forced: part " + quote(part) + " has no head for domain " + quote(condition.domain));
+    const auto i = static_cast<size_t>(at - ps.begin());
+    const int64_t k = heads[i]->embedding->vocabulary().codebook_size;
+    if (t.dim() != 2 || t.size(0) != b || t.size(1) < steps)
+      throw UserError("generate.forced[" + quote(part) + "]: expected [" + std::to_string(b) + ", " +
+                      std::to_string(steps) + "] ids (-1: drawn)");
+    forced[i] = t.narrow(1, 0, steps).to(torch::kCPU, torch::kLong).contiguous();
+    if (forced[i].numel() && (forced[i].min().item<int64_t>() < -1 || forced[i].max().item<int64_t>() >= k))
+      throw UserError("generate.forced[" + quote(part) + "]: ids must be -1 or motion codes in [0, " +
+                      std::to_string(k) + ")");
+  }
+  auto memory = encoded;
+  if (!go.suffix.empty()) {
+    if (!go.sos) throw UserError("generate.suffix: in-betweening needs the decoder's SOS (schedule windows)");
+    if (go.length <= 0) throw UserError("generate.suffix: in-betweening needs a fixed length");
+    memory =
+        decoder->with_suffix(encoded, ks, by_key(condition.domain, go.suffix, "generate.suffix"), p_len + go.length);
+  }
+  auto engine = make_step_engine(*decoder, memory, ks, go, steps, packed_);
+  auto steps_out = run_steps(*engine.engine, heads, std::move(first), go, steps, forced);
   GenerateResult result;
   result.lengths = steps_out.lengths;
   result.path = engine.path;

@@ -90,6 +90,14 @@ struct GenerateOptions : DecodeOptions {
                                  // official loop's sliding window); needs a prefix
   bool stop_on_special = false;  // once EOS may end a row, any special token of the lead part does, SOS and PAD too
                                  // (the official text loop stops at the first special token it draws)
+  // Kept tokens (edits, part-routed generation; docs/compose.md): part -> [B, steps] ids, -1 where the step is
+  // drawn and a motion code where it is imposed. An imposed token is what the step feeds back, so the other
+  // parts read it where the part streams are joint (with own streams a part reads only its own). Parts not
+  // named are drawn throughout.
+  std::map<std::string, torch::Tensor> forced;
+  // Kept motion after the generated tokens (in-betweening; decoder.infill): part -> [B, S] motion codes of every
+  // part of the domain at the token positions right after the last generated one (decoder.with_suffix).
+  std::map<std::string, torch::Tensor> suffix;
 };
 
 template <class V>
@@ -125,8 +133,12 @@ class GeneratorImpl : public torch::nn::Module {
  public:
   explicit GeneratorImpl(GeneratorOptions options);  // validates
 
-  // Teacher-forced logits: input ids per part [B, T] of the condition's domain (every part of it).
-  GeneratorOutput forward(const ConditionInput& condition, const std::map<std::string, torch::Tensor>& input);
+  // Teacher-forced logits: input ids per part [B, T] of the condition's domain (every part of it). `suffix`
+  // (in-betweening training; decoder.infill): ids per part [B, T] at token positions 0 .. T-1 and `suffix_valid`
+  // [B, T] the ones each row keeps after its gap, appended to the memory (HierarchicalDecoderImpl::with_suffix).
+  GeneratorOutput forward(const ConditionInput& condition, const std::map<std::string, torch::Tensor>& input,
+                          const std::map<std::string, torch::Tensor>& suffix = {},
+                          const torch::Tensor& suffix_valid = {});
   // Losses of a forward: targets per part [B, T]; motion_embedding e_m [B, motion_dim] of the frozen motion
   // AE, or undefined (no semantic term).
   GeneratorLosses losses(const GeneratorOutput& out, const std::map<std::string, torch::Tensor>& target,

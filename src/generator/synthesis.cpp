@@ -11,6 +11,7 @@
 #include "core/error.h"
 #include "generator/official_loop.h"
 #include "generator/unified.h"
+#include "generator/window_runner.h"
 #include "io/audio.h"
 #include "io/motion_file.h"
 #include "motion/rotations.h"
@@ -171,91 +172,84 @@ double since(std::chrono::steady_clock::time_point t) {
 
 }  // namespace
 
-// One window after another of a long generation (see the file comment): the tokens so far, the previous
-// output's last root pose for the re-anchoring.
-class WindowRunner {
- public:
-  WindowRunner(SynthesisModel& m, const std::string& domain, const SynthesisOptions& o, int64_t sample)
-      : m_(m), domain_(domain), o_(o), sample_(sample), parts_(m.generator->parts(domain)),
-        rooted_(has_root_part(*m.tokenizers, parts_, domain)) {}
+WindowRunner::WindowRunner(SynthesisModel& m, const std::string& domain, const SynthesisOptions& o, int64_t sample)
+    : m_(m), domain_(domain), o_(o), sample_(sample), parts_(m.generator->parts(domain)),
+      rooted_(has_root_part(*m.tokenizers, parts_, domain)) {}
 
-  // Window `w` (the next one) over `segment`, the audio of its context and new frames: its new frames.
-  MotionClip run(const Condition& segment, const WindowSpan& w) {
-    const auto t0 = std::chrono::steady_clock::now();
-    const int64_t k = count_++;
-    ++times_.windows;
-    const auto input = m_.encode(segment, domain_);
-    times_.encode += since(t0);
-    const auto t1 = std::chrono::steady_clock::now();
-    GenerateOptions g = generate_options(o_, derive_seed(o_.seed, sample_, k));
-    g.length = w.new_tokens;
-    if (w.context_tokens > 0)
-      for (const auto& p : parts_)
-        g.prefix[p] = all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens).unsqueeze(0);
-    const auto r = m_.generator->generate(input, g);
-    paths_.insert(r.path.label());
-    times_.generate += since(t1);
-
-    // Decode context + new tokens, keep the new frames.
-    tokenizers::PartTokens ids;
-    for (const auto& p : parts_) {
-      const auto fresh = r.ids.at(p)[0].narrow(0, 0, w.new_tokens);
-      ids[p] = w.context_tokens > 0
-                   ? torch::cat({all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens), fresh})
-                   : fresh.clone();
-      all_[p] = all_.count(p) ? torch::cat({all_[p], fresh}) : fresh.clone();
-    }
-    const int64_t span = (w.context_tokens + w.new_tokens) * m_.frames_per_token;
-    const auto skeleton = m_.tokenizers->at(parts_[0], domain_).skeleton();
-    const auto start = k == 0 ? torch::tensor({0.0, standing_height(skeleton), 0.0}, torch::kFloat) : torch::zeros({3});
-    const auto t2 = std::chrono::steady_clock::now();
-    auto clip = m_.tokenizers->decode(ids, domain_, span, start);
-    times_.decode += since(t2);
-    const int64_t keep_from = w.context_tokens * m_.frames_per_token;
-    const int64_t keep = w.end - w.begin;
-    auto trans = clip.root_translation.narrow(0, keep_from, keep).to(torch::kDouble);
-    auto rot = clip.rotations.narrow(0, keep_from, keep).clone();
-    if (rooted_ && k > 0) {
-      // Re-anchor at the seam frame (the last context frame): heading turned onto the previous output's last
-      // heading, translation continued from its last root position.
-      // Without a context (context_tokens 0) the window's first frame is put on the previous last pose.
-      const int64_t seam = std::max<int64_t>(0, keep_from - 1);
-      const auto seam_rot = clip.rotations[seam][0].unsqueeze(0);
-      const auto seam_pos = clip.root_translation[seam].to(torch::kDouble);
-      const double delta = heading(last_rotation_.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
-      const auto turn = yaw_matrix(delta);
-      trans = last_position_.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
-      const auto root = axis_angle_to_matrix(rot.select(1, 0).to(torch::kDouble));
-      rot.select(1, 0).copy_(matrix_to_axis_angle(matmul3(turn, root)).to(rot.dtype()));
-    }
-    MotionClip out;
-    out.skeleton = clip.skeleton;
-    out.fps = clip.fps;
-    out.root_translation = trans.to(torch::kFloat);
-    out.rotations = rot;
-    last_position_ = out.root_translation[keep - 1].clone();
-    last_rotation_ = rot[keep - 1][0].clone();
-    times_.total += since(t0);
-    return out;
+void WindowRunner::continue_from(const tokenizers::PartTokens& tokens, const torch::Tensor& last_position,
+                                 const torch::Tensor& last_rotation) {
+  for (const auto& p : parts_) {
+    const auto it = tokens.find(p);
+    if (it == tokens.end()) throw std::logic_error("WindowRunner::continue_from: no tokens of part " + p);
+    all_[p] = it->second.to(torch::kCPU, torch::kLong).reshape({-1}).clone();
   }
-  const WindowTimes& times() const { return times_; }
+  last_position_ = last_position.to(torch::kFloat).reshape({3}).clone();
+  last_rotation_ = last_rotation.to(torch::kFloat).reshape({3}).clone();
+  anchored_ = true;
+}
 
-  const tokenizers::PartTokens& tokens() const { return all_; }
-  const std::set<std::string>& paths() const { return paths_; }
+MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, const Extras& extras) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const int64_t k = count_++;
+  ++times_.windows;
+  const auto input = m_.encode(segment, domain_);
+  times_.encode += since(t0);
+  const auto t1 = std::chrono::steady_clock::now();
+  GenerateOptions g = generate_options(o_, derive_seed(o_.seed, sample_, k));
+  g.length = w.new_tokens;
+  if (w.context_tokens > 0)
+    for (const auto& p : parts_)
+      g.prefix[p] = all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens).unsqueeze(0);
+  for (const auto& [p, ids] : extras.forced) g.forced[p] = ids.reshape({1, -1});
+  for (const auto& [p, ids] : extras.suffix) g.suffix[p] = ids.reshape({1, -1});
+  const auto r = m_.generator->generate(input, g);
+  paths_.insert(r.path.label());
+  times_.generate += since(t1);
 
- private:
-  SynthesisModel& m_;
-  std::string domain_;
-  SynthesisOptions o_;
-  int64_t sample_;
-  std::vector<std::string> parts_;
-  bool rooted_;
-  int64_t count_ = 0;
-  WindowTimes times_;
-  tokenizers::PartTokens all_;                   // part -> ids so far [n]
-  torch::Tensor last_position_, last_rotation_;  // previous output's last root position [3], rotation [3]
-  std::set<std::string> paths_;                  // the decode paths its windows ran
-};
+  // Decode context + new tokens, keep the new frames.
+  tokenizers::PartTokens ids;
+  for (const auto& p : parts_) {
+    const auto fresh = r.ids.at(p)[0].narrow(0, 0, w.new_tokens);
+    ids[p] = w.context_tokens > 0
+                 ? torch::cat({all_[p].narrow(0, all_[p].size(0) - w.context_tokens, w.context_tokens), fresh})
+                 : fresh.clone();
+    all_[p] = all_.count(p) ? torch::cat({all_[p], fresh}) : fresh.clone();
+  }
+  const int64_t span = (w.context_tokens + w.new_tokens) * m_.frames_per_token;
+  const auto skeleton = m_.tokenizers->at(parts_[0], domain_).skeleton();
+  const auto start = anchored_ ? torch::zeros({3})
+                               : torch::tensor({0.0, standing_height(skeleton), 0.0}, torch::kFloat);
+  const auto t2 = std::chrono::steady_clock::now();
+  auto clip = m_.tokenizers->decode(ids, domain_, span, start);
+  times_.decode += since(t2);
+  const int64_t keep_from = w.context_tokens * m_.frames_per_token;
+  const int64_t keep = w.end - w.begin;
+  auto trans = clip.root_translation.narrow(0, keep_from, keep).to(torch::kDouble);
+  auto rot = clip.rotations.narrow(0, keep_from, keep).clone();
+  if (rooted_ && anchored_) {
+    // Re-anchor at the seam frame (the last context frame): heading turned onto the previous output's last
+    // heading, translation continued from its last root position.
+    // Without a context (context_tokens 0) the window's first frame is put on the previous last pose.
+    const int64_t seam = std::max<int64_t>(0, keep_from - 1);
+    const auto seam_rot = clip.rotations[seam][0].unsqueeze(0);
+    const auto seam_pos = clip.root_translation[seam].to(torch::kDouble);
+    const double delta = heading(last_rotation_.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
+    const auto turn = yaw_matrix(delta);
+    trans = last_position_.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
+    const auto root = axis_angle_to_matrix(rot.select(1, 0).to(torch::kDouble));
+    rot.select(1, 0).copy_(matrix_to_axis_angle(matmul3(turn, root)).to(rot.dtype()));
+  }
+  MotionClip out;
+  out.skeleton = clip.skeleton;
+  out.fps = clip.fps;
+  out.root_translation = trans.to(torch::kFloat);
+  out.rotations = rot;
+  last_position_ = out.root_translation[keep - 1].clone();
+  last_rotation_ = rot[keep - 1][0].clone();
+  anchored_ = true;
+  times_.total += since(t0);
+  return out;
+}
 
 namespace {
 

@@ -134,7 +134,7 @@ struct SynthesisResult {
 SynthesisResult synthesize(SynthesisModel& model, const Condition& condition, const std::string& domain,
                            const SynthesisOptions& options);
 
-class WindowRunner;  // synthesis.cpp: one window after another
+class WindowRunner;  // generator/window_runner.h: one window after another
 
 // Streaming generation for music and speech: audio arrives in pieces (push), and the frames of each window
 // leave as soon as the audio of its last new frame has arrived. The windows and their audio are the ones

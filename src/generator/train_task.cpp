@@ -26,6 +26,9 @@ namespace ude2::generator {
 
 void check(const UnifiedOptions& m, const GeneratorDataOptions& d) {
   generator::check(m.generator);
+  if (d.infill_share > 0 && !m.generator.decoder.infill)
+    throw UserError("data.infill_share: " + std::to_string(d.infill_share) +
+                    " needs model.generator.decoder.infill: true (the memory rows of the kept suffix)");
   const auto domains = head_domains(m.generator);
   std::string list;
   for (const auto& x : domains) list += (list.empty() ? "" : ", ") + x;
@@ -426,6 +429,33 @@ Batch make_batch(UnifiedModel& model, const DomainItems& dom, const std::vector<
   }
   return b;
 }
+
+// data.infill_share: cut that share of the batch's rows at a uniform token (their suffix ids [B, T] and the kept
+// positions `valid` [B, T]) and drop the kept targets from the loss. `rng`: the step's own stream.
+void cut_for_infill(UnifiedModel& model, double share, Batch& b, const std::string& domain, std::mt19937_64& rng,
+                    std::map<std::string, torch::Tensor>& suffix, torch::Tensor& valid) {
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const auto parts = model->generator->parts(domain);
+  const auto& lead = b.target.at(parts.front());
+  const int64_t rows = lead.size(0), t = lead.size(1);
+  const int64_t k = model->generator->vocabulary(parts.front(), domain).codebook_size;
+  const auto motion = (lead < k).to(torch::kCPU);  // targets that are motion codes (not EOS or PAD)
+  const auto counts = motion.sum(1);
+  auto keep = torch::zeros({rows, t}, torch::kBool);
+  for (int64_t r = 0; r < rows; ++r) {
+    const int64_t n = counts[r].item<int64_t>();
+    if (n < 2 || unit(rng) >= share) continue;
+    const int64_t cut = 1 + static_cast<int64_t>(unit(rng) * static_cast<double>(n - 1));  // [1, n)
+    keep[r].narrow(0, cut, t - cut).copy_(motion[r].narrow(0, cut, t - cut));
+  }
+  valid = keep.to(lead.device());
+  for (const auto& p : parts) {
+    const int64_t pad = model->generator->vocabulary(p, domain).pad();
+    suffix[p] = b.target.at(p);
+    b.target[p] = b.target.at(p).masked_fill(valid, pad);  // the kept tokens leave the loss
+  }
+}
+
 }  // namespace
 
 Losses GeneratorTask::step(int64_t index) {
@@ -437,7 +467,15 @@ Losses GeneratorTask::step(int64_t index) {
   std::mt19937_64 noise_rng(noise_seed_ ^ (static_cast<uint64_t>(index) * 0xBF58476D1CE4E5B9ULL) ^
                             (static_cast<uint64_t>(shard_.rank) * 0x94D049BB133111EBULL));
   Batch b = make_batch(model_, dom, dom.train, rows, -1, data_.input_noise, &noise_rng);
-  const auto out = model_->generator->forward(b.condition, b.input);
+  std::map<std::string, torch::Tensor> suffix;
+  torch::Tensor suffix_valid;
+  if (data_.infill_share > 0) {
+    // Its own stream (run seed, epoch, step, rank), so the cuts do not move the token corruption's draws.
+    std::mt19937_64 cut_rng(noise_seed_ ^ 0x1F1F1F1FULL ^ (static_cast<uint64_t>(index) * 0xD6E8FEB86659FD93ULL) ^
+                            (static_cast<uint64_t>(shard_.rank) * 0xA0761D6478BD642FULL));
+    cut_for_infill(model_, data_.infill_share, b, dom.domain, cut_rng, suffix, suffix_valid);
+  }
+  const auto out = model_->generator->forward(b.condition, b.input, suffix, suffix_valid);
   torch::Tensor e_m;
   if (dom.train_prior.defined())
     e_m = dom.train_prior.index_select(0, torch::tensor(rows, torch::kLong)).to(b.condition.states.device());

@@ -50,6 +50,11 @@ struct GeneratorDataOptions {
   // uniformly random motion code with this probability at every training step (SOS, EOS and PAD stay; the
   // targets stay), so the decoder learns to recover from its own sampling errors. 0: off (the paper configs).
   double input_noise = 0.0;
+  // Ours (in-betweening, docs/compose.md; fill-in-the-middle as code models train it): this share of the training
+  // rows is cut at a uniform token b in [1, T): the tokens from b on are moved into the memory
+  // (HierarchicalDecoderImpl::with_suffix) and leave the loss, so the decoder learns to lead into the motion
+  // that follows a gap. Needs generator.decoder.infill. 0: off (the paper configs).
+  double infill_share = 0.0;
 };
 
 template <class V>
@@ -66,6 +71,7 @@ void describe(V& v, GeneratorDataOptions& o) {
   v.field("samples", o.samples, config::in_range(0, 1000));
   v.field("load_workers", o.load_workers, config::in_range(1, 64));
   v.field("input_noise", o.input_noise, config::in_range(0, 1));
+  v.field("infill_share", o.infill_share, config::in_range(0, 1));
 }
 
 // Cross-field rules of a generator config that need no data: the mix's domains have heads, every head has a
