@@ -190,6 +190,7 @@ void check_compose_args(const ComposeArgs& a, bool has_condition) {
   if ((!a.keep.empty() || !a.keep_span.empty()) && a.edit.empty())
     throw UserError(std::string(!a.keep.empty() ? "--keep" : "--keep-span") + ": only with --edit");
   if (a.no_couple && a.parts.empty()) throw UserError("--no-couple: only with --part");
+  if (!a.any()) return;
   if (!a.parts.empty() && has_condition)
     throw UserError("--part: each route names its signal (PART=SIGNAL:SOURCE); no --text/--music/--speech");
   if (!a.timeline.empty()) {

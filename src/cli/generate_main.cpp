@@ -180,8 +180,8 @@ ude2::render::VideoOptions video_options(const GenerateArgs& a) {
 void check_inputs(const GenerateArgs& a) {
   using ude2::UserError;
   const bool has_condition = !a.text.empty() || !a.music.empty() || !a.speech.empty();
+  ude2::cli::check_compose_args(a.compose, has_condition);  // --keep without --edit, two modes, ...
   if (a.compose.any()) {
-    ude2::cli::check_compose_args(a.compose, has_condition);
     if (a.stream || a.num != 1 || !a.tokens_in.empty() || !a.logits_out.empty() || !a.demo_npy.empty() ||
         !a.tokens_out.empty())
       throw UserError("--part, --timeline, --edit: one sample (--num 1); no --stream, --tokens-in, --logits-out, "
