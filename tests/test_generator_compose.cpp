@@ -318,3 +318,46 @@ TEST_CASE("ude2-generate --part, --timeline, --edit: bad input is one line, exit
   CHECK_THAT(ok.output, Contains("part-routed (coupled): torso <- music talk.wav; left_hand,right_hand <- speech"));
   CHECK(io::read_motion(dir.file("routed.bvh")).num_frames() == 90);
 }
+
+TEST_CASE("a stream switches from speech to music on one context; its frames stay on the first skeleton",
+          "[compose][streaming]") {
+  World w(/*with_music=*/true);
+  SynthesisOptions o;
+  o.window_frames = 40;
+  o.step_tokens = 2;
+  o.context_tokens = 8;
+  const auto talk = speech(2.0, 1), tune = speech(2.0, 1);
+  Condition base;
+  base.domain = Domain::speech;
+  base.speaker = 1;
+  StreamingSynthesis s(w.model, base, "speech", o);
+  std::vector<MotionClip> out;
+  for (int64_t at = 0; at < talk.waveform.numel(); at += 1000) {
+    const int64_t n = std::min<int64_t>(1000, talk.waveform.numel() - at);
+    for (auto& c : s.push(talk.waveform.data_ptr<float>() + at, n)) out.push_back(c);
+  }
+  Condition music;
+  music.domain = Domain::music;
+  for (auto& c : s.switch_signal(music, "music")) out.push_back(c);
+  CHECK(s.domain() == "music");
+  int64_t before = 0;
+  for (const auto& c : out) before += c.num_frames();
+  CHECK(before == 60);  // the 2 s of speech, all of it: the switch ran its last whole tokens
+  const auto waveform = (tune.waveform * 0.5).contiguous();
+  for (auto& c : s.push(waveform.data_ptr<float>(), waveform.numel())) out.push_back(c);
+  for (auto& c : s.finish()) out.push_back(c);
+  int64_t total = 0;
+  for (const auto& c : out) {
+    CHECK(c.skeleton.joints == w.skeleton.joints);
+    total += c.num_frames();
+  }
+  CHECK(total == 120);
+  // The first music frame continues the speech's root (re-anchored on its last pose).
+  std::vector<torch::Tensor> roots;
+  for (const auto& c : out) roots.push_back(c.root_translation);
+  const auto root = torch::cat(roots);
+  CHECK((root[60] - root[59]).norm().item<double>() < 0.5);
+  CHECK_THROWS_WITH(s.switch_signal(music, "music"), Contains("switch after finish"));
+  StreamingSynthesis t(w.model, base, "speech", o);
+  CHECK_THROWS_WITH(t.switch_signal(music, "text"), Contains("text has no stream"));
+}

@@ -624,6 +624,62 @@ TEST_CASE("ude2-serve's stream: the frames of ude2-generate --stream on the same
   next.close();
 }
 
+TEST_CASE("ude2-serve's stream switches its signal on a control message, on one context; a bad switch is refused",
+          "[serve]") {
+  Running s(serve::ServeLimits{});
+  const auto pcm = speech_pcm();
+  const size_t half = pcm.size() / 2;
+  serve::StreamClient c("127.0.0.1", s.port());
+  c.send_text(R"({"type": "start", "checkpoint": "golden", "modality": "speech", "speaker": 0, "stream_tokens": 2})");
+  REQUIRE(c.read()->json["type"] == "skeleton");
+  std::vector<serve::StreamFrame> frames;
+  Json end, switched;
+  std::thread reader([&] {
+    while (auto m = c.read()) {
+      if (m->binary) frames.push_back(m->frame);
+      else if (m->json["type"] == "switched") switched = m->json;
+      else if (m->json["type"] == "end") end = m->json;
+    }
+  });
+  c.send_pcm(pcm.data(), half);
+  // Another speaker from here on (the golden checkpoint has text and speech; a switch need not change the domain).
+  c.send_text(R"({"type": "switch", "modality": "speech", "speaker": 1})");
+  c.send_pcm(pcm.data() + half, pcm.size() - half);
+  c.send_text(R"({"type": "end"})");
+  reader.join();
+  REQUIRE(end.is_object());
+  REQUIRE(switched.is_object());
+  CHECK(switched["modality"] == "speech");
+  // Every frame of the audio came, in order, whatever the switch did to the windows.
+  const int64_t expected = std::llround(pcm.size() / 16000.0 * 30.0);
+  CHECK(static_cast<int64_t>(frames.size()) == expected);
+  CHECK(end["frames"] == expected);
+  for (size_t f = 0; f < frames.size(); ++f) CHECK(frames[f].index == f);
+  // The switch is where the first half's whole tokens end; the root moves on from there without a jump.
+  const int64_t at = switched["frame"].get<int64_t>();
+  CHECK(at == std::llround(half / 16000.0 * 30.0) / 4 * 4);
+  REQUIRE(at > 0);
+  REQUIRE(at < expected);
+  double step = 0;
+  for (int k = 0; k < 3; ++k) step += std::pow(frames[at].translation[k] - frames[at - 1].translation[k], 2);
+  CHECK(std::sqrt(step) < 0.2);  // metres in one frame
+
+  // A switch to a signal the checkpoint lacks, or with a bad key, ends the stream with one error.
+  for (const std::string& bad : {std::string(R"({"type": "switch", "modality": "music"})"),
+                                 std::string(R"({"type": "switch", "modality": "speech", "speed": 2})")}) {
+    serve::StreamClient k("127.0.0.1", s.port());
+    k.send_text(R"({"type": "start", "modality": "speech"})");
+    REQUIRE(k.read()->json["type"] == "skeleton");
+    k.send_pcm(pcm.data(), 8000);
+    k.send_text(bad);
+    std::string error;
+    while (auto m = k.read())
+      if (!m->binary && m->json.value("type", "") == "error") error = m->json.value("error", "");
+    CHECK_THAT(error, Contains(bad.find("speed") != std::string::npos ? "switch: speed: unknown key" : "music"));
+    CHECK(k.close_code() == 1008);
+  }
+}
+
 TEST_CASE("ude2-serve: SIGTERM lets the running job finish, refuses new work, and exits 0", "[serve]") {
   test::TempDir dir("serve-term");
   // posix_spawn, not fork + freopen: this process has threads, and only exec is safe in a forked child of one.

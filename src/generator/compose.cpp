@@ -86,25 +86,6 @@ void check_one_skeleton(SynthesisModel& m, const std::vector<std::pair<std::stri
   }
 }
 
-// `clip` on `target`, a skeleton with the same joint names in another order (and other proportions): each joint's
-// local rotation by name (ude2's rest poses have no rest rotations, so a rotation means the same pose on both), the
-// root translation as it is. UserError naming a joint `target` has and the clip lacks.
-MotionClip by_name(const MotionClip& clip, const Skeleton& target) {
-  if (clip.skeleton.joints == target.joints) {
-    MotionClip out = clip;
-    out.skeleton = target;
-    return out;
-  }
-  std::vector<int64_t> from;
-  for (const auto& j : target.joints) from.push_back(clip.skeleton.require(j));
-  MotionClip out;
-  out.skeleton = target;
-  out.fps = clip.fps;
-  out.root_translation = clip.root_translation.clone();
-  out.rotations = clip.rotations.index_select(1, torch::tensor(from, torch::kLong));
-  return out;
-}
-
 // Joint indices on `skeleton` of what a part writes (placeholders skipped); with the root part, the root.
 std::vector<int64_t> part_joints(SynthesisModel& m, const std::string& part, const std::string& domain,
                                  const Skeleton& skeleton) {
@@ -134,14 +115,6 @@ torch::Tensor fit_tokens(const torch::Tensor& ids, int64_t n) {
   if (t.size(0) >= n) return t.narrow(0, 0, n).clone();
   if (t.size(0) == 0) throw std::logic_error("compose: a tokenizer gave no tokens");
   return torch::cat({t, t.narrow(0, t.size(0) - 1, 1).expand({n - t.size(0)})});
-}
-
-// The tokens of `clip` in `domain`, every part, fitted to `n`.
-tokenizers::PartTokens tokens_of(SynthesisModel& m, const MotionClip& clip, const std::string& domain, int64_t n) {
-  tokenizers::PartTokens out;
-  for (auto& [part, ids] : m.tokenizers->encode(by_name(clip, domain_skeleton(m, domain)), domain))
-    out[part] = fit_tokens(ids, n);
-  return out;
 }
 
 MotionClip join(const std::vector<MotionClip>& pieces) {
@@ -297,6 +270,29 @@ int64_t tokens_for(double seconds, double fps, int64_t f) { return std::llround(
 
 }  // namespace
 
+MotionClip on_skeleton(const MotionClip& clip, const Skeleton& target) {
+  if (clip.skeleton.joints == target.joints) {
+    MotionClip out = clip;
+    out.skeleton = target;
+    return out;
+  }
+  std::vector<int64_t> from;
+  for (const auto& j : target.joints) from.push_back(clip.skeleton.require(j));
+  MotionClip out;
+  out.skeleton = target;
+  out.fps = clip.fps;
+  out.root_translation = clip.root_translation.clone();
+  out.rotations = clip.rotations.index_select(1, torch::tensor(from, torch::kLong));
+  return out;
+}
+
+tokenizers::PartTokens retokenize(SynthesisModel& m, const MotionClip& clip, const std::string& domain, int64_t n) {
+  tokenizers::PartTokens out;
+  for (auto& [part, ids] : m.tokenizers->encode(on_skeleton(clip, domain_skeleton(m, domain)), domain))
+    out[part] = fit_tokens(ids, n);
+  return out;
+}
+
 std::vector<std::string> expand_parts(SynthesisModel& m, const std::vector<std::string>& names,
                                       const std::string& what) {
   std::vector<std::string> known;
@@ -419,7 +415,7 @@ ComposeResult compose_parts(SynthesisModel& m, const std::vector<PartRoute>& rou
         if (std::find(r.parts.begin(), r.parts.end(), p) != r.parts.end() || !made.count(p)) continue;
         // The part as it will be shown, in this domain's tokens.
         job.forced[p] = fit_tokens(
-            m.tokenizers->at(p, r.signal.domain).encode(by_name(made.at(p), domain_skeleton(m, r.signal.domain))),
+            m.tokenizers->at(p, r.signal.domain).encode(on_skeleton(made.at(p), domain_skeleton(m, r.signal.domain))),
             tokens);
       }
     auto out = run_span(m, job, o, result.decode_paths);
@@ -435,7 +431,7 @@ ComposeResult compose_parts(SynthesisModel& m, const std::vector<PartRoute>& rou
   for (size_t i = 0; i < routes.size(); ++i)
     for (const auto& p : routes[i].parts) {
       if (p == root_part) continue;
-      copy_joints(result.clip, by_name(made.at(p), out_skeleton),
+      copy_joints(result.clip, on_skeleton(made.at(p), out_skeleton),
                   part_joints(m, p, routes[i].signal.domain, out_skeleton), is_root_part(m, p, routes[i].signal.domain),
                   0, frames);
     }
@@ -491,7 +487,7 @@ ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan
         for (const auto& [p, ids] : prev_tokens) job.context[p] = ids.narrow(0, ids.size(0) - c, c);
       } else if (c > 0) {
         // The motion so far, re-tokenized by this span's tokenizers.
-        job.context = tokens_of(m, slice(so_far, (job.begin - c) * f, job.begin * f), s.signal.domain, c);
+        job.context = retokenize(m, slice(so_far, (job.begin - c) * f, job.begin * f), s.signal.domain, c);
       }
       job.last_position = so_far.root_translation[so_far.num_frames() - 1];
       job.last_rotation = so_far.rotations[so_far.num_frames() - 1][0];
@@ -506,7 +502,7 @@ ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan
         if (std::find(present.begin(), present.end(), part) == present.end())
           for (const auto j : part_joints(m, part, domain, so_far.skeleton))
             if (std::find(absent.begin(), absent.end(), j) == absent.end()) absent.push_back(j);
-      MotionClip joined_clip = join({so_far, by_name(out.clip, so_far.skeleton)});
+      MotionClip joined_clip = join({so_far, on_skeleton(out.clip, so_far.skeleton)});
       ease_in(joined_clip, absent, so_far.num_frames(), blend);
       so_far = joined_clip;
     } else {
@@ -584,7 +580,7 @@ ComposeResult edit_motion(SynthesisModel& m, const MotionClip& input, const Sign
     throw UserError("--edit: nothing left to generate (every part of the " + domain + " signal is kept" +
                     std::string(any_gap ? "" : " over the whole input") + ")");
 
-  const auto input_tokens = tokens_of(m, input, domain, tokens);
+  const auto input_tokens = retokenize(m, input, domain, tokens);
   tokenizers::PartTokens sequence = input_tokens;  // this domain's tokens: the input's, then the gaps' generated
   ComposeResult result;
   result.clip = input;
@@ -631,7 +627,7 @@ ComposeResult edit_motion(SynthesisModel& m, const MotionClip& input, const Sign
       result.infill = "causal";
     }
     auto out = run_span(m, job, o, result.decode_paths);
-    const MotionClip generated_clip = by_name(out.clip, input.skeleton);
+    const MotionClip generated_clip = on_skeleton(out.clip, input.skeleton);
     for (auto& [p, ids] : sequence) ids.narrow(0, g0, g1 - g0).copy_(out.tokens.at(p));
     // The generated parts of the gap's frames that are not kept frames.
     const int64_t fb = g0 * f, fe = std::min(frames, g1 * f);

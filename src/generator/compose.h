@@ -95,6 +95,15 @@ ComposeResult edit_motion(SynthesisModel& model, const MotionClip& input, const 
                           const std::vector<std::string>& keep_parts, const std::vector<KeepSpan>& keep_spans,
                           const ComposeOptions& options);
 
+// `clip` on `target`, a skeleton with the same joint names in another order (and other proportions): each joint's
+// local rotation by name (ude2's rest poses have no rest rotations, so a rotation means the same pose on both), the
+// root translation as it is. UserError naming a joint `target` has and the clip lacks.
+MotionClip on_skeleton(const MotionClip& clip, const Skeleton& target);
+
+// The tokens of `clip` (on_skeleton onto the domain's) by `domain`'s tokenizers, every part, fitted to `n` tokens
+// (the last repeated or the tail dropped).
+tokenizers::PartTokens retokenize(SynthesisModel& model, const MotionClip& clip, const std::string& domain, int64_t n);
+
 // "A-B[,C-D]" in seconds ("A-" or "A-end": to the input's end); UserError naming `what` and the piece.
 std::vector<KeepSpan> parse_keep_spans(const std::string& text, const std::string& what);
 

@@ -9,6 +9,7 @@
 #include <torch/torch.h>
 
 #include "core/error.h"
+#include "generator/compose.h"
 #include "generator/official_loop.h"
 #include "generator/unified.h"
 #include "generator/window_runner.h"
@@ -348,6 +349,31 @@ StreamingSynthesis::StreamingSynthesis(SynthesisModel& model, const Condition& b
   base_.waveform = torch::Tensor();
   base_.audio_path.clear();
   runner_ = std::make_unique<WindowRunner>(model_, domain_, options_, 0);
+  skeleton_ = model_.tokenizers->at(model_.generator->parts(domain_).front(), domain_).skeleton();
+}
+
+std::vector<MotionClip> StreamingSynthesis::switch_signal(const Condition& base, const std::string& domain) {
+  if (finished_) throw std::logic_error("streaming: switch after finish");
+  if (domain == "text") throw UserError("streaming: text has no stream; only music and speech");
+  for (const auto& p : model_.generator->parts(domain)) model_.tokenizers->at(p, domain);  // UserError if absent
+  const int64_t f = model_.frames_per_token;
+  // The whole tokens the old signal's audio covers.
+  const int64_t arrived =
+      static_cast<int64_t>(std::floor(received_ / static_cast<double>(io::kAudioRate) * model_.fps));
+  auto out = run_ready(arrived / f * f, arrived / f);
+  domain_ = domain;
+  base_ = base;
+  base_.waveform = torch::Tensor();
+  base_.audio_path.clear();
+  switch_sample_ = received_;
+  runner_ = std::make_unique<WindowRunner>(model_, domain_, options_, 0);
+  if (tail_.num_frames() > 0) {
+    const int64_t c = std::min(options_.context_tokens, tail_.num_frames() / f);
+    const auto context = retokenize(model_, slice(tail_, tail_.num_frames() - c * f, tail_.num_frames()), domain_, c);
+    const int64_t last = tail_.num_frames() - 1;
+    runner_->continue_from(context, tail_.root_translation[last], tail_.rotations[last][0]);
+  }
+  return out;
 }
 
 StreamingSynthesis::~StreamingSynthesis() = default;
@@ -388,7 +414,12 @@ std::vector<MotionClip> StreamingSynthesis::run_ready(int64_t frames, int64_t to
     const int64_t s1 = std::clamp<int64_t>(s_end, s0 + 1, n);
     Condition segment = base_;
     segment.waveform = torch::from_blob(audio_.data() + (s0 - offset_), {s1 - s0}, torch::kFloat).clone();
-    out.push_back(runner_->run(segment, w));
+    if (s0 < switch_sample_) segment.waveform.narrow(0, 0, std::min(s1, switch_sample_) - s0).zero_();
+    out.push_back(on_skeleton(runner_->run(segment, w), skeleton_));
+    // The last window's worth of frames, the context of a switch.
+    tail_ = tail_.num_frames() ? join_clips({tail_, out.back()}) : out.back();
+    const int64_t keep = std::min(tail_.num_frames(), per_window_ * f);
+    tail_ = slice(tail_, tail_.num_frames() - keep, tail_.num_frames());
     next_token_ += w.new_tokens;
     emitted_frames_ += out.back().num_frames();
     // Audio before the next window's context is never read again.

@@ -160,6 +160,14 @@ class StreamingSynthesis {
   std::vector<MotionClip> push(const float* samples, int64_t n);
   // The audio has ended: the remaining windows (the last one covers the final partial token).
   std::vector<MotionClip> finish();
+  // Switch the signal (a timeline as it is recorded; docs/compose.md): the tokens whose audio has all arrived are
+  // generated under the old signal (returned), then `domain` with `base` (its speaker) drives the rest, on one
+  // context: its first window's prefix is the motion so far re-tokenized by the new domain's tokenizers, re-anchored
+  // on its last pose; the audio from this moment on is the new signal's (the old one's before it is silence to it).
+  // Every frame stays on the stream's first skeleton (compose.h's on_skeleton). UserError for text or a domain the
+  // model lacks.
+  std::vector<MotionClip> switch_signal(const Condition& base, const std::string& domain);
+  const std::string& domain() const { return domain_; }
   int64_t samples() const { return received_; }
   int64_t frames() const { return emitted_frames_; }
   // DecodePath::label() of every window generated so far.
@@ -179,6 +187,9 @@ class StreamingSynthesis {
   std::unique_ptr<WindowRunner> runner_;
   std::vector<float> audio_;  // samples [offset_, received_)
   int64_t offset_ = 0, received_ = 0;
+  int64_t switch_sample_ = 0;  // the current signal's first sample (switch_signal)
+  Skeleton skeleton_;          // the first signal's: every frame leaves on it
+  MotionClip tail_;            // the last frames emitted (a window's worth), for a switch's context
   int64_t next_token_ = 0, emitted_frames_ = 0;
   bool finished_ = false;
 };

@@ -668,8 +668,50 @@ void Server::Impl::stream(tcp::socket sock, Request req) {
         } catch (const UserError&) {
         }
         if (j.is_object() && j.value("type", "") == "end") break;
-        fail(HttpError(400, "a text message that is not {\"type\": \"end\"}: expected binary PCM16 (16 kHz mono, "
-                            "little endian) or {\"type\": \"end\"}"),
+        if (j.is_object() && j.value("type", "") == "switch") {
+          // A timeline as it is recorded: the signal changes from this moment's audio on (docs/compose.md).
+          std::string modality;
+          int64_t speaker = -1;
+          std::optional<HttpError> bad;
+          for (const auto& [key, v] : j.items()) {
+            if (key == "type") continue;
+            if (key == "modality" && v.is_string()) modality = v.get<std::string>();
+            else if (key == "speaker" && v.is_number_integer()) speaker = v.get<int64_t>();
+            else
+              bad = HttpError(400, "switch: " + key + ": unknown key or a bad value (" + v.dump().substr(0, 80) + ")");
+          }
+          if (!bad && modality != "music" && modality != "speech")
+            bad = HttpError(400, "switch: modality: expected music or speech (a stream is audio)");
+          std::vector<MotionClip> chunks;
+          const auto t0 = Clock::now();
+          if (!bad) {
+            try {
+              m.require(modality);
+              Condition next;
+              next.domain = parse_domain(modality, "modality");
+              next.speaker = m.speaker(modality, speaker);
+              const auto held = m.lock.stream();
+              torch::NoGradGuard no_grad;
+              chunks = synth->switch_signal(next, modality);
+            } catch (const HttpError& e) {
+              bad = e;
+            } catch (const UserError& e) {
+              bad = HttpError(400, std::string("switch: ") + e.what());
+            }
+          }
+          if (bad) {
+            fail(*bad, websocket::close_code::policy_error);
+            return;
+          }
+          const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+          compute_s += ms / 1000;
+          if (!emit(chunks, ms)) return;
+          if (!send_json({{"type", "switched"}, {"modality", modality}, {"frame", sent}})) return;
+          continue;
+        }
+        fail(HttpError(400, "a text message that is not {\"type\": \"end\"} or {\"type\": \"switch\", ...}: "
+                            "expected binary PCM16 (16 kHz mono, little endian), {\"type\": \"switch\", "
+                            "\"modality\": ...} or {\"type\": \"end\"}"),
              websocket::close_code::unknown_data);
         return;
       }
