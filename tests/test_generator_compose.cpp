@@ -297,6 +297,9 @@ TEST_CASE("ude2-generate --part, --timeline, --edit: bad input is one line, exit
             timeline("typo.json", "{\"signal\": \"speech\", \"audio\": \"" + talk + "\", \"begin\": 0, \"ends\": 2}"),
         "unknown key 'ends'");
   fails("--keep torso --speech " + talk, "--keep: only with --edit");
+  fails("--stream --speech " + talk + " --stream-switch 1=dance",
+        "--stream-switch 1=dance: signal 'dance': expected music or speech");
+  fails("--speech " + talk + " --stream-switch 1=music", "--stream-switch: only with --stream");
 
   // A checkpoint without music: a timeline's music span is refused by name.
   TempDir other("compose_cli_nomusic");

@@ -179,6 +179,10 @@ void add_compose_options(CLI::App& app, ComposeArgs& a) {
                  "seconds over which the generated side of a seam is blended onto the kept pose (--edit), or a part "
                  "the next span does not drive eases to rest (--timeline); default 0.25")
       ->check(finite_number(0));
+  app.add_option("--switch-context", a.switch_context,
+                 "--timeline: context tokens of a span whose signal differs from the one before (default 2; -1: the "
+                 "checkpoint's sample.context_tokens; docs/compose.md measures both)")
+      ->check(CLI::Range(int64_t{-1}, int64_t{1 << 16}));
   app.add_flag("--no-couple", a.no_couple,
                "--part: generate every route on its own and splice them (the baseline); by default a later route "
                "sees the parts an earlier one made");

@@ -22,6 +22,7 @@ struct ComposeArgs {
   std::string infill = "auto";     // --infill auto|on|off
   double blend = 0.25;             // --blend SECONDS
   bool no_couple = false;          // --no-couple: part-routed as the splice of single-signal generations
+  int64_t switch_context = 2;      // --switch-context N: a timeline span's context after a change of signal
   bool any() const { return !parts.empty() || !timeline.empty() || !edit.empty(); }
 };
 

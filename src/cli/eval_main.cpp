@@ -10,6 +10,7 @@
 #include "core/fs.h"
 #include "core/log.h"
 #include "core/runtime.h"
+#include "eval/compose.h"
 #include "eval/rows.h"
 #include "eval/tables.h"
 #include "evaluators/evaluators.h"
@@ -100,10 +101,56 @@ void write_table_files(const TableConfig& cfg, const ude2::eval::EvalTable& tabl
   std::cout << "\nwritten: " << base << ".{md,json,csv}\n";
 }
 
+// --config with a "compose" section: {"run": {...}, "needs": [...], "compose": {...}} (eval/compose.h).
+struct ComposeConfig {
+  ude2::RunOptions run;
+  std::vector<std::string> needs;  // configs trained first when their runs are missing (evaluators, generators)
+  ude2::eval::ComposeEvalOptions compose;
+};
+
+template <class V>
+void describe(V& v, ComposeConfig& o) {
+  v.section("run", o.run);
+  v.field("needs", o.needs);
+  v.section("compose", o.compose);
+}
+
+// The compose evaluation: its tables printed and written as table_compose.{md,json,csv} in run.out_dir.
+int run_compose(const ude2::config::Document& doc, const std::string& config_path, const std::string& log_level,
+                bool skip_needs) {
+  auto cfg = ude2::config::parse<ComposeConfig>(doc);
+  ude2::eval::check(cfg.compose);
+  ude2::log::init(log_level.empty() ? cfg.run.log_level : log_level);
+  if (!cfg.needs.empty() && !skip_needs) {
+    ude2::ExperimentConfig needing;
+    needing.run = cfg.run;
+    needing.needs = cfg.needs;
+    ude2::build_needs(needing, config_path);
+  }
+  ude2::runtime::set_threads(cfg.run.threads);
+  ude2::runtime::seed_everything(static_cast<uint64_t>(cfg.run.seed));
+  const auto result =
+      ude2::eval::evaluate_compose(cfg.compose, [](const std::string& line) { ude2::log::info("eval", "{}", line); });
+  std::cout << result.markdown;
+  ude2::fs::make_directories(cfg.run.out_dir);
+  const std::string base = ude2::fs::join(cfg.run.out_dir, "table_compose");
+  ude2::Json j = result.json;
+  j["config"] = ude2::config::to_json(cfg);
+  ude2::fs::write_file_atomic(base + ".json", j.dump(2) + "\n");
+  ude2::fs::write_file_atomic(base + ".csv", result.csv);
+  ude2::fs::write_file_atomic(base + ".md", result.markdown);
+  std::cout << "\nwritten: " << base << ".{md,json,csv}\n";
+  return 0;
+}
+
 int run_table(const std::string& config_path, const std::vector<std::string>& sets, const std::string& log_level,
               bool skip_needs, int64_t videos) {
   auto doc = ude2::config::load(config_path);
   for (const auto& a : sets) ude2::config::apply_override(doc, a);
+  if (doc.json.is_object() && doc.json.contains("compose")) {
+    if (videos >= 0) throw ude2::UserError("--videos: the compose evaluation (" + config_path + ") writes no videos");
+    return run_compose(doc, config_path, log_level, skip_needs);
+  }
   if (videos >= 0) ude2::config::apply_override(doc, "eval.videos=" + std::to_string(videos));
   auto cfg = ude2::config::parse<TableConfig>(doc);
   cfg.eval.videos_dir = ude2::fs::join(cfg.run.out_dir, "videos");
@@ -136,7 +183,8 @@ int main(int argc, char** argv) {
   std::vector<std::string> table_sets;
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error");
   app.add_option("--config", table_config,
-                 "print the paper's table for a domain (configs/eval/text.json, music.json, speech.json)");
+                 "print the paper's table for a domain (configs/eval/text.json, music.json, speech.json), or the "
+                 "compose evaluation (configs/eval/compose.json)");
   app.add_option("--set", table_sets, "with --config: override a key of it (eval.repeats=5)");
   bool skip_needs = false;
   int64_t videos = -1;

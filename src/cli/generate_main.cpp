@@ -60,7 +60,8 @@ struct GenerateArgs {
   std::string retarget;  // a rig (BVH / glTF file or preset) the samples are performed by before they are written
   int64_t stream_tokens = 2;
   double stream_idle = 1.0;
-  ude2::cli::ComposeArgs compose;  // --part, --timeline, --edit (cli/compose.h)
+  std::vector<std::string> stream_switch;  // --stream-switch SECONDS=SIGNAL[@SPEAKER]
+  ude2::cli::ComposeArgs compose;          // --part, --timeline, --edit (cli/compose.h)
   std::string domain() const { return !text.empty() ? "text" : !music.empty() ? "music" : "speech"; }
   std::string audio_path() const { return !music.empty() ? music : speech; }
 };
@@ -154,6 +155,10 @@ void add_options(CLI::App& app, GenerateArgs& a) {
                  "this many tokens of audio; default 2; 0: the offline windows, "
                  "the motion of the same command without --stream)")
       ->check(CLI::Range(int64_t{0}, int64_t{1 << 16}));
+  app.add_option("--stream-switch", a.stream_switch,
+                 "--stream: at SECONDS of the stream's audio, SIGNAL (music or speech, @SPEAKER for speech) drives "
+                 "the rest on one context, as ude2-serve's switch message does; repeated, in time order "
+                 "(docs/compose.md)");
   app.add_option("--stream-idle", a.stream_idle,
                  "--stream from a file: it has ended once it has not grown for this "
                  "many seconds (default 1)")
@@ -226,6 +231,7 @@ void check_inputs(const GenerateArgs& a) {
       throw UserError(std::string(!a.music.empty() ? "--music " : "--speech ") + audio + ": no such file");
     return;
   }
+  if (!a.stream_switch.empty()) throw UserError("--stream-switch: only with --stream");
   if (audio == "-")
     throw UserError(std::string(!a.music.empty() ? "--music" : "--speech") + " -: stdin only with --stream");
   if (a.out == "-") throw UserError("--out -: stdout only with --stream");
@@ -431,6 +437,7 @@ int write_composition(ude2::generator::SynthesisModel& model, ude2::generator::L
   co.couple = !a.compose.no_couple;
   co.blend_seconds = a.compose.blend;
   co.infill = a.compose.infill;
+  co.switch_context_tokens = a.compose.switch_context;
   const bool has_condition = !a.text.empty() || !a.music.empty() || !a.speech.empty();
   const Condition condition = has_condition ? make_condition(a, speaker) : Condition{};
   torch::NoGradGuard no_grad;
@@ -508,7 +515,47 @@ int main(int argc, char** argv) {
       torch::NoGradGuard no_grad;
       loaded.model->eval();
       generator::StreamingSynthesis stream(model, base, domain, o);
-      const auto report = cli::run_stream(stream, {args.audio_path(), args.out, args.stream_idle});
+      cli::StreamIo io{args.audio_path(), args.out, args.stream_idle, {}};
+      for (const auto& spec : args.stream_switch) {
+        const size_t eq = spec.find('=');
+        cli::StreamSwitch sw;
+        std::string signal = eq == std::string::npos ? "" : spec.substr(eq + 1);
+        int64_t who = -1;
+        try {
+          if (eq == std::string::npos) throw std::invalid_argument("");
+          size_t used = 0;
+          sw.at_s = std::stod(spec.substr(0, eq), &used);
+          if (used != eq || !(sw.at_s >= 0)) throw std::invalid_argument("");
+          const size_t at = signal.find('@');
+          if (at != std::string::npos) {
+            who = std::stoll(signal.substr(at + 1), &used);
+            if (used != signal.size() - at - 1) throw std::invalid_argument("");
+            signal = signal.substr(0, at);
+          }
+        } catch (const std::exception&) {
+          throw UserError("--stream-switch " + spec + ": expected SECONDS=SIGNAL[@SPEAKER] (8=music, 12.5=speech@2)");
+        }
+        if (signal != "music" && signal != "speech")
+          throw UserError("--stream-switch " + spec + ": signal " + quote(signal) + ": expected music or speech");
+        if (std::find(loaded.domains.begin(), loaded.domains.end(), signal) == loaded.domains.end())
+          throw UserError("--stream-switch " + spec + ": the generator has no heads for " + quote(signal) +
+                          " (it generates " + join(loaded.domains) + ")");
+        if (!io.switches.empty() && sw.at_s < io.switches.back().at_s)
+          throw UserError("--stream-switch " + spec + ": switches go in time order");
+        sw.domain = signal;
+        sw.base.domain = parse_domain(signal, "--stream-switch");
+        const int64_t speakers = loaded.options.generator.encoder.num_speakers;
+        if (signal == "speech" && speakers > 0) {
+          sw.base.speaker = who < 0 ? 0 : who;
+          if (sw.base.speaker >= speakers)
+            throw UserError("--stream-switch " + spec + ": the generator was trained with " + std::to_string(speakers) +
+                            " speakers");
+        } else if (who >= 0) {
+          throw UserError("--stream-switch " + spec + ": a speaker only for speech");
+        }
+        io.switches.push_back(sw);
+      }
+      const auto report = cli::run_stream(stream, io);
       std::cerr << cli::describe(report, model.fps);
       std::string decode;
       for (const auto& p : stream.decode_paths()) decode += (decode.empty() ? "" : " + ") + p;

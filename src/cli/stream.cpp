@@ -59,6 +59,7 @@ StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& i
   StreamReport r;
   generator::ArrivalLog arrivals;
   Clock::time_point first{};
+  size_t next_switch = 0;
   auto emit = [&](const std::vector<MotionClip>& chunks) {
     for (const auto& c : chunks) {
       sink.write(c);
@@ -77,10 +78,26 @@ StreamReport run_stream(generator::StreamingSynthesis& stream, const StreamIo& i
     const auto now = Clock::now();
     if (arrivals.empty()) first = now;
     arrivals.arrived(stream.samples() + static_cast<int64_t>(samples.size()), now);
-    const auto t0 = Clock::now();
-    auto chunks = stream.push(samples.data(), static_cast<int64_t>(samples.size()));
-    r.compute_s += std::chrono::duration<double>(Clock::now() - t0).count();
-    emit(chunks);
+    // The piece up to a scripted switch goes in under the old signal, the rest under the new one.
+    size_t done = 0;
+    while (done < samples.size()) {
+      size_t n = samples.size() - done;
+      const bool switching = next_switch < io.switches.size();
+      int64_t at = 0;
+      if (switching) {
+        at = std::llround(io.switches[next_switch].at_s * io::kAudioRate);
+        n = std::min<size_t>(n, static_cast<size_t>(std::max<int64_t>(0, at - stream.samples())));
+      }
+      const auto t0 = Clock::now();
+      auto chunks = n ? stream.push(samples.data() + done, static_cast<int64_t>(n)) : std::vector<MotionClip>{};
+      if (switching && stream.samples() >= at) {
+        const auto& sw = io.switches[next_switch++];
+        for (auto& c : stream.switch_signal(sw.base, sw.domain)) chunks.push_back(std::move(c));
+      }
+      r.compute_s += std::chrono::duration<double>(Clock::now() - t0).count();
+      emit(chunks);
+      done += n;
+    }
   }
   const auto t0 = Clock::now();
   auto chunks = stream.finish();

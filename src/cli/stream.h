@@ -17,10 +17,19 @@
 
 namespace ude2::cli {
 
+// A scripted switch of the signal (--stream-switch; ude2-serve's "switch" message does it live): once the stream's
+// audio reaches `at_s` seconds, `domain` with `base` (its speaker) drives the rest (StreamingSynthesis::switch_signal).
+struct StreamSwitch {
+  double at_s = 0;
+  std::string domain;
+  Condition base;
+};
+
 struct StreamIo {
-  std::string input;    // "-" (stdin) or a path
-  std::string output;   // "-" (BVH on stdout), FILE.bvh, FILE.npz or FILE.smplx.npz
-  double idle_s = 1.0;  // a growing file has ended once it has not grown for this long
+  std::string input;                   // "-" (stdin) or a path
+  std::string output;                  // "-" (BVH on stdout), FILE.bvh, FILE.npz or FILE.smplx.npz
+  double idle_s = 1.0;                 // a growing file has ended once it has not grown for this long
+  std::vector<StreamSwitch> switches;  // in time order
 };
 
 struct StreamReport {

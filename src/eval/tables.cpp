@@ -29,8 +29,6 @@
 
 namespace ude2::eval {
 
-namespace {
-
 uint64_t mix(uint64_t a, uint64_t b) {
   uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x7F4A7C159E3779B9ull + (a << 6) + (a >> 2));
   x ^= x >> 31;
@@ -50,6 +48,17 @@ torch::Tensor subset(int64_t n, double fraction, int64_t minimum, uint64_t seed)
   return torch::tensor(idx, torch::kLong);
 }
 
+std::vector<int64_t> music_beat_frames(const Condition& c, double fps, int64_t frames) {
+  std::vector<int64_t> beats;
+  for (double t : io::track_beats(c.waveform, io::kAudioRate).beat_times) {
+    const auto f = static_cast<int64_t>(std::lround(t * fps));
+    if (f >= 0 && f < frames) beats.push_back(f);
+  }
+  return beats;
+}
+
+namespace {
+
 // A permutation with no fixed point (n >= 2): a random cycle through all items.
 std::vector<int64_t> derangement(int64_t n, uint64_t seed) {
   std::vector<int64_t> order(static_cast<size_t>(n));
@@ -59,15 +68,6 @@ std::vector<int64_t> derangement(int64_t n, uint64_t seed) {
   std::vector<int64_t> perm(static_cast<size_t>(n));
   for (int64_t i = 0; i < n; ++i) perm[order[i]] = order[(i + 1) % n];
   return perm;
-}
-
-std::vector<int64_t> music_beat_frames(const Condition& c, double fps, int64_t frames) {
-  std::vector<int64_t> beats;
-  for (double t : io::track_beats(c.waveform, io::kAudioRate).beat_times) {
-    const auto f = static_cast<int64_t>(std::lround(t * fps));
-    if (f >= 0 && f < frames) beats.push_back(f);
-  }
-  return beats;
 }
 
 evaluators::Evaluator& need(const std::unique_ptr<evaluators::Evaluator>& e, const char* what) {

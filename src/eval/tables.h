@@ -244,4 +244,12 @@ Json table_json(const EvalTable& t);
 // +z, y up), in the skeleton's units.
 double forward_displacement(const MotionClip& clip);
 
+// The tables' replication pieces, shared with the compose evaluation (eval/compose.h) so that its figures are
+// drawn as these tables draw theirs. Repeat r of R draws with seed mix(R, r + 1).
+uint64_t mix(uint64_t a, uint64_t b);
+// A random `fraction` of 0..n-1 (at least `minimum`, at most n), sorted, as a [k] long tensor.
+torch::Tensor subset(int64_t n, double fraction, int64_t minimum, uint64_t seed);
+// BAS's music beats: the beats tracked on the condition's waveform, as frame indices in [0, frames) at `fps`.
+std::vector<int64_t> music_beat_frames(const Condition& c, double fps, int64_t frames);
+
 }  // namespace ude2::eval

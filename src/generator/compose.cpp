@@ -133,11 +133,14 @@ MotionClip join(const std::vector<MotionClip>& pieces) {
 // One generated stretch of a composition: tokens [begin, end) of the clip in one signal's domain.
 struct SpanJob {
   const Signal* signal = nullptr;
-  int64_t begin = 0, end = 0;                   // clip tokens
-  int64_t frames = 0;                           // the clip's frames (the last window ends there)
-  int64_t origin = 0;                           // clip frame at which the signal's time 0 sits
-  tokenizers::PartTokens context;               // part -> [c] this domain's tokens before `begin` (or empty)
-  torch::Tensor last_position, last_rotation;   // root pose before `begin` (undefined: start standing)
+  int64_t begin = 0, end = 0;      // clip tokens
+  int64_t frames = 0;              // the clip's frames (the last window ends there)
+  int64_t origin = 0;              // clip frame at which the signal's time 0 sits
+  tokenizers::PartTokens context;  // part -> [c] this domain's tokens before `begin` (or empty)
+  MotionClip last_frame;           // the frame before `begin` (empty: start standing)
+  int64_t ease_frames = 0;         // the first window eases from it (WindowRunner::continue_from)
+  MotionClip ease_frame;           // or from this one, `ease_skip` frames into the window
+  int64_t ease_skip = 0;
   std::map<std::string, torch::Tensor> forced;  // part -> [end - begin] ids (-1: drawn)
   tokenizers::PartTokens suffix;                // part -> [S] kept tokens after `end` (in-betweening)
   int64_t sample = 0;                           // seeds derive_seed(seed, sample, window)
@@ -148,60 +151,87 @@ struct SpanOut {
   tokenizers::PartTokens tokens;  // part -> [end - begin]
 };
 
-SpanOut run_span(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o, std::set<std::string>& paths) {
+// The runner of a span, continuing job.last_frame when there is one; the span's context tokens (0 without it).
+int64_t start_runner(SynthesisModel& m, const SpanJob& job, WindowRunner& runner) {
+  if (job.last_frame.num_frames() == 0) return 0;
   const std::string& domain = job.signal->domain;
-  const int64_t f = m.frames_per_token;
-  WindowRunner runner(m, domain, o, job.sample);
-  int64_t ctx = job.context.empty() ? 0 : job.context.begin()->second.numel();
-  if (job.last_position.defined()) {
-    tokenizers::PartTokens context = job.context;
-    for (const auto& p : runner.parts())
-      if (!context.count(p)) context[p] = torch::zeros({0}, torch::kLong);
-    runner.continue_from(context, job.last_position, job.last_rotation);
+  tokenizers::PartTokens context = job.context;
+  for (const auto& p : runner.parts())
+    if (!context.count(p)) context[p] = torch::zeros({0}, torch::kLong);
+  const auto pose = on_skeleton(job.last_frame, domain_skeleton(m, domain)).rotations[0];
+  if (job.ease_skip > 0 && job.ease_frame.num_frames() > 0) {
+    const auto ease = on_skeleton(job.ease_frame, domain_skeleton(m, domain));
+    runner.continue_from(context, job.last_frame.root_translation[0], pose, job.ease_frames, job.ease_skip,
+                         ease.rotations[0], ease.root_translation[0]);
   } else {
-    ctx = 0;
+    runner.continue_from(context, job.last_frame.root_translation[0], pose, job.ease_frames);
   }
-  const bool text = domain == "text";
+  return job.context.empty() ? 0 : job.context.begin()->second.numel();
+}
+
+// The window of a span at token t: context c (up to context_tokens of what precedes), new tokens n (fewer in the
+// last one, which leaves room in its positions for `suffix_want` kept tokens after it), and the kept tokens s it
+// gets. UserError for a text span longer than the decoder's positions.
+struct SpanWindow {
+  int64_t c = 0, n = 0, s = 0;
+};
+
+SpanWindow plan_span_window(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o, int64_t t, int64_t ctx,
+                            int64_t suffix_want) {
+  const bool text = job.signal->domain == "text";
+  const int64_t f = m.frames_per_token;
   const int64_t positions = m.generator->options().decoder.max_tokens - 1;  // SOS takes one
   const int64_t per_window = text ? positions : o.window_frames / f;
+  SpanWindow w;
+  w.c = std::min(o.context_tokens, ctx + (t - job.begin));
+  w.n = per_window - w.c;
+  if (!text && o.step_tokens > 0) w.n = std::min(w.n, o.step_tokens);
+  w.n = std::min(w.n, job.end - t);
+  if (text && t + w.n < job.end)
+    throw UserError("compose: a text span of " + std::to_string(job.end - job.begin) + " tokens (" +
+                    std::to_string((job.end - job.begin) * f / m.fps) + " s) with " + std::to_string(w.c) +
+                    " context tokens exceeds the decoder's " + std::to_string(positions) +
+                    " positions (generator.decoder.max_tokens); shorten it");
+  if (suffix_want > 0 && t + w.n == job.end) {
+    // The last window leads into the kept motion: leave room for it in the window's positions.
+    if (w.c + w.n + suffix_want > per_window && w.n > 1 && !text)
+      w.n = std::max<int64_t>(1, per_window - w.c - suffix_want);
+    if (t + w.n == job.end) w.s = std::min(suffix_want, std::max<int64_t>(0, positions - w.c - w.n));
+  }
+  return w;
+}
+
+SpanOut run_span(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o, std::set<std::string>& paths) {
+  const int64_t f = m.frames_per_token;
+  WindowRunner runner(m, job.signal->domain, o, job.sample);
+  const int64_t ctx = start_runner(m, job, runner);
+  const int64_t per_window = job.signal->domain == "text" ? m.generator->options().decoder.max_tokens - 1
+                                                          : o.window_frames / f;
   const int64_t suffix_len = job.suffix.empty() ? 0 : job.suffix.begin()->second.numel();
   const int64_t suffix_want = std::min<int64_t>(suffix_len, std::max<int64_t>(1, per_window / 4));
   std::vector<MotionClip> pieces;
   for (int64_t t = job.begin; t < job.end;) {
-    const int64_t c = std::min(o.context_tokens, ctx + (t - job.begin));
-    int64_t n = per_window - c;
-    if (!text && o.step_tokens > 0) n = std::min(n, o.step_tokens);
-    n = std::min(n, job.end - t);
-    if (text && t + n < job.end)
-      throw UserError("compose: a text span of " + std::to_string(job.end - job.begin) + " tokens (" +
-                      std::to_string((job.end - job.begin) * f / m.fps) + " s) with " + std::to_string(c) +
-                      " context tokens exceeds the decoder's " + std::to_string(positions) +
-                      " positions (generator.decoder.max_tokens); shorten it");
-    int64_t s = 0;
-    if (suffix_want > 0 && t + n == job.end) {
-      // The last window leads into the kept motion: leave room for it in the window's positions.
-      if (c + n + suffix_want > per_window && n > 1 && !text) n = std::max<int64_t>(1, per_window - c - suffix_want);
-      if (t + n == job.end) s = std::min(suffix_want, std::max<int64_t>(0, positions - c - n));
-    }
+    const auto p = plan_span_window(m, job, o, t, ctx, suffix_want);
     WindowSpan w;
-    w.context_tokens = c;
-    w.new_tokens = n;
+    w.context_tokens = p.c;
+    w.new_tokens = p.n;
     w.begin = t * f;
-    w.context_begin = (t - c) * f;
-    w.end = std::min(job.frames, (t + n) * f);
+    w.context_begin = (t - p.c) * f;
+    w.end = std::min(job.frames, (t + p.n) * f);
     WindowRunner::Extras extras;
-    for (const auto& [p, ids] : job.forced) extras.forced[p] = ids.narrow(0, t - job.begin, n);
-    if (s > 0)
-      for (const auto& [p, ids] : job.suffix) extras.suffix[p] = ids.narrow(0, 0, s);
-    const Condition cond = window_condition(*job.signal, m.fps, w.context_begin - job.origin, (t + n) * f - job.origin);
+    for (const auto& [part, ids] : job.forced) extras.forced[part] = ids.narrow(0, t - job.begin, p.n);
+    if (p.s > 0)
+      for (const auto& [part, ids] : job.suffix) extras.suffix[part] = ids.narrow(0, 0, p.s);
+    const Condition cond =
+        window_condition(*job.signal, m.fps, w.context_begin - job.origin, (t + p.n) * f - job.origin);
     pieces.push_back(runner.run(cond, w, extras));
-    t += n;
+    t += p.n;
   }
   paths.insert(runner.paths().begin(), runner.paths().end());
   SpanOut out;
   out.clip = join(pieces);
-  for (const auto& [p, ids] : runner.tokens())
-    out.tokens[p] = ids.narrow(0, ids.size(0) - (job.end - job.begin), job.end - job.begin);
+  for (const auto& [part, ids] : runner.tokens())
+    out.tokens[part] = ids.narrow(0, ids.size(0) - (job.end - job.begin), job.end - job.begin);
   return out;
 }
 
@@ -232,18 +262,16 @@ void ease_in(MotionClip& clip, const std::vector<int64_t>& joints, int64_t b, in
   }
 }
 
-// The generated frames [b, e) blended onto the kept frame `kept` (b - 1 for a seam before them, e for one after):
-// rotations of `joints` slerped towards it, and with `root` the translation offset at the seam ramped in, the
-// nearer the seam the fuller (the kept frames are not touched).
-void blend_seam(MotionClip& clip, const std::vector<int64_t>& joints, bool root, int64_t b, int64_t e, int64_t kept,
-                int64_t n) {
-  if (joints.empty() || n <= 0 || e <= b) return;
-  const bool before = kept < b;  // the kept frame precedes the generated ones
-  const int64_t near = before ? b : e - 1;
+// The generated frames [b, e) settle onto the kept frame e after them: the rotations of `joints` slerped towards
+// its pose over the last n frames (the nearer it, the fuller), and with `root` the translation offset between it
+// and one more step of the generated root ramped in. The kept frames are not touched.
+void settle_into(MotionClip& clip, const std::vector<int64_t>& joints, bool root, int64_t b, int64_t e, int64_t n) {
+  if (joints.empty() || n <= 0 || e <= b || e >= clip.num_frames()) return;
+  const int64_t kept = e, near = e - 1;
   const auto idx = torch::tensor(joints, torch::kLong);
   const auto target = axis_angle_to_quaternion(clip.rotations[kept].index_select(0, idx).to(torch::kDouble));
   torch::Tensor offset;
-  if (root && !before) {
+  if (root) {
     // Where the generated root would be at the kept frame (one more step of its last velocity) against where it is.
     const auto last = clip.root_translation[near].to(torch::kDouble);
     const auto step = near > b ? last - clip.root_translation[near - 1].to(torch::kDouble)
@@ -251,7 +279,7 @@ void blend_seam(MotionClip& clip, const std::vector<int64_t>& joints, bool root,
     offset = clip.root_translation[kept].to(torch::kDouble) - (last + step);
   }
   for (int64_t d = 0; d < std::min(n, e - b); ++d) {
-    const int64_t t = before ? b + d : e - 1 - d;
+    const int64_t t = e - 1 - d;
     const double w_kept = 1.0 - static_cast<double>(d + 1) / static_cast<double>(n + 1);
     auto frame = clip.rotations[t];
     const auto from = axis_angle_to_quaternion(frame.index_select(0, idx).to(torch::kDouble));
@@ -351,13 +379,15 @@ std::vector<KeepSpan> parse_keep_spans(const std::string& text, const std::strin
   return out;
 }
 
-ComposeResult compose_parts(SynthesisModel& m, const std::vector<PartRoute>& routes, double seconds,
-                            const ComposeOptions& o) {
+namespace {
+
+// compose_parts' checks: every route's domain parts (domain_of), and its seconds (the shortest audio when 0).
+double check_routes(SynthesisModel& m, const std::vector<PartRoute>& routes, double seconds,
+                    std::vector<std::vector<std::string>>& domain_of) {
   if (routes.empty()) throw UserError("--part: at least one route PART=SIGNAL:SOURCE");
-  check(o.sampling);
   std::vector<std::string> all;
   std::vector<std::pair<std::string, std::string>> pairs;
-  std::vector<std::vector<std::string>> domain_of(routes.size());
+  domain_of.assign(routes.size(), {});
   for (size_t i = 0; i < routes.size(); ++i) {
     const auto& r = routes[i];
     const std::string what = "--part " + joined(r.parts) + "=" + r.signal.domain;
@@ -386,6 +416,34 @@ ComposeResult compose_parts(SynthesisModel& m, const std::vector<PartRoute>& rou
       throw UserError("--part " + joined(r.parts) + ": " + r.signal.label + " lasts " +
                       std::to_string(audio_seconds(r.signal)) + " s, shorter than the " + std::to_string(length) +
                       " s asked for");
+  return length;
+}
+
+// The clip of the route with the root part, every other part's joints from its own route's clip (`made`).
+MotionClip assemble_routes(SynthesisModel& m, const std::vector<PartRoute>& routes,
+                           const std::map<std::string, MotionClip>& made) {
+  std::string root_part = routes.front().parts.front();
+  for (const auto& r : routes)
+    for (const auto& p : r.parts)
+      if (is_root_part(m, p, r.signal.domain)) root_part = p;
+  MotionClip clip = made.at(root_part);
+  const Skeleton& out_skeleton = clip.skeleton;
+  for (const auto& r : routes)
+    for (const auto& p : r.parts) {
+      if (p == root_part) continue;
+      copy_joints(clip, on_skeleton(made.at(p), out_skeleton), part_joints(m, p, r.signal.domain, out_skeleton),
+                  is_root_part(m, p, r.signal.domain), 0, clip.num_frames());
+    }
+  return clip;
+}
+
+}  // namespace
+
+ComposeResult compose_parts(SynthesisModel& m, const std::vector<PartRoute>& routes, double seconds,
+                            const ComposeOptions& o) {
+  check(o.sampling);
+  std::vector<std::vector<std::string>> domain_of;
+  const double length = check_routes(m, routes, seconds, domain_of);
   const int64_t f = m.frames_per_token;
   const int64_t frames = std::max<int64_t>(1, std::llround(length * m.fps));
   const int64_t tokens = (frames + f - 1) / f;
@@ -421,26 +479,16 @@ ComposeResult compose_parts(SynthesisModel& m, const std::vector<PartRoute>& rou
     auto out = run_span(m, job, o, result.decode_paths);
     for (const auto& p : r.parts) made[p] = out.clip;
   }
-  // The clip of the part with the root, every other part's joints from its own route.
-  std::string root_part = all.front();
-  for (size_t i = 0; i < routes.size(); ++i)
-    for (const auto& p : routes[i].parts)
-      if (is_root_part(m, p, routes[i].signal.domain)) root_part = p;
-  result.clip = made.at(root_part);
-  const Skeleton& out_skeleton = result.clip.skeleton;
-  for (size_t i = 0; i < routes.size(); ++i)
-    for (const auto& p : routes[i].parts) {
-      if (p == root_part) continue;
-      copy_joints(result.clip, on_skeleton(made.at(p), out_skeleton),
-                  part_joints(m, p, routes[i].signal.domain, out_skeleton), is_root_part(m, p, routes[i].signal.domain),
-                  0, frames);
-    }
+  result.clip = assemble_routes(m, routes, made);
   return result;
 }
 
-ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan>& spans, const ComposeOptions& o) {
+namespace {
+
+// compose_timeline's checks; the (part, domain) pairs of every span.
+std::vector<std::pair<std::string, std::string>> check_spans(SynthesisModel& m,
+                                                             const std::vector<TimelineSpan>& spans) {
   if (spans.empty()) throw UserError("timeline: no spans");
-  check(o.sampling);
   const int64_t f = m.frames_per_token;
   std::vector<std::pair<std::string, std::string>> pairs;
   for (size_t k = 0; k < spans.size(); ++k) {
@@ -464,14 +512,36 @@ ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan
       throw UserError(what + ": shorter than one motion token (" + std::to_string(f / m.fps) + " s)");
   }
   check_one_skeleton(m, pairs, "timeline");
+  return pairs;
+}
+
+// A span after the first: its context (the previous span's tokens in the same domain, else the motion so far
+// re-tokenized), the pose it continues, and its ease.
+void continue_span(SynthesisModel& m, SpanJob& job, const ComposeOptions& o, const MotionClip& so_far,
+                   const tokenizers::PartTokens& prev_tokens, bool same_domain) {
+  const int64_t f = m.frames_per_token;
+  const int64_t c =
+      std::min(same_domain || o.switch_context_tokens < 0 ? o.context_tokens : o.switch_context_tokens, job.begin);
+  if (same_domain && prev_tokens.begin()->second.numel() >= c) {
+    for (const auto& [p, ids] : prev_tokens) job.context[p] = ids.narrow(0, ids.size(0) - c, c);
+  } else if (c > 0) {
+    job.context = retokenize(m, slice(so_far, (job.begin - c) * f, job.begin * f), job.signal->domain, c);
+  }
+  job.last_frame = slice(so_far, so_far.num_frames() - 1, so_far.num_frames());
+  job.ease_frames = std::llround(o.blend_seconds * m.fps);
+}
+
+}  // namespace
+
+ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan>& spans, const ComposeOptions& o) {
+  check(o.sampling);
+  const auto pairs = check_spans(m, spans);
+  const int64_t f = m.frames_per_token;
   const int64_t frames = std::max<int64_t>(1, std::llround(spans.back().end * m.fps));
   const int64_t tokens = (frames + f - 1) / f;
-  const int64_t blend = std::llround(o.blend_seconds * m.fps);
-
   ComposeResult result;
   MotionClip so_far;
   tokenizers::PartTokens prev_tokens;
-  std::string prev_domain;
   for (size_t k = 0; k < spans.size(); ++k) {
     const auto& s = spans[k];
     SpanJob job;
@@ -482,173 +552,190 @@ ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan
     job.origin = job.begin * f;
     job.sample = static_cast<int64_t>(k);
     if (k > 0) {
-      const int64_t c = std::min(o.context_tokens, job.begin);
-      if (s.signal.domain == prev_domain && prev_tokens.begin()->second.numel() >= c) {
-        for (const auto& [p, ids] : prev_tokens) job.context[p] = ids.narrow(0, ids.size(0) - c, c);
-      } else if (c > 0) {
-        // The motion so far, re-tokenized by this span's tokenizers.
-        job.context = retokenize(m, slice(so_far, (job.begin - c) * f, job.begin * f), s.signal.domain, c);
-      }
-      job.last_position = so_far.root_translation[so_far.num_frames() - 1];
-      job.last_rotation = so_far.rotations[so_far.num_frames() - 1][0];
+      continue_span(m, job, o, so_far, prev_tokens, s.signal.domain == spans[k - 1].signal.domain);
       result.switch_frames.push_back(job.begin * f);
     }
     auto out = run_span(m, job, o, result.decode_paths);
-    if (k > 0) {
-      // Parts this span's domain does not generate were left at rest by its decode: ease them there.
-      std::vector<int64_t> absent;
-      const auto present = m.generator->parts(s.signal.domain);
-      for (const auto& [part, domain] : pairs)
-        if (std::find(present.begin(), present.end(), part) == present.end())
-          for (const auto j : part_joints(m, part, domain, so_far.skeleton))
-            if (std::find(absent.begin(), absent.end(), j) == absent.end()) absent.push_back(j);
-      MotionClip joined_clip = join({so_far, on_skeleton(out.clip, so_far.skeleton)});
-      ease_in(joined_clip, absent, so_far.num_frames(), blend);
-      so_far = joined_clip;
-    } else {
-      so_far = out.clip;
-    }
     prev_tokens = out.tokens;
-    prev_domain = s.signal.domain;
+    if (k == 0) {
+      so_far = out.clip;
+      continue;
+    }
+    // Parts this span's domain does not generate were left at rest by its decode: ease them there.
+    std::vector<int64_t> absent;
+    const auto present = m.generator->parts(s.signal.domain);
+    for (const auto& [part, domain] : pairs)
+      if (std::find(present.begin(), present.end(), part) == present.end())
+        for (const auto j : part_joints(m, part, domain, so_far.skeleton))
+          if (std::find(absent.begin(), absent.end(), j) == absent.end()) absent.push_back(j);
+    MotionClip joined_clip = join({so_far, on_skeleton(out.clip, so_far.skeleton)});
+    ease_in(joined_clip, absent, so_far.num_frames(), std::llround(o.blend_seconds * m.fps));
+    so_far = joined_clip;
   }
   result.clip = so_far;
   return result;
 }
 
-ComposeResult edit_motion(SynthesisModel& m, const MotionClip& input, const Signal& signal,
-                          const std::vector<std::string>& keep_parts, const std::vector<KeepSpan>& keep_spans,
-                          const ComposeOptions& o) {
-  check(o.sampling);
+namespace {
+
+// edit_motion's checks of the input against the model and the signal.
+void check_edit_input(SynthesisModel& m, const MotionClip& input, const Signal& signal) {
   check_signal(m, signal, "--edit");
-  const std::string& domain = signal.domain;
-  const auto parts = domain_parts(m, domain, "--edit");
+  const auto parts = domain_parts(m, signal.domain, "--edit");
   std::vector<std::pair<std::string, std::string>> pairs;
-  for (const auto& p : parts) pairs.emplace_back(p, domain);
+  for (const auto& p : parts) pairs.emplace_back(p, signal.domain);
   check_one_skeleton(m, pairs, "--edit");
-  const auto& skeleton = m.tokenizers->at(parts.front(), domain).skeleton();
-  {
-    auto a = input.skeleton.joints, b = skeleton.joints;
-    std::sort(a.begin(), a.end());
-    std::sort(b.begin(), b.end());
-    if (a != b)
-      throw UserError("--edit: the input's skeleton " + quote(input.skeleton.name) + " (" +
-                      std::to_string(input.skeleton.num_joints()) +
-                      " joints) does not have the joints of the model's " + quote(skeleton.name) + " (" +
-                      std::to_string(skeleton.num_joints()) + "); retarget it first");
-  }
+  const auto& skeleton = m.tokenizers->at(parts.front(), signal.domain).skeleton();
+  auto a = input.skeleton.joints, b = skeleton.joints;
+  std::sort(a.begin(), a.end());
+  std::sort(b.begin(), b.end());
+  if (a != b)
+    throw UserError("--edit: the input's skeleton " + quote(input.skeleton.name) + " (" +
+                    std::to_string(input.skeleton.num_joints()) + " joints) does not have the joints of the model's " +
+                    quote(skeleton.name) + " (" + std::to_string(skeleton.num_joints()) + "); retarget it first");
   if (std::abs(input.fps - m.fps) > 1e-6)
     throw UserError("--edit: the input runs at " + std::to_string(input.fps) + " fps, the model's tokenizers at " +
                     std::to_string(m.fps) + " fps; resample it first");
-  const int64_t f = m.frames_per_token;
   const int64_t frames = input.num_frames();
   const double duration = frames / m.fps;
-  if (frames < f)
+  if (frames < m.frames_per_token)
     throw UserError("--edit: the input has " + std::to_string(frames) + " frames; at least one token (" +
-                    std::to_string(f) + ") is needed");
-  if (domain != "text" && audio_seconds(signal) + 1.0 / m.fps < duration)
+                    std::to_string(m.frames_per_token) + ") is needed");
+  if (signal.domain != "text" && audio_seconds(signal) + 1.0 / m.fps < duration)
     throw UserError("--edit: " + signal.label + " lasts " + std::to_string(audio_seconds(signal)) +
                     " s, shorter than the input's " + std::to_string(duration) + " s");
-  // Kept frames per span, in order, checked.
-  std::vector<std::pair<int64_t, int64_t>> kept;  // frame ranges
-  auto spans = keep_spans;
+}
+
+// Which of `frames` frames the spans keep (sorted, checked: past the end, overlapping).
+std::vector<bool> kept_frames(std::vector<KeepSpan> spans, int64_t frames, double fps) {
+  const double duration = frames / fps;
   std::sort(spans.begin(), spans.end(), [](const KeepSpan& a, const KeepSpan& b) { return a.begin < b.begin; });
+  std::vector<bool> kept(static_cast<size_t>(frames), false);
   for (size_t i = 0; i < spans.size(); ++i) {
     auto s = spans[i];
     if (s.end < 0) s.end = duration;
     const std::string piece = std::to_string(s.begin) + "-" + std::to_string(s.end);
-    if (s.end > duration + 0.5 / m.fps)
+    if (s.end > duration + 0.5 / fps)
       throw UserError("--keep-span " + piece + ": past the input's end (" + std::to_string(duration) + " s)");
     if (i > 0 && s.begin < spans[i - 1].end - 1e-9 && spans[i - 1].end >= 0)
       throw UserError("--keep-span: " + std::to_string(spans[i - 1].begin) + "-" + std::to_string(spans[i - 1].end) +
                       " and " + piece + " overlap");
-    kept.emplace_back(std::llround(s.begin * m.fps),
-                      std::min(frames, static_cast<int64_t>(std::llround(s.end * m.fps))));
+    const int64_t b = std::llround(s.begin * fps),
+                  e = std::min(frames, static_cast<int64_t>(std::llround(s.end * fps)));
+    for (int64_t t = b; t < e; ++t) kept[static_cast<size_t>(t)] = true;
   }
-  const int64_t tokens = (frames + f - 1) / f;
-  // A token is kept when all of its frames are; the gaps are the rest.
-  std::vector<bool> frame_kept(static_cast<size_t>(frames), false);
-  for (const auto& [b, e] : kept)
-    for (int64_t t = b; t < e; ++t) frame_kept[static_cast<size_t>(t)] = true;
-  std::vector<bool> token_kept(static_cast<size_t>(tokens), true);
+  return kept;
+}
+
+// What an edit generates: the joints of the parts not kept (and the root with them), which frames and tokens
+// are kept (a token when all its frames are), this domain's tokens of the input.
+struct EditPlan {
+  std::vector<int64_t> joints;
+  bool root = false;
+  std::vector<bool> frame_kept, token_kept;
+  tokenizers::PartTokens input_tokens;
+};
+
+// The job of the gap of tokens [g0, g1): its context from `sequence`, the pose it continues and eases from, the
+// kept parts imposed, the kept tokens after it in the memory where the decoder can read them.
+SpanJob gap_job(SynthesisModel& m, const Signal& signal, const EditPlan& plan, const tokenizers::PartTokens& sequence,
+                const MotionClip& clip, const std::vector<std::string>& keep_parts, const ComposeOptions& o, int64_t g0,
+                int64_t g1, ComposeResult& result) {
+  const int64_t f = m.frames_per_token, frames = clip.num_frames();
+  const int64_t tokens = static_cast<int64_t>(plan.token_kept.size());
+  SpanJob job;
+  job.signal = &signal;
+  job.begin = g0;
+  job.end = g1;
+  job.frames = frames;
+  const int64_t c = std::min(o.context_tokens, g0);
+  for (const auto& [p, ids] : sequence) job.context[p] = ids.narrow(0, g0 - c, c);
+  // The generated motion starts on the input's pose: the frame before the gap, or its first.
+  const int64_t before = std::max<int64_t>(0, g0 * f - 1);
+  job.last_frame = slice(clip, before, before + 1);
+  job.ease_frames = g0 > 0 ? std::llround(o.blend_seconds * m.fps) : 0;
+  // Kept frames may reach into the gap's first token: ease from the last of them.
+  int64_t first = g0 * f;
+  while (first < frames && plan.frame_kept[static_cast<size_t>(first)]) ++first;
+  if (first > g0 * f) {
+    job.ease_skip = first - g0 * f;
+    job.ease_frame = slice(clip, first - 1, first);
+  }
+  for (const auto& p : keep_parts)
+    if (plan.input_tokens.count(p)) job.forced[p] = plan.input_tokens.at(p).narrow(0, g0, g1 - g0);
+  if (g1 < tokens && o.infill != "off" && m.generator->options().decoder.infill) {
+    const int64_t s = std::min<int64_t>(tokens - g1, 10);
+    for (const auto& [p, ids] : plan.input_tokens) job.suffix[p] = ids.narrow(0, g1, s);
+    result.infill = "suffix memory";
+  } else if (g1 < tokens && result.infill.empty()) {
+    result.infill = "causal";
+  }
+  return job;
+}
+
+}  // namespace
+
+ComposeResult edit_motion(SynthesisModel& m, const MotionClip& input, const Signal& signal,
+                          const std::vector<std::string>& keep_parts, const std::vector<KeepSpan>& keep_spans,
+                          const ComposeOptions& o) {
+  check(o.sampling);
+  check_edit_input(m, input, signal);
+  const std::string& domain = signal.domain;
+  const int64_t f = m.frames_per_token, frames = input.num_frames(), tokens = (frames + f - 1) / f;
+  EditPlan plan;
+  plan.frame_kept = kept_frames(keep_spans, frames, m.fps);
+  plan.token_kept.assign(static_cast<size_t>(tokens), true);
   for (int64_t t = 0; t < frames; ++t)
-    if (!frame_kept[static_cast<size_t>(t)]) token_kept[static_cast<size_t>(t / f)] = false;
-  std::vector<std::string> generated_parts;
-  for (const auto& p : parts)
-    if (std::find(keep_parts.begin(), keep_parts.end(), p) == keep_parts.end()) generated_parts.push_back(p);
-  const bool any_gap = std::find(token_kept.begin(), token_kept.end(), false) != token_kept.end();
-  if (generated_parts.empty() || !any_gap)
+    if (!plan.frame_kept[static_cast<size_t>(t)]) plan.token_kept[static_cast<size_t>(t / f)] = false;
+  for (const auto& p : m.generator->parts(domain)) {
+    if (std::find(keep_parts.begin(), keep_parts.end(), p) != keep_parts.end()) continue;
+    for (const auto j : part_joints(m, p, domain, input.skeleton)) plan.joints.push_back(j);
+    plan.root = plan.root || is_root_part(m, p, domain);
+  }
+  const bool any_gap = std::find(plan.token_kept.begin(), plan.token_kept.end(), false) != plan.token_kept.end();
+  if (plan.joints.empty() || !any_gap)
     throw UserError("--edit: nothing left to generate (every part of the " + domain + " signal is kept" +
                     std::string(any_gap ? "" : " over the whole input") + ")");
-
-  const auto input_tokens = retokenize(m, input, domain, tokens);
-  tokenizers::PartTokens sequence = input_tokens;  // this domain's tokens: the input's, then the gaps' generated
+  if (o.infill == "on" && !m.generator->options().decoder.infill)
+    throw UserError("--infill on: this generator was not trained to see the motion after a gap "
+                    "(generator.decoder.infill; configs/compose/stage3_speech_infill.json trains one)");
+  plan.input_tokens = retokenize(m, input, domain, tokens);
+  tokenizers::PartTokens sequence = plan.input_tokens;  // this domain's tokens: the input's, the gaps' generated
   ComposeResult result;
   result.clip = input;
   result.clip.root_translation = input.root_translation.clone();
   result.clip.rotations = input.rotations.clone();
-  const bool infill_ok = m.generator->options().decoder.infill;
-  if (o.infill == "on" && !infill_ok)
-    throw UserError("--infill on: this generator was not trained to see the motion after a gap "
-                    "(generator.decoder.infill; configs/compose/stage3_speech_infill.json trains one)");
-  std::vector<int64_t> gen_joints;
-  bool gen_root = false;
-  for (const auto& p : generated_parts) {
-    for (const auto j : part_joints(m, p, domain, input.skeleton)) gen_joints.push_back(j);
-    gen_root = gen_root || is_root_part(m, p, domain);
-  }
-  const int64_t blend = std::llround(o.blend_seconds * m.fps);
-  int64_t window_sample = 0;
+  int64_t sample = 0;
   for (int64_t g0 = 0; g0 < tokens;) {
-    if (token_kept[static_cast<size_t>(g0)]) {
+    if (plan.token_kept[static_cast<size_t>(g0)]) {
       ++g0;
       continue;
     }
     int64_t g1 = g0;
-    while (g1 < tokens && !token_kept[static_cast<size_t>(g1)]) ++g1;
-    SpanJob job;
-    job.signal = &signal;
-    job.begin = g0;
-    job.end = g1;
-    job.frames = frames;
-    job.sample = window_sample++;
-    const int64_t c = std::min(o.context_tokens, g0);
-    for (const auto& [p, ids] : sequence) job.context[p] = ids.narrow(0, g0 - c, c);
-    // The generated motion starts on the input's pose: the frame before the gap, or its first.
-    const int64_t before = std::max<int64_t>(0, g0 * f - 1);
-    job.last_position = result.clip.root_translation[before];
-    job.last_rotation = result.clip.rotations[before][0];
-    for (const auto& p : keep_parts)
-      if (input_tokens.count(p)) job.forced[p] = input_tokens.at(p).narrow(0, g0, g1 - g0);
-    if (g1 < tokens && o.infill != "off" && infill_ok) {
-      const int64_t s = std::min<int64_t>(tokens - g1, 10);
-      for (const auto& [p, ids] : input_tokens) job.suffix[p] = ids.narrow(0, g1, s);
-      result.infill = "suffix memory";
-    } else if (g1 < tokens && result.infill.empty()) {
-      result.infill = "causal";
-    }
+    while (g1 < tokens && !plan.token_kept[static_cast<size_t>(g1)]) ++g1;
+    SpanJob job = gap_job(m, signal, plan, sequence, result.clip, keep_parts, o, g0, g1, result);
+    job.sample = sample++;
     auto out = run_span(m, job, o, result.decode_paths);
-    const MotionClip generated_clip = on_skeleton(out.clip, input.skeleton);
+    const MotionClip generated = on_skeleton(out.clip, input.skeleton);
     for (auto& [p, ids] : sequence) ids.narrow(0, g0, g1 - g0).copy_(out.tokens.at(p));
     // The generated parts of the gap's frames that are not kept frames.
     const int64_t fb = g0 * f, fe = std::min(frames, g1 * f);
     for (int64_t t = fb; t < fe;) {
-      if (frame_kept[static_cast<size_t>(t)]) {
-        ++t;
-        continue;
-      }
       int64_t u = t;
-      while (u < fe && !frame_kept[static_cast<size_t>(u)]) ++u;
-      copy_joints(result.clip, generated_clip, gen_joints, gen_root, t, u, fb);
-      result.generated.emplace_back(t, u);
-      t = u;
+      while (u < fe && !plan.frame_kept[static_cast<size_t>(u)]) ++u;
+      if (u > t) {
+        copy_joints(result.clip, generated, plan.joints, plan.root, t, u, fb);
+        result.generated.emplace_back(t, u);
+      }
+      t = std::max(u, t + 1);
     }
     g0 = g1;
   }
-  // Seams: the generated side blended onto the kept frame next to it.
-  for (const auto& [b, e] : result.generated) {
-    if (b > 0) blend_seam(result.clip, gen_joints, gen_root, b, e, b - 1, std::min(blend, (e - b) / 2));
-    if (e < frames) blend_seam(result.clip, gen_joints, gen_root, b, e, e, std::min(blend, (e - b + 1) / 2));
-  }
+  // Seams, on the generated side: a gap starts from the kept frame before it (its first window eased from that
+  // pose, WindowRunner::continue_from) and settles onto the kept frame after it.
+  const int64_t blend = std::llround(o.blend_seconds * m.fps);
+  for (const auto& [b, e] : result.generated)
+    if (e < frames) settle_into(result.clip, plan.joints, plan.root, b, e, std::min(blend, (e - b + 1) / 2));
   return result;
 }
 

@@ -22,10 +22,17 @@
 //                A gap with kept motion after it (in-betweening) is generated with that motion in the memory
 //                (GenerateOptions::suffix) when the decoder was trained for it (decoder.infill; `infill` auto),
 //                else causally, its end blended onto the kept frame.
-// Every mode needs the parts' tokenizers to share one skeleton (the synthetic world's do); UserError otherwise.
+// Skeletons: the tokenizers involved must decode onto skeletons with the same joints by name (the synthetic world's
+// speech tokenizers use BVH order, its music and text ones SMPL-X order, with other proportions); a part's
+// rotations are carried by joint name (on_skeleton). The result is on the skeleton of the route with the root part
+// (part-routed), of the first span (timeline), of the input (edit). Joints that differ: UserError (retarget first).
+// Seams after a switch of tokenizers (a timeline's switch, an edit's gap after kept frames) are eased: the first
+// window takes the pose offset to the frame it continues, faded out over blend_seconds (WindowRunner::continue_from);
+// measured in docs/compose.md (a switch's velocity jump from 11 to 2.5 times the ground truth's).
 #pragma once
 
 #include <cstdint>
+#include <set>
 #include <string>
 #include <utility>
 #include <vector>
@@ -45,7 +52,7 @@ struct Signal {
 };
 
 struct PartRoute {
-  std::vector<std::string> parts;  // body parts (torso, left_hand, right_hand; "hands" is both hands)
+  std::vector<std::string> parts;  // body parts as the heads name them (expand_parts turns "hands" into both)
   Signal signal;
 };
 
@@ -59,10 +66,14 @@ struct KeepSpan {
 };
 
 struct ComposeOptions : SynthesisOptions {
-  bool couple = true;           // part-routed: impose the earlier groups' parts (false: the naive splice)
-  double blend_seconds = 0.25;  // timeline: absent parts' ease to rest; edit: the generated side's seam blend
-  std::string infill = "auto";  // edit gaps with kept motion after them: auto (suffix memory when the decoder
-                                // has decoder.infill) | on (UserError without it) | off (causal)
+  bool couple = true;                 // part-routed: impose the earlier groups' parts (false: the naive splice)
+  double blend_seconds = 0.25;        // timeline: absent parts' ease to rest; edit: the generated side's seam blend
+  std::string infill = "auto";        // edit gaps with kept motion after them: auto (suffix memory when the decoder
+                                      // has decoder.infill) | on (UserError without it) | off (causal)
+  int64_t switch_context_tokens = 2;  // timeline: the context of a span whose domain differs from the one before
+                                      // (-1: context_tokens). Ours, measured in docs/compose.md: with the whole
+                                      // context (10) a music span after speech scored MDSC-Acc 64.6 and BAS 0.403
+                                      // against 83.1 and 0.560 with 2, at the same jump at the switch
 };
 
 struct ComposeResult {

@@ -314,6 +314,29 @@ std::vector<torch::Tensor> GeneratorImpl::checked_prefix(const std::string& doma
   return out;
 }
 
+std::vector<torch::Tensor> GeneratorImpl::checked_forced(const std::string& domain,
+                                                         const std::map<std::string, torch::Tensor>& by_part,
+                                                         const std::vector<HeadDecoder>& heads, int64_t b,
+                                                         int64_t steps) const {
+  const auto ps = parts(domain);
+  std::vector<torch::Tensor> forced(ps.size());
+  for (const auto& [part, t] : by_part) {
+    const auto at = std::find(ps.begin(), ps.end(), part);
+    if (at == ps.end())
+      throw UserError("generate.forced: part " + quote(part) + " has no head for domain " + quote(domain));
+    const auto i = static_cast<size_t>(at - ps.begin());
+    const int64_t k = heads[i]->embedding->vocabulary().codebook_size;
+    if (t.dim() != 2 || t.size(0) != b || t.size(1) < steps)
+      throw UserError("generate.forced[" + quote(part) + "]: expected [" + std::to_string(b) + ", " +
+                      std::to_string(steps) + "] ids (-1: drawn)");
+    forced[i] = t.narrow(1, 0, steps).to(torch::kCPU, torch::kLong).contiguous();
+    if (forced[i].numel() && (forced[i].min().item<int64_t>() < -1 || forced[i].max().item<int64_t>() >= k))
+      throw UserError("generate.forced[" + quote(part) + "]: ids must be -1 or motion codes in [0, " +
+                      std::to_string(k) + ")");
+  }
+  return forced;
+}
+
 GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const GenerateOptions& go) {
   check(static_cast<const DecodeOptions&>(go));
   const auto ks = keys(condition.domain);
@@ -347,21 +370,7 @@ GenerateResult GeneratorImpl::generate(const ConditionInput& condition, const Ge
                       std::to_string(b));
     if (p_len > 0) first.back() = torch::cat({first.back(), prefix[i].to(lopt.device())}, 1);
   }
-  std::vector<torch::Tensor> forced(ks.size());
-  for (const auto& [part, t] : go.forced) {
-    const auto at = std::find(ps.begin(), ps.end(), part);
-    if (at == ps.end())
-      throw UserError("generate.forced: part " + quote(part) + " has no head for domain " + quote(condition.domain));
-    const auto i = static_cast<size_t>(at - ps.begin());
-    const int64_t k = heads[i]->embedding->vocabulary().codebook_size;
-    if (t.dim() != 2 || t.size(0) != b || t.size(1) < steps)
-      throw UserError("generate.forced[" + quote(part) + "]: expected [" + std::to_string(b) + ", " +
-                      std::to_string(steps) + "] ids (-1: drawn)");
-    forced[i] = t.narrow(1, 0, steps).to(torch::kCPU, torch::kLong).contiguous();
-    if (forced[i].numel() && (forced[i].min().item<int64_t>() < -1 || forced[i].max().item<int64_t>() >= k))
-      throw UserError("generate.forced[" + quote(part) + "]: ids must be -1 or motion codes in [0, " +
-                      std::to_string(k) + ")");
-  }
+  const auto forced = checked_forced(condition.domain, go.forced, heads, b, steps);
   auto memory = encoded;
   if (!go.suffix.empty()) {
     if (!go.sos) throw UserError("generate.suffix: in-betweening needs the decoder's SOS (schedule windows)");

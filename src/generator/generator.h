@@ -172,6 +172,10 @@ class GeneratorImpl : public torch::nn::Module {
   // generate()'s prefix, checked: per head (key order) [B, P] int64 motion codes of one P; empty without one.
   std::vector<torch::Tensor> checked_prefix(const std::string& domain,
                                             const std::map<std::string, torch::Tensor>& prefix) const;
+  // generate()'s kept tokens, checked: per head (key order) [B, steps] int64 on the CPU, or undefined.
+  std::vector<torch::Tensor> checked_forced(const std::string& domain,
+                                            const std::map<std::string, torch::Tensor>& forced,
+                                            const std::vector<HeadDecoder>& heads, int64_t b, int64_t steps) const;
   GeneratorOptions options_;
   torch::nn::Linear semantic_projection_{nullptr};
   PackedWeightCache packed_;  // packed decoding's weights, by format and domain

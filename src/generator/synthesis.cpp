@@ -178,18 +178,25 @@ WindowRunner::WindowRunner(SynthesisModel& m, const std::string& domain, const S
       rooted_(has_root_part(*m.tokenizers, parts_, domain)) {}
 
 void WindowRunner::continue_from(const tokenizers::PartTokens& tokens, const torch::Tensor& last_position,
-                                 const torch::Tensor& last_rotation) {
+                                 const torch::Tensor& last_pose, int64_t ease_frames, int64_t ease_skip,
+                                 const torch::Tensor& ease_pose, const torch::Tensor& ease_position) {
   for (const auto& p : parts_) {
     const auto it = tokens.find(p);
     if (it == tokens.end()) throw std::logic_error("WindowRunner::continue_from: no tokens of part " + p);
     all_[p] = it->second.to(torch::kCPU, torch::kLong).reshape({-1}).clone();
   }
   last_position_ = last_position.to(torch::kFloat).reshape({3}).clone();
-  last_rotation_ = last_rotation.to(torch::kFloat).reshape({3}).clone();
+  const auto pose = last_pose.to(torch::kFloat);
+  last_rotation_ = (pose.dim() == 2 ? pose[0] : pose).reshape({3}).clone();
+  ease_frames_ = pose.dim() == 2 ? ease_frames : 0;
+  ease_skip_ = ease_pose.defined() ? ease_skip : 0;
+  ease_pose_ = ease_frames_ > 0 ? (ease_skip_ > 0 ? ease_pose : pose).to(torch::kFloat).clone() : torch::Tensor();
+  ease_position_ = ease_skip_ > 0 && ease_position.defined() ? ease_position.to(torch::kFloat).reshape({3}).clone()
+                                                             : torch::Tensor();
   anchored_ = true;
 }
 
-MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, const Extras& extras) {
+tokenizers::PartTokens WindowRunner::draw(const Condition& segment, const WindowSpan& w, const Extras& extras) {
   const auto t0 = std::chrono::steady_clock::now();
   const int64_t k = count_++;
   ++times_.windows;
@@ -206,8 +213,7 @@ MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, cons
   const auto r = m_.generator->generate(input, g);
   paths_.insert(r.path.label());
   times_.generate += since(t1);
-
-  // Decode context + new tokens, keep the new frames.
+  // Context + new tokens, to be decoded together; the new ones join the tokens so far.
   tokenizers::PartTokens ids;
   for (const auto& p : parts_) {
     const auto fresh = r.ids.at(p)[0].narrow(0, 0, w.new_tokens);
@@ -216,6 +222,57 @@ MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, cons
                  : fresh.clone();
     all_[p] = all_.count(p) ? torch::cat({all_[p], fresh}) : fresh.clone();
   }
+  return ids;
+}
+
+void WindowRunner::reanchor(const MotionClip& clip, int64_t keep_from, torch::Tensor& trans, torch::Tensor& rot) const {
+  // At the seam frame (the last context frame): heading turned onto the previous output's last heading,
+  // translation continued from its last root position. Without a context (context_tokens 0) the window's first
+  // frame is put on the previous last pose.
+  const int64_t seam = std::max<int64_t>(0, keep_from - 1);
+  const auto seam_rot = clip.rotations[seam][0].unsqueeze(0);
+  const auto seam_pos = clip.root_translation[seam].to(torch::kDouble);
+  const double delta = heading(last_rotation_.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
+  const auto turn = yaw_matrix(delta);
+  trans = last_position_.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
+  const auto root = axis_angle_to_matrix(rot.select(1, 0).to(torch::kDouble));
+  rot.select(1, 0).copy_(matrix_to_axis_angle(matmul3(turn, root)).to(rot.dtype()));
+}
+
+void WindowRunner::ease(const MotionClip& clip, int64_t keep_from, torch::Tensor& trans, torch::Tensor& rot) {
+  // The offset from this decoding's seam frame (its root turned as reanchor turns it; with ease_skip, new frame
+  // ease_skip - 1) to the pose it continues, faded out after it.
+  const int64_t keep = rot.size(0);
+  const int64_t seam = std::max<int64_t>(0, keep_from - 1);
+  const int64_t r = std::min(ease_skip_, keep) - 1;  // the reference among the new frames (-1: the seam frame)
+  auto seam_pose = (r >= 0 ? rot[r] : clip.rotations[seam]).to(torch::kDouble).clone();
+  if (r >= 0 && ease_position_.defined())
+    trans.narrow(0, r + 1, keep - r - 1).add_(ease_position_.to(torch::kDouble) - trans[r]);
+  if (rooted_ && r < 0) {
+    const double delta = heading(last_rotation_.unsqueeze(0))[0].item<double>() -
+                         heading(clip.rotations[seam][0].unsqueeze(0))[0].item<double>();
+    seam_pose[0].copy_(matrix_to_axis_angle(matmul3(yaw_matrix(delta), axis_angle_to_matrix(seam_pose[0]))));
+  }
+  const auto conj = axis_angle_to_quaternion(seam_pose) * torch::tensor({1.0, -1.0, -1.0, -1.0}, torch::kDouble);
+  const auto offset = quaternion_multiply(axis_angle_to_quaternion(ease_pose_.to(torch::kDouble)), conj);  // [J, 4]
+  const auto identity = torch::tensor({1.0, 0.0, 0.0, 0.0}, torch::kDouble).expand_as(offset);
+  const int64_t n = std::min(ease_frames_, keep - r - 1);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t t = r + 1 + i;
+    // Whole at the seam, none after ease_frames, a cosine in between (no kink at either end).
+    const double w = 0.5 * (1.0 + std::cos(M_PI * static_cast<double>(i + 1) / static_cast<double>(ease_frames_ + 1)));
+    const auto part = quaternion_slerp(identity, offset, torch::full({offset.size(0)}, w, torch::kDouble));
+    const auto q = quaternion_multiply(part, axis_angle_to_quaternion(rot[t].to(torch::kDouble)));
+    rot[t].copy_(quaternion_to_axis_angle(q).to(rot.dtype()));
+  }
+  ease_frames_ = ease_skip_ = 0;
+  ease_pose_ = ease_position_ = torch::Tensor();
+}
+
+MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, const Extras& extras) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto ids = draw(segment, w, extras);
+  // Decode context + new tokens, keep the new frames.
   const int64_t span = (w.context_tokens + w.new_tokens) * m_.frames_per_token;
   const auto skeleton = m_.tokenizers->at(parts_[0], domain_).skeleton();
   const auto start = anchored_ ? torch::zeros({3})
@@ -227,19 +284,8 @@ MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, cons
   const int64_t keep = w.end - w.begin;
   auto trans = clip.root_translation.narrow(0, keep_from, keep).to(torch::kDouble);
   auto rot = clip.rotations.narrow(0, keep_from, keep).clone();
-  if (rooted_ && anchored_) {
-    // Re-anchor at the seam frame (the last context frame): heading turned onto the previous output's last
-    // heading, translation continued from its last root position.
-    // Without a context (context_tokens 0) the window's first frame is put on the previous last pose.
-    const int64_t seam = std::max<int64_t>(0, keep_from - 1);
-    const auto seam_rot = clip.rotations[seam][0].unsqueeze(0);
-    const auto seam_pos = clip.root_translation[seam].to(torch::kDouble);
-    const double delta = heading(last_rotation_.unsqueeze(0))[0].item<double>() - heading(seam_rot)[0].item<double>();
-    const auto turn = yaw_matrix(delta);
-    trans = last_position_.to(torch::kDouble) + matvec3(turn, trans - seam_pos);
-    const auto root = axis_angle_to_matrix(rot.select(1, 0).to(torch::kDouble));
-    rot.select(1, 0).copy_(matrix_to_axis_angle(matmul3(turn, root)).to(rot.dtype()));
-  }
+  if (rooted_ && anchored_) reanchor(clip, keep_from, trans, rot);
+  if (ease_frames_ > 0 && ease_pose_.defined() && ease_pose_.size(0) == rot.size(1)) ease(clip, keep_from, trans, rot);
   MotionClip out;
   out.skeleton = clip.skeleton;
   out.fps = clip.fps;
@@ -371,7 +417,9 @@ std::vector<MotionClip> StreamingSynthesis::switch_signal(const Condition& base,
     const int64_t c = std::min(options_.context_tokens, tail_.num_frames() / f);
     const auto context = retokenize(model_, slice(tail_, tail_.num_frames() - c * f, tail_.num_frames()), domain_, c);
     const int64_t last = tail_.num_frames() - 1;
-    runner_->continue_from(context, tail_.root_translation[last], tail_.rotations[last][0]);
+    const auto& to = model_.tokenizers->at(model_.generator->parts(domain_).front(), domain_).skeleton();
+    const auto pose = on_skeleton(slice(tail_, last, last + 1), to).rotations[0];
+    runner_->continue_from(context, tail_.root_translation[last], pose, std::llround(0.25 * model_.fps));
   }
   return out;
 }
