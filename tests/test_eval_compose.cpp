@@ -8,6 +8,7 @@
 #include "core/config.h"
 #include "core/fs.h"
 #include "eval/compose.h"
+#include "evaluator_fixture.h"
 #include "helpers.h"
 #include "motion/skeleton.h"
 #include "synth/world.h"
@@ -212,19 +213,7 @@ TEST_CASE("the edits section on a tiny untrained generator: kept joints come bac
   so.domains = {"speech"};
   so.speech_clips = 120;
   synth::write_synth_world(so);
-  const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out +
-                           R"(", "domains": ["speech"]}], "domains": ["speech"], "batch_size": 8})";
-  const std::string train = R"("train": {"max_steps": 4, "log_every": 4, "optimizer": {"kind": "adamw", "lr": 0.001}})";
-  test::train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
-                     dir.file("ae") + R"("}, )" + train +
-                     R"(, "model": {"kind": "motion_ae", "d_model": 16, "layers": 1, "heads": 2, "ff_dim": 32,
-               "max_frames": 120, "min_frames": 30, "hands": true}, )" +
-                     data + "}");
-  test::train_config(R"({"run": {"name": "sid", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
-                     dir.file("sid") + R"("}, )" + train + R"(, "model": {"kind": "speaker_id", "motion_ae": ")" +
-                     dir.file("ae") + R"(", "d": 16, "adapter_hidden": 32, "audio": {"kind": "builtin",
-               "transformer": {"d_model": 16, "layers": 1, "heads": 2, "ff_dim": 32}}}, )" +
-                     data + "}");
+  test::train_tiny_speech_evaluators(dir, so.out);
   // The golden generation checkpoint: tiny, untrained, SMPL-X speech parts (no decoder.infill).
   const std::string ckpt = std::string(UDE2_SOURCE_DIR) + "/tests/data/golden/generate/checkpoint";
   // The world's speech read as BEAT, with the three speakers the checkpoint's condition encoder knows.

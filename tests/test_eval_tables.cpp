@@ -6,6 +6,7 @@
 #include "core/config.h"
 #include "core/runtime.h"
 #include "eval/tables.h"
+#include "evaluator_fixture.h"
 #include "evaluators/emage.h"
 #include "helpers.h"
 #include "motion/skeleton.h"
@@ -281,19 +282,7 @@ TEST_CASE("the speech table with EMAGE's protocol beside it: FGD, BC and L1div o
   so.domains = {"speech"};
   so.speech_clips = 60;
   synth::write_synth_world(so);
-  const std::string data = R"("data": {"datasets": [{"kind": "synth", "root": ")" + so.out +
-                           R"(", "domains": ["speech"]}], "domains": ["speech"], "batch_size": 8})";
-  const std::string train = R"("train": {"max_steps": 4, "log_every": 4, "optimizer": {"kind": "adamw", "lr": 0.001}})";
-  test::train_config(R"({"run": {"name": "ae", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
-                     dir.file("ae") + R"("}, )" + train +
-                     R"(, "model": {"kind": "motion_ae", "d_model": 16, "layers": 1, "heads": 2, "ff_dim": 32,
-               "max_frames": 120, "min_frames": 30, "hands": true}, )" +
-                     data + "}");
-  test::train_config(R"({"run": {"name": "sid", "seed": 1, "threads": 1, "log_level": "warn", "out_dir": ")" +
-                     dir.file("sid") + R"("}, )" + train + R"(, "model": {"kind": "speaker_id", "motion_ae": ")" +
-                     dir.file("ae") + R"(", "d": 16, "adapter_hidden": 32, "audio": {"kind": "builtin",
-               "transformer": {"d_model": 16, "layers": 1, "heads": 2, "ff_dim": 32}}}, )" +
-                     data + "}");
+  test::train_tiny_speech_evaluators(dir, so.out);
   const std::string fixtures = std::string(UDE2_SOURCE_DIR) + "/tests/data/emage";
   evaluators::EmageImportOptions io{fixtures + "/AESKConv_240_100.bin", fixtures + "/mean_vel_smplxflame_30.npy",
                                     dir.file("emage")};
