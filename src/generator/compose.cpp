@@ -673,6 +673,20 @@ SpanJob gap_job(SynthesisModel& m, const Signal& signal, const EditPlan& plan, c
   return job;
 }
 
+// The generated parts of a gap's frames [fb, fe) (`generated` starts at fb) that are not kept frames, into the
+// result, each run of them listed as generated.
+void place_gap(ComposeResult& result, const MotionClip& generated, const EditPlan& plan, int64_t fb, int64_t fe) {
+  for (int64_t t = fb; t < fe;) {
+    int64_t u = t;
+    while (u < fe && !plan.frame_kept[static_cast<size_t>(u)]) ++u;
+    if (u > t) {
+      copy_joints(result.clip, generated, plan.joints, plan.root, t, u, fb);
+      result.generated.emplace_back(t, u);
+    }
+    t = std::max(u, t + 1);
+  }
+}
+
 }  // namespace
 
 ComposeResult edit_motion(SynthesisModel& m, const MotionClip& input, const Signal& signal,
@@ -718,17 +732,7 @@ ComposeResult edit_motion(SynthesisModel& m, const MotionClip& input, const Sign
     auto out = run_span(m, job, o, result.decode_paths);
     const MotionClip generated = on_skeleton(out.clip, input.skeleton);
     for (auto& [p, ids] : sequence) ids.narrow(0, g0, g1 - g0).copy_(out.tokens.at(p));
-    // The generated parts of the gap's frames that are not kept frames.
-    const int64_t fb = g0 * f, fe = std::min(frames, g1 * f);
-    for (int64_t t = fb; t < fe;) {
-      int64_t u = t;
-      while (u < fe && !plan.frame_kept[static_cast<size_t>(u)]) ++u;
-      if (u > t) {
-        copy_joints(result.clip, generated, plan.joints, plan.root, t, u, fb);
-        result.generated.emplace_back(t, u);
-      }
-      t = std::max(u, t + 1);
-    }
+    place_gap(result, generated, plan, g0 * f, std::min(frames, g1 * f));
     g0 = g1;
   }
   // Seams, on the generated side: a gap starts from the kept frame before it (its first window eased from that

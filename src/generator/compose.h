@@ -11,8 +11,9 @@
 //                Every part's joints come out of its own group's generation, the root with the part that has it.
 //   timeline     consecutive spans, each with its signal, one motion on one context: a span's first window takes
 //                as decoder prefix the last context tokens of the motion so far (the previous span's tokens in
-//                its own domain, re-tokenized by this span's tokenizers where the domain changes) and is
-//                re-anchored on its last root pose, as windows are; no cross-fade. A part the span's domain has
+//                its own domain; where the domain changes, the last switch_context_tokens of the motion so far
+//                re-tokenized by this span's tokenizers) and is re-anchored on its last root pose, as windows
+//                are; no cross-fade of separate clips. A part the span's domain has
 //                no head for (the hands under music or text) eases to the rest pose over `blend_seconds`, as the
 //                single-signal generation of that domain leaves it.
 //   edit         the input motion is tokenized by the signal's domain; the kept parts (every frame) and the
