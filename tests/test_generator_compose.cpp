@@ -360,6 +360,15 @@ TEST_CASE("a stream switches from speech to music on one context; its frames sta
   for (const auto& c : out) roots.push_back(c.root_translation);
   const auto root = torch::cat(roots);
   CHECK((root[60] - root[59]).norm().item<double>() < 0.5);
+  // The hands, which music does not drive, ease to rest: on their way at the switch, at rest 8 frames (0.25 s) on.
+  std::vector<torch::Tensor> poses;
+  for (const auto& c : out) poses.push_back(c.rotations);
+  const auto pose = torch::cat(poses);
+  const auto hands = joints_of(w, "left_hand", "speech");
+  const auto idx = torch::tensor(hands, torch::kLong);
+  CHECK(pose[59].index_select(0, idx).abs().max().item<double>() > 0.0);
+  CHECK(pose[60].index_select(0, idx).abs().max().item<double>() > 0.0);
+  CHECK(pose[68].index_select(0, idx).abs().max().item<double>() == 0.0);
   CHECK_THROWS_WITH(s.switch_signal(music, "music"), Contains("switch after finish"));
   StreamingSynthesis t(w.model, base, "speech", o);
   CHECK_THROWS_WITH(t.switch_signal(music, "text"), Contains("text has no stream"));

@@ -398,6 +398,18 @@ StreamingSynthesis::StreamingSynthesis(SynthesisModel& model, const Condition& b
   skeleton_ = model_.tokenizers->at(model_.generator->parts(domain_).front(), domain_).skeleton();
 }
 
+void StreamingSynthesis::ease_absent(MotionClip& clip) {
+  if (absent_done_ >= absent_frames_) return;
+  const auto idx = torch::tensor(absent_joints_, torch::kLong);
+  for (int64_t t = 0; t < clip.num_frames() && absent_done_ < absent_frames_; ++t, ++absent_done_) {
+    const double w_new = static_cast<double>(absent_done_ + 1) / static_cast<double>(absent_frames_ + 1);
+    auto frame = clip.rotations[t];
+    const auto to = axis_angle_to_quaternion(frame.index_select(0, idx).to(torch::kDouble));
+    const auto q = quaternion_slerp(absent_from_, to, torch::full({idx.numel()}, w_new, torch::kDouble));
+    frame.index_copy_(0, idx, quaternion_to_axis_angle(q).to(frame.dtype()));
+  }
+}
+
 std::vector<MotionClip> StreamingSynthesis::switch_signal(const Condition& base, const std::string& domain) {
   if (finished_) throw std::logic_error("streaming: switch after finish");
   if (domain == "text") throw UserError("streaming: text has no stream; only music and speech");
@@ -407,6 +419,20 @@ std::vector<MotionClip> StreamingSynthesis::switch_signal(const Condition& base,
   const int64_t arrived =
       static_cast<int64_t>(std::floor(received_ / static_cast<double>(io::kAudioRate) * model_.fps));
   auto out = run_ready(arrived / f * f, arrived / f);
+  // The old signal's parts the new one does not drive ease to rest from their last pose.
+  const auto now = model_.generator->parts(domain);
+  absent_joints_.clear();
+  for (const auto& p : model_.generator->parts(domain_)) {
+    if (std::find(now.begin(), now.end(), p) != now.end()) continue;
+    for (const auto& j : model_.tokenizers->at(p, domain_).part().joints)
+      if (!j.empty() && skeleton_.index_of(j) >= 0) absent_joints_.push_back(skeleton_.index_of(j));
+  }
+  absent_done_ = 0;
+  absent_frames_ = absent_joints_.empty() || tail_.num_frames() == 0 ? 0 : std::llround(0.25 * model_.fps);
+  if (absent_frames_ > 0)
+    absent_from_ = axis_angle_to_quaternion(tail_.rotations[tail_.num_frames() - 1]
+                                                .index_select(0, torch::tensor(absent_joints_, torch::kLong))
+                                                .to(torch::kDouble));
   domain_ = domain;
   base_ = base;
   base_.waveform = torch::Tensor();
@@ -464,6 +490,7 @@ std::vector<MotionClip> StreamingSynthesis::run_ready(int64_t frames, int64_t to
     segment.waveform = torch::from_blob(audio_.data() + (s0 - offset_), {s1 - s0}, torch::kFloat).clone();
     if (s0 < switch_sample_) segment.waveform.narrow(0, 0, std::min(s1, switch_sample_) - s0).zero_();
     out.push_back(on_skeleton(runner_->run(segment, w), skeleton_));
+    ease_absent(out.back());
     // The last window's worth of frames, the context of a switch.
     tail_ = tail_.num_frames() ? join_clips({tail_, out.back()}) : out.back();
     const int64_t keep = std::min(tail_.num_frames(), per_window_ * f);

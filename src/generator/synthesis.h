@@ -164,8 +164,8 @@ class StreamingSynthesis {
   // generated under the old signal (returned), then `domain` with `base` (its speaker) drives the rest, on one
   // context: its first window's prefix is the motion so far re-tokenized by the new domain's tokenizers, re-anchored
   // on its last pose; the audio from this moment on is the new signal's (the old one's before it is silence to it).
-  // Every frame stays on the stream's first skeleton (compose.h's on_skeleton). UserError for text or a domain the
-  // model lacks.
+  // Every frame stays on the stream's first skeleton (compose.h's on_skeleton); parts the new signal does not
+  // drive ease to rest over 0.25 s. UserError for text or a domain the model lacks.
   std::vector<MotionClip> switch_signal(const Condition& base, const std::string& domain);
   const std::string& domain() const { return domain_; }
   int64_t samples() const { return received_; }
@@ -179,6 +179,7 @@ class StreamingSynthesis {
 
  private:
   std::vector<MotionClip> run_ready(int64_t frames, int64_t total_tokens);
+  void ease_absent(MotionClip& clip);  // absent_joints_' ease, on the frames as they leave
   SynthesisModel& model_;
   Condition base_;
   std::string domain_;
@@ -190,6 +191,11 @@ class StreamingSynthesis {
   int64_t switch_sample_ = 0;  // the current signal's first sample (switch_signal)
   Skeleton skeleton_;          // the first signal's: every frame leaves on it
   MotionClip tail_;            // the last frames emitted (a window's worth), for a switch's context
+  // After a switch: the joints of parts the new signal does not drive (the hands under music), eased from their
+  // last pose to the rest pose the new domain leaves them in, over absent_frames_ frames (compose.h's timeline).
+  std::vector<int64_t> absent_joints_;
+  torch::Tensor absent_from_;  // [A, 4] their last quaternions
+  int64_t absent_frames_ = 0, absent_done_ = 0;
   int64_t next_token_ = 0, emitted_frames_ = 0;
   bool finished_ = false;
 };
