@@ -133,19 +133,27 @@ std::vector<generator::TimelineSpan> read_timeline(const generator::LoadedGenera
   return spans;
 }
 
-// The audio track of a composition: `signals` at their clip times (seconds), mixed, 16 kHz, `seconds` long.
-torch::Tensor audio_track(const std::vector<std::pair<double, const generator::Signal*>>& signals, double seconds,
-                          double limit_each = 0) {
+// A signal's audio in a composition's track: from clip time `at`, at most `seconds` of it (0: all).
+struct AudioPiece {
+  double at = 0;
+  const generator::Signal* signal = nullptr;
+  double seconds = 0;
+};
+
+// The audio track of a composition: its pieces mixed, 16 kHz, `seconds` long, scaled down if it clips; undefined
+// when no piece has audio (text alone).
+torch::Tensor audio_track(const std::vector<AudioPiece>& pieces, double seconds) {
   const int64_t n = std::llround(seconds * io::kAudioRate);
   auto track = torch::zeros({n});
   int64_t count = 0;
-  for (const auto& [at, s] : signals) {
-    if (s->domain == "text" || !s->condition.waveform.defined()) continue;
-    const int64_t from = std::llround(at * io::kAudioRate);
-    int64_t len = std::min<int64_t>(s->condition.waveform.numel(), n - from);
-    if (limit_each > 0) len = std::min<int64_t>(len, std::llround(limit_each * io::kAudioRate));
+  for (const auto& piece : pieces) {
+    const auto& w = piece.signal->condition.waveform;
+    if (piece.signal->domain == "text" || !w.defined()) continue;
+    const int64_t from = std::llround(piece.at * io::kAudioRate);
+    int64_t len = std::min<int64_t>(w.numel(), n - from);
+    if (piece.seconds > 0) len = std::min<int64_t>(len, std::llround(piece.seconds * io::kAudioRate));
     if (len <= 0) continue;
-    track.narrow(0, from, len).add_(s->condition.waveform.narrow(0, 0, len).to(torch::kFloat));
+    track.narrow(0, from, len).add_(w.narrow(0, 0, len).to(torch::kFloat));
     ++count;
   }
   if (count == 0) return {};
@@ -218,41 +226,28 @@ ComposeRun run_compose(generator::SynthesisModel& model, const generator::Loaded
   if (!a.parts.empty()) {
     const auto routes = read_routes(model, loaded, a.parts, speaker);
     run.result = generator::compose_parts(model, routes, seconds, o);
-    std::vector<std::pair<double, const generator::Signal*>> signals;
+    std::vector<AudioPiece> pieces;
     std::string desc;
     for (const auto& r : routes) {
-      signals.emplace_back(0.0, &r.signal);
+      pieces.push_back({0.0, &r.signal, 0.0});
       std::string ps;
       for (const auto& p : r.parts) ps += (ps.empty() ? "" : ",") + p;
       desc += (desc.empty() ? "" : "; ") + ps + " <- " + r.signal.domain + " " + r.signal.label;
     }
-    run.audio = audio_track(signals, run.result.clip.duration());
+    run.audio = audio_track(pieces, run.result.clip.duration());
     run.summary = "part-routed (" + std::string(o.couple ? "coupled" : "splice") + "): " + desc;
     return run;
   }
   if (!a.timeline.empty()) {
     const auto spans = read_timeline(loaded, a.timeline, speaker);
     run.result = generator::compose_timeline(model, spans, o);
-    std::vector<std::pair<double, const generator::Signal*>> signals;
+    std::vector<AudioPiece> pieces;  // each span's audio over its span only
     std::string desc;
     for (const auto& s : spans) {
       desc += fmt::format("{}{:g}-{:g} s {}", desc.empty() ? "" : ", ", s.begin, s.end, s.signal.domain);
-      signals.emplace_back(s.begin, &s.signal);
+      pieces.push_back({s.begin, &s.signal, s.end - s.begin});
     }
-    // Each span's audio only over its span.
-    const int64_t n = std::llround(run.result.clip.duration() * io::kAudioRate);
-    auto track = torch::zeros({n});
-    bool any = false;
-    for (const auto& s : spans) {
-      if (s.signal.domain == "text") continue;
-      const int64_t from = std::llround(s.begin * io::kAudioRate);
-      const int64_t len =
-          std::min<int64_t>({s.signal.condition.waveform.numel(),
-                             static_cast<int64_t>(std::llround((s.end - s.begin) * io::kAudioRate)), n - from});
-      if (len > 0) track.narrow(0, from, len).copy_(s.signal.condition.waveform.narrow(0, 0, len));
-      any = true;
-    }
-    if (any) run.audio = track;
+    run.audio = audio_track(pieces, run.result.clip.duration());
     std::string switches;
     for (const auto fr : run.result.switch_frames) switches += fmt::format("{}{}", switches.empty() ? "" : ", ", fr);
     run.summary = "timeline: " + desc + " (switches at frames " + switches + ")";
@@ -271,7 +266,7 @@ ComposeRun run_compose(generator::SynthesisModel& model, const generator::Loaded
   const auto spans = a.keep_span.empty() ? std::vector<generator::KeepSpan>{}
                                          : generator::parse_keep_spans(a.keep_span, "--keep-span");
   run.result = generator::edit_motion(model, input, signal, keep, spans, o);
-  if (edit_domain != "text") run.audio = audio_track({{0.0, &signal}}, run.result.clip.duration());
+  if (edit_domain != "text") run.audio = audio_track({{0.0, &signal, 0.0}}, run.result.clip.duration());
   std::string gen;
   for (const auto& [b, e] : run.result.generated) gen += fmt::format("{}{}-{}", gen.empty() ? "" : ", ", b, e);
   run.summary = "edit of " + a.edit + " under " + edit_domain + " " + signal.label + ": generated frames " + gen +

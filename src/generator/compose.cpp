@@ -117,19 +117,6 @@ torch::Tensor fit_tokens(const torch::Tensor& ids, int64_t n) {
   return torch::cat({t, t.narrow(0, t.size(0) - 1, 1).expand({n - t.size(0)})});
 }
 
-MotionClip join(const std::vector<MotionClip>& pieces) {
-  MotionClip out = pieces.front();
-  std::vector<torch::Tensor> tr, rot;
-  for (const auto& p : pieces) {
-    tr.push_back(p.root_translation);
-    rot.push_back(p.rotations);
-  }
-  out.root_translation = torch::cat(tr, 0);
-  out.rotations = torch::cat(rot, 0);
-  out.joint_offsets = torch::Tensor();
-  return out;
-}
-
 // One generated stretch of a composition: tokens [begin, end) of the clip in one signal's domain.
 struct SpanJob {
   const Signal* signal = nullptr;
@@ -176,12 +163,18 @@ struct SpanWindow {
   int64_t c = 0, n = 0, s = 0;
 };
 
+// Tokens a window of the span holds, context included: a text span's one pass has every position but SOS's.
+int64_t span_window_tokens(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o) {
+  return job.signal->domain == "text" ? m.generator->options().decoder.max_tokens - 1
+                                      : o.window_frames / m.frames_per_token;
+}
+
 SpanWindow plan_span_window(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o, int64_t t, int64_t ctx,
                             int64_t suffix_want) {
   const bool text = job.signal->domain == "text";
   const int64_t f = m.frames_per_token;
   const int64_t positions = m.generator->options().decoder.max_tokens - 1;  // SOS takes one
-  const int64_t per_window = text ? positions : o.window_frames / f;
+  const int64_t per_window = span_window_tokens(m, job, o);
   SpanWindow w;
   w.c = std::min(o.context_tokens, ctx + (t - job.begin));
   w.n = per_window - w.c;
@@ -205,8 +198,7 @@ SpanOut run_span(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o,
   const int64_t f = m.frames_per_token;
   WindowRunner runner(m, job.signal->domain, o, job.sample);
   const int64_t ctx = start_runner(m, job, runner);
-  const int64_t per_window = job.signal->domain == "text" ? m.generator->options().decoder.max_tokens - 1
-                                                          : o.window_frames / f;
+  const int64_t per_window = span_window_tokens(m, job, o);
   const int64_t suffix_len = job.suffix.empty() ? 0 : job.suffix.begin()->second.numel();
   const int64_t suffix_want = std::min<int64_t>(suffix_len, std::max<int64_t>(1, per_window / 4));
   std::vector<MotionClip> pieces;
@@ -229,7 +221,7 @@ SpanOut run_span(SynthesisModel& m, const SpanJob& job, const ComposeOptions& o,
   }
   paths.insert(runner.paths().begin(), runner.paths().end());
   SpanOut out;
-  out.clip = join(pieces);
+  out.clip = join_clips(pieces);
   for (const auto& [part, ids] : runner.tokens())
     out.tokens[part] = ids.narrow(0, ids.size(0) - (job.end - job.begin), job.end - job.begin);
   return out;
@@ -568,7 +560,7 @@ ComposeResult compose_timeline(SynthesisModel& m, const std::vector<TimelineSpan
       if (std::find(present.begin(), present.end(), part) == present.end())
         for (const auto j : part_joints(m, part, domain, so_far.skeleton))
           if (std::find(absent.begin(), absent.end(), j) == absent.end()) absent.push_back(j);
-    MotionClip joined_clip = join({so_far, on_skeleton(out.clip, so_far.skeleton)});
+    MotionClip joined_clip = join_clips({so_far, on_skeleton(out.clip, so_far.skeleton)});
     ease_in(joined_clip, absent, so_far.num_frames(), std::llround(o.blend_seconds * m.fps));
     so_far = joined_clip;
   }

@@ -298,8 +298,6 @@ MotionClip WindowRunner::run(const Condition& segment, const WindowSpan& w, cons
   return out;
 }
 
-namespace {
-
 MotionClip join_clips(const std::vector<MotionClip>& pieces) {
   MotionClip out;
   std::vector<torch::Tensor> translation, rotations;
@@ -313,6 +311,8 @@ MotionClip join_clips(const std::vector<MotionClip>& pieces) {
   out.rotations = torch::cat(rotations, 0);
   return out;
 }
+
+namespace {
 
 MotionClip decode_audio(SynthesisModel& m, const Condition& condition, const std::string& domain,
                         const SynthesisOptions& o, int64_t sample, const std::vector<WindowSpan>& windows,

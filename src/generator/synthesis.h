@@ -215,6 +215,9 @@ class ArrivalLog {
   std::vector<std::pair<int64_t, Clock::time_point>> arrivals_;
 };
 
+// Consecutive pieces of one motion (one skeleton and frame rate) as one clip: their frames in order.
+MotionClip join_clips(const std::vector<MotionClip>& pieces);
+
 // The q-quantile of `v` by nearest rank (q 0.5: the median, 1: the max); 0 for none.
 double nearest_rank(std::vector<double> v, double q);
 
